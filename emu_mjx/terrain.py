@@ -79,8 +79,7 @@ class Corridor:
     def __post_init__(self) -> None:
         for name in ("x_start", "x_end", "y_min", "y_max"):
             v = getattr(self, name)
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
-                raise ValueError(f"Corridor.{name}: expected a finite number in m, got {v!r}")
+            _check_finite(v, f"Corridor.{name}")
             object.__setattr__(self, name, float(v))
         if not self.y_min < self.y_max:
             raise ValueError(
@@ -246,6 +245,8 @@ class TerrainSpec:
         if not isinstance(d, dict):
             raise ValueError(f"TerrainSpec: expected a JSON object, got {type(d).__name__}")
         _check_keys("TerrainSpec", d, {f.name for f in dataclasses.fields(cls)})
+        if "kind" not in d:
+            raise ValueError(f"TerrainSpec.kind: expected one of {KINDS}, got no kind")
         d = dict(d)
         if "heights" in d:
             d["heights"] = _as_height_rows(d["heights"], "TerrainSpec.heights", allow_empty=True)

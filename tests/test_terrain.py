@@ -253,7 +253,10 @@ def test_grid_import_npy_and_csv(tmp_path):
         (lambda: flat_spec(length=5.25), "length"),
         (lambda: TerrainSpec.from_json('{"kind": "flat", "colour": 3}'), "colour"),
         (lambda: TerrainSpec.from_json("{not json"), "JSON"),
+        (lambda: TerrainSpec.from_json('{"nx": 3}'), "kind"),
+        (lambda: TerrainSpec.from_json('{"kind": "stepfield", "nx": "11"}'), "nx"),
         (lambda: Corridor(0.0, 1.0, 1.0, 0.0), "y_min"),
+        (lambda: Corridor(0.0, math.inf, 0.0, 1.0), "x_end"),
     ],
 )
 def test_bad_input_raises_value_error_naming_field(make, field):
