@@ -1,0 +1,217 @@
+"""MJCF scenes: the robot on a terrain of square blocks, for both simulation backends.
+
+Terrain is a grid of square blocks (posts) standing on flat ground at z = 0. Two scene
+layouts hold the same physics:
+
+* **native** (MuJoCo C, the reference): every block of the grid that stands above the
+  floor is a static box geom. MuJoCo's broadphase makes the many far-away boxes cheap.
+* **windowed** (MJX): MJX checks every candidate geom pair at every step, so a whole
+  stepfield of boxes would be slow. Instead each terrain collider of the robot (four
+  wheel spheres and the belly spheres) owns a small window of (2k+1) x (2k+1) box geoms
+  on mocap bodies, with k = ceil(radius / block_width). Before every step the window is
+  re-placed over the blocks around the collider (`sim_mjx.window_positions`), with
+  contype/conaffinity bits so a collider only pairs with its own window. A sphere
+  centred in block (i, j) can only touch blocks i +- k, j +- k, so the contacts are
+  exactly those of the native scene.
+
+Blocks of height <= 0 are not geoms in the native scene and are sunk out of reach in the
+windowed one; the floor plane carries the robot there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from emu_mjx.robot import RobotParams
+
+__all__ = ["PhysicsParams", "robot_mjcf", "native_scene_xml", "windowed_scene_xml", "window_half_width"]
+
+# Half height of every block box (m). Blocks are posts reaching well below the floor.
+BLOCK_HALF_HEIGHT = 0.5
+# Where a window box goes when its block is floor or off the grid: top 1 m below the floor.
+SUNK_Z = -1.0 - BLOCK_HALF_HEIGHT
+MAX_BLOCK_HEIGHT = 2 * BLOCK_HALF_HEIGHT - 0.05
+TERRAIN_FRICTION = 0.1  # MuJoCo takes the larger of the two geoms' friction: the robot's.
+
+
+@dataclasses.dataclass(frozen=True)
+class PhysicsParams:
+    """Static simulation settings (Python values; changing one recompiles MJX functions).
+
+    Attributes:
+      timestep: physics time step (s).
+      drive_time: how long an atomic action drives the wheels (s); the paper's 1 s.
+      settle_time: how long the robot stands with wheels braked after an action (s).
+      iterations: constraint-solver iterations.
+      ls_iterations: line-search iterations of the Newton solver.
+      friction_jitter: per-run friction is friction * U(1 - j, 1 + j).
+      motor_gain_jitter: per-run, per-side wheel-speed gain is U(1 - j, 1 + j).
+      pose_jitter: per-teleport (x, y) jitter (m) and yaw jitter (rad), uniform +-.
+    """
+
+    timestep: float = 0.01
+    drive_time: float = 1.0
+    settle_time: float = 0.5
+    iterations: int = 4
+    ls_iterations: int = 6
+    friction_jitter: float = 0.1
+    motor_gain_jitter: float = 0.05
+    pose_jitter: tuple[float, float] = (0.005, math.radians(0.5))
+
+    def __post_init__(self):
+        if not self.timestep > 0 or not math.isfinite(self.timestep):
+            raise ValueError(f"PhysicsParams.timestep: expected > 0 s, got {self.timestep!r}")
+        for name in ("drive_time", "settle_time"):
+            v = getattr(self, name)
+            if not (v >= 0 and math.isfinite(v)):
+                raise ValueError(f"PhysicsParams.{name}: expected >= 0 s, got {v!r}")
+        if self.iterations < 1 or self.ls_iterations < 1:
+            raise ValueError("PhysicsParams.iterations, ls_iterations: expected >= 1")
+
+    @property
+    def drive_steps(self) -> int:
+        return int(round(self.drive_time / self.timestep))
+
+    @property
+    def action_steps(self) -> int:
+        return int(round((self.drive_time + self.settle_time) / self.timestep))
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def window_half_width(radius: float, block_width: float) -> int:
+    """Blocks on each side of a collider's own block that a sphere of `radius` can touch."""
+    return max(1, int(math.ceil(radius / block_width - 1e-9)))
+
+
+def _f(*xs) -> str:
+    return " ".join(f"{x:.6g}" for x in xs)
+
+
+def robot_mjcf(params: RobotParams, collider_affinity: list[int] | None = None) -> str:
+    """The robot's <body> element. `collider_affinity[c]` is the conaffinity of collider c
+    (four wheels FL, FR, RL, RR, then the belly spheres); default: floor bit only."""
+    p = params
+    hx, hy, hz = (s / 2 for s in p.chassis_size)
+    n_coll = 4 + len(p.belly_spheres)
+    aff = collider_affinity or [1] * n_coll
+    axle_z = -hz + p.axle_height
+    fr = _f(p.friction, 0.005, 0.0001)
+    wheels = [("fl", 1, 1), ("fr", 1, -1), ("rl", -1, 1), ("rr", -1, -1)]
+    parts = [
+        f'<body name="chassis" pos="0 0 {p.rest_height:.6g}">',
+        '  <freejoint name="root"/>',
+        f'  <geom name="chassis" type="box" size="{_f(hx, hy, hz)}" mass="{p.chassis_mass:.6g}" '
+        'contype="0" conaffinity="0" rgba="0.85 0.55 0.1 1"/>',
+        f'  <geom name="pole" type="capsule" fromto="{_f(p.sensor_pole_x, 0, hz, p.sensor_pole_x, 0, hz + p.sensor_pole_height)}" '
+        'size="0.012" mass="0.3" contype="0" conaffinity="0" rgba="0.2 0.2 0.2 1"/>',
+        f'  <site name="imager" pos="{_f(p.sensor_pole_x, 0, hz + p.sensor_pole_height)}" '
+        f'euler="0 {p.sensor_tilt:.6g} 0" size="0.02"/>',
+    ]
+    for b, (bx, by) in enumerate(p.belly_spheres):
+        parts.append(
+            f'  <geom name="belly{b}" type="sphere" size="{p.belly_radius:.6g}" '
+            f'pos="{_f(bx, by, -hz + p.belly_radius)}" mass="0" contype="0" conaffinity="{aff[4 + b]}" '
+            f'condim="3" friction="{fr}" rgba="0.5 0.3 0.1 0.4"/>'
+        )
+    for w, (name, sx, sy) in enumerate(wheels):
+        parts += [
+            f'  <body name="wheel_{name}" pos="{_f(sx * p.wheelbase / 2, sy * p.track / 2, axle_z)}">',
+            f'    <joint name="wheel_{name}" type="hinge" axis="0 1 0" damping="0.01" armature="{p.wheel_armature:.6g}"/>',
+            f'    <geom name="wheel_{name}" type="sphere" size="{p.wheel_radius:.6g}" mass="{p.wheel_mass:.6g}" '
+            f'contype="0" conaffinity="{aff[w]}" condim="3" friction="{fr}" rgba="0.1 0.1 0.1 1"/>',
+            "  </body>",
+        ]
+    parts.append("</body>")
+    return "\n".join("    " + line for line in parts)
+
+
+def _actuators(params: RobotParams) -> str:
+    lim = params.motor_torque
+    return "\n".join(
+        f'    <velocity name="motor_{n}" joint="wheel_{n}" kv="{params.motor_kv:.6g}" '
+        f'forcelimited="true" forcerange="{-lim:.6g} {lim:.6g}"/>'
+        for n in ("fl", "fr", "rl", "rr")
+    )
+
+
+def _header(physics: PhysicsParams) -> str:
+    return f"""<mujoco model="emu">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="{physics.timestep:.6g}" integrator="implicitfast" iterations="{physics.iterations}"
+          ls_iterations="{physics.ls_iterations}" cone="pyramidal"/>
+  <size memory="8M"/>
+  <visual><global offwidth="640" offheight="480"/></visual>
+  <worldbody>
+    <light pos="0 0 3" dir="0 0 -1" directional="true"/>
+    <geom name="floor" type="plane" size="0 0 0.05" contype="1" conaffinity="0"
+          friction="{_f(TERRAIN_FRICTION, 0.005, 0.0001)}" rgba="0.6 0.6 0.6 1"/>
+"""
+
+
+def native_scene_xml(params: RobotParams, physics: PhysicsParams, blocks: np.ndarray,
+                     block_width: float, origin: tuple[float, float]) -> str:
+    """Scene with every cell of `blocks` (ny, nx) (m) as a static box geom.
+
+    Floor-level cells (<= 0 m) are boxes sunk out of reach, so every terrain of one grid
+    shape gives a model of the same size signature (as `mujoco.rollout` needs).
+    """
+    blocks = np.asarray(blocks, dtype=np.float64)
+    hb = block_width / 2
+    geoms = []
+    for i in range(blocks.shape[0]):
+        for j in range(blocks.shape[1]):
+            h = float(blocks[i, j])
+            x = origin[0] + (j + 0.5) * block_width
+            y = origin[1] + (i + 0.5) * block_width
+            z = h - BLOCK_HALF_HEIGHT if h > 0 else SUNK_Z
+            geoms.append(
+                f'    <geom name="block_{i}_{j}" type="box" size="{_f(hb, hb, BLOCK_HALF_HEIGHT)}" '
+                f'pos="{_f(x, y, z)}" contype="1" conaffinity="0" '
+                f'friction="{_f(TERRAIN_FRICTION, 0.005, 0.0001)}" rgba="0.75 0.65 0.45 1"/>'
+            )
+    return (
+        _header(physics)
+        + "\n".join(geoms)
+        + "\n"
+        + robot_mjcf(params)
+        + "\n  </worldbody>\n  <actuator>\n"
+        + _actuators(params)
+        + "\n  </actuator>\n</mujoco>\n"
+    )
+
+
+def windowed_scene_xml(params: RobotParams, physics: PhysicsParams, block_width: float) -> str:
+    """Scene with one mocap window of boxes per terrain collider (see module docstring).
+
+    Mocap bodies are ordered collider by collider, each window row-major over
+    (di, dj) in [-k, k]^2, k = window_half_width(radius, block_width).
+    """
+    radii = params.collider_radii
+    if len(radii) > 30:
+        raise ValueError("RobotParams.belly_spheres: at most 26 belly spheres (contype has 32 bits)")
+    hb = block_width / 2
+    aff = [1 | (1 << (c + 1)) for c in range(len(radii))]
+    bodies = []
+    for c, r in enumerate(radii):
+        k = window_half_width(r, block_width)
+        for n in range((2 * k + 1) ** 2):
+            bodies.append(
+                f'    <body name="win{c}_{n}" mocap="true" pos="0 0 {SUNK_Z:.6g}">'
+                f'<geom type="box" size="{_f(hb, hb, BLOCK_HALF_HEIGHT)}" contype="{1 << (c + 1)}" '
+                f'conaffinity="0" friction="{_f(TERRAIN_FRICTION, 0.005, 0.0001)}" '
+                'rgba="0.75 0.65 0.45 1"/></body>'
+            )
+    return (
+        _header(physics)
+        + "\n".join(bodies)
+        + "\n"
+        + robot_mjcf(params, aff)
+        + "\n  </worldbody>\n  <actuator>\n"
+        + _actuators(params)
+        + "\n  </actuator>\n</mujoco>\n"
+    )
