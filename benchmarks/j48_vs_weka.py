@@ -1,0 +1,158 @@
+"""Cross-check cloning.j48 (numpy) against the real Weka 3.8.7 J48 on the same ARFF files.
+
+    .venv/bin/python benchmarks/j48_vs_weka.py [--repeats 5] [--datasets iris,wine,...]
+
+Datasets: scikit-learn's bundled iris, wine, breast_cancer, digits (no download) and
+synthetic 8-class data (2000 train rows x 50 features), all with unknown values
+injected with a fixed seed. Train on 2/3, predict the other 1/3 (synthetic: 2000/1000).
+Prints a table and, last, one JSON line with all numbers.
+
+Needs java and mvn (Weka is fetched from Maven Central by tools/weka/weka_j48.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tools" / "weka"))
+
+from cloning.arff import write_arff  # noqa: E402
+from cloning.j48 import fit_j48  # noqa: E402
+from cloning.tree import num_leaves, num_nodes, predict, predict_proba  # noqa: E402
+
+import weka_j48  # noqa: E402
+
+SEED = 20240607
+TIE_TOL = 1e-9
+
+
+def _mcar(X, rate, rng):
+    X = X.astype(np.float64).copy()
+    X[rng.random(X.shape) < rate] = np.nan
+    return X
+
+
+def _synthetic(rng, n, d=50, K=8, missing="mcar"):
+    """8 classes defined by thresholds on a few of 50 features, with label noise."""
+    X = rng.normal(size=(n, d))
+    X[:, 10:20] = np.round(X[:, 10:20] * 4) / 4  # coarse, tie-heavy features
+    score = np.stack([
+        X[:, 0] + 0.5 * X[:, 1], X[:, 2] - X[:, 3], X[:, 4] * X[:, 5], X[:, 10] + X[:, 11],
+        X[:, 6] - 0.3 * X[:, 12], X[:, 7], np.abs(X[:, 8]), X[:, 9] + X[:, 13],
+    ], axis=1)
+    y = np.argmax(score + 0.5 * rng.normal(size=score.shape), axis=1)
+    if missing == "mcar":
+        X = _mcar(X, 0.10, rng)
+    else:  # blocks: regions of 10 features unknown together (like unsensed terrain)
+        for g in range(5):
+            rows = rng.random(n) < 0.15
+            X[np.ix_(rows, np.arange(10 * g, 10 * g + 10))] = np.nan
+    return X, y.astype(np.int64), K
+
+
+def datasets(names=None):
+    from sklearn import datasets as skd
+
+    rng = np.random.default_rng(SEED)
+    out = {}
+    loaders = {"iris": skd.load_iris, "wine": skd.load_wine, "breast_cancer": skd.load_breast_cancer,
+               "digits": skd.load_digits}
+    for name, load in loaders.items():
+        if names and name not in names:
+            continue
+        b = load()
+        X = _mcar(b.data, 0.10, rng)
+        y = b.target.astype(np.int64)
+        K = int(y.max()) + 1
+        perm = rng.permutation(len(y))
+        ntr = (2 * len(y)) // 3
+        out[name] = (X[perm[:ntr]], y[perm[:ntr]], X[perm[ntr:]], y[perm[ntr:]], K)
+    for name, miss in (("synthetic8_mcar", "mcar"), ("synthetic8_blocks", "blocks")):
+        if names and name not in names:
+            continue
+        X, y, K = _synthetic(rng, 3000, missing=miss)
+        out[name] = (X[:2000], y[:2000], X[2000:], y[2000:], K)
+    return out
+
+
+def compare(name, Xtr, ytr, Xte, yte, K, workdir, repeats=1):
+    cn = [f"c{k}" for k in range(K)]
+    tr, te = Path(workdir) / f"{name}_train.arff", Path(workdir) / f"{name}_test.arff"
+    write_arff(tr, Xtr, ytr, cn, relation=name)
+    write_arff(te, Xte, yte, cn, relation=name)
+    t0 = time.perf_counter()
+    tree = fit_j48(Xtr, ytr, K, class_names=cn)
+    py_s = time.perf_counter() - t0
+    w = weka_j48.run_j48(tr, te, repeats=repeats)
+    p_py = np.asarray(predict(tree, Xte))
+    d_py = np.asarray(predict_proba(tree, Xte))
+    d_wk = np.asarray(w["dist"])
+    p_wk = np.asarray(w["pred"])
+    agree = p_py == p_wk
+    # a disagreement is a floating-point tie when Weka itself scores both classes equally
+    rows = np.arange(len(p_py))
+    tie = np.abs(d_wk[rows, p_py] - d_wk[rows, p_wk]) <= TIE_TOL
+    return {
+        "dataset": name, "n_train": int(len(ytr)), "n_test": int(len(yte)), "d": int(Xtr.shape[1]), "K": K,
+        "agreement": float(agree.mean()), "agreement_ties_ok": float((agree | tie).mean()),
+        "max_abs_dist_diff": float(np.abs(d_py - d_wk).max()),
+        "leaves_py": num_leaves(tree), "leaves_weka": w["n_leaves"],
+        "size_py": num_nodes(tree), "size_weka": w["size"],
+        "same_tree_text": _strip_header(w["tree_text"]) == _tree_body(tree, cn),
+        "train_s_py": py_s, "train_s_weka_first": w["build_s_first"], "train_s_weka_best": w["build_s_best"],
+        "acc_py": float((p_py == yte).mean()), "acc_weka": float((p_wk == yte).mean()),
+    }
+
+
+def _strip_header(text):
+    lines = text.splitlines()
+    body = [ln for ln in lines[3:] if ln.strip()]  # drop "J48 pruned tree", dashes, blank
+    return "\n".join(body)
+
+
+def _tree_body(tree, cn):
+    from cloning.tree import to_text
+
+    return "\n".join(ln for ln in to_text(tree, class_names=cn).splitlines() if ln.strip())
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeats", type=int, default=5, help="Weka builds per dataset (first and best reported)")
+    ap.add_argument("--datasets", default="", help="comma-separated subset")
+    args = ap.parse_args(argv)
+    names = [s for s in args.datasets.split(",") if s] or None
+    results = []
+    with tempfile.TemporaryDirectory() as wd:
+        for name, (Xtr, ytr, Xte, yte, K) in datasets(names).items():
+            results.append(compare(name, Xtr, ytr, Xte, yte, K, wd, repeats=args.repeats))
+    hdr = (f"{'dataset':18s} {'n_tr':>5s} {'d':>3s} {'K':>2s} {'agree':>7s} {'agr+tie':>7s} {'leaves py/weka':>14s} "
+           f"{'size py/weka':>13s} {'text':>5s} {'py s':>7s} {'weka s 1st/best':>16s}")
+    print(hdr)
+    print("-" * len(hdr))
+    for r in results:
+        print(f"{r['dataset']:18s} {r['n_train']:5d} {r['d']:3d} {r['K']:2d} {r['agreement']:7.2%} "
+              f"{r['agreement_ties_ok']:7.2%} {r['leaves_py']:6d}/{r['leaves_weka']:<7d} "
+              f"{r['size_py']:6d}/{r['size_weka']:<6d} {'same' if r['same_tree_text'] else 'diff':>5s} "
+              f"{r['train_s_py']:7.3f} {r['train_s_weka_first']:7.3f}/{r['train_s_weka_best']:<7.3f}")
+    summary = {
+        "benchmark": "j48_vs_weka", "weka": "3.8.7", "machine": platform.processor() or platform.machine(),
+        "python": platform.python_version(), "results": results,
+        "min_agreement": min(r["agreement"] for r in results),
+    }
+    print(json.dumps(summary))
+    return summary
+
+
+if __name__ == "__main__":
+    main()
