@@ -60,7 +60,7 @@ def _synthetic(rng, n, d=50, K=8, missing="mcar"):
     return X, y.astype(np.int64), K
 
 
-def datasets(names=None):
+def datasets(names=None, large=False):
     from sklearn import datasets as skd
 
     rng = np.random.default_rng(SEED)
@@ -76,22 +76,32 @@ def datasets(names=None):
         K = int(y.max()) + 1
         perm = rng.permutation(len(y))
         ntr = (2 * len(y)) // 3
-        out[name] = (X[perm[:ntr]], y[perm[:ntr]], X[perm[ntr:]], y[perm[ntr:]], K)
+        out[name] = (X[perm[:ntr]], y[perm[:ntr]], X[perm[ntr:]], y[perm[ntr:]], K, None)
     for name, miss in (("synthetic8_mcar", "mcar"), ("synthetic8_blocks", "blocks")):
         if names and name not in names:
             continue
         X, y, K = _synthetic(rng, 3000, missing=miss)
-        out[name] = (X[:2000], y[:2000], X[2000:], y[2000:], K)
+        out[name] = (X[:2000], y[:2000], X[2000:], y[2000:], K, None)
+    name = "synthetic8_weighted"  # 30 % unknown, classes 6 and 7 absent, instance weights
+    if not names or name in names:
+        X, y, K = _synthetic(rng, 3000, missing="mcar")
+        X[rng.random(X.shape) < 0.2] = np.nan
+        y = np.where(y >= 6, y - 6, y)
+        w = rng.choice([0.5, 1.0, 1.0, 2.0], size=2000)
+        out[name] = (X[:2000], y[:2000], X[2000:], y[2000:], K, w)
+    if large:
+        X, y, K = _synthetic(rng, 15000, missing="mcar")
+        out["synthetic8_large"] = (X[:10000], y[:10000], X[10000:], y[10000:], K, None)
     return out
 
 
-def compare(name, Xtr, ytr, Xte, yte, K, workdir, repeats=1):
+def compare(name, Xtr, ytr, Xte, yte, K, w, workdir, repeats=1):
     cn = [f"c{k}" for k in range(K)]
     tr, te = Path(workdir) / f"{name}_train.arff", Path(workdir) / f"{name}_test.arff"
-    write_arff(tr, Xtr, ytr, cn, relation=name)
+    write_arff(tr, Xtr, ytr, cn, relation=name, sample_weight=w)
     write_arff(te, Xte, yte, cn, relation=name)
     t0 = time.perf_counter()
-    tree = fit_j48(Xtr, ytr, K, class_names=cn)
+    tree = fit_j48(Xtr, ytr, K, sample_weight=w, class_names=cn)
     py_s = time.perf_counter() - t0
     w = weka_j48.run_j48(tr, te, repeats=repeats)
     p_py = np.asarray(predict(tree, Xte))
@@ -104,6 +114,7 @@ def compare(name, Xtr, ytr, Xte, yte, K, workdir, repeats=1):
     tie = np.abs(d_wk[rows, p_py] - d_wk[rows, p_wk]) <= TIE_TOL
     return {
         "dataset": name, "n_train": int(len(ytr)), "n_test": int(len(yte)), "d": int(Xtr.shape[1]), "K": K,
+        "unknown_frac_train": float(np.isnan(Xtr).mean()), "weighted": w is not None,
         "agreement": float(agree.mean()), "agreement_ties_ok": float((agree | tie).mean()),
         "max_abs_dist_diff": float(np.abs(d_py - d_wk).max()),
         "leaves_py": num_leaves(tree), "leaves_weka": w["n_leaves"],
@@ -126,27 +137,49 @@ def _tree_body(tree, cn):
     return "\n".join(ln for ln in to_text(tree, class_names=cn).splitlines() if ln.strip())
 
 
+def _cpu():
+    try:
+        with open("/proc/cpuinfo") as fh:
+            model = next(ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name"))
+    except (OSError, StopIteration):
+        model = platform.processor() or platform.machine()
+    import os
+
+    return f"{model} ({os.cpu_count()} logical CPUs)"
+
+
+def _java():
+    import subprocess
+
+    try:
+        r = subprocess.run(["java", "-version"], capture_output=True, text=True)
+        return r.stderr.splitlines()[0]
+    except (OSError, IndexError):
+        return "?"
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=5, help="Weka builds per dataset (first and best reported)")
     ap.add_argument("--datasets", default="", help="comma-separated subset")
+    ap.add_argument("--large", action="store_true", help="add a 10000-row synthetic set")
     args = ap.parse_args(argv)
     names = [s for s in args.datasets.split(",") if s] or None
     results = []
     with tempfile.TemporaryDirectory() as wd:
-        for name, (Xtr, ytr, Xte, yte, K) in datasets(names).items():
-            results.append(compare(name, Xtr, ytr, Xte, yte, K, wd, repeats=args.repeats))
+        for name, (Xtr, ytr, Xte, yte, K, w) in datasets(names, args.large).items():
+            results.append(compare(name, Xtr, ytr, Xte, yte, K, w, wd, repeats=args.repeats))
     hdr = (f"{'dataset':18s} {'n_tr':>5s} {'d':>3s} {'K':>2s} {'agree':>7s} {'agr+tie':>7s} {'leaves py/weka':>14s} "
-           f"{'size py/weka':>13s} {'text':>5s} {'py s':>7s} {'weka s 1st/best':>16s}")
+           f"{'size py/weka':>13s} {'text':>5s} {'max|dP|':>8s} {'py s':>7s} {'weka s 1st/best':>16s}")
     print(hdr)
     print("-" * len(hdr))
     for r in results:
         print(f"{r['dataset']:18s} {r['n_train']:5d} {r['d']:3d} {r['K']:2d} {r['agreement']:7.2%} "
               f"{r['agreement_ties_ok']:7.2%} {r['leaves_py']:6d}/{r['leaves_weka']:<7d} "
-              f"{r['size_py']:6d}/{r['size_weka']:<6d} {'same' if r['same_tree_text'] else 'diff':>5s} "
+              f"{r['size_py']:6d}/{r['size_weka']:<6d} {'same' if r['same_tree_text'] else 'diff':>5s} {r['max_abs_dist_diff']:8.1e} "
               f"{r['train_s_py']:7.3f} {r['train_s_weka_first']:7.3f}/{r['train_s_weka_best']:<7.3f}")
     summary = {
-        "benchmark": "j48_vs_weka", "weka": "3.8.7", "machine": platform.processor() or platform.machine(),
+        "benchmark": "j48_vs_weka", "weka": "3.8.7", "machine": _cpu(), "java": _java(),
         "python": platform.python_version(), "results": results,
         "min_agreement": min(r["agreement"] for r in results),
     }

@@ -146,7 +146,8 @@ class _Node:
 
 
 class _Learner:
-    def __init__(self, X: np.ndarray, y: np.ndarray, K: int, cfg: J48Config):
+    def __init__(self, X: np.ndarray, y: np.ndarray, K: int, cfg: J48Config, vectorised: bool = True):
+        self.vectorised = vectorised
         self.X = X
         self.y = y
         self.K = K
@@ -270,6 +271,84 @@ class _Learner:
             gain_ratio = info_gain / (split_ent / sum_w)
         return info_gain, gain_ratio, float(thr), dist
 
+    def numeric_splits_all(self, idx, w, ycls, sum_w):
+        """:meth:`numeric_split` for every attribute at once (same arithmetic, vectorised)."""
+        K, d, cfg = self.K, self.d, self.cfg
+        Xn = self.X[idx]  # (m, d)
+        m = Xn.shape[0]
+        if m < 2:
+            return [None] * d
+        order = np.argsort(Xn, axis=0, kind="stable")  # NaN (unknown) sorts last
+        xs = np.take_along_axis(Xn, order, axis=0)
+        ys = ycls[order]
+        ws = w[order]
+        n_known = (~np.isnan(Xn)).sum(axis=0)  # (d,)
+        known_sorted = np.arange(m)[:, None] < n_known[None, :]
+        ws_k = np.where(known_sorted, ws, 0.0)
+        oh = np.zeros((m, d, K))
+        oh[np.arange(m)[:, None], np.arange(d)[None, :], ys] = ws_k
+        cum = np.cumsum(oh, axis=0)  # (m, d, K)
+        cumw = np.cumsum(ws_k, axis=0)  # (m, d)
+        kdist = cum[-1]  # (d, K)
+        ktot = ws_k.sum(axis=0)  # (d,)
+        min_split = 0.1 * ktot / K
+        min_split = np.where(min_split - cfg.min_num_obj < SMALL, float(cfg.min_num_obj),
+                             np.where(min_split - 25 > SMALL, 25.0, min_split))
+        att_ok = ~(2 * min_split - n_known > SMALL)
+        old_ent = (_lnf(ktot) - _lnf(kdist).sum(axis=1)) / _LOG2  # (d,)
+        # cut before sorted position p = 1..m-1 (row p-1 of the arrays below)
+        with np.errstate(invalid="ignore"):
+            cand = xs[:-1] + 1e-5 < xs[1:]  # False where either side is unknown
+        left = cum[:-1]  # (m-1, d, K)
+        lw = cumw[:-1]
+        rw = ktot[None, :] - lw
+        valid = cand & (min_split[None, :] - lw < SMALL) & (min_split[None, :] - rw < SMALL) & att_ok[None, :]
+        m_index = valid.sum(axis=0)
+        right = kdist[None, :, :] - left
+        new_ent = -((_lnf(left).sum(axis=2) - _lnf(lw) + _lnf(right).sum(axis=2) - _lnf(rw)) / _LOG2)
+        unknown_rate = (sum_w - ktot) / sum_w
+        num = (1 - unknown_rate)[None, :] * (old_ent[None, :] - new_ent)
+        safe_ktot = np.where(ktot > 0, ktot, 1.0)
+        gains = np.where(np.abs(num) < SMALL, 0.0, num / safe_ktot[None, :])
+        gains = np.where(valid, gains, -np.inf)
+        out = [None] * d
+        best_val = gains.max(axis=0)
+        first_max = gains.argmax(axis=0)
+        for a in np.flatnonzero(att_ok & (m_index > 0)).tolist():
+            g = gains[:, a]
+            M = best_val[a]
+            # Weka keeps the first cut beating the running best (from 0) by > 1e-6; that is
+            # the first maximum unless an earlier value lies within 1e-6 of the maximum.
+            if M - 0.0 <= SMALL:
+                continue
+            bi = int(first_max[a])
+            if bi > 0 and g[:bi].max() >= M - SMALL:
+                best, bi = 0.0, -1
+                prev = np.maximum.accumulate(np.concatenate([[-np.inf], g[:-1]]))
+                for i in np.flatnonzero(g > prev).tolist():
+                    if g[i] - best > SMALL:
+                        best, bi = g[i], i
+                M = best
+            info_gain = M
+            if cfg.use_mdl_correction:
+                info_gain = info_gain - math.log2(int(m_index[a])) / sum_w
+            if _sm_or_eq(info_gain, 0):
+                continue
+            s = bi  # row bi = cut before position bi+1: last left position is bi
+            thr = (xs[s + 1, a] + xs[s, a]) / 2
+            if thr == xs[s + 1, a]:
+                thr = xs[s, a]
+            dist = np.stack([cum[s, a], kdist[a] - cum[s, a]])
+            bags_tot = float(ktot[a])
+            if _gr(bags_tot, 0):
+                split_ent = (-_lnf1(float(dist[0].sum())) - _lnf1(float(dist[1].sum()))
+                             - _lnf1(sum_w - bags_tot) + _lnf1(sum_w)) / _LOG2
+            else:
+                split_ent = 0.0
+            gain_ratio = 0.0 if _eq(split_ent, 0) else info_gain / (split_ent / sum_w)
+            out[a] = (info_gain, gain_ratio, float(thr), dist)
+        return out
+
     def select_model(self, idx, w):
         ycls = self.y[idx]
         cd = np.bincount(ycls, weights=w, minlength=self.K).astype(np.float64)
@@ -277,7 +356,10 @@ class _Learner:
         if _sm(total, 2 * self.cfg.min_num_obj) or _eq(total, float(cd[_max_class(cd)])):
             return None, cd
         sum_w = float(w.sum())
-        models = [self.numeric_split(a, idx, w, ycls, sum_w) for a in range(self.d)]
+        if self.vectorised:
+            models = self.numeric_splits_all(idx, w, ycls, sum_w)
+        else:
+            models = [self.numeric_split(a, idx, w, ycls, sum_w) for a in range(self.d)]
         valid = [m for m in models if m is not None]
         if not valid:
             return None, cd
@@ -461,12 +543,15 @@ def fit_j48(
     feature_names: Sequence[str] | None = None,
     units: Sequence[str] | None = None,
     class_names: Sequence[str] | None = None,
+    reference_impl: bool = False,
 ) -> Tree:
     """Fit Weka J48 on numeric features.
 
     X: (n, d) float, NaN = unknown. y: (n,) int in [0, n_classes); classes may be absent
     (``n_classes`` is fixed by the caller and enters Weka's minSplit rule, as the number
     of values of the class attribute does). sample_weight: (n,) >= 0, default 1.
+    ``reference_impl=True`` evaluates the attributes one by one (a literal transcription
+    of C45Split, slower); the default evaluates all attributes of a node at once.
     """
     X = np.asarray(X, dtype=np.float64)
     if X.ndim != 2:
@@ -498,7 +583,7 @@ def fit_j48(
     if class_names is not None and len(class_names) != K:
         raise ValueError(f"class_names: expected {K} entries, got {len(class_names)}")
 
-    lr = _Learner(X, y_arr, K, config)
+    lr = _Learner(X, y_arr, K, config, vectorised=not reference_impl)
     root = lr.build(np.arange(n), w)
     if config.collapse:
         lr.collapse(root)

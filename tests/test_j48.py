@@ -362,3 +362,15 @@ def test_agrees_with_weka(weka, tmp_path, name):
     assert "\n".join(ln for ln in to_text(t).splitlines() if ln.strip()) == body
     np.testing.assert_allclose(predict_proba(t, Xte), np.asarray(r["dist"]), atol=1e-9)
     assert np.mean(predict(t, Xte) == np.asarray(r["pred"])) >= 0.99
+
+
+def test_vectorised_split_search_equals_reference_transcription():
+    rng = np.random.default_rng(5)
+    X = np.round(rng.normal(size=(400, 7)) * 3) / 3  # many ties
+    X[:, 6] = rng.normal(size=400) * 1e-6  # values closer than Weka's 1e-5 cut tolerance
+    y = (np.nan_to_num(X[:, 0]) + rng.normal(size=400) > 0).astype(int) + (X[:, 1] > 0.3)
+    X[rng.random(X.shape) < 0.15] = np.nan
+    w = rng.choice([0.25, 1.0, 3.0], size=400)
+    a = fit_j48(X, y, 8, sample_weight=w)
+    b = fit_j48(X, y, 8, sample_weight=w, reference_impl=True)
+    assert tree_to_dict(a) == tree_to_dict(b)
