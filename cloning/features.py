@@ -199,7 +199,9 @@ def block_patterns(grid: wm.RobotGrid, frame, params: FeatureParams = FeaturePar
 
 @lru_cache(maxsize=8)
 def _pd_layout(params: FeatureParams):
-    """Static gather layout of the regions on the pd_cell lattice (numpy)."""
+    """Static gather layout of the regions on the pd_cell lattice (numpy): idx (R, K) int32
+    flat lattice index (padded to the largest region), pad (R, K) 1 for real cells, X, Y
+    (R, K) m relative to the region centre, centre (R, 2) m, ncell (R,)."""
     f = params.factor(params.pd_cell)
     w = params.world
     nx, ny = w.nx // f, w.ny // f
@@ -236,16 +238,19 @@ def planes_deviations(grid: wm.RobotGrid, frame, params: FeatureParams = Feature
     """Planes and Deviations vector (R*6 + 4,) float32, order of :func:`planes_deviations_spec`.
 
     Per region: weighted least-squares plane z = mz + b (x - mx) + c (y - my) over the 2 cm
-    lattice cells (weight = observed fraction); height = mz, slope = atan(|(b, c)|),
+    lattice cells (weight = observed fraction of the cell); height = mz (the plane at the
+    centroid of the observed cells = their weighted mean height), slope = atan(|(b, c)|),
     slope_dir = atan2(c, b); the greatest deviation is the cell with the largest |residual|
-    (compared in 1 mm steps, first cell in row-major order wins ties). NaN where < 10 %
-    of the region is observed, or (slopes and deviation) where the observed cells are too
-    few / collinear to fit a plane.
+    (compared in 1 mm steps; the first cell in row-major order wins ties). NaN where < 10 %
+    of the region is observed, and (slope and deviation) where the observed cells are
+    (nearly) collinear so that no plane can be fitted.
     """
     idx, pad, X, Y, centre, ncell = _pd_layout(params)
     h, frac = _pool(grid, params.factor(params.pd_cell), xp)
-    hf = h.reshape(-1)[xp.asarray(idx)]
-    w = frac.reshape(-1)[xp.asarray(idx)] * xp.asarray(pad)
+    R, K = idx.shape
+    idx = xp.asarray(idx)
+    hf = h.reshape(-1)[idx]
+    w = frac.reshape(-1)[idx] * xp.asarray(pad)
     X = xp.asarray(X)
     Y = xp.asarray(Y)
     S = xp.sum(w, axis=1)
@@ -257,11 +262,13 @@ def planes_deviations(grid: wm.RobotGrid, frame, params: FeatureParams = Feature
     dx = X - mx[:, None]
     dy = Y - my[:, None]
     dz = hf - mz[:, None]
-    cxx = xp.sum(w * dx * dx, axis=1) * Si
-    cyy = xp.sum(w * dy * dy, axis=1) * Si
-    cxy = xp.sum(w * dx * dy, axis=1) * Si
-    cxz = xp.sum(w * dx * dz, axis=1) * Si
-    cyz = xp.sum(w * dy * dz, axis=1) * Si
+    wdx = w * dx
+    wdy = w * dy
+    cxx = xp.sum(wdx * dx, axis=1) * Si
+    cyy = xp.sum(wdy * dy, axis=1) * Si
+    cxy = xp.sum(wdx * dy, axis=1) * Si
+    cxz = xp.sum(wdx * dz, axis=1) * Si
+    cyz = xp.sum(wdy * dz, axis=1) * Si
     det = cxx * cyy - cxy * cxy
     fit = det > 1e-3 * (cxx + cyy) ** 2 + 1e-12
     deti = 1.0 / xp.where(fit, det, 1.0)
@@ -270,25 +277,24 @@ def planes_deviations(grid: wm.RobotGrid, frame, params: FeatureParams = Feature
     slope = xp.arctan(xp.sqrt(b * b + c * c))
     sdir = xp.arctan2(c, b)
     res = dz - b[:, None] * dx - c[:, None] * dy
-    score = xp.where(w > 0, xp.floor(xp.abs(res) / params.dev_quantum), -1.0)
-    k = xp.argmax(score, axis=1)
-    best = xp.take_along_axis(score, k[:, None], axis=1)[:, 0]
-    take = lambda a: xp.take_along_axis(a, k[:, None], axis=1)[:, 0]  # noqa: E731
+    score = xp.where(w > 0, xp.floor(xp.abs(res) * (1.0 / params.dev_quantum)), -1.0)
+    k = xp.argmax(score, axis=1) + xp.arange(R) * K  # flat index of each region's pick
+    big = score.reshape(-1)[k] > 0
     cen = xp.asarray(centre)
-    big = best > 0
-    dev_x = xp.where(big, take(X) + cen[:, 0], cen[:, 0])
-    dev_y = xp.where(big, take(Y) + cen[:, 1], cen[:, 1])
-    dev_z = xp.where(big, take(res), 0.0)
+    dev_x = xp.where(big, X.reshape(-1)[k], 0.0) + cen[:, 0]
+    dev_y = xp.where(big, Y.reshape(-1)[k], 0.0) + cen[:, 1]
+    dev_z = xp.where(big, res.reshape(-1)[k], 0.0)
     known = cover >= params.min_coverage
+    ok = known & fit
     nan = np.float32(np.nan)
     out = xp.stack(
         [
             xp.where(known, mz, nan),
-            xp.where(known & fit, slope, nan),
-            xp.where(known & fit, sdir, nan),
-            xp.where(known & fit, dev_x, nan),
-            xp.where(known & fit, dev_y, nan),
-            xp.where(known & fit, dev_z, nan),
+            xp.where(ok, slope, nan),
+            xp.where(ok, sdir, nan),
+            xp.where(ok, dev_x, nan),
+            xp.where(ok, dev_y, nan),
+            xp.where(ok, dev_z, nan),
         ],
         axis=1,
     ).reshape(-1)

@@ -19,9 +19,9 @@ of a level robot on flat floor (flat floor = 0). A point's height is computed wi
 measured roll and pitch only (levelled frame), so robot attitude does not tilt the map.
 The position tracker gives x, y, yaw but not z, so when the robot climbs, all stored
 heights are re-referenced to the new base plane: the z offset is the robust mean (mean,
-then trimmed to +-3 cm, then +-1 cm) of (new - old) over cells seen in both the new frame
-and the store; with fewer than ``min_overlap`` such cells it falls back to the odometric
-guess ``forward_distance * sin(mean pitch)``.
+then trimmed to +-3 cm, then +-1 cm) of (new point height - stored mean of its slot) over
+the new points that land on observed slots; with fewer than ``min_overlap`` such points it
+falls back to the odometric guess ``forward_distance * sin(mean pitch)``.
 
 *Robot-relative grid.* ``grid_x`` x ``grid_y`` metres around the robot (default
 1.5 m along x = forward, 0.8 m across; 150 x 80 cells of 1 cm), aligned with the measured
@@ -70,7 +70,7 @@ class WorldModelParams:
     ray_stride: tuple[int, int] = (2, 2)  # (rows, cols) of the range image used
     max_jump_xy: float = 0.5  # m between accepted frames
     max_jump_yaw_deg: float = 60.0
-    min_overlap: int = 30  # cells needed to estimate the z offset from data
+    min_overlap: int = 30  # points needed to estimate the z offset from data
     wall_deg: float = 50.0  # points on surfaces steeper than this are not fused
 
     @property
@@ -270,7 +270,7 @@ def update(state: WorldState, frame, cam: Camera, params: WorldModelParams = Wor
     att = xp.asarray(frame.attitude, f32)
     pose = xp.asarray(frame.pose, f32)
 
-    bad_range = xp.any(~xp.isnan(rimg) & ((rimg < 0) | ~xp.isfinite(rimg) | (rimg > cam.max_range * 1.001)))
+    bad_range = xp.any((rimg < 0) | (rimg > cam.max_range * 1.001))  # NaN compares False; +-inf caught
     bad_pose = ~(xp.all(xp.isfinite(att)) & xp.all(xp.isfinite(pose)))
     use = ~(bad_range | bad_pose)
     att = xp.where(xp.isfinite(att), att, 0.0)
@@ -282,22 +282,23 @@ def update(state: WorldState, frame, cam: Camera, params: WorldModelParams = Wor
 
     wx, wy, z, valid = frame_points(rimg, att, pose, cam, params, xp)
     lo_new = (xp.floor(pose[:2] / c).astype(xp.int32) - n // 2).astype(xp.int32)
+    lo_new = xp.where(use, lo_new, state.lo).astype(xp.int32)
     keep = _slot_keep(state.lo[0], lo_new[0], n, xp)[:, None] & _slot_keep(state.lo[1], lo_new[1], n, xp)[None, :]
-    keep = keep & ~reset
-    cnt_old = xp.where(keep, state.cnt, 0.0)
-    sum_old = xp.where(keep, state.hsum, 0.0)
+    keep = keep & ~(reset & use)  # a dropped frame keeps everything
+    cnt_old = xp.where(keep, state.cnt, 0.0).reshape(-1)
+    sum_old = xp.where(keep, state.hsum, 0.0).reshape(-1)
 
     I = xp.floor(wx / c).astype(xp.int32)
     J = xp.floor(wy / c).astype(xp.int32)
-    inwin = valid & (I >= lo_new[0]) & (I < lo_new[0] + n) & (J >= lo_new[1]) & (J < lo_new[1] + n)
+    inwin = use & valid & (I >= lo_new[0]) & (I < lo_new[0] + n) & (J >= lo_new[1]) & (J < lo_new[1] + n)
     flat = (I % n) * n + (J % n)
     w = xp.where(inwin, 1.0, 0.0).astype(f32)
-    new_cnt = bincount(xp, flat, w, n * n).reshape(n, n)
-    new_sum = bincount(xp, flat, w * z, n * n).reshape(n, n)
 
-    # z offset that re-references the store to the new base plane
-    ov = (cnt_old > 0) & (new_cnt > 0)
-    d = xp.where(ov, new_sum / xp.maximum(new_cnt, 1.0) - sum_old / xp.maximum(cnt_old, 1.0), 0.0)
+    # z offset that re-references the store to the new base plane: robust mean over the
+    # new points that land on already-observed slots of (point height - slot mean)
+    c_at = cnt_old[flat]
+    ov = inwin & (c_at > 0)
+    d = xp.where(ov, z - sum_old[flat] / xp.maximum(c_at, 1.0), 0.0)
     m = xp.sum(d) / xp.maximum(xp.sum(ov), 1)
     for tol in (0.03, 0.01):
         sel = ov & (xp.abs(d - m) < tol)
@@ -305,16 +306,16 @@ def update(state: WorldState, frame, cam: Camera, params: WorldModelParams = Wor
     fwd = xp.cos(state.pose[2]) * (pose[0] - state.pose[0]) + xp.sin(state.pose[2]) * (pose[1] - state.pose[1])
     prior = fwd * xp.sin(0.5 * (att[1] + state.pitch))
     offset = xp.where(xp.sum(sel) >= params.min_overlap, m, prior)
-    offset = xp.where(reset, 0.0, offset).astype(f32)
+    offset = xp.where(reset | ~use, 0.0, offset).astype(f32)
 
-    hsum = sum_old + cnt_old * offset + new_sum
-    cnt = cnt_old + new_cnt
+    cnt = cnt_old + bincount(xp, flat, w, n * n)
+    hsum = sum_old + cnt_old * offset + bincount(xp, flat, w * z, n * n)
     flags = (xp.where(bad_range, FLAG_BAD_RANGE, 0) + xp.where(bad_pose, FLAG_BAD_POSE, 0)
              + xp.where(jump, FLAG_POSE_JUMP, 0)).astype(xp.int32)
     return WorldState(
-        hsum=xp.where(use, hsum, state.hsum).astype(f32),
-        cnt=xp.where(use, cnt, state.cnt).astype(f32),
-        lo=xp.where(use, lo_new, state.lo).astype(xp.int32),
+        hsum=hsum.reshape(n, n),  # float32 already (no copy on the numpy path)
+        cnt=cnt.reshape(n, n),
+        lo=lo_new,
         pose=xp.where(use, pose, state.pose).astype(f32),
         pitch=xp.where(use, att[1], state.pitch).astype(f32),
         started=state.started | use,
