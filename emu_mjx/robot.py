@@ -37,8 +37,9 @@ class RobotParams:
       belly_spheres: (x, y) positions in the body frame of the belly contact spheres (m).
       belly_radius: radius of each belly sphere (m).
       max_wheel_speed: wheel angular speed at full command (rad/s).
-      motor_torque: torque limit of each wheel motor (N m).
-      motor_kv: velocity-servo gain of each wheel motor (N m s / rad).
+      motor_torque: stall torque of each wheel motor (N m). The motor is a DC motor at
+        full voltage: torque = motor_torque * (target - speed) / max_wheel_speed, a
+        velocity servo whose gain follows from the stall torque and free speed.
       wheel_armature: reflected rotor inertia of each geared wheel motor (kg m^2); it
         also keeps the stiff velocity servo stable at a 10 ms time step.
       friction: sliding friction coefficient between wheels/belly and the terrain.
@@ -59,7 +60,6 @@ class RobotParams:
     belly_radius: float = 0.04
     max_wheel_speed: float = 3.0
     motor_torque: float = 8.0
-    motor_kv: float = 4.0
     wheel_armature: float = 0.02
     friction: float = 1.0
     sensor_pole_height: float = 0.45
@@ -77,7 +77,6 @@ class RobotParams:
             "belly_radius": self.belly_radius,
             "max_wheel_speed": self.max_wheel_speed,
             "motor_torque": self.motor_torque,
-            "motor_kv": self.motor_kv,
             "wheel_armature": self.wheel_armature,
             "friction": self.friction,
         }
@@ -98,6 +97,11 @@ class RobotParams:
     def ground_clearance(self) -> float:
         """Height of the lowest belly point above flat ground at rest (m)."""
         return self.wheel_radius - self.axle_height
+
+    @property
+    def motor_kv(self) -> float:
+        """Velocity gain of each wheel motor (N m s / rad): stall torque / free speed."""
+        return self.motor_torque / self.max_wheel_speed
 
     @property
     def rest_height(self) -> float:

@@ -3,8 +3,10 @@
 Terrain is a grid of square blocks (posts) standing on flat ground at z = 0. Two scene
 layouts hold the same physics:
 
-* **native** (MuJoCo C, the reference): every block of the grid that stands above the
-  floor is a static box geom. MuJoCo's broadphase makes the many far-away boxes cheap.
+* **patch** (native MuJoCo C, the reference): one shared square patch of box geoms on
+  mocap bodies around the chassis, re-centred between chunks of a rollout
+  (`sim_native`), large enough that no collider can reach past it within a chunk.
+  Terrain is thus state (mocap positions), not model, so one model serves every terrain.
 * **windowed** (MJX): MJX checks every candidate geom pair at every step, so a whole
   stepfield of boxes would be slow. Instead each terrain collider of the robot (four
   wheel spheres and the belly spheres) owns a small window of (2k+1) x (2k+1) box geoms
@@ -14,8 +16,8 @@ layouts hold the same physics:
   centred in block (i, j) can only touch blocks i +- k, j +- k, so the contacts are
   exactly those of the native scene.
 
-Blocks of height <= 0 are not geoms in the native scene and are sunk out of reach in the
-windowed one; the floor plane carries the robot there.
+Blocks of height <= 0 (and cells off the grid) are sunk out of reach; the floor plane
+carries the robot there.
 """
 
 from __future__ import annotations
@@ -27,7 +29,14 @@ import numpy as np
 
 from emu_mjx.robot import RobotParams
 
-__all__ = ["PhysicsParams", "robot_mjcf", "native_scene_xml", "windowed_scene_xml", "window_half_width"]
+__all__ = [
+    "PhysicsParams",
+    "patch_scene_xml",
+    "robot_mjcf",
+    "window_half_width",
+    "window_positions",
+    "windowed_scene_xml",
+]
 
 # Half height of every block box (m). Blocks are posts reaching well below the floor.
 BLOCK_HALF_HEIGHT = 0.5
@@ -131,10 +140,10 @@ def robot_mjcf(params: RobotParams, collider_affinity: list[int] | None = None) 
 
 
 def _actuators(params: RobotParams) -> str:
-    lim = params.motor_torque
+    # No force clamp: a DC motor's torque falls linearly with speed (RobotParams.motor_torque),
+    # and MJX and MuJoCo differ in the implicit derivative of a clamped actuator.
     return "\n".join(
-        f'    <velocity name="motor_{n}" joint="wheel_{n}" kv="{params.motor_kv:.6g}" '
-        f'forcelimited="true" forcerange="{-lim:.6g} {lim:.6g}"/>'
+        f'    <velocity name="motor_{n}" joint="wheel_{n}" kv="{params.motor_kv:.6g}"/>'
         for n in ("fl", "fr", "rl", "rr")
     )
 
@@ -153,32 +162,23 @@ def _header(physics: PhysicsParams) -> str:
 """
 
 
-def native_scene_xml(params: RobotParams, physics: PhysicsParams, blocks: np.ndarray,
-                     block_width: float, origin: tuple[float, float]) -> str:
-    """Scene with every cell of `blocks` (ny, nx) (m) as a static box geom.
-
-    Floor-level cells (<= 0 m) are boxes sunk out of reach, so every terrain of one grid
-    shape gives a model of the same size signature (as `mujoco.rollout` needs).
-    """
-    blocks = np.asarray(blocks, dtype=np.float64)
+def _window_bodies(prefix: str, half_width: int, contype: int, block_width: float) -> list[str]:
     hb = block_width / 2
-    geoms = []
-    for i in range(blocks.shape[0]):
-        for j in range(blocks.shape[1]):
-            h = float(blocks[i, j])
-            x = origin[0] + (j + 0.5) * block_width
-            y = origin[1] + (i + 0.5) * block_width
-            z = h - BLOCK_HALF_HEIGHT if h > 0 else SUNK_Z
-            geoms.append(
-                f'    <geom name="block_{i}_{j}" type="box" size="{_f(hb, hb, BLOCK_HALF_HEIGHT)}" '
-                f'pos="{_f(x, y, z)}" contype="1" conaffinity="0" '
-                f'friction="{_f(TERRAIN_FRICTION, 0.005, 0.0001)}" rgba="0.75 0.65 0.45 1"/>'
-            )
+    return [
+        f'    <body name="{prefix}_{n}" mocap="true" pos="0 0 {SUNK_Z:.6g}">'
+        f'<geom type="box" size="{_f(hb, hb, BLOCK_HALF_HEIGHT)}" contype="{contype}" '
+        f'conaffinity="0" friction="{_f(TERRAIN_FRICTION, 0.005, 0.0001)}" '
+        'rgba="0.75 0.65 0.45 1"/></body>'
+        for n in range((2 * half_width + 1) ** 2)
+    ]
+
+
+def _scene(params: RobotParams, physics: PhysicsParams, bodies: list[str], affinity: list[int]) -> str:
     return (
         _header(physics)
-        + "\n".join(geoms)
+        + "\n".join(bodies)
         + "\n"
-        + robot_mjcf(params)
+        + robot_mjcf(params, affinity)
         + "\n  </worldbody>\n  <actuator>\n"
         + _actuators(params)
         + "\n  </actuator>\n</mujoco>\n"
@@ -186,7 +186,7 @@ def native_scene_xml(params: RobotParams, physics: PhysicsParams, blocks: np.nda
 
 
 def windowed_scene_xml(params: RobotParams, physics: PhysicsParams, block_width: float) -> str:
-    """Scene with one mocap window of boxes per terrain collider (see module docstring).
+    """MJX scene: one mocap window of boxes per terrain collider (see module docstring).
 
     Mocap bodies are ordered collider by collider, each window row-major over
     (di, dj) in [-k, k]^2, k = window_half_width(radius, block_width).
@@ -194,24 +194,42 @@ def windowed_scene_xml(params: RobotParams, physics: PhysicsParams, block_width:
     radii = params.collider_radii
     if len(radii) > 30:
         raise ValueError("RobotParams.belly_spheres: at most 26 belly spheres (contype has 32 bits)")
-    hb = block_width / 2
-    aff = [1 | (1 << (c + 1)) for c in range(len(radii))]
     bodies = []
     for c, r in enumerate(radii):
-        k = window_half_width(r, block_width)
-        for n in range((2 * k + 1) ** 2):
-            bodies.append(
-                f'    <body name="win{c}_{n}" mocap="true" pos="0 0 {SUNK_Z:.6g}">'
-                f'<geom type="box" size="{_f(hb, hb, BLOCK_HALF_HEIGHT)}" contype="{1 << (c + 1)}" '
-                f'conaffinity="0" friction="{_f(TERRAIN_FRICTION, 0.005, 0.0001)}" '
-                'rgba="0.75 0.65 0.45 1"/></body>'
-            )
-    return (
-        _header(physics)
-        + "\n".join(bodies)
-        + "\n"
-        + robot_mjcf(params, aff)
-        + "\n  </worldbody>\n  <actuator>\n"
-        + _actuators(params)
-        + "\n  </actuator>\n</mujoco>\n"
-    )
+        bodies += _window_bodies(f"win{c}", window_half_width(r, block_width), 1 << (c + 1), block_width)
+    return _scene(params, physics, bodies, [1 | (1 << (c + 1)) for c in range(len(radii))])
+
+
+def patch_scene_xml(params: RobotParams, physics: PhysicsParams, block_width: float, half_width: int) -> str:
+    """Native scene: one shared patch of (2h+1)^2 mocap boxes that every collider touches."""
+    bodies = _window_bodies("patch", half_width, 1, block_width)
+    return _scene(params, physics, bodies, [1] * len(params.collider_radii))
+
+
+def window_positions(centres, blocks, origin, block_width: float, half_widths, xp=np):
+    """Mocap positions (n_mocap, 3) of windows of boxes over the blocks around `centres`.
+
+    Written once for numpy (native patch) and jax.numpy (MJX windows).
+
+    Args:
+      centres: (n, 3) world positions the windows follow (m).
+      blocks: (ny, nx) block-top heights (m); 0 = floor.
+      origin: (2,) world (x, y) of block [0, 0]'s corner (m).
+      block_width: block side (m).
+      half_widths: per centre window half width k (static ints).
+    """
+    ny, nx = blocks.shape
+    out = []
+    for c, k in enumerate(half_widths):
+        d = xp.arange(-k, k + 1)
+        col0 = xp.floor((centres[c, 0] - origin[0]) / block_width).astype(xp.int32)
+        row0 = xp.floor((centres[c, 1] - origin[1]) / block_width).astype(xp.int32)
+        rows = (row0 + d)[:, None] + 0 * d[None, :]
+        cols = 0 * d[:, None] + (col0 + d)[None, :]
+        inside = (rows >= 0) & (rows < ny) & (cols >= 0) & (cols < nx)
+        h = xp.where(inside, blocks[xp.clip(rows, 0, ny - 1), xp.clip(cols, 0, nx - 1)], 0.0)
+        x = origin[0] + (cols + 0.5) * block_width
+        y = origin[1] + (rows + 0.5) * block_width
+        z = xp.where(h > 0, h - BLOCK_HALF_HEIGHT, SUNK_Z)
+        out.append(xp.stack([x, y, z], -1).reshape(-1, 3))
+    return xp.concatenate(out, 0)

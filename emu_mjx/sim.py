@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-from typing import Protocol, Sequence
+from typing import Sequence
 
 import numpy as np
 
@@ -157,17 +157,58 @@ class TerrainBatch:
         return np.where(valid, h, 0.0).reshape(len(k), -1).max(axis=1)
 
 
-class Backend(Protocol):
-    """What both simulation backends provide."""
+class Backend:
+    """What both simulation backends provide; a backend implements `_rollout`.
+
+    Attributes:
+      robot, physics: the robot and simulation parameters (static).
+      terrains: the `TerrainBatch` that `terrain_index` arguments index into.
+    """
 
     robot: RobotParams
     physics: PhysicsParams
     terrains: TerrainBatch
 
-    def teleport(self, terrain_index, poses, keys, *, record_every: int = 0) -> StepResult: ...
+    def _rollout(self, terrain_index, qpos0, qvel0, targets, friction_scale, record_every: int):
+        """Run one action's duration per run: wheels at targets (B, 2) rad/s (left, right)
+        for drive_time, then braked. Returns final qpos (B, 11), qvel (B, 10) and the
+        trajectory (B, T, 3) or None."""
+        raise NotImplementedError
+
+    def teleport(self, terrain_index, poses, keys, *, record_every: int = 0) -> StepResult:
+        """Drop the robot at poses (B, 3) x, y (m), yaw (rad), jittered, and let it settle."""
+        k = _terrain_index(terrain_index, len(np.asarray(poses)), len(self.terrains))
+        noise = draw_run_noise(keys, self.physics)
+        qpos0 = teleport_qpos(self.terrains, self.robot, k, poses, noise)
+        B = qpos0.shape[0]
+        qpos, qvel, traj = self._rollout(k, qpos0, np.zeros((B, 10)), np.zeros((B, 2)), noise.friction, record_every)
+        res = finish(qpos0, qpos, qvel, self.terrains.corridors[k], None, traj)
+        outcome = np.where(res.outcome == Outcome.STUCK, Outcome.GOING, res.outcome).astype(np.int8)
+        return dataclasses.replace(res, outcome=outcome)
 
     def run_actions(self, terrain_index, states: RestState, actions, keys, goal_x=None,
-                    *, record_every: int = 0) -> StepResult: ...
+                    *, record_every: int = 0) -> StepResult:
+        """Run atomic actions (B,) from rest states; goal_x (B,) is each run's goal line (m)."""
+        B = len(states)
+        k = _terrain_index(terrain_index, B, len(self.terrains))
+        a = validate_actions(actions, B)
+        noise = draw_run_noise(keys, self.physics)
+        if noise.friction.shape != (B,):
+            raise ValueError(f"keys: expected {B} keys, got {noise.friction.shape[0]}")
+        speeds = np.array([(x.left, x.right) for x in ATOMIC_ACTIONS]) * self.robot.max_wheel_speed
+        targets = speeds[a] * np.stack([noise.gain_left, noise.gain_right], 1)
+        qpos, qvel, traj = self._rollout(k, np.asarray(states.qpos, np.float64), np.asarray(states.qvel, np.float64),
+                                         targets, noise.friction, record_every)
+        return finish(states.qpos, qpos, qvel, self.terrains.corridors[k], goal_x, traj)
+
+
+def _terrain_index(terrain_index, batch: int, n_terrains: int) -> np.ndarray:
+    k = np.asarray(terrain_index)
+    if k.shape != (batch,) or not np.issubdtype(k.dtype, np.integer):
+        raise ValueError(f"terrain_index: expected ({batch},) integer indices, got shape {k.shape} dtype {k.dtype}")
+    if np.any(k < 0) or np.any(k >= n_terrains):
+        raise ValueError(f"terrain_index: expected indices in 0..{n_terrains - 1}, got {int(k.min())}..{int(k.max())}")
+    return k.astype(np.int64)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -221,12 +262,12 @@ def _quat_yaw(yaw):
 def teleport_qpos(terrains: TerrainBatch, robot: RobotParams, terrain_index, poses, noise: RunNoise) -> np.ndarray:
     """(B, 11) drop poses: jittered (x, y, yaw), chassis just above the highest block nearby."""
     poses = np.asarray(poses, np.float64)
+    if poses.ndim == 1 and poses.shape == (3,):
+        poses = poses[None]
     k = np.asarray(terrain_index, np.int64)
-    B = poses.shape[0]
     if poses.ndim != 2 or poses.shape[1] != 3 or not np.all(np.isfinite(poses)):
         raise ValueError(f"poses: expected finite (B, 3) x, y (m), yaw (rad), got shape {poses.shape}")
-    if k.shape != (B,) or np.any(k < 0) or np.any(k >= len(terrains)):
-        raise ValueError(f"terrain_index: expected ({B},) indices in 0..{len(terrains) - 1}")
+    B = poses.shape[0]
     for b in range(B):
         x0, x1, y0, y1 = terrains.extent(int(k[b]))
         cy0, cy1 = terrains.corridors[k[b]]

@@ -1,110 +1,113 @@
-"""Native MuJoCo backend: `mujoco.rollout` over threads, every block a static box.
+"""Native MuJoCo backend: `mujoco.rollout` over threads, for CPUs and as the reference.
 
-This is the CPU backend and the reference MJX is checked against. Each terrain becomes
-one MjModel (all terrains of a batch padded to one grid, so every model has the same size
-signature, as `mujoco.rollout` requires); per-run friction is a per-run copy of its
-terrain's model.
+Terrain is state, not model: one shared patch of mocap boxes (`scene.patch_scene_xml`)
+is laid over the blocks around the chassis at the start of each chunk of a rollout
+(`chunk_time`, 0.5 s by default), wide enough that no collider can reach past it within a
+chunk. So every run, on any terrain, uses one model; per-run friction is a per-run copy
+of it, kept between calls.
 """
 
 from __future__ import annotations
 
 import copy
+import math
 import os
 
 import mujoco
 import numpy as np
 from mujoco import rollout
 
-from emu_mjx.robot import ATOMIC_ACTIONS, RobotParams
-from emu_mjx.scene import PhysicsParams, native_scene_xml
-from emu_mjx.sim import (
-    Outcome,
-    RestState,
-    StepResult,
-    TerrainBatch,
-    draw_run_noise,
-    finish,
-    poses_from_qpos,
-    teleport_qpos,
-    validate_actions,
-)
+from emu_mjx.robot import RobotParams
+from emu_mjx.scene import PhysicsParams, patch_scene_xml, window_positions
+from emu_mjx.sim import Backend, TerrainBatch, poses_from_qpos
 
 __all__ = ["NativeBackend"]
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+# Controls of a chunk: wheel targets and the patch's mocap positions, constant over it.
+_CONTROL = int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_MOCAP_POS)
 
 
-class NativeBackend:
+class NativeBackend(Backend):
     """Batched rollouts on MuJoCo's C engine with a thread pool. Interface: `emu_mjx.sim`.
 
     Args:
       terrains: a sequence of `Terrain` or a `TerrainBatch`.
       robot, physics: robot and simulation parameters.
       nthread: worker threads (default: all cores).
+      chunk_time: how often the terrain patch is re-centred on the chassis (s).
     """
 
     def __init__(self, terrains, robot: RobotParams = RobotParams(), physics: PhysicsParams = PhysicsParams(),
-                 nthread: int | None = None):
+                 nthread: int | None = None, chunk_time: float = 0.5):
         self.robot = robot
         self.physics = physics
         self.terrains = terrains if isinstance(terrains, TerrainBatch) else TerrainBatch.from_terrains(terrains)
         self.nthread = int(nthread or os.cpu_count() or 1)
-        tb = self.terrains
-        self.models = [
-            mujoco.MjModel.from_xml_string(
-                native_scene_xml(robot, physics, tb.blocks[k], tb.block_width, tuple(tb.origins[k])))
-            for k in range(len(tb))
-        ]
+        self.chunk_steps = max(1, int(round(chunk_time / physics.timestep)))
+        bw = self.terrains.block_width
+        # Farthest a terrain collider can be from the chassis centre, plus the farthest the
+        # chassis can travel in one chunk (twice the wheels' surface speed, for slides).
+        reach = math.hypot(robot.wheelbase / 2 + robot.wheel_radius, robot.track / 2 + robot.wheel_radius)
+        travel = 2 * robot.max_wheel_speed * robot.wheel_radius * self.chunk_steps * physics.timestep
+        self.patch_half_width = int(math.ceil((reach + travel) / bw))
+        self.model = mujoco.MjModel.from_xml_string(patch_scene_xml(robot, physics, bw, self.patch_half_width))
         names = [f"wheel_{n}" for n in ("fl", "fr", "rl", "rr")] + [f"belly{b}" for b in range(len(robot.belly_spheres))]
-        self._collider_ids = np.array([mujoco.mj_name2id(self.models[0], mujoco.mjtObj.mjOBJ_GEOM, n) for n in names])
-        self._datas = [mujoco.MjData(self.models[0]) for _ in range(self.nthread)]
-        self._nstate = mujoco.mj_stateSize(self.models[0], _STATE)
+        self._collider_ids = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in names])
+        self._datas = [mujoco.MjData(self.model) for _ in range(self.nthread)]
+        self._nstate = mujoco.mj_stateSize(self.model, _STATE)
+        self._models: list[mujoco.MjModel] = []
+        m = self.model
+        self._slices = {}
+        off = 0
+        for bit, size in [(mujoco.mjtState.mjSTATE_TIME, 1), (mujoco.mjtState.mjSTATE_QPOS, m.nq),
+                          (mujoco.mjtState.mjSTATE_QVEL, m.nv), (mujoco.mjtState.mjSTATE_ACT, m.na),
+                          (mujoco.mjtState.mjSTATE_PLUGIN, m.npluginstate)]:
+            self._slices[bit] = slice(off, off + size)
+            off += size
+        assert off == self._nstate, "unexpected MuJoCo state layout"
 
-    def _run(self, terrain_index, qpos0, qvel0, targets, friction_scale, record_every):
+    def _run_models(self, friction_scale) -> list[mujoco.MjModel]:
+        B = len(friction_scale)
+        while len(self._models) < B:
+            self._models.append(copy.copy(self.model))
+        base = self.model.geom_friction[self._collider_ids, 0]
+        for b in range(B):
+            self._models[b].geom_friction[self._collider_ids, 0] = base * friction_scale[b]
+        return self._models[:B]
+
+    def _patch(self, terrain_index, qpos) -> np.ndarray:
+        """(B, 3 * nmocap) patch positions centred on each chassis."""
+        tb = self.terrains
+        out = np.empty((len(qpos), 3 * self.model.nmocap))
+        for b in range(len(qpos)):
+            k = int(terrain_index[b])
+            out[b] = window_positions(qpos[b, None, :3], tb.blocks[k], tb.origins[k], tb.block_width,
+                                      (self.patch_half_width,)).reshape(-1)
+        return out
+
+    def _rollout(self, terrain_index, qpos0, qvel0, targets, friction_scale, record_every):
         B = qpos0.shape[0]
-        models = []
-        for b in range(B):
-            m = copy.copy(self.models[int(terrain_index[b])])
-            m.geom_friction[self._collider_ids, 0] *= friction_scale[b]
-            models.append(m)
-        d = mujoco.MjData(models[0])
-        init = np.empty((B, self._nstate))
-        for b in range(B):
-            mujoco.mj_resetData(models[b], d)
-            d.qpos[:] = qpos0[b]
-            d.qvel[:] = qvel0[b]
-            mujoco.mj_getState(models[b], d, init[b], _STATE)
+        models = self._run_models(friction_scale)
+        qs, vs = self._slices[mujoco.mjtState.mjSTATE_QPOS], self._slices[mujoco.mjtState.mjSTATE_QVEL]
+        state = np.zeros((B, self._nstate))
+        state[:, qs] = qpos0
+        state[:, vs] = qvel0
         n_steps, n_drive = self.physics.action_steps, self.physics.drive_steps
-        ctrl = np.zeros((B, n_steps, 4))
-        ctrl[:, :n_drive, 0::2] = targets[:, None, 0:1]
-        ctrl[:, :n_drive, 1::2] = targets[:, None, 1:2]
-        state, _ = rollout.rollout(models, self._datas, init, ctrl)
-        nq, nv = models[0].nq, models[0].nv
-        qpos = state[:, :, 1 : 1 + nq]
-        qvel = state[:, -1, 1 + nq : 1 + nq + nv]
-        traj = poses_from_qpos(qpos[:, record_every - 1 :: record_every])[0] if record_every else None
-        return qpos[:, -1], qvel, traj
-
-    def teleport(self, terrain_index, poses, keys, *, record_every: int = 0) -> StepResult:
-        k = np.asarray(terrain_index, np.int64)
-        noise = draw_run_noise(keys, self.physics)
-        qpos0 = teleport_qpos(self.terrains, self.robot, k, poses, noise)
-        B = qpos0.shape[0]
-        qpos, qvel, traj = self._run(k, qpos0, np.zeros((B, 10)), np.zeros((B, 2)), noise.friction, record_every)
-        res = finish(qpos0, qpos, qvel, self.terrains.corridors[k], None, traj)
-        outcome = np.where(res.outcome == Outcome.STUCK, Outcome.GOING, res.outcome).astype(np.int8)
-        return StepResult(res.state, res.pose, res.tilt, outcome, res.at_rest, res.trajectory)
-
-    def run_actions(self, terrain_index, states: RestState, actions, keys, goal_x=None,
-                    *, record_every: int = 0) -> StepResult:
-        k = np.asarray(terrain_index, np.int64)
-        B = len(states)
-        a = validate_actions(actions, B)
-        if k.shape != (B,):
-            raise ValueError(f"terrain_index: expected shape ({B},), got {k.shape}")
-        noise = draw_run_noise(keys, self.physics)
-        speeds = np.array([(x.left, x.right) for x in ATOMIC_ACTIONS]) * self.robot.max_wheel_speed
-        targets = speeds[a] * np.stack([noise.gain_left, noise.gain_right], 1)
-        qpos, qvel, traj = self._run(k, np.asarray(states.qpos), np.asarray(states.qvel), targets,
-                                     noise.friction, record_every)
-        return finish(states.qpos, qpos, qvel, self.terrains.corridors[k], goal_x, traj)
+        cuts = sorted({0, n_drive, n_steps, *range(0, n_steps, self.chunk_steps)})
+        cuts = [c for c in cuts if c <= n_steps]
+        qpos_traj = []
+        for t0, t1 in zip(cuts[:-1], cuts[1:]):
+            control = np.zeros((B, 1, 4 + 3 * self.model.nmocap))
+            if t0 < n_drive:
+                control[:, 0, 0:4:2] = targets[:, 0:1]
+                control[:, 0, 1:4:2] = targets[:, 1:2]
+            control[:, 0, 4:] = self._patch(terrain_index, state[:, qs])
+            out, _ = rollout.rollout(models, self._datas, state, control, control_spec=_CONTROL, nstep=t1 - t0)
+            state = out[:, -1].copy()
+            if record_every:
+                qpos_traj.append(out[:, :, qs])
+        traj = None
+        if record_every:
+            traj = poses_from_qpos(np.concatenate(qpos_traj, 1)[:, record_every - 1 :: record_every])[0]
+        return state[:, qs], state[:, vs], traj

@@ -1,0 +1,120 @@
+"""One-second atomic-action rollouts per second (settling included), native MuJoCo vs MJX.
+
+Each rollout is one atomic action from a rest state on a random stepfield sequence:
+PhysicsParams.drive_time of driving plus settle_time of braking (150 steps of 10 ms by
+default). Compile time of MJX is reported apart from the steady-state rate.
+
+    python benchmarks/rollouts.py                      # CPU: native 1 thread / all threads, small MJX
+    python benchmarks/rollouts.py --mjx-batches 1,1024,8192,32768,65536 --native-batches ""   # on a GPU
+
+Prints a table and one JSON line (prefix "JSON ").
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import numpy as np
+
+
+def _device_name() -> str:
+    try:
+        import jax
+
+        d = jax.devices()[0]
+        return f"{d.platform}:{d.device_kind}"
+    except Exception:  # pragma: no cover - jax missing
+        return "cpu"
+
+
+def _cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "cpu"
+
+
+def _start_states(backend, n_terrains: int, batch: int, seed: int):
+    import jax
+
+    rng = np.random.default_rng(seed)
+    k = rng.integers(0, n_terrains, batch)
+    poses = np.stack([rng.uniform(1.0, 4.3, batch), rng.uniform(0.35, 0.75, batch), rng.uniform(-0.5, 0.5, batch)], 1)
+    keys = jax.random.split(jax.random.PRNGKey(seed), batch)
+    return k, backend.teleport(k, poses, keys).state, rng.integers(0, 8, batch), keys
+
+
+def bench(backend, n_terrains: int, batch: int, repeats: int, seed: int = 0) -> dict:
+    t0 = time.perf_counter()
+    k, states, actions, keys = _start_states(backend, n_terrains, batch, seed)
+    first = time.perf_counter() - t0  # includes compilation for MJX (teleport shares the function)
+    times = []
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        res = backend.run_actions(k, states, actions, keys)
+        np.asarray(res.state.qpos)
+        times.append(time.perf_counter() - t0)
+    t = float(np.median(times))
+    steps = backend.physics.action_steps
+    return {
+        "batch": batch,
+        "first_call_s": round(first, 3),
+        "seconds": round(t, 4),
+        "rollouts_per_s": round(batch / t, 1),
+        "steps_per_s": round(batch * steps / t, 1),
+        "node_expansions_per_s": round(batch / t / 8, 1),
+        "goal_fraction": float(np.mean(res.outcome == 1)),
+        "flipped_fraction": float(np.mean(res.outcome == 2)),
+    }
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--native-batches", default="1,64,512")
+    ap.add_argument("--native-threads", default=f"1,{os.cpu_count()}")
+    ap.add_argument("--mjx-batches", default="1,64")
+    ap.add_argument("--terrains", type=int, default=16)
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args(argv)
+
+    from emu_mjx import build_terrain, random_sequence_specs
+    from emu_mjx.sim_native import NativeBackend
+
+    terrains = [build_terrain(s) for s in random_sequence_specs(args.terrains, seed=12345)]
+    rows = []
+    for nt in [int(x) for x in args.native_threads.split(",") if x]:
+        if not args.native_batches:
+            break
+        be = NativeBackend(terrains, nthread=nt)
+        for b in [int(x) for x in args.native_batches.split(",") if x]:
+            r = bench(be, len(terrains), b, args.repeats)
+            rows.append({"backend": f"native x{nt} threads", "device": _cpu_name(), **r})
+            print(rows[-1], flush=True)
+    if args.mjx_batches:
+        from emu_mjx.sim_mjx import MjxBackend
+
+        be = MjxBackend(terrains)
+        for b in [int(x) for x in args.mjx_batches.split(",") if x]:
+            r = bench(be, len(terrains), b, args.repeats)
+            rows.append({"backend": "mjx", "device": _device_name(), **r})
+            print(rows[-1], flush=True)
+
+    print()
+    print(f"| backend | device | batch | first call s (compile) | rollouts/s | steps/s | node expansions/s |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['backend']} | {r['device']} | {r['batch']} | {r['first_call_s']} | {r['rollouts_per_s']:,.0f} | "
+              f"{r['steps_per_s']:,.0f} | {r['node_expansions_per_s']:,.0f} |")
+    print("JSON " + json.dumps({"benchmark": "rollouts", "rows": rows}))
+
+
+if __name__ == "__main__":
+    main()
