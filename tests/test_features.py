@@ -167,3 +167,18 @@ def test_extractors_parity_numpy_jax(jax_extract):
             np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
             np.testing.assert_allclose(a[~np.isnan(a)], b[~np.isnan(b)], rtol=0, atol=1e-5)
     assert np.isnan(pdj[0]).mean() > np.isnan(pdj[3]).mean()
+
+
+def test_views_png_and_rrd(tmp_path, flat):
+    """A PNG of a frame and a rerun recording of a (two-step) drive are written."""
+    from cloning import views as V
+
+    grid, bp, pd = flat
+    f = S.sense_numpy(np.random.default_rng(0), np.zeros((400, 500), np.float32), CELL, ORIGIN,
+                      np.array([0, 0, 0.1]), np.eye(3), GOAL, S.SensorParams())
+    png = V.frame_png(str(tmp_path / "frame.png"), f, grid, bp)
+    assert open(png, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+    terrain = (np.zeros((400, 500), np.float32), CELL, ORIGIN)
+    rrd = V.record_drive(str(tmp_path / "drive.rrd"), [f, f], None, terrain, [grid, grid], [bp, bp], [pd, pd])
+    assert (tmp_path / "drive.rrd").stat().st_size > 1000 and rrd.endswith(".rrd")
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".tmp_")]
