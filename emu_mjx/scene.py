@@ -3,10 +3,10 @@
 Terrain is a grid of square blocks (posts) standing on flat ground at z = 0. Two scene
 layouts hold the same physics:
 
-* **patch** (native MuJoCo C, the reference): one shared square patch of box geoms on
-  mocap bodies around the chassis, re-centred between chunks of a rollout
-  (`sim_native`), large enough that no collider can reach past it within a chunk.
-  Terrain is thus state (mocap positions), not model, so one model serves every terrain.
+* **patch** (native MuJoCo C, the reference): one shared square patch of static box
+  geoms around the chassis, re-laid between chunks of a rollout (`sim_native`), large
+  enough that no collider can reach past it within a chunk. One model serves every
+  terrain; each run's copy of it gets its patch positions and friction.
 * **windowed** (MJX): MJX checks every candidate geom pair at every step, so a whole
   stepfield of boxes would be slow. Instead each terrain collider of the robot (four
   wheel spheres and the belly spheres) owns a small window of (2k+1) x (2k+1) box geoms
@@ -201,35 +201,56 @@ def windowed_scene_xml(params: RobotParams, physics: PhysicsParams, block_width:
 
 
 def patch_scene_xml(params: RobotParams, physics: PhysicsParams, block_width: float, half_width: int) -> str:
-    """Native scene: one shared patch of (2h+1)^2 mocap boxes that every collider touches."""
-    bodies = _window_bodies("patch", half_width, 1, block_width)
-    return _scene(params, physics, bodies, [1] * len(params.collider_radii))
+    """Native scene: one shared patch of (2h+1)^2 static box geoms that every collider
+    touches; their positions are model data (geom_pos) laid by `sim_native` per chunk.
+
+    Midphase is disabled: its bounding-volume tree of the world body is built when the
+    model compiles, so it would miss boxes that moved since. Without it MuJoCo tests the
+    few colliders against each box's bounding sphere, which is also faster here (66k vs
+    26k steps/s on one core, a patch of 13 x 13 blocks).
+    """
+    hb = block_width / 2
+    geoms = [
+        f'    <geom name="patch_{n}" type="box" size="{_f(hb, hb, BLOCK_HALF_HEIGHT)}" pos="0 0 {SUNK_Z:.6g}" '
+        f'contype="1" conaffinity="0" friction="{_f(TERRAIN_FRICTION, 0.005, 0.0001)}" rgba="0.75 0.65 0.45 1"/>'
+        for n in range((2 * half_width + 1) ** 2)
+    ]
+    xml = _scene(params, physics, geoms, [1] * len(params.collider_radii))
+    return xml.replace('cone="pyramidal"/>', 'cone="pyramidal">\n    <flag midphase="disable"/>\n  </option>', 1)
 
 
 def window_positions(centres, blocks, origin, block_width: float, half_widths, xp=np):
-    """Mocap positions (n_mocap, 3) of windows of boxes over the blocks around `centres`.
-
-    Written once for numpy (native patch) and jax.numpy (MJX windows).
+    """Positions of windows of boxes over the blocks around `centres`, for mocap bodies
+    (MJX) or static patch geoms (native). Written once for numpy and jax.numpy.
 
     Args:
-      centres: (n, 3) world positions the windows follow (m).
-      blocks: (ny, nx) block-top heights (m); 0 = floor.
-      origin: (2,) world (x, y) of block [0, 0]'s corner (m).
+      centres: (n, 3) or batched (B, n, 3) world positions the windows follow (m).
+      blocks: (ny, nx) or batched (B, ny, nx) block-top heights (m); 0 = floor.
+      origin: (2,) or (B, 2) world (x, y) of block [0, 0]'s corner (m).
       block_width: block side (m).
       half_widths: per centre window half width k (static ints).
+
+    Returns:
+      (n_boxes, 3) or (B, n_boxes, 3) box centres; floor and off-grid cells sunk.
     """
-    ny, nx = blocks.shape
+    batched = centres.ndim == 3
+    if not batched:
+        centres, blocks, origin = centres[None], blocks[None], origin[None]
+    ny, nx = blocks.shape[-2:]
+    b = xp.arange(blocks.shape[0])[:, None, None]
+    ox, oy = origin[:, 0, None, None], origin[:, 1, None, None]
     out = []
     for c, k in enumerate(half_widths):
         d = xp.arange(-k, k + 1)
-        col0 = xp.floor((centres[c, 0] - origin[0]) / block_width).astype(xp.int32)
-        row0 = xp.floor((centres[c, 1] - origin[1]) / block_width).astype(xp.int32)
-        rows = (row0 + d)[:, None] + 0 * d[None, :]
-        cols = 0 * d[:, None] + (col0 + d)[None, :]
+        col0 = xp.floor((centres[:, c, 0] - origin[:, 0]) / block_width).astype(xp.int32)
+        row0 = xp.floor((centres[:, c, 1] - origin[:, 1]) / block_width).astype(xp.int32)
+        rows = row0[:, None, None] + d[None, :, None] + 0 * d[None, None, :]
+        cols = col0[:, None, None] + 0 * d[None, :, None] + d[None, None, :]
         inside = (rows >= 0) & (rows < ny) & (cols >= 0) & (cols < nx)
-        h = xp.where(inside, blocks[xp.clip(rows, 0, ny - 1), xp.clip(cols, 0, nx - 1)], 0.0)
-        x = origin[0] + (cols + 0.5) * block_width
-        y = origin[1] + (rows + 0.5) * block_width
+        h = xp.where(inside, blocks[b, xp.clip(rows, 0, ny - 1), xp.clip(cols, 0, nx - 1)], 0.0)
+        x = ox + (cols + 0.5) * block_width
+        y = oy + (rows + 0.5) * block_width
         z = xp.where(h > 0, h - BLOCK_HALF_HEIGHT, SUNK_Z)
-        out.append(xp.stack([x, y, z], -1).reshape(-1, 3))
-    return xp.concatenate(out, 0)
+        out.append(xp.stack([x, y, z], -1).reshape(centres.shape[0], -1, 3))
+    pos = xp.concatenate(out, 1)
+    return pos if batched else pos[0]

@@ -1,10 +1,10 @@
 """Native MuJoCo backend: `mujoco.rollout` over threads, for CPUs and as the reference.
 
-Terrain is state, not model: one shared patch of mocap boxes (`scene.patch_scene_xml`)
-is laid over the blocks around the chassis at the start of each chunk of a rollout
-(`chunk_time`, 0.5 s by default), wide enough that no collider can reach past it within a
-chunk. So every run, on any terrain, uses one model; per-run friction is a per-run copy
-of it, kept between calls.
+One shared patch of static boxes (`scene.patch_scene_xml`) is laid over the blocks around
+the chassis at the start of each chunk of a rollout (`chunk_time`, 0.5 s by default),
+wide enough that no collider can reach past it within a chunk. Every run has its own
+copy of one model (kept between calls) holding its patch positions and friction, so runs
+on different terrains share one `mujoco.rollout` call.
 """
 
 from __future__ import annotations
@@ -24,8 +24,6 @@ from emu_mjx.sim import Backend, TerrainBatch, poses_from_qpos
 __all__ = ["NativeBackend"]
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
-# Controls of a chunk: wheel targets and the patch's mocap positions, constant over it.
-_CONTROL = int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_MOCAP_POS)
 
 
 class NativeBackend(Backend):
@@ -54,6 +52,9 @@ class NativeBackend(Backend):
         self.model = mujoco.MjModel.from_xml_string(patch_scene_xml(robot, physics, bw, self.patch_half_width))
         names = [f"wheel_{n}" for n in ("fl", "fr", "rl", "rr")] + [f"belly{b}" for b in range(len(robot.belly_spheres))]
         self._collider_ids = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in names])
+        n_patch = (2 * self.patch_half_width + 1) ** 2
+        self._patch_ids = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"patch_{n}")
+                                    for n in range(n_patch)])
         self._datas = [mujoco.MjData(self.model) for _ in range(self.nthread)]
         self._nstate = mujoco.mj_stateSize(self.model, _STATE)
         self._models: list[mujoco.MjModel] = []
@@ -76,15 +77,13 @@ class NativeBackend(Backend):
             self._models[b].geom_friction[self._collider_ids, 0] = base * friction_scale[b]
         return self._models[:B]
 
-    def _patch(self, terrain_index, qpos) -> np.ndarray:
-        """(B, 3 * nmocap) patch positions centred on each chassis."""
+    def _lay_patches(self, models, terrain_index, qpos) -> None:
+        """Lay each run's patch over the blocks around its chassis (B runs)."""
         tb = self.terrains
-        out = np.empty((len(qpos), 3 * self.model.nmocap))
-        for b in range(len(qpos)):
-            k = int(terrain_index[b])
-            out[b] = window_positions(qpos[b, None, :3], tb.blocks[k], tb.origins[k], tb.block_width,
-                                      (self.patch_half_width,)).reshape(-1)
-        return out
+        k = np.asarray(terrain_index)
+        pos = window_positions(qpos[:, None, :3], tb.blocks[k], tb.origins[k], tb.block_width, (self.patch_half_width,))
+        for b, m in enumerate(models):
+            m.geom_pos[self._patch_ids] = pos[b]
 
     def _rollout(self, terrain_index, qpos0, qvel0, targets, friction_scale, record_every):
         B = qpos0.shape[0]
@@ -98,12 +97,12 @@ class NativeBackend(Backend):
         cuts = [c for c in cuts if c <= n_steps]
         qpos_traj = []
         for t0, t1 in zip(cuts[:-1], cuts[1:]):
-            control = np.zeros((B, 1, 4 + 3 * self.model.nmocap))
+            control = np.zeros((B, 1, 4))
             if t0 < n_drive:
-                control[:, 0, 0:4:2] = targets[:, 0:1]
-                control[:, 0, 1:4:2] = targets[:, 1:2]
-            control[:, 0, 4:] = self._patch(terrain_index, state[:, qs])
-            out, _ = rollout.rollout(models, self._datas, state, control, control_spec=_CONTROL, nstep=t1 - t0)
+                control[:, 0, 0::2] = targets[:, 0:1]
+                control[:, 0, 1::2] = targets[:, 1:2]
+            self._lay_patches(models, terrain_index, state[:, qs])
+            out, _ = rollout.rollout(models, self._datas, state, control, nstep=t1 - t0)
             state = out[:, -1].copy()
             if record_every:
                 qpos_traj.append(out[:, :, qs])

@@ -1,0 +1,174 @@
+"""Frames per second from range image to both feature vectors (world model + Block
+Patterns + Planes and Deviations), numpy on one core and JAX on the default device.
+
+    python benchmarks/features.py                    # CPU: numpy + JAX batches up to 256
+    python benchmarks/features.py --max-batch 65536  # on a GPU
+
+Input frames are rendered once by the JAX imager from a random stepfield (16 distinct
+robot poses, tiled to the batch). One timed call = one step of B robots: fuse a frame into
+each robot's world store, build the robot-relative grid, extract both vectors. Batches
+larger than ``--chunk`` are processed as ``lax.map`` over chunks (bounded memory: the
+per-robot store is 192 x 192 x 2 float32 = 295 KB). Prints a table and one JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+if "--no-pin" not in sys.argv:  # numpy on one core: set before numpy is imported
+    for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(v, "1")
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import numpy as np  # noqa: E402
+
+
+def make_frames(n: int, seed: int = 0):
+    """n distinct frames (numpy arrays, leading axis n) over a random stepfield."""
+    import jax
+
+    from emu_mjx import sensors as S
+
+    rng = np.random.default_rng(seed)
+    cell = 0.01
+    h = np.kron(rng.integers(0, 5, (14, 40)) * 0.025, np.ones((10, 10))).astype(np.float32)
+    origin = np.array([-0.7, -0.7], np.float32)
+    xs = np.linspace(0.0, 2.0, n)
+    ps = np.stack([xs, 0.05 * np.sin(xs * 3), 0.10 + 0.02 * rng.random(n)], -1).astype(np.float32)
+    Rs = np.stack([S.rpy_to_matrix(0.05 * rng.standard_normal(), 0.1 * rng.standard_normal(), 0.2 * rng.standard_normal())
+                   for _ in range(n)]).astype(np.float32)
+    f = S.render_batch_fn(S.SensorParams())(
+        jax.random.split(jax.random.key(seed), n), np.broadcast_to(h, (n,) + h.shape), np.full(n, cell, np.float32),
+        np.broadcast_to(origin, (n, 2)), ps, Rs, np.broadcast_to(np.array([-0.5, 0.5, 0.0], np.float32), (n, 3)))
+    return S.Frame(*[np.asarray(a) for a in f])
+
+
+def bench_numpy(frames, n_steps: int, cam, fp):
+    from cloning import features as F
+    from cloning import world_model as W
+
+    st = W.init_state(fp.world)
+    n = frames.range.shape[0]
+    one = lambda k: S_frame(frames, k % n)  # noqa: E731
+    for k in range(5):
+        st, _, bp, pd = F.step(st, one(k), cam, fp, np)
+    t = time.perf_counter()
+    for k in range(n_steps):
+        st, _, bp, pd = F.step(st, one(k), cam, fp, np)
+    dt = (time.perf_counter() - t) / n_steps
+    return dt
+
+
+def S_frame(frames, k):
+    from emu_mjx.sensors import Frame
+
+    return Frame(*[a[k] for a in frames])
+
+
+def bench_jax(frames, batch: int, chunk: int, cam, fp, repeats: int):
+    import jax
+    import jax.numpy as jnp
+
+    from cloning import features as F
+
+    one = jax.vmap(lambda s, f: F.step(s, f, cam, fp, jnp))
+
+    def run(state, fr):
+        if batch <= chunk:
+            s, _, bp, pd = one(state, fr)
+            return s, bp, pd
+        nc = batch // chunk
+        split = lambda a: a.reshape((nc, chunk) + a.shape[1:])  # noqa: E731
+        s, bp, pd = jax.lax.map(lambda sf: (lambda o: (o[0], o[2], o[3]))(one(*sf)),
+                                (jax.tree.map(split, state), jax.tree.map(split, fr)))
+        merge = lambda a: a.reshape((batch,) + a.shape[2:])  # noqa: E731
+        return jax.tree.map(merge, s), merge(bp), merge(pd)
+
+    fn = jax.jit(run, donate_argnums=0)
+    n = frames.range.shape[0]
+    reps = -(-batch // n)
+    tile = lambda a: jnp.tile(jnp.asarray(a), (reps,) + (1,) * (a.ndim - 1))[:batch]  # noqa: E731
+    fr = frames._replace(reflectance=np.zeros((n, 1, 1), np.float32))  # not used by the world model
+    fr = jax.tree.map(tile, fr)
+    state = F.batch_state(fp, batch)
+    state = jax.tree.map(lambda a: jnp.array(a), state)  # materialise (donated below)
+    t0 = time.perf_counter()
+    state, bp, pd = fn(state, fr)
+    jax.block_until_ready(bp)
+    compile_s = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        state, bp, pd = fn(state, fr)
+        jax.block_until_ready((state, bp, pd))
+        times.append(time.perf_counter() - t)
+    nan_bp = float(np.isnan(np.asarray(bp[:64])).mean())
+    return float(np.median(times)), compile_s, nan_bp
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--max-batch", type=int, default=256)
+    ap.add_argument("--chunk", type=int, default=8192, help="robots per lax.map chunk for large batches")
+    ap.add_argument("--numpy-steps", type=int, default=300)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--no-numpy", action="store_true")
+    ap.add_argument("--no-pin", action="store_true", help="do not limit numpy to one thread")
+    args = ap.parse_args(argv)
+
+    import jax
+
+    from cloning import features as F
+    from cloning import world_model as W
+    from emu_mjx import sensors as S
+
+    fp = F.FeatureParams()
+    cam = W.Camera(*S.camera_arrays(S.SensorParams()))
+    frames = make_frames(16)
+    dev = jax.devices()[0]
+    result = {
+        "benchmark": "features",
+        "device_kind": dev.device_kind,
+        "platform": dev.platform,
+        "jax": jax.__version__,
+        "numpy": np.__version__,
+        "cpu_count": os.cpu_count(),
+        "ray_stride": list(fp.world.ray_stride),
+        "window": fp.world.window,
+        "bp_len": len(F.block_patterns_spec(fp)),
+        "pd_len": len(F.planes_deviations_spec(fp)),
+        "jax_runs": [],
+    }
+    rows = []
+    if not args.no_numpy:
+        dt = bench_numpy(frames, args.numpy_steps, cam, fp)
+        result["numpy_ms_per_frame"] = dt * 1e3
+        result["numpy_fps"] = 1.0 / dt
+        rows.append(("numpy (1 core)", 1, dt * 1e3, 1.0 / dt, float("nan")))
+    batches = [b for b in (1, 16, 256, 1024, 4096, 16384, 65536) if b <= args.max_batch]
+    if args.max_batch not in batches:
+        batches.append(args.max_batch)
+    for b in batches:
+        chunk = min(args.chunk, b)
+        if b % chunk:
+            print(f"skip batch {b}: not a multiple of chunk {chunk}", file=sys.stderr)
+            continue
+        t, comp, nan_bp = bench_jax(frames, b, chunk, cam, fp, args.repeats)
+        result["jax_runs"].append({"batch": b, "chunk": chunk, "s_per_step": t, "fps": b / t,
+                                   "compile_s": comp, "bp_nan_fraction": nan_bp})
+        rows.append((f"jax {dev.platform}", b, t / b * 1e3, b / t, comp))
+    print(f"device: {dev.device_kind} ({dev.platform}); jax {jax.__version__}; numpy {np.__version__}")
+    print(f"{'path':<16}{'batch':>8}{'ms/frame':>12}{'frames/s':>14}{'compile s':>11}")
+    for name, b, ms, fps, comp in rows:
+        print(f"{name:<16}{b:>8}{ms:>12.4f}{fps:>14.0f}{comp:>11.1f}")
+    print(json.dumps(result))
+    return result
+
+
+if __name__ == "__main__":
+    main()
