@@ -234,6 +234,19 @@ def _pd_layout(params: FeatureParams):
     return idx, pad, X, Y, centre, ncell
 
 
+def _regions_stack(a, params: FeatureParams, K: int, xp):
+    """(R, K): each region's cells of the pd lattice ``a`` (row-major), zero-padded to K."""
+    w = params.world
+    rows = []
+    for r in params.regions:
+        i0, i1 = [int(round((v - w.grid_x[0]) / params.pd_cell)) for v in (r.x0, r.x1)]
+        j0, j1 = [int(round((v - w.grid_y[0]) / params.pd_cell)) for v in (r.y0, r.y1)]
+        v = a[i0:i1, j0:j1].reshape(-1)
+        m = (i1 - i0) * (j1 - j0)
+        rows.append(v if m == K else xp.concatenate([v, xp.zeros((K - m,), a.dtype)]))
+    return xp.stack(rows)
+
+
 def planes_deviations(grid: wm.RobotGrid, frame, params: FeatureParams = FeatureParams(), xp=np):
     """Planes and Deviations vector (R*6 + 4,) float32, order of :func:`planes_deviations_spec`.
 
@@ -248,9 +261,8 @@ def planes_deviations(grid: wm.RobotGrid, frame, params: FeatureParams = Feature
     idx, pad, X, Y, centre, ncell = _pd_layout(params)
     h, frac = _pool(grid, params.factor(params.pd_cell), xp)
     R, K = idx.shape
-    idx = xp.asarray(idx)
-    hf = h.reshape(-1)[idx]
-    w = frac.reshape(-1)[idx] * xp.asarray(pad)
+    hf = _regions_stack(h, params, K, xp)  # static slices, no gather (fast under vmap)
+    w = _regions_stack(frac, params, K, xp)  # padding cells carry weight 0
     X = xp.asarray(X)
     Y = xp.asarray(Y)
     S = xp.sum(w, axis=1)
