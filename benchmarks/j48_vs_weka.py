@@ -137,6 +137,36 @@ def _tree_body(tree, cn):
     return "\n".join(ln for ln in to_text(tree, class_names=cn).splitlines() if ln.strip())
 
 
+OPTION_SWEEP = [
+    (("-U", "-M", "2"), dict(prune=False)),
+    (("-C", "0.25", "-M", "2", "-S"), dict(subtree_raising=False)),
+    (("-C", "0.25", "-M", "2", "-O"), dict(collapse=False)),
+    (("-C", "0.25", "-M", "2", "-J"), dict(use_mdl_correction=False)),
+    (("-C", "0.1", "-M", "5"), dict(confidence=0.1, min_num_obj=5)),
+    (("-C", "0.5", "-M", "1"), dict(confidence=0.5, min_num_obj=1)),
+    (("-C", "0.25", "-M", "2", "-doNotMakeSplitPointActualValue"), dict(split_point_actual_value=False)),
+]
+
+
+def option_sweep(data, workdir):
+    """Non-default J48 options: same tree text and predictions as Weka?"""
+    from cloning.j48 import J48Config
+
+    rows = []
+    for name, (Xtr, ytr, Xte, yte, K, w) in data.items():
+        cn = [f"c{k}" for k in range(K)]
+        tr, te = Path(workdir) / f"{name}_train.arff", Path(workdir) / f"{name}_test.arff"
+        write_arff(tr, Xtr, ytr, cn, relation=name, sample_weight=w)
+        write_arff(te, Xte, yte, cn, relation=name)
+        for opts, cfg in OPTION_SWEEP:
+            r = weka_j48.run_j48(tr, te, options=opts)
+            t = fit_j48(Xtr, ytr, K, sample_weight=w, config=J48Config(**cfg), class_names=cn)
+            rows.append({"dataset": name, "options": " ".join(opts), "size_py": num_nodes(t), "size_weka": r["size"],
+                         "agreement": float(np.mean(np.asarray(predict(t, Xte)) == np.asarray(r["pred"]))),
+                         "same_tree_text": _strip_header(r["tree_text"]) == _tree_body(t, cn)})
+    return rows
+
+
 def _cpu():
     try:
         with open("/proc/cpuinfo") as fh:
@@ -163,12 +193,18 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=5, help="Weka builds per dataset (first and best reported)")
     ap.add_argument("--datasets", default="", help="comma-separated subset")
     ap.add_argument("--large", action="store_true", help="add a 10000-row synthetic set")
+    ap.add_argument("--option-sweep", action="store_true", help="also check non-default J48 options")
     args = ap.parse_args(argv)
     names = [s for s in args.datasets.split(",") if s] or None
     results = []
     with tempfile.TemporaryDirectory() as wd:
-        for name, (Xtr, ytr, Xte, yte, K, w) in datasets(names, args.large).items():
+        data = datasets(names, args.large)
+        for name, (Xtr, ytr, Xte, yte, K, w) in data.items():
             results.append(compare(name, Xtr, ytr, Xte, yte, K, w, wd, repeats=args.repeats))
+        sweep = []
+        if args.option_sweep:
+            small = {k: v for k, v in data.items() if k in ("breast_cancer", "digits", "synthetic8_weighted")}
+            sweep = option_sweep(small, wd)
     hdr = (f"{'dataset':18s} {'n_tr':>5s} {'d':>3s} {'K':>2s} {'agree':>7s} {'agr+tie':>7s} {'leaves py/weka':>14s} "
            f"{'size py/weka':>13s} {'text':>5s} {'max|dP|':>8s} {'py s':>7s} {'weka s 1st/best':>16s}")
     print(hdr)
@@ -178,9 +214,12 @@ def main(argv=None):
               f"{r['agreement_ties_ok']:7.2%} {r['leaves_py']:6d}/{r['leaves_weka']:<7d} "
               f"{r['size_py']:6d}/{r['size_weka']:<6d} {'same' if r['same_tree_text'] else 'diff':>5s} {r['max_abs_dist_diff']:8.1e} "
               f"{r['train_s_py']:7.3f} {r['train_s_weka_first']:7.3f}/{r['train_s_weka_best']:<7.3f}")
+    for r in sweep:
+        print(f"options {r['options']:45s} {r['dataset']:20s} size {r['size_py']:4d}/{r['size_weka']:<4d} "
+              f"agree {r['agreement']:7.2%} text {'same' if r['same_tree_text'] else 'diff'}")
     summary = {
         "benchmark": "j48_vs_weka", "weka": "3.8.7", "machine": _cpu(), "java": _java(),
-        "python": platform.python_version(), "results": results,
+        "python": platform.python_version(), "results": results, "option_sweep": sweep,
         "min_agreement": min(r["agreement"] for r in results),
     }
     print(json.dumps(summary))

@@ -89,8 +89,10 @@ def _sm_or_eq(a: float, b: float) -> bool:
 def _lnf(x):
     """EntropyBasedSplitCrit.lnFunc: x ln x, 0 below 1e-6 (vectorised)."""
     x = np.asarray(x, dtype=np.float64)
-    safe = np.where(x < 1e-6, 1.0, x)
-    return np.where(x < 1e-6, 0.0, safe * np.log(safe))
+    out = np.zeros_like(x)
+    np.log(x, out=out, where=x >= 1e-6)
+    out *= x
+    return out
 
 
 def _lnf1(x: float) -> float:
@@ -304,13 +306,16 @@ class _Learner:
         rw = ktot[None, :] - lw
         valid = cand & (min_split[None, :] - lw < SMALL) & (min_split[None, :] - rw < SMALL) & att_ok[None, :]
         m_index = valid.sum(axis=0)
-        right = kdist[None, :, :] - left
-        new_ent = -((_lnf(left).sum(axis=2) - _lnf(lw) + _lnf(right).sum(axis=2) - _lnf(rw)) / _LOG2)
+        vr, va = np.nonzero(valid)  # entropies only at admissible cuts
+        vleft = left[vr, va]  # (nv, K)
+        vright = kdist[va] - vleft
+        vlw, vrw = lw[vr, va], rw[vr, va]
+        new_ent = -((_lnf(vleft).sum(axis=1) - _lnf(vlw) + _lnf(vright).sum(axis=1) - _lnf(vrw)) / _LOG2)
         unknown_rate = (sum_w - ktot) / sum_w
-        num = (1 - unknown_rate)[None, :] * (old_ent[None, :] - new_ent)
+        num = (1 - unknown_rate)[va] * (old_ent[va] - new_ent)
         safe_ktot = np.where(ktot > 0, ktot, 1.0)
-        gains = np.where(np.abs(num) < SMALL, 0.0, num / safe_ktot[None, :])
-        gains = np.where(valid, gains, -np.inf)
+        gains = np.full(valid.shape, -np.inf)
+        gains[vr, va] = np.where(np.abs(num) < SMALL, 0.0, num / safe_ktot[va])
         out = [None] * d
         best_val = gains.max(axis=0)
         first_max = gains.argmax(axis=0)
