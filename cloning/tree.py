@@ -138,13 +138,25 @@ def _static_arrays(tree: Tree, missing: str):
     return par, pfeat, pthr, is_left, is_root, mleft, leafp
 
 
+def _namespace(xp):
+    """``xp`` may be the module itself or a name understood by cloning.array_api.get_xp."""
+    if isinstance(xp, str):
+        from .array_api import get_xp
+
+        return get_xp(xp)
+    return xp
+
+
 def node_weights(tree: Tree, X, xp=np, missing: str = "fractional"):
     """Weight of every node for every row of ``X``: (n, n_nodes).
+
+    ``xp`` is ``numpy`` or ``jax.numpy`` (or their names, e.g. ``"jax"``).
 
     With ``missing="fractional"`` (J48), an unknown value at a split sends the weight
     down both children in the training proportions; with ``"one_side"`` it goes to the
     child that received the larger training weight.
     """
+    xp = _namespace(xp)
     par, pfeat, pthr, is_left, is_root, mleft, _ = _static_arrays(tree, missing)
     X = xp.asarray(X)
     if X.ndim != 2 or X.shape[1] != tree.n_features:
@@ -164,6 +176,7 @@ def node_weights(tree: Tree, X, xp=np, missing: str = "fractional"):
 
 def predict_proba(tree: Tree, X, xp=np, missing: str = "fractional"):
     """Class probabilities (n, n_classes), as Weka's ``distributionForInstance`` (Laplace off)."""
+    xp = _namespace(xp)
     _, _, _, _, _, _, leafp = _static_arrays(tree, missing)
     w = node_weights(tree, X, xp=xp, missing=missing)
     return w @ xp.asarray(leafp, dtype=w.dtype)
@@ -171,6 +184,7 @@ def predict_proba(tree: Tree, X, xp=np, missing: str = "fractional"):
 
 def predict(tree: Tree, X, xp=np, missing: str = "fractional"):
     """Class index (first maximum of :func:`predict_proba`, as Weka's prediction output)."""
+    xp = _namespace(xp)
     return xp.argmax(predict_proba(tree, X, xp=xp, missing=missing), axis=1)
 
 

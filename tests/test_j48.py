@@ -164,8 +164,8 @@ def test_absent_classes_and_weights():
     p = predict_proba(t, X)
     assert p.shape == (300, 8) and np.all(p[:, 3:] == 0)
     np.testing.assert_allclose(p.sum(1), 1.0)
-    # zero weight == row removed (no NaNs: the instance-count check in Weka sees no difference
-    # only when the row cannot change the sorted candidate set; use a far-away row)
+    # a zero-weight row adds nothing to any distribution (it is still counted by Weka's
+    # instance-count check and can add a candidate cut, so only the root totals are compared)
     w = np.ones(301)
     w[-1] = 0.0
     Xa = np.vstack([X, np.full((1, X.shape[1]), 1e6)])
@@ -250,8 +250,8 @@ def test_numpy_and_jax_evaluators_agree(nan_tree):
             # vmap over single rows gives the same
             g = jax.vmap(lambda r, mode=mode: predict_proba(t, r[None, :], xp=jnp, missing=mode)[0])
             np.testing.assert_allclose(np.asarray(g(jnp.asarray(Xq[:50]))), p_np[:50], atol=1e-12)
-    # float32 (jax default) agrees away from thresholds
-    p32 = np.asarray(predict_proba(t, jnp.asarray(Xq, dtype=jnp.float32), xp=jnp))
+    # float32 (jax default) agrees away from thresholds; the namespace can be given by name
+    p32 = np.asarray(predict_proba(t, jnp.asarray(Xq, dtype=jnp.float32), xp="jax"))
     assert np.mean(np.abs(p32 - predict_proba(t, Xq)).max(1) < 1e-5) > 0.98
 
 
