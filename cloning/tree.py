@@ -38,6 +38,9 @@ __all__ = [
     "tree_from_dict",
     "num_leaves",
     "num_nodes",
+    "node_weights",
+    "tree_to_json",
+    "tree_from_json",
 ]
 
 _MISSING_MODES = ("fractional", "one_side")
