@@ -1,0 +1,72 @@
+"""MJX against native MuJoCo: the same start states and actions give the same rest poses.
+
+Tolerance (docs/decisions.md): 1 cm and 1 degree for every run on flat ground; on a
+stepfield every run within 1 cm, yaw within 1 degree for at least 90 % of runs and never
+beyond 5 degrees. MJX runs in float32 and MuJoCo in float64; a spin that scrubs over a
+block edge amplifies that rounding, which is where the rare larger yaw gaps come from.
+"""
+
+import jax
+import numpy as np
+import pytest
+
+from emu_mjx import make_backend
+from emu_mjx.scene import window_positions
+
+B = 16
+
+
+@pytest.fixture(scope="module")
+def runs(parity_terrains):
+    keys = jax.random.split(jax.random.PRNGKey(1), B)
+    poses = np.array([[0.5, 0.55, 0.0]] * 8 + [[1.05, 0.55, 0.0]] * 4 + [[2.0, 0.5, 0.3]] * 4)
+    out = {}
+    for flat_or_field in (0, 1):
+        ti = np.full(B, flat_or_field)
+        res = {}
+        for name in ("native", "mjx"):
+            be = make_backend(name, parity_terrains)
+            start = be.teleport(ti, poses, keys)
+            end = be.run_actions(ti, start.state, np.arange(B) % 8, keys)
+            res[name] = (start, end)
+        out[flat_or_field] = res
+    return out
+
+
+def _gaps(res, j):
+    a, b = res["native"][j], res["mjx"][j]
+    dpos = np.hypot(*(a.pose[:, :2] - b.pose[:, :2]).T)
+    dyaw = np.degrees(np.abs(np.angle(np.exp(1j * (a.pose[:, 2] - b.pose[:, 2])))))
+    return dpos, dyaw
+
+
+def test_parity_flat_ground(runs):
+    for j in (0, 1):  # teleport, then the actions
+        dpos, dyaw = _gaps(runs[0], j)
+        assert dpos.max() < 0.01 and dyaw.max() < 1.0, (dpos, dyaw)
+    assert np.array_equal(runs[0]["native"][1].outcome, runs[0]["mjx"][1].outcome)
+
+
+def test_parity_stepfield(runs):
+    dpos, dyaw = _gaps(runs[1], 0)
+    assert dpos.max() < 0.01 and dyaw.max() < 1.0
+    dpos, dyaw = _gaps(runs[1], 1)
+    assert dpos.max() < 0.01, dpos
+    assert np.mean(dyaw < 1.0) >= 0.9 and dyaw.max() < 5.0, dyaw
+    # the runs really met the blocks: some ended tilted
+    assert runs[1]["native"][1].tilt.max() > np.radians(3)
+
+
+def test_window_positions_numpy_equals_jax():
+    import jax.numpy as jnp
+
+    rng = np.random.default_rng(2)
+    blocks = (rng.integers(0, 4, (4, 11, 20)) * 0.025).astype(np.float32)
+    centres = np.stack([rng.uniform(-0.3, 2.3, (4, 7)), rng.uniform(-0.3, 1.4, (4, 7)), np.zeros((4, 7))], -1)
+    origins = rng.uniform(-0.1, 0.1, (4, 2))
+    hw = (1, 1, 1, 1, 2, 1, 3)
+    want = window_positions(centres, blocks, origins, 0.1, hw)
+    got = jax.jit(lambda c, b, o: window_positions(c, b, o, 0.1, hw, jnp))(centres, blocks, origins)
+    np.testing.assert_allclose(np.asarray(got), want, atol=1e-5)
+    one = window_positions(centres[1], blocks[1], origins[1], 0.1, hw)
+    np.testing.assert_allclose(one, want[1])
