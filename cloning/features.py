@@ -18,6 +18,7 @@ from functools import lru_cache
 import numpy as np
 
 from cloning import world_model as wm
+from cloning.array_api import is_jax
 
 BP_VERSION = "bp-1.0"
 PD_VERSION = "pd-1.0"
@@ -261,8 +262,12 @@ def planes_deviations(grid: wm.RobotGrid, frame, params: FeatureParams = Feature
     idx, pad, X, Y, centre, ncell = _pd_layout(params)
     h, frac = _pool(grid, params.factor(params.pd_cell), xp)
     R, K = idx.shape
-    hf = _regions_stack(h, params, K, xp)  # static slices, no gather (fast under vmap)
-    w = _regions_stack(frac, params, K, xp)  # padding cells carry weight 0
+    if is_jax(xp):  # static slices: XLA's batched gathers are slow under vmap
+        hf = _regions_stack(h, params, K, xp)
+        w = _regions_stack(frac, params, K, xp)  # padding cells carry weight 0
+    else:  # one fancy-index gather: fewer numpy calls (same values)
+        hf = h.reshape(-1)[idx]
+        w = frac.reshape(-1)[idx] * pad
     X = xp.asarray(X)
     Y = xp.asarray(Y)
     S = xp.sum(w, axis=1)

@@ -73,6 +73,17 @@ class WorldModelParams:
     min_overlap: int = 30  # points needed to estimate the z offset from data
     wall_deg: float = 50.0  # points on surfaces steeper than this are not fused
 
+    def __post_init__(self):
+        half = self.window * self.world_cell / 2 - 2 * self.world_cell
+        reach = float(np.hypot(max(map(abs, self.grid_x)), max(map(abs, self.grid_y))))
+        if reach > half:
+            raise ValueError(f"window {self.window} x {self.world_cell} m cannot hold the robot grid "
+                             f"(half-diagonal {reach:.3f} m > {half:.3f} m)")
+        for name in ("nx", "ny"):
+            span = getattr(self, "grid_" + name[1])
+            if abs((span[1] - span[0]) / self.grid_cell - getattr(self, name)) > 1e-6:
+                raise ValueError(f"grid_{name[1]} {span} is not a whole number of {self.grid_cell} m cells")
+
     @property
     def nx(self) -> int:
         return int(round((self.grid_x[1] - self.grid_x[0]) / self.grid_cell))
@@ -335,10 +346,10 @@ def robot_grid(state: WorldState, params: WorldModelParams = WorldModelParams(),
     wy = state.pose[1] + sy * gx + cy * gy
     I = xp.floor(wx / c).astype(xp.int32)
     J = xp.floor(wy / c).astype(xp.int32)
-    lo = state.lo
-    inwin = (I >= lo[0]) & (I < lo[0] + n) & (J >= lo[1]) & (J < lo[1] + n)
+    # the window is centred on this pose and holds the grid's half-diagonal (checked in
+    # WorldModelParams), so every grid cell lies inside it: no in-window test needed
     flat = ((I % n) * n + (J % n)).reshape(-1)
-    cnt = xp.where(inwin, state.cnt.reshape(-1)[flat].reshape(I.shape), 0.0)
+    cnt = state.cnt.reshape(-1)[flat].reshape(I.shape)
     hs = state.hsum.reshape(-1)[flat].reshape(I.shape)
     obs = (cnt > 0) & state.started
     height = xp.where(obs, hs / xp.maximum(cnt, 1.0), np.nan).astype(xp.float32)
