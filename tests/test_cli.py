@@ -1,0 +1,44 @@
+"""The `emu` command as a user runs it."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from cloning.cli import main
+
+
+def test_terrain_show_writes_a_png(tmp_path):
+    out = tmp_path / "t.png"
+    assert main(["terrain", "show", "--seed", "4", "--pose", "1.5,0.5,0.3", "--out", str(out)]) == 0
+    assert out.stat().st_size > 10_000
+
+
+def test_terrain_show_from_a_spec_file_and_a_bad_spec(tmp_path, capsys):
+    from emu_mjx import stepfield_spec
+
+    spec = tmp_path / "s.json"
+    spec.write_text(stepfield_spec(seed=2).to_json())
+    assert main(["terrain", "show", "--spec", str(spec), "--out", str(tmp_path / "s.png")]) == 0
+    spec.write_text('{"kind": "stepfield", "levels": 0}')
+    assert main(["terrain", "show", "--spec", str(spec), "--out", str(tmp_path / "bad.png")]) == 2
+    assert "levels" in capsys.readouterr().err
+
+
+def test_pipeline_writes_a_report(tmp_path):
+    out = tmp_path / "report"
+    assert main(["pipeline", "--terrains", "2", "--seed", "1", "--max-steps", "6", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["terrains"] == 2 and len(summary["always_forward"]) == 2
+    assert (out / "report.md").read_text().startswith("# emu pipeline report")
+    assert all((out / d["picture"]).exists() for d in summary["always_forward"])
+    fwd = summary["action_effects_flat"][1]
+    assert fwd["action"] == "forward" and fwd["forward_m"][0] > 0.15
+
+
+def test_console_script_is_installed():
+    exe = os.path.join(os.path.dirname(sys.executable), "emu")
+    r = subprocess.run([exe, "--help"], capture_output=True, text=True)
+    assert r.returncode == 0 and "pipeline" in r.stdout
