@@ -63,8 +63,8 @@ class RobotParams:
     wheel_armature: float = 0.02
     friction: float = 1.0
     sensor_pole_height: float = 0.45
-    sensor_pole_x: float = -0.12
-    sensor_tilt: float = math.radians(50.0)
+    sensor_pole_x: float = -0.15
+    sensor_tilt: float = math.radians(47.4)
 
     def __post_init__(self):
         _positive = {

@@ -73,3 +73,12 @@ def test_physics_params_validation():
         PhysicsParams(iterations=0)
     ph = PhysicsParams()
     assert ph.drive_steps == 100 and ph.action_steps == 150
+
+
+def test_sensor_mount_matches_the_robot_body():
+    """The imager site in the MJCF and the sensor model agree on where the imager is."""
+    from emu_mjx.sensors import SensorParams
+
+    p, s = RobotParams(), SensorParams()
+    assert s.mount == pytest.approx((p.sensor_pole_x, 0.0, p.chassis_size[2] / 2 + p.sensor_pole_height))
+    assert math.radians(s.tilt_deg) == pytest.approx(p.sensor_tilt)
