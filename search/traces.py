@@ -1,0 +1,275 @@
+"""Demonstration traces: ONE versioned format for the autonomous and the human instructor.
+
+A trace file is Parquet (pyarrow) holding one or more *episodes* (one terrain driven
+by one instructor). One row per step: the rest state before the step, the action the
+instructor chose and what became of it. Format ``emu-trace``, version 1
+(`TRACE_VERSION`); the schema's metadata holds ``emu.trace.format``,
+``emu.trace.version`` and ``emu.trace.episodes`` (a JSON list with one object per
+episode, rows or not: terrain_id, instructor, status, steps, terrain_spec, seeds,
+stats), so an episode that produced no step is still present in its file.
+
+Columns (per step; shapes are per row):
+
+=============  =====================  ===================================================
+name           type                   meaning
+=============  =====================  ===================================================
+episode        int32                  index of the episode in the file's episode list
+terrain_id     int64                  the episode's terrain number (e.g. its index in
+                                      ``random_sequence_specs(n, seed)``)
+step           int32                  step number within the episode, from 0
+run            int16                  the 1 m run (autonomous: search number; human: 0)
+qpos           fixed_size_list<f64>11 rest state before the step: chassis x, y, z (m),
+                                      quaternion w, x, y, z, four wheel angles (rad)
+qvel           fixed_size_list<f64>10 chassis linear (m/s), angular (rad/s), wheels
+pose           fixed_size_list<f64>3  x, y (m), yaw (rad) before the step
+action         int8                   atomic action index (emu_mjx.robot.ATOMIC_ACTIONS)
+action_name    string                 its name
+outcome        int8                   `Outcome` of the action (GOING, GOAL, ...)
+next_pose      fixed_size_list<f64>3  x, y, yaw after the action
+footprint      float64                m, sensing footprint of the search from this step
+                                      (autonomous); NaN for a human step
+goal_x         float64                m, the goal line the step was driving to
+instructor     string                 "autonomous" or "human"
+terrain_spec   string                 TerrainSpec JSON (emu_mjx.terrain.TerrainSpec)
+terrain_seed   int64                  the spec's seed
+seed           int64                  the instructor's seed (search / session seed)
+key            fixed_size_list<u32>2  PRNG key the step's rollout was simulated with
+=============  =====================  ===================================================
+
+Files are written to a temporary name in the same folder and renamed (`os.replace`),
+so a reader never sees a half-written file. `read_traces` checks the format name,
+version and columns and raises a clear error otherwise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from typing import Sequence
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from emu_mjx.robot import ACTION_NAMES
+
+__all__ = [
+    "TRACE_FORMAT",
+    "TRACE_VERSION",
+    "TRACE_SCHEMA",
+    "INSTRUCTORS",
+    "Episode",
+    "TraceFile",
+    "episodes_to_table",
+    "write_traces",
+    "read_traces",
+    "table_to_episodes",
+]
+
+TRACE_FORMAT = "emu-trace"
+TRACE_VERSION = 1
+INSTRUCTORS = ("autonomous", "human")
+
+_F64 = pa.float64()
+TRACE_SCHEMA = pa.schema([
+    ("episode", pa.int32()),
+    ("terrain_id", pa.int64()),
+    ("step", pa.int32()),
+    ("run", pa.int16()),
+    ("qpos", pa.list_(_F64, 11)),
+    ("qvel", pa.list_(_F64, 10)),
+    ("pose", pa.list_(_F64, 3)),
+    ("action", pa.int8()),
+    ("action_name", pa.string()),
+    ("outcome", pa.int8()),
+    ("next_pose", pa.list_(_F64, 3)),
+    ("footprint", _F64),
+    ("goal_x", _F64),
+    ("instructor", pa.string()),
+    ("terrain_spec", pa.string()),
+    ("terrain_seed", pa.int64()),
+    ("seed", pa.int64()),
+    ("key", pa.list_(pa.uint32(), 2)),
+])
+
+
+@dataclasses.dataclass(frozen=True)
+class Episode:
+    """One terrain driven by one instructor; S steps (S may be 0).
+
+    Attributes:
+      terrain_id: the terrain's number.
+      instructor: "autonomous" or "human".
+      terrain_spec: TerrainSpec JSON text.
+      terrain_seed, seed: the spec's seed and the instructor's seed.
+      status: "solved" or a failure ("failed:budget", "failed:exhausted", "quit", ...).
+      qpos (S, 11), qvel (S, 10), pose (S, 3), next_pose (S, 3): see the module table.
+      action (S,) int, outcome (S,) int, footprint (S,) m, run (S,) int, goal_x (S,) m,
+      key (S, 2) uint32.
+      stats: JSON-able dict (nodes expanded, rollouts, ...), kept in the file metadata.
+    """
+
+    terrain_id: int
+    instructor: str
+    terrain_spec: str
+    terrain_seed: int
+    seed: int
+    status: str
+    qpos: np.ndarray
+    qvel: np.ndarray
+    pose: np.ndarray
+    next_pose: np.ndarray
+    action: np.ndarray
+    outcome: np.ndarray
+    footprint: np.ndarray
+    run: np.ndarray
+    goal_x: np.ndarray
+    key: np.ndarray
+    stats: dict = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.instructor not in INSTRUCTORS:
+            raise ValueError(f"Episode.instructor: expected one of {INSTRUCTORS}, got {self.instructor!r}")
+        S = len(np.asarray(self.action))
+        shapes = {"qpos": (S, 11), "qvel": (S, 10), "pose": (S, 3), "next_pose": (S, 3), "outcome": (S,),
+                  "footprint": (S,), "run": (S,), "goal_x": (S,), "key": (S, 2)}
+        for name, shape in shapes.items():
+            a = np.asarray(getattr(self, name))
+            if a.shape != shape and not (S == 0 and a.size == 0):
+                raise ValueError(f"Episode.{name}: expected shape {shape} for {S} steps, got {a.shape}")
+        a = np.asarray(self.action)
+        if S and (a.min() < 0 or a.max() >= len(ACTION_NAMES)):
+            raise ValueError(f"Episode.action: expected action indices 0..{len(ACTION_NAMES) - 1}")
+
+    @property
+    def steps(self) -> int:
+        return int(len(np.asarray(self.action)))
+
+    def meta(self) -> dict:
+        return {"terrain_id": int(self.terrain_id), "instructor": self.instructor, "status": self.status,
+                "steps": self.steps, "terrain_spec": self.terrain_spec, "terrain_seed": int(self.terrain_seed),
+                "seed": int(self.seed), "stats": self.stats}
+
+
+@dataclasses.dataclass(frozen=True)
+class TraceFile:
+    """A read trace file: the step table and the per-episode metadata."""
+
+    table: pa.Table
+    episodes: list
+    metadata: dict
+
+
+def _fixed(a, n: int, typ) -> pa.Array:
+    a = np.ascontiguousarray(np.asarray(a).reshape(-1, n))
+    return pa.FixedSizeListArray.from_arrays(pa.array(a.reshape(-1), type=typ), n)
+
+
+def episodes_to_table(episodes: Sequence[Episode], extra_metadata: dict | None = None) -> pa.Table:
+    """The episodes' steps as one table of `TRACE_SCHEMA`, metadata included."""
+    cols: dict[str, list] = {name: [] for name in TRACE_SCHEMA.names}
+    for i, e in enumerate(episodes):
+        S = e.steps
+        cols["episode"].append(np.full(S, i, np.int32))
+        cols["terrain_id"].append(np.full(S, e.terrain_id, np.int64))
+        cols["step"].append(np.arange(S, dtype=np.int32))
+        cols["run"].append(np.asarray(e.run, np.int16).reshape(S))
+        for name, n in (("qpos", 11), ("qvel", 10), ("pose", 3), ("next_pose", 3)):
+            cols[name].append(np.asarray(e.__getattribute__(name), np.float64).reshape(S, n))
+        act = np.asarray(e.action, np.int8).reshape(S)
+        cols["action"].append(act)
+        cols["action_name"].append([ACTION_NAMES[int(a)] for a in act])
+        cols["outcome"].append(np.asarray(e.outcome, np.int8).reshape(S))
+        cols["footprint"].append(np.asarray(e.footprint, np.float64).reshape(S))
+        cols["goal_x"].append(np.asarray(e.goal_x, np.float64).reshape(S))
+        cols["instructor"].append([e.instructor] * S)
+        cols["terrain_spec"].append([e.terrain_spec] * S)
+        cols["terrain_seed"].append(np.full(S, e.terrain_seed, np.int64))
+        cols["seed"].append(np.full(S, e.seed, np.int64))
+        cols["key"].append(np.asarray(e.key, np.uint32).reshape(S, 2))
+    arrays = []
+    for f in TRACE_SCHEMA:
+        parts = cols[f.name]
+        if pa.types.is_fixed_size_list(f.type):
+            n = f.type.list_size
+            data = np.concatenate(parts) if parts else np.zeros((0, n))
+            arrays.append(_fixed(data, n, f.type.value_type))
+        elif pa.types.is_string(f.type):
+            arrays.append(pa.array([v for p in parts for v in p], type=f.type))
+        else:
+            data = np.concatenate(parts) if parts else np.zeros(0)
+            arrays.append(pa.array(data, type=f.type))
+    meta = {"emu.trace.format": TRACE_FORMAT, "emu.trace.version": str(TRACE_VERSION),
+            "emu.trace.episodes": json.dumps([e.meta() for e in episodes], allow_nan=False)}
+    if extra_metadata:
+        meta["emu.trace.extra"] = json.dumps(extra_metadata, allow_nan=False)
+    return pa.Table.from_arrays(arrays, schema=TRACE_SCHEMA.with_metadata(meta))
+
+
+def write_traces(path, episodes: Sequence[Episode], extra_metadata: dict | None = None) -> str:
+    """Write episodes to a Parquet trace file atomically (temporary name + os.replace)."""
+    path = os.fspath(path)
+    table = episodes_to_table(episodes, extra_metadata)
+    d = os.path.dirname(os.path.abspath(path))
+    os.makedirs(d, exist_ok=True)
+    tmp = os.path.join(d, f".{os.path.basename(path)}.tmp.{os.getpid()}")
+    try:
+        pq.write_table(table, tmp)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return path
+
+
+def read_traces(path) -> TraceFile:
+    """Read and validate a trace file (format name, version, columns and their types)."""
+    path = os.fspath(path)
+    try:
+        table = pq.read_table(path)
+    except Exception as e:  # pyarrow raises several types for a bad file
+        raise ValueError(f"read_traces: {path!r} is not a readable Parquet file: {e}") from e
+    meta = {k.decode(): v.decode() for k, v in (table.schema.metadata or {}).items()}
+    if meta.get("emu.trace.format") != TRACE_FORMAT:
+        raise ValueError(f"read_traces: {path!r}: expected format {TRACE_FORMAT!r}, "
+                         f"got {meta.get('emu.trace.format')!r}")
+    if meta.get("emu.trace.version") != str(TRACE_VERSION):
+        raise ValueError(f"read_traces: {path!r}: expected trace version {TRACE_VERSION}, "
+                         f"got {meta.get('emu.trace.version')!r}")
+    for f in TRACE_SCHEMA:
+        if f.name not in table.schema.names:
+            raise ValueError(f"read_traces: {path!r}: missing column {f.name!r}")
+        got = table.schema.field(f.name).type
+        if got != f.type:
+            raise ValueError(f"read_traces: {path!r}: column {f.name!r} expected {f.type}, got {got}")
+    episodes = json.loads(meta.get("emu.trace.episodes", "[]"))
+    extra = json.loads(meta["emu.trace.extra"]) if "emu.trace.extra" in meta else {}
+    return TraceFile(table.select(TRACE_SCHEMA.names), episodes, extra)
+
+
+def table_to_episodes(tf: TraceFile) -> list[Episode]:
+    """The episodes of a read trace file, in metadata order (arrays as numpy)."""
+    t = tf.table
+    eid = t.column("episode").to_numpy()
+
+    def fixed(name, n, rows):
+        col = t.column(name).combine_chunks()
+        return col.flatten().to_numpy(zero_copy_only=False).reshape(-1, n)[rows]
+
+    out = []
+    for i, m in enumerate(tf.episodes):
+        rows = np.nonzero(eid == i)[0]
+        rows = rows[np.argsort(t.column("step").to_numpy()[rows], kind="stable")]
+        col = lambda name: t.column(name).to_numpy()[rows]  # noqa: E731
+        out.append(Episode(
+            terrain_id=m["terrain_id"], instructor=m["instructor"], terrain_spec=m["terrain_spec"],
+            terrain_seed=m["terrain_seed"], seed=m["seed"], status=m["status"],
+            qpos=fixed("qpos", 11, rows), qvel=fixed("qvel", 10, rows), pose=fixed("pose", 3, rows),
+            next_pose=fixed("next_pose", 3, rows), action=col("action"), outcome=col("outcome"),
+            footprint=col("footprint"), run=col("run"), goal_x=col("goal_x"),
+            key=fixed("key", 2, rows).astype(np.uint32), stats=m.get("stats", {})))
+    return out
+
