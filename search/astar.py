@@ -19,10 +19,11 @@ Search problem of one 1 m run
   is deterministic.
 * heuristic: h(n) = max(0, goal_x - x_n) / best_progress, with best_progress the best
   single-action progress along +x: the robot's measured flat-ground forward distance
-  (`FLAT_FORWARD_PROGRESS`, 0.225 m) times a margin (`PROGRESS_MARGIN`, 1.25), 0.28 m.
+  (`FLAT_FORWARD_PROGRESS`, 0.225 m) times a margin (`PROGRESS_MARGIN`, 1.35), 0.30 m.
   No action can carry the robot farther than the wheels' surface travel at full speed
   with the +5 % motor-gain jitter (3 rad/s x 0.075 m x 1 s x 1.05 = 0.236 m) unless it
-  slides off a block; the margin covers that. Since every edge costs 1 and no edge
+  slides down a block (0.268 m is the most seen on a stepfield sequence); the margin
+  covers that. Since every edge costs 1 and no edge
   advances more than best_progress, h is admissible and consistent. `SearchStats`
   records the largest progress any action actually made (``max_progress``) so a
   violation would be visible.
@@ -78,7 +79,7 @@ __all__ = [
 ]
 
 FLAT_FORWARD_PROGRESS = 0.225  # m: mean "forward" on flat ground (measure_flat_forward, 16 runs; max 0.229)
-PROGRESS_MARGIN = 1.25  # best single-action progress = margin x flat forward distance
+PROGRESS_MARGIN = 1.35  # best single-action progress = margin x flat forward distance (0.30 m; 0.268 m seen on a stepfield)
 N_ACTIONS = len(ATOMIC_ACTIONS)
 
 Gen = Generator["Request", StepResult, object]
