@@ -1,0 +1,102 @@
+"""Batched A*: the obvious flat path, a lane between walls, a failing wall, determinism."""
+
+import math
+
+import numpy as np
+import pytest
+
+import emu_mjx
+from emu_mjx.terrain import TerrainSpec, build_terrain, flat_spec
+from search.astar import FLAT_FORWARD_PROGRESS, SearchConfig, _Graph, search
+from search.instructor import fold_key, instructor_key
+
+LANE = (0.4, 1.0)  # m: the passable lane's y bounds (walls y < 0.4 and y >= 1.0)
+
+
+def _lane_spec():
+    h = np.zeros((11, 11))
+    h[0:4, :] = 0.3  # 30 cm walls: four wheel radii, no climbing
+    h[10, :] = 0.3
+    return TerrainSpec(kind="grid", heights=h.tolist())
+
+
+def _wall_spec():
+    h = np.zeros((11, 11))
+    h[:, 2:4] = 0.3  # across the whole corridor
+    return TerrainSpec(kind="grid", heights=h.tolist())
+
+
+@pytest.fixture(scope="module")
+def world():
+    terrains = [build_terrain(s) for s in (flat_spec(), _lane_spec(), _wall_spec())]
+    be = emu_mjx.make_backend("native", terrains)
+    keys = np.stack([fold_key(instructor_key(0, k), 0) for k in range(3)])
+    start = be.teleport(np.arange(3), np.array([t.start for t in terrains]), keys)
+    return be, terrains, start
+
+
+def _search(world, k, seed=0, **cfg):
+    be, terrains, start = world
+    goal = terrains[k].start[0] + 1.0
+    return search(be, k, start.state[[k]], goal, instructor_key(seed, 100 + k), SearchConfig(**cfg))
+
+
+def test_flat_path_is_straight_forward(world):
+    r = _search(world, 0)
+    assert r.found
+    n_min = math.ceil(1.0 / 0.235)  # fewest actions: 1 m at most ~0.23 m per action
+    assert r.cost == n_min == 5
+    assert list(r.actions) == [1] * 5  # "forward" five times
+    assert r.outcomes[-1] == emu_mjx.Outcome.GOAL and np.all(r.outcomes[:-1] == emu_mjx.Outcome.GOING)
+    assert r.poses[-1, 0] >= r.goal_x
+    assert abs(r.poses[-1, 1] - r.poses[0, 1]) < 0.05
+    # footprint: how far ahead the search ranged from each node, shrinking to the goal
+    assert np.all(np.diff(r.footprint) < 0) and r.footprint[0] >= 1.0 and r.footprint[-1] > 0.1
+    assert r.stats.max_progress < SearchConfig().best_progress  # the heuristic stays admissible
+
+
+def test_lane_between_walls_is_used(world):
+    r = _search(world, 1)
+    assert r.found, r.stats
+    be, terrains, _ = world
+    field_x0 = terrains[1].fields_x[0][0]
+    half = 0.195  # m: half the robot's width over the wheels
+    inside = r.poses[:, 0] > field_x0 - 0.2  # the robot's front is over the walled field
+    assert inside.sum() >= 2
+    assert np.all(r.poses[inside, 1] - half > LANE[0] - 0.02)
+    assert np.all(r.poses[inside, 1] + half < LANE[1] + 0.02)
+    assert r.poses[-1, 0] >= r.goal_x
+
+
+def test_wall_too_high_fails_within_budget(world):
+    r = _search(world, 2, max_expansions=120)
+    assert not r.found and r.status == "budget"
+    assert r.stats.expansions <= 120 and r.cost == -1
+    assert len(r.actions) == 0
+
+
+def test_same_seed_same_path(world):
+    a = _search(world, 1, seed=0)
+    b = _search(world, 1, seed=0)
+    assert a.found and b.found
+    np.testing.assert_array_equal(a.actions, b.actions)
+    np.testing.assert_array_equal(a.qpos, b.qpos)
+    np.testing.assert_array_equal(a.footprint, b.footprint)
+
+
+def test_revisit_tolerance():
+    g = _Graph(4, 0.01, math.radians(2.0))
+    m = g.add(np.zeros(11), np.zeros(10), np.array([1.0, 0.5, math.pi - 0.01]), goal=False)
+    assert g.find(np.array([1.006, 0.505, -math.pi + 0.01])) == m  # 7.8 mm, 1.1 deg across +-pi
+    assert g.find(np.array([1.012, 0.5, math.pi - 0.01])) == -1  # 12 mm away
+    assert g.find(np.array([1.0, 0.5, math.pi - 0.01 - math.radians(3)])) == -1  # 3 deg away
+    g.add(np.zeros(11), np.zeros(10), np.array([2.0, 0.5, 0.0]), goal=True)
+    assert g.find(np.array([2.0, 0.5, 0.0])) == -1  # goal results are never merged
+
+
+def test_config_errors():
+    with pytest.raises(ValueError, match="max_expansions"):
+        SearchConfig(max_expansions=0)
+    with pytest.raises(ValueError, match="position_tolerance"):
+        SearchConfig(position_tolerance=-1.0)
+    assert SearchConfig().best_progress > 1.3 * FLAT_FORWARD_PROGRESS
