@@ -595,6 +595,7 @@ class _Handler(http.server.BaseHTTPRequestHandler):
         except ValueError:
             raise ApiError(400, "length", "bad Content-Length header") from None
         if n < 0 or n > MAX_BODY:
+            self.close_connection = True  # the unread body must not be parsed as a request
             raise ApiError(413, "length", f"request body of {n} bytes; at most {MAX_BODY}")
         return self.rfile.read(n) if n else b""
 

@@ -1,0 +1,335 @@
+"""The human instructor console: API robustness rules, recording, evaluation rule, and an
+end-to-end drive in a real headless Chromium (Debian's package) driven by Playwright."""
+
+import glob
+import json
+import os
+import shutil
+import threading
+import urllib.error
+import urllib.request
+
+import numpy as np
+import pytest
+
+from cloning.console.server import ConsoleConfig, make_server
+from emu_mjx import ACTION_NAMES, Outcome, TerrainSpec, build_terrain, flat_spec, make_backend
+from emu_mjx.sim import RestState
+from search.traces import read_traces, table_to_episodes
+
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+def short_flat(_terrain_id):
+    """Flat ground whose far end is 0.7 m past the start: four forward actions reach it."""
+    return flat_spec(length=1.0, flat_before=0.3, flat_after=0.3)
+
+
+def narrow_flat(_terrain_id):
+    """A 0.3 m wide corridor: turning and driving soon leaves it."""
+    return flat_spec(length=2.0, width=0.3, flat_before=0.3, flat_after=0.3)
+
+
+class Console:
+    """A console server on a free port in a thread, plus a tiny JSON client."""
+
+    def __init__(self, config: ConsoleConfig):
+        self.config = config
+        self.srv = make_server(config, 0)
+        self.thread = threading.Thread(target=self.srv.serve_forever, daemon=True)
+        self.thread.start()
+        self.url = f"http://127.0.0.1:{self.srv.server_address[1]}"
+
+    def raw(self, path, data=None, method=None, headers=None):
+        req = urllib.request.Request(self.url + path, data=data, method=method or ("GET" if data is None else "POST"),
+                                     headers=headers or {"Content-Type": "application/json"})
+        try:
+            with urllib.request.urlopen(req, timeout=60) as r:
+                return r.status, json.loads(r.read())
+        except urllib.error.HTTPError as e:
+            return e.code, json.loads(e.read())
+
+    def call(self, path, body=None):
+        return self.raw(path, None if body is None else json.dumps(body).encode())
+
+    def new(self):
+        st, j = self.call("/api/session", {})
+        assert st == 200, j
+        return j
+
+    def step(self, sid, seq, action):
+        return self.call(f"/api/session/{sid}/step", {"seq": seq, "action": action})
+
+    def close(self):
+        self.srv.shutdown()
+        self.srv.server_close()
+
+
+@pytest.fixture(scope="module")
+def console(tmp_path_factory):
+    c = Console(ConsoleConfig(out=str(tmp_path_factory.mktemp("console")), seed=1, spec_for=short_flat))
+    yield c
+    c.close()
+
+
+@pytest.fixture(scope="module")
+def evaluation(tmp_path_factory):
+    c = Console(ConsoleConfig(out=str(tmp_path_factory.mktemp("evaluation")), seed=2, evaluation=True,
+                              spec_for=short_flat))
+    yield c
+    c.close()
+
+
+def only_episode(path):
+    tf = read_traces(path)
+    (ep,) = table_to_episodes(tf)
+    return tf, ep
+
+
+def no_temp_files(out):
+    return not [f for f in glob.glob(os.path.join(out, "**", "*"), recursive=True) if ".tmp" in os.path.basename(f)]
+
+
+# --------------------------------------------------------------------------------------
+# API robustness
+# --------------------------------------------------------------------------------------
+
+
+def test_out_of_order_and_replayed_steps_are_refused(console):
+    j = console.new()
+    sid = j["session"]
+    st, r = console.step(sid, 1, 1)
+    assert st == 409 and "out of order" in r["error"] and "next step is seq 0" in r["error"]
+    st, r = console.step(sid, 0, "forward")
+    assert st == 200 and r["seq"] == 1 and r["last"]["action"] == "forward"
+    st, r = console.step(sid, 0, "forward")  # the same request again
+    assert st == 409 and "replayed" in r["error"]
+    _, ep = only_episode(r and console.call(f"/api/session/{sid}")[1]["file"])
+    assert ep.steps == 1 and ep.status == "incomplete"
+
+
+def test_malformed_requests_get_clear_4xx(console):
+    sid = console.new()["session"]
+    path = f"/api/session/{sid}/step"
+    cases = [
+        (console.raw(path, b"{not json"), 400, "malformed JSON"),
+        (console.raw(path, b"[1, 2]"), 400, "JSON object"),
+        (console.raw(path, b""), 400, "empty body"),
+        (console.call(path, {"action": 1}), 400, "'seq'"),
+        (console.call(path, {"seq": True, "action": 1}), 400, "'seq'"),
+        (console.call(path, {"seq": 0, "action": 8}), 400, "unknown action 8"),
+        (console.call(path, {"seq": 0, "action": "fly"}), 400, "unknown action 'fly'"),
+        (console.call(path, {"seq": 0}), 400, "unknown action None"),
+        (console.call("/api/session/nosuchsession/step", {"seq": 0, "action": 1}), 404, "unknown session"),
+        (console.call(f"/api/session/{sid}/finish", {"seq": 0, "reason": "bored"}), 400, "reason"),
+        (console.call("/api/nothing"), 404, "no such API"),
+        (console.call("/static/../server.py"), 404, "no such page"),
+        (console.raw(path, b"x" * (70 * 1024)), 413, "at most"),
+        (console.raw("/api/info", headers={"Host": "evil.example:80"}), 403, "127.0.0.1"),
+    ]
+    for (st, r), want_status, want_text in cases:
+        assert st == want_status and want_text in r["error"], (want_status, want_text, st, r)
+    st, r = console.call(f"/api/session/{sid}")
+    assert st == 200 and r["seq"] == 0  # nothing above changed the run
+
+
+def test_busy_session_refuses_a_second_step(console):
+    sid = console.new()["session"]
+    s = console.srv.console.sessions[sid]
+    assert s.lock.acquire(blocking=False)  # as if an action were running
+    try:
+        st, r = console.step(sid, 0, 1)
+        assert st == 409 and "still running" in r["error"]
+    finally:
+        s.lock.release()
+    assert console.step(sid, 0, 1)[0] == 200
+
+
+def test_two_tabs_get_two_separate_runs(console):
+    a, b = console.new(), console.new()
+    assert a["session"] != b["session"] and a["terrain_id"] != b["terrain_id"] and a["file"] != b["file"]
+    assert console.step(a["session"], 0, 1)[0] == 200
+    assert console.call(f"/api/session/{b['session']}")[1]["seq"] == 0
+    assert console.step(b["session"], 0, 3)[0] == 200  # b's seq 0 is its own
+    assert console.step(a["session"], 1, 1)[0] == 200
+    assert only_episode(console.call(f"/api/session/{a['session']}")[1]["file"])[1].action.tolist() == [1, 1]
+    assert only_episode(console.call(f"/api/session/{b['session']}")[1]["file"])[1].action.tolist() == [3]
+
+
+def test_abandoned_run_is_a_valid_partial_file_marked_incomplete(console):
+    j = console.new()
+    sid = j["session"]
+    assert os.path.dirname(j["file"]).endswith("partial")
+    _, ep = only_episode(j["file"])  # written already after the teleport
+    assert ep.steps == 0 and ep.status == "incomplete"
+    for seq, a in enumerate([1, 3]):
+        assert console.step(sid, seq, a)[0] == 200
+    # the browser is closed here: nothing more arrives
+    tf, ep = only_episode(j["file"])
+    assert ep.status == "incomplete" and ep.steps == 2 and ep.action.tolist() == [1, 3]
+    assert tf.metadata["complete"] is False and ep.stats["complete"] is False
+    assert ep.instructor == "human" and no_temp_files(console.config.out)
+
+
+def test_solved_run_goes_to_train_and_replays_exactly(console):
+    j = console.new()
+    sid, partial = j["session"], j["file"]
+    for seq in range(10):
+        st, j = console.step(sid, seq, 1)
+        assert st == 200
+        if j["done"]:
+            break
+    assert j["status"] == "solved" and os.path.basename(os.path.dirname(j["file"])) == "train"
+    assert not os.path.exists(partial)
+    assert console.step(sid, j["seq"], 1)[0] == 410
+    _, ep = only_episode(j["file"])
+    assert ep.outcome[-1] == Outcome.GOAL and ep.stats["complete"] is True
+    # the stored rest state + key reproduce the recorded result (the trace is replayable)
+    be = make_backend("native", [build_terrain(TerrainSpec.from_json(ep.terrain_spec))], nthread=1)
+    res = be.run_actions(np.zeros(ep.steps, np.int64), RestState(ep.qpos, ep.qvel), ep.action.astype(np.int64),
+                         ep.key, goal_x=ep.goal_x)
+    np.testing.assert_allclose(res.pose, ep.next_pose, atol=1e-9)
+
+
+def test_declared_stuck_run_goes_to_failed(console):
+    sid = console.new()["session"]
+    assert console.step(sid, 0, 3)[0] == 200
+    st, j = console.call(f"/api/session/{sid}/finish", {"seq": 1, "reason": "stuck"})
+    assert st == 200 and j["status"] == "failed:stuck" and j["done"]
+    assert os.path.basename(os.path.dirname(j["file"])) == "failed"
+    _, ep = only_episode(j["file"])
+    assert ep.status == "failed:stuck" and [e["rule"] for e in ep.stats["rule_events"]] == ["declared_stuck"]
+
+
+def test_leaving_the_corridor_fails_the_run(tmp_path):
+    c = Console(ConsoleConfig(out=str(tmp_path), spec_for=narrow_flat))
+    try:
+        j = c.new()
+        for seq in range(12):
+            st, j = c.step(j["session"], seq, "forward_left")
+            assert st == 200
+            if j["done"]:
+                break
+        assert j["status"] == "failed:left_corridor" and "/failed/" in j["file"]
+        assert only_episode(j["file"])[1].outcome[-1] == Outcome.LEFT_CORRIDOR
+    finally:
+        c.close()
+
+
+def test_new_server_continues_terrain_numbers(console):
+    ids = {console.new()["terrain_id"] for _ in range(2)}
+    srv = make_server(console.config, 0)
+    try:
+        assert srv.console.next_terrain > max(ids)
+    finally:
+        srv.server_close()
+
+
+# --------------------------------------------------------------------------------------
+# Human evaluation mode
+# --------------------------------------------------------------------------------------
+
+
+def test_evaluation_refuses_a_third_reverse_and_records_it(evaluation):
+    j = evaluation.new()
+    sid = j["session"]
+    assert j["mode"] == "evaluation"
+    assert evaluation.step(sid, 0, "backward")[0] == 200
+    assert evaluation.step(sid, 1, "backward_left")[0] == 200
+    st, r = evaluation.step(sid, 2, "backward_right")
+    assert st == 422 and r["code"] == "rule" and "more than 2" in r["error"]
+    assert evaluation.step(sid, 2, "spin_left")[0] == 200  # refused action did not use the step
+    assert evaluation.step(sid, 3, "backward")[0] == 200  # the count restarts
+    st, j = evaluation.call(f"/api/session/{sid}/finish", {"seq": 4, "reason": "stuck"})
+    assert os.path.basename(os.path.dirname(j["file"])) == "evaluation"
+    _, ep = only_episode(j["file"])
+    assert [ACTION_NAMES[a] for a in ep.action] == ["backward", "backward_left", "spin_left", "backward"]
+    rules = [e for e in ep.stats["rule_events"] if e["rule"] == "reverse_limit"]
+    assert len(rules) == 1 and rules[0]["step"] == 2 and rules[0]["action"] == "backward_right"
+    assert ep.stats["mode"] == "evaluation" and ep.status == "failed:stuck"
+
+
+def test_evaluation_solved_run_also_goes_to_evaluation(evaluation):
+    j = evaluation.new()
+    for seq in range(10):
+        j = evaluation.step(j["session"], seq, 1)[1]
+        if j["done"]:
+            break
+    assert j["status"] == "solved" and "/evaluation/" in j["file"]
+
+
+def test_console_main_rejects_bad_settings(capsys):
+    from cloning.console import console_main
+
+    assert console_main(["--seed", "-1", "--out", "/nonexistent-root-dir/x"]) == 2
+    assert "seed" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------------------
+# End to end in a real browser
+# --------------------------------------------------------------------------------------
+
+
+def _chromium() -> str:
+    path = shutil.which("chromium") or ("/usr/bin/chromium" if os.path.exists("/usr/bin/chromium") else None)
+    if path is None:
+        pytest.skip("chromium not found (Debian: apt-get install chromium); the browser test needs a real Chromium")
+    return path
+
+
+def test_browser_drive_records_a_loadable_demonstration(tmp_path):
+    from playwright.sync_api import sync_playwright
+
+    exe = _chromium()
+    c = Console(ConsoleConfig(out=str(tmp_path), seed=1, spec_for=short_flat))
+    keys = ["a", "6", "8", "w", "Numpad8", "8", "8"]  # spin left, spin right, then forward to the far end
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
+            try:
+                page = browser.new_page(viewport={"width": 1280, "height": 720})
+                errors = []
+                page.on("pageerror", lambda e: errors.append(str(e)))
+                page.goto(c.url + "/")
+                page.wait_for_selector('body[data-step="0"][data-busy="false"]', timeout=30_000)
+                sid = page.text_content("#session")
+                # a second tab is a second run
+                other = browser.new_page()
+                other.goto(c.url + "/")
+                other.wait_for_selector('body[data-step="0"][data-busy="false"]', timeout=30_000)
+                other_sid = other.text_content("#session")
+                assert other_sid != sid
+                other.close()
+                pressed = []
+                for key in keys:
+                    before = page.get_attribute("#range", "src"), page.get_attribute("#reflectance", "src")
+                    n = int(page.get_attribute("body", "data-step"))
+                    page.keyboard.press(key)
+                    page.wait_for_selector(f'body[data-step="{n + 1}"][data-busy="false"]', timeout=15_000)
+                    after = page.get_attribute("#range", "src"), page.get_attribute("#reflectance", "src")
+                    assert after[0].startswith("data:image/png") and after[0] != before[0] and after[1] != before[1]
+                    pressed.append(key)
+                    if page.get_attribute("body", "data-done") == "true":
+                        break
+                assert page.get_attribute("body", "data-status") == "solved", page.text_content("#message")
+                assert page.is_disabled('#keypad button[data-action="1"]')  # no input after the end
+                assert "solved" in page.text_content("#message").lower() or "complete" in page.text_content("#message")
+                shot = os.environ.get("EMU_CONSOLE_SCREENSHOT")
+                if shot:
+                    page.screenshot(path=shot)
+                assert not errors, errors
+                path = page.text_content("#file")
+            finally:
+                browser.close()
+    finally:
+        c.close()
+    assert os.path.basename(os.path.dirname(path)) == "train"
+    tf, ep = only_episode(path)
+    want = [{"a": 3, "6": 4, "8": 1, "w": 1, "Numpad8": 1}[k] for k in pressed]
+    assert ep.action.tolist() == want and ep.instructor == "human" and ep.status == "solved"
+    assert ep.outcome[-1] == Outcome.GOAL and tf.metadata["complete"] is True
+    assert ep.qpos.shape == (len(want), 11) and np.all(np.isnan(ep.footprint))
+    # the closed second tab left its run behind as a valid partial file, marked incomplete
+    (left,) = glob.glob(os.path.join(str(tmp_path), "partial", "*.parquet"))
+    assert other_sid in left and only_episode(left)[1].status == "incomplete"
