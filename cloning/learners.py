@@ -213,6 +213,8 @@ def sklearn_tree_to_tree(est, n_classes: int = N_CLASSES, feature_names=None, un
       float64 arithmetic (the runtime's features are float32).
     - an unknown value goes to the side ``tree_.missing_go_to_left`` names; Tree's
       ``missing_left`` is 1.0 or 0.0 (``one_side`` sends it to the side with >= 0.5).
+      sklearn's "known values left, unknown right" splits (threshold +inf) get the
+      largest float32 as threshold.
     - ``value`` = class weights: sklearn's per-node class fractions times the node's
       weighted sample count, spread onto all ``n_classes`` columns via ``classes_``.
     """
@@ -224,8 +226,11 @@ def sklearn_tree_to_tree(est, n_classes: int = N_CLASSES, feature_names=None, un
     parent = np.zeros(n, np.int32)
     parent[left[~leaf]] = np.flatnonzero(~leaf)
     parent[right[~leaf]] = np.flatnonzero(~leaf)
-    thr32 = t.threshold.astype(np.float32)
-    over = thr32.astype(np.float64) > t.threshold
+    # a "missing vs known" split has threshold +inf (every known value goes left); the
+    # largest float32 decides the same for every finite input and is valid JSON
+    thr = np.where(np.isposinf(t.threshold), float(np.finfo(np.float32).max), t.threshold)
+    thr32 = thr.astype(np.float32)
+    over = thr32.astype(np.float64) > thr
     thr32[over] = np.nextafter(thr32[over], np.float32(-np.inf))
     threshold = np.where(leaf, np.nan, thr32.astype(np.float64))
     mgl = getattr(t, "missing_go_to_left", None)
