@@ -105,7 +105,7 @@ def test_out_of_order_and_replayed_steps_are_refused(console):
     assert st == 200 and r["seq"] == 1 and r["last"]["action"] == "forward"
     st, r = console.step(sid, 0, "forward")  # the same request again
     assert st == 409 and "replayed" in r["error"]
-    _, ep = only_episode(r and console.call(f"/api/session/{sid}")[1]["file"])
+    _, ep = only_episode(console.call(f"/api/session/{sid}")[1]["file"])
     assert ep.steps == 1 and ep.status == "incomplete"
 
 
