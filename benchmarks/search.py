@@ -1,0 +1,126 @@
+"""Node expansions per second and wall time per 1 m A* search, vs the paper's ~1 node/s.
+
+Each measured search is the first 1 m run of the autonomous instructor on a random
+3.3 m stepfield sequence (start pose, goal line 1 m ahead). Several terrains' searches
+run together through one `Multiplexer` (one backend call per round); the rate is node
+expansions (8 rollouts each) over wall time. MJX runs only when JAX sees a GPU, after a
+warm-up that compiles it.
+
+    python benchmarks/search.py                       # native on this CPU (+ MJX on a GPU)
+    python benchmarks/search.py --terrains 64 --mjx-pool 64 --mjx-batch-nodes 64
+
+Prints a table and one JSON line (prefix "JSON ").
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+PAPER_NODES_PER_S = 1.0  # paper II-C: "each node expansion requiring around a second"
+
+
+def _cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "cpu"
+
+
+def _gpu_name():
+    try:
+        import jax
+
+        d = [d for d in jax.devices() if d.platform == "gpu"]
+        return d[0].device_kind if d else None
+    except Exception:
+        return None
+
+
+def bench(backend_name: str, n_terrains: int, seed: int, pool: int, batch_nodes: int, warmup: bool) -> dict:
+    import emu_mjx
+    from emu_mjx.terrain import build_terrain, random_sequence_specs
+    from search.astar import Multiplexer, SearchConfig, astar
+    from search.instructor import fold_key, instructor_key
+
+    terrains = [build_terrain(s) for s in random_sequence_specs(n_terrains, seed)]
+    be = emu_mjx.make_backend(backend_name, terrains)
+    cfg = SearchConfig(batch_nodes=batch_nodes)
+    keys = np.stack([fold_key(instructor_key(seed, k), 0) for k in range(n_terrains)])
+    t0 = time.perf_counter()
+    start = be.teleport(np.arange(n_terrains), np.array([t.start for t in terrains]), keys)
+    compile_s = time.perf_counter() - t0
+
+    def one_round(n):
+        mux = Multiplexer(be)
+        ks = list(range(n))
+        queue = list(ks)
+        t = time.perf_counter()
+        while queue or len(mux):
+            while queue and len(mux) < pool:
+                k = queue.pop(0)
+                x0, x1, _, _ = terrains[k].extent
+                mux.add(k, astar(k, start.state[[k]], start.pose[k, 0] + 1.0, fold_key(keys[k], 1), cfg, (x0, x1)))
+            mux.step()
+        return time.perf_counter() - t, [mux.finished[k] for k in ks], mux.backend_calls
+
+    if warmup:
+        one_round(min(2, n_terrains))
+    wall, res, calls = one_round(n_terrains)
+    exp = sum(r.stats.expansions for r in res)
+    rollouts = sum(r.stats.rollouts for r in res)
+    per = [r.stats.expansions for r in res]
+    return {"backend": backend_name, "terrains": n_terrains, "pool": pool, "batch_nodes": batch_nodes,
+            "found": sum(r.found for r in res), "expansions": exp, "rollouts": rollouts, "calls": calls,
+            "wall_s": round(wall, 3), "expansions_per_s": round(exp / wall, 1),
+            "rollouts_per_s": round(rollouts / wall, 1), "s_per_1m_search": round(wall / n_terrains, 3),
+            "expansions_per_search_median": float(np.median(per)), "first_call_s": round(compile_s, 2),
+            "speedup_vs_paper": round(exp / wall / PAPER_NODES_PER_S, 1)}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--terrains", type=int, default=8)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--pool", type=int, default=4)
+    p.add_argument("--batch-nodes", type=int, default=16)
+    p.add_argument("--mjx-terrains", type=int, default=64)
+    p.add_argument("--mjx-pool", type=int, default=64)
+    p.add_argument("--mjx-batch-nodes", type=int, default=32)
+    p.add_argument("--no-native", action="store_true")
+    a = p.parse_args(argv)
+    rows = []
+    if not a.no_native:
+        rows.append(bench("native", a.terrains, a.seed, a.pool, a.batch_nodes, warmup=True))
+    gpu = _gpu_name()
+    if gpu:
+        rows.append(bench("mjx", a.mjx_terrains, a.seed, a.mjx_pool, a.mjx_batch_nodes, warmup=True))
+    device = {"cpu": _cpu_name(), "cores": os.cpu_count(), "gpu": gpu}
+    print(f"device: {device}")
+    hdr = f"{'backend':8} {'searches':>8} {'K':>4} {'pool':>5} {'expansions/s':>13} {'rollouts/s':>11} " \
+          f"{'s per 1 m':>10} {'median exp':>10} {'x paper':>8}"
+    print(hdr)
+    print(f"{'paper':8} {'':>8} {'':>4} {'':>5} {PAPER_NODES_PER_S:13.1f} {8 * PAPER_NODES_PER_S:11.1f} {'':>10} "
+          f"{'':>10} {1.0:8.1f}")
+    for r in rows:
+        print(f"{r['backend']:8} {r['terrains']:8d} {r['batch_nodes']:4d} {r['pool']:5d} {r['expansions_per_s']:13.1f} "
+              f"{r['rollouts_per_s']:11.1f} {r['s_per_1m_search']:10.2f} {r['expansions_per_search_median']:10.0f} "
+              f"{r['speedup_vs_paper']:8.1f}")
+    print("JSON " + json.dumps({"device": device, "paper_nodes_per_s": PAPER_NODES_PER_S, "results": rows}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
