@@ -283,7 +283,8 @@ def test_browser_drive_records_a_loadable_demonstration(tmp_path):
 
     exe = _chromium()
     c = Console(ConsoleConfig(out=str(tmp_path), seed=1, spec_for=short_flat))
-    keys = ["a", "6", "8", "w", "Numpad8", "8", "8"]  # spin left, spin right, then forward to the far end
+    keys = ["a", "6", "8", "w", "Numpad8", "button", "8"]  # spin left, spin right, forward to the far end
+    key_action = {"a": 3, "6": 4, "8": 1, "w": 1, "Numpad8": 1, "button": 1}
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
@@ -305,10 +306,15 @@ def test_browser_drive_records_a_loadable_demonstration(tmp_path):
                 for key in keys:
                     before = page.get_attribute("#range", "src"), page.get_attribute("#reflectance", "src")
                     n = int(page.get_attribute("body", "data-step"))
-                    page.keyboard.press(key)
+                    if key == "button":
+                        page.click('#keypad button[data-action="1"]')  # the on-screen forward button
+                    else:
+                        page.keyboard.press(key)
                     page.wait_for_selector(f'body[data-step="{n + 1}"][data-busy="false"]', timeout=15_000)
                     after = page.get_attribute("#range", "src"), page.get_attribute("#reflectance", "src")
                     assert after[0].startswith("data:image/png") and after[0] != before[0] and after[1] != before[1]
+                    name = ACTION_NAMES[key_action[key]]
+                    assert f"last action: {name} " in page.text_content("#last")
                     pressed.append(key)
                     if page.get_attribute("body", "data-done") == "true":
                         break
@@ -326,7 +332,7 @@ def test_browser_drive_records_a_loadable_demonstration(tmp_path):
         c.close()
     assert os.path.basename(os.path.dirname(path)) == "train"
     tf, ep = only_episode(path)
-    want = [{"a": 3, "6": 4, "8": 1, "w": 1, "Numpad8": 1}[k] for k in pressed]
+    want = [key_action[k] for k in pressed]
     assert ep.action.tolist() == want and ep.instructor == "human" and ep.status == "solved"
     assert ep.outcome[-1] == Outcome.GOAL and tf.metadata["complete"] is True
     assert ep.qpos.shape == (len(want), 11) and np.all(np.isnan(ep.footprint))

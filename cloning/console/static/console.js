@@ -176,7 +176,7 @@ function onKey(ev) {
 }
 
 async function start() {
-  for (const b of document.querySelectorAll("#keypad button")) b.addEventListener("click", () => act(Number(b.dataset.action)));
+  for (const b of document.querySelectorAll("#keypad button")) b.addEventListener("click", () => { b.blur(); act(Number(b.dataset.action)); });  // blur: Enter must not repeat it
   $("stuck").addEventListener("click", declareStuck);
   $("newrun").addEventListener("click", () => {
     if (!state.done && state.seq > 0 && !confirm("Leave this run unfinished? It stays saved, marked incomplete.")) return;
