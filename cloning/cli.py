@@ -4,6 +4,7 @@
     emu terrain show [--seed S] ...     a PNG of a terrain, corridor, robot and trajectory
     emu actions                         what each atomic action does on flat ground
     emu instruct --terrains N ...       the autonomous instructor over many terrains
+    emu console [--port P]              the human instructor console (a local web page)
 
 The CLI sits at the end of the data flow (DESIGN.md), so it may import every package.
 """
@@ -196,6 +197,12 @@ def cmd_instruct(args_rest: list[str]) -> int:
     return int(instruct_main(args_rest) or 0)
 
 
+def cmd_console(args_rest: list[str]) -> int:
+    from cloning.console import console_main
+
+    return int(console_main(args_rest) or 0)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="emu", description="Behavioural cloning for driving Emu over stepfields.")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -225,6 +232,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("instruct", help="run the autonomous instructor over many terrains (see emu instruct -h)",
                    add_help=False)
+    sub.add_parser("console", help="serve the human instructor console on 127.0.0.1 (see emu console -h)",
+                   add_help=False)
     return ap
 
 
@@ -232,6 +241,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "instruct":
         return cmd_instruct(argv[1:])
+    if argv and argv[0] == "console":
+        return cmd_console(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         return int(args.fn(args) or 0)

@@ -108,12 +108,16 @@ class TerrainBatch:
       block_width: side of a block (m), shared by the batch.
       origins: (T, 2) world (x, y) of block [0, 0]'s corner (m).
       corridors: (T, 2) corridor y_min, y_max (m).
+      starts: (T, 3) start pose x, y (m), yaw (rad) of each terrain.
+      x_end: (T,) far end of each corridor (m): the stepfield dash's finish line.
     """
 
     blocks: np.ndarray
     block_width: float
     origins: np.ndarray
     corridors: np.ndarray
+    starts: np.ndarray
+    x_end: np.ndarray
 
     @staticmethod
     def from_terrains(terrains: Sequence) -> "TerrainBatch":
@@ -132,7 +136,9 @@ class TerrainBatch:
             blocks[k, : b.shape[0], : b.shape[1]] = b
         origins = np.array([t.origin for t in terrains], np.float64)
         corridors = np.array([(t.corridor.y_min, t.corridor.y_max) for t in terrains], np.float64)
-        return TerrainBatch(blocks, widths.pop(), origins, corridors)
+        starts = np.array([t.start for t in terrains], np.float64)
+        x_end = np.array([t.corridor.x_end for t in terrains], np.float64)
+        return TerrainBatch(blocks, widths.pop(), origins, corridors, starts, x_end)
 
     def __len__(self) -> int:
         return int(self.blocks.shape[0])
