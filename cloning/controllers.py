@@ -47,12 +47,17 @@ class Observation:
       frames: sensor frames (`emu_mjx.sensors.Frame`, batched) or None when no controller
         asked for them.
       step: control cycle index.
+      states: the simulator's rest states (`emu_mjx.RestState`, B) — only an oracle that
+        plans in the simulator may look at them.
+      terrain_index: (B,) index of each robot's terrain in the backend (for the oracle).
     """
 
     pose: np.ndarray
     corridor: np.ndarray
     frames: object = None
     step: int = 0
+    states: object = None
+    terrain_index: np.ndarray | None = None
 
 
 class Controller(Protocol):

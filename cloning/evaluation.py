@@ -125,7 +125,8 @@ def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], 
         if len(active) == 0:
             break
         frames = sense(k, qpos, t) if controller.needs_frames else None
-        obs = Observation(pose=poses[:, t].copy(), corridor=tb.corridors[k], frames=frames, step=t)
+        obs = Observation(pose=poses[:, t].copy(), corridor=tb.corridors[k], frames=frames, step=t,
+                          states=RestState(qpos.copy(), qvel.copy()), terrain_index=k)
         a, state = controller.act(state, obs)
         a = np.asarray(a, np.int32)
         res = backend.run_actions(k[active], RestState(qpos[active], qvel[active]), a[active],
