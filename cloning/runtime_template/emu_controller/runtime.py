@@ -128,6 +128,22 @@ def load_model_file(path) -> dict:
     return p
 
 
+def _cached_tree(tree: T.Tree) -> T.Tree:
+    """The same Tree with its derived properties (depth, max_depth, is_leaf) computed once:
+    they are recomputed on every evaluator call otherwise (a Python loop over the nodes)."""
+    import dataclasses
+
+    depth, max_depth, is_leaf = tree.depth, tree.max_depth, tree.is_leaf
+
+    class _Cached(T.Tree):
+        pass
+
+    _Cached.depth = property(lambda self: depth)
+    _Cached.max_depth = property(lambda self: max_depth)
+    _Cached.is_leaf = property(lambda self: is_leaf)
+    return _Cached(**{f.name: getattr(tree, f.name) for f in dataclasses.fields(tree)})
+
+
 class _Frame(NamedTuple):
     range: np.ndarray
     attitude: np.ndarray
@@ -165,7 +181,7 @@ class Controller:
         self.payload = payload
         self.extractor = payload["extractor"]
         self.missing = payload["missing"]
-        self.tree = T.tree_from_dict(payload["tree"])
+        self.tree = _cached_tree(T.tree_from_dict(payload["tree"]))
         self.class_names = tuple(payload["class_names"])
         self.feature_params = feature_params_from_settings(payload["feature_spec"]["settings"])
         sp = {k: _tuples(v) for k, v in payload["sensor_params"].items()}
@@ -219,8 +235,15 @@ class Controller:
         return self._features(self._check(frame))
 
     def _features(self, fr: "_Frame"):
-        self.world, grid, bp, pd = F.step(self.world, fr, self.camera, self.feature_params, np)
-        return bp if self.extractor == "block_patterns" else pd
+        # features.step computes both extractors; the robot needs one. Same functions,
+        # same order, same dropped-frame rule as features.step (tested against it).
+        fp = self.feature_params
+        self.world = W.update(self.world, fr, self.camera, fp.world, np)
+        grid = W.robot_grid(self.world, fp.world, np)
+        x = self._extract(grid, fr, fp, np)
+        if self.world.flags & (W.FLAG_BAD_RANGE | W.FLAG_BAD_POSE):
+            x = np.full_like(x, np.nan)
+        return x
 
     def act(self, frame, explain: bool = True) -> Decision:
         """One control cycle for a sensor frame with fields ``range`` (H, W) m (NaN = no return),

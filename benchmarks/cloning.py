@@ -1,0 +1,162 @@
+"""Onboard decision latency of the exported controller: features + tree + Robot Stuck rule.
+
+Exports a J48 controller (trained on a Planes-and-Deviations dataset replayed from a
+synthetic drive over a random Irregular stepfield sequence), imports the exported
+``emu_controller`` package (numpy only) and times ``Controller.act(frame)`` on ONE CPU core
+(``sched_setaffinity`` + single-threaded BLAS): world-model fusion, feature extraction,
+tree evaluation, stuck rule, with and without the rules that fired (``explain``). Also the
+pieces: features only, tree + stuck rule only. Goal: p99 < 2 ms.
+
+J48 training time against Weka's J48 on the same data is measured by
+``benchmarks/j48_vs_weka.py`` (see docs/j48.md); it is not repeated here.
+
+    .venv/bin/python benchmarks/cloning.py [--frames 100] [--repeats 3] [--extractor planes_deviations]
+
+Prints a table and one JSON line (``{"benchmark": "cloning_runtime", ...}``).
+"""
+
+from __future__ import annotations
+
+import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def drive(n_frames: int, seed: int = 0):
+    """Rest states of a drive along the corridor of a random sequence (0.03 m per step)."""
+    from emu_mjx import build_terrain, sequence_spec
+    from search.traces import Episode
+
+    spec = sequence_spec(seed=seed)
+    t = build_terrain(spec)
+    g = np.random.default_rng(seed)
+    x = t.start[0] + 0.03 * np.arange(n_frames)
+    y = t.start[1] + 0.05 * np.sin(np.arange(n_frames) / 7)
+    yaw = 0.1 * np.sin(np.arange(n_frames) / 5)
+    z = 0.11 + np.asarray([t.height_at(a, b) for a, b in zip(x, y)]).reshape(-1)
+    qpos = np.zeros((n_frames, 11))
+    qpos[:, 0], qpos[:, 1], qpos[:, 2] = x, y, z
+    qpos[:, 3], qpos[:, 6] = np.cos(yaw / 2), np.sin(yaw / 2)
+    pose = np.stack([x, y, yaw], 1)
+    act = g.integers(0, 8, n_frames)
+    return Episode(terrain_id=seed, instructor="autonomous", terrain_spec=spec.to_json(), terrain_seed=seed, seed=seed,
+                   status="solved", qpos=qpos, qvel=np.zeros((n_frames, 10)), pose=pose, next_pose=pose, action=act,
+                   outcome=np.zeros(n_frames, np.int8), footprint=np.full(n_frames, 0.8),
+                   run=np.zeros(n_frames, np.int16), goal_x=np.full(n_frames, 1.0), key=np.zeros((n_frames, 2), np.uint32))
+
+
+def frames_of(ep, seed=0):
+    from cloning.dataset import DatasetConfig, _terrain_arrays, quat_to_matrix
+    from emu_mjx.sensors import sense_numpy
+
+    cfg = DatasetConfig()
+    h, origin, goal = _terrain_arrays(ep.terrain_spec, cfg.sensor_cell)
+    g = np.random.default_rng(seed)
+    out = []
+    for s in range(ep.steps):
+        fr = sense_numpy(g, h, cfg.sensor_cell, origin, ep.qpos[s, :3], quat_to_matrix(ep.qpos[s, 3:7]), goal, cfg.sensors)
+        out.append({"range": fr.range, "attitude": fr.attitude, "pose": fr.pose, "goal": fr.goal})
+    return out
+
+
+def pct(a, q):
+    return float(np.percentile(np.asarray(a) * 1e3, q))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--extractor", default="planes_deviations", choices=["planes_deviations", "block_patterns"])
+    ap.add_argument("--train", type=int, default=3000, help="training examples for the J48 tree")
+    args = ap.parse_args(argv)
+    try:
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+        pinned = True
+    except (AttributeError, OSError):
+        pinned = False
+
+    from cloning.dataset import DatasetConfig, build_dataset, examples
+    from cloning.export import export_controller
+    from cloning.learners import fit_learner
+
+    ep = drive(args.frames)
+    table = build_dataset([[ep]], DatasetConfig(seed=1))
+    X, _, _ = examples(table, args.extractor)
+    # a tree of realistic size: labels from a fixed random rule on the replayed features,
+    # plus resampled rows with noise so the tree has many leaves
+    g = np.random.default_rng(0)
+    rows = g.integers(0, len(X), args.train)
+    Xt = X[rows] + g.normal(0, 0.01, (args.train, X.shape[1])).astype(np.float32)
+    w = g.normal(size=X.shape[1])
+    score = np.nan_to_num(Xt) @ w
+    yt = np.digitize(score, np.quantile(score, np.linspace(0, 1, 9)[1:-1])) % 8
+    yt = np.where(g.random(args.train) < 0.2, g.integers(0, 8, args.train), yt)
+    model = fit_learner("j48", Xt, yt)
+    out = export_controller(model, os.path.join(tempfile.mkdtemp(prefix="emu-bench-"), "pkg"),
+                            extractor=args.extractor)
+    sys.path.insert(0, out)
+    from emu_controller import Controller
+
+    frames = frames_of(ep)
+    ctl = Controller.load()
+    res = {"act": [], "act_explain": [], "features": [], "tree_stuck": []}
+    for _ in range(2):  # warm-up
+        for fr in frames[:5]:
+            ctl.act(fr)
+        ctl.reset()
+    feats = []
+    for r in range(args.repeats):
+        ctl.reset()
+        for fr in frames:
+            t0 = time.perf_counter()
+            d = ctl.act(fr, explain=False)
+            res["act"].append(time.perf_counter() - t0)
+            feats.append((d.features, fr["pose"]))
+        ctl.reset()
+        for fr in frames:
+            t0 = time.perf_counter()
+            ctl.act(fr, explain=True)
+            res["act_explain"].append(time.perf_counter() - t0)
+        ctl.reset()
+        for fr in frames:
+            t0 = time.perf_counter()
+            ctl.features(fr)
+            res["features"].append(time.perf_counter() - t0)
+        ctl.reset()
+        for x, pose in feats[-len(frames):]:
+            t0 = time.perf_counter()
+            ctl.decide(x, pose=pose, explain=False)
+            res["tree_stuck"].append(time.perf_counter() - t0)
+    n_nodes = model.tree.n_nodes
+    print(f"device: CPU {platform.processor() or platform.machine()}, one core pinned={pinned}; "
+          f"tree {n_nodes} nodes, depth {model.tree.max_depth}; {args.extractor}; "
+          f"{len(frames)} frames x {args.repeats}")
+    print(f"{'what':<28}{'p50 ms':>10}{'p99 ms':>10}{'max ms':>10}")
+    rows_out = {}
+    for k, label in (("act", "act (features+tree+stuck)"), ("act_explain", "act + rules_fired"),
+                     ("features", "features only"), ("tree_stuck", "tree + stuck only")):
+        p50, p99, mx = pct(res[k], 50), pct(res[k], 99), float(np.max(res[k]) * 1e3)
+        rows_out[k] = {"p50_ms": round(p50, 4), "p99_ms": round(p99, 4), "max_ms": round(mx, 4), "n": len(res[k])}
+        print(f"{label:<28}{p50:>10.3f}{p99:>10.3f}{mx:>10.3f}")
+    ok = rows_out["act"]["p99_ms"] < 2.0
+    print(f"goal p99 < 2 ms: {'met' if ok else 'NOT met'}")
+    print(json.dumps({"benchmark": "cloning_runtime", "device": platform.processor() or platform.machine(),
+                      "one_core": pinned, "extractor": args.extractor, "tree_nodes": n_nodes,
+                      "frames": len(frames), "repeats": args.repeats, "results": rows_out, "goal_p99_met": ok}))
+
+
+if __name__ == "__main__":
+    main()
