@@ -11,6 +11,9 @@ J48 training time against Weka's J48 on the same data is measured by
 ``benchmarks/j48_vs_weka.py`` (see docs/j48.md); it is not repeated here.
 
     .venv/bin/python benchmarks/cloning.py [--frames 100] [--repeats 3] [--extractor planes_deviations]
+    .venv/bin/python benchmarks/cloning.py --save out/bench      # export + frames only
+    python3 benchmarks/cloning.py --run out/bench                # time a saved package: numpy only
+                                                                 # (e.g. on a quieter machine)
 
 Prints a table and one JSON line (``{"benchmark": "cloning_runtime", ...}``).
 """
@@ -81,12 +84,12 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--extractor", default="planes_deviations", choices=["planes_deviations", "block_patterns"])
     ap.add_argument("--train", type=int, default=3000, help="training examples for the J48 tree")
+    ap.add_argument("--save", help="write the exported package and the frames here, do not time")
+    ap.add_argument("--run", help="time the package and frames saved by --save (needs numpy only)")
     args = ap.parse_args(argv)
-    try:
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
-        pinned = True
-    except (AttributeError, OSError):
-        pinned = False
+    if args.run:
+        return time_package(os.path.join(args.run, "pkg"), os.path.join(args.run, "frames.npz"), args.repeats,
+                            args.extractor)
 
     from cloning.dataset import DatasetConfig, build_dataset, examples
     from cloning.export import export_controller
@@ -105,20 +108,37 @@ def main(argv=None):
     yt = np.digitize(score, np.quantile(score, np.linspace(0, 1, 9)[1:-1])) % 8
     yt = np.where(g.random(args.train) < 0.2, g.integers(0, 8, args.train), yt)
     model = fit_learner("j48", Xt, yt)
-    out = export_controller(model, os.path.join(tempfile.mkdtemp(prefix="emu-bench-"), "pkg"),
-                            extractor=args.extractor)
-    sys.path.insert(0, out)
+    root = args.save or tempfile.mkdtemp(prefix="emu-bench-")
+    out = export_controller(model, os.path.join(root, "pkg"), extractor=args.extractor, overwrite=True)
+    frames = frames_of(ep)
+    np.savez(os.path.join(root, "frames.npz"), **{k: np.stack([f[k] for f in frames]) for k in frames[0]})
+    if args.save:
+        print(f"saved {out} and {root}/frames.npz")
+        return
+    time_package(out, os.path.join(root, "frames.npz"), args.repeats, args.extractor)
+
+
+def time_package(pkg: str, frames_npz: str, repeats: int, extractor: str):
+    """Time the exported package at ``pkg`` on the frames in ``frames_npz`` (numpy only)."""
+    try:
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+        pinned = True
+    except (AttributeError, OSError):
+        pinned = False
+    sys.path.insert(0, pkg)
     from emu_controller import Controller
 
-    frames = frames_of(ep)
+    z = np.load(frames_npz)
+    frames = [{k: z[k][i] for k in ("range", "attitude", "pose", "goal")} for i in range(len(z["range"]))]
     ctl = Controller.load()
+    tree, extractor = ctl.tree, ctl.extractor
     res = {"act": [], "act_explain": [], "features": [], "tree_stuck": []}
     for _ in range(2):  # warm-up
         for fr in frames[:5]:
             ctl.act(fr)
         ctl.reset()
     feats = []
-    for r in range(args.repeats):
+    for r in range(repeats):
         ctl.reset()
         for fr in frames:
             t0 = time.perf_counter()
@@ -140,10 +160,9 @@ def main(argv=None):
             t0 = time.perf_counter()
             ctl.decide(x, pose=pose, explain=False)
             res["tree_stuck"].append(time.perf_counter() - t0)
-    n_nodes = model.tree.n_nodes
-    print(f"device: CPU {platform.processor() or platform.machine()}, one core pinned={pinned}; "
-          f"tree {n_nodes} nodes, depth {model.tree.max_depth}; {args.extractor}; "
-          f"{len(frames)} frames x {args.repeats}")
+    n_nodes = tree.n_nodes
+    print(f"device: CPU {_cpu_name()}, one core pinned={pinned}; numpy {np.__version__}; "
+          f"tree {n_nodes} nodes, depth {tree.max_depth}; {extractor}; {len(frames)} frames x {repeats}")
     print(f"{'what':<28}{'p50 ms':>10}{'p99 ms':>10}{'max ms':>10}")
     rows_out = {}
     for k, label in (("act", "act (features+tree+stuck)"), ("act_explain", "act + rules_fired"),
@@ -153,9 +172,20 @@ def main(argv=None):
         print(f"{label:<28}{p50:>10.3f}{p99:>10.3f}{mx:>10.3f}")
     ok = rows_out["act"]["p99_ms"] < 2.0
     print(f"goal p99 < 2 ms: {'met' if ok else 'NOT met'}")
-    print(json.dumps({"benchmark": "cloning_runtime", "device": platform.processor() or platform.machine(),
-                      "one_core": pinned, "extractor": args.extractor, "tree_nodes": n_nodes,
-                      "frames": len(frames), "repeats": args.repeats, "results": rows_out, "goal_p99_met": ok}))
+    print(json.dumps({"benchmark": "cloning_runtime", "device": _cpu_name(), "one_core": pinned,
+                      "numpy": np.__version__, "extractor": extractor, "tree_nodes": n_nodes,
+                      "frames": len(frames), "repeats": repeats, "results": rows_out, "goal_p99_met": ok}))
+
+
+def _cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 if __name__ == "__main__":
