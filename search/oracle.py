@@ -1,0 +1,232 @@
+"""The A* instructor as an *oracle* controller: an upper bound, not a fair competitor.
+
+Each control cycle, for every active robot, the oracle runs one budget-limited 1 m A*
+search (`search.astar.astar`) from the robot's current *rest state* in the simulator
+itself, batched over robots through one `search.astar.Multiplexer`, and takes the first
+action of the found path (it replans every step; the rest of the path is thrown away).
+
+What it sees: the oracle reads the simulator's exact rest state (qpos, qvel) and
+searches the true terrain with the true physics. Only the stochasticity differs: its
+searches draw their own keys (frozen within one search, as the instructor's), while
+the episode's rollouts use the harness's keys, so a plan can still fail by chance. This
+is the paper's "A* based controller" (Section III), which there took over an hour per
+step on a reconstructed world model; here it has the ground truth and a node budget, so
+read it as an upper bound on what a terrain-aware planner could do, and as a check of
+how much of the instructor survives being cut into single steps.
+
+It fits the batched controller interface (`cloning.controllers.Controller`: ``reset``,
+``act``, ``needs_frames``) by duck typing; this module does not import `cloning`.
+It needs from the observation, besides ``pose`` (B, 3) and ``step``:
+
+* ``obs.states``: an `emu_mjx.sim.RestState` of all B robots (qpos (B, 11), qvel (B, 10)),
+  the harness's current simulator states; required.
+* ``obs.terrain_index`` (B,) if the observation has it, else the ``terrain_index``
+  given to the constructor (the same array as passed to ``run_episodes``).
+
+Robots whose pose is NaN (their episode has ended) are not searched.
+
+Cost: at most ``search.max_expansions`` node expansions (default 200, i.e. at most 1600
+rollouts) per robot per decision. A search that does not reach its goal line within the
+budget (or runs out of frontier) falls back to ``fallback_action`` (forward).
+
+Keys: the search of robot ``i`` at control cycle ``t`` uses
+``fold_in(fold_in(PRNGKey(seed), t), i)``, so the same seed gives the same decisions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from emu_mjx.sim import RestState, StepResult
+from search.astar import Multiplexer, SearchConfig, SearchResult, astar
+
+__all__ = ["OracleConfig", "OracleState", "AStarOracle", "ChunkedBackend", "oracle_keys"]
+
+FORWARD = 1  # emu_mjx.robot.ATOMIC_ACTIONS index of "forward"
+
+
+@dataclasses.dataclass(frozen=True)
+class OracleConfig:
+    """Static settings of the oracle.
+
+    Attributes:
+      search: the per-decision A* settings; ``goal_distance`` (1 m) is the look-ahead,
+        capped at the corridor's far end; ``max_expansions`` the per-decision node budget.
+      fallback_action: action taken when a search fails (1 = forward).
+      seed: seed of the oracle's search keys.
+      chunk: None -> the multiplexer pads each backend call to a power of two (>= 8) on
+        MJX; an int -> every backend call is split / padded to exactly ``chunk`` rollouts
+        (one compiled MJX shape; pass the episode batch size in tests to reuse its
+        compilation, or e.g. 4096 on a GPU).
+    """
+
+    search: SearchConfig = SearchConfig(max_expansions=200, batch_nodes=16)
+    fallback_action: int = FORWARD
+    seed: int = 0
+    chunk: int | None = None
+
+    def __post_init__(self):
+        if not isinstance(self.search, SearchConfig):
+            raise ValueError(f"OracleConfig.search: expected a SearchConfig, got {type(self.search).__name__}")
+        if not (isinstance(self.fallback_action, int) and 0 <= self.fallback_action < 8):
+            raise ValueError(f"OracleConfig.fallback_action: expected an action index 0..7, got {self.fallback_action!r}")
+        if self.chunk is not None and not (isinstance(self.chunk, int) and self.chunk >= 1):
+            raise ValueError(f"OracleConfig.chunk: expected None or an integer >= 1, got {self.chunk!r}")
+
+    def to_dict(self) -> dict:
+        return {"search": self.search.to_dict(), "fallback_action": self.fallback_action, "seed": self.seed,
+                "chunk": self.chunk}
+
+
+@dataclasses.dataclass(frozen=True)
+class OracleState:
+    """Per-robot counters over an episode, (B,) int64 each: searches run, searches that
+    failed (fallback taken), node expansions and rollouts simulated."""
+
+    searches: np.ndarray
+    fallbacks: np.ndarray
+    expansions: np.ndarray
+    rollouts: np.ndarray
+
+    @staticmethod
+    def zeros(batch: int) -> "OracleState":
+        z = lambda: np.zeros(batch, np.int64)  # noqa: E731
+        return OracleState(z(), z(), z(), z())
+
+    def totals(self) -> dict:
+        return {f.name: int(getattr(self, f.name).sum()) for f in dataclasses.fields(self)}
+
+
+class ChunkedBackend:
+    """Backend adapter: every `run_actions` / `teleport` call is split into calls of
+    exactly ``chunk`` runs (the last padded by repeating its first run), so MJX compiles
+    one shape. ``terrains`` and the other attributes are the wrapped backend's."""
+
+    def __init__(self, backend, chunk: int):
+        if not (isinstance(chunk, int) and chunk >= 1):
+            raise ValueError(f"chunk: expected an integer >= 1, got {chunk!r}")
+        self.backend, self.chunk = backend, chunk
+
+    def __getattr__(self, name):
+        return getattr(self.backend, name)
+
+    def _chunks(self, B: int):
+        for o in range(0, B, self.chunk):
+            n = min(self.chunk, B - o)
+            yield n, np.concatenate([np.arange(o, o + n), np.full(self.chunk - n, o, np.int64)])
+
+    @staticmethod
+    def _join(parts) -> StepResult:
+        cat = lambda f: np.concatenate([f(p) for p in parts])  # noqa: E731
+        return StepResult(RestState(cat(lambda p: p.state.qpos), cat(lambda p: p.state.qvel)),
+                          cat(lambda p: p.pose), cat(lambda p: p.tilt), cat(lambda p: p.outcome),
+                          cat(lambda p: p.at_rest), None)
+
+    @staticmethod
+    def _cut(r: StepResult, n: int) -> StepResult:
+        return StepResult(RestState(np.asarray(r.state.qpos)[:n], np.asarray(r.state.qvel)[:n]),
+                          np.asarray(r.pose)[:n], np.asarray(r.tilt)[:n], np.asarray(r.outcome)[:n],
+                          np.asarray(r.at_rest)[:n], None)
+
+    def run_actions(self, terrain_index, states: RestState, actions, keys, goal_x=None):
+        k, a, keys = np.asarray(terrain_index), np.asarray(actions), np.asarray(keys)
+        g = None if goal_x is None else np.asarray(goal_x)
+        parts = [self._cut(self.backend.run_actions(k[i], states[i], a[i], keys[i], None if g is None else g[i]), n)
+                 for n, i in self._chunks(len(k))]
+        return self._join(parts)
+
+    def teleport(self, terrain_index, poses, keys):
+        k, p, keys = np.asarray(terrain_index), np.asarray(poses), np.asarray(keys)
+        return self._join([self._cut(self.backend.teleport(k[i], p[i], keys[i]), n) for n, i in self._chunks(len(k))])
+
+
+def oracle_keys(seed: int, step: int, robots: np.ndarray) -> np.ndarray:
+    """(B, 2) uint32 search keys ``fold_in(fold_in(PRNGKey(seed), step), i)`` for robots (B,)."""
+    import jax
+
+    base = jax.random.fold_in(jax.random.PRNGKey(int(seed)), int(step))
+    idx = np.asarray(robots, np.uint32)
+    return np.asarray(jax.vmap(lambda i: jax.random.fold_in(base, i))(idx), np.uint32).reshape(len(idx), 2)
+
+
+def first_actions(results: list[SearchResult], fallback: int) -> tuple[np.ndarray, np.ndarray]:
+    """(B,) int32 first action of each found path (fallback where none) and (B,) bool failed."""
+    failed = np.array([not (r.found and len(r.actions)) for r in results], bool)
+    acts = np.array([int(r.actions[0]) if not f else fallback for r, f in zip(results, failed)], np.int32)
+    return acts, failed
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class AStarOracle:
+    """A* instructor as a batched controller (see the module docstring).
+
+    Attributes:
+      backend: the simulator the oracle searches in: the evaluation backend itself (same
+        terrains, same indices).
+      terrain_index: (B,) terrain of each robot, used when the observation carries none.
+      config: `OracleConfig`.
+    """
+
+    backend: object
+    terrain_index: np.ndarray | None = None
+    config: OracleConfig = OracleConfig()
+    name: str = "A* Oracle"
+    needs_frames: bool = False
+
+    def reset(self, batch: int) -> OracleState:
+        if self.terrain_index is not None and len(np.asarray(self.terrain_index)) != batch:
+            raise ValueError(f"AStarOracle.terrain_index: expected {batch} entries (one per robot), "
+                             f"got {len(np.asarray(self.terrain_index))}")
+        return OracleState.zeros(batch)
+
+    def _terrains(self, obs, B: int) -> np.ndarray:
+        k = getattr(obs, "terrain_index", None)
+        if k is None:
+            k = self.terrain_index
+        if k is None:
+            raise ValueError("AStarOracle: the observation has no terrain_index and none was given to the constructor")
+        k = np.asarray(k, np.int64)
+        if k.shape != (B,):
+            raise ValueError(f"AStarOracle: terrain_index: expected shape ({B},), got {k.shape}")
+        return k
+
+    def act(self, state: OracleState, obs) -> tuple[np.ndarray, OracleState]:
+        """Actions (B,) int32 for the B robots of ``obs``; ended robots (NaN pose) get the fallback."""
+        pose = np.asarray(obs.pose, np.float64)
+        B = len(pose)
+        states = getattr(obs, "states", None)
+        if states is None:
+            raise ValueError("AStarOracle needs the simulator's rest states: the observation must carry "
+                             "states=RestState(qpos (B, 11), qvel (B, 10))")
+        if len(states) != B:
+            raise ValueError(f"AStarOracle: obs.states: expected {B} rest states, got {len(states)}")
+        k = self._terrains(obs, B)
+        cfg = self.config
+        actions = np.full(B, cfg.fallback_action, np.int32)
+        active = np.flatnonzero(np.all(np.isfinite(pose), axis=1))
+        if len(active) == 0:
+            return actions, state
+        tb = self.backend.terrains
+        keys = oracle_keys(cfg.seed, int(getattr(obs, "step", 0)), active)
+        backend = self.backend if cfg.chunk is None else ChunkedBackend(self.backend, cfg.chunk)
+        mux = Multiplexer(backend, pad=False if cfg.chunk is not None else None)
+        for j, i in enumerate(active):
+            goal = min(float(pose[i, 0]) + cfg.search.goal_distance, float(tb.x_end[k[i]]))
+            x0, x1, _, _ = tb.extent(int(k[i]))
+            mux.add(j, astar(int(k[i]), states[[int(i)]], goal, keys[j], cfg.search, (x0, x1)))
+        while len(mux):
+            mux.step()
+        results = [mux.finished[j] for j in range(len(active))]
+        acts, failed = first_actions(results, cfg.fallback_action)
+        actions[active] = acts
+        if state is None:
+            state = OracleState.zeros(B)
+        add = lambda a, v: a + np.bincount(active, weights=v, minlength=B).astype(np.int64)  # noqa: E731
+        state = OracleState(
+            searches=add(state.searches, np.ones(len(active))),
+            fallbacks=add(state.fallbacks, failed.astype(float)),
+            expansions=add(state.expansions, np.array([r.stats.expansions for r in results], float)),
+            rollouts=add(state.rollouts, np.array([r.stats.rollouts for r in results], float)))
+        return actions, state
