@@ -57,11 +57,14 @@ def bench_numpy(frames, n_steps: int, cam, fp):
     one = lambda k: S_frame(frames, k % n)  # noqa: E731
     for k in range(5):
         st, _, bp, pd = F.step(st, one(k), cam, fp, np)
-    t = time.perf_counter()
-    for k in range(n_steps):
-        st, _, bp, pd = F.step(st, one(k), cam, fp, np)
-    dt = (time.perf_counter() - t) / n_steps
-    return dt
+    blocks = []  # best of 5 blocks: robust to other load on a shared CPU
+    m = max(n_steps // 5, 1)
+    for b in range(5):
+        t = time.perf_counter()
+        for k in range(m):
+            st, _, bp, pd = F.step(st, one(b * m + k), cam, fp, np)
+        blocks.append((time.perf_counter() - t) / m)
+    return min(blocks), float(np.median(blocks))
 
 
 def S_frame(frames, k):
@@ -101,7 +104,7 @@ def bench_jax(frames, batch: int, chunk: int, cam, fp, repeats: int):
     state, bp, pd = fn(state, fr)
     jax.block_until_ready(bp)
     compile_s = time.perf_counter() - t0
-    times = []
+    times = []  # median of repeats
     for _ in range(repeats):
         t = time.perf_counter()
         state, bp, pd = fn(state, fr)
@@ -146,8 +149,9 @@ def main(argv=None):
     }
     rows = []
     if not args.no_numpy:
-        dt = bench_numpy(frames, args.numpy_steps, cam, fp)
+        dt, dt_med = bench_numpy(frames, args.numpy_steps, cam, fp)
         result["numpy_ms_per_frame"] = dt * 1e3
+        result["numpy_ms_per_frame_median_block"] = dt_med * 1e3
         result["numpy_fps"] = 1.0 / dt
         rows.append(("numpy (1 core)", 1, dt * 1e3, 1.0 / dt, float("nan")))
     batches = [b for b in (1, 16, 256, 1024, 4096, 16384, 65536) if b <= args.max_batch]
