@@ -25,9 +25,16 @@ It needs from the observation, besides ``pose`` (B, 3) and ``step``:
 
 Robots whose pose is NaN (their episode has ended) are not searched.
 
-Cost: at most ``search.max_expansions`` node expansions (default 200, i.e. at most 1600
-rollouts) per robot per decision. A search that does not reach its goal line within the
-budget (or runs out of frontier) falls back to ``fallback_action`` (forward).
+Cost and fallback: a decision is a short *ladder* of searches (`OracleConfig.ladder`,
+default 1 m with at most 150 node expansions, then 0.4 m with 50: at most 200 expansions
+= 1600 rollouts per robot per decision). The searches are *weighted* A*: the heuristic's
+best single-action progress is 0.15 m instead of the instructor's admissible 0.30 m
+(weight 2), so a path may be up to twice as long as the shortest one but is found with
+about ten times fewer expansions on a stepfield (measured: 103 vs 1047 for one hard 1 m
+search); the oracle needs a good first action, not the shortest path. Where a 1 m search
+still cannot finish within its budget, the nearer goal line gives a terrain-aware first
+action. Only when every rung fails (budget spent or frontier empty) does the oracle take
+``fallback_action`` (forward). All rungs of a decision share one key (one frozen world).
 
 Keys: the search of robot ``i`` at control cycle ``t`` uses
 ``fold_in(fold_in(PRNGKey(seed), t), i)``, so the same seed gives the same decisions.
@@ -42,7 +49,7 @@ import numpy as np
 from emu_mjx.sim import RestState, StepResult
 from search.astar import Multiplexer, SearchConfig, SearchResult, astar
 
-__all__ = ["OracleConfig", "OracleState", "AStarOracle", "ChunkedBackend", "oracle_keys"]
+__all__ = ["OracleConfig", "OracleState", "AStarOracle", "ChunkedBackend", "oracle_keys", "ladder_search", "first_actions"]
 
 FORWARD = 1  # emu_mjx.robot.ATOMIC_ACTIONS index of "forward"
 
@@ -52,8 +59,10 @@ class OracleConfig:
     """Static settings of the oracle.
 
     Attributes:
-      search: the per-decision A* settings; ``goal_distance`` (1 m) is the look-ahead,
-        capped at the corridor's far end; ``max_expansions`` the per-decision node budget.
+      search: the A* settings of every rung (tolerances, heuristic, batch_nodes);
+        its goal_distance and max_expansions are replaced by each rung's.
+      ladder: ((goal distance m, node budget), ...) tried in order until one search
+        finds a path; goal lines are capped at the corridor's far end.
       fallback_action: action taken when a search fails (1 = forward).
       seed: seed of the oracle's search keys.
       chunk: None -> the multiplexer pads each backend call to a power of two (>= 8) on
@@ -62,7 +71,8 @@ class OracleConfig:
         compilation, or e.g. 4096 on a GPU).
     """
 
-    search: SearchConfig = SearchConfig(max_expansions=200, batch_nodes=16)
+    search: SearchConfig = SearchConfig(best_progress=0.15, max_expansions=150, batch_nodes=16)
+    ladder: tuple = ((1.0, 150), (0.4, 50))
     fallback_action: int = FORWARD
     seed: int = 0
     chunk: int | None = None
@@ -72,11 +82,17 @@ class OracleConfig:
             raise ValueError(f"OracleConfig.search: expected a SearchConfig, got {type(self.search).__name__}")
         if not (isinstance(self.fallback_action, int) and 0 <= self.fallback_action < 8):
             raise ValueError(f"OracleConfig.fallback_action: expected an action index 0..7, got {self.fallback_action!r}")
+        ladder = tuple(tuple(r) for r in self.ladder)
+        if not ladder or any(len(r) != 2 or not (r[0] > 0) or not (isinstance(r[1], int) and r[1] >= 1) for r in ladder):
+            raise ValueError(f"OracleConfig.ladder: expected ((goal distance m > 0, node budget int >= 1), ...), "
+                             f"got {self.ladder!r}")
+        object.__setattr__(self, "ladder", ladder)
         if self.chunk is not None and not (isinstance(self.chunk, int) and self.chunk >= 1):
             raise ValueError(f"OracleConfig.chunk: expected None or an integer >= 1, got {self.chunk!r}")
 
     def to_dict(self) -> dict:
-        return {"search": self.search.to_dict(), "fallback_action": self.fallback_action, "seed": self.seed,
+        return {"search": self.search.to_dict(), "ladder": [list(r) for r in self.ladder],
+                "fallback_action": self.fallback_action, "seed": self.seed,
                 "chunk": self.chunk}
 
 
@@ -151,6 +167,20 @@ def oracle_keys(seed: int, step: int, robots: np.ndarray) -> np.ndarray:
     return np.asarray(jax.vmap(lambda i: jax.random.fold_in(base, i))(idx), np.uint32).reshape(len(idx), 2)
 
 
+def ladder_search(terrain_index: int, start: RestState, x: float, x_end: float, key, config: OracleConfig,
+                  x_limits: tuple[float, float]):
+    """Generator (see `search.astar`): the rungs of ``config.ladder`` from pose x (m) until
+    one finds a path; returns (SearchResult of the last rung, rungs run, expansions in all)."""
+    res, spent = None, 0
+    for n, (dist, budget) in enumerate(config.ladder):
+        cfg = dataclasses.replace(config.search, goal_distance=float(dist), max_expansions=int(budget))
+        res = yield from astar(terrain_index, start, min(x + float(dist), x_end), key, cfg, x_limits)
+        spent += res.stats.expansions
+        if res.found and len(res.actions):
+            return res, n + 1, spent
+    return res, len(config.ladder), spent
+
+
 def first_actions(results: list[SearchResult], fallback: int) -> tuple[np.ndarray, np.ndarray]:
     """(B,) int32 first action of each found path (fallback where none) and (B,) bool failed."""
     failed = np.array([not (r.found and len(r.actions)) for r in results], bool)
@@ -213,12 +243,13 @@ class AStarOracle:
         backend = self.backend if cfg.chunk is None else ChunkedBackend(self.backend, cfg.chunk)
         mux = Multiplexer(backend, pad=False if cfg.chunk is not None else None)
         for j, i in enumerate(active):
-            goal = min(float(pose[i, 0]) + cfg.search.goal_distance, float(tb.x_end[k[i]]))
             x0, x1, _, _ = tb.extent(int(k[i]))
-            mux.add(j, astar(int(k[i]), states[[int(i)]], goal, keys[j], cfg.search, (x0, x1)))
+            mux.add(j, ladder_search(int(k[i]), states[[int(i)]], float(pose[i, 0]), float(tb.x_end[k[i]]), keys[j],
+                                     cfg, (x0, x1)))
         while len(mux):
             mux.step()
-        results = [mux.finished[j] for j in range(len(active))]
+        done = [mux.finished[j] for j in range(len(active))]
+        results = [d[0] for d in done]
         acts, failed = first_actions(results, cfg.fallback_action)
         actions[active] = acts
         if state is None:
@@ -227,6 +258,6 @@ class AStarOracle:
         state = OracleState(
             searches=add(state.searches, np.ones(len(active))),
             fallbacks=add(state.fallbacks, failed.astype(float)),
-            expansions=add(state.expansions, np.array([r.stats.expansions for r in results], float)),
-            rollouts=add(state.rollouts, np.array([r.stats.rollouts for r in results], float)))
+            expansions=add(state.expansions, np.array([d[2] for d in done], float)),
+            rollouts=add(state.rollouts, 8 * np.array([d[2] for d in done], float)))
         return actions, state
