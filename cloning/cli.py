@@ -1,6 +1,7 @@
 """The `emu` command.
 
-    emu pipeline [--out DIR]            the main job on a small built-in default
+    emu pipeline [--out DIR] [--full]   the main job on a small built-in default (or the paper's size)
+    emu drive                           each atomic action and Always Forward over stepfields
     emu terrain show [--seed S] ...     a PNG of a terrain, corridor, robot and trajectory
     emu actions                         what each atomic action does on flat ground
     emu instruct --terrains N ...       the autonomous instructor over many terrains
@@ -128,7 +129,23 @@ def drive(backend, terrain_index: int, start_pose, actions_fn, max_steps: int, s
 
 
 def cmd_pipeline(args) -> int:
-    """Main job. For now (issue 2 scope): stepfield -> drive each action -> picture + summary."""
+    """The main job: terrains -> instructor -> dataset -> J48 -> export -> evaluation -> report."""
+    import dataclasses
+
+    from cloning.pipeline import PipelineConfig, run_pipeline
+
+    cfg = PipelineConfig.full() if args.full else PipelineConfig()
+    overrides = {k: v for k, v in {
+        "train_terrains": args.train_terrains, "eval_episodes": args.episodes, "backend": args.backend,
+        "select_episodes": args.select_episodes, "step_budget": args.step_budget}.items() if v is not None}
+    cfg = dataclasses.replace(cfg, **overrides)
+    run_pipeline(cfg, args.out, progress=not args.no_progress)
+    print(f"[emu] open {os.path.join(args.out, 'report', 'summary.md')}")
+    return 0
+
+
+def cmd_drive(args) -> int:
+    """Stepfields -> each atomic action -> Always Forward drives -> pictures + summary."""
     from emu_mjx import ACTION_NAMES, build_terrain, make_backend, random_sequence_specs
     from emu_mjx.picture import draw_terrain
 
@@ -178,7 +195,7 @@ def cmd_pipeline(args) -> int:
         "wall_time_s": round(time.perf_counter() - t0, 2),
     }
     _atomic_write_text(os.path.join(args.out, "summary.json"), json.dumps(summary, indent=1))
-    md = ["# emu pipeline report", "",
+    md = ["# emu drive report", "",
           f"Backend `{args.backend}`, {n} random Irregular stepfield sequences from seed {args.seed}.", "",
           "## Flat-ground effect of each atomic action (8 stochastic runs each)", "", _effects_table(effects), "",
           "## Always Forward over each sequence", "", "| terrain | outcome | actions | final x (m) | picture |",
@@ -207,13 +224,24 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="emu", description="Behavioural cloning for driving Emu over stepfields.")
     sub = ap.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("pipeline", help="run the main job on a small built-in default and write a report")
-    p.add_argument("--out", default="out/pipeline", help="report folder (default: out/pipeline)")
-    p.add_argument("--terrains", type=int, default=3, help="random stepfield sequences (default: 3)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--backend", choices=("native", "mjx"), default="native")
-    p.add_argument("--max-steps", type=int, default=40, help="action budget per drive")
+    p = sub.add_parser("pipeline", help="the main job: instructor, dataset, J48, export, evaluation, report")
+    p.add_argument("--out", default="out/pipeline", help="output folder (default: out/pipeline)")
+    p.add_argument("--full", action="store_true", help="the paper's sizes (500 episodes per controller; GPU)")
+    p.add_argument("--backend", choices=("native", "mjx"), default=None)
+    p.add_argument("--train-terrains", type=int, default=None)
+    p.add_argument("--episodes", type=int, default=None, help="held-out evaluation episodes per controller")
+    p.add_argument("--select-episodes", type=int, default=None, help="episodes per candidate in size selection")
+    p.add_argument("--step-budget", type=int, default=None)
+    p.add_argument("--no-progress", action="store_true")
     p.set_defaults(fn=cmd_pipeline)
+
+    d = sub.add_parser("drive", help="drive each atomic action and Always Forward over stepfields; pictures")
+    d.add_argument("--out", default="out/drive", help="report folder (default: out/drive)")
+    d.add_argument("--terrains", type=int, default=3, help="random stepfield sequences (default: 3)")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--backend", choices=("native", "mjx"), default="native")
+    d.add_argument("--max-steps", type=int, default=40, help="action budget per drive")
+    d.set_defaults(fn=cmd_drive)
 
     t = sub.add_parser("terrain", help="terrain tools")
     tsub = t.add_subparsers(dest="terrain_command", required=True)

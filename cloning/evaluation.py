@@ -94,14 +94,16 @@ def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], 
       backend: a simulation backend whose terrains are the evaluation terrains.
       terrain_index: (N,) terrain of each episode.
       config: episode settings.
-      sense: for controllers with `needs_frames`, a function (terrain_index (B,), qpos (B, 11),
-        step) -> batched sensor frames.
+      sense: for controllers with `needs_frames`, a function (terrain_index (N,), qpos (N, 11),
+        step, active (n,)) -> N sensor frames, None where not active (`cloning.cloned.make_sensor`).
       progress: show a tqdm bar over control cycles.
     """
     from emu_mjx import Outcome
 
     k = np.asarray(terrain_index, np.int64)
     N, T = len(k), config.step_budget
+    if controller.needs_frames and sense is None:
+        raise ValueError(f"sense: controller {controller.name!r} needs sensor frames; pass a sensing function")
     tb = backend.terrains
     starts, x_end = tb.starts[k], tb.x_end[k]
     idx = np.arange(N)
@@ -124,7 +126,7 @@ def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], 
         active = np.flatnonzero(outcome == "")
         if len(active) == 0:
             break
-        frames = sense(k, qpos, t) if controller.needs_frames else None
+        frames = sense(k, qpos, t, active) if controller.needs_frames else None
         obs = Observation(pose=poses[:, t].copy(), corridor=tb.corridors[k], frames=frames, step=t,
                           states=RestState(qpos.copy(), qvel.copy()), terrain_index=k)
         a, state = controller.act(state, obs)

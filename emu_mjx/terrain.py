@@ -150,7 +150,7 @@ class TerrainSpec:
     block_width: float = 0.1
     nx: int = 11
     ny: int = 11
-    height_unit: float = 0.025
+    height_unit: float = 0.02
     levels: int = 4
     seed: int = 0
     pattern: str = ""
@@ -400,7 +400,7 @@ def stepfield_spec(
     nx: int = 11,
     ny: int = 11,
     block_width: float = 0.1,
-    height_unit: float = 0.025,
+    height_unit: float = 0.02,
     levels: int = 4,
     seed: int = 0,
     *,
@@ -411,7 +411,7 @@ def stepfield_spec(
 
     k is uniform in 0..levels-1, drawn as one (ny, nx) array from
     ``Generator(PCG64(seed))``; same seed -> same field. Default: 1.1 x 1.1 m of 10 cm
-    blocks, 0 to 7.5 cm high.
+    blocks, 0 to 6 cm high.
     """
     return TerrainSpec(
         kind="stepfield", block_width=block_width, nx=nx, ny=ny, height_unit=height_unit,
@@ -426,7 +426,7 @@ def irregular_spec(
     nx: int = 11,
     ny: int = 11,
     block_width: float = 0.1,
-    height_unit: float = 0.025,
+    height_unit: float = 0.02,
     levels: int = 4,
     pattern_level: int | None = None,
     flat_before: float = 1.0,
@@ -440,7 +440,7 @@ def irregular_spec(
     staircase up and down along x), "ramp" (a 5-block-wide ramp rising in steps along
     x), "diagonal" (a rail across the field corner to corner). The pattern's top is
     ``pattern_level`` height units (default ``levels``: one unit above the highest
-    random block, so the pattern stands out, 10 cm by default); the other blocks are
+    random block, so the pattern stands out, 8 cm by default); the other blocks are
     random as in :func:`stepfield_spec` (the same draw, then overwritten by the pattern).
     """
     if pattern_level is None:
@@ -459,6 +459,7 @@ def sequence_spec(
     flat_before: float = 1.0,
     flat_after: float = 1.0,
     patterns: Sequence[str] = PATTERNS,
+    field_params: dict | None = None,
 ) -> TerrainSpec:
     """The paper's stepfield sequence: fields end to end along +x, flat ground either end.
 
@@ -468,6 +469,8 @@ def sequence_spec(
             from ``patterns`` and field seeds from ``SeedSequence(seed).spawn``.
         seed: seed for the default fields (also recorded in the spec).
         flat_before, flat_after: m of flat ground before the first / after the last field.
+        field_params: keyword arguments for the default fields' :func:`irregular_spec`
+            (e.g. ``height_unit``, ``levels``, ``pattern_level``).
     """
     _check_int(seed, "sequence_spec.seed", minimum=0)
     if fields is None:
@@ -480,7 +483,8 @@ def sequence_spec(
         pick, *field_ss = np.random.SeedSequence(seed).spawn(4)
         choice = np.random.Generator(np.random.PCG64(pick)).integers(0, len(patterns), size=3)
         fields = tuple(
-            irregular_spec(patterns[int(c)], seed=_seed_from(ss)) for c, ss in zip(choice, field_ss)
+            irregular_spec(patterns[int(c)], seed=_seed_from(ss), **(field_params or {}))
+            for c, ss in zip(choice, field_ss)
         )
     return TerrainSpec(
         kind="sequence", fields=tuple(fields), seed=seed,

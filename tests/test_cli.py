@@ -27,12 +27,12 @@ def test_terrain_show_from_a_spec_file_and_a_bad_spec(tmp_path, capsys):
     assert "levels" in capsys.readouterr().err
 
 
-def test_pipeline_writes_a_report(tmp_path):
+def test_drive_writes_a_report(tmp_path):
     out = tmp_path / "report"
-    assert main(["pipeline", "--terrains", "2", "--seed", "1", "--max-steps", "6", "--out", str(out)]) == 0
+    assert main(["drive", "--terrains", "2", "--seed", "1", "--max-steps", "6", "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["terrains"] == 2 and len(summary["always_forward"]) == 2
-    assert (out / "report.md").read_text().startswith("# emu pipeline report")
+    assert (out / "report.md").read_text().startswith("# emu drive report")
     assert all((out / d["picture"]).exists() for d in summary["always_forward"])
     fwd = summary["action_effects_flat"][1]
     assert fwd["action"] == "forward" and fwd["forward_m"][0] > 0.15

@@ -105,11 +105,13 @@ def test_irregular_primary_pattern_is_raised_and_fixed():
         b = build_terrain(irregular_spec(p, seed=2)).blocks
         same = a == b
         assert same.sum() >= 11, p  # the pattern does not depend on the seed
-        assert a.max() == pytest.approx(0.1), p  # top = levels * height_unit = 10 cm
+        spec = irregular_spec(p, seed=1)
+        top = spec.levels * spec.height_unit  # the pattern stands one unit above the random blocks
+        assert a.max() == pytest.approx(top), p
     rails = build_terrain(irregular_spec("rails", seed=0))
     j = slice(10, 21)
-    np.testing.assert_allclose(rails.blocks[3, j], 0.1)
-    np.testing.assert_allclose(rails.blocks[7, j], 0.1)
+    np.testing.assert_allclose(rails.blocks[3, j], top, rtol=1e-6)
+    np.testing.assert_allclose(rails.blocks[7, j], top, rtol=1e-6)
 
 
 def test_random_sequence_specs_distinct_and_reproducible():

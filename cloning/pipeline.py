@@ -1,0 +1,237 @@
+"""The main job: terrains -> autonomous instructor -> dataset -> J48 -> export -> evaluation -> report.
+
+`run_pipeline(config, out_dir)` writes::
+
+    out_dir/
+      config.json              the exact configuration and seeds
+      instruct/                demonstration traces (search.batch, resumable) + manifest
+      dataset.parquet          labelled examples (both feature sets) + dataset.<extractor>.arff
+      models/<extractor>/      exported controller packages (numpy only), tree text
+      selection.json           training size chosen by task performance (paper II-D)
+      report/                  the evaluation report (cloning.report): summary.md, figures,
+                               rules, config, rerun recordings
+
+The default is small enough for a 2-core CPU in a few minutes; `PipelineConfig.full()`
+is the paper's size (500 evaluation episodes per controller) for a GPU machine.
+Training and evaluation terrains come from different seeds and `check_disjoint` refuses
+any overlap; the size-selection terrains come from a third seed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+
+import numpy as np
+
+__all__ = ["PipelineConfig", "run_pipeline"]
+
+EXTRACTOR_LABELS = {"planes_deviations": "Planes and Deviations", "block_patterns": "Block Patterns"}
+
+
+@dataclasses.dataclass(frozen=True)
+class PipelineConfig:
+    """Sizes and seeds of one pipeline run.
+
+    Attributes:
+      train_terrains, train_seed: terrains the autonomous instructor demonstrates on.
+      eval_episodes, eval_seed: held-out terrains, one episode each per controller.
+      select_episodes, select_seed, select_fractions: training-size selection on the task
+        (fractions of the training examples; one random subset per fraction).
+      backend: "native" (CPU) or "mjx" (GPU) for instructor and evaluation.
+      step_budget: control cycles per evaluation episode.
+      footprint: the paper's sensing-footprint filter (m) for training examples, or None.
+      extractors: feature extractors to clone with.
+      stuck_variants: evaluate each cloned tree with the Robot Stuck rule on and/or off.
+      max_expansions: node budget of each 1 m A* search.
+      sensor_cell: height-grid cell the simulated range imager casts against (m).
+      recordings: episodes per controller written as rerun recordings.
+    """
+
+    train_terrains: int = 6
+    train_seed: int = 11
+    eval_episodes: int = 16
+    eval_seed: int = 22
+    select_episodes: int = 6
+    select_seed: int = 33
+    select_fractions: tuple[float, ...] = (0.5, 1.0)
+    backend: str = "native"
+    step_budget: int = 40
+    footprint: tuple[float, float] | None = (0.5, 1.0)
+    extractors: tuple[str, ...] = ("planes_deviations", "block_patterns")
+    stuck_variants: tuple[bool, ...] = (True, False)
+    max_expansions: int = 1500
+    sensor_cell: float = 0.01
+    recordings: int = 1
+
+    @staticmethod
+    def full() -> "PipelineConfig":
+        """The paper's sizes: 500 held-out episodes per controller, many training terrains."""
+        return PipelineConfig(train_terrains=400, eval_episodes=500, select_episodes=100,
+                              select_fractions=(0.1, 0.25, 0.5, 1.0), backend="mjx", step_budget=60,
+                              max_expansions=4000, sensor_cell=0.005, recordings=3)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _log(msg: str) -> None:
+    print(f"[emu] {msg}", flush=True)
+
+
+def _write_json(path: str, obj) -> None:
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=1, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o))
+    os.replace(tmp, path)
+
+
+def _train(table, extractor: str, footprint, fraction: float, seed: int):
+    from cloning.dataset import examples, filter_footprint
+    from cloning.learners import fit_learner
+    from emu_mjx.robot import ACTION_NAMES
+
+    t = filter_footprint(table, *footprint) if footprint else table
+    X, y, spec = examples(t, extractor)
+    if fraction < 1.0 and len(y):
+        rng = np.random.default_rng(seed)
+        keep = np.sort(rng.choice(len(y), max(2, int(round(fraction * len(y)))), replace=False))
+        X, y = X[keep], y[keep]
+    names = [f["name"] for f in spec["features"]]
+    units = [f.get("unit", "") for f in spec["features"]]
+    model = fit_learner("j48", X, y, feature_names=names, units=units, class_names=ACTION_NAMES)
+    return model, len(y), names, units
+
+
+def _evaluate(controllers, backend, terrains, cfg: PipelineConfig, seed: int, progress: bool):
+    from cloning.cloned import make_sensor
+    from cloning.evaluation import EpisodeConfig, run_episodes
+
+    sense = make_sensor(terrains, cell=cfg.sensor_cell, seed=seed)
+    ec = EpisodeConfig(step_budget=cfg.step_budget, seed=seed)
+    out = {}
+    for c in controllers:
+        t0 = time.perf_counter()
+        r = run_episodes(c, backend, np.arange(len(terrains)), ec, sense=sense, progress=progress)
+        out[c.name] = r
+        _log(f"  {c.name}: {r.successes}/{r.n} reached the goal {r.breakdown()} ({time.perf_counter() - t0:.1f} s)")
+    return out
+
+
+def run_pipeline(cfg: PipelineConfig, out_dir: str, progress: bool = True) -> dict:
+    """Run the whole pipeline into `out_dir`; returns the report's summary dict."""
+    from cloning.controllers import AlwaysForward, DefaultMDP
+    from cloning.cloned import ClonedController
+    from cloning.dataset import DatasetConfig, build_dataset, export_arff, write_dataset
+    from cloning.evaluation import check_disjoint
+    from cloning.export import export_controller
+    from cloning.report import Recording, write_report
+    from cloning.stuck import StuckParams
+    from cloning.tree import num_leaves, to_text
+    from emu_mjx import build_terrain, make_backend, random_sequence_specs
+    from search.astar import SearchConfig
+    from search.batch import run_batch, terrain_specs
+    from search.instructor import InstructorConfig
+
+    t_start = time.perf_counter()
+    out_dir = os.path.abspath(out_dir)
+    os.makedirs(out_dir, exist_ok=True)
+    if len({cfg.train_seed, cfg.eval_seed, cfg.select_seed}) != 3:
+        raise ValueError("PipelineConfig: train_seed, eval_seed and select_seed must differ")
+    train_specs = terrain_specs(cfg.train_terrains, cfg.train_seed)
+    eval_specs = random_sequence_specs(cfg.eval_episodes, cfg.eval_seed)
+    select_specs = random_sequence_specs(cfg.select_episodes, cfg.select_seed) if cfg.select_episodes else ()
+    check_disjoint(train_specs, eval_specs)
+    check_disjoint(train_specs, select_specs)
+    check_disjoint(select_specs, eval_specs)
+    config = {"pipeline": cfg.to_dict(), "train_seeds": sorted({int(s.seed) for s in train_specs}),
+              "eval_seeds": sorted({int(s.seed) for s in eval_specs})}
+    _write_json(os.path.join(out_dir, "config.json"), config)
+
+    # 1. The autonomous instructor (A* over teleported rollouts) on the training terrains.
+    _log(f"1/5 autonomous instructor on {cfg.train_terrains} training terrains (seed {cfg.train_seed}, {cfg.backend})")
+    icfg = InstructorConfig(search=SearchConfig(max_expansions=cfg.max_expansions))
+    summary = run_batch(os.path.join(out_dir, "instruct"), cfg.train_terrains, cfg.train_seed, cfg.backend,
+                        config=icfg, progress=progress)
+    _log(f"    solved {summary.get('solved')}/{summary.get('terrains')} terrains, {summary.get('steps')} steps, "
+         f"{summary.get('expansions')} node expansions")
+    shards = sorted(os.path.join(out_dir, "instruct", "shards", f)
+                    for f in os.listdir(os.path.join(out_dir, "instruct", "shards")) if f.endswith(".parquet"))
+
+    # 2. Dataset: replay with simulated sensors -> world model -> both feature extractors.
+    _log("2/5 dataset: replaying demonstrations through sensors, world model and feature extractors")
+    dcfg = DatasetConfig(seed=cfg.train_seed, sensor_cell=cfg.sensor_cell)
+    table = build_dataset(shards, dcfg)
+    write_dataset(os.path.join(out_dir, "dataset.parquet"), table)
+    for ex in cfg.extractors:
+        export_arff(os.path.join(out_dir, f"dataset.{ex}.arff"), table, ex)
+    _log(f"    {table.num_rows} examples")
+    if table.num_rows < 4:
+        raise RuntimeError("pipeline: the instructor produced too few examples to learn from; "
+                           "raise train_terrains or max_expansions")
+
+    # 3. Train J48 per extractor; choose the training size by task performance.
+    _log(f"3/5 J48 per extractor; training size chosen on {cfg.select_episodes} selection terrains")
+    select_terrains = [build_terrain(s) for s in select_specs]
+    select_backend = make_backend(cfg.backend, select_terrains) if select_terrains else None
+    models_dir = os.path.join(out_dir, "models")
+    os.makedirs(models_dir, exist_ok=True)
+    chosen, selection = {}, {}
+    for ex in cfg.extractors:
+        curve = []
+        for frac in (cfg.select_fractions if select_backend else (1.0,)):
+            model, n_train, names, units = _train(table, ex, cfg.footprint, frac, cfg.train_seed)
+            pkg = os.path.join(models_dir, f"{ex}-{frac:g}")
+            export_controller(model, pkg, extractor=ex, stuck=StuckParams(), stuck_enabled=True, overwrite=True,
+                              provenance={"train_seed": cfg.train_seed, "fraction": frac, "examples": n_train})
+            rate = None
+            if select_backend is not None:
+                ctrl = ClonedController(pkg, f"{EXTRACTOR_LABELS[ex]} ({frac:g})")
+                r = _evaluate([ctrl], select_backend, select_terrains, cfg, cfg.select_seed, False)[ctrl.name]
+                rate = r.successes / max(r.n, 1)
+            curve.append({"fraction": frac, "examples": n_train, "success_rate": rate, "package": pkg,
+                          "leaves": int(num_leaves(model.tree))})
+        best = max(curve, key=lambda c: (c["success_rate"] or 0.0, c["examples"]))
+        chosen[ex] = best
+        selection[ex] = curve
+        _log(f"    {EXTRACTOR_LABELS[ex]}: " + ", ".join(
+            f"{c['examples']} examples -> {c['success_rate']}" for c in curve) + f"; keep {best['examples']}")
+    _write_json(os.path.join(out_dir, "selection.json"), selection)
+
+    # 4. Export the chosen trees (Robot Stuck on and off) and read their rules.
+    _log("4/5 export: numpy-only controller packages")
+    controllers = [AlwaysForward(), DefaultMDP()]
+    rules = {}
+    for ex, best in chosen.items():
+        for stuck in cfg.stuck_variants:
+            label = f"Autonomous / {EXTRACTOR_LABELS[ex]} / {'Robot Stuck' if stuck else 'no Robot Stuck'}"
+            pkg = os.path.join(models_dir, f"{ex}-{'stuck' if stuck else 'nostuck'}")
+            model, n_train, names, units = _train(table, ex, cfg.footprint, best["fraction"], cfg.train_seed)
+            export_controller(model, pkg, extractor=ex, stuck=StuckParams(), stuck_enabled=stuck, overwrite=True,
+                              provenance={"train_seed": cfg.train_seed, "fraction": best["fraction"],
+                                          "examples": n_train})
+            controllers.append(ClonedController(pkg, label))
+            rules[label] = to_text(model.tree, names, units, None)
+    with open(os.path.join(models_dir, "rules.txt"), "w") as f:
+        f.write("\n\n".join(f"== {k}\n{v}" for k, v in rules.items()))
+
+    # 5. Evaluate everything on the held-out terrains and write the report.
+    _log(f"5/5 evaluation: {cfg.eval_episodes} held-out episodes per controller (seed {cfg.eval_seed})")
+    eval_terrains = [build_terrain(s) for s in eval_specs]
+    backend = make_backend(cfg.backend, eval_terrains)
+    results = _evaluate(controllers, backend, eval_terrains, cfg, cfg.eval_seed, progress)
+    recordings = []
+    for name, r in results.items():
+        for i in range(min(cfg.recordings, r.n)):
+            recordings.append(Recording(f"{name}, terrain {i}", eval_terrains[i], r.poses[i], r.actions[i],
+                                        str(r.outcome[i])))
+    config["wall_time_s"] = round(time.perf_counter() - t_start, 1)
+    config["instructor_summary"] = summary
+    config["selection"] = selection
+    rep = write_report(results, os.path.join(out_dir, "report"), config, rules, recordings,
+                       title="emu pipeline: cloned controllers against the paper's baselines",
+                       note=f"Backend {cfg.backend}; {cfg.eval_episodes} held-out episodes per controller.")
+    _log(f"report: {os.path.join(out_dir, 'report')} ({time.perf_counter() - t_start:.0f} s)")
+    return rep
