@@ -17,6 +17,7 @@ rules/<name>.txt       the learned trees' rules (text given by the caller)
 config.json            the exact configuration and seeds (given by the caller)
 recordings/<name>.rrd  rerun recordings of a few episodes: terrain, the robot's pose
                        and track on one timeline ``step``, the action and outcome
+                       (older .rrd files in recordings/ are removed)
 =====================  ===============================================================
 
 Every file is written to a temporary name in its folder, then renamed (`os.replace`),
@@ -261,18 +262,21 @@ def success_chart(rows: list[dict], path: str, title: str = "Success rate, Irreg
     ax.bar(x, rate, color=colours, edgecolor="black", linewidth=0.6, yerr=err, capsize=4,
            error_kw={"elinewidth": 1.0})
     for i, r in enumerate(rows):
-        ax.text(i, min(100 * r["ci_high"] + 2, 103), f"{rate[i]:.0f}%", ha="center", va="bottom", fontsize=8)
+        ax.text(i + 0.05, rate[i] + 1, f"{rate[i]:.0f}%", ha="left", va="bottom", fontsize=8)
     ax.set_xticks(x, [f"{r['name']}\n(n={r['n']})" for r in rows], rotation=30 if n > 4 else 0, ha="right"
                   if n > 4 else "center", fontsize=8)
-    ax.set_ylim(0, 112)
+    ax.set_ylim(0, 105)
+    ax.set_xlim(-0.6, n - 0.4)
     ax.set_ylabel("success rate (%), 95 % Wilson interval")
-    ax.set_title(title)
+    ax.set_title(title, pad=22)
     nb = sum(r["group"] == "baseline" for r in rows)
     if 0 < nb < n:
         ax.axvline(nb - 0.5, color="black", lw=0.8, ls="--")
+    trans = ax.get_xaxis_transform()  # x in data, y in axes fraction
     for lo, hi, label in ((0, nb, "Baseline controllers"), (nb, n, "Learned controllers")):
         if hi > lo:
-            ax.text((lo + hi - 1) / 2, 108, label, ha="center", va="center", fontsize=9, weight="bold")
+            ax.text((lo + hi - 1) / 2, 1.015, label, transform=trans, ha="center", va="bottom", fontsize=9,
+                    weight="bold")
     ax.grid(axis="y", alpha=0.3)
     ax.set_axisbelow(True)
     fig.tight_layout()
@@ -461,6 +465,12 @@ def write_report(results: Mapping[str, EpisodeResults], out_dir: str, config: di
         if seen[stem] > 1:
             stem = f"{stem}_{seen[stem]}"
         paths["recordings"].append(record_episode(os.path.join(out_dir, "recordings", f"{stem}.rrd"), rec))
+    rec_dir = os.path.join(out_dir, "recordings")
+    if os.path.isdir(rec_dir):  # recordings of an earlier report in this folder are stale
+        keep = {os.path.abspath(p) for p in paths["recordings"]}
+        for f in os.listdir(rec_dir):
+            if f.endswith(".rrd") and os.path.abspath(os.path.join(rec_dir, f)) not in keep:
+                os.remove(os.path.join(rec_dir, f))
     files = sorted(os.path.relpath(p, out_dir) for p in
                    [paths["config"], paths["results"], paths["success_chart"], paths["failure_chart"],
                     *paths["rules"], *paths["recordings"]])
