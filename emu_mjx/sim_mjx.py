@@ -101,18 +101,28 @@ class MjxBackend(Backend):
         return batched
 
     def _rollout(self, terrain_index, qpos0, qvel0, targets, friction_scale, record_every):
+        # Pad the batch to a bucket size so callers whose batch shrinks (episodes that
+        # finish, A* frontiers) reuse a few compiled shapes instead of compiling each.
+        B = len(qpos0)
+        P = _bucket(B)
+        pad = lambda a: np.concatenate([np.asarray(a), np.repeat(np.asarray(a)[:1], P - B, 0)]) if P > B else a  # noqa: E731
         fn = self._compiled(int(record_every))
         f = _float()
         qpos, qvel, traj = fn(
             self._blocks,
             self._origins,
-            jnp.asarray(terrain_index, jnp.int32),
-            jnp.asarray(qpos0, f),
-            jnp.asarray(qvel0, f),
-            jnp.asarray(targets, f),
-            jnp.asarray(friction_scale, f),
+            jnp.asarray(pad(terrain_index), jnp.int32),
+            jnp.asarray(pad(qpos0), f),
+            jnp.asarray(pad(qvel0), f),
+            jnp.asarray(pad(targets), f),
+            jnp.asarray(pad(friction_scale), f),
         )
-        return np.asarray(qpos), np.asarray(qvel), None if traj is None else np.asarray(traj)
+        return np.asarray(qpos)[:B], np.asarray(qvel)[:B], None if traj is None else np.asarray(traj)[:B]
+
+
+def _bucket(n: int) -> int:
+    """Smallest batch size >= n in {8, 16, 32, ...} (powers of two)."""
+    return max(8, 1 << (int(n) - 1).bit_length())
 
 
 def _float():
