@@ -182,3 +182,28 @@ def test_views_png_and_rrd(tmp_path, flat):
     rrd = V.record_drive(str(tmp_path / "drive.rrd"), [f, f], None, terrain, [grid, grid], [bp, bp], [pd, pd])
     assert (tmp_path / "drive.rrd").stat().st_size > 1000 and rrd.endswith(".rrd")
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".tmp_")]
+
+
+def test_onboard_path_needs_no_jax():
+    """world_model + features + array_api run with numpy alone (jax made unimportable)."""
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent("""
+        import sys
+        sys.modules["jax"] = None  # any 'import jax' now raises ImportError
+        import numpy as np
+        from cloning import features as F, world_model as W
+        rays = np.tile(np.array([0.6, 0.0, -0.8], np.float32), (144, 176, 1))
+        cam = W.Camera(rays, np.array([-0.15, 0, 0.5], np.float32), 7.5)
+        f32 = np.float32
+        frame = type("Frame", (), dict(range=np.full((144, 176), 0.75, f32), attitude=np.zeros(3, f32),
+                                       pose=np.zeros(3, f32), goal=np.array([-0.5, 0.5, 0], f32)))()
+        st, grid, bp, pd = F.step_checked(W.init_state(), frame, cam)
+        assert bp.shape == (484,) and pd.shape == (100,)
+        print("ok")
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                         cwd=str(__import__("pathlib").Path(__file__).resolve().parents[1]))
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr
