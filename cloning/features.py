@@ -199,6 +199,7 @@ def block_patterns(grid: wm.RobotGrid, frame, params: FeatureParams = FeaturePar
 
 
 @lru_cache(maxsize=8)
+@lru_cache(maxsize=8)
 def _pd_layout(params: FeatureParams):
     """Static gather layout of the regions on the pd_cell lattice (numpy): idx (R, K) int32
     flat lattice index (padded to the largest region), pad (R, K) 1 for real cells, X, Y
