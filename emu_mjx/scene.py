@@ -3,15 +3,15 @@
 Terrain is a grid of square blocks (posts) standing on flat ground at z = 0. Two scene
 layouts hold the same physics:
 
-* **patch** (native MuJoCo C, the reference): one shared square patch of static box
-  geoms around the chassis, re-laid between chunks of a rollout (`sim_native`), large
-  enough that no collider can reach past it within a chunk. One model serves every
-  terrain; each run's copy of it gets its patch positions and friction.
-* **windowed** (MJX): MJX checks every candidate geom pair at every step, so a whole
+* **native** (MuJoCo C, the reference): the same per-collider windows as below, as static
+  world geoms, wider (k covers the radius plus the farthest the collider can travel in
+  a chunk of the rollout) and re-laid between chunks (`sim_native`). One model serves
+  every terrain; each run's copy of it gets its window positions and friction.
+* **MJX**: MJX checks every candidate geom pair at every step, so a whole
   stepfield of boxes would be slow. Instead each terrain collider of the robot (four
   wheel spheres and the belly spheres) owns a small window of (2k+1) x (2k+1) box geoms
   on mocap bodies, with k = ceil(radius / block_width). Before every step the window is
-  re-placed over the blocks around the collider (`sim_mjx.window_positions`), with
+  re-placed over the blocks around the collider (`window_positions`), with
   contype/conaffinity bits so a collider only pairs with its own window. A sphere
   centred in block (i, j) can only touch blocks i +- k, j +- k, so the contacts are
   exactly those of the native scene.
@@ -31,7 +31,8 @@ from emu_mjx.robot import RobotParams
 
 __all__ = [
     "PhysicsParams",
-    "patch_scene_xml",
+    "collider_centres",
+    "collider_offsets",
     "robot_mjcf",
     "window_half_width",
     "window_positions",
@@ -162,15 +163,16 @@ def _header(physics: PhysicsParams) -> str:
 """
 
 
-def _window_bodies(prefix: str, half_width: int, contype: int, block_width: float) -> list[str]:
+def _window_elems(prefix: str, half_width: int, contype: int, block_width: float, mocap: bool) -> list[str]:
+    """(2h+1)^2 block boxes of one window: on mocap bodies (MJX) or static world geoms (native)."""
     hb = block_width / 2
-    return [
-        f'    <body name="{prefix}_{n}" mocap="true" pos="0 0 {SUNK_Z:.6g}">'
-        f'<geom type="box" size="{_f(hb, hb, BLOCK_HALF_HEIGHT)}" contype="{contype}" '
-        f'conaffinity="0" friction="{_f(TERRAIN_FRICTION, 0.005, 0.0001)}" '
-        'rgba="0.75 0.65 0.45 1"/></body>'
-        for n in range((2 * half_width + 1) ** 2)
-    ]
+    geom = (f'type="box" size="{_f(hb, hb, BLOCK_HALF_HEIGHT)}" contype="{contype}" conaffinity="0" '
+            f'friction="{_f(TERRAIN_FRICTION, 0.005, 0.0001)}" rgba="0.75 0.65 0.45 1"')
+    n = (2 * half_width + 1) ** 2
+    if mocap:
+        return [f'    <body name="{prefix}_{i}" mocap="true" pos="0 0 {SUNK_Z:.6g}"><geom {geom}/></body>'
+                for i in range(n)]
+    return [f'    <geom name="{prefix}_{i}" pos="0 0 {SUNK_Z:.6g}" {geom}/>' for i in range(n)]
 
 
 def _scene(params: RobotParams, physics: PhysicsParams, bodies: list[str], affinity: list[int]) -> str:
@@ -185,38 +187,57 @@ def _scene(params: RobotParams, physics: PhysicsParams, bodies: list[str], affin
     )
 
 
-def windowed_scene_xml(params: RobotParams, physics: PhysicsParams, block_width: float) -> str:
-    """MJX scene: one mocap window of boxes per terrain collider (see module docstring).
+def windowed_scene_xml(params: RobotParams, physics: PhysicsParams, block_width: float,
+                       half_widths: tuple[int, ...] | None = None, static: bool = False) -> str:
+    """A scene with one window of block boxes per terrain collider (see module docstring).
 
-    Mocap bodies are ordered collider by collider, each window row-major over
-    (di, dj) in [-k, k]^2, k = window_half_width(radius, block_width).
+    Collider c (four wheels FL, FR, RL, RR, then the belly spheres) pairs only with its
+    own window (contype/conaffinity bit c + 1) and the floor (bit 0). Windows are
+    ordered collider by collider, each row-major over (di, dj) in [-k, k]^2; k defaults
+    to `window_half_width(radius, block_width)`.
+
+    static=False: boxes on mocap bodies, re-placed every step (MJX). static=True: static
+    world geoms whose geom_pos the native backend lays between chunks of a rollout;
+    midphase is then disabled, because its bounding-volume tree of the world body is
+    built when the model compiles and would miss boxes that moved since.
     """
     radii = params.collider_radii
     if len(radii) > 30:
         raise ValueError("RobotParams.belly_spheres: at most 26 belly spheres (contype has 32 bits)")
-    bodies = []
-    for c, r in enumerate(radii):
-        bodies += _window_bodies(f"win{c}", window_half_width(r, block_width), 1 << (c + 1), block_width)
-    return _scene(params, physics, bodies, [1 | (1 << (c + 1)) for c in range(len(radii))])
+    if half_widths is None:
+        half_widths = tuple(window_half_width(r, block_width) for r in radii)
+    if len(half_widths) != len(radii):
+        raise ValueError(f"half_widths: expected {len(radii)} window half widths, got {len(half_widths)}")
+    elems = []
+    for c, k in enumerate(half_widths):
+        elems += _window_elems(f"win{c}", int(k), 1 << (c + 1), block_width, mocap=not static)
+    xml = _scene(params, physics, elems, [1 | (1 << (c + 1)) for c in range(len(radii))])
+    if static:
+        xml = xml.replace('cone="pyramidal"/>', 'cone="pyramidal">\n    <flag midphase="disable"/>\n  </option>', 1)
+    return xml
 
 
-def patch_scene_xml(params: RobotParams, physics: PhysicsParams, block_width: float, half_width: int) -> str:
-    """Native scene: one shared patch of (2h+1)^2 static box geoms that every collider
-    touches; their positions are model data (geom_pos) laid by `sim_native` per chunk.
+def collider_offsets(model, collider_ids) -> np.ndarray:
+    """(n_coll, 3) collider centres in the chassis frame (m), from a compiled scene at rest."""
+    import mujoco
 
-    Midphase is disabled: its bounding-volume tree of the world body is built when the
-    model compiles, so it would miss boxes that moved since. Without it MuJoCo tests the
-    few colliders against each box's bounding sphere, which is also faster here (66k vs
-    26k steps/s on one core, a patch of 13 x 13 blocks).
-    """
-    hb = block_width / 2
-    geoms = [
-        f'    <geom name="patch_{n}" type="box" size="{_f(hb, hb, BLOCK_HALF_HEIGHT)}" pos="0 0 {SUNK_Z:.6g}" '
-        f'contype="1" conaffinity="0" friction="{_f(TERRAIN_FRICTION, 0.005, 0.0001)}" rgba="0.75 0.65 0.45 1"/>'
-        for n in range((2 * half_width + 1) ** 2)
-    ]
-    xml = _scene(params, physics, geoms, [1] * len(params.collider_radii))
-    return xml.replace('cone="pyramidal"/>', 'cone="pyramidal">\n    <flag midphase="disable"/>\n  </option>', 1)
+    d = mujoco.MjData(model)
+    d.qpos[:] = 0
+    d.qpos[3] = 1.0
+    mujoco.mj_kinematics(model, d)
+    return np.array(d.geom_xpos[collider_ids])
+
+
+def collider_centres(qpos, offsets, xp=np):
+    """World centres (..., n_coll, 3) of the terrain colliders for free-joint qpos (..., >= 7)
+    and collider offsets (n_coll, 3) in the chassis frame (m)."""
+    w, x, y, z = qpos[..., 3], qpos[..., 4], qpos[..., 5], qpos[..., 6]
+    R = xp.stack([
+        xp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        xp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        xp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)  # (..., 3, 3) body -> world
+    return qpos[..., None, :3] + xp.einsum("...ij,cj->...ci", R, offsets)
 
 
 def window_positions(centres, blocks, origin, block_width: float, half_widths, xp=np):

@@ -16,19 +16,17 @@ import numpy as np
 from mujoco import mjx
 
 from emu_mjx.robot import RobotParams
-from emu_mjx.scene import PhysicsParams, window_half_width, window_positions, windowed_scene_xml
+from emu_mjx.scene import (
+    PhysicsParams,
+    collider_centres,
+    collider_offsets,
+    window_half_width,
+    window_positions,
+    windowed_scene_xml,
+)
 from emu_mjx.sim import Backend, TerrainBatch, poses_from_qpos
 
 __all__ = ["MjxBackend"]
-
-
-def _quat_to_mat(q):
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 class MjxBackend(Backend):
@@ -48,18 +46,11 @@ class MjxBackend(Backend):
         self.model = mjx.put_model(self.mj_model)
         names = [f"wheel_{n}" for n in ("fl", "fr", "rl", "rr")] + [f"belly{b}" for b in range(len(robot.belly_spheres))]
         self._collider_ids = np.array([mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in names])
-        self._offsets = self._collider_offsets()
+        self._offsets = collider_offsets(self.mj_model, self._collider_ids)
         self._half_widths = tuple(window_half_width(r, bw) for r in robot.collider_radii)
         self._blocks = jnp.asarray(self.terrains.blocks, _float())
         self._origins = jnp.asarray(self.terrains.origins, _float())
         self._compiled_fns = {}
-
-    def _collider_offsets(self) -> np.ndarray:
-        m, d = self.mj_model, mujoco.MjData(self.mj_model)
-        d.qpos[:] = 0
-        d.qpos[3] = 1.0
-        mujoco.mj_kinematics(m, d)
-        return np.array(d.geom_xpos[self._collider_ids])  # chassis at the origin, identity pose
 
     def _compiled(self, record_every: int):
         if record_every not in self._compiled_fns:
@@ -83,7 +74,7 @@ class MjxBackend(Backend):
             drive = jnp.stack([targets[0], targets[1], targets[0], targets[1]])
 
             def step(d, t):
-                centres = d.qpos[:3] + offsets @ _quat_to_mat(d.qpos[3:7]).T
+                centres = collider_centres(d.qpos, offsets, jnp)
                 mocap = window_positions(centres, blocks, origin, bw, half_widths, jnp)
                 ctrl = jnp.where(t < n_drive, drive, 0.0)
                 d = mjx.step(mr, d.replace(mocap_pos=mocap, ctrl=ctrl))

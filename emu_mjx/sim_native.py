@@ -1,10 +1,11 @@
 """Native MuJoCo backend: `mujoco.rollout` over threads, for CPUs and as the reference.
 
-One shared patch of static boxes (`scene.patch_scene_xml`) is laid over the blocks around
-the chassis at the start of each chunk of a rollout (`chunk_time`, 0.5 s by default),
-wide enough that no collider can reach past it within a chunk. Every run has its own
-copy of one model (kept between calls) holding its patch positions and friction, so runs
-on different terrains share one `mujoco.rollout` call.
+Each terrain collider has its own window of static block boxes
+(`scene.windowed_scene_xml(static=True)`), laid over the blocks around it at the start of
+each chunk of a rollout (`chunk_time`, 0.2 s by default) and wide enough that the
+collider cannot reach past it within a chunk. Every run has its own copy of one model
+(kept between calls) holding its window positions and friction, so runs on different
+terrains share one `mujoco.rollout` call.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import numpy as np
 from mujoco import rollout
 
 from emu_mjx.robot import RobotParams
-from emu_mjx.scene import PhysicsParams, patch_scene_xml, window_positions
+from emu_mjx.scene import PhysicsParams, collider_centres, collider_offsets, window_positions, windowed_scene_xml
 from emu_mjx.sim import Backend, TerrainBatch, poses_from_qpos
 
 __all__ = ["NativeBackend"]
@@ -33,28 +34,29 @@ class NativeBackend(Backend):
       terrains: a sequence of `Terrain` or a `TerrainBatch`.
       robot, physics: robot and simulation parameters.
       nthread: worker threads (default: all cores).
-      chunk_time: how often the terrain patch is re-centred on the chassis (s).
+      chunk_time: how often the windows are re-laid (s). Shorter chunks mean narrower
+        windows (fewer geom pairs per step) but more rollout calls; see docs/decisions.md.
     """
 
     def __init__(self, terrains, robot: RobotParams = RobotParams(), physics: PhysicsParams = PhysicsParams(),
-                 nthread: int | None = None, chunk_time: float = 0.5):
+                 nthread: int | None = None, chunk_time: float = 0.2):
         self.robot = robot
         self.physics = physics
         self.terrains = terrains if isinstance(terrains, TerrainBatch) else TerrainBatch.from_terrains(terrains)
         self.nthread = int(nthread or os.cpu_count() or 1)
         self.chunk_steps = max(1, int(round(chunk_time / physics.timestep)))
         bw = self.terrains.block_width
-        # Farthest a terrain collider can be from the chassis centre, plus the farthest the
-        # chassis can travel in one chunk (twice the wheels' surface speed, for slides).
-        reach = math.hypot(robot.wheelbase / 2 + robot.wheel_radius, robot.track / 2 + robot.wheel_radius)
+        # A collider can travel at most twice the wheels' surface speed (slides, spins)
+        # within a chunk; its window covers its radius plus that.
         travel = 2 * robot.max_wheel_speed * robot.wheel_radius * self.chunk_steps * physics.timestep
-        self.patch_half_width = int(math.ceil((reach + travel) / bw))
-        self.model = mujoco.MjModel.from_xml_string(patch_scene_xml(robot, physics, bw, self.patch_half_width))
+        self.half_widths = tuple(int(math.ceil((r + travel) / bw - 1e-9)) for r in robot.collider_radii)
+        self.model = mujoco.MjModel.from_xml_string(
+            windowed_scene_xml(robot, physics, bw, self.half_widths, static=True))
         names = [f"wheel_{n}" for n in ("fl", "fr", "rl", "rr")] + [f"belly{b}" for b in range(len(robot.belly_spheres))]
         self._collider_ids = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in names])
-        n_patch = (2 * self.patch_half_width + 1) ** 2
-        self._patch_ids = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"patch_{n}")
-                                    for n in range(n_patch)])
+        self._window_ids = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"win{c}_{n}")
+                                     for c, k in enumerate(self.half_widths) for n in range((2 * k + 1) ** 2)])
+        self._offsets = collider_offsets(self.model, self._collider_ids)
         self._datas = [mujoco.MjData(self.model) for _ in range(self.nthread)]
         self._nstate = mujoco.mj_stateSize(self.model, _STATE)
         self._models: list[mujoco.MjModel] = []
@@ -77,13 +79,14 @@ class NativeBackend(Backend):
             self._models[b].geom_friction[self._collider_ids, 0] = base * friction_scale[b]
         return self._models[:B]
 
-    def _lay_patches(self, models, terrain_index, qpos) -> None:
-        """Lay each run's patch over the blocks around its chassis (B runs)."""
+    def _lay_windows(self, models, terrain_index, qpos) -> None:
+        """Lay each run's collider windows over the blocks around its colliders (B runs)."""
         tb = self.terrains
         k = np.asarray(terrain_index)
-        pos = window_positions(qpos[:, None, :3], tb.blocks[k], tb.origins[k], tb.block_width, (self.patch_half_width,))
+        centres = collider_centres(qpos, self._offsets)
+        pos = window_positions(centres, tb.blocks[k], tb.origins[k], tb.block_width, self.half_widths)
         for b, m in enumerate(models):
-            m.geom_pos[self._patch_ids] = pos[b]
+            m.geom_pos[self._window_ids] = pos[b]
 
     def _rollout(self, terrain_index, qpos0, qvel0, targets, friction_scale, record_every):
         B = qpos0.shape[0]
@@ -101,7 +104,7 @@ class NativeBackend(Backend):
             if t0 < n_drive:
                 control[:, 0, 0::2] = targets[:, 0:1]
                 control[:, 0, 1::2] = targets[:, 1:2]
-            self._lay_patches(models, terrain_index, state[:, qs])
+            self._lay_windows(models, terrain_index, state[:, qs])
             out, _ = rollout.rollout(models, self._datas, state, control, nstep=t1 - t0)
             state = out[:, -1].copy()
             if record_every:
@@ -110,3 +113,4 @@ class NativeBackend(Backend):
         if record_every:
             traj = poses_from_qpos(np.concatenate(qpos_traj, 1)[:, record_every - 1 :: record_every])[0]
         return state[:, qs], state[:, vs], traj
+

@@ -7,7 +7,7 @@ import pytest
 
 from emu_mjx import ACTION_NAMES, ATOMIC_ACTIONS, RobotParams
 from emu_mjx.robot import wheel_speeds
-from emu_mjx.scene import PhysicsParams, patch_scene_xml, window_half_width, windowed_scene_xml
+from emu_mjx.scene import PhysicsParams, window_half_width, windowed_scene_xml
 
 
 def test_actions_in_paper_order():
@@ -48,10 +48,10 @@ def test_robot_params_round_trip_and_geometry():
         RobotParams(track=0.2)
 
 
-@pytest.mark.parametrize("xml_fn", ["windowed", "patch"])
+@pytest.mark.parametrize("xml_fn", ["windowed", "static"])
 def test_mjcf_compiles_with_sphere_colliders(xml_fn):
     p, ph = RobotParams(), PhysicsParams()
-    xml = windowed_scene_xml(p, ph, 0.1) if xml_fn == "windowed" else patch_scene_xml(p, ph, 0.1, 5)
+    xml = windowed_scene_xml(p, ph, 0.1, static=(xml_fn == "static"))
     m = mujoco.MjModel.from_xml_string(xml)
     assert m.nq == 11 and m.nv == 10 and m.nu == 4
     colliders = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in range(m.ngeom)
