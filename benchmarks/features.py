@@ -117,7 +117,7 @@ def bench_jax(frames, batch: int, chunk: int, cam, fp, repeats: int):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--max-batch", type=int, default=256)
-    ap.add_argument("--chunk", type=int, default=8192, help="robots per lax.map chunk for large batches")
+    ap.add_argument("--chunk", type=int, default=2048, help="robots per lax.map chunk for large batches")
     ap.add_argument("--numpy-steps", type=int, default=300)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--no-numpy", action="store_true")
@@ -166,6 +166,7 @@ def main(argv=None):
         result["jax_runs"].append({"batch": b, "chunk": chunk, "s_per_step": t, "fps": b / t,
                                    "compile_s": comp, "bp_nan_fraction": nan_bp})
         rows.append((f"jax {dev.platform}", b, t / b * 1e3, b / t, comp))
+        print(f"  batch {b}: {b / t:.0f} frames/s (compile {comp:.1f} s)", flush=True)
     print(f"device: {dev.device_kind} ({dev.platform}); jax {jax.__version__}; numpy {np.__version__}")
     print(f"{'path':<16}{'batch':>8}{'ms/frame':>12}{'frames/s':>14}{'compile s':>11}")
     for name, b, ms, fps, comp in rows:

@@ -209,8 +209,10 @@ def _height_at(heights, x, y, cell, origin, xp):
 def _camera_world(p, R, params: SensorParams, xp):
     """Camera origin (3,) and pixel rays (H*W, 3) in the world frame."""
     rays_b = xp.asarray(pixel_rays_body(params)).reshape(-1, 3)
-    o = p + R @ xp.asarray(params.mount, dtype=xp.float32)
-    d = rays_b @ R.T
+    m = xp.asarray(params.mount, dtype=xp.float32)
+    # elementwise products, not matmul: GPU matmuls default to TF32 (~1e-3 relative error)
+    o = p + xp.sum(R * m[None, :], axis=1)
+    d = xp.sum(rays_b[:, None, :] * R[None, :, :], axis=2)
     return o, d
 
 
