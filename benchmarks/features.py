@@ -7,8 +7,9 @@ Patterns + Planes and Deviations), numpy on one core and JAX on the default devi
 Input frames are rendered once by the JAX imager from a random stepfield (16 distinct
 robot poses, tiled to the batch). One timed call = one step of B robots: fuse a frame into
 each robot's world store, build the robot-relative grid, extract both vectors. Batches
-larger than ``--chunk`` are processed as ``lax.map`` over chunks (bounded memory: the
-per-robot store is 192 x 192 x 2 float32 = 295 KB). Prints a table and one JSON line.
+larger than ``--chunk`` (default 4096) are stepped as separate chunks, one jitted call
+each, so no whole-batch temporary is built (the per-robot store is 192 x 192 x 2 float32
+= 295 KB; 65,536 robots hold 19 GB). Prints a table and one JSON line.
 """
 
 from __future__ import annotations
@@ -74,41 +75,40 @@ def S_frame(frames, k):
 
 
 def bench_jax(frames, batch: int, chunk: int, cam, fp, repeats: int):
+    """Median seconds for one step of ``batch`` robots.
+
+    Batches larger than ``chunk`` are held as separate chunk states and stepped by one
+    jitted call per chunk (state donated), so no whole-batch temporary is ever built; a
+    65,536-robot batch holds 19 GB of stores plus one chunk's temporaries.
+    """
     import jax
     import jax.numpy as jnp
 
     from cloning import features as F
 
+    chunk = min(chunk, batch)
+    nc = batch // chunk
     one = jax.vmap(lambda s, f: F.step(s, f, cam, fp, jnp))
-
-    def run(state, fr):
-        if batch <= chunk:
-            s, _, bp, pd = one(state, fr)
-            return s, bp, pd
-        nc = batch // chunk
-        split = lambda a: a.reshape((nc, chunk) + a.shape[1:])  # noqa: E731
-        s, bp, pd = jax.lax.map(lambda sf: (lambda o: (o[0], o[2], o[3]))(one(*sf)),
-                                (jax.tree.map(split, state), jax.tree.map(split, fr)))
-        merge = lambda a: a.reshape((batch,) + a.shape[2:])  # noqa: E731
-        return jax.tree.map(merge, s), merge(bp), merge(pd)
-
-    fn = jax.jit(run, donate_argnums=0)
+    fn = jax.jit(lambda s, f: (lambda o: (o[0], o[2], o[3]))(one(s, f)), donate_argnums=0)
     n = frames.range.shape[0]
-    reps = -(-batch // n)
-    tile = lambda a: jnp.tile(jnp.asarray(a), (reps,) + (1,) * (a.ndim - 1))[:batch]  # noqa: E731
+    reps = -(-chunk // n)
+    tile = lambda a: jnp.tile(jnp.asarray(a), (reps,) + (1,) * (a.ndim - 1))[:chunk]  # noqa: E731
     fr = frames._replace(reflectance=np.zeros((n, 1, 1), np.float32))  # not used by the world model
-    fr = jax.tree.map(tile, fr)
-    state = F.batch_state(fp, batch)
-    state = jax.tree.map(lambda a: jnp.array(a), state)  # materialise (donated below)
+    fr = jax.tree.map(tile, fr)  # one chunk of frames, fed to every chunk of robots
+    states = [jax.tree.map(lambda a: jnp.array(a), F.batch_state(fp, chunk)) for _ in range(nc)]
+
+    def step_all(states):
+        out = [fn(s, fr) for s in states]
+        jax.block_until_ready([o[1] for o in out] + [o[0] for o in out])
+        return [o[0] for o in out], out[0][1]
+
     t0 = time.perf_counter()
-    state, bp, pd = fn(state, fr)
-    jax.block_until_ready(bp)
+    states, bp = step_all(states)
     compile_s = time.perf_counter() - t0
     times = []  # median of repeats
     for _ in range(repeats):
         t = time.perf_counter()
-        state, bp, pd = fn(state, fr)
-        jax.block_until_ready((state, bp, pd))
+        states, bp = step_all(states)
         times.append(time.perf_counter() - t)
     nan_bp = float(np.isnan(np.asarray(bp[:64])).mean())
     return float(np.median(times)), compile_s, nan_bp
@@ -117,7 +117,7 @@ def bench_jax(frames, batch: int, chunk: int, cam, fp, repeats: int):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--max-batch", type=int, default=256)
-    ap.add_argument("--chunk", type=int, default=2048, help="robots per lax.map chunk for large batches")
+    ap.add_argument("--chunk", type=int, default=4096, help="robots per jitted call for large batches")
     ap.add_argument("--numpy-steps", type=int, default=300)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--no-numpy", action="store_true")
