@@ -27,12 +27,12 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
+from _device import cpu_name  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -161,7 +161,7 @@ def time_package(pkg: str, frames_npz: str, repeats: int, extractor: str):
             ctl.decide(x, pose=pose, explain=False)
             res["tree_stuck"].append(time.perf_counter() - t0)
     n_nodes = tree.n_nodes
-    print(f"device: CPU {_cpu_name()}, one core pinned={pinned}; numpy {np.__version__}; "
+    print(f"device: CPU {cpu_name()}, one core pinned={pinned}; numpy {np.__version__}; "
           f"tree {n_nodes} nodes, depth {tree.max_depth}; {extractor}; {len(frames)} frames x {repeats}")
     print(f"{'what':<28}{'p50 ms':>10}{'p99 ms':>10}{'max ms':>10}")
     rows_out = {}
@@ -172,20 +172,11 @@ def time_package(pkg: str, frames_npz: str, repeats: int, extractor: str):
         print(f"{label:<28}{p50:>10.3f}{p99:>10.3f}{mx:>10.3f}")
     ok = rows_out["act"]["p99_ms"] < 2.0
     print(f"goal p99 < 2 ms: {'met' if ok else 'NOT met'}")
-    print(json.dumps({"benchmark": "cloning_runtime", "device": _cpu_name(), "one_core": pinned,
+    print(json.dumps({"benchmark": "cloning_runtime", "device": cpu_name(), "one_core": pinned,
                       "numpy": np.__version__, "extractor": extractor, "tree_nodes": n_nodes,
                       "frames": len(frames), "repeats": repeats, "results": rows_out, "goal_p99_met": ok}))
 
 
-def _cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 if __name__ == "__main__":

@@ -23,34 +23,17 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import time
 
 import numpy as np
+from _device import cpu_name, gpu_name  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
-def _cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "cpu"
 
 
-def _gpu_name():
-    try:
-        import jax
-
-        d = [d for d in jax.devices() if d.platform == "gpu"]
-        return d[0].device_kind if d else None
-    except Exception:
-        return None
 
 
 def controllers(args, backend, terrains, k):
@@ -122,8 +105,8 @@ def main(argv=None) -> int:
     p.add_argument("--no-native", action="store_true")
     p.add_argument("--no-mjx", action="store_true")
     args = p.parse_args(argv)
-    gpu = _gpu_name()
-    device = {"cpu": _cpu_name(), "cpu_count": os.cpu_count(), "gpu": gpu}
+    gpu = gpu_name()
+    device = {"cpu": cpu_name(), "cpu_count": os.cpu_count(), "gpu": gpu}
     rows = []
     if not args.no_native:
         rows += bench("native", args.native_episodes, args)

@@ -15,10 +15,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import time
 
 import numpy as np
+from _device import cpu_name  # noqa: E402
 
 
 def _device_name() -> str:
@@ -31,15 +31,6 @@ def _device_name() -> str:
         return "cpu"
 
 
-def _cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "cpu"
 
 
 def _start_states(backend, n_terrains: int, batch: int, seed: int):
@@ -96,7 +87,7 @@ def main(argv=None):
         be = NativeBackend(terrains, nthread=nt)
         for b in [int(x) for x in args.native_batches.split(",") if x]:
             r = bench(be, len(terrains), b, args.repeats)
-            rows.append({"backend": f"native x{nt} threads", "device": _cpu_name(), **r})
+            rows.append({"backend": f"native x{nt} threads", "device": cpu_name(), **r})
             print(rows[-1], flush=True)
     if args.mjx_batches:
         from emu_mjx.sim_mjx import MjxBackend

@@ -17,36 +17,19 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import time
 
 import numpy as np
+from _device import cpu_name, gpu_name  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 PAPER_NODES_PER_S = 1.0  # paper II-C: "each node expansion requiring around a second"
 
 
-def _cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "cpu"
 
 
-def _gpu_name():
-    try:
-        import jax
-
-        d = [d for d in jax.devices() if d.platform == "gpu"]
-        return d[0].device_kind if d else None
-    except Exception:
-        return None
 
 
 def bench(backend_name: str, n_terrains: int, seed: int, pool: int, batch_nodes: int, warmup: bool) -> dict:
@@ -104,10 +87,10 @@ def main(argv=None) -> int:
     rows = []
     if not a.no_native:
         rows.append(bench("native", a.terrains, a.seed, a.pool, a.batch_nodes, warmup=True))
-    gpu = _gpu_name()
+    gpu = gpu_name()
     if gpu:
         rows.append(bench("mjx", a.mjx_terrains, a.seed, a.mjx_pool, a.mjx_batch_nodes, warmup=True))
-    device = {"cpu": _cpu_name(), "cores": os.cpu_count(), "gpu": gpu}
+    device = {"cpu": cpu_name(), "cores": os.cpu_count(), "gpu": gpu}
     print(f"device: {device}")
     hdr = f"{'backend':8} {'searches':>8} {'K':>4} {'pool':>5} {'expansions/s':>13} {'rollouts/s':>11} " \
           f"{'s per 1 m':>10} {'median exp':>10} {'x paper':>8}"
