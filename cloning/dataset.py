@@ -124,14 +124,9 @@ def feature_columns(params: F.FeatureParams = F.FeatureParams()) -> tuple[str, .
 
 def quat_to_matrix(q) -> np.ndarray:
     """Rotation body->world from unit quaternions (..., 4) = (w, x, y, z) -> (..., 3, 3)."""
-    q = np.asarray(q, np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
+    from emu_mjx.scene import quat_to_matrix as q2m
+
+    return q2m(np.asarray(q, np.float64), np)
 
 
 def _terrain_arrays(terrain_spec: str, cell: float):

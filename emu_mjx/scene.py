@@ -33,6 +33,7 @@ __all__ = [
     "PhysicsParams",
     "collider_centres",
     "collider_offsets",
+    "quat_to_matrix",
     "robot_mjcf",
     "window_half_width",
     "window_positions",
@@ -228,15 +229,21 @@ def collider_offsets(model, collider_ids) -> np.ndarray:
     return np.array(d.geom_xpos[collider_ids])
 
 
-def collider_centres(qpos, offsets, xp=np):
-    """World centres (..., n_coll, 3) of the terrain colliders for free-joint qpos (..., >= 7)
-    and collider offsets (n_coll, 3) in the chassis frame (m)."""
-    w, x, y, z = qpos[..., 3], qpos[..., 4], qpos[..., 5], qpos[..., 6]
-    R = xp.stack([
+def quat_to_matrix(q, xp=np):
+    """Rotation body -> world (..., 3, 3) from quaternions (..., 4) = (w, x, y, z), normalised."""
+    q = q / xp.sqrt(xp.sum(q * q, axis=-1, keepdims=True))
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return xp.stack([
         xp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
         xp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
         xp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)  # (..., 3, 3) body -> world
+    ], -2)
+
+
+def collider_centres(qpos, offsets, xp=np):
+    """World centres (..., n_coll, 3) of the terrain colliders for free-joint qpos (..., >= 7)
+    and collider offsets (n_coll, 3) in the chassis frame (m)."""
+    R = quat_to_matrix(qpos[..., 3:7], xp)
     return qpos[..., None, :3] + xp.einsum("...ij,cj->...ci", R, offsets)
 
 

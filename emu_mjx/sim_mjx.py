@@ -57,7 +57,13 @@ class MjxBackend(Backend):
             self._compiled_fns[record_every] = jax.jit(self._make_rollout(record_every))
         return self._compiled_fns[record_every]
 
-    def _make_rollout(self, record_every: int):
+    def action_fn(self, record_every: int = 0):
+        """The pure one-robot rollout, for use inside other JAX programs (vmap, scan, jit):
+        f(blocks (ny, nx), origin (2,), qpos0 (11,), qvel0 (10,), targets (2,) rad/s,
+        friction_scale ()) -> (qpos (11,), qvel (10,), trajectory (T, 3) or None)."""
+        return self._make_one(record_every)
+
+    def _make_one(self, record_every: int):
         m = self.model
         physics = self.physics
         bw = self.terrains.block_width
@@ -84,6 +90,11 @@ class MjxBackend(Backend):
             d, poses = jax.lax.scan(step, d, jnp.arange(n_steps))
             traj = poses[record_every - 1 :: record_every] if record_every else None
             return d.qpos, d.qvel, traj
+
+        return one
+
+    def _make_rollout(self, record_every: int):
+        one = self._make_one(record_every)
 
         def batched(all_blocks, all_origins, terrain_index, qpos0, qvel0, targets, friction_scale):
             return jax.vmap(one)(all_blocks[terrain_index], all_origins[terrain_index], qpos0, qvel0,
