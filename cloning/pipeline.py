@@ -106,7 +106,12 @@ def _train(table, extractor: str, footprint, fraction: float, seed: int):
 
 
 def _evaluate(controllers, backend, terrains, cfg: PipelineConfig, seed: int, progress: bool):
-    from cloning.cloned import make_sensor
+    """Episodes of every controller. On MJX, cloned controllers and Always Forward run with
+    the controller inside the JAX loop (`cloning.episodes_jax`); on the native backend, and
+    for Default MDP, through the Python harness with the exported package's runtime."""
+    from cloning.cloned import ClonedController, make_sensor
+    from cloning.controllers import AlwaysForward
+    from cloning.episodes_jax import TreePolicy, run_episodes_jax
     from cloning.evaluation import EpisodeConfig, run_episodes
 
     sense = make_sensor(terrains, cell=cfg.sensor_cell, seed=seed)
@@ -114,7 +119,11 @@ def _evaluate(controllers, backend, terrains, cfg: PipelineConfig, seed: int, pr
     out = {}
     for c in controllers:
         t0 = time.perf_counter()
-        r = run_episodes(c, backend, np.arange(len(terrains)), ec, sense=sense, progress=progress)
+        if cfg.backend == "mjx" and isinstance(c, (ClonedController, AlwaysForward)):
+            policy = TreePolicy.from_package(c.package_dir, c.name) if isinstance(c, ClonedController) else TreePolicy()
+            r = run_episodes_jax(policy, backend, terrains, ec, sensor_cell=cfg.sensor_cell)
+        else:
+            r = run_episodes(c, backend, np.arange(len(terrains)), ec, sense=sense, progress=progress)
         out[c.name] = r
         _log(f"  {c.name}: {r.successes}/{r.n} reached the goal {r.breakdown()} ({time.perf_counter() - t0:.1f} s)")
     return out
