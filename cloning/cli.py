@@ -6,6 +6,7 @@
     emu actions                         what each atomic action does on flat ground
     emu instruct --terrains N ...       the autonomous instructor over many terrains
     emu console [--port P]              the human instructor console (a local web page)
+    emu export --dataset D --out DIR    J48 on a dataset -> the numpy-only controller package
 
 The CLI sits at the end of the data flow (DESIGN.md), so it may import every package.
 """
@@ -208,6 +209,31 @@ def cmd_drive(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    """Train a tree on a dataset and export the numpy-only controller package."""
+    from cloning.dataset import examples, filter_footprint, read_dataset
+    from cloning.export import export_controller
+    from cloning.learners import fit_learner
+    from cloning.tree import to_text
+    from emu_mjx.robot import ACTION_NAMES
+
+    table = read_dataset(args.dataset)
+    if args.footprint:
+        table = filter_footprint(table, *args.footprint)
+    X, y, spec = examples(table, args.extractor)
+    if len(y) == 0:
+        raise ValueError(f"dataset: no examples in {args.dataset!r} (after the footprint filter)")
+    names = [f["name"] for f in spec["features"]]
+    units = [f.get("unit", "") for f in spec["features"]]
+    model = fit_learner(args.learner, X, y, feature_names=names, units=units, class_names=ACTION_NAMES)
+    out = export_controller(model, args.out, extractor=args.extractor, stuck_enabled=not args.no_stuck,
+                            overwrite=args.overwrite,
+                            provenance={"dataset": os.path.abspath(args.dataset), "examples": int(len(y))})
+    print(to_text(model.tree, names, units, ACTION_NAMES))
+    print(f"[emu] exported {args.learner} on {len(y)} examples -> {out} (pip install {out})")
+    return 0
+
+
 def cmd_instruct(args_rest: list[str]) -> int:
     from search.batch import instruct_main
 
@@ -257,6 +283,17 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--seed", type=int, default=0)
     a.add_argument("--runs", type=int, default=8)
     a.set_defaults(fn=cmd_actions)
+
+    e = sub.add_parser("export", help="train a tree on a dataset and write the numpy-only controller package")
+    e.add_argument("--dataset", required=True, help="a dataset Parquet file (cloning.dataset)")
+    e.add_argument("--out", required=True, help="package folder to write")
+    e.add_argument("--extractor", choices=("planes_deviations", "block_patterns"), default="planes_deviations")
+    e.add_argument("--learner", choices=("j48", "cart"), default="j48", help="a tree learner (exportable)")
+    e.add_argument("--footprint", type=float, nargs=2, metavar=("LO", "HI"), default=(0.5, 1.0),
+                   help="sensing-footprint filter in m (the paper: 0.5 1.0)")
+    e.add_argument("--no-stuck", action="store_true", help="export with the Robot Stuck rule off")
+    e.add_argument("--overwrite", action="store_true")
+    e.set_defaults(fn=cmd_export)
 
     sub.add_parser("instruct", help="run the autonomous instructor over many terrains (see emu instruct -h)",
                    add_help=False)

@@ -42,3 +42,35 @@ def test_console_script_is_installed():
     exe = os.path.join(os.path.dirname(sys.executable), "emu")
     r = subprocess.run([exe, "--help"], capture_output=True, text=True)
     assert r.returncode == 0 and "pipeline" in r.stdout
+
+
+def test_export_command_writes_a_package(tmp_path):
+    """`emu export`: dataset -> J48 -> a package that loads with its own runtime."""
+    import numpy as np
+    import pyarrow as pa
+
+    from cloning.cloned import load_runtime
+    from cloning.dataset import DatasetConfig, feature_columns, write_dataset
+    from cloning.features import block_patterns_spec, planes_deviations_spec
+
+    cols = feature_columns(DatasetConfig().features)
+    rng = np.random.default_rng(0)
+    n = 60
+    data = {c: rng.normal(size=n).astype(np.float32) for c in cols}
+    data.update(trace=["t"] * n, episode=np.zeros(n, np.int32), terrain_id=np.zeros(n, np.int64),
+                step=np.arange(n, dtype=np.int32), instructor=["autonomous"] * n, footprint=np.full(n, 0.7),
+                terrain_seed=np.zeros(n, np.int64), seed=np.zeros(n, np.int64), sensor_seed=np.zeros(n, np.int64),
+                action=np.where(data[cols[0]] > 0, 1, 3).astype(np.int8), action_name=["x"] * n,
+                flags=np.zeros(n, np.int32))
+    import json
+
+    meta = {"emu.dataset.format": "emu-dataset", "emu.dataset.version": "1",
+            "emu.dataset.feature_specs": json.dumps({"block_patterns": block_patterns_spec().to_dict(),
+                                                     "planes_deviations": planes_deviations_spec().to_dict()})}
+    table = pa.table(data).replace_schema_metadata(meta)
+    ds = tmp_path / "d.parquet"
+    write_dataset(str(ds), table)
+    out = tmp_path / "pkg"
+    assert main(["export", "--dataset", str(ds), "--out", str(out)]) == 0
+    runtime = load_runtime(str(out))
+    runtime.load_model_file(str(out / "emu_controller" / "model.json"))
