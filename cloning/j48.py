@@ -78,10 +78,6 @@ def _eq(a: float, b: float) -> bool:
     return (a - b < SMALL) and (b - a < SMALL)
 
 
-def _gr_or_eq(a, b):
-    return b - a < SMALL
-
-
 def _sm_or_eq(a: float, b: float) -> bool:
     return a - b < SMALL
 
