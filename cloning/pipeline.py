@@ -48,6 +48,10 @@ class PipelineConfig:
       max_expansions: node budget of each 1 m A* search.
       sensor_cell: height-grid cell the simulated range imager casts against (m).
       recordings: episodes per controller written as rerun recordings.
+      oracle_episodes: held-out episodes of the A* oracle (it plans in the simulator every
+        cycle: costly on a CPU, so 0 by default).
+      human_dir: the human console's evaluation folder, for the Human Expert baseline
+        (its terrains must be disjoint from the training terrains), or None.
     """
 
     train_terrains: int = 6
@@ -65,13 +69,15 @@ class PipelineConfig:
     max_expansions: int = 1500
     sensor_cell: float = 0.01
     recordings: int = 1
+    oracle_episodes: int = 0
+    human_dir: str | None = None
 
     @staticmethod
     def full() -> "PipelineConfig":
         """The paper's sizes: 500 held-out episodes per controller, many training terrains."""
         return PipelineConfig(train_terrains=400, eval_episodes=500, select_episodes=100,
                               select_fractions=(0.1, 0.25, 0.5, 1.0), backend="mjx", step_budget=60,
-                              max_expansions=4000, sensor_cell=0.005, recordings=3)
+                              max_expansions=4000, sensor_cell=0.005, recordings=3, oracle_episodes=100)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -231,6 +237,22 @@ def run_pipeline(cfg: PipelineConfig, out_dir: str, progress: bool = True) -> di
     eval_terrains = [build_terrain(s) for s in eval_specs]
     backend = make_backend(cfg.backend, eval_terrains)
     results = _evaluate(controllers, backend, eval_terrains, cfg, cfg.eval_seed, progress)
+    if cfg.oracle_episodes:
+        from cloning.evaluation import EpisodeConfig, run_episodes
+        from search.oracle import AStarOracle
+
+        n = min(cfg.oracle_episodes, len(eval_terrains))
+        r = run_episodes(AStarOracle(backend), backend, np.arange(n),
+                         EpisodeConfig(step_budget=cfg.step_budget, seed=cfg.eval_seed), progress=progress)
+        results["A* Oracle"] = dataclasses.replace(r, controller="A* Oracle")
+        _log(f"  A* Oracle: {r.successes}/{r.n} reached the goal {r.breakdown()}")
+    if cfg.human_dir:
+        from cloning.human import load_human_results
+
+        human = load_human_results(cfg.human_dir, step_budget=cfg.step_budget)
+        check_disjoint(train_specs, human.specs())
+        results[human.results.controller] = human.results
+        _log(f"  Human Expert: {human.results.successes}/{human.results.n} recorded runs reached the goal")
     recordings = []
     for name, r in results.items():
         for i in range(min(cfg.recordings, r.n)):
