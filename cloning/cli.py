@@ -139,7 +139,8 @@ def cmd_pipeline(args) -> int:
     overrides = {k: v for k, v in {
         "train_terrains": args.train_terrains, "eval_episodes": args.episodes, "backend": args.backend,
         "select_episodes": args.select_episodes, "step_budget": args.step_budget,
-        "oracle_episodes": args.oracle_episodes, "human_dir": args.human}.items() if v is not None}
+        "oracle_episodes": args.oracle_episodes, "human_dir": args.human,
+        "human_train_dir": args.human_demos}.items() if v is not None}
     cfg = dataclasses.replace(cfg, **overrides)
     run_pipeline(cfg, args.out, progress=not args.no_progress)
     print(f"[emu] open {os.path.join(args.out, 'report', 'summary.md')}")
@@ -261,6 +262,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--step-budget", type=int, default=None)
     p.add_argument("--oracle-episodes", type=int, default=None, help="held-out episodes of the A* oracle")
     p.add_argument("--human", default=None, help="the human console's evaluation folder (Human Expert)")
+    p.add_argument("--human-demos", default=None,
+                   help="the human console's demonstrations folder: clone human-instructor controllers too")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(fn=cmd_pipeline)
 

@@ -52,6 +52,10 @@ class PipelineConfig:
         cycle: costly on a CPU, so 0 by default).
       human_dir: the human console's evaluation folder, for the Human Expert baseline
         (its terrains must be disjoint from the training terrains), or None.
+      human_train_dir: the human console's demonstrations (its `train/` folder of solved
+        runs): the human-instructor controllers of the paper's eight permutations are
+        cloned from them (all examples; human steps have no sensing footprint). None:
+        only the autonomous instructor's four permutations.
     """
 
     train_terrains: int = 6
@@ -71,6 +75,7 @@ class PipelineConfig:
     recordings: int = 1
     oracle_episodes: int = 0
     human_dir: str | None = None
+    human_train_dir: str | None = None
 
     @staticmethod
     def full() -> "PipelineConfig":
@@ -99,7 +104,8 @@ def _train(table, extractor: str, footprint, fraction: float, seed: int):
     from cloning.learners import fit_learner
     from emu_mjx.robot import ACTION_NAMES
 
-    t = filter_footprint(table, *footprint) if footprint else table
+    # the footprint filter applies to the autonomous instructor's steps; human steps have none
+    t = filter_footprint(table, *footprint, keep_unknown=True) if footprint else table
     X, y, spec = examples(t, extractor)
     if fraction < 1.0 and len(y):
         rng = np.random.default_rng(seed)
@@ -229,6 +235,30 @@ def run_pipeline(cfg: PipelineConfig, out_dir: str, progress: bool = True) -> di
                                           "examples": n_train})
             controllers.append(ClonedController(pkg, label))
             rules[label] = to_text(model.tree, names, units, None)
+    if cfg.human_train_dir:
+        from emu_mjx.terrain import TerrainSpec
+        from search.traces import read_traces, table_to_episodes
+
+        folder = cfg.human_train_dir
+        sub = os.path.join(folder, "train")
+        folder = sub if os.path.isdir(sub) else folder
+        files = sorted(os.path.join(folder, f) for f in os.listdir(folder) if f.endswith(".parquet"))
+        if not files:
+            raise ValueError(f"human_train_dir: no demonstration traces (*.parquet) in {folder!r}")
+        human_specs = [TerrainSpec.from_json(e.terrain_spec) for f in files for e in table_to_episodes(read_traces(f))]
+        check_disjoint(human_specs, eval_specs)
+        human_table = build_dataset(files, dcfg)
+        write_dataset(os.path.join(out_dir, "dataset.human.parquet"), human_table)
+        _log(f"    human demonstrations: {len(files)} runs, {human_table.num_rows} examples")
+        for ex in cfg.extractors:
+            for stuck in cfg.stuck_variants:
+                label = f"Human / {EXTRACTOR_LABELS[ex]} / {'Robot Stuck' if stuck else 'no Robot Stuck'}"
+                pkg = os.path.join(models_dir, f"human-{ex}-{'stuck' if stuck else 'nostuck'}")
+                model, n_train, names, units = _train(human_table, ex, None, 1.0, cfg.train_seed)
+                export_controller(model, pkg, extractor=ex, stuck=StuckParams(), stuck_enabled=stuck,
+                                  overwrite=True, provenance={"instructor": "human", "examples": n_train})
+                controllers.append(ClonedController(pkg, label))
+                rules[label] = to_text(model.tree, names, units, None)
     with open(os.path.join(models_dir, "rules.txt"), "w") as f:
         f.write("\n\n".join(f"== {k}\n{v}" for k, v in rules.items()))
 

@@ -6,12 +6,36 @@ import json
 from cloning.pipeline import PipelineConfig, run_pipeline
 
 
+def _human_demonstrations(folder):
+    """Solved demonstrations written as a person's runs would be (instructor "human",
+    no sensing footprint), in the shared trace format, from the A* instructor on small
+    fields with seeds disjoint from the pipeline's."""
+    import dataclasses
+    import glob
+
+    import numpy as np
+
+    from search.batch import run_batch
+    from search.traces import read_traces, table_to_episodes, write_traces
+
+    run_batch(str(folder / "a"), 2, seed=77, terrain_kind="small", progress=False)
+    eps = [e for f in sorted(glob.glob(str(folder / "a" / "shards" / "*.parquet")))
+           for e in table_to_episodes(read_traces(f)) if e.status == "solved"]
+    human = [dataclasses.replace(e, instructor="human", footprint=np.full_like(e.footprint, np.nan)) for e in eps]
+    (folder / "human" / "train").mkdir(parents=True)
+    write_traces(str(folder / "human" / "train" / "runs.parquet"), human)
+    return folder / "human", len(human)
+
+
 def test_pipeline_end_to_end(tmp_path):
+    human_dir, n_human = _human_demonstrations(tmp_path / "demos")
+    assert n_human > 0
     cfg = PipelineConfig(train_terrains=2, eval_episodes=2, select_episodes=0, step_budget=8, max_expansions=600,
-                         extractors=("planes_deviations",), stuck_variants=(True,))
+                         extractors=("planes_deviations",), stuck_variants=(True,), human_train_dir=str(human_dir))
     run_pipeline(cfg, str(tmp_path), progress=False)
     summary = (tmp_path / "report" / "summary.md").read_text()
-    for name in ("Always Forward", "Default MDP", "Autonomous / Planes and Deviations / Robot Stuck"):
+    for name in ("Always Forward", "Default MDP", "Autonomous / Planes and Deviations / Robot Stuck",
+                 "Human / Planes and Deviations / Robot Stuck"):
         assert name in summary
     results = json.loads((tmp_path / "report" / "results.json").read_text())
     assert results  # one entry per controller, with its episodes' outcomes
