@@ -13,7 +13,10 @@ episodes compile once although fewer robots stay active over time; the first run
 timed as "cold" (compilation included), a second identical run as "warm".
 
     python benchmarks/evaluation.py                            # native here, MJX on a GPU
-    python benchmarks/evaluation.py --episodes 500 --model out/pipeline/package
+    python benchmarks/evaluation.py --episodes 500 --model out/pipeline/models/planes_deviations-stuck
+
+On MJX the script also times the same episodes with the controller inside the JAX loop
+(`cloning.episodes_jax`: Always Forward, and the cloned tree with ``--model``).
 
 Prints a table and one JSON line (prefix "JSON ") with the device names.
 """
@@ -90,6 +93,32 @@ def bench(backend_name: str, n: int, args) -> list[dict]:
                      "episodes_per_s": round(n / times[-1], 2), "cycles": int(r.steps.sum()),
                      "successes": r.successes, "breakdown": r.breakdown()})
         print(f"  {backend_name:6s} {ctrl.name:28s} {n:5d} episodes  {times[-1]:8.2f} s "
+              f"(cold {times[0]:.2f} s)  {r.successes}/{n} goal", flush=True)
+    if backend_name == "mjx":
+        rows += bench_jax_loop(getattr(be, "backend", be), terrains, cfg, args, build_s)
+    return rows
+
+
+def bench_jax_loop(backend, terrains, cfg, args, build_s) -> list[dict]:
+    """The same episodes with the whole control cycle inside JAX (cloning.episodes_jax)."""
+    from cloning.episodes_jax import TreePolicy, run_episodes_jax
+
+    policies = [TreePolicy(name="Always Forward (JAX loop)")]
+    if args.model and os.path.isfile(os.path.join(args.model, "emu_controller", "model.json")):
+        policies.append(TreePolicy.from_package(args.model, "Cloned (JAX loop)"))
+    rows, n = [], len(terrains)
+    for policy in policies:
+        times = []
+        for rep in range(2):
+            t0 = time.perf_counter()
+            r = run_episodes_jax(policy, backend, terrains, cfg)
+            times.append(time.perf_counter() - t0)
+        rows.append({"backend": "mjx (JAX loop)", "controller": policy.name, "episodes": n, "terrains": n,
+                     "step_budget": args.step_budget, "backend_build_s": round(build_s, 2),
+                     "wall_s_cold": round(times[0], 2), "wall_s": round(times[-1], 2),
+                     "episodes_per_s": round(n / times[-1], 2), "cycles": int(r.steps.sum()),
+                     "successes": r.successes, "breakdown": r.breakdown()})
+        print(f"  mjx-loop {policy.name:26s} {n:5d} episodes  {times[-1]:8.2f} s "
               f"(cold {times[0]:.2f} s)  {r.successes}/{n} goal", flush=True)
     return rows
 

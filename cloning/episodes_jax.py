@@ -28,6 +28,7 @@ from cloning.evaluation import SUCCESS, EpisodeConfig, EpisodeResults, _keys
 __all__ = ["TreePolicy", "run_episodes_jax"]
 
 _CODES = {1: SUCCESS, 2: "flipped", 3: "stuck", 4: "left_corridor", 5: "budget"}
+_COMPILED: dict = {}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,7 +147,11 @@ def run_episodes_jax(policy: TreePolicy, backend, terrains, config: EpisodeConfi
         return code, poses, actions, active
 
     f = _float()
-    run = jax.jit(jax.vmap(episode))
+    # One compile per (backend, policy, batch, settings): repeated calls reuse it.
+    key = (id(backend), id(policy), N, heights.shape, config, sensor_cell, sp, fp)
+    run = _COMPILED.get(key)
+    if run is None:
+        run = _COMPILED[key] = jax.jit(jax.vmap(episode))
     code, poses, actions, active = run(
         jnp.asarray(tb.blocks, f), jnp.asarray(tb.origins, f), jnp.asarray(heights), jnp.asarray(h_origin),
         jnp.asarray(goal), jnp.asarray(tb.corridors, f), jnp.asarray(tb.x_end, f),
