@@ -2,6 +2,7 @@
 
 from emu_mjx.robot import ACTION_NAMES, ATOMIC_ACTIONS, RobotParams
 from emu_mjx.scene import PhysicsParams
+from emu_mjx.sensors import Frame, SensorParams
 from emu_mjx.sim import Outcome, RestState, StepResult, TerrainBatch
 from emu_mjx.terrain import (
     Corridor,
@@ -20,10 +21,12 @@ __all__ = [
     "ACTION_NAMES",
     "ATOMIC_ACTIONS",
     "Corridor",
+    "Frame",
     "Outcome",
     "PhysicsParams",
     "RestState",
     "RobotParams",
+    "SensorParams",
     "StepResult",
     "Terrain",
     "TerrainBatch",
