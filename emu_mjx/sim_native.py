@@ -2,7 +2,7 @@
 
 Each terrain collider has its own window of static block boxes
 (`scene.windowed_scene_xml(static=True)`), laid over the blocks around it at the start of
-each chunk of a rollout (`chunk_time`, 0.2 s by default) and wide enough that the
+each chunk of a rollout (`chunk_time`, 0.25 s by default) and wide enough that the
 collider cannot reach past it within a chunk. Every run has its own copy of one model
 (kept between calls) holding its window positions and friction, so runs on different
 terrains share one `mujoco.rollout` call.
@@ -39,7 +39,7 @@ class NativeBackend(Backend):
     """
 
     def __init__(self, terrains, robot: RobotParams = RobotParams(), physics: PhysicsParams = PhysicsParams(),
-                 nthread: int | None = None, chunk_time: float = 0.2):
+                 nthread: int | None = None, chunk_time: float = 0.25):
         self.robot = robot
         self.physics = physics
         self.terrains = terrains if isinstance(terrains, TerrainBatch) else TerrainBatch.from_terrains(terrains)
