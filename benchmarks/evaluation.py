@@ -82,18 +82,8 @@ def bench(backend_name: str, n: int, args) -> list[dict]:
     cfg = EpisodeConfig(step_budget=args.step_budget, seed=args.seed)
     rows = []
     for ctrl, sense in controllers(args, be, terrains, k):
-        times = []
-        for rep in range(2 if backend_name == "mjx" else 1):
-            t0 = time.perf_counter()
-            r = run_episodes(ctrl, be, k, cfg, sense=sense)
-            times.append(time.perf_counter() - t0)
-        rows.append({"backend": backend_name, "controller": ctrl.name, "episodes": n, "terrains": n,
-                     "step_budget": args.step_budget, "backend_build_s": round(build_s, 2),
-                     "wall_s_cold": round(times[0], 2), "wall_s": round(times[-1], 2),
-                     "episodes_per_s": round(n / times[-1], 2), "cycles": int(r.steps.sum()),
-                     "successes": r.successes, "breakdown": r.breakdown()})
-        print(f"  {backend_name:6s} {ctrl.name:28s} {n:5d} episodes  {times[-1]:8.2f} s "
-              f"(cold {times[0]:.2f} s)  {r.successes}/{n} goal", flush=True)
+        times, r = _timed(lambda: run_episodes(ctrl, be, k, cfg, sense=sense), 2 if backend_name == "mjx" else 1)
+        rows.append(_row(backend_name, ctrl.name, args, build_s, times, r))
     if backend_name == "mjx":
         rows += bench_jax_loop(getattr(be, "backend", be), terrains, cfg, args, build_s)
     return rows
@@ -106,21 +96,32 @@ def bench_jax_loop(backend, terrains, cfg, args, build_s) -> list[dict]:
     policies = [TreePolicy(name="Always Forward (JAX loop)")]
     if args.model and os.path.isfile(os.path.join(args.model, "emu_controller", "model.json")):
         policies.append(TreePolicy.from_package(args.model, "Cloned (JAX loop)"))
-    rows, n = [], len(terrains)
+    rows = []
     for policy in policies:
-        times = []
-        for rep in range(2):
-            t0 = time.perf_counter()
-            r = run_episodes_jax(policy, backend, terrains, cfg)
-            times.append(time.perf_counter() - t0)
-        rows.append({"backend": "mjx (JAX loop)", "controller": policy.name, "episodes": n, "terrains": n,
-                     "step_budget": args.step_budget, "backend_build_s": round(build_s, 2),
-                     "wall_s_cold": round(times[0], 2), "wall_s": round(times[-1], 2),
-                     "episodes_per_s": round(n / times[-1], 2), "cycles": int(r.steps.sum()),
-                     "successes": r.successes, "breakdown": r.breakdown()})
-        print(f"  mjx-loop {policy.name:26s} {n:5d} episodes  {times[-1]:8.2f} s "
-              f"(cold {times[0]:.2f} s)  {r.successes}/{n} goal", flush=True)
+        times, r = _timed(lambda: run_episodes_jax(policy, backend, terrains, cfg), 2)
+        rows.append(_row("mjx (JAX loop)", policy.name, args, build_s, times, r))
     return rows
+
+
+def _timed(fn, repeats: int):
+    """(wall times of `repeats` calls, the last result); the first call includes compiling."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        r = fn()
+        times.append(time.perf_counter() - t0)
+    return times, r
+
+
+def _row(backend: str, controller: str, args, build_s: float, times, r) -> dict:
+    n = r.n
+    print(f"  {backend:14s} {controller:32s} {n:5d} episodes  {times[-1]:8.2f} s "
+          f"(cold {times[0]:.2f} s)  {r.successes}/{n} goal", flush=True)
+    return {"backend": backend, "controller": controller, "episodes": n, "terrains": n,
+            "step_budget": args.step_budget, "backend_build_s": round(build_s, 2),
+            "wall_s_cold": round(times[0], 2), "wall_s": round(times[-1], 2),
+            "episodes_per_s": round(n / times[-1], 2), "cycles": int(r.steps.sum()),
+            "successes": r.successes, "breakdown": r.breakdown()}
 
 
 def main(argv=None) -> int:
