@@ -99,7 +99,7 @@ def main(argv=None):
             print(rows[-1], flush=True)
 
     print()
-    print(f"| backend | device | batch | first call s (compile) | rollouts/s | steps/s | node expansions/s |")
+    print("| backend | device | batch | first call s (compile) | rollouts/s | steps/s | node expansions/s |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['backend']} | {r['device']} | {r['batch']} | {r['first_call_s']} | {r['rollouts_per_s']:,.0f} | "

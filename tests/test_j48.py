@@ -14,7 +14,6 @@ import pytest
 from cloning.arff import read_arff, write_arff
 from cloning.j48 import J48Config, fit_j48, weka_add_errs
 from cloning.tree import (
-    Tree,
     decision_path_rules,
     num_leaves,
     num_nodes,

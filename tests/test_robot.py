@@ -1,8 +1,6 @@
-import dataclasses
 import math
 
 import mujoco
-import numpy as np
 import pytest
 
 from emu_mjx import ACTION_NAMES, ATOMIC_ACTIONS, RobotParams

@@ -1,7 +1,6 @@
 """Sensors: camera geometry, JAX imager vs the exact numpy reference, noise, batching."""
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
