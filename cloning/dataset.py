@@ -317,18 +317,10 @@ def write_dataset(path, table: pa.Table) -> str:
 
 def read_dataset(path) -> pa.Table:
     """Read and validate a dataset file (format, version, provenance and feature columns)."""
+    from search.traces import read_versioned_table
+
     path = os.fspath(path)
-    try:
-        t = pq.read_table(path)
-    except Exception as e:  # pyarrow raises several types
-        raise ValueError(f"read_dataset: {path!r} is not a readable Parquet file: {e}") from e
-    meta = {k.decode(): v.decode() for k, v in (t.schema.metadata or {}).items()}
-    if meta.get("emu.dataset.format") != DATASET_FORMAT:
-        raise ValueError(f"read_dataset: {path!r}: expected format {DATASET_FORMAT!r}, got "
-                         f"{meta.get('emu.dataset.format')!r}")
-    if meta.get("emu.dataset.version") != str(DATASET_VERSION):
-        raise ValueError(f"read_dataset: {path!r}: expected dataset version {DATASET_VERSION}, got "
-                         f"{meta.get('emu.dataset.version')!r}")
+    t, meta = read_versioned_table(path, "emu.dataset", DATASET_FORMAT, DATASET_VERSION, "read_dataset")
     specs = json.loads(meta["emu.dataset.feature_specs"])
     need = list(PROVENANCE) + [f["name"] for s in specs.values() for f in s["features"]]
     missing = [c for c in need if c not in t.schema.names]

@@ -225,20 +225,28 @@ def write_traces(path, episodes: Sequence[Episode], extra_metadata: dict | None 
     return path
 
 
-def read_traces(path) -> TraceFile:
-    """Read and validate a trace file (format name, version, columns and their types)."""
-    path = os.fspath(path)
+def read_versioned_table(path, prefix: str, fmt: str, version: int, who: str):
+    """Read a Parquet file whose schema metadata names its format and version
+    (``<prefix>.format``, ``<prefix>.version``); returns (table, metadata dict of str).
+    A clear ValueError (naming `who` and the file) for an unreadable file or another
+    format or version. Shared by the trace and dataset readers."""
     try:
         table = pq.read_table(path)
     except Exception as e:  # pyarrow raises several types for a bad file
-        raise ValueError(f"read_traces: {path!r} is not a readable Parquet file: {e}") from e
+        raise ValueError(f"{who}: {path!r} is not a readable Parquet file: {e}") from e
     meta = {k.decode(): v.decode() for k, v in (table.schema.metadata or {}).items()}
-    if meta.get("emu.trace.format") != TRACE_FORMAT:
-        raise ValueError(f"read_traces: {path!r}: expected format {TRACE_FORMAT!r}, "
-                         f"got {meta.get('emu.trace.format')!r}")
-    if meta.get("emu.trace.version") != str(TRACE_VERSION):
-        raise ValueError(f"read_traces: {path!r}: expected trace version {TRACE_VERSION}, "
-                         f"got {meta.get('emu.trace.version')!r}")
+    if meta.get(f"{prefix}.format") != fmt:
+        raise ValueError(f"{who}: {path!r}: expected format {fmt!r}, got {meta.get(prefix + '.format')!r}")
+    if meta.get(f"{prefix}.version") != str(version):
+        raise ValueError(f"{who}: {path!r}: expected {prefix.split('.')[-1]} version {version}, "
+                         f"got {meta.get(prefix + '.version')!r}")
+    return table, meta
+
+
+def read_traces(path) -> TraceFile:
+    """Read and validate a trace file (format name, version, columns and their types)."""
+    path = os.fspath(path)
+    table, meta = read_versioned_table(path, "emu.trace", TRACE_FORMAT, TRACE_VERSION, "read_traces")
     for f in TRACE_SCHEMA:
         if f.name not in table.schema.names:
             raise ValueError(f"read_traces: {path!r}: missing column {f.name!r}")
