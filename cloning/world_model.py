@@ -223,7 +223,7 @@ def frame_points(range_img, attitude, pose, cam: Camera, params: WorldModelParam
     lz0 = sr_ * by + cr * bz
     lx = cp * bx + sp * lz0
     lz = -sp * bx + cp * lz0
-    flat = _not_steep(xp.stack([lx, ly, lz], -1), valid, np.cos(np.deg2rad(params.wall_deg)), xp)
+    flat = _not_steep(lx, ly, lz, valid, np.cos(np.deg2rad(params.wall_deg)), xp)
     cy, sy = xp.cos(yaw), xp.sin(yaw)
     wx = pose[0] + cy * lx - sy * ly
     wy = pose[1] + sy * lx + cy * ly
@@ -231,25 +231,29 @@ def frame_points(range_img, attitude, pose, cam: Camera, params: WorldModelParam
     return wx.reshape(-1), wy.reshape(-1), z.reshape(-1), (valid & flat).reshape(-1)
 
 
-def _not_steep(Pts, valid, cos_max, xp):
+def _not_steep(lx, ly, lz, valid, cos_max, xp):
     """(Hs, Ws) bool: surface at each image point is not steeper than acos(cos_max).
 
-    Pts (Hs, Ws, 3) levelled points; rows are image rows (range grows upwards in the image).
+    lx, ly, lz (Hs, Ws): levelled points; rows are image rows (range grows upwards in the
+    image). Works on the three components separately: contiguous (Hs, Ws) arrays are
+    several times cheaper in numpy than strided views of one (Hs, Ws, 3) array.
     """
-    Pn = xp.where(valid[..., None], Pts, np.nan)
-    pad_r = xp.full((1,) + Pn.shape[1:], np.nan, Pn.dtype)
-    up = xp.concatenate([pad_r, Pn[:-1]], 0) - Pn  # previous row minus this
-    dn = xp.concatenate([Pn[1:], pad_r], 0) - Pn  # next row minus this
-    pad_c = xp.full((Pn.shape[0], 1, 3), np.nan, Pn.dtype)
-    lf = xp.concatenate([pad_c, Pn[:, :-1]], 1)
-    rt = xp.concatenate([Pn[:, 1:], pad_c], 1)
-    col = xp.where(xp.isfinite(lf) & xp.isfinite(rt), rt - lf,
-                   xp.where(xp.isfinite(rt), rt - Pn, lf - Pn))
+    nan = np.float32(np.nan)
+    P = [xp.where(valid, c, nan) for c in (lx, ly, lz)]
+    pad_r = xp.full((1,) + P[0].shape[1:], nan, P[0].dtype)
+    pad_c = xp.full((P[0].shape[0], 1), nan, P[0].dtype)
+    up = [xp.concatenate([pad_r, c[:-1]], 0) - c for c in P]  # previous row minus this
+    dn = [xp.concatenate([c[1:], pad_r], 0) - c for c in P]  # next row minus this
+    lf = [xp.concatenate([pad_c, c[:, :-1]], 1) for c in P]
+    rt = [xp.concatenate([c[:, 1:], pad_c], 1) for c in P]
+    # a point's three components are NaN together, so one component's mask serves all
+    has_l, has_r = xp.isfinite(lf[0]), xp.isfinite(rt[0])
+    col = [xp.where(has_l & has_r, r - l, xp.where(has_r, r - c, l - c)) for c, l, r in zip(P, lf, rt)]
 
     def flat_with(a):
-        nx = a[..., 1] * col[..., 2] - a[..., 2] * col[..., 1]
-        ny = a[..., 2] * col[..., 0] - a[..., 0] * col[..., 2]
-        nz = a[..., 0] * col[..., 1] - a[..., 1] * col[..., 0]
+        nx = a[1] * col[2] - a[2] * col[1]
+        ny = a[2] * col[0] - a[0] * col[2]
+        nz = a[0] * col[1] - a[1] * col[0]
         n2 = nx * nx + ny * ny + nz * nz
         known = xp.isfinite(n2) & (n2 > 0)
         return known & (nz * nz >= cos_max * cos_max * n2), known
