@@ -78,7 +78,7 @@ def run_episodes_jax(policy: TreePolicy, backend, terrains, config: EpisodeConfi
     from emu_mjx.robot import ATOMIC_ACTIONS
     from emu_mjx.scene import quat_to_matrix
     from emu_mjx.sensors import SensorParams, camera_arrays, sense
-    from emu_mjx.sim import FLIP_TILT, poses_from_qpos
+    from emu_mjx.sim import Outcome, classify_outcomes, poses_from_qpos, run_noise
 
     sp = sensor_params or SensorParams()
     fp = feature_params or F.FeatureParams()
@@ -100,7 +100,6 @@ def run_episodes_jax(policy: TreePolicy, backend, terrains, config: EpisodeConfi
     rest = backend.teleport(idx, tb.starts, _keys(config.seed, 10**6, idx))
     speeds = jnp.asarray(np.array([(a.left, a.right) for a in ATOMIC_ACTIONS]) * robot.max_wheel_speed)
     step_keys = jnp.asarray(np.stack([_keys(config.seed, t, idx) for t in range(T_)], 1))  # (N, T, 2)
-    fj, gj = physics.friction_jitter, physics.motor_gain_jitter
     one = backend.action_fn()
     use_tree = policy.tree is not None
     W_ = config.stuck_window
@@ -124,14 +123,13 @@ def run_episodes_jax(policy: TreePolicy, backend, terrains, config: EpisodeConfi
                     a = jnp.argmax(proba)
             else:
                 a = jnp.int32(1)
-            u = jax.random.uniform(keys[t], (6,), minval=-1.0, maxval=1.0)  # as emu_mjx.sim.draw_run_noise
-            targets = speeds[a] * jnp.stack([1 + gj * u[1], 1 + gj * u[2]])
-            q1, v1, _ = one(blocks, origin, qpos, qvel, targets, 1 + fj * u[0])
-            pose, tilt = poses_from_qpos(q1, jnp)
+            noise = run_noise(keys[t], physics)
+            q1, v1, _ = one(blocks, origin, qpos, qvel, speeds[a] * noise[1:3], noise[0])
+            pose, _ = poses_from_qpos(q1, jnp)
             hist1 = jnp.concatenate([hist[1:], q1[None, :2]])
-            new = jnp.where(pose[0] >= x_end, 1, 0)
-            new = jnp.where((pose[1] < corridor[0]) | (pose[1] > corridor[1]), 4, new)
-            new = jnp.where(tilt > FLIP_TILT, 2, new)
+            # the shared per-action outcomes; a single action's no-motion is not episode stuck
+            new = classify_outcomes(qpos[None], q1[None], v1[None], corridor[None], x_end[None], jnp)[0]
+            new = jnp.where(new == int(Outcome.STUCK), 0, new).astype(jnp.int32)
             moved = jnp.hypot(*(hist1[-1] - hist1[0]))
             new = jnp.where((new == 0) & (t + 1 >= W_) & (moved < config.stuck_distance), 3, new)
             active = code == 0

@@ -32,6 +32,7 @@ from emu_mjx.robot import RobotParams
 __all__ = [
     "PhysicsParams",
     "collider_centres",
+    "collider_ids",
     "collider_offsets",
     "quat_to_matrix",
     "robot_mjcf",
@@ -216,6 +217,14 @@ def windowed_scene_xml(params: RobotParams, physics: PhysicsParams, block_width:
     if static:
         xml = xml.replace('cone="pyramidal"/>', 'cone="pyramidal">\n    <flag midphase="disable"/>\n  </option>', 1)
     return xml
+
+
+def collider_ids(model, params: RobotParams) -> np.ndarray:
+    """Geom ids of the terrain colliders in a compiled scene: wheels FL, FR, RL, RR, then the belly."""
+    import mujoco
+
+    names = [f"wheel_{w}" for w in ("fl", "fr", "rl", "rr")] + [f"belly{b}" for b in range(len(params.belly_spheres))]
+    return np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in names])
 
 
 def collider_offsets(model, collider_ids) -> np.ndarray:

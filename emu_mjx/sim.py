@@ -36,6 +36,7 @@ __all__ = [
     "Backend",
     "RunNoise",
     "draw_run_noise",
+    "run_noise",
     "classify_outcomes",
     "poses_from_qpos",
     "teleport_qpos",
@@ -238,14 +239,21 @@ def draw_run_noise(keys, physics: PhysicsParams) -> RunNoise:
     if keys.ndim != 2 or keys.shape[1] != 2:
         raise ValueError(f"keys: expected (B, 2) uint32 PRNG keys (jax.random.split(key, B)), got shape {keys.shape}")
 
-    def one(k):
-        u = jax.random.uniform(k, (6,), minval=-1.0, maxval=1.0)
-        return u
+    u = np.asarray(jax.vmap(lambda k: run_noise(k, physics))(keys.astype(jnp.uint32)), np.float64)
+    return RunNoise(*u.T)
 
-    u = np.asarray(jax.vmap(one)(keys.astype(jnp.uint32)), np.float64)
+
+def run_noise(key, physics: PhysicsParams):
+    """One run's draws from its key (JAX, traceable): (6,) friction scale, left and right
+    motor gains, x and y jitter (m), yaw jitter (rad). `draw_run_noise` batches it; the
+    JAX evaluation loop calls it inside its scan."""
+    import jax
+    import jax.numpy as jnp
+
+    u = jax.random.uniform(key, (6,), minval=-1.0, maxval=1.0)
     fj, gj = physics.friction_jitter, physics.motor_gain_jitter
     pj, yj = physics.pose_jitter
-    return RunNoise(1 + fj * u[:, 0], 1 + gj * u[:, 1], 1 + gj * u[:, 2], pj * u[:, 3], pj * u[:, 4], yj * u[:, 5])
+    return jnp.stack([1 + fj * u[0], 1 + gj * u[1], 1 + gj * u[2], pj * u[3], pj * u[4], yj * u[5]])
 
 
 def validate_actions(actions, batch: int) -> np.ndarray:

@@ -19,6 +19,7 @@ from emu_mjx.robot import RobotParams
 from emu_mjx.scene import (
     PhysicsParams,
     collider_centres,
+    collider_ids,
     collider_offsets,
     window_half_width,
     window_positions,
@@ -44,8 +45,7 @@ class MjxBackend(Backend):
         bw = self.terrains.block_width
         self.mj_model = mujoco.MjModel.from_xml_string(windowed_scene_xml(robot, physics, bw))
         self.model = mjx.put_model(self.mj_model)
-        names = [f"wheel_{n}" for n in ("fl", "fr", "rl", "rr")] + [f"belly{b}" for b in range(len(robot.belly_spheres))]
-        self._collider_ids = np.array([mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in names])
+        self._collider_ids = collider_ids(self.mj_model, robot)
         self._offsets = collider_offsets(self.mj_model, self._collider_ids)
         self._half_widths = tuple(window_half_width(r, bw) for r in robot.collider_radii)
         self._blocks = jnp.asarray(self.terrains.blocks, _float())
@@ -70,11 +70,11 @@ class MjxBackend(Backend):
         offsets = jnp.asarray(self._offsets)
         half_widths = self._half_widths
         n_drive, n_steps = physics.drive_steps, physics.action_steps
-        collider_ids = jnp.asarray(self._collider_ids)
+        cids = jnp.asarray(self._collider_ids)
         base_friction = m.geom_friction
 
         def one(blocks, origin, qpos0, qvel0, targets, friction_scale):
-            friction = base_friction.at[collider_ids, 0].multiply(friction_scale)
+            friction = base_friction.at[cids, 0].multiply(friction_scale)
             mr = m.replace(geom_friction=friction)
             d = mjx.make_data(mr).replace(qpos=qpos0, qvel=qvel0)
             drive = jnp.stack([targets[0], targets[1], targets[0], targets[1]])

@@ -19,7 +19,14 @@ import numpy as np
 from mujoco import rollout
 
 from emu_mjx.robot import RobotParams
-from emu_mjx.scene import PhysicsParams, collider_centres, collider_offsets, window_positions, windowed_scene_xml
+from emu_mjx.scene import (
+    PhysicsParams,
+    collider_centres,
+    collider_ids,
+    collider_offsets,
+    window_positions,
+    windowed_scene_xml,
+)
 from emu_mjx.sim import Backend, TerrainBatch, poses_from_qpos
 
 __all__ = ["NativeBackend"]
@@ -52,8 +59,7 @@ class NativeBackend(Backend):
         self.half_widths = tuple(int(math.ceil((r + travel) / bw - 1e-9)) for r in robot.collider_radii)
         self.model = mujoco.MjModel.from_xml_string(
             windowed_scene_xml(robot, physics, bw, self.half_widths, static=True))
-        names = [f"wheel_{n}" for n in ("fl", "fr", "rl", "rr")] + [f"belly{b}" for b in range(len(robot.belly_spheres))]
-        self._collider_ids = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in names])
+        self._collider_ids = collider_ids(self.model, robot)
         self._window_ids = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"win{c}_{n}")
                                      for c, k in enumerate(self.half_widths) for n in range((2 * k + 1) ** 2)])
         self._offsets = collider_offsets(self.model, self._collider_ids)
