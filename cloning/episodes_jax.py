@@ -78,7 +78,7 @@ def run_episodes_jax(policy: TreePolicy, backend, terrains, config: EpisodeConfi
     from emu_mjx.robot import ATOMIC_ACTIONS
     from emu_mjx.scene import quat_to_matrix
     from emu_mjx.sensors import SensorParams, camera_arrays, sense
-    from emu_mjx.sim import Outcome, classify_outcomes, poses_from_qpos, run_noise
+    from emu_mjx.sim import Outcome, classify_outcomes, poses_from_qpos, run_noise_uniforms, scale_run_noise
 
     sp = sensor_params or SensorParams()
     fp = feature_params or F.FeatureParams()
@@ -123,7 +123,7 @@ def run_episodes_jax(policy: TreePolicy, backend, terrains, config: EpisodeConfi
                     a = jnp.argmax(proba)
             else:
                 a = jnp.int32(1)
-            noise = run_noise(keys[t], physics)
+            noise = scale_run_noise(run_noise_uniforms(keys[t]), physics, jnp)
             q1, v1, _ = one(blocks, origin, qpos, qvel, speeds[a] * noise[1:3], noise[0])
             pose, _ = poses_from_qpos(q1, jnp)
             hist1 = jnp.concatenate([hist[1:], q1[None, :2]])

@@ -36,7 +36,8 @@ __all__ = [
     "Backend",
     "RunNoise",
     "draw_run_noise",
-    "run_noise",
+    "run_noise_uniforms",
+    "scale_run_noise",
     "classify_outcomes",
     "poses_from_qpos",
     "teleport_qpos",
@@ -239,21 +240,24 @@ def draw_run_noise(keys, physics: PhysicsParams) -> RunNoise:
     if keys.ndim != 2 or keys.shape[1] != 2:
         raise ValueError(f"keys: expected (B, 2) uint32 PRNG keys (jax.random.split(key, B)), got shape {keys.shape}")
 
-    u = np.asarray(jax.vmap(lambda k: run_noise(k, physics))(keys.astype(jnp.uint32)), np.float64)
-    return RunNoise(*u.T)
+    u = np.asarray(jax.vmap(run_noise_uniforms)(keys.astype(jnp.uint32)), np.float64)
+    return RunNoise(*scale_run_noise(u, physics, np).T)
 
 
-def run_noise(key, physics: PhysicsParams):
-    """One run's draws from its key (JAX, traceable): (6,) friction scale, left and right
-    motor gains, x and y jitter (m), yaw jitter (rad). `draw_run_noise` batches it; the
-    JAX evaluation loop calls it inside its scan."""
+def run_noise_uniforms(key):
+    """One run's six U(-1, 1) draws from its key (JAX, traceable)."""
     import jax
-    import jax.numpy as jnp
 
-    u = jax.random.uniform(key, (6,), minval=-1.0, maxval=1.0)
+    return jax.random.uniform(key, (6,), minval=-1.0, maxval=1.0)
+
+
+def scale_run_noise(u, physics: PhysicsParams, xp=np):
+    """(..., 6) draws -> friction scale, left and right motor gains, x and y jitter (m), yaw
+    jitter (rad). Shared by `draw_run_noise` and the JAX evaluation loop."""
     fj, gj = physics.friction_jitter, physics.motor_gain_jitter
     pj, yj = physics.pose_jitter
-    return jnp.stack([1 + fj * u[0], 1 + gj * u[1], 1 + gj * u[2], pj * u[3], pj * u[4], yj * u[5]])
+    scale = xp.asarray([fj, gj, gj, pj, pj, yj], dtype=u.dtype)
+    return xp.asarray([1.0, 1.0, 1.0, 0.0, 0.0, 0.0], dtype=u.dtype) + scale * u
 
 
 def validate_actions(actions, batch: int) -> np.ndarray:
