@@ -43,6 +43,14 @@ def _start_states(backend, n_terrains: int, batch: int, seed: int):
     return k, backend.teleport(k, poses, keys).state, rng.integers(0, 8, batch), keys
 
 
+# name: (exact sphere-box contact, PhysicsParams.max_contacts, description)
+MJX_VARIANTS = {
+    "default": (True, 16, "exact sphere-box contact, 16 contacts to the solver"),
+    "generic-16": (False, 16, "MJX's sphere-convex routine, 16 contacts to the solver"),
+    "generic-all": (False, 0, "MJX's sphere-convex routine, every candidate pair to the solver (before 2026-12-12 10:40)"),
+}
+
+
 def bench(backend, n_terrains: int, batch: int, repeats: int, seed: int = 0) -> dict:
     t0 = time.perf_counter()
     k, states, actions, keys = _start_states(backend, n_terrains, batch, seed)
@@ -64,6 +72,7 @@ def bench(backend, n_terrains: int, batch: int, repeats: int, seed: int = 0) -> 
         "node_expansions_per_s": round(batch / t / 8, 1),
         "goal_fraction": float(np.mean(res.outcome == 1)),
         "flipped_fraction": float(np.mean(res.outcome == 2)),
+        "pose": res.pose,
     }
 
 
@@ -74,6 +83,9 @@ def main(argv=None):
     ap.add_argument("--mjx-batches", default="1,64")
     ap.add_argument("--terrains", type=int, default=16)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--mjx-variants", default="default",
+                    help="comma list of MJX contact set-ups, compared side by side: "
+                         + ", ".join(f"{k} ({v[2]})" for k, v in MJX_VARIANTS.items()))
     args = ap.parse_args(argv)
 
     from emu_mjx import build_terrain, random_sequence_specs
@@ -87,16 +99,30 @@ def main(argv=None):
         be = NativeBackend(terrains, nthread=nt)
         for b in [int(x) for x in args.native_batches.split(",") if x]:
             r = bench(be, len(terrains), b, args.repeats)
+            r.pop("pose")
             rows.append({"backend": f"native x{nt} threads", "device": cpu_name(), **r})
             print(rows[-1], flush=True)
     if args.mjx_batches:
+        from emu_mjx.mjx_collision import restore_mjx_sphere_box
+        from emu_mjx.scene import PhysicsParams
         from emu_mjx.sim_mjx import MjxBackend
 
-        be = MjxBackend(terrains)
-        for b in [int(x) for x in args.mjx_batches.split(",") if x]:
-            r = bench(be, len(terrains), b, args.repeats)
-            rows.append({"backend": "mjx", "device": _device_name(), **r})
-            print(rows[-1], flush=True)
+        first_pose = {}
+        for variant in [v for v in args.mjx_variants.split(",") if v]:
+            exact, max_contacts, _ = MJX_VARIANTS[variant]
+            be = MjxBackend(terrains, physics=PhysicsParams(max_contacts=max_contacts))
+            if not exact:
+                restore_mjx_sphere_box()  # before the first call, which traces the step
+            for b in [int(x) for x in args.mjx_batches.split(",") if x]:
+                r = bench(be, len(terrains), b, args.repeats)
+                pose = r.pop("pose")
+                ref = first_pose.setdefault(b, pose)
+                r["pose_diff_vs_first_variant_cm"] = {
+                    q: round(float(np.percentile(np.linalg.norm(pose[:, :2] - ref[:, :2], axis=1), q)) * 100, 3)
+                    for q in (50, 99, 100)}
+                label = "mjx" if variant == "default" else f"mjx ({variant})"
+                rows.append({"backend": label, "device": _device_name(), **r})
+                print(rows[-1], flush=True)
 
     print()
     print("| backend | device | batch | first call s (compile) | rollouts/s | steps/s | node expansions/s |")

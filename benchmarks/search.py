@@ -3,8 +3,10 @@
 Each measured search is the first 1 m run of the autonomous instructor on a random
 3.3 m stepfield sequence (start pose, goal line 1 m ahead). Several terrains' searches
 run together through one `Multiplexer` (one backend call per round); the rate is node
-expansions (8 rollouts each) over wall time. MJX runs only when JAX sees a GPU, after a
-warm-up that compiles it.
+expansions (8 rollouts each) over wall time; "s per 1 m" is wall time over searches (a
+throughput), "latency" the time from one search's start to its end (several run at
+once when the pool is > 1; --mjx-latency-terrains adds a row of searches run one at a
+time). MJX runs only when JAX sees a GPU, after a warm-up that compiles it.
 
     python benchmarks/search.py                       # native on this CPU (+ MJX on a GPU)
     python benchmarks/search.py --terrains 64 --mjx-pool 64 --mjx-batch-nodes 64
@@ -51,17 +53,22 @@ def bench(backend_name: str, n_terrains: int, seed: int, pool: int, batch_nodes:
         ks = list(range(n))
         queue = list(ks)
         t = time.perf_counter()
+        began, took = {}, {}
         while queue or len(mux):
             while queue and len(mux) < pool:
                 k = queue.pop(0)
                 x0, x1, _, _ = terrains[k].extent
+                began[k] = time.perf_counter()
                 mux.add(k, astar(k, start.state[[k]], start.pose[k, 0] + 1.0, fold_key(keys[k], 1), cfg, (x0, x1)))
             mux.step()
-        return time.perf_counter() - t, [mux.finished[k] for k in ks], mux.backend_calls
+            now = time.perf_counter()
+            for k in mux.finished:
+                took.setdefault(k, now - began[k])
+        return time.perf_counter() - t, [mux.finished[k] for k in ks], mux.backend_calls, [took[k] for k in ks]
 
     if warmup:
         one_round(min(2, n_terrains))
-    wall, res, calls = one_round(n_terrains)
+    wall, res, calls, took = one_round(n_terrains)
     exp = sum(r.stats.expansions for r in res)
     rollouts = sum(r.stats.rollouts for r in res)
     per = [r.stats.expansions for r in res]
@@ -70,6 +77,7 @@ def bench(backend_name: str, n_terrains: int, seed: int, pool: int, batch_nodes:
             "wall_s": round(wall, 3), "expansions_per_s": round(exp / wall, 1),
             "rollouts_per_s": round(rollouts / wall, 1), "s_per_1m_search": round(wall / n_terrains, 3),
             "expansions_per_search_median": float(np.median(per)), "first_call_s": round(compile_s, 2),
+            "search_latency_s": {q: round(float(np.percentile(took, q)), 3) for q in (50, 90, 100)},
             "speedup_vs_paper": round(exp / wall / PAPER_NODES_PER_S, 1)}
 
 
@@ -83,6 +91,8 @@ def main(argv=None) -> int:
     p.add_argument("--mjx-pool", type=int, default=64)
     p.add_argument("--mjx-batch-nodes", type=int, default=32)
     p.add_argument("--no-native", action="store_true")
+    p.add_argument("--mjx-latency-terrains", type=int, default=0,
+                   help="also run this many MJX searches one at a time (pool 1): the latency of one 1 m search")
     a = p.parse_args(argv)
     rows = []
     if not a.no_native:
@@ -90,16 +100,19 @@ def main(argv=None) -> int:
     gpu = gpu_name()
     if gpu:
         rows.append(bench("mjx", a.mjx_terrains, a.seed, a.mjx_pool, a.mjx_batch_nodes, warmup=True))
+        if a.mjx_latency_terrains:
+            rows.append(bench("mjx", a.mjx_latency_terrains, a.seed, 1, a.mjx_batch_nodes, warmup=True))
     device = {"cpu": cpu_name(), "cores": os.cpu_count(), "gpu": gpu}
     print(f"device: {device}")
     hdr = f"{'backend':8} {'searches':>8} {'K':>4} {'pool':>5} {'expansions/s':>13} {'rollouts/s':>11} " \
-          f"{'s per 1 m':>10} {'median exp':>10} {'x paper':>8}"
+          f"{'s per 1 m':>10} {'latency p50/p90':>16} {'median exp':>10} {'x paper':>8}"
     print(hdr)
     print(f"{'paper':8} {'':>8} {'':>4} {'':>5} {PAPER_NODES_PER_S:13.1f} {8 * PAPER_NODES_PER_S:11.1f} {'':>10} "
-          f"{'':>10} {1.0:8.1f}")
+          f"{'':>16} {'':>10} {1.0:8.1f}")
     for r in rows:
         print(f"{r['backend']:8} {r['terrains']:8d} {r['batch_nodes']:4d} {r['pool']:5d} {r['expansions_per_s']:13.1f} "
-              f"{r['rollouts_per_s']:11.1f} {r['s_per_1m_search']:10.2f} {r['expansions_per_search_median']:10.0f} "
+              f"{r['rollouts_per_s']:11.1f} {r['s_per_1m_search']:10.2f} "
+              f"{r['search_latency_s'][50]:7.2f}/{r['search_latency_s'][90]:<8.2f} {r['expansions_per_search_median']:10.0f} "
               f"{r['speedup_vs_paper']:8.1f}")
     print("JSON " + json.dumps({"device": device, "paper_nodes_per_s": PAPER_NODES_PER_S, "results": rows}))
     return 0

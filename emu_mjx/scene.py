@@ -62,6 +62,11 @@ class PhysicsParams:
       friction_jitter: per-run friction is friction * U(1 - j, 1 + j).
       motor_gain_jitter: per-run, per-side wheel-speed gain is U(1 - j, 1 + j).
       pose_jitter: per-teleport (x, y) jitter (m) and yaw jitter (rad), uniform +-.
+      max_contacts: MJX only: at most this many contacts per robot-step go to the
+        constraint solver, the most penetrating ones (MJX's ``max_contact_points``;
+        0 = every candidate pair, 70 with the default robot). The robot touches at most
+        8 at once in our rollouts, so 16 changes nothing but the solver's size
+        (docs/decisions.md). Native MuJoCo only ever solves the touching pairs.
     """
 
     timestep: float = 0.01
@@ -72,6 +77,7 @@ class PhysicsParams:
     friction_jitter: float = 0.1
     motor_gain_jitter: float = 0.05
     pose_jitter: tuple[float, float] = (0.005, math.radians(0.5))
+    max_contacts: int = 16
 
     def __post_init__(self):
         if not self.timestep > 0 or not math.isfinite(self.timestep):
@@ -82,6 +88,8 @@ class PhysicsParams:
                 raise ValueError(f"PhysicsParams.{name}: expected >= 0 s, got {v!r}")
         if self.iterations < 1 or self.ls_iterations < 1:
             raise ValueError("PhysicsParams.iterations, ls_iterations: expected >= 1")
+        if int(self.max_contacts) != self.max_contacts or self.max_contacts < 0:
+            raise ValueError(f"PhysicsParams.max_contacts: expected an integer >= 0, got {self.max_contacts!r}")
 
     @property
     def drive_steps(self) -> int:
@@ -151,12 +159,18 @@ def _actuators(params: RobotParams) -> str:
     )
 
 
+def _max_contacts(physics: PhysicsParams) -> str:
+    if not physics.max_contacts:
+        return ""
+    return f'\n  <custom><numeric name="max_contact_points" data="{int(physics.max_contacts)}"/></custom>'
+
+
 def _header(physics: PhysicsParams) -> str:
     return f"""<mujoco model="emu">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{physics.timestep:.6g}" integrator="implicitfast" iterations="{physics.iterations}"
           ls_iterations="{physics.ls_iterations}" cone="pyramidal"/>
-  <size memory="8M"/>
+  <size memory="8M"/>{_max_contacts(physics)}
   <visual><global offwidth="640" offheight="480"/></visual>
   <worldbody>
     <light pos="0 0 3" dir="0 0 -1" directional="true"/>

@@ -15,6 +15,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from emu_mjx.mjx_collision import install_sphere_box
 from emu_mjx.robot import RobotParams
 from emu_mjx.scene import (
     PhysicsParams,
@@ -39,6 +40,7 @@ class MjxBackend(Backend):
     """
 
     def __init__(self, terrains, robot: RobotParams = RobotParams(), physics: PhysicsParams = PhysicsParams()):
+        install_sphere_box()
         self.robot = robot
         self.physics = physics
         self.terrains = terrains if isinstance(terrains, TerrainBatch) else TerrainBatch.from_terrains(terrains)
