@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# One device call: every GPU benchmark, each under its own time limit; logs to $OUT.
-# Usage (on the device machine, from the repo root): bash benchmarks/device_run.sh
+# GPU benchmarks in one device call, each part under its own time limit; logs to $OUT.
+# Usage (on the device machine, from the repo root):
+#   PARTS="rollouts features search" bash benchmarks/device_run.sh
+# Parts: rollouts features search instruct evaluation tests (default: rollouts features search).
 set -u
 out="${OUT:-/tmp/emu-bench}"; mkdir -p "$out"
 if [ -d .whl ]; then
@@ -11,9 +13,21 @@ export PYTHONUNBUFFERED=1
 unset MUJOCO_GL  # no EGL libraries on the device image: importing mujoco with MUJOCO_GL=egl fails
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$out/device.txt"
 python3 -c "import jax, mujoco, numpy; print('jax', jax.__version__, 'mujoco', mujoco.__version__, 'numpy', numpy.__version__, jax.devices())" 2>&1 | grep -v warp | tee -a "$out/device.txt"
-python3 -c "import pyarrow" 2>/dev/null && echo "pyarrow ok" | tee -a "$out/device.txt" || echo "pyarrow missing" | tee -a "$out/device.txt"
-run() { local name=$1 limit=$2; shift 2; echo "== $name ($limit s)"; timeout "$limit" "$@" 2>&1 | grep -v "warp" | tee "$out/$name.log"; }
-run rollouts "${ROLLOUT_S:-210}" python3 benchmarks/rollouts.py --native-batches 1024 --native-threads 1,16 \
-  --mjx-batches "${MJX_BATCHES:-1,4096,16384,65536}" --repeats 2
-run features "${FEATURE_S:-120}" python3 benchmarks/features.py --max-batch 16384 --numpy-steps 50 --repeats 2
-run search "${SEARCH_S:-120}" python3 benchmarks/search.py --no-native --mjx-terrains 32 --mjx-pool 32 --mjx-batch-nodes 16
+run() { local name=$1 limit=$2; shift 2; echo "== $name ($limit s) $(date -u +%H:%M:%S)"; timeout "$limit" "$@" 2>&1 | grep -v "warp" | tee "$out/$name.log"; }
+for part in ${PARTS:-rollouts features search}; do
+  case $part in
+    rollouts) run rollouts "${ROLLOUT_S:-220}" python3 benchmarks/rollouts.py --native-batches "${NATIVE_BATCHES:-}" \
+        --native-threads 1,16 --mjx-batches "${MJX_BATCHES:-4096,65536}" --mjx-variants "${MJX_VARIANTS:-default}" --repeats 2 ;;
+    features) run features "${FEATURE_S:-120}" python3 benchmarks/features.py --max-batch "${FEATURE_MAX:-65536}" --numpy-steps 50 --repeats 2 ;;
+    search) run search "${SEARCH_S:-150}" python3 benchmarks/search.py --no-native --mjx-terrains "${SEARCH_TERRAINS:-32}" \
+        --mjx-pool "${SEARCH_POOL:-32}" --mjx-batch-nodes 16 --mjx-latency-terrains "${LATENCY_TERRAINS:-8}" ;;
+    instruct) rm -rf /tmp/emu-instruct; run instruct "${INSTRUCT_S:-150}" python3 -m search.batch --terrains "${INSTRUCT_TERRAINS:-64}" \
+        --seed 0 --out /tmp/emu-instruct --backend mjx --pool "${INSTRUCT_POOL:-64}" --batch-nodes 16 ;;
+    evaluation) run evaluation "${EVAL_S:-200}" python3 benchmarks/evaluation.py --no-native --episodes "${EVAL_EPISODES:-500}" \
+        ${EVAL_MODEL:+--model "$EVAL_MODEL"} ;;
+    tests) python3 -c "import pytest" 2>/dev/null && run tests "${TESTS_S:-200}" python3 -m pytest -q -x -p no:cacheprovider \
+        tests/test_features.py tests/test_world_model.py tests/test_sensors.py tests/test_mjx_collision.py tests/test_parity.py \
+        || echo "pytest missing on the device" | tee "$out/tests.log" ;;
+    *) echo "unknown part $part" ;;
+  esac
+done
