@@ -6,6 +6,13 @@ each chunk of a rollout (`chunk_time`, 0.25 s by default) and wide enough that t
 collider cannot reach past it within a chunk. Every run has its own copy of one model
 (kept between calls) holding its window positions and friction, so runs on different
 terrains share one `mujoco.rollout` call.
+
+Collisions are predefined geom pairs (each collider with the floor and with the boxes of
+its own window) and nothing else: with every geom's contype/conaffinity 0, MuJoCo's
+broadphase finds no body pairs and the narrow phase tests only these pairs, where the
+bitmask filter would otherwise scan every world geom against every robot geom (1,584
+pairs per step). The contacts are the same geom pairs with the same parameters (pair
+friction is the geoms' max, set per run), so the physics is unchanged (docs/decisions.md).
 """
 
 from __future__ import annotations
@@ -57,13 +64,20 @@ class NativeBackend(Backend):
         # within a chunk; its window covers its radius plus that.
         travel = 2 * robot.max_wheel_speed * robot.wheel_radius * self.chunk_steps * physics.timestep
         self.half_widths = tuple(int(math.ceil((r + travel) / bw - 1e-9)) for r in robot.collider_radii)
-        self.model = mujoco.MjModel.from_xml_string(
-            windowed_scene_xml(robot, physics, bw, self.half_widths, static=True))
+        self.model = self._compile(robot, physics, bw)
         self._collider_ids = collider_ids(self.model, robot)
         self._window_ids = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"win{c}_{n}")
                                      for c, k in enumerate(self.half_widths) for n in range((2 * k + 1) ** 2)])
         self._offsets = collider_offsets(self.model, self._collider_ids)
+        # pair friction = max of the two geoms' (MuJoCo's mixing); the collider's sliding
+        # friction is scaled per run
+        g1, g2 = self.model.pair_geom1, self.model.pair_geom2  # the compiler may swap the two
+        first = np.isin(g1, self._collider_ids)
+        assert np.all(first != np.isin(g2, self._collider_ids)), "a pair must hold exactly one collider"
+        self._pair_collider_friction = self.model.geom_friction[np.where(first, g1, g2), 0].copy()
+        self._pair_terrain_friction = self.model.geom_friction[np.where(first, g2, g1), 0].copy()
         self._datas = [mujoco.MjData(self.model) for _ in range(self.nthread)]
+        self._pool = rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
         self._nstate = mujoco.mj_stateSize(self.model, _STATE)
         self._models: list[mujoco.MjModel] = []
         m = self.model
@@ -76,13 +90,30 @@ class NativeBackend(Backend):
             off += size
         assert off == self._nstate, "unexpected MuJoCo state layout"
 
+    def _compile(self, robot: RobotParams, physics: PhysicsParams, bw: float) -> mujoco.MjModel:
+        """The native scene with predefined collider-floor and collider-window pairs only."""
+        spec = mujoco.MjSpec.from_string(windowed_scene_xml(robot, physics, bw, self.half_widths, static=True))
+        names = [spec.geoms[i].name for i in range(len(spec.geoms))]
+        colliders = [f"wheel_{w}" for w in ("fl", "fr", "rl", "rr")] + [f"belly{b}" for b in range(len(robot.belly_spheres))]
+        for g in spec.geoms:
+            g.contype, g.conaffinity = 0, 0
+        assert "floor" in names
+        for c, k in enumerate(self.half_widths):
+            spec.add_pair(geomname1=colliders[c], geomname2="floor")
+            for n in range((2 * k + 1) ** 2):
+                spec.add_pair(geomname1=colliders[c], geomname2=f"win{c}_{n}")
+        return spec.compile()
+
     def _run_models(self, friction_scale) -> list[mujoco.MjModel]:
         B = len(friction_scale)
         while len(self._models) < B:
             self._models.append(copy.copy(self.model))
-        base = self.model.geom_friction[self._collider_ids, 0]
+        fc, ft = self._pair_collider_friction, self._pair_terrain_friction
         for b in range(B):
-            self._models[b].geom_friction[self._collider_ids, 0] = base * friction_scale[b]
+            f = np.maximum(fc * friction_scale[b], ft)
+            pf = self._models[b].pair_friction
+            pf[:, 0] = f
+            pf[:, 1] = f
         return self._models[:B]
 
     def _lay_windows(self, models, terrain_index, qpos) -> None:
@@ -105,14 +136,17 @@ class NativeBackend(Backend):
         cuts = sorted({0, n_drive, n_steps, *range(0, n_steps, self.chunk_steps)})
         cuts = [c for c in cuts if c <= n_steps]
         qpos_traj = []
+        spec = int(mujoco.mjtState.mjSTATE_CTRL)
         for t0, t1 in zip(cuts[:-1], cuts[1:]):
-            control = np.zeros((B, 1, 4))
+            control = np.zeros((B, t1 - t0, 4))
             if t0 < n_drive:
-                control[:, 0, 0::2] = targets[:, 0:1]
-                control[:, 0, 1::2] = targets[:, 1:2]
+                control[:, :, 0::2] = targets[:, None, 0:1]
+                control[:, :, 1::2] = targets[:, None, 1:2]
             self._lay_windows(models, terrain_index, state[:, qs])
-            out, _ = rollout.rollout(models, self._datas, state, control, nstep=t1 - t0)
-            state = out[:, -1].copy()
+            out = np.empty((B, t1 - t0, self._nstate))
+            self._pool.rollout(models, self._datas, state, control, control_spec=spec, skip_checks=True,
+                               nstep=t1 - t0, state=out)
+            state = np.ascontiguousarray(out[:, -1])
             if record_every:
                 qpos_traj.append(out[:, :, qs])
         traj = None
