@@ -20,9 +20,10 @@ for part in ${PARTS:-rollouts features search}; do
         --native-threads 1,16 --mjx-batches "${MJX_BATCHES:-4096,65536}" --mjx-variants "${MJX_VARIANTS:-default}" --repeats 2 ;;
     features) run features "${FEATURE_S:-120}" python3 benchmarks/features.py --max-batch "${FEATURE_MAX:-65536}" --numpy-steps 50 --repeats 2 ;;
     search) run search "${SEARCH_S:-150}" python3 benchmarks/search.py --no-native --mjx-terrains "${SEARCH_TERRAINS:-32}" \
-        --mjx-pool "${SEARCH_POOL:-32}" --mjx-batch-nodes 16 --mjx-latency-terrains "${LATENCY_TERRAINS:-8}" ;;
+        --mjx-pool "${SEARCH_POOL:-32}" --mjx-batch-nodes 16 --mjx-latency-terrains "${LATENCY_TERRAINS:-8}" --weights "${SEARCH_WEIGHTS:-1}" ;;
     instruct) rm -rf /tmp/emu-instruct; run instruct "${INSTRUCT_S:-150}" python3 -m search.batch --terrains "${INSTRUCT_TERRAINS:-64}" \
-        --seed 0 --out /tmp/emu-instruct --backend mjx --pool "${INSTRUCT_POOL:-64}" --batch-nodes 16 ;;
+        --seed 0 --out /tmp/emu-instruct --backend mjx --pool "${INSTRUCT_POOL:-256}" --batch-nodes 16 \
+        --heuristic-weight "${INSTRUCT_WEIGHT:-1}" --no-progress ;;
     evaluation) run evaluation "${EVAL_S:-200}" python3 benchmarks/evaluation.py --no-native --episodes "${EVAL_EPISODES:-500}" \
         ${EVAL_MODEL:+--model "$EVAL_MODEL"} ;;
     tests) python3 -c "import pytest" 2>/dev/null && run tests "${TESTS_S:-200}" python3 -m pytest -q -x -p no:cacheprovider \

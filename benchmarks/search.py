@@ -34,7 +34,8 @@ PAPER_NODES_PER_S = 1.0  # paper II-C: "each node expansion requiring around a s
 
 
 
-def bench(backend_name: str, n_terrains: int, seed: int, pool: int, batch_nodes: int, warmup: bool) -> dict:
+def bench(backend_name: str, n_terrains: int, seed: int, pool: int, batch_nodes: int, warmup: bool,
+          weight: float = 1.0) -> dict:
     import emu_mjx
     from emu_mjx.terrain import build_terrain, random_sequence_specs
     from search.astar import Multiplexer, SearchConfig, astar
@@ -42,7 +43,7 @@ def bench(backend_name: str, n_terrains: int, seed: int, pool: int, batch_nodes:
 
     terrains = [build_terrain(s) for s in random_sequence_specs(n_terrains, seed)]
     be = emu_mjx.make_backend(backend_name, terrains)
-    cfg = SearchConfig(batch_nodes=batch_nodes)
+    cfg = SearchConfig(batch_nodes=batch_nodes, heuristic_weight=weight)
     keys = np.stack([fold_key(instructor_key(seed, k), 0) for k in range(n_terrains)])
     t0 = time.perf_counter()
     start = be.teleport(np.arange(n_terrains), np.array([t.start for t in terrains]), keys)
@@ -72,7 +73,9 @@ def bench(backend_name: str, n_terrains: int, seed: int, pool: int, batch_nodes:
     exp = sum(r.stats.expansions for r in res)
     rollouts = sum(r.stats.rollouts for r in res)
     per = [r.stats.expansions for r in res]
+    costs = [r.cost for r in res if r.found]
     return {"backend": backend_name, "terrains": n_terrains, "pool": pool, "batch_nodes": batch_nodes,
+            "heuristic_weight": weight, "path_actions_mean": round(float(np.mean(costs)), 2) if costs else None,
             "found": sum(r.found for r in res), "expansions": exp, "rollouts": rollouts, "calls": calls,
             "wall_s": round(wall, 3), "expansions_per_s": round(exp / wall, 1),
             "rollouts_per_s": round(rollouts / wall, 1), "s_per_1m_search": round(wall / n_terrains, 3),
@@ -91,29 +94,34 @@ def main(argv=None) -> int:
     p.add_argument("--mjx-pool", type=int, default=64)
     p.add_argument("--mjx-batch-nodes", type=int, default=32)
     p.add_argument("--no-native", action="store_true")
+    p.add_argument("--weights", default="1", help="comma list of heuristic weights w (1 = optimal A*)")
+    p.add_argument("--mjx-latency-batch-nodes", type=int, default=64, help="K of the one-at-a-time searches")
     p.add_argument("--mjx-latency-terrains", type=int, default=0,
                    help="also run this many MJX searches one at a time (pool 1): the latency of one 1 m search")
     a = p.parse_args(argv)
     rows = []
-    if not a.no_native:
-        rows.append(bench("native", a.terrains, a.seed, a.pool, a.batch_nodes, warmup=True))
+    weights = [float(w) for w in a.weights.split(",") if w]
     gpu = gpu_name()
-    if gpu:
-        rows.append(bench("mjx", a.mjx_terrains, a.seed, a.mjx_pool, a.mjx_batch_nodes, warmup=True))
-        if a.mjx_latency_terrains:
-            rows.append(bench("mjx", a.mjx_latency_terrains, a.seed, 1, a.mjx_batch_nodes, warmup=True))
+    for w in weights:
+        if not a.no_native:
+            rows.append(bench("native", a.terrains, a.seed, a.pool, a.batch_nodes, warmup=True, weight=w))
+        if gpu:
+            rows.append(bench("mjx", a.mjx_terrains, a.seed, a.mjx_pool, a.mjx_batch_nodes, warmup=True, weight=w))
+            if a.mjx_latency_terrains:
+                rows.append(bench("mjx", a.mjx_latency_terrains, a.seed, 1, a.mjx_latency_batch_nodes, warmup=True,
+                                  weight=w))
     device = {"cpu": cpu_name(), "cores": os.cpu_count(), "gpu": gpu}
     print(f"device: {device}")
-    hdr = f"{'backend':8} {'searches':>8} {'K':>4} {'pool':>5} {'expansions/s':>13} {'rollouts/s':>11} " \
+    hdr = f"{'backend':8} {'w':>4} {'searches':>8} {'K':>4} {'pool':>5} {'expansions/s':>13} {'rollouts/s':>11} " \
           f"{'s per 1 m':>10} {'latency p50/p90':>16} {'median exp':>10} {'x paper':>8}"
     print(hdr)
-    print(f"{'paper':8} {'':>8} {'':>4} {'':>5} {PAPER_NODES_PER_S:13.1f} {8 * PAPER_NODES_PER_S:11.1f} {'':>10} "
+    print(f"{'paper':8} {'':>4} {'':>8} {'':>4} {'':>5} {PAPER_NODES_PER_S:13.1f} {8 * PAPER_NODES_PER_S:11.1f} {'':>10} "
           f"{'':>16} {'':>10} {1.0:8.1f}")
     for r in rows:
-        print(f"{r['backend']:8} {r['terrains']:8d} {r['batch_nodes']:4d} {r['pool']:5d} {r['expansions_per_s']:13.1f} "
+        print(f"{r['backend']:8} {r['heuristic_weight']:4.2g} {r['terrains']:8d} {r['batch_nodes']:4d} {r['pool']:5d} {r['expansions_per_s']:13.1f} "
               f"{r['rollouts_per_s']:11.1f} {r['s_per_1m_search']:10.2f} "
               f"{r['search_latency_s'][50]:7.2f}/{r['search_latency_s'][90]:<8.2f} {r['expansions_per_search_median']:10.0f} "
-              f"{r['speedup_vs_paper']:8.1f}")
+              f"{r['speedup_vs_paper']:8.1f}  path {r['path_actions_mean']} actions")
     print("JSON " + json.dumps({"device": device, "paper_nodes_per_s": PAPER_NODES_PER_S, "results": rows}))
     return 0
 

@@ -27,6 +27,11 @@ Search problem of one 1 m run
   advances more than best_progress, h is admissible and consistent. `SearchStats`
   records the largest progress any action actually made (``max_progress``) so a
   violation would be visible.
+* weighted A* (optional): with ``heuristic_weight`` w > 1 the search orders its frontier
+  by f = g + w h. It then expands far fewer nodes on rough terrain, and the path it
+  finds costs at most w times the optimum (Pohl's bound; the heuristic is consistent).
+  The default w = 1 is plain, optimal A*; batch generation may trade optimality for
+  throughput (docs/instructor.md measures both).
 * pruning: results that flipped (tilt > 70 deg), left the corridor (chassis centre
   outside its y bounds), did not move (< 1 cm and < 2 deg: `Outcome.STUCK`) or ended
   off the terrain grid in x are not added to the graph.
@@ -101,6 +106,7 @@ class SearchConfig:
       best_progress: m, the heuristic's best single-action progress along +x.
       max_expansions: node budget; the search fails with status "budget" past it.
       batch_nodes: K, frontier nodes expanded per backend call (K x 8 rollouts).
+      heuristic_weight: w >= 1 of weighted A* (f = g + w h); 1 = optimal A*.
     """
 
     goal_distance: float = 1.0
@@ -109,12 +115,16 @@ class SearchConfig:
     best_progress: float = FLAT_FORWARD_PROGRESS * PROGRESS_MARGIN
     max_expansions: int = 4000
     batch_nodes: int = 16
+    heuristic_weight: float = 1.0
 
     def __post_init__(self):
         for name in ("goal_distance", "position_tolerance", "heading_tolerance", "best_progress"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"SearchConfig.{name}: expected a finite number > 0, got {v!r}")
+        w = self.heuristic_weight
+        if not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 1.0):
+            raise ValueError(f"SearchConfig.heuristic_weight: expected a finite number >= 1, got {w!r}")
         for name in ("max_expansions", "batch_nodes"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
@@ -395,7 +405,7 @@ def astar(terrain_index: int, start: RestState, goal_x: float, key, config: Sear
     open_heap: list[tuple[float, float, int, float]] = []
 
     def push(m: int) -> None:
-        h = 0.0 if graph.goal[m] else _heuristic(graph.pose[m, 0], goal_x, cfg.best_progress)
+        h = 0.0 if graph.goal[m] else cfg.heuristic_weight * _heuristic(graph.pose[m, 0], goal_x, cfg.best_progress)
         heapq.heappush(open_heap, (graph.g[m] + h, -graph.pose[m, 0], m, graph.g[m]))
 
     def relax(n: int, a: int, m: int) -> None:

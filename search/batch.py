@@ -1,7 +1,8 @@
 """Batch generation of demonstration traces: ``emu instruct`` (also ``python -m search.batch``).
 
     emu instruct --terrains N --seed S --out DIR [--backend native|mjx] [--shard-size G]
-                 [--pool P] [--batch-nodes K] [--max-expansions E] [--terrain-kind sequence|small]
+                 [--pool P] [--batch-nodes K] [--max-expansions E] [--heuristic-weight W]
+                 [--terrain-kind sequence|small]
 
 Terrain i is ``random_sequence_specs(N, S)[i]`` (a random 3.3 m Irregular sequence;
 "small" = a 0.3 m field of low random blocks with one 1 m run, for tests and smoke
@@ -202,6 +203,8 @@ def instruct_main(argv=None) -> int:
     p.add_argument("--pool", type=int, default=None, help="terrains searched together (native 4, mjx 256)")
     p.add_argument("--batch-nodes", type=int, default=None, help="K frontier nodes per search per call")
     p.add_argument("--max-expansions", type=int, default=None, help="node budget of one 1 m search")
+    p.add_argument("--heuristic-weight", type=float, default=None,
+                   help="w of weighted A* (f = g + w h; path cost <= w x optimal); default 1 = optimal A*")
     p.add_argument("--terrain-kind", choices=TERRAIN_KINDS, default="sequence")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
@@ -213,6 +216,8 @@ def instruct_main(argv=None) -> int:
         kw["batch_nodes"] = a.batch_nodes
     if a.max_expansions is not None:
         kw["max_expansions"] = a.max_expansions
+    if a.heuristic_weight is not None:
+        kw["heuristic_weight"] = a.heuristic_weight
     try:
         cfg = InstructorConfig(search=SearchConfig(**kw))
         s = run_batch(a.out, a.terrains, a.seed, a.backend, a.shard_size, a.pool, cfg, a.terrain_kind,
