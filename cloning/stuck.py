@@ -108,7 +108,12 @@ def _match(state: StuckState, pose, params: StuckParams, xp):
 def stuck_penalty(state: StuckState, pose, xp=np, params: StuckParams = StuckParams()):
     """Penalty(a) = pf ** n_a at the remembered position matching ``pose`` (3,) = (x, y, yaw);
     ones (A,) where no entry matches. Returns (A,) float32."""
-    k, found = _match(state, pose, params, xp)
+    return _penalty_at(state, _match(state, pose, params, xp), params, xp)
+
+
+def _penalty_at(state: StuckState, match, params: StuckParams, xp):
+    """:func:`stuck_penalty` given ``match`` = :func:`_match` of the pose: (A,) float32."""
+    k, found = match
     n = xp.where(found, state.counts[k], 0.0)
     return xp.power(xp.float32(params.pf), n).astype(xp.float32)
 
@@ -118,8 +123,13 @@ def stuck_update(state: StuckState, pose, action, xp=np, params: StuckParams = S
     or a new entry (overwriting the oldest) when none matches. A non-finite pose leaves the
     state unchanged."""
     pose = xp.asarray(pose, xp.float32)
+    return _update_at(state, pose, action, _match(state, pose, params, xp), xp)
+
+
+def _update_at(state: StuckState, pose, action, match, xp) -> StuckState:
+    """:func:`stuck_update` given ``match`` = :func:`_match` of ``pose`` (3,) float32."""
     C, A = state.counts.shape
-    k, found = _match(state, pose, params, xp)
+    k, found = match
     valid = xp.all(xp.isfinite(pose))
     slot = xp.where(found, k, state.head).astype(xp.int32)
     onehot = (xp.arange(A) == action).astype(xp.float32)
@@ -138,7 +148,12 @@ def stuck_choose(proba, penalty, xp=np):
 
 
 def stuck_act(state: StuckState, pose, proba, xp=np, params: StuckParams = StuckParams()):
-    """One control cycle: (action () int, penalty (A,), new state). ``proba`` (A,) = P(a|s)."""
-    pen = stuck_penalty(state, pose, xp, params)
+    """One control cycle: (action () int, penalty (A,), new state). ``proba`` (A,) = P(a|s).
+
+    The same as :func:`stuck_penalty`, :func:`stuck_choose`, :func:`stuck_update` in turn,
+    with the pose matched against the memory once."""
+    pose = xp.asarray(pose, xp.float32)
+    match = _match(state, pose, params, xp)
+    pen = _penalty_at(state, match, params, xp)
     a = stuck_choose(proba, pen, xp)
-    return a, pen, stuck_update(state, pose, a, xp, params)
+    return a, pen, _update_at(state, pose, a, match, xp)

@@ -17,6 +17,9 @@ The evaluator (:func:`predict_proba`) has no recursion and no data-dependent con
 it gathers, per node, the factor by which the weight of the parent is passed on to the
 node and multiplies the factors down the tree for ``max_depth`` fixed iterations. The
 same code runs with ``xp=numpy`` and ``xp=jax.numpy`` (so it can be jitted / vmapped).
+:func:`predict_proba_row` is the onboard (numpy, one decision) shortcut: it walks only the
+root-to-leaf path and gives the same numbers whenever no split on that path meets an
+unknown value (else it falls back to :func:`predict_proba`).
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from functools import lru_cache
 from typing import Any, Sequence
 
 import numpy as np
@@ -31,6 +35,7 @@ import numpy as np
 __all__ = [
     "Tree",
     "predict_proba",
+    "predict_proba_row",
     "predict",
     "to_text",
     "decision_path_rules",
@@ -120,9 +125,17 @@ def num_nodes(tree: Tree) -> int:
 
 
 def _static_arrays(tree: Tree, missing: str):
-    """Per-node constants for the evaluator (numpy; converted by the caller's xp)."""
+    """Per-node constants for the evaluator (numpy, read-only; converted by the caller's xp).
+
+    Computed once per (tree, missing): a Tree is immutable and hashed by identity.
+    """
     if missing not in _MISSING_MODES:
         raise ValueError(f"missing: expected one of {_MISSING_MODES}, got {missing!r}")
+    return _static_arrays_cached(tree, missing)
+
+
+@lru_cache(maxsize=32)
+def _static_arrays_cached(tree: Tree, missing: str):
     par = np.asarray(tree.parent, dtype=np.int32)
     pfeat = np.maximum(np.asarray(tree.feature)[par], 0).astype(np.int32)
     pthr = np.asarray(tree.threshold, dtype=np.float64)[par]
@@ -138,7 +151,18 @@ def _static_arrays(tree: Tree, missing: str):
     val = np.asarray(tree.value, dtype=np.float64)
     tot = val.sum(axis=1, keepdims=True)
     leafp = np.where(tree.is_leaf[:, None] & (tot > 1e-6), val / np.where(tot > 0, tot, 1.0), 0.0)
-    return par, pfeat, pthr, is_left, is_root, mleft, leafp
+    out = (par, pfeat, pthr, is_left, is_root, mleft, leafp)
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
+@lru_cache(maxsize=32)
+def _path_tables(tree: Tree):
+    """Python lists for walking one path: feature, threshold, left, right, missing_left (n_nodes,)."""
+    return (np.asarray(tree.feature).tolist(), np.asarray(tree.threshold, np.float64).tolist(),
+            np.asarray(tree.left).tolist(), np.asarray(tree.right).tolist(),
+            np.asarray(tree.missing_left, np.float64).tolist())
 
 
 def _namespace(xp):
@@ -183,6 +207,50 @@ def predict_proba(tree: Tree, X, xp=np, missing: str = "fractional"):
     _, _, _, _, _, _, leafp = _static_arrays(tree, missing)
     w = node_weights(tree, X, xp=xp, missing=missing)
     return w @ xp.asarray(leafp, dtype=w.dtype)
+
+
+def predict_proba_row(tree: Tree, x, missing: str = "fractional") -> np.ndarray:
+    """numpy, one row ``x`` (n_features,) -> (n_classes,) float64, bit-identical to
+    ``predict_proba(tree, x[None], np, missing)[0]``.
+
+    Visits only the nodes that receive weight, in Python, instead of ``max_depth`` passes
+    over all nodes: one root-to-leaf path, unless an unknown value splits the weight
+    (``missing="fractional"``). A node's weight is its parent's times the factor
+    :func:`node_weights` uses, so these are the same numbers, and every node not visited
+    has weight 0 there too. On one path every weight is 1, so ``w @ leafp`` is exactly the
+    leaf's row; after a split ``w @ leafp`` is computed as there.
+    """
+    feature, threshold, left, right, missing_left = _path_tables(tree)
+    leafp = _static_arrays(tree, missing)[-1]
+    v = np.asarray(x, np.float64)
+    if v.shape != (tree.n_features,):
+        raise ValueError(f"x: expected shape ({tree.n_features},), got {v.shape}")
+    row = v.tolist()
+    weights = {}  # node -> weight, for the nodes that receive any
+    todo = [(0, 1.0)]
+    split = False
+    while todo:
+        node, wt = todo.pop()
+        weights[node] = wt
+        f = feature[node]
+        if f < 0:
+            continue
+        xv, thr = row[f], threshold[node]
+        if xv <= thr:  # the child gets wt * 1.0, the other side wt * 0.0
+            todo.append((left[node], wt))
+        elif xv > thr:
+            todo.append((right[node], wt))
+        elif missing == "one_side":  # unknown: all to the side with the larger training weight
+            todo.append((left[node] if missing_left[node] >= 0.5 else right[node], wt))
+        else:  # unknown: split in the training proportions
+            m = missing_left[node]
+            todo += [(right[node], wt * (1.0 - m)), (left[node], wt * m)]
+            split = True
+    if not split:
+        return leafp[node].copy()  # node: the one leaf reached
+    w = np.zeros((1, tree.n_nodes))
+    w[0, list(weights)] = list(weights.values())
+    return (w @ leafp)[0]
 
 
 def predict(tree: Tree, X, xp=np, missing: str = "fractional"):

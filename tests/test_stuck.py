@@ -91,6 +91,21 @@ def test_numpy_equals_jax_on_random_sequences(seed):
         np.testing.assert_allclose(a, np.asarray(b), rtol=1e-6)
 
 
+def test_act_is_penalty_choose_update():
+    """stuck_act (one pose match) gives what the three functions give in turn."""
+    pose, proba = _random_sequence(3)
+    params = StuckParams(capacity=5)
+    s1 = s2 = stuck_init(5)
+    for t in range(len(pose)):
+        a1, p1, s1 = stuck_act(s1, pose[t], proba[t], np, params)
+        p2 = stuck_penalty(s2, pose[t], np, params)
+        a2 = int(np.argmax(proba[t] * p2))
+        s2 = stuck_update(s2, pose[t], a2, np, params)
+        assert int(a1) == a2 and np.array_equal(p1, p2)
+        for u, v in zip(s1, s2):
+            assert np.array_equal(u, v)
+
+
 def test_vmap_scan_batch_matches_numpy():
     B, T = 4, 30
     seqs = [_random_sequence(10 + b, T) for b in range(B)]
