@@ -7,6 +7,7 @@ robot without JAX), so jax is only imported when asked for.
 The shims here are the only places where numpy and jax.numpy need different code:
 
 - :func:`bincount` - weighted histogram with a static length (scatter-add).
+- :func:`take` - gather ``a[index]`` (``np.take`` in numpy: same values, faster).
 - :func:`is_jax` - whether ``xp`` is jax.numpy (used only for dtype/host-side decisions,
   never for control flow on traced values).
 """
@@ -43,6 +44,17 @@ def bincount(xp, index, weights, length: int):
         return xp.zeros((length,), dtype=weights.dtype).at[index].add(weights)
     out = np.bincount(index, weights=weights, minlength=length)
     return out.astype(weights.dtype, copy=False)
+
+
+def take(xp, a, index):
+    """``a[index]`` for a 1-D ``a`` and an int array ``index`` of any shape, all in range.
+
+    numpy: ``np.take`` (the same values as fancy indexing, about twice as fast on the
+    robot); jax: plain indexing (a clamped gather, as before).
+    """
+    if is_jax(xp):
+        return a[index]
+    return np.take(a, index)
 
 
 def asarray(xp, a, dtype=None):

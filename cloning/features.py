@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass, field
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numpy as np
 
 from cloning import world_model as wm
-from cloning.array_api import is_jax
+from cloning.array_api import is_jax, take
 
 BP_VERSION = "bp-1.0"
 PD_VERSION = "pd-1.0"
@@ -83,6 +83,13 @@ class FeatureParams:
         if abs(f - round(f)) > 1e-6 or self.world.nx % round(f) or self.world.ny % round(f):
             raise ValueError(f"cell {cell} m must tile the {self.world.nx}x{self.world.ny} grid of {self.world.grid_cell} m")
         return int(round(f))
+
+    @cached_property
+    def pd_layout(self):
+        """:func:`_pd_layout` of these params, computed once per params object (kept in its
+        ``__dict__``: not a field, so neither compared nor hashed; an ``lru_cache`` would
+        hash the whole frozen dataclass, regions included, on every call)."""
+        return _pd_layout(self)
 
 
 @dataclass(frozen=True)
@@ -180,14 +187,35 @@ def common_features(frame, xp=np):
     return xp.stack([att[1], att[0], head, off]).astype(xp.float32)
 
 
+def _block_sums(a, f: int):
+    """(nx // f, ny // f) sums of the f x f blocks of ``a`` (nx, ny).
+
+    Strided slices added one phase at a time along each axis: the additions, in order, of
+    numpy's ``a.reshape(nx // f, f, ny).sum(axis=1).reshape(nx // f, ny // f, f)
+    .sum(axis=2)`` (which starts each sum from +0, hence the final ``+ 0.0``: an all -0
+    block sums to +0), so the result is bit-identical to it (tests/test_features.py);
+    several times faster, as numpy's sum over a short last axis pays a loop per output.
+    From f = 8 numpy sums the last axis pairwise, so there the reshape-and-sum is used.
+    """
+    nx, ny = a.shape
+    if f >= 8:
+        return a.reshape(nx // f, f, ny).sum(axis=1).reshape(nx // f, ny // f, f).sum(axis=2)
+    rows = a[0::f]
+    for k in range(1, f):
+        rows = rows + a[k::f]
+    out = rows[:, 0::f]
+    for k in range(1, f):
+        out = out + rows[:, k::f]
+    return out + 0.0
+
+
 def _pool(grid: wm.RobotGrid, f: int, xp):
-    """Pool the fine grid by f x f: (mean height of observed cells, observed fraction)."""
-    nx, ny = grid.height.shape
+    """Pool the fine grid by f x f: (mean height of observed cells, observed fraction),
+    each (nx // f, ny // f)."""
     obs = grid.observed
     hz = xp.where(obs > 0, grid.height, 0.0) * obs
-    # two single-axis sums: 1.6-3x faster in numpy than one sum over axes (1, 3)
-    s = hz.reshape(nx // f, f, ny).sum(axis=1).reshape(nx // f, ny // f, f).sum(axis=2)
-    c = obs.reshape(nx // f, f, ny).sum(axis=1).reshape(nx // f, ny // f, f).sum(axis=2)
+    s = _block_sums(hz, f)
+    c = _block_sums(obs, f)
     return s / xp.maximum(c, 1e-12), c / (f * f)
 
 
@@ -199,8 +227,6 @@ def block_patterns(grid: wm.RobotGrid, frame, params: FeatureParams = FeaturePar
     return xp.concatenate([bp.astype(xp.float32), common_features(frame, xp)])
 
 
-@lru_cache(maxsize=8)
-@lru_cache(maxsize=8)
 def _pd_layout(params: FeatureParams):
     """Static gather layout of the regions on the pd_cell lattice (numpy): idx (R, K) int32
     flat lattice index (padded to the largest region), pad (R, K) 1 for real cells, X, Y
@@ -234,7 +260,10 @@ def _pd_layout(params: FeatureParams):
         Y[k, :m] = cy[jj] - my
         centre[k] = (mx, my)
         ncell[k] = m
-    return idx, pad, X, Y, centre, ncell
+    out = idx, pad, X, Y, centre, ncell
+    for a in out:
+        a.setflags(write=False)
+    return out
 
 
 def _regions_stack(a, params: FeatureParams, K: int, xp):
@@ -261,15 +290,15 @@ def planes_deviations(grid: wm.RobotGrid, frame, params: FeatureParams = Feature
     of the region is observed, and (slope and deviation) where the observed cells are
     (nearly) collinear so that no plane can be fitted.
     """
-    idx, pad, X, Y, centre, ncell = _pd_layout(params)
+    idx, pad, X, Y, centre, ncell = params.pd_layout
     h, frac = _pool(grid, params.factor(params.pd_cell), xp)
     R, K = idx.shape
     if is_jax(xp):  # static slices: XLA's batched gathers are slow under vmap
         hf = _regions_stack(h, params, K, xp)
         w = _regions_stack(frac, params, K, xp)  # padding cells carry weight 0
     else:  # one fancy-index gather: fewer numpy calls (same values)
-        hf = h.reshape(-1)[idx]
-        w = frac.reshape(-1)[idx] * pad
+        hf = take(xp, h.reshape(-1), idx)
+        w = take(xp, frac.reshape(-1), idx) * pad
     X = xp.asarray(X)
     Y = xp.asarray(Y)
     S = xp.sum(w, axis=1)

@@ -46,11 +46,12 @@ densely, and repeated frames fill the gaps further out.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
 
-from cloning.array_api import bincount
+from cloning.array_api import bincount, take
 
 FLAG_BAD_RANGE = 1
 FLAG_BAD_POSE = 2
@@ -93,10 +94,18 @@ class WorldModelParams:
         return int(round((self.grid_y[1] - self.grid_y[0]) / self.grid_cell))
 
     def grid_centres(self):
-        """Robot-frame cell centres: x (nx,), y (ny,) float32 m."""
+        """Robot-frame cell centres: x (nx,), y (ny,) float32 m (read-only numpy arrays)."""
+        return self._grid_centres
+
+    @cached_property
+    def _grid_centres(self):
+        # once per params object (kept in its __dict__: not a field, so not compared or hashed)
         gx = self.grid_x[0] + (np.arange(self.nx) + 0.5) * self.grid_cell
         gy = self.grid_y[0] + (np.arange(self.ny) + 0.5) * self.grid_cell
-        return gx.astype(np.float32), gy.astype(np.float32)
+        out = gx.astype(np.float32), gy.astype(np.float32)
+        for a in out:
+            a.setflags(write=False)
+        return out
 
 
 class Camera(NamedTuple):
@@ -157,6 +166,13 @@ def _wrap(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
+def _mod(a, n: int):
+    """``a % n`` for an int array ``a`` and int ``n`` > 0 (in [0, n)), as ``a - n * (a // n)``:
+    the same values; numpy's floor division by a scalar is several times faster than its
+    integer remainder."""
+    return a - n * (a // n)
+
+
 def check_shapes(range_img, attitude, pose, cam: Camera):
     """Raise ValueError unless the frame fields have the camera's static shapes."""
     H, W = cam.rays.shape[:2]
@@ -170,7 +186,7 @@ def check_frame(frame, cam: Camera, state: WorldState | None = None,
     """numpy path: raise ValueError naming the field if ``frame`` is bad (see module doc)."""
     check_shapes(frame.range, frame.attitude, frame.pose, cam)
     r = np.asarray(frame.range)
-    bad = ~np.isnan(r) & ((r < 0) | ~np.isfinite(r) | (r > cam.max_range * 1.001))
+    bad = (r < 0) | (r > cam.max_range * 1.001)  # NaN compares False; -inf < 0, +inf > max
     if bad.any():
         k = int(np.argmax(bad.reshape(-1)))
         raise ValueError(
@@ -266,8 +282,8 @@ def _not_steep(lx, ly, lz, valid, cos_max, xp):
 def _slot_keep(lo_old, lo_new, n, xp):
     """(n,) bool: slot a keeps its absolute cell when the window moves lo_old -> lo_new."""
     a = xp.arange(n, dtype=xp.int32)
-    i_old = lo_old + (a - lo_old) % n
-    i_new = lo_new + (a - lo_new) % n
+    i_old = lo_old + _mod(a - lo_old, n)
+    i_new = lo_new + _mod(a - lo_new, n)
     return i_old == i_new
 
 
@@ -298,22 +314,22 @@ def update(state: WorldState, frame, cam: Camera, params: WorldModelParams = Wor
     wx, wy, z, valid = frame_points(rimg, att, pose, cam, params, xp)
     lo_new = (xp.floor(pose[:2] / c).astype(xp.int32) - n // 2).astype(xp.int32)
     lo_new = xp.where(use, lo_new, state.lo).astype(xp.int32)
-    keep = _slot_keep(state.lo[0], lo_new[0], n, xp)[:, None] & _slot_keep(state.lo[1], lo_new[1], n, xp)[None, :]
-    keep = keep & ~(reset & use)  # a dropped frame keeps everything
+    keep_x = _slot_keep(state.lo[0], lo_new[0], n, xp) & ~(reset & use)  # a dropped frame keeps everything
+    keep = keep_x[:, None] & _slot_keep(state.lo[1], lo_new[1], n, xp)[None, :]
     cnt_old = xp.where(keep, state.cnt, 0.0).reshape(-1)
     sum_old = xp.where(keep, state.hsum, 0.0).reshape(-1)
 
     I = xp.floor(wx / c).astype(xp.int32)
     J = xp.floor(wy / c).astype(xp.int32)
     inwin = use & valid & (I >= lo_new[0]) & (I < lo_new[0] + n) & (J >= lo_new[1]) & (J < lo_new[1] + n)
-    flat = (I % n) * n + (J % n)
+    flat = _mod(I, n) * n + _mod(J, n)
     w = xp.where(inwin, 1.0, 0.0).astype(f32)
 
     # z offset that re-references the store to the new base plane: robust mean over the
     # new points that land on already-observed slots of (point height - slot mean)
-    c_at = cnt_old[flat]
+    c_at = take(xp, cnt_old, flat)
     ov = inwin & (c_at > 0)
-    d = xp.where(ov, z - sum_old[flat] / xp.maximum(c_at, 1.0), 0.0)
+    d = xp.where(ov, z - take(xp, sum_old, flat) / xp.maximum(c_at, 1.0), 0.0)
     m = xp.sum(d) / xp.maximum(xp.sum(ov), 1)
     for tol in (0.03, 0.01):
         sel = ov & (xp.abs(d - m) < tol)
@@ -352,9 +368,9 @@ def robot_grid(state: WorldState, params: WorldModelParams = WorldModelParams(),
     J = xp.floor(wy / c).astype(xp.int32)
     # the window is centred on this pose and holds the grid's half-diagonal (checked in
     # WorldModelParams), so every grid cell lies inside it: no in-window test needed
-    flat = ((I % n) * n + (J % n)).reshape(-1)
-    cnt = state.cnt.reshape(-1)[flat].reshape(I.shape)
-    hs = state.hsum.reshape(-1)[flat].reshape(I.shape)
+    flat = _mod(I, n) * n + _mod(J, n)
+    cnt = take(xp, state.cnt.reshape(-1), flat)  # (nx, ny)
+    hs = take(xp, state.hsum.reshape(-1), flat)
     obs = (cnt > 0) & state.started
     height = xp.where(obs, hs / xp.maximum(cnt, 1.0), np.nan).astype(xp.float32)
     return RobotGrid(height=height, observed=obs.astype(xp.float32))

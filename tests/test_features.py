@@ -207,3 +207,18 @@ def test_onboard_path_needs_no_jax():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
                          cwd=str(__import__("pathlib").Path(__file__).resolve().parents[1]))
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr
+
+
+@pytest.mark.parametrize("f", [2, 5, 8])
+def test_block_sums_bit_identical_to_reshape_and_sum(f):
+    """_pool's strided block sums: the same bits as numpy's reshape-and-sum (incl. -0)."""
+    g = np.random.default_rng(f)
+    a = (g.normal(size=(30 * f, 16 * f)) * 10.0 ** g.uniform(-3, 3, (30 * f, 16 * f))).astype(np.float32)
+    a[g.random(a.shape) < 0.3] = 0.0
+    a[g.random(a.shape) < 0.3] *= -0.0
+    a[:f, :f] = -0.0  # an all -0 block sums to +0
+    nx, ny = a.shape
+    want = a.reshape(nx // f, f, ny).sum(axis=1).reshape(nx // f, ny // f, f).sum(axis=2)
+    got = F._block_sums(a, f)
+    assert got.dtype == want.dtype and np.array_equal(got, want)
+    assert np.array_equal(np.signbit(got), np.signbit(want))
