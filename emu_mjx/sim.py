@@ -240,7 +240,15 @@ def draw_run_noise(keys, physics: PhysicsParams) -> RunNoise:
     if keys.ndim != 2 or keys.shape[1] != 2:
         raise ValueError(f"keys: expected (B, 2) uint32 PRNG keys (jax.random.split(key, B)), got shape {keys.shape}")
 
-    u = np.asarray(jax.vmap(run_noise_uniforms)(keys.astype(jnp.uint32)), np.float64)
+    # Pad the batch (in numpy) to a power of two (>= 8) so that JAX builds its per-shape
+    # kernels for few batch sizes: each new size cost about 0.3 s, and the native A* sends
+    # many. The draws are per key, so padding changes none of them.
+    keys = np.asarray(keys).astype(np.uint32)
+    B = keys.shape[0]
+    P = 1 << max(3, (B - 1).bit_length())
+    if 0 < B < P:
+        keys = np.concatenate([keys, np.broadcast_to(keys[:1], (P - B, 2))])
+    u = np.asarray(jax.vmap(run_noise_uniforms)(jnp.asarray(keys)), np.float64)[:B]
     return RunNoise(*scale_run_noise(u, physics, np).T)
 
 
