@@ -68,6 +68,17 @@ def test_lane_between_walls_is_used(world):
     assert r.poses[-1, 0] >= r.goal_x
 
 
+def test_weighted_astar_expands_fewer_nodes_and_keeps_the_bound(world):
+    """Weighted A* (w = 2) on the lane: a path within w times the optimum, fewer expansions."""
+    opt = _search(world, 1)
+    fast = _search(world, 1, heuristic_weight=2.0)
+    assert opt.found and fast.found
+    assert opt.cost <= fast.cost <= 2.0 * opt.cost
+    assert fast.stats.expansions < opt.stats.expansions
+    flat = _search(world, 0, heuristic_weight=2.0)
+    assert list(flat.actions) == [1] * 5  # on flat ground it is still the obvious path
+
+
 def test_wall_too_high_fails_within_budget(world):
     r = _search(world, 2, max_expansions=120)
     assert not r.found and r.status == "budget"
@@ -95,6 +106,8 @@ def test_revisit_tolerance():
 
 
 def test_config_errors():
+    with pytest.raises(ValueError, match="heuristic_weight"):
+        SearchConfig(heuristic_weight=0.5)
     with pytest.raises(ValueError, match="max_expansions"):
         SearchConfig(max_expansions=0)
     with pytest.raises(ValueError, match="position_tolerance"):
