@@ -140,6 +140,7 @@ def cmd_pipeline(args) -> int:
         "train_terrains": args.train_terrains, "eval_episodes": args.episodes, "backend": args.backend,
         "select_episodes": args.select_episodes, "step_budget": args.step_budget,
         "oracle_episodes": args.oracle_episodes, "human_dir": args.human,
+        "heuristic_weight": args.heuristic_weight,
         "human_train_dir": args.human_demos}.items() if v is not None}
     cfg = dataclasses.replace(cfg, **overrides)
     run_pipeline(cfg, args.out, progress=not args.no_progress)
@@ -261,6 +262,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--select-episodes", type=int, default=None, help="episodes per candidate in size selection")
     p.add_argument("--step-budget", type=int, default=None)
     p.add_argument("--oracle-episodes", type=int, default=None, help="held-out episodes of the A* oracle")
+    p.add_argument("--heuristic-weight", type=float, default=None,
+                   help="the instructor's weighted A* w (1 = optimal; default 1, --full 2)")
     p.add_argument("--human", default=None, help="the human console's evaluation folder (Human Expert)")
     p.add_argument("--human-demos", default=None,
                    help="the human console's demonstrations folder: clone human-instructor controllers too")

@@ -46,6 +46,9 @@ class PipelineConfig:
       extractors: feature extractors to clone with.
       stuck_variants: evaluate each cloned tree with the Robot Stuck rule on and/or off.
       max_expansions: node budget of each 1 m A* search.
+      heuristic_weight: w of the instructor's weighted A* (1 = optimal A*; the full size
+        uses 2: on 8 sequences the same path lengths with a fifth of the expansions,
+        docs/instructor.md).
       sensor_cell: height-grid cell the simulated range imager casts against (m).
       recordings: episodes per controller written as rerun recordings.
       oracle_episodes: held-out episodes of the A* oracle (it plans in the simulator every
@@ -71,6 +74,7 @@ class PipelineConfig:
     extractors: tuple[str, ...] = ("planes_deviations", "block_patterns")
     stuck_variants: tuple[bool, ...] = (True, False)
     max_expansions: int = 1500
+    heuristic_weight: float = 1.0
     sensor_cell: float = 0.01
     recordings: int = 1
     oracle_episodes: int = 0
@@ -82,7 +86,8 @@ class PipelineConfig:
         """The paper's sizes: 500 held-out episodes per controller, many training terrains."""
         return PipelineConfig(train_terrains=400, eval_episodes=500, select_episodes=100,
                               select_fractions=(0.1, 0.25, 0.5, 1.0), backend="mjx", step_budget=60,
-                              max_expansions=4000, sensor_cell=0.005, recordings=3, oracle_episodes=100)
+                              max_expansions=4000, heuristic_weight=2.0, sensor_cell=0.005, recordings=3,
+                              oracle_episodes=100)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -173,7 +178,8 @@ def run_pipeline(cfg: PipelineConfig, out_dir: str, progress: bool = True) -> di
 
     # 1. The autonomous instructor (A* over teleported rollouts) on the training terrains.
     _log(f"1/5 autonomous instructor on {cfg.train_terrains} training terrains (seed {cfg.train_seed}, {cfg.backend})")
-    icfg = InstructorConfig(search=SearchConfig(max_expansions=cfg.max_expansions))
+    icfg = InstructorConfig(search=SearchConfig(max_expansions=cfg.max_expansions,
+                                                heuristic_weight=cfg.heuristic_weight))
     summary = run_batch(os.path.join(out_dir, "instruct"), cfg.train_terrains, cfg.train_seed, cfg.backend,
                         config=icfg, progress=progress)
     _log(f"    solved {summary.get('solved')}/{summary.get('terrains')} terrains, {summary.get('steps')} steps, "
