@@ -330,13 +330,15 @@ def update(state: WorldState, frame, cam: Camera, params: WorldModelParams = Wor
     c_at = take(xp, cnt_old, flat)
     ov = inwin & (c_at > 0)
     d = xp.where(ov, z - take(xp, sum_old, flat) / xp.maximum(c_at, 1.0), 0.0)
-    m = xp.sum(d) / xp.maximum(xp.sum(ov), 1)
+    # count_nonzero: the same count as a sum over the mask, several times faster in numpy
+    m = xp.sum(d) / xp.maximum(xp.count_nonzero(ov), 1)
     for tol in (0.03, 0.01):
         sel = ov & (xp.abs(d - m) < tol)
-        m = xp.sum(xp.where(sel, d, 0.0)) / xp.maximum(xp.sum(sel), 1)
+        n_sel = xp.count_nonzero(sel)
+        m = xp.sum(xp.where(sel, d, 0.0)) / xp.maximum(n_sel, 1)
     fwd = xp.cos(state.pose[2]) * (pose[0] - state.pose[0]) + xp.sin(state.pose[2]) * (pose[1] - state.pose[1])
     prior = fwd * xp.sin(0.5 * (att[1] + state.pitch))
-    offset = xp.where(xp.sum(sel) >= params.min_overlap, m, prior)
+    offset = xp.where(n_sel >= params.min_overlap, m, prior)
     offset = xp.where(reset | ~use, 0.0, offset).astype(f32)
 
     cnt = cnt_old + bincount(xp, flat, w, n * n)
