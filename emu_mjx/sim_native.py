@@ -13,6 +13,12 @@ broadphase finds no body pairs and the narrow phase tests only these pairs, wher
 bitmask filter would otherwise scan every world geom against every robot geom (1,584
 pairs per step). The contacts are the same geom pairs with the same parameters (pair
 friction is the geoms' max, set per run), so the physics is unchanged (docs/decisions.md).
+
+Threads: a call's runs are cut into groups (`GROUPS_PER_THREAD` per worker thread), and
+each worker takes the next group and runs all its chunks, re-laying its windows in numpy
+between them. `mujoco.rollout` releases the GIL, so one group's numpy work overlaps
+another's stepping, no barrier waits for the slowest thread after every chunk, and a
+worker whose core is shared with another process simply takes fewer groups.
 """
 
 from __future__ import annotations
@@ -20,6 +26,8 @@ from __future__ import annotations
 import copy
 import math
 import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import mujoco
 import numpy as np
@@ -39,6 +47,11 @@ from emu_mjx.sim import Backend, TerrainBatch, poses_from_qpos
 __all__ = ["NativeBackend"]
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+GROUPS_PER_THREAD = 4  # groups of runs per worker thread and call (see NativeBackend._rollout)
+
+
+def _number_worker(local: threading.local, count) -> None:
+    local.index = next(count)
 
 
 class NativeBackend(Backend):
@@ -69,6 +82,9 @@ class NativeBackend(Backend):
         self._window_ids = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"win{c}_{n}")
                                      for c, k in enumerate(self.half_widths) for n in range((2 * k + 1) ** 2)])
         self._offsets = collider_offsets(self.model, self._collider_ids)
+        w = self._window_ids
+        assert np.array_equal(w, np.arange(w[0], w[0] + len(w))), "window geoms are expected in one run"
+        self._window_slice = slice(int(w[0]), int(w[0]) + len(w))
         # pair friction = max of the two geoms' (MuJoCo's mixing); the collider's sliding
         # friction is scaled per run
         g1, g2 = self.model.pair_geom1, self.model.pair_geom2  # the compiler may swap the two
@@ -77,9 +93,20 @@ class NativeBackend(Backend):
         self._pair_collider_friction = self.model.geom_friction[np.where(first, g1, g2), 0].copy()
         self._pair_terrain_friction = self.model.geom_friction[np.where(first, g2, g1), 0].copy()
         self._datas = [mujoco.MjData(self.model) for _ in range(self.nthread)]
-        self._pool = rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
+        # one single-threaded rollout object and MjData per worker thread (see _run_group)
+        self._pools = [rollout.Rollout(nthread=0) for _ in range(self.nthread)]
+        self._local = threading.local()  # .index: which of them the calling thread owns
+        self._executor = None
+        if self.nthread > 1:
+            # (the initializer must not hold self: the worker threads keep it alive)
+            self._executor = ThreadPoolExecutor(self.nthread, initializer=_number_worker,
+                                                initargs=(self._local, iter(range(self.nthread))))
+        n_steps = physics.action_steps
+        cuts = sorted({0, physics.drive_steps, n_steps, *range(0, n_steps, self.chunk_steps)})
+        self._cuts = [c for c in cuts if c <= n_steps]
         self._nstate = mujoco.mj_stateSize(self.model, _STATE)
         self._models: list[mujoco.MjModel] = []
+        self._geom_pos: list[np.ndarray] = []
         m = self.model
         self._slices = {}
         off = 0
@@ -108,6 +135,7 @@ class NativeBackend(Backend):
         B = len(friction_scale)
         while len(self._models) < B:
             self._models.append(copy.copy(self.model))
+            self._geom_pos.append(self._models[-1].geom_pos)  # a view, kept (a new one per access costs)
         fc, ft = self._pair_collider_friction, self._pair_terrain_friction
         for b in range(B):
             f = np.maximum(fc * friction_scale[b], ft)
@@ -116,14 +144,40 @@ class NativeBackend(Backend):
             pf[:, 1] = f
         return self._models[:B]
 
-    def _lay_windows(self, models, terrain_index, qpos) -> None:
-        """Lay each run's collider windows over the blocks around its colliders (B runs)."""
+    def _lay_windows(self, geom_pos, terrain_index, qpos) -> None:
+        """Lay each run's collider windows over the blocks around its colliders (B runs;
+        geom_pos: the runs' models' geom_pos arrays)."""
         tb = self.terrains
         k = np.asarray(terrain_index)
         centres = collider_centres(qpos, self._offsets)
         pos = window_positions(centres, tb.blocks[k], tb.origins[k], tb.block_width, self.half_widths)
-        for b, m in enumerate(models):
-            m.geom_pos[self._window_ids] = pos[b]
+        w = self._window_slice
+        for b, gp in enumerate(geom_pos):
+            gp[w] = pos[b]
+
+    def _run_group(self, models, geom_pos, terrain_index, state, targets, record: bool):
+        """All chunks of one group of runs on the calling worker thread (its own rollout
+        object and MjData; `mujoco.rollout` releases the GIL, so one group's numpy work
+        overlaps the other groups' stepping)."""
+        g = getattr(self._local, "index", 0)  # 0 on the calling thread when nthread == 1
+        B = state.shape[0]
+        qs = self._slices[mujoco.mjtState.mjSTATE_QPOS]
+        n_drive = self.physics.drive_steps
+        spec = int(mujoco.mjtState.mjSTATE_CTRL)
+        traj = []
+        for t0, t1 in zip(self._cuts[:-1], self._cuts[1:]):
+            control = np.zeros((B, t1 - t0, 4))
+            if t0 < n_drive:
+                control[:, :, 0::2] = targets[:, None, 0:1]
+                control[:, :, 1::2] = targets[:, None, 1:2]
+            self._lay_windows(geom_pos, terrain_index, state[:, qs])
+            out = np.empty((B, t1 - t0, self._nstate))
+            self._pools[g].rollout(models, [self._datas[g]], state, control, control_spec=spec, skip_checks=True,
+                                   nstep=t1 - t0, state=out)
+            state = np.ascontiguousarray(out[:, -1])
+            if record:
+                traj.append(out[:, :, qs])
+        return state, (np.concatenate(traj, 1) if record else None)
 
     def _rollout(self, terrain_index, qpos0, qvel0, targets, friction_scale, record_every):
         B = qpos0.shape[0]
@@ -132,25 +186,21 @@ class NativeBackend(Backend):
         state = np.zeros((B, self._nstate))
         state[:, qs] = qpos0
         state[:, vs] = qvel0
-        n_steps, n_drive = self.physics.action_steps, self.physics.drive_steps
-        cuts = sorted({0, n_drive, n_steps, *range(0, n_steps, self.chunk_steps)})
-        cuts = [c for c in cuts if c <= n_steps]
-        qpos_traj = []
-        spec = int(mujoco.mjtState.mjSTATE_CTRL)
-        for t0, t1 in zip(cuts[:-1], cuts[1:]):
-            control = np.zeros((B, t1 - t0, 4))
-            if t0 < n_drive:
-                control[:, :, 0::2] = targets[:, None, 0:1]
-                control[:, :, 1::2] = targets[:, None, 1:2]
-            self._lay_windows(models, terrain_index, state[:, qs])
-            out = np.empty((B, t1 - t0, self._nstate))
-            self._pool.rollout(models, self._datas, state, control, control_spec=spec, skip_checks=True,
-                               nstep=t1 - t0, state=out)
-            state = np.ascontiguousarray(out[:, -1])
-            if record_every:
-                qpos_traj.append(out[:, :, qs])
+        k = np.asarray(terrain_index)
+        # contiguous groups of runs, GROUPS_PER_THREAD per worker thread, taken by
+        # whichever worker is free (balance when another process shares a core)
+        G = max(1, min(self.nthread * GROUPS_PER_THREAD, B // 16))
+        edges = np.linspace(0, B, G + 1).astype(int)
+        args = [(models[a:b], self._geom_pos[a:b], k[a:b], state[a:b], targets[a:b], bool(record_every))
+                for a, b in zip(edges[:-1], edges[1:])]
+        if self._executor is None:
+            parts = [self._run_group(*a) for a in args]
+        else:
+            parts = list(self._executor.map(lambda a: self._run_group(*a), args))
+        state = np.concatenate([p[0] for p in parts])
+        qpos_traj = np.concatenate([p[1] for p in parts]) if record_every else None
         traj = None
         if record_every:
-            traj = poses_from_qpos(np.concatenate(qpos_traj, 1)[:, record_every - 1 :: record_every])[0]
+            traj = poses_from_qpos(qpos_traj[:, record_every - 1 :: record_every])[0]
         return state[:, qs], state[:, vs], traj
 
