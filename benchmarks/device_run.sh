@@ -25,7 +25,7 @@ for part in ${PARTS:-rollouts features search}; do
         --seed 0 --out /tmp/emu-instruct --backend mjx --pool "${INSTRUCT_POOL:-256}" --batch-nodes 16 \
         --heuristic-weight "${INSTRUCT_WEIGHT:-1}" --no-progress ;;
     evaluation) run evaluation "${EVAL_S:-200}" python3 benchmarks/evaluation.py --no-native --episodes "${EVAL_EPISODES:-500}" \
-        ${EVAL_MODEL:+--model "$EVAL_MODEL"} ;;
+        ${EVAL_MODEL:+--model "$EVAL_MODEL"} ${EVAL_ONLY_JAX:+--only-jax-loop} ;;
     tests) python3 -c "import pytest" 2>/dev/null && run tests "${TESTS_S:-200}" python3 -m pytest -q -x -p no:cacheprovider \
         tests/test_features.py tests/test_world_model.py tests/test_sensors.py tests/test_mjx_collision.py tests/test_parity.py \
         || echo "pytest missing on the device" | tee "$out/tests.log" ;;

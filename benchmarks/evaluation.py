@@ -16,7 +16,10 @@ timed as "cold" (compilation included), a second identical run as "warm".
     python benchmarks/evaluation.py --episodes 500 --model out/pipeline/models/planes_deviations-stuck
 
 On MJX the script also times the same episodes with the controller inside the JAX loop
-(`cloning.episodes_jax`: Always Forward, and the cloned tree with ``--model``).
+(`cloning.episodes_jax`: Always Forward, and the cloned tree with ``--model``); there the
+cloned controller runs only in the JAX loop (its Python-harness episodes would sense
+with the numpy imager on the host CPU). ``--only-jax-loop`` skips the Python-harness
+baselines on MJX.
 
 Prints a table and one JSON line (prefix "JSON ") with the device names.
 """
@@ -43,14 +46,15 @@ def controllers(args, backend, terrains, k):
     """[(controller, sense or None)] to time; the cloned one only if --model is usable."""
     from cloning.controllers import AlwaysForward, DefaultMDP
 
-    out = [(AlwaysForward(), None), (DefaultMDP(), None)]
+    out = [] if args.only_jax_loop else [(AlwaysForward(), None), (DefaultMDP(), None)]
     if args.oracle:
         from search.oracle import AStarOracle, OracleConfig
 
         raw = getattr(backend, "backend", backend)  # the oracle pads its own calls
         mjx = type(raw).__name__ == "MjxBackend"
         out.append((AStarOracle(raw, k, OracleConfig(chunk=8192 if mjx else None)), None))
-    if args.model:
+    mjx_backend = type(getattr(backend, "backend", backend)).__name__ == "MjxBackend"
+    if args.model and not mjx_backend:  # on MJX the cloned controller runs inside the JAX loop
         if not os.path.isfile(os.path.join(args.model, "emu_controller", "model.json")):
             print(f"[skip] --model {args.model!r}: no emu_controller/model.json there")
         else:
@@ -134,6 +138,8 @@ def main(argv=None) -> int:
     p.add_argument("--oracle", action="store_true", help="also time the A* oracle (slow)")
     p.add_argument("--no-native", action="store_true")
     p.add_argument("--no-mjx", action="store_true")
+    p.add_argument("--only-jax-loop", action="store_true",
+                   help="on MJX, time only the episodes with the controller inside the JAX loop")
     args = p.parse_args(argv)
     gpu = gpu_name()
     device = {"cpu": cpu_name(), "cpu_count": os.cpu_count(), "gpu": gpu}
