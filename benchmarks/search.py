@@ -100,16 +100,21 @@ def main(argv=None) -> int:
                    help="also run this many MJX searches one at a time (pool 1): the latency of one 1 m search")
     a = p.parse_args(argv)
     rows = []
+
+    def add(row):  # printed at once, so a run cut short still reports its finished rows
+        rows.append(row)
+        print("row " + json.dumps(row), flush=True)
+
     weights = [float(w) for w in a.weights.split(",") if w]
     gpu = gpu_name()
     for w in weights:
         if not a.no_native:
-            rows.append(bench("native", a.terrains, a.seed, a.pool, a.batch_nodes, warmup=True, weight=w))
+            add(bench("native", a.terrains, a.seed, a.pool, a.batch_nodes, warmup=True, weight=w))
         if gpu:
-            rows.append(bench("mjx", a.mjx_terrains, a.seed, a.mjx_pool, a.mjx_batch_nodes, warmup=True, weight=w))
+            add(bench("mjx", a.mjx_terrains, a.seed, a.mjx_pool, a.mjx_batch_nodes, warmup=True, weight=w))
             if a.mjx_latency_terrains:
-                rows.append(bench("mjx", a.mjx_latency_terrains, a.seed, 1, a.mjx_latency_batch_nodes, warmup=True,
-                                  weight=w))
+                add(bench("mjx", a.mjx_latency_terrains, a.seed, 1, a.mjx_latency_batch_nodes, warmup=True,
+                          weight=w))
     device = {"cpu": cpu_name(), "cores": os.cpu_count(), "gpu": gpu}
     print(f"device: {device}")
     hdr = f"{'backend':8} {'w':>4} {'searches':>8} {'K':>4} {'pool':>5} {'expansions/s':>13} {'rollouts/s':>11} " \
