@@ -35,6 +35,8 @@ from mujoco import rollout
 
 from emu_mjx.robot import RobotParams
 from emu_mjx.scene import (
+    BLOCK_HALF_HEIGHT,
+    SUNK_Z,
     PhysicsParams,
     collider_centres,
     collider_ids,
@@ -48,6 +50,29 @@ __all__ = ["NativeBackend"]
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 GROUPS_PER_THREAD = 4  # groups of runs per worker thread and call (see NativeBackend._rollout)
+MIN_GROUP = 4  # runs; smaller calls use fewer groups (the A* sends calls of 8 rollouts)
+
+
+def _uniform_window_positions(centres, blocks, terrain_index, origin, block_width: float, k: int) -> np.ndarray:
+    """`scene.window_positions` for windows of one half width k, all colliders at once
+    (the same arithmetic, so the same numbers; 7x fewer numpy calls).
+
+    centres: (B, n, 3); blocks: (T, ny, nx) of all terrains; terrain_index: (B,);
+    origin: (B, 2). Returns (B, n (2k+1)^2, 3)."""
+    B, n = centres.shape[:2]
+    ny, nx = blocks.shape[1:]
+    d = np.arange(-k, k + 1)
+    col0 = np.floor((centres[:, :, 0] - origin[:, None, 0]) / block_width).astype(np.int32)
+    row0 = np.floor((centres[:, :, 1] - origin[:, None, 1]) / block_width).astype(np.int32)
+    rows = row0[:, :, None, None] + d[None, None, :, None] + 0 * d[None, None, None, :]
+    cols = col0[:, :, None, None] + 0 * d[None, None, :, None] + d[None, None, None, :]
+    inside = (rows >= 0) & (rows < ny) & (cols >= 0) & (cols < nx)
+    h = np.where(inside, blocks[terrain_index[:, None, None, None], np.clip(rows, 0, ny - 1), np.clip(cols, 0, nx - 1)],
+                 0.0)
+    x = origin[:, 0, None, None, None] + (cols + 0.5) * block_width
+    y = origin[:, 1, None, None, None] + (rows + 0.5) * block_width
+    z = np.where(h > 0, h - BLOCK_HALF_HEIGHT, SUNK_Z)
+    return np.stack([x, y, z], -1).reshape(B, n * (2 * k + 1) ** 2, 3)
 
 
 def _number_worker(local: threading.local, count) -> None:
@@ -150,7 +175,10 @@ class NativeBackend(Backend):
         tb = self.terrains
         k = np.asarray(terrain_index)
         centres = collider_centres(qpos, self._offsets)
-        pos = window_positions(centres, tb.blocks[k], tb.origins[k], tb.block_width, self.half_widths)
+        if len(set(self.half_widths)) == 1:
+            pos = _uniform_window_positions(centres, tb.blocks, k, tb.origins[k], tb.block_width, self.half_widths[0])
+        else:
+            pos = window_positions(centres, tb.blocks[k], tb.origins[k], tb.block_width, self.half_widths)
         w = self._window_slice
         for b, gp in enumerate(geom_pos):
             gp[w] = pos[b]
@@ -189,7 +217,7 @@ class NativeBackend(Backend):
         k = np.asarray(terrain_index)
         # contiguous groups of runs, GROUPS_PER_THREAD per worker thread, taken by
         # whichever worker is free (balance when another process shares a core)
-        G = max(1, min(self.nthread * GROUPS_PER_THREAD, B // 16))
+        G = 1 if self._executor is None else max(1, min(self.nthread * GROUPS_PER_THREAD, B // MIN_GROUP))
         edges = np.linspace(0, B, G + 1).astype(int)
         args = [(models[a:b], self._geom_pos[a:b], k[a:b], state[a:b], targets[a:b], bool(record_every))
                 for a, b in zip(edges[:-1], edges[1:])]
