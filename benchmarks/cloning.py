@@ -132,7 +132,7 @@ def time_package(pkg: str, frames_npz: str, repeats: int, extractor: str):
     frames = [{k: z[k][i] for k in ("range", "attitude", "pose", "goal")} for i in range(len(z["range"]))]
     ctl = Controller.load()
     tree, extractor = ctl.tree, ctl.extractor
-    res = {"act": [], "act_explain": [], "features": [], "tree_stuck": []}
+    res = {"act": [], "act_cpu": [], "act_explain": [], "features": [], "tree_stuck": []}
     for _ in range(2):  # warm-up
         for fr in frames[:5]:
             ctl.act(fr)
@@ -141,9 +141,10 @@ def time_package(pkg: str, frames_npz: str, repeats: int, extractor: str):
     for r in range(repeats):
         ctl.reset()
         for fr in frames:
-            t0 = time.perf_counter()
+            c0, t0 = time.thread_time(), time.perf_counter()
             d = ctl.act(fr, explain=False)
             res["act"].append(time.perf_counter() - t0)
+            res["act_cpu"].append(time.thread_time() - c0)
             feats.append((d.features, fr["pose"]))
         ctl.reset()
         for fr in frames:
@@ -165,13 +166,16 @@ def time_package(pkg: str, frames_npz: str, repeats: int, extractor: str):
           f"tree {n_nodes} nodes, depth {tree.max_depth}; {extractor}; {len(frames)} frames x {repeats}")
     print(f"{'what':<28}{'p50 ms':>10}{'p99 ms':>10}{'max ms':>10}")
     rows_out = {}
-    for k, label in (("act", "act (features+tree+stuck)"), ("act_explain", "act + rules_fired"),
+    for k, label in (("act", "act (features+tree+stuck)"), ("act_cpu", "  the same, thread CPU time"),
+                     ("act_explain", "act + rules_fired"),
                      ("features", "features only"), ("tree_stuck", "tree + stuck only")):
         p50, p99, mx = pct(res[k], 50), pct(res[k], 99), float(np.max(res[k]) * 1e3)
         rows_out[k] = {"p50_ms": round(p50, 4), "p99_ms": round(p99, 4), "max_ms": round(mx, 4), "n": len(res[k])}
         print(f"{label:<28}{p50:>10.3f}{p99:>10.3f}{mx:>10.3f}")
     ok = rows_out["act"]["p99_ms"] < 2.0
-    print(f"goal p99 < 2 ms: {'met' if ok else 'NOT met'}")
+    print(f"goal p99 < 2 ms (wall clock): {'met' if ok else 'NOT met'}; thread CPU time p99 "
+          f"{rows_out['act_cpu']['p99_ms']:.3f} ms (time the process was not running is not in it: "
+          "a wall-clock tail above it was spent off the core)")
     print(json.dumps({"benchmark": "cloning_runtime", "device": cpu_name(), "one_core": pinned,
                       "numpy": np.__version__, "extractor": extractor, "tree_nodes": n_nodes,
                       "frames": len(frames), "repeats": repeats, "results": rows_out, "goal_p99_met": ok}))
