@@ -13,6 +13,13 @@
 
 The default is small enough for a 2-core CPU in a few minutes; `PipelineConfig.full()`
 is the paper's size (500 evaluation episodes per controller) for a GPU machine.
+
+Resumable: killed and started again with the same configuration on the same folder, a
+run keeps what it finished. The instructor's shards are kept by `search.batch`; the
+dataset and every controller's episodes (size selection and evaluation) are recorded in
+``out_dir/stages.json`` with a fingerprint of everything they depend on (configuration,
+input files' contents, the controller package's model file) and are reused only when it
+matches. Training and export are redone (deterministic, and cheap next to episodes).
 Training and evaluation terrains come from different seeds and `check_disjoint` refuses
 any overlap; the size-selection terrains come from a third seed.
 """
@@ -104,6 +111,66 @@ def _write_json(path: str, obj) -> None:
     os.replace(tmp, path)
 
 
+def _fingerprint(obj) -> str:
+    """sha256 of a JSON-able description (sorted keys; numbers and strings as JSON writes them)."""
+    import hashlib
+
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _file_sha(path: str) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+class _Stages:
+    """Finished stages of one run folder: ``stages.json`` maps a stage key to the
+    fingerprint of its inputs; a stage is reused only while its fingerprint matches."""
+
+    def __init__(self, out_dir: str):
+        self.path = os.path.join(out_dir, "stages.json")
+        self.done = {}
+        if os.path.exists(self.path):
+            with open(self.path) as f:
+                self.done = json.load(f)
+
+    def finished(self, key: str, fingerprint: str, *files: str) -> bool:
+        return self.done.get(key) == fingerprint and all(os.path.exists(f) for f in files)
+
+    def mark(self, key: str, fingerprint: str) -> None:
+        self.done[key] = fingerprint
+        _write_json(self.path, self.done)
+
+
+def _save_results(path: str, r) -> None:
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    tmp = f"{path}.tmp{os.getpid()}.npz"
+    np.savez(tmp, controller=np.array(r.controller), outcome=np.asarray(r.outcome, str), steps=r.steps,
+             poses=r.poses, actions=r.actions)
+    os.replace(tmp, path)
+
+
+def _load_results(path: str):
+    from cloning.evaluation import EpisodeResults
+
+    z = np.load(path)
+    return EpisodeResults(str(z["controller"]), z["outcome"].astype(object), z["steps"], z["poses"], z["actions"])
+
+
+def _controller_identity(c) -> dict:
+    from cloning.cloned import ClonedController
+
+    if isinstance(c, ClonedController):
+        return {"cloned": _file_sha(c._model_file()), "name": c.name}
+    return {"controller": type(c).__name__, "name": c.name,
+            "params": dataclasses.asdict(c) if dataclasses.is_dataclass(c) else None}
+
+
 def _train(table, extractor: str, footprint, fraction: float, seed: int):
     from cloning.dataset import examples, filter_footprint
     from cloning.learners import fit_learner
@@ -122,10 +189,13 @@ def _train(table, extractor: str, footprint, fraction: float, seed: int):
     return model, len(y), names, units
 
 
-def _evaluate(controllers, backend, terrains, cfg: PipelineConfig, seed: int, progress: bool):
+def _evaluate(controllers, backend, terrains, cfg: PipelineConfig, seed: int, progress: bool,
+              stages: "_Stages | None" = None, tag: str = ""):
     """Episodes of every controller. On MJX, cloned controllers and Always Forward run with
     the controller inside the JAX loop (`cloning.episodes_jax`); on the native backend, and
-    for Default MDP, through the Python harness with the exported package's runtime."""
+    for Default MDP, through the Python harness with the exported package's runtime.
+    With `stages`, a controller whose episodes were finished before (same fingerprint) is
+    read back from ``eval/<tag>/`` instead of run again."""
     from cloning.cloned import ClonedController, make_sensor
     from cloning.controllers import AlwaysForward
     from cloning.episodes_jax import TreePolicy, run_episodes_jax
@@ -136,12 +206,26 @@ def _evaluate(controllers, backend, terrains, cfg: PipelineConfig, seed: int, pr
     out = {}
     for c in controllers:
         t0 = time.perf_counter()
+        fp = key = path = None
+        if stages is not None:
+            fp = _fingerprint({"controller": _controller_identity(c), "episodes": dataclasses.asdict(ec),
+                               "terrains": [t.spec.to_json() for t in terrains], "backend": cfg.backend,
+                               "sensor_cell": cfg.sensor_cell})
+            key = f"episodes/{tag}/{c.name}"
+            path = os.path.join(os.path.dirname(stages.path), "eval", tag, _fingerprint(c.name)[:16] + ".npz")
+            if stages.finished(key, fp, path):
+                out[c.name] = r = _load_results(path)
+                _log(f"  {c.name}: {r.successes}/{r.n} reached the goal {r.breakdown()} (finished before)")
+                continue
         if cfg.backend == "mjx" and isinstance(c, (ClonedController, AlwaysForward)):
             policy = TreePolicy.from_package(c.package_dir, c.name) if isinstance(c, ClonedController) else TreePolicy()
             r = run_episodes_jax(policy, backend, terrains, ec, sensor_cell=cfg.sensor_cell)
         else:
             r = run_episodes(c, backend, np.arange(len(terrains)), ec, sense=sense, progress=progress)
         out[c.name] = r
+        if stages is not None:
+            _save_results(path, r)
+            stages.mark(key, fp)
         _log(f"  {c.name}: {r.successes}/{r.n} reached the goal {r.breakdown()} ({time.perf_counter() - t0:.1f} s)")
     return out
 
@@ -150,7 +234,7 @@ def run_pipeline(cfg: PipelineConfig, out_dir: str, progress: bool = True) -> di
     """Run the whole pipeline into `out_dir`; returns the report's summary dict."""
     from cloning.controllers import AlwaysForward, DefaultMDP
     from cloning.cloned import ClonedController
-    from cloning.dataset import DatasetConfig, build_dataset, export_arff, write_dataset
+    from cloning.dataset import DatasetConfig, build_dataset, export_arff, read_dataset, write_dataset
     from cloning.evaluation import check_disjoint
     from cloning.export import export_controller
     from cloning.report import Recording, write_report
@@ -190,8 +274,17 @@ def run_pipeline(cfg: PipelineConfig, out_dir: str, progress: bool = True) -> di
     # 2. Dataset: replay with simulated sensors -> world model -> both feature extractors.
     _log("2/5 dataset: replaying demonstrations through sensors, world model and feature extractors")
     dcfg = DatasetConfig(seed=cfg.train_seed, sensor_cell=cfg.sensor_cell)
-    table = build_dataset(shards, dcfg)
-    write_dataset(os.path.join(out_dir, "dataset.parquet"), table)
+    stages = _Stages(out_dir)
+    dataset_path = os.path.join(out_dir, "dataset.parquet")
+    dataset_fp = _fingerprint({"shards": [(os.path.basename(f), _file_sha(f)) for f in shards],
+                               "config": dataclasses.asdict(dcfg)})
+    if stages.finished("dataset", dataset_fp, dataset_path):
+        table = read_dataset(dataset_path)
+        _log("    (finished before)")
+    else:
+        table = build_dataset(shards, dcfg)
+        write_dataset(dataset_path, table)
+        stages.mark("dataset", dataset_fp)
     for ex in cfg.extractors:
         export_arff(os.path.join(out_dir, f"dataset.{ex}.arff"), table, ex)
     _log(f"    {table.num_rows} examples")
@@ -216,7 +309,8 @@ def run_pipeline(cfg: PipelineConfig, out_dir: str, progress: bool = True) -> di
             rate = None
             if select_backend is not None:
                 ctrl = ClonedController(pkg, f"{EXTRACTOR_LABELS[ex]} ({frac:g})")
-                r = _evaluate([ctrl], select_backend, select_terrains, cfg, cfg.select_seed, False)[ctrl.name]
+                r = _evaluate([ctrl], select_backend, select_terrains, cfg, cfg.select_seed, False, stages,
+                              "selection")[ctrl.name]
                 rate = r.successes / max(r.n, 1)
             curve.append({"fraction": frac, "examples": n_train, "success_rate": rate, "package": pkg,
                           "leaves": int(num_leaves(model.tree))})
@@ -272,7 +366,7 @@ def run_pipeline(cfg: PipelineConfig, out_dir: str, progress: bool = True) -> di
     _log(f"5/5 evaluation: {cfg.eval_episodes} held-out episodes per controller (seed {cfg.eval_seed})")
     eval_terrains = [build_terrain(s) for s in eval_specs]
     backend = make_backend(cfg.backend, eval_terrains)
-    results = _evaluate(controllers, backend, eval_terrains, cfg, cfg.eval_seed, progress)
+    results = _evaluate(controllers, backend, eval_terrains, cfg, cfg.eval_seed, progress, stages, "evaluation")
     if cfg.oracle_episodes:
         from cloning.evaluation import EpisodeConfig, run_episodes
         from search.oracle import AStarOracle

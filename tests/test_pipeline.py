@@ -45,3 +45,22 @@ def test_pipeline_end_to_end(tmp_path):
         "@relation" in (tmp_path / "dataset.planes_deviations.arff").read_text().lower()
     config = json.loads((tmp_path / "config.json").read_text())
     assert set(config["train_seeds"]).isdisjoint(config["eval_seeds"])
+
+
+def test_pipeline_resumes_finished_stages(tmp_path, capsys):
+    """Started again on the same folder, a run reuses its dataset and episodes (same numbers);
+    a changed evaluation setting runs the episodes again but keeps the dataset."""
+    import dataclasses
+
+    cfg = PipelineConfig(train_terrains=2, eval_episodes=2, select_episodes=0, step_budget=6, max_expansions=400,
+                         extractors=("planes_deviations",), stuck_variants=(True,), recordings=0)
+    run_pipeline(cfg, str(tmp_path), progress=False)
+    first = json.loads((tmp_path / "report" / "results.json").read_text())
+    capsys.readouterr()
+    run_pipeline(cfg, str(tmp_path), progress=False)
+    log = capsys.readouterr().out
+    assert log.count("(finished before)") == 1 + 3  # the dataset, then all three controllers' episodes
+    assert json.loads((tmp_path / "report" / "results.json").read_text()) == first
+    run_pipeline(dataclasses.replace(cfg, step_budget=7), str(tmp_path), progress=False)
+    log = capsys.readouterr().out
+    assert log.count("(finished before)") == 1  # only the dataset
