@@ -17,9 +17,6 @@ The evaluator (:func:`predict_proba`) has no recursion and no data-dependent con
 it gathers, per node, the factor by which the weight of the parent is passed on to the
 node and multiplies the factors down the tree for ``max_depth`` fixed iterations. The
 same code runs with ``xp=numpy`` and ``xp=jax.numpy`` (so it can be jitted / vmapped).
-:func:`predict_proba_row` is the onboard (numpy, one decision) shortcut: it walks only the
-root-to-leaf path and gives the same numbers whenever no split on that path meets an
-unknown value (else it falls back to :func:`predict_proba`).
 """
 
 from __future__ import annotations
@@ -35,7 +32,6 @@ import numpy as np
 __all__ = [
     "Tree",
     "predict_proba",
-    "predict_proba_row",
     "predict",
     "to_text",
     "decision_path_rules",
@@ -157,14 +153,6 @@ def _static_arrays_cached(tree: Tree, missing: str):
     return out
 
 
-@lru_cache(maxsize=32)
-def _path_tables(tree: Tree):
-    """Python lists for walking one path: feature, threshold, left, right, missing_left (n_nodes,)."""
-    return (np.asarray(tree.feature).tolist(), np.asarray(tree.threshold, np.float64).tolist(),
-            np.asarray(tree.left).tolist(), np.asarray(tree.right).tolist(),
-            np.asarray(tree.missing_left, np.float64).tolist())
-
-
 def _namespace(xp):
     """``xp`` may be the module itself or a name understood by cloning.array_api.get_xp."""
     if isinstance(xp, str):
@@ -207,50 +195,6 @@ def predict_proba(tree: Tree, X, xp=np, missing: str = "fractional"):
     _, _, _, _, _, _, leafp = _static_arrays(tree, missing)
     w = node_weights(tree, X, xp=xp, missing=missing)
     return w @ xp.asarray(leafp, dtype=w.dtype)
-
-
-def predict_proba_row(tree: Tree, x, missing: str = "fractional") -> np.ndarray:
-    """numpy, one row ``x`` (n_features,) -> (n_classes,) float64, bit-identical to
-    ``predict_proba(tree, x[None], np, missing)[0]``.
-
-    Visits only the nodes that receive weight, in Python, instead of ``max_depth`` passes
-    over all nodes: one root-to-leaf path, unless an unknown value splits the weight
-    (``missing="fractional"``). A node's weight is its parent's times the factor
-    :func:`node_weights` uses, so these are the same numbers, and every node not visited
-    has weight 0 there too. On one path every weight is 1, so ``w @ leafp`` is exactly the
-    leaf's row; after a split ``w @ leafp`` is computed as there.
-    """
-    feature, threshold, left, right, missing_left = _path_tables(tree)
-    leafp = _static_arrays(tree, missing)[-1]
-    v = np.asarray(x, np.float64)
-    if v.shape != (tree.n_features,):
-        raise ValueError(f"x: expected shape ({tree.n_features},), got {v.shape}")
-    row = v.tolist()
-    weights = {}  # node -> weight, for the nodes that receive any
-    todo = [(0, 1.0)]
-    split = False
-    while todo:
-        node, wt = todo.pop()
-        weights[node] = wt
-        f = feature[node]
-        if f < 0:
-            continue
-        xv, thr = row[f], threshold[node]
-        if xv <= thr:  # the child gets wt * 1.0, the other side wt * 0.0
-            todo.append((left[node], wt))
-        elif xv > thr:
-            todo.append((right[node], wt))
-        elif missing == "one_side":  # unknown: all to the side with the larger training weight
-            todo.append((left[node] if missing_left[node] >= 0.5 else right[node], wt))
-        else:  # unknown: split in the training proportions
-            m = missing_left[node]
-            todo += [(right[node], wt * (1.0 - m)), (left[node], wt * m)]
-            split = True
-    if not split:
-        return leafp[node].copy()  # node: the one leaf reached
-    w = np.zeros((1, tree.n_nodes))
-    w[0, list(weights)] = list(weights.values())
-    return (w @ leafp)[0]
 
 
 def predict(tree: Tree, X, xp=np, missing: str = "fractional"):

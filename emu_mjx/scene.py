@@ -33,6 +33,7 @@ __all__ = [
     "PhysicsParams",
     "collider_centres",
     "collider_ids",
+    "collider_names",
     "collider_offsets",
     "quat_to_matrix",
     "robot_mjcf",
@@ -233,12 +234,16 @@ def windowed_scene_xml(params: RobotParams, physics: PhysicsParams, block_width:
     return xml
 
 
+def collider_names(params: RobotParams) -> list[str]:
+    """Geom names of the terrain colliders: wheels FL, FR, RL, RR, then the belly spheres."""
+    return [f"wheel_{w}" for w in ("fl", "fr", "rl", "rr")] + [f"belly{b}" for b in range(len(params.belly_spheres))]
+
+
 def collider_ids(model, params: RobotParams) -> np.ndarray:
-    """Geom ids of the terrain colliders in a compiled scene: wheels FL, FR, RL, RR, then the belly."""
+    """Geom ids of the terrain colliders in a compiled scene (order of `collider_names`)."""
     import mujoco
 
-    names = [f"wheel_{w}" for w in ("fl", "fr", "rl", "rr")] + [f"belly{b}" for b in range(len(params.belly_spheres))]
-    return np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in names])
+    return np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in collider_names(params)])
 
 
 def collider_offsets(model, collider_ids) -> np.ndarray:
@@ -288,20 +293,28 @@ def window_positions(centres, blocks, origin, block_width: float, half_widths, x
     if not batched:
         centres, blocks, origin = centres[None], blocks[None], origin[None]
     ny, nx = blocks.shape[-2:]
-    b = xp.arange(blocks.shape[0])[:, None, None]
-    ox, oy = origin[:, 0, None, None], origin[:, 1, None, None]
+    B = centres.shape[0]
+    b = xp.arange(blocks.shape[0])[:, None, None, None]
+    ox, oy = origin[:, 0, None, None, None], origin[:, 1, None, None, None]
     out = []
-    for c, k in enumerate(half_widths):
+    # consecutive colliders with the same k at once: (B, colliders, 2k+1, 2k+1)
+    start = 0
+    while start < len(half_widths):
+        k = half_widths[start]
+        stop = start
+        while stop < len(half_widths) and half_widths[stop] == k:
+            stop += 1
         d = xp.arange(-k, k + 1)
-        col0 = xp.floor((centres[:, c, 0] - origin[:, 0]) / block_width).astype(xp.int32)
-        row0 = xp.floor((centres[:, c, 1] - origin[:, 1]) / block_width).astype(xp.int32)
-        rows = row0[:, None, None] + d[None, :, None] + 0 * d[None, None, :]
-        cols = col0[:, None, None] + 0 * d[None, :, None] + d[None, None, :]
+        col0 = xp.floor((centres[:, start:stop, 0] - origin[:, None, 0]) / block_width).astype(xp.int32)
+        row0 = xp.floor((centres[:, start:stop, 1] - origin[:, None, 1]) / block_width).astype(xp.int32)
+        rows = row0[:, :, None, None] + d[None, None, :, None] + 0 * d[None, None, None, :]
+        cols = col0[:, :, None, None] + 0 * d[None, None, :, None] + d[None, None, None, :]
         inside = (rows >= 0) & (rows < ny) & (cols >= 0) & (cols < nx)
         h = xp.where(inside, blocks[b, xp.clip(rows, 0, ny - 1), xp.clip(cols, 0, nx - 1)], 0.0)
         x = ox + (cols + 0.5) * block_width
         y = oy + (rows + 0.5) * block_width
         z = xp.where(h > 0, h - BLOCK_HALF_HEIGHT, SUNK_Z)
-        out.append(xp.stack([x, y, z], -1).reshape(centres.shape[0], -1, 3))
+        out.append(xp.stack([x, y, z], -1).reshape(B, -1, 3))
+        start = stop
     pos = xp.concatenate(out, 1)
     return pos if batched else pos[0]

@@ -35,11 +35,10 @@ from mujoco import rollout
 
 from emu_mjx.robot import RobotParams
 from emu_mjx.scene import (
-    BLOCK_HALF_HEIGHT,
-    SUNK_Z,
     PhysicsParams,
     collider_centres,
     collider_ids,
+    collider_names,
     collider_offsets,
     window_positions,
     windowed_scene_xml,
@@ -51,28 +50,6 @@ __all__ = ["NativeBackend"]
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 GROUPS_PER_THREAD = 4  # groups of runs per worker thread and call (see NativeBackend._rollout)
 MIN_GROUP = 4  # runs; smaller calls use fewer groups (the A* sends calls of 8 rollouts)
-
-
-def _uniform_window_positions(centres, blocks, terrain_index, origin, block_width: float, k: int) -> np.ndarray:
-    """`scene.window_positions` for windows of one half width k, all colliders at once
-    (the same arithmetic, so the same numbers; 7x fewer numpy calls).
-
-    centres: (B, n, 3); blocks: (T, ny, nx) of all terrains; terrain_index: (B,);
-    origin: (B, 2). Returns (B, n (2k+1)^2, 3)."""
-    B, n = centres.shape[:2]
-    ny, nx = blocks.shape[1:]
-    d = np.arange(-k, k + 1)
-    col0 = np.floor((centres[:, :, 0] - origin[:, None, 0]) / block_width).astype(np.int32)
-    row0 = np.floor((centres[:, :, 1] - origin[:, None, 1]) / block_width).astype(np.int32)
-    rows = row0[:, :, None, None] + d[None, None, :, None] + 0 * d[None, None, None, :]
-    cols = col0[:, :, None, None] + 0 * d[None, None, :, None] + d[None, None, None, :]
-    inside = (rows >= 0) & (rows < ny) & (cols >= 0) & (cols < nx)
-    h = np.where(inside, blocks[terrain_index[:, None, None, None], np.clip(rows, 0, ny - 1), np.clip(cols, 0, nx - 1)],
-                 0.0)
-    x = origin[:, 0, None, None, None] + (cols + 0.5) * block_width
-    y = origin[:, 1, None, None, None] + (rows + 0.5) * block_width
-    z = np.where(h > 0, h - BLOCK_HALF_HEIGHT, SUNK_Z)
-    return np.stack([x, y, z], -1).reshape(B, n * (2 * k + 1) ** 2, 3)
 
 
 def _number_worker(local: threading.local, count) -> None:
@@ -146,7 +123,7 @@ class NativeBackend(Backend):
         """The native scene with predefined collider-floor and collider-window pairs only."""
         spec = mujoco.MjSpec.from_string(windowed_scene_xml(robot, physics, bw, self.half_widths, static=True))
         names = [spec.geoms[i].name for i in range(len(spec.geoms))]
-        colliders = [f"wheel_{w}" for w in ("fl", "fr", "rl", "rr")] + [f"belly{b}" for b in range(len(robot.belly_spheres))]
+        colliders = collider_names(robot)
         for g in spec.geoms:
             g.contype, g.conaffinity = 0, 0
         assert "floor" in names
@@ -175,10 +152,7 @@ class NativeBackend(Backend):
         tb = self.terrains
         k = np.asarray(terrain_index)
         centres = collider_centres(qpos, self._offsets)
-        if len(set(self.half_widths)) == 1:
-            pos = _uniform_window_positions(centres, tb.blocks, k, tb.origins[k], tb.block_width, self.half_widths[0])
-        else:
-            pos = window_positions(centres, tb.blocks[k], tb.origins[k], tb.block_width, self.half_widths)
+        pos = window_positions(centres, tb.blocks[k], tb.origins[k], tb.block_width, self.half_widths)
         w = self._window_slice
         for b, gp in enumerate(geom_pos):
             gp[w] = pos[b]

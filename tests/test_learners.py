@@ -84,24 +84,3 @@ def test_sklearn_tree_to_tree_direct():
     t = sklearn_tree_to_tree(est, 8)
     assert t.n_classes == 8 and t.n_nodes == est.tree_.node_count
     np.testing.assert_allclose(t.value.sum(axis=1), est.tree_.weighted_n_node_samples)
-
-
-@pytest.mark.parametrize("kind,missing", [("j48", "fractional"), ("cart", "one_side")])
-def test_predict_proba_row_is_bit_identical_to_the_full_evaluator(kind, missing):
-    """The onboard one-row path walk gives the very numbers of predict_proba on that row
-    (x[None]: a batch may differ in the last bit, matrix products add in another order),
-    with and without unknown values (which split the weight in J48's fractional mode)."""
-    from cloning.tree import predict_proba_row
-
-    X, y = problem(800, 5, nan_frac=0.1)
-    m = fit_learner(kind, X, y, seed=0, **({"min_samples_leaf": 1} if kind == "cart" else {}))
-    Xt, _ = problem(400, 6, nan_frac=0.0)
-    Xt[200:][np.random.default_rng(7).random((200, 5)) < 0.3] = np.nan
-    split = 0
-    for x in Xt:
-        want = np.asarray(predict_proba(m.tree, x[None].astype(np.float64), np, missing))[0]
-        got = predict_proba_row(m.tree, x, missing)
-        assert got.dtype == np.float64 and got.shape == want.shape
-        assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
-        split += int(np.count_nonzero(want) > 1)
-    assert kind == "cart" or split > 10  # the fractional split path was exercised

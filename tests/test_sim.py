@@ -118,19 +118,19 @@ def test_window_covers_every_block_a_collider_can_touch():
         assert want <= got
 
 
-def test_native_uniform_windows_equal_window_positions():
-    # the native backend's all-colliders-at-once window layout is scene.window_positions
+def test_window_positions_of_collider_groups_equal_one_collider_at_a_time():
+    # window_positions lays consecutive colliders of one half width together
     from emu_mjx.sim import TerrainBatch
-    from emu_mjx.sim_native import _uniform_window_positions
     from emu_mjx.terrain import random_sequence_specs
 
     tb = TerrainBatch.from_terrains([build_terrain(s) for s in random_sequence_specs(3, 5)])
     rng = np.random.default_rng(0)
     k = rng.integers(0, 3, 40)
     c = np.stack([rng.uniform(-0.5, 4.5, (40, 7)), rng.uniform(-0.5, 1.6, (40, 7)), rng.uniform(0, 0.2, (40, 7))], -1)
-    for hw in (1, 2, 3):
-        want = window_positions(c, tb.blocks[k], tb.origins[k], tb.block_width, (hw,) * 7)
-        got = _uniform_window_positions(c, tb.blocks, k, tb.origins[k], tb.block_width, hw)
+    for hw in ((1,) * 7, (2,) * 7, (3,) * 7, (1, 1, 2, 2, 2, 1, 3)):
+        want = np.concatenate([window_positions(c[:, i:i + 1], tb.blocks[k], tb.origins[k], tb.block_width, hw[i:i + 1])
+                               for i in range(7)], 1)
+        got = window_positions(c, tb.blocks[k], tb.origins[k], tb.block_width, hw)
         assert np.array_equal(got, want)
 
 

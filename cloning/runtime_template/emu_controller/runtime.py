@@ -144,12 +144,6 @@ def _cached_tree(tree: T.Tree) -> T.Tree:
     return _Cached(**{f.name: getattr(tree, f.name) for f in dataclasses.fields(tree)})
 
 
-def _normalised(p: np.ndarray) -> np.ndarray:
-    """Rows of class weights p (n, C) float64 scaled to sum to 1; uniform where all are 0."""
-    s = p.sum(axis=1, keepdims=True)
-    return np.where(s > 0, p / np.where(s > 0, s, 1.0), 1.0 / p.shape[1])
-
-
 class _Frame(NamedTuple):
     range: np.ndarray
     attitude: np.ndarray
@@ -215,7 +209,9 @@ class Controller:
         X = np.asarray(X, np.float64)
         if X.ndim != 2 or X.shape[1] != self.tree.n_features:
             raise FrameError(f"features: expected shape (n, {self.tree.n_features}), got {X.shape}")
-        return _normalised(np.asarray(T.predict_proba(self.tree, X, np, self.missing), np.float64))
+        p = np.asarray(T.predict_proba(self.tree, X, np, self.missing), np.float64)
+        s = p.sum(axis=1, keepdims=True)
+        return np.where(s > 0, p / np.where(s > 0, s, 1.0), 1.0 / p.shape[1])
 
     def decide(self, x, pose=None, explain: bool = True) -> Decision:
         """Decision for one feature vector ``x`` (d,). With ``pose`` (x, y, yaw) and the rule on,
@@ -223,8 +219,7 @@ class Controller:
         x = np.asarray(x, np.float32)
         if x.shape != (self.tree.n_features,):
             raise FrameError(f"features: expected shape ({self.tree.n_features},), got {x.shape}")
-        # the tree's path for this one row (the same numbers as self.proba(x[None])[0])
-        proba = _normalised(T.predict_proba_row(self.tree, x, self.missing)[None, :])[0]
+        proba = self.proba(x[None, :])[0]
         if pose is not None and self.stuck_enabled:
             a, pen, self.memory = ST.stuck_act(self.memory, pose, proba, np, self.stuck_params)
             a, pen = int(a), np.asarray(pen, np.float64)
