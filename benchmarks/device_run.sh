@@ -2,7 +2,9 @@
 # GPU benchmarks in one device call, each part under its own time limit; logs to $OUT.
 # Usage (on the device machine, from the repo root):
 #   PARTS="rollouts features search" bash benchmarks/device_run.sh
-# Parts: rollouts features search instruct evaluation tests (default: rollouts features search).
+# Parts: rollouts features search instruct evaluation tests (default: rollouts features search),
+#   fullinstruct (stage 1 of `pipeline --full` with INSTRUCT_POOL terrains in flight, into $OUT/full),
+#   full (`pipeline --full --out $OUT/full` $FULL_ARGS; resumes from a carried out/full).
 set -u
 out="${OUT:-/tmp/emu-bench}"; mkdir -p "$out"
 if [ -d .whl ]; then
@@ -13,6 +15,7 @@ export PYTHONUNBUFFERED=1
 unset MUJOCO_GL  # no EGL libraries on the device image: importing mujoco with MUJOCO_GL=egl fails
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$out/device.txt"
 python3 -c "import jax, mujoco, numpy; print('jax', jax.__version__, 'mujoco', mujoco.__version__, 'numpy', numpy.__version__, jax.devices())" 2>&1 | grep -v warp | tee -a "$out/device.txt"
+if [ -d out/full ] && [ ! -d "$out/full" ]; then cp -r out/full "$out/full"; fi  # resume a carried run
 run() { local name=$1 limit=$2; shift 2; echo "== $name ($limit s) $(date -u +%H:%M:%S)"; timeout "$limit" "$@" 2>&1 | grep -v "warp" | tee "$out/$name.log"; }
 for part in ${PARTS:-rollouts features search}; do
   case $part in
@@ -24,6 +27,10 @@ for part in ${PARTS:-rollouts features search}; do
     instruct) rm -rf /tmp/emu-instruct; run instruct "${INSTRUCT_S:-150}" python3 -m search.batch --terrains "${INSTRUCT_TERRAINS:-64}" \
         --seed 0 --out /tmp/emu-instruct --backend mjx --pool "${INSTRUCT_POOL:-256}" --batch-nodes 16 \
         --heuristic-weight "${INSTRUCT_WEIGHT:-1}" --no-progress ;;
+    fullinstruct) run fullinstruct "${INSTRUCT_S:-420}" python3 -m search.batch --terrains 400 --seed 11 \
+        --out "$out/full/instruct" --backend mjx --pool "${INSTRUCT_POOL:-400}" --max-expansions 4000 \
+        --heuristic-weight 2 --no-progress ;;
+    full) run full "${FULL_S:-560}" python3 -m cloning.cli pipeline --full --out "$out/full" --no-progress ${FULL_ARGS:-} ;;
     evaluation) run evaluation "${EVAL_S:-200}" python3 benchmarks/evaluation.py --no-native --episodes "${EVAL_EPISODES:-500}" \
         ${EVAL_MODEL:+--model "$EVAL_MODEL"} ${EVAL_ONLY_JAX:+--only-jax-loop} ;;
     tests) python3 -c "import pytest" 2>/dev/null && run tests "${TESTS_S:-200}" python3 -m pytest -q -x -p no:cacheprovider \

@@ -61,6 +61,7 @@ from __future__ import annotations
 import dataclasses
 import heapq
 import math
+import time
 from typing import Generator, Iterable, Sequence
 
 import numpy as np
@@ -536,6 +537,7 @@ class Multiplexer:
         self.finished: dict[object, object] = {}
         self.backend_calls = 0
         self.rollouts = 0
+        self.backend_s = 0.0  # wall time inside backend calls (s), results fetched to the host
 
     def add(self, name, gen: Gen) -> None:
         """Start a generator; its return value lands in `finished[name]`."""
@@ -571,6 +573,7 @@ class Multiplexer:
         B = sum(sizes)
         P = _pad(B, self.pad)
         idx = np.concatenate([np.arange(B), np.zeros(P - B, np.int64)])
+        t0 = time.perf_counter()
         k = np.concatenate([r.terrain_index for r in reqs])[idx]
         keys = np.concatenate([r.keys for r in reqs])[idx]
         if kind == "teleport":
@@ -581,6 +584,7 @@ class Multiplexer:
                                            np.concatenate([r.goal_x for r in reqs])[idx])
         self.backend_calls += 1
         self.rollouts += P
+        self.backend_s += time.perf_counter() - t0
         out, o = [], 0
         for s in sizes:
             out.append(_slice_result(res, slice(o, o + s)))

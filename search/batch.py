@@ -89,9 +89,21 @@ def _summarise(out: str, n_groups: int) -> dict:
     return s
 
 
+def _progress_line(session: dict, mux, n_todo: int, elapsed: float) -> str:
+    rate = 60.0 * session["steps"] / max(elapsed, 1e-9)
+    return (f"instruct: {elapsed:.0f} s, terrains {session['terrains']}/{n_todo} finished ({len(mux)} searching), "
+            f"steps {session['steps']} ({rate:.0f}/min), rollouts {mux.rollouts} ({mux.rollouts / max(elapsed, 1e-9):.0f}/s) "
+            f"in {mux.backend_calls} calls, {100 * mux.backend_s / max(elapsed, 1e-9):.0f} % of the time in the backend")
+
+
 def run_batch(out: str, n_terrains: int, seed: int, backend_name: str = "native", shard_size: int = 8,
-              pool: int | None = None, config=None, terrain_kind: str = "sequence", progress: bool = True) -> dict:
+              pool: int | None = None, config=None, terrain_kind: str = "sequence", progress: bool = True,
+              progress_every: float = 30.0) -> dict:
     """Run the instructor over n_terrains random terrains into `out` (resumable).
+
+    Without a progress bar, a line of counters goes to stderr every `progress_every` s
+    (0: none): terrains finished, their steps, rollouts, and the share of wall time spent
+    inside backend calls.
 
     Returns the summary dict (terrains, solved, steps, examples with a 0.5-1 m footprint,
     expansions, rollouts over all shards; wall_s and this session's numbers).
@@ -145,7 +157,7 @@ def run_batch(out: str, n_terrains: int, seed: int, backend_name: str = "native"
                             "shards": shards, "complete": complete, "summary": summary})
 
     manifest(False)
-    session = {"expansions": 0, "rollouts": 0, "backend_calls": 0, "terrains": 0}
+    session = {"expansions": 0, "rollouts": 0, "backend_calls": 0, "terrains": 0, "steps": 0}
     if todo:
         terrains = [build_terrain(specs[i]) for i in todo]
         local = {tid: k for k, tid in enumerate(todo)}
@@ -153,7 +165,7 @@ def run_batch(out: str, n_terrains: int, seed: int, backend_name: str = "native"
         mux = Multiplexer(backend)
         buffers: dict[int, dict] = {}
         queue = list(todo)
-        bar = None
+        bar, t_run, t_log = None, time.perf_counter(), time.perf_counter()
         if progress:
             from tqdm import tqdm
 
@@ -171,6 +183,7 @@ def run_batch(out: str, n_terrains: int, seed: int, backend_name: str = "native"
                 session["expansions"] += st["expansions"]
                 session["rollouts"] += st["rollouts"]
                 session["terrains"] += 1
+                session["steps"] += len(demo.action)
                 g = tid // shard_size
                 buffers.setdefault(g, {})[tid] = demo.to_episode(tid, specs[tid].to_json(), specs[tid].seed, seed)
                 if bar is not None:
@@ -182,7 +195,12 @@ def run_batch(out: str, n_terrains: int, seed: int, backend_name: str = "native"
                     write_traces(_shard_path(out, g), eps, {"params": params, "shard": g})
                     done.add(g)
                     manifest(False)
+            if bar is None and progress_every and time.perf_counter() - t_log >= progress_every:
+                t_log = time.perf_counter()
+                print(_progress_line(session, mux, len(todo), t_log - t_run), file=sys.stderr, flush=True)
         session["backend_calls"] = mux.backend_calls
+        session["backend_s"] = round(mux.backend_s, 3)
+        session["run_s"] = round(time.perf_counter() - t_run, 3)
         if bar is not None:
             bar.close()
     summary = _summarise(out, n_groups)
