@@ -25,11 +25,11 @@ for part in ${PARTS:-rollouts features search}; do
     search) run search "${SEARCH_S:-150}" python3 benchmarks/search.py --no-native --mjx-terrains "${SEARCH_TERRAINS:-32}" \
         --mjx-pool "${SEARCH_POOL:-32}" --mjx-batch-nodes 16 --mjx-latency-terrains "${LATENCY_TERRAINS:-8}" --weights "${SEARCH_WEIGHTS:-1}" ;;
     instruct) rm -rf /tmp/emu-instruct; run instruct "${INSTRUCT_S:-150}" python3 -m search.batch --terrains "${INSTRUCT_TERRAINS:-64}" \
-        --seed 0 --out /tmp/emu-instruct --backend mjx --pool "${INSTRUCT_POOL:-256}" --batch-nodes 16 \
+        --seed 0 --out /tmp/emu-instruct --backend mjx --pool "${INSTRUCT_POOL:-256}" --batch-nodes "${INSTRUCT_K:-16}" \
         --heuristic-weight "${INSTRUCT_WEIGHT:-1}" --no-progress ;;
     fullinstruct) run fullinstruct "${INSTRUCT_S:-420}" python3 -m search.batch --terrains 400 --seed 11 \
         --out "$out/full/instruct" --backend mjx --pool "${INSTRUCT_POOL:-400}" --max-expansions 4000 \
-        --heuristic-weight 2 --no-progress ;;
+        --batch-nodes 2 --heuristic-weight 2 --no-progress ;;
     full) run full "${FULL_S:-560}" python3 -m cloning.cli pipeline --full --out "$out/full" --no-progress ${FULL_ARGS:-} ;;
     evaluation) run evaluation "${EVAL_S:-200}" python3 benchmarks/evaluation.py --no-native --episodes "${EVAL_EPISODES:-500}" \
         ${EVAL_MODEL:+--model "$EVAL_MODEL"} ${EVAL_ONLY_JAX:+--only-jax-loop} ;;

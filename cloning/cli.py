@@ -140,7 +140,7 @@ def cmd_pipeline(args) -> int:
         "train_terrains": args.train_terrains, "eval_episodes": args.episodes, "backend": args.backend,
         "select_episodes": args.select_episodes, "step_budget": args.step_budget,
         "oracle_episodes": args.oracle_episodes, "human_dir": args.human,
-        "heuristic_weight": args.heuristic_weight,
+        "heuristic_weight": args.heuristic_weight, "batch_nodes": args.batch_nodes, "instruct_pool": args.pool,
         "human_train_dir": args.human_demos}.items() if v is not None}
     cfg = dataclasses.replace(cfg, **overrides)
     run_pipeline(cfg, args.out, progress=not args.no_progress)
@@ -264,6 +264,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--oracle-episodes", type=int, default=None, help="held-out episodes of the A* oracle")
     p.add_argument("--heuristic-weight", type=float, default=None,
                    help="the instructor's weighted A* w (1 = optimal; default 1, --full 2)")
+    p.add_argument("--batch-nodes", type=int, default=None,
+                   help="K, frontier nodes per search per backend call (default 16; --full 2)")
+    p.add_argument("--pool", type=int, default=None,
+                   help="training sequences searched together (default: native 4, MJX 256; --full 1024)")
     p.add_argument("--human", default=None, help="the human console's evaluation folder (Human Expert)")
     p.add_argument("--human-demos", default=None,
                    help="the human console's demonstrations folder: clone human-instructor controllers too")

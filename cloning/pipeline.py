@@ -56,6 +56,12 @@ class PipelineConfig:
       heuristic_weight: w of the instructor's weighted A* (1 = optimal A*; the full size
         uses 2: on 8 sequences the same path lengths with a fifth of the expansions,
         docs/instructor.md).
+      batch_nodes: K, frontier nodes each search expands per backend call. With w = 2 a
+        small K wastes fewer expansions (8 native sequences, w = 2: 11.8 expansions per
+        demonstration step at K = 16, 4.2 at K = 4, 2.5 at K = 2, the same steps); a
+        large K takes fewer rounds when few searches run at once.
+      instruct_pool: sequences searched together (None: 4 native, 256 MJX); changes
+        only speed, not the traces.
       sensor_cell: height-grid cell the simulated range imager casts against (m).
       recordings: episodes per controller written as rerun recordings.
       oracle_episodes: held-out episodes of the A* oracle (it plans in the simulator every
@@ -82,6 +88,8 @@ class PipelineConfig:
     stuck_variants: tuple[bool, ...] = (True, False)
     max_expansions: int = 1500
     heuristic_weight: float = 1.0
+    batch_nodes: int = 16
+    instruct_pool: int | None = None
     sensor_cell: float = 0.01
     recordings: int = 1
     oracle_episodes: int = 0
@@ -93,7 +101,8 @@ class PipelineConfig:
         """The paper's sizes: 500 held-out episodes per controller, many training terrains."""
         return PipelineConfig(train_terrains=400, eval_episodes=500, select_episodes=100,
                               select_fractions=(0.1, 0.25, 0.5, 1.0), backend="mjx", step_budget=60,
-                              max_expansions=4000, heuristic_weight=2.0, sensor_cell=0.005, recordings=3,
+                              max_expansions=4000, heuristic_weight=2.0, batch_nodes=2,
+                              instruct_pool=1024, sensor_cell=0.005, recordings=3,
                               oracle_episodes=100)
 
     def to_dict(self) -> dict:
@@ -262,10 +271,10 @@ def run_pipeline(cfg: PipelineConfig, out_dir: str, progress: bool = True) -> di
 
     # 1. The autonomous instructor (A* over teleported rollouts) on the training terrains.
     _log(f"1/5 autonomous instructor on {cfg.train_terrains} training terrains (seed {cfg.train_seed}, {cfg.backend})")
-    icfg = InstructorConfig(search=SearchConfig(max_expansions=cfg.max_expansions,
+    icfg = InstructorConfig(search=SearchConfig(max_expansions=cfg.max_expansions, batch_nodes=cfg.batch_nodes,
                                                 heuristic_weight=cfg.heuristic_weight))
     summary = run_batch(os.path.join(out_dir, "instruct"), cfg.train_terrains, cfg.train_seed, cfg.backend,
-                        config=icfg, progress=progress)
+                        pool=cfg.instruct_pool, config=icfg, progress=progress)
     _log(f"    solved {summary.get('solved')}/{summary.get('terrains')} terrains, {summary.get('steps')} steps, "
          f"{summary.get('expansions')} node expansions")
     shards = sorted(os.path.join(out_dir, "instruct", "shards", f)
