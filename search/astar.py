@@ -514,10 +514,10 @@ def _slice_result(res: StepResult, sl: slice) -> StepResult:
     return StepResult(res.state[sl], res.pose[sl], res.tilt[sl], res.outcome[sl], res.at_rest[sl], None)
 
 
-def _pad(idx_len: int, pad: bool) -> int:
+def _pad(idx_len: int, pad: bool, min_batch: int = 8) -> int:
     if not pad:
         return idx_len
-    return 1 << max(3, (idx_len - 1).bit_length())
+    return max(int(min_batch), 1 << max(3, (idx_len - 1).bit_length()))
 
 
 class Multiplexer:
@@ -528,11 +528,16 @@ class Multiplexer:
       backend: an `emu_mjx.sim.Backend`.
       pad: pad every call's batch to a power of two (>= 8) by repeating the first run, so
         MJX compiles for few batch sizes; None -> pad when the backend is MJX.
+      min_batch: with padding, the smallest batch of a call. An MJX call below about a
+        thousand rollouts costs its latency, not its size, so a batch run that sees
+        every size as its searches finish saves the compilations of the small sizes
+        (about 10 s each) by padding them to one.
     """
 
-    def __init__(self, backend, pad: bool | None = None):
+    def __init__(self, backend, pad: bool | None = None, min_batch: int = 8):
         self.backend = backend
         self.pad = (type(backend).__name__ == "MjxBackend") if pad is None else bool(pad)
+        self.min_batch = int(min_batch)
         self.pending: dict[object, tuple[Gen, Request]] = {}
         self.finished: dict[object, object] = {}
         self.backend_calls = 0
@@ -571,7 +576,7 @@ class Multiplexer:
     def _call(self, kind: str, reqs: Sequence[Request]) -> list[StepResult]:
         sizes = [len(r) for r in reqs]
         B = sum(sizes)
-        P = _pad(B, self.pad)
+        P = _pad(B, self.pad, self.min_batch)
         idx = np.concatenate([np.arange(B), np.zeros(P - B, np.int64)])
         t0 = time.perf_counter()
         k = np.concatenate([r.terrain_index for r in reqs])[idx]

@@ -162,7 +162,7 @@ def run_batch(out: str, n_terrains: int, seed: int, backend_name: str = "native"
         terrains = [build_terrain(specs[i]) for i in todo]
         local = {tid: k for k, tid in enumerate(todo)}
         backend = emu_mjx.make_backend(backend_name, terrains)
-        mux = Multiplexer(backend)
+        mux = Multiplexer(backend, min_batch=1024)  # see Multiplexer: fewer MJX compilations
         buffers: dict[int, dict] = {}
         queue = list(todo)
         bar, t_run, t_log = None, time.perf_counter(), time.perf_counter()
