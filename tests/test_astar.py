@@ -7,7 +7,7 @@ import pytest
 
 import emu_mjx
 from emu_mjx.terrain import TerrainSpec, build_terrain, flat_spec
-from search.astar import FLAT_FORWARD_PROGRESS, SearchConfig, _Graph, search
+from search.astar import FLAT_FORWARD_PROGRESS, Multiplexer, SearchConfig, _Graph, astar, search
 from search.instructor import fold_key, instructor_key
 
 LANE = (0.4, 1.0)  # m: the passable lane's y bounds (walls y < 0.4 and y >= 1.0)
@@ -93,6 +93,27 @@ def test_same_seed_same_path(world):
     np.testing.assert_array_equal(a.actions, b.actions)
     np.testing.assert_array_equal(a.qpos, b.qpos)
     np.testing.assert_array_equal(a.footprint, b.footprint)
+
+
+def test_padded_batches_give_the_same_search(world):
+    """Padding each call to a minimum batch (as batch generation does on MJX) only adds
+    repeated rollouts that are thrown away: the same path, node for node."""
+    be, terrains, start = world
+    x_limits = be.terrains.extent(0)[:2]
+    paths = []
+    for pad, min_batch in ((False, 8), (True, 64)):
+        mux = Multiplexer(be, pad=pad, min_batch=min_batch)
+        mux.add(0, astar(0, start.state[[0]], terrains[0].start[0] + 1.0, instructor_key(0, 100),
+                         SearchConfig(batch_nodes=2), x_limits))
+        while len(mux):
+            mux.step()
+        paths.append((mux.finished[0], mux.rollouts, mux.backend_calls))
+    (a, ra, ca), (b, rb, cb) = paths
+    assert a.found and b.found and ca == cb
+    assert rb == 64 * cb > ra  # every call padded to 64 rollouts
+    np.testing.assert_array_equal(a.actions, b.actions)
+    np.testing.assert_array_equal(a.qpos, b.qpos)
+    assert a.stats.expansions == b.stats.expansions
 
 
 def test_revisit_tolerance():
