@@ -176,8 +176,12 @@ def _controller_identity(c) -> dict:
 
     if isinstance(c, ClonedController):
         return {"cloned": _file_sha(c._model_file()), "name": c.name}
-    return {"controller": type(c).__name__, "name": c.name,
-            "params": dataclasses.asdict(c) if dataclasses.is_dataclass(c) else None}
+    if dataclasses.is_dataclass(c) and hasattr(c, "backend"):  # the A* oracle: its settings, not its simulator
+        params = {f.name: getattr(c, f.name) for f in dataclasses.fields(c) if f.name != "backend"}
+        params = {k: dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v for k, v in params.items()}
+    else:
+        params = dataclasses.asdict(c) if dataclasses.is_dataclass(c) else None
+    return {"controller": type(c).__name__, "name": c.name, "params": params}
 
 
 def _train(table, extractor: str, footprint, fraction: float, seed: int):
@@ -377,14 +381,12 @@ def run_pipeline(cfg: PipelineConfig, out_dir: str, progress: bool = True) -> di
     backend = make_backend(cfg.backend, eval_terrains)
     results = _evaluate(controllers, backend, eval_terrains, cfg, cfg.eval_seed, progress, stages, "evaluation")
     if cfg.oracle_episodes:
-        from cloning.evaluation import EpisodeConfig, run_episodes
         from search.oracle import AStarOracle
 
+        # the first n held-out terrains (indices 0..n-1 of the same backend); cached like the rest
         n = min(cfg.oracle_episodes, len(eval_terrains))
-        r = run_episodes(AStarOracle(backend), backend, np.arange(n),
-                         EpisodeConfig(step_budget=cfg.step_budget, seed=cfg.eval_seed), progress=progress)
-        results["A* Oracle"] = dataclasses.replace(r, controller="A* Oracle")
-        _log(f"  A* Oracle: {r.successes}/{r.n} reached the goal {r.breakdown()}")
+        results.update(_evaluate([AStarOracle(backend)], backend, eval_terrains[:n], cfg, cfg.eval_seed, progress,
+                                 stages, "evaluation"))
     if cfg.human_dir:
         from cloning.human import load_human_results
 

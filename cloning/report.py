@@ -46,6 +46,7 @@ __all__ = [
     "summary_rows",
     "significance",
     "summary_markdown",
+    "answer_lines",
     "success_chart",
     "failure_chart",
     "record_episode",
@@ -181,6 +182,39 @@ def _p(p: float) -> str:
     return "< 0.001" if p < 0.001 else f"{p:.3f}"
 
 
+def answer_lines(rows: list[dict], tests: list[dict], alpha: float = 0.05) -> list[str]:
+    """The paper's question, answered from `summary_rows` and `significance`: does the best
+    learned controller beat each baseline (two-sided Fisher p < alpha), and how far is it
+    from the instructor (the A* oracle)? [] without a learned controller or a baseline."""
+    learned = [r for r in rows if r["group"] == "learned"]
+    base = [r for r in rows if r["group"] == "baseline"]
+    if not learned or not base:
+        return []
+    cell = {(t["a"], t["b"]): t for t in tests}
+    best = max(learned, key=lambda r: (r["rate"], r["n"]))
+    lines = [f"Best learned controller: **{best['name']}**, {best['successes']}/{best['n']} "
+             f"({_pct(best['rate'])}). Against each baseline (two-sided Fisher exact test, alpha = {alpha}):", ""]
+    for b in base:
+        t = cell.get((best["name"], b["name"]))
+        if t is None:
+            continue
+        diff = 100 * (best["rate"] - b["rate"])
+        if t["p_value"] < alpha:
+            verdict = "beats it" if diff > 0 else "is beaten by it"
+        else:
+            verdict = "cannot be told apart from it at this size"
+        wins = sum(1 for r in learned if (t2 := cell.get((r["name"], b["name"]))) is not None
+                   and t2["p_value"] < alpha and t2["rate_a"] > t2["rate_b"])
+        lines.append(f"- vs {b['name']} ({b['successes']}/{b['n']}, {_pct(b['rate'])}): {diff:+.1f} points, "
+                     f"p = {_p(t['p_value'])}: {verdict}. Learned controllers that beat it: {wins} of {len(learned)}.")
+    if not any(b["name"] == "A* Oracle" for b in base):
+        lines += ["", "How close to the instructor: not measured (no A* oracle episodes in this run)."]
+    elif any(b["name"] == "A* Oracle" and b["n"] != best["n"] for b in base):
+        lines += ["", "The A* oracle ran fewer episodes (the first terrains of the same held-out set), so "
+                  "its comparison rests on its own, smaller sample."]
+    return lines
+
+
 def summary_markdown(rows: list[dict], tests: list[dict], *, rules: Mapping[str, str] | None = None,
                      files: Sequence[str] = (), title: str = "Evaluation report", note: str = "") -> str:
     """The report's markdown text from `summary_rows` and `significance`."""
@@ -215,6 +249,9 @@ def summary_markdown(rows: list[dict], tests: list[dict], *, rules: Mapping[str,
                     sign = "+" if t["rate_a"] > t["rate_b"] else ("-" if t["rate_a"] < t["rate_b"] else "=")
                     cs.append(f"{_p(t['p_value'])} ({sign})")
             out.append(f"| {r['name']} | " + " | ".join(cs) + " |")
+    answer = answer_lines(rows, tests)
+    if answer:
+        out += ["", "## Does the cloned controller beat the baselines?", ""] + answer
     out += ["", "## Figures", "", "![success rate](success_rate.png)", "", "![failures](failures.png)"]
     if rules:
         out += ["", "## Learned rules"]

@@ -214,3 +214,30 @@ def test_report_writes_its_files(tmp_path, terrains):
     assert os.path.getsize(paths["recordings"][0]) > 1000
     with pytest.raises(ValueError, match="JSON"):
         write_report(results, str(tmp_path / "bad"), {"x": object()})
+
+
+def test_report_answers_the_papers_question():
+    """The report's verdict follows scipy's Fisher test: beats / cannot be told apart /
+    is beaten by, for the best learned controller against each baseline."""
+    from scipy.stats import fisher_exact
+
+    from cloning.report import answer_lines, significance, summary_rows
+
+    def res(name, k, n):
+        return _fake(name, ["goal"] * k + ["stuck"] * (n - k))
+
+    results = {"Always Forward": res("Always Forward", 30, 100), "Default MDP": res("Default MDP", 58, 100),
+               "A* Oracle": res("A* Oracle", 20, 20), "tree A": res("tree A", 60, 100),
+               "tree B": res("tree B", 45, 100)}
+    lines = answer_lines(summary_rows(results), significance(results))
+    text = "\n".join(lines)
+    assert "**tree A**, 60/100" in text
+    p_af = fisher_exact([[60, 40], [30, 70]])[1]
+    p_mdp = fisher_exact([[60, 40], [58, 42]])[1]
+    assert p_af < 0.05 < p_mdp
+    line = {b: next(x for x in lines if x.startswith(f"- vs {b} ")) for b in ("Always Forward", "Default MDP", "A* Oracle")}
+    assert "+30.0 points" in line["Always Forward"] and "beats it" in line["Always Forward"]
+    assert "Learned controllers that beat it: 2 of 2" in line["Always Forward"]  # 45/100 vs 30/100: p = 0.04
+    assert f"p = {p_mdp:.3f}" in line["Default MDP"] and "cannot be told apart" in line["Default MDP"]
+    assert "is beaten by it" in line["A* Oracle"] and "fewer episodes" in text
+    assert answer_lines(summary_rows({"Always Forward": results["Always Forward"]}), []) == []
