@@ -3,7 +3,6 @@
 # Usage (on the device machine, from the repo root):
 #   PARTS="rollouts features search" bash benchmarks/device_run.sh
 # Parts: rollouts features search instruct evaluation tests (default: rollouts features search),
-#   fullinstruct (stage 1 of `pipeline --full` with INSTRUCT_POOL terrains in flight, into $OUT/full),
 #   full (`pipeline --full --out $OUT/full` $FULL_ARGS; resumes from a carried out/full).
 set -u
 out="${OUT:-/tmp/emu-bench}"; mkdir -p "$out"
@@ -27,9 +26,6 @@ for part in ${PARTS:-rollouts features search}; do
     instruct) rm -rf /tmp/emu-instruct; run instruct "${INSTRUCT_S:-150}" python3 -m search.batch --terrains "${INSTRUCT_TERRAINS:-64}" \
         --seed 0 --out /tmp/emu-instruct --backend mjx --pool "${INSTRUCT_POOL:-256}" --batch-nodes "${INSTRUCT_K:-16}" \
         --heuristic-weight "${INSTRUCT_WEIGHT:-1}" --no-progress ;;
-    fullinstruct) run fullinstruct "${INSTRUCT_S:-420}" python3 -m search.batch --terrains 400 --seed 11 \
-        --out "$out/full/instruct" --backend mjx --pool "${INSTRUCT_POOL:-400}" --max-expansions 4000 \
-        --batch-nodes 2 --heuristic-weight 2 --no-progress ;;
     full) run full "${FULL_S:-560}" python3 -m cloning.cli pipeline --full --out "$out/full" --no-progress ${FULL_ARGS:-} ;;
     evaluation) run evaluation "${EVAL_S:-200}" python3 benchmarks/evaluation.py --no-native --episodes "${EVAL_EPISODES:-500}" \
         ${EVAL_MODEL:+--model "$EVAL_MODEL"} ${EVAL_ONLY_JAX:+--only-jax-loop} ;;

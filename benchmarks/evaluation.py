@@ -46,15 +46,14 @@ def controllers(args, backend, terrains, k):
     """[(controller, sense or None)] to time; the cloned one only if --model is usable."""
     from cloning.controllers import AlwaysForward, DefaultMDP
 
+    raw = getattr(backend, "backend", backend)  # the oracle pads its own calls
+    mjx = type(raw).__name__ == "MjxBackend"
     out = [] if args.only_jax_loop else [(AlwaysForward(), None), (DefaultMDP(), None)]
     if args.oracle:
         from search.oracle import AStarOracle, OracleConfig
 
-        raw = getattr(backend, "backend", backend)  # the oracle pads its own calls
-        mjx = type(raw).__name__ == "MjxBackend"
         out.append((AStarOracle(raw, k, OracleConfig(chunk=8192 if mjx else None)), None))
-    mjx_backend = type(getattr(backend, "backend", backend)).__name__ == "MjxBackend"
-    if args.model and not mjx_backend:  # on MJX the cloned controller runs inside the JAX loop
+    if args.model and not mjx:  # on MJX the cloned controller runs inside the JAX loop
         if not os.path.isfile(os.path.join(args.model, "emu_controller", "model.json")):
             print(f"[skip] --model {args.model!r}: no emu_controller/model.json there")
         else:

@@ -176,11 +176,10 @@ def _controller_identity(c) -> dict:
 
     if isinstance(c, ClonedController):
         return {"cloned": _file_sha(c._model_file()), "name": c.name}
-    if dataclasses.is_dataclass(c) and hasattr(c, "backend"):  # the A* oracle: its settings, not its simulator
-        params = {f.name: getattr(c, f.name) for f in dataclasses.fields(c) if f.name != "backend"}
-        params = {k: dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v for k, v in params.items()}
-    else:
-        params = dataclasses.asdict(c) if dataclasses.is_dataclass(c) else None
+    params = None
+    if dataclasses.is_dataclass(c):  # its settings: the fields that define it (a simulator it holds does not)
+        params = {f.name: dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v
+                  for f in dataclasses.fields(c) if f.compare for v in [getattr(c, f.name)]}
     return {"controller": type(c).__name__, "name": c.name, "params": params}
 
 

@@ -205,8 +205,10 @@ def answer_lines(rows: list[dict], tests: list[dict], alpha: float = 0.05) -> li
             verdict = "cannot be told apart from it at this size"
         wins = sum(1 for r in learned if (t2 := cell.get((r["name"], b["name"]))) is not None
                    and t2["p_value"] < alpha and t2["rate_a"] > t2["rate_b"])
+        p = _p(t["p_value"])
         lines.append(f"- vs {b['name']} ({b['successes']}/{b['n']}, {_pct(b['rate'])}): {diff:+.1f} points, "
-                     f"p {'< 0.001' if t['p_value'] < 0.001 else '= ' + _p(t['p_value'])}: {verdict}. Learned controllers that beat it: {wins} of {len(learned)}.")
+                     f"p {p if p.startswith('<') else '= ' + p}: {verdict}. "
+                     f"Learned controllers that beat it: {wins} of {len(learned)}.")
     if not any(b["name"] == "A* Oracle" for b in base):
         lines += ["", "How close to the instructor: not measured (no A* oracle episodes in this run)."]
     elif any(b["name"] == "A* Oracle" and b["n"] != best["n"] for b in base):

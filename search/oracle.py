@@ -194,12 +194,12 @@ class AStarOracle:
 
     Attributes:
       backend: the simulator the oracle searches in: the evaluation backend itself (same
-        terrains, same indices).
+        terrains, same indices). Not part of the oracle's identity (``compare=False``).
       terrain_index: (B,) terrain of each robot, used when the observation carries none.
       config: `OracleConfig`.
     """
 
-    backend: object
+    backend: object = dataclasses.field(repr=False, compare=False)
     terrain_index: np.ndarray | None = None
     config: OracleConfig = OracleConfig()
     name: str = "A* Oracle"
