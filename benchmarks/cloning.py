@@ -61,7 +61,7 @@ def drive(n_frames: int, seed: int = 0):
 
 
 def frames_of(ep, seed=0):
-    from cloning.dataset import DatasetConfig, _terrain_arrays, quat_to_matrix
+    from cloning.learn.dataset import DatasetConfig, _terrain_arrays, quat_to_matrix
     from emu_mjx.sensors import sense_numpy
 
     cfg = DatasetConfig()
@@ -91,9 +91,9 @@ def main(argv=None):
         return time_package(os.path.join(args.run, "pkg"), os.path.join(args.run, "frames.npz"), args.repeats,
                             args.extractor)
 
-    from cloning.dataset import DatasetConfig, build_dataset, examples
-    from cloning.export import export_controller
-    from cloning.learners import fit_learner
+    from cloning.deploy.export import export_controller
+    from cloning.learn.dataset import DatasetConfig, build_dataset, examples
+    from cloning.learn.learners import fit_learner
 
     ep = drive(args.frames)
     table = build_dataset([[ep]], DatasetConfig(seed=1))

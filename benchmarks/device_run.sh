@@ -26,11 +26,11 @@ for part in ${PARTS:-rollouts features search}; do
     instruct) rm -rf /tmp/emu-instruct; run instruct "${INSTRUCT_S:-150}" python3 -m search.batch --terrains "${INSTRUCT_TERRAINS:-64}" \
         --seed 0 --out /tmp/emu-instruct --backend mjx --pool "${INSTRUCT_POOL:-256}" --batch-nodes "${INSTRUCT_K:-16}" \
         --heuristic-weight "${INSTRUCT_WEIGHT:-1}" --no-progress ;;
-    full) run full "${FULL_S:-560}" python3 -m cloning.cli pipeline --full --out "$out/full" --no-progress ${FULL_ARGS:-} ;;
+    full) run full "${FULL_S:-560}" python3 -m cloning.app.cli pipeline --full --out "$out/full" --no-progress ${FULL_ARGS:-} ;;
     evaluation) run evaluation "${EVAL_S:-200}" python3 benchmarks/evaluation.py --no-native --episodes "${EVAL_EPISODES:-500}" \
         ${EVAL_MODEL:+--model "$EVAL_MODEL"} ${EVAL_ONLY_JAX:+--only-jax-loop} ;;
     tests) python3 -c "import pytest" 2>/dev/null && run tests "${TESTS_S:-200}" python3 -m pytest -q -x -p no:cacheprovider \
-        tests/test_features.py tests/test_world_model.py tests/test_sensors.py tests/test_mjx_collision.py tests/test_parity.py \
+        tests/cloning/core/test_features.py tests/cloning/core/test_world_model.py tests/emu_mjx/test_sensors.py tests/emu_mjx/test_mjx_collision.py tests/emu_mjx/test_parity.py \
         || echo "pytest missing on the device" | tee "$out/tests.log" ;;
     *) echo "unknown part $part" ;;
   esac

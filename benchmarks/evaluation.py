@@ -1,10 +1,10 @@
 """Wall time of N evaluation episodes (the stepfield dash) per controller and backend.
 
 Episodes run on held-out random Irregular sequences (seed 2, the evaluation seed), one
-episode per terrain, with `cloning.evaluation.run_episodes` (step budget 60 by default).
+episode per terrain, with `cloning.evaluate.harness.run_episodes` (step budget 60 by default).
 Controllers: Always Forward and Default MDP; the A* oracle with ``--oracle``; a cloned
 controller with ``--model PACKAGE_DIR`` (an exported `emu_controller` package folder; it
-senses with `cloning.cloned.make_sensor`), skipped with a message when absent.
+senses with `cloning.evaluate.cloned.make_sensor`), skipped with a message when absent.
 
 Backends: native MuJoCo on this CPU (``--native-episodes``, default 40: 500 takes long on a
 2-core CPU), and MJX when JAX sees a GPU (``--episodes``, default 500). On MJX every
@@ -16,7 +16,7 @@ timed as "cold" (compilation included), a second identical run as "warm".
     python benchmarks/evaluation.py --episodes 500 --model out/pipeline/models/planes_deviations-stuck
 
 On MJX the script also times the same episodes with the controller inside the JAX loop
-(`cloning.episodes_jax`: Always Forward, and the cloned tree with ``--model``); there the
+(`cloning.evaluate.episodes_jax`: Always Forward, and the cloned tree with ``--model``); there the
 cloned controller runs only in the JAX loop (its Python-harness episodes would sense
 with the numpy imager on the host CPU). ``--only-jax-loop`` skips the Python-harness
 baselines on MJX.
@@ -44,7 +44,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 def controllers(args, backend, terrains, k):
     """[(controller, sense or None)] to time; the cloned one only if --model is usable."""
-    from cloning.controllers import AlwaysForward, DefaultMDP
+    from cloning.evaluate.controllers import AlwaysForward
+    from search.default_mdp import DefaultMDP
 
     raw = getattr(backend, "backend", backend)  # the oracle pads its own calls
     mjx = type(raw).__name__ == "MjxBackend"
@@ -58,7 +59,7 @@ def controllers(args, backend, terrains, k):
             print(f"[skip] --model {args.model!r}: no emu_controller/model.json there")
         else:
             try:
-                from cloning.cloned import ClonedController, make_sensor
+                from cloning.evaluate.cloned import ClonedController, make_sensor
             except ImportError as e:
                 print(f"[skip] cloned controller: {e}")
             else:
@@ -69,7 +70,7 @@ def controllers(args, backend, terrains, k):
 
 def bench(backend_name: str, n: int, args) -> list[dict]:
     import emu_mjx
-    from cloning.evaluation import EpisodeConfig, run_episodes
+    from cloning.evaluate.harness import EpisodeConfig, run_episodes
     from emu_mjx.terrain import build_terrain, random_sequence_specs
 
     specs = random_sequence_specs(n, args.seed)
@@ -93,8 +94,8 @@ def bench(backend_name: str, n: int, args) -> list[dict]:
 
 
 def bench_jax_loop(backend, terrains, cfg, args, build_s) -> list[dict]:
-    """The same episodes with the whole control cycle inside JAX (cloning.episodes_jax)."""
-    from cloning.episodes_jax import TreePolicy, run_episodes_jax
+    """The same episodes with the whole control cycle inside JAX (cloning.evaluate.episodes_jax)."""
+    from cloning.evaluate.episodes_jax import TreePolicy, run_episodes_jax
 
     policies = [TreePolicy(name="Always Forward (JAX loop)")]
     if args.model and os.path.isfile(os.path.join(args.model, "emu_controller", "model.json")):

@@ -50,8 +50,8 @@ def make_frames(n: int, seed: int = 0):
 
 
 def bench_numpy(frames, n_steps: int, cam, fp):
-    from cloning import features as F
-    from cloning import world_model as W
+    from cloning.core import features as F
+    from cloning.core import world_model as W
 
     st = W.init_state(fp.world)
     n = frames.range.shape[0]
@@ -84,7 +84,7 @@ def bench_jax(frames, batch: int, chunk: int, cam, fp, repeats: int):
     import jax
     import jax.numpy as jnp
 
-    from cloning import features as F
+    from cloning.core import features as F
 
     chunk = min(chunk, batch)
     nc = batch // chunk
@@ -126,8 +126,8 @@ def main(argv=None):
 
     import jax
 
-    from cloning import features as F
-    from cloning import world_model as W
+    from cloning.core import features as F
+    from cloning.core import world_model as W
     from emu_mjx import sensors as S
 
     fp = F.FeatureParams()

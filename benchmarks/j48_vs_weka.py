@@ -1,4 +1,4 @@
-"""Cross-check cloning.j48 (numpy) against the real Weka 3.8.7 J48 on the same ARFF files.
+"""Cross-check cloning.learn.j48 (numpy) against the real Weka 3.8.7 J48 on the same ARFF files.
 
     .venv/bin/python benchmarks/j48_vs_weka.py [--repeats 5] [--datasets iris,wine,...]
 
@@ -26,11 +26,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools" / "weka"))
 
-from cloning.arff import write_arff  # noqa: E402
-from cloning.j48 import fit_j48  # noqa: E402
-from cloning.tree import num_leaves, num_nodes, predict, predict_proba  # noqa: E402
-
 import weka_j48  # noqa: E402
+
+from cloning.core.tree import num_leaves, num_nodes, predict, predict_proba  # noqa: E402
+from cloning.learn.arff import write_arff  # noqa: E402
+from cloning.learn.j48 import fit_j48  # noqa: E402
 
 SEED = 20240607
 TIE_TOL = 1e-9
@@ -132,7 +132,7 @@ def _strip_header(text):
 
 
 def _tree_body(tree, cn):
-    from cloning.tree import to_text
+    from cloning.core.tree import to_text
 
     return "\n".join(ln for ln in to_text(tree, class_names=cn).splitlines() if ln.strip())
 
@@ -150,7 +150,7 @@ OPTION_SWEEP = [
 
 def option_sweep(data, workdir):
     """Non-default J48 options: same tree text and predictions as Weka?"""
-    from cloning.j48 import J48Config
+    from cloning.learn.j48 import J48Config
 
     rows = []
     for name, (Xtr, ytr, Xte, yte, K, w) in data.items():

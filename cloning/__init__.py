@@ -1,25 +1,26 @@
-"""cloning: from demonstrations to a controller, and its evaluation.
+"""cloning: from demonstrations to a controller, and its evaluation, by concern.
 
-World model and feature extractors (one definition for numpy and jax.numpy), datasets
-from traces, learners (J48 as Weka's, scikit-learn's), the tree evaluator, the Robot Stuck
-rule, export of the numpy-only controller package, the evaluation harness and the
-pipeline. Names load lazily, so `import cloning.features` stays numpy-only.
+Subpackages follow DESIGN.md's data flow; each imports only those before it:
+
+* `cloning.core`      the one numpy / JAX definition that ships onboard (array namespace,
+                      world model, features, tree evaluator, Robot Stuck rule); numpy only.
+* `cloning.learn`     datasets from traces, ARFF, J48 (as Weka's), scikit-learn learners.
+* `cloning.deploy`    export of the numpy-only ``emu_controller`` package.
+* `cloning.evaluate`  controllers, the episode harness (numpy and JAX), statistics, report.
+* `cloning.console`   the human instructor console.
+* `cloning.app`       the pipeline and the ``emu`` command; may import everything.
+
+The names below load lazily, so ``import cloning.core`` stays numpy-only.
 """
 
 import importlib
 
 _EXPORTS = {
-    "WorldModelParams": "world_model", "FeatureParams": "features",
-    "block_patterns_spec": "features", "planes_deviations_spec": "features",
-    "fit_j48": "j48", "J48Config": "j48",
-    "Tree": "tree", "predict_proba": "tree", "to_text": "tree", "decision_path_rules": "tree",
-    "fit_learner": "learners", "Model": "learners", "LEARNERS": "learners",
-    "DatasetConfig": "dataset", "build_dataset": "dataset", "read_dataset": "dataset", "filter_footprint": "dataset",
-    "StuckParams": "stuck", "stuck_init": "stuck", "stuck_penalty": "stuck", "stuck_update": "stuck",
-    "export_controller": "export",
-    "AlwaysForward": "controllers", "DefaultMDP": "controllers", "ClonedController": "cloned",
-    "EpisodeConfig": "evaluation", "run_episodes": "evaluation", "wilson_interval": "evaluation",
-    "PipelineConfig": "pipeline", "run_pipeline": "pipeline",
+    "FeatureParams": "core", "WorldModelParams": "core", "StuckParams": "core", "Tree": "core",
+    "DatasetConfig": "learn", "build_dataset": "learn", "fit_learner": "learn", "Model": "learn",
+    "export_controller": "deploy",
+    "ClonedController": "evaluate", "EpisodeConfig": "evaluate", "run_episodes": "evaluate",
+    "PipelineConfig": "app", "run_pipeline": "app",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -16,7 +16,7 @@ Two implementations of the imager:
 - :func:`render_range` (JAX): fixed-step ray march over the grid plus bisection, batched with
   ``vmap`` over robots and terrains of the same grid shape. MJX cannot ray-cast height fields.
 - :func:`render_range_numpy` (numpy): exact analytic caster (every grid-line crossing of every
-  ray), the CPU reference. ``tests/test_sensors.py`` holds the two together.
+  ray), the CPU reference. ``tests/emu_mjx/test_sensors.py`` holds the two together.
 
 Only numpy is imported at module level; JAX is imported inside the JAX functions, so the
 camera geometry (:func:`pixel_rays_body`) is usable with numpy alone.

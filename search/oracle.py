@@ -14,7 +14,7 @@ step on a reconstructed world model; here it has the ground truth and a node bud
 read it as an upper bound on what a terrain-aware planner could do, and as a check of
 how much of the instructor survives being cut into single steps.
 
-It fits the batched controller interface (`cloning.controllers.Controller`: ``reset``,
+It fits the batched controller interface (`cloning.evaluate.controllers.Controller`: ``reset``,
 ``act``, ``needs_frames``) by duck typing; this module does not import `cloning`.
 It needs from the observation, besides ``pose`` (B, 3) and ``step``:
 

@@ -1,0 +1,10 @@
+"""Evaluation: the controller interface and the cloned controller, episodes on held-out
+terrains (numpy harness; whole episodes inside JAX for MJX), statistics and the report."""
+
+from .cloned import ClonedController
+from .controllers import AlwaysForward, Controller, Observation
+from .harness import EpisodeConfig, EpisodeResults, check_disjoint, run_episodes
+from .stats import compare_success, wilson_interval
+
+__all__ = ["ClonedController", "AlwaysForward", "Controller", "Observation", "EpisodeConfig", "EpisodeResults",
+           "check_disjoint", "run_episodes", "compare_success", "wilson_interval"]

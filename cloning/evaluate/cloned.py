@@ -1,0 +1,102 @@
+"""Cloned controllers in the evaluation harness: exactly the exported package, batched.
+
+`ClonedController` loads a model file written by `cloning.deploy.export.export_controller` with
+the exported package's own runtime (`emu_controller.runtime.Controller`), one stateful
+instance per episode, so what is evaluated is what ships to the robot: the same world
+model, feature extractor, tree evaluator and Robot Stuck rule, with numpy alone.
+
+`make_sensor` gives the harness its sensing function: the simulated range imager,
+attitude unit and position tracker (`emu_mjx.sensors.sense_numpy`, with noise drawn from
+the episode's seed and step), on each terrain's height grid.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import os
+import sys
+
+import numpy as np
+
+__all__ = ["ClonedController", "make_sensor", "load_runtime"]
+
+
+def load_runtime(package_dir: str):
+    """Import `emu_controller.runtime` from an exported package folder."""
+    package_dir = os.path.abspath(package_dir)
+    if not os.path.isfile(os.path.join(package_dir, "emu_controller", "model.json")):
+        raise FileNotFoundError(f"package_dir: no emu_controller/model.json under {package_dir!r}")
+    mod = sys.modules.get("emu_controller.runtime")
+    if mod is None:
+        sys.path.insert(0, package_dir)
+        try:
+            mod = importlib.import_module("emu_controller.runtime")
+        finally:
+            sys.path.remove(package_dir)
+    return mod
+
+
+@dataclasses.dataclass(frozen=True)
+class ClonedController:
+    """A learned controller from an exported package (see module docstring).
+
+    Attributes:
+      package_dir: folder written by `export_controller`.
+      name: label in reports, e.g. "Autonomous / Planes and Deviations / Robot Stuck".
+    """
+
+    package_dir: str
+    name: str
+    needs_frames: bool = True
+
+    def _model_file(self) -> str:
+        return os.path.join(os.path.abspath(self.package_dir), "emu_controller", "model.json")
+
+    def reset(self, batch: int):
+        runtime = load_runtime(self.package_dir)
+        payload = runtime.load_model_file(self._model_file())
+        return [runtime.Controller(payload) for _ in range(batch)]
+
+    def act(self, state, obs):
+        actions = np.ones(len(state), np.int32)
+        for i, fr in enumerate(obs.frames):
+            if fr is not None:
+                actions[i] = state[i].act(fr, explain=False).action
+        return actions, state
+
+
+def make_sensor(terrains, cell: float = 0.005, seed: int = 0, params=None):
+    """A sensing function for `run_episodes`: (terrain_index (B,), qpos (B, 11), step,
+    active (n,)) -> list of B frames (None where not active).
+
+    Args:
+      terrains: the `Terrain`s the backend was built from (same order).
+      cell: height-grid cell the imager casts against (m).
+      seed: noise seed; episode b's frame at step t draws from SeedSequence([seed, b, t]).
+      params: `emu_mjx.sensors.SensorParams` (default: the paper-like defaults).
+    """
+    from cloning.learn.dataset import quat_to_matrix
+    from emu_mjx.sensors import SensorParams, sense_numpy
+
+    params = params or SensorParams()
+    grids = {}
+
+    def grid(k: int):
+        if k not in grids:
+            t = terrains[k]
+            h, origin = t.height_grid(cell)
+            goal = np.array([t.corridor.y_min, t.corridor.y_max, 0.0])
+            grids[k] = (h, origin, goal)
+        return grids[k]
+
+    def sense(terrain_index, qpos, step: int, active):
+        frames = [None] * len(qpos)
+        R = quat_to_matrix(np.asarray(qpos)[:, 3:7])
+        for b in active:
+            h, origin, goal = grid(int(terrain_index[b]))
+            rng = np.random.default_rng(np.random.SeedSequence([seed, int(b), int(step)]))
+            frames[b] = sense_numpy(rng, h, cell, origin, qpos[b, :3], R[b], goal, params)
+        return frames
+
+    return sense

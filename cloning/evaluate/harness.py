@@ -1,0 +1,169 @@
+"""The stepfield dash: batched evaluation episodes on held-out terrains (numpy harness).
+
+An episode: a random Irregular sequence of three fields with flat ground at either end,
+the robot teleported to the start pose, a fixed corridor and direction (+x), one atomic
+action per control cycle until the robot reaches the far end of the corridor
+(success), flips, leaves the corridor, becomes stuck, or spends the step budget.
+
+*Stuck* for an episode means no progress: the chassis moved less than
+`EpisodeConfig.stuck_distance` over the last `stuck_window` cycles. A single action that
+does not move the robot is not a failure; the Robot Stuck rule exists to recover from it.
+
+Evaluation terrains come from seeds disjoint from every training seed;
+`check_disjoint` refuses overlap.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import numpy as np
+
+from cloning.evaluate.controllers import Controller, Observation
+
+__all__ = [
+    "EpisodeConfig",
+    "EpisodeResults",
+    "FAILURES",
+    "run_episodes",
+    "check_disjoint",
+    "terrain_seeds",
+]
+
+FAILURES = ("flipped", "stuck", "left_corridor", "budget")
+SUCCESS = "goal"
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeConfig:
+    """Static settings of the stepfield dash.
+
+    Attributes:
+      step_budget: control cycles before an episode counts as failed ("budget").
+      stuck_window, stuck_distance: no-progress rule for "stuck" (cycles, m).
+      seed: seed of the per-step simulator keys (stochastic friction and motor gains).
+    """
+
+    step_budget: int = 60
+    stuck_window: int = 8
+    stuck_distance: float = 0.05
+    seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeResults:
+    """Episodes of one controller. outcome: (N,) strings in {"goal", *FAILURES};
+    steps: (N,) cycles used; poses: (N, T+1, 3) x, y, yaw per cycle (NaN after the end);
+    actions: (N, T) int (-1 after the end)."""
+
+    controller: str
+    outcome: np.ndarray
+    steps: np.ndarray
+    poses: np.ndarray
+    actions: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return int(len(self.outcome))
+
+    @property
+    def successes(self) -> int:
+        return int(np.sum(self.outcome == SUCCESS))
+
+    def breakdown(self) -> dict:
+        return {k: int(np.sum(self.outcome == k)) for k in (SUCCESS, *FAILURES)}
+
+
+def _keys(seed: int, step: int, idx: np.ndarray):
+    import jax
+
+    base = jax.random.fold_in(jax.random.PRNGKey(seed), step)
+    return np.asarray(jax.vmap(lambda i: jax.random.fold_in(base, i))(np.asarray(idx, np.uint32)))
+
+
+def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], config: EpisodeConfig = EpisodeConfig(),
+                 *, sense=None, progress: bool = False) -> EpisodeResults:
+    """Run one episode per entry of `terrain_index` (indices into `backend.terrains`).
+
+    Args:
+      controller: batched controller (`cloning.evaluate.controllers.Controller`).
+      backend: a simulation backend whose terrains are the evaluation terrains.
+      terrain_index: (N,) terrain of each episode.
+      config: episode settings.
+      sense: for controllers with `needs_frames`, a function (terrain_index (N,), qpos (N, 11),
+        step, active (n,)) -> N sensor frames, None where not active (`cloning.evaluate.cloned.make_sensor`).
+      progress: show a tqdm bar over control cycles.
+    """
+    from emu_mjx import Outcome
+
+    k = np.asarray(terrain_index, np.int64)
+    N, T = len(k), config.step_budget
+    if controller.needs_frames and sense is None:
+        raise ValueError(f"sense: controller {controller.name!r} needs sensor frames; pass a sensing function")
+    tb = backend.terrains
+    starts, x_end = tb.starts[k], tb.x_end[k]
+    idx = np.arange(N)
+    rest = backend.teleport(k, starts, _keys(config.seed, 10**6, idx))
+    qpos, qvel = np.array(rest.state.qpos), np.array(rest.state.qvel)
+    poses = np.full((N, T + 1, 3), np.nan)
+    poses[:, 0] = rest.pose
+    actions = np.full((N, T), -1, np.int32)
+    outcome = np.array([""] * N, dtype=object)
+    steps = np.zeros(N, np.int32)
+    state = controller.reset(N)
+    cycles = range(T)
+    if progress:
+        from tqdm import tqdm
+
+        cycles = tqdm(cycles, desc=controller.name, unit="cycle")
+    from emu_mjx.sim import RestState
+
+    for t in cycles:
+        active = np.flatnonzero(outcome == "")
+        if len(active) == 0:
+            break
+        frames = sense(k, qpos, t, active) if controller.needs_frames else None
+        obs = Observation(pose=poses[:, t].copy(), corridor=tb.corridors[k], frames=frames, step=t,
+                          states=RestState(qpos.copy(), qvel.copy()), terrain_index=k)
+        a, state = controller.act(state, obs)
+        a = np.asarray(a, np.int32)
+        res = backend.run_actions(k[active], RestState(qpos[active], qvel[active]), a[active],
+                                  _keys(config.seed, t, active), goal_x=x_end[active])
+        qpos[active], qvel[active] = res.state.qpos, res.state.qvel
+        poses[active, t + 1] = res.pose
+        actions[active, t] = a[active]
+        steps[active] = t + 1
+        code = res.outcome
+        outcome[active[code == Outcome.GOAL]] = SUCCESS
+        outcome[active[code == Outcome.FLIPPED]] = "flipped"
+        outcome[active[code == Outcome.LEFT_CORRIDOR]] = "left_corridor"
+        if t + 1 >= config.stuck_window:
+            moved = np.hypot(*(poses[active, t + 1, :2] - poses[active, t + 1 - config.stuck_window, :2]).T)
+            no_progress = (moved < config.stuck_distance) & (outcome[active] == "")
+            outcome[active[no_progress]] = "stuck"
+    outcome[outcome == ""] = "budget"
+    return EpisodeResults(controller.name, outcome.astype(str), steps, poses, actions)
+
+
+def terrain_seeds(specs) -> set[int]:
+    """Every seed a set of terrain specs was generated from (sequences and their fields)."""
+    out = set()
+    for s in specs:
+        out.add(int(s.seed))
+        for f in getattr(s, "fields", ()):
+            out.add(int(f.seed))
+    return out
+
+
+def check_disjoint(train_specs, eval_specs) -> None:
+    """Refuse evaluation terrains that share a seed or a field with training terrains."""
+    train, ev = terrain_seeds(train_specs), terrain_seeds(eval_specs)
+    shared = train & ev
+    train_fields = {f.to_json() for s in train_specs for f in (getattr(s, "fields", ()) or (s,))}
+    same_fields = [f for s in eval_specs for f in (getattr(s, "fields", ()) or (s,)) if f.to_json() in train_fields]
+    if shared or same_fields:
+        raise ValueError(
+            f"evaluation terrains overlap the training terrains: {len(shared)} shared seeds "
+            f"(e.g. {sorted(shared)[:3]}), {len(same_fields)} identical fields; draw them from another seed"
+        )

@@ -1,0 +1,519 @@
+"""The evaluation report: tables, a Fig. 4-like chart, failures, rules, config, recordings.
+
+`write_report(results, out_dir, config, rules_text, recordings)` writes into ``out_dir``:
+
+=====================  ===============================================================
+file                   content
+=====================  ===============================================================
+summary.md             per controller: n, successes, success rate with its 95 % Wilson
+                       interval, failures (flipped / stuck / left corridor / budget);
+                       two-sided Fisher exact p-values of every controller against
+                       each baseline; the figures; the rules; the files' list
+results.json           the same numbers, machine-readable
+success_rate.png       bar chart like the paper's Fig. 4: success rate with interval
+                       error bars, baselines grouped left, learned controllers right
+failures.png           stacked bars: the share of each outcome per controller
+rules/<name>.txt       the learned trees' rules (text given by the caller)
+config.json            the exact configuration and seeds (given by the caller)
+recordings/<name>.rrd  rerun recordings of a few episodes: terrain, the robot's pose
+                       and track on one timeline ``step``, the action and outcome
+                       (older .rrd files in recordings/ are removed)
+=====================  ===============================================================
+
+Every file is written to a temporary name in its folder, then renamed (`os.replace`),
+so a reader never sees a half-written file. The report holds no wall-clock time or
+host name: the same results and configuration give byte-identical tables and JSON.
+Matplotlib (Agg) and rerun-sdk are imported inside the functions that use them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import re
+import tempfile
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+
+from cloning.evaluate.harness import FAILURES, SUCCESS, EpisodeResults
+from cloning.evaluate.stats import compare_success, wilson_interval
+
+__all__ = [
+    "BASELINES",
+    "Recording",
+    "summary_rows",
+    "significance",
+    "summary_markdown",
+    "answer_lines",
+    "success_chart",
+    "failure_chart",
+    "record_episode",
+    "pick_recordings",
+    "write_report",
+]
+
+# Baseline controllers (paper Section III), in the order the chart shows them; the
+# oracle is ours (an upper bound, see search/oracle.py).
+BASELINES = ("Always Forward", "Default MDP", "Human Expert", "A* Oracle")
+FAILURE_LABELS = {"flipped": "flipped", "stuck": "stuck", "left_corridor": "left corridor", "budget": "step budget"}
+_COLOURS = {SUCCESS: "#4c9a2a", "flipped": "#c0392b", "stuck": "#e67e22", "left_corridor": "#8e44ad",
+            "budget": "#7f8c8d"}
+
+
+# --------------------------------------------------------------------------------------
+# Atomic writes
+# --------------------------------------------------------------------------------------
+
+
+def _atomic(path: str, write: Callable[[str], None]) -> str:
+    """Call write(tmp) with a temporary path beside ``path``, then rename it to ``path``."""
+    d = os.path.dirname(os.path.abspath(path))
+    os.makedirs(d, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp_", suffix=os.path.splitext(path)[1])
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return path
+
+
+def _write_text(path: str, text: str) -> str:
+    def w(tmp):
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+
+    return _atomic(path, w)
+
+
+def _json_default(o):
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if dataclasses.is_dataclass(o) and not isinstance(o, type):
+        return dataclasses.asdict(o)
+    if isinstance(o, (set, frozenset)):
+        return sorted(o)
+    raise TypeError(f"config: value of type {type(o).__name__} is not JSON-serialisable")
+
+
+def _dumps(obj) -> str:
+    return json.dumps(obj, indent=2, sort_keys=True, default=_json_default, allow_nan=False) + "\n"
+
+
+def slug(name: str) -> str:
+    """File-name form of a controller name ("Default MDP" -> "default_mdp")."""
+    s = re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_")
+    return s or "controller"
+
+
+# --------------------------------------------------------------------------------------
+# Numbers
+# --------------------------------------------------------------------------------------
+
+
+def _order(results: Mapping[str, EpisodeResults], baselines: Sequence[str] | None) -> tuple[list, list]:
+    """(baseline names, learned names) present in results: baselines in BASELINES order
+    (or the given order), learned controllers in the dict's order."""
+    if baselines is None:
+        base = [b for b in BASELINES if b in results]
+    else:
+        missing = [b for b in baselines if b not in results]
+        if missing:
+            raise ValueError(f"baselines: {missing} not among the results' controllers {list(results)}")
+        base = list(baselines)
+    return base, [n for n in results if n not in base]
+
+
+def _check_results(results: Mapping[str, EpisodeResults]) -> None:
+    if not results:
+        raise ValueError("results: expected at least one controller's EpisodeResults, got none")
+    for name, r in results.items():
+        if not isinstance(r, EpisodeResults):
+            raise ValueError(f"results[{name!r}]: expected EpisodeResults, got {type(r).__name__}")
+        bad = set(np.asarray(r.outcome).tolist()) - {SUCCESS, *FAILURES}
+        if bad:
+            raise ValueError(f"results[{name!r}].outcome: unknown outcomes {sorted(bad)}")
+
+
+def summary_rows(results: Mapping[str, EpisodeResults], baselines: Sequence[str] | None = None) -> list[dict]:
+    """One dict per controller (baselines first): name, group ("baseline"/"learned"), n,
+    successes, rate, ci_low, ci_high (95 % Wilson), a count per outcome, and
+    mean_steps_success (control cycles of the successful episodes; None if none)."""
+    _check_results(results)
+    base, learned = _order(results, baselines)
+    rows = []
+    for name in base + learned:
+        r = results[name]
+        lo, hi = wilson_interval(r.successes, r.n)
+        ok = np.asarray(r.outcome) == SUCCESS
+        rows.append({"name": name, "group": "baseline" if name in base else "learned", "n": r.n,
+                     "successes": r.successes, "rate": r.successes / r.n if r.n else 0.0,
+                     "ci_low": lo, "ci_high": hi, **r.breakdown(),
+                     "mean_steps_success": float(np.mean(np.asarray(r.steps)[ok])) if ok.any() else None})
+    return rows
+
+
+def significance(results: Mapping[str, EpisodeResults], baselines: Sequence[str] | None = None) -> list[dict]:
+    """Two-sided Fisher exact tests of every controller against every baseline (not itself):
+    dicts a, b (the baseline), rate_a, rate_b, p_value."""
+    _check_results(results)
+    base, learned = _order(results, baselines)
+    return [compare_success(results[a], results[b]) for a in base + learned for b in base if a != b]
+
+
+# --------------------------------------------------------------------------------------
+# Markdown
+# --------------------------------------------------------------------------------------
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.1f} %"
+
+
+def _p(p: float) -> str:
+    return "< 0.001" if p < 0.001 else f"{p:.3f}"
+
+
+def answer_lines(rows: list[dict], tests: list[dict], alpha: float = 0.05) -> list[str]:
+    """The paper's question, answered from `summary_rows` and `significance`: does the best
+    learned controller beat each baseline (two-sided Fisher p < alpha), and how far is it
+    from the instructor (the A* oracle)? [] without a learned controller or a baseline."""
+    learned = [r for r in rows if r["group"] == "learned"]
+    base = [r for r in rows if r["group"] == "baseline"]
+    if not learned or not base:
+        return []
+    cell = {(t["a"], t["b"]): t for t in tests}
+    best = max(learned, key=lambda r: (r["rate"], r["n"]))
+    lines = [f"Best learned controller: **{best['name']}**, {best['successes']}/{best['n']} "
+             f"({_pct(best['rate'])}). Against each baseline (two-sided Fisher exact test, alpha = {alpha}):", ""]
+    for b in base:
+        t = cell.get((best["name"], b["name"]))
+        if t is None:
+            continue
+        diff = 100 * (best["rate"] - b["rate"])
+        if t["p_value"] < alpha:
+            verdict = "beats it" if diff > 0 else "is beaten by it"
+        else:
+            verdict = "cannot be told apart from it at this size"
+        wins = sum(1 for r in learned if (t2 := cell.get((r["name"], b["name"]))) is not None
+                   and t2["p_value"] < alpha and t2["rate_a"] > t2["rate_b"])
+        p = _p(t["p_value"])
+        lines.append(f"- vs {b['name']} ({b['successes']}/{b['n']}, {_pct(b['rate'])}): {diff:+.1f} points, "
+                     f"p {p if p.startswith('<') else '= ' + p}: {verdict}. "
+                     f"Learned controllers that beat it: {wins} of {len(learned)}.")
+    if not any(b["name"] == "A* Oracle" for b in base):
+        lines += ["", "How close to the instructor: not measured (no A* oracle episodes in this run)."]
+    elif any(b["name"] == "A* Oracle" and b["n"] != best["n"] for b in base):
+        lines += ["", "The A* oracle ran fewer episodes (the first terrains of the same held-out set), so "
+                  "its comparison rests on its own, smaller sample."]
+    return lines
+
+
+def summary_markdown(rows: list[dict], tests: list[dict], *, rules: Mapping[str, str] | None = None,
+                     files: Sequence[str] = (), title: str = "Evaluation report", note: str = "") -> str:
+    """The report's markdown text from `summary_rows` and `significance`."""
+    out = [f"# {title}", ""]
+    if note:
+        out += [note, ""]
+    out += ["## Success rate (95 % Wilson interval) and failures", "",
+            "| controller | group | n | successes | success rate | 95 % interval | flipped | stuck | "
+            "left corridor | step budget | mean steps (successes) |",
+            "|---|---|---:|---:|---:|---|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        ms = "-" if r["mean_steps_success"] is None else f"{r['mean_steps_success']:.1f}"
+        out.append(f"| {r['name']} | {r['group']} | {r['n']} | {r['successes']} | {_pct(r['rate'])} | "
+                   f"{_pct(r['ci_low'])} - {_pct(r['ci_high'])} | {r['flipped']} | {r['stuck']} | "
+                   f"{r['left_corridor']} | {r['budget']} | {ms} |")
+    base = [r["name"] for r in rows if r["group"] == "baseline"]
+    if base and len(rows) > 1:
+        out += ["", "## Significance against each baseline", "",
+                "Two-sided Fisher exact test of equal success rates; each cell: p-value, and whether "
+                "the row's rate is higher (+) or lower (-) than the column's. Not corrected for "
+                "multiple comparisons.", "",
+                "| controller | " + " | ".join(f"vs {b}" for b in base) + " |",
+                "|---|" + "---|" * len(base)]
+        cell = {(t["a"], t["b"]): t for t in tests}
+        for r in rows:
+            cs = []
+            for b in base:
+                t = cell.get((r["name"], b))
+                if t is None:
+                    cs.append("-")
+                else:
+                    sign = "+" if t["rate_a"] > t["rate_b"] else ("-" if t["rate_a"] < t["rate_b"] else "=")
+                    cs.append(f"{_p(t['p_value'])} ({sign})")
+            out.append(f"| {r['name']} | " + " | ".join(cs) + " |")
+    answer = answer_lines(rows, tests)
+    if answer:
+        out += ["", "## Does the cloned controller beat the baselines?", ""] + answer
+    out += ["", "## Figures", "", "![success rate](success_rate.png)", "", "![failures](failures.png)"]
+    if rules:
+        out += ["", "## Learned rules"]
+        for name, text in rules.items():
+            lines = text.rstrip("\n").splitlines()
+            shown = lines[:60]
+            out += ["", f"### {name}", "", f"Full text: `rules/{slug(name)}.txt` ({len(lines)} lines).", "", "```"]
+            out += shown + (["..."] if len(lines) > len(shown) else []) + ["```"]
+    if files:
+        out += ["", "## Files", ""] + [f"- `{f}`" for f in files]
+    return "\n".join(out) + "\n"
+
+
+# --------------------------------------------------------------------------------------
+# Figures
+# --------------------------------------------------------------------------------------
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: str) -> str:
+    plt = _plt()
+    _atomic(path, lambda tmp: fig.savefig(tmp, dpi=100, format="png", metadata={"Software": None}))
+    plt.close(fig)
+    return path
+
+
+def success_chart(rows: list[dict], path: str, title: str = "Success rate, Irregular stepfields") -> str:
+    """Fig. 4-like PNG: success rate (%) per controller with 95 % Wilson error bars, n
+    under each name; baselines left, learned controllers right, a line between."""
+    plt = _plt()
+    n = len(rows)
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.1 * n + 2.0), 4.6))
+    x = np.arange(n)
+    rate = np.array([100 * r["rate"] for r in rows])
+    err = np.array([[100 * (r["rate"] - r["ci_low"]) for r in rows], [100 * (r["ci_high"] - r["rate"]) for r in rows]])
+    colours = ["#95a5a6" if r["group"] == "baseline" else "#2e86c1" for r in rows]
+    ax.bar(x, rate, color=colours, edgecolor="black", linewidth=0.6, yerr=err, capsize=4,
+           error_kw={"elinewidth": 1.0})
+    for i, r in enumerate(rows):
+        ax.text(i + 0.05, rate[i] + 1, f"{rate[i]:.0f}%", ha="left", va="bottom", fontsize=8)
+    ax.set_xticks(x, [f"{r['name']}\n(n={r['n']})" for r in rows], rotation=30 if n > 4 else 0, ha="right"
+                  if n > 4 else "center", fontsize=8)
+    ax.set_ylim(0, 105)
+    ax.set_xlim(-0.6, n - 0.4)
+    ax.set_ylabel("success rate (%), 95 % Wilson interval")
+    ax.set_title(title, pad=22)
+    nb = sum(r["group"] == "baseline" for r in rows)
+    if 0 < nb < n:
+        ax.axvline(nb - 0.5, color="black", lw=0.8, ls="--")
+    trans = ax.get_xaxis_transform()  # x in data, y in axes fraction
+    for lo, hi, label in ((0, nb, "Baseline controllers"), (nb, n, "Learned controllers")):
+        if hi > lo:
+            ax.text((lo + hi - 1) / 2, 1.015, label, transform=trans, ha="center", va="bottom", fontsize=9,
+                    weight="bold")
+    ax.grid(axis="y", alpha=0.3)
+    ax.set_axisbelow(True)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def failure_chart(rows: list[dict], path: str) -> str:
+    """Stacked-bar PNG: share (%) of each outcome (goal, flipped, stuck, left corridor,
+    budget) per controller."""
+    plt = _plt()
+    n = len(rows)
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.1 * n + 2.5), 4.2))
+    x = np.arange(n)
+    bottom = np.zeros(n)
+    for k in (SUCCESS, *FAILURES):
+        share = np.array([100 * r[k] / r["n"] if r["n"] else 0.0 for r in rows])
+        ax.bar(x, share, bottom=bottom, color=_COLOURS[k], edgecolor="black", linewidth=0.4,
+               label="goal" if k == SUCCESS else FAILURE_LABELS[k])
+        bottom += share
+    ax.set_xticks(x, [r["name"] for r in rows], rotation=30 if n > 4 else 0, ha="right" if n > 4 else "center",
+                  fontsize=8)
+    ax.set_ylim(0, 100)
+    ax.set_ylabel("episodes (%)")
+    ax.set_title("Outcome of the episodes")
+    ax.legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+# --------------------------------------------------------------------------------------
+# Recordings
+# --------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Recording:
+    """One episode to record.
+
+    Attributes:
+      name: file stem and title ("Default MDP, terrain 3").
+      terrain: an `emu_mjx.terrain.Terrain` (or any object with blocks (ny, nx) m,
+        block_width m, origin (x, y) m).
+      poses: (T + 1, 3) x, y (m), yaw (rad) per control cycle (NaN rows after the end).
+      actions: (T,) int atomic actions (-1 after the end), or None.
+      outcome: the episode's outcome string.
+    """
+
+    name: str
+    terrain: object
+    poses: np.ndarray
+    actions: np.ndarray | None = None
+    outcome: str = ""
+
+
+def pick_recordings(results: Mapping[str, EpisodeResults], terrains: Sequence, terrain_index: Sequence[int],
+                    per_controller: int = 2) -> list[Recording]:
+    """A few episodes per controller: its first success, then its first failure of each
+    kind, up to ``per_controller``. terrains[terrain_index[i]] is episode i's terrain
+    (controllers without a terrain_index row, e.g. the Human Expert, are skipped)."""
+    k = np.asarray(terrain_index, np.int64)
+    out = []
+    for name, r in results.items():
+        if r.n != len(k):
+            continue
+        oc = np.asarray(r.outcome)
+        chosen = []
+        for kind in (SUCCESS, *FAILURES):
+            hit = np.flatnonzero(oc == kind)
+            if len(hit) and len(chosen) < per_controller:
+                chosen.append(int(hit[0]))
+        for i in chosen:
+            out.append(Recording(f"{name}, episode {i} (terrain {int(k[i])})", terrains[int(k[i])],
+                                 np.asarray(r.poses[i]), np.asarray(r.actions[i]), str(oc[i])))
+    return out
+
+
+def _terrain_boxes(terrain, max_boxes: int = 20000):
+    """Centres (M, 3), half sizes (M, 3) and heights (M,) of the raised blocks."""
+    h = np.asarray(terrain.blocks, np.float32)
+    f = 1
+    while (h.shape[0] // f) * (h.shape[1] // f) > max_boxes:
+        f += 1
+    hh = h[: h.shape[0] // f * f, : h.shape[1] // f * f].reshape(h.shape[0] // f, f, h.shape[1] // f, f).max((1, 3))
+    i, j = np.nonzero(hh > 0)
+    c = float(terrain.block_width) * f
+    ox, oy = terrain.origin
+    centres = np.stack([ox + (j + 0.5) * c, oy + (i + 0.5) * c, hh[i, j] / 2], -1)
+    half = np.stack([np.full(len(i), c / 2), np.full(len(i), c / 2), hh[i, j] / 2], -1)
+    return centres, half, hh[i, j]
+
+
+def record_episode(path: str, rec: Recording, base_height: float = 0.10) -> str:
+    """Write one episode as a rerun recording (.rrd): the terrain as boxes, the floor and
+    corridor, and per control cycle (timeline ``step``) the robot's chassis at its tracked
+    pose (x, y, yaw; z = the block top under its centre + base_height, no roll/pitch),
+    its track so far, the action taken and the outcome at the end."""
+    import rerun as rr
+
+    from emu_mjx.robot import ACTION_NAMES
+
+    poses = np.asarray(rec.poses, np.float64)
+    if poses.ndim != 2 or poses.shape[1] != 3:
+        raise ValueError(f"Recording.poses: expected shape (T + 1, 3), got {poses.shape}")
+    valid = np.all(np.isfinite(poses), axis=1)
+    poses = poses[: int(np.flatnonzero(valid)[-1]) + 1] if valid.any() else poses[:0]
+
+    def write(tmp):
+        stream = rr.RecordingStream("emu_episode")
+        stream.save(tmp)
+        stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        centres, half, hts = _terrain_boxes(rec.terrain)
+        if len(hts):
+            cm = _plt().get_cmap("viridis")
+            col = (np.asarray(cm(np.clip(hts / 0.2, 0, 1)))[:, :3] * 255).astype(np.uint8)
+            stream.log("world/terrain", rr.Boxes3D(centers=centres, half_sizes=half, colors=col), static=True)
+        corr = getattr(rec.terrain, "corridor", None)
+        if corr is not None:
+            x0, x1 = 0.0, float(np.asarray(rec.terrain.blocks).shape[1] * rec.terrain.block_width)
+            lines = [[[x0, corr.y_min, 0.0], [x1, corr.y_min, 0.0]], [[x0, corr.y_max, 0.0], [x1, corr.y_max, 0.0]],
+                     [[corr.x_end, corr.y_min, 0.0], [corr.x_end, corr.y_max, 0.0]]]
+            stream.log("world/corridor", rr.LineStrips3D(lines, colors=[[240, 240, 240]]), static=True)
+        stream.log("episode", rr.TextDocument(f"{rec.name}\noutcome: {rec.outcome}"), static=True)
+        track = []
+        for t, p in enumerate(poses):
+            stream.set_time("step", sequence=t)
+            ground = float(np.asarray(rec.terrain.height_at(p[0], p[1]))) if hasattr(rec.terrain, "height_at") else 0.0
+            xyz = np.array([p[0], p[1], ground + base_height])
+            c, s = math.cos(p[2]), math.sin(p[2])
+            stream.log("world/robot", rr.Transform3D(translation=xyz, mat3x3=[[c, -s, 0], [s, c, 0], [0, 0, 1]]))
+            stream.log("world/robot/chassis", rr.Boxes3D(half_sizes=[0.22, 0.20, 0.05], colors=[200, 60, 40]))
+            track.append(xyz)
+            stream.log("world/track", rr.LineStrips3D([np.asarray(track)], colors=[[255, 200, 0]]))
+            stream.log("plots/x", rr.Scalars(float(p[0])))
+            if rec.actions is not None and t < len(rec.actions) and rec.actions[t] >= 0:
+                stream.log("log", rr.TextLog(f"step {t}: {ACTION_NAMES[int(rec.actions[t])]}"))
+        if len(poses):
+            stream.log("log", rr.TextLog(f"end: {rec.outcome}"))
+        stream.flush()
+        stream.disconnect()
+
+    return _atomic(path, write)
+
+
+# --------------------------------------------------------------------------------------
+# The report
+# --------------------------------------------------------------------------------------
+
+
+def write_report(results: Mapping[str, EpisodeResults], out_dir: str, config: dict,
+                 rules_text: Mapping[str, str] | None = None, recordings: Sequence[Recording] | None = None, *,
+                 baselines: Sequence[str] | None = None, title: str = "Evaluation report", note: str = "") -> dict:
+    """Write the report folder (see the module docstring).
+
+    Args:
+      results: controller name -> `EpisodeResults`, in the order learned controllers
+        should appear (baselines are put first, see `BASELINES`).
+      out_dir: the report folder (created).
+      config: the exact configuration and seeds (JSON-able: numbers, strings, lists,
+        dicts, numpy scalars/arrays, dataclasses).
+      rules_text: controller name -> its rules as text (e.g. the J48 tree), or None.
+      recordings: episodes to record as .rrd, or None.
+      baselines: names to group as baselines (default: those of `BASELINES` present).
+      title, note: the markdown's title and an optional paragraph under it.
+    Returns {"summary", "results", "config", "success_chart", "failure_chart", "rules":
+    [...], "recordings": [...]}: the written paths.
+    """
+    rows = summary_rows(results, baselines)
+    tests = significance(results, baselines)
+    try:
+        config_text = _dumps(config)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"config: expected JSON-able values: {e}") from e
+    os.makedirs(out_dir, exist_ok=True)
+    paths: dict = {"rules": [], "recordings": []}
+    paths["config"] = _write_text(os.path.join(out_dir, "config.json"), config_text)
+    paths["results"] = _write_text(os.path.join(out_dir, "results.json"),
+                                   _dumps({"controllers": rows, "significance": tests}))
+    paths["success_chart"] = success_chart(rows, os.path.join(out_dir, "success_rate.png"))
+    paths["failure_chart"] = failure_chart(rows, os.path.join(out_dir, "failures.png"))
+    for name, text in (rules_text or {}).items():
+        paths["rules"].append(_write_text(os.path.join(out_dir, "rules", f"{slug(name)}.txt"), text))
+    seen: dict = {}
+    for rec in recordings or ():
+        stem = slug(rec.name)
+        seen[stem] = seen.get(stem, 0) + 1
+        if seen[stem] > 1:
+            stem = f"{stem}_{seen[stem]}"
+        paths["recordings"].append(record_episode(os.path.join(out_dir, "recordings", f"{stem}.rrd"), rec))
+    rec_dir = os.path.join(out_dir, "recordings")
+    if os.path.isdir(rec_dir):  # recordings of an earlier report in this folder are stale
+        keep = {os.path.abspath(p) for p in paths["recordings"]}
+        for f in os.listdir(rec_dir):
+            if f.endswith(".rrd") and os.path.abspath(os.path.join(rec_dir, f)) not in keep:
+                os.remove(os.path.join(rec_dir, f))
+    files = sorted(os.path.relpath(p, out_dir) for p in
+                   [paths["config"], paths["results"], paths["success_chart"], paths["failure_chart"],
+                    *paths["rules"], *paths["recordings"]])
+    md = summary_markdown(rows, tests, rules=rules_text, files=["summary.md", *files], title=title, note=note)
+    paths["summary"] = _write_text(os.path.join(out_dir, "summary.md"), md)
+    return paths

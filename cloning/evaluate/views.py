@@ -1,0 +1,158 @@
+"""Views for people: a PNG of one frame, and a rerun (.rrd) recording of a drive.
+
+Both take plain arrays / the NamedTuples of emu_mjx.sensors and cloning.core.world_model;
+matplotlib and rerun-sdk are imported inside the functions (neither is needed onboard).
+Robot-relative pictures are drawn as in the paper's Fig. 2: forward is up, left is left.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+import numpy as np
+
+from cloning.core import features as F
+
+
+def _atomic_path(path: str):
+    d = os.path.dirname(os.path.abspath(path))
+    os.makedirs(d, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp_", suffix=os.path.splitext(path)[1])
+    os.close(fd)
+    return tmp
+
+
+def _forward_up(a):
+    """(nx along x, ny along y) robot grid -> image rows = forward (top), cols = left..right."""
+    return np.asarray(a)[::-1, ::-1]
+
+
+def frame_png(path: str, frame, grid=None, bp=None, params: F.FeatureParams = F.FeatureParams(),
+              title: str | None = None) -> str:
+    """Write a PNG: false-colour range, reflectance, robot-relative height map, Block Patterns.
+
+    frame: emu_mjx.sensors.Frame (single, not batched). grid: RobotGrid or None. bp: Block
+    Patterns vector (484,) or None. Written to a temporary name, then renamed. Returns path.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    w = params.world
+    fig, ax = plt.subplots(1, 4, figsize=(16, 4.2), gridspec_kw={"width_ratios": [1.2, 1.2, 0.75, 0.75]})
+    r = np.asarray(frame.range)
+    im = ax[0].imshow(np.ma.masked_invalid(r), cmap="turbo")
+    ax[0].set_title("range (m), white = no return")
+    fig.colorbar(im, ax=ax[0], fraction=0.04)
+    im = ax[1].imshow(np.asarray(frame.reflectance), cmap="gray", vmin=0, vmax=1)
+    ax[1].set_title("reflectance")
+    fig.colorbar(im, ax=ax[1], fraction=0.04)
+    ext = (w.grid_y[1], w.grid_y[0], w.grid_x[0], w.grid_x[1])  # left is +y
+    if grid is not None:
+        im = ax[2].imshow(np.ma.masked_invalid(_forward_up(grid.height)), cmap="viridis", extent=ext,
+                          vmin=-0.05, vmax=0.15)
+        fig.colorbar(im, ax=ax[2], fraction=0.08)
+    ax[2].set_title("height map (m, robot-relative)")
+    if bp is not None:
+        n_cells = len(F.block_patterns_spec(params)) - len(F.COMMON)
+        f = params.factor(params.bp_cell)
+        b = np.asarray(bp)[:n_cells].reshape(w.nx // f, w.ny // f)
+        im = ax[3].imshow(np.ma.masked_invalid(_forward_up(b)), cmap="viridis", extent=ext, vmin=-0.05, vmax=0.15)
+        fig.colorbar(im, ax=ax[3], fraction=0.08)
+    ax[3].set_title("Block Patterns (m)")
+    for a in ax[2:]:
+        a.set_xlabel("y (m, left)")
+        a.set_ylabel("x (m, forward)")
+        a.add_patch(plt.Rectangle((-0.20, -0.22), 0.40, 0.44, fill=False, ec="r", lw=1))  # chassis
+    att = np.rad2deg(np.asarray(frame.attitude))
+    pose = np.asarray(frame.pose)
+    fig.suptitle(title or f"roll {att[0]:+.1f} deg  pitch {att[1]:+.1f} deg  pose x {pose[0]:+.2f} y {pose[1]:+.2f} m "
+                 f"yaw {np.rad2deg(pose[2]):+.1f} deg")
+    fig.tight_layout()
+    tmp = _atomic_path(path)
+    fig.savefig(tmp, dpi=80, format="png")
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def _colour(a, vmin=-0.05, vmax=0.15):
+    """Height image -> RGB uint8 (viridis), NaN black."""
+    import matplotlib
+
+    cm = matplotlib.colormaps["viridis"]
+    a = np.asarray(a, np.float64)
+    rgb = cm(np.clip((np.nan_to_num(a, nan=vmin) - vmin) / (vmax - vmin), 0, 1))[..., :3]
+    rgb[np.isnan(a)] = 0
+    return (rgb * 255).astype(np.uint8)
+
+
+def record_drive(path: str, frames, true_poses=None, terrain=None, grids=None, bps=None, pds=None,
+                 params: F.FeatureParams = F.FeatureParams(), max_boxes: int = 20000) -> str:
+    """Write a rerun recording (.rrd) of a drive on one timeline ``step``.
+
+    frames: sequence of single Frames. true_poses: sequence of (p (3,), R (3, 3)) or None
+    (then the measured pose at z = base height is drawn). terrain: (heights, cell, origin)
+    or None (drawn as boxes, downsampled to at most ``max_boxes``). grids, bps, pds:
+    sequences aligned with frames, or None. Returns path.
+    """
+    import rerun as rr
+
+    rec = rr.RecordingStream("emu_drive")
+    tmp = _atomic_path(path)
+    rec.save(tmp)
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    if terrain is not None:
+        h, cell, origin = terrain
+        h = np.asarray(h, np.float32)
+        f = 1
+        while (h.shape[0] // f) * (h.shape[1] // f) > max_boxes:
+            f += 1
+        hh = h[: h.shape[0] // f * f, : h.shape[1] // f * f].reshape(h.shape[0] // f, f, h.shape[1] // f, f).max((1, 3))
+        i, j = np.nonzero(hh > 0)
+        c = cell * f
+        centres = np.stack([origin[0] + (j + 0.5) * c, origin[1] + (i + 0.5) * c, hh[i, j] / 2], -1)
+        half = np.stack([np.full(len(i), c / 2), np.full(len(i), c / 2), hh[i, j] / 2], -1)
+        rec.log("world/terrain", rr.Boxes3D(centers=centres, half_sizes=half, colors=_colour(hh[i, j], 0, 0.2)),
+                static=True)
+    track = []
+    spec_names = [n for n, _, _ in F.COMMON]
+    for k, fr in enumerate(frames):
+        rec.set_time("step", sequence=k)
+        pose = np.asarray(fr.pose, np.float64)
+        if true_poses is not None:
+            p, R = (np.asarray(a, np.float64) for a in true_poses[k])
+        else:
+            c_, s_ = np.cos(pose[2]), np.sin(pose[2])
+            p = np.array([pose[0], pose[1], params.world.base_height])
+            R = np.array([[c_, -s_, 0], [s_, c_, 0], [0, 0, 1]])
+        track.append(p)
+        rec.log("world/robot", rr.Transform3D(translation=p, mat3x3=R))
+        rec.log("world/robot/chassis", rr.Boxes3D(half_sizes=[0.22, 0.20, 0.05], colors=[200, 60, 40]))
+        rec.log("world/track", rr.LineStrips3D([np.asarray(track)]))
+        r = np.asarray(fr.range, np.float32)
+        rec.log("sensors/range", rr.DepthImage(np.nan_to_num(r, nan=0.0), meter=1.0))
+        rec.log("sensors/reflectance", rr.Image((np.clip(np.asarray(fr.reflectance), 0, 1) * 255).astype(np.uint8)))
+        c4 = F.common_features(fr)
+        for n, v in zip(spec_names, np.asarray(c4)):
+            rec.log(f"features/{n}", rr.Scalars(float(v)))
+        if grids is not None:
+            rec.log("world_model/height_map", rr.Image(_colour(_forward_up(grids[k].height))))
+        if bps is not None:
+            n_cells = len(F.block_patterns_spec(params)) - len(F.COMMON)
+            fct = params.factor(params.bp_cell)
+            b = np.asarray(bps[k])[:n_cells].reshape(params.world.nx // fct, params.world.ny // fct)
+            rec.log("features/block_patterns", rr.Image(_colour(_forward_up(b))))
+        if pds is not None:
+            spec = F.planes_deviations_spec(params)
+            pdv = np.asarray(pds[k])
+            for q in params.regions:
+                v = pdv[spec.index(f"{q.name}_height")]
+                if np.isfinite(v):
+                    rec.log(f"features/pd_height/{q.name}", rr.Scalars(float(v)))
+    rec.flush()
+    rec.disconnect()
+    os.replace(tmp, path)
+    return path

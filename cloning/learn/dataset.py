@@ -1,0 +1,367 @@
+"""Demonstration traces -> labelled examples (features = attributes, instructor action = class).
+
+Replay (:func:`replay_episode`): each step's rest state (trace ``qpos``: chassis centre and
+orientation before the step) is sensed with the simulated sensors (range imager, attitude
+unit, position tracker, with noise) on the episode's terrain; the frames are fused IN
+ORDER along the episode by the world model, and both feature extractors (Block Patterns,
+Planes and Deviations) are applied after every frame. The class is the action the
+instructor took from that rest state. Goal = the corridor (y_min, y_max) and desired
+heading 0 (world x).
+
+Two sensor/feature paths (same definitions, see DESIGN.md):
+
+- ``backend="numpy"``: :func:`emu_mjx.sensors.sense_numpy` (exact caster) and the numpy
+  world model; for small sets and the reference.
+- ``backend="jax"``: :func:`emu_mjx.sensors.sense` ``vmap``-ped over a chunk of steps,
+  then the world model + extractors ``lax.scan``-ned over the chunk (state carried from
+  chunk to chunk). Chunks have a fixed length (``DatasetConfig.chunk``) so one compile
+  serves every episode; the last chunk is padded with NaN-pose frames, which the world
+  model drops without touching its store, and the padded rows are discarded.
+
+Noise seeds: the frame of step ``s`` of an episode is drawn from
+``SeedSequence([config.seed, terrain_id, episode seed, s])`` (numpy) or
+``fold_in(fold_in(fold_in(key(config.seed), terrain_id), episode seed), s)`` (JAX); the
+two paths draw different noise and the table records which was used.
+
+Dataset table (pyarrow, written as Parquet by :func:`write_dataset`), one row per example:
+
+===============  =========  ===========================================================
+column           type       meaning
+===============  =========  ===========================================================
+trace            string     source trace (file name or id given to the builder)
+episode          int32      episode index in that trace file
+terrain_id       int64      the episode's terrain number
+step             int32      step within the episode
+instructor       string     "autonomous" | "human"
+footprint        float64    m, the search's sensing footprint at this step (NaN: human)
+terrain_seed     int64      the terrain spec's seed
+seed             int64      the instructor's seed
+sensor_seed      int64      ``DatasetConfig.seed`` (noise entropy, see above)
+action           int8       class: the instructor's action (0..7)
+action_name      string     its name
+flags            int32      world-model flags of the frame (bad range / pose, jump)
+<feature name>   float32    every Block Patterns and Planes and Deviations feature by its
+                            spec name (the 4 common features appear once), NaN = unknown
+===============  =========  ===========================================================
+
+Schema metadata: ``emu.dataset.format`` = "emu-dataset", ``emu.dataset.version`` = "1",
+``emu.dataset.feature_specs`` (both specs as JSON: names, units, descriptions, version,
+settings), ``emu.dataset.config`` (sensor parameters, backend, seed, chunk),
+``emu.dataset.sources`` (the trace episodes' metadata).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from typing import Iterable, Sequence
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from cloning.core import features as F
+from cloning.core import world_model as W
+from cloning.learn.arff import write_arff
+
+__all__ = ["DATASET_FORMAT", "DATASET_VERSION", "DatasetConfig", "quat_to_matrix", "replay_episode",
+           "build_dataset", "write_dataset", "read_dataset", "filter_footprint", "examples", "export_arff",
+           "feature_spec_of", "PROVENANCE"]
+
+DATASET_FORMAT = "emu-dataset"
+DATASET_VERSION = 1
+EXTRACTORS = ("block_patterns", "planes_deviations")
+PROVENANCE = ("trace", "episode", "terrain_id", "step", "instructor", "footprint", "terrain_seed", "seed",
+              "sensor_seed", "action", "action_name", "flags")
+
+
+@dataclasses.dataclass(frozen=True)
+class DatasetConfig:
+    """How traces are replayed.
+
+    seed: noise entropy. backend: "numpy" | "jax". sensor_cell: m, cell of the terrain
+    height grid the imager casts against (must divide the block width). chunk: steps per
+    JAX call. sensors / features: sensor and feature parameters (paper defaults).
+    """
+
+    seed: int = 0
+    backend: str = "numpy"
+    sensor_cell: float = 0.005
+    chunk: int = 16
+    sensors: object = None  # emu_mjx.sensors.SensorParams; None = defaults
+    features: F.FeatureParams = dataclasses.field(default_factory=F.FeatureParams)
+
+    def __post_init__(self):
+        if self.backend not in ("numpy", "jax"):
+            raise ValueError(f"DatasetConfig.backend: expected 'numpy' or 'jax', got {self.backend!r}")
+        if int(self.chunk) < 1:
+            raise ValueError(f"DatasetConfig.chunk: expected >= 1, got {self.chunk}")
+        if self.sensors is None:
+            from emu_mjx.sensors import SensorParams
+
+            object.__setattr__(self, "sensors", SensorParams())
+
+    def to_dict(self) -> dict:
+        return {"seed": int(self.seed), "backend": self.backend, "sensor_cell": float(self.sensor_cell),
+                "chunk": int(self.chunk), "sensors": dataclasses.asdict(self.sensors)}
+
+
+def feature_spec_of(extractor: str, params: F.FeatureParams = F.FeatureParams()) -> F.FeatureSpec:
+    if extractor == "block_patterns":
+        return F.block_patterns_spec(params)
+    if extractor == "planes_deviations":
+        return F.planes_deviations_spec(params)
+    raise ValueError(f"extractor: expected one of {EXTRACTORS}, got {extractor!r}")
+
+
+def feature_columns(params: F.FeatureParams = F.FeatureParams()) -> tuple[str, ...]:
+    """The table's feature columns: BP names, then PD names not already present."""
+    bp = F.block_patterns_spec(params).names
+    return bp + tuple(n for n in F.planes_deviations_spec(params).names if n not in set(bp))
+
+
+def quat_to_matrix(q) -> np.ndarray:
+    """Rotation body->world from unit quaternions (..., 4) = (w, x, y, z) -> (..., 3, 3)."""
+    from emu_mjx.scene import quat_to_matrix as q2m
+
+    return q2m(np.asarray(q, np.float64), np)
+
+
+def _terrain_arrays(terrain_spec: str, cell: float):
+    from emu_mjx.terrain import TerrainSpec, build_terrain
+
+    t = build_terrain(TerrainSpec.from_json(terrain_spec))
+    h, origin = t.height_grid(cell)
+    goal = np.array([t.corridor.y_min, t.corridor.y_max, 0.0], np.float32)
+    return h, np.asarray(origin, np.float64), goal
+
+
+def _camera(cfg: DatasetConfig) -> W.Camera:
+    from emu_mjx.sensors import camera_arrays
+
+    return W.Camera(*camera_arrays(cfg.sensors))
+
+
+def replay_episode(episode, cfg: DatasetConfig = DatasetConfig()):
+    """Replay one :class:`search.traces.Episode` (or any object with ``terrain_spec``,
+    ``terrain_id``, ``seed``, ``qpos`` (S, 11)): returns (bp (S, 484), pd (S, 100),
+    flags (S,)) float32 / int32, rows in step order."""
+    qpos = np.asarray(episode.qpos, np.float64).reshape(-1, 11)
+    S_ = qpos.shape[0]
+    nb, npd = len(F.block_patterns_spec(cfg.features)), len(F.planes_deviations_spec(cfg.features))
+    if S_ == 0:
+        return np.zeros((0, nb), np.float32), np.zeros((0, npd), np.float32), np.zeros(0, np.int32)
+    h, origin, goal = _terrain_arrays(episode.terrain_spec, cfg.sensor_cell)
+    R = quat_to_matrix(qpos[:, 3:7])
+    p = qpos[:, :3]
+    cam = _camera(cfg)
+    if cfg.backend == "numpy":
+        return _replay_numpy(h, origin, goal, p, R, cam, cfg, int(episode.terrain_id), int(episode.seed))
+    return _replay_jax(h, origin, goal, p, R, cam, cfg, int(episode.terrain_id), int(episode.seed))
+
+
+def _replay_numpy(h, origin, goal, p, R, cam, cfg, terrain_id, ep_seed):
+    from emu_mjx.sensors import sense_numpy
+
+    st = W.init_state(cfg.features.world, np)
+    bps, pds, flags = [], [], []
+    for s in range(len(p)):
+        g = np.random.Generator(np.random.PCG64(np.random.SeedSequence(
+            [int(cfg.seed), terrain_id & 0xFFFFFFFF, ep_seed & 0xFFFFFFFF, s])))
+        fr = sense_numpy(g, h, cfg.sensor_cell, origin, p[s], R[s], goal, cfg.sensors)
+        st, _, bp, pd = F.step(st, fr, cam, cfg.features, np)
+        bps.append(bp), pds.append(pd), flags.append(int(st.flags))
+    return np.stack(bps), np.stack(pds), np.asarray(flags, np.int32)
+
+
+_JAX_FNS: dict = {}
+
+
+def _jax_fns(cam: W.Camera, cfg: DatasetConfig):
+    """Jitted (sense over a chunk, feature scan over a chunk), cached per settings."""
+    key = (cfg.sensors, cfg.features, int(cfg.chunk))
+    if key not in _JAX_FNS:
+        import jax
+        import jax.numpy as jnp
+
+        from emu_mjx.sensors import sense
+
+        sp, fp = cfg.sensors, cfg.features
+
+        @jax.jit
+        def sense_chunk(keys, h, cell, origin, p, R, goal):
+            return jax.vmap(lambda k, pp, RR: sense(k, h, cell, origin, pp, RR, goal, sp))(keys, p, R)
+
+        def body(st, fr):
+            st, _, bp, pd = F.step(st, fr, cam, fp, jnp)
+            return st, (bp, pd, st.flags)
+
+        @jax.jit
+        def scan_chunk(st, frames):
+            return jax.lax.scan(body, st, frames)
+
+        _JAX_FNS[key] = (sense_chunk, scan_chunk)
+    return _JAX_FNS[key]
+
+
+def _replay_jax(h, origin, goal, p, R, cam, cfg, terrain_id, ep_seed):
+    import jax
+    import jax.numpy as jnp
+
+    sense_chunk, scan_chunk = _jax_fns(cam, cfg)
+    S_, C = len(p), int(cfg.chunk)
+    n = -(-S_ // C) * C
+    pp = np.zeros((n, 3)), np.tile(np.eye(3), (n, 1, 1))
+    pp[0][:S_], pp[1][:S_] = p, R
+    base = jax.random.fold_in(jax.random.fold_in(jax.random.key(int(cfg.seed)), terrain_id & 0x7FFFFFFF),
+                              ep_seed & 0x7FFFFFFF)
+    keys = jax.vmap(lambda s: jax.random.fold_in(base, s))(jnp.arange(n))
+    hj, oj, gj = jnp.asarray(h), jnp.asarray(origin, jnp.float32), jnp.asarray(goal)
+    st = W.init_state(cfg.features.world, jnp)
+    out = []
+    for c0 in range(0, n, C):
+        fr = sense_chunk(keys[c0:c0 + C], hj, jnp.float32(cfg.sensor_cell), oj, jnp.asarray(pp[0][c0:c0 + C], jnp.float32),
+                         jnp.asarray(pp[1][c0:c0 + C], jnp.float32), gj)
+        pad = np.arange(c0, c0 + C) >= S_
+        if pad.any():  # NaN pose: the world model drops the frame, the store is untouched
+            fr = fr._replace(pose=jnp.where(jnp.asarray(pad)[:, None], jnp.nan, fr.pose))
+        st, (bp, pd, fl) = scan_chunk(st, fr)
+        out.append((np.asarray(bp), np.asarray(pd), np.asarray(fl)))
+    bp, pd, fl = (np.concatenate([o[i] for o in out])[:S_] for i in range(3))
+    return bp.astype(np.float32), pd.astype(np.float32), fl.astype(np.int32)
+
+
+def _episodes_of(source):
+    """(name, [Episode]) from a trace path, a TraceFile, or a list of Episodes."""
+    from search.traces import TraceFile, read_traces, table_to_episodes
+
+    if isinstance(source, (str, os.PathLike)):
+        return os.path.basename(os.fspath(source)), table_to_episodes(read_traces(source))
+    if isinstance(source, TraceFile):
+        return "tracefile", table_to_episodes(source)
+    return "episodes", list(source)
+
+
+def build_dataset(sources: Iterable, cfg: DatasetConfig = DatasetConfig(), names: Sequence[str] | None = None
+                  ) -> pa.Table:
+    """Labelled examples from trace files / TraceFiles / lists of Episodes (see module doc)."""
+    from emu_mjx.robot import ACTION_NAMES
+
+    cols_f = feature_columns(cfg.features)
+    bp_names = F.block_patterns_spec(cfg.features).names
+    pd_names = F.planes_deviations_spec(cfg.features).names
+    pd_extra = [i for i, n in enumerate(pd_names) if n not in set(bp_names)]
+    prov = {k: [] for k in PROVENANCE}
+    feats, source_meta = [], []
+    for si, src in enumerate(sources):
+        name, eps = _episodes_of(src)
+        if names is not None:
+            name = names[si]
+        for ei, e in enumerate(eps):
+            S_ = e.steps
+            source_meta.append({"trace": name, "episode": ei, **e.meta()})
+            if S_ == 0:
+                continue
+            bp, pd, fl = replay_episode(e, cfg)
+            feats.append(np.concatenate([bp, pd[:, pd_extra]], axis=1))
+            act = np.asarray(e.action, np.int64)
+            prov["trace"] += [name] * S_
+            prov["episode"].append(np.full(S_, ei, np.int32))
+            prov["terrain_id"].append(np.full(S_, e.terrain_id, np.int64))
+            prov["step"].append(np.arange(S_, dtype=np.int32))
+            prov["instructor"] += [e.instructor] * S_
+            prov["footprint"].append(np.asarray(e.footprint, np.float64))
+            prov["terrain_seed"].append(np.full(S_, e.terrain_seed, np.int64))
+            prov["seed"].append(np.full(S_, e.seed, np.int64))
+            prov["sensor_seed"].append(np.full(S_, cfg.seed, np.int64))
+            prov["action"].append(act.astype(np.int8))
+            prov["action_name"] += [ACTION_NAMES[int(a)] for a in act]
+            prov["flags"].append(fl)
+    types = {"trace": pa.string(), "episode": pa.int32(), "terrain_id": pa.int64(), "step": pa.int32(),
+             "instructor": pa.string(), "footprint": pa.float64(), "terrain_seed": pa.int64(), "seed": pa.int64(),
+             "sensor_seed": pa.int64(), "action": pa.int8(), "action_name": pa.string(), "flags": pa.int32()}
+    arrays, fields = [], []
+    for k in PROVENANCE:
+        v = prov[k]
+        if types[k] != pa.string():
+            v = np.concatenate(v) if v else np.zeros(0)
+        arrays.append(pa.array(v, type=types[k]))
+        fields.append(pa.field(k, types[k]))
+    Xf = np.concatenate(feats) if feats else np.zeros((0, len(cols_f)), np.float32)
+    for j, n in enumerate(cols_f):
+        arrays.append(pa.array(Xf[:, j].astype(np.float32), type=pa.float32(), from_pandas=False))
+        fields.append(pa.field(n, pa.float32()))
+    meta = {"emu.dataset.format": DATASET_FORMAT, "emu.dataset.version": str(DATASET_VERSION),
+            "emu.dataset.feature_specs": json.dumps({e: feature_spec_of(e, cfg.features).to_dict() for e in EXTRACTORS}),
+            "emu.dataset.config": json.dumps(cfg.to_dict()),
+            "emu.dataset.sources": json.dumps(source_meta)}
+    return pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=meta))
+
+
+def write_dataset(path, table: pa.Table) -> str:
+    """Write the dataset table as Parquet atomically (temporary name + rename)."""
+    path = os.fspath(path)
+    d = os.path.dirname(os.path.abspath(path))
+    os.makedirs(d, exist_ok=True)
+    tmp = os.path.join(d, f".{os.path.basename(path)}.tmp.{os.getpid()}")
+    try:
+        pq.write_table(table, tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return path
+
+
+def read_dataset(path) -> pa.Table:
+    """Read and validate a dataset file (format, version, provenance and feature columns)."""
+    from search.traces import read_versioned_table
+
+    path = os.fspath(path)
+    t, meta = read_versioned_table(path, "emu.dataset", DATASET_FORMAT, DATASET_VERSION, "read_dataset")
+    specs = json.loads(meta["emu.dataset.feature_specs"])
+    need = list(PROVENANCE) + [f["name"] for s in specs.values() for f in s["features"]]
+    missing = [c for c in need if c not in t.schema.names]
+    if missing:
+        raise ValueError(f"read_dataset: {path!r}: missing columns {missing[:5]}{'...' if len(missing) > 5 else ''}")
+    return t
+
+
+def dataset_specs(table: pa.Table) -> dict:
+    """The feature specs stored with a dataset: {extractor: spec dict}."""
+    return json.loads(table.schema.metadata[b"emu.dataset.feature_specs"].decode())
+
+
+def filter_footprint(table: pa.Table, lo: float = 0.5, hi: float = 1.0, keep_unknown: bool = False) -> pa.Table:
+    """Rows whose sensing footprint is in [lo, hi] m (the paper's 0.5-1 m filter, applied at
+    training time). Rows with unknown footprint (NaN: human steps) are kept only with
+    ``keep_unknown``."""
+    fp = table.column("footprint")
+    ok = pc.and_(pc.greater_equal(fp, lo), pc.less_equal(fp, hi))
+    ok = pc.fill_null(ok, False)
+    if keep_unknown:
+        ok = pc.or_(ok, pc.is_nan(fp))
+    return table.filter(ok)
+
+
+def examples(table: pa.Table, extractor: str = "planes_deviations"):
+    """(X (n, d) float32 in the stored spec's order, y (n,) int64, spec dict)."""
+    spec = dataset_specs(table)[extractor]
+    names = [f["name"] for f in spec["features"]]
+    if table.num_rows == 0:
+        return np.zeros((0, len(names)), np.float32), np.zeros(0, np.int64), spec
+    X = np.stack([table.column(n).to_numpy(zero_copy_only=False) for n in names], axis=1).astype(np.float32)
+    y = table.column("action").to_numpy().astype(np.int64)
+    return X, y, spec
+
+
+def export_arff(path, table: pa.Table, extractor: str = "planes_deviations", relation: str | None = None) -> str:
+    """Write the examples of one extractor as ARFF (Weka), class = action name."""
+    from emu_mjx.robot import ACTION_NAMES
+
+    X, y, spec = examples(table, extractor)
+    write_arff(path, X, y, class_names=ACTION_NAMES, feature_names=[f["name"] for f in spec["features"]],
+               relation=relation or f"emu-{extractor}-{spec['version']}", class_attribute="action")
+    return os.fspath(path)

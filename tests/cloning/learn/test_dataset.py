@@ -1,0 +1,145 @@
+"""Dataset: traces replayed through sensors, world model and both extractors into labelled
+examples; Parquet round trip with specs and provenance; footprint filter; ARFF; JAX path."""
+
+import json
+
+import numpy as np
+import pytest
+
+from cloning.core import features as F
+from cloning.core import world_model as W
+from cloning.learn import dataset as D
+from cloning.learn.arff import read_arff
+from emu_mjx import build_terrain, sequence_spec
+from emu_mjx import sensors as S
+from search.traces import Episode, write_traces
+
+SPEC = sequence_spec(seed=3)
+TERRAIN = build_terrain(SPEC)
+
+
+def episode(n, seed, y0=0.55, footprint=None, instructor="autonomous"):
+    x = 0.7 + 0.09 * np.arange(n)
+    yaw = 0.03 * np.arange(n)
+    qpos = np.zeros((n, 11))
+    qpos[:, 0], qpos[:, 1], qpos[:, 2] = x, y0, 0.11
+    qpos[:, 3], qpos[:, 6] = np.cos(yaw / 2), np.sin(yaw / 2)
+    pose = np.stack([x, np.full(n, y0), yaw], 1)
+    fp = np.linspace(0.4, 1.2, n) if footprint is None else footprint
+    return Episode(terrain_id=seed, instructor=instructor, terrain_spec=SPEC.to_json(), terrain_seed=3, seed=seed,
+                   status="solved", qpos=qpos, qvel=np.zeros((n, 10)), pose=pose, next_pose=pose,
+                   action=np.arange(n) % 3 + 1, outcome=np.zeros(n, np.int8), footprint=fp,
+                   run=np.zeros(n, np.int16), goal_x=np.full(n, 1.7), key=np.zeros((n, 2), np.uint32))
+
+
+@pytest.fixture(scope="module")
+def trace_file(tmp_path_factory):
+    p = tmp_path_factory.mktemp("traces") / "t.parquet"
+    write_traces(p, [episode(5, 11), episode(3, 12, y0=0.5, footprint=np.full(3, np.nan), instructor="human")])
+    return str(p)
+
+
+@pytest.fixture(scope="module")
+def table(trace_file):
+    return D.build_dataset([trace_file], D.DatasetConfig(seed=7))
+
+
+def test_rows_provenance_and_specs(table):
+    assert table.num_rows == 8
+    col = lambda k: table.column(k).to_pylist()  # noqa: E731
+    assert col("trace") == ["t.parquet"] * 8 and col("episode") == [0] * 5 + [1] * 3
+    assert col("step") == [0, 1, 2, 3, 4, 0, 1, 2] and col("instructor")[-1] == "human"
+    assert col("action") == [1, 2, 3, 1, 2, 1, 2, 3] and col("action_name")[0] == "forward"
+    assert col("sensor_seed") == [7] * 8 and col("terrain_id")[:5] == [11] * 5
+    specs = D.dataset_specs(table)
+    assert specs["block_patterns"]["version"] == F.BP_VERSION and specs["planes_deviations"]["version"] == F.PD_VERSION
+    Xp, y, _ = D.examples(table, "planes_deviations")
+    Xb, _, _ = D.examples(table, "block_patterns")
+    assert Xp.shape == (8, 100) and Xb.shape == (8, 484) and y.tolist() == col("action")
+    assert np.isfinite(Xp).mean() > 0.5 and np.isfinite(Xb).mean() > 0.3
+    np.testing.assert_array_equal(Xp[:, -4:], Xb[:, -4:])  # the common features, stored once
+
+
+def test_replay_fuses_frames_in_order(table):
+    """Row k equals the numpy chain sense_numpy -> world model -> extractors over steps 0..k."""
+    e = episode(5, 11)
+    cfg = D.DatasetConfig(seed=7)
+    h, origin = TERRAIN.height_grid(cfg.sensor_cell)
+    cam = W.Camera(*S.camera_arrays(cfg.sensors))
+    st = W.init_state(cfg.features.world)
+    Xp, _, _ = D.examples(table, "planes_deviations")
+    goal = np.array([0.0, 1.1, 0.0], np.float32)
+    for s in range(5):
+        g = np.random.Generator(np.random.PCG64(np.random.SeedSequence([7, 11, 11, s])))
+        fr = S.sense_numpy(g, h, cfg.sensor_cell, np.asarray(origin), e.qpos[s, :3], D.quat_to_matrix(e.qpos[s, 3:7]),
+                           goal, cfg.sensors)
+        st, _, bp, pd = F.step(st, fr, cam, cfg.features, np)
+        np.testing.assert_array_equal(pd, Xp[s])
+    # fusion: the last row knows more cells than a single frame would
+    one = D.replay_episode(episode(1, 11), cfg)[0]
+    assert np.isfinite(D.examples(table, "block_patterns")[0][4]).sum() > np.isfinite(one[0]).sum()
+
+
+def test_quat_to_matrix_matches_rpy():
+    R = S.rpy_to_matrix(0.1, -0.2, 0.7)
+    q = np.array([0.0, 0, 0, 0])
+    # quaternion from the matrix (w > 0 branch)
+    w = np.sqrt(1 + np.trace(R)) / 2
+    q = np.array([w, (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w)])
+    np.testing.assert_allclose(D.quat_to_matrix(q), R, atol=1e-12)
+
+
+def test_parquet_round_trip_filter_and_arff(table, tmp_path):
+    p = D.write_dataset(tmp_path / "d.parquet", table)
+    t2 = D.read_dataset(p)
+    assert t2.schema.equals(table.schema, check_metadata=True)
+    for name in table.schema.names:  # NaN == NaN here (Table.equals says NaN != NaN)
+        np.testing.assert_array_equal(np.asarray(t2.column(name).to_pylist(), dtype=object if
+                                                 table.schema.field(name).type == "string" else None),
+                                      np.asarray(table.column(name).to_pylist(), dtype=object if
+                                                 table.schema.field(name).type == "string" else None))
+    meta = json.loads(t2.schema.metadata[b"emu.dataset.config"])
+    assert meta["seed"] == 7 and meta["backend"] == "numpy"
+    src = json.loads(t2.schema.metadata[b"emu.dataset.sources"])
+    assert [s["instructor"] for s in src] == ["autonomous", "human"]
+    f = D.filter_footprint(t2, 0.5, 1.0)
+    fp = np.linspace(0.4, 1.2, 5)
+    assert f.column("footprint").to_pylist() == [v for v in fp if 0.5 <= v <= 1.0]
+    assert D.filter_footprint(t2, 0.5, 1.0, keep_unknown=True).num_rows == f.num_rows + 3
+    a = D.export_arff(tmp_path / "d.arff", t2, "planes_deviations")
+    arff = read_arff(a)
+    X, y, spec = D.examples(t2, "planes_deviations")
+    np.testing.assert_array_equal(np.isnan(arff.X), np.isnan(X))
+    np.testing.assert_array_equal(arff.X[~np.isnan(X)], X[~np.isnan(X)].astype(np.float64))
+    np.testing.assert_array_equal(arff.y, y)
+    with pytest.raises(ValueError, match="expected format"):
+        bad = tmp_path / "x.parquet"
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        pq.write_table(pa.table({"a": [1]}), bad)
+        D.read_dataset(bad)
+
+
+def test_jax_batched_path_agrees_with_numpy():
+    """Noiseless sensors: JAX (vmapped imager + scanned world model, chunk padding) vs numpy
+    (exact caster) differ only by the ray march's accuracy."""
+    e = episode(6, 21)
+    sp = S.SensorParams().noiseless()
+    bn, pn, fn = D.replay_episode(e, D.DatasetConfig(backend="numpy", sensors=sp))
+    bj, pj, fj = D.replay_episode(e, D.DatasetConfig(backend="jax", sensors=sp, chunk=4))  # 2 chunks, 2 padded
+    assert bj.shape == bn.shape == (6, 484) and pj.shape == (6, 100) and fj.tolist() == fn.tolist() == [0] * 6
+    both = np.isfinite(bn) & np.isfinite(bj)
+    assert both.sum() >= 0.95 * np.isfinite(bn).sum()
+    # block-edge cells take a few points differently (the march can step past a wall top)
+    assert np.mean(np.abs(bn[both] - bj[both]) < 2e-3) > 0.95
+    assert np.median(np.abs(bn[both] - bj[both])) < 1e-4
+    heights = (np.isfinite(pn) & np.isfinite(pj))[:, 0:96:6]
+    assert np.median(np.abs(pn[:, 0:96:6][heights] - pj[:, 0:96:6][heights])) < 1e-3
+
+
+def test_bad_config():
+    with pytest.raises(ValueError, match="backend"):
+        D.DatasetConfig(backend="torch")
+    with pytest.raises(ValueError, match="extractor"):
+        D.feature_spec_of("edges")
