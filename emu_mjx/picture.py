@@ -9,26 +9,28 @@ terrain profile along the corridor centreline.
 from __future__ import annotations
 
 import os
-import tempfile
 from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Polygon, Rectangle
 
+from emu_mjx.files import atomic_target
+from emu_mjx.robot import RobotParams
 from emu_mjx.terrain import Terrain
 
 
-def robot_footprint(pose: Any, size: tuple[float, float] = (0.44, 0.40)) -> np.ndarray:
+def robot_footprint(pose: Any, size: tuple[float, float] | None = None) -> np.ndarray:
     """Corners of the robot's footprint rectangle.
 
     Args:
         pose: (x m, y m, yaw rad) of the robot centre; yaw 0 faces +x.
-        size: (length along the heading, width) in m.
+        size: (length along the heading, width) in m; None: `RobotParams().footprint`.
     Returns:
         (4, 2) world (x, y) corners, counter-clockwise from rear right.
     """
     x, y, yaw = (float(v) for v in pose)
+    size = RobotParams().footprint if size is None else size
     hl, hw = size[0] / 2.0, size[1] / 2.0
     local = np.array([[-hl, -hw], [hl, -hw], [hl, hw], [-hl, hw]])
     c, s = np.cos(yaw), np.sin(yaw)
@@ -57,7 +59,7 @@ def draw_terrain(
     *,
     poses: Any = None,
     robot_pose: Any = None,
-    robot_size: tuple[float, float] = (0.44, 0.40),
+    robot_size: tuple[float, float] | None = None,
     title: str | None = None,
     goal_x: float | None = None,
 ) -> str:
@@ -69,7 +71,7 @@ def draw_terrain(
         poses: optional (N, 3) trajectory of (x m, y m, yaw rad), drawn as a line with
             markers (start marker green, end marker red).
         robot_pose: optional (3,) pose (x, y, yaw) at which to draw the robot footprint.
-        robot_size: (length, width) of the footprint in m.
+        robot_size: (length, width) of the footprint in m; None: `RobotParams().footprint`.
         title: optional figure title.
         goal_x: optional world x of a goal line.
     Returns:
@@ -88,6 +90,7 @@ def draw_terrain(
         xs += [traj[:, 0].min(), traj[:, 0].max()]
         ys += [traj[:, 1].min(), traj[:, 1].max()]
     if robot is not None:
+        robot_size = RobotParams().footprint if robot_size is None else robot_size
         fp = robot_footprint(robot, robot_size)
         xs += list(fp[:, 0])
         ys += list(fp[:, 1])
@@ -169,14 +172,6 @@ def draw_terrain(
     side.set_ylabel("height (cm)")
     side.legend(loc="upper right", fontsize=8, frameon=False)
 
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".draw_terrain.", suffix=".png", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    with atomic_target(path) as tmp:
+        fig.savefig(tmp, format="png")
     return path

@@ -109,6 +109,13 @@ class RobotParams:
         return self.wheel_radius - self.axle_height + self.chassis_size[2] / 2
 
     @property
+    def footprint(self) -> tuple[float, float]:
+        """Outline of the whole robot seen from above, wheels included: (length along the
+        heading, width) in m, for drawings and recordings."""
+        length = max(self.chassis_size[0], self.wheelbase + 2 * self.wheel_radius)
+        return (length, self.track + self.wheel_width)
+
+    @property
     def collider_radii(self) -> tuple[float, ...]:
         """Radii of the terrain colliders: four wheels, then the belly spheres (m)."""
         return (self.wheel_radius,) * 4 + (self.belly_radius,) * len(self.belly_spheres)

@@ -19,6 +19,8 @@ import itertools
 
 import numpy as np
 
+from emu_mjx.sensors import wrap_angle
+
 __all__ = ["DefaultMDP", "FLAT_GROUND_EFFECTS", "flat_ground_prediction"]
 
 # Mean flat-ground effect of each atomic action in the robot frame at its start:
@@ -74,7 +76,7 @@ class DefaultMDP:
             value += nxt[..., 0] - pose[..., 0]
             outside = np.maximum(lo - nxt[..., 1], 0) + np.maximum(nxt[..., 1] - hi, 0)
             value -= 100.0 * outside
-            value -= self.heading_weight * np.abs(np.angle(np.exp(1j * nxt[..., 2])))
+            value -= self.heading_weight * np.abs(wrap_angle(nxt[..., 2]))
             pose = nxt
         best = np.argmax(value, axis=1)
         return seqs[best, 0].astype(np.int32), state

@@ -52,6 +52,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from emu_mjx.files import atomic_target
 from emu_mjx.robot import ACTION_NAMES
 
 __all__ = [
@@ -208,20 +209,11 @@ def episodes_to_table(episodes: Sequence[Episode], extra_metadata: dict | None =
 
 
 def write_traces(path, episodes: Sequence[Episode], extra_metadata: dict | None = None) -> str:
-    """Write episodes to a Parquet trace file atomically (temporary name + os.replace)."""
+    """Write episodes to a Parquet trace file atomically (`emu_mjx.files.atomic_target`)."""
     path = os.fspath(path)
     table = episodes_to_table(episodes, extra_metadata)
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    tmp = os.path.join(d, f".{os.path.basename(path)}.tmp.{os.getpid()}")
-    try:
+    with atomic_target(path) as tmp:
         pq.write_table(table, tmp)
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
     return path
 
 

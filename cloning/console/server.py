@@ -73,7 +73,8 @@ from typing import Callable
 import numpy as np
 
 from emu_mjx.robot import ACTION_NAMES
-from emu_mjx.sensors import SensorParams, sense_numpy
+from emu_mjx.scene import quat_to_matrix
+from emu_mjx.sensors import SensorParams, sense_numpy, wrap_angle
 from emu_mjx.sim import Outcome, RestState, poses_from_qpos
 from emu_mjx.terrain import TerrainSpec, build_terrain, random_sequence_specs
 
@@ -87,7 +88,6 @@ __all__ = [
     "make_server",
     "console_main",
     "png_bytes",
-    "quat_to_matrix",
 ]
 
 STATIC_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "static")
@@ -210,16 +210,6 @@ def legend(cmap: str) -> str:
     return data_url(np.repeat(_lut(cmap)[None], 12, axis=0))
 
 
-def quat_to_matrix(q) -> np.ndarray:
-    """(3, 3) rotation body -> world from a (w, x, y, z) quaternion (normalised here)."""
-    w, x, y, z = np.asarray(q, np.float64) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-
-
 # --------------------------------------------------------------------------------------
 # One run
 # --------------------------------------------------------------------------------------
@@ -276,7 +266,7 @@ class Session:
         q = np.asarray(self.state.qpos[0], np.float64)
         rng = np.random.default_rng([self.config.seed, self.terrain_id, len(self.steps)])
         return sense_numpy(rng, self.heights, self.config.grid_resolution, self.origin, q[:3],
-                           quat_to_matrix(q[3:7]), self.goal, self.config.sensor)
+                           quat_to_matrix(np.asarray(q[3:7], np.float64), np), self.goal, self.config.sensor)
 
     @property
     def seq(self) -> int:
@@ -363,7 +353,7 @@ class Session:
         self.state = RestState(np.asarray(res.state.qpos), np.asarray(res.state.qvel))
         self.frame = self._sense()
         moved = np.asarray(self.frame.pose, np.float64) - np.asarray(before, np.float64)
-        turned = float(np.degrees(np.angle(np.exp(1j * moved[2]))))
+        turned = float(np.degrees(wrap_angle(moved[2])))
         self.last = {"action": ACTION_NAMES[action], "outcome": outcome.name.lower(),
                      "moved_m": round(float(np.hypot(moved[0], moved[1])), 3), "turned_deg": round(turned, 1)}
         if outcome == Outcome.STUCK:

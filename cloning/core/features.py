@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, field
 from functools import cached_property, lru_cache
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -347,6 +348,29 @@ def planes_deviations(grid: wm.RobotGrid, frame, params: FeatureParams = Feature
         axis=1,
     ).reshape(-1)
     return xp.concatenate([out.astype(xp.float32), common_features(frame, xp)])
+
+
+class Extractor(NamedTuple):
+    """One feature extractor: its paper name, version string, spec and function
+    ``extract(grid, frame, params, xp) -> (n_features,)``."""
+
+    label: str
+    version: str
+    spec: Callable[[FeatureParams], FeatureSpec]
+    extract: Callable
+
+
+EXTRACTORS = {
+    "block_patterns": Extractor("Block Patterns", BP_VERSION, block_patterns_spec, block_patterns),
+    "planes_deviations": Extractor("Planes and Deviations", PD_VERSION, planes_deviations_spec, planes_deviations),
+}
+
+
+def extractor(name: str) -> Extractor:
+    """The registered extractor called ``name`` (a key of `EXTRACTORS`); ValueError otherwise."""
+    if name not in EXTRACTORS:
+        raise ValueError(f"extractor: expected one of {tuple(EXTRACTORS)}, got {name!r}")
+    return EXTRACTORS[name]
 
 
 # --------------------------------------------------------------------------------------

@@ -46,6 +46,7 @@ from cloning.core import features as F
 from cloning.core.stuck import StuckParams
 from cloning.core.tree import Tree, tree_to_dict
 from cloning.learn.learners import Model
+from emu_mjx.files import atomic_write
 
 __all__ = ["export_controller", "build_model_payload", "write_model_file", "COPIED_MODULES", "PACKAGE_VERSION",
            "SCHEMA", "SCHEMA_VERSION", "wheel_path"]
@@ -93,14 +94,6 @@ def _check_module_imports(src: str, name: str) -> None:
                                  "depend on numpy")
 
 
-def _feature_spec(extractor: str, params: F.FeatureParams) -> F.FeatureSpec:
-    if extractor == "block_patterns":
-        return F.block_patterns_spec(params)
-    if extractor == "planes_deviations":
-        return F.planes_deviations_spec(params)
-    raise ValueError(f"extractor: expected 'block_patterns' or 'planes_deviations', got {extractor!r}")
-
-
 def _jsonable(o):
     if dataclasses.is_dataclass(o):
         return _jsonable(dataclasses.asdict(o))
@@ -133,7 +126,7 @@ def build_model_payload(model: Model | Tree, *, extractor: str = "planes_deviati
         tree, kind, options = model, "tree", {}
     else:
         raise TypeError(f"export: expected a cloning.learn.learners.Model or cloning.core.tree.Tree, got {type(model).__name__}")
-    spec = _feature_spec(extractor, feature_params)
+    spec = F.extractor(extractor).spec(feature_params)
     if tree.n_features != len(spec):
         raise ValueError(f"export: the tree has {tree.n_features} features but the {extractor} spec has {len(spec)}")
     if tree.n_classes != len(ACTION_NAMES):
@@ -166,11 +159,7 @@ def write_model_file(path: str, payload: dict) -> str:
     """Write the model file (schema, version, sha256 over the canonical document) atomically."""
     doc = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, "payload": payload}
     doc["sha256"] = hashlib.sha256(_canonical(doc)).hexdigest()
-    tmp = f"{path}.tmp.{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(doc, f, sort_keys=True, indent=None, separators=(",", ":"), allow_nan=False)
-    os.replace(tmp, path)
-    return path
+    return atomic_write(path, json.dumps(doc, sort_keys=True, indent=None, separators=(",", ":"), allow_nan=False))
 
 
 def _write_wheel(pkg_dir: str, dist_dir: str, version: str) -> str:

@@ -76,7 +76,7 @@ def make_sensor(terrains, cell: float = 0.005, seed: int = 0, params=None):
       seed: noise seed; episode b's frame at step t draws from SeedSequence([seed, b, t]).
       params: `emu_mjx.sensors.SensorParams` (default: the paper-like defaults).
     """
-    from cloning.learn.dataset import quat_to_matrix
+    from emu_mjx.scene import quat_to_matrix
     from emu_mjx.sensors import SensorParams, sense_numpy
 
     params = params or SensorParams()
@@ -92,7 +92,7 @@ def make_sensor(terrains, cell: float = 0.005, seed: int = 0, params=None):
 
     def sense(terrain_index, qpos, step: int, active):
         frames = [None] * len(qpos)
-        R = quat_to_matrix(np.asarray(qpos)[:, 3:7])
+        R = quat_to_matrix(np.asarray(qpos, np.float64)[:, 3:7], np)
         for b in active:
             h, origin, goal = grid(int(terrain_index[b]))
             rng = np.random.default_rng(np.random.SeedSequence([seed, int(b), int(step)]))

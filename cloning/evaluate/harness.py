@@ -16,23 +16,50 @@ Evaluation terrains come from seeds disjoint from every training seed;
 from __future__ import annotations
 
 import dataclasses
+import enum
 from typing import Sequence
 
 import numpy as np
 
 from cloning.evaluate.controllers import Controller, Observation
+from emu_mjx.sim import Outcome
 
 __all__ = [
     "EpisodeConfig",
     "EpisodeResults",
+    "EpisodeOutcome",
     "FAILURES",
+    "SUCCESS",
     "run_episodes",
     "check_disjoint",
     "terrain_seeds",
 ]
 
-FAILURES = ("flipped", "stuck", "left_corridor", "budget")
-SUCCESS = "goal"
+
+
+class EpisodeOutcome(enum.IntEnum):
+    """How an evaluation episode ended: the run outcomes of the simulator
+    (`emu_mjx.Outcome`, same codes; 0 = still going) and the spent step budget.
+
+    `EpisodeResults.outcome` holds the ``label`` strings; the JAX episode loop the codes.
+    """
+
+    GOING = Outcome.GOING
+    GOAL = Outcome.GOAL
+    FLIPPED = Outcome.FLIPPED
+    STUCK = Outcome.STUCK
+    LEFT_CORRIDOR = Outcome.LEFT_CORRIDOR
+    BUDGET = max(Outcome) + 1
+
+    @property
+    def label(self) -> str:
+        """The outcome's name in results, reports and JSON: "goal", "flipped", ... ."""
+        return self.name.lower()
+
+
+SUCCESS = EpisodeOutcome.GOAL.label
+FAILURES = tuple(o.label for o in (EpisodeOutcome.FLIPPED, EpisodeOutcome.STUCK, EpisodeOutcome.LEFT_CORRIDOR,
+                                   EpisodeOutcome.BUDGET))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,8 +122,6 @@ def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], 
         step, active (n,)) -> N sensor frames, None where not active (`cloning.evaluate.cloned.make_sensor`).
       progress: show a tqdm bar over control cycles.
     """
-    from emu_mjx import Outcome
-
     k = np.asarray(terrain_index, np.int64)
     N, T = len(k), config.step_budget
     if controller.needs_frames and sense is None:
@@ -135,14 +160,13 @@ def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], 
         actions[active, t] = a[active]
         steps[active] = t + 1
         code = res.outcome
-        outcome[active[code == Outcome.GOAL]] = SUCCESS
-        outcome[active[code == Outcome.FLIPPED]] = "flipped"
-        outcome[active[code == Outcome.LEFT_CORRIDOR]] = "left_corridor"
+        for end in (EpisodeOutcome.GOAL, EpisodeOutcome.FLIPPED, EpisodeOutcome.LEFT_CORRIDOR):
+            outcome[active[code == end]] = end.label
         if t + 1 >= config.stuck_window:
             moved = np.hypot(*(poses[active, t + 1, :2] - poses[active, t + 1 - config.stuck_window, :2]).T)
             no_progress = (moved < config.stuck_distance) & (outcome[active] == "")
-            outcome[active[no_progress]] = "stuck"
-    outcome[outcome == ""] = "budget"
+            outcome[active[no_progress]] = EpisodeOutcome.STUCK.label
+    outcome[outcome == ""] = EpisodeOutcome.BUDGET.label
     return EpisodeResults(controller.name, outcome.astype(str), steps, poses, actions)
 
 

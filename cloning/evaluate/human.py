@@ -35,17 +35,17 @@ import os
 
 import numpy as np
 
-from cloning.evaluate.harness import SUCCESS, EpisodeResults
+from cloning.evaluate.harness import SUCCESS, EpisodeOutcome, EpisodeResults
 
 __all__ = ["HUMAN_NAME", "STATUS_OUTCOMES", "HumanRuns", "status_outcome", "load_human_results"]
 
 HUMAN_NAME = "Human Expert"
 STATUS_OUTCOMES = {
     "solved": SUCCESS,
-    "failed:flipped": "flipped",
-    "failed:left_corridor": "left_corridor",
-    "failed:stuck": "stuck",
-    "failed:steps": "budget",
+    "failed:flipped": EpisodeOutcome.FLIPPED.label,
+    "failed:left_corridor": EpisodeOutcome.LEFT_CORRIDOR.label,
+    "failed:stuck": EpisodeOutcome.STUCK.label,
+    "failed:steps": EpisodeOutcome.BUDGET.label,
 }
 
 
@@ -81,7 +81,7 @@ def status_outcome(status: str, steps: int, step_budget: int | None = None) -> s
         raise ValueError(f"status: expected one of {sorted(STATUS_OUTCOMES)}, got {status!r}")
     out = STATUS_OUTCOMES[status]
     if out == SUCCESS and step_budget is not None and steps > step_budget:
-        return "budget"
+        return EpisodeOutcome.BUDGET.label
     return out
 
 

@@ -20,7 +20,7 @@ recordings/<name>.rrd  rerun recordings of a few episodes: terrain, the robot's 
                        (older .rrd files in recordings/ are removed)
 =====================  ===============================================================
 
-Every file is written to a temporary name in its folder, then renamed (`os.replace`),
+Every file is written to a temporary name in its folder, then renamed (`emu_mjx.files`),
 so a reader never sees a half-written file. The report holds no wall-clock time or
 host name: the same results and configuration give byte-identical tables and JSON.
 Matplotlib (Agg) and rerun-sdk are imported inside the functions that use them.
@@ -33,13 +33,14 @@ import json
 import math
 import os
 import re
-import tempfile
-from typing import Callable, Mapping, Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
-from cloning.evaluate.harness import FAILURES, SUCCESS, EpisodeResults
+from cloning.evaluate.harness import FAILURES, SUCCESS, EpisodeOutcome, EpisodeResults
 from cloning.evaluate.stats import compare_success, wilson_interval
+from cloning.evaluate.views import chassis_half_sizes, terrain_boxes
+from emu_mjx.files import atomic_target, atomic_write
 
 __all__ = [
     "BASELINES",
@@ -58,9 +59,11 @@ __all__ = [
 # Baseline controllers (paper Section III), in the order the chart shows them; the
 # oracle is ours (an upper bound, see search/oracle.py).
 BASELINES = ("Always Forward", "Default MDP", "Human Expert", "A* Oracle")
-FAILURE_LABELS = {"flipped": "flipped", "stuck": "stuck", "left_corridor": "left corridor", "budget": "step budget"}
-_COLOURS = {SUCCESS: "#4c9a2a", "flipped": "#c0392b", "stuck": "#e67e22", "left_corridor": "#8e44ad",
-            "budget": "#7f8c8d"}
+_E = EpisodeOutcome
+FAILURE_LABELS = {_E.FLIPPED.label: "flipped", _E.STUCK.label: "stuck", _E.LEFT_CORRIDOR.label: "left corridor",
+                  _E.BUDGET.label: "step budget"}
+_COLOURS = {SUCCESS: "#4c9a2a", _E.FLIPPED.label: "#c0392b", _E.STUCK.label: "#e67e22",
+            _E.LEFT_CORRIDOR.label: "#8e44ad", _E.BUDGET.label: "#7f8c8d"}
 
 
 # --------------------------------------------------------------------------------------
@@ -68,27 +71,8 @@ _COLOURS = {SUCCESS: "#4c9a2a", "flipped": "#c0392b", "stuck": "#e67e22", "left_
 # --------------------------------------------------------------------------------------
 
 
-def _atomic(path: str, write: Callable[[str], None]) -> str:
-    """Call write(tmp) with a temporary path beside ``path``, then rename it to ``path``."""
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp_", suffix=os.path.splitext(path)[1])
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-    return path
-
-
 def _write_text(path: str, text: str) -> str:
-    def w(tmp):
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(text)
-
-    return _atomic(path, w)
+    return atomic_write(path, text)
 
 
 def _json_default(o):
@@ -284,7 +268,8 @@ def _plt():
 
 def _save(fig, path: str) -> str:
     plt = _plt()
-    _atomic(path, lambda tmp: fig.savefig(tmp, dpi=100, format="png", metadata={"Software": None}))
+    with atomic_target(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png", metadata={"Software": None})
     plt.close(fig)
     return path
 
@@ -393,21 +378,6 @@ def pick_recordings(results: Mapping[str, EpisodeResults], terrains: Sequence, t
     return out
 
 
-def _terrain_boxes(terrain, max_boxes: int = 20000):
-    """Centres (M, 3), half sizes (M, 3) and heights (M,) of the raised blocks."""
-    h = np.asarray(terrain.blocks, np.float32)
-    f = 1
-    while (h.shape[0] // f) * (h.shape[1] // f) > max_boxes:
-        f += 1
-    hh = h[: h.shape[0] // f * f, : h.shape[1] // f * f].reshape(h.shape[0] // f, f, h.shape[1] // f, f).max((1, 3))
-    i, j = np.nonzero(hh > 0)
-    c = float(terrain.block_width) * f
-    ox, oy = terrain.origin
-    centres = np.stack([ox + (j + 0.5) * c, oy + (i + 0.5) * c, hh[i, j] / 2], -1)
-    half = np.stack([np.full(len(i), c / 2), np.full(len(i), c / 2), hh[i, j] / 2], -1)
-    return centres, half, hh[i, j]
-
-
 def record_episode(path: str, rec: Recording, base_height: float = 0.10) -> str:
     """Write one episode as a rerun recording (.rrd): the terrain as boxes, the floor and
     corridor, and per control cycle (timeline ``step``) the robot's chassis at its tracked
@@ -427,7 +397,7 @@ def record_episode(path: str, rec: Recording, base_height: float = 0.10) -> str:
         stream = rr.RecordingStream("emu_episode")
         stream.save(tmp)
         stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        centres, half, hts = _terrain_boxes(rec.terrain)
+        centres, half, hts = terrain_boxes(rec.terrain.blocks, rec.terrain.block_width, rec.terrain.origin)
         if len(hts):
             cm = _plt().get_cmap("viridis")
             col = (np.asarray(cm(np.clip(hts / 0.2, 0, 1)))[:, :3] * 255).astype(np.uint8)
@@ -446,7 +416,7 @@ def record_episode(path: str, rec: Recording, base_height: float = 0.10) -> str:
             xyz = np.array([p[0], p[1], ground + base_height])
             c, s = math.cos(p[2]), math.sin(p[2])
             stream.log("world/robot", rr.Transform3D(translation=xyz, mat3x3=[[c, -s, 0], [s, c, 0], [0, 0, 1]]))
-            stream.log("world/robot/chassis", rr.Boxes3D(half_sizes=[0.22, 0.20, 0.05], colors=[200, 60, 40]))
+            stream.log("world/robot/chassis", rr.Boxes3D(half_sizes=chassis_half_sizes(), colors=[200, 60, 40]))
             track.append(xyz)
             stream.log("world/track", rr.LineStrips3D([np.asarray(track)], colors=[[255, 200, 0]]))
             stream.log("plots/x", rr.Scalars(float(p[0])))
@@ -457,7 +427,9 @@ def record_episode(path: str, rec: Recording, base_height: float = 0.10) -> str:
         stream.flush()
         stream.disconnect()
 
-    return _atomic(path, write)
+    with atomic_target(path) as tmp:
+        write(tmp)
+    return path
 
 
 # --------------------------------------------------------------------------------------

@@ -7,20 +7,10 @@ Robot-relative pictures are drawn as in the paper's Fig. 2: forward is up, left 
 
 from __future__ import annotations
 
-import os
-import tempfile
-
 import numpy as np
 
 from cloning.core import features as F
-
-
-def _atomic_path(path: str):
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp_", suffix=os.path.splitext(path)[1])
-    os.close(fd)
-    return tmp
+from emu_mjx.files import atomic_target
 
 
 def _forward_up(a):
@@ -40,7 +30,10 @@ def frame_png(path: str, frame, grid=None, bp=None, params: F.FeatureParams = F.
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
+    from emu_mjx.robot import RobotParams
+
     w = params.world
+    length, width = RobotParams().footprint
     fig, ax = plt.subplots(1, 4, figsize=(16, 4.2), gridspec_kw={"width_ratios": [1.2, 1.2, 0.75, 0.75]})
     r = np.asarray(frame.range)
     im = ax[0].imshow(np.ma.masked_invalid(r), cmap="turbo")
@@ -65,16 +58,15 @@ def frame_png(path: str, frame, grid=None, bp=None, params: F.FeatureParams = F.
     for a in ax[2:]:
         a.set_xlabel("y (m, left)")
         a.set_ylabel("x (m, forward)")
-        a.add_patch(plt.Rectangle((-0.20, -0.22), 0.40, 0.44, fill=False, ec="r", lw=1))  # chassis
+        a.add_patch(plt.Rectangle((-width / 2, -length / 2), width, length, fill=False, ec="r", lw=1))  # robot
     att = np.rad2deg(np.asarray(frame.attitude))
     pose = np.asarray(frame.pose)
     fig.suptitle(title or f"roll {att[0]:+.1f} deg  pitch {att[1]:+.1f} deg  pose x {pose[0]:+.2f} y {pose[1]:+.2f} m "
                  f"yaw {np.rad2deg(pose[2]):+.1f} deg")
     fig.tight_layout()
-    tmp = _atomic_path(path)
-    fig.savefig(tmp, dpi=80, format="png")
+    with atomic_target(path) as tmp:
+        fig.savefig(tmp, dpi=80, format="png")
     plt.close(fig)
-    os.replace(tmp, path)
     return path
 
 
@@ -89,6 +81,36 @@ def _colour(a, vmin=-0.05, vmax=0.15):
     return (rgb * 255).astype(np.uint8)
 
 
+def terrain_boxes(heights, cell: float, origin, max_boxes: int = 20000):
+    """The raised cells of a height grid as boxes standing on the floor, for rerun.
+
+    heights: (ny, nx) block heights (m), row i at y = origin[1] + (i + 0.5) * cell.
+    cell: grid cell (m). origin: (x, y) of the grid's corner (m). The grid is max-pooled
+    by the smallest integer factor that leaves at most ``max_boxes`` cells.
+    Returns centres (M, 3), half sizes (M, 3) (m) and heights (M,) of the raised cells.
+    """
+    h = np.asarray(heights, np.float32)
+    f = 1
+    while (h.shape[0] // f) * (h.shape[1] // f) > max_boxes:
+        f += 1
+    hh = h[: h.shape[0] // f * f, : h.shape[1] // f * f].reshape(h.shape[0] // f, f, h.shape[1] // f, f).max((1, 3))
+    i, j = np.nonzero(hh > 0)
+    c = float(cell) * f
+    centres = np.stack([origin[0] + (j + 0.5) * c, origin[1] + (i + 0.5) * c, hh[i, j] / 2], -1)
+    half = np.stack([np.full(len(i), c / 2), np.full(len(i), c / 2), hh[i, j] / 2], -1)
+    return centres, half, hh[i, j]
+
+
+def chassis_half_sizes(robot=None) -> list[float]:
+    """Half sizes (m) of the box that stands for the robot in recordings: its footprint
+    (`RobotParams.footprint`, wheels included) and its chassis height."""
+    from emu_mjx.robot import RobotParams
+
+    robot = RobotParams() if robot is None else robot
+    length, width = robot.footprint
+    return [length / 2, width / 2, robot.chassis_size[2] / 2]
+
+
 def record_drive(path: str, frames, true_poses=None, terrain=None, grids=None, bps=None, pds=None,
                  params: F.FeatureParams = F.FeatureParams(), max_boxes: int = 20000) -> str:
     """Write a rerun recording (.rrd) of a drive on one timeline ``step``.
@@ -100,59 +122,62 @@ def record_drive(path: str, frames, true_poses=None, terrain=None, grids=None, b
     """
     import rerun as rr
 
-    rec = rr.RecordingStream("emu_drive")
-    tmp = _atomic_path(path)
-    rec.save(tmp)
-    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    if terrain is not None:
-        h, cell, origin = terrain
-        h = np.asarray(h, np.float32)
-        f = 1
-        while (h.shape[0] // f) * (h.shape[1] // f) > max_boxes:
-            f += 1
-        hh = h[: h.shape[0] // f * f, : h.shape[1] // f * f].reshape(h.shape[0] // f, f, h.shape[1] // f, f).max((1, 3))
-        i, j = np.nonzero(hh > 0)
-        c = cell * f
-        centres = np.stack([origin[0] + (j + 0.5) * c, origin[1] + (i + 0.5) * c, hh[i, j] / 2], -1)
-        half = np.stack([np.full(len(i), c / 2), np.full(len(i), c / 2), hh[i, j] / 2], -1)
-        rec.log("world/terrain", rr.Boxes3D(centers=centres, half_sizes=half, colors=_colour(hh[i, j], 0, 0.2)),
-                static=True)
-    track = []
-    spec_names = [n for n, _, _ in F.COMMON]
-    for k, fr in enumerate(frames):
-        rec.set_time("step", sequence=k)
-        pose = np.asarray(fr.pose, np.float64)
-        if true_poses is not None:
-            p, R = (np.asarray(a, np.float64) for a in true_poses[k])
-        else:
-            c_, s_ = np.cos(pose[2]), np.sin(pose[2])
-            p = np.array([pose[0], pose[1], params.world.base_height])
-            R = np.array([[c_, -s_, 0], [s_, c_, 0], [0, 0, 1]])
-        track.append(p)
-        rec.log("world/robot", rr.Transform3D(translation=p, mat3x3=R))
-        rec.log("world/robot/chassis", rr.Boxes3D(half_sizes=[0.22, 0.20, 0.05], colors=[200, 60, 40]))
-        rec.log("world/track", rr.LineStrips3D([np.asarray(track)]))
-        r = np.asarray(fr.range, np.float32)
-        rec.log("sensors/range", rr.DepthImage(np.nan_to_num(r, nan=0.0), meter=1.0))
-        rec.log("sensors/reflectance", rr.Image((np.clip(np.asarray(fr.reflectance), 0, 1) * 255).astype(np.uint8)))
-        c4 = F.common_features(fr)
-        for n, v in zip(spec_names, np.asarray(c4)):
-            rec.log(f"features/{n}", rr.Scalars(float(v)))
-        if grids is not None:
-            rec.log("world_model/height_map", rr.Image(_colour(_forward_up(grids[k].height))))
-        if bps is not None:
-            n_cells = len(F.block_patterns_spec(params)) - len(F.COMMON)
-            fct = params.factor(params.bp_cell)
-            b = np.asarray(bps[k])[:n_cells].reshape(params.world.nx // fct, params.world.ny // fct)
-            rec.log("features/block_patterns", rr.Image(_colour(_forward_up(b))))
-        if pds is not None:
-            spec = F.planes_deviations_spec(params)
-            pdv = np.asarray(pds[k])
-            for q in params.regions:
-                v = pdv[spec.index(f"{q.name}_height")]
-                if np.isfinite(v):
-                    rec.log(f"features/pd_height/{q.name}", rr.Scalars(float(v)))
-    rec.flush()
-    rec.disconnect()
-    os.replace(tmp, path)
+    with atomic_target(path) as tmp:
+        rec = rr.RecordingStream("emu_drive")
+        rec.save(tmp)
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        if terrain is not None:
+            centres, half, hts = terrain_boxes(*terrain, max_boxes=max_boxes)
+            rec.log("world/terrain", rr.Boxes3D(centers=centres, half_sizes=half, colors=_colour(hts, 0, 0.2)),
+                    static=True)
+        track = []
+        for k, fr in enumerate(frames):
+            rec.set_time("step", sequence=k)
+            track.append(_log_drive_step(rec, fr, None if true_poses is None else true_poses[k], track, params))
+            _log_features(rec, None if grids is None else grids[k], None if bps is None else bps[k],
+                          None if pds is None else pds[k], params)
+        rec.flush()
+        rec.disconnect()
     return path
+
+
+def _log_drive_step(rec, fr, true_pose, track, params: F.FeatureParams):
+    """Log the robot, its track and the sensor images of one frame; returns its position (3,)."""
+    import rerun as rr
+
+    pose = np.asarray(fr.pose, np.float64)
+    if true_pose is not None:
+        p, R = (np.asarray(a, np.float64) for a in true_pose)
+    else:
+        c_, s_ = np.cos(pose[2]), np.sin(pose[2])
+        p = np.array([pose[0], pose[1], params.world.base_height])
+        R = np.array([[c_, -s_, 0], [s_, c_, 0], [0, 0, 1]])
+    rec.log("world/robot", rr.Transform3D(translation=p, mat3x3=R))
+    rec.log("world/robot/chassis", rr.Boxes3D(half_sizes=chassis_half_sizes(), colors=[200, 60, 40]))
+    rec.log("world/track", rr.LineStrips3D([np.asarray(track + [p])]))
+    r = np.asarray(fr.range, np.float32)
+    rec.log("sensors/range", rr.DepthImage(np.nan_to_num(r, nan=0.0), meter=1.0))
+    rec.log("sensors/reflectance", rr.Image((np.clip(np.asarray(fr.reflectance), 0, 1) * 255).astype(np.uint8)))
+    for (n, _, _), v in zip(F.COMMON, np.asarray(F.common_features(fr))):
+        rec.log(f"features/{n}", rr.Scalars(float(v)))
+    return p
+
+
+def _log_features(rec, grid, bp, pd, params: F.FeatureParams) -> None:
+    """Log the world model's height map and both feature sets of one step (each may be None)."""
+    import rerun as rr
+
+    if grid is not None:
+        rec.log("world_model/height_map", rr.Image(_colour(_forward_up(grid.height))))
+    if bp is not None:
+        n_cells = len(F.block_patterns_spec(params)) - len(F.COMMON)
+        fct = params.factor(params.bp_cell)
+        b = np.asarray(bp)[:n_cells].reshape(params.world.nx // fct, params.world.ny // fct)
+        rec.log("features/block_patterns", rr.Image(_colour(_forward_up(b))))
+    if pd is not None:
+        spec = F.planes_deviations_spec(params)
+        pdv = np.asarray(pd)
+        for q in params.regions:
+            v = pdv[spec.index(f"{q.name}_height")]
+            if np.isfinite(v):
+                rec.log(f"features/pd_height/{q.name}", rr.Scalars(float(v)))

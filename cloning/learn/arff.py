@@ -7,12 +7,12 @@ Weka's ``{w}`` suffix. The file is written to a temporary name and renamed.
 
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 from typing import Sequence
 
 import numpy as np
+
+from emu_mjx.files import atomic_write
 
 __all__ = ["write_arff", "read_arff", "ArffData"]
 
@@ -66,17 +66,7 @@ def write_arff(path, X, y, class_names: Sequence[str], feature_names: Sequence[s
         if sample_weight is not None:
             s += ",{" + repr(float(sample_weight[i])) + "}"
         lines.append(s)
-    path = os.fspath(path)
-    dirname = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".arff-", dir=dirname)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write("\n".join(lines) + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write(path, "\n".join(lines) + "\n")
 
 
 class ArffData:

@@ -66,13 +66,13 @@ from cloning.core import features as F
 from cloning.core import world_model as W
 from cloning.learn.arff import write_arff
 
-__all__ = ["DATASET_FORMAT", "DATASET_VERSION", "DatasetConfig", "quat_to_matrix", "replay_episode",
+__all__ = ["DATASET_FORMAT", "DATASET_VERSION", "DatasetConfig", "replay_episode",
            "build_dataset", "write_dataset", "read_dataset", "filter_footprint", "examples", "export_arff",
            "feature_spec_of", "PROVENANCE"]
 
 DATASET_FORMAT = "emu-dataset"
 DATASET_VERSION = 1
-EXTRACTORS = ("block_patterns", "planes_deviations")
+EXTRACTORS = tuple(F.EXTRACTORS)  # the dataset holds the columns of every registered extractor
 PROVENANCE = ("trace", "episode", "terrain_id", "step", "instructor", "footprint", "terrain_seed", "seed",
               "sensor_seed", "action", "action_name", "flags")
 
@@ -109,24 +109,14 @@ class DatasetConfig:
 
 
 def feature_spec_of(extractor: str, params: F.FeatureParams = F.FeatureParams()) -> F.FeatureSpec:
-    if extractor == "block_patterns":
-        return F.block_patterns_spec(params)
-    if extractor == "planes_deviations":
-        return F.planes_deviations_spec(params)
-    raise ValueError(f"extractor: expected one of {EXTRACTORS}, got {extractor!r}")
+    """The `FeatureSpec` of a registered extractor (`cloning.core.features.EXTRACTORS`)."""
+    return F.extractor(extractor).spec(params)
 
 
 def feature_columns(params: F.FeatureParams = F.FeatureParams()) -> tuple[str, ...]:
     """The table's feature columns: BP names, then PD names not already present."""
     bp = F.block_patterns_spec(params).names
     return bp + tuple(n for n in F.planes_deviations_spec(params).names if n not in set(bp))
-
-
-def quat_to_matrix(q) -> np.ndarray:
-    """Rotation body->world from unit quaternions (..., 4) = (w, x, y, z) -> (..., 3, 3)."""
-    from emu_mjx.scene import quat_to_matrix as q2m
-
-    return q2m(np.asarray(q, np.float64), np)
 
 
 def _terrain_arrays(terrain_spec: str, cell: float):
@@ -153,8 +143,10 @@ def replay_episode(episode, cfg: DatasetConfig = DatasetConfig()):
     nb, npd = len(F.block_patterns_spec(cfg.features)), len(F.planes_deviations_spec(cfg.features))
     if S_ == 0:
         return np.zeros((0, nb), np.float32), np.zeros((0, npd), np.float32), np.zeros(0, np.int32)
+    from emu_mjx.scene import quat_to_matrix
+
     h, origin, goal = _terrain_arrays(episode.terrain_spec, cfg.sensor_cell)
-    R = quat_to_matrix(qpos[:, 3:7])
+    R = quat_to_matrix(np.asarray(qpos[:, 3:7], np.float64), np)
     p = qpos[:, :3]
     cam = _camera(cfg)
     if cfg.backend == "numpy":
@@ -301,18 +293,12 @@ def build_dataset(sources: Iterable, cfg: DatasetConfig = DatasetConfig(), names
 
 
 def write_dataset(path, table: pa.Table) -> str:
-    """Write the dataset table as Parquet atomically (temporary name + rename)."""
-    path = os.fspath(path)
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    tmp = os.path.join(d, f".{os.path.basename(path)}.tmp.{os.getpid()}")
-    try:
+    """Write the dataset table as Parquet atomically (`emu_mjx.files.atomic_target`)."""
+    from emu_mjx.files import atomic_target
+
+    with atomic_target(path) as tmp:
         pq.write_table(table, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-    return path
+    return os.fspath(path)
 
 
 def read_dataset(path) -> pa.Table:

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from emu_mjx import sensors as S
+from emu_mjx.scene import quat_to_matrix
 
 P = S.SensorParams()
 CELL = 0.01
@@ -113,3 +114,11 @@ def test_sense_numpy_twin():
     assert f.range.shape == (144, 176) and f.range.dtype == np.float32
     assert f.reflectance.min() >= 0 and f.reflectance.max() <= 1
     assert np.isfinite(f.attitude).all() and np.isfinite(f.pose).all()
+
+
+def test_quat_to_matrix_matches_rpy():
+    R = S.rpy_to_matrix(0.1, -0.2, 0.7)
+    # quaternion from the matrix (w > 0 branch)
+    w = np.sqrt(1 + np.trace(R)) / 2
+    q = np.array([w, (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w)])
+    np.testing.assert_allclose(quat_to_matrix(q, np), R, atol=1e-12)

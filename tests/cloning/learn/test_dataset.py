@@ -12,6 +12,7 @@ from cloning.learn import dataset as D
 from cloning.learn.arff import read_arff
 from emu_mjx import build_terrain, sequence_spec
 from emu_mjx import sensors as S
+from emu_mjx.scene import quat_to_matrix
 from search.traces import Episode, write_traces
 
 SPEC = sequence_spec(seed=3)
@@ -71,22 +72,13 @@ def test_replay_fuses_frames_in_order(table):
     goal = np.array([0.0, 1.1, 0.0], np.float32)
     for s in range(5):
         g = np.random.Generator(np.random.PCG64(np.random.SeedSequence([7, 11, 11, s])))
-        fr = S.sense_numpy(g, h, cfg.sensor_cell, np.asarray(origin), e.qpos[s, :3], D.quat_to_matrix(e.qpos[s, 3:7]),
+        fr = S.sense_numpy(g, h, cfg.sensor_cell, np.asarray(origin), e.qpos[s, :3], quat_to_matrix(np.asarray(e.qpos[s, 3:7], np.float64), np),
                            goal, cfg.sensors)
         st, _, bp, pd = F.step(st, fr, cam, cfg.features, np)
         np.testing.assert_array_equal(pd, Xp[s])
     # fusion: the last row knows more cells than a single frame would
     one = D.replay_episode(episode(1, 11), cfg)[0]
     assert np.isfinite(D.examples(table, "block_patterns")[0][4]).sum() > np.isfinite(one[0]).sum()
-
-
-def test_quat_to_matrix_matches_rpy():
-    R = S.rpy_to_matrix(0.1, -0.2, 0.7)
-    q = np.array([0.0, 0, 0, 0])
-    # quaternion from the matrix (w > 0 branch)
-    w = np.sqrt(1 + np.trace(R)) / 2
-    q = np.array([w, (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w)])
-    np.testing.assert_allclose(D.quat_to_matrix(q), R, atol=1e-12)
 
 
 def test_parquet_round_trip_filter_and_arff(table, tmp_path):

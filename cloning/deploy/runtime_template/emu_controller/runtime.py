@@ -34,8 +34,7 @@ from . import world_model as W
 
 SCHEMA = "emu-controller-model"
 SCHEMA_VERSION = 1
-EXTRACTORS = {"block_patterns": (F.BP_VERSION, F.block_patterns_spec, F.block_patterns),
-              "planes_deviations": (F.PD_VERSION, F.planes_deviations_spec, F.planes_deviations)}
+EXTRACTORS = F.EXTRACTORS
 
 
 class ModelFileError(ValueError):
@@ -107,7 +106,7 @@ def load_model_file(path) -> dict:
     ext = p.get("extractor")
     if ext not in EXTRACTORS:
         raise ModelFileError(f"model file {path!r}: unknown extractor {ext!r}; expected one of {sorted(EXTRACTORS)}")
-    version, spec_fn, _ = EXTRACTORS[ext]
+    version, spec_fn = EXTRACTORS[ext].version, EXTRACTORS[ext].spec
     spec = p["feature_spec"]
     if spec.get("extractor") != ext or spec.get("version") != version:
         raise ModelFileError(f"model file {path!r}: feature spec {spec.get('extractor')!r} version "
@@ -190,7 +189,7 @@ class Controller:
         st = dict(payload["stuck"])
         self.stuck_enabled = bool(st.pop("enabled"))
         self.stuck_params = ST.StuckParams(**st)
-        self._extract = EXTRACTORS[self.extractor][2]
+        self._extract = EXTRACTORS[self.extractor].extract
         self.reset()
 
     @classmethod
