@@ -1,16 +1,20 @@
 """The human instructor console: drive the simulated robot from its sensor views (paper II-B).
 
-`console_main` is the ``emu console`` command (also ``python -m cloning.console.server``);
-see docs/console.md and `cloning.console.server`. Names are imported on first use, so
-importing the package costs nothing and ``-m cloning.console.server`` runs cleanly.
+`cloning.console.server` is the console (session rules, recording, HTTP, images);
+`cloning.console.commands` is the ``emu console`` command (also
+``python -m cloning.console.commands``); see docs/console.md. Names are imported on
+first use, so importing the package costs nothing.
 """
 
-__all__ = ["ConsoleConfig", "ConsoleServer", "console_main", "make_server"]
+_HOMES = {"ConsoleConfig": "server", "ConsoleServer": "server", "make_server": "server",
+          "add_console_arguments": "commands", "run_console": "commands"}
+
+__all__ = sorted(_HOMES)
 
 
 def __getattr__(name):
-    if name in __all__:
-        from cloning.console import server
+    if name in _HOMES:
+        import importlib
 
-        return getattr(server, name)
+        return getattr(importlib.import_module(f"cloning.console.{_HOMES[name]}"), name)
     raise AttributeError(f"module 'cloning.console' has no attribute {name!r}")

@@ -54,7 +54,6 @@ Sensor noise for the frame shown before step i comes from
 
 from __future__ import annotations
 
-import argparse
 import base64
 import dataclasses
 import http.server
@@ -63,7 +62,6 @@ import os
 import re
 import secrets
 import struct
-import sys
 import threading
 import time
 import zlib
@@ -86,7 +84,6 @@ __all__ = [
     "KEYS",
     "REVERSING",
     "make_server",
-    "console_main",
     "png_bytes",
 ]
 
@@ -631,41 +628,3 @@ def make_server(config: ConsoleConfig, port: int = 8765, verbose: bool = False) 
     srv.console = ConsoleServer(config)
     srv.verbose = verbose
     return srv
-
-
-def console_main(argv=None) -> int:
-    """`emu console [--port P] [--out DIR] [--seed S] [--evaluation]`: serve until Ctrl-C."""
-    p = argparse.ArgumentParser(prog="emu console", description="Drive the simulated robot from its sensor views "
-                                "and record human demonstrations (paper II-B).")
-    p.add_argument("--port", type=int, default=8765, help="port on 127.0.0.1 (default 8765; 0 = any free port)")
-    p.add_argument("--out", default=None, help="output folder (default out/console, or out/human_eval "
-                                               "with --evaluation)")
-    p.add_argument("--seed", type=int, default=None, help="terrain seed (default 1 = training terrains; "
-                                                          "2 with --evaluation = held-out terrains)")
-    p.add_argument("--evaluation", action="store_true", help="Human Expert evaluation mode: at most 2 "
-                   "consecutive reversing actions; runs go to <out>/evaluation/")
-    p.add_argument("--max-steps", type=int, default=400, help="action budget per run (default 400)")
-    p.add_argument("--verbose", action="store_true", help="log every request")
-    a = p.parse_args(argv)
-    out = a.out or ("out/human_eval" if a.evaluation else "out/console")
-    seed = a.seed if a.seed is not None else (2 if a.evaluation else 1)
-    try:
-        cfg = ConsoleConfig(out=out, seed=seed, evaluation=a.evaluation, max_steps=a.max_steps)
-        srv = make_server(cfg, a.port, a.verbose)
-    except (ValueError, OSError) as e:
-        print(f"emu console: {e}", file=sys.stderr)
-        return 2
-    host, port = srv.server_address[:2]
-    print(f"emu console ({cfg.mode}, seed {seed}): http://{host}:{port}/  recording to {os.path.abspath(out)}",
-          flush=True)
-    try:
-        srv.serve_forever()
-    except KeyboardInterrupt:
-        print("\nemu console: stopped (unfinished runs stay in partial/, marked incomplete)")
-    finally:
-        srv.server_close()
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(console_main(sys.argv[1:]))

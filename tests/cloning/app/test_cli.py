@@ -1,17 +1,124 @@
-"""The `emu` command as a user runs it."""
+"""The `emu` command as a user runs it: one argparse tree, consistent flags, each command."""
 
+import argparse
 import json
 import os
 import subprocess
 import sys
+import tomllib
 
-from cloning.app.cli import main
+import pytest
+
+from cloning.app.cli import build_parser, main
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+COMMANDS = (["pipeline"], ["drive"], ["terrain"], ["terrain", "show"], ["actions"], ["instruct"], ["console"],
+            ["export"])
+HIDDEN_ALIASES = {"--max-steps": "step_budget"}  # old spellings, accepted but not shown
+
+
+def _parsers(parser, path=()):
+    """(command path, parser) for the tree's root and every subcommand below it."""
+    yield path, parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _parsers(sub, path + (name,))
+
+
+def _options(parser):
+    return [a for a in parser._actions if a.option_strings]
+
+
+def test_the_tree_holds_every_command():
+    paths = {path for path, _ in _parsers(build_parser())}
+    assert paths == {()} | {tuple(c) for c in COMMANDS}
+
+
+@pytest.mark.parametrize("command", COMMANDS, ids=" ".join)
+def test_every_command_has_help_from_the_one_tree(command, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(command + ["-h"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"usage: emu {' '.join(command)}") and "options:" in out
+
+
+def test_version_is_the_package_version(capsys):
+    with open(os.path.join(ROOT, "pyproject.toml"), "rb") as f:
+        version = tomllib.load(f)["project"]["version"]
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"emu {version}"
+
+
+def test_every_flag_has_help_and_one_spelling_per_idea():
+    spelling = {}  # dest -> its flag, over the whole tree
+    for path, parser in _parsers(build_parser()):
+        assert issubclass(parser.formatter_class, argparse.ArgumentDefaultsHelpFormatter), path
+        for a in _options(parser):
+            flag = max(a.option_strings, key=len)
+            if a.help == argparse.SUPPRESS:
+                assert HIDDEN_ALIASES.get(flag) == a.dest, (path, flag)
+                continue
+            assert a.help and a.help.strip(), (path, flag)
+            assert flag == "--" + a.dest.replace("_", "-"), (path, flag, a.dest)
+            assert spelling.setdefault(a.dest, flag) == flag, (path, flag)
+            if a.dest == "out":
+                assert a.metavar == "DIR", (path, "--out is always a folder")
+            if a.dest in ("terrains", "step_budget", "seed"):
+                assert a.type is int, (path, flag)
+    assert not {"max_steps", "n_terrains", "output", "out_dir", "outdir"} & set(spelling)
+    assert {"terrains", "step_budget", "out", "seed", "backend", "no_progress"} <= set(spelling)
+
+
+def test_defaults_show_in_help_and_overrides_say_what_they_fall_back_to():
+    from cloning.app.pipeline import PipelineConfig
+
+    tree = dict(_parsers(build_parser()))
+    drive = " ".join(tree[("drive",)].format_help().split())
+    assert "(default: 40)" in drive and "(default: out/drive)" in drive and "(default: None)" not in drive
+    pipeline = " ".join(tree[("pipeline",)].format_help().split())
+    small, full = PipelineConfig(), PipelineConfig.full()
+    assert f"(default: the config's {small.train_terrains}, or {full.train_terrains} with --full)" in pipeline
+    assert f"(default: the config's {small.step_budget}, or {full.step_budget} with --full)" in pipeline
+    assert "(default: None)" not in pipeline
+
+
+def test_old_spelling_of_step_budget_still_parses():
+    tree = dict(_parsers(build_parser()))
+    for path in (("drive",), ("console",)):
+        assert tree[path].parse_args(["--max-steps", "7"]).step_budget == 7
+        assert tree[path].parse_args([]).step_budget == tree[path].get_default("step_budget")
+
+
+@pytest.mark.parametrize("module, expect", [("cloning.app.cli", "pipeline"), ("search.batch", "--heuristic-weight"),
+                                            ("cloning.console.commands", "--step-budget")])
+def test_module_entry_points(module, expect):
+    r = subprocess.run([sys.executable, "-m", module, "-h"], capture_output=True, text=True, cwd=ROOT,
+                       env={**os.environ, "PYTHONPATH": ROOT}, timeout=120)
+    assert r.returncode == 0 and expect in r.stdout, r.stderr
+
+
+def test_instruct_from_the_tree_maps_flags_to_the_instructor_config(tmp_path, capsys):
+    from search.astar import SearchConfig
+    from search.instructor import InstructorConfig
+
+    out = tmp_path / "run"
+    assert main(["instruct", "--terrains", "2", "--seed", "4", "--out", str(out), "--terrain-kind", "small",
+                 "--max-expansions", "150", "--no-progress"]) == 0
+    assert "terrains solved" in capsys.readouterr().out
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["complete"] and man["params"]["instructor"] == InstructorConfig(
+        search=SearchConfig(max_expansions=150)).to_dict()
+    assert main(["instruct", "--terrains", "2", "--seed", "5", "--out", str(out), "--no-progress"]) == 2
+    assert "other parameters" in capsys.readouterr().err
 
 
 def test_terrain_show_writes_a_png(tmp_path):
-    out = tmp_path / "t.png"
-    assert main(["terrain", "show", "--seed", "4", "--pose", "1.5,0.5,0.3", "--out", str(out)]) == 0
-    assert out.stat().st_size > 10_000
+    png = tmp_path / "t.png"
+    assert main(["terrain", "show", "--seed", "4", "--pose", "1.5,0.5,0.3", "--png", str(png)]) == 0
+    assert png.stat().st_size > 10_000
 
 
 def test_terrain_show_from_a_spec_file_and_a_bad_spec(tmp_path, capsys):
@@ -19,15 +126,15 @@ def test_terrain_show_from_a_spec_file_and_a_bad_spec(tmp_path, capsys):
 
     spec = tmp_path / "s.json"
     spec.write_text(stepfield_spec(seed=2).to_json())
-    assert main(["terrain", "show", "--spec", str(spec), "--out", str(tmp_path / "s.png")]) == 0
+    assert main(["terrain", "show", "--spec", str(spec), "--png", str(tmp_path / "s.png")]) == 0
     spec.write_text('{"kind": "stepfield", "levels": 0}')
-    assert main(["terrain", "show", "--spec", str(spec), "--out", str(tmp_path / "bad.png")]) == 2
+    assert main(["terrain", "show", "--spec", str(spec), "--png", str(tmp_path / "bad.png")]) == 2
     assert "levels" in capsys.readouterr().err
 
 
 def test_drive_writes_a_report(tmp_path):
     out = tmp_path / "report"
-    assert main(["drive", "--terrains", "2", "--seed", "1", "--max-steps", "6", "--out", str(out)]) == 0
+    assert main(["drive", "--terrains", "2", "--seed", "1", "--step-budget", "6", "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["terrains"] == 2 and len(summary["always_forward"]) == 2
     assert (out / "report.md").read_text().startswith("# emu drive report")

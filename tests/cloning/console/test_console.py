@@ -259,11 +259,13 @@ def test_evaluation_solved_run_also_goes_to_evaluation(evaluation):
     assert j["status"] == "solved" and "/evaluation/" in j["file"]
 
 
-def test_console_main_rejects_bad_settings(capsys):
-    from cloning.console import console_main
+def test_console_command_rejects_bad_settings(capsys):
+    from cloning.app.cli import main
 
-    assert console_main(["--seed", "-1", "--out", "/nonexistent-root-dir/x"]) == 2
+    assert main(["console", "--seed", "-1", "--out", "/nonexistent-root-dir/x"]) == 2
     assert "seed" in capsys.readouterr().err
+    assert main(["console", "--step-budget", "0"]) == 2
+    assert "max_steps" in capsys.readouterr().err
 
 
 # --------------------------------------------------------------------------------------
