@@ -30,8 +30,7 @@ default 1 m with at most 150 node expansions, then 0.4 m with 50: at most 200 ex
 = 1600 rollouts per robot per decision). The searches are *weighted* A*: the heuristic's
 best single-action progress is 0.15 m instead of the instructor's admissible 0.30 m
 (weight 2), so a path may be up to twice as long as the shortest one but is found with
-about ten times fewer expansions on a stepfield (measured: 103 vs 1047 for one hard 1 m
-search); the oracle needs a good first action, not the shortest path. Where a 1 m search
+far fewer expansions on a stepfield (docs/instructor.md, "The A* oracle"); the oracle needs a good first action, not the shortest path. Where a 1 m search
 still cannot finish within its budget, the nearer goal line gives a terrain-aware first
 action. Only when every rung fails (budget spent or frontier empty) does the oracle take
 ``fallback_action`` (forward). All rungs of a decision share one key (one frozen world).
