@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from emu_mjx.mjx_collision import install_sphere_box
+from emu_mjx.mjx_collision import require_pinned_mjx, sphere_box_contacts
 from emu_mjx.robot import RobotParams
 from emu_mjx.scene import (
     PhysicsParams,
@@ -40,7 +40,7 @@ class MjxBackend(Backend):
     """
 
     def __init__(self, terrains, robot: RobotParams = RobotParams(), physics: PhysicsParams = PhysicsParams()):
-        install_sphere_box()
+        require_pinned_mjx()  # refuse an unpinned mujoco-mjx here, not at the first rollout
         self.robot = robot
         self.physics = physics
         self.terrains = terrains if isinstance(terrains, TerrainBatch) else TerrainBatch.from_terrains(terrains)
@@ -76,20 +76,23 @@ class MjxBackend(Backend):
         base_friction = m.geom_friction
 
         def one(blocks, origin, qpos0, qvel0, targets, friction_scale):
-            friction = base_friction.at[cids, 0].multiply(friction_scale)
-            mr = m.replace(geom_friction=friction)
-            d = mjx.make_data(mr).replace(qpos=qpos0, qvel=qvel0)
-            drive = jnp.stack([targets[0], targets[1], targets[0], targets[1]])
+            # This body runs while JAX traces it (each retrace too): the exact sphere-box
+            # contact is in MJX's collision table exactly then, and for this thread only.
+            with sphere_box_contacts():
+                friction = base_friction.at[cids, 0].multiply(friction_scale)
+                mr = m.replace(geom_friction=friction)
+                d = mjx.make_data(mr).replace(qpos=qpos0, qvel=qvel0)
+                drive = jnp.stack([targets[0], targets[1], targets[0], targets[1]])
 
-            def step(d, t):
-                centres = collider_centres(d.qpos, offsets, jnp)
-                mocap = window_positions(centres, blocks, origin, bw, half_widths, jnp)
-                ctrl = jnp.where(t < n_drive, drive, 0.0)
-                d = mjx.step(mr, d.replace(mocap_pos=mocap, ctrl=ctrl))
-                pose = poses_from_qpos(d.qpos, jnp)[0] if record_every else None
-                return d, pose
+                def step(d, t):
+                    centres = collider_centres(d.qpos, offsets, jnp)
+                    mocap = window_positions(centres, blocks, origin, bw, half_widths, jnp)
+                    ctrl = jnp.where(t < n_drive, drive, 0.0)
+                    d = mjx.step(mr, d.replace(mocap_pos=mocap, ctrl=ctrl))
+                    pose = poses_from_qpos(d.qpos, jnp)[0] if record_every else None
+                    return d, pose
 
-            d, poses = jax.lax.scan(step, d, jnp.arange(n_steps))
+                d, poses = jax.lax.scan(step, d, jnp.arange(n_steps))
             traj = poses[record_every - 1 :: record_every] if record_every else None
             return d.qpos, d.qvel, traj
 
