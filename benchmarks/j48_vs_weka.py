@@ -1,10 +1,13 @@
 """Cross-check cloning.learn.j48 (numpy) against the real Weka 3.8.7 J48 on the same ARFF files.
 
-    .venv/bin/python benchmarks/j48_vs_weka.py [--repeats 5] [--datasets iris,wine,...]
+    .venv/bin/python benchmarks/j48_vs_weka.py [--repeats 5] [--datasets iris,wine,...] [--laplace]
 
 Datasets: scikit-learn's bundled iris, wine, breast_cancer, digits (no download) and
 synthetic 8-class data (2000 train rows x 50 features), all with unknown values
 injected with a fixed seed. Train on 2/3, predict the other 1/3 (synthetic: 2000/1000).
+``--laplace`` compares with Weka's J48 ``-A`` (and the option sweep with ``-A`` added):
+Weka prints the same tree with and without it, so the tree text is compared with the
+fit without Laplace, and the Laplace fit must have that fit's structure.
 Prints a table and, last, one JSON line with all numbers.
 
 Needs java and mvn (Weka is fetched from Maven Central by tools/weka/weka_j48.py).
@@ -13,6 +16,7 @@ Needs java and mvn (Weka is fetched from Maven Central by tools/weka/weka_j48.py
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import sys
@@ -30,10 +34,11 @@ import weka_j48  # noqa: E402
 
 from cloning.core.tree import num_leaves, num_nodes, predict, predict_proba  # noqa: E402
 from cloning.learn.arff import write_arff  # noqa: E402
-from cloning.learn.j48 import fit_j48  # noqa: E402
+from cloning.learn.j48 import J48Config, fit_j48  # noqa: E402
 
 SEED = 20240607
 TIE_TOL = 1e-9
+STRUCTURE = ("feature", "threshold", "left", "right", "parent", "missing_left")
 
 
 def _mcar(X, rate, rng):
@@ -95,32 +100,48 @@ def datasets(names=None, large=False):
     return out
 
 
-def compare(name, Xtr, ytr, Xte, yte, K, w, workdir, repeats=1):
+def _weka_options(opts, laplace):
+    return (*opts, "-A") if laplace else tuple(opts)
+
+
+def _fit(Xtr, ytr, K, w, cn, cfg):
+    """(fit with ``cfg``, the tree whose text Weka prints, same structure?, fit seconds).
+
+    Weka's text does not show -A; with ``cfg.laplace`` the text tree is the fit without it."""
+    t0 = time.perf_counter()
+    tree = fit_j48(Xtr, ytr, K, sample_weight=w, class_names=cn, config=cfg)
+    py_s = time.perf_counter() - t0
+    if not cfg.laplace:
+        return tree, tree, True, py_s
+    plain = fit_j48(Xtr, ytr, K, sample_weight=w, class_names=cn, config=dataclasses.replace(cfg, laplace=False))
+    same = all(np.array_equal(getattr(tree, f), getattr(plain, f), equal_nan=True) for f in STRUCTURE)
+    return tree, plain, same, py_s
+
+
+def compare(name, Xtr, ytr, Xte, yte, K, w, workdir, repeats=1, laplace=False):
     cn = [f"c{k}" for k in range(K)]
     tr, te = Path(workdir) / f"{name}_train.arff", Path(workdir) / f"{name}_test.arff"
     write_arff(tr, Xtr, ytr, cn, relation=name, sample_weight=w)
     write_arff(te, Xte, yte, cn, relation=name)
-    t0 = time.perf_counter()
-    tree = fit_j48(Xtr, ytr, K, sample_weight=w, class_names=cn)
-    py_s = time.perf_counter() - t0
-    w = weka_j48.run_j48(tr, te, repeats=repeats)
+    tree, text_tree, same_structure, py_s = _fit(Xtr, ytr, K, w, cn, J48Config(laplace=laplace))
+    wk = weka_j48.run_j48(tr, te, options=_weka_options(("-C", "0.25", "-M", "2"), laplace), repeats=repeats)
     p_py = np.asarray(predict(tree, Xte))
     d_py = np.asarray(predict_proba(tree, Xte))
-    d_wk = np.asarray(w["dist"])
-    p_wk = np.asarray(w["pred"])
+    d_wk = np.asarray(wk["dist"])
+    p_wk = np.asarray(wk["pred"])
     agree = p_py == p_wk
     # a disagreement is a floating-point tie when Weka itself scores both classes equally
     rows = np.arange(len(p_py))
     tie = np.abs(d_wk[rows, p_py] - d_wk[rows, p_wk]) <= TIE_TOL
     return {
-        "dataset": name, "n_train": int(len(ytr)), "n_test": int(len(yte)), "d": int(Xtr.shape[1]), "K": K,
-        "unknown_frac_train": float(np.isnan(Xtr).mean()), "weighted": w is not None,
+        "dataset": name, "laplace": laplace, "n_train": int(len(ytr)), "n_test": int(len(yte)),
+        "d": int(Xtr.shape[1]), "K": K, "unknown_frac_train": float(np.isnan(Xtr).mean()), "weighted": w is not None,
         "agreement": float(agree.mean()), "agreement_ties_ok": float((agree | tie).mean()),
         "max_abs_dist_diff": float(np.abs(d_py - d_wk).max()),
-        "leaves_py": num_leaves(tree), "leaves_weka": w["n_leaves"],
-        "size_py": num_nodes(tree), "size_weka": w["size"],
-        "same_tree_text": _strip_header(w["tree_text"]) == _tree_body(tree, cn),
-        "train_s_py": py_s, "train_s_weka_first": w["build_s_first"], "train_s_weka_best": w["build_s_best"],
+        "leaves_py": num_leaves(tree), "leaves_weka": wk["n_leaves"],
+        "size_py": num_nodes(tree), "size_weka": wk["size"],
+        "same_tree_text": same_structure and _strip_header(wk["tree_text"]) == _tree_body(text_tree, cn),
+        "train_s_py": py_s, "train_s_weka_first": wk["build_s_first"], "train_s_weka_best": wk["build_s_best"],
         "acc_py": float((p_py == yte).mean()), "acc_weka": float((p_wk == yte).mean()),
     }
 
@@ -148,10 +169,8 @@ OPTION_SWEEP = [
 ]
 
 
-def option_sweep(data, workdir):
-    """Non-default J48 options: same tree text and predictions as Weka?"""
-    from cloning.learn.j48 import J48Config
-
+def option_sweep(data, workdir, laplace=False):
+    """Non-default J48 options (each with -A when ``laplace``): same tree text and predictions as Weka?"""
     rows = []
     for name, (Xtr, ytr, Xte, yte, K, w) in data.items():
         cn = [f"c{k}" for k in range(K)]
@@ -159,11 +178,13 @@ def option_sweep(data, workdir):
         write_arff(tr, Xtr, ytr, cn, relation=name, sample_weight=w)
         write_arff(te, Xte, yte, cn, relation=name)
         for opts, cfg in OPTION_SWEEP:
+            opts = _weka_options(opts, laplace)
             r = weka_j48.run_j48(tr, te, options=opts)
-            t = fit_j48(Xtr, ytr, K, sample_weight=w, config=J48Config(**cfg), class_names=cn)
+            t, text_tree, same_structure, _ = _fit(Xtr, ytr, K, w, cn, J48Config(**cfg, laplace=laplace))
             rows.append({"dataset": name, "options": " ".join(opts), "size_py": num_nodes(t), "size_weka": r["size"],
                          "agreement": float(np.mean(np.asarray(predict(t, Xte)) == np.asarray(r["pred"]))),
-                         "same_tree_text": _strip_header(r["tree_text"]) == _tree_body(t, cn)})
+                         "max_abs_dist_diff": float(np.abs(np.asarray(predict_proba(t, Xte)) - np.asarray(r["dist"])).max()),
+                         "same_tree_text": same_structure and _strip_header(r["tree_text"]) == _tree_body(text_tree, cn)})
     return rows
 
 
@@ -194,17 +215,18 @@ def main(argv=None):
     ap.add_argument("--datasets", default="", help="comma-separated subset")
     ap.add_argument("--large", action="store_true", help="add a 10000-row synthetic set")
     ap.add_argument("--option-sweep", action="store_true", help="also check non-default J48 options")
+    ap.add_argument("--laplace", action="store_true", help="J48 -A (J48Config.laplace) everywhere")
     args = ap.parse_args(argv)
     names = [s for s in args.datasets.split(",") if s] or None
     results = []
     with tempfile.TemporaryDirectory() as wd:
         data = datasets(names, args.large)
         for name, (Xtr, ytr, Xte, yte, K, w) in data.items():
-            results.append(compare(name, Xtr, ytr, Xte, yte, K, w, wd, repeats=args.repeats))
+            results.append(compare(name, Xtr, ytr, Xte, yte, K, w, wd, repeats=args.repeats, laplace=args.laplace))
         sweep = []
         if args.option_sweep:
             small = {k: v for k, v in data.items() if k in ("breast_cancer", "digits", "synthetic8_weighted")}
-            sweep = option_sweep(small, wd)
+            sweep = option_sweep(small, wd, laplace=args.laplace)
     hdr = (f"{'dataset':18s} {'n_tr':>5s} {'d':>3s} {'K':>2s} {'agree':>7s} {'agr+tie':>7s} {'leaves py/weka':>14s} "
            f"{'size py/weka':>13s} {'text':>5s} {'max|dP|':>8s} {'py s':>7s} {'weka s 1st/best':>16s}")
     print(hdr)
@@ -215,10 +237,11 @@ def main(argv=None):
               f"{r['size_py']:6d}/{r['size_weka']:<6d} {'same' if r['same_tree_text'] else 'diff':>5s} {r['max_abs_dist_diff']:8.1e} "
               f"{r['train_s_py']:7.3f} {r['train_s_weka_first']:7.3f}/{r['train_s_weka_best']:<7.3f}")
     for r in sweep:
-        print(f"options {r['options']:45s} {r['dataset']:20s} size {r['size_py']:4d}/{r['size_weka']:<4d} "
-              f"agree {r['agreement']:7.2%} text {'same' if r['same_tree_text'] else 'diff'}")
+        print(f"options {r['options']:48s} {r['dataset']:20s} size {r['size_py']:4d}/{r['size_weka']:<4d} "
+              f"agree {r['agreement']:7.2%} text {'same' if r['same_tree_text'] else 'diff'} "
+              f"max|dP| {r['max_abs_dist_diff']:.1e}")
     summary = {
-        "benchmark": "j48_vs_weka", "weka": "3.8.7", "machine": _cpu(), "java": _java(),
+        "benchmark": "j48_vs_weka", "weka": "3.8.7", "laplace": args.laplace, "machine": _cpu(), "java": _java(),
         "python": platform.python_version(), "results": results, "option_sweep": sweep,
         "min_agreement": min(r["agreement"] for r in results),
     }

@@ -20,6 +20,9 @@ numeric attributes:
 - ``C45PruneableClassifierTree``: ``collapse`` then error-based pruning with
   ``Stats.addErrs`` (CF = 0.25 as a Java float) and subtree raising (the largest branch
   is re-grown on all the node's data and re-pruned).
+- ``-A`` (``useLaplace``, :attr:`J48Config.laplace`): only ``distributionForInstance``
+  changes (``ClassifierTree.getProbsLaplace``); the leaves of the returned tree then hold
+  Laplace pseudo-counts instead of class weights (see :func:`_laplace_leaves`).
 
 Tolerances (``Utils.SMALL = 1e-6``) and tie-breaking follow the Java code, so the trees
 agree with Weka's except for floating-point ties (summation order differs).
@@ -44,7 +47,13 @@ _LOG2 = math.log(2.0)
 
 @dataclasses.dataclass(frozen=True)
 class J48Config:
-    """Weka J48 options (defaults = Weka's ``-C 0.25 -M 2``)."""
+    """Weka J48 options (defaults = Weka's ``-C 0.25 -M 2``).
+
+    ``laplace`` (Weka ``-A``, ``useLaplace``) smooths the leaf class distributions that
+    ``distributionForInstance`` gives: n_a = training weight of class a at the leaf,
+    n = its total, K = number of classes (absent ones included). It does not change
+    the tree's structure (growing and pruning never read it).
+    """
 
     confidence: float = 0.25  # -C
     min_num_obj: int = 2  # -M
@@ -53,6 +62,7 @@ class J48Config:
     collapse: bool = True  # not -O
     use_mdl_correction: bool = True  # not -J
     split_point_actual_value: bool = True  # not -doNotMakeSplitPointActualValue
+    laplace: bool = False  # -A (useLaplace): leaf P(a|s) = (n_a + 1) / (n + K)
 
     def __post_init__(self) -> None:
         if not (0.0 < self.confidence < 1.0):
@@ -534,6 +544,23 @@ def _to_arrays(root: _Node, n_features: int, K: int, feature_names, units, class
     )
 
 
+def _laplace_leaves(tree: Tree) -> Tree:
+    """Weka's ``-A``: every leaf's class weights (n_classes,) plus one pseudo-count per class.
+
+    Weka (``ClassifierTree.getProbsLaplace``) gives a reached leaf the probabilities
+    ``Distribution.laplaceProb`` = (n_a + 1) / (n + K), and a known value that reaches an
+    empty son its parent's bag the same way (or the parent's total when that bag weighs
+    nothing: what an empty leaf's value already holds, see :func:`_to_arrays`). An
+    unknown value sums the sons' Laplace probabilities weighted by the training
+    proportions, as for the plain probabilities. The evaluator normalises every leaf's
+    value before it weighs the leaves, so storing n_a + 1 gives exactly these
+    probabilities on every path, fractional ones included. Inner nodes keep their
+    training class weights (the evaluator does not read them).
+    """
+    value = np.where(tree.is_leaf[:, None], tree.value + 1.0, tree.value)
+    return dataclasses.replace(tree, value=value)
+
+
 def fit_j48(
     X,
     y,
@@ -553,6 +580,9 @@ def fit_j48(
     of values of the class attribute does). sample_weight: (n,) >= 0, default 1.
     ``reference_impl=True`` evaluates the attributes one by one (a literal transcription
     of C45Split, slower); the default evaluates all attributes of a node at once.
+    With ``config.laplace`` the leaves' ``value`` are Laplace pseudo-counts n_a + 1 (so
+    ``predict_proba`` is Weka's ``-A`` distribution and ``to_text`` prints n + K and the
+    pseudo-count errors); the structure is that of the fit without it.
     """
     X = np.asarray(X, dtype=np.float64)
     if X.ndim != 2:
@@ -590,4 +620,5 @@ def fit_j48(
         lr.collapse(root)
     if config.prune:
         lr.prune(root)
-    return _to_arrays(root, d, K, feature_names, units, class_names)
+    tree = _to_arrays(root, d, K, feature_names, units, class_names)
+    return _laplace_leaves(tree) if config.laplace else tree

@@ -113,13 +113,19 @@ def _defaults(kind: str) -> dict:
     }[kind]
 
 
+# options a kind also accepts beyond its defaults; recorded in Model.options only when
+# given, so the model files of fits without them are unchanged
+_EXTRA_OPTIONS = {"j48": ("laplace",)}  # laplace: Weka J48 -A (J48Config.laplace)
+
+
 def fit_learner(kind: str, X, y, *, n_classes: int = N_CLASSES, seed: int = 0, sample_weight=None,
                 feature_names: Sequence[str] | None = None, units: Sequence[str] | None = None,
                 class_names: Sequence[str] | None = None, **options) -> Model:
     """Fit learner ``kind`` on X (n, d) float (NaN = unknown), y (n,) int in [0, n_classes).
 
-    ``options`` override the kind's defaults (see :func:`_defaults`); ``seed`` fixes any
-    randomness (CART tie-breaking, SVC's Platt CV, AdaBoost). Returns a :class:`Model`.
+    ``options`` override the kind's defaults (see :func:`_defaults`; j48 also takes
+    ``laplace``, Weka's -A, default off); ``seed`` fixes any randomness (CART
+    tie-breaking, SVC's Platt CV, AdaBoost). Returns a :class:`Model`.
     """
     if kind not in LEARNERS:
         raise ValueError(f"kind: unknown learner {kind!r}; expected one of {LEARNERS}")
@@ -130,9 +136,10 @@ def fit_learner(kind: str, X, y, *, n_classes: int = N_CLASSES, seed: int = 0, s
     y = y.astype(np.int64)
     if X.shape[0] == 0 or y.min() < 0 or y.max() >= n_classes:
         raise ValueError(f"y: expected class ids in [0, {n_classes}) and at least one row")
-    unknown = set(options) - set(_defaults(kind))
+    accepted = {*_defaults(kind), *_EXTRA_OPTIONS.get(kind, ())}
+    unknown = set(options) - accepted
     if unknown:
-        raise ValueError(f"{kind}: unknown options {sorted(unknown)}; expected some of {sorted(_defaults(kind))}")
+        raise ValueError(f"{kind}: unknown options {sorted(unknown)}; expected some of {sorted(accepted)}")
     opts = {**_defaults(kind), **options}
     classes = tuple(int(c) for c in np.unique(y))
     if class_names is None:
@@ -146,7 +153,8 @@ def fit_learner(kind: str, X, y, *, n_classes: int = N_CLASSES, seed: int = 0, s
                   n_features=X.shape[1])
 
     if kind == "j48":
-        cfg = J48Config(confidence=opts["confidence"], min_num_obj=opts["min_num_obj"])
+        cfg = J48Config(confidence=opts["confidence"], min_num_obj=opts["min_num_obj"],
+                        laplace=bool(opts.get("laplace", False)))
         tree = fit_j48(X, y, n_classes, sample_weight=sample_weight, config=cfg, feature_names=feature_names,
                        units=units, class_names=class_names)
         return Model(tree=tree, missing="fractional", **common)

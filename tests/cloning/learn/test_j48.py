@@ -207,6 +207,34 @@ def test_missing_value_is_weighted_sum_of_branches():
     np.testing.assert_allclose(predict_proba(t, np.array([[np.nan]]), missing="one_side")[0], pl)
 
 
+def test_laplace_leaves_by_hand():
+    """-A: (n_a + 1) / (n + K) at every leaf, K counting absent classes; the tree is unchanged."""
+    t, X, y = _stump()  # leaves: 27 / 3 (left), 0 / 10 (right)
+    a = fit_j48(X, y, 2, config=J48Config(laplace=True))
+    for name in ("feature", "threshold", "left", "right", "parent", "missing_left"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(t, name))
+    pl, pr = predict_proba(a, np.array([[-1.0], [1.0]]))
+    np.testing.assert_allclose(pl, [28 / 32, 4 / 32], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(pr, [1 / 12, 11 / 12], rtol=0, atol=1e-15)
+    # an unknown value sums the leaves' Laplace probabilities in the training proportions
+    np.testing.assert_allclose(predict_proba(a, np.array([[np.nan]]))[0], 0.75 * pl + 0.25 * pr, atol=1e-15)
+    # with 8 classes, the 6 absent ones get 1 / (n + 8) each
+    a8 = fit_j48(X, y, 8, config=J48Config(laplace=True))
+    np.testing.assert_allclose(predict_proba(a8, np.array([[1.0]]))[0], np.array([1, 11, 1, 1, 1, 1, 1, 1]) / 18,
+                               atol=1e-15)
+
+
+def test_laplace_passes_through_fit_learner():
+    from cloning.learn.learners import fit_learner
+
+    X, y, _ = noisy_data(n=300, missing=0.1)
+    m = fit_learner("j48", X, y, laplace=True)
+    ref = fit_j48(X, y, 8, config=J48Config(laplace=True))
+    np.testing.assert_allclose(m.predict_proba(X), predict_proba(ref, X), rtol=0, atol=1e-15)
+    assert m.options["laplace"] is True and np.all(m.predict_proba(X) > 0)
+    assert "laplace" not in fit_learner("j48", X, y).options  # default fits record what they did before
+
+
 def test_missing_in_training_are_fractional():
     X, y, K = noisy_data(n=400, noise=0.0)
     X[:40, 0] = np.nan  # unknown on the root feature
@@ -348,17 +376,25 @@ def _weka_case(name):
     return X[:350], y[:350], X[350:], y[350:], 8, w[:350]
 
 
+@pytest.mark.parametrize("laplace", [False, True], ids=["default", "laplace"])
 @pytest.mark.parametrize("name", ["iris_nan", "synthetic8_weighted"])
-def test_agrees_with_weka(weka, tmp_path, name):
+def test_agrees_with_weka(weka, tmp_path, name, laplace):
     Xtr, ytr, Xte, yte, K, w = _weka_case(name)
     cn = [f"c{k}" for k in range(K)]
     write_arff(tmp_path / "tr.arff", Xtr, ytr, cn, sample_weight=w)
     write_arff(tmp_path / "te.arff", Xte, yte, cn)
-    r = weka.run_j48(tmp_path / "tr.arff", tmp_path / "te.arff")
-    t = fit_j48(Xtr, ytr, K, sample_weight=w, class_names=cn)
+    r = weka.run_j48(tmp_path / "tr.arff", tmp_path / "te.arff",
+                     options=("-C", "0.25", "-M", "2", *(("-A",) if laplace else ())))
+    t = fit_j48(Xtr, ytr, K, sample_weight=w, class_names=cn, config=J48Config(laplace=laplace))
     assert (num_leaves(t), num_nodes(t)) == (r["n_leaves"], r["size"])
+    # Weka prints the same tree with and without -A; a Laplace fit has the plain fit's
+    # structure and leaf class weights + 1 (to_text of it would print the pseudo-counts)
+    plain = fit_j48(Xtr, ytr, K, sample_weight=w, class_names=cn) if laplace else t
+    for field in ("feature", "threshold", "left", "right", "parent", "missing_left"):
+        np.testing.assert_array_equal(getattr(t, field), getattr(plain, field))
+    np.testing.assert_array_equal(t.value, plain.value + laplace * plain.is_leaf[:, None])
     body = "\n".join(ln for ln in r["tree_text"].splitlines()[3:] if ln.strip())
-    assert "\n".join(ln for ln in to_text(t).splitlines() if ln.strip()) == body
+    assert "\n".join(ln for ln in to_text(plain).splitlines() if ln.strip()) == body
     np.testing.assert_allclose(predict_proba(t, Xte), np.asarray(r["dist"]), atol=1e-9)
     assert np.mean(predict(t, Xte) == np.asarray(r["pred"])) >= 0.99
 
