@@ -1,9 +1,10 @@
 """``emu console``: the console's flags and its serve-until-Ctrl-C loop.
 
 `add_console_arguments(parser)` declares the flags on a parser of the ``emu`` tree
-(`cloning.app.cli`); `run_console(args)` turns them into a `ConsoleConfig`, starts the
-server of `cloning.console.server` on 127.0.0.1 and serves until Ctrl-C. Also
-``python -m cloning.console.commands ...``. See docs/console.md.
+(`cloning.app.cli`); `run_console(args)` turns them into a `ConsoleConfig`
+(`cloning.console.session`), starts the server of `cloning.console.server` on 127.0.0.1
+and serves until Ctrl-C. Also ``python -m cloning.console.commands ...``. See
+docs/console.md.
 """
 
 from __future__ import annotations
@@ -12,7 +13,8 @@ import argparse
 import os
 import sys
 
-from cloning.console.server import ConsoleConfig, make_server
+from cloning.console.server import make_server
+from cloning.console.session import ConsoleConfig
 from emu_mjx.commands import HelpFormatter
 
 __all__ = ["add_console_arguments", "run_console"]

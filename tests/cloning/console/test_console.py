@@ -1,5 +1,6 @@
-"""The human instructor console: API robustness rules, recording, evaluation rule, and an
-end-to-end drive in a real headless Chromium (Debian's package) driven by Playwright."""
+"""The human instructor console: its pictures, API robustness rules, recording, evaluation
+rule, and an end-to-end drive in a real headless Chromium (Debian's package) driven by
+Playwright."""
 
 import glob
 import json
@@ -12,7 +13,9 @@ import urllib.request
 import numpy as np
 import pytest
 
-from cloning.console.server import ConsoleConfig, make_server
+from cloning.console.imaging import colour_table, data_url, false_colour, png_bytes, range_png
+from cloning.console.server import make_server
+from cloning.console.session import ConsoleConfig
 from emu_mjx import ACTION_NAMES, Outcome, TerrainSpec, build_terrain, flat_spec, make_backend
 from emu_mjx.sim import RestState
 from search.traces import read_traces, table_to_episodes
@@ -89,6 +92,32 @@ def only_episode(path):
 
 def no_temp_files(out):
     return not [f for f in glob.glob(os.path.join(out, "**", "*"), recursive=True) if ".tmp" in os.path.basename(f)]
+
+
+# --------------------------------------------------------------------------------------
+# Images
+# --------------------------------------------------------------------------------------
+
+
+def test_png_decodes_to_the_same_pixels_and_false_colour_follows_its_scale():
+    import base64
+    import io
+
+    from PIL import Image
+
+    rgb = np.random.default_rng(0).integers(0, 256, (7, 5, 3)).astype(np.uint8)
+    assert np.array_equal(np.asarray(Image.open(io.BytesIO(png_bytes(rgb))).convert("RGB")), rgb)
+    a = np.array([[0.3, 2.0, np.nan], [-1.0, 9.0, 0.64]])  # m: the ends, no return, beyond both ends, 51/255 up
+    img = false_colour(a, 0.3, 2.0, "turbo")
+    table = colour_table("turbo")
+    assert img.shape == (2, 3, 3) and img.dtype == np.uint8
+    assert np.array_equal(img[0, 0], table[0]) and np.array_equal(img[0, 1], table[255])
+    assert np.array_equal(img[0, 2], [0, 0, 0]) and np.array_equal(img[1, 0], table[0])
+    assert np.array_equal(img[1, 1], table[255]) and np.array_equal(img[1, 2], table[51])
+    url = range_png(a)
+    assert url == data_url(img) and base64.b64decode(url.removeprefix("data:image/png;base64,")) == png_bytes(img)
+    with pytest.raises(ValueError, match="H, W, 3"):
+        png_bytes(np.zeros((4, 4), np.uint8))
 
 
 # --------------------------------------------------------------------------------------
