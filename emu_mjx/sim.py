@@ -36,6 +36,7 @@ __all__ = [
     "Backend",
     "RunNoise",
     "draw_run_noise",
+    "padded_batch",
     "run_noise_uniforms",
     "scale_run_noise",
     "classify_outcomes",
@@ -245,11 +246,17 @@ def draw_run_noise(keys, physics: PhysicsParams) -> RunNoise:
     # many. The draws are per key, so padding changes none of them.
     keys = np.asarray(keys).astype(np.uint32)
     B = keys.shape[0]
-    P = 1 << max(3, (B - 1).bit_length())
+    P = padded_batch(B)
     if 0 < B < P:
         keys = np.concatenate([keys, np.broadcast_to(keys[:1], (P - B, 2))])
     u = np.asarray(jax.vmap(run_noise_uniforms)(jnp.asarray(keys)), np.float64)[:B]
     return RunNoise(*scale_run_noise(u, physics, np).T)
+
+
+def padded_batch(n: int, minimum: int = 8) -> int:
+    """The batch size a call of ``n`` runs is padded to: the smallest power of two >= n and
+    >= ``minimum`` (so jitted functions compile for few shapes)."""
+    return max(int(minimum), 1 << max(0, int(n) - 1).bit_length())
 
 
 def run_noise_uniforms(key):

@@ -26,7 +26,7 @@ from emu_mjx.scene import (
     window_positions,
     windowed_scene_xml,
 )
-from emu_mjx.sim import Backend, TerrainBatch, poses_from_qpos
+from emu_mjx.sim import Backend, TerrainBatch, padded_batch, poses_from_qpos
 
 __all__ = ["MjxBackend"]
 
@@ -111,7 +111,7 @@ class MjxBackend(Backend):
         # Pad the batch to a bucket size so callers whose batch shrinks (episodes that
         # finish, A* frontiers) reuse a few compiled shapes instead of compiling each.
         B = len(qpos0)
-        P = _bucket(B)
+        P = padded_batch(B)
         pad = lambda a: np.concatenate([np.asarray(a), np.repeat(np.asarray(a)[:1], P - B, 0)]) if P > B else a  # noqa: E731
         fn = self._compiled(int(record_every))
         f = _float()
@@ -125,11 +125,6 @@ class MjxBackend(Backend):
             jnp.asarray(pad(friction_scale), f),
         )
         return np.asarray(qpos)[:B], np.asarray(qvel)[:B], None if traj is None else np.asarray(traj)[:B]
-
-
-def _bucket(n: int) -> int:
-    """Smallest batch size >= n in {8, 16, 32, ...} (powers of two)."""
-    return max(8, 1 << (int(n) - 1).bit_length())
 
 
 def _float():
