@@ -1,15 +1,40 @@
-"""The main job: terrains -> autonomous instructor -> dataset -> J48 -> export -> evaluation -> report.
+"""The main job, as a list of stages: instructors' demonstrations -> datasets -> J48 ->
+exported controllers -> held-out evaluation -> report.
 
-`run_pipeline(config, out_dir)` writes::
+`run_pipeline(config, out_dir)` runs these stages, each a function of its inputs:
+
+    instruct       the autonomous instructor (A* over teleported rollouts, `search.batch`)
+                   demonstrates on the training terrains
+    dataset        its demonstrations replayed through the simulated sensors, world model
+                   and both feature extractors
+    select         its training size chosen by task performance on the selection terrains
+                   (paper II-D): one tree per fraction of the examples, each run there
+    train+export   per cloned controller (instructor x extractor x Robot Stuck on/off): J48
+                   on the instructor's examples, exported as a numpy-only package
+    evaluate       per controller, episodes on the held-out terrains: the cloned ones and
+                   the baselines (Always Forward, Default MDP, the A* oracle, Human Expert)
+    report         `cloning.evaluate.report` over all of them
+
+An instructor is a function of the run that returns its labelled examples and how
+controllers are cloned from them (`_TrainingSet`), or None when the configuration gives
+it nothing; `_INSTRUCTORS` lists them. Two today: the autonomous instructor (the
+instruct, dataset and select stages) and the human console's demonstrations
+(`PipelineConfig.human_train_dir`: all examples, no sensing footprint). Another
+instructor is another function in that list; the stages after it take the list as it is.
+
+The run folder::
 
     out_dir/
       config.json              the exact configuration and seeds
       instruct/                demonstration traces (search.batch, resumable) + manifest
       dataset.parquet          labelled examples (both feature sets) + dataset.<extractor>.arff
-      models/<extractor>/      exported controller packages (numpy only), tree text
-      selection.json           training size chosen by task performance (paper II-D)
-      report/                  the evaluation report (cloning.evaluate.report): summary.md, figures,
-                               rules, config, rerun recordings
+      dataset.human.parquet    the human demonstrations' examples (with human_train_dir)
+      selection.json           training size chosen by task performance
+      models/<package>/        exported controller packages (numpy only); rules.txt, every tree as text
+      eval/<selection|evaluation>/  finished episodes, one file per controller
+      stages.json              fingerprints of the finished stages
+      report/                  the evaluation report: summary.md, results.json, figures, rules,
+                               config, rerun recordings
 
 The default is small enough for a 2-core CPU in a few minutes; `PipelineConfig.full()`
 is the paper's size (500 evaluation episodes per controller) for a GPU machine.
@@ -19,9 +44,9 @@ run keeps what it finished. The instructor's shards are kept by `search.batch`; 
 dataset and every controller's episodes (size selection and evaluation) are recorded in
 ``out_dir/stages.json`` with a fingerprint of everything they depend on (configuration,
 input files' contents, the controller package's model file) and are reused only when it
-matches. Training and export are redone (deterministic, and cheap next to episodes).
-Training and evaluation terrains come from different seeds and `check_disjoint` refuses
-any overlap; the size-selection terrains come from a third seed.
+matches (`_Stages.reuse`). Training and export are redone (deterministic, and cheap next
+to episodes). Training and evaluation terrains come from different seeds and
+`check_disjoint` refuses any overlap; the size-selection terrains come from a third seed.
 """
 
 from __future__ import annotations
@@ -30,8 +55,11 @@ import dataclasses
 import json
 import os
 import time
+from typing import Callable
 
 import numpy as np
+
+from emu_mjx.files import atomic_target, atomic_write, atomic_write_json
 
 __all__ = ["PipelineConfig", "run_pipeline"]
 
@@ -113,13 +141,6 @@ def _log(msg: str) -> None:
     print(f"[emu] {msg}", flush=True)
 
 
-def _write_json(path: str, obj) -> None:
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o))
-    os.replace(tmp, path)
-
-
 def _fingerprint(obj) -> str:
     """sha256 of a JSON-able description (sorted keys; numbers and strings as JSON writes them)."""
     import hashlib
@@ -153,15 +174,25 @@ class _Stages:
 
     def mark(self, key: str, fingerprint: str) -> None:
         self.done[key] = fingerprint
-        _write_json(self.path, self.done)
+        atomic_write_json(self.path, self.done)
+
+    def reuse(self, key: str, inputs: dict, path: str, compute: Callable, save: Callable, load: Callable):
+        """Stage `key`'s result: ``load(path)`` when it was finished before from the same
+        `inputs` (a JSON-able description, fingerprinted), else ``compute()``, written with
+        ``save(path, result)`` and marked finished. Returns (result, reused)."""
+        fingerprint = _fingerprint(inputs)
+        if self.finished(key, fingerprint, path):
+            return load(path), True
+        result = compute()
+        save(path, result)
+        self.mark(key, fingerprint)
+        return result, False
 
 
 def _save_results(path: str, r) -> None:
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    tmp = f"{path}.tmp{os.getpid()}.npz"
-    np.savez(tmp, controller=np.array(r.controller), outcome=np.asarray(r.outcome, str), steps=r.steps,
-             poses=r.poses, actions=r.actions)
-    os.replace(tmp, path)
+    with atomic_target(path) as tmp:  # the temporary name ends in .npz: np.savez adds nothing
+        np.savez(tmp, controller=np.array(r.controller), outcome=np.asarray(r.outcome, str), steps=r.steps,
+                 poses=r.poses, actions=r.actions)
 
 
 def _load_results(path: str):
@@ -183,6 +214,79 @@ def _controller_identity(c) -> dict:
     return {"controller": type(c).__name__, "name": c.name, "params": params}
 
 
+@dataclasses.dataclass(frozen=True)
+class _Run:
+    """What every stage reads: the configuration, the run folder and its record of
+    finished stages, the three disjoint terrain sets (`TerrainSpec` tuples) and what
+    config.json holds."""
+
+    cfg: PipelineConfig
+    out_dir: str  # absolute
+    progress: bool
+    stages: _Stages
+    train_specs: tuple
+    select_specs: tuple
+    eval_specs: tuple
+    config: dict  # {"pipeline": cfg.to_dict(), "train_seeds": [...], "eval_seeds": [...]}
+
+    @property
+    def models_dir(self) -> str:
+        return os.path.join(self.out_dir, "models")
+
+    def dataset_config(self):
+        """How every instructor's demonstrations are replayed into examples."""
+        from cloning.learn.dataset import DatasetConfig
+
+        return DatasetConfig(seed=self.cfg.train_seed, sensor_cell=self.cfg.sensor_cell)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Examples:
+    """Labelled examples as J48 trains on them.
+
+    Attributes:
+      table: `cloning.learn.dataset` table, one row per demonstration step.
+      footprint: the sensing-footprint filter (m) for steps that have a footprint, or None.
+      seed: seed of the random subset when a fraction of the examples is kept.
+    """
+
+    table: object
+    footprint: tuple[float, float] | None
+    seed: int
+
+
+@dataclasses.dataclass(frozen=True)
+class _TrainingSet:
+    """One instructor's examples and how controllers are cloned from them.
+
+    Attributes:
+      instructor: the paper's name for it ("Autonomous", "Human"); starts each controller's label.
+      package_prefix: its packages are models/<prefix><extractor>-<stuck|nostuck>.
+      examples: its labelled examples.
+      fractions: extractor -> fraction of the examples each tree is trained on.
+      provenance: extractor -> what each package records of its training (plus "examples").
+      notes: entries it adds to the report's configuration.
+    """
+
+    instructor: str
+    package_prefix: str
+    examples: _Examples
+    fractions: dict
+    provenance: dict
+    notes: dict
+
+
+@dataclasses.dataclass(frozen=True)
+class _Clone:
+    """An exported cloned controller: the controller, its tree as text, the number of
+    examples it was trained on and its number of leaves."""
+
+    controller: object  # cloning.evaluate.cloned.ClonedController
+    rules: str
+    examples: int
+    leaves: int
+
+
 def _train(table, extractor: str, footprint, fraction: float, seed: int):
     from cloning.learn.dataset import examples, filter_footprint
     from cloning.learn.learners import fit_learner
@@ -201,64 +305,72 @@ def _train(table, extractor: str, footprint, fraction: float, seed: int):
     return model, len(y), names, units
 
 
-def _evaluate(controllers, backend, terrains, cfg: PipelineConfig, seed: int, progress: bool,
-              stages: "_Stages | None" = None, tag: str = ""):
-    """Episodes of every controller. On MJX, cloned controllers and Always Forward run with
-    the controller inside the JAX loop (`cloning.evaluate.episodes_jax`); on the native backend, and
-    for Default MDP, through the Python harness with the exported package's runtime.
-    With `stages`, a controller whose episodes were finished before (same fingerprint) is
-    read back from ``eval/<tag>/`` instead of run again."""
-    from cloning.evaluate.cloned import ClonedController, make_sensor
+def _clone(examples: _Examples, extractor: str, fraction: float, stuck: bool, package: str, label: str,
+           provenance: dict) -> _Clone:
+    """Train -> export -> controller -> rules: J48 on `fraction` of `examples` with
+    `extractor`'s features, exported to the folder `package` with the Robot Stuck rule on
+    or off, as the controller called `label`."""
+    from cloning.core.stuck import StuckParams
+    from cloning.core.tree import num_leaves, to_text
+    from cloning.deploy.export import export_controller
+    from cloning.evaluate.cloned import ClonedController
+
+    model, n_train, names, units = _train(examples.table, extractor, examples.footprint, fraction, examples.seed)
+    export_controller(model, package, extractor=extractor, stuck=StuckParams(), stuck_enabled=stuck, overwrite=True,
+                      provenance={**provenance, "examples": n_train})
+    return _Clone(ClonedController(package, label), to_text(model.tree, names, units, None), n_train,
+                  int(num_leaves(model.tree)))
+
+
+def _episodes(c, backend, terrains, ec, sense, cfg: PipelineConfig, progress: bool):
+    """One controller's episodes. On MJX, cloned controllers and Always Forward run with
+    the controller inside the JAX loop (`cloning.evaluate.episodes_jax`); on the native
+    backend, and for Default MDP, through the Python harness with the exported package's
+    runtime."""
+    from cloning.evaluate.cloned import ClonedController
     from cloning.evaluate.controllers import AlwaysForward
     from cloning.evaluate.episodes_jax import TreePolicy, run_episodes_jax
-    from cloning.evaluate.harness import EpisodeConfig, run_episodes
+    from cloning.evaluate.harness import run_episodes
 
+    if cfg.backend == "mjx" and isinstance(c, (ClonedController, AlwaysForward)):
+        policy = TreePolicy.from_package(c.package_dir, c.name) if isinstance(c, ClonedController) else TreePolicy()
+        return run_episodes_jax(policy, backend, terrains, ec, sensor_cell=cfg.sensor_cell)
+    return run_episodes(c, backend, np.arange(len(terrains)), ec, sense=sense, progress=progress)
+
+
+def _evaluate(run: _Run, tag: str, controllers, backend, terrains, seed: int, progress: bool) -> dict:
+    """Stage evaluate, per controller: name -> `EpisodeResults` on `terrains` (one episode
+    each, noise and episode seed `seed`). A controller whose episodes were finished before
+    (same identity, episode settings, terrains, backend and sensor cell) is read back from
+    ``eval/<tag>/`` instead of run again."""
+    from cloning.evaluate.cloned import make_sensor
+    from cloning.evaluate.harness import EpisodeConfig
+
+    cfg = run.cfg
     sense = make_sensor(terrains, cell=cfg.sensor_cell, seed=seed)
     ec = EpisodeConfig(step_budget=cfg.step_budget, seed=seed)
     out = {}
     for c in controllers:
         t0 = time.perf_counter()
-        fp = key = path = None
-        if stages is not None:
-            fp = _fingerprint({"controller": _controller_identity(c), "episodes": dataclasses.asdict(ec),
-                               "terrains": [t.spec.to_json() for t in terrains], "backend": cfg.backend,
-                               "sensor_cell": cfg.sensor_cell})
-            key = f"episodes/{tag}/{c.name}"
-            path = os.path.join(os.path.dirname(stages.path), "eval", tag, _fingerprint(c.name)[:16] + ".npz")
-            if stages.finished(key, fp, path):
-                out[c.name] = r = _load_results(path)
-                _log(f"  {c.name}: {r.successes}/{r.n} reached the goal {r.breakdown()} (finished before)")
-                continue
-        if cfg.backend == "mjx" and isinstance(c, (ClonedController, AlwaysForward)):
-            policy = TreePolicy.from_package(c.package_dir, c.name) if isinstance(c, ClonedController) else TreePolicy()
-            r = run_episodes_jax(policy, backend, terrains, ec, sensor_cell=cfg.sensor_cell)
-        else:
-            r = run_episodes(c, backend, np.arange(len(terrains)), ec, sense=sense, progress=progress)
+        inputs = {"controller": _controller_identity(c), "episodes": dataclasses.asdict(ec),
+                  "terrains": [t.spec.to_json() for t in terrains], "backend": cfg.backend,
+                  "sensor_cell": cfg.sensor_cell}
+        path = os.path.join(run.out_dir, "eval", tag, _fingerprint(c.name)[:16] + ".npz")
+        r, reused = run.stages.reuse(f"episodes/{tag}/{c.name}", inputs, path,
+                                     lambda c=c: _episodes(c, backend, terrains, ec, sense, cfg, progress),
+                                     _save_results, _load_results)
         out[c.name] = r
-        if stages is not None:
-            _save_results(path, r)
-            stages.mark(key, fp)
-        _log(f"  {c.name}: {r.successes}/{r.n} reached the goal {r.breakdown()} ({time.perf_counter() - t0:.1f} s)")
+        took = "finished before" if reused else f"{time.perf_counter() - t0:.1f} s"
+        _log(f"  {c.name}: {r.successes}/{r.n} reached the goal {r.breakdown()} ({took})")
     return out
 
 
-def run_pipeline(cfg: PipelineConfig, out_dir: str, progress: bool = True) -> dict:
-    """Run the whole pipeline into `out_dir`; returns the report's summary dict."""
-    from cloning.core.stuck import StuckParams
-    from cloning.core.tree import num_leaves, to_text
-    from cloning.deploy.export import export_controller
-    from cloning.evaluate.cloned import ClonedController
-    from cloning.evaluate.controllers import AlwaysForward
+def _prepare(cfg: PipelineConfig, out_dir: str, progress: bool) -> _Run:
+    """The run folder, the three terrain sets (checked pairwise disjoint) and config.json."""
     from cloning.evaluate.harness import check_disjoint
-    from cloning.evaluate.report import Recording, write_report
-    from cloning.learn.dataset import DatasetConfig, build_dataset, export_arff, read_dataset, write_dataset
-    from emu_mjx import build_terrain, make_backend, random_sequence_specs
-    from search.astar import SearchConfig
-    from search.batch import run_batch, terrain_specs
-    from search.default_mdp import DefaultMDP
-    from search.instructor import InstructorConfig
+    from emu_mjx import random_sequence_specs
+    from search.batch import terrain_specs
 
-    t_start = time.perf_counter()
     out_dir = os.path.abspath(out_dir)
     os.makedirs(out_dir, exist_ok=True)
     if len({cfg.train_seed, cfg.eval_seed, cfg.select_seed}) != 3:
@@ -271,139 +383,203 @@ def run_pipeline(cfg: PipelineConfig, out_dir: str, progress: bool = True) -> di
     check_disjoint(select_specs, eval_specs)
     config = {"pipeline": cfg.to_dict(), "train_seeds": sorted({int(s.seed) for s in train_specs}),
               "eval_seeds": sorted({int(s.seed) for s in eval_specs})}
-    _write_json(os.path.join(out_dir, "config.json"), config)
+    atomic_write_json(os.path.join(out_dir, "config.json"), config)
+    os.makedirs(os.path.join(out_dir, "models"), exist_ok=True)
+    return _Run(cfg, out_dir, progress, _Stages(out_dir), tuple(train_specs), tuple(select_specs),
+                tuple(eval_specs), config)
 
-    # 1. The autonomous instructor (A* over teleported rollouts) on the training terrains.
+
+def _instruct(run: _Run) -> tuple[dict, list[str]]:
+    """Stage instruct: the autonomous instructor on the training terrains (its shards are
+    kept and resumed by `search.batch`). Returns the batch's summary and its shard files."""
+    from search.astar import SearchConfig
+    from search.batch import run_batch
+    from search.instructor import InstructorConfig
+
+    cfg = run.cfg
     _log(f"1/5 autonomous instructor on {cfg.train_terrains} training terrains (seed {cfg.train_seed}, {cfg.backend})")
     icfg = InstructorConfig(search=SearchConfig(max_expansions=cfg.max_expansions, batch_nodes=cfg.batch_nodes,
                                                 heuristic_weight=cfg.heuristic_weight))
-    summary = run_batch(os.path.join(out_dir, "instruct"), cfg.train_terrains, cfg.train_seed, cfg.backend,
-                        pool=cfg.instruct_pool, config=icfg, progress=progress)
+    folder = os.path.join(run.out_dir, "instruct")
+    summary = run_batch(folder, cfg.train_terrains, cfg.train_seed, cfg.backend, pool=cfg.instruct_pool,
+                        config=icfg, progress=run.progress)
     _log(f"    solved {summary.get('solved')}/{summary.get('terrains')} terrains, {summary.get('steps')} steps, "
          f"{summary.get('expansions')} node expansions")
-    shards = sorted(os.path.join(out_dir, "instruct", "shards", f)
-                    for f in os.listdir(os.path.join(out_dir, "instruct", "shards")) if f.endswith(".parquet"))
+    shards = sorted(os.path.join(folder, "shards", f)
+                    for f in os.listdir(os.path.join(folder, "shards")) if f.endswith(".parquet"))
+    return summary, shards
 
-    # 2. Dataset: replay with simulated sensors -> world model -> both feature extractors.
+
+def _dataset(run: _Run, shards: list[str]):
+    """Stage dataset: the demonstrations replayed through the simulated sensors, world
+    model and feature extractors (reused while the shards' contents and the replay
+    settings are the same), written as dataset.parquet and one ARFF per extractor."""
+    from cloning.learn.dataset import build_dataset, export_arff, read_dataset, write_dataset
+
     _log("2/5 dataset: replaying demonstrations through sensors, world model and feature extractors")
-    dcfg = DatasetConfig(seed=cfg.train_seed, sensor_cell=cfg.sensor_cell)
-    stages = _Stages(out_dir)
-    dataset_path = os.path.join(out_dir, "dataset.parquet")
-    dataset_fp = _fingerprint({"shards": [(os.path.basename(f), _file_sha(f)) for f in shards],
-                               "config": dataclasses.asdict(dcfg)})
-    if stages.finished("dataset", dataset_fp, dataset_path):
-        table = read_dataset(dataset_path)
+    dcfg = run.dataset_config()
+    inputs = {"shards": [(os.path.basename(f), _file_sha(f)) for f in shards], "config": dataclasses.asdict(dcfg)}
+    table, reused = run.stages.reuse("dataset", inputs, os.path.join(run.out_dir, "dataset.parquet"),
+                                     lambda: build_dataset(shards, dcfg), write_dataset, read_dataset)
+    if reused:
         _log("    (finished before)")
-    else:
-        table = build_dataset(shards, dcfg)
-        write_dataset(dataset_path, table)
-        stages.mark("dataset", dataset_fp)
-    for ex in cfg.extractors:
-        export_arff(os.path.join(out_dir, f"dataset.{ex}.arff"), table, ex)
+    for ex in run.cfg.extractors:
+        export_arff(os.path.join(run.out_dir, f"dataset.{ex}.arff"), table, ex)
     _log(f"    {table.num_rows} examples")
     if table.num_rows < 4:
         raise RuntimeError("pipeline: the instructor produced too few examples to learn from; "
                            "raise train_terrains or max_expansions")
+    return table
 
-    # 3. Train J48 per extractor; choose the training size by task performance.
+
+def _select(run: _Run, examples: _Examples) -> tuple[dict, dict]:
+    """Stage select (paper II-D): per extractor, one tree per fraction of `examples`, each
+    exported (models/<extractor>-<fraction>) and run on the selection terrains; the
+    fraction with the highest success rate (then the most examples) is kept. Without
+    selection terrains, all examples. Writes selection.json. Returns (extractor ->
+    fraction kept, extractor -> the curve of candidates)."""
+    from emu_mjx import build_terrain, make_backend
+
+    cfg = run.cfg
     _log(f"3/5 J48 per extractor; training size chosen on {cfg.select_episodes} selection terrains")
-    select_terrains = [build_terrain(s) for s in select_specs]
-    select_backend = make_backend(cfg.backend, select_terrains) if select_terrains else None
-    models_dir = os.path.join(out_dir, "models")
-    os.makedirs(models_dir, exist_ok=True)
-    chosen, selection = {}, {}
+    terrains = [build_terrain(s) for s in run.select_specs]
+    backend = make_backend(cfg.backend, terrains) if terrains else None
+    fractions, selection = {}, {}
     for ex in cfg.extractors:
         curve = []
-        for frac in (cfg.select_fractions if select_backend else (1.0,)):
-            model, n_train, names, units = _train(table, ex, cfg.footprint, frac, cfg.train_seed)
-            pkg = os.path.join(models_dir, f"{ex}-{frac:g}")
-            export_controller(model, pkg, extractor=ex, stuck=StuckParams(), stuck_enabled=True, overwrite=True,
-                              provenance={"train_seed": cfg.train_seed, "fraction": frac, "examples": n_train})
+        for frac in (cfg.select_fractions if backend is not None else (1.0,)):
+            c = _clone(examples, ex, frac, True, os.path.join(run.models_dir, f"{ex}-{frac:g}"),
+                       f"{EXTRACTOR_LABELS[ex]} ({frac:g})", {"train_seed": cfg.train_seed, "fraction": frac})
             rate = None
-            if select_backend is not None:
-                ctrl = ClonedController(pkg, f"{EXTRACTOR_LABELS[ex]} ({frac:g})")
-                r = _evaluate([ctrl], select_backend, select_terrains, cfg, cfg.select_seed, False, stages,
-                              "selection")[ctrl.name]
-                rate = r.successes / max(r.n, 1)
-            curve.append({"fraction": frac, "examples": n_train, "success_rate": rate, "package": pkg,
-                          "leaves": int(num_leaves(model.tree))})
+            if backend is not None:
+                r = _evaluate(run, "selection", [c.controller], backend, terrains, cfg.select_seed, False)
+                rate = r[c.controller.name].successes / max(r[c.controller.name].n, 1)
+            curve.append({"fraction": frac, "examples": c.examples, "success_rate": rate,
+                          "package": c.controller.package_dir, "leaves": c.leaves})
         best = max(curve, key=lambda c: (c["success_rate"] or 0.0, c["examples"]))
-        chosen[ex] = best
-        selection[ex] = curve
+        fractions[ex], selection[ex] = best["fraction"], curve
         _log(f"    {EXTRACTOR_LABELS[ex]}: " + ", ".join(
             f"{c['examples']} examples -> {c['success_rate']}" for c in curve) + f"; keep {best['examples']}")
-    _write_json(os.path.join(out_dir, "selection.json"), selection)
+    atomic_write_json(os.path.join(run.out_dir, "selection.json"), selection)
+    return fractions, selection
 
-    # 4. Export the chosen trees (Robot Stuck on and off) and read their rules.
+
+def _autonomous_instructor(run: _Run) -> _TrainingSet:
+    """The autonomous instructor: its demonstrations (instruct), their examples (dataset,
+    with the sensing-footprint filter) and the training size kept (select)."""
+    cfg = run.cfg
+    summary, shards = _instruct(run)
+    examples = _Examples(_dataset(run, shards), cfg.footprint, cfg.train_seed)
+    fractions, selection = _select(run, examples)
+    return _TrainingSet("Autonomous", "", examples, fractions,
+                        {ex: {"train_seed": cfg.train_seed, "fraction": f} for ex, f in fractions.items()},
+                        {"instructor_summary": summary, "selection": selection})
+
+
+def _human_instructor(run: _Run) -> _TrainingSet | None:
+    """The human console's demonstrations (`PipelineConfig.human_train_dir`, its train/
+    folder of solved runs; their terrains must be disjoint from the held-out ones): all
+    examples (human steps have no sensing footprint), written as dataset.human.parquet."""
+    from cloning.evaluate.harness import check_disjoint
+    from cloning.learn.dataset import build_dataset, write_dataset
+    from emu_mjx.terrain import TerrainSpec
+    from search.traces import read_traces, table_to_episodes
+
+    cfg = run.cfg
+    if not cfg.human_train_dir:
+        return None
+    sub = os.path.join(cfg.human_train_dir, "train")
+    folder = sub if os.path.isdir(sub) else cfg.human_train_dir
+    files = sorted(os.path.join(folder, f) for f in os.listdir(folder) if f.endswith(".parquet"))
+    if not files:
+        raise ValueError(f"human_train_dir: no demonstration traces (*.parquet) in {folder!r}")
+    specs = [TerrainSpec.from_json(e.terrain_spec) for f in files for e in table_to_episodes(read_traces(f))]
+    check_disjoint(specs, run.eval_specs)
+    table = build_dataset(files, run.dataset_config())
+    write_dataset(os.path.join(run.out_dir, "dataset.human.parquet"), table)
+    _log(f"    human demonstrations: {len(files)} runs, {table.num_rows} examples")
+    return _TrainingSet("Human", "human-", _Examples(table, None, cfg.train_seed),
+                        {ex: 1.0 for ex in cfg.extractors}, {ex: {"instructor": "human"} for ex in cfg.extractors}, {})
+
+
+# The instructors, in the report's order: each a function of the run -> _TrainingSet or None.
+_INSTRUCTORS: tuple[Callable[[_Run], _TrainingSet | None], ...] = (_autonomous_instructor, _human_instructor)
+
+
+def _train_and_export(run: _Run, training: list[_TrainingSet]) -> list[_Clone]:
+    """Stage train+export, per controller: every instructor x extractor x Robot Stuck
+    variant (models/<prefix><extractor>-<stuck|nostuck>); every tree's rules in
+    models/rules.txt."""
     _log("4/5 export: numpy-only controller packages")
-    controllers = [AlwaysForward(), DefaultMDP()]
-    rules = {}
-    for ex, best in chosen.items():
-        for stuck in cfg.stuck_variants:
-            label = f"Autonomous / {EXTRACTOR_LABELS[ex]} / {'Robot Stuck' if stuck else 'no Robot Stuck'}"
-            pkg = os.path.join(models_dir, f"{ex}-{'stuck' if stuck else 'nostuck'}")
-            model, n_train, names, units = _train(table, ex, cfg.footprint, best["fraction"], cfg.train_seed)
-            export_controller(model, pkg, extractor=ex, stuck=StuckParams(), stuck_enabled=stuck, overwrite=True,
-                              provenance={"train_seed": cfg.train_seed, "fraction": best["fraction"],
-                                          "examples": n_train})
-            controllers.append(ClonedController(pkg, label))
-            rules[label] = to_text(model.tree, names, units, None)
-    if cfg.human_train_dir:
-        from emu_mjx.terrain import TerrainSpec
-        from search.traces import read_traces, table_to_episodes
+    clones = []
+    for t in training:
+        for ex in run.cfg.extractors:
+            for stuck in run.cfg.stuck_variants:
+                label = f"{t.instructor} / {EXTRACTOR_LABELS[ex]} / {'Robot Stuck' if stuck else 'no Robot Stuck'}"
+                package = os.path.join(run.models_dir, f"{t.package_prefix}{ex}-{'stuck' if stuck else 'nostuck'}")
+                clones.append(_clone(t.examples, ex, t.fractions[ex], stuck, package, label, t.provenance[ex]))
+    atomic_write(os.path.join(run.models_dir, "rules.txt"),
+                 "\n\n".join(f"== {c.controller.name}\n{c.rules}" for c in clones))
+    return clones
 
-        folder = cfg.human_train_dir
-        sub = os.path.join(folder, "train")
-        folder = sub if os.path.isdir(sub) else folder
-        files = sorted(os.path.join(folder, f) for f in os.listdir(folder) if f.endswith(".parquet"))
-        if not files:
-            raise ValueError(f"human_train_dir: no demonstration traces (*.parquet) in {folder!r}")
-        human_specs = [TerrainSpec.from_json(e.terrain_spec) for f in files for e in table_to_episodes(read_traces(f))]
-        check_disjoint(human_specs, eval_specs)
-        human_table = build_dataset(files, dcfg)
-        write_dataset(os.path.join(out_dir, "dataset.human.parquet"), human_table)
-        _log(f"    human demonstrations: {len(files)} runs, {human_table.num_rows} examples")
-        for ex in cfg.extractors:
-            for stuck in cfg.stuck_variants:
-                label = f"Human / {EXTRACTOR_LABELS[ex]} / {'Robot Stuck' if stuck else 'no Robot Stuck'}"
-                pkg = os.path.join(models_dir, f"human-{ex}-{'stuck' if stuck else 'nostuck'}")
-                model, n_train, names, units = _train(human_table, ex, None, 1.0, cfg.train_seed)
-                export_controller(model, pkg, extractor=ex, stuck=StuckParams(), stuck_enabled=stuck,
-                                  overwrite=True, provenance={"instructor": "human", "examples": n_train})
-                controllers.append(ClonedController(pkg, label))
-                rules[label] = to_text(model.tree, names, units, None)
-    with open(os.path.join(models_dir, "rules.txt"), "w") as f:
-        f.write("\n\n".join(f"== {k}\n{v}" for k, v in rules.items()))
 
-    # 5. Evaluate everything on the held-out terrains and write the report.
+def _evaluate_held_out(run: _Run, cloned: list) -> tuple[dict, list]:
+    """Stage evaluate on the held-out terrains: Always Forward, Default MDP and the cloned
+    controllers; the A* oracle on the first `oracle_episodes` terrains; the human console's
+    recorded runs (Human Expert). Returns (name -> EpisodeResults, the held-out terrains)."""
+    from cloning.evaluate.controllers import AlwaysForward
+    from cloning.evaluate.harness import check_disjoint
+    from emu_mjx import build_terrain, make_backend
+    from search.default_mdp import DefaultMDP
+
+    cfg = run.cfg
     _log(f"5/5 evaluation: {cfg.eval_episodes} held-out episodes per controller (seed {cfg.eval_seed})")
-    eval_terrains = [build_terrain(s) for s in eval_specs]
-    backend = make_backend(cfg.backend, eval_terrains)
-    results = _evaluate(controllers, backend, eval_terrains, cfg, cfg.eval_seed, progress, stages, "evaluation")
+    terrains = [build_terrain(s) for s in run.eval_specs]
+    backend = make_backend(cfg.backend, terrains)
+    results = _evaluate(run, "evaluation", [AlwaysForward(), DefaultMDP(), *cloned], backend, terrains,
+                        cfg.eval_seed, run.progress)
     if cfg.oracle_episodes:
         from search.oracle import AStarOracle
 
         # the first n held-out terrains (indices 0..n-1 of the same backend); cached like the rest
-        n = min(cfg.oracle_episodes, len(eval_terrains))
-        results.update(_evaluate([AStarOracle(backend)], backend, eval_terrains[:n], cfg, cfg.eval_seed, progress,
-                                 stages, "evaluation"))
+        n = min(cfg.oracle_episodes, len(terrains))
+        results.update(_evaluate(run, "evaluation", [AStarOracle(backend)], backend, terrains[:n], cfg.eval_seed,
+                                 run.progress))
     if cfg.human_dir:
         from cloning.evaluate.human import load_human_results
 
         human = load_human_results(cfg.human_dir, step_budget=cfg.step_budget)
-        check_disjoint(train_specs, human.specs())
+        check_disjoint(run.train_specs, human.specs())
         results[human.results.controller] = human.results
         _log(f"  Human Expert: {human.results.successes}/{human.results.n} recorded runs reached the goal")
-    recordings = []
-    for name, r in results.items():
-        for i in range(min(cfg.recordings, r.n)):
-            recordings.append(Recording(f"{name}, terrain {i}", eval_terrains[i], r.poses[i], r.actions[i],
-                                        str(r.outcome[i])))
-    config["wall_time_s"] = round(time.perf_counter() - t_start, 1)
-    config["instructor_summary"] = summary
-    config["selection"] = selection
-    rep = write_report(results, os.path.join(out_dir, "report"), config, rules, recordings,
+    return results, terrains
+
+
+def _report(run: _Run, training: list[_TrainingSet], clones: list[_Clone], results: dict, terrains: list,
+            t_start: float) -> dict:
+    """Stage report: `cloning.evaluate.report` into report/, with the first `recordings`
+    held-out episodes of every controller as rerun recordings. Returns its summary dict."""
+    from cloning.evaluate.report import Recording, write_report
+
+    cfg = run.cfg
+    recordings = [Recording(f"{name}, terrain {i}", terrains[i], r.poses[i], r.actions[i], str(r.outcome[i]))
+                  for name, r in results.items() for i in range(min(cfg.recordings, r.n))]
+    config = {**run.config, "wall_time_s": round(time.perf_counter() - t_start, 1)}
+    for t in training:
+        config.update(t.notes)
+    folder = os.path.join(run.out_dir, "report")
+    rep = write_report(results, folder, config, {c.controller.name: c.rules for c in clones}, recordings,
                        title="emu pipeline: cloned controllers against the paper's baselines",
                        note=f"Backend {cfg.backend}; {cfg.eval_episodes} held-out episodes per controller.")
-    _log(f"report: {os.path.join(out_dir, 'report')} ({time.perf_counter() - t_start:.0f} s)")
+    _log(f"report: {folder} ({time.perf_counter() - t_start:.0f} s)")
     return rep
+
+
+def run_pipeline(cfg: PipelineConfig, out_dir: str, progress: bool = True) -> dict:
+    """Run the whole pipeline into `out_dir`; returns the report's summary dict."""
+    t_start = time.perf_counter()
+    run = _prepare(cfg, out_dir, progress)
+    training = [t for instructor in _INSTRUCTORS for t in [instructor(run)] if t is not None]
+    clones = _train_and_export(run, training)
+    results, terrains = _evaluate_held_out(run, [c.controller for c in clones])
+    return _report(run, training, clones, results, terrains, t_start)

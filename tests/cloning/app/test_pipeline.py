@@ -4,6 +4,7 @@ same code on the small default)."""
 import json
 
 from cloning.app.pipeline import PipelineConfig, run_pipeline
+from cloning.learn.dataset import read_dataset
 
 
 def _human_demonstrations(folder):
@@ -45,6 +46,18 @@ def test_pipeline_end_to_end(tmp_path):
         "@relation" in (tmp_path / "dataset.planes_deviations.arff").read_text().lower()
     config = json.loads((tmp_path / "config.json").read_text())
     assert set(config["train_seeds"]).isdisjoint(config["eval_seeds"])
+    # each instructor's controllers are cloned alike; the package records how it was trained
+    rules = (tmp_path / "models" / "rules.txt").read_text()
+    assert [line for line in rules.splitlines() if line.startswith("== ")] == [
+        "== Autonomous / Planes and Deviations / Robot Stuck", "== Human / Planes and Deviations / Robot Stuck"]
+    n_human_examples = read_dataset(str(tmp_path / "dataset.human.parquet")).num_rows
+    assert 0 < n_human_examples
+    human = json.loads((tmp_path / "models" / "human-planes_deviations-stuck" / "export.json").read_text())
+    assert human["provenance"] == {"instructor": "human", "examples": n_human_examples}
+    selection = json.loads((tmp_path / "selection.json").read_text())
+    auto = json.loads((tmp_path / "models" / "planes_deviations-stuck" / "export.json").read_text())
+    assert auto["provenance"] == {"train_seed": cfg.train_seed, "fraction": 1.0,
+                                  "examples": selection["planes_deviations"][0]["examples"]}
 
 
 def test_pipeline_resumes_finished_stages(tmp_path, capsys):
@@ -56,11 +69,16 @@ def test_pipeline_resumes_finished_stages(tmp_path, capsys):
                          extractors=("planes_deviations",), stuck_variants=(True,), recordings=0)
     run_pipeline(cfg, str(tmp_path), progress=False)
     first = json.loads((tmp_path / "report" / "results.json").read_text())
+    stages = (tmp_path / "stages.json").read_text()
+    model = tmp_path / "models" / "planes_deviations-stuck" / "emu_controller" / "model.json"
+    model_bytes = model.read_bytes()
     capsys.readouterr()
     run_pipeline(cfg, str(tmp_path), progress=False)
     log = capsys.readouterr().out
     assert log.count("(finished before)") == 1 + 3  # the dataset, then all three controllers' episodes
     assert json.loads((tmp_path / "report" / "results.json").read_text()) == first
+    assert (tmp_path / "stages.json").read_text() == stages
+    assert model.read_bytes() == model_bytes  # training and export are redone, to the same bytes
     run_pipeline(dataclasses.replace(cfg, step_budget=7), str(tmp_path), progress=False)
     log = capsys.readouterr().out
     assert log.count("(finished before)") == 1  # only the dataset
