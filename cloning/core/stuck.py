@@ -31,7 +31,7 @@ from typing import NamedTuple
 import numpy as np
 
 __all__ = ["StuckParams", "StuckState", "stuck_init", "stuck_update", "stuck_penalty", "stuck_choose",
-           "stuck_act"]
+           "stuck_act", "tries_to_switch"]
 
 N_ACTIONS = 8
 
@@ -157,3 +157,19 @@ def stuck_act(state: StuckState, pose, proba, xp=np, params: StuckParams = Stuck
     pen = _penalty_at(state, match, params, xp)
     a = stuck_choose(proba, pen, xp)
     return a, pen, _update_at(state, pose, a, match, xp)
+
+
+def tries_to_switch(proba, pf: float, xp=np):
+    """Failed tries of the most likely action, at one position, before the rule takes
+    another: the smallest t with pf**t * P(a*) < max over the others of P(a).
+
+    proba: (..., A) P(a|s). Returns (...,) float: t >= 1, or inf where every other action
+    has P = 0 (the rule can never leave such a leaf) or pf = 1 (the rule is off).
+    """
+    p = xp.sort(xp.asarray(proba, xp.float64), axis=-1)
+    best, second = p[..., -1], p[..., -2]
+    ratio = xp.where(second > 0, best / xp.where(second > 0, second, 1.0), xp.inf)
+    if float(pf) >= 1.0:
+        return xp.full(ratio.shape, xp.inf)
+    return xp.where(xp.isfinite(ratio), xp.floor(xp.log(ratio) / -np.log(pf)) + 1.0, xp.inf)
+

@@ -52,7 +52,7 @@ __all__ = ["export_controller", "build_model_payload", "write_model_file", "COPI
            "SCHEMA", "SCHEMA_VERSION", "wheel_path"]
 
 SCHEMA = "emu-controller-model"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: payload["leaf_estimate"] (J48's Laplace option); the runtime also reads 1
 PACKAGE_VERSION = "1.0.0"
 _HERE = os.path.dirname(os.path.abspath(__file__))
 _ROOT = os.path.dirname(os.path.dirname(_HERE))  # the repository root
@@ -109,9 +109,11 @@ def _jsonable(o):
 def build_model_payload(model: Model | Tree, *, extractor: str = "planes_deviations",
                         feature_params: F.FeatureParams = F.FeatureParams(), sensor_params=None,
                         robot_params=None, stuck: StuckParams = StuckParams(), stuck_enabled: bool = True,
-                        missing: str | None = None, provenance: dict | None = None) -> dict:
+                        missing: str | None = None, provenance: dict | None = None,
+                        leaf_estimate: str = "frequency") -> dict:
     """The model file's payload (JSON-able dict). ``model``: a tree :class:`Model` (j48, cart)
-    or a bare :class:`Tree` (then give ``missing``)."""
+    or a bare :class:`Tree` (then give ``missing``, and ``leaf_estimate`` if its leaves hold
+    Laplace pseudo-counts). For a J48 model the leaf estimate is read from its options."""
     from emu_mjx.robot import ACTION_NAMES, RobotParams
     from emu_mjx.sensors import SensorParams
 
@@ -120,6 +122,7 @@ def build_model_payload(model: Model | Tree, *, extractor: str = "planes_deviati
             raise ValueError(f"export: a {model.kind!r} model has no tree; only j48 and cart models export "
                              "to the onboard runtime")
         tree, missing, kind, options = model.tree, model.missing, model.kind, model.options
+        leaf_estimate = "laplace" if options.get("laplace") else "frequency"
     elif isinstance(model, Tree):
         if missing not in ("fractional", "one_side"):
             raise ValueError("export: a bare Tree needs missing='fractional' or 'one_side'")
@@ -137,6 +140,7 @@ def build_model_payload(model: Model | Tree, *, extractor: str = "planes_deviati
     return _jsonable({
         "extractor": extractor,
         "missing": missing,
+        "leaf_estimate": leaf_estimate,
         "learner": {"kind": kind, "options": options},
         "n_classes": len(ACTION_NAMES),
         "class_names": list(ACTION_NAMES),

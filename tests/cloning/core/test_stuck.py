@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cloning.core.stuck import StuckParams, stuck_act, stuck_init, stuck_penalty, stuck_update
+from cloning.core.stuck import StuckParams, stuck_act, stuck_init, stuck_penalty, stuck_update, tries_to_switch
 
 P = StuckParams()
 
@@ -131,3 +131,23 @@ def test_bad_params():
         StuckParams(pf=0.0)
     with pytest.raises(ValueError, match="capacity"):
         StuckParams(capacity=0)
+
+
+@pytest.mark.parametrize("pf", [0.8, 0.5])
+def test_tries_to_switch_matches_the_rule(pf):
+    """The closed form equals what stuck_act does at one position, failure after failure."""
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        p = rng.dirichlet(np.full(8, 0.3))
+        if rng.random() < 0.3:  # a leaf where only some actions were seen
+            p[rng.choice(8, 5, replace=False)] = 0
+            p = p / p.sum()
+        params, memory, first, tries = StuckParams(pf=pf), stuck_init(64), None, 0
+        while tries < 100:
+            a, _, memory = stuck_act(memory, np.zeros(3), p, np, params)
+            first = a if first is None else first
+            if a != first:
+                break
+            tries += 1
+        expected = tries_to_switch(p, pf)
+        assert (tries == 100 and np.isinf(expected)) or tries == expected

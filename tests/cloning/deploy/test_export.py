@@ -264,9 +264,22 @@ def test_model_file_errors(ec, exported, tmp_path):
     with pytest.raises(ec.ModelFileError, match="checksum mismatch"):
         ec.Controller.load(write(corrupt))
     d = json.loads(good)
-    d["schema_version"] = 2
-    with pytest.raises(ec.ModelFileError, match="schema_version 2"):
+    d["schema_version"] = 3
+    with pytest.raises(ec.ModelFileError, match="schema_version 3"):
         ec.Controller.load(write(json.dumps(_resign(d))))
+    d = json.loads(good)
+    d["payload"]["leaf_estimate"] = "m-estimate"
+    with pytest.raises(ec.ModelFileError, match="leaf_estimate 'm-estimate'"):
+        ec.Controller.load(write(json.dumps(_resign(d))))
+    # a version-1 file (before leaf_estimate) is read with the behaviour it was exported with
+    d = json.loads(good)
+    d["schema_version"] = 1
+    del d["payload"]["leaf_estimate"]
+    old = ec.Controller.load(write(json.dumps(_resign(d))))
+    new = ec.Controller.load(write(good))
+    assert old.leaf_estimate == "frequency"
+    X = np.random.default_rng(0).normal(size=(20, old.tree.n_features))
+    np.testing.assert_array_equal(old.proba(X), new.proba(X))
     d = json.loads(good)
     d["payload"]["feature_spec"]["version"] = "pd-0.9"
     with pytest.raises(ec.ModelFileError, match="version 'pd-0.9'"):

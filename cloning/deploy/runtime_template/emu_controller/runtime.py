@@ -2,9 +2,9 @@
 
 Model file (JSON, ``model.json``)::
 
-    {"schema": "emu-controller-model", "schema_version": 1,
+    {"schema": "emu-controller-model", "schema_version": 2,
      "sha256": hex SHA-256 of the canonical JSON of {"schema", "schema_version", "payload"},
-     "payload": {"extractor", "missing", "learner", "n_classes", "class_names",
+     "payload": {"extractor", "missing", "leaf_estimate", "learner", "n_classes", "class_names",
                  "feature_spec": {extractor, version, features: [{name, unit, description}], settings},
                  "sensor_params", "robot_params", "tree", "stuck": {enabled, capacity, radius,
                  heading_tol_deg, pf, n_actions}, "provenance"}}
@@ -33,7 +33,11 @@ from . import tree as T
 from . import world_model as W
 
 SCHEMA = "emu-controller-model"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+# Version 1 files (no "leaf_estimate": their leaves hold training counts) are read with the
+# behaviour they were exported with: the evaluator and the stuck rule are the same.
+READABLE_VERSIONS = (1, 2)
+LEAF_ESTIMATES = ("frequency", "laplace")
 EXTRACTORS = F.EXTRACTORS
 
 
@@ -99,10 +103,15 @@ def load_model_file(path) -> dict:
     if got != doc["sha256"]:
         raise ModelFileError(f"model file {path!r}: checksum mismatch (file says sha256 {doc['sha256']}, "
                              f"content has {got}): the file is corrupt or was edited")
-    if doc["schema_version"] != SCHEMA_VERSION:
+    if doc["schema_version"] not in READABLE_VERSIONS:
         raise ModelFileError(f"model file {path!r}: schema_version {doc['schema_version']!r}, this runtime "
-                             f"reads version {SCHEMA_VERSION}; export the model again with a matching emu")
-    p = doc["payload"]
+                             f"reads versions {list(READABLE_VERSIONS)}; export the model again with a matching emu")
+    p = dict(doc["payload"])
+    if doc["schema_version"] == 1:
+        p.setdefault("leaf_estimate", "frequency")
+    if p.get("leaf_estimate") not in LEAF_ESTIMATES:
+        raise ModelFileError(f"model file {path!r}: leaf_estimate {p.get('leaf_estimate')!r}, expected one of "
+                             f"{list(LEAF_ESTIMATES)}")
     ext = p.get("extractor")
     if ext not in EXTRACTORS:
         raise ModelFileError(f"model file {path!r}: unknown extractor {ext!r}; expected one of {sorted(EXTRACTORS)}")
@@ -180,6 +189,7 @@ class Controller:
         self.payload = payload
         self.extractor = payload["extractor"]
         self.missing = payload["missing"]
+        self.leaf_estimate = payload.get("leaf_estimate", "frequency")
         self.tree = _cached_tree(T.tree_from_dict(payload["tree"]))
         self.class_names = tuple(payload["class_names"])
         self.feature_params = feature_params_from_settings(payload["feature_spec"]["settings"])
