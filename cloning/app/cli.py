@@ -92,6 +92,11 @@ def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
                    help="K, frontier nodes per search per backend call " + _config_default("batch_nodes"))
     p.add_argument("--pool", type=int, default=None, help="training sequences searched together "
                    + _config_default("instruct_pool", none="native 4, mjx 256"))
+    p.add_argument("--leaf-estimate", choices=("laplace", "frequency"), default=None,
+                   help="how J48's leaves estimate P(a|s): Weka's Laplace correction (-A) or relative "
+                        "frequencies (default: laplace)")
+    p.add_argument("--stuck-pf", type=float, default=None,
+                   help="the Robot Stuck rule's penalty factor pf (the paper: 0.8) " + _config_default("stuck_pf"))
     p.add_argument("--human", default=None, metavar="DIR",
                    help="the human console's evaluation folder (Human Expert) " + _config_default("human_dir"))
     p.add_argument("--human-demos", default=None, metavar="DIR",
@@ -112,7 +117,8 @@ def cmd_pipeline(args: argparse.Namespace) -> int:
         "select_episodes": args.select_episodes, "step_budget": args.step_budget,
         "oracle_episodes": args.oracle_episodes, "human_dir": args.human,
         "heuristic_weight": args.heuristic_weight, "batch_nodes": args.batch_nodes, "instruct_pool": args.pool,
-        "human_train_dir": args.human_demos}.items() if v is not None}
+        "human_train_dir": args.human_demos, "stuck_pf": args.stuck_pf,
+        "laplace": None if args.leaf_estimate is None else args.leaf_estimate == "laplace"}.items() if v is not None}
     cfg = dataclasses.replace(cfg, **overrides)
     run_pipeline(cfg, args.out, progress=not args.no_progress)
     print(f"[emu] open {os.path.join(args.out, 'report', 'summary.md')}")

@@ -80,6 +80,10 @@ class PipelineConfig:
       footprint: the paper's sensing-footprint filter (m) for training examples, or None.
       extractors: feature extractors to clone with.
       stuck_variants: evaluate each cloned tree with the Robot Stuck rule on and/or off.
+      laplace: J48's leaves estimate P(a|s) with Weka's Laplace correction (``-A``:
+        (n_a + 1) / (n + 8)) instead of relative frequencies, so that no action has P = 0
+        and the Robot Stuck rule can leave any leaf (docs/decisions.md, "Robot Stuck").
+      stuck_pf: the Robot Stuck rule's penalty factor (docs/decisions.md, "Robot Stuck").
       max_expansions: node budget of each 1 m A* search.
       heuristic_weight: w of the instructor's weighted A* (1 = optimal A*; the full size
         uses 2: on 8 sequences the same path lengths with a fifth of the expansions,
@@ -114,6 +118,8 @@ class PipelineConfig:
     footprint: tuple[float, float] | None = (0.5, 1.0)
     extractors: tuple[str, ...] = ("planes_deviations", "block_patterns")
     stuck_variants: tuple[bool, ...] = (True, False)
+    laplace: bool = True
+    stuck_pf: float = 0.5
     max_expansions: int = 1500
     heuristic_weight: float = 1.0
     batch_nodes: int = 16
@@ -287,7 +293,7 @@ class _Clone:
     leaves: int
 
 
-def _train(table, extractor: str, footprint, fraction: float, seed: int):
+def _train(table, extractor: str, footprint, fraction: float, seed: int, laplace: bool):
     from cloning.learn.dataset import examples, filter_footprint
     from cloning.learn.learners import fit_learner
     from emu_mjx.robot import ACTION_NAMES
@@ -301,24 +307,29 @@ def _train(table, extractor: str, footprint, fraction: float, seed: int):
         X, y = X[keep], y[keep]
     names = [f["name"] for f in spec["features"]]
     units = [f.get("unit", "") for f in spec["features"]]
-    model = fit_learner("j48", X, y, feature_names=names, units=units, class_names=ACTION_NAMES)
-    return model, len(y), names, units
+    fit = lambda **o: fit_learner("j48", X, y, feature_names=names, units=units, class_names=ACTION_NAMES, **o)
+    model = fit(laplace=True) if laplace else fit()
+    # Laplace changes only the leaves' estimates, not the tree (Weka prints the same tree
+    # with -A): its rules are printed from the plain fit, with the training counts.
+    shown = fit() if laplace else model
+    return model, shown.tree, len(y), names, units
 
 
 def _clone(examples: _Examples, extractor: str, fraction: float, stuck: bool, package: str, label: str,
-           provenance: dict) -> _Clone:
-    """Train -> export -> controller -> rules: J48 on `fraction` of `examples` with
-    `extractor`'s features, exported to the folder `package` with the Robot Stuck rule on
-    or off, as the controller called `label`."""
+           provenance: dict, cfg: PipelineConfig) -> _Clone:
+    """Train -> export -> controller -> rules: J48 (``cfg.laplace``) on `fraction` of
+    `examples` with `extractor`'s features, exported to the folder `package` with the Robot
+    Stuck rule (``cfg.stuck_pf``) on or off, as the controller called `label`."""
     from cloning.core.stuck import StuckParams
     from cloning.core.tree import num_leaves, to_text
     from cloning.deploy.export import export_controller
     from cloning.evaluate.cloned import ClonedController
 
-    model, n_train, names, units = _train(examples.table, extractor, examples.footprint, fraction, examples.seed)
-    export_controller(model, package, extractor=extractor, stuck=StuckParams(), stuck_enabled=stuck, overwrite=True,
-                      provenance={**provenance, "examples": n_train})
-    return _Clone(ClonedController(package, label), to_text(model.tree, names, units, None), n_train,
+    model, shown, n_train, names, units = _train(examples.table, extractor, examples.footprint, fraction,
+                                                 examples.seed, cfg.laplace)
+    export_controller(model, package, extractor=extractor, stuck=StuckParams(pf=cfg.stuck_pf), stuck_enabled=stuck,
+                      overwrite=True, provenance={**provenance, "examples": n_train})
+    return _Clone(ClonedController(package, label), to_text(shown, names, units, None), n_train,
                   int(num_leaves(model.tree)))
 
 
@@ -449,7 +460,7 @@ def _select(run: _Run, examples: _Examples) -> tuple[dict, dict]:
         curve = []
         for frac in (cfg.select_fractions if backend is not None else (1.0,)):
             c = _clone(examples, ex, frac, True, os.path.join(run.models_dir, f"{ex}-{frac:g}"),
-                       f"{EXTRACTOR_LABELS[ex]} ({frac:g})", {"train_seed": cfg.train_seed, "fraction": frac})
+                       f"{EXTRACTOR_LABELS[ex]} ({frac:g})", {"train_seed": cfg.train_seed, "fraction": frac}, cfg)
             rate = None
             if backend is not None:
                 r = _evaluate(run, "selection", [c.controller], backend, terrains, cfg.select_seed, False)
@@ -517,7 +528,8 @@ def _train_and_export(run: _Run, training: list[_TrainingSet]) -> list[_Clone]:
             for stuck in run.cfg.stuck_variants:
                 label = f"{t.instructor} / {EXTRACTOR_LABELS[ex]} / {'Robot Stuck' if stuck else 'no Robot Stuck'}"
                 package = os.path.join(run.models_dir, f"{t.package_prefix}{ex}-{'stuck' if stuck else 'nostuck'}")
-                clones.append(_clone(t.examples, ex, t.fractions[ex], stuck, package, label, t.provenance[ex]))
+                clones.append(_clone(t.examples, ex, t.fractions[ex], stuck, package, label, t.provenance[ex],
+                                     run.cfg))
     atomic_write(os.path.join(run.models_dir, "rules.txt"),
                  "\n\n".join(f"== {c.controller.name}\n{c.rules}" for c in clones))
     return clones
