@@ -197,15 +197,18 @@ class _Stages:
 
 def _save_results(path: str, r) -> None:
     with atomic_target(path) as tmp:  # the temporary name ends in .npz: np.savez adds nothing
+        extra = {} if r.plain_actions is None else {"plain_actions": r.plain_actions}
         np.savez(tmp, controller=np.array(r.controller), outcome=np.asarray(r.outcome, str), steps=r.steps,
-                 poses=r.poses, actions=r.actions)
+                 poses=r.poses, actions=r.actions, **extra)
 
 
 def _load_results(path: str):
     from cloning.evaluate.harness import EpisodeResults
 
     z = np.load(path)
-    return EpisodeResults(str(z["controller"]), z["outcome"].astype(object), z["steps"], z["poses"], z["actions"])
+    plain = z["plain_actions"] if "plain_actions" in z.files else None
+    return EpisodeResults(str(z["controller"]), z["outcome"].astype(object), z["steps"], z["poses"], z["actions"],
+                          plain)
 
 
 def _controller_identity(c) -> dict:

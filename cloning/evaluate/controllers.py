@@ -42,6 +42,15 @@ class Observation:
 
 
 class Controller(Protocol):
+    """A batched controller: ``reset(B)`` gives its state for B robots, ``act(state, obs)``
+    returns (B,) int actions and the new state.
+
+    A controller with a Robot Stuck rule may also offer ``plain_actions(state) -> (B,)
+    int``: the actions of its last ``act`` as they would have been without the rule
+    (argmax P(a|s)); the harness records them (`EpisodeResults.plain_actions`) so the
+    report can say how often the rule changed an action.
+    """
+
     name: str
     needs_frames: bool
 

@@ -82,13 +82,16 @@ class EpisodeConfig:
 class EpisodeResults:
     """Episodes of one controller. outcome: (N,) strings in {"goal", *FAILURES};
     steps: (N,) cycles used; poses: (N, T+1, 3) x, y, yaw per cycle (NaN after the end);
-    actions: (N, T) int (-1 after the end)."""
+    actions: (N, T) int (-1 after the end); plain_actions: (N, T) int, the action the
+    controller would have taken without its Robot Stuck rule (argmax P(a|s); -1 after the
+    end), or None for controllers without the rule."""
 
     controller: str
     outcome: np.ndarray
     steps: np.ndarray
     poses: np.ndarray
     actions: np.ndarray
+    plain_actions: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -134,6 +137,8 @@ def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], 
     poses = np.full((N, T + 1, 3), np.nan)
     poses[:, 0] = rest.pose
     actions = np.full((N, T), -1, np.int32)
+    explain = getattr(controller, "plain_actions", None)  # controllers with a Robot Stuck rule
+    plain = np.full((N, T), -1, np.int32) if explain is not None else None
     outcome = np.array([""] * N, dtype=object)
     steps = np.zeros(N, np.int32)
     state = controller.reset(N)
@@ -158,6 +163,8 @@ def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], 
         qpos[active], qvel[active] = res.state.qpos, res.state.qvel
         poses[active, t + 1] = res.pose
         actions[active, t] = a[active]
+        if plain is not None:
+            plain[active, t] = np.asarray(explain(state), np.int32)[active]
         steps[active] = t + 1
         code = res.outcome
         for end in (EpisodeOutcome.GOAL, EpisodeOutcome.FLIPPED, EpisodeOutcome.LEFT_CORRIDOR):
@@ -167,7 +174,7 @@ def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], 
             no_progress = (moved < config.stuck_distance) & (outcome[active] == "")
             outcome[active[no_progress]] = EpisodeOutcome.STUCK.label
     outcome[outcome == ""] = EpisodeOutcome.BUDGET.label
-    return EpisodeResults(controller.name, outcome.astype(str), steps, poses, actions)
+    return EpisodeResults(controller.name, outcome.astype(str), steps, poses, actions, plain)
 
 
 def terrain_seeds(specs) -> set[int]:

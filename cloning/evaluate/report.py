@@ -38,7 +38,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from cloning.evaluate.harness import FAILURES, SUCCESS, EpisodeOutcome, EpisodeResults
-from cloning.evaluate.stats import compare_success, wilson_interval
+from cloning.evaluate.stats import compare_success, fisher_p, wilson_interval
 from cloning.evaluate.views import chassis_half_sizes, terrain_boxes
 from emu_mjx.files import atomic_target, atomic_write
 
@@ -202,9 +202,70 @@ def answer_lines(rows: list[dict], tests: list[dict], alpha: float = 0.05) -> li
     return lines
 
 
+RULE_ON, RULE_OFF = " / Robot Stuck", " / no Robot Stuck"
+
+
+def rule_changes(r: EpisodeResults, radius: float, heading_tol_deg: float) -> tuple[int, int, int] | None:
+    """(decisions, decisions where the Robot Stuck rule changed the action, of those the ones
+    after which the robot moved: at least ``radius`` m or ``heading_tol_deg`` deg, the
+    rule's own test of "another position"). None without `EpisodeResults.plain_actions`."""
+    if r.plain_actions is None:
+        return None
+    taken = (r.actions >= 0) & (r.plain_actions >= 0)
+    changed = taken & (r.actions != r.plain_actions)
+    d = r.poses[:, 1:] - r.poses[:, :-1]
+    turned = np.abs((d[..., 2] + np.pi) % (2 * np.pi) - np.pi)
+    moved = (np.hypot(d[..., 0], d[..., 1]) >= radius) | (turned >= np.radians(heading_tol_deg))
+    return int(taken.sum()), int(changed.sum()), int((changed & moved).sum())
+
+
+def stuck_rule_rows(results: Mapping[str, EpisodeResults], radius: float = 0.05,
+                    heading_tol_deg: float = 10.0) -> list[dict]:
+    """The paper's comparison of each cloned tree with and without its Robot Stuck rule
+    (controllers named "<tree> / Robot Stuck" and "<tree> / no Robot Stuck"): success and
+    stuck episodes of both with two-sided Fisher tests, and how often the rule changed the
+    action (`rule_changes`; ``radius`` m and ``heading_tol_deg`` as the rule's StuckParams)."""
+    rows = []
+    for name, on in results.items():
+        off = results.get(name[: -len(RULE_ON)] + RULE_OFF) if name.endswith(RULE_ON) else None
+        if off is None:
+            continue
+        k_on, k_off = int(np.sum(on.outcome == _E.STUCK.label)), int(np.sum(off.outcome == _E.STUCK.label))
+        changes = rule_changes(on, radius, heading_tol_deg)
+        rows.append({"tree": name[: -len(RULE_ON)], "n_with": on.n, "n_without": off.n,
+                     "success_with": on.successes, "success_without": off.successes,
+                     "p_success": fisher_p(on.successes, on.n, off.successes, off.n),
+                     "stuck_with": k_on, "stuck_without": k_off, "p_stuck": fisher_p(k_on, on.n, k_off, off.n),
+                     "decisions": None if changes is None else changes[0],
+                     "changed": None if changes is None else changes[1],
+                     "changed_and_moved": None if changes is None else changes[2]})
+    return rows
+
+
+def stuck_rule_markdown(rows: list[dict]) -> list[str]:
+    """The report's section on the Robot Stuck rule from `stuck_rule_rows` ([] without pairs)."""
+    if not rows:
+        return []
+    out = ["", "## The Robot Stuck rule", "",
+           "Each cloned tree with its Robot Stuck rule and without it, on the same terrains (two-sided "
+           "Fisher exact tests). *Changed*: decisions where the rule took another action than the tree's "
+           "most likely one; *moved*: of those, the ones after which the robot left its position (the "
+           "rule's radius or heading tolerance).", "",
+           "| tree | success with / without | p | stuck with / without | p | changed (of decisions) | moved |",
+           "|---|---|---:|---|---:|---|---:|"]
+    for r in rows:
+        ch = "-" if r["changed"] is None else f"{r['changed']} (of {r['decisions']})"
+        mv = "-" if r["changed_and_moved"] is None else str(r["changed_and_moved"])
+        out.append(f"| {r['tree']} | {r['success_with']}/{r['n_with']} / {r['success_without']}/{r['n_without']} | "
+                   f"{_p(r['p_success'])} | {r['stuck_with']} / {r['stuck_without']} | {_p(r['p_stuck'])} | "
+                   f"{ch} | {mv} |")
+    return out
+
+
 def summary_markdown(rows: list[dict], tests: list[dict], *, rules: Mapping[str, str] | None = None,
-                     files: Sequence[str] = (), title: str = "Evaluation report", note: str = "") -> str:
-    """The report's markdown text from `summary_rows` and `significance`."""
+                     files: Sequence[str] = (), title: str = "Evaluation report", note: str = "",
+                     stuck_rows: Sequence[dict] = ()) -> str:
+    """The report's markdown text from `summary_rows`, `significance` and `stuck_rule_rows`."""
     out = [f"# {title}", ""]
     if note:
         out += [note, ""]
@@ -239,6 +300,7 @@ def summary_markdown(rows: list[dict], tests: list[dict], *, rules: Mapping[str,
     answer = answer_lines(rows, tests)
     if answer:
         out += ["", "## Does the cloned controller beat the baselines?", ""] + answer
+    out += stuck_rule_markdown(list(stuck_rows))
     out += ["", "## Figures", "", "![success rate](success_rate.png)", "", "![failures](failures.png)"]
     if rules:
         out += ["", "## Learned rules"]
@@ -457,6 +519,7 @@ def write_report(results: Mapping[str, EpisodeResults], out_dir: str, config: di
     """
     rows = summary_rows(results, baselines)
     tests = significance(results, baselines)
+    stuck_rows = stuck_rule_rows(results)
     try:
         config_text = _dumps(config)
     except (TypeError, ValueError) as e:
@@ -465,7 +528,7 @@ def write_report(results: Mapping[str, EpisodeResults], out_dir: str, config: di
     paths: dict = {"rules": [], "recordings": []}
     paths["config"] = _write_text(os.path.join(out_dir, "config.json"), config_text)
     paths["results"] = _write_text(os.path.join(out_dir, "results.json"),
-                                   _dumps({"controllers": rows, "significance": tests}))
+                                   _dumps({"controllers": rows, "significance": tests, "robot_stuck": stuck_rows}))
     paths["success_chart"] = success_chart(rows, os.path.join(out_dir, "success_rate.png"))
     paths["failure_chart"] = failure_chart(rows, os.path.join(out_dir, "failures.png"))
     for name, text in (rules_text or {}).items():
@@ -486,6 +549,7 @@ def write_report(results: Mapping[str, EpisodeResults], out_dir: str, config: di
     files = sorted(os.path.relpath(p, out_dir) for p in
                    [paths["config"], paths["results"], paths["success_chart"], paths["failure_chart"],
                     *paths["rules"], *paths["recordings"]])
-    md = summary_markdown(rows, tests, rules=rules_text, files=["summary.md", *files], title=title, note=note)
+    md = summary_markdown(rows, tests, rules=rules_text, files=["summary.md", *files], title=title, note=note,
+                          stuck_rows=stuck_rows)
     paths["summary"] = _write_text(os.path.join(out_dir, "summary.md"), md)
     return paths

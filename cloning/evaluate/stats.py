@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["wilson_interval", "compare_success"]
+__all__ = ["wilson_interval", "compare_success", "fisher_p"]
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -26,9 +26,14 @@ def compare_success(a, b) -> dict:
 
     ``a``, ``b``: `cloning.evaluate.EpisodeResults` (``successes``, ``n``, ``controller``).
     """
+    return {"a": a.controller, "b": b.controller, "rate_a": a.successes / max(a.n, 1),
+            "rate_b": b.successes / max(b.n, 1), "p_value": fisher_p(a.successes, a.n, b.successes, b.n)}
+
+
+def fisher_p(k_a: int, n_a: int, k_b: int, n_b: int, alternative: str = "two-sided") -> float:
+    """Fisher's exact test that k_a of n_a and k_b of n_b come from the same rate; with
+    ``alternative="less"``, that a's rate is lower. Returns the p-value."""
     from scipy.stats import fisher_exact
 
-    table = [[a.successes, a.n - a.successes], [b.successes, b.n - b.successes]]
-    _, p = fisher_exact(table)
-    return {"a": a.controller, "b": b.controller, "rate_a": a.successes / max(a.n, 1),
-            "rate_b": b.successes / max(b.n, 1), "p_value": float(p)}
+    _, p = fisher_exact([[k_a, n_a - k_a], [k_b, n_b - k_b]], alternative=alternative)
+    return float(p)

@@ -243,3 +243,32 @@ def test_report_answers_the_papers_question():
     assert f"p = {p_mdp:.3f}" in line["Default MDP"] and "cannot be told apart" in line["Default MDP"]
     assert "is beaten by it" in line["A* Oracle"] and "fewer episodes" in text
     assert answer_lines(summary_rows({"Always Forward": results["Always Forward"]}), []) == []
+
+
+def test_report_compares_each_tree_with_and_without_its_stuck_rule():
+    """The Robot Stuck section: success and stuck counts with scipy's Fisher test, and the
+    rule's changed actions counted from the recorded plain actions and poses."""
+    from scipy.stats import fisher_exact
+
+    from cloning.evaluate.harness import EpisodeResults
+    from cloning.evaluate.report import stuck_rule_markdown, stuck_rule_rows
+
+    T = 3
+    poses = np.zeros((4, T + 1, 3))
+    poses[0, 2, 0] = 0.10  # episode 0 moves 10 cm after its second action
+    actions = np.ones((4, T), np.int32)
+    actions[0, 1] = 2  # the rule changed the second action of episode 0 ...
+    actions[1, 0] = 0  # ... and the first of episode 1, which did not move the robot
+    plain = np.ones((4, T), np.int32)
+    on = EpisodeResults("Autonomous / PD / Robot Stuck", np.array(["goal", "goal", "stuck", "goal"]),
+                        np.full(4, T), poses, actions, plain)
+    off = EpisodeResults("Autonomous / PD / no Robot Stuck", np.array(["stuck", "stuck", "stuck", "goal"]),
+                         np.full(4, T), poses, np.ones((4, T), np.int32))
+    rows = stuck_rule_rows({on.controller: on, off.controller: off, "Always Forward": off})
+    assert len(rows) == 1 and rows[0]["tree"] == "Autonomous / PD"
+    r = rows[0]
+    assert (r["success_with"], r["success_without"], r["stuck_with"], r["stuck_without"]) == (3, 1, 1, 3)
+    assert r["p_stuck"] == pytest.approx(fisher_exact([[1, 3], [3, 1]])[1])
+    assert (r["decisions"], r["changed"], r["changed_and_moved"]) == (12, 2, 1)
+    assert "| Autonomous / PD | 3/4 / 1/4 |" in "\n".join(stuck_rule_markdown(rows))
+    assert stuck_rule_rows({off.controller: off}) == []
