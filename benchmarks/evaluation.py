@@ -95,14 +95,15 @@ def bench(backend_name: str, n: int, args) -> list[dict]:
 
 def bench_jax_loop(backend, terrains, cfg, args, build_s) -> list[dict]:
     """The same episodes with the whole control cycle inside JAX (cloning.evaluate.episodes_jax)."""
-    from cloning.evaluate.episodes_jax import TreePolicy, run_episodes_jax
+    from cloning.evaluate.episodes_jax import CompiledEpisodes, TreePolicy, run_episodes_jax
 
+    compiled = CompiledEpisodes(backend)  # the second call of each policy reuses the first's program
     policies = [TreePolicy(name="Always Forward (JAX loop)")]
     if args.model and os.path.isfile(os.path.join(args.model, "emu_controller", "model.json")):
         policies.append(TreePolicy.from_package(args.model, "Cloned (JAX loop)"))
     rows = []
     for policy in policies:
-        times, r = _timed(lambda: run_episodes_jax(policy, backend, terrains, cfg), 2)
+        times, r = _timed(lambda: run_episodes_jax(policy, backend, terrains, cfg, compiled=compiled), 2)
         rows.append(_row("mjx (JAX loop)", policy.name, args, build_s, times, r))
     return rows
 

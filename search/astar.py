@@ -67,7 +67,7 @@ from typing import Generator, Iterable, Sequence
 import numpy as np
 
 from emu_mjx.robot import ATOMIC_ACTIONS
-from emu_mjx.sim import Outcome, RestState, StepResult
+from emu_mjx.sim import Outcome, RestState, StepResult, padded_batch
 
 __all__ = [
     "FLAT_FORWARD_PROGRESS",
@@ -240,32 +240,33 @@ class SearchResult:
 # Keys
 # --------------------------------------------------------------------------------------
 
-_EDGE_KEYS = None
+def _fold_edge_keys(k, n, a):
+    """(B, 2) ``fold_in(fold_in(k, n[b]), a[b])`` (JAX; k (2,), n, a (B,) uint32)."""
+    import jax
+
+    return jax.vmap(lambda n1, a1: jax.random.fold_in(jax.random.fold_in(k, n1), a1))(n, a)
 
 
-def edge_keys(search_key, node_ids, actions) -> np.ndarray:
+def edge_keys(search_key, node_ids, actions, fold=None) -> np.ndarray:
     """(B, 2) uint32 keys ``fold_in(fold_in(search_key, node_id), action)``.
 
     search_key: (2,) uint32 raw key; node_ids, actions: (B,) ints. Batches are padded to
-    a power of two so the jitted function compiles for few sizes.
+    a power of two so the jitted function compiles for few sizes. fold: a held
+    ``jax.jit(_fold_edge_keys)`` (a search keeps one); None jits it for this call (JAX
+    keeps the compiled sizes of this module-level function, by shape).
     """
-    global _EDGE_KEYS
     import jax
     import jax.numpy as jnp
 
-    if _EDGE_KEYS is None:
-        def f(k, n, a):
-            return jax.vmap(lambda n1, a1: jax.random.fold_in(jax.random.fold_in(k, n1), a1))(n, a)
-
-        _EDGE_KEYS = jax.jit(f)
+    fold = jax.jit(_fold_edge_keys) if fold is None else fold
     n = np.asarray(node_ids, np.uint32)
     a = np.asarray(actions, np.uint32)
     B = len(n)
-    P = 1 << max(3, (B - 1).bit_length())
+    P = padded_batch(B)
     npad = np.zeros(P, np.uint32)
     apad = np.zeros(P, np.uint32)
     npad[:B], apad[:B] = n, a
-    out = _EDGE_KEYS(jnp.asarray(np.asarray(search_key, np.uint32)), npad, apad)
+    out = fold(jnp.asarray(np.asarray(search_key, np.uint32)), npad, apad)
     return np.asarray(out, np.uint32)[:B]
 
 
@@ -373,6 +374,137 @@ def _footprint(graph: _Graph, path: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 
 
+class _Search:
+    """The mutable state of one search (private to its `astar` generator): the graph, the
+    frontier (a heap of (f, -x, node, g)), the counters and the held key function."""
+
+    def __init__(self, start: RestState, goal_x: float, key: np.ndarray, cfg: SearchConfig):
+        import jax
+
+        from emu_mjx.sim import poses_from_qpos
+
+        self.cfg, self.goal_x, self.key = cfg, goal_x, key
+        self.fold = jax.jit(_fold_edge_keys)
+        self.graph = graph = _Graph(1024, cfg.position_tolerance, cfg.heading_tolerance)
+        q0 = np.asarray(start.qpos, np.float64)[0]
+        v0 = np.asarray(start.qvel, np.float64)[0]
+        p0 = poses_from_qpos(q0[None])[0][0]
+        self.start = graph.add(q0, v0, p0, goal=bool(p0[0] >= goal_x))
+        graph.g[self.start] = 0.0
+        self.stats = dict(SearchStats().to_dict())
+        self.heap: list[tuple[float, float, int, float]] = []
+        self.goal_node = -1
+        self.push(self.start)
+
+    def push(self, m: int) -> None:
+        graph, cfg = self.graph, self.cfg
+        h = 0.0 if graph.goal[m] else cfg.heuristic_weight * _heuristic(graph.pose[m, 0], self.goal_x, cfg.best_progress)
+        heapq.heappush(self.heap, (graph.g[m] + h, -graph.pose[m, 0], m, graph.g[m]))
+
+    def relax(self, n: int, a: int, m: int) -> None:
+        graph = self.graph
+        gm = graph.g[n] + 1.0
+        if gm < graph.g[m]:
+            if graph.expanded[m]:
+                self.stats["reopened"] += 1
+            graph.g[m], graph.parent[m], graph.parent_action[m] = gm, n, a
+            self.push(m)
+
+    def next_batch(self) -> list[int]:
+        """Up to K frontier nodes to expand, best first; [] when a goal result is the best
+        (`goal_node` set), the frontier is empty or the node budget is spent."""
+        graph, heap, batch = self.graph, self.heap, []
+        while heap and len(batch) < self.cfg.batch_nodes:
+            f, tie, m, g = heapq.heappop(heap)
+            if g > graph.g[m]:
+                continue  # stale entry
+            if graph.goal[m]:
+                self.goal_node = m
+                return []
+            if graph.expanded[m]:  # reopened: re-relax its children from the graph
+                for a in range(N_ACTIONS):
+                    c = graph.edge_child[m, a]
+                    if c >= 0:
+                        self.relax(m, a, int(c))
+                continue
+            if m in batch:
+                continue
+            if self.stats["expansions"] + len(batch) >= self.cfg.max_expansions:
+                heapq.heappush(heap, (f, tie, m, g))
+                break
+            batch.append(m)
+        return batch
+
+    def request(self, terrain_index: int, batch: list[int]) -> Request:
+        """The rollouts of every action from every node of `batch` (node-major)."""
+        nodes = np.repeat(np.array(batch, np.int64), N_ACTIONS)
+        acts = np.tile(np.arange(N_ACTIONS, dtype=np.int32), len(batch))
+        keys = edge_keys(self.key, nodes, acts, self.fold)
+        B = len(nodes)
+        return Request("actions", np.full(B, int(terrain_index), np.int64), keys,
+                       states=RestState(self.graph.qpos[nodes], self.graph.qvel[nodes]), actions=acts,
+                       goal_x=np.full(B, self.goal_x))
+
+    def absorb(self, batch: list[int], req: Request, res: StepResult, x_limits: tuple[float, float]) -> None:
+        """Store the results of `request(batch)`: prune, merge revisits, add and relax."""
+        graph, stats = self.graph, self.stats
+        B = len(req)
+        stats["calls"] += 1
+        stats["expansions"] += len(batch)
+        stats["rollouts"] += B
+        for n in batch:
+            graph.expanded[n] = True
+        for b in range(B):
+            n, a = int(batch[b // N_ACTIONS]), int(req.actions[b])
+            graph.edge_key[n, a] = req.keys[b]
+            out = int(res.outcome[b])
+            graph.edge_outcome[n, a] = out
+            pose = res.pose[b]
+            stats["max_progress"] = max(stats["max_progress"], float(pose[0] - graph.pose[n, 0]))
+            pruned = _PRUNED.get(out)
+            if pruned is None and not (x_limits[0] <= pose[0] <= x_limits[1]):
+                pruned = "pruned_off_terrain"
+            if pruned is not None:
+                stats[pruned] += 1
+                graph.edge_child[n, a] = -2
+                continue
+            if not bool(res.at_rest[b]):
+                stats["not_at_rest"] += 1
+            is_goal = out == Outcome.GOAL
+            m = -1 if is_goal else graph.find(pose)
+            if m >= 0:
+                stats["revisits"] += 1
+            else:
+                m = graph.add(res.state.qpos[b], res.state.qvel[b], pose, is_goal)
+            graph.edge_child[n, a] = m
+            self.relax(n, a, m)
+
+    def result(self, status: str) -> SearchResult:
+        """The `SearchResult` of the finished search (the path to `goal_node` if found)."""
+        graph, s = self.graph, self.start
+        self.stats["nodes"] = graph.n
+        stats, explored = SearchStats(**self.stats), graph.pose[: graph.n].copy()
+        if status != "found":
+            e = np.zeros((0,), np.int32)
+            return SearchResult(status, self.goal_x, e, np.zeros((0, 2), np.uint32), e.astype(np.int8),
+                                graph.qpos[[s]], graph.qvel[[s]], graph.pose[[s]], np.zeros(0),
+                                np.array([s]), stats, explored)
+        path = [self.goal_node]
+        while graph.parent[path[-1]] >= 0:
+            path.append(int(graph.parent[path[-1]]))
+        path = np.array(path[::-1], np.int64)
+        acts = graph.parent_action[path[1:]].astype(np.int32)
+        keys = graph.edge_key[path[:-1], acts]
+        outs = graph.edge_outcome[path[:-1], acts]
+        return SearchResult("found", self.goal_x, acts, keys, outs, graph.qpos[path], graph.qvel[path],
+                            graph.pose[path], _footprint(graph, path), path, stats, explored)
+
+
+# the counter of each pruning outcome (off-terrain is decided by x_limits)
+_PRUNED = {int(Outcome.FLIPPED): "pruned_flipped", int(Outcome.LEFT_CORRIDOR): "pruned_left_corridor",
+           int(Outcome.STUCK): "pruned_no_motion"}
+
+
 def astar(terrain_index: int, start: RestState, goal_x: float, key, config: SearchConfig = SearchConfig(),
           x_limits: tuple[float, float] = (-math.inf, math.inf)) -> Gen:
     """Generator of one batched A* search from a rest state to the goal line.
@@ -387,122 +519,21 @@ def astar(terrain_index: int, start: RestState, goal_x: float, key, config: Sear
         terrain grid's extent).
     Yields `Request` ("actions"), receives `StepResult`; returns a `SearchResult`.
     """
-    from emu_mjx.sim import poses_from_qpos
-
     if len(start) != 1:
         raise ValueError(f"start: expected the rest state of one run, got {len(start)}")
     key = np.asarray(key, np.uint32)
     if key.shape != (2,):
         raise ValueError(f"key: expected a (2,) uint32 raw PRNG key, got shape {key.shape}")
-    cfg = config
-    goal_x = float(goal_x)
-    graph = _Graph(1024, cfg.position_tolerance, cfg.heading_tolerance)
-    q0 = np.asarray(start.qpos, np.float64)[0]
-    v0 = np.asarray(start.qvel, np.float64)[0]
-    p0 = poses_from_qpos(q0[None])[0][0]
-    s = graph.add(q0, v0, p0, goal=bool(p0[0] >= goal_x))
-    graph.g[s] = 0.0
-    stats = dict(SearchStats().to_dict())
-    open_heap: list[tuple[float, float, int, float]] = []
-
-    def push(m: int) -> None:
-        h = 0.0 if graph.goal[m] else cfg.heuristic_weight * _heuristic(graph.pose[m, 0], goal_x, cfg.best_progress)
-        heapq.heappush(open_heap, (graph.g[m] + h, -graph.pose[m, 0], m, graph.g[m]))
-
-    def relax(n: int, a: int, m: int) -> None:
-        gm = graph.g[n] + 1.0
-        if gm < graph.g[m]:
-            if graph.expanded[m]:
-                stats["reopened"] += 1
-            graph.g[m], graph.parent[m], graph.parent_action[m] = gm, n, a
-            push(m)
-
-    push(s)
-    status, goal_node = "exhausted", -1
+    search = _Search(start, float(goal_x), key, config)
     while True:
-        batch: list[int] = []
-        while open_heap and len(batch) < cfg.batch_nodes:
-            f, tie, m, g = heapq.heappop(open_heap)
-            if g > graph.g[m]:
-                continue  # stale entry
-            if graph.goal[m]:
-                goal_node = m
-                break
-            if graph.expanded[m]:  # reopened: re-relax its children from the graph
-                for a in range(N_ACTIONS):
-                    c = graph.edge_child[m, a]
-                    if c >= 0:
-                        relax(m, a, int(c))
-                continue
-            if m in batch:
-                continue
-            if stats["expansions"] + len(batch) >= cfg.max_expansions:
-                heapq.heappush(open_heap, (f, tie, m, g))
-                break
-            batch.append(m)
-        if goal_node >= 0:
-            status = "found"
-            break
+        batch = search.next_batch()
+        if search.goal_node >= 0:
+            return search.result("found")
         if not batch:
-            if open_heap:
-                status = "budget"
-            break
-        nodes = np.repeat(np.array(batch, np.int64), N_ACTIONS)
-        acts = np.tile(np.arange(N_ACTIONS, dtype=np.int32), len(batch))
-        keys = edge_keys(key, nodes, acts)
-        B = len(nodes)
-        res: StepResult = yield Request(
-            "actions", np.full(B, int(terrain_index), np.int64), keys,
-            states=RestState(graph.qpos[nodes], graph.qvel[nodes]), actions=acts, goal_x=np.full(B, goal_x))
-        stats["calls"] += 1
-        stats["expansions"] += len(batch)
-        stats["rollouts"] += B
-        for n in batch:
-            graph.expanded[n] = True
-        for b in range(B):
-            n, a = int(nodes[b]), int(acts[b])
-            graph.edge_key[n, a] = keys[b]
-            out = int(res.outcome[b])
-            graph.edge_outcome[n, a] = out
-            pose = res.pose[b]
-            stats["max_progress"] = max(stats["max_progress"], float(pose[0] - graph.pose[n, 0]))
-            if out == Outcome.FLIPPED:
-                stats["pruned_flipped"] += 1
-            elif out == Outcome.LEFT_CORRIDOR:
-                stats["pruned_left_corridor"] += 1
-            elif out == Outcome.STUCK:
-                stats["pruned_no_motion"] += 1
-            elif not (x_limits[0] <= pose[0] <= x_limits[1]):
-                stats["pruned_off_terrain"] += 1
-            else:
-                if not bool(res.at_rest[b]):
-                    stats["not_at_rest"] += 1
-                is_goal = out == Outcome.GOAL
-                m = -1 if is_goal else graph.find(pose)
-                if m >= 0:
-                    stats["revisits"] += 1
-                else:
-                    m = graph.add(res.state.qpos[b], res.state.qvel[b], pose, is_goal)
-                graph.edge_child[n, a] = m
-                relax(n, a, m)
-                continue
-            graph.edge_child[n, a] = -2
-    stats["nodes"] = graph.n
-    explored = graph.pose[: graph.n].copy()
-    if status != "found":
-        e = np.zeros((0,), np.int32)
-        return SearchResult(status, goal_x, e, np.zeros((0, 2), np.uint32), e.astype(np.int8),
-                            graph.qpos[[s]], graph.qvel[[s]], graph.pose[[s]], np.zeros(0),
-                            np.array([s]), SearchStats(**stats), explored)
-    path = [goal_node]
-    while graph.parent[path[-1]] >= 0:
-        path.append(int(graph.parent[path[-1]]))
-    path = np.array(path[::-1], np.int64)
-    acts = graph.parent_action[path[1:]].astype(np.int32)
-    keys = graph.edge_key[path[:-1], acts]
-    outs = graph.edge_outcome[path[:-1], acts]
-    return SearchResult("found", goal_x, acts, keys, outs, graph.qpos[path], graph.qvel[path], graph.pose[path],
-                        _footprint(graph, path), path, SearchStats(**stats), explored)
+            return search.result("budget" if search.heap else "exhausted")
+        req = search.request(terrain_index, batch)
+        res: StepResult = yield req
+        search.absorb(batch, req, res, x_limits)
 
 
 # --------------------------------------------------------------------------------------

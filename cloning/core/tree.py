@@ -25,7 +25,7 @@ import dataclasses
 import json
 import math
 from functools import lru_cache
-from typing import Any, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
@@ -42,6 +42,10 @@ __all__ = [
     "node_weights",
     "tree_to_json",
     "tree_from_json",
+    "TreeArrays",
+    "tree_arrays",
+    "weights_from_arrays",
+    "proba_from_arrays",
 ]
 
 _MISSING_MODES = ("fractional", "one_side")
@@ -120,10 +124,36 @@ def num_nodes(tree: Tree) -> int:
 # --------------------------------------------------------------------------- evaluator
 
 
-def _static_arrays(tree: Tree, missing: str):
-    """Per-node constants for the evaluator (numpy, read-only; converted by the caller's xp).
+class TreeArrays(NamedTuple):
+    """The evaluator's per-node constants of a tree with P >= n_nodes nodes: numpy arrays
+    (read-only; converted by the caller's xp), or the same as traced arrays in a JAX
+    program. A node's weight is its parent's weight times the share of it the parent's
+    split passes on to the node.
 
-    Computed once per (tree, missing): a Tree is immutable and hashed by identity.
+    parent: (P,) int32 parent index (the root is its own parent).
+    split_feature: (P,) int32 the parent's split feature (0 below a leaf).
+    split_threshold: (P,) float64 the parent's threshold (0 below a leaf; NaN at padding).
+    is_left: (P,) bool the node is its parent's left child.
+    is_root: (P,) bool the root, whose weight is 1.
+    missing_left: (P,) float64 the parent's share sent left when its feature is unknown.
+    leaf_proba: (P, n_classes) float64 class distribution of each leaf, 0 elsewhere.
+    """
+
+    parent: Any
+    split_feature: Any
+    split_threshold: Any
+    is_left: Any
+    is_root: Any
+    missing_left: Any
+    leaf_proba: Any
+
+
+def _static_arrays(tree: Tree, missing: str) -> TreeArrays:
+    """Per-node constants for the evaluator, P = n_nodes (numpy, read-only).
+
+    Computed once per (tree, missing) while among the last 32 used: a Tree is immutable
+    and hashed by identity, and the cache holds the tree (docs/decisions.md, "No hidden
+    process state").
     """
     if missing not in _MISSING_MODES:
         raise ValueError(f"missing: expected one of {_MISSING_MODES}, got {missing!r}")
@@ -131,7 +161,7 @@ def _static_arrays(tree: Tree, missing: str):
 
 
 @lru_cache(maxsize=32)
-def _static_arrays_cached(tree: Tree, missing: str):
+def _static_arrays_cached(tree: Tree, missing: str) -> TreeArrays:
     par = np.asarray(tree.parent, dtype=np.int32)
     pfeat = np.maximum(np.asarray(tree.feature)[par], 0).astype(np.int32)
     pthr = np.asarray(tree.threshold, dtype=np.float64)[par]
@@ -147,9 +177,33 @@ def _static_arrays_cached(tree: Tree, missing: str):
     val = np.asarray(tree.value, dtype=np.float64)
     tot = val.sum(axis=1, keepdims=True)
     leafp = np.where(tree.is_leaf[:, None] & (tot > 1e-6), val / np.where(tot > 0, tot, 1.0), 0.0)
-    out = (par, pfeat, pthr, is_left, is_root, mleft, leafp)
+    out = TreeArrays(par, pfeat, pthr, is_left, is_root, mleft, leafp)
     for a in out:
         a.setflags(write=False)
+    return out
+
+
+def tree_arrays(tree: Tree, missing: str = "fractional", n_nodes: int | None = None) -> TreeArrays:
+    """The evaluator's constants of ``tree`` padded to ``n_nodes`` (default: none).
+
+    A padded node hangs below the root as a left child whose split nothing passes
+    (threshold NaN, no share for an unknown value), so its weight is exactly 0, and it
+    has no class distribution: every evaluation gives the unpadded tree's numbers. Trees
+    padded to one P are arrays of one shape, so a JAX program taking them as arguments
+    compiles once for all of them.
+    """
+    a = _static_arrays(tree, missing)
+    P = tree.n_nodes if n_nodes is None else int(n_nodes)
+    if P < tree.n_nodes:
+        raise ValueError(f"n_nodes: expected at least the tree's {tree.n_nodes} nodes, got {P}")
+    if P == tree.n_nodes:
+        return a
+    pad = P - tree.n_nodes
+    fill = TreeArrays(np.zeros(pad, np.int32), np.zeros(pad, np.int32), np.full(pad, np.nan), np.ones(pad, bool),
+                      np.zeros(pad, bool), np.zeros(pad), np.zeros((pad, tree.n_classes)))
+    out = TreeArrays(*(np.concatenate([x, y]) for x, y in zip(a, fill)))
+    for x in out:
+        x.setflags(write=False)
     return out
 
 
@@ -162,6 +216,13 @@ def _namespace(xp):
     return xp
 
 
+def _rows(tree: Tree, X, xp):
+    X = xp.asarray(X)
+    if X.ndim != 2 or X.shape[1] != tree.n_features:
+        raise ValueError(f"X: expected shape (n, {tree.n_features}), got {tuple(X.shape)}")
+    return X
+
+
 def node_weights(tree: Tree, X, xp=np, missing: str = "fractional"):
     """Weight of every node for every row of ``X``: (n, n_nodes).
 
@@ -172,19 +233,25 @@ def node_weights(tree: Tree, X, xp=np, missing: str = "fractional"):
     child that received the larger training weight.
     """
     xp = _namespace(xp)
-    par, pfeat, pthr, is_left, is_root, mleft, _ = _static_arrays(tree, missing)
-    X = xp.asarray(X)
-    if X.ndim != 2 or X.shape[1] != tree.n_features:
-        raise ValueError(f"X: expected shape (n, {tree.n_features}), got {tuple(X.shape)}")
-    x = X[:, xp.asarray(pfeat)]  # (n, n_nodes): the parent's split feature
-    thr = xp.asarray(pthr, dtype=X.dtype)
+    arrays = _static_arrays(tree, missing)
+    return weights_from_arrays(arrays, _rows(tree, X, xp), tree.max_depth, xp)
+
+
+def weights_from_arrays(arrays: TreeArrays, X, depth: int, xp=np):
+    """:func:`node_weights` from a tree's :class:`TreeArrays` (P nodes): (n, P).
+
+    ``depth``: static number of propagation steps, at least the tree's ``max_depth``
+    (more change nothing: the root's weight is 1, so every weight stays as it is).
+    """
+    x = X[:, xp.asarray(arrays.split_feature)]  # (n, P): the parent's split feature
+    thr = xp.asarray(arrays.split_threshold, dtype=X.dtype)
     go_left = xp.where(x <= thr, 1.0, 0.0).astype(X.dtype)
-    f_left = xp.where(xp.isnan(x), xp.asarray(mleft, dtype=X.dtype), go_left)
-    f = xp.where(xp.asarray(is_left), f_left, 1.0 - f_left)
-    f = xp.where(xp.asarray(is_root), xp.ones_like(f), f)
-    parent = xp.asarray(par)
+    f_left = xp.where(xp.isnan(x), xp.asarray(arrays.missing_left, dtype=X.dtype), go_left)
+    f = xp.where(xp.asarray(arrays.is_left), f_left, 1.0 - f_left)
+    f = xp.where(xp.asarray(arrays.is_root), xp.ones_like(f), f)
+    parent = xp.asarray(arrays.parent)
     w = f
-    for _ in range(tree.max_depth):  # static: fixed number of iterations
+    for _ in range(int(depth)):  # static: fixed number of iterations
         w = w[:, parent] * f
     return w
 
@@ -192,9 +259,14 @@ def node_weights(tree: Tree, X, xp=np, missing: str = "fractional"):
 def predict_proba(tree: Tree, X, xp=np, missing: str = "fractional"):
     """Class probabilities (n, n_classes), as Weka's ``distributionForInstance`` (Laplace off)."""
     xp = _namespace(xp)
-    _, _, _, _, _, _, leafp = _static_arrays(tree, missing)
-    w = node_weights(tree, X, xp=xp, missing=missing)
-    return w @ xp.asarray(leafp, dtype=w.dtype)
+    arrays = _static_arrays(tree, missing)
+    return proba_from_arrays(arrays, _rows(tree, X, xp), tree.max_depth, xp)
+
+
+def proba_from_arrays(arrays: TreeArrays, X, depth: int, xp=np):
+    """:func:`predict_proba` from a tree's :class:`TreeArrays` (see :func:`weights_from_arrays`)."""
+    w = weights_from_arrays(arrays, X, depth, xp)
+    return w @ xp.asarray(arrays.leaf_proba, dtype=w.dtype)
 
 
 def predict(tree: Tree, X, xp=np, missing: str = "fractional"):

@@ -1,9 +1,10 @@
 """Cloned controllers in the evaluation harness: exactly the exported package, batched.
 
 `ClonedController` loads a model file written by `cloning.deploy.export.export_controller` with
-the exported package's own runtime (`emu_controller.runtime.Controller`), one stateful
-instance per episode, so what is evaluated is what ships to the robot: the same world
-model, feature extractor, tree evaluator and Robot Stuck rule, with numpy alone.
+the exported package's own runtime (`emu_controller.runtime.Controller`, imported from that
+package's folder by `load_runtime`), one stateful instance per episode, so what is
+evaluated is what ships to the robot: the same world model, feature extractor, tree
+evaluator and Robot Stuck rule, with numpy alone.
 
 `make_sensor` gives the harness its sensing function: the simulated range imager,
 attitude unit and position tracker (`emu_mjx.sensors.sense_numpy`, with noise drawn from
@@ -13,7 +14,8 @@ the episode's seed and step), on each terrain's height grid.
 from __future__ import annotations
 
 import dataclasses
-import importlib
+import hashlib
+import importlib.util
 import os
 import sys
 
@@ -23,18 +25,34 @@ __all__ = ["ClonedController", "make_sensor", "load_runtime"]
 
 
 def load_runtime(package_dir: str):
-    """Import `emu_controller.runtime` from an exported package folder."""
+    """The `emu_controller.runtime` module of the exported package in `package_dir`, run
+    from that folder's own files.
+
+    The package is imported under a name of its own, ``emu_controller_<digest>``, the
+    digest of the folder's path and of its Python files: two packages in one process each
+    run their own code (and `Controller.load()` finds each its own model file), and a
+    folder loaded again unchanged gives the module imported before.
+    """
     package_dir = os.path.abspath(package_dir)
-    if not os.path.isfile(os.path.join(package_dir, "emu_controller", "model.json")):
+    pkg = os.path.join(package_dir, "emu_controller")
+    if not os.path.isfile(os.path.join(pkg, "model.json")):
         raise FileNotFoundError(f"package_dir: no emu_controller/model.json under {package_dir!r}")
-    mod = sys.modules.get("emu_controller.runtime")
-    if mod is None:
-        sys.path.insert(0, package_dir)
+    digest = hashlib.sha256(package_dir.encode())
+    for fn in sorted(f for f in os.listdir(pkg) if f.endswith(".py")):
+        with open(os.path.join(pkg, fn), "rb") as f:
+            digest.update(fn.encode() + b"\0" + f.read())
+    name = "emu_controller_" + digest.hexdigest()[:16]
+    if name + ".runtime" not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, os.path.join(pkg, "__init__.py"),
+                                                      submodule_search_locations=[pkg])
+        sys.modules[name] = module = importlib.util.module_from_spec(spec)
         try:
-            mod = importlib.import_module("emu_controller.runtime")
-        finally:
-            sys.path.remove(package_dir)
-    return mod
+            spec.loader.exec_module(module)
+        except BaseException:
+            for k in [k for k in sys.modules if k == name or k.startswith(name + ".")]:
+                del sys.modules[k]
+            raise
+    return sys.modules[name + ".runtime"]
 
 
 @dataclasses.dataclass(frozen=True)

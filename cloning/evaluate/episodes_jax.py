@@ -5,7 +5,7 @@ Robot Stuck rule and the MJX physics in one jitted `lax.scan` over control cycle
 The cycle is the same as `cloning.evaluate.harness.run_episodes` with a `ClonedController`:
 the JAX range imager (`emu_mjx.sensors.sense`) instead of the numpy one, the same world
 model, feature extractor (`cloning.core.features.step`), tree evaluator
-(`cloning.core.tree.predict_proba`) and stuck rule (`cloning.core.stuck`) with `xp = jax.numpy`, and
+(`cloning.core.tree.proba_from_arrays`) and stuck rule (`cloning.core.stuck`) with `xp = jax.numpy`, and
 `MjxBackend.action_fn` for the atomic action. Per-run physics noise is drawn from the
 same keys as `run_episodes` (so Always Forward gives identical episodes in both); the
 sensor noise comes from JAX keys, so a tree's episodes follow the same distribution as
@@ -14,21 +14,35 @@ the numpy path's but not the same draws.
 Episode rules are those of `cloning.evaluate.harness`: success past the corridor's far end;
 flipped; left the corridor; stuck = under `stuck_distance` of progress over the last
 `stuck_window` cycles; else the step budget.
+
+Compiled programs: a tree enters the program as arguments, its `cloning.core.tree.TreeArrays`
+padded to its size class (`size_class`: node count and depth, each rounded up to a power
+of two), so every tree of one size class runs in one compiled program. A
+`CompiledEpisodes` holds the programs of one backend, keyed by the settings they bake in
+(frozen dataclasses compared by value, and array shapes), the most recently used
+`max_size` of them; whoever owns the backend creates one and passes it to every
+`run_episodes_jax` call that should share programs.
 """
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 
 import numpy as np
 
-from cloning.evaluate.harness import SUCCESS, EpisodeConfig, EpisodeResults, _keys
+from cloning.evaluate.harness import EpisodeConfig, EpisodeOutcome, EpisodeResults, _keys
+from emu_mjx.sim import padded_batch
 
-__all__ = ["TreePolicy", "run_episodes_jax"]
+__all__ = ["TreePolicy", "CompiledEpisodes", "run_episodes_jax", "size_class"]
 
-_CODES = {1: SUCCESS, 2: "flipped", 3: "stuck", 4: "left_corridor", 5: "budget"}
-_COMPILED: dict = {}
+
+def size_class(tree) -> tuple[int, int]:
+    """(nodes, depth) a `cloning.core.tree.Tree` is padded to in the JAX loop: its node
+    count rounded up to a power of two (at least 8), and its depth rounded up to a power
+    of two (at least 4), the number of weight propagation steps."""
+    return padded_batch(tree.n_nodes, 8), padded_batch(tree.max_depth, 4)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,13 +75,74 @@ class TreePolicy:
                           StuckParams(**st) if enabled else None, name or os.path.basename(package_dir),
                           payload["feature_spec"]["settings"])
 
+    def tree_arrays(self):
+        """The tree's `TreeArrays` padded to its `size_class` (None for Always Forward)."""
+        from cloning.core.tree import tree_arrays
 
-def run_episodes_jax(policy: TreePolicy, backend, terrains, config: EpisodeConfig = EpisodeConfig(), *,
-                     sensor_cell: float = 0.01, sensor_params=None, feature_params=None) -> EpisodeResults:
-    """One episode per terrain of `backend` (an `MjxBackend` built from `terrains`).
+        return None if self.tree is None else tree_arrays(self.tree, self.missing, size_class(self.tree)[0])
 
-    Returns the same `EpisodeResults` as `cloning.evaluate.harness.run_episodes`.
+
+@dataclasses.dataclass(frozen=True)
+class _Program:
+    """The settings an episode program bakes in (its key in `CompiledEpisodes`).
+
+    tree: (nodes, depth, n_classes) of the padded tree, None for Always Forward.
+    extractor, stuck: the policy's feature vector and Robot Stuck rule (None for Always Forward).
+    episode: the `EpisodeConfig` with seed 0 (the seed only enters through the keys).
+    sensor_cell: m; sensors, features: `SensorParams`, `FeatureParams`.
+    shapes: the shapes of the program's arguments (terrains, batch); dtype: JAX's float.
     """
+
+    tree: tuple[int, int, int] | None
+    extractor: str | None
+    stuck: object
+    episode: EpisodeConfig
+    sensor_cell: float
+    sensors: object
+    features: object
+    shapes: tuple
+    dtype: str
+
+
+class CompiledEpisodes:
+    """The compiled episode programs of one MJX backend, the `max_size` most recently used.
+
+    `compilations` counts the programs built; each compiles once (its argument shapes are
+    part of its key). Share one object between the `run_episodes_jax` calls on `backend`.
+    """
+
+    def __init__(self, backend, max_size: int = 8):
+        if int(max_size) < 1:
+            raise ValueError(f"max_size: expected >= 1, got {max_size}")
+        self.backend = backend
+        self.max_size = int(max_size)
+        self.compilations = 0
+        self._programs: collections.OrderedDict = collections.OrderedDict()
+
+    def __len__(self) -> int:
+        return len(self._programs)
+
+    def programs(self) -> tuple:
+        """The jitted programs held, least recently used first."""
+        return tuple(self._programs.values())
+
+    def program(self, key: _Program):
+        """The jitted, vmapped episode function of `key`, built on first use."""
+        run = self._programs.get(key)
+        if run is None:
+            run = self._programs[key] = _episode_program(self.backend, key)
+            self.compilations += 1
+            while len(self._programs) > self.max_size:
+                self._programs.popitem(last=False)
+        else:
+            self._programs.move_to_end(key)
+        return run
+
+
+def _episode_program(backend, s: _Program):
+    """jit(vmap(episode)): episode(blocks, origin, hgrid, horigin, goal, corridor, x_end,
+    qpos, qvel, keys (T, 2), sense_key, tree) -> (code (), poses (T, 3), actions (T,),
+    active (T,)); `tree` (`TreeArrays`, or None) is shared by all episodes."""
     import jax
     import jax.numpy as jnp
 
@@ -77,52 +152,36 @@ def run_episodes_jax(policy: TreePolicy, backend, terrains, config: EpisodeConfi
     from cloning.core import world_model as W
     from emu_mjx.robot import ATOMIC_ACTIONS
     from emu_mjx.scene import quat_to_matrix
-    from emu_mjx.sensors import SensorParams, camera_arrays, sense
+    from emu_mjx.sensors import camera_arrays, sense
     from emu_mjx.sim import Outcome, classify_outcomes, poses_from_qpos, run_noise_uniforms, scale_run_noise
 
-    sp = sensor_params or SensorParams()
-    fp = feature_params or F.FeatureParams()
-    if policy.feature_settings is not None and json.loads(json.dumps(F._settings(fp))) != policy.feature_settings:
-        raise ValueError(f"feature_params: the policy {policy.name!r} was trained with other feature settings; "
-                         "pass the matching FeatureParams")
+    sp, fp, cfg, physics = s.sensors, s.features, s.episode, backend.physics
     cam = W.Camera(*camera_arrays(sp))
-    physics, robot, tb = backend.physics, backend.robot, backend.terrains
-    N, T_ = len(terrains), config.step_budget
-    idx = np.arange(N)
-    grids = [t.height_grid(sensor_cell) for t in terrains]
-    shape = tuple(np.max([g[0].shape for g in grids], axis=0))
-    heights = np.zeros((N,) + shape, np.float32)
-    for i, (h, _) in enumerate(grids):
-        heights[i, : h.shape[0], : h.shape[1]] = h
-    h_origin = np.array([g[1] for g in grids], np.float32)
-    goal = np.c_[tb.corridors, np.zeros(N)].astype(np.float32)
-
-    rest = backend.teleport(idx, tb.starts, _keys(config.seed, 10**6, idx))
-    speeds = jnp.asarray(np.array([(a.left, a.right) for a in ATOMIC_ACTIONS]) * robot.max_wheel_speed)
-    step_keys = jnp.asarray(np.stack([_keys(config.seed, t, idx) for t in range(T_)], 1))  # (N, T, 2)
+    speeds = jnp.asarray(np.array([(a.left, a.right) for a in ATOMIC_ACTIONS]) * backend.robot.max_wheel_speed)
     one = backend.action_fn()
-    use_tree = policy.tree is not None
-    W_ = config.stuck_window
+    W_ = cfg.stuck_window
 
-    def episode(blocks, origin, hgrid, horigin, g, corridor, x_end, qpos, qvel, keys, sense_key):
+    def act(tree, ws, ss, qpos, hgrid, horigin, g, sense_key, t):
+        if s.tree is None:
+            return jnp.int32(1), ws, ss
+        R = quat_to_matrix(qpos[3:7], jnp)
+        frame = sense(jax.random.fold_in(sense_key, t), hgrid, s.sensor_cell, horigin, qpos[:3], R, g, sp)
+        ws, _, bp, pd = F.step(ws, frame, cam, fp, jnp)
+        x = pd if s.extractor == "planes_deviations" else bp
+        proba = T.proba_from_arrays(tree, x[None].astype(jnp.float32), s.tree[1], jnp)[0]
+        if s.stuck is not None:
+            a, _, ss = ST.stuck_act(ss, frame.pose, proba, jnp, s.stuck)
+            return a, ws, ss
+        return jnp.argmax(proba), ws, ss
+
+    def episode(blocks, origin, hgrid, horigin, g, corridor, x_end, qpos, qvel, keys, sense_key, tree):
         ws = W.init_state(fp.world, jnp)
-        ss = ST.stuck_init(policy.stuck.capacity if policy.stuck else 1, jnp)
+        ss = ST.stuck_init(s.stuck.capacity if s.stuck else 1, jnp)
         hist = jnp.tile(qpos[None, :2], (W_ + 1, 1))
 
         def cycle(carry, t):
             qpos, qvel, ws, ss, hist, code = carry
-            if use_tree:
-                R = quat_to_matrix(qpos[3:7], jnp)
-                frame = sense(jax.random.fold_in(sense_key, t), hgrid, sensor_cell, horigin, qpos[:3], R, g, sp)
-                ws, _, bp, pd = F.step(ws, frame, cam, fp, jnp)
-                x = pd if policy.extractor == "planes_deviations" else bp
-                proba = T.predict_proba(policy.tree, x[None].astype(jnp.float32), jnp, policy.missing)[0]
-                if policy.stuck is not None:
-                    a, _, ss = ST.stuck_act(ss, frame.pose, proba, jnp, policy.stuck)
-                else:
-                    a = jnp.argmax(proba)
-            else:
-                a = jnp.int32(1)
+            a, ws, ss = act(tree, ws, ss, qpos, hgrid, horigin, g, sense_key, t)
             noise = scale_run_noise(run_noise_uniforms(keys[t]), physics, jnp)
             q1, v1, _ = one(blocks, origin, qpos, qvel, speeds[a] * noise[1:3], noise[0])
             pose, _ = poses_from_qpos(q1, jnp)
@@ -131,7 +190,7 @@ def run_episodes_jax(policy: TreePolicy, backend, terrains, config: EpisodeConfi
             new = classify_outcomes(qpos[None], q1[None], v1[None], corridor[None], x_end[None], jnp)[0]
             new = jnp.where(new == int(Outcome.STUCK), 0, new).astype(jnp.int32)
             moved = jnp.hypot(*(hist1[-1] - hist1[0]))
-            new = jnp.where((new == 0) & (t + 1 >= W_) & (moved < config.stuck_distance), 3, new)
+            new = jnp.where((new == 0) & (t + 1 >= W_) & (moved < cfg.stuck_distance), int(EpisodeOutcome.STUCK), new)
             active = code == 0
             carry = (jnp.where(active, q1, qpos), jnp.where(active, v1, qvel),
                      jax.tree.map(lambda n, o: jnp.where(active, n, o), ws, carry[2]),
@@ -141,22 +200,79 @@ def run_episodes_jax(policy: TreePolicy, backend, terrains, config: EpisodeConfi
 
         code0 = jnp.int32(0)
         (qpos, qvel, ws, ss, hist, code), (poses, actions, active) = jax.lax.scan(
-            cycle, (qpos, qvel, ws, ss, hist, code0), jnp.arange(T_))
+            cycle, (qpos, qvel, ws, ss, hist, code0), jnp.arange(cfg.step_budget))
         return code, poses, actions, active
 
+    return jax.jit(jax.vmap(episode, in_axes=(0,) * 11 + (None,)))
+
+
+def _episode_inputs(backend, terrains, config: EpisodeConfig, sensor_cell: float):
+    """(the 11 per-episode arguments of the episode program, the start `StepResult`)."""
+    import jax
+    import jax.numpy as jnp
+
+    tb = backend.terrains
+    N = len(terrains)
+    idx = np.arange(N)
+    grids = [t.height_grid(sensor_cell) for t in terrains]
+    shape = tuple(np.max([g[0].shape for g in grids], axis=0))
+    heights = np.zeros((N,) + shape, np.float32)
+    for i, (h, _) in enumerate(grids):
+        heights[i, : h.shape[0], : h.shape[1]] = h
+    h_origin = np.array([g[1] for g in grids], np.float32)
+    goal = np.c_[tb.corridors, np.zeros(N)].astype(np.float32)
+    rest = backend.teleport(idx, tb.starts, _keys(config.seed, 10**6, idx))
+    step_keys = jnp.asarray(np.stack([_keys(config.seed, t, idx) for t in range(config.step_budget)], 1))  # (N, T, 2)
     f = _float()
-    # One compile per (backend, policy, batch, settings): repeated calls reuse it.
-    key = (id(backend), id(policy), N, heights.shape, config, sensor_cell, sp, fp)
-    run = _COMPILED.get(key)
-    if run is None:
-        run = _COMPILED[key] = jax.jit(jax.vmap(episode))
-    code, poses, actions, active = run(
-        jnp.asarray(tb.blocks, f), jnp.asarray(tb.origins, f), jnp.asarray(heights), jnp.asarray(h_origin),
-        jnp.asarray(goal), jnp.asarray(tb.corridors, f), jnp.asarray(tb.x_end, f),
-        jnp.asarray(rest.state.qpos, f), jnp.asarray(rest.state.qvel, f), step_keys,
-        jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(config.seed + 7919), i))(jnp.arange(N)))
-    code = np.asarray(code)
-    outcome = np.array([_CODES.get(int(c), "budget") for c in code])
+    args = (jnp.asarray(tb.blocks, f), jnp.asarray(tb.origins, f), jnp.asarray(heights), jnp.asarray(h_origin),
+            jnp.asarray(goal), jnp.asarray(tb.corridors, f), jnp.asarray(tb.x_end, f),
+            jnp.asarray(rest.state.qpos, f), jnp.asarray(rest.state.qvel, f), step_keys,
+            jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(config.seed + 7919), i))(jnp.arange(N)))
+    return args, rest
+
+
+def _program_key(policy: TreePolicy, config: EpisodeConfig, sensor_cell: float, sp, fp, args) -> _Program:
+    """The `_Program` of one `run_episodes_jax` call; checks the tree's feature count."""
+    from cloning.core import features as F
+
+    if policy.tree is None:
+        return _Program(None, None, None, dataclasses.replace(config, seed=0), float(sensor_cell), sp, fp,
+                        tuple(tuple(a.shape) for a in args), str(_float()))
+    spec = F.extractor(policy.extractor).spec(fp)
+    if policy.tree.n_features != len(spec):
+        raise ValueError(f"policy {policy.name!r}: the tree takes {policy.tree.n_features} features, "
+                         f"the {policy.extractor} extractor gives {len(spec)}")
+    nodes, depth = size_class(policy.tree)
+    return _Program((nodes, depth, policy.tree.n_classes), policy.extractor, policy.stuck,
+                    dataclasses.replace(config, seed=0), float(sensor_cell), sp, fp,
+                    tuple(tuple(a.shape) for a in args), str(_float()))
+
+
+def run_episodes_jax(policy: TreePolicy, backend, terrains, config: EpisodeConfig = EpisodeConfig(), *,
+                     sensor_cell: float = 0.01, sensor_params=None, feature_params=None,
+                     compiled: CompiledEpisodes | None = None) -> EpisodeResults:
+    """One episode per terrain of `backend` (an `MjxBackend` built from `terrains`).
+
+    compiled: the `CompiledEpisodes` of `backend`, shared by the calls that should reuse
+      programs; None builds the program for this call alone.
+    Returns the same `EpisodeResults` as `cloning.evaluate.harness.run_episodes`.
+    """
+    from cloning.core import features as F
+    from emu_mjx.sensors import SensorParams
+
+    compiled = CompiledEpisodes(backend, max_size=1) if compiled is None else compiled
+    if compiled.backend is not backend:
+        raise ValueError("compiled: the CompiledEpisodes of another backend")
+    sp = sensor_params or SensorParams()
+    fp = feature_params or F.FeatureParams()
+    if policy.feature_settings is not None and json.loads(json.dumps(F._settings(fp))) != policy.feature_settings:
+        raise ValueError(f"feature_params: the policy {policy.name!r} was trained with other feature settings; "
+                         "pass the matching FeatureParams")
+    args, rest = _episode_inputs(backend, terrains, config, sensor_cell)
+    run = compiled.program(_program_key(policy, config, sensor_cell, sp, fp, args))
+    code, poses, actions, active = run(*args, policy.tree_arrays())
+    # an episode still going after the last cycle spent the step budget
+    outcome = np.array([EpisodeOutcome(int(c) or EpisodeOutcome.BUDGET).label for c in np.asarray(code)])
     steps = np.asarray(active).sum(1).astype(np.int32)
     all_poses = np.concatenate([rest.pose[:, None], np.asarray(poses, np.float64)], 1)
     return EpisodeResults(policy.name, outcome, steps, all_poses, np.asarray(actions, np.int32))

@@ -52,6 +52,7 @@ settings), ``emu.dataset.config`` (sensor parameters, backend, seed, chunk),
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 import os
@@ -66,7 +67,7 @@ from cloning.core import features as F
 from cloning.core import world_model as W
 from cloning.learn.arff import write_arff
 
-__all__ = ["DATASET_FORMAT", "DATASET_VERSION", "DatasetConfig", "replay_episode",
+__all__ = ["DATASET_FORMAT", "DATASET_VERSION", "DatasetConfig", "ReplayFunctions", "replay_episode",
            "build_dataset", "write_dataset", "read_dataset", "filter_footprint", "examples", "export_arff",
            "feature_spec_of", "PROVENANCE"]
 
@@ -134,10 +135,11 @@ def _camera(cfg: DatasetConfig) -> W.Camera:
     return W.Camera(*camera_arrays(cfg.sensors))
 
 
-def replay_episode(episode, cfg: DatasetConfig = DatasetConfig()):
+def replay_episode(episode, cfg: DatasetConfig = DatasetConfig(), functions: ReplayFunctions | None = None):
     """Replay one :class:`search.traces.Episode` (or any object with ``terrain_spec``,
     ``terrain_id``, ``seed``, ``qpos`` (S, 11)): returns (bp (S, 484), pd (S, 100),
-    flags (S,)) float32 / int32, rows in step order."""
+    flags (S,)) float32 / int32, rows in step order. functions: the `ReplayFunctions`
+    the JAX backend compiles into (None: new ones for this call)."""
     qpos = np.asarray(episode.qpos, np.float64).reshape(-1, 11)
     S_ = qpos.shape[0]
     nb, npd = len(F.block_patterns_spec(cfg.features)), len(F.planes_deviations_spec(cfg.features))
@@ -148,10 +150,10 @@ def replay_episode(episode, cfg: DatasetConfig = DatasetConfig()):
     h, origin, goal = _terrain_arrays(episode.terrain_spec, cfg.sensor_cell)
     R = quat_to_matrix(np.asarray(qpos[:, 3:7], np.float64), np)
     p = qpos[:, :3]
-    cam = _camera(cfg)
     if cfg.backend == "numpy":
-        return _replay_numpy(h, origin, goal, p, R, cam, cfg, int(episode.terrain_id), int(episode.seed))
-    return _replay_jax(h, origin, goal, p, R, cam, cfg, int(episode.terrain_id), int(episode.seed))
+        return _replay_numpy(h, origin, goal, p, R, _camera(cfg), cfg, int(episode.terrain_id), int(episode.seed))
+    return _replay_jax(h, origin, goal, p, R, cfg, int(episode.terrain_id), int(episode.seed),
+                       ReplayFunctions() if functions is None else functions)
 
 
 def _replay_numpy(h, origin, goal, p, R, cam, cfg, terrain_id, ep_seed):
@@ -168,41 +170,66 @@ def _replay_numpy(h, origin, goal, p, R, cam, cfg, terrain_id, ep_seed):
     return np.stack(bps), np.stack(pds), np.asarray(flags, np.int32)
 
 
-_JAX_FNS: dict = {}
+class ReplayFunctions:
+    """The jitted functions of the JAX replay (sense over a chunk, feature scan over a
+    chunk) for each (sensors, features, chunk) of a `DatasetConfig` (compared by value),
+    the `max_size` most recently used. `build_dataset` makes one per call; share one
+    between `replay_episode` calls to compile once. `compilations` counts the pairs built.
+    """
+
+    def __init__(self, max_size: int = 4):
+        if int(max_size) < 1:
+            raise ValueError(f"max_size: expected >= 1, got {max_size}")
+        self.max_size = int(max_size)
+        self.compilations = 0
+        self._fns: collections.OrderedDict = collections.OrderedDict()
+
+    def __len__(self) -> int:
+        return len(self._fns)
+
+    def get(self, cfg: DatasetConfig):
+        """(sense_chunk, scan_chunk) of `cfg`'s settings, built on first use."""
+        key = (cfg.sensors, cfg.features, int(cfg.chunk))
+        fns = self._fns.get(key)
+        if fns is None:
+            fns = self._fns[key] = _jax_fns(_camera(cfg), cfg)
+            self.compilations += 1
+            while len(self._fns) > self.max_size:
+                self._fns.popitem(last=False)
+        else:
+            self._fns.move_to_end(key)
+        return fns
 
 
 def _jax_fns(cam: W.Camera, cfg: DatasetConfig):
-    """Jitted (sense over a chunk, feature scan over a chunk), cached per settings."""
-    key = (cfg.sensors, cfg.features, int(cfg.chunk))
-    if key not in _JAX_FNS:
-        import jax
-        import jax.numpy as jnp
-
-        from emu_mjx.sensors import sense
-
-        sp, fp = cfg.sensors, cfg.features
-
-        @jax.jit
-        def sense_chunk(keys, h, cell, origin, p, R, goal):
-            return jax.vmap(lambda k, pp, RR: sense(k, h, cell, origin, pp, RR, goal, sp))(keys, p, R)
-
-        def body(st, fr):
-            st, _, bp, pd = F.step(st, fr, cam, fp, jnp)
-            return st, (bp, pd, st.flags)
-
-        @jax.jit
-        def scan_chunk(st, frames):
-            return jax.lax.scan(body, st, frames)
-
-        _JAX_FNS[key] = (sense_chunk, scan_chunk)
-    return _JAX_FNS[key]
-
-
-def _replay_jax(h, origin, goal, p, R, cam, cfg, terrain_id, ep_seed):
+    """Jitted (sense over a chunk, feature scan over a chunk) of `cfg`'s settings."""
     import jax
     import jax.numpy as jnp
 
-    sense_chunk, scan_chunk = _jax_fns(cam, cfg)
+    from emu_mjx.sensors import sense
+
+    sp, fp = cfg.sensors, cfg.features
+
+    @jax.jit
+    def sense_chunk(keys, h, cell, origin, p, R, goal):
+        return jax.vmap(lambda k, pp, RR: sense(k, h, cell, origin, pp, RR, goal, sp))(keys, p, R)
+
+    def body(st, fr):
+        st, _, bp, pd = F.step(st, fr, cam, fp, jnp)
+        return st, (bp, pd, st.flags)
+
+    @jax.jit
+    def scan_chunk(st, frames):
+        return jax.lax.scan(body, st, frames)
+
+    return sense_chunk, scan_chunk
+
+
+def _replay_jax(h, origin, goal, p, R, cfg, terrain_id, ep_seed, functions: ReplayFunctions):
+    import jax
+    import jax.numpy as jnp
+
+    sense_chunk, scan_chunk = functions.get(cfg)
     S_, C = len(p), int(cfg.chunk)
     n = -(-S_ // C) * C
     pp = np.zeros((n, 3)), np.tile(np.eye(3), (n, 1, 1))
@@ -236,15 +263,17 @@ def _episodes_of(source):
     return "episodes", list(source)
 
 
-def build_dataset(sources: Iterable, cfg: DatasetConfig = DatasetConfig(), names: Sequence[str] | None = None
-                  ) -> pa.Table:
-    """Labelled examples from trace files / TraceFiles / lists of Episodes (see module doc)."""
+def build_dataset(sources: Iterable, cfg: DatasetConfig = DatasetConfig(), names: Sequence[str] | None = None,
+                  functions: ReplayFunctions | None = None) -> pa.Table:
+    """Labelled examples from trace files / TraceFiles / lists of Episodes (see module doc).
+    functions: the `ReplayFunctions` of the JAX backend (None: new ones for this call)."""
     from emu_mjx.robot import ACTION_NAMES
 
     cols_f = feature_columns(cfg.features)
     bp_names = F.block_patterns_spec(cfg.features).names
     pd_names = F.planes_deviations_spec(cfg.features).names
     pd_extra = [i for i, n in enumerate(pd_names) if n not in set(bp_names)]
+    functions = ReplayFunctions() if functions is None and cfg.backend == "jax" else functions
     prov = {k: [] for k in PROVENANCE}
     feats, source_meta = [], []
     for si, src in enumerate(sources):
@@ -256,7 +285,7 @@ def build_dataset(sources: Iterable, cfg: DatasetConfig = DatasetConfig(), names
             source_meta.append({"trace": name, "episode": ei, **e.meta()})
             if S_ == 0:
                 continue
-            bp, pd, fl = replay_episode(e, cfg)
+            bp, pd, fl = replay_episode(e, cfg, functions)
             feats.append(np.concatenate([bp, pd[:, pd_extra]], axis=1))
             act = np.asarray(e.action, np.int64)
             prov["trace"] += [name] * S_

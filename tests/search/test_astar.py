@@ -134,3 +134,17 @@ def test_config_errors():
     with pytest.raises(ValueError, match="position_tolerance"):
         SearchConfig(position_tolerance=-1.0)
     assert SearchConfig().best_progress > 1.3 * FLAT_FORWARD_PROGRESS
+
+
+def test_edge_keys_are_the_folded_search_key_with_or_without_a_held_function():
+    import jax
+
+    from search.astar import _fold_edge_keys, edge_keys
+
+    key = np.asarray(instructor_key(3, 7), np.uint32)
+    nodes, acts = np.array([0, 0, 5, 1023, 40000]), np.array([0, 7, 3, 1, 6])
+    ref = np.array([np.asarray(jax.random.fold_in(jax.random.fold_in(key, n), a)) for n, a in zip(nodes, acts)])
+    held = jax.jit(_fold_edge_keys)
+    np.testing.assert_array_equal(edge_keys(key, nodes, acts), ref)
+    np.testing.assert_array_equal(edge_keys(key, nodes, acts, held), ref)
+    np.testing.assert_array_equal(edge_keys(key, nodes[:3], acts[:3], held), ref[:3])

@@ -1,11 +1,16 @@
 """Evaluation with the controller inside the JAX loop (cloning.evaluate.episodes_jax) against the
-Python harness (cloning.evaluate.harness.run_episodes) on the same MJX backend."""
+Python harness (cloning.evaluate.harness.run_episodes) on the same MJX backend; trees of one
+size class in one compiled program, with the numbers of the unpadded tree."""
+
+import dataclasses
 
 import numpy as np
 import pytest
 
+from cloning.core.tree import Tree, predict_proba, proba_from_arrays, tree_arrays, weights_from_arrays
+from cloning.evaluate import episodes_jax
 from cloning.evaluate.controllers import AlwaysForward
-from cloning.evaluate.episodes_jax import TreePolicy, run_episodes_jax
+from cloning.evaluate.episodes_jax import CompiledEpisodes, TreePolicy, run_episodes_jax, size_class
 from cloning.evaluate.harness import EpisodeConfig, run_episodes
 from emu_mjx import TerrainSpec, build_terrain, flat_spec, make_backend
 
@@ -48,3 +53,96 @@ def test_a_cloned_tree_runs_inside_the_loop(setup, tmp_path):
     assert res.n == 2 and set(res.outcome) <= {"goal", "flipped", "stuck", "left_corridor", "budget"}
     acted = res.actions[res.actions >= 0]
     assert len(acted) > 0 and set(acted.tolist()) <= {1, 3}
+
+
+def _tree(root, n_features: int = 100) -> Tree:
+    """A Tree from nested ("split", feature, threshold, missing_left, left, right) and
+    ("leaf", class weights (8,)) tuples, stored breadth first (parents before children)."""
+    nodes, parent, left, right = [root], [0], [], []
+    for i, n in enumerate(nodes):  # grows while it is walked
+        if n[0] == "split":
+            left.append(len(nodes)), right.append(len(nodes) + 1)
+            nodes += [n[4], n[5]]
+            parent += [i, i]
+        else:
+            left.append(-1), right.append(-1)
+    split = [n[0] == "split" for n in nodes]
+    return Tree(np.array([n[1] if s else -1 for n, s in zip(nodes, split)], np.int32),
+                np.array([n[2] if s else np.nan for n, s in zip(nodes, split)]),
+                np.array(left, np.int32), np.array(right, np.int32), np.array(parent, np.int32),
+                np.array([n[3] if s else 0.5 for n, s in zip(nodes, split)]),
+                np.array([np.zeros(8) if s else n[1] for n, s in zip(nodes, split)], np.float64), n_features)
+
+
+def leaf(*weights):
+    return ("leaf", np.array(weights + (0,) * (8 - len(weights)), np.float64))
+
+
+# Two different trees of one size class (8 nodes, depth 4): A on the corridor offset and
+# heading error (features 99, 98), B on the first regions' planes (NaN while unseen, so
+# the weight splits between branches).
+TREE_A = ("split", 99, 0.0, 0.5, leaf(0, 3, 0, 1), ("split", 98, 0.0, 0.3, leaf(0, 1, 0, 0, 2), leaf(0, 2, 0, 0, 0, 0, 0, 1)))
+TREE_B = ("split", 0, 0.05, 0.6, ("split", 1, 0.1, 0.4, leaf(1, 2), leaf(0, 0, 0, 3, 0, 0, 0, 1)),
+          ("split", 99, 0.01, 0.5, leaf(0, 1, 0, 0, 1), leaf(0, 4, 1)))
+
+
+def test_a_padded_tree_has_the_unpadded_weights():
+    tree = _tree(TREE_B)
+    rng = np.random.default_rng(0)
+    X = rng.normal(0, 0.2, size=(500, 100)).astype(np.float32)
+    X[rng.random(X.shape) < 0.3] = np.nan
+    for missing in ("fractional", "one_side"):
+        ref = predict_proba(tree, X, missing=missing)
+        arrays = tree_arrays(tree, missing, 32)
+        w = weights_from_arrays(arrays, X, 16)
+        assert w.shape == (500, 32) and not w[:, tree.n_nodes:].any()
+        np.testing.assert_array_equal(w[:, : tree.n_nodes], weights_from_arrays(tree_arrays(tree, missing), X, 2))
+        p = proba_from_arrays(arrays, X, 16)
+        np.testing.assert_allclose(p, ref, rtol=0, atol=1e-6)
+        np.testing.assert_array_equal(p.argmax(1), ref.argmax(1))
+    with pytest.raises(ValueError, match="n_nodes"):
+        tree_arrays(tree, "fractional", 4)
+
+
+def test_trees_of_one_size_class_share_one_program_with_the_unpadded_numbers(setup, monkeypatch):
+    from cloning.core.stuck import StuckParams
+
+    terrains, be = setup
+    cfg = EpisodeConfig(step_budget=7, stuck_window=4, seed=3)
+    policies = [TreePolicy(_tree(t), stuck=StuckParams(), name=n) for t, n in ((TREE_A, "A"), (TREE_B, "B"))]
+    assert [p.tree.n_nodes for p in policies] == [5, 7]
+    assert size_class(policies[0].tree) == size_class(policies[1].tree) == (8, 4)
+    compiled = CompiledEpisodes(be)
+    padded = [run_episodes_jax(p, be, terrains, cfg, compiled=compiled) for p in policies]
+    assert compiled.compilations == len(compiled) == 1 and compiled.programs()[0]._cache_size() == 1
+    assert padded[0].actions.tolist() != padded[1].actions.tolist()  # two trees, two behaviours
+    # the reference: each tree unpadded, in a program of its own
+    monkeypatch.setattr(episodes_jax, "size_class", lambda tree: (tree.n_nodes, tree.max_depth))
+    exact = CompiledEpisodes(be)
+    unpadded = [run_episodes_jax(p, be, terrains, cfg, compiled=exact) for p in policies]
+    assert exact.compilations == 2
+    for a, b in zip(padded, unpadded):
+        assert list(a.outcome) == list(b.outcome)
+        np.testing.assert_array_equal(a.steps, b.steps)
+        np.testing.assert_array_equal(a.actions, b.actions)
+        np.testing.assert_array_equal(a.poses, b.poses)
+
+
+def test_compiled_episodes_are_bounded_and_belong_to_one_backend(setup):
+    from cloning.core.features import FeatureParams
+    from emu_mjx.sensors import SensorParams
+
+    terrains, be = setup
+    compiled = CompiledEpisodes(be, max_size=2)  # programs are built here, compiled at their first call
+    key = episodes_jax._Program(None, None, None, EpisodeConfig(), 0.01, SensorParams(), FeatureParams(), (), "float32")
+    keys = [dataclasses.replace(key, episode=EpisodeConfig(step_budget=n)) for n in (1, 2, 3)]
+    first = compiled.program(keys[0])
+    compiled.program(keys[1])
+    assert compiled.program(dataclasses.replace(keys[0])) is first  # by value, and now the most recent
+    compiled.program(keys[2])  # evicts keys[1], the least recently used
+    assert len(compiled) == 2 and compiled.compilations == 3 and compiled.programs()[0] is first
+    assert compiled.program(keys[1]) is not None and compiled.compilations == 4
+    with pytest.raises(ValueError, match="another backend"):
+        run_episodes_jax(TreePolicy(), make_backend("mjx", terrains[:1]), terrains[:1], compiled=compiled)
+    with pytest.raises(ValueError, match="max_size"):
+        CompiledEpisodes(be, max_size=0)

@@ -1,6 +1,7 @@
 """Dataset: traces replayed through sensors, world model and both extractors into labelled
 examples; Parquet round trip with specs and provenance; footprint filter; ARFF; JAX path."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -128,6 +129,28 @@ def test_jax_batched_path_agrees_with_numpy():
     assert np.median(np.abs(bn[both] - bj[both])) < 1e-4
     heights = (np.isfinite(pn) & np.isfinite(pj))[:, 0:96:6]
     assert np.median(np.abs(pn[:, 0:96:6][heights] - pj[:, 0:96:6][heights])) < 1e-3
+
+
+def test_replay_functions_compile_once_per_settings_and_are_bounded():
+    """One `ReplayFunctions` serves every replay with equal settings (compared by value) and
+    gives the numbers of a replay that compiles its own; it keeps `max_size` settings."""
+    e = episode(6, 21)
+    cfg = D.DatasetConfig(backend="jax", chunk=4, seed=3)
+    fns = D.ReplayFunctions(max_size=1)
+    shared = D.replay_episode(e, cfg, fns)
+    again = D.replay_episode(e, dataclasses.replace(cfg), fns)
+    table = D.build_dataset([[e]], dataclasses.replace(cfg), functions=fns)
+    assert fns.compilations == len(fns) == 1
+    own = D.replay_episode(e, cfg)
+    for a, b, c in zip(shared, again, own):
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(a, c)
+    Xp, _, _ = D.examples(table, "planes_deviations")
+    np.testing.assert_array_equal(Xp, shared[1])
+    D.replay_episode(e, dataclasses.replace(cfg, chunk=8), fns)
+    assert fns.compilations == 2 and len(fns) == 1
+    with pytest.raises(ValueError, match="max_size"):
+        D.ReplayFunctions(max_size=0)
 
 
 def test_bad_config():
