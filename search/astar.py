@@ -548,7 +548,7 @@ def _slice_result(res: StepResult, sl: slice) -> StepResult:
 def _pad(idx_len: int, pad: bool, min_batch: int = 8) -> int:
     if not pad:
         return idx_len
-    return max(int(min_batch), 1 << max(3, (idx_len - 1).bit_length()))
+    return padded_batch(idx_len, max(8, int(min_batch)))
 
 
 class Multiplexer:

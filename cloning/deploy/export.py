@@ -198,19 +198,34 @@ def _write_wheel(pkg_dir: str, dist_dir: str, version: str) -> str:
     return out
 
 
+def import_package(pkg_dir: str, name: str):
+    """Import the ``emu_controller`` folder ``pkg_dir`` as the package ``name`` (its own
+    modules, not those of any other emu_controller in the process); returns the package.
+    On an import error nothing of it stays in ``sys.modules``."""
+    spec = importlib.util.spec_from_file_location(name, os.path.join(pkg_dir, "__init__.py"),
+                                                  submodule_search_locations=[pkg_dir])
+    sys.modules[name] = module = importlib.util.module_from_spec(spec)
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        forget_package(name)
+        raise
+    return module
+
+
+def forget_package(name: str) -> None:
+    """Remove the package ``name`` and its modules from ``sys.modules``."""
+    for k in [k for k in sys.modules if k == name or k.startswith(name + ".")]:
+        del sys.modules[k]
+
+
 def _self_check(pkg_dir: str) -> None:
     """Import the written package from its folder and load its model file."""
     tag = "emu_controller_selfcheck_" + hashlib.sha1(pkg_dir.encode()).hexdigest()[:8]
-    spec = importlib.util.spec_from_file_location(tag, os.path.join(pkg_dir, "__init__.py"),
-                                                  submodule_search_locations=[pkg_dir])
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[tag] = mod
     try:
-        spec.loader.exec_module(mod)
-        mod.Controller.load(os.path.join(pkg_dir, "model.json"))
+        import_package(pkg_dir, tag).Controller.load(os.path.join(pkg_dir, "model.json"))
     finally:
-        for k in [k for k in sys.modules if k == tag or k.startswith(tag + ".")]:
-            del sys.modules[k]
+        forget_package(tag)
 
 
 def export_controller(model: Model | Tree, out_dir: str, *, extractor: str = "planes_deviations",
