@@ -15,6 +15,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from emu_mjx.compiled import CompiledCache
 from emu_mjx.mjx_collision import require_pinned_mjx, sphere_box_contacts
 from emu_mjx.robot import RobotParams
 from emu_mjx.scene import (
@@ -52,12 +53,10 @@ class MjxBackend(Backend):
         self._half_widths = tuple(window_half_width(r, bw) for r in robot.collider_radii)
         self._blocks = jnp.asarray(self.terrains.blocks, _float())
         self._origins = jnp.asarray(self.terrains.origins, _float())
-        self._compiled_fns = {}
+        self._compiled_fns = CompiledCache(max_size=4)  # one rollout program per record_every
 
     def _compiled(self, record_every: int):
-        if record_every not in self._compiled_fns:
-            self._compiled_fns[record_every] = jax.jit(self._make_rollout(record_every))
-        return self._compiled_fns[record_every]
+        return self._compiled_fns.get(int(record_every), lambda r: jax.jit(self._make_rollout(r)))
 
     def action_fn(self, record_every: int = 0):
         """The pure one-robot rollout, for use inside other JAX programs (vmap, scan, jit):

@@ -52,7 +52,6 @@ settings), ``emu.dataset.config`` (sensor parameters, backend, seed, chunk),
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import json
 import os
@@ -178,27 +177,20 @@ class ReplayFunctions:
     """
 
     def __init__(self, max_size: int = 4):
-        if int(max_size) < 1:
-            raise ValueError(f"max_size: expected >= 1, got {max_size}")
-        self.max_size = int(max_size)
-        self.compilations = 0
-        self._fns: collections.OrderedDict = collections.OrderedDict()
+        from emu_mjx.compiled import CompiledCache
+
+        self._fns = CompiledCache(max_size)
+
+    @property
+    def compilations(self) -> int:
+        return self._fns.compilations
 
     def __len__(self) -> int:
         return len(self._fns)
 
     def get(self, cfg: DatasetConfig):
         """(sense_chunk, scan_chunk) of `cfg`'s settings, built on first use."""
-        key = (cfg.sensors, cfg.features, int(cfg.chunk))
-        fns = self._fns.get(key)
-        if fns is None:
-            fns = self._fns[key] = _jax_fns(_camera(cfg), cfg)
-            self.compilations += 1
-            while len(self._fns) > self.max_size:
-                self._fns.popitem(last=False)
-        else:
-            self._fns.move_to_end(key)
-        return fns
+        return self._fns.get((cfg.sensors, cfg.features, int(cfg.chunk)), lambda _: _jax_fns(_camera(cfg), cfg))
 
 
 def _jax_fns(cam: W.Camera, cfg: DatasetConfig):
