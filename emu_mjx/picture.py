@@ -80,26 +80,38 @@ def draw_terrain(
     path = os.fspath(path)
     traj = None if poses is None else _pose_array(poses, "poses", single=False)
     robot = None if robot_pose is None else _pose_array(robot_pose, "robot_pose", single=True)
+    robot_size = RobotParams().footprint if robot_size is None else robot_size
+    view = _view(terrain, traj, robot, robot_size, goal_x)
+    fig, top, side, cax = _figure(view, title)
+    vmax = _draw_map(fig, top, cax, terrain, view, traj, robot, robot_size, goal_x, title)
+    _draw_strip(side, terrain, view, robot, goal_x, vmax)
+    with atomic_target(path) as tmp:
+        fig.savefig(tmp, format="png")
+    return path
 
+
+def _view(terrain: Terrain, traj, robot, robot_size, goal_x) -> tuple[float, float, float, float]:
+    """(x0, x1, y0, y1) m shown: the grid, the corridor and everything drawn on them, with
+    a margin of flat ground."""
     x_min, x_max, y_min, y_max = terrain.extent
     cor = terrain.corridor
-    # Show a margin of flat ground around the grid and everything drawn on it.
     xs = [x_min, x_max, cor.x_start, cor.x_end]
     ys = [y_min, y_max, cor.y_min, cor.y_max]
     if traj is not None and len(traj):
         xs += [traj[:, 0].min(), traj[:, 0].max()]
         ys += [traj[:, 1].min(), traj[:, 1].max()]
     if robot is not None:
-        robot_size = RobotParams().footprint if robot_size is None else robot_size
         fp = robot_footprint(robot, robot_size)
         xs += list(fp[:, 0])
         ys += list(fp[:, 1])
     if goal_x is not None:
         xs.append(float(goal_x))
-    view = (min(xs) - 0.15, max(xs) + 0.15, min(ys) - 0.15, max(ys) + 0.15)
+    return (min(xs) - 0.15, max(xs) + 0.15, min(ys) - 0.15, max(ys) + 0.15)
 
-    # Fixed layout in inches: the map keeps an equal aspect and the elevation strip
-    # below it spans exactly the same x range, so the two line up.
+
+def _figure(view, title):
+    """The figure and its axes (map, elevation strip, colour bar) in a fixed layout in
+    inches: the map keeps an equal aspect and the strip below spans the same x range."""
     fig_w, left, right = 12.0, 0.8, 1.2
     ax_w = fig_w - left - right
     map_h = ax_w * (view[3] - view[2]) / (view[1] - view[0])
@@ -113,7 +125,14 @@ def draw_terrain(
     side = fig.add_axes(_axes_rect(bottom, side_h))
     top = fig.add_axes(_axes_rect(bottom + side_h + gap_h, map_h))
     cax = fig.add_axes(_axes_rect(bottom + side_h + gap_h, map_h, left + ax_w + 0.15, 0.15))
+    return fig, top, side, cax
 
+
+def _draw_map(fig, top, cax, terrain: Terrain, view, traj, robot, robot_size, goal_x, title) -> float:
+    """The top-down map: block heights, fields, corridor, lines, trajectory and robot.
+    Returns the colour scale's top (cm)."""
+    x_min, x_max, y_min, y_max = terrain.extent
+    cor = terrain.corridor
     heights_cm = terrain.blocks * 100.0
     vmax = max(float(heights_cm.max()), 1.0)
     im = top.imshow(
@@ -151,8 +170,12 @@ def draw_terrain(
     top.legend(loc="upper left", bbox_to_anchor=(0.0, -0.12), ncol=7, fontsize=8, frameon=False)
     if title:
         top.set_title(title)
+    return vmax
 
-    # Elevation strip along the corridor centreline (and the highest block across it).
+
+def _draw_strip(side, terrain: Terrain, view, robot, goal_x, vmax: float) -> None:
+    """Elevation strip along the corridor centreline (and the highest block across it)."""
+    cor = terrain.corridor
     yc = 0.5 * (cor.y_min + cor.y_max)
     sx = np.linspace(view[0], view[1], 2000)
     centre = terrain.height_at(sx, yc) * 100.0
@@ -171,7 +194,3 @@ def draw_terrain(
     side.set_xlabel("x (m), direction of travel")
     side.set_ylabel("height (cm)")
     side.legend(loc="upper right", fontsize=8, frameon=False)
-
-    with atomic_target(path) as tmp:
-        fig.savefig(tmp, format="png")
-    return path
