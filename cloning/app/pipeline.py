@@ -336,11 +336,11 @@ def _clone(examples: _Examples, extractor: str, fraction: float, stuck: bool, pa
                   int(num_leaves(model.tree)))
 
 
-def _episodes(c, backend, terrains, ec, sense, cfg: PipelineConfig, progress: bool):
+def _episodes(c, backend, terrains, ec, sense, cfg: PipelineConfig, progress: bool, compiled):
     """One controller's episodes. On MJX, cloned controllers and Always Forward run with
-    the controller inside the JAX loop (`cloning.evaluate.episodes_jax`); on the native
-    backend, and for Default MDP, through the Python harness with the exported package's
-    runtime."""
+    the controller inside the JAX loop (`cloning.evaluate.episodes_jax`, its programs from
+    `compiled`, the `CompiledEpisodes` of `backend`); on the native backend, and for
+    Default MDP, through the Python harness with the exported package's runtime."""
     from cloning.evaluate.cloned import ClonedController
     from cloning.evaluate.controllers import AlwaysForward
     from cloning.evaluate.episodes_jax import TreePolicy, run_episodes_jax
@@ -348,15 +348,16 @@ def _episodes(c, backend, terrains, ec, sense, cfg: PipelineConfig, progress: bo
 
     if cfg.backend == "mjx" and isinstance(c, (ClonedController, AlwaysForward)):
         policy = TreePolicy.from_package(c.package_dir, c.name) if isinstance(c, ClonedController) else TreePolicy()
-        return run_episodes_jax(policy, backend, terrains, ec, sensor_cell=cfg.sensor_cell)
+        return run_episodes_jax(policy, backend, terrains, ec, sensor_cell=cfg.sensor_cell, compiled=compiled)
     return run_episodes(c, backend, np.arange(len(terrains)), ec, sense=sense, progress=progress)
 
 
-def _evaluate(run: _Run, tag: str, controllers, backend, terrains, seed: int, progress: bool) -> dict:
+def _evaluate(run: _Run, tag: str, controllers, backend, terrains, seed: int, progress: bool, compiled) -> dict:
     """Stage evaluate, per controller: name -> `EpisodeResults` on `terrains` (one episode
     each, noise and episode seed `seed`). A controller whose episodes were finished before
     (same identity, episode settings, terrains, backend and sensor cell) is read back from
-    ``eval/<tag>/`` instead of run again."""
+    ``eval/<tag>/`` instead of run again. compiled: the `episodes_jax.CompiledEpisodes` of
+    `backend`, shared by every evaluation on it (trees of one size class, one program)."""
     from cloning.evaluate.cloned import make_sensor
     from cloning.evaluate.harness import EpisodeConfig
 
@@ -371,7 +372,7 @@ def _evaluate(run: _Run, tag: str, controllers, backend, terrains, seed: int, pr
                   "sensor_cell": cfg.sensor_cell}
         path = os.path.join(run.out_dir, "eval", tag, _fingerprint(c.name)[:16] + ".npz")
         r, reused = run.stages.reuse(f"episodes/{tag}/{c.name}", inputs, path,
-                                     lambda c=c: _episodes(c, backend, terrains, ec, sense, cfg, progress),
+                                     lambda c=c: _episodes(c, backend, terrains, ec, sense, cfg, progress, compiled),
                                      _save_results, _load_results)
         out[c.name] = r
         took = "finished before" if reused else f"{time.perf_counter() - t0:.1f} s"
@@ -452,12 +453,14 @@ def _select(run: _Run, examples: _Examples) -> tuple[dict, dict]:
     fraction with the highest success rate (then the most examples) is kept. Without
     selection terrains, all examples. Writes selection.json. Returns (extractor ->
     fraction kept, extractor -> the curve of candidates)."""
+    from cloning.evaluate.episodes_jax import CompiledEpisodes
     from emu_mjx import build_terrain, make_backend
 
     cfg = run.cfg
     _log(f"3/5 J48 per extractor; training size chosen on {cfg.select_episodes} selection terrains")
     terrains = [build_terrain(s) for s in run.select_specs]
     backend = make_backend(cfg.backend, terrains) if terrains else None
+    compiled = CompiledEpisodes(backend) if backend is not None else None
     fractions, selection = {}, {}
     for ex in cfg.extractors:
         curve = []
@@ -466,7 +469,7 @@ def _select(run: _Run, examples: _Examples) -> tuple[dict, dict]:
                        f"{EXTRACTOR_LABELS[ex]} ({frac:g})", {"train_seed": cfg.train_seed, "fraction": frac}, cfg)
             rate = None
             if backend is not None:
-                r = _evaluate(run, "selection", [c.controller], backend, terrains, cfg.select_seed, False)
+                r = _evaluate(run, "selection", [c.controller], backend, terrains, cfg.select_seed, False, compiled)
                 rate = r[c.controller.name].successes / max(r[c.controller.name].n, 1)
             curve.append({"fraction": frac, "examples": c.examples, "success_rate": rate,
                           "package": c.controller.package_dir, "leaves": c.leaves})
@@ -543,6 +546,7 @@ def _evaluate_held_out(run: _Run, cloned: list) -> tuple[dict, list]:
     controllers; the A* oracle on the first `oracle_episodes` terrains; the human console's
     recorded runs (Human Expert). Returns (name -> EpisodeResults, the held-out terrains)."""
     from cloning.evaluate.controllers import AlwaysForward
+    from cloning.evaluate.episodes_jax import CompiledEpisodes
     from cloning.evaluate.harness import check_disjoint
     from emu_mjx import build_terrain, make_backend
     from search.default_mdp import DefaultMDP
@@ -551,15 +555,16 @@ def _evaluate_held_out(run: _Run, cloned: list) -> tuple[dict, list]:
     _log(f"5/5 evaluation: {cfg.eval_episodes} held-out episodes per controller (seed {cfg.eval_seed})")
     terrains = [build_terrain(s) for s in run.eval_specs]
     backend = make_backend(cfg.backend, terrains)
+    compiled = CompiledEpisodes(backend)
     results = _evaluate(run, "evaluation", [AlwaysForward(), DefaultMDP(), *cloned], backend, terrains,
-                        cfg.eval_seed, run.progress)
+                        cfg.eval_seed, run.progress, compiled)
     if cfg.oracle_episodes:
         from search.oracle import AStarOracle
 
         # the first n held-out terrains (indices 0..n-1 of the same backend); cached like the rest
         n = min(cfg.oracle_episodes, len(terrains))
         results.update(_evaluate(run, "evaluation", [AStarOracle(backend)], backend, terrains[:n], cfg.eval_seed,
-                                 run.progress))
+                                 run.progress, compiled))
     if cfg.human_dir:
         from cloning.evaluate.human import load_human_results
 

@@ -4,7 +4,9 @@
 the exported package's own runtime (`emu_controller.runtime.Controller`, imported from that
 package's folder by `load_runtime`), one stateful instance per episode, so what is
 evaluated is what ships to the robot: the same world model, feature extractor, tree
-evaluator and Robot Stuck rule, with numpy alone.
+evaluator and Robot Stuck rule, with numpy alone. Beside the runtime, the evaluation-side
+state (`ClonedState`) keeps each robot's last action without the rule (argmax P(a|s)),
+which the harness records as `EpisodeResults.plain_actions`.
 
 `make_sensor` gives the harness its sensing function: the simulated range imager,
 attitude unit and position tracker (`emu_mjx.sensors.sense_numpy`, with noise drawn from
@@ -21,7 +23,7 @@ import sys
 
 import numpy as np
 
-__all__ = ["ClonedController", "make_sensor", "load_runtime"]
+__all__ = ["ClonedController", "ClonedState", "make_sensor", "load_runtime"]
 
 
 def load_runtime(package_dir: str):
@@ -56,6 +58,21 @@ def load_runtime(package_dir: str):
 
 
 @dataclasses.dataclass(frozen=True)
+class ClonedState:
+    """The evaluation-side state of B robots.
+
+    Attributes:
+      controllers: B stateful runtime `Controller`s of the exported package, one per episode.
+      plain: (B,) int32 the action each robot's last decision would have been without the
+        Robot Stuck rule (the first maximum of the Decision's P(a|s)); -1 where the robot had
+        no frame (or before the first `act`).
+    """
+
+    controllers: tuple
+    plain: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
 class ClonedController:
     """A learned controller from an exported package (see module docstring).
 
@@ -71,17 +88,25 @@ class ClonedController:
     def _model_file(self) -> str:
         return os.path.join(os.path.abspath(self.package_dir), "emu_controller", "model.json")
 
-    def reset(self, batch: int):
+    def reset(self, batch: int) -> ClonedState:
         runtime = load_runtime(self.package_dir)
         payload = runtime.load_model_file(self._model_file())
-        return [runtime.Controller(payload) for _ in range(batch)]
+        return ClonedState(tuple(runtime.Controller(payload) for _ in range(batch)), np.full(batch, -1, np.int32))
 
-    def act(self, state, obs):
-        actions = np.ones(len(state), np.int32)
+    def act(self, state: ClonedState, obs):
+        """(actions (B,) int32, the new state): each robot's runtime decision for its frame;
+        forward (1) for a robot without a frame."""
+        actions = np.ones(len(state.controllers), np.int32)
+        plain = np.full(len(state.controllers), -1, np.int32)
         for i, fr in enumerate(obs.frames):
             if fr is not None:
-                actions[i] = state[i].act(fr, explain=False).action
-        return actions, state
+                d = state.controllers[i].act(fr, explain=False)
+                actions[i], plain[i] = d.action, int(np.argmax(d.proba))  # as the runtime picks without the rule
+        return actions, ClonedState(state.controllers, plain)
+
+    def plain_actions(self, state: ClonedState) -> np.ndarray:
+        """(B,) int32: the actions of the last `act` without the Robot Stuck rule (-1: no frame)."""
+        return state.plain
 
 
 def make_sensor(terrains, cell: float = 0.005, seed: int = 0, params=None):

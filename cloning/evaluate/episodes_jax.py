@@ -13,7 +13,8 @@ the numpy path's but not the same draws.
 
 Episode rules are those of `cloning.evaluate.harness`: success past the corridor's far end;
 flipped; left the corridor; stuck = under `stuck_distance` of progress over the last
-`stuck_window` cycles; else the step budget.
+`stuck_window` cycles; else the step budget. A tree policy's episodes also record the
+action without the Robot Stuck rule (argmax P(a|s)) as `EpisodeResults.plain_actions`.
 
 Compiled programs: a tree enters the program as arguments, its `cloning.core.tree.TreeArrays`
 padded to its size class (`size_class`: node count and depth, each rounded up to a power
@@ -142,7 +143,9 @@ class CompiledEpisodes:
 def _episode_program(backend, s: _Program):
     """jit(vmap(episode)): episode(blocks, origin, hgrid, horigin, goal, corridor, x_end,
     qpos, qvel, keys (T, 2), sense_key, tree) -> (code (), poses (T, 3), actions (T,),
-    active (T,)); `tree` (`TreeArrays`, or None) is shared by all episodes."""
+    plain (T,), active (T,)); plain: argmax of the tree's P(a|s), the action without the
+    Robot Stuck rule (-1 for Always Forward); actions and plain are -1 after the end.
+    `tree` (`TreeArrays`, or None) is shared by all episodes."""
     import jax
     import jax.numpy as jnp
 
@@ -163,16 +166,17 @@ def _episode_program(backend, s: _Program):
 
     def act(tree, ws, ss, qpos, hgrid, horigin, g, sense_key, t):
         if s.tree is None:
-            return jnp.int32(1), ws, ss
+            return jnp.int32(1), jnp.int32(-1), ws, ss
         R = quat_to_matrix(qpos[3:7], jnp)
         frame = sense(jax.random.fold_in(sense_key, t), hgrid, s.sensor_cell, horigin, qpos[:3], R, g, sp)
         ws, _, bp, pd = F.step(ws, frame, cam, fp, jnp)
         x = pd if s.extractor == "planes_deviations" else bp
         proba = T.proba_from_arrays(tree, x[None].astype(jnp.float32), s.tree[1], jnp)[0]
+        plain = jnp.argmax(proba)  # first maximum: the action without the rule
         if s.stuck is not None:
             a, _, ss = ST.stuck_act(ss, frame.pose, proba, jnp, s.stuck)
-            return a, ws, ss
-        return jnp.argmax(proba), ws, ss
+            return a, plain, ws, ss
+        return plain, plain, ws, ss
 
     def episode(blocks, origin, hgrid, horigin, g, corridor, x_end, qpos, qvel, keys, sense_key, tree):
         ws = W.init_state(fp.world, jnp)
@@ -181,7 +185,7 @@ def _episode_program(backend, s: _Program):
 
         def cycle(carry, t):
             qpos, qvel, ws, ss, hist, code = carry
-            a, ws, ss = act(tree, ws, ss, qpos, hgrid, horigin, g, sense_key, t)
+            a, plain, ws, ss = act(tree, ws, ss, qpos, hgrid, horigin, g, sense_key, t)
             noise = scale_run_noise(run_noise_uniforms(keys[t]), physics, jnp)
             q1, v1, _ = one(blocks, origin, qpos, qvel, speeds[a] * noise[1:3], noise[0])
             pose, _ = poses_from_qpos(q1, jnp)
@@ -196,12 +200,13 @@ def _episode_program(backend, s: _Program):
                      jax.tree.map(lambda n, o: jnp.where(active, n, o), ws, carry[2]),
                      jax.tree.map(lambda n, o: jnp.where(active, n, o), ss, carry[3]),
                      jnp.where(active, hist1, hist), jnp.where(active, new, code))
-            return carry, (jnp.where(active, pose, jnp.nan), jnp.where(active, a, -1), active)
+            return carry, (jnp.where(active, pose, jnp.nan), jnp.where(active, a, -1),
+                           jnp.where(active, plain, -1), active)
 
         code0 = jnp.int32(0)
-        (qpos, qvel, ws, ss, hist, code), (poses, actions, active) = jax.lax.scan(
+        (qpos, qvel, ws, ss, hist, code), (poses, actions, plain, active) = jax.lax.scan(
             cycle, (qpos, qvel, ws, ss, hist, code0), jnp.arange(cfg.step_budget))
-        return code, poses, actions, active
+        return code, poses, actions, plain, active
 
     return jax.jit(jax.vmap(episode, in_axes=(0,) * 11 + (None,)))
 
@@ -255,7 +260,9 @@ def run_episodes_jax(policy: TreePolicy, backend, terrains, config: EpisodeConfi
 
     compiled: the `CompiledEpisodes` of `backend`, shared by the calls that should reuse
       programs; None builds the program for this call alone.
-    Returns the same `EpisodeResults` as `cloning.evaluate.harness.run_episodes`.
+    Returns the same `EpisodeResults` as `cloning.evaluate.harness.run_episodes`, with
+    `plain_actions` (argmax of the tree's P(a|s), before the Robot Stuck penalty) for a
+    tree policy, None for Always Forward.
     """
     from cloning.core import features as F
     from emu_mjx.sensors import SensorParams
@@ -270,12 +277,13 @@ def run_episodes_jax(policy: TreePolicy, backend, terrains, config: EpisodeConfi
                          "pass the matching FeatureParams")
     args, rest = _episode_inputs(backend, terrains, config, sensor_cell)
     run = compiled.program(_program_key(policy, config, sensor_cell, sp, fp, args))
-    code, poses, actions, active = run(*args, policy.tree_arrays())
+    code, poses, actions, plain, active = run(*args, policy.tree_arrays())
     # an episode still going after the last cycle spent the step budget
     outcome = np.array([EpisodeOutcome(int(c) or EpisodeOutcome.BUDGET).label for c in np.asarray(code)])
     steps = np.asarray(active).sum(1).astype(np.int32)
     all_poses = np.concatenate([rest.pose[:, None], np.asarray(poses, np.float64)], 1)
-    return EpisodeResults(policy.name, outcome, steps, all_poses, np.asarray(actions, np.int32))
+    plain = None if policy.tree is None else np.asarray(plain, np.int32)
+    return EpisodeResults(policy.name, outcome, steps, all_poses, np.asarray(actions, np.int32), plain)
 
 
 def _float():

@@ -82,3 +82,50 @@ def test_pipeline_resumes_finished_stages(tmp_path, capsys):
     run_pipeline(dataclasses.replace(cfg, step_budget=7), str(tmp_path), progress=False)
     log = capsys.readouterr().out
     assert log.count("(finished before)") == 1  # only the dataset
+
+
+def test_held_out_evaluation_on_mjx_shares_one_compiled_episodes(tmp_path, monkeypatch):
+    """On MJX every JAX episode call of the held-out evaluation (Always Forward and each
+    cloned controller) gets the one `CompiledEpisodes` of the held-out backend, so trees of
+    one size class share one compiled program; Default MDP runs in the Python harness."""
+    import numpy as np
+
+    import emu_mjx
+    from cloning.app import pipeline
+    from cloning.core.features import planes_deviations_spec
+    from cloning.deploy.export import export_controller
+    from cloning.evaluate import episodes_jax, harness
+    from cloning.evaluate.cloned import ClonedController
+    from cloning.learn.learners import fit_learner
+
+    cfg = PipelineConfig(train_terrains=1, eval_episodes=2, select_episodes=0, backend="mjx", step_budget=3)
+    run = pipeline._prepare(cfg, str(tmp_path), progress=False)
+    d = len(planes_deviations_spec())
+    cloned = [ClonedController(export_controller(fit_learner("j48", np.zeros((4, d), np.float32), np.full(4, a)),
+                                                 str(tmp_path / f"pkg{a}")), f"tree {a}") for a in (1, 3)]
+    backend, calls = object(), []  # nothing runs on the backend: both episode loops are recorded
+
+    def episodes(name, n=2):
+        return harness.EpisodeResults(name, np.array(["budget"] * n), np.full(n, 3, np.int32), np.zeros((n, 4, 3)),
+                                      np.ones((n, 3), np.int32))
+
+    def jax_loop(policy, be, terrains, ec, *, sensor_cell, compiled):
+        calls.append(("jax", policy.name, be, compiled))
+        return episodes(policy.name)
+
+    def python_harness(c, be, idx, ec, *, sense, progress):
+        calls.append(("harness", c.name, be, None))
+        return episodes(c.name)
+
+    monkeypatch.setattr(emu_mjx, "make_backend", lambda kind, terrains: backend)
+    monkeypatch.setattr(episodes_jax, "run_episodes_jax", jax_loop)
+    monkeypatch.setattr(harness, "run_episodes", python_harness)
+    results, _ = pipeline._evaluate_held_out(run, cloned)
+    assert [(k, n) for k, n, _, _ in calls] == [("jax", "Always Forward"), ("harness", "Default MDP"),
+                                                ("jax", "tree 1"), ("jax", "tree 3")]
+    assert all(be is backend for _, _, be, _ in calls)
+    shared = {id(c) for k, _, _, c in calls if k == "jax"}
+    assert len(shared) == 1
+    compiled = next(c for k, _, _, c in calls if k == "jax")
+    assert isinstance(compiled, episodes_jax.CompiledEpisodes) and compiled.backend is backend
+    assert sorted(results) == ["Always Forward", "Default MDP", "tree 1", "tree 3"]

@@ -54,7 +54,9 @@ def test_two_packages_in_one_process_run_their_own_runtime_and_model(packages):
     assert int(np.argmax(ra.Controller.load().proba(x))) == 1
     assert int(np.argmax(rb.Controller.load().proba(x))) == 3
     ca, cb = ClonedController(a, "a").reset(2), ClonedController(b, "b").reset(1)
-    assert len(ca) == 2 and all(type(c) is ra.Controller for c in ca) and type(cb[0]) is rb.Controller
+    assert len(ca.controllers) == 2 and all(type(c) is ra.Controller for c in ca.controllers)
+    assert type(cb.controllers[0]) is rb.Controller
+    assert ca.plain.tolist() == [-1, -1]  # no decision yet
 
 
 def test_an_unchanged_folder_loads_once_and_an_edited_one_again(packages):

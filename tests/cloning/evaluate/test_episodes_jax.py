@@ -32,6 +32,7 @@ def test_always_forward_matches_the_python_harness(setup):
     b = run_episodes_jax(TreePolicy(), be, terrains, cfg)
     assert list(a.outcome) == list(b.outcome)
     assert a.outcome[0] == "goal" and a.outcome[1] in ("stuck", "flipped")
+    assert a.plain_actions is None and b.plain_actions is None  # no tree, no rule: nothing to record
     np.testing.assert_array_equal(a.steps, b.steps)
     assert np.nanmax(np.abs(a.poses - b.poses)) < 0.01
 
@@ -125,7 +126,9 @@ def test_trees_of_one_size_class_share_one_program_with_the_unpadded_numbers(set
         assert list(a.outcome) == list(b.outcome)
         np.testing.assert_array_equal(a.steps, b.steps)
         np.testing.assert_array_equal(a.actions, b.actions)
+        np.testing.assert_array_equal(a.plain_actions, b.plain_actions)
         np.testing.assert_array_equal(a.poses, b.poses)
+        np.testing.assert_array_equal(a.plain_actions >= 0, a.actions >= 0)  # -1 exactly after the end
 
 
 def test_compiled_episodes_are_bounded_and_belong_to_one_backend(setup):

@@ -5,14 +5,20 @@ exported J48 controller whose only leaf says "forward" (Laplace leaf estimate, a
 pipeline exports it). With the rule on, the controller tries another action before the
 harness declares the episode stuck; with the rule off it never does. The paper's pf = 0.8
 cannot leave that leaf in time, which is why the pipeline's default is smaller.
+
+Both evaluation paths record the action without the rule (`EpisodeResults.plain_actions`):
+the numpy harness as the package runtime's argmax P(a|s), the JAX loop as the tree's.
 """
+
+import os
 
 import numpy as np
 import pytest
 
 from cloning.core.stuck import StuckParams, tries_to_switch
 from cloning.deploy.export import export_controller
-from cloning.evaluate.cloned import ClonedController, make_sensor
+from cloning.evaluate.cloned import ClonedController, load_runtime, make_sensor
+from cloning.evaluate.episodes_jax import CompiledEpisodes, TreePolicy, run_episodes_jax
 from cloning.evaluate.harness import EpisodeConfig, run_episodes
 from cloning.learn.learners import fit_learner
 from emu_mjx import build_terrain, make_backend
@@ -59,6 +65,7 @@ def test_rule_tries_another_action_inside_the_stuck_window(wall, forward_leaf, t
     on, _ = _drive(wall, forward_leaf, tmp_path, stuck_on=True, pf=0.5)
     # without the rule: forward into the step until the harness declares the episode stuck
     assert off.outcome[0] == "stuck" and np.all(off.actions[0, : off.steps[0]] == FORWARD)
+    np.testing.assert_array_equal(off.plain_actions, off.actions)  # nothing changed the tree's choice
     # with it: the same drive (same seeds) until another action is tried, before that cycle
     acts = on.actions[0, : on.steps[0]]
     first_other = int(np.argmax(acts != FORWARD)) if np.any(acts != FORWARD) else None
@@ -71,3 +78,62 @@ def test_paper_pf_cannot_leave_the_leaf_in_time(wall, forward_leaf, tmp_path):
     on, _ = _drive(wall, forward_leaf, tmp_path, stuck_on=True, pf=0.8)
     assert on.outcome[0] == "stuck" and np.all(on.actions[0, : on.steps[0]] == FORWARD)
     assert on.steps[0] == off.steps[0]
+
+
+def test_plain_actions_are_the_runtimes_argmax_and_the_rule_changes_them(wall, forward_leaf, tmp_path):
+    """The harness's plain actions against a fresh runtime of the package replaying the
+    frames the controller saw: per step the first maximum of its Decision's P(a|s)."""
+    terrain, backend = wall
+    pkg = export_controller(forward_leaf, str(tmp_path / "pkg"), extractor="planes_deviations",
+                            stuck=StuckParams(pf=0.5))
+    sense, frames = make_sensor([terrain], cell=0.01, seed=0), []
+
+    def recording(*args):
+        out = sense(*args)
+        frames.append(out[0])
+        return out
+
+    r = run_episodes(ClonedController(pkg, "forward leaf"), backend, np.zeros(1, int),
+                     EpisodeConfig(step_budget=20, seed=0), sense=recording)
+    n = int(r.steps[0])
+    runtime = load_runtime(pkg)
+    replay = runtime.Controller(runtime.load_model_file(os.path.join(pkg, "emu_controller", "model.json")))
+    decisions = [replay.act(f, explain=False) for f in frames]
+    assert len(decisions) == n and r.plain_actions.shape == r.actions.shape
+    np.testing.assert_array_equal(r.plain_actions[0, :n], [int(np.argmax(d.proba)) for d in decisions])
+    np.testing.assert_array_equal(r.actions[0, :n], [d.action for d in decisions])
+    assert np.all(r.plain_actions[0, n:] == -1)
+    changed = np.flatnonzero(r.actions[0, :n] != r.plain_actions[0, :n])
+    assert len(changed) > 0 and np.all(r.plain_actions[0, changed] == FORWARD)
+    assert all(decisions[t].penalty[FORWARD] < 1 for t in changed)  # the rule's penalty made the change
+
+
+@pytest.fixture(scope="module")
+def wall_mjx(wall):
+    return make_backend("mjx", [wall[0]])
+
+
+def test_the_jax_loop_records_the_rules_changes_as_the_harness_does(wall, wall_mjx, forward_leaf, tmp_path):
+    """On MJX: the JAX loop's plain actions equal its actions with the rule off; with it on
+    they differ where the rule left "forward", at the same steps as the numpy harness with
+    the package (a one-leaf tree's choice does not depend on the sensor noise draws, which
+    differ between the two paths)."""
+    terrain = wall[0]
+    cfg = EpisodeConfig(step_budget=16, seed=0)
+    off_pkg, on_pkg = (export_controller(forward_leaf, str(tmp_path / f"pkg-{on}"), extractor="planes_deviations",
+                                         stuck=StuckParams(pf=0.5), stuck_enabled=on) for on in (False, True))
+    compiled = CompiledEpisodes(wall_mjx)
+    off, on = (run_episodes_jax(TreePolicy.from_package(p), wall_mjx, [terrain], cfg, sensor_cell=0.01,
+                                compiled=compiled) for p in (off_pkg, on_pkg))
+    np.testing.assert_array_equal(off.plain_actions, off.actions)
+    assert np.all(off.actions[0, : off.steps[0]] == FORWARD)
+    changed = on.actions != on.plain_actions
+    assert changed.any() and np.all(on.plain_actions[changed] == FORWARD)
+    np.testing.assert_array_equal(on.plain_actions >= 0, on.actions >= 0)
+    first = int(np.argmax(changed[0]))  # the same drive as without the rule until the rule acts
+    np.testing.assert_array_equal(on.actions[0, :first], off.actions[0, :first])
+    harness = run_episodes(ClonedController(on_pkg, "forward leaf"), wall_mjx, np.zeros(1, int), cfg,
+                           sense=make_sensor([terrain], cell=0.01, seed=0))
+    assert list(harness.outcome) == list(on.outcome)
+    np.testing.assert_array_equal(harness.actions, on.actions)
+    np.testing.assert_array_equal(harness.plain_actions, on.plain_actions)
