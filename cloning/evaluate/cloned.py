@@ -17,11 +17,12 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import importlib.util
 import os
 import sys
 
 import numpy as np
+
+from cloning.deploy.export import import_package
 
 __all__ = ["ClonedController", "ClonedState", "make_sensor", "load_runtime"]
 
@@ -45,15 +46,7 @@ def load_runtime(package_dir: str):
             digest.update(fn.encode() + b"\0" + f.read())
     name = "emu_controller_" + digest.hexdigest()[:16]
     if name + ".runtime" not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, os.path.join(pkg, "__init__.py"),
-                                                      submodule_search_locations=[pkg])
-        sys.modules[name] = module = importlib.util.module_from_spec(spec)
-        try:
-            spec.loader.exec_module(module)
-        except BaseException:
-            for k in [k for k in sys.modules if k == name or k.startswith(name + ".")]:
-                del sys.modules[k]
-            raise
+        import_package(pkg, name)
     return sys.modules[name + ".runtime"]
 
 

@@ -27,13 +27,13 @@ of two), so every tree of one size class runs in one compiled program. A
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import json
 
 import numpy as np
 
 from cloning.evaluate.harness import EpisodeConfig, EpisodeOutcome, EpisodeResults, _keys
+from emu_mjx.compiled import CompiledCache
 from emu_mjx.sim import padded_batch
 
 __all__ = ["TreePolicy", "CompiledEpisodes", "run_episodes_jax", "size_class"]
@@ -113,31 +113,27 @@ class CompiledEpisodes:
     """
 
     def __init__(self, backend, max_size: int = 8):
-        if int(max_size) < 1:
-            raise ValueError(f"max_size: expected >= 1, got {max_size}")
         self.backend = backend
-        self.max_size = int(max_size)
-        self.compilations = 0
-        self._programs: collections.OrderedDict = collections.OrderedDict()
+        self._programs = CompiledCache(max_size)
+
+    @property
+    def max_size(self) -> int:
+        return self._programs.max_size
+
+    @property
+    def compilations(self) -> int:
+        return self._programs.compilations
 
     def __len__(self) -> int:
         return len(self._programs)
 
     def programs(self) -> tuple:
         """The jitted programs held, least recently used first."""
-        return tuple(self._programs.values())
+        return self._programs.values()
 
     def program(self, key: _Program):
         """The jitted, vmapped episode function of `key`, built on first use."""
-        run = self._programs.get(key)
-        if run is None:
-            run = self._programs[key] = _episode_program(self.backend, key)
-            self.compilations += 1
-            while len(self._programs) > self.max_size:
-                self._programs.popitem(last=False)
-        else:
-            self._programs.move_to_end(key)
-        return run
+        return self._programs.get(key, lambda k: _episode_program(self.backend, k))
 
 
 def _episode_program(backend, s: _Program):
