@@ -7,7 +7,8 @@ Trains J48 per extractor on a pipeline dataset as the pipeline does at training 
 without and once with ``laplace``. For every leaf it reports whether every other action
 has P = 0, and how many cycles the Robot Stuck rule (:func:`cloning.core.stuck.stuck_act`,
 pf of :class:`~cloning.core.stuck.StuckParams`, the robot not moving) repeats the leaf's
-best action before another action wins. Also, independent of any dataset, the tries for a
+best action before another action wins (`cloning.core.stuck.tries_to_switch`, which is
+tested against the rule itself). Also, independent of any dataset, the tries for a
 pure leaf of n examples with Laplace. Prints one JSON line per tree, then that list.
 """
 
@@ -23,53 +24,35 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from cloning.core.stuck import StuckParams, stuck_act, stuck_init  # noqa: E402
+from cloning.core.stuck import StuckParams, tries_to_switch  # noqa: E402
 from cloning.core.tree import num_leaves  # noqa: E402
 from cloning.learn.dataset import examples, filter_footprint, read_dataset  # noqa: E402
 from cloning.learn.learners import N_CLASSES, fit_learner  # noqa: E402
 
-MAX_TRIES = 100  # far below float32 underflow of pf ** n (n ~ 390 for pf = 0.8), which ties all actions
 HARNESS_STUCK_WINDOW = 8  # cloning.evaluate.harness.EpisodeConfig.stuck_window (cycles)
 
 
-def tries_before_switch(proba: np.ndarray, params: StuckParams = StuckParams()) -> int | None:
-    """Cycles the rule takes the first action at one unmoving pose before it picks another.
-
-    proba: (A,) P(a|s) of one leaf. None when no other action ever wins (within MAX_TRIES).
-    """
-    state = stuck_init(params.capacity, n_actions=params.n_actions)
-    pose = np.zeros(3, np.float32)
-    first = None
-    for n in range(MAX_TRIES):
-        a, _, state = stuck_act(state, pose, proba, params=params)
-        if first is None:
-            first = int(a)
-        elif int(a) != first:
-            return n
-    return None
-
-
-def leaf_table(tree) -> dict:
+def leaf_table(tree, pf: float) -> dict:
     """Leaves, share where every other action has P = 0, median tries (leaves where some
     other action has P > 0) and the share of leaves whose switch comes inside the harness's
     stuck window."""
     v = np.asarray(tree.value)[tree.is_leaf]
     P = v / v.sum(axis=1, keepdims=True)
     pure = np.sort(P, axis=1)[:, -2] == 0
-    n = [tries_before_switch(p) for p in P]
-    other = [t for t in n if t is not None]
+    n = tries_to_switch(P, pf)
+    other = n[np.isfinite(n)]
     return {"leaves": num_leaves(tree), "pure_share": float(pure.mean()),
-            "median_tries": float(np.median(other)) if other else None,
-            "switch_in_window_share": float(np.mean([t is not None and t < HARNESS_STUCK_WINDOW for t in n]))}
+            "median_tries": float(np.median(other)) if len(other) else None,
+            "switch_in_window_share": float(np.mean(n < HARNESS_STUCK_WINDOW))}
 
 
-def pure_leaf_tries(weights=(2, 4, 5, 10, 20, 50, 100), K: int = N_CLASSES) -> dict:
+def pure_leaf_tries(pf: float, weights=(2, 4, 5, 10, 20, 50, 100), K: int = N_CLASSES) -> dict:
     """Tries for a pure leaf of weight n with Laplace: P = (n + 1, 1, ..., 1) / (n + K)."""
     out = {}
     for n in weights:
         p = np.ones(K) / (n + K)
         p[0] = (n + 1) / (n + K)
-        out[n] = tries_before_switch(p)
+        out[n] = int(tries_to_switch(p, pf))
     return out
 
 
@@ -77,6 +60,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("dataset", help="a pipeline dataset.parquet")
     ap.add_argument("--no-footprint", action="store_true", help="train on all rows (no 0.5-1 m filter)")
+    ap.add_argument("--pf", type=float, default=StuckParams().pf, help="the rule's penalty factor (default: %(default)s)")
     args = ap.parse_args(argv)
     table = read_dataset(args.dataset)
     if not args.no_footprint:
@@ -87,10 +71,11 @@ def main(argv=None):
         names = [f["name"] for f in spec["features"]]
         for laplace in (False, True):
             m = fit_learner("j48", X, y, feature_names=names, **({"laplace": True} if laplace else {}))
-            rows.append({"extractor": ex, "examples": int(len(y)), "laplace": laplace, **leaf_table(m.tree)})
+            rows.append({"extractor": ex, "examples": int(len(y)), "laplace": laplace, "pf": args.pf,
+                         **leaf_table(m.tree, args.pf)})
             print(json.dumps(rows[-1]))
-    summary = {"benchmark": "j48_laplace_leaves", "dataset": args.dataset, "pf": StuckParams().pf,
-               "trees": rows, "pure_leaf_tries_laplace": pure_leaf_tries()}
+    summary = {"benchmark": "j48_laplace_leaves", "dataset": args.dataset, "pf": args.pf,
+               "trees": rows, "pure_leaf_tries_laplace": pure_leaf_tries(args.pf)}
     print(json.dumps(summary))
     return summary
 
