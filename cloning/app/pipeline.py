@@ -59,11 +59,11 @@ from typing import Callable
 
 import numpy as np
 
+from cloning.core import features as F
 from emu_mjx.files import atomic_target, atomic_write, atomic_write_json
 
 __all__ = ["PipelineConfig", "run_pipeline"]
 
-EXTRACTOR_LABELS = {"planes_deviations": "Planes and Deviations", "block_patterns": "Block Patterns"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,12 +86,10 @@ class PipelineConfig:
       stuck_pf: the Robot Stuck rule's penalty factor (docs/decisions.md, "Robot Stuck").
       max_expansions: node budget of each 1 m A* search.
       heuristic_weight: w of the instructor's weighted A* (1 = optimal A*; the full size
-        uses 2: on 8 sequences the same path lengths with a fifth of the expansions,
-        docs/instructor.md).
+        uses 2, which finds paths as short with far fewer expansions: docs/instructor.md).
       batch_nodes: K, frontier nodes each search expands per backend call. With w = 2 a
-        small K wastes fewer expansions (8 native sequences, w = 2: 11.8 expansions per
-        demonstration step at K = 16, 4.2 at K = 4, 2.5 at K = 2, the same steps); a
-        large K takes fewer rounds when few searches run at once.
+        small K wastes fewer expansions per demonstration step (docs/instructor.md, "Choosing
+        K"); a large K takes fewer rounds when few searches run at once.
       instruct_pool: sequences searched together (None: 4 native, 256 MJX); changes
         only speed, not the traces.
       sensor_cell: height-grid cell the simulated range imager casts against (m).
@@ -466,7 +464,7 @@ def _select(run: _Run, examples: _Examples) -> tuple[dict, dict]:
         curve = []
         for frac in (cfg.select_fractions if backend is not None else (1.0,)):
             c = _clone(examples, ex, frac, True, os.path.join(run.models_dir, f"{ex}-{frac:g}"),
-                       f"{EXTRACTOR_LABELS[ex]} ({frac:g})", {"train_seed": cfg.train_seed, "fraction": frac}, cfg)
+                       f"{F.EXTRACTORS[ex].label} ({frac:g})", {"train_seed": cfg.train_seed, "fraction": frac}, cfg)
             rate = None
             if backend is not None:
                 r = _evaluate(run, "selection", [c.controller], backend, terrains, cfg.select_seed, False, compiled)
@@ -475,7 +473,7 @@ def _select(run: _Run, examples: _Examples) -> tuple[dict, dict]:
                           "package": c.controller.package_dir, "leaves": c.leaves})
         best = max(curve, key=lambda c: (c["success_rate"] or 0.0, c["examples"]))
         fractions[ex], selection[ex] = best["fraction"], curve
-        _log(f"    {EXTRACTOR_LABELS[ex]}: " + ", ".join(
+        _log(f"    {F.EXTRACTORS[ex].label}: " + ", ".join(
             f"{c['examples']} examples -> {c['success_rate']}" for c in curve) + f"; keep {best['examples']}")
     atomic_write_json(os.path.join(run.out_dir, "selection.json"), selection)
     return fractions, selection
@@ -532,7 +530,7 @@ def _train_and_export(run: _Run, training: list[_TrainingSet]) -> list[_Clone]:
     for t in training:
         for ex in run.cfg.extractors:
             for stuck in run.cfg.stuck_variants:
-                label = f"{t.instructor} / {EXTRACTOR_LABELS[ex]} / {'Robot Stuck' if stuck else 'no Robot Stuck'}"
+                label = f"{t.instructor} / {F.EXTRACTORS[ex].label} / {'Robot Stuck' if stuck else 'no Robot Stuck'}"
                 package = os.path.join(run.models_dir, f"{t.package_prefix}{ex}-{'stuck' if stuck else 'nostuck'}")
                 clones.append(_clone(t.examples, ex, t.fractions[ex], stuck, package, label, t.provenance[ex],
                                      run.cfg))
