@@ -172,6 +172,22 @@ def _add_command(sub, name: str, summary: str, add_arguments, run) -> argparse.A
     return p
 
 
+def add_test_arguments(p: argparse.ArgumentParser) -> None:
+    """`emu test` flags: everything after it goes to pytest."""
+    p.add_argument("pytest_args", nargs=argparse.REMAINDER, help="arguments passed on to pytest (e.g. -q -x)")
+
+
+def cmd_test(args: argparse.Namespace) -> int:
+    """The repository's test suite (what `./emu test` runs), for a source checkout."""
+    import subprocess
+
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    if not os.path.isfile(os.path.join(root, "tests", "conftest.py")):
+        raise ValueError(f"emu test runs the repository's tests, and {root!r} has none: install the project "
+                         "from its checkout (pip install -e '.[dev]') to test it")
+    return subprocess.call([sys.executable, "-m", "pytest", *args.pytest_args], cwd=root)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The one tree of every `emu` subcommand."""
     ap = argparse.ArgumentParser(prog="emu", description="Behavioural cloning for driving Emu over stepfields.",
@@ -194,11 +210,18 @@ def build_parser() -> argparse.ArgumentParser:
                  add_console_arguments, run_console)
     _add_command(sub, "export", "train a tree on a dataset and write the numpy-only controller package",
                  add_export_arguments, cmd_export)
+    _add_command(sub, "test", "run the repository's test suite with pytest (a source checkout)",
+                 add_test_arguments, cmd_test)
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    if extra and args.command != "test":
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    if args.command == "test":  # pytest's own flags (-q, -x, -k ...) pass through
+        args.pytest_args = [*args.pytest_args, *extra]
     try:
         return int(args.fn(args) or 0)
     except ValueError as e:  # bad input from the user: a clear message, not a traceback

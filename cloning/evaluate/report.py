@@ -33,6 +33,7 @@ import json
 import math
 import os
 import re
+import warnings
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -499,6 +500,12 @@ def record_episode(path: str, rec: Recording, base_height: float = 0.10) -> str:
 # --------------------------------------------------------------------------------------
 
 
+def _have_rerun() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("rerun") is not None
+
+
 def write_report(results: Mapping[str, EpisodeResults], out_dir: str, config: dict,
                  rules_text: Mapping[str, str] | None = None, recordings: Sequence[Recording] | None = None, *,
                  baselines: Sequence[str] | None = None, title: str = "Evaluation report", note: str = "") -> dict:
@@ -533,6 +540,10 @@ def write_report(results: Mapping[str, EpisodeResults], out_dir: str, config: di
     paths["failure_chart"] = failure_chart(rows, os.path.join(out_dir, "failures.png"))
     for name, text in (rules_text or {}).items():
         paths["rules"].append(_write_text(os.path.join(out_dir, "rules", f"{slug(name)}.txt"), text))
+    if recordings and not _have_rerun():
+        warnings.warn("report: rerun-sdk is not installed, so no .rrd recordings are written "
+                      "(pip install 'rerun-sdk>=0.23', or the project's [vis] extra)", stacklevel=2)
+        recordings = ()
     seen: dict = {}
     for rec in recordings or ():
         stem = slug(rec.name)

@@ -13,7 +13,7 @@ from cloning.app.cli import build_parser, main
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 COMMANDS = (["pipeline"], ["drive"], ["terrain"], ["terrain", "show"], ["actions"], ["instruct"], ["console"],
-            ["export"])
+            ["export"], ["test"])
 HIDDEN_ALIASES = {"--max-steps": "step_budget"}  # old spellings, accepted but not shown
 
 
@@ -179,3 +179,15 @@ def test_export_command_writes_a_package(tmp_path):
     assert main(["export", "--dataset", str(ds), "--out", str(out)]) == 0
     runtime = load_runtime(str(out))
     runtime.load_model_file(str(out / "emu_controller" / "model.json"))
+
+
+def test_emu_test_runs_the_suite_with_pytest_flags():
+    """`.venv/bin/emu test` is `./emu test`: pytest in the repository, its flags passed through."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "cloning.app.cli", "test", "-q", "tests/emu_mjx/test_files.py"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and "3 passed" in r.stdout, r.stdout[-2000:] + r.stderr[-2000:]
+    bad = subprocess.run([sys.executable, "-m", "cloning.app.cli", "actions", "-q"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "unrecognized arguments: -q" in bad.stderr

@@ -218,6 +218,25 @@ def test_report_writes_its_files(tmp_path, terrains):
         write_report(results, str(tmp_path / "bad"), {"x": object()})
 
 
+def test_report_is_complete_without_rerun(tmp_path, terrains, monkeypatch):
+    """rerun-sdk is optional: without it the report has everything but the recordings,
+    and says so once; every file is readable by others (0644)."""
+    import stat
+    import sys
+
+    from cloning.evaluate.report import Recording, write_report
+
+    monkeypatch.setitem(sys.modules, "rerun", None)  # as if it were not installed
+    results = {"Always Forward": _fake("Always Forward", ["goal", "stuck"])}
+    rec = Recording("AF, episode 0", terrains[WALL], results["Always Forward"].poses[0],
+                    results["Always Forward"].actions[0], "goal")
+    with pytest.warns(UserWarning, match="rerun-sdk is not installed"):
+        paths = write_report(results, str(tmp_path), {}, None, [rec])
+    assert paths["recordings"] == [] and os.path.isfile(paths["summary"])
+    for p in (paths["summary"], paths["results"], paths["config"], paths["success_chart"]):
+        assert stat.S_IMODE(os.stat(p).st_mode) == 0o644
+
+
 def test_report_answers_the_papers_question():
     """The report's verdict follows scipy's Fisher test: beats / cannot be told apart /
     is beaten by, for the best learned controller against each baseline."""
