@@ -27,7 +27,8 @@ The run folder::
     out_dir/
       config.json              the exact configuration and seeds
       instruct/                demonstration traces (search.batch, resumable) + manifest
-      dataset.parquet          labelled examples (both feature sets) + dataset.<extractor>.arff
+      dataset.parquet          labelled examples (both feature sets), every step
+      dataset.<extractor>.arff each tree's training set exactly (footprint filter, fraction), for Weka
       dataset.human.parquet    the human demonstrations' examples (with human_train_dir)
       selection.json           training size chosen by task performance
       models/<package>/        exported controller packages (numpy only); rules.txt, every tree as text
@@ -294,18 +295,27 @@ class _Clone:
     leaves: int
 
 
-def _train(table, extractor: str, footprint, fraction: float, seed: int, laplace: bool):
-    from cloning.learn.dataset import examples, filter_footprint
+def _training_table(examples: _Examples, fraction: float):
+    """The rows J48 trains on: the sensing-footprint filter (autonomous steps; human steps
+    have none), then a random `fraction` of them (seed `examples.seed`)."""
+    table = examples.table
+    if examples.footprint:
+        from cloning.learn.dataset import filter_footprint
+
+        table = filter_footprint(table, *examples.footprint, keep_unknown=True)
+    if fraction < 1.0 and table.num_rows:
+        rng = np.random.default_rng(examples.seed)
+        n = table.num_rows
+        table = table.take(np.sort(rng.choice(n, max(2, int(round(fraction * n))), replace=False)))
+    return table
+
+
+def _train(table, extractor: str, laplace: bool):
+    from cloning.learn.dataset import examples
     from cloning.learn.learners import fit_learner
     from emu_mjx.robot import ACTION_NAMES
 
-    # the footprint filter applies to the autonomous instructor's steps; human steps have none
-    t = filter_footprint(table, *footprint, keep_unknown=True) if footprint else table
-    X, y, spec = examples(t, extractor)
-    if fraction < 1.0 and len(y):
-        rng = np.random.default_rng(seed)
-        keep = np.sort(rng.choice(len(y), max(2, int(round(fraction * len(y)))), replace=False))
-        X, y = X[keep], y[keep]
+    X, y, spec = examples(table, extractor)
     names = [f["name"] for f in spec["features"]]
     units = [f.get("unit", "") for f in spec["features"]]
     fit = lambda **o: fit_learner("j48", X, y, feature_names=names, units=units, class_names=ACTION_NAMES, **o)
@@ -326,8 +336,7 @@ def _clone(examples: _Examples, extractor: str, fraction: float, stuck: bool, pa
     from cloning.deploy.export import export_controller
     from cloning.evaluate.cloned import ClonedController
 
-    model, shown, n_train, names, units = _train(examples.table, extractor, examples.footprint, fraction,
-                                                 examples.seed, cfg.laplace)
+    model, shown, n_train, names, units = _train(_training_table(examples, fraction), extractor, cfg.laplace)
     export_controller(model, package, extractor=extractor, stuck=StuckParams(pf=cfg.stuck_pf), stuck_enabled=stuck,
                       overwrite=True, provenance={**provenance, "examples": n_train})
     return _Clone(ClonedController(package, label), to_text(shown, names, units, None), n_train,
@@ -426,8 +435,9 @@ def _instruct(run: _Run) -> tuple[dict, list[str]]:
 def _dataset(run: _Run, shards: list[str]):
     """Stage dataset: the demonstrations replayed through the simulated sensors, world
     model and feature extractors (reused while the shards' contents and the replay
-    settings are the same), written as dataset.parquet and one ARFF per extractor."""
-    from cloning.learn.dataset import build_dataset, export_arff, read_dataset, write_dataset
+    settings are the same), written as dataset.parquet (every step; the ARFF files of
+    the training sets are written with the trees)."""
+    from cloning.learn.dataset import build_dataset, read_dataset, write_dataset
 
     _log("2/5 dataset: replaying demonstrations through sensors, world model and feature extractors")
     dcfg = run.dataset_config()
@@ -436,8 +446,6 @@ def _dataset(run: _Run, shards: list[str]):
                                      lambda: build_dataset(shards, dcfg), write_dataset, read_dataset)
     if reused:
         _log("    (finished before)")
-    for ex in run.cfg.extractors:
-        export_arff(os.path.join(run.out_dir, f"dataset.{ex}.arff"), table, ex)
     _log(f"    {table.num_rows} examples")
     if table.num_rows < 4:
         raise RuntimeError("pipeline: the instructor produced too few examples to learn from; "
@@ -534,9 +542,25 @@ def _train_and_export(run: _Run, training: list[_TrainingSet]) -> list[_Clone]:
                 package = os.path.join(run.models_dir, f"{t.package_prefix}{ex}-{'stuck' if stuck else 'nostuck'}")
                 clones.append(_clone(t.examples, ex, t.fractions[ex], stuck, package, label, t.provenance[ex],
                                      run.cfg))
+            _training_arff(run, t, ex)
     atomic_write(os.path.join(run.models_dir, "rules.txt"),
                  "\n\n".join(f"== {c.controller.name}\n{c.rules}" for c in clones))
     return clones
+
+
+def _training_arff(run: _Run, t: _TrainingSet, extractor: str) -> str:
+    """dataset.<prefix><extractor>.arff: exactly the examples `t`'s trees with `extractor`
+    were trained on (Weka's J48 on it builds the project's tree), with their provenance."""
+    from cloning.learn.dataset import export_arff
+
+    table = _training_table(t.examples, t.fractions[extractor])
+    about = [f"emu {t.instructor.lower()}-instructor training set for J48 ({extractor}): {table.num_rows} examples",
+             f"sensing footprint filter: {t.examples.footprint} m (None: all steps); fraction kept: "
+             f"{t.fractions[extractor]:g} (seed {t.examples.seed})",
+             f"provenance: {json.dumps(t.provenance[extractor], sort_keys=True, default=str)}",
+             f"J48 options: -C 0.25 -M 2{' -A' if run.cfg.laplace else ''}"]
+    return export_arff(os.path.join(run.out_dir, f"dataset.{t.package_prefix}{extractor}.arff"), table, extractor,
+                       comments=about)
 
 
 def _evaluate_held_out(run: _Run, cloned: list) -> tuple[dict, list]:

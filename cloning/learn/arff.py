@@ -34,8 +34,10 @@ def _unquote(tok: str) -> str:
 
 
 def write_arff(path, X, y, class_names: Sequence[str], feature_names: Sequence[str] | None = None,
-               relation: str = "emu", sample_weight=None, class_attribute: str = "class") -> None:
-    """Write X (n, d) float (NaN -> '?') and y (n,) int class ids to an ARFF file."""
+               relation: str = "emu", sample_weight=None, class_attribute: str = "class",
+               comments: Sequence[str] = ()) -> None:
+    """Write X (n, d) float (NaN -> '?') and y (n,) int class ids to an ARFF file; each of
+    ``comments`` becomes a ``%`` line at the top (Weka ignores them)."""
     X = np.asarray(X, dtype=np.float64)
     if X.ndim != 2:
         raise ValueError(f"X: expected shape (n, d), got {X.shape}")
@@ -54,7 +56,8 @@ def write_arff(path, X, y, class_names: Sequence[str], feature_names: Sequence[s
         sample_weight = np.asarray(sample_weight, dtype=np.float64)
         if sample_weight.shape != (n,):
             raise ValueError(f"sample_weight: expected shape ({n},), got {sample_weight.shape}")
-    lines = [f"@relation {_quote(relation)}", ""]
+    lines = [f"% {c}".rstrip() for text in comments for c in str(text).splitlines()]
+    lines += [f"@relation {_quote(relation)}", ""]
     lines += [f"@attribute {_quote(f)} numeric" for f in feature_names]
     lines.append(f"@attribute {_quote(class_attribute)} {{{','.join(_quote(c) for c in class_names)}}}")
     lines += ["", "@data"]

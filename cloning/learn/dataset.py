@@ -364,11 +364,15 @@ def examples(table: pa.Table, extractor: str = "planes_deviations"):
     return X, y, spec
 
 
-def export_arff(path, table: pa.Table, extractor: str = "planes_deviations", relation: str | None = None) -> str:
-    """Write the examples of one extractor as ARFF (Weka), class = action name."""
+def export_arff(path, table: pa.Table, extractor: str = "planes_deviations", relation: str | None = None,
+                comments=()) -> str:
+    """Write the examples of one extractor as ARFF (Weka), class = action name; the header
+    comments list each feature's unit, then ``comments``."""
     from emu_mjx.robot import ACTION_NAMES
 
     X, y, spec = examples(table, extractor)
+    units = [f"{f['name']}: {f.get('unit') or '-'}" for f in spec["features"]]
     write_arff(path, X, y, class_names=ACTION_NAMES, feature_names=[f["name"] for f in spec["features"]],
-               relation=relation or f"emu-{extractor}-{spec['version']}", class_attribute="action")
+               relation=relation or f"emu-{extractor}-{spec['version']}", class_attribute="action",
+               comments=[*comments, "units of the features:", *units])
     return os.fspath(path)

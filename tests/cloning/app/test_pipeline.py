@@ -28,6 +28,29 @@ def _human_demonstrations(folder):
     return folder / "human", len(human)
 
 
+def _training_arff_is_the_training_set(out, prefix: str, package: str):
+    """dataset.<prefix>planes_deviations.arff holds exactly the examples the package's tree
+    was trained on: as many as its provenance says, and J48 on them builds its tree."""
+    import numpy as np
+
+    from cloning.core.tree import tree_from_dict, tree_to_dict
+    from cloning.learn.arff import read_arff
+    from cloning.learn.learners import fit_learner
+
+    path = out / f"dataset.{prefix}planes_deviations.arff"
+    text = path.read_text()
+    assert text.startswith("% emu ") and "% units of the features:" in text
+    data = read_arff(str(path))
+    info = json.loads((out / "models" / package / "export.json").read_text())
+    assert len(data.y) == info["provenance"]["examples"]
+    model = json.loads((out / "models" / package / "emu_controller" / "model.json").read_text())["payload"]
+    laplace = model["leaf_estimate"] == "laplace"
+    refit = fit_learner("j48", data.X, data.y, **({"laplace": True} if laplace else {}))
+    shipped = tree_from_dict(model["tree"])
+    assert tree_to_dict(refit.tree)["feature"] == tree_to_dict(shipped)["feature"]
+    np.testing.assert_allclose(np.asarray(refit.tree.value), np.asarray(shipped.value))
+
+
 def test_pipeline_end_to_end(tmp_path):
     human_dir, n_human = _human_demonstrations(tmp_path / "demos")
     assert n_human > 0
@@ -42,8 +65,8 @@ def test_pipeline_end_to_end(tmp_path):
     assert results  # one entry per controller, with its episodes' outcomes
     assert (tmp_path / "report" / "success_rate.png").stat().st_size > 10_000
     assert (tmp_path / "models" / "planes_deviations-stuck" / "emu_controller" / "model.json").exists()
-    assert (tmp_path / "dataset.planes_deviations.arff").read_text().startswith("%") or \
-        "@relation" in (tmp_path / "dataset.planes_deviations.arff").read_text().lower()
+    _training_arff_is_the_training_set(tmp_path, "", "planes_deviations-stuck")
+    _training_arff_is_the_training_set(tmp_path, "human-", "human-planes_deviations-stuck")
     config = json.loads((tmp_path / "config.json").read_text())
     assert set(config["train_seeds"]).isdisjoint(config["eval_seeds"])
     # each instructor's controllers are cloned alike; the package records how it was trained
