@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 from cloning.core.stuck import StuckParams, tries_to_switch  # noqa: E402
 from cloning.core.tree import num_leaves  # noqa: E402
 from cloning.learn.dataset import examples, filter_footprint, read_dataset  # noqa: E402
-from cloning.learn.learners import N_CLASSES, fit_learner  # noqa: E402
+from cloning.learn.learners import N_CLASSES, fit_learner, with_laplace  # noqa: E402
 
 HARNESS_STUCK_WINDOW = 8  # cloning.evaluate.harness.EpisodeConfig.stuck_window (cycles)
 
@@ -69,8 +69,8 @@ def main(argv=None):
     for ex in ("planes_deviations", "block_patterns"):
         X, y, spec = examples(table, ex)
         names = [f["name"] for f in spec["features"]]
-        for laplace in (False, True):
-            m = fit_learner("j48", X, y, feature_names=names, **({"laplace": True} if laplace else {}))
+        plain = fit_learner("j48", X, y, feature_names=names)
+        for laplace, m in ((False, plain), (True, with_laplace(plain))):  # -A: same tree, other leaves
             rows.append({"extractor": ex, "examples": int(len(y)), "laplace": laplace, "pf": args.pf,
                          **leaf_table(m.tree, args.pf)})
             print(json.dumps(rows[-1]))

@@ -129,6 +129,12 @@ class PipelineConfig:
     human_dir: str | None = None
     human_train_dir: str | None = None
 
+    def __post_init__(self):
+        if not (isinstance(self.stuck_pf, (int, float)) and 0.0 < float(self.stuck_pf) <= 1.0):
+            raise ValueError(f"PipelineConfig.stuck_pf: expected a penalty factor 0 < pf <= 1, got {self.stuck_pf!r}")
+        if not isinstance(self.laplace, bool):
+            raise ValueError(f"PipelineConfig.laplace: expected True or False, got {self.laplace!r}")
+
     @staticmethod
     def full() -> "PipelineConfig":
         """The paper's sizes: 500 held-out episodes per controller, many training terrains."""
@@ -310,37 +316,47 @@ def _training_table(examples: _Examples, fraction: float):
     return table
 
 
-def _train(table, extractor: str, laplace: bool):
-    from cloning.learn.dataset import examples
-    from cloning.learn.learners import fit_learner
+@dataclasses.dataclass(frozen=True)
+class _Fit:
+    """One J48 fit: the model (Laplace leaves with ``cfg.laplace``), its rules as text (from
+    the training counts: Weka prints the same tree with ``-A``), its training table (the
+    rows it saw), their number and the tree's leaves."""
+
+    model: object  # cloning.learn.learners.Model
+    rules: str
+    table: object
+    examples: int
+    leaves: int
+
+
+def _fit(examples: _Examples, extractor: str, fraction: float, laplace: bool) -> _Fit:
+    """J48 on `fraction` of `examples` with `extractor`'s features (one fit; Laplace leaves
+    derived from it)."""
+    from cloning.core.tree import num_leaves, to_text
+    from cloning.learn.dataset import examples as rows
+    from cloning.learn.learners import fit_learner, with_laplace
     from emu_mjx.robot import ACTION_NAMES
 
-    X, y, spec = examples(table, extractor)
+    table = _training_table(examples, fraction)
+    X, y, spec = rows(table, extractor)
     names = [f["name"] for f in spec["features"]]
     units = [f.get("unit", "") for f in spec["features"]]
-    fit = lambda **o: fit_learner("j48", X, y, feature_names=names, units=units, class_names=ACTION_NAMES, **o)
-    model = fit(laplace=True) if laplace else fit()
-    # Laplace changes only the leaves' estimates, not the tree (Weka prints the same tree
-    # with -A): its rules are printed from the plain fit, with the training counts.
-    shown = fit() if laplace else model
-    return model, shown.tree, len(y), names, units
+    plain = fit_learner("j48", X, y, feature_names=names, units=units, class_names=ACTION_NAMES)
+    model = with_laplace(plain) if laplace else plain
+    return _Fit(model, to_text(plain.tree, names, units, None), table, len(y), int(num_leaves(plain.tree)))
 
 
-def _clone(examples: _Examples, extractor: str, fraction: float, stuck: bool, package: str, label: str,
-           provenance: dict, cfg: PipelineConfig) -> _Clone:
-    """Train -> export -> controller -> rules: J48 (``cfg.laplace``) on `fraction` of
-    `examples` with `extractor`'s features, exported to the folder `package` with the Robot
-    Stuck rule (``cfg.stuck_pf``) on or off, as the controller called `label`."""
+def _clone(fit: _Fit, extractor: str, stuck: bool, package: str, label: str, provenance: dict,
+           cfg: PipelineConfig) -> _Clone:
+    """Export -> controller: `fit` exported to the folder `package` with the Robot Stuck
+    rule (``cfg.stuck_pf``) on or off, as the controller called `label`."""
     from cloning.core.stuck import StuckParams
-    from cloning.core.tree import num_leaves, to_text
     from cloning.deploy.export import export_controller
     from cloning.evaluate.cloned import ClonedController
 
-    model, shown, n_train, names, units = _train(_training_table(examples, fraction), extractor, cfg.laplace)
-    export_controller(model, package, extractor=extractor, stuck=StuckParams(pf=cfg.stuck_pf), stuck_enabled=stuck,
-                      overwrite=True, provenance={**provenance, "examples": n_train})
-    return _Clone(ClonedController(package, label), to_text(shown, names, units, None), n_train,
-                  int(num_leaves(model.tree)))
+    export_controller(fit.model, package, extractor=extractor, stuck=StuckParams(pf=cfg.stuck_pf),
+                      stuck_enabled=stuck, overwrite=True, provenance={**provenance, "examples": fit.examples})
+    return _Clone(ClonedController(package, label), fit.rules, fit.examples, fit.leaves)
 
 
 def _episodes(c, backend, terrains, ec, sense, cfg: PipelineConfig, progress: bool, compiled):
@@ -471,8 +487,9 @@ def _select(run: _Run, examples: _Examples) -> tuple[dict, dict]:
     for ex in cfg.extractors:
         curve = []
         for frac in (cfg.select_fractions if backend is not None else (1.0,)):
-            c = _clone(examples, ex, frac, True, os.path.join(run.models_dir, f"{ex}-{frac:g}"),
-                       f"{F.EXTRACTORS[ex].label} ({frac:g})", {"train_seed": cfg.train_seed, "fraction": frac}, cfg)
+            c = _clone(_fit(examples, ex, frac, cfg.laplace), ex, True,
+                       os.path.join(run.models_dir, f"{ex}-{frac:g}"), f"{F.EXTRACTORS[ex].label} ({frac:g})",
+                       {"train_seed": cfg.train_seed, "fraction": frac}, cfg)
             rate = None
             if backend is not None:
                 r = _evaluate(run, "selection", [c.controller], backend, terrains, cfg.select_seed, False, compiled)
@@ -537,23 +554,23 @@ def _train_and_export(run: _Run, training: list[_TrainingSet]) -> list[_Clone]:
     clones = []
     for t in training:
         for ex in run.cfg.extractors:
+            fit = _fit(t.examples, ex, t.fractions[ex], run.cfg.laplace)  # one tree, exported per variant
             for stuck in run.cfg.stuck_variants:
                 label = f"{t.instructor} / {F.EXTRACTORS[ex].label} / {'Robot Stuck' if stuck else 'no Robot Stuck'}"
                 package = os.path.join(run.models_dir, f"{t.package_prefix}{ex}-{'stuck' if stuck else 'nostuck'}")
-                clones.append(_clone(t.examples, ex, t.fractions[ex], stuck, package, label, t.provenance[ex],
-                                     run.cfg))
-            _training_arff(run, t, ex)
+                clones.append(_clone(fit, ex, stuck, package, label, t.provenance[ex], run.cfg))
+            _training_arff(run, t, ex, fit.table)
     atomic_write(os.path.join(run.models_dir, "rules.txt"),
                  "\n\n".join(f"== {c.controller.name}\n{c.rules}" for c in clones))
     return clones
 
 
-def _training_arff(run: _Run, t: _TrainingSet, extractor: str) -> str:
-    """dataset.<prefix><extractor>.arff: exactly the examples `t`'s trees with `extractor`
-    were trained on (Weka's J48 on it builds the project's tree), with their provenance."""
+def _training_arff(run: _Run, t: _TrainingSet, extractor: str, table) -> str:
+    """dataset.<prefix><extractor>.arff: `table`, the examples `t`'s trees with `extractor`
+    were trained on (`_Fit.table`; Weka's J48 on it builds the project's tree), with their
+    provenance."""
     from cloning.learn.dataset import export_arff
 
-    table = _training_table(t.examples, t.fractions[extractor])
     about = [f"emu {t.instructor.lower()}-instructor training set for J48 ({extractor}): {table.num_rows} examples",
              f"sensing footprint filter: {t.examples.footprint} m (None: all steps); fraction kept: "
              f"{t.fractions[extractor]:g} (seed {t.examples.seed})",

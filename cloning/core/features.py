@@ -183,7 +183,7 @@ def common_features(frame, xp=np):
     att = xp.asarray(frame.attitude, xp.float32)
     pose = xp.asarray(frame.pose, xp.float32)
     goal = xp.asarray(frame.goal, xp.float32)
-    head = (goal[2] - pose[2] + np.pi) % (2 * np.pi) - np.pi
+    head = wm.wrap_angle(goal[2] - pose[2])
     off = pose[1] - 0.5 * (goal[0] + goal[1])
     return xp.stack([att[1], att[0], head, off]).astype(xp.float32)
 

@@ -30,6 +30,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .world_model import wrap_angle
+
 __all__ = ["StuckParams", "StuckState", "stuck_init", "stuck_update", "stuck_penalty", "stuck_choose",
            "stuck_act", "tries_to_switch"]
 
@@ -98,7 +100,7 @@ def _match(state: StuckState, pose, params: StuckParams, xp):
     pose = xp.asarray(pose, xp.float32)
     d = state.pos[:, :2] - pose[None, :2]
     dxy = xp.sqrt(xp.sum(d * d, axis=1))
-    dyaw = xp.abs((state.pos[:, 2] - pose[2] + np.pi) % (2 * np.pi) - np.pi)
+    dyaw = xp.abs(wrap_angle(state.pos[:, 2] - pose[2]))
     ok = state.used & (dxy <= params.radius) & (dyaw <= np.deg2rad(params.heading_tol_deg))
     ok = ok & xp.all(xp.isfinite(pose))
     k = xp.argmin(xp.where(ok, dxy, np.inf))
@@ -166,6 +168,8 @@ def tries_to_switch(proba, pf: float, xp=np):
     proba: (..., A) P(a|s). Returns (...,) float: t >= 1, or inf where every other action
     has P = 0 (the rule can never leave such a leaf) or pf = 1 (the rule is off).
     """
+    if not 0.0 < float(pf) <= 1.0:
+        raise ValueError(f"pf: expected a penalty factor 0 < pf <= 1, got {pf!r}")
     p = xp.sort(xp.asarray(proba, xp.float64), axis=-1)
     best, second = p[..., -1], p[..., -2]
     ratio = xp.where(second > 0, best / xp.where(second > 0, second, 1.0), xp.inf)

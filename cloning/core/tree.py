@@ -24,7 +24,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from functools import lru_cache
+from functools import cached_property
 from typing import Any, NamedTuple, Sequence
 
 import numpy as np
@@ -95,21 +95,31 @@ class Tree:
     def n_classes(self) -> int:
         return int(self.value.shape[1])
 
-    @property
+    # Derived once per tree and kept on it (a Tree is immutable): the evaluator reads them
+    # every call, and the onboard runtime evaluates its tree every control cycle.
+    @cached_property
     def is_leaf(self) -> np.ndarray:
-        return np.asarray(self.feature) < 0
+        out = np.asarray(self.feature) < 0
+        out.setflags(write=False)
+        return out
 
-    @property
+    @cached_property
     def depth(self) -> np.ndarray:
         """Depth of every node (root = 0)."""
         d = np.zeros(self.n_nodes, dtype=np.int64)
         for i in range(1, self.n_nodes):
             d[i] = d[self.parent[i]] + 1
+        d.setflags(write=False)
         return d
 
-    @property
+    @cached_property
     def max_depth(self) -> int:
         return int(self.depth.max())
+
+    @cached_property
+    def _evaluator_arrays(self) -> dict:
+        """missing mode -> the evaluator's `TreeArrays` of this tree (filled by `_static_arrays`)."""
+        return {}
 
 
 def num_leaves(tree: Tree) -> int:
@@ -149,19 +159,17 @@ class TreeArrays(NamedTuple):
 
 
 def _static_arrays(tree: Tree, missing: str) -> TreeArrays:
-    """Per-node constants for the evaluator, P = n_nodes (numpy, read-only).
-
-    Computed once per (tree, missing) while among the last 32 used: a Tree is immutable
-    and hashed by identity, and the cache holds the tree (docs/decisions.md, "No hidden
-    process state").
-    """
+    """Per-node constants for the evaluator, P = n_nodes (numpy, read-only), computed once
+    per missing mode and kept on the tree itself (docs/decisions.md, "No hidden process state")."""
     if missing not in _MISSING_MODES:
         raise ValueError(f"missing: expected one of {_MISSING_MODES}, got {missing!r}")
-    return _static_arrays_cached(tree, missing)
+    held = tree._evaluator_arrays
+    if missing not in held:
+        held[missing] = _compute_static_arrays(tree, missing)
+    return held[missing]
 
 
-@lru_cache(maxsize=32)
-def _static_arrays_cached(tree: Tree, missing: str) -> TreeArrays:
+def _compute_static_arrays(tree: Tree, missing: str) -> TreeArrays:
     par = np.asarray(tree.parent, dtype=np.int32)
     pfeat = np.maximum(np.asarray(tree.feature)[par], 0).astype(np.int32)
     pthr = np.asarray(tree.threshold, dtype=np.float64)[par]

@@ -162,7 +162,9 @@ def init_state(params: WorldModelParams = WorldModelParams(), xp=np) -> WorldSta
     )
 
 
-def _wrap(a):
+def wrap_angle(a):
+    """Angle(s) (rad) wrapped to [-pi, pi): the onboard core's one definition (the stack's
+    is `emu_mjx.sensors.wrap_angle`, the same formula; the core cannot import emu_mjx)."""
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
@@ -204,7 +206,7 @@ def check_frame(frame, cam: Camera, state: WorldState | None = None,
     if state is not None and bool(state.started):
         p, q = np.asarray(frame.pose), np.asarray(state.pose)
         dxy = float(np.hypot(*(p[:2] - q[:2])))
-        dyaw = float(abs(_wrap(p[2] - q[2])))
+        dyaw = float(abs(wrap_angle(p[2] - q[2])))
         if dxy > params.max_jump_xy or dyaw > np.deg2rad(params.max_jump_yaw_deg):
             raise ValueError(
                 f"frame.pose jumped {dxy:.3f} m / {np.rad2deg(dyaw):.1f} deg since the last frame "
@@ -307,7 +309,7 @@ def update(state: WorldState, frame, cam: Camera, params: WorldModelParams = Wor
     att = xp.where(xp.isfinite(att), att, 0.0)
     pose = xp.where(xp.isfinite(pose), pose, state.pose)
     dxy = xp.sqrt(xp.sum((pose[:2] - state.pose[:2]) ** 2))
-    dyaw = xp.abs(_wrap(pose[2] - state.pose[2]))
+    dyaw = xp.abs(wrap_angle(pose[2] - state.pose[2]))
     jump = use & state.started & ((dxy > params.max_jump_xy) | (dyaw > np.deg2rad(params.max_jump_yaw_deg)))
     reset = jump | ~state.started
 

@@ -236,16 +236,14 @@ def _program_key(policy: TreePolicy, config: EpisodeConfig, sensor_cell: float, 
     """The `_Program` of one `run_episodes_jax` call; checks the tree's feature count."""
     from cloning.core import features as F
 
-    if policy.tree is None:
-        return _Program(None, None, None, dataclasses.replace(config, seed=0), float(sensor_cell), sp, fp,
-                        tuple(tuple(a.shape) for a in args), str(_float()))
-    spec = F.extractor(policy.extractor).spec(fp)
-    if policy.tree.n_features != len(spec):
-        raise ValueError(f"policy {policy.name!r}: the tree takes {policy.tree.n_features} features, "
-                         f"the {policy.extractor} extractor gives {len(spec)}")
-    nodes, depth = size_class(policy.tree)
-    return _Program((nodes, depth, policy.tree.n_classes), policy.extractor, policy.stuck,
-                    dataclasses.replace(config, seed=0), float(sensor_cell), sp, fp,
+    tree, extractor, stuck = None, None, None
+    if policy.tree is not None:
+        spec = F.extractor(policy.extractor).spec(fp)
+        if policy.tree.n_features != len(spec):
+            raise ValueError(f"policy {policy.name!r}: the tree takes {policy.tree.n_features} features, "
+                             f"the {policy.extractor} extractor gives {len(spec)}")
+        tree, extractor, stuck = (*size_class(policy.tree), policy.tree.n_classes), policy.extractor, policy.stuck
+    return _Program(tree, extractor, stuck, dataclasses.replace(config, seed=0), float(sensor_cell), sp, fp,
                     tuple(tuple(a.shape) for a in args), str(_float()))
 
 

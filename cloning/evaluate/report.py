@@ -38,10 +38,12 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from cloning.core.stuck import StuckParams
 from cloning.evaluate.harness import FAILURES, SUCCESS, EpisodeOutcome, EpisodeResults
 from cloning.evaluate.stats import compare_success, fisher_p, wilson_interval
 from cloning.evaluate.views import chassis_half_sizes, terrain_boxes
 from emu_mjx.files import atomic_target, atomic_write
+from emu_mjx.sensors import wrap_angle
 
 __all__ = [
     "BASELINES",
@@ -206,7 +208,8 @@ def answer_lines(rows: list[dict], tests: list[dict], alpha: float = 0.05) -> li
 RULE_ON, RULE_OFF = " / Robot Stuck", " / no Robot Stuck"
 
 
-def rule_changes(r: EpisodeResults, radius: float, heading_tol_deg: float) -> tuple[int, int, int] | None:
+def rule_changes(r: EpisodeResults, radius: float = StuckParams().radius,
+                 heading_tol_deg: float = StuckParams().heading_tol_deg) -> tuple[int, int, int] | None:
     """(decisions, decisions where the Robot Stuck rule changed the action, of those the ones
     after which the robot moved: at least ``radius`` m or ``heading_tol_deg`` deg, the
     rule's own test of "another position"). None without `EpisodeResults.plain_actions`."""
@@ -215,13 +218,13 @@ def rule_changes(r: EpisodeResults, radius: float, heading_tol_deg: float) -> tu
     taken = (r.actions >= 0) & (r.plain_actions >= 0)
     changed = taken & (r.actions != r.plain_actions)
     d = r.poses[:, 1:] - r.poses[:, :-1]
-    turned = np.abs((d[..., 2] + np.pi) % (2 * np.pi) - np.pi)
+    turned = np.abs(wrap_angle(d[..., 2]))
     moved = (np.hypot(d[..., 0], d[..., 1]) >= radius) | (turned >= np.radians(heading_tol_deg))
     return int(taken.sum()), int(changed.sum()), int((changed & moved).sum())
 
 
-def stuck_rule_rows(results: Mapping[str, EpisodeResults], radius: float = 0.05,
-                    heading_tol_deg: float = 10.0) -> list[dict]:
+def stuck_rule_rows(results: Mapping[str, EpisodeResults], radius: float = StuckParams().radius,
+                    heading_tol_deg: float = StuckParams().heading_tol_deg) -> list[dict]:
     """The paper's comparison of each cloned tree with and without its Robot Stuck rule
     (controllers named "<tree> / Robot Stuck" and "<tree> / no Robot Stuck"): success and
     stuck episodes of both with two-sided Fisher tests, and how often the rule changed the

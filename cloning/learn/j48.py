@@ -22,7 +22,7 @@ numeric attributes:
   is re-grown on all the node's data and re-pruned).
 - ``-A`` (``useLaplace``, :attr:`J48Config.laplace`): only ``distributionForInstance``
   changes (``ClassifierTree.getProbsLaplace``); the leaves of the returned tree then hold
-  Laplace pseudo-counts instead of class weights (see :func:`_laplace_leaves`).
+  Laplace pseudo-counts instead of class weights (see :func:`laplace_leaves`).
 
 Tolerances (``Utils.SMALL = 1e-6``) and tie-breaking follow the Java code, so the trees
 agree with Weka's except for floating-point ties (summation order differs).
@@ -39,7 +39,7 @@ import numpy as np
 
 from cloning.core.tree import Tree
 
-__all__ = ["J48Config", "fit_j48", "weka_add_errs"]
+__all__ = ["J48Config", "fit_j48", "laplace_leaves", "weka_add_errs"]
 
 SMALL = 1e-6
 _LOG2 = math.log(2.0)
@@ -544,7 +544,7 @@ def _to_arrays(root: _Node, n_features: int, K: int, feature_names, units, class
     )
 
 
-def _laplace_leaves(tree: Tree) -> Tree:
+def laplace_leaves(tree: Tree) -> Tree:
     """Weka's ``-A``: every leaf's class weights (n_classes,) plus one pseudo-count per class.
 
     Weka (``ClassifierTree.getProbsLaplace``) gives a reached leaf the probabilities
@@ -621,4 +621,4 @@ def fit_j48(
     if config.prune:
         lr.prune(root)
     tree = _to_arrays(root, d, K, feature_names, units, class_names)
-    return _laplace_leaves(tree) if config.laplace else tree
+    return laplace_leaves(tree) if config.laplace else tree

@@ -39,9 +39,9 @@ import numpy as np
 
 from cloning.core.tree import Tree
 from cloning.core.tree import predict_proba as tree_predict_proba
-from cloning.learn.j48 import J48Config, fit_j48
+from cloning.learn.j48 import J48Config, fit_j48, laplace_leaves
 
-__all__ = ["LEARNERS", "Model", "fit_learner", "sklearn_tree_to_tree", "N_CLASSES"]
+__all__ = ["LEARNERS", "Model", "fit_learner", "with_laplace", "sklearn_tree_to_tree", "N_CLASSES"]
 
 N_CLASSES = 8
 LEARNERS = ("j48", "cart", "svm", "knn", "adaboost")
@@ -116,6 +116,17 @@ def _defaults(kind: str) -> dict:
 # options a kind also accepts beyond its defaults; recorded in Model.options only when
 # given, so the model files of fits without them are unchanged
 _EXTRA_OPTIONS = {"j48": ("laplace",)}  # laplace: Weka J48 -A (J48Config.laplace)
+
+
+def with_laplace(model: Model) -> Model:
+    """The same J48 fit with Weka's Laplace leaves (``-A``), as ``fit_learner("j48", ...,
+    laplace=True)`` gives it: ``-A`` changes the leaves' estimates only, not the tree, so
+    no second fit is needed."""
+    if model.kind != "j48":
+        raise ValueError(f"model: Laplace leaves are J48's option (-A), not {model.kind!r}'s")
+    if model.options.get("laplace"):
+        return model
+    return dataclasses.replace(model, tree=laplace_leaves(model.tree), options={**model.options, "laplace": True})
 
 
 def fit_learner(kind: str, X, y, *, n_classes: int = N_CLASSES, seed: int = 0, sample_weight=None,

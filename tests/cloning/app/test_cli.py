@@ -191,3 +191,9 @@ def test_emu_test_runs_the_suite_with_pytest_flags():
     assert r.returncode == 0 and "3 passed" in r.stdout, r.stdout[-2000:] + r.stderr[-2000:]
     bad = subprocess.run([sys.executable, "-m", "cloning.app.cli", "actions", "-q"], capture_output=True, text=True)
     assert bad.returncode == 2 and "unrecognized arguments: -q" in bad.stderr
+
+
+def test_a_bad_stuck_pf_is_one_line_before_any_work(capsys):
+    assert main(["pipeline", "--stuck-pf", "1.5", "--out", "/nonexistent/never-written"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["emu: error: PipelineConfig.stuck_pf: expected a penalty factor 0 < pf <= 1, got 1.5"]

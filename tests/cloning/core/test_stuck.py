@@ -151,3 +151,8 @@ def test_tries_to_switch_matches_the_rule(pf):
             tries += 1
         expected = tries_to_switch(p, pf)
         assert (tries == 100 and np.isinf(expected)) or tries == expected
+
+
+def test_tries_to_switch_refuses_a_bad_pf():
+    with pytest.raises(ValueError, match="pf: expected a penalty factor"):
+        tries_to_switch(np.array([0.6, 0.4]), 0.0)

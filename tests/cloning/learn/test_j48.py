@@ -235,6 +235,19 @@ def test_laplace_passes_through_fit_learner():
     assert "laplace" not in fit_learner("j48", X, y).options  # default fits record what they did before
 
 
+def test_laplace_of_a_fit_equals_a_laplace_fit():
+    """-A changes the leaves only: deriving them from a plain fit gives the Laplace fit."""
+    from cloning.learn.learners import fit_learner, with_laplace
+
+    X, y, _ = noisy_data(n=300, missing=0.1)
+    derived, fitted = with_laplace(fit_learner("j48", X, y)), fit_learner("j48", X, y, laplace=True)
+    np.testing.assert_array_equal(derived.tree.value, fitted.tree.value)
+    np.testing.assert_array_equal(derived.tree.feature, fitted.tree.feature)
+    assert derived.options == fitted.options
+    with pytest.raises(ValueError, match="J48's option"):
+        with_laplace(fit_learner("cart", X, y))
+
+
 def test_missing_in_training_are_fractional():
     X, y, K = noisy_data(n=400, noise=0.0)
     X[:40, 0] = np.nan  # unknown on the root feature

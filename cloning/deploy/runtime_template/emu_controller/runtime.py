@@ -136,22 +136,6 @@ def load_model_file(path) -> dict:
     return p
 
 
-def _cached_tree(tree: T.Tree) -> T.Tree:
-    """The same Tree with its derived properties (depth, max_depth, is_leaf) computed once:
-    they are recomputed on every evaluator call otherwise (a Python loop over the nodes)."""
-    import dataclasses
-
-    depth, max_depth, is_leaf = tree.depth, tree.max_depth, tree.is_leaf
-
-    class _Cached(T.Tree):
-        pass
-
-    _Cached.depth = property(lambda self: depth)
-    _Cached.max_depth = property(lambda self: max_depth)
-    _Cached.is_leaf = property(lambda self: is_leaf)
-    return _Cached(**{f.name: getattr(tree, f.name) for f in dataclasses.fields(tree)})
-
-
 class _Frame(NamedTuple):
     range: np.ndarray
     attitude: np.ndarray
@@ -190,7 +174,7 @@ class Controller:
         self.extractor = payload["extractor"]
         self.missing = payload["missing"]
         self.leaf_estimate = payload.get("leaf_estimate", "frequency")
-        self.tree = _cached_tree(T.tree_from_dict(payload["tree"]))
+        self.tree = T.tree_from_dict(payload["tree"])  # keeps its derived arrays (tree.Tree)
         self.class_names = tuple(payload["class_names"])
         self.feature_params = feature_params_from_settings(payload["feature_spec"]["settings"])
         sp = {k: _tuples(v) for k, v in payload["sensor_params"].items()}
