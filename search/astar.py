@@ -211,6 +211,10 @@ class SearchResult:
       node_ids: (S + 1,) graph ids of the path nodes.
       stats: `SearchStats`.
       explored: (N, 3) poses of every graph node (for pictures and the footprint).
+      root_outcome: (8,) int8 `Outcome` of each action from the start (-1: not simulated,
+        the start was past the goal line).
+      root_child_x: (8,) m x of each action's result from the start; NaN where it was
+        pruned (flipped, left the corridor, did not move, off the terrain) or not simulated.
     """
 
     status: str
@@ -225,6 +229,8 @@ class SearchResult:
     node_ids: np.ndarray
     stats: SearchStats
     explored: np.ndarray
+    root_outcome: np.ndarray = dataclasses.field(default_factory=lambda: np.full(N_ACTIONS, -1, np.int8))
+    root_child_x: np.ndarray = dataclasses.field(default_factory=lambda: np.full(N_ACTIONS, np.nan))
 
     @property
     def found(self) -> bool:
@@ -479,16 +485,26 @@ class _Search:
             graph.edge_child[n, a] = m
             self.relax(n, a, m)
 
+    def root_edges(self) -> tuple[np.ndarray, np.ndarray]:
+        """(8,) int8 outcome and (8,) m result x of each action from the start (see
+        `SearchResult.root_outcome`, `root_child_x`)."""
+        graph, s = self.graph, self.start
+        child = graph.edge_child[s]
+        outcome = np.where(child == -1, -1, graph.edge_outcome[s]).astype(np.int8)
+        x = np.where(child >= 0, graph.pose[np.maximum(child, 0), 0], np.nan)
+        return outcome, x
+
     def result(self, status: str) -> SearchResult:
         """The `SearchResult` of the finished search (the path to `goal_node` if found)."""
         graph, s = self.graph, self.start
         self.stats["nodes"] = graph.n
         stats, explored = SearchStats(**self.stats), graph.pose[: graph.n].copy()
+        root = self.root_edges()
         if status != "found":
             e = np.zeros((0,), np.int32)
             return SearchResult(status, self.goal_x, e, np.zeros((0, 2), np.uint32), e.astype(np.int8),
                                 graph.qpos[[s]], graph.qvel[[s]], graph.pose[[s]], np.zeros(0),
-                                np.array([s]), stats, explored)
+                                np.array([s]), stats, explored, *root)
         path = [self.goal_node]
         while graph.parent[path[-1]] >= 0:
             path.append(int(graph.parent[path[-1]]))
@@ -497,7 +513,7 @@ class _Search:
         keys = graph.edge_key[path[:-1], acts]
         outs = graph.edge_outcome[path[:-1], acts]
         return SearchResult("found", self.goal_x, acts, keys, outs, graph.qpos[path], graph.qvel[path],
-                            graph.pose[path], _footprint(graph, path), path, stats, explored)
+                            graph.pose[path], _footprint(graph, path), path, stats, explored, *root)
 
 
 # the counter of each pruning outcome (off-terrain is decided by x_limits)

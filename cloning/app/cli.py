@@ -1,6 +1,7 @@
 """The `emu` command: one argparse tree over every package's commands.
 
     emu pipeline [--out DIR] [--full]   the main job on a small built-in default (or the paper's size)
+    emu dagger [--dagger N]             the main job with DAgger iterations (the pipeline's --dagger N)
     emu drive [--out DIR]               each atomic action and Always Forward over stepfields
     emu terrain show [--png FILE]       a PNG of a terrain, corridor, robot and trajectory
     emu actions                         what each atomic action does on flat ground
@@ -22,6 +23,7 @@ import every package.
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
 
@@ -59,50 +61,80 @@ def package_version() -> str:
             return tomllib.load(f)["project"]["version"]
 
 
-def _config_default(field: str, none: str = "none") -> str:
-    """'(default: ...)' of a pipeline flag that overrides `PipelineConfig.<field>` (None: keep it)."""
-    small, full = getattr(PipelineConfig(), field), getattr(PipelineConfig.full(), field)
+def _config_default(field: str, none: str = "none", base: PipelineConfig | None = None) -> str:
+    """'(default: ...)' of a pipeline flag that overrides `PipelineConfig.<field>` (None: keep
+    it); base: the small configuration the command starts from (default `PipelineConfig()`)."""
+    small, full = getattr(base or PipelineConfig(), field), getattr(PipelineConfig.full(), field)
     if small is None and full is None:
         return f"(default: {none})"
     show = lambda v: none if v is None else str(v)
     return f"(default: the config's {show(small)}" + ("" if small == full else f", or {show(full)} with --full") + ")"
 
 
-def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
-    """`emu pipeline` flags: the output folder, the size, and overrides of `PipelineConfig` fields."""
+def add_pipeline_arguments(p: argparse.ArgumentParser, dagger_command: bool = False) -> None:
+    """`emu pipeline` flags: the output folder, the size, and overrides of `PipelineConfig`
+    fields; `emu dagger` (``dagger_command``) starts from `PipelineConfig.small_dagger()`."""
     full = PipelineConfig.full()
-    p.add_argument("--out", default="out/pipeline", metavar="DIR", help="output folder (resumable)")
+    base = PipelineConfig.small_dagger() if dagger_command else PipelineConfig()
+    d = lambda field, none="none": _config_default(field, none, base)
+    p.add_argument("--out", default="out/dagger" if dagger_command else "out/pipeline", metavar="DIR",
+                   help="output folder (resumable)")
     p.add_argument("--full", action="store_true",
                    help=f"the paper's sizes ({full.eval_episodes} episodes per controller; GPU, backend mjx)")
     p.add_argument("--backend", choices=BACKENDS, default=None,
-                   help="physics backend of instructor and evaluation " + _config_default("backend"))
+                   help="physics backend of instructor and evaluation " + d("backend"))
     p.add_argument("--train-terrains", type=int, default=None,
-                   help="training terrains the instructor demonstrates on " + _config_default("train_terrains"))
+                   help="training terrains the instructor demonstrates on " + d("train_terrains"))
     p.add_argument("--episodes", type=int, default=None,
-                   help="held-out evaluation episodes per controller " + _config_default("eval_episodes"))
+                   help="held-out evaluation episodes per controller " + d("eval_episodes"))
     p.add_argument("--select-episodes", type=int, default=None,
-                   help="episodes per candidate in size selection " + _config_default("select_episodes"))
+                   help="episodes per candidate in size selection " + d("select_episodes"))
     p.add_argument("--step-budget", type=int, default=None,
-                   help="control cycles per evaluation episode " + _config_default("step_budget"))
+                   help="control cycles per evaluation episode " + d("step_budget"))
     p.add_argument("--oracle-episodes", type=int, default=None,
-                   help="held-out episodes of the A* oracle " + _config_default("oracle_episodes"))
+                   help="held-out episodes of the A* oracle " + d("oracle_episodes"))
     p.add_argument("--heuristic-weight", type=float, default=None,
-                   help="the instructor's weighted A* w, 1 = optimal " + _config_default("heuristic_weight"))
+                   help="the instructor's weighted A* w, 1 = optimal " + d("heuristic_weight"))
     p.add_argument("--batch-nodes", type=int, default=None,
-                   help="K, frontier nodes per search per backend call " + _config_default("batch_nodes"))
+                   help="K, frontier nodes per search per backend call " + d("batch_nodes"))
     p.add_argument("--pool", type=int, default=None, help="training sequences searched together "
-                   + _config_default("instruct_pool", none="native 4, mjx 256"))
+                   + d("instruct_pool", none="native 4, mjx 256"))
     p.add_argument("--leaf-estimate", choices=("laplace", "frequency"), default=None,
                    help="how J48's leaves estimate P(a|s): Weka's Laplace correction (-A) or relative "
                         "frequencies (default: laplace)")
     p.add_argument("--stuck-pf", type=float, default=None,
-                   help="the Robot Stuck rule's penalty factor pf (the paper: 0.8) " + _config_default("stuck_pf"))
+                   help="the Robot Stuck rule's penalty factor pf (the paper: 0.8) " + d("stuck_pf"))
     p.add_argument("--human", default=None, metavar="DIR",
-                   help="the human console's evaluation folder (Human Expert) " + _config_default("human_dir"))
+                   help="the human console's evaluation folder (Human Expert) " + d("human_dir"))
     p.add_argument("--human-demos", default=None, metavar="DIR",
                    help="the human console's demonstrations folder: clone human-instructor controllers too "
-                        + _config_default("human_train_dir"))
+                        + d("human_train_dir"))
+    _add_dagger_arguments(p, d, dagger_command)
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _probabilities(text: str) -> tuple[float, ...]:
+    """argparse type: comma-separated probabilities, e.g. '0.5,0.25'."""
+    try:
+        return tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated probabilities, got {text!r}") from None
+
+
+def _add_dagger_arguments(p: argparse.ArgumentParser, d, dagger_command: bool) -> None:
+    """The DAgger flags of `emu pipeline` (--dagger N, off by default) and `emu dagger`
+    (the same flags, on by default); d: field -> its '(default: ...)' text."""
+    p.add_argument("--dagger", type=int, default=None, metavar="N",
+                   help="DAgger iterations after the plain clone of each autonomous tree " + d("dagger_iterations"))
+    p.add_argument("--dagger-terrains", type=int, default=None,
+                   help="fresh training-family terrains the clone drives per DAgger iteration "
+                   + d("dagger_terrains"))
+    p.add_argument("--dagger-beta", type=_probabilities, default=None, metavar="B1,B2,...",
+                   help="P(execute the instructor's action) at DAgger iterations 1, 2, ... (0 after) "
+                   + d("dagger_beta"))
+    p.add_argument("--dagger-weighting", choices=("none", "viper"), default=None,
+                   help="weight DAgger examples by how much the choice matters (VIPER) "
+                   + d("dagger_weighting"))
 
 
 def cmd_pipeline(args: argparse.Namespace) -> int:
@@ -111,18 +143,33 @@ def cmd_pipeline(args: argparse.Namespace) -> int:
 
     from cloning.app.pipeline import run_pipeline
 
-    cfg = PipelineConfig.full() if args.full else PipelineConfig()
+    cfg = PipelineConfig.full() if args.full else (
+        PipelineConfig.small_dagger() if args.command == "dagger" else PipelineConfig())
     overrides = {k: v for k, v in {
         "train_terrains": args.train_terrains, "eval_episodes": args.episodes, "backend": args.backend,
         "select_episodes": args.select_episodes, "step_budget": args.step_budget,
         "oracle_episodes": args.oracle_episodes, "human_dir": args.human,
         "heuristic_weight": args.heuristic_weight, "batch_nodes": args.batch_nodes, "instruct_pool": args.pool,
         "human_train_dir": args.human_demos, "stuck_pf": args.stuck_pf,
-        "laplace": None if args.leaf_estimate is None else args.leaf_estimate == "laplace"}.items() if v is not None}
+        "laplace": None if args.leaf_estimate is None else args.leaf_estimate == "laplace",
+        "dagger_iterations": args.dagger, "dagger_terrains": args.dagger_terrains, "dagger_beta": args.dagger_beta,
+        "dagger_weighting": args.dagger_weighting}.items() if v is not None}
     cfg = dataclasses.replace(cfg, **overrides)
     run_pipeline(cfg, args.out, progress=not args.no_progress)
     print(f"[emu] open {os.path.join(args.out, 'report', 'summary.md')}")
     return 0
+
+
+def add_dagger_command_arguments(p: argparse.ArgumentParser) -> None:
+    """`emu dagger`: the pipeline's flags, starting from `PipelineConfig.small_dagger()`."""
+    add_pipeline_arguments(p, dagger_command=True)
+
+
+def cmd_dagger(args: argparse.Namespace) -> int:
+    """DAgger with the A* instructor: the pipeline with `--dagger N` (N >= 1)."""
+    if args.dagger is not None and args.dagger < 1:
+        raise ValueError(f"--dagger: expected an integer >= 1 for emu dagger, got {args.dagger!r}")
+    return cmd_pipeline(args)
 
 
 def add_export_arguments(e: argparse.ArgumentParser) -> None:
@@ -196,6 +243,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
     _add_command(sub, "pipeline", "the main job: instructor, dataset, J48, export, evaluation, report",
                  add_pipeline_arguments, cmd_pipeline)
+    _add_command(sub, "dagger", "DAgger: the clone drives, the A* instructor labels the states it visits, "
+                 "J48 retrained; the pipeline with --dagger N", add_dagger_command_arguments, cmd_dagger)
     _add_command(sub, "drive", "drive each atomic action and Always Forward over stepfields; pictures",
                  add_drive_arguments, run_drive)
     terrain = sub.add_parser("terrain", help="terrain tools", description="Terrain tools.",
@@ -215,17 +264,58 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _one_line_usage_errors(parser: argparse.ArgumentParser) -> None:
+    """Every parser of the tree reports a usage error (a missing or malformed flag) as one
+    line on stderr, naming the flag and pointing at -h, with exit status 2."""
+    def error(p: argparse.ArgumentParser, message: str):
+        p.exit(2, f"{p.prog}: error: {message} (see {p.prog} -h)\n")
+
+    todo = [parser]
+    while todo:
+        p = todo.pop()
+        p.error = functools.partial(error, p)
+        todo += [c for a in p._actions if isinstance(a, argparse._SubParsersAction) for c in a.choices.values()]
+
+
+def _check_paths(args: argparse.Namespace) -> None:
+    """Flags that name folders, checked before any work (ValueError naming the flag)."""
+    out = getattr(args, "out", None)
+    if out is not None and os.path.exists(out) and not os.path.isdir(out):
+        raise ValueError(f"--out {out!r}: is a file; expected a folder (made if missing)")
+    if args.command == "export" and os.path.exists(args.out) and not args.overwrite:
+        raise ValueError(f"--out {args.out!r}: exists; pass --overwrite to replace it")
+    for flag, folder in (("--human", getattr(args, "human", None)), ("--human-demos", getattr(args, "human_demos", None))):
+        if folder is not None and not os.path.isdir(folder):
+            raise ValueError(f"{flag} {folder!r}: no such folder (the human console's output folder)")
+    port = getattr(args, "port", None)
+    if args.command == "console" and isinstance(port, int) and not 0 <= port <= 65535:
+        raise ValueError(f"--port: expected a TCP port in 0..65535, got {port}")
+
+
+def _os_error_line(e: OSError) -> str:
+    """'<file>: <what went wrong>' of an OSError (no traceback)."""
+    names = " -> ".join(repr(os.fspath(f)) for f in (e.filename, e.filename2) if f is not None)
+    return f"{names}: {e.strerror or e}" if names else str(e)
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one `emu` command. Bad input (a flag, a file or folder it names) gets one line on
+    stderr naming the flag or file and exit status 2, never a traceback."""
     parser = build_parser()
+    _one_line_usage_errors(parser)
     args, extra = parser.parse_known_args(argv)
     if extra and args.command != "test":
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     if args.command == "test":  # pytest's own flags (-q, -x, -k ...) pass through
         args.pytest_args = [*args.pytest_args, *extra]
     try:
+        _check_paths(args)
         return int(args.fn(args) or 0)
     except ValueError as e:  # bad input from the user: a clear message, not a traceback
-        print(f"emu: error: {e}", file=sys.stderr)
+        print("emu: error: " + " ".join(str(e).splitlines()), file=sys.stderr)
+        return 2
+    except OSError as e:  # a file or folder named on the command line cannot be read or written
+        print(f"emu: error: {_os_error_line(e)}", file=sys.stderr)
         return 2
 
 

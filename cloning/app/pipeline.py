@@ -103,6 +103,11 @@ class PipelineConfig:
         runs): the human-instructor controllers of the paper's eight permutations are
         cloned from them (all examples; human steps have no sensing footprint). None:
         only the autonomous instructor's four permutations.
+      dagger_iterations: DAgger iterations after the plain clone of each autonomous tree
+        (`cloning.app.dagger`; 0: none).
+      dagger_terrains: fresh training-family terrains the clone drives per iteration.
+      dagger_beta: P(execute the instructor's action) at iterations 1, 2, ...; 0 after.
+      dagger_weighting: "none" or "viper" (examples weighted by how much the choice matters).
     """
 
     train_terrains: int = 6
@@ -128,6 +133,10 @@ class PipelineConfig:
     oracle_episodes: int = 0
     human_dir: str | None = None
     human_train_dir: str | None = None
+    dagger_iterations: int = 0
+    dagger_terrains: int = 6
+    dagger_beta: tuple[float, ...] = (0.5,)
+    dagger_weighting: str = "none"
 
     def __post_init__(self):
         if not (isinstance(self.stuck_pf, (int, float)) and 0.0 < float(self.stuck_pf) <= 1.0):
@@ -142,7 +151,17 @@ class PipelineConfig:
                               select_fractions=(0.1, 0.25, 0.5, 1.0), backend="mjx", step_budget=60,
                               max_expansions=4000, heuristic_weight=2.0, batch_nodes=2,
                               instruct_pool=1024, sensor_cell=0.005, recordings=3,
-                              oracle_episodes=100)
+                              oracle_episodes=100, dagger_iterations=3, dagger_terrains=100)
+
+    @staticmethod
+    def small_dagger() -> "PipelineConfig":
+        """`emu dagger`'s small default: the small pipeline with weighted A* (w = 2, K = 4,
+        600 node expansions) for the demonstrations and the labels alike, and 2 DAgger
+        iterations of 4 terrains; a few minutes on a 2-core CPU. (With the small default's
+        optimal A*, a clone's off-path states cost the instructor about 1.5 s of CPU per
+        label.)"""
+        return PipelineConfig(heuristic_weight=2.0, batch_nodes=4, max_expansions=600, dagger_iterations=2,
+                              dagger_terrains=4)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -329,21 +348,26 @@ class _Fit:
     leaves: int
 
 
-def _fit(examples: _Examples, extractor: str, fraction: float, laplace: bool) -> _Fit:
-    """J48 on `fraction` of `examples` with `extractor`'s features (one fit; Laplace leaves
-    derived from it)."""
+def _fit_table(table, extractor: str, laplace: bool, sample_weight=None) -> _Fit:
+    """J48 on the rows of `table` with `extractor`'s features (one fit; Laplace leaves
+    derived from it); sample_weight: (n,) instance weights (None: 1 each)."""
     from cloning.core.tree import num_leaves, to_text
     from cloning.learn.dataset import examples as rows
     from cloning.learn.learners import fit_learner, with_laplace
     from emu_mjx.robot import ACTION_NAMES
 
-    table = _training_table(examples, fraction)
     X, y, spec = rows(table, extractor)
     names = [f["name"] for f in spec["features"]]
     units = [f.get("unit", "") for f in spec["features"]]
-    plain = fit_learner("j48", X, y, feature_names=names, units=units, class_names=ACTION_NAMES)
+    plain = fit_learner("j48", X, y, feature_names=names, units=units, class_names=ACTION_NAMES,
+                        sample_weight=sample_weight)
     model = with_laplace(plain) if laplace else plain
     return _Fit(model, to_text(plain.tree, names, units, None), table, len(y), int(num_leaves(plain.tree)))
+
+
+def _fit(examples: _Examples, extractor: str, fraction: float, laplace: bool) -> _Fit:
+    """J48 on `fraction` of `examples` with `extractor`'s features."""
+    return _fit_table(_training_table(examples, fraction), extractor, laplace)
 
 
 def _clone(fit: _Fit, extractor: str, stuck: bool, package: str, label: str, provenance: dict,
@@ -546,15 +570,15 @@ def _human_instructor(run: _Run) -> _TrainingSet | None:
 _INSTRUCTORS: tuple[Callable[[_Run], _TrainingSet | None], ...] = (_autonomous_instructor, _human_instructor)
 
 
-def _train_and_export(run: _Run, training: list[_TrainingSet]) -> list[_Clone]:
+def _train_and_export(run: _Run, training: list[_TrainingSet]) -> tuple[list[_Clone], dict]:
     """Stage train+export, per controller: every instructor x extractor x Robot Stuck
     variant (models/<prefix><extractor>-<stuck|nostuck>); every tree's rules in
-    models/rules.txt."""
+    models/rules.txt. Returns (the clones, (package prefix, extractor) -> its `_Fit`)."""
     _log("4/5 export: numpy-only controller packages")
-    clones = []
+    clones, fits = [], {}
     for t in training:
         for ex in run.cfg.extractors:
-            fit = _fit(t.examples, ex, t.fractions[ex], run.cfg.laplace)  # one tree, exported per variant
+            fit = fits[(t.package_prefix, ex)] = _fit(t.examples, ex, t.fractions[ex], run.cfg.laplace)  # one tree
             for stuck in run.cfg.stuck_variants:
                 label = f"{t.instructor} / {F.EXTRACTORS[ex].label} / {'Robot Stuck' if stuck else 'no Robot Stuck'}"
                 package = os.path.join(run.models_dir, f"{t.package_prefix}{ex}-{'stuck' if stuck else 'nostuck'}")
@@ -562,7 +586,49 @@ def _train_and_export(run: _Run, training: list[_TrainingSet]) -> list[_Clone]:
             _training_arff(run, t, ex, fit.table)
     atomic_write(os.path.join(run.models_dir, "rules.txt"),
                  "\n\n".join(f"== {c.controller.name}\n{c.rules}" for c in clones))
-    return clones
+    return clones, fits
+
+
+def _dagger(run: _Run, training: list[_TrainingSet], fits: dict, clones: list[_Clone]) -> tuple[list[_Clone], dict]:
+    """Stage dagger (`cloning.app.dagger`), per extractor of the autonomous instructor's
+    trees: N iterations from the plain clone, the one to ship chosen on the selection
+    terrains. Returns (the clones of iterations 1..N, tree label -> its curve for the
+    report, iteration 0 being the plain clone with the Robot Stuck rule)."""
+    from cloning.app.dagger import DaggerConfig, run_dagger, select_iteration
+    from cloning.evaluate.episodes_jax import CompiledEpisodes
+    from emu_mjx import build_terrain, make_backend
+
+    cfg = run.cfg
+    auto = next((t for t in training if t.instructor == "Autonomous"), None)
+    if not cfg.dagger_iterations or auto is None:
+        return [], {}
+    dc = DaggerConfig(iterations=cfg.dagger_iterations, terrains=cfg.dagger_terrains, beta=cfg.dagger_beta,
+                      weighting=cfg.dagger_weighting)
+    _log(f"4b DAgger: {dc.iterations} iterations x {dc.terrains} fresh terrains per tree (beta {dc.beta}, "
+         f"weighting {dc.weighting})")
+    terrains = [build_terrain(s) for s in run.select_specs]
+    backend = make_backend(cfg.backend, terrains) if terrains else None
+    compiled = CompiledEpisodes(backend) if backend is not None else None
+    out, curves = [], {}
+    for ex in cfg.extractors:
+        curve = run_dagger(run, dc, auto, ex, fits[(auto.package_prefix, ex)])
+        shipped = select_iteration(run, curve, backend, terrains, compiled) if backend is not None else dc.iterations
+        plain = next((c.controller.name for c in clones if c.controller.name ==
+                      f"{auto.instructor} / {F.EXTRACTORS[ex].label} / Robot Stuck"), None)
+        if plain is None:  # no plain clone with the rule among the evaluated ones: evaluate iteration 0's package
+            plain = curve[0]["clone"].controller.name
+            out.append(curve[0]["clone"])
+        curves[F.EXTRACTORS[ex].label] = [
+            {"iteration": c["iteration"], "controller": plain if c["iteration"] == 0 else c["clone"].controller.name,
+             "examples": c["examples"], "leaves": c["leaves"], **{k: (c["summary"] or {}).get(k) for k in
+                                                                  ("states", "labelled", "budget", "exhausted")},
+             "selection_rate": c.get("selection_rate"), "shipped": c["iteration"] == shipped,
+             "package": c["clone"].controller.package_dir} for c in curve]
+        out += [c["clone"] for c in curve[1:]]
+        _log(f"    {F.EXTRACTORS[ex].label}: ship DAgger iteration {shipped} (selection success "
+             + ", ".join(f"{c['iteration']}: {c.get('selection_rate')}" for c in curve) + ")")
+    atomic_write_json(os.path.join(run.out_dir, "dagger", "curves.json"), curves)
+    return out, curves
 
 
 def _training_arff(run: _Run, t: _TrainingSet, extractor: str, table) -> str:
@@ -615,7 +681,7 @@ def _evaluate_held_out(run: _Run, cloned: list) -> tuple[dict, list]:
 
 
 def _report(run: _Run, training: list[_TrainingSet], clones: list[_Clone], results: dict, terrains: list,
-            t_start: float) -> dict:
+            t_start: float, dagger: dict | None = None) -> dict:
     """Stage report: `cloning.evaluate.report` into report/, with the first `recordings`
     held-out episodes of every controller as rerun recordings. Returns its summary dict."""
     from cloning.evaluate.report import Recording, write_report
@@ -629,7 +695,8 @@ def _report(run: _Run, training: list[_TrainingSet], clones: list[_Clone], resul
     folder = os.path.join(run.out_dir, "report")
     rep = write_report(results, folder, config, {c.controller.name: c.rules for c in clones}, recordings,
                        title="emu pipeline: cloned controllers against the paper's baselines",
-                       note=f"Backend {cfg.backend}; {cfg.eval_episodes} held-out episodes per controller.")
+                       note=f"Backend {cfg.backend}; {cfg.eval_episodes} held-out episodes per controller.",
+                       dagger=dagger)
     _log(f"report: {folder} ({time.perf_counter() - t_start:.0f} s)")
     return rep
 
@@ -639,6 +706,7 @@ def run_pipeline(cfg: PipelineConfig, out_dir: str, progress: bool = True) -> di
     t_start = time.perf_counter()
     run = _prepare(cfg, out_dir, progress)
     training = [t for instructor in _INSTRUCTORS for t in [instructor(run)] if t is not None]
-    clones = _train_and_export(run, training)
-    results, terrains = _evaluate_held_out(run, [c.controller for c in clones])
-    return _report(run, training, clones, results, terrains, t_start)
+    clones, fits = _train_and_export(run, training)
+    dagger_clones, curves = _dagger(run, training, fits, clones)
+    results, terrains = _evaluate_held_out(run, [c.controller for c in clones + dagger_clones])
+    return _report(run, training, clones + dagger_clones, results, terrains, t_start, curves)

@@ -102,7 +102,7 @@ class ClonedController:
         return state.plain
 
 
-def make_sensor(terrains, cell: float = 0.005, seed: int = 0, params=None):
+def make_sensor(terrains, cell: float = 0.005, seed: int = 0, params=None, rng=None):
     """A sensing function for `run_episodes`: (terrain_index (B,), qpos (B, 11), step,
     active (n,)) -> list of B frames (None where not active).
 
@@ -111,6 +111,8 @@ def make_sensor(terrains, cell: float = 0.005, seed: int = 0, params=None):
       cell: height-grid cell the imager casts against (m).
       seed: noise seed; episode b's frame at step t draws from SeedSequence([seed, b, t]).
       params: `emu_mjx.sensors.SensorParams` (default: the paper-like defaults).
+      rng: instead of `seed`, a function (episode b, step t) -> `numpy.random.Generator`
+        of that frame's noise (DAgger draws the dataset replay's, `learn.dataset.frame_rng`).
     """
     from emu_mjx.scene import quat_to_matrix
     from emu_mjx.sensors import SensorParams, sense_numpy
@@ -131,8 +133,9 @@ def make_sensor(terrains, cell: float = 0.005, seed: int = 0, params=None):
         R = quat_to_matrix(np.asarray(qpos, np.float64)[:, 3:7], np)
         for b in active:
             h, origin, goal = grid(int(terrain_index[b]))
-            rng = np.random.default_rng(np.random.SeedSequence([seed, int(b), int(step)]))
-            frames[b] = sense_numpy(rng, h, cell, origin, qpos[b, :3], R[b], goal, params)
+            g = (np.random.default_rng(np.random.SeedSequence([seed, int(b), int(step)])) if rng is None
+                 else rng(int(b), int(step)))
+            frames[b] = sense_numpy(g, h, cell, origin, qpos[b, :3], R[b], goal, params)
         return frames
 
     return sense

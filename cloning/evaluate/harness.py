@@ -84,7 +84,9 @@ class EpisodeResults:
     steps: (N,) cycles used; poses: (N, T+1, 3) x, y, yaw per cycle (NaN after the end);
     actions: (N, T) int (-1 after the end); plain_actions: (N, T) int, the action the
     controller would have taken without its Robot Stuck rule (argmax P(a|s); -1 after the
-    end), or None for controllers without the rule."""
+    end), or None for controllers without the rule; qpos (N, T+1, 11), qvel (N, T+1, 10):
+    the simulator's rest state before each cycle (NaN after the end), with
+    ``record_states`` only (else None)."""
 
     controller: str
     outcome: np.ndarray
@@ -92,6 +94,8 @@ class EpisodeResults:
     poses: np.ndarray
     actions: np.ndarray
     plain_actions: np.ndarray | None = None
+    qpos: np.ndarray | None = None
+    qvel: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -113,7 +117,7 @@ def _keys(seed: int, step: int, idx: np.ndarray):
 
 
 def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], config: EpisodeConfig = EpisodeConfig(),
-                 *, sense=None, progress: bool = False) -> EpisodeResults:
+                 *, sense=None, progress: bool = False, record_states: bool = False) -> EpisodeResults:
     """Run one episode per entry of `terrain_index` (indices into `backend.terrains`).
 
     Args:
@@ -124,6 +128,8 @@ def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], 
       sense: for controllers with `needs_frames`, a function (terrain_index (N,), qpos (N, 11),
         step, active (n,)) -> N sensor frames, None where not active (`cloning.evaluate.cloned.make_sensor`).
       progress: show a tqdm bar over control cycles.
+      record_states: keep every cycle's rest state (`EpisodeResults.qpos`, ``qvel``): the
+        states a DAgger iteration has its instructor label.
     """
     k = np.asarray(terrain_index, np.int64)
     N, T = len(k), config.step_budget
@@ -136,6 +142,9 @@ def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], 
     qpos, qvel = np.array(rest.state.qpos), np.array(rest.state.qvel)
     poses = np.full((N, T + 1, 3), np.nan)
     poses[:, 0] = rest.pose
+    states = (np.full((N, T + 1, 11), np.nan), np.full((N, T + 1, 10), np.nan)) if record_states else None
+    if states is not None:
+        states[0][:, 0], states[1][:, 0] = qpos, qvel
     actions = np.full((N, T), -1, np.int32)
     explain = getattr(controller, "plain_actions", None)  # controllers with a Robot Stuck rule
     plain = np.full((N, T), -1, np.int32) if explain is not None else None
@@ -162,6 +171,8 @@ def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], 
                                   _keys(config.seed, t, active), goal_x=x_end[active])
         qpos[active], qvel[active] = res.state.qpos, res.state.qvel
         poses[active, t + 1] = res.pose
+        if states is not None:
+            states[0][active, t + 1], states[1][active, t + 1] = res.state.qpos, res.state.qvel
         actions[active, t] = a[active]
         if plain is not None:
             plain[active, t] = np.asarray(explain(state), np.int32)[active]
@@ -174,7 +185,8 @@ def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], 
             no_progress = (moved < config.stuck_distance) & (outcome[active] == "")
             outcome[active[no_progress]] = EpisodeOutcome.STUCK.label
     outcome[outcome == ""] = EpisodeOutcome.BUDGET.label
-    return EpisodeResults(controller.name, outcome.astype(str), steps, poses, actions, plain)
+    return EpisodeResults(controller.name, outcome.astype(str), steps, poses, actions, plain,
+                          *(states if states is not None else (None, None)))
 
 
 def terrain_seeds(specs) -> set[int]:

@@ -268,7 +268,7 @@ def stuck_rule_markdown(rows: list[dict]) -> list[str]:
 
 def summary_markdown(rows: list[dict], tests: list[dict], *, rules: Mapping[str, str] | None = None,
                      files: Sequence[str] = (), title: str = "Evaluation report", note: str = "",
-                     stuck_rows: Sequence[dict] = ()) -> str:
+                     stuck_rows: Sequence[dict] = (), dagger_rows: Sequence[dict] = ()) -> str:
     """The report's markdown text from `summary_rows`, `significance` and `stuck_rule_rows`."""
     out = [f"# {title}", ""]
     if note:
@@ -305,6 +305,7 @@ def summary_markdown(rows: list[dict], tests: list[dict], *, rules: Mapping[str,
     if answer:
         out += ["", "## Does the cloned controller beat the baselines?", ""] + answer
     out += stuck_rule_markdown(list(stuck_rows))
+    out += dagger_markdown(dagger_rows)
     out += ["", "## Figures", "", "![success rate](success_rate.png)", "", "![failures](failures.png)"]
     if rules:
         out += ["", "## Learned rules"]
@@ -316,6 +317,76 @@ def summary_markdown(rows: list[dict], tests: list[dict], *, rules: Mapping[str,
     if files:
         out += ["", "## Files", ""] + [f"- `{f}`" for f in files]
     return "\n".join(out) + "\n"
+
+
+def dagger_rows(results: Mapping[str, EpisodeResults], curves: Mapping[str, Sequence[dict]]) -> list[dict]:
+    """One dict per (tree, DAgger iteration): tree, iteration, controller, examples,
+    leaves, the labels counts, selection_rate, shipped, and the held-out n, successes,
+    rate, ci_low, ci_high (95 % Wilson) and a count per outcome.
+
+    curves: tree label -> entries {"iteration", "controller" (its name in `results`),
+    "examples", "leaves", "states", "labelled", "budget", "exhausted", "selection_rate",
+    "shipped"} (label counts None for iteration 0)."""
+    rows = []
+    for tree, curve in curves.items():
+        for c in curve:
+            r = results.get(c["controller"])
+            if r is None:
+                raise ValueError(f"dagger: no results for {c['controller']!r}")
+            lo, hi = wilson_interval(r.successes, r.n)
+            rows.append({"tree": tree, **c, "n": r.n, "successes": r.successes, "rate": r.successes / max(r.n, 1),
+                         "ci_low": lo, "ci_high": hi, **r.breakdown()})
+    return rows
+
+
+def dagger_markdown(rows: Sequence[dict]) -> list[str]:
+    """The report's DAgger section: success and failures per iteration, tree sizes, labels."""
+    if not rows:
+        return []
+    out = ["", "## DAgger iterations", "",
+           "Iteration 0 is the plain clone. Each later iteration adds the instructor's labels of the states "
+           "the previous controller visited on fresh training-family terrains; the iteration to ship is "
+           "chosen on the selection terrains (the held-out ones never choose). States without a label: the "
+           "instructor's search found no path within its budget.", "",
+           "| tree | iteration | examples | leaves | states visited | labelled | no path (budget / exhausted) | "
+           "selection success | held-out success | 95 % interval | flipped | stuck | left corridor | step budget |",
+           "|---|---:|---:|---:|---:|---:|---|---:|---:|---|---:|---:|---:|---:|"]
+    for r in rows:
+        lab = "-" if r.get("states") is None else f"{r['states']}"
+        ok = "-" if r.get("labelled") is None else f"{r['labelled']}"
+        nop = "-" if r.get("budget") is None else f"{r['budget']} / {r['exhausted']}"
+        sel = "-" if r.get("selection_rate") is None else _pct(r["selection_rate"])
+        mark = " (shipped)" if r.get("shipped") else ""
+        out.append(f"| {r['tree']} | {r['iteration']}{mark} | {r['examples']} | {r['leaves']} | {lab} | {ok} | {nop} | "
+                   f"{sel} | {r['successes']}/{r['n']} ({_pct(r['rate'])}) | {_pct(r['ci_low'])} - "
+                   f"{_pct(r['ci_high'])} | {r['flipped']} | {r['stuck']} | {r['left_corridor']} | {r['budget']} |")
+    return out + ["", "![DAgger success by iteration](dagger.png)"]
+
+
+def dagger_chart(rows: Sequence[dict], path: str, baselines: Mapping[str, float] | None = None) -> str:
+    """Held-out success rate (%) by DAgger iteration, one line per tree, 95 % Wilson
+    bars; `baselines` (name -> rate) as horizontal lines."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for tree in dict.fromkeys(r["tree"] for r in rows):
+        rs = [r for r in rows if r["tree"] == tree]
+        it = np.array([r["iteration"] for r in rs])
+        rate = np.array([100 * r["rate"] for r in rs])
+        err = [[100 * (r["rate"] - r["ci_low"]) for r in rs], [100 * (r["ci_high"] - r["rate"]) for r in rs]]
+        ax.errorbar(it, rate, yerr=err, marker="o", capsize=4, label=tree)
+        for r in rs:
+            if r.get("shipped"):
+                ax.plot([r["iteration"]], [100 * r["rate"]], marker="*", ms=14, color="black", ls="none")
+    for k, (name, rate) in enumerate((baselines or {}).items()):
+        ax.axhline(100 * rate, color=f"C{k + 3}", ls="--", lw=1, label=name)
+    ax.set_xlabel("DAgger iteration (0 = plain clone; star = shipped, chosen on the selection terrains)")
+    ax.set_ylabel("held-out success rate (%), 95 % Wilson")
+    ax.set_ylim(0, 105)
+    ax.set_xticks(sorted({r["iteration"] for r in rows}))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
 
 
 # --------------------------------------------------------------------------------------
@@ -511,7 +582,8 @@ def _have_rerun() -> bool:
 
 def write_report(results: Mapping[str, EpisodeResults], out_dir: str, config: dict,
                  rules_text: Mapping[str, str] | None = None, recordings: Sequence[Recording] | None = None, *,
-                 baselines: Sequence[str] | None = None, title: str = "Evaluation report", note: str = "") -> dict:
+                 baselines: Sequence[str] | None = None, title: str = "Evaluation report", note: str = "",
+                 dagger: Mapping[str, Sequence[dict]] | None = None) -> dict:
     """Write the report folder (see the module docstring).
 
     Args:
@@ -524,12 +596,14 @@ def write_report(results: Mapping[str, EpisodeResults], out_dir: str, config: di
       recordings: episodes to record as .rrd, or None.
       baselines: names to group as baselines (default: those of `BASELINES` present).
       title, note: the markdown's title and an optional paragraph under it.
+      dagger: DAgger curves (see `dagger_rows`), or None.
     Returns {"summary", "results", "config", "success_chart", "failure_chart", "rules":
     [...], "recordings": [...]}: the written paths.
     """
     rows = summary_rows(results, baselines)
     tests = significance(results, baselines)
     stuck_rows = stuck_rule_rows(results)
+    drows = dagger_rows(results, dagger or {})
     try:
         config_text = _dumps(config)
     except (TypeError, ValueError) as e:
@@ -538,9 +612,13 @@ def write_report(results: Mapping[str, EpisodeResults], out_dir: str, config: di
     paths: dict = {"rules": [], "recordings": []}
     paths["config"] = _write_text(os.path.join(out_dir, "config.json"), config_text)
     paths["results"] = _write_text(os.path.join(out_dir, "results.json"),
-                                   _dumps({"controllers": rows, "significance": tests, "robot_stuck": stuck_rows}))
+                                   _dumps({"controllers": rows, "significance": tests, "robot_stuck": stuck_rows,
+                                           "dagger": drows}))
     paths["success_chart"] = success_chart(rows, os.path.join(out_dir, "success_rate.png"))
     paths["failure_chart"] = failure_chart(rows, os.path.join(out_dir, "failures.png"))
+    if drows:
+        base = {r["name"]: r["rate"] for r in rows if r["group"] == "baseline" and r["name"] in BASELINES}
+        paths["dagger_chart"] = dagger_chart(drows, os.path.join(out_dir, "dagger.png"), base)
     for name, text in (rules_text or {}).items():
         paths["rules"].append(_write_text(os.path.join(out_dir, "rules", f"{slug(name)}.txt"), text))
     if recordings and not _have_rerun():
@@ -562,8 +640,8 @@ def write_report(results: Mapping[str, EpisodeResults], out_dir: str, config: di
                 os.remove(os.path.join(rec_dir, f))
     files = sorted(os.path.relpath(p, out_dir) for p in
                    [paths["config"], paths["results"], paths["success_chart"], paths["failure_chart"],
-                    *paths["rules"], *paths["recordings"]])
+                    *([paths["dagger_chart"]] if drows else []), *paths["rules"], *paths["recordings"]])
     md = summary_markdown(rows, tests, rules=rules_text, files=["summary.md", *files], title=title, note=note,
-                          stuck_rows=stuck_rows)
+                          stuck_rows=stuck_rows, dagger_rows=drows)
     paths["summary"] = _write_text(os.path.join(out_dir, "summary.md"), md)
     return paths

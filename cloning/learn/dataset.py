@@ -66,7 +66,7 @@ from cloning.core import features as F
 from cloning.core import world_model as W
 from cloning.learn.arff import write_arff
 
-__all__ = ["DATASET_FORMAT", "DATASET_VERSION", "DatasetConfig", "ReplayFunctions", "replay_episode",
+__all__ = ["DATASET_FORMAT", "DATASET_VERSION", "DatasetConfig", "ReplayFunctions", "replay_episode", "frame_rng",
            "build_dataset", "write_dataset", "read_dataset", "filter_footprint", "examples", "export_arff",
            "feature_spec_of", "PROVENANCE"]
 
@@ -155,14 +155,20 @@ def replay_episode(episode, cfg: DatasetConfig = DatasetConfig(), functions: Rep
                        ReplayFunctions() if functions is None else functions)
 
 
+def frame_rng(seed: int, terrain_id: int, episode_seed: int, step: int) -> np.random.Generator:
+    """The noise generator of step `step`'s frame in the numpy replay (module docstring);
+    a controller driven with these frames (DAgger) sees exactly the replay's features."""
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(
+        [int(seed), int(terrain_id) & 0xFFFFFFFF, int(episode_seed) & 0xFFFFFFFF, int(step)])))
+
+
 def _replay_numpy(h, origin, goal, p, R, cam, cfg, terrain_id, ep_seed):
     from emu_mjx.sensors import sense_numpy
 
     st = W.init_state(cfg.features.world, np)
     bps, pds, flags = [], [], []
     for s in range(len(p)):
-        g = np.random.Generator(np.random.PCG64(np.random.SeedSequence(
-            [int(cfg.seed), terrain_id & 0xFFFFFFFF, ep_seed & 0xFFFFFFFF, s])))
+        g = frame_rng(cfg.seed, terrain_id, ep_seed, s)
         fr = sense_numpy(g, h, cfg.sensor_cell, origin, p[s], R[s], goal, cfg.sensors)
         st, _, bp, pd = F.step(st, fr, cam, cfg.features, np)
         bps.append(bp), pds.append(pd), flags.append(int(st.flags))
@@ -256,9 +262,13 @@ def _episodes_of(source):
 
 
 def build_dataset(sources: Iterable, cfg: DatasetConfig = DatasetConfig(), names: Sequence[str] | None = None,
-                  functions: ReplayFunctions | None = None) -> pa.Table:
+                  functions: ReplayFunctions | None = None, keep: Sequence | None = None) -> pa.Table:
     """Labelled examples from trace files / TraceFiles / lists of Episodes (see module doc).
-    functions: the `ReplayFunctions` of the JAX backend (None: new ones for this call)."""
+    functions: the `ReplayFunctions` of the JAX backend (None: new ones for this call).
+    keep: per source, per episode, an (S,) bool mask of the steps that become rows (None:
+    all). Every step's frame is fused by the world model in order either way, so a kept
+    row's features are those the robot had there: DAgger's unlabelled states (the
+    instructor found no path) are driven through but give no example."""
     from emu_mjx.robot import ACTION_NAMES
 
     cols_f = feature_columns(cfg.features)
@@ -278,14 +288,20 @@ def build_dataset(sources: Iterable, cfg: DatasetConfig = DatasetConfig(), names
             if S_ == 0:
                 continue
             bp, pd, fl = replay_episode(e, cfg, functions)
-            feats.append(np.concatenate([bp, pd[:, pd_extra]], axis=1))
-            act = np.asarray(e.action, np.int64)
+            rows = np.ones(S_, bool) if keep is None else np.asarray(keep[si][ei], bool)
+            if rows.shape != (S_,):
+                raise ValueError(f"keep[{si}][{ei}]: expected an ({S_},) bool mask, got shape {rows.shape}")
+            feats.append(np.concatenate([bp, pd[:, pd_extra]], axis=1)[rows])
+            act = np.asarray(e.action, np.int64)[rows]
+            step = np.arange(S_, dtype=np.int32)[rows]
+            fl = fl[rows]
+            S_ = int(rows.sum())
             prov["trace"] += [name] * S_
             prov["episode"].append(np.full(S_, ei, np.int32))
             prov["terrain_id"].append(np.full(S_, e.terrain_id, np.int64))
-            prov["step"].append(np.arange(S_, dtype=np.int32))
+            prov["step"].append(step)
             prov["instructor"] += [e.instructor] * S_
-            prov["footprint"].append(np.asarray(e.footprint, np.float64))
+            prov["footprint"].append(np.asarray(e.footprint, np.float64)[rows])
             prov["terrain_seed"].append(np.full(S_, e.terrain_seed, np.int64))
             prov["seed"].append(np.full(S_, e.seed, np.int64))
             prov["sensor_seed"].append(np.full(S_, cfg.seed, np.int64))

@@ -12,7 +12,7 @@ import pytest
 from cloning.app.cli import build_parser, main
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
-COMMANDS = (["pipeline"], ["drive"], ["terrain"], ["terrain", "show"], ["actions"], ["instruct"], ["console"],
+COMMANDS = (["pipeline"], ["dagger"], ["drive"], ["terrain"], ["terrain", "show"], ["actions"], ["instruct"], ["console"],
             ["export"], ["test"])
 HIDDEN_ALIASES = {"--max-steps": "step_budget"}  # old spellings, accepted but not shown
 

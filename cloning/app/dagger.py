@@ -1,0 +1,377 @@
+"""DAgger with the A* instructor (Ross et al. 2011; with trees, VIPER, Bastani et al. 2018).
+
+Iteration 0 is the plain clone (the pipeline's tree, trained on the instructor's
+demonstrations). Iteration i = 1..N:
+
+1. the controller of iteration i-1, the exported package exactly as it ships (Robot
+   Stuck rule on), drives one episode on each of ``DaggerConfig.terrains`` fresh terrains
+   of the training seed family (ids after the demonstrations' and the earlier
+   iterations'; disjoint from the selection and evaluation terrains, `check_disjoint`);
+2. every rest state it visits (each control cycle before its episode ended) is labelled
+   by the instructor (`search.labels.label_states`: the demonstrations' weighted A*, from
+   that exact state, 1 m goal line, frozen stochasticity inside the search). A state whose
+   search finds no path is counted ("budget", "exhausted") and gives no example. With
+   probability ``beta[i-1]`` (0 past the schedule) a cycle executes the instructor's
+   action instead of the clone's (its labels are then made during the episode, with the
+   same keys as afterwards, so they are the same labels);
+3. the frames of each episode are replayed through the dataset path with the noise the
+   controller saw (`cloning.learn.dataset.frame_rng`), so every example holds the features
+   the controller computed at that state, and the labelled ones become rows;
+4. J48 is trained on the demonstrations' training rows plus every iteration's rows so far
+   (optionally weighted, VIPER-style, by how much the choice matters: the label's
+   cost-to-go gap, normalised to mean 1 over the DAgger rows; demonstration rows weigh 1),
+   and exported as the controller of iteration i.
+
+The sensing-footprint filter: a label is the first decision of a 1 m search, whose
+footprint (how far ahead the search ranged) is the goal line's distance or a little more
+(1.03-1.2 m for 90 % of the demonstrations' first steps), so the paper's 0.5-1 m window
+would drop nearly every label; DAgger rows are kept whatever their footprint by default
+(`DaggerConfig.label_footprint` applies a window), and every label's footprint is stored.
+
+Resumable: each finished iteration (its visited states, labels and rows) is a stage of
+the run folder (`dagger/<extractor>/iter-<i>.*`, fingerprinted on everything it depends
+on, the previous iteration's model file included); killed during an iteration and started
+again, a run keeps the finished ones and redoes the rest, ending with the same datasets
+and trees.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import numpy as np
+
+from cloning.app.pipeline import (
+    _clone,
+    _evaluate,
+    _file_sha,
+    _Fit,
+    _fit_table,
+    _log,
+    _Run,
+    _TrainingSet,
+)
+from cloning.core import features as F
+
+__all__ = ["DaggerConfig", "DaggerIteration", "run_dagger", "dagger_specs", "collect_iteration"]
+
+WEIGHTINGS = ("none", "viper")
+
+
+@dataclasses.dataclass(frozen=True)
+class DaggerConfig:
+    """Static settings of the DAgger iterations.
+
+    Attributes:
+      iterations: N, DAgger iterations after the plain clone (0: none).
+      terrains: fresh training-family terrains the clone drives per iteration.
+      beta: P(a cycle executes the instructor's action) at iterations 1, 2, ...; 0 after.
+      weighting: "none" or "viper" (examples weighted by the label's cost-to-go gap).
+      label_footprint: sensing-footprint window (m) for DAgger rows, or None (keep all).
+      seed: seed of the label searches, the beta draws and the iterations' episodes.
+      pool: label searches in flight at once (None: 16 native, 1024 MJX).
+    """
+
+    iterations: int = 0
+    terrains: int = 6
+    beta: tuple[float, ...] = (0.5,)
+    weighting: str = "none"
+    label_footprint: tuple[float, float] | None = None
+    seed: int = 44
+    pool: int | None = None
+
+    def __post_init__(self):
+        if not (isinstance(self.iterations, int) and self.iterations >= 0):
+            raise ValueError(f"DaggerConfig.iterations: expected an integer >= 0, got {self.iterations!r}")
+        if not (isinstance(self.terrains, int) and self.terrains >= 1):
+            raise ValueError(f"DaggerConfig.terrains: expected an integer >= 1, got {self.terrains!r}")
+        beta = tuple(float(b) for b in self.beta)
+        if any(not (0.0 <= b <= 1.0) for b in beta):
+            raise ValueError(f"DaggerConfig.beta: expected probabilities in [0, 1], got {self.beta!r}")
+        object.__setattr__(self, "beta", beta)
+        if self.weighting not in WEIGHTINGS:
+            raise ValueError(f"DaggerConfig.weighting: expected one of {WEIGHTINGS}, got {self.weighting!r}")
+        if self.pool is not None and not (isinstance(self.pool, int) and self.pool >= 1):
+            raise ValueError(f"DaggerConfig.pool: expected None or an integer >= 1, got {self.pool!r}")
+
+    def beta_at(self, i: int) -> float:
+        """beta of iteration i (1-based); 0 past the schedule."""
+        return self.beta[i - 1] if i - 1 < len(self.beta) else 0.0
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class DaggerIteration:
+    """What one iteration collected.
+
+    Attributes:
+      terrain_id: (V,) int64 training-family id of each visited state's terrain.
+      cycle: (V,) int32 the control cycle of each visited state.
+      qpos (V, 11), qvel (V, 10), pose (V, 3): the visited rest states.
+      executed: (V,) int32 the action executed there (the clone's, or the instructor's
+        with probability beta).
+      labels: `search.labels.Labels` of the V states.
+      outcome: (E,) str how each of the iteration's E episodes ended.
+      table: the dataset rows of the labelled states (`cloning.learn.dataset` table).
+    """
+
+    terrain_id: np.ndarray
+    cycle: np.ndarray
+    qpos: np.ndarray
+    qvel: np.ndarray
+    pose: np.ndarray
+    executed: np.ndarray
+    labels: object
+    outcome: np.ndarray
+    table: object
+
+    def summary(self) -> dict:
+        out = {k: int(np.sum(self.outcome == k)) for k in sorted(set(self.outcome.tolist()))}
+        return {**self.labels.counts(), "rows": int(self.table.num_rows), "episodes": int(len(self.outcome)),
+                "episode_outcomes": out}
+
+
+def dagger_specs(n_train: int, train_seed: int, dc: DaggerConfig) -> tuple:
+    """The DAgger terrains of all iterations: training-family ids n_train .. n_train + N*M - 1."""
+    from search.batch import terrain_specs
+
+    return tuple(terrain_specs(n_train + dc.iterations * dc.terrains, train_seed)[n_train:])
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _Mixed:
+    """The clone driving, the instructor's action executed with probability beta. Its
+    labels are made during the episode (the same keys as afterwards: the same labels) and
+    kept in ``record``: (robot, cycle) -> one-state `Labels`."""
+
+    clone: object  # cloning.evaluate.cloned.ClonedController
+    backend: object
+    terrain_id: np.ndarray  # (B,) training-family ids
+    search: object  # SearchConfig
+    seed: int
+    beta: float
+    pool: int
+    record: dict = dataclasses.field(default_factory=dict)
+    name: str = "DAgger (mixed)"
+    needs_frames: bool = True
+
+    def reset(self, batch: int):
+        self.record.clear()
+        return self.clone.reset(batch)
+
+    def act(self, state, obs):
+        from search.labels import label_keys, label_states
+
+        actions, state = self.clone.act(state, obs)
+        active = np.flatnonzero(np.all(np.isfinite(obs.pose), axis=1))
+        if len(active) == 0:
+            return actions, state
+        t = int(obs.step)
+        lab = label_states(self.backend, np.asarray(obs.terrain_index)[active], obs.states[active],
+                           obs.pose[active], label_keys(self.seed, self.terrain_id[active], np.full(len(active), t)),
+                           self.search, self.pool)
+        for j, b in enumerate(active):
+            self.record[(int(b), t)] = lab.take([j])
+        take = (_beta_draws(self.seed, self.terrain_id[active], t) < self.beta) & lab.labelled
+        actions = np.array(actions, np.int32)
+        actions[active[take]] = lab.action[take]
+        return actions, state
+
+    def plain_actions(self, state):
+        return self.clone.plain_actions(state)
+
+
+def _beta_draws(seed: int, terrain_id, cycle: int) -> np.ndarray:
+    """(n,) uniform [0, 1) draws of the beta mixture for terrains (n,) at one cycle."""
+    return np.array([np.random.default_rng([int(seed), 7, int(t), int(cycle)]).random() for t in terrain_id])
+
+
+def _visited(res) -> tuple[np.ndarray, np.ndarray]:
+    """(episode, cycle) of every visited state: each cycle before its episode ended."""
+    ep = np.concatenate([np.full(int(s), n, np.int64) for n, s in enumerate(res.steps)]) if res.n else np.zeros(0, int)
+    cyc = np.concatenate([np.arange(int(s), dtype=np.int32) for s in res.steps]) if res.n else np.zeros(0, np.int32)
+    return ep, cyc
+
+
+def _rows(run: _Run, specs, ids, ep, cyc, res, labels, iteration: int, seed: int):
+    """The dataset rows of the labelled visited states (every state's frame fused in order)."""
+    from cloning.learn.dataset import build_dataset
+    from search.traces import Episode
+
+    episodes, keep = [], []
+    for n, spec in enumerate(specs):
+        sel = np.flatnonzero(ep == n)
+        S = len(sel)
+        lab = labels.take(sel)
+        # unlabelled steps carry the executed action but are masked out (`keep`): no example
+        act = np.where(lab.labelled, lab.action, res.actions[n, :S]).astype(np.int32)
+        episodes.append(Episode(int(ids[n]), "autonomous", spec.to_json(), int(spec.seed), int(seed),
+                                str(res.outcome[n]), res.qpos[n, :S], res.qvel[n, :S], res.poses[n, :S],
+                                res.poses[n, 1:S + 1], act, np.zeros(S, np.int8), lab.footprint, np.zeros(S, np.int16),
+                                lab.goal_x, np.zeros((S, 2), np.uint32), {"dagger_iteration": iteration}))
+        keep.append(lab.labelled)
+    return build_dataset([episodes], run.dataset_config(), names=[f"dagger-{iteration:02d}"], keep=[keep])
+
+
+def _label(backend, ctrl, ids, ep, cyc, qpos, qvel, pose, seed: int, search_config, pool: int, progress: bool):
+    """The labels of the visited states: those made during the episodes (beta > 0), else
+    one batch of searches over all of them, with the same keys."""
+    from emu_mjx.sim import RestState
+    from search.labels import Labels, label_keys, label_states
+
+    if isinstance(ctrl, _Mixed):
+        return Labels.concatenate([ctrl.record[(int(e), int(c))] for e, c in zip(ep, cyc)])
+    return label_states(backend, ep, RestState(qpos, qvel), pose, label_keys(seed, ids[ep], cyc), search_config,
+                        pool, progress=progress)
+
+
+def collect_iteration(run: _Run, package_dir: str, specs, ids, iteration: int, dc: DaggerConfig,
+                      search_config) -> DaggerIteration:
+    """Steps 1-3 of the module docstring for one iteration: the controller in `package_dir`
+    drives the terrains `specs` (training-family ids `ids`), its visited states labelled."""
+    from cloning.evaluate.cloned import ClonedController, make_sensor
+    from cloning.evaluate.harness import EpisodeConfig, run_episodes
+    from cloning.learn.dataset import frame_rng
+    from emu_mjx import build_terrain, make_backend
+
+    cfg = run.cfg
+    terrains = [build_terrain(s) for s in specs]
+    backend = make_backend(cfg.backend, terrains)
+    seed = dc.seed * 1000 + iteration
+    dseed, ids = run.dataset_config().seed, np.asarray(ids, np.int64)
+    sense = make_sensor(terrains, cell=cfg.sensor_cell, rng=lambda b, t: frame_rng(dseed, ids[b], seed, t))
+    pool = dc.pool or (1024 if cfg.backend == "mjx" else 16)
+    clone = ClonedController(package_dir, f"DAgger {iteration - 1}")
+    beta = dc.beta_at(iteration)
+    ctrl = clone if beta == 0 else _Mixed(clone, backend, ids, search_config, seed, beta, pool)
+    res = run_episodes(ctrl, backend, np.arange(len(terrains)), EpisodeConfig(step_budget=cfg.step_budget, seed=seed),
+                       sense=sense, progress=run.progress, record_states=True)
+    ep, cyc = _visited(res)
+    qpos, qvel, pose = res.qpos[ep, cyc], res.qvel[ep, cyc], res.poses[ep, cyc]
+    labels = _label(backend, ctrl, ids, ep, cyc, qpos, qvel, pose, seed, search_config, pool, run.progress)
+    table = _rows(run, specs, ids, ep, cyc, res, labels, iteration, seed)
+    return DaggerIteration(ids[ep], cyc, qpos, qvel, pose, res.actions[ep, cyc].astype(np.int32), labels,
+                           np.asarray(res.outcome, str), table)
+
+
+def _save_iteration(path: str, it: DaggerIteration) -> None:
+    """``<path>`` (the rows, Parquet) and ``<path>.npz`` (visited states, labels, outcomes);
+    the npz first, so a present Parquet file means a complete iteration."""
+    from cloning.learn.dataset import write_dataset
+    from emu_mjx.files import atomic_target
+
+    lab = {f"label_{f.name}": getattr(it.labels, f.name) for f in dataclasses.fields(it.labels)}
+    with atomic_target(path + ".npz") as tmp:
+        np.savez(tmp, terrain_id=it.terrain_id, cycle=it.cycle, qpos=it.qpos, qvel=it.qvel, pose=it.pose,
+                 executed=it.executed, outcome=it.outcome, **lab)
+    write_dataset(path, it.table)
+
+
+def _load_iteration(path: str) -> DaggerIteration:
+    from cloning.learn.dataset import read_dataset
+    from search.labels import Labels
+
+    z = np.load(path + ".npz")
+    labels = Labels(*(z[f"label_{f.name}"] for f in dataclasses.fields(Labels)))
+    return DaggerIteration(z["terrain_id"], z["cycle"], z["qpos"], z["qvel"], z["pose"], z["executed"], labels,
+                           z["outcome"].astype(str), read_dataset(path))
+
+
+def _aggregate(base_table, iterations: list[DaggerIteration], dc: DaggerConfig):
+    """(table, weights (n,) or None): the demonstrations' training rows, then every
+    iteration's rows (in the footprint window if one is set), as J48 trains on them."""
+    import pyarrow as pa
+
+    from cloning.learn.dataset import filter_footprint
+
+    tables, weights = [base_table], [np.ones(base_table.num_rows)]
+    for it in iterations:
+        t, w = it.table, it.labels.weight[it.labels.labelled]
+        if dc.label_footprint is not None:
+            fp = it.labels.footprint[it.labels.labelled]
+            inside = (fp >= dc.label_footprint[0]) & (fp <= dc.label_footprint[1])
+            t, w = filter_footprint(t, *dc.label_footprint), w[inside]
+        tables.append(t.replace_schema_metadata(base_table.schema.metadata))
+        weights.append(w)
+    table = pa.concat_tables(tables)
+    if dc.weighting == "none":
+        return table, None
+    w_dagger = np.concatenate(weights[1:]) if len(weights) > 1 else np.zeros(0)
+    scale = 1.0 / w_dagger.mean() if len(w_dagger) and w_dagger.mean() > 0 else 1.0
+    return table, np.concatenate([weights[0], w_dagger * scale])
+
+
+def _search_config(run: _Run):
+    """The demonstrations' 1 m search settings (the labels are made with the same)."""
+    from search.astar import SearchConfig
+
+    cfg = run.cfg
+    return SearchConfig(max_expansions=cfg.max_expansions, batch_nodes=cfg.batch_nodes,
+                        heuristic_weight=cfg.heuristic_weight)
+
+
+def _iteration(run: _Run, dc: DaggerConfig, extractor: str, i: int, package_dir: str, specs, ids) -> DaggerIteration:
+    """Iteration i's collection, reused when finished before from the same inputs."""
+    inputs = {"model": _file_sha(os.path.join(package_dir, "emu_controller", "model.json")),
+              "terrains": [s.to_json() for s in specs], "ids": [int(x) for x in ids], "dagger": dc.to_dict(),
+              "search": _search_config(run).to_dict(), "backend": run.cfg.backend, "sensor_cell": run.cfg.sensor_cell,
+              "step_budget": run.cfg.step_budget, "dataset": dataclasses.asdict(run.dataset_config()), "iteration": i}
+    folder = os.path.join(run.out_dir, "dagger", extractor)
+    os.makedirs(folder, exist_ok=True)
+    it, reused = run.stages.reuse(f"dagger/{extractor}/{i}", inputs, os.path.join(folder, f"iter-{i:02d}.parquet"),
+                                  lambda: collect_iteration(run, package_dir, specs, ids, i, dc, _search_config(run)),
+                                  _save_iteration, _load_iteration)
+    s = it.summary()
+    _log(f"    DAgger {i} ({F.EXTRACTORS[extractor].label}): {s['states']} states visited, {s['labelled']} labelled "
+         f"({s['budget']} budget, {s['exhausted']} exhausted), episodes {s['episode_outcomes']}"
+         + (" (finished before)" if reused else ""))
+    return it
+
+
+def run_dagger(run: _Run, dc: DaggerConfig, training: _TrainingSet, extractor: str, base: _Fit) -> list[dict]:
+    """The DAgger iterations of one extractor's tree, from the plain clone `base`.
+
+    Returns one entry per iteration 0..N: {"iteration", "clone" (`pipeline._Clone`, its
+    package models/dagger-<extractor>-<i>), "examples", "leaves", "summary" (what the
+    iteration collected; None for 0)}. Iteration 0's package is the plain fit exported
+    with the Robot Stuck rule, as it ships."""
+    from cloning.evaluate.harness import check_disjoint
+
+    cfg = run.cfg
+    all_specs = dagger_specs(cfg.train_terrains, cfg.train_seed, dc)
+    for other in (run.select_specs, run.eval_specs):
+        check_disjoint(all_specs, other)
+    label = F.EXTRACTORS[extractor].label
+    prov = {**training.provenance[extractor], "dagger": dc.to_dict()}
+
+    def export(fit, i):
+        return _clone(fit, extractor, True, os.path.join(run.models_dir, f"dagger-{extractor}-{i}"),
+                      f"{training.instructor} / {label} / DAgger {i}", {**prov, "dagger_iteration": i}, cfg)
+
+    out = [{"iteration": 0, "clone": export(base, 0), "examples": base.examples, "leaves": base.leaves, "summary": None}]
+    iterations: list[DaggerIteration] = []
+    for i in range(1, dc.iterations + 1):
+        lo = (i - 1) * dc.terrains
+        specs = all_specs[lo:lo + dc.terrains]
+        ids = np.arange(cfg.train_terrains + lo, cfg.train_terrains + lo + len(specs))
+        iterations.append(_iteration(run, dc, extractor, i, out[-1]["clone"].controller.package_dir, specs, ids))
+        table, weights = _aggregate(base.table, iterations, dc)
+        fit = _fit_table(table, extractor, cfg.laplace, weights)
+        out.append({"iteration": i, "clone": export(fit, i), "examples": fit.examples, "leaves": fit.leaves,
+                    "summary": iterations[-1].summary()})
+    return out
+
+
+def select_iteration(run: _Run, curve: list[dict], backend, terrains, compiled) -> int:
+    """The iteration to ship, chosen on the selection terrains (never the held-out ones):
+    the highest success rate, then the earliest iteration. Adds "selection_rate" to each
+    entry of `curve`."""
+    r = _evaluate(run, "selection", [c["clone"].controller for c in curve], backend, terrains, run.cfg.select_seed,
+                  False, compiled)
+    for c in curve:
+        res = r[c["clone"].controller.name]
+        c["selection_rate"] = res.successes / max(res.n, 1)
+    return max(curve, key=lambda c: (c["selection_rate"], -c["iteration"]))["iteration"]

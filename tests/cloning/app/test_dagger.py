@@ -1,0 +1,143 @@
+"""DAgger (cloning.app.dagger) against its references: the harness for the visited states,
+the 1 m search run alone for the labels, the exported runtime for the features."""
+
+import dataclasses
+import os
+
+import numpy as np
+import pytest
+
+from cloning.app import dagger as D
+from cloning.app.pipeline import PipelineConfig, _fit_table, _prepare, _TrainingSet
+from cloning.evaluate.cloned import ClonedController, load_runtime, make_sensor
+from cloning.evaluate.harness import EpisodeConfig, run_episodes
+from cloning.learn.dataset import examples, frame_rng
+from emu_mjx import build_terrain, make_backend
+from search.astar import search
+from search.labels import label_keys
+
+CFG = PipelineConfig(train_terrains=1, eval_episodes=1, select_episodes=1, step_budget=4, max_expansions=300,
+                     heuristic_weight=2.0, batch_nodes=4, extractors=("planes_deviations",), stuck_variants=(True,))
+DC = D.DaggerConfig(iterations=2, terrains=2, beta=(0.0,))
+
+
+def _package(folder, actions) -> str:
+    """An exported J48 package fitted on random features -> `actions` (its tree is small)."""
+    from cloning.core.features import planes_deviations_spec
+    from cloning.deploy.export import export_controller
+    from cloning.learn.learners import fit_learner
+
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(40, len(planes_deviations_spec()))).astype(np.float32)
+    return export_controller(fit_learner("j48", X, np.resize(actions, 40)), str(folder), extractor="planes_deviations")
+
+
+@pytest.fixture(scope="module")
+def setting(tmp_path_factory):
+    run = _prepare(CFG, str(tmp_path_factory.mktemp("run")), progress=False)
+    specs = D.dagger_specs(CFG.train_terrains, CFG.train_seed, DC)[:2]
+    ids = np.arange(CFG.train_terrains, CFG.train_terrains + 2)
+    pkg = _package(tmp_path_factory.mktemp("pkg") / "p", [1, 1, 1, 4])
+    it = D.collect_iteration(run, pkg, specs, ids, 1, DC, D._search_config(run))
+    return run, specs, ids, pkg, it
+
+
+def test_an_iteration_adds_exactly_the_visited_states_labelled_by_the_instructor(setting):
+    run, specs, ids, pkg, it = setting
+    terrains = [build_terrain(s) for s in specs]
+    be = make_backend("native", terrains)
+    seed = DC.seed * 1000 + 1
+    sense = make_sensor(terrains, cell=CFG.sensor_cell,
+                        rng=lambda b, t: frame_rng(run.dataset_config().seed, ids[b], seed, t))
+    ref = run_episodes(ClonedController(pkg, "ref"), be, np.arange(2), EpisodeConfig(step_budget=CFG.step_budget,
+                       seed=seed), sense=sense, record_states=True)
+    assert len(it.cycle) == int(ref.steps.sum()) > 0
+    ep = np.repeat(np.arange(2), ref.steps)
+    assert np.array_equal(it.qpos, ref.qpos[ep, it.cycle]) and np.array_equal(it.terrain_id, ids[ep])
+    # labels: the instructor's search from each state, run alone, gives the same first action
+    keys = label_keys(seed, ids[ep], it.cycle)
+    for j in (0, len(ep) // 2, len(ep) - 1):
+        x_end = be.terrains.x_end[ep[j]]
+        r = search(be, int(ep[j]), _state(it, j),
+                   min(it.pose[j, 0] + 1.0, x_end), keys[j], D._search_config(run))
+        assert it.labels.action[j] == (r.actions[0] if r.found else -1)
+    # rows: one per labelled state, with the features the exported runtime computed there
+    lab = it.labels.labelled
+    assert it.table.num_rows == int(lab.sum())
+    X, y, _ = examples(it.table, "planes_deviations")
+    assert np.array_equal(y, it.labels.action[lab])
+    runtime = load_runtime(pkg)
+    ctrl = runtime.Controller(runtime.load_model_file(os.path.join(pkg, "emu_controller", "model.json")))
+    seen = [ctrl.act(sense(np.arange(2), ref.qpos[:, t], t, [0])[0], explain=False).features
+            for t in range(int(ref.steps[0]))]
+    rows0 = np.flatnonzero(lab[ep == 0])
+    np.testing.assert_array_equal(X[: len(rows0)], np.stack(seen)[rows0])
+
+
+def _state(it, j):
+    from emu_mjx.sim import RestState
+
+    return RestState(it.qpos[[j]], it.qvel[[j]])
+
+
+def test_beta_executes_the_instructors_labels_made_during_the_episode(setting):
+    run, specs, ids, pkg, it = setting
+    mixed = D.collect_iteration(run, pkg, specs, ids, 1, dataclasses.replace(DC, beta=(1.0,)), D._search_config(run))
+    lab = mixed.labels.labelled
+    assert lab.any() and np.array_equal(mixed.executed[lab], mixed.labels.action[lab])
+    # the labels made during the episodes are those a batch over the same states gives afterwards
+    from search.labels import label_states
+
+    be = make_backend("native", [build_terrain(s) for s in specs])
+    ep = mixed.terrain_id - ids[0]
+    after = label_states(be, ep, _states(mixed), mixed.pose, label_keys(DC.seed * 1000 + 1, mixed.terrain_id,
+                                                                       mixed.cycle), D._search_config(run))
+    assert np.array_equal(after.action, mixed.labels.action)
+
+
+def _states(it):
+    from emu_mjx.sim import RestState
+
+    return RestState(it.qpos, it.qvel)
+
+
+def test_dagger_terrains_overlapping_selection_or_evaluation_are_refused(setting):
+    run, specs, ids, pkg, it = setting
+    bad = dataclasses.replace(run, eval_specs=tuple(specs[:1]))
+    base = _fit_table(it.table, "planes_deviations", True)
+    training = _TrainingSet("Autonomous", "", None, {"planes_deviations": 1.0}, {"planes_deviations": {}}, {})
+    with pytest.raises(ValueError, match="overlap"):
+        D.run_dagger(bad, DC, training, "planes_deviations", base)
+
+
+def test_interrupted_and_restarted_ends_with_the_same_datasets_and_tree(setting, tmp_path, monkeypatch):
+    run, specs, ids, pkg, it = setting
+    base = _fit_table(it.table, "planes_deviations", True)
+    training = _TrainingSet("Autonomous", "", None, {"planes_deviations": 1.0}, {"planes_deviations": {}}, {})
+
+    def fresh(folder):
+        return _prepare(CFG, str(folder), progress=False)
+
+    whole = D.run_dagger(fresh(tmp_path / "a"), DC, training, "planes_deviations", base)
+    real = D.collect_iteration
+
+    def dies_in_iteration_2(run_, package_dir, specs_, ids_, i, *a):
+        if i == 2:
+            raise KeyboardInterrupt("killed during iteration 2")
+        return real(run_, package_dir, specs_, ids_, i, *a)
+
+    monkeypatch.setattr(D, "collect_iteration", dies_in_iteration_2)
+    with pytest.raises(KeyboardInterrupt):
+        D.run_dagger(fresh(tmp_path / "b"), DC, training, "planes_deviations", base)
+    monkeypatch.setattr(D, "collect_iteration", real)
+    calls = []
+    monkeypatch.setattr(D, "collect_iteration", lambda *a: calls.append(a[4]) or real(*a))
+    resumed = D.run_dagger(fresh(tmp_path / "b"), DC, training, "planes_deviations", base)
+    assert calls == [2]  # iteration 1 was kept
+    for i in (1, 2):
+        a = tmp_path / "a" / "dagger" / "planes_deviations" / f"iter-{i:02d}.parquet"
+        b = tmp_path / "b" / "dagger" / "planes_deviations" / f"iter-{i:02d}.parquet"
+        assert a.read_bytes() == b.read_bytes()
+    assert whole[-1]["clone"].rules == resumed[-1]["clone"].rules
+    model = lambda r: open(os.path.join(r[-1]["clone"].controller.package_dir, "emu_controller", "model.json")).read()
+    assert model(whole) == model(resumed)
