@@ -19,35 +19,64 @@ present too, its status in the file's episode list). A shard is written under a
 temporary name and renamed once all its terrains are done; ``DIR/manifest.json`` (the
 run's parameters, the shards, the summary) is rewritten the same way after every shard.
 Killed at any moment (kill -9) and started again with the same arguments, the command
-skips the shards present, deletes stray temporary files, redoes the rest and ends with
-every terrain's trace present exactly once; different arguments on the same DIR are an
-error.
+keeps the shards that pass the checks below, deletes stray temporary files, redoes the
+rest and ends with every terrain's trace present exactly once, byte for byte the shards
+an uninterrupted run writes.
+
+Integrity of a resume:
+
+* Each shard carries the run's parameters, its shard number and terrain ids (its
+  ``emu.trace.extra`` metadata) and a content hash of everything in it
+  (``emu.trace.sha256``, `search.traces.content_digest`); the manifest lists each
+  shard's file sha256 and content hash. A resume keeps a shard only if it reads, its
+  content hash matches its data, its parameters, number and terrain ids are this run's,
+  and (where the manifest lists it) its bytes have the manifest's sha256; any other
+  shard is deleted and redone, with one line on stderr saying why. Shards written
+  before these checks existed (no content hash) are redone the same way.
+* A missing manifest is rebuilt only from shards whose parameters are this run's; a
+  folder whose manifest, or (without a manifest) any of whose shards, records other
+  parameters is refused before anything is changed, and the error names the differing
+  parameters (old -> new). A manifest that is not valid JSON is an error naming the
+  file (delete it to have it rebuilt from the shards).
+* ``DIR/instruct.lock`` (created exclusively, holding the PID, start time and host of
+  the run) keeps a second run off the folder while one is active: the second gets an
+  error naming the PID. A lock left by a run that was killed (its PID gone, or reused
+  by another process) is taken over with one line on stderr.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import fcntl
 import glob
+import hashlib
 import json
 import os
+import re
+import socket
 import sys
 import time
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Iterator
 
 import numpy as np
 
 from emu_mjx.commands import BACKENDS, HelpFormatter
-from emu_mjx.files import atomic_write_json
+from emu_mjx.files import FILE_MODE, atomic_write_json
 
 if TYPE_CHECKING:
     from search.instructor import InstructorConfig
 
-__all__ = ["add_instruct_arguments", "run_instruct", "run_batch", "terrain_specs", "MANIFEST_FORMAT"]
+__all__ = ["add_instruct_arguments", "run_instruct", "run_batch", "terrain_specs", "param_diff", "MANIFEST_FORMAT",
+           "LOCK_NAME"]
 
 MANIFEST_FORMAT = "emu-instruct-manifest"
-MANIFEST_VERSION = 1
+MANIFEST_VERSION = 2  # 2: shards listed with sha256 and content hash; 1 is still read (its shards are redone)
+LOCK_NAME = "instruct.lock"
 TERRAIN_KINDS = ("sequence", "small")
+_SHARD_RE = re.compile(r"^traces-(\d{5,})\.parquet$")
+_ABSENT = object()
 
 
 def terrain_specs(n: int, seed: int, kind: str = "sequence") -> tuple:
@@ -64,6 +93,15 @@ def terrain_specs(n: int, seed: int, kind: str = "sequence") -> tuple:
 
 def _shard_path(out: str, g: int) -> str:
     return os.path.join(out, "shards", f"traces-{g:05d}.parquet")
+
+
+def _say(line: str) -> None:
+    print(f"instruct: {line}", file=sys.stderr, flush=True)
+
+
+def _one_line(text: str, n: int = 200) -> str:
+    t = " ".join(str(text).split())
+    return t if len(t) <= n else t[:n - 3] + "..."
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,22 +127,276 @@ def _check_sizes(n_terrains, seed, shard_size) -> None:
             raise ValueError(f"{name}: expected an integer >= {lo}, got {v!r}")
 
 
-def _open_folder(out: str, params: dict) -> str:
-    """Make `out`/shards, delete a killed run's half-written files and refuse a folder that
-    holds a run with other parameters; returns `out` as an absolute path."""
-    out = os.path.abspath(out)
+# --------------------------------------------------------------------------------------
+# Parameters, manifest, lock
+# --------------------------------------------------------------------------------------
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    """A nested dict as {dotted key: leaf value}, in the dict's order."""
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and v:
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _short(v, n: int = 40) -> str:
+    t = "(none)" if v is _ABSENT else json.dumps(v, default=str)
+    return t if len(t) <= n else t[:n - 3] + "..."
+
+
+def param_diff(old, new: dict) -> str:
+    """'key: old -> new' for each differing parameter (nested keys dotted, values
+    shortened to 40 characters, "(none)" for a key one side lacks), comma-separated."""
+    if not isinstance(old, dict):
+        return f"params: {_short(old)} -> {_short(new)}"
+    a, b = _flat(old), _flat(new)
+    keys = list(b) + [k for k in a if k not in b]
+    return ", ".join(f"{k}: {_short(a.get(k, _ABSENT))} -> {_short(b.get(k, _ABSENT))}"
+                     for k in keys if a.get(k, _ABSENT) != b.get(k, _ABSENT))
+
+
+def _read_manifest(out: str) -> dict | None:
+    """DIR/manifest.json, or None if there is none; a ValueError naming the file if it is
+    unreadable, not JSON (e.g. truncated) or not an instruct manifest."""
+    path = os.path.join(out, "manifest.json")
+    try:
+        with open(path, "rb") as f:
+            raw = f.read()
+    except FileNotFoundError:
+        return None
+    except OSError as e:
+        raise ValueError(f"manifest: cannot read {path!r}: {e.strerror}") from None
+    try:
+        m = json.loads(raw)
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
+        raise ValueError(f"manifest: {path!r} is not valid JSON ({_one_line(e, 80)}); delete it to have it "
+                         "rebuilt from the shards") from None
+    if not (isinstance(m, dict) and m.get("format") == MANIFEST_FORMAT and m.get("version") in (1, MANIFEST_VERSION)
+            and isinstance(m.get("params"), dict) and isinstance(m.get("shards", []), list)):
+        raise ValueError(f"manifest: {path!r} is not an {MANIFEST_FORMAT} (version 1 or {MANIFEST_VERSION}) file; "
+                         "delete it to have it rebuilt from the shards")
+    return m
+
+
+def _proc_stat(pid: int) -> tuple[str, str] | None:
+    """(state letter, start time in clock ticks since boot) of a process from /proc; None
+    where /proc cannot tell (no such process, or not Linux)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return fields[0], fields[19]
+    except (OSError, IndexError):
+        return None
+
+
+def _lock_owner(pid: int) -> dict:
+    st = _proc_stat(pid)
+    return {"pid": pid, "start": st[1] if st else None, "host": socket.gethostname()}
+
+
+def _holder_alive(holder: dict) -> bool:
+    """Whether the run that wrote a lock may still be running (False: its PID is gone, a
+    zombie, or now another process; a lock of another host counts as alive)."""
+    pid = holder.get("pid")
+    if not isinstance(pid, int) or isinstance(pid, bool) or pid <= 0:
+        return False
+    if holder.get("host") != socket.gethostname():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass
+    st = _proc_stat(pid)
+    if st is None:
+        return True
+    return st[0] not in ("Z", "X") and holder.get("start") in (None, st[1])
+
+
+def _read_lock(path: str) -> dict:
+    try:
+        with open(path) as f:
+            holder = json.loads(f.read())
+    except (OSError, ValueError):
+        return {}
+    return holder if isinstance(holder, dict) else {}
+
+
+def _take_lock(path: str, me: dict) -> None:
+    """Create the lock file exclusively (O_EXCL), taking over a stale one."""
+    for _ in range(3):
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, FILE_MODE)
+        except FileExistsError:
+            holder = _read_lock(path)
+            if _holder_alive(holder):
+                raise ValueError(f"out: {os.path.dirname(path)!r} is in use by another emu instruct (pid "
+                                 f"{holder.get('pid')} on {holder.get('host')}); wait for it to end, or delete "
+                                 f"{path!r} if no run is active") from None
+            _say(f"taking over the lock {path!r} of a run that is gone (pid {holder.get('pid')})")
+            with contextlib.suppress(FileNotFoundError):
+                os.remove(path)
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(json.dumps(me))
+        return
+    raise ValueError(f"out: could not take the lock {path!r}")
+
+
+@contextlib.contextmanager
+def _folder_lock(out: str) -> Iterator[None]:
+    """Hold DIR/instruct.lock for the block. Taking it (create, or take over a stale one)
+    is serialised between processes by flock on the folder, so two runs that find the same
+    stale lock cannot both take it."""
+    path = os.path.join(out, LOCK_NAME)
+    me = _lock_owner(os.getpid())
+    dfd = os.open(out, os.O_RDONLY)
+    try:
+        fcntl.flock(dfd, fcntl.LOCK_EX)
+        _take_lock(path, me)
+    finally:
+        os.close(dfd)  # also releases the flock
+    try:
+        yield
+    finally:
+        if _read_lock(path) == me:
+            os.remove(path)
+
+
+# --------------------------------------------------------------------------------------
+# Shards on disk
+# --------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class _Shard:
+    """A shard file found on disk.
+
+    g: its number (from the name); path; sha256: of its bytes; error: why it does not
+    read (None: it reads and its content hash, if any, matches); extra: its extra
+    metadata (params, shard, terrain_ids); digest: its content hash (None: written
+    before hashes); ids: terrain ids of its episodes.
+    """
+
+    g: int
+    path: str
+    sha256: str
+    error: str | None = None
+    extra: dict = dataclasses.field(default_factory=dict)
+    digest: str | None = None
+    ids: tuple = ()
+
+
+def _file_sha256(path: str) -> str:
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def _survey(out: str) -> dict[int, _Shard]:
+    """Every DIR/shards/traces-NNNNN.parquet, read and checked (nothing is changed)."""
+    from search.traces import read_traces
+
+    folder = os.path.join(out, "shards")
+    found: dict[int, _Shard] = {}
+    for name in sorted(os.listdir(folder)) if os.path.isdir(folder) else []:
+        m = _SHARD_RE.match(name)
+        path = os.path.join(folder, name)
+        if not (m and os.path.isfile(path)):
+            continue
+        g = int(m.group(1))
+        try:
+            sha = _file_sha256(path)
+            tf = read_traces(path)
+        except (OSError, ValueError) as e:
+            why = str(e).removeprefix(f"read_traces: {path!r}").lstrip(": ").replace(repr(path), "the file")
+            found[g] = _Shard(g, path, "", _one_line(why))
+            continue
+        extra = tf.metadata if isinstance(tf.metadata, dict) else {}
+        eps = tf.episodes if isinstance(tf.episodes, list) else []
+        found[g] = _Shard(g, path, sha, None, extra, tf.digest,
+                          tuple(e.get("terrain_id") if isinstance(e, dict) else None for e in eps))
+    return found
+
+
+def _refuse_other_run(out: str, manifest: dict | None, shards: dict[int, _Shard], params: dict) -> None:
+    """A ValueError naming the differing parameters if DIR holds another run: its manifest
+    says so, or (no manifest) one of its readable shards does."""
+    hint = "resume it with its own arguments, or use a new --out to start another run"
+    if manifest is not None:
+        if manifest["params"] != params:
+            raise ValueError(f"out: {out!r} holds a run with other parameters ({param_diff(manifest['params'], params)});"
+                             f" {hint}")
+        return
+    for sh in shards.values():
+        old = sh.extra.get("params")
+        if sh.error is None and old is not None and old != params:
+            raise ValueError(f"out: {out!r} has no manifest.json and its shard {os.path.basename(sh.path)} holds a "
+                             f"run with other parameters ({param_diff(old, params)}); {hint}")
+
+
+def _verdict(sh: _Shard, ids: list[int] | None, params: dict, listed: dict | None) -> str | None:
+    """Why shard `sh` cannot be kept by a run with `params` (None: keep it); ids: the
+    terrain ids it must hold (None: the run has no such shard); listed: its manifest entry."""
+    if ids is None:
+        return "the run has no shard of that number"
+    if sh.error is not None:
+        return f"unreadable or damaged: {sh.error}"
+    if sh.digest is None:
+        return "no content hash (written by an older emu, before shards were checked)"
+    if sh.extra.get("params") != params:
+        return f"written with other parameters ({param_diff(sh.extra.get('params'), params)})"
+    if sh.extra.get("shard") != sh.g or sh.extra.get("terrain_ids") != ids or list(sh.ids) != ids:
+        return f"holds terrains {list(sh.ids)}, expected {ids}"
+    if listed is not None and listed.get("sha256") != sh.sha256:
+        return "its bytes differ from the sha256 that manifest.json lists for it"
+    return None
+
+
+def _record(out: str, g: int, ids: list[int], sha256: str, digest: str) -> dict:
+    """A shard's manifest entry."""
+    return {"file": os.path.relpath(_shard_path(out, g), out), "terrain_ids": ids, "sha256": sha256,
+            "content_sha256": digest}
+
+
+def _listed(manifest: dict | None) -> dict[int, dict]:
+    """Shard number -> its manifest entry."""
+    out = {}
+    for s in (manifest or {}).get("shards", []):
+        m = _SHARD_RE.match(os.path.basename(str(s.get("file", "")))) if isinstance(s, dict) else None
+        if m:
+            out[int(m.group(1))] = s
+    return out
+
+
+def _open_folder(out: str, params: dict, groups: dict[int, list[int]]) -> dict[int, dict]:
+    """Check DIR against this run (refusing another run's folder before changing
+    anything), then delete a killed run's half-written files and every shard that cannot
+    be kept (one line on stderr each). Returns shard g -> manifest entry of those kept."""
+    manifest = _read_manifest(out)
+    shards = _survey(out)
+    _refuse_other_run(out, manifest, shards, params)
     os.makedirs(os.path.join(out, "shards"), exist_ok=True)
     strays = [os.path.join(out, "shards", ".*.tmp.*"), os.path.join(out, ".*.tmp.*"), os.path.join(out, "*.tmp.*")]
     for stray in [p for pattern in strays for p in glob.glob(pattern)]:
         os.remove(stray)  # a killed run's half-written file
-    mpath = os.path.join(out, "manifest.json")
-    if os.path.exists(mpath):
-        with open(mpath) as f:
-            old = json.load(f)
-        if old.get("params") != params:
-            raise ValueError(f"out: {out!r} holds a run with other parameters {old.get('params')}; "
-                             f"expected {params} (use a new --out to start another run)")
-    return out
+    listed = _listed(manifest)
+    done = {}
+    for g, sh in shards.items():
+        why = _verdict(sh, groups.get(g), params, listed.get(g))
+        if why is None:
+            done[g] = _record(out, g, groups[g], sh.sha256, sh.digest)
+        else:
+            _say(f"redoing shards/{os.path.basename(sh.path)}: {why}")
+            os.remove(sh.path)
+    for g in sorted(set(listed) - set(shards)):
+        if g in groups:
+            _say(f"redoing shards/traces-{g:05d}.parquet: listed in manifest.json but missing")
+    return done
 
 
 def _shard_groups(n_terrains: int, shard_size: int) -> dict[int, list[int]]:
@@ -113,31 +405,10 @@ def _shard_groups(n_terrains: int, shard_size: int) -> dict[int, list[int]]:
     return {g: list(range(g * shard_size, min((g + 1) * shard_size, n_terrains))) for g in range(n_groups)}
 
 
-def _shards_present(out: str, groups: dict[int, list[int]]) -> set[int]:
-    """The shards already written with exactly their terrains; any other shard file is deleted."""
-    from search.traces import read_traces
-
-    done = set()
-    for g, ids_expected in groups.items():
-        p = _shard_path(out, g)
-        if os.path.exists(p):
-            try:
-                ids = [e["terrain_id"] for e in read_traces(p).episodes]
-            except ValueError:
-                ids = None
-            if ids == ids_expected:
-                done.add(g)
-            else:
-                os.remove(p)  # not this run's shard: redo it
-    return done
-
-
-def _write_manifest(batch: _Batch, done: set[int], complete: bool, summary: dict | None = None) -> None:
-    shards = [{"file": os.path.relpath(_shard_path(batch.out, g), batch.out), "terrain_ids": batch.groups[g]}
-              for g in batch.groups if g in done]
+def _write_manifest(batch: _Batch, done: dict[int, dict], complete: bool, summary: dict | None = None) -> None:
     atomic_write_json(os.path.join(batch.out, "manifest.json"),
                       {"format": MANIFEST_FORMAT, "version": MANIFEST_VERSION, "params": batch.params,
-                       "shards": shards, "complete": complete, "summary": summary})
+                       "shards": [done[g] for g in sorted(done)], "complete": complete, "summary": summary})
 
 
 def _summarise(out: str, n_groups: int) -> dict:
@@ -169,10 +440,10 @@ def _progress_line(session: dict, mux, n_todo: int, elapsed: float) -> str:
             f"in {mux.backend_calls} calls, {100 * mux.backend_s / max(elapsed, 1e-9):.0f} % of the time in the backend")
 
 
-def _bank(batch: _Batch, done: set[int], buffers: dict, session: dict, bar, tid: int, demo) -> None:
+def _bank(batch: _Batch, done: dict[int, dict], buffers: dict, session: dict, bar, tid: int, demo) -> None:
     """Count one terrain's finished demonstration; write its shard (and the manifest) once
     every terrain of the shard is in."""
-    from search.traces import write_traces
+    from search.traces import read_traces, write_traces
 
     st = demo.stats()
     session["expansions"] += st["expansions"]
@@ -188,12 +459,13 @@ def _bank(batch: _Batch, done: set[int], buffers: dict, session: dict, bar, tid:
     if len(buffers[g]) == len(batch.groups[g]):
         buf = buffers.pop(g)
         eps = [buf[i] for i in batch.groups[g]]
-        write_traces(_shard_path(batch.out, g), eps, {"params": batch.params, "shard": g})
-        done.add(g)
+        path = write_traces(_shard_path(batch.out, g), eps,
+                            {"params": batch.params, "shard": g, "terrain_ids": batch.groups[g]})
+        done[g] = _record(batch.out, g, batch.groups[g], _file_sha256(path), read_traces(path).digest)  # read back
         _write_manifest(batch, done, False)
 
 
-def _instruct(batch: _Batch, todo: list[int], done: set[int], session: dict, progress: bool,
+def _instruct(batch: _Batch, todo: list[int], done: dict[int, dict], session: dict, progress: bool,
               progress_every: float) -> None:
     """Run the instructor over the terrains `todo`, up to `batch.pool` at once, banking each
     as it finishes; adds this session's counters (and backend time, s) to `session`."""
@@ -236,7 +508,8 @@ def _instruct(batch: _Batch, todo: list[int], done: set[int], session: dict, pro
 def run_batch(out: str, n_terrains: int, seed: int, backend_name: str = "native", shard_size: int = 8,
               pool: int | None = None, config=None, terrain_kind: str = "sequence", progress: bool = True,
               progress_every: float = 30.0) -> dict:
-    """Run the instructor over n_terrains random terrains into `out` (resumable).
+    """Run the instructor over n_terrains random terrains into `out` (resumable; the
+    checks of a resume and the folder's lock: module docstring).
 
     Without a progress bar, a line of counters goes to stderr every `progress_every` s
     (0: none): terrains finished, their steps, rollouts, and the share of wall time spent
@@ -253,18 +526,23 @@ def run_batch(out: str, n_terrains: int, seed: int, backend_name: str = "native"
     t_start = time.perf_counter()
     params = {"terrains": n_terrains, "seed": seed, "backend": backend_name, "shard_size": shard_size,
               "terrain_kind": terrain_kind, "instructor": config.to_dict()}
-    out = _open_folder(out, params)
+    out = os.path.abspath(out)
     groups = _shard_groups(n_terrains, shard_size)
-    done = _shards_present(out, groups)
-    todo = [i for g in groups if g not in done for i in groups[g]]
-    batch = _Batch(out, params, groups, terrain_specs(n_terrains, seed, terrain_kind), config, pool)
-    _write_manifest(batch, done, False)
-    session = {"expansions": 0, "rollouts": 0, "backend_calls": 0, "terrains": 0, "steps": 0}
-    if todo:
-        _instruct(batch, todo, done, session, progress, progress_every)
-    summary = _summarise(out, len(groups))
-    summary.update(wall_s=round(time.perf_counter() - t_start, 3), session=session, backend=backend_name)
-    _write_manifest(batch, done, len(done) == len(groups), summary)
+    specs = terrain_specs(n_terrains, seed, terrain_kind)
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise ValueError(f"out: {out!r} exists and is not a folder")
+    os.makedirs(out, exist_ok=True)
+    with _folder_lock(out):
+        done = _open_folder(out, params, groups)
+        batch = _Batch(out, params, groups, specs, config, pool)
+        _write_manifest(batch, done, False)
+        session = {"expansions": 0, "rollouts": 0, "backend_calls": 0, "terrains": 0, "steps": 0}
+        todo = [i for g in groups if g not in done for i in groups[g]]
+        if todo:
+            _instruct(batch, todo, done, session, progress, progress_every)
+        summary = _summarise(out, len(groups))
+        summary.update(wall_s=round(time.perf_counter() - t_start, 3), session=session, backend=backend_name)
+        _write_manifest(batch, done, len(done) == len(groups), summary)
     return summary
 
 
@@ -294,7 +572,8 @@ def add_instruct_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run_instruct(args: argparse.Namespace) -> int:
-    """`emu instruct`: `run_batch` from the flags, then one line of totals; 2 on bad input."""
+    """`emu instruct`: `run_batch` from the flags, then one line of totals; 2 (one line on
+    stderr) on bad input, a folder in use or holding another run, or a file error."""
     from search.astar import SearchConfig
     from search.instructor import InstructorConfig
 
@@ -305,6 +584,9 @@ def run_instruct(args: argparse.Namespace) -> int:
                       args.terrain_kind, progress=not args.no_progress)
     except ValueError as e:
         print(f"emu instruct: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # --out a file, an unwritable folder, a full disk
+        print(f"emu instruct: error: out: {e.filename or args.out!r}: {e.strerror}", file=sys.stderr)
         return 2
     print(f"terrains solved {s['solved']}/{s['terrains']}, nodes expanded {s['expansions']}, "
           f"rollouts {s['rollouts']}, steps {s['steps']} ({s['examples_0.5_1m']} with a 0.5-1 m footprint), "

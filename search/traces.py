@@ -6,7 +6,11 @@ instructor chose and what became of it. Format ``emu-trace``, version 1
 (`TRACE_VERSION`); the schema's metadata holds ``emu.trace.format``,
 ``emu.trace.version`` and ``emu.trace.episodes`` (a JSON list with one object per
 episode, rows or not: terrain_id, instructor, status, steps, terrain_spec, seeds,
-stats), so an episode that produced no step is still present in its file.
+stats), so an episode that produced no step is still present in its file, and
+``emu.trace.sha256``: the content hash of the file (`content_digest`: every column's
+values, the episode list and the extra metadata), which `read_traces` checks, so damaged
+data pages that Parquet itself would still decode are refused. Files written before the
+hash existed have no such key and are read unchecked (`TraceFile.digest` is None).
 
 Columns (per step; shapes are per row):
 
@@ -38,18 +42,20 @@ key            fixed_size_list<u32>2  PRNG key the step's rollout was simulated 
 
 Files are written to a temporary name in the same folder and renamed (`os.replace`),
 so a reader never sees a half-written file. `read_traces` checks the format name,
-version and columns and raises a clear error otherwise.
+version, columns and content hash and raises a clear error otherwise.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 from typing import Sequence
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from emu_mjx.files import atomic_target
@@ -62,6 +68,7 @@ __all__ = [
     "INSTRUCTORS",
     "Episode",
     "TraceFile",
+    "content_digest",
     "episodes_to_table",
     "write_traces",
     "read_traces",
@@ -155,11 +162,46 @@ class Episode:
 
 @dataclasses.dataclass(frozen=True)
 class TraceFile:
-    """A read trace file: the step table and the per-episode metadata."""
+    """A read trace file: the step table, the per-episode metadata, the extra metadata
+    and the content hash it was checked against (None: a file written before hashes)."""
 
     table: pa.Table
     episodes: list
     metadata: dict
+    digest: str | None = None
+
+
+_DIGEST_KEY = "emu.trace.sha256"
+_HASHED_METADATA = ("emu.trace.format", "emu.trace.version", "emu.trace.episodes", "emu.trace.extra")
+
+
+def content_digest(table: pa.Table, meta: dict) -> str:
+    """sha256 (hex) of a trace table's content, independent of how Parquet laid it out.
+
+    Hashed in `TRACE_SCHEMA` order: each column's values as little-endian bytes of their
+    type (fixed-size lists flattened; strings as their byte lengths, then their UTF-8
+    bytes), then the format, version, episode list and extra metadata texts of `meta`
+    (str -> str). Every part is prefixed by its name and length, so no two contents share
+    a byte stream.
+    """
+    h = hashlib.sha256()
+
+    def put(name: str, data: bytes) -> None:
+        h.update(name.encode() + b"\0" + len(data).to_bytes(8, "little") + data)
+
+    for f in TRACE_SCHEMA:
+        col = table.column(f.name)
+        if pa.types.is_string(f.type):
+            put(f.name + ".len", np.asarray(pc.binary_length(col).to_numpy(), "<i8").tobytes())
+            put(f.name, "".join(col.to_pylist()).encode("utf-8"))
+            continue
+        typ = f.type.value_type if pa.types.is_fixed_size_list(f.type) else f.type
+        vals = col.combine_chunks().flatten() if pa.types.is_fixed_size_list(f.type) else col
+        a = np.asarray(vals.to_numpy(zero_copy_only=False), np.dtype(typ.to_pandas_dtype()).newbyteorder("<"))
+        put(f.name, np.ascontiguousarray(a).tobytes())
+    for k in _HASHED_METADATA:
+        put(k, meta[k].encode("utf-8") if k in meta else b"\xff")  # 0xff: never UTF-8, so absent != ""
+    return h.hexdigest()
 
 
 def _fixed(a, n: int, typ) -> pa.Array:
@@ -205,7 +247,8 @@ def episodes_to_table(episodes: Sequence[Episode], extra_metadata: dict | None =
             "emu.trace.episodes": json.dumps([e.meta() for e in episodes], allow_nan=False)}
     if extra_metadata:
         meta["emu.trace.extra"] = json.dumps(extra_metadata, allow_nan=False)
-    return pa.Table.from_arrays(arrays, schema=TRACE_SCHEMA.with_metadata(meta))
+    table = pa.Table.from_arrays(arrays, schema=TRACE_SCHEMA)
+    return table.replace_schema_metadata({**meta, _DIGEST_KEY: content_digest(table, meta)})
 
 
 def write_traces(path, episodes: Sequence[Episode], extra_metadata: dict | None = None) -> str:
@@ -236,7 +279,8 @@ def read_versioned_table(path, prefix: str, fmt: str, version: int, who: str):
 
 
 def read_traces(path) -> TraceFile:
-    """Read and validate a trace file (format name, version, columns and their types)."""
+    """Read and validate a trace file (format name, version, columns and their types, and
+    the content hash where the file has one)."""
     path = os.fspath(path)
     table, meta = read_versioned_table(path, "emu.trace", TRACE_FORMAT, TRACE_VERSION, "read_traces")
     for f in TRACE_SCHEMA:
@@ -245,9 +289,17 @@ def read_traces(path) -> TraceFile:
         got = table.schema.field(f.name).type
         if got != f.type:
             raise ValueError(f"read_traces: {path!r}: column {f.name!r} expected {f.type}, got {got}")
-    episodes = json.loads(meta.get("emu.trace.episodes", "[]"))
-    extra = json.loads(meta["emu.trace.extra"]) if "emu.trace.extra" in meta else {}
-    return TraceFile(table.select(TRACE_SCHEMA.names), episodes, extra)
+    table = table.select(TRACE_SCHEMA.names)
+    digest = meta.get(_DIGEST_KEY)
+    if digest is not None and content_digest(table, meta) != digest:
+        raise ValueError(f"read_traces: {path!r}: content hash mismatch (the file is damaged; "
+                         f"its metadata says sha256 {digest[:12]}...)")
+    try:
+        episodes = json.loads(meta.get("emu.trace.episodes", "[]"))
+        extra = json.loads(meta["emu.trace.extra"]) if "emu.trace.extra" in meta else {}
+    except (json.JSONDecodeError, RecursionError) as e:
+        raise ValueError(f"read_traces: {path!r}: episode metadata is not valid JSON: {e}") from None
+    return TraceFile(table, episodes, extra, digest)
 
 
 def table_to_episodes(tf: TraceFile) -> list[Episode]:

@@ -8,13 +8,13 @@ last action's result. Each key press runs one atomic action and returns the new 
 A run, its rules and its recording are `cloning.console.session`; the pictures are
 `cloning.console.imaging`; the page is static/ (no build step, no CDN).
 
-Server: stdlib ``ThreadingHTTPServer`` bound to 127.0.0.1 only (requests naming any other
-Host are refused, against DNS rebinding; bodies over 64 KiB get 413). JSON API (errors
-are ``{"error", "code"}`` with a 4xx status)::
+Server: stdlib ``ThreadingHTTPServer`` bound to 127.0.0.1 only. JSON API (every error,
+for every method and every malformed request, is ``{"error", "code"}`` with a 4xx status,
+never an HTML page)::
 
     GET  /                         the page (static/)
     GET  /api/info                 mode, seed, actions and their keys, output folders
-    POST /api/session              a new run (one per browser tab) -> frame payload
+    POST /api/session              a new run (one per browser tab) -> frame payload + "token"
     GET  /api/session/<id>         the run's current frame payload
     POST /api/session/<id>/step    {"seq": n, "action": 0..7 or a name} -> frame payload
     POST /api/session/<id>/finish  {"seq": n, "reason": "stuck"} -> frame payload
@@ -24,6 +24,26 @@ seq is not the session's next step (replayed, out of order, from a stale tab) is
 with 409 and changes nothing. A step while another runs in the same session is refused
 (409 "busy"). Malformed JSON, unknown actions and bad fields get 400; unknown sessions 404;
 steps after the run ended 410; a refused action under the evaluation rule 422.
+
+Against other web pages and local misbehaviour (docs/console.md, "Security"):
+
+* Host must be 127.0.0.1:<port> or localhost:<port> (against DNS rebinding), else 403.
+* Every API request that carries ``Origin`` or ``Sec-Fetch-Site`` must come from the
+  console's own page (Origin ``http://127.0.0.1:<port>`` / ``http://localhost:<port>``,
+  Sec-Fetch-Site ``same-origin`` or ``none``), else 403 "origin" (browsers send these on
+  every cross-site request; tools that send neither are served).
+* A new run's reply holds an unguessable ``token`` (`secrets.token_urlsafe`); every request
+  on that run must carry it in the ``X-Emu-Token`` header, else 403 "token", so nothing
+  but the tab that started a run can drive it or keep it alive.
+* Live runs are capped (`ConsoleConfig.max_sessions`); to make room only runs that ended or
+  have been idle for `ConsoleConfig.idle_s` are dropped, never one in use; if none can be,
+  the new run is refused (503 "capacity") before anything is written.
+* Bodies: at most 64 KiB (413), ``Content-Length`` only (chunked or any other
+  ``Transfer-Encoding``: 411), JSON objects only (deep nesting, huge numbers: 400).
+  Methods other than GET and POST: 405. A request the standard library itself refuses
+  (bad request line, header too long) gets its status with a JSON body.
+* Per connection: a 30 s socket timeout and at most 64 connections at once (503 beyond);
+  clients that hang up (broken pipe, reset) are dropped without a traceback.
 """
 
 from __future__ import annotations
@@ -32,19 +52,27 @@ import http.server
 import json
 import os
 import secrets
+import socket
+import sys
 import threading
+import time
 from collections import OrderedDict
 
 from cloning.console.imaging import RANGE_COLOURS, RANGE_SHOWN, REFLECTANCE_COLOURS, legend
 from cloning.console.session import FOLDERS, REVERSING, ApiError, ConsoleConfig, Session, first_free_terrain
 from emu_mjx.robot import ACTION_NAMES
 
-__all__ = ["ConsoleServer", "KEYS", "MAX_BODY", "make_server", "parse_action"]
+__all__ = ["ConsoleServer", "KEYS", "MAX_BODY", "TOKEN_HEADER", "make_server", "parse_action"]
 
 STATIC_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "static")
 # Keypad layout (7 8 9 / 4 6 / 1 2 3) and letters (q w e / a d / z x c), paper's order.
 KEYS = {name: (digit, letter) for name, digit, letter in zip(ACTION_NAMES, "78946123", "qweadzxc")}
 MAX_BODY = 64 * 1024
+TOKEN_HEADER = "X-Emu-Token"
+SOCKET_TIMEOUT_S = 30.0
+MAX_CONNECTIONS = 64
+_METHODS = ("GET", "POST")
+_HUNG_UP = (ConnectionError, TimeoutError)  # BrokenPipe, ConnectionReset, ConnectionAborted; socket timeouts
 _STATIC_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
                  ".css": "text/css; charset=utf-8", ".png": "image/png", ".svg": "image/svg+xml"}
 
@@ -61,6 +89,7 @@ class ConsoleServer:
         self.config = config
         self.sessions: OrderedDict[str, Session] = OrderedDict()
         self.lock = threading.Lock()
+        self.starting = 0  # runs being set up (counted against max_sessions)
         for d in FOLDERS:
             os.makedirs(os.path.join(config.out, d), exist_ok=True)
         self.next_terrain = first_free_terrain(config)
@@ -73,61 +102,90 @@ class ConsoleServer:
                 "reflectance_legend": legend(REFLECTANCE_COLOURS),
                 "out": {d: os.path.join(self.config.out, d) for d in FOLDERS}}
 
+    def _make_room(self) -> None:
+        """Drop sessions until one more fits (runs that ended first, then runs idle for
+        config.idle_s, least recently used first; never one whose action is running), or
+        refuse the new run with a 503. Call with self.lock held."""
+        now = time.monotonic()
+        while len(self.sessions) + self.starting >= self.config.max_sessions:
+            free = [sid for sid, s in self.sessions.items() if not s.in_use and s.done]
+            free = free or [sid for sid, s in self.sessions.items() if not s.in_use and s.idle_for(now) >= self.config.idle_s]
+            if not free:
+                raise ApiError(503, "capacity", f"{self.config.max_sessions} runs are live and none has ended or been "
+                                                f"idle for {self.config.idle_s:g} s; finish a run or try again later")
+            del self.sessions[free[0]]  # its partial file stays
+
     def create(self) -> Session:
-        """A new run on the next unused terrain; drops the least recently used beyond the cap."""
+        """A new run on the next unused terrain (see `_make_room` for when it is refused)."""
         with self.lock:
+            self._make_room()
             tid = self.next_terrain
             self.next_terrain += 1
+            self.starting += 1
             sid = secrets.token_hex(6)
-        s = Session(sid, tid, self.config)
+        try:
+            s = Session(sid, tid, self.config)
+        finally:
+            with self.lock:
+                self.starting -= 1
         with self.lock:
             self.sessions[sid] = s
-            while len(self.sessions) > self.config.max_sessions:
-                self.sessions.popitem(last=False)
         return s
 
-    def get(self, sid: str) -> Session:
+    def get(self, sid: str, token: str | None) -> Session:
+        """The live session `sid`, if `token` is its token (404 unknown, 403 wrong token)."""
         with self.lock:
             s = self.sessions.get(sid)
             if s is None:
-                raise ApiError(404, "session", f"unknown session {sid!r}: it never existed, the server restarted, "
+                raise ApiError(404, "session", f"unknown session {sid[:40]!r}: it never existed, the server restarted, "
                                                "or it was dropped; start a new run (a partial run stays in "
                                                f"{os.path.join(self.config.out, 'partial')})")
+            if not (isinstance(token, str) and secrets.compare_digest(token.encode(), s.token.encode())):
+                raise ApiError(403, "token", f"session {sid}: missing or wrong {TOKEN_HEADER} header; only the page "
+                                             "that started a run can use it")
             self.sessions.move_to_end(sid)
+            s.touch()
             return s
 
-    def handle(self, method: str, path: str, body: bytes | None) -> dict:
-        """Route one API request; returns the JSON reply or raises ApiError."""
+    def handle(self, method: str, path: str, body: bytes | None, token: str | None = None) -> dict:
+        """Route one API request (token: the request's X-Emu-Token); returns the JSON
+        reply or raises ApiError."""
         parts = [p for p in path.split("?")[0].split("/") if p]
+        if method not in _METHODS:
+            raise ApiError(405, "method", f"method {method[:20]} not allowed; use GET or POST")
         if parts[:1] != ["api"]:
-            raise ApiError(404, "path", f"no such API path {path!r}")
+            raise ApiError(404, "path", f"no such API path {path[:200]!r}")
         if parts == ["api", "info"] and method == "GET":
             return self.info()
         if parts == ["api", "session"] and method == "POST":
             _json_object(body, allow_empty=True)
-            return self.create().payload()
+            s = self.create()
+            return {**s.payload(), "token": s.token}
         if len(parts) == 3 and parts[1] == "session" and method == "GET":
-            return self.get(parts[2]).payload()
+            return self.get(parts[2], token).payload()
         if len(parts) == 4 and parts[1] == "session" and method == "POST" and parts[3] in ("step", "finish"):
-            s = self.get(parts[2])
+            s = self.get(parts[2], token)
             req = _json_object(body)
             seq = _seq(req)
             if parts[3] == "step":
                 return s.step(seq, parse_action(req.get("action")))
             return s.finish(seq, req.get("reason"))
-        raise ApiError(404 if method in ("GET", "POST") else 405, "path", f"no such API call: {method} {path}")
+        raise ApiError(404, "path", f"no such API call: {method} {path[:200]}")
 
 
 def _json_object(body: bytes | None, allow_empty: bool = False) -> dict:
-    """The request body as a JSON object, or a 400 naming what is wrong."""
+    """The request body as a JSON object, or a 400 naming what is wrong (malformed,
+    nested too deeply, numbers too long, not an object)."""
     if not body:
         if allow_empty:
             return {}
         raise ApiError(400, "json", "expected a JSON object body, got an empty body")
     try:
         req = json.loads(body.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ApiError(400, "json", f"malformed JSON body: {e}") from None
+    except RecursionError:
+        raise ApiError(400, "json", "malformed JSON body: nested too deeply") from None
+    except ValueError as e:  # JSONDecodeError, UnicodeDecodeError, an integer of over 4300 digits
+        raise ApiError(400, "json", f"malformed JSON body: {str(e)[:200]}") from None
     if not isinstance(req, dict):
         raise ApiError(400, "json", f"expected a JSON object body, got {type(req).__name__}")
     return req
@@ -136,8 +194,13 @@ def _json_object(body: bytes | None, allow_empty: bool = False) -> dict:
 def _seq(req: dict) -> int:
     seq = req.get("seq")
     if not isinstance(seq, int) or isinstance(seq, bool) or seq < 0:
-        raise ApiError(400, "seq", f"field 'seq': expected the next step number (integer >= 0), got {seq!r}")
+        raise ApiError(400, "seq", f"field 'seq': expected the next step number (integer >= 0), got {_short(seq)}")
     return seq
+
+
+def _short(v, n: int = 60) -> str:
+    t = repr(v)
+    return t if len(t) <= n else t[:n - 3] + "..."
 
 
 def parse_action(a) -> int:
@@ -146,7 +209,7 @@ def parse_action(a) -> int:
         return ACTION_NAMES.index(a)
     if isinstance(a, int) and not isinstance(a, bool) and 0 <= a < len(ACTION_NAMES):
         return a
-    raise ApiError(400, "action", f"field 'action': unknown action {a!r}; expected 0..{len(ACTION_NAMES) - 1} "
+    raise ApiError(400, "action", f"field 'action': unknown action {_short(a)}; expected 0..{len(ACTION_NAMES) - 1} "
                                   f"or one of {list(ACTION_NAMES)}")
 
 
@@ -156,63 +219,17 @@ def parse_action(a) -> int:
 
 
 class _Handler(http.server.BaseHTTPRequestHandler):
-    """Static page + JSON API; the ConsoleServer hangs on the HTTP server as .console."""
+    """Static page + JSON API; the ConsoleServer hangs on the HTTP server as .console.
+    Every method (do_GET, do_POST and any other name the client sends) goes to _dispatch."""
 
     server_version = "emu-console/1"
     protocol_version = "HTTP/1.1"
+    timeout = SOCKET_TIMEOUT_S  # StreamRequestHandler sets it on the connection's socket
 
-    def log_message(self, fmt, *args):  # quiet unless asked
-        if getattr(self.server, "verbose", False):
-            super().log_message(fmt, *args)
-
-    def _send(self, status: int, body: bytes, ctype: str) -> None:
-        self.send_response(status)
-        self.send_header("Content-Type", ctype)
-        self.send_header("Content-Length", str(len(body)))
-        self.send_header("Cache-Control", "no-store")
-        self.send_header("X-Content-Type-Options", "nosniff")
-        self.end_headers()
-        self.wfile.write(body)
-
-    def _json(self, status: int, obj: dict) -> None:
-        self._send(status, json.dumps(obj, allow_nan=False).encode(), "application/json")
-
-    def _host_ok(self) -> bool:
-        port = self.server.server_address[1]
-        return self.headers.get("Host", "") in (f"127.0.0.1:{port}", f"localhost:{port}")
-
-    def _body(self) -> bytes:
-        try:
-            n = int(self.headers.get("Content-Length") or 0)
-        except ValueError:
-            raise ApiError(400, "length", "bad Content-Length header") from None
-        if n < 0 or n > MAX_BODY:
-            self.close_connection = True  # the unread body must not be parsed as a request
-            raise ApiError(413, "length", f"request body of {n} bytes; at most {MAX_BODY}")
-        return self.rfile.read(n) if n else b""
-
-    def _dispatch(self, method: str) -> None:
-        try:
-            body = self._body() if method == "POST" else None
-            if not self._host_ok():
-                raise ApiError(403, "host", "the console answers only requests for 127.0.0.1 or localhost")
-            path = self.path.split("?")[0]
-            if method == "GET" and not path.startswith("/api/"):
-                return self._static(path)
-            self._json(200, self.server.console.handle(method, self.path, body))
-        except ApiError as e:
-            self._json(e.status, {"error": e.message, "code": e.code})
-        except Exception as e:  # a bug: say so, keep serving
-            self._json(500, {"error": f"internal error: {type(e).__name__}: {e}", "code": "internal"})
-
-    def _static(self, path: str) -> None:
-        name = "index.html" if path in ("/", "/index.html") else path.removeprefix("/static/")
-        files = set(os.listdir(STATIC_DIR))
-        if name not in files or "/" in name:
-            raise ApiError(404, "path", f"no such page {path!r}")
-        with open(os.path.join(STATIC_DIR, name), "rb") as f:
-            data = f.read()
-        self._send(200, data, _STATIC_TYPES.get(os.path.splitext(name)[1], "application/octet-stream"))
+    def __getattr__(self, name: str):
+        if name.startswith("do_"):  # HEAD, OPTIONS, PUT, DELETE, PATCH, ...: a JSON 405, not the stdlib's HTML 501
+            return lambda: self._dispatch(name[3:])
+        raise AttributeError(name)
 
     def do_GET(self):  # noqa: N802
         self._dispatch("GET")
@@ -220,16 +237,169 @@ class _Handler(http.server.BaseHTTPRequestHandler):
     def do_POST(self):  # noqa: N802
         self._dispatch("POST")
 
-    def do_PUT(self):  # noqa: N802
-        self._json(405, {"error": "method not allowed; use GET or POST", "code": "method"})
+    def log_message(self, fmt, *args):  # quiet unless asked
+        if getattr(self.server, "verbose", False):
+            super().log_message(fmt, *args)
 
-    do_DELETE = do_PUT
+    def send_error(self, code, message=None, explain=None):
+        """The standard library's own refusals (bad request line, headers too long, ...) as JSON."""
+        self.close_connection = True
+        if self.request_version == "HTTP/0.9":  # an unparsable request line: answer with headers all the same
+            self.request_version = self.protocol_version
+        reason = self.responses.get(code, ("error",))[0]
+        self._json(int(code), {"error": message or reason, "code": "http"})
+
+    def _send(self, status: int, body: bytes, ctype: str, extra: dict | None = None) -> None:
+        try:
+            self.send_response(status)
+            for k, v in {"Content-Type": ctype, "Content-Length": str(len(body)), "Cache-Control": "no-store",
+                         "X-Content-Type-Options": "nosniff", **(extra or {})}.items():
+                self.send_header(k, v)
+            if self.close_connection:
+                self.send_header("Connection", "close")
+            self.end_headers()
+            if self.command != "HEAD":
+                self.wfile.write(body)
+        except _HUNG_UP:  # the client left: nothing to tell it
+            self.close_connection = True
+
+    def _json(self, status: int, obj: dict) -> None:
+        extra = {"Allow": ", ".join(_METHODS)} if status == 405 else None
+        self._send(status, json.dumps(obj, allow_nan=False).encode(), "application/json", extra)
+
+    def _host_ok(self) -> bool:
+        port = self.server.server_address[1]
+        return self.headers.get("Host", "") in (f"127.0.0.1:{port}", f"localhost:{port}")
+
+    def _foreign(self) -> str | None:
+        """What marks the request as coming from another site (None: nothing does)."""
+        port = self.server.server_address[1]
+        site = self.headers.get("Sec-Fetch-Site")
+        if site is not None and site not in ("same-origin", "none"):
+            return f"Sec-Fetch-Site {_short(site)}"
+        origin = self.headers.get("Origin")
+        if origin is not None and origin not in (f"http://127.0.0.1:{port}", f"http://localhost:{port}"):
+            return f"Origin {_short(origin)}"
+        return None
+
+    def _body(self) -> bytes:
+        """The request body by its Content-Length; 411 for Transfer-Encoding, 400 / 413 for
+        a bad or too large length (the connection is closed: its bytes cannot be framed)."""
+        lengths = self.headers.get_all("Content-Length") or []
+        if self.headers.get("Transfer-Encoding") is not None:
+            self.close_connection = True
+            raise ApiError(411, "length", "Transfer-Encoding (chunked) bodies are not accepted; send Content-Length")
+        if len(lengths) > 1 or (lengths and not (lengths[0].isascii() and lengths[0].strip().isdigit())):
+            self.close_connection = True
+            raise ApiError(400, "length", "bad Content-Length header")
+        n = int(lengths[0]) if lengths else 0
+        if n > MAX_BODY:
+            self.close_connection = True  # the unread body must not be parsed as a request
+            raise ApiError(413, "length", f"request body of {n} bytes; at most {MAX_BODY}")
+        body = self.rfile.read(n) if n else b""
+        if len(body) < n:
+            self.close_connection = True
+            raise ApiError(400, "length", f"body ended after {len(body)} of {n} bytes")
+        return body
+
+    def _dispatch(self, method: str) -> None:
+        try:
+            body = self._body()
+            if not self._host_ok():
+                raise ApiError(403, "host", "the console answers only requests for 127.0.0.1 or localhost")
+            if method not in _METHODS:
+                raise ApiError(405, "method", f"method {method[:20]} not allowed; use GET or POST")
+            path = self.path.split("?")[0]
+            if method == "GET" and not path.startswith("/api/"):
+                return self._static(path)
+            foreign = self._foreign()
+            if foreign is not None:
+                raise ApiError(403, "origin", f"cross-site request refused ({foreign}): the console's API answers "
+                                              "only its own page")
+            self._json(200, self.server.console.handle(method, self.path, body, self.headers.get(TOKEN_HEADER)))
+        except ApiError as e:
+            self._json(e.status, {"error": e.message, "code": e.code})
+        except _HUNG_UP:
+            self.close_connection = True
+        except Exception as e:  # a bug: say so, keep serving
+            self._json(500, {"error": f"internal error: {type(e).__name__}: {e}", "code": "internal"})
+        if self.close_connection:
+            self._drain()
+
+    def _drain(self) -> None:
+        """Before closing a connection whose request may not have been read in full: stop
+        writing, then read and drop what the client still sends (up to 1 MiB, 1 s), so the
+        close does not reset the connection before the client has read the reply."""
+        try:
+            self.wfile.flush()
+            self.connection.shutdown(socket.SHUT_WR)
+            self.connection.settimeout(1.0)
+            for _ in range(16):
+                if not self.rfile.read1(65536):
+                    break
+        except (OSError, ValueError):
+            pass
+
+    def _static(self, path: str) -> None:
+        name = "index.html" if path in ("/", "/index.html") else path.removeprefix("/static/")
+        files = set(os.listdir(STATIC_DIR))
+        if name not in files or "/" in name:
+            raise ApiError(404, "path", f"no such page {path[:200]!r}")
+        with open(os.path.join(STATIC_DIR, name), "rb") as f:
+            data = f.read()
+        self._send(200, data, _STATIC_TYPES.get(os.path.splitext(name)[1], "application/octet-stream"))
+
+
+class _HttpServer(http.server.ThreadingHTTPServer):
+    """ThreadingHTTPServer with at most MAX_CONNECTIONS connections at once (a JSON 503
+    beyond) and no traceback for clients that hang up."""
+
+    daemon_threads = True
+    request_queue_size = 128  # listen backlog (the stdlib's 5 stalls a burst of connections)
+
+    def __init__(self, address, handler):
+        super().__init__(address, handler)
+        self.slots = threading.BoundedSemaphore(MAX_CONNECTIONS)
+        self.count_lock = threading.Lock()
+        self.open_connections = 0  # connections being served now
+
+    def process_request(self, request, client_address):
+        if not self.slots.acquire(blocking=False):
+            body = json.dumps({"error": f"more than {MAX_CONNECTIONS} connections at once", "code": "capacity"})
+            try:
+                request.sendall(f"HTTP/1.1 503 Service Unavailable\r\nContent-Type: application/json\r\n"
+                                f"Content-Length: {len(body)}\r\nConnection: close\r\n\r\n{body}".encode())
+            except OSError:
+                pass
+            self.shutdown_request(request)
+            return
+        with self.count_lock:
+            self.open_connections += 1
+        try:
+            super().process_request(request, client_address)
+        except BaseException:  # no thread started: give the slot back
+            with self.count_lock:
+                self.open_connections -= 1
+            self.slots.release()
+            raise
+
+    def process_request_thread(self, request, client_address):
+        try:
+            super().process_request_thread(request, client_address)
+        finally:
+            with self.count_lock:
+                self.open_connections -= 1
+            self.slots.release()
+
+    def handle_error(self, request, client_address):
+        if isinstance(sys.exc_info()[1], _HUNG_UP):
+            return  # a client that hung up: nothing to report
+        super().handle_error(request, client_address)
 
 
 def make_server(config: ConsoleConfig, port: int = 8765, verbose: bool = False) -> http.server.ThreadingHTTPServer:
     """A ThreadingHTTPServer on 127.0.0.1:port (0 = a free port) serving the console."""
-    srv = http.server.ThreadingHTTPServer(("127.0.0.1", int(port)), _Handler)
-    srv.daemon_threads = True
+    srv = _HttpServer(("127.0.0.1", int(port)), _Handler)
     srv.console = ConsoleServer(config)
     srv.verbose = verbose
     return srv

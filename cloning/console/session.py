@@ -39,8 +39,10 @@ Sensor noise for the frame shown before step i comes from
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import re
+import secrets
 import threading
 import time
 from typing import Callable
@@ -82,8 +84,12 @@ class ConsoleConfig:
       evaluation: Human Expert evaluation mode (reversing rule, evaluation/ folder).
       max_reverse: most consecutive reversing actions allowed in evaluation mode.
       max_steps: action budget of one run (failed:steps past it).
-      max_sessions: live sessions kept in memory (least recently used dropped; their
-        partial files stay).
+      max_sessions: live sessions kept in memory. To make room for a new one, sessions
+        whose run ended, then sessions idle for idle_s, are dropped (least recently used
+        first; their partial files stay); a session whose action is running never is. If
+        none can be dropped the new session is refused.
+      idle_s: s without a request (with the session's token) after which a session may
+        be dropped to make room.
       grid_resolution: m, cell of the height grid the range imager is simulated on.
       sensor: the sensor model.
       spec_for: terrain_id -> TerrainSpec, overriding the random sequences (tests,
@@ -95,7 +101,8 @@ class ConsoleConfig:
     evaluation: bool = False
     max_reverse: int = 2
     max_steps: int = 400
-    max_sessions: int = 16
+    max_sessions: int = 64
+    idle_s: float = 900.0
     grid_resolution: float = 0.01
     sensor: SensorParams = SensorParams()
     spec_for: Callable[[int], TerrainSpec] | None = None
@@ -107,6 +114,9 @@ class ConsoleConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ValueError(f"ConsoleConfig.{name}: expected an integer >= 1, got {v!r}")
+        if not (isinstance(self.idle_s, (int, float)) and not isinstance(self.idle_s, bool)
+                and math.isfinite(self.idle_s) and self.idle_s >= 0):
+            raise ValueError(f"ConsoleConfig.idle_s: expected a finite number of seconds >= 0, got {self.idle_s!r}")
 
     @property
     def mode(self) -> str:
@@ -153,12 +163,17 @@ class Session:
 
     Thread safety: `step` and `finish` take the session's lock without waiting (a
     second request while one runs is refused as busy).
+
+    token: the unguessable secret (`secrets.token_urlsafe`, 32 characters) every request on
+    the session must carry (checked by `cloning.console.server`); touched: time.monotonic()
+    of the last request that carried it.
     """
 
     def __init__(self, sid: str, terrain_id: int, config: ConsoleConfig):
         from emu_mjx import make_backend
 
         self.sid, self.terrain_id, self.config = sid, int(terrain_id), config
+        self.token = secrets.token_urlsafe(24)
         self.spec = config.spec(self.terrain_id)
         self.terrain = build_terrain(self.spec)
         self.backend = make_backend("native", [self.terrain], nthread=1)
@@ -196,6 +211,18 @@ class Session:
     @property
     def done(self) -> bool:
         return self.status != "incomplete"
+
+    @property
+    def in_use(self) -> bool:
+        """Whether an action (or finish) is running now."""
+        return self.lock.locked()
+
+    def touch(self) -> None:
+        self.touched = time.monotonic()
+
+    def idle_for(self, now: float) -> float:
+        """s since the last request on this session (now: time.monotonic())."""
+        return now - self.touched
 
     def reversing(self) -> int:
         """How many of the latest actions were reversing actions, back to back."""

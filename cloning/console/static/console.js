@@ -8,13 +8,17 @@ const KEY_ACTIONS = { "7": 0, "8": 1, "9": 2, "4": 3, "6": 4, "1": 5, "2": 6, "3
 const CODE_ACTIONS = { Numpad7: 0, Numpad8: 1, Numpad9: 2, Numpad4: 3, Numpad6: 4, Numpad1: 5, Numpad2: 6, Numpad3: 7 };
 const ROBOT = { length: 0.40, width: 0.26 };  // chassis footprint (m), drawn in its own frame
 const $ = (id) => document.getElementById(id);
-const state = { session: null, seq: 0, busy: true, done: false, info: null, frame: null };
+const state = { session: null, token: null, seq: 0, busy: true, done: false, info: null, frame: null };
 
-/** POST (body given) or GET a JSON API path; throws Error(message) on a refusal. */
+/** POST (body given) or GET a JSON API path; throws Error(message) on a refusal. Requests on
+ *  the run carry its token (X-Emu-Token), which only this page got when it started the run. */
 async function api(path, body) {
-  const opts = body === undefined ? { method: "GET" }
-    : { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body) };
-  const r = await fetch(path, opts);
+  const headers = {};
+  if (state.token && path.startsWith("/api/session/")) headers["X-Emu-Token"] = state.token;
+  if (body !== undefined) headers["Content-Type"] = "application/json";
+  const opts = body === undefined ? { method: "GET", headers }
+    : { method: "POST", headers, body: JSON.stringify(body) };
+  const r = await fetch(path, { ...opts, credentials: "omit", cache: "no-store" });
   let j;
   try { j = await r.json(); } catch (e) { j = { error: `HTTP ${r.status}` }; }
   if (!r.ok) { const err = new Error(j.error || `HTTP ${r.status}`); err.code = j.code; err.status = r.status; throw err; }
@@ -144,7 +148,12 @@ function drawHorizon(cv, attitude) {
 async function newRun() {
   if (state.busy && state.session) return;
   setBusy(true); message("placing the robot on a new terrain ...");
-  try { render(await api("/api/session", {})); if (!state.done) message(""); }
+  try {
+    const j = await api("/api/session", {});
+    state.token = j.token;
+    render(j);
+    if (!state.done) message("");
+  }
   catch (e) { message(e.message, "error"); }
   finally { setBusy(false); }
 }

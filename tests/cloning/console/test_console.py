@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from cloning.console.imaging import colour_table, data_url, false_colour, png_bytes, range_png
-from cloning.console.server import make_server
+from cloning.console.server import TOKEN_HEADER, make_server
 from cloning.console.session import ConsoleConfig
 from emu_mjx import ACTION_NAMES, Outcome, TerrainSpec, build_terrain, flat_spec, make_backend
 from emu_mjx.sim import RestState
@@ -35,18 +35,25 @@ def narrow_flat(_terrain_id):
 
 
 class Console:
-    """A console server on a free port in a thread, plus a tiny JSON client."""
+    """A console server on a free port in a thread, plus a tiny JSON client that sends each
+    session's token (as the page does) on requests for that session."""
 
     def __init__(self, config: ConsoleConfig):
         self.config = config
+        self.tokens = {}
         self.srv = make_server(config, 0)
         self.thread = threading.Thread(target=self.srv.serve_forever, daemon=True)
         self.thread.start()
         self.url = f"http://127.0.0.1:{self.srv.server_address[1]}"
 
     def raw(self, path, data=None, method=None, headers=None):
+        parts = path.split("/")
+        if headers is None:
+            headers = {"Content-Type": "application/json"}
+            if len(parts) > 3 and parts[3] in self.tokens:
+                headers[TOKEN_HEADER] = self.tokens[parts[3]]
         req = urllib.request.Request(self.url + path, data=data, method=method or ("GET" if data is None else "POST"),
-                                     headers=headers or {"Content-Type": "application/json"})
+                                     headers=headers)
         try:
             with urllib.request.urlopen(req, timeout=60) as r:
                 return r.status, json.loads(r.read())
@@ -59,6 +66,7 @@ class Console:
     def new(self):
         st, j = self.call("/api/session", {})
         assert st == 200, j
+        self.tokens[j["session"]] = j["token"]
         return j
 
     def step(self, sid, seq, action):
