@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import time
 
@@ -31,8 +32,11 @@ __all__ = [
     "add_actions_arguments",
     "add_drive_arguments",
     "add_terrain_show_arguments",
+    "check_count",
     "drive",
     "effects_table",
+    "parse_pose",
+    "read_spec_file",
     "run_actions",
     "run_drive",
     "run_terrain_show",
@@ -40,6 +44,7 @@ __all__ = [
 
 BACKENDS = ("native", "mjx")
 ALWAYS_FORWARD = ACTION_NAMES.index("forward")
+MAX_SPEC_BYTES = 64 << 20  # a --spec file (a grid spec of MAX_BLOCKS numbers fits)
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -112,8 +117,17 @@ def add_actions_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", type=int, default=8, help="stochastic runs of each atomic action")
 
 
+def check_count(value: int, flag: str, minimum: int = 1, maximum: int | None = None) -> None:
+    """ValueError naming ``flag`` unless ``minimum <= value`` (``<= maximum``)."""
+    if value < minimum or (maximum is not None and value > maximum):
+        want = f">= {minimum}" if maximum is None else f"in [{minimum}, {maximum}]"
+        raise ValueError(f"{flag}: expected an integer {want}, got {value}")
+
+
 def run_actions(args: argparse.Namespace) -> int:
     """`emu actions`: the flat-ground effect table, then the same as one JSON line."""
+    check_count(args.runs, "--runs")
+    check_count(args.seed, "--seed", 0)
     rows = action_effects(args.backend, args.seed, args.runs)
     print(effects_table(rows))
     print("JSON " + json.dumps({"action_effects": rows, "backend": args.backend}))
@@ -129,12 +143,46 @@ def add_terrain_show_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--png", default="out/terrain.png", metavar="FILE", help="the picture file to write")
 
 
+def read_spec_file(path: str):
+    """The TerrainSpec in the JSON file ``path`` (a --spec flag); ValueError naming the flag,
+    the file and what is wrong (unreadable, a folder, not UTF-8 text, not a valid spec)."""
+    from emu_mjx.terrain import TerrainSpec
+
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(MAX_SPEC_BYTES + 1)
+    except OSError as e:
+        raise ValueError(f"--spec {path!r}: cannot be read ({e.strerror or e})") from None
+    if len(raw) > MAX_SPEC_BYTES:
+        raise ValueError(f"--spec {path!r}: larger than {MAX_SPEC_BYTES} bytes; a terrain spec is a small JSON file")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ValueError(f"--spec {path!r}: not UTF-8 text (byte {e.start}: {e.reason}); expected a TerrainSpec "
+                         "JSON file") from None
+    try:
+        return TerrainSpec.from_json(text)
+    except ValueError as e:
+        raise ValueError(f"--spec {path!r}: {e}") from None
+
+
+def parse_pose(text: str) -> tuple[float, float, float]:
+    """``x,y,yaw`` (m, m, rad) of a --pose flag: three finite numbers, else ValueError."""
+    try:
+        pose = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        pose = ()
+    if len(pose) != 3 or not all(math.isfinite(v) for v in pose):
+        raise ValueError(f"--pose: expected x,y,yaw (three finite numbers: m, m, rad), got {text!r}")
+    return pose
+
+
 def _terrain_from_args(args: argparse.Namespace):
-    from emu_mjx.terrain import TerrainSpec, build_terrain, sequence_spec
+    from emu_mjx.terrain import build_terrain, sequence_spec
 
     if args.spec:
-        with open(args.spec) as f:
-            return build_terrain(TerrainSpec.from_json(f.read()))
+        return build_terrain(read_spec_file(args.spec))
+    check_count(args.seed, "--seed", 0)
     return build_terrain(sequence_spec(seed=args.seed))
 
 
@@ -142,10 +190,11 @@ def run_terrain_show(args: argparse.Namespace) -> int:
     """`emu terrain show`: one picture of a terrain, its corridor and the robot; prints its path."""
     from emu_mjx.picture import draw_terrain
 
+    pose = parse_pose(args.pose) if args.pose else None
+    if os.path.isdir(args.png):
+        raise ValueError(f"--png {args.png!r}: is a folder; expected the name of the picture file to write")
     terrain = _terrain_from_args(args)
-    pose = tuple(float(v) for v in args.pose.split(",")) if args.pose else terrain.start
-    if len(pose) != 3:
-        raise SystemExit("--pose: expected x,y,yaw (m, m, rad)")
+    pose = pose or terrain.start
     os.makedirs(os.path.dirname(os.path.abspath(args.png)), exist_ok=True)
     draw_terrain(terrain, args.png, robot_pose=pose, title=f"{terrain.spec.kind} (seed {terrain.spec.seed})")
     print(args.png)
@@ -235,9 +284,12 @@ def _drive_report(summary: dict) -> str:
 def run_drive(args: argparse.Namespace) -> int:
     """`emu drive`: stepfields -> each atomic action -> Always Forward drives -> pictures + summary."""
     from emu_mjx import make_backend
-    from emu_mjx.terrain import build_terrain, random_sequence_specs
+    from emu_mjx.terrain import MAX_SEQUENCES, build_terrain, random_sequence_specs
 
     t0 = time.perf_counter()
+    check_count(args.terrains, "--terrains", 1, MAX_SEQUENCES)
+    check_count(args.step_budget, "--step-budget")
+    check_count(args.seed, "--seed", 0)
     os.makedirs(args.out, exist_ok=True)
     terrains = [build_terrain(s) for s in random_sequence_specs(args.terrains, seed=args.seed)]
     be = make_backend(args.backend, terrains)

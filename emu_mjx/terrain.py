@@ -27,6 +27,20 @@ A single field (flat, stepfield, irregular or grid) is laid out the same way wit
 field between the flat ends. Flat lengths that are not whole blocks are rounded up to
 whole blocks.
 
+Bounds: a spec is refused (ValueError naming the field) before anything is allocated
+when the terrain it describes would exceed these (module constants): block width in
+[``MIN_BLOCK_WIDTH``, ``MAX_BLOCK_WIDTH``] = [1 mm, 10 m]; the built grid, flat ends
+included, at most ``MAX_BLOCKS`` (1,000,000) blocks and ``MAX_EXTENT`` (1000 m) along x
+and along y; block heights finite, in [0, ``MAX_HEIGHT``] = [0, 10 m] (random fields:
+``height_unit`` x the highest level); ``levels`` and ``pattern_level`` at most
+``MAX_LEVELS`` (10,000); seeds at most ``MAX_SEED`` (2**63 - 1, an int64 column). A height
+grid holds real numbers only: a floating-point array (float16/32/64), or lists of JSON /
+Python numbers; bool, integer, complex, string, object and datetime arrays are refused (an
+integer array is more likely pixel values or millimetres than metres). A ``.npy`` file's
+header (dtype, shape) is checked against these bounds and against the file's size before
+its data is read; a CSV file may be at most ``MAX_CSV_BYTES`` (64 MiB). ``height_grid``
+makes at most ``MAX_SENSED_CELLS`` (10**8) cells.
+
 Randomness: a stepfield's block heights come from
 ``numpy.random.Generator(numpy.random.PCG64(seed))``; the same seed always gives the
 same field. Derived seeds (the fields of a random sequence, many sequences from one
@@ -40,6 +54,7 @@ import dataclasses
 import json
 import math
 import os
+import warnings
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
@@ -48,6 +63,18 @@ import numpy as np
 KINDS = ("flat", "stepfield", "irregular", "sequence", "grid")
 FIELD_KINDS = ("flat", "stepfield", "irregular", "grid")
 PATTERNS = ("rails", "pillars", "steps", "ramp", "diagonal")
+
+# Bounds (module docstring, "Bounds").
+MIN_BLOCK_WIDTH = 0.001  # m
+MAX_BLOCK_WIDTH = 10.0  # m
+MAX_BLOCKS = 1_000_000  # blocks of a built grid, flat ends included
+MAX_EXTENT = 1000.0  # m, a built grid's length and its width
+MAX_HEIGHT = 10.0  # m
+MAX_LEVELS = 10_000
+MAX_SEED = 2**63 - 1
+MAX_SEQUENCES = 1_000_000  # random_sequence_specs(n)
+MAX_CSV_BYTES = 64 << 20
+MAX_SENSED_CELLS = 10**8  # Terrain.height_grid
 
 # Tolerance, in blocks, for deciding which block a world coordinate falls in and
 # whether lengths are whole multiples of the block width (0.3 / 0.1 = 2.999...).
@@ -144,6 +171,10 @@ class TerrainSpec:
         fields: ("sequence" only) the field specs laid end to end along +x.
         flat_before, flat_after: m of flat ground before and after the field(s),
             rounded up to whole blocks; ignored for a spec used as a sequence's field.
+
+    Every value is checked against the module's bounds (module docstring, "Bounds")
+    before anything is built: a spec whose grid would be too large, too wide or too high
+    raises ValueError naming the field.
     """
 
     kind: str
@@ -162,12 +193,13 @@ class TerrainSpec:
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
-            raise ValueError(f"TerrainSpec.kind: expected one of {KINDS}, got {self.kind!r}")
-        _check_finite(self.flat_before, "TerrainSpec.flat_before", minimum=0.0)
-        _check_finite(self.flat_after, "TerrainSpec.flat_after", minimum=0.0)
+            raise ValueError(f"TerrainSpec.kind: expected one of {KINDS}, got {self.kind!r:.60}")
+        _check_finite(self.flat_before, "TerrainSpec.flat_before", minimum=0.0, maximum=MAX_EXTENT)
+        _check_finite(self.flat_after, "TerrainSpec.flat_after", minimum=0.0, maximum=MAX_EXTENT)
         object.__setattr__(self, "flat_before", float(self.flat_before))
         object.__setattr__(self, "flat_after", float(self.flat_after))
-        _check_int(self.seed, "TerrainSpec.seed", minimum=0)
+        _check_int(self.seed, "TerrainSpec.seed", minimum=0, maximum=MAX_SEED)
+        self._check_random_settings()
         if self.kind == "sequence":
             self._normalise_sequence()
         else:
@@ -176,7 +208,8 @@ class TerrainSpec:
                     f"TerrainSpec.fields: only a 'sequence' has fields, got {len(self.fields)} "
                     f"for kind {self.kind!r}"
                 )
-            _check_finite(self.block_width, "TerrainSpec.block_width", positive=True)
+            _check_finite(self.block_width, "TerrainSpec.block_width", minimum=MIN_BLOCK_WIDTH,
+                          maximum=MAX_BLOCK_WIDTH)
             object.__setattr__(self, "block_width", float(self.block_width))
             if self.kind == "grid":
                 rows = _as_height_rows(self.heights, "TerrainSpec.heights")
@@ -188,18 +221,48 @@ class TerrainSpec:
                     raise ValueError(
                         f"TerrainSpec.heights: only a 'grid' has heights, got kind {self.kind!r}"
                     )
-                _check_int(self.nx, "TerrainSpec.nx", minimum=1)
-                _check_int(self.ny, "TerrainSpec.ny", minimum=1)
+                _check_int(self.nx, "TerrainSpec.nx", minimum=1, maximum=MAX_BLOCKS)
+                _check_int(self.ny, "TerrainSpec.ny", minimum=1, maximum=MAX_BLOCKS)
             if self.kind in ("stepfield", "irregular"):
-                _check_finite(self.height_unit, "TerrainSpec.height_unit", positive=True)
-                object.__setattr__(self, "height_unit", float(self.height_unit))
-                _check_int(self.levels, "TerrainSpec.levels", minimum=1)
-            if self.kind == "irregular":
-                if self.pattern not in PATTERNS:
-                    raise ValueError(
-                        f"TerrainSpec.pattern: expected one of {PATTERNS}, got {self.pattern!r}"
-                    )
-                _check_int(self.pattern_level, "TerrainSpec.pattern_level", minimum=0)
+                self._check_random_heights()
+        self._check_layout()
+
+    def _check_random_settings(self) -> None:
+        """height_unit, levels, pattern and pattern_level, which every kind carries (used or
+        not), hold values of their type and range, so that any spec is JSON and means one thing."""
+        _check_finite(self.height_unit, "TerrainSpec.height_unit", positive=True, maximum=MAX_HEIGHT)
+        object.__setattr__(self, "height_unit", float(self.height_unit))
+        _check_int(self.levels, "TerrainSpec.levels", minimum=1, maximum=MAX_LEVELS)
+        _check_int(self.pattern_level, "TerrainSpec.pattern_level", minimum=0, maximum=MAX_LEVELS)
+        allowed = PATTERNS if self.kind == "irregular" else ("",) + PATTERNS
+        if not isinstance(self.pattern, str) or self.pattern not in allowed:
+            raise ValueError(f"TerrainSpec.pattern: expected one of {allowed}, got {self.pattern!r:.60}")
+
+    def _check_random_heights(self) -> None:
+        """A random field's highest block (height_unit x the top level) within MAX_HEIGHT."""
+        top = max(self.levels - 1, self.pattern_level if self.kind == "irregular" else 0)
+        if self.height_unit * top > MAX_HEIGHT:
+            raise ValueError(
+                f"TerrainSpec.height_unit/levels: the highest block would be {self.height_unit} m x {top} = "
+                f"{self.height_unit * top:.6g} m; at most MAX_HEIGHT = {MAX_HEIGHT} m"
+            )
+
+    def _check_layout(self) -> None:
+        """The built grid (flat ends included) within MAX_BLOCKS blocks and MAX_EXTENT m."""
+        bw = self.block_width
+        n_before = _whole_blocks(self.flat_before, bw, "TerrainSpec.flat_before", round_up=True)
+        n_after = _whole_blocks(self.flat_after, bw, "TerrainSpec.flat_after", round_up=True)
+        nx = n_before + self.nx + n_after
+        if nx * self.ny > MAX_BLOCKS:
+            raise ValueError(
+                f"TerrainSpec.nx/ny: the built grid would have {nx} x {self.ny} = {nx * self.ny} blocks "
+                f"(flat ends included); at most MAX_BLOCKS = {MAX_BLOCKS}"
+            )
+        if max(nx, self.ny) * bw > MAX_EXTENT:
+            raise ValueError(
+                f"TerrainSpec.nx/ny: the built grid would span {nx * bw:.6g} x {self.ny * bw:.6g} m "
+                f"(flat ends included); at most MAX_EXTENT = {MAX_EXTENT} m a side"
+            )
 
     def _normalise_sequence(self) -> None:
         fields_ = tuple(self.fields)
@@ -253,6 +316,10 @@ class TerrainSpec:
         if "fields" in d:
             if not isinstance(d["fields"], (list, tuple)):
                 raise ValueError("TerrainSpec.fields: expected a list of field specs")
+            for n, f in enumerate(d["fields"]):  # one level only: a field is never a sequence
+                if isinstance(f, dict) and f.get("fields"):
+                    raise ValueError(f"TerrainSpec.fields[{n}].kind: expected one of {FIELD_KINDS} (a field has "
+                                     f"no fields of its own), got {f.get('kind')!r:.60}")
             d["fields"] = tuple(cls.from_dict(f) for f in d["fields"])
         return cls(**d)
 
@@ -263,8 +330,10 @@ class TerrainSpec:
     def from_json(cls, s: str) -> "TerrainSpec":
         try:
             d = json.loads(s)
-        except json.JSONDecodeError as e:
-            raise ValueError(f"TerrainSpec.from_json: expected JSON text, got invalid JSON ({e})")
+        except RecursionError:
+            raise ValueError("TerrainSpec.from_json: expected JSON text, got JSON nested too deeply") from None
+        except ValueError as e:  # JSONDecodeError; an integer of more than 4300 digits
+            raise ValueError(f"TerrainSpec.from_json: expected JSON text, got invalid JSON ({e})") from None
         return cls.from_dict(d)
 
 
@@ -356,6 +425,11 @@ class Terrain:
                 f"height_grid.resolution: expected a cell size that divides the block width "
                 f"{self.block_width} m into whole cells, got {resolution} m "
                 f"({ratio:.6g} cells per block)"
+            )
+        if self.blocks.size * r * r > MAX_SENSED_CELLS:
+            raise ValueError(
+                f"height_grid.resolution: {resolution} m cells would make {self.blocks.size * r * r} cells; "
+                f"at most MAX_SENSED_CELLS = {MAX_SENSED_CELLS}"
             )
         grid = np.repeat(np.repeat(self.blocks, r, axis=0), r, axis=1)
         return grid.astype(np.float32), self.origin
@@ -500,7 +574,7 @@ def random_sequence_specs(n: int, seed: int, **kwargs: Any) -> tuple[TerrainSpec
     drawn from different top-level seeds are independent (use e.g. seed=1 for training
     terrains, seed=2 for held-out evaluation). ``kwargs`` go to :func:`sequence_spec`.
     """
-    _check_int(n, "random_sequence_specs.n", minimum=0)
+    _check_int(n, "random_sequence_specs.n", minimum=0, maximum=MAX_SEQUENCES)
     _check_int(seed, "random_sequence_specs.seed", minimum=0)
     children = np.random.SeedSequence(seed).spawn(n)
     return tuple(sequence_spec(seed=_seed_from(c), **kwargs) for c in children)
@@ -521,27 +595,72 @@ def grid_spec_from_file(
         cell: m, side of one cell (the block width).
     Returns:
         a "grid" spec; the grid is laid out between flat ends like any single field.
+
+    A ``.npy`` file's header is read first (``numpy.lib.format``, nothing else): its dtype
+    must be floating point, its shape 2-D within the bounds, and the file exactly as long as
+    the header says; only then is the array loaded. ValueError names the file and what is
+    wrong (module docstring, "Bounds").
     """
     path = os.fspath(path)
     ext = os.path.splitext(path)[1].lower()
     if ext == ".npy":
-        try:
-            arr = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as e:
-            raise ValueError(f"grid_spec_from_file.path: expected a readable .npy array, {path!r}: {e}")
+        arr = _read_npy_grid(path)
     elif ext in (".csv", ".txt"):
-        try:
-            arr = np.loadtxt(path, delimiter=",", ndmin=2, dtype=np.float64)
-        except (OSError, ValueError) as e:
-            raise ValueError(
-                f"grid_spec_from_file.path: expected a rectangular CSV of numbers, {path!r}: {e}"
-            )
+        arr = _read_csv_grid(path)
     else:
         raise ValueError(f"grid_spec_from_file.path: expected a .npy or .csv file, got {path!r}")
     return TerrainSpec(
         kind="grid", block_width=cell, heights=arr,  # type: ignore[arg-type]
         flat_before=flat_before, flat_after=flat_after,
     )
+
+
+def _read_npy_grid(path: str) -> np.ndarray:
+    """The 2-D floating-point array of a .npy file, its header checked before the data is read."""
+    fmt = np.lib.format
+    try:
+        size = os.path.getsize(path)
+        with open(path, "rb") as f:
+            version = fmt.read_magic(f)
+            if version not in ((1, 0), (2, 0)):
+                raise ValueError(f"unsupported .npy format version {version}")
+            read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+            shape, _, dtype = read(f)
+            offset = f.tell()
+    except Exception as e:  # numpy's header parser raises ValueError, SyntaxError, TokenError ... for damage
+        raise ValueError(f"grid_spec_from_file.path: expected a readable .npy array, {path!r}: "
+                         f"{type(e).__name__}: {e}") from None
+    where = f"grid_spec_from_file.path {path!r}: TerrainSpec.heights"
+    if dtype.kind != "f":
+        raise ValueError(f"{where}: expected a floating-point array of heights in m, got dtype {dtype}")
+    if len(shape) != 2:
+        raise ValueError(f"{where}: expected a 2-D grid (rows = y, columns = x), got shape {shape}")
+    cells = math.prod(shape)
+    if cells > MAX_BLOCKS:
+        raise ValueError(f"{where}: the header says {shape[0]} x {shape[1]} = {cells} cells; at most "
+                         f"MAX_BLOCKS = {MAX_BLOCKS}")
+    if size - offset != cells * dtype.itemsize:
+        raise ValueError(f"{where}: the header says {shape[0]} x {shape[1]} {dtype} ({cells * dtype.itemsize} "
+                         f"bytes of data), the file holds {size - offset} bytes: truncated or damaged")
+    try:
+        return np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as e:
+        raise ValueError(f"grid_spec_from_file.path: expected a readable .npy array, {path!r}: {e}") from None
+
+
+def _read_csv_grid(path: str) -> np.ndarray:
+    """The numbers of a comma-separated text file (at most MAX_CSV_BYTES) as a 2-D float64 array."""
+    try:
+        size = os.path.getsize(path)
+        if size > MAX_CSV_BYTES:
+            raise ValueError(f"{size} bytes, at most MAX_CSV_BYTES = {MAX_CSV_BYTES}")
+        with warnings.catch_warnings():  # an empty file: the grid check below names it
+            warnings.simplefilter("ignore", UserWarning)
+            return np.loadtxt(path, delimiter=",", ndmin=2, dtype=np.float64)
+    except (OSError, ValueError) as e:  # UnicodeDecodeError (a binary file) is a ValueError
+        raise ValueError(
+            f"grid_spec_from_file.path: expected a rectangular CSV of numbers, {path!r}: {e}"
+        ) from None
 
 
 # --------------------------------------------------------------------------------------
@@ -654,26 +773,32 @@ def _check_keys(name: str, d: dict[str, Any], allowed: set[str]) -> None:
         raise ValueError(f"{name}: unknown field(s) {unknown}; expected some of {sorted(allowed)}")
 
 
-def _check_finite(v: Any, name: str, *, positive: bool = False, minimum: float | None = None) -> None:
-    ok = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
+def _check_finite(v: Any, name: str, *, positive: bool = False, minimum: float | None = None,
+                  maximum: float | None = None) -> None:
+    ok = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
     if ok:
-        ok = math.isfinite(float(v))
+        try:
+            ok = math.isfinite(float(v))
+        except OverflowError:  # an integer beyond a double
+            ok = False
     if ok and positive:
         ok = float(v) > 0
     if ok and minimum is not None:
         ok = float(v) >= minimum
+    if ok and maximum is not None:
+        ok = float(v) <= maximum
     if not ok:
-        want = "a finite number"
-        if positive:
-            want += " > 0"
-        if minimum is not None:
-            want += f" >= {minimum}"
-        raise ValueError(f"{name}: expected {want} (m), got {v!r}")
+        bounds = (["> 0"] if positive else []) + ([f">= {minimum}"] if minimum is not None else []) + (
+            [f"<= {maximum}"] if maximum is not None else [])
+        want = "a finite number" + (" " + " and ".join(bounds) if bounds else "")
+        raise ValueError(f"{name}: expected {want} (m), got {v!r:.60}")
 
 
-def _check_int(v: Any, name: str, *, minimum: int) -> None:
-    if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < minimum:
-        raise ValueError(f"{name}: expected an integer >= {minimum}, got {v!r}")
+def _check_int(v: Any, name: str, *, minimum: int, maximum: int | None = None) -> None:
+    ok = isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) and v >= minimum
+    if not ok or (maximum is not None and v > maximum):
+        want = f"an integer >= {minimum}" if maximum is None else f"an integer in [{minimum}, {maximum}]"
+        raise ValueError(f"{name}: expected {want}, got {v!r:.60}")
 
 
 def _whole_blocks(length: float, bw: float, name: str, *, round_up: bool = False) -> int:
@@ -690,26 +815,41 @@ def _whole_blocks(length: float, bw: float, name: str, *, round_up: bool = False
 
 
 def _check_heights_array(a: Any, name: str) -> np.ndarray:
-    """A 2-D, non-empty array of finite heights >= 0 (float64), else ValueError."""
+    """A 2-D, non-empty grid of at most MAX_BLOCKS finite heights in [0, MAX_HEIGHT] m
+    (float64); an array must be floating point. Else ValueError naming ``name``."""
+    if isinstance(a, np.ndarray):
+        if a.dtype.kind != "f":
+            raise ValueError(f"{name}: expected real heights in m (a floating-point array), got dtype {a.dtype}")
+        if a.size > MAX_BLOCKS:
+            raise ValueError(f"{name}: expected at most MAX_BLOCKS = {MAX_BLOCKS} cells, got shape {a.shape}")
     try:
-        arr = np.asarray(a, dtype=np.float64)
-    except (ValueError, TypeError) as e:
+        with np.errstate(over="ignore"):  # float128 beyond float64: inf, refused below
+            arr = np.asarray(a, dtype=np.float64)
+    except (ValueError, TypeError, OverflowError) as e:
         raise ValueError(f"{name}: expected a rectangular 2-D grid of numbers (m), got {e}")
     if arr.ndim != 2:
         raise ValueError(f"{name}: expected a 2-D grid (rows = y, columns = x), got shape {arr.shape}")
     if arr.size == 0:
         raise ValueError(f"{name}: expected a non-empty grid, got shape {arr.shape}")
+    if arr.size > MAX_BLOCKS:
+        raise ValueError(f"{name}: expected at most MAX_BLOCKS = {MAX_BLOCKS} cells, got shape {arr.shape}")
     bad = ~np.isfinite(arr) | (arr < 0)
     if bad.any():
         r, c = (int(v) for v in np.argwhere(bad)[0])
         raise ValueError(
             f"{name}: expected finite heights >= 0 m, got {float(arr[r, c])!r} at row {r}, column {c}"
         )
+    if (arr > MAX_HEIGHT).any():
+        r, c = (int(v) for v in np.argwhere(arr > MAX_HEIGHT)[0])
+        raise ValueError(
+            f"{name}: expected heights <= MAX_HEIGHT = {MAX_HEIGHT} m, got {float(arr[r, c])!r} at row {r}, column {c}"
+        )
     return arr
 
 
 def _as_height_rows(a: Any, name: str, *, allow_empty: bool = False) -> tuple[tuple[float, ...], ...]:
-    """Nested tuples of float from a nested list / tuple / array; checks shape and values."""
+    """Nested tuples of float from a nested list / tuple / array; checks shape and values
+    (lists hold real numbers only: no bool, no strings)."""
     if allow_empty and isinstance(a, (list, tuple)) and len(a) == 0:
         return ()
     if isinstance(a, (list, tuple)):
@@ -718,13 +858,28 @@ def _as_height_rows(a: Any, name: str, *, allow_empty: bool = False) -> tuple[tu
         for r, row in enumerate(a):
             if not isinstance(row, (list, tuple, np.ndarray)):
                 raise ValueError(
-                    f"{name}: expected a 2-D grid (rows = y, columns = x), row {r} is {row!r}"
+                    f"{name}: expected a 2-D grid (rows = y, columns = x), row {r} is {row!r:.60}"
                 )
         lengths = {len(row) for row in a}
         if len(lengths) > 1:
             raise ValueError(
                 f"{name}: expected rows of equal length (a rectangular grid), got lengths "
-                f"{[len(row) for row in a]}"
+                f"{[len(row) for row in a][:20]}"
             )
+        if len(a) * len(a[0]) > MAX_BLOCKS:
+            raise ValueError(f"{name}: expected at most MAX_BLOCKS = {MAX_BLOCKS} cells, got {len(a)} x {len(a[0])}")
+        _check_real_numbers(a, name)
     arr = _check_heights_array(a, name)
     return tuple(tuple(float(v) for v in row) for row in arr)
+
+
+def _check_real_numbers(rows: Sequence, name: str) -> None:
+    """Rows of Python / numpy floating numbers (not bool, str, integer arrays' scalars ...)."""
+    for r, row in enumerate(rows):
+        if isinstance(row, np.ndarray):
+            if row.dtype.kind != "f":
+                raise ValueError(f"{name}: expected real heights in m, row {r} has dtype {row.dtype}")
+            continue
+        for c, v in enumerate(row):
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.floating)):
+                raise ValueError(f"{name}: expected real numbers (m), got {v!r:.40} at row {r}, column {c}")

@@ -109,8 +109,20 @@ def add_pipeline_arguments(p: argparse.ArgumentParser, dagger_command: bool = Fa
     p.add_argument("--human-demos", default=None, metavar="DIR",
                    help="the human console's demonstrations folder: clone human-instructor controllers too "
                         + d("human_train_dir"))
+    p.add_argument("--extractors", type=_extractors, default=None, metavar="NAME,...",
+                   help=f"feature extractors to clone with, of {', '.join(EXTRACTORS)} "
+                   + f"(default: {','.join(base.extractors)})")
     _add_dagger_arguments(p, d, dagger_command)
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _extractors(text: str) -> tuple[str, ...]:
+    """argparse type: comma-separated feature extractor names."""
+    names = tuple(v.strip() for v in text.split(",") if v.strip())
+    bad = [n for n in names if n not in EXTRACTORS]
+    if not names or bad:
+        raise argparse.ArgumentTypeError(f"expected names of {', '.join(EXTRACTORS)}, got {text!r}")
+    return names
 
 
 def _probabilities(text: str) -> tuple[float, ...]:
@@ -153,7 +165,7 @@ def cmd_pipeline(args: argparse.Namespace) -> int:
         "human_train_dir": args.human_demos, "stuck_pf": args.stuck_pf,
         "laplace": None if args.leaf_estimate is None else args.leaf_estimate == "laplace",
         "dagger_iterations": args.dagger, "dagger_terrains": args.dagger_terrains, "dagger_beta": args.dagger_beta,
-        "dagger_weighting": args.dagger_weighting}.items() if v is not None}
+        "dagger_weighting": args.dagger_weighting, "extractors": args.extractors}.items() if v is not None}
     cfg = dataclasses.replace(cfg, **overrides)
     run_pipeline(cfg, args.out, progress=not args.no_progress)
     print(f"[emu] open {os.path.join(args.out, 'report', 'summary.md')}")

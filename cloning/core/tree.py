@@ -46,9 +46,14 @@ __all__ = [
     "tree_arrays",
     "weights_from_arrays",
     "proba_from_arrays",
+    "check_tree",
 ]
 
 _MISSING_MODES = ("fractional", "one_side")
+# A leaf with less training weight than this has no class distribution (the evaluator
+# gives it probabilities 0); :func:`check_tree` refuses such leaves in a model file.
+MIN_LEAF_WEIGHT = 1e-6
+_INT32 = (-(2**31), 2**31 - 1)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -184,7 +189,7 @@ def _compute_static_arrays(tree: Tree, missing: str) -> TreeArrays:
         mleft = (mleft >= 0.5).astype(np.float64)
     val = np.asarray(tree.value, dtype=np.float64)
     tot = val.sum(axis=1, keepdims=True)
-    leafp = np.where(tree.is_leaf[:, None] & (tot > 1e-6), val / np.where(tot > 0, tot, 1.0), 0.0)
+    leafp = np.where(tree.is_leaf[:, None] & (tot > MIN_LEAF_WEIGHT), val / np.where(tot > 0, tot, 1.0), 0.0)
     out = TreeArrays(par, pfeat, pthr, is_left, is_root, mleft, leafp)
     for a in out:
         a.setflags(write=False)
@@ -415,27 +420,147 @@ def tree_to_dict(tree: Tree) -> dict[str, Any]:
     }
 
 
+_TREE_KEYS = ("feature", "threshold", "left", "right", "parent", "missing_left", "value", "n_features")
+
+
+def _is_int(x) -> bool:
+    return isinstance(x, (int, np.integer)) and not isinstance(x, (bool, np.bool_))
+
+
+def _is_number(x) -> bool:
+    if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, np.integer, np.floating)):
+        return False
+    try:
+        float(x)
+    except OverflowError:  # an integer too large for a double
+        return False
+    return True
+
+
+def _column(v, name: str, kind: str) -> np.ndarray:
+    """A per-node list as a 1-D array: kind "int" (int32, integers only) or "float"
+    (float64, numbers; None -> NaN). Raises ValueError naming the first bad entry."""
+    if not isinstance(v, (list, tuple, np.ndarray)) or (isinstance(v, np.ndarray) and v.ndim != 1):
+        raise ValueError(f"{name}: expected a list, got {type(v).__name__}")
+    for i, x in enumerate(v):
+        ok = _is_int(x) and _INT32[0] <= x <= _INT32[1] if kind == "int" else (x is None or _is_number(x))
+        if not ok:
+            want = "an int32 integer" if kind == "int" else "a number (or null)"
+            raise ValueError(f"{name}[{i}]: expected {want}, got {x!r}")
+    if kind == "int":
+        return np.asarray(v, dtype=np.int32).reshape(len(v))
+    return np.array([np.nan if x is None else x for x in v], dtype=np.float64).reshape(len(v))
+
+
+def _value_rows(v, n: int) -> np.ndarray:
+    """``value``: n rows of class weights of one length -> (n, n_classes) float64."""
+    if not isinstance(v, (list, tuple, np.ndarray)) or len(v) != n:
+        got = f"{len(v)} rows" if isinstance(v, (list, tuple, np.ndarray)) else type(v).__name__
+        raise ValueError(f"Tree.value: expected {n} rows of class weights (one per node), got {got}")
+    rows = [_column(r, f"Tree.value[{i}]", "float") for i, r in enumerate(v)]
+    widths = {len(r) for r in rows}
+    if len(widths) > 1:
+        raise ValueError(f"Tree.value: expected rows of one length (n_classes), got lengths {sorted(widths)}")
+    return np.array(rows, dtype=np.float64).reshape(n, -1)
+
+
+def _names_field(d: dict[str, Any], k: str):
+    v = d.get(k)
+    if v is None:
+        return None
+    if not isinstance(v, (list, tuple)) or not all(isinstance(x, str) for x in v):
+        raise ValueError(f"Tree.{k}: expected a list of strings or null, got {v!r:.80}")
+    return tuple(v)
+
+
 def tree_from_dict(d: dict[str, Any]) -> Tree:
+    """The :class:`Tree` of a :func:`tree_to_dict` dict. A malformed dict (missing field,
+    wrong types, inconsistent lengths) raises ValueError naming the field; the structure
+    (index ranges, children, probabilities) is checked by :func:`check_tree`."""
+    if not isinstance(d, dict):
+        raise ValueError(f"tree dict: expected a JSON object, got {type(d).__name__}")
     if d.get("format") != "emu.cloning.tree/1":
-        raise ValueError(f"tree dict: expected format 'emu.cloning.tree/1', got {d.get('format')!r}")
-    thr = np.array([np.nan if t is None else t for t in d["threshold"]], dtype=np.float64)
-
-    def tup(k):
-        return None if d.get(k) is None else tuple(d[k])
-
+        raise ValueError(f"tree dict: expected format 'emu.cloning.tree/1', got {d.get('format')!r:.80}")
+    missing = [k for k in _TREE_KEYS if k not in d]
+    if missing:
+        raise ValueError(f"tree dict: missing field(s) {missing}")
+    if not _is_int(d["n_features"]) or not 0 <= d["n_features"] <= _INT32[1]:
+        raise ValueError(f"Tree.n_features: expected an integer >= 0, got {d['n_features']!r:.80}")
+    feature = _column(d["feature"], "Tree.feature", "int")
     return Tree(
-        feature=np.asarray(d["feature"], dtype=np.int32),
-        threshold=thr,
-        left=np.asarray(d["left"], dtype=np.int32),
-        right=np.asarray(d["right"], dtype=np.int32),
-        parent=np.asarray(d["parent"], dtype=np.int32),
-        missing_left=np.asarray(d["missing_left"], dtype=np.float64),
-        value=np.asarray(d["value"], dtype=np.float64).reshape(len(d["feature"]), -1),
+        feature=feature,
+        threshold=_column(d["threshold"], "Tree.threshold", "float"),
+        left=_column(d["left"], "Tree.left", "int"),
+        right=_column(d["right"], "Tree.right", "int"),
+        parent=_column(d["parent"], "Tree.parent", "int"),
+        missing_left=_column(d["missing_left"], "Tree.missing_left", "float"),
+        value=_value_rows(d["value"], len(feature)),
         n_features=int(d["n_features"]),
-        feature_names=tup("feature_names"),
-        units=tup("units"),
-        class_names=tup("class_names"),
+        feature_names=_names_field(d, "feature_names"),
+        units=_names_field(d, "units"),
+        class_names=_names_field(d, "class_names"),
     )
+
+
+def _refuse_first(bad: np.ndarray, message) -> None:
+    """Raise ValueError(message(i)) for the first node i where ``bad`` is True."""
+    if bad.any():
+        raise ValueError(message(int(np.argmax(bad))))
+
+
+def check_tree(tree: Tree, n_features: int | None = None, n_classes: int | None = None) -> Tree:
+    """Structural checks of a tree read from a file; returns ``tree``, else ValueError
+    naming the field and node.
+
+    - ``n_features`` / ``n_classes``, when given, are the tree's;
+    - ``feature``: -1 (a leaf) or an index in [0, n_features);
+    - a leaf has children -1; a split node two different children in [1, n_nodes) whose
+      ``parent`` is the node, and every node but the root is a child of its ``parent``.
+      With the parents-first order (parent[i] < i, checked by :class:`Tree`) this makes
+      the nodes one tree: no cycles, no self loops, every node reached exactly once;
+    - split nodes have finite thresholds; ``missing_left`` is in [0, 1];
+    - class weights are finite and >= 0, and every leaf holds more than
+      ``MIN_LEAF_WEIGHT``, so its P(a|s) = value / value.sum() is a distribution (sums to 1).
+    """
+    n, nf = tree.n_nodes, tree.n_features
+    if n_features is not None and nf != n_features:
+        raise ValueError(f"Tree.n_features: expected {n_features}, got {nf}")
+    if n_classes is not None and tree.n_classes != n_classes:
+        raise ValueError(f"Tree.value: expected {n_classes} classes (columns), got {tree.n_classes}")
+    if tree.n_classes < 1:
+        raise ValueError("Tree.value: expected at least one class (column), got none")
+    feat, left, right, par = (np.asarray(getattr(tree, k)) for k in ("feature", "left", "right", "parent"))
+    idx = np.arange(n)
+    leaf = feat < 0
+    _refuse_first((feat < -1) | (feat >= nf), lambda i: f"Tree.feature[{i}]: expected -1 (a leaf) or a feature "
+                  f"index in [0, {nf}), got {int(feat[i])}")
+    _refuse_first(par < 0, lambda i: f"Tree.parent[{i}]: expected a node index >= 0, got {int(par[i])}")
+    _refuse_first(leaf & ((left != -1) | (right != -1)), lambda i: f"Tree.left/right[{i}]: a leaf has children "
+                  f"-1, got {int(left[i])}, {int(right[i])}")
+    inside = (left >= 1) & (left < n) & (right >= 1) & (right < n)
+    _refuse_first(~leaf & ~inside, lambda i: f"Tree.left/right[{i}]: expected child indices in [1, {n}), "
+                  f"got {int(left[i])}, {int(right[i])}")
+    _refuse_first(~leaf & ((left == idx) | (right == idx) | (left == right)), lambda i: f"Tree.left/right[{i}]: "
+                  f"expected two children other than the node itself, got {int(left[i])}, {int(right[i])}")
+    lc, rc = np.where(leaf, 0, left), np.where(leaf, 0, right)
+    _refuse_first(~leaf & ((par[lc] != idx) | (par[rc] != idx)), lambda i: f"Tree.parent: node {i}'s children "
+                  f"{int(left[i])}, {int(right[i])} have parents {int(par[lc[i]])}, {int(par[rc[i]])}, expected {i}")
+    p = par[1:]
+    _refuse_first(np.concatenate([[False], (left[p] != idx[1:]) & (right[p] != idx[1:])]),
+                  lambda i: f"Tree.parent[{i}]: node {int(par[i])} does not have node {i} as a child")
+    thr, ml = np.asarray(tree.threshold, np.float64), np.asarray(tree.missing_left, np.float64)
+    _refuse_first(~leaf & ~np.isfinite(thr), lambda i: f"Tree.threshold[{i}]: expected a finite threshold at a "
+                  f"split, got {thr[i]}")
+    _refuse_first(~((ml >= 0) & (ml <= 1)), lambda i: f"Tree.missing_left[{i}]: expected a share in [0, 1], "
+                  f"got {ml[i]}")
+    val = np.asarray(tree.value, np.float64)
+    _refuse_first(~np.all(np.isfinite(val) & (val >= 0), axis=1), lambda i: f"Tree.value[{i}]: expected finite "
+                  f"class weights >= 0, got {val[i].tolist()}")
+    with np.errstate(over="ignore"):
+        tot = val.sum(axis=1)
+    _refuse_first(leaf & ~(np.isfinite(tot) & (tot > MIN_LEAF_WEIGHT)), lambda i: f"Tree.value[{i}]: a leaf needs "
+                  f"a finite total class weight > {MIN_LEAF_WEIGHT} (its P(a|s)), got {tot[i]}")
+    return tree
 
 
 def tree_to_json(tree: Tree) -> str:

@@ -239,7 +239,8 @@ def export_controller(model: Model | Tree, out_dir: str, *, extractor: str = "pl
     """
     out_dir = os.path.abspath(os.fspath(out_dir))
     if os.path.exists(out_dir) and not overwrite:
-        raise FileExistsError(f"export: {out_dir!r} exists (pass overwrite=True to replace it)")
+        raise FileExistsError(f"export: {out_dir!r} exists (pass overwrite=True, or --overwrite to emu export, "
+                              "to replace it)")
     payload = build_model_payload(model, extractor=extractor, feature_params=feature_params,
                                   sensor_params=sensor_params, robot_params=robot_params, stuck=stuck,
                                   stuck_enabled=stuck_enabled, missing=missing, provenance=provenance)

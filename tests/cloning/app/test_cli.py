@@ -197,3 +197,62 @@ def test_a_bad_stuck_pf_is_one_line_before_any_work(capsys):
     assert main(["pipeline", "--stuck-pf", "1.5", "--out", "/nonexistent/never-written"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["emu: error: PipelineConfig.stuck_pf: expected a penalty factor 0 < pf <= 1, got 1.5"]
+
+
+def _bad_inputs(tmp: str) -> list[tuple[list[str], str]]:
+    """(emu arguments, what the one error line must name): files and folders made in ``tmp``."""
+    j = lambda *p: os.path.join(tmp, *p)
+    os.makedirs(j("folder"), exist_ok=True)
+    os.makedirs(j("pkg"), exist_ok=True)
+    files = {"a_file": "x\n", "deep.json": "[" * 100_000 + "]" * 100_000,
+             "fields.json": '{"kind": "sequence", "fields": [' * 300 + '{"kind": "flat"}' + "]}" * 300,
+             "levels.json": '{"kind": "stepfield", "levels": 1e30}',
+             "levels_int.json": '{"kind": "stepfield", "levels": 1' + "0" * 30 + "}",
+             "huge.json": '{"kind": "stepfield", "nx": 100000000, "ny": 100000000}'}
+    for name, text in files.items():
+        with open(j(name), "w") as f:
+            f.write(text)
+    with open(j("binary.json"), "wb") as f:
+        f.write(bytes(range(256)))
+    show = ["terrain", "show", "--png", j("t.png")]
+    return [
+        (show + ["--spec", j("missing.json")], "--spec"),
+        (show + ["--spec", j("folder")], "--spec"),
+        (show + ["--spec", j("deep.json")], "nested too deeply"),
+        (show + ["--spec", j("fields.json")], "TerrainSpec.fields[0].kind"),
+        (show + ["--spec", j("binary.json")], "not UTF-8 text"),
+        (show + ["--spec", j("levels.json")], "TerrainSpec.levels"),
+        (show + ["--spec", j("levels_int.json")], "TerrainSpec.levels"),
+        (show + ["--spec", j("huge.json")], "TerrainSpec.nx"),
+        (["terrain", "show", "--png", j("folder")], "--png"),
+        (show + ["--pose", "1,a"], "--pose"),
+        (["drive", "--out", j("a_file")], "--out"),
+        (["pipeline", "--out", j("a_file")], "--out"),
+        (["instruct", "--terrains", "1", "--seed", "1", "--out", j("a_file")], "--out"),
+        (["export", "--dataset", j("d.parquet"), "--out", j("pkg")], "--overwrite"),
+        (["export", "--dataset", j("missing.parquet"), "--out", j("new_pkg")], "missing.parquet"),
+        (["drive", "--terrains", "-1", "--out", j("drive")], "--terrains"),
+        (["drive", "--terrains", "x"], "--terrains"),
+        (["console", "--port", "99999"], "--port"),
+        (["pipeline", "--human", j("no_such_folder"), "--out", j("p")], "--human"),
+        (["instruct", "--terrains", "1", "--out", j("i")], "--seed"),
+    ]
+
+
+def test_bad_input_is_one_line_naming_the_flag_or_file_with_status_2(tmp_path):
+    """Run as a user runs it (a subprocess): exit status 2, one line on stderr, no traceback."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    cases = _bad_inputs(str(tmp_path))
+    env = {**os.environ, "PYTHONPATH": ROOT}
+    run = lambda a: subprocess.run([sys.executable, "-m", "cloning.app.cli", *a], capture_output=True, text=True,
+                                   cwd=str(tmp_path), env=env, timeout=120)
+    with ThreadPoolExecutor(4) as pool:
+        results = list(pool.map(run, [a for a, _ in cases]))
+    wrong = []
+    for (args, names), r in zip(cases, results):
+        lines = r.stderr.strip().splitlines()
+        if r.returncode != 2 or len(lines) != 1 or "Traceback" in r.stderr or names not in lines[0]:
+            wrong.append((" ".join(args[:4]), r.returncode, r.stderr[-400:]))
+    assert not wrong, wrong
+    assert not os.path.exists(tmp_path / "p") and not os.path.exists(tmp_path / "drive")  # refused before any work

@@ -17,10 +17,11 @@ from .runtime import (
                       Decision,
                       FrameError,
                       ModelFileError,
+                      check_payload,
                       load_model_file,
                       model_path,
 )
 
 __all__ = ["Controller", "Decision", "FrameError", "ModelFileError", "SCHEMA", "SCHEMA_VERSION",
-           "load_model_file", "model_path"]
+           "check_payload", "load_model_file", "model_path"]
 __version__ = "@VERSION@"

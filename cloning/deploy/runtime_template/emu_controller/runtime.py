@@ -10,10 +10,14 @@ Model file (JSON, ``model.json``)::
                  heading_tol_deg, pf, n_actions}, "provenance"}}
 
 Canonical JSON: ``json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)``
-encoded as UTF-8. Loading refuses (``ModelFileError``, naming what is wrong) a file that
-is not complete JSON (truncated), whose checksum does not match (corrupt), whose schema
-or schema version differs, or whose feature spec does not match this package's feature
-code (extractor version, feature names).
+encoded as UTF-8. Loading refuses (``ModelFileError``, naming the file and what is wrong)
+a file that is not complete JSON (truncated), whose checksum does not match (corrupt),
+whose schema or schema version differs, or whose feature spec does not match this
+package's feature code (extractor version, feature names); and, since a checksum only
+proves the file is as written, every field is checked too (:func:`check_payload`): types,
+the tree's structure (feature indices, children, no cycles, class distributions), the
+sensor, robot and stuck settings in range. ``Controller(payload)`` runs the same checks.
+Frames are checked at every cycle (:meth:`Controller.act`; ``FrameError`` naming the field).
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -42,11 +47,23 @@ EXTRACTORS = F.EXTRACTORS
 
 
 class ModelFileError(ValueError):
-    """The model file cannot be used (truncated, corrupt, mismatched)."""
+    """The model file cannot be used (truncated, corrupt, mismatched, or a field out of
+    range); the message names the file and the field."""
 
 
 class FrameError(ValueError):
-    """A sensor frame is malformed (missing field, wrong shape, non-finite pose ...)."""
+    """A sensor frame is malformed (missing field, wrong dtype or shape, non-finite or
+    implausible pose ...); the message names the field."""
+
+
+# Frames (see Controller.act): positions and corridor edges within this many metres of the
+# world origin (float32 keeps 1 mm there), headings within this many radians (about 160
+# turns; an unwrapped yaw may grow), roll and pitch within +-pi.
+POSITION_LIMIT_M = 1e4
+ANGLE_LIMIT_RAD = 1e3
+# Model files: the largest sensor image (pixels) and robot-relative grid (cells) accepted.
+MAX_PIXELS = 1 << 20
+MAX_GRID_CELLS = 1_000_000
 
 
 def canonical_json(obj) -> bytes:
@@ -76,9 +93,8 @@ def feature_params_from_settings(d: dict) -> F.FeatureParams:
     return F.FeatureParams(world=world, regions=regions, **d)
 
 
-def load_model_file(path) -> dict:
-    """Read and validate a model file; returns its payload. Raises ModelFileError."""
-    path = os.fspath(path)
+def _read_document(path: str) -> dict:
+    """The model file's JSON object, its checksum and schema checked (ModelFileError)."""
     try:
         with open(path, "rb") as f:
             raw = f.read()
@@ -86,7 +102,7 @@ def load_model_file(path) -> dict:
         raise ModelFileError(f"model file {path!r}: cannot be read: {e}") from e
     try:
         doc = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+    except (ValueError, RecursionError) as e:  # JSONDecodeError, UnicodeDecodeError, too deep, too many digits
         raise ModelFileError(f"model file {path!r}: not complete JSON (truncated or damaged, "
                              f"{len(raw)} bytes): {e}") from e
     if not isinstance(doc, dict):
@@ -95,45 +111,273 @@ def load_model_file(path) -> dict:
     if missing:
         raise ModelFileError(f"model file {path!r}: missing top-level field(s) {missing}")
     if doc["schema"] != SCHEMA:
-        raise ModelFileError(f"model file {path!r}: schema {doc['schema']!r}, expected {SCHEMA!r}")
+        raise ModelFileError(f"model file {path!r}: schema {doc['schema']!r:.80}, expected {SCHEMA!r}")
     try:
         got = checksum(doc)
-    except (TypeError, ValueError) as e:
+    except (TypeError, ValueError, RecursionError) as e:
         raise ModelFileError(f"model file {path!r}: payload cannot be serialised canonically: {e}") from e
     if got != doc["sha256"]:
-        raise ModelFileError(f"model file {path!r}: checksum mismatch (file says sha256 {doc['sha256']}, "
+        raise ModelFileError(f"model file {path!r}: checksum mismatch (file says sha256 {doc['sha256']!r:.80}, "
                              f"content has {got}): the file is corrupt or was edited")
-    if doc["schema_version"] not in READABLE_VERSIONS:
-        raise ModelFileError(f"model file {path!r}: schema_version {doc['schema_version']!r}, this runtime "
+    version = doc["schema_version"]
+    if not isinstance(version, int) or isinstance(version, bool) or version not in READABLE_VERSIONS:
+        raise ModelFileError(f"model file {path!r}: schema_version {version!r:.80}, this runtime "
                              f"reads versions {list(READABLE_VERSIONS)}; export the model again with a matching emu")
-    p = dict(doc["payload"])
-    if doc["schema_version"] == 1:
-        p.setdefault("leaf_estimate", "frequency")
-    if p.get("leaf_estimate") not in LEAF_ESTIMATES:
-        raise ModelFileError(f"model file {path!r}: leaf_estimate {p.get('leaf_estimate')!r}, expected one of "
-                             f"{list(LEAF_ESTIMATES)}")
-    ext = p.get("extractor")
-    if ext not in EXTRACTORS:
-        raise ModelFileError(f"model file {path!r}: unknown extractor {ext!r}; expected one of {sorted(EXTRACTORS)}")
-    version, spec_fn = EXTRACTORS[ext].version, EXTRACTORS[ext].spec
-    spec = p["feature_spec"]
-    if spec.get("extractor") != ext or spec.get("version") != version:
-        raise ModelFileError(f"model file {path!r}: feature spec {spec.get('extractor')!r} version "
-                             f"{spec.get('version')!r}, but this package computes {ext!r} version {version!r}")
+    return doc
+
+
+def load_model_file(path) -> dict:
+    """Read and validate a model file; returns its payload. Raises ModelFileError naming
+    the file and the field (:func:`check_payload` lists what is checked)."""
+    path = os.fspath(path)
+    doc = _read_document(path)
+    p = doc["payload"]
+    if doc["schema_version"] == 1 and isinstance(p, dict):
+        p = {"leaf_estimate": "frequency", **p}
     try:
-        mine = spec_fn(feature_params_from_settings(spec["settings"]))
-    except (TypeError, ValueError, KeyError) as e:
-        raise ModelFileError(f"model file {path!r}: feature settings do not fit this package: {e}") from e
-    names = [f["name"] for f in spec["features"]]
+        check_payload(p)
+    except ModelFileError as e:
+        raise ModelFileError(f"model file {path!r}: {e}") from None
+    return p
+
+
+# --------------------------------------------------------------------------- payload checks
+
+
+@dataclass(frozen=True)
+class _Num:
+    """A number of a model file (or numbers: ``shape`` () one, (3,) three, (None, 2) one or
+    more pairs) in [lo, hi] (lo excluded when ``lo_open``); ``integer``: JSON integers only."""
+
+    lo: float
+    hi: float
+    lo_open: bool = False
+    integer: bool = False
+    shape: tuple = ()
+
+
+def _pos(hi: float) -> _Num:
+    return _Num(0.0, hi, lo_open=True)
+
+
+def _int(lo: int, hi: int, shape: tuple = ()) -> _Num:
+    return _Num(lo, hi, integer=True, shape=shape)
+
+
+_SENSOR = {  # SensorParams (sensors.py): what the imager and the trackers are
+    "mount": _Num(-10.0, 10.0, shape=(3,)), "tilt_deg": _Num(-90.0, 90.0), "width": _int(1, 4096),
+    "height": _int(1, 4096), "hfov_deg": _Num(0.0, 170.0, lo_open=True), "vfov_deg": _Num(0.0, 170.0, lo_open=True),
+    "max_range": _pos(1000.0), "min_range": _Num(0.0, 1000.0), "range_sigma_abs": _Num(0.0, 10.0),
+    "range_sigma_rel": _Num(0.0, 1.0), "albedo": _Num(0.0, 1.0), "ref_range": _pos(1000.0),
+    "reflect_sigma": _Num(0.0, 1.0), "attitude_sigma_deg": _Num(0.0, 180.0, shape=(3,)),
+    "tracker_sigma_xy": _Num(0.0, 10.0), "tracker_sigma_yaw_deg": _Num(0.0, 180.0),
+    "march_steps": _int(1, 100_000), "bisect_steps": _int(0, 64),
+}
+_ROBOT = {  # emu_mjx RobotParams (not shipped: the controller does not simulate the robot)
+    "chassis_size": _Num(0.0, 10.0, lo_open=True, shape=(3,)), "chassis_mass": _pos(1e4), "wheel_radius": _pos(10.0),
+    "wheel_width": _pos(10.0), "wheel_mass": _pos(1e4), "wheelbase": _pos(10.0), "track": _pos(10.0),
+    "axle_height": _Num(-10.0, 10.0), "belly_spheres": _Num(-10.0, 10.0, shape=(None, 2)), "belly_radius": _pos(10.0),
+    "max_wheel_speed": _pos(1e4), "motor_torque": _pos(1e4), "wheel_armature": _pos(1e3), "friction": _pos(100.0),
+    "sensor_pole_height": _Num(-10.0, 10.0), "sensor_pole_x": _Num(-10.0, 10.0), "sensor_tilt": _Num(-np.pi, np.pi),
+}
+_STUCK = {  # stuck.StuckParams, and whether the rule is on
+    "enabled": bool, "capacity": _int(1, 100_000), "radius": _pos(10.0), "heading_tol_deg": _pos(180.0),
+    "pf": _pos(1.0), "n_actions": _int(ST.N_ACTIONS, ST.N_ACTIONS),
+}
+_WORLD = {  # world_model.WorldModelParams
+    "world_cell": _pos(1.0), "window": _int(8, 4096), "grid_cell": _pos(1.0), "grid_x": _Num(-10.0, 10.0, shape=(2,)),
+    "grid_y": _Num(-10.0, 10.0, shape=(2,)), "base_height": _Num(-10.0, 10.0), "ray_stride": _int(1, 64, (2,)),
+    "max_jump_xy": _pos(1000.0), "max_jump_yaw_deg": _pos(360.0), "min_overlap": _int(0, 1_000_000),
+    "wall_deg": _pos(90.0),
+}
+_REGION = {"name": str, "set": ("A", "B"), "x0": _Num(-10.0, 10.0), "x1": _Num(-10.0, 10.0),
+           "y0": _Num(-10.0, 10.0), "y1": _Num(-10.0, 10.0)}
+_PAYLOAD_KEYS = ("extractor", "missing", "leaf_estimate", "learner", "n_classes", "class_names", "feature_spec",
+                 "sensor_params", "robot_params", "tree", "stuck", "provenance")
+
+
+def _numbers(v, shape: tuple, integer: bool, name: str) -> np.ndarray:
+    """JSON numbers nested as ``shape`` -> float64 array, else ModelFileError naming the entry."""
+    if not shape:
+        if isinstance(v, bool) or not isinstance(v, int if integer else (int, float)):
+            raise ModelFileError(f"{name}: expected {'an integer' if integer else 'a number'}, got {v!r:.60}")
+        try:
+            return np.asarray(float(v))
+        except OverflowError:
+            raise ModelFileError(f"{name}: {v!r:.60} is out of range") from None
+    n = shape[0]
+    if not isinstance(v, list) or (len(v) != n if n is not None else not v):
+        want = f"a list of {n}" if n is not None else "a non-empty list"
+        raise ModelFileError(f"{name}: expected {want}, got {v!r:.60}")
+    return np.stack([_numbers(x, shape[1:], integer, f"{name}[{i}]") for i, x in enumerate(v)])
+
+
+def _check_number(v, spec: _Num, name: str) -> None:
+    a = _numbers(v, spec.shape, spec.integer, name)
+    if not np.all(((a > spec.lo) if spec.lo_open else (a >= spec.lo)) & (a <= spec.hi)):
+        kind = "integers" if spec.integer else "numbers"
+        raise ModelFileError(f"{name}: expected {kind} in {'(' if spec.lo_open else '['}{spec.lo:g}, {spec.hi:g}], "
+                             f"got {v!r:.80}")
+
+
+def _check_fields(d, schema: dict, name: str) -> None:
+    """``d`` is an object with exactly ``schema``'s keys, each value what its entry says:
+    a `_Num`, ``bool`` / ``str`` (that type), a tuple (one of those values) or a checker
+    function ``(value, name)``."""
+    if not isinstance(d, dict):
+        raise ModelFileError(f"{name}: expected a JSON object, got {type(d).__name__}")
+    missing, unknown = sorted(set(schema) - set(d)), sorted(set(d) - set(schema))
+    if missing or unknown:
+        raise ModelFileError(f"{name}: " + "; ".join(
+            ([f"missing field(s) {missing}"] if missing else []) + ([f"unknown field(s) {unknown}"] if unknown else [])))
+    for k, spec in schema.items():
+        v, where = d[k], f"{name}.{k}"
+        if isinstance(spec, _Num):
+            _check_number(v, spec, where)
+        elif spec in (bool, str):
+            if not isinstance(v, spec):
+                raise ModelFileError(f"{where}: expected a {spec.__name__}, got {v!r:.60}")
+        elif isinstance(spec, tuple):
+            if not isinstance(v, str) or v not in spec:
+                raise ModelFileError(f"{where}: expected one of {list(spec)}, got {v!r:.60}")
+        else:
+            spec(v, where)
+
+
+def _check_span(v, name: str) -> None:
+    if not v[0] < v[1]:
+        raise ModelFileError(f"{name}: expected (low, high) with low < high, got {v}")
+
+
+def _check_regions(v, name: str) -> None:
+    if not isinstance(v, list) or not v:
+        raise ModelFileError(f"{name}: expected a non-empty list of regions, got {v!r:.60}")
+    for i, r in enumerate(v):
+        _check_fields(r, _REGION, f"{name}[{i}]")
+        _check_span((r["x0"], r["x1"]), f"{name}[{i}].x0/x1")
+        _check_span((r["y0"], r["y1"]), f"{name}[{i}].y0/y1")
+
+
+def _check_world(v, name: str) -> None:
+    _check_fields(v, _WORLD, name)
+    _check_span(v["grid_x"], f"{name}.grid_x")
+    _check_span(v["grid_y"], f"{name}.grid_y")
+    cells = ((v["grid_x"][1] - v["grid_x"][0]) / v["grid_cell"]) * ((v["grid_y"][1] - v["grid_y"][0]) / v["grid_cell"])
+    if cells > MAX_GRID_CELLS:
+        raise ModelFileError(f"{name}: the robot grid has {cells:.3g} cells, at most {MAX_GRID_CELLS} are accepted")
+
+
+_SETTINGS = {"bp_cell": _pos(1.0), "pd_cell": _pos(1.0), "min_coverage": _Num(0.0, 1.0), "dev_quantum": _pos(1.0),
+             "regions": _check_regions, "world": _check_world}
+
+
+def _check_feature_spec(p: dict) -> tuple:
+    """payload.feature_spec against this package's extractor code; returns (FeatureParams, names)."""
+    ext, spec = p["extractor"], p["feature_spec"]
+    if not isinstance(spec, dict) or not isinstance(spec.get("features"), list) or "settings" not in spec:
+        raise ModelFileError("payload.feature_spec: expected an object with 'extractor', 'version', 'features' "
+                             "(a list) and 'settings'")
+    version, spec_fn = EXTRACTORS[ext].version, EXTRACTORS[ext].spec
+    if spec.get("extractor") != ext or spec.get("version") != version:
+        raise ModelFileError(f"feature spec {spec.get('extractor')!r:.60} version {spec.get('version')!r:.60}, "
+                             f"but this package computes {ext!r} version {version!r}")
+    _check_fields(spec["settings"], _SETTINGS, "payload.feature_spec.settings")
+    try:
+        params = feature_params_from_settings(spec["settings"])
+        mine = spec_fn(params)
+    except (TypeError, ValueError, KeyError, AttributeError, ZeroDivisionError, OverflowError) as e:
+        raise ModelFileError(f"payload.feature_spec.settings: feature settings do not fit this package: {e}") from e
+    names = []
+    for i, f in enumerate(spec["features"]):
+        if not isinstance(f, dict) or not isinstance(f.get("name"), str):
+            raise ModelFileError(f"payload.feature_spec.features[{i}]: expected an object with a 'name', got {f!r:.60}")
+        names.append(f["name"])
     if list(mine.names) != names:
         bad = next((i for i, (a, b) in enumerate(zip(mine.names, names)) if a != b), min(len(mine), len(names)))
-        raise ModelFileError(f"model file {path!r}: feature spec mismatch: {len(names)} features, this package "
+        raise ModelFileError(f"feature spec mismatch: {len(names)} features, this package "
                              f"computes {len(mine)}; first difference at index {bad}")
-    if p["tree"]["n_features"] != len(names):
-        raise ModelFileError(f"model file {path!r}: tree has {p['tree']['n_features']} features, spec {len(names)}")
-    if p.get("missing") not in ("fractional", "one_side"):
-        raise ModelFileError(f"model file {path!r}: missing mode {p.get('missing')!r}")
-    return p
+    return params, tuple(names)
+
+
+def _check_kinds(p: dict) -> None:
+    """The payload's fields exist, and its names (extractor, modes, classes) are known."""
+    missing, unknown = sorted(set(_PAYLOAD_KEYS) - set(p)), sorted(set(p) - set(_PAYLOAD_KEYS))
+    if missing or unknown:
+        raise ModelFileError("payload: " + "; ".join(
+            ([f"missing field(s) {missing}"] if missing else []) + ([f"unknown field(s) {unknown}"] if unknown else [])))
+    if p["leaf_estimate"] not in LEAF_ESTIMATES:
+        raise ModelFileError(f"leaf_estimate {p['leaf_estimate']!r:.60}, expected one of {list(LEAF_ESTIMATES)}")
+    if not isinstance(p["extractor"], str) or p["extractor"] not in EXTRACTORS:
+        raise ModelFileError(f"unknown extractor {p['extractor']!r:.60}; expected one of {sorted(EXTRACTORS)}")
+    if not isinstance(p["missing"], str) or p["missing"] not in ("fractional", "one_side"):
+        raise ModelFileError(f"missing mode {p['missing']!r:.60}, expected 'fractional' or 'one_side'")
+    n, names = p["n_classes"], p["class_names"]
+    if isinstance(n, bool) or n != ST.N_ACTIONS or not isinstance(n, int):
+        raise ModelFileError(f"payload.n_classes: expected {ST.N_ACTIONS} (the robot's atomic actions), got {n!r:.60}")
+    if (not isinstance(names, list) or len(names) != n or not all(isinstance(c, str) and c for c in names)
+            or len(set(names)) != n):
+        raise ModelFileError(f"payload.class_names: expected {n} different non-empty names, got {names!r:.120}")
+    for k in ("learner", "provenance"):
+        if not isinstance(p[k], dict):
+            raise ModelFileError(f"payload.{k}: expected a JSON object, got {type(p[k]).__name__}")
+
+
+def _check_tree(p: dict, names: tuple) -> T.Tree:
+    try:
+        tree = T.check_tree(T.tree_from_dict(p["tree"]), n_features=len(names), n_classes=p["n_classes"])
+    except ValueError as e:
+        raise ModelFileError(f"payload.tree: {e}") from e
+    for field, want in (("feature_names", names), ("class_names", tuple(p["class_names"]))):
+        got = getattr(tree, field)
+        if got is not None and tuple(got) != want:
+            raise ModelFileError(f"payload.tree.{field}: differ from the payload's (feature spec / class_names)")
+    return tree
+
+
+class _Parts(NamedTuple):
+    """What a checked payload builds: the tree, feature, sensor and stuck settings."""
+
+    tree: T.Tree
+    feature_params: F.FeatureParams
+    sensor_params: S.SensorParams
+    stuck_params: ST.StuckParams
+    stuck_enabled: bool
+
+
+def check_payload(p) -> _Parts:
+    """Validate a model file's payload; raises ModelFileError naming the field.
+
+    Checked: the payload is an object with exactly the fields of the module docstring;
+    extractor, missing mode, leaf estimate known; ``n_classes`` = 8 with 8 distinct class
+    names; the feature spec is this package's (extractor version, names) and its settings
+    are in range (grid and window sizes bounded); the tree is structurally sound
+    (`tree.check_tree`: shapes, feature indices against the spec, children in range,
+    no cycles or self loops, 8 classes, leaf distributions finite, >= 0, summing to 1);
+    ``sensor_params``, ``robot_params`` and ``stuck`` have exactly their fields, each in
+    range (e.g. image 1..4096 pixels a side, 0 < pf <= 1, n_actions = 8).
+    """
+    if not isinstance(p, dict):
+        raise ModelFileError(f"payload: expected a JSON object, got {type(p).__name__}")
+    _check_kinds(p)
+    params, names = _check_feature_spec(p)
+    tree = _check_tree(p, names)
+    _check_fields(p["sensor_params"], _SENSOR, "payload.sensor_params")
+    sp = p["sensor_params"]
+    if not sp["min_range"] < sp["max_range"]:
+        raise ModelFileError(f"payload.sensor_params.min_range: expected < max_range {sp['max_range']}, "
+                             f"got {sp['min_range']}")
+    if sp["width"] * sp["height"] > MAX_PIXELS:
+        raise ModelFileError(f"payload.sensor_params.width/height: at most {MAX_PIXELS} pixels, "
+                             f"got {sp['width']} x {sp['height']}")
+    _check_fields(p["robot_params"], _ROBOT, "payload.robot_params")
+    _check_fields(p["stuck"], _STUCK, "payload.stuck")
+    st = {k: v for k, v in p["stuck"].items() if k != "enabled"}
+    try:
+        stuck = ST.StuckParams(**st)
+        sensor = S.SensorParams(**{k: _tuples(v) for k, v in sp.items()})
+    except (TypeError, ValueError) as e:
+        raise ModelFileError(f"payload.stuck / sensor_params: {e}") from e
+    return _Parts(tree, params, sensor, stuck, bool(p["stuck"]["enabled"]))
 
 
 class _Frame(NamedTuple):
@@ -170,19 +414,18 @@ class Controller:
     """
 
     def __init__(self, payload: dict):
+        parts = check_payload(payload)  # ModelFileError naming the field
         self.payload = payload
         self.extractor = payload["extractor"]
         self.missing = payload["missing"]
         self.leaf_estimate = payload.get("leaf_estimate", "frequency")
-        self.tree = T.tree_from_dict(payload["tree"])  # keeps its derived arrays (tree.Tree)
+        self.tree = parts.tree  # keeps its derived arrays (tree.Tree)
         self.class_names = tuple(payload["class_names"])
-        self.feature_params = feature_params_from_settings(payload["feature_spec"]["settings"])
-        sp = {k: _tuples(v) for k, v in payload["sensor_params"].items()}
-        self.sensor_params = S.SensorParams(**sp)
+        self.feature_params = parts.feature_params
+        self.sensor_params = parts.sensor_params
         self.camera = W.Camera(*S.camera_arrays(self.sensor_params))
-        st = dict(payload["stuck"])
-        self.stuck_enabled = bool(st.pop("enabled"))
-        self.stuck_params = ST.StuckParams(**st)
+        self.stuck_enabled = parts.stuck_enabled
+        self.stuck_params = parts.stuck_params
         self._extract = EXTRACTORS[self.extractor].extract
         self.reset()
 
@@ -199,7 +442,7 @@ class Controller:
 
     def proba(self, X) -> np.ndarray:
         """P(a|s) for feature rows X (n, d) (NaN = unknown): (n, 8) float64, rows sum to 1."""
-        X = np.asarray(X, np.float64)
+        X = _real_array(X, "features", np.float64)
         if X.ndim != 2 or X.shape[1] != self.tree.n_features:
             raise FrameError(f"features: expected shape (n, {self.tree.n_features}), got {X.shape}")
         p = np.asarray(T.predict_proba(self.tree, X, np, self.missing), np.float64)
@@ -209,9 +452,13 @@ class Controller:
     def decide(self, x, pose=None, explain: bool = True) -> Decision:
         """Decision for one feature vector ``x`` (d,). With ``pose`` (x, y, yaw) and the rule on,
         the Robot Stuck penalty applies and the memory is updated; without, argmax P(a|s)."""
-        x = np.asarray(x, np.float32)
+        x = _real_array(x, "features", np.float32)
         if x.shape != (self.tree.n_features,):
             raise FrameError(f"features: expected shape ({self.tree.n_features},), got {x.shape}")
+        if pose is not None:
+            pose = _real_array(pose, "pose", np.float32)
+            if pose.shape != (3,):
+                raise FrameError(f"pose: expected shape (3,) (x m, y m, yaw rad), got {pose.shape}")
         proba = self.proba(x[None, :])[0]
         if pose is not None and self.stuck_enabled:
             a, pen, self.memory = ST.stuck_act(self.memory, pose, proba, np, self.stuck_params)
@@ -241,6 +488,13 @@ class Controller:
         """One control cycle for a sensor frame with fields ``range`` (H, W) m (NaN = no return),
         ``attitude`` (3,) rad, ``pose`` (3,) (x m, y m, yaw rad), ``goal`` (3,) (corridor y_min,
         y_max m, desired heading rad). A NamedTuple, object or mapping with those fields.
+
+        Each field must be real numbers: a floating-point array, or (nested) lists of Python
+        numbers; bool, integer arrays, complex, strings, objects and datetimes are refused.
+        ``range``: NaN or 0 .. max_range; ``attitude``: finite, roll and pitch within +-pi,
+        yaw within +-``ANGLE_LIMIT_RAD``; ``pose``: finite, x and y within
+        +-``POSITION_LIMIT_M``, yaw within +-``ANGLE_LIMIT_RAD``; ``goal``: finite, y_min <=
+        y_max, both within +-``POSITION_LIMIT_M``, heading within +-``ANGLE_LIMIT_RAD``.
         Raises FrameError naming the bad field."""
         fr = self._check(frame)
         x = self._features(fr)
@@ -251,16 +505,52 @@ class Controller:
     def _check(self, frame) -> _Frame:
         vals = {}
         for name in _Frame._fields:
-            v = frame.get(name) if isinstance(frame, dict) else getattr(frame, name, None)
+            v = frame.get(name) if isinstance(frame, Mapping) else getattr(frame, name, None)
             if v is None:
                 raise FrameError(f"frame.{name} is missing (a frame needs {list(_Frame._fields)})")
-            try:
-                vals[name] = np.asarray(v, np.float32)
-            except (TypeError, ValueError) as e:
-                raise FrameError(f"frame.{name} is not a numeric array: {e}") from e
+            vals[name] = _real_array(v, f"frame.{name}")
         fr = _Frame(**vals)
         try:
             W.check_frame(fr, self.camera, None, self.feature_params.world)
         except ValueError as e:
             raise FrameError(str(e)) from e
-        return fr
+        _check_magnitudes(fr)  # so every value fits float32
+        return _Frame(*(np.asarray(a, np.float32) for a in fr))
+
+
+def _real_array(v, name: str, dtype=None) -> np.ndarray:
+    """``v`` as an array of ``dtype`` (None: its own floating dtype) if it holds real numbers:
+    a floating-point array, or (nested) lists / tuples of Python numbers; anything else
+    (bool, integer arrays, complex, str, object, datetime) raises FrameError naming ``name``."""
+    try:
+        a = np.asarray(v)
+        if isinstance(v, (list, tuple)) and a.dtype.kind in "iuf":  # Python numbers, but not bools
+            flat = np.asarray(v, dtype=object).reshape(-1)
+            if any(isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, np.floating)) for x in flat):
+                raise FrameError(f"{name}: expected real numbers, got a {type(v).__name__} holding a non-number")
+            a = a.astype(np.float64)
+        elif a.dtype.kind != "f":
+            raise FrameError(f"{name}: expected real numbers (a floating-point array), got dtype {a.dtype}")
+    except FrameError:
+        raise
+    except (TypeError, ValueError, OverflowError) as e:
+        raise FrameError(f"{name}: not a numeric array: {e}") from e
+    with np.errstate(over="ignore"):  # beyond the dtype's range: inf, which the range checks refuse
+        return a if dtype is None else np.asarray(a, dtype)
+
+
+def _check_magnitudes(fr: _Frame) -> None:
+    """Plausible magnitudes of a frame whose shapes and finiteness were checked (FrameError)."""
+    (roll, pitch, yaw), (x, y, heading), (y_min, y_max, goal_heading) = fr.attitude.tolist(), fr.pose.tolist(), \
+        fr.goal.tolist()
+    if max(abs(roll), abs(pitch)) > np.pi or abs(yaw) > ANGLE_LIMIT_RAD:
+        raise FrameError(f"frame.attitude: expected roll, pitch within +-pi and yaw within +-{ANGLE_LIMIT_RAD:g} rad, "
+                         f"got {[roll, pitch, yaw]}")
+    if max(abs(x), abs(y)) > POSITION_LIMIT_M or abs(heading) > ANGLE_LIMIT_RAD:
+        raise FrameError(f"frame.pose: expected x, y within +-{POSITION_LIMIT_M:g} m and yaw within "
+                         f"+-{ANGLE_LIMIT_RAD:g} rad, got {[x, y, heading]}")
+    if max(abs(y_min), abs(y_max)) > POSITION_LIMIT_M or abs(goal_heading) > ANGLE_LIMIT_RAD:
+        raise FrameError(f"frame.goal: expected y_min, y_max within +-{POSITION_LIMIT_M:g} m and a heading within "
+                         f"+-{ANGLE_LIMIT_RAD:g} rad, got {[y_min, y_max, goal_heading]}")
+    if not y_min <= y_max:
+        raise FrameError(f"frame.goal: expected y_min <= y_max (the corridor's edges), got {[y_min, y_max, goal_heading]}")
