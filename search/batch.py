@@ -399,10 +399,11 @@ def _open_folder(out: str, params: dict, groups: dict[int, list[int]]) -> dict[i
     return done
 
 
-def _shard_groups(n_terrains: int, shard_size: int) -> dict[int, list[int]]:
-    """Shard g -> its terrain ids g*G .. g*G+G-1 (the last shard may hold fewer)."""
+def _shard_groups(n_terrains: int, shard_size: int, first: int = 0) -> dict[int, list[int]]:
+    """Shard g -> its terrain ids first + g*G .. first + g*G+G-1 (the last shard may hold fewer)."""
     n_groups = (n_terrains + shard_size - 1) // shard_size
-    return {g: list(range(g * shard_size, min((g + 1) * shard_size, n_terrains))) for g in range(n_groups)}
+    return {g: list(range(first + g * shard_size, first + min((g + 1) * shard_size, n_terrains)))
+            for g in range(n_groups)}
 
 
 def _write_manifest(batch: _Batch, done: dict[int, dict], complete: bool, summary: dict | None = None) -> None:
@@ -450,7 +451,7 @@ def _bank(batch: _Batch, done: dict[int, dict], buffers: dict, session: dict, ba
     session["rollouts"] += st["rollouts"]
     session["terrains"] += 1
     session["steps"] += len(demo.action)
-    g = tid // batch.params["shard_size"]
+    g = (tid - batch.params.get("first_terrain", 0)) // batch.params["shard_size"]
     spec = batch.specs[tid]
     buffers.setdefault(g, {})[tid] = demo.to_episode(tid, spec.to_json(), spec.seed, batch.params["seed"])
     if bar is not None:
@@ -507,9 +508,13 @@ def _instruct(batch: _Batch, todo: list[int], done: dict[int, dict], session: di
 
 def run_batch(out: str, n_terrains: int, seed: int, backend_name: str = "native", shard_size: int = 8,
               pool: int | None = None, config=None, terrain_kind: str = "sequence", progress: bool = True,
-              progress_every: float = 30.0) -> dict:
+              progress_every: float = 30.0, first_terrain: int = 0) -> dict:
     """Run the instructor over n_terrains random terrains into `out` (resumable; the
     checks of a resume and the folder's lock: module docstring).
+
+    first_terrain: the run covers terrain ids first_terrain .. first_terrain + n_terrains - 1
+    of the seed's family (more demonstrations beside an earlier run's, e.g. DAgger's "more
+    data alone" comparison); each terrain's trace is the one a run from 0 would write.
 
     Without a progress bar, a line of counters goes to stderr every `progress_every` s
     (0: none): terrains finished, their steps, rollouts, and the share of wall time spent
@@ -522,13 +527,16 @@ def run_batch(out: str, n_terrains: int, seed: int, backend_name: str = "native"
 
     config = config or InstructorConfig()
     _check_sizes(n_terrains, seed, shard_size)
+    if not (isinstance(first_terrain, int) and first_terrain >= 0):
+        raise ValueError(f"first_terrain: expected an integer >= 0, got {first_terrain!r}")
     pool = int(pool or (256 if backend_name == "mjx" else 4))
     t_start = time.perf_counter()
     params = {"terrains": n_terrains, "seed": seed, "backend": backend_name, "shard_size": shard_size,
-              "terrain_kind": terrain_kind, "instructor": config.to_dict()}
+              "terrain_kind": terrain_kind, "instructor": config.to_dict(),
+              **({"first_terrain": first_terrain} if first_terrain else {})}  # absent at 0: older runs match
     out = os.path.abspath(out)
-    groups = _shard_groups(n_terrains, shard_size)
-    specs = terrain_specs(n_terrains, seed, terrain_kind)
+    groups = _shard_groups(n_terrains, shard_size, first_terrain)
+    specs = terrain_specs(first_terrain + n_terrains, seed, terrain_kind)
     if os.path.exists(out) and not os.path.isdir(out):
         raise ValueError(f"out: {out!r} exists and is not a folder")
     os.makedirs(out, exist_ok=True)

@@ -306,11 +306,7 @@ def _aggregate(base_table, iterations: list[DaggerIteration], dc: DaggerConfig):
 
 def _search_config(run: _Run):
     """The demonstrations' 1 m search settings (the labels are made with the same)."""
-    from search.astar import SearchConfig
-
-    cfg = run.cfg
-    return SearchConfig(max_expansions=cfg.max_expansions, batch_nodes=cfg.batch_nodes,
-                        heuristic_weight=cfg.heuristic_weight)
+    return run.instructor_config().search
 
 
 def _iteration(run: _Run, dc: DaggerConfig, extractor: str, i: int, package_dir: str, specs, ids) -> DaggerIteration:
@@ -375,3 +371,36 @@ def select_iteration(run: _Run, curve: list[dict], backend, terrains, compiled) 
         res = r[c["clone"].controller.name]
         c["selection_rate"] = res.successes / max(res.n, 1)
     return max(curve, key=lambda c: (c["selection_rate"], -c["iteration"]))["iteration"]
+
+
+def more_data(run: _Run, training: _TrainingSet, extractor: str, base: _Fit, target: int):
+    """The "more data alone" comparison: the plain clone retrained on the demonstrations
+    plus `target` more instructor examples (as many as DAgger added), demonstrated on
+    training-family terrains from id ``train_terrains`` on (DAgger's terrains first, then
+    the next ones). The number of terrains is 1.3 x `target` over the demonstrations'
+    examples per terrain; where they give fewer examples than `target`, all are used (the
+    log and the returned count say so). Returns (the exported `_Clone`, extra examples)."""
+    import math
+
+    import pyarrow as pa
+
+    from cloning.app.pipeline import _dataset, _instruct
+    from cloning.learn.dataset import filter_footprint
+
+    cfg = run.cfg
+    per_terrain = max(base.examples / max(cfg.train_terrains, 1), 0.5)
+    m = max(1, math.ceil(1.3 * target / per_terrain))
+    _summary, shards = _instruct(run, "instruct-more", m, first=cfg.train_terrains)
+    extra = _dataset(run, shards, "dataset.more")
+    if cfg.footprint:
+        extra = filter_footprint(extra, *cfg.footprint, keep_unknown=True)
+    n = min(target, extra.num_rows)
+    if n < target:
+        _log(f"    more data: {m} terrains gave {extra.num_rows} examples, fewer than DAgger's {target}: all used")
+    table = pa.concat_tables([base.table, extra.slice(0, n).replace_schema_metadata(base.table.schema.metadata)])
+    fit = _fit_table(table, extractor, cfg.laplace)
+    label = F.EXTRACTORS[extractor].label
+    clone = _clone(fit, extractor, True, os.path.join(run.models_dir, f"more-data-{extractor}"),
+                   f"{training.instructor} / {label} / more data", {**training.provenance[extractor],
+                                                                    "more_data": {"terrains": m, "examples": n}}, cfg)
+    return clone, n

@@ -108,6 +108,8 @@ class PipelineConfig:
       dagger_terrains: fresh training-family terrains the clone drives per iteration.
       dagger_beta: P(execute the instructor's action) at iterations 1, 2, ...; 0 after.
       dagger_weighting: "none" or "viper" (examples weighted by how much the choice matters).
+      dagger_more_data: also clone with as many more instructor demonstrations as DAgger
+        added examples ("more data alone", `cloning.app.dagger.more_data`).
     """
 
     train_terrains: int = 6
@@ -137,6 +139,7 @@ class PipelineConfig:
     dagger_terrains: int = 6
     dagger_beta: tuple[float, ...] = (0.5,)
     dagger_weighting: str = "none"
+    dagger_more_data: bool = True
 
     def __post_init__(self):
         if not (isinstance(self.stuck_pf, (int, float)) and 0.0 < float(self.stuck_pf) <= 1.0):
@@ -265,6 +268,15 @@ class _Run:
     @property
     def models_dir(self) -> str:
         return os.path.join(self.out_dir, "models")
+
+    def instructor_config(self):
+        """The autonomous instructor's settings (demonstrations and DAgger labels alike)."""
+        from search.astar import SearchConfig
+        from search.instructor import InstructorConfig
+
+        c = self.cfg
+        return InstructorConfig(search=SearchConfig(max_expansions=c.max_expansions, batch_nodes=c.batch_nodes,
+                                                    heuristic_weight=c.heuristic_weight))
 
     def dataset_config(self):
         """How every instructor's demonstrations are replayed into examples."""
@@ -451,38 +463,39 @@ def _prepare(cfg: PipelineConfig, out_dir: str, progress: bool) -> _Run:
                 tuple(eval_specs), config)
 
 
-def _instruct(run: _Run) -> tuple[dict, list[str]]:
+def _instruct(run: _Run, folder: str = "instruct", n_terrains: int | None = None, first: int = 0
+              ) -> tuple[dict, list[str]]:
     """Stage instruct: the autonomous instructor on the training terrains (its shards are
-    kept and resumed by `search.batch`). Returns the batch's summary and its shard files."""
-    from search.astar import SearchConfig
+    kept and resumed by `search.batch`), or on `n_terrains` of the training family from id
+    `first` into out_dir/`folder`. Returns the batch's summary and its shard files."""
     from search.batch import run_batch
-    from search.instructor import InstructorConfig
 
     cfg = run.cfg
-    _log(f"1/5 autonomous instructor on {cfg.train_terrains} training terrains (seed {cfg.train_seed}, {cfg.backend})")
-    icfg = InstructorConfig(search=SearchConfig(max_expansions=cfg.max_expansions, batch_nodes=cfg.batch_nodes,
-                                                heuristic_weight=cfg.heuristic_weight))
-    folder = os.path.join(run.out_dir, "instruct")
-    summary = run_batch(folder, cfg.train_terrains, cfg.train_seed, cfg.backend, pool=cfg.instruct_pool,
-                        config=icfg, progress=run.progress)
+    n = cfg.train_terrains if n_terrains is None else n_terrains
+    _log(f"1/5 autonomous instructor on {n} training-family terrains from id {first} (seed {cfg.train_seed}, "
+         f"{cfg.backend})" if first else
+         f"1/5 autonomous instructor on {n} training terrains (seed {cfg.train_seed}, {cfg.backend})")
+    out = os.path.join(run.out_dir, folder)
+    summary = run_batch(out, n, cfg.train_seed, cfg.backend, pool=cfg.instruct_pool, config=run.instructor_config(),
+                        progress=run.progress, first_terrain=first)
     _log(f"    solved {summary.get('solved')}/{summary.get('terrains')} terrains, {summary.get('steps')} steps, "
          f"{summary.get('expansions')} node expansions")
-    shards = sorted(os.path.join(folder, "shards", f)
-                    for f in os.listdir(os.path.join(folder, "shards")) if f.endswith(".parquet"))
+    shards = sorted(os.path.join(out, "shards", f)
+                    for f in os.listdir(os.path.join(out, "shards")) if f.endswith(".parquet"))
     return summary, shards
 
 
-def _dataset(run: _Run, shards: list[str]):
+def _dataset(run: _Run, shards: list[str], name: str = "dataset"):
     """Stage dataset: the demonstrations replayed through the simulated sensors, world
     model and feature extractors (reused while the shards' contents and the replay
-    settings are the same), written as dataset.parquet (every step; the ARFF files of
+    settings are the same), written as <name>.parquet (every step; the ARFF files of
     the training sets are written with the trees)."""
     from cloning.learn.dataset import build_dataset, read_dataset, write_dataset
 
     _log("2/5 dataset: replaying demonstrations through sensors, world model and feature extractors")
     dcfg = run.dataset_config()
     inputs = {"shards": [(os.path.basename(f), _file_sha(f)) for f in shards], "config": dataclasses.asdict(dcfg)}
-    table, reused = run.stages.reuse("dataset", inputs, os.path.join(run.out_dir, "dataset.parquet"),
+    table, reused = run.stages.reuse(name, inputs, os.path.join(run.out_dir, f"{name}.parquet"),
                                      lambda: build_dataset(shards, dcfg), write_dataset, read_dataset)
     if reused:
         _log("    (finished before)")
@@ -625,6 +638,16 @@ def _dagger(run: _Run, training: list[_TrainingSet], fits: dict, clones: list[_C
              "selection_rate": c.get("selection_rate"), "shipped": c["iteration"] == shipped,
              "package": c["clone"].controller.package_dir} for c in curve]
         out += [c["clone"] for c in curve[1:]]
+        if cfg.dagger_more_data:
+            from cloning.app.dagger import more_data
+
+            base = fits[(auto.package_prefix, ex)]
+            extra_clone, n = more_data(run, auto, ex, base, curve[-1]["examples"] - base.examples)
+            out.append(extra_clone)
+            curves[F.EXTRACTORS[ex].label].append(
+                {"iteration": None, "controller": extra_clone.controller.name, "examples": extra_clone.examples,
+                 "leaves": extra_clone.leaves, "states": None, "labelled": None, "budget": None, "exhausted": None,
+                 "selection_rate": None, "shipped": False, "package": extra_clone.controller.package_dir})
         _log(f"    {F.EXTRACTORS[ex].label}: ship DAgger iteration {shipped} (selection success "
              + ", ".join(f"{c['iteration']}: {c.get('selection_rate')}" for c in curve) + ")")
     atomic_write_json(os.path.join(run.out_dir, "dagger", "curves.json"), curves)

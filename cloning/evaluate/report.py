@@ -347,7 +347,8 @@ def dagger_markdown(rows: Sequence[dict]) -> list[str]:
            "Iteration 0 is the plain clone. Each later iteration adds the instructor's labels of the states "
            "the previous controller visited on fresh training-family terrains; the iteration to ship is "
            "chosen on the selection terrains (the held-out ones never choose). States without a label: the "
-           "instructor's search found no path within its budget.", "",
+           "instructor's search found no path within its budget. \"More data alone\": the plain clone retrained "
+           "with as many more instructor demonstrations as DAgger added examples.", "",
            "| tree | iteration | examples | leaves | states visited | labelled | no path (budget / exhausted) | "
            "selection success | held-out success | 95 % interval | flipped | stuck | left corridor | step budget |",
            "|---|---:|---:|---:|---:|---:|---|---:|---:|---|---:|---:|---:|---:|"]
@@ -357,7 +358,8 @@ def dagger_markdown(rows: Sequence[dict]) -> list[str]:
         nop = "-" if r.get("budget") is None else f"{r['budget']} / {r['exhausted']}"
         sel = "-" if r.get("selection_rate") is None else _pct(r["selection_rate"])
         mark = " (shipped)" if r.get("shipped") else ""
-        out.append(f"| {r['tree']} | {r['iteration']}{mark} | {r['examples']} | {r['leaves']} | {lab} | {ok} | {nop} | "
+        it = "more data alone" if r["iteration"] is None else r["iteration"]
+        out.append(f"| {r['tree']} | {it}{mark} | {r['examples']} | {r['leaves']} | {lab} | {ok} | {nop} | "
                    f"{sel} | {r['successes']}/{r['n']} ({_pct(r['rate'])}) | {_pct(r['ci_low'])} - "
                    f"{_pct(r['ci_high'])} | {r['flipped']} | {r['stuck']} | {r['left_corridor']} | {r['budget']} |")
     return out + ["", "![DAgger success by iteration](dagger.png)"]
@@ -368,8 +370,10 @@ def dagger_chart(rows: Sequence[dict], path: str, baselines: Mapping[str, float]
     bars; `baselines` (name -> rate) as horizontal lines."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    for tree in dict.fromkeys(r["tree"] for r in rows):
-        rs = [r for r in rows if r["tree"] == tree]
+    for k, tree in enumerate(dict.fromkeys(r["tree"] for r in rows)):
+        for r in (r for r in rows if r["tree"] == tree and r["iteration"] is None):
+            ax.axhline(100 * r["rate"], color=f"C{k}", ls=":", lw=1, label=f"{tree}: more data alone")
+        rs = [r for r in rows if r["tree"] == tree and r["iteration"] is not None]
         it = np.array([r["iteration"] for r in rs])
         rate = np.array([100 * r["rate"] for r in rs])
         err = [[100 * (r["rate"] - r["ci_low"]) for r in rs], [100 * (r["ci_high"] - r["rate"]) for r in rs]]
@@ -382,7 +386,7 @@ def dagger_chart(rows: Sequence[dict], path: str, baselines: Mapping[str, float]
     ax.set_xlabel("DAgger iteration (0 = plain clone; star = shipped, chosen on the selection terrains)")
     ax.set_ylabel("held-out success rate (%), 95 % Wilson")
     ax.set_ylim(0, 105)
-    ax.set_xticks(sorted({r["iteration"] for r in rows}))
+    ax.set_xticks(sorted({r["iteration"] for r in rows if r["iteration"] is not None}))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()

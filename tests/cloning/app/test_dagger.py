@@ -141,3 +141,25 @@ def test_interrupted_and_restarted_ends_with_the_same_datasets_and_tree(setting,
     assert whole[-1]["clone"].rules == resumed[-1]["clone"].rules
     model = lambda r: open(os.path.join(r[-1]["clone"].controller.package_dir, "emu_controller", "model.json")).read()
     assert model(whole) == model(resumed)
+
+
+def test_pipeline_with_dagger_reports_each_iteration_and_more_data_alone(tmp_path):
+    import json
+
+    from cloning.app.pipeline import run_pipeline
+
+    cfg = dataclasses.replace(CFG, train_terrains=2, eval_episodes=2, select_episodes=1, step_budget=5,
+                              dagger_iterations=1, dagger_terrains=1, recordings=0)
+    run_pipeline(cfg, str(tmp_path), progress=False)
+    summary = (tmp_path / "report" / "summary.md").read_text()
+    assert "## DAgger iterations" in summary and "more data alone" in summary
+    assert (tmp_path / "report" / "dagger.png").stat().st_size > 10_000
+    curve = json.loads((tmp_path / "dagger" / "curves.json").read_text())["Planes and Deviations"]
+    assert [c["iteration"] for c in curve] == [0, 1, None] and sum(c["shipped"] for c in curve) == 1
+    results = json.loads((tmp_path / "report" / "results.json").read_text())
+    assert [r["iteration"] for r in results["dagger"]] == [0, 1, None]
+    # iteration 1 adds its labelled rows to the demonstrations; "more data" adds as many demonstrated ones
+    rows = D._load_iteration(str(tmp_path / "dagger" / "planes_deviations" / "iter-01.parquet")).table.num_rows
+    assert curve[1]["examples"] == curve[0]["examples"] + rows
+    more = json.loads((tmp_path / "models" / "more-data-planes_deviations" / "export.json").read_text())["provenance"]
+    assert more["more_data"]["examples"] == rows == curve[2]["examples"] - curve[0]["examples"]
