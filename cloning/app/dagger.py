@@ -312,7 +312,8 @@ def _search_config(run: _Run):
 def _iteration(run: _Run, dc: DaggerConfig, extractor: str, i: int, package_dir: str, specs, ids) -> DaggerIteration:
     """Iteration i's collection, reused when finished before from the same inputs."""
     inputs = {"model": _file_sha(os.path.join(package_dir, "emu_controller", "model.json")),
-              "terrains": [s.to_json() for s in specs], "ids": [int(x) for x in ids], "dagger": dc.to_dict(),
+              "terrains": [s.to_json() for s in specs], "ids": [int(x) for x in ids],
+              "dagger": {"seed": dc.seed, "beta": dc.beta_at(i)},  # what collection depends on (not the weighting)
               "search": _search_config(run).to_dict(), "backend": run.cfg.backend, "sensor_cell": run.cfg.sensor_cell,
               "step_budget": run.cfg.step_budget, "dataset": dataclasses.asdict(run.dataset_config()), "iteration": i}
     folder = os.path.join(run.out_dir, "dagger", extractor)

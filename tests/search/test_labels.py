@@ -62,3 +62,21 @@ def test_label_keys_depend_on_terrain_and_cycle_only():
     assert np.array_equal(label_keys(7, np.array([1]), np.array([0]))[0], a[2])
     with pytest.raises(ValueError, match="terrain_id, cycle"):
         label_keys(7, np.zeros(2, int), np.zeros(3, int))
+
+
+def test_labels_on_mjx_are_the_searches_run_alone_there():
+    """The same labeller on the MJX backend (its calls padded to a few compiled sizes)."""
+    from emu_mjx.sim import RestState
+
+    terrains = [build_terrain(s) for s in terrain_specs(2, 5, kind="small")]
+    be = make_backend("mjx", terrains)
+    k = np.arange(2)
+    rest = be.teleport(k, be.terrains.starts[k], np.stack([fold_key(instructor_key(1, int(i)), 0) for i in k]))
+    cfg = SearchConfig(max_expansions=24, batch_nodes=2, heuristic_weight=2.0)
+    keys = label_keys(3, k, np.zeros(2, int))
+    labels = label_states(be, k, RestState(np.asarray(rest.state.qpos), np.asarray(rest.state.qvel)),
+                          np.asarray(rest.pose), keys, cfg)
+    for j in range(2):
+        ref = search(be, j, rest.state[[j]], min(float(rest.pose[j, 0]) + 1.0, be.terrains.x_end[j]), keys[j], cfg)
+        assert labels.action[j] == (ref.actions[0] if ref.found else -1)
+        assert labels.status[j] == ref.status
