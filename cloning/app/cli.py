@@ -45,20 +45,16 @@ from search.batch import add_instruct_arguments, run_instruct
 
 __all__ = ["build_parser", "main", "package_version"]
 
-PYPROJECT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "pyproject.toml")
 
 
 def package_version() -> str:
     """The installed ``emu`` distribution's version, else pyproject.toml's (a source tree)."""
-    from importlib import metadata
+    from cloning.deploy.export import emu_version
 
-    try:
-        return metadata.version("emu")
-    except metadata.PackageNotFoundError:
-        import tomllib
-
-        with open(PYPROJECT, "rb") as f:
-            return tomllib.load(f)["project"]["version"]
+    v = emu_version()
+    if v is None:
+        raise RuntimeError("emu: no installed metadata and no pyproject.toml beside the sources: cannot tell the version")
+    return v
 
 
 def _config_default(field: str, none: str = "none", base: PipelineConfig | None = None) -> str:
@@ -144,6 +140,10 @@ def _add_dagger_arguments(p: argparse.ArgumentParser, d, dagger_command: bool) -
     p.add_argument("--dagger-beta", type=_probabilities, default=None, metavar="B1,B2,...",
                    help="P(execute the instructor's action) at DAgger iterations 1, 2, ... (0 after) "
                    + d("dagger_beta"))
+    p.add_argument("--dagger-more-data", choices=("on", "off"), default=None,
+                   help="also clone with as many more instructor demonstrations as DAgger added examples "
+                   "(the 'more data alone' comparison) " + d("dagger_more_data").replace("True", "on")
+                   .replace("False", "off"))
     p.add_argument("--dagger-weighting", choices=("none", "viper"), default=None,
                    help="weight DAgger examples by how much the choice matters (VIPER) "
                    + d("dagger_weighting"))
@@ -165,7 +165,9 @@ def cmd_pipeline(args: argparse.Namespace) -> int:
         "human_train_dir": args.human_demos, "stuck_pf": args.stuck_pf,
         "laplace": None if args.leaf_estimate is None else args.leaf_estimate == "laplace",
         "dagger_iterations": args.dagger, "dagger_terrains": args.dagger_terrains, "dagger_beta": args.dagger_beta,
-        "dagger_weighting": args.dagger_weighting, "extractors": args.extractors}.items() if v is not None}
+        "dagger_weighting": args.dagger_weighting, "extractors": args.extractors,
+        "dagger_more_data": None if args.dagger_more_data is None else args.dagger_more_data == "on",
+    }.items() if v is not None}
     cfg = dataclasses.replace(cfg, **overrides)
     run_pipeline(cfg, args.out, progress=not args.no_progress)
     print(f"[emu] open {os.path.join(args.out, 'report', 'summary.md')}")
@@ -195,16 +197,26 @@ def add_export_arguments(e: argparse.ArgumentParser) -> None:
                    help="sensing-footprint filter in m (the paper: 0.5 1.0)")
     e.add_argument("--no-stuck", action="store_true", help="export with the Robot Stuck rule off")
     e.add_argument("--overwrite", action="store_true", help="replace an existing package folder")
+    e.add_argument("--name", default="emu_controller",
+                   help="the package's distribution name (the import package is emu_controller whatever it is)")
+    e.add_argument("--version", default=None,
+                   help="its PEP 440 version, canonical form (default: 1.0.0+m<model sha256>.c<code sha256>, 12 "
+                        "and 8 hex digits: one version per model, so pip replaces an installed one)")
 
 
 def cmd_export(args: argparse.Namespace) -> int:
     """Train a tree on a dataset and export the numpy-only controller package."""
+    import json
+
     from cloning.core.tree import to_text
-    from cloning.deploy.export import export_controller
+    from cloning.deploy.export import check_name, check_version, export_controller
     from cloning.learn.dataset import examples, filter_footprint, read_dataset
     from cloning.learn.learners import fit_learner
     from emu_mjx.robot import ACTION_NAMES
 
+    check_name(args.name)  # before training: a bad --name / --version costs nothing
+    if args.version is not None:
+        check_version(args.version)
     table = read_dataset(args.dataset)
     if args.footprint:
         table = filter_footprint(table, *args.footprint)
@@ -215,10 +227,15 @@ def cmd_export(args: argparse.Namespace) -> int:
     units = [f.get("unit", "") for f in spec["features"]]
     model = fit_learner(args.learner, X, y, feature_names=names, units=units, class_names=ACTION_NAMES)
     out = export_controller(model, args.out, extractor=args.extractor, stuck_enabled=not args.no_stuck,
-                            overwrite=args.overwrite,
-                            provenance={"dataset": os.path.abspath(args.dataset), "examples": int(len(y))})
+                            overwrite=args.overwrite, name=args.name, version=args.version,
+                            dataset=args.dataset, provenance={"examples": int(len(y)),
+                                                              "footprint": list(args.footprint or ())})
+    with open(os.path.join(out, "export.json")) as f:
+        info = json.load(f)
     print(to_text(model.tree, names, units, ACTION_NAMES))
-    print(f"[emu] exported {args.learner} on {len(y)} examples -> {out} (pip install {out})")
+    print(f"[emu] exported {args.learner} on {len(y)} examples -> {out}: {info['name']} {info['version']}")
+    print(f"[emu] install it offline (numpy present; replaces an installed {info['name']} of another version): "
+          f"pip install --no-index --no-deps {os.path.join(out, info['wheel'])}")
     return 0
 
 

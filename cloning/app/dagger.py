@@ -309,13 +309,18 @@ def _search_config(run: _Run):
     return run.instructor_config().search
 
 
+def _iteration_inputs(run: _Run, dc: DaggerConfig, i: int, package_dir: str, specs, ids) -> dict:
+    """What iteration i's collection depends on (its stage fingerprint)."""
+    return {"model": _file_sha(os.path.join(package_dir, "emu_controller", "model.json")),
+            "terrains": [s.to_json() for s in specs], "ids": [int(x) for x in ids],
+            "dagger": {"seed": dc.seed, "beta": dc.beta_at(i)},  # what collection depends on (not the weighting)
+            "search": _search_config(run).to_dict(), "backend": run.cfg.backend, "sensor_cell": run.cfg.sensor_cell,
+            "step_budget": run.cfg.step_budget, "dataset": dataclasses.asdict(run.dataset_config()), "iteration": i}
+
+
 def _iteration(run: _Run, dc: DaggerConfig, extractor: str, i: int, package_dir: str, specs, ids) -> DaggerIteration:
     """Iteration i's collection, reused when finished before from the same inputs."""
-    inputs = {"model": _file_sha(os.path.join(package_dir, "emu_controller", "model.json")),
-              "terrains": [s.to_json() for s in specs], "ids": [int(x) for x in ids],
-              "dagger": {"seed": dc.seed, "beta": dc.beta_at(i)},  # what collection depends on (not the weighting)
-              "search": _search_config(run).to_dict(), "backend": run.cfg.backend, "sensor_cell": run.cfg.sensor_cell,
-              "step_budget": run.cfg.step_budget, "dataset": dataclasses.asdict(run.dataset_config()), "iteration": i}
+    inputs = _iteration_inputs(run, dc, i, package_dir, specs, ids)
     folder = os.path.join(run.out_dir, "dagger", extractor)
     os.makedirs(folder, exist_ok=True)
     it, reused = run.stages.reuse(f"dagger/{extractor}/{i}", inputs, os.path.join(folder, f"iter-{i:02d}.parquet"),

@@ -3,17 +3,36 @@
 ``export_controller(model, out_dir)`` writes::
 
     out_dir/
-      pyproject.toml                      setuptools project "emu_controller" (numpy only)
-      emu_controller/__init__.py          from cloning/deploy/runtime_template
+      pyproject.toml                      setuptools project <name> <version> (numpy only)
+      README.md                           identity, provenance and install line (the wheel's
+                                          long description)
+      emu_controller/__init__.py          from cloning/deploy/runtime_template (``__version__``)
       emu_controller/runtime.py           Controller, Decision, model-file checks
       emu_controller/model.json           the model file (see runtime.py's docstring)
       emu_controller/array_api.py  world_model.py  features.py  tree.py  stuck.py  sensors.py
                                           copies of cloning/core/* and emu_mjx/sensors.py
-      dist/emu_controller-<v>-py3-none-any.whl   the same package as a wheel (installs
+      dist/<name>-<version>-py3-none-any.whl   the same package as a wheel (installs
                                           with ``pip install --no-index --no-deps``, no
                                           build backend needed on the robot)
       export.json                         what was exported, from where (config beside
                                           the artefact)
+
+Identity. Each package is a distribution of its own: by default the name ``emu_controller``
+at version ``1.0.0+m<model>.c<code>``, a PEP 440 local version whose labels are the first
+12 hex digits of the model file's sha256 and the first 8 of the shipped code's (the .py
+files, ``__init__.py`` before its version is filled in); or the ``name`` / ``version`` given
+(``emu export --name/--version``). The import package is always ``emu_controller``. A second
+model installed where one is installed is the same distribution at another version, so pip
+uninstalls the old one and installs the new one (never "Requirement already satisfied");
+the same model and code give the same version, so re-exporting them changes nothing
+installed. A name of one's own is another distribution over the same ``emu_controller``
+files: uninstall the other one first. A version given twice for two models is the
+user's to avoid (pip would keep the first; ``--force-reinstall`` replaces it).
+
+Provenance. The model file's ``provenance`` holds what the caller gives and, with
+``dataset``, the dataset file's sha256. The emu version and the git commit of the source
+tree (None outside a checkout) go into export.json, README.md and the wheel's METADATA,
+not into the model file: the model file, and so its hash, depends on the model alone.
 
 The feature pipeline, tree evaluator, stuck rule and camera geometry are the very source
 files of the training stack (`cloning/core/`, and `emu_mjx/sensors.py` for the camera),
@@ -36,8 +55,10 @@ import json
 import os
 import re
 import shutil
+import subprocess
 import sys
 import tempfile
+import tomllib
 import zipfile
 
 import numpy as np
@@ -46,14 +67,23 @@ from cloning.core import features as F
 from cloning.core.stuck import StuckParams
 from cloning.core.tree import Tree, tree_to_dict
 from cloning.learn.learners import Model
-from emu_mjx.files import atomic_write
+from emu_mjx.files import atomic_write, atomic_write_json
 
-__all__ = ["export_controller", "build_model_payload", "write_model_file", "COPIED_MODULES", "PACKAGE_VERSION",
-           "SCHEMA", "SCHEMA_VERSION", "wheel_path"]
+__all__ = ["export_controller", "build_model_payload", "write_model_file", "COPIED_MODULES", "PACKAGE_NAME",
+           "PACKAGE_VERSION", "SCHEMA", "SCHEMA_VERSION", "check_name", "check_version", "emu_version", "git_commit",
+           "wheel_path"]
 
 SCHEMA = "emu-controller-model"
 SCHEMA_VERSION = 2  # 2: payload["leaf_estimate"] (J48's Laplace option); the runtime also reads 1
-PACKAGE_VERSION = "1.0.0"
+PACKAGE_NAME = "emu_controller"  # the import package, always; the default distribution name
+PACKAGE_VERSION = "1.0.0"  # the public part of the default version (its local part names model and code)
+# PEP 508 distribution names; PEP 440 versions in canonical form (public part of Appendix B,
+# local labels lower case, numeric ones without leading zeros), as pip and wheel names write them
+_NAME_RE = re.compile(r"^([A-Z0-9]|[A-Z0-9][A-Z0-9._-]*[A-Z0-9])$", re.IGNORECASE)
+_LOCAL_LABEL = r"([a-z0-9]*[a-z][a-z0-9]*|0|[1-9][0-9]*)"
+_VERSION_RE = re.compile(r"^([1-9][0-9]*!)?(0|[1-9][0-9]*)(\.(0|[1-9][0-9]*))*((a|b|rc)(0|[1-9][0-9]*))?"
+                         r"(\.post(0|[1-9][0-9]*))?(\.dev(0|[1-9][0-9]*))?"
+                         rf"(\+{_LOCAL_LABEL}(\.{_LOCAL_LABEL})*)?$")
 _HERE = os.path.dirname(os.path.abspath(__file__))
 _ROOT = os.path.dirname(os.path.dirname(_HERE))  # the repository root
 TEMPLATE = os.path.join(_HERE, "runtime_template")
@@ -166,21 +196,100 @@ def write_model_file(path: str, payload: dict) -> str:
     return atomic_write(path, json.dumps(doc, sort_keys=True, indent=None, separators=(",", ":"), allow_nan=False))
 
 
-def _write_wheel(pkg_dir: str, dist_dir: str, version: str) -> str:
-    """A pure-Python wheel of ``pkg_dir`` (the emu_controller folder), built by hand (PEP 427)."""
-    name = "emu_controller"
-    dist_info = f"{name}-{version}.dist-info"
+def check_name(name: str) -> str:
+    """``name`` if it is a distribution name (PEP 508: letters, digits, ``.``, ``_``, ``-``,
+    starting and ending with a letter or digit; pip compares names PEP 503-normalised)."""
+    if not isinstance(name, str) or not _NAME_RE.match(name):
+        raise ValueError(f"export: --name {name!r} is not a distribution name (letters, digits, '.', '_', '-', "
+                         "starting and ending with a letter or digit)")
+    return name
+
+
+def check_version(version: str) -> str:
+    """``version`` if it is a PEP 440 version in canonical form (as pip writes it back)."""
+    if not isinstance(version, str) or not _VERSION_RE.match(version):
+        raise ValueError(f"export: --version {version!r} is not a PEP 440 version in canonical form "
+                         "(e.g. 1.2.0, 2.0rc1, 1.0.0.post1, 1.0.0+robot.a)")
+    return version
+
+
+def _dist_info_stem(name: str, version: str) -> str:
+    """``<name>-<version>`` as wheel and .dist-info names spell it: the name's runs of -_.
+    as one _, lower case; the version canonical (it has no -)."""
+    return f"{re.sub(r'[-_.]+', '_', name).lower()}-{version}"
+
+
+def emu_version() -> str | None:
+    """The emu distribution's version: its installed metadata, else the source tree's
+    pyproject.toml (what `emu --version` prints); None where neither can be read."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("emu")
+    except metadata.PackageNotFoundError:
+        pass
+    try:
+        with open(os.path.join(_ROOT, "pyproject.toml"), "rb") as f:
+            return str(tomllib.load(f)["project"]["version"])
+    except (OSError, KeyError, tomllib.TOMLDecodeError):
+        return None
+
+
+def git_commit(root: str = _ROOT) -> str | None:
+    """HEAD of the git checkout whose top folder is ``root`` (the source tree the shipped
+    modules are copied from); None where git is missing, ``root`` is not the top of a
+    checkout (an installed emu), or the command fails. Uncommitted edits are not marked:
+    export.json's module sha256s say what was shipped."""
+    try:
+        r = subprocess.run(["git", "-C", root, "rev-parse", "--show-toplevel", "HEAD"], capture_output=True,
+                           text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    lines = r.stdout.splitlines()
+    if r.returncode != 0 or len(lines) != 2 or os.path.realpath(lines[0]) != os.path.realpath(root):
+        return None
+    return lines[1] if re.fullmatch(r"[0-9a-f]{40,64}", lines[1]) else None
+
+
+def _readme(info: dict) -> str:
+    """README.md of the package (also the wheel's long description): identity, provenance,
+    the offline install line and what installing over another model does."""
+    none = lambda v, why: v if v else f"not recorded ({why})"
+    return "\n".join([
+        f"# {info['name']} {info['version']}", "",
+        "The onboard behavioural-cloning controller of the Emu robot, exported by emu (numpy only).", "",
+        f"- import package: `{PACKAGE_NAME}` (`from emu_controller import Controller; Controller.load()`)",
+        f"- model file sha256: `{info['model_file_sha256']}`",
+        f"- shipped code sha256: `{info['code_sha256']}`",
+        f"- learner: {info['learner']['kind']}, extractor: {info['extractor']}, "
+        f"Robot Stuck rule: {'on' if info['stuck']['enabled'] else 'off'}",
+        f"- dataset sha256: {none(info['dataset_sha256'], 'no dataset file given to the export')}",
+        f"- emu version: {none(info['emu_version'], 'emu not installed and no pyproject.toml')}",
+        f"- git commit: {none(info['git_commit'], 'not exported from a git checkout')}", "",
+        "## Install (offline; numpy >= 1.24 must be present)", "",
+        f"    pip install --no-index --no-deps {info['wheel']}", "",
+        f"Installed where another version of `{info['name']}` is, pip uninstalls that one and installs this",
+        "one. A package of another distribution name (`emu export --name`) ships the same `emu_controller`",
+        "files, and pip does not notice: `pip uninstall` the installed one before installing it (uninstalled",
+        "afterwards, the old one would take the new one's files with it).", ""])
+
+
+def _write_wheel(pkg_dir: str, dist_dir: str, name: str, version: str, readme: str) -> str:
+    """A pure-Python wheel of ``pkg_dir`` (the emu_controller folder) as the distribution
+    ``name`` ``version``, built by hand (PEP 427: METADATA, WHEEL, RECORD with sha256s)."""
+    dist_info = f"{_dist_info_stem(name, version)}.dist-info"
     files = {}
     for fn in sorted(os.listdir(pkg_dir)):
         p = os.path.join(pkg_dir, fn)
         if os.path.isfile(p) and (fn.endswith(".py") or fn == "model.json"):
             with open(p, "rb") as f:
-                files[f"{name}/{fn}"] = f.read()
+                files[f"{PACKAGE_NAME}/{fn}"] = f.read()
     files[f"{dist_info}/METADATA"] = (f"Metadata-Version: 2.1\nName: {name}\nVersion: {version}\n"
                                       "Summary: Onboard behavioural-cloning controller for the Emu robot\n"
-                                      "Requires-Python: >=3.10\nRequires-Dist: numpy>=1.24\n").encode()
+                                      "Requires-Python: >=3.10\nRequires-Dist: numpy>=1.24\n"
+                                      f"Description-Content-Type: text/markdown\n\n{readme}").encode()
     files[f"{dist_info}/WHEEL"] = b"Wheel-Version: 1.0\nGenerator: emu-export\nRoot-Is-Purelib: true\nTag: py3-none-any\n"
-    files[f"{dist_info}/top_level.txt"] = f"{name}\n".encode()
+    files[f"{dist_info}/top_level.txt"] = f"{PACKAGE_NAME}\n".encode()
     record = []
     for k, v in files.items():
         h = base64.urlsafe_b64encode(hashlib.sha256(v).digest()).rstrip(b"=").decode()
@@ -188,7 +297,7 @@ def _write_wheel(pkg_dir: str, dist_dir: str, version: str) -> str:
     record.append(f"{dist_info}/RECORD,,")
     files[f"{dist_info}/RECORD"] = ("\n".join(record) + "\n").encode()
     os.makedirs(dist_dir, exist_ok=True)
-    out = os.path.join(dist_dir, f"{name}-{version}-py3-none-any.whl")
+    out = os.path.join(dist_dir, f"{_dist_info_stem(name, version)}-py3-none-any.whl")
     with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as z:
         for k, v in files.items():
             zi = zipfile.ZipInfo(k, date_time=(2020, 1, 1, 0, 0, 0))  # reproducible
@@ -219,28 +328,85 @@ def forget_package(name: str) -> None:
         del sys.modules[k]
 
 
-def _self_check(pkg_dir: str) -> None:
-    """Import the written package from its folder and load its model file."""
+def _self_check(pkg_dir: str, version: str) -> None:
+    """Import the written package from its folder, check its ``__version__`` and load its model file."""
     tag = "emu_controller_selfcheck_" + hashlib.sha1(pkg_dir.encode()).hexdigest()[:8]
     try:
-        import_package(pkg_dir, tag).Controller.load(os.path.join(pkg_dir, "model.json"))
+        module = import_package(pkg_dir, tag)
+        if module.__version__ != version:
+            raise RuntimeError(f"export: the written package says version {module.__version__!r}, not {version!r}")
+        module.Controller.load(os.path.join(pkg_dir, "model.json"))
     finally:
         forget_package(tag)
+
+
+def _write_code(pkg: str) -> dict:
+    """runtime.py and the copied modules into ``pkg``; returns module -> {from, sha256} of
+    every shipped .py file (``__init__`` as its template, before the version is filled in)."""
+    sources = {}
+    for fn in ("__init__.py", "runtime.py"):  # __init__.py is written, with its version, by _write_identity
+        rel = os.path.relpath(os.path.join(TEMPLATE, "emu_controller", fn), _ROOT)
+        with open(os.path.join(TEMPLATE, "emu_controller", fn)) as f:
+            src = f.read()
+        sources[fn[:-3]] = {"from": rel, "sha256": hashlib.sha256(src.encode()).hexdigest()}
+        if fn == "runtime.py":
+            atomic_write(os.path.join(pkg, fn), src)
+    for mod, rel in COPIED_MODULES.items():
+        with open(os.path.join(_ROOT, rel)) as f:
+            src = f.read()
+        _refuse_stack_imports(src, rel)
+        _check_module_imports(src, rel)
+        head = f"# Copied from {rel} by cloning.deploy.export. Do not edit.\n"
+        atomic_write(os.path.join(pkg, mod + ".py"), head + src)
+        sources[mod] = {"from": rel, "sha256": hashlib.sha256((head + src).encode()).hexdigest()}
+    return sources
+
+
+def _code_sha(sources: dict) -> str:
+    """sha256 over the shipped modules' names and sha256s (sorted)."""
+    return hashlib.sha256("".join(f"{m}\0{v['sha256']}\n" for m, v in sorted(sources.items())).encode()).hexdigest()
+
+
+def _write_identity(tmp: str, info: dict) -> None:
+    """__init__.py (its ``__version__``), pyproject.toml, README.md and the wheel
+    (``info["wheel"]``) of the identity in ``info`` (name, version) into the folder ``tmp``."""
+    with open(os.path.join(TEMPLATE, "emu_controller", "__init__.py")) as f:
+        atomic_write(os.path.join(tmp, PACKAGE_NAME, "__init__.py"), f.read().replace("@VERSION@", info["version"]))
+    with open(os.path.join(TEMPLATE, "pyproject.toml")) as f:
+        pyproject = f.read().replace("@NAME@", info["name"]).replace("@VERSION@", info["version"])
+    atomic_write(os.path.join(tmp, "pyproject.toml"), pyproject)
+    readme = _readme(info)
+    atomic_write(os.path.join(tmp, "README.md"), readme)
+    _write_wheel(os.path.join(tmp, PACKAGE_NAME), os.path.join(tmp, "dist"), info["name"], info["version"], readme)
 
 
 def export_controller(model: Model | Tree, out_dir: str, *, extractor: str = "planes_deviations",
                       feature_params: F.FeatureParams = F.FeatureParams(), sensor_params=None, robot_params=None,
                       stuck: StuckParams = StuckParams(), stuck_enabled: bool = True, missing: str | None = None,
-                      provenance: dict | None = None, overwrite: bool = False) -> str:
-    """Write the ``emu_controller`` package for ``model`` into ``out_dir`` (see module doc).
+                      provenance: dict | None = None, overwrite: bool = False, name: str = PACKAGE_NAME,
+                      version: str | None = None, dataset: str | None = None) -> str:
+    """Write the package for ``model`` into ``out_dir`` (see module doc).
 
-    Returns ``out_dir``. Refuses a non-tree learner, a feature-count mismatch, or an
-    existing ``out_dir`` unless ``overwrite``.
+    name, version: the distribution's identity (default: ``emu_controller`` at
+    ``1.0.0+m<model sha256[:12]>.c<code sha256[:8]>``). dataset: the dataset file the model
+    was trained on; its sha256 (and path, unless given) go into the model's provenance. A
+    ``provenance["dataset_sha256"]`` given instead is recorded as the dataset hash.
+
+    Returns ``out_dir``. Refuses a bad name or version, a non-tree learner, a feature-count
+    mismatch, or an existing ``out_dir`` unless ``overwrite``.
     """
+    check_name(name)
+    if version is not None:
+        check_version(version)
     out_dir = os.path.abspath(os.fspath(out_dir))
     if os.path.exists(out_dir) and not overwrite:
         raise FileExistsError(f"export: {out_dir!r} exists (pass overwrite=True, or --overwrite to emu export, "
                               "to replace it)")
+    provenance = dict(provenance or {})
+    if dataset is not None:
+        with open(dataset, "rb") as f:
+            provenance["dataset_sha256"] = hashlib.file_digest(f, "sha256").hexdigest()
+        provenance.setdefault("dataset", os.path.abspath(dataset))
     payload = build_model_payload(model, extractor=extractor, feature_params=feature_params,
                                   sensor_params=sensor_params, robot_params=robot_params, stuck=stuck,
                                   stuck_enabled=stuck_enabled, missing=missing, provenance=provenance)
@@ -249,37 +415,23 @@ def export_controller(model: Model | Tree, out_dir: str, *, extractor: str = "pl
     tmp = tempfile.mkdtemp(prefix=".export-", dir=parent)
     os.chmod(tmp, 0o755)
     try:
-        pkg = os.path.join(tmp, "emu_controller")
+        pkg = os.path.join(tmp, PACKAGE_NAME)
         os.makedirs(pkg)
-        for fn in ("__init__.py", "runtime.py"):
-            with open(os.path.join(TEMPLATE, "emu_controller", fn)) as f:
-                src = f.read().replace("@VERSION@", PACKAGE_VERSION)
-            with open(os.path.join(pkg, fn), "w") as f:
-                f.write(src)
-        sources = {}
-        for mod, rel in COPIED_MODULES.items():
-            with open(os.path.join(_ROOT, rel)) as f:
-                src = f.read()
-            _refuse_stack_imports(src, rel)
-            _check_module_imports(src, rel)
-            head = f"# Copied from {rel} by cloning.deploy.export. Do not edit.\n"
-            with open(os.path.join(pkg, mod + ".py"), "w") as f:
-                f.write(head + src)
-            sources[mod] = {"from": rel, "sha256": hashlib.sha256(src.encode()).hexdigest()}
-        with open(os.path.join(TEMPLATE, "pyproject.toml")) as f:
-            pyproject = f.read().replace("@VERSION@", PACKAGE_VERSION)
-        with open(os.path.join(tmp, "pyproject.toml"), "w") as f:
-            f.write(pyproject)
         write_model_file(os.path.join(pkg, "model.json"), payload)
-        _self_check(pkg)
-        wheel = _write_wheel(pkg, os.path.join(tmp, "dist"), PACKAGE_VERSION)
+        sources = _write_code(pkg)
         with open(os.path.join(pkg, "model.json"), "rb") as f:
-            model_sha = hashlib.sha256(f.read()).hexdigest()
-        info = {"package": "emu_controller", "version": PACKAGE_VERSION, "wheel": os.path.relpath(wheel, tmp),
-                "model_file_sha256": model_sha, "extractor": extractor, "learner": payload["learner"],
+            model_sha = hashlib.file_digest(f, "sha256").hexdigest()
+        code_sha = _code_sha(sources)
+        version = version or f"{PACKAGE_VERSION}+m{model_sha[:12]}.c{code_sha[:8]}"
+        info = {"package": PACKAGE_NAME, "name": name, "version": version,
+                "wheel": os.path.join("dist", f"{_dist_info_stem(name, version)}-py3-none-any.whl"),
+                "model_file_sha256": model_sha, "code_sha256": code_sha,
+                "dataset_sha256": payload["provenance"].get("dataset_sha256"), "emu_version": emu_version(),
+                "git_commit": git_commit(), "extractor": extractor, "learner": payload["learner"],
                 "stuck": payload["stuck"], "modules": sources, "provenance": payload["provenance"]}
-        with open(os.path.join(tmp, "export.json"), "w") as f:
-            json.dump(info, f, indent=1, sort_keys=True)
+        _write_identity(tmp, info)
+        _self_check(pkg, version)
+        atomic_write_json(os.path.join(tmp, "export.json"), info, indent=1, sort_keys=True)
         if os.path.exists(out_dir):
             shutil.rmtree(out_dir)
         os.replace(tmp, out_dir)
