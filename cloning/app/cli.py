@@ -75,6 +75,9 @@ def add_pipeline_arguments(p: argparse.ArgumentParser, dagger_command: bool = Fa
     d = lambda field, none="none": _config_default(field, none, base)
     p.add_argument("--out", default="out/dagger" if dagger_command else "out/pipeline", metavar="DIR",
                    help="output folder (resumable)")
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="start from a written configuration (a run's config.json, or a JSON object of "
+                        "PipelineConfig settings); the other flags override it (default: none)")
     p.add_argument("--full", action="store_true",
                    help=f"the paper's sizes ({full.eval_episodes} episodes per controller; GPU, backend mjx)")
     p.add_argument("--backend", choices=BACKENDS, default=None,
@@ -149,13 +152,30 @@ def _add_dagger_arguments(p: argparse.ArgumentParser, d, dagger_command: bool) -
                    + d("dagger_weighting"))
 
 
+def _read_config(path: str) -> PipelineConfig:
+    """--config FILE: a run's config.json (its "pipeline" entry) or a bare settings object."""
+    import json
+
+    try:
+        with open(path) as f:
+            doc = json.load(f)
+    except (OSError, ValueError) as e:
+        raise ValueError(f"--config: cannot read {path!r} as JSON: {e}") from None
+    try:
+        return PipelineConfig.from_dict(doc["pipeline"] if isinstance(doc, dict) and "pipeline" in doc else doc)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"--config: {path!r}: {e}") from None
+
+
 def cmd_pipeline(args: argparse.Namespace) -> int:
     """The main job: terrains -> instructor -> dataset -> J48 -> export -> evaluation -> report."""
     import dataclasses
 
     from cloning.app.pipeline import run_pipeline
 
-    cfg = PipelineConfig.full() if args.full else (
+    if args.config is not None and args.full:
+        raise ValueError("--config and --full: give one starting configuration")
+    cfg = _read_config(args.config) if args.config is not None else PipelineConfig.full() if args.full else (
         PipelineConfig.small_dagger() if args.command == "dagger" else PipelineConfig())
     overrides = {k: v for k, v in {
         "train_terrains": args.train_terrains, "eval_episodes": args.episodes, "backend": args.backend,

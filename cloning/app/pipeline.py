@@ -169,6 +169,19 @@ class PipelineConfig:
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
+    @classmethod
+    def from_dict(cls, d: dict) -> "PipelineConfig":
+        """The configuration `to_dict` wrote (config.json's "pipeline"; lists back to tuples);
+        an unknown key is refused, a missing one takes its default."""
+        if not isinstance(d, dict):
+            raise ValueError(f"PipelineConfig: expected a JSON object of settings, got {type(d).__name__}")
+        fields = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - fields)
+        if unknown:
+            raise ValueError(f"PipelineConfig: unknown settings {unknown} (known: {', '.join(sorted(fields))})")
+        tuples = ("select_fractions", "footprint", "extractors", "stuck_variants", "dagger_beta")
+        return cls(**{k: tuple(v) if k in tuples and isinstance(v, list) else v for k, v in d.items()})
+
 
 def _log(msg: str) -> None:
     print(f"[emu] {msg}", flush=True)

@@ -256,3 +256,19 @@ def test_bad_input_is_one_line_naming_the_flag_or_file_with_status_2(tmp_path):
             wrong.append((" ".join(args[:4]), r.returncode, r.stderr[-400:]))
     assert not wrong, wrong
     assert not os.path.exists(tmp_path / "p") and not os.path.exists(tmp_path / "drive")  # refused before any work
+
+
+def test_config_reads_back_what_a_run_wrote(tmp_path):
+    """--config FILE starts from a written config.json; other flags override it; bad files are one line."""
+    import json
+
+    from cloning.app.cli import _read_config
+    from cloning.app.pipeline import PipelineConfig
+
+    cfg = PipelineConfig(train_terrains=3, extractors=("block_patterns",), dagger_beta=(0.25, 0.1), footprint=None)
+    (tmp_path / "config.json").write_text(json.dumps({"pipeline": cfg.to_dict(), "train_seeds": [1]}))
+    assert _read_config(str(tmp_path / "config.json")) == cfg
+    (tmp_path / "bad.json").write_text(json.dumps({"pipeline": {"train_terrain": 3}}))
+    r = subprocess.run([sys.executable, "-m", "cloning.app.cli", "pipeline", "--config", str(tmp_path / "bad.json")],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 2 and "unknown settings ['train_terrain']" in r.stderr and "Traceback" not in r.stderr
