@@ -319,10 +319,14 @@ def summary_markdown(rows: list[dict], tests: list[dict], *, rules: Mapping[str,
     return "\n".join(out) + "\n"
 
 
+LABEL_COUNTS = ("states", "labelled", "budget", "exhausted")  # a DAgger iteration's label counts
+
+
 def dagger_rows(results: Mapping[str, EpisodeResults], curves: Mapping[str, Sequence[dict]]) -> list[dict]:
     """One dict per (tree, DAgger iteration): tree, iteration, controller, examples,
-    leaves, the labels counts, selection_rate, shipped, and the held-out n, successes,
-    rate, ci_low, ci_high (95 % Wilson) and a count per outcome.
+    leaves, the label counts (labels_states, labels_labelled, labels_budget,
+    labels_exhausted), selection_rate, shipped, and the held-out n, successes, rate,
+    ci_low, ci_high (95 % Wilson) and a count per episode outcome.
 
     curves: tree label -> entries {"iteration", "controller" (its name in `results`),
     "examples", "leaves", "states", "labelled", "budget", "exhausted", "selection_rate",
@@ -334,7 +338,9 @@ def dagger_rows(results: Mapping[str, EpisodeResults], curves: Mapping[str, Sequ
             if r is None:
                 raise ValueError(f"dagger: no results for {c['controller']!r}")
             lo, hi = wilson_interval(r.successes, r.n)
-            rows.append({"tree": tree, **c, "n": r.n, "successes": r.successes, "rate": r.successes / max(r.n, 1),
+            # the label counts as labels_*: "budget" is also an episode outcome (the step budget)
+            lab = {(f"labels_{k}" if k in LABEL_COUNTS else k): v for k, v in c.items()}
+            rows.append({"tree": tree, **lab, "n": r.n, "successes": r.successes, "rate": r.successes / max(r.n, 1),
                          "ci_low": lo, "ci_high": hi, **r.breakdown()})
     return rows
 
@@ -353,9 +359,9 @@ def dagger_markdown(rows: Sequence[dict]) -> list[str]:
            "selection success | held-out success | 95 % interval | flipped | stuck | left corridor | step budget |",
            "|---|---:|---:|---:|---:|---:|---|---:|---:|---|---:|---:|---:|---:|"]
     for r in rows:
-        lab = "-" if r.get("states") is None else f"{r['states']}"
-        ok = "-" if r.get("labelled") is None else f"{r['labelled']}"
-        nop = "-" if r.get("budget") is None else f"{r['budget']} / {r['exhausted']}"
+        lab = "-" if r.get("labels_states") is None else f"{r['labels_states']}"
+        ok = "-" if r.get("labels_labelled") is None else f"{r['labels_labelled']}"
+        nop = "-" if r.get("labels_budget") is None else f"{r['labels_budget']} / {r['labels_exhausted']}"
         sel = "-" if r.get("selection_rate") is None else _pct(r["selection_rate"])
         mark = " (shipped)" if r.get("shipped") else ""
         it = "more data alone" if r["iteration"] is None else r["iteration"]

@@ -161,5 +161,8 @@ def test_pipeline_with_dagger_reports_each_iteration_and_more_data_alone(tmp_pat
     # iteration 1 adds its labelled rows to the demonstrations; "more data" adds as many demonstrated ones
     rows = D._load_iteration(str(tmp_path / "dagger" / "planes_deviations" / "iter-01.parquet")).table.num_rows
     assert curve[1]["examples"] == curve[0]["examples"] + rows
+    it1 = D._load_iteration(str(tmp_path / "dagger" / "planes_deviations" / "iter-01.parquet")).summary()
+    assert results["dagger"][1]["labels_labelled"] == it1["labelled"] == rows
+    assert results["dagger"][1]["labels_budget"] == it1["budget"] and results["dagger"][0]["labels_budget"] is None
     more = json.loads((tmp_path / "models" / "more-data-planes_deviations" / "export.json").read_text())["provenance"]
     assert more["more_data"]["examples"] == rows == curve[2]["examples"] - curve[0]["examples"]
