@@ -45,7 +45,6 @@ import numpy as np
 from cloning.app.pipeline import (
     _clone,
     _evaluate,
-    _file_sha,
     _Fit,
     _fit_table,
     _log,
@@ -309,9 +308,21 @@ def _search_config(run: _Run):
     return run.instructor_config().search
 
 
+def _behaviour_sha(package_dir: str) -> str:
+    """sha256 of what makes an exported controller act as it does: its model payload without
+    the provenance (which records, e.g., how many iterations the run was asked for)."""
+    import hashlib
+    import json
+
+    with open(os.path.join(package_dir, "emu_controller", "model.json")) as f:
+        payload = dict(json.load(f)["payload"])
+    payload.pop("provenance", None)
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+
 def _iteration_inputs(run: _Run, dc: DaggerConfig, i: int, package_dir: str, specs, ids) -> dict:
     """What iteration i's collection depends on (its stage fingerprint)."""
-    return {"model": _file_sha(os.path.join(package_dir, "emu_controller", "model.json")),
+    return {"controller": _behaviour_sha(package_dir),
             "terrains": [s.to_json() for s in specs], "ids": [int(x) for x in ids],
             "dagger": {"seed": dc.seed, "beta": dc.beta_at(i)},  # what collection depends on (not the weighting)
             "search": _search_config(run).to_dict(), "backend": run.cfg.backend, "sensor_cell": run.cfg.sensor_cell,
@@ -347,7 +358,9 @@ def run_dagger(run: _Run, dc: DaggerConfig, training: _TrainingSet, extractor: s
     for other in (run.select_specs, run.eval_specs):
         check_disjoint(all_specs, other)
     label = F.EXTRACTORS[extractor].label
-    prov = {**training.provenance[extractor], "dagger": dc.to_dict()}
+    # what the trees depend on (not the number of iterations asked for, nor the pool)
+    prov = {**training.provenance[extractor], "dagger": {k: v for k, v in dc.to_dict().items()
+                                                         if k not in ("iterations", "pool")}}
 
     def export(fit, i):
         return _clone(fit, extractor, True, os.path.join(run.models_dir, f"dagger-{extractor}-{i}"),
