@@ -42,12 +42,12 @@ import os
 
 import numpy as np
 
+from cloning.app import runlog
 from cloning.app.pipeline import (
     _clone,
     _evaluate,
     _Fit,
     _fit_table,
-    _log,
     _Run,
     _TrainingSet,
 )
@@ -337,10 +337,10 @@ def _iteration(run: _Run, dc: DaggerConfig, extractor: str, i: int, package_dir:
     it, reused = run.stages.reuse(f"dagger/{extractor}/{i}", inputs, os.path.join(folder, f"iter-{i:02d}.parquet"),
                                   lambda: collect_iteration(run, package_dir, specs, ids, i, dc, _search_config(run)),
                                   _save_iteration, _load_iteration)
-    s = it.summary()
-    _log(f"    DAgger {i} ({F.EXTRACTORS[extractor].label}): {s['states']} states visited, {s['labelled']} labelled "
-         f"({s['budget']} budget, {s['exhausted']} exhausted), episodes {s['episode_outcomes']}"
-         + (" (finished before)" if reused else ""))
+    s, n = it.summary(), runlog.count
+    runlog.log(run, f"    DAgger {i} ({F.EXTRACTORS[extractor].label}): {n(s['states'])} states visited, "
+               f"{n(s['labelled'])} labelled ({n(s['budget'])} budget, {n(s['exhausted'])} exhausted), "
+               f"episodes: {runlog.outcomes(s['episode_outcomes'])}" + (" (finished before)" if reused else ""))
     return it
 
 
@@ -415,7 +415,8 @@ def more_data(run: _Run, training: _TrainingSet, extractor: str, base: _Fit, tar
         extra = filter_footprint(extra, *cfg.footprint, keep_unknown=True)
     n = min(target, extra.num_rows)
     if n < target:
-        _log(f"    more data: {m} terrains gave {extra.num_rows} examples, fewer than DAgger's {target}: all used")
+        runlog.log(run, f"    more data: {m} terrains gave {extra.num_rows} examples, fewer than DAgger's {target}: "
+                        "all used")
     table = pa.concat_tables([base.table, extra.slice(0, n).replace_schema_metadata(base.table.schema.metadata)])
     fit = _fit_table(table, extractor, cfg.laplace)
     label = F.EXTRACTORS[extractor].label

@@ -26,6 +26,8 @@ The run folder::
 
     out_dir/
       config.json              the exact configuration and seeds
+      run.log                  every `[emu]` line of every run on the folder, with UTC times
+                               (`cloning.app.runlog`; a header line starts each run)
       instruct/                demonstration traces (search.batch, resumable) + manifest
       dataset.parquet          labelled examples (both feature sets), every step
       dataset.<extractor>.arff each tree's training set exactly (footprint filter, fraction), for Weka
@@ -60,6 +62,7 @@ from typing import Callable
 
 import numpy as np
 
+from cloning.app import runlog
 from cloning.core import features as F
 from emu_mjx.files import atomic_target, atomic_write, atomic_write_json
 
@@ -183,8 +186,9 @@ class PipelineConfig:
         return cls(**{k: tuple(v) if k in tuples and isinstance(v, list) else v for k, v in d.items()})
 
 
-def _log(msg: str) -> None:
-    print(f"[emu] {msg}", flush=True)
+def _log(msg: str, run: "_Run | None" = None) -> None:
+    """Print ``[emu] msg``; with `run`, also append it to the run folder's run.log (`runlog.RunLog`)."""
+    runlog.log(run, msg)
 
 
 def _fingerprint(obj) -> str:
@@ -277,6 +281,7 @@ class _Run:
     select_specs: tuple
     eval_specs: tuple
     config: dict  # {"pipeline": cfg.to_dict(), "train_seeds": [...], "eval_seeds": [...]}
+    log: runlog.RunLog | None = None  # out_dir/run.log (None: lines are only printed)
 
     @property
     def models_dir(self) -> str:
@@ -447,8 +452,9 @@ def _evaluate(run: _Run, tag: str, controllers, backend, terrains, seed: int, pr
                                      lambda c=c: _episodes(c, backend, terrains, ec, sense, cfg, progress, compiled),
                                      _save_results, _load_results)
         out[c.name] = r
-        took = "finished before" if reused else f"{time.perf_counter() - t0:.1f} s"
-        _log(f"  {c.name}: {r.successes}/{r.n} reached the goal {r.breakdown()} ({took})")
+        took = "finished before" if reused else runlog.seconds(time.perf_counter() - t0)
+        _log(f"  {c.name}: {runlog.rate(r.successes, r.n)} reached the goal; {runlog.outcomes(r.breakdown())} "
+             f"({took})", run)
     return out
 
 
@@ -472,8 +478,22 @@ def _prepare(cfg: PipelineConfig, out_dir: str, progress: bool) -> _Run:
               "eval_seeds": sorted({int(s.seed) for s in eval_specs})}
     atomic_write_json(os.path.join(out_dir, "config.json"), config)
     os.makedirs(os.path.join(out_dir, "models"), exist_ok=True)
+    log = runlog.RunLog(os.path.join(out_dir, "run.log"))
+    log.header(_run_header(cfg))
     return _Run(cfg, out_dir, progress, _Stages(out_dir), tuple(train_specs), tuple(select_specs),
-                tuple(eval_specs), config)
+                tuple(eval_specs), config, log)
+
+
+def _run_header(cfg: PipelineConfig) -> str:
+    """run.log's first line of a run: the command line and the settings that differ from
+    `PipelineConfig`'s defaults (config.json holds all of them)."""
+    import shlex
+    import sys
+
+    default = PipelineConfig().to_dict()
+    changed = [f"{k}={v}" for k, v in cfg.to_dict().items() if v != default[k]]
+    return (f"run: {shlex.join(sys.argv)}; settings: {', '.join(changed) or 'the defaults'} "
+            f"(all of them in config.json)")
 
 
 def _instruct(run: _Run, folder: str = "instruct", n_terrains: int | None = None, first: int = 0
@@ -485,14 +505,15 @@ def _instruct(run: _Run, folder: str = "instruct", n_terrains: int | None = None
 
     cfg = run.cfg
     n = cfg.train_terrains if n_terrains is None else n_terrains
-    _log(f"1/5 autonomous instructor on {n} training-family terrains from id {first} (seed {cfg.train_seed}, "
-         f"{cfg.backend})" if first else
-         f"1/5 autonomous instructor on {n} training terrains (seed {cfg.train_seed}, {cfg.backend})")
+    _log(f"1/5 autonomous instructor on {runlog.count(n)} training-family terrains from id {first} "
+         f"(seed {cfg.train_seed}, {cfg.backend})" if first else
+         f"1/5 autonomous instructor on {runlog.count(n)} training terrains (seed {cfg.train_seed}, {cfg.backend})",
+         run)
     out = os.path.join(run.out_dir, folder)
     summary = run_batch(out, n, cfg.train_seed, cfg.backend, pool=cfg.instruct_pool, config=run.instructor_config(),
                         progress=run.progress, first_terrain=first)
-    _log(f"    solved {summary.get('solved')}/{summary.get('terrains')} terrains, {summary.get('steps')} steps, "
-         f"{summary.get('expansions')} node expansions")
+    _log(f"    solved {runlog.count(summary.get('solved'))}/{runlog.count(summary.get('terrains'))} terrains, "
+         f"{runlog.count(summary.get('steps'))} steps, {runlog.count(summary.get('expansions'))} node expansions", run)
     shards = sorted(os.path.join(out, "shards", f)
                     for f in os.listdir(os.path.join(out, "shards")) if f.endswith(".parquet"))
     return summary, shards
@@ -505,14 +526,15 @@ def _dataset(run: _Run, shards: list[str], name: str = "dataset"):
     the training sets are written with the trees)."""
     from cloning.learn.dataset import build_dataset, read_dataset, write_dataset
 
-    _log("2/5 dataset: replaying demonstrations through sensors, world model and feature extractors")
+    _log("2/5 dataset: replaying demonstrations through sensors, world model and feature extractors", run)
     dcfg = run.dataset_config()
     inputs = {"shards": [(os.path.basename(f), _file_sha(f)) for f in shards], "config": dataclasses.asdict(dcfg)}
     table, reused = run.stages.reuse(name, inputs, os.path.join(run.out_dir, f"{name}.parquet"),
-                                     lambda: build_dataset(shards, dcfg), write_dataset, read_dataset)
+                                     lambda: build_dataset(shards, dcfg, progress=run.progress), write_dataset,
+                                     read_dataset)
     if reused:
-        _log("    (finished before)")
-    _log(f"    {table.num_rows} examples")
+        _log("    (finished before)", run)
+    _log(f"    {runlog.count(table.num_rows)} examples", run)
     if table.num_rows < 4:
         raise RuntimeError("pipeline: the instructor produced too few examples to learn from; "
                            "raise train_terrains or max_expansions")
@@ -529,27 +551,31 @@ def _select(run: _Run, examples: _Examples) -> tuple[dict, dict]:
     from emu_mjx import build_terrain, make_backend
 
     cfg = run.cfg
-    _log(f"3/5 J48 per extractor; training size chosen on {cfg.select_episodes} selection terrains")
+    _log(f"3/5 J48 per extractor; training size chosen on {runlog.count(cfg.select_episodes)} selection terrains",
+         run)
     terrains = [build_terrain(s) for s in run.select_specs]
     backend = make_backend(cfg.backend, terrains) if terrains else None
     compiled = CompiledEpisodes(backend) if backend is not None else None
     fractions, selection = {}, {}
     for ex in cfg.extractors:
-        curve = []
+        curve, shown = [], []
         for frac in (cfg.select_fractions if backend is not None else (1.0,)):
             c = _clone(_fit(examples, ex, frac, cfg.laplace), ex, True,
                        os.path.join(run.models_dir, f"{ex}-{frac:g}"), f"{F.EXTRACTORS[ex].label} ({frac:g})",
                        {"train_seed": cfg.train_seed, "fraction": frac}, cfg)
-            rate = None
+            rate, res = None, None
             if backend is not None:
-                r = _evaluate(run, "selection", [c.controller], backend, terrains, cfg.select_seed, False, compiled)
-                rate = r[c.controller.name].successes / max(r[c.controller.name].n, 1)
+                r = _evaluate(run, "selection", [c.controller], backend, terrains, cfg.select_seed, run.progress,
+                              compiled)
+                res = r[c.controller.name]
+                rate = res.successes / max(res.n, 1)
+            shown.append(f"{runlog.count(c.examples)} examples -> "
+                         + (runlog.rate(res.successes, res.n) if res is not None else "not evaluated"))
             curve.append({"fraction": frac, "examples": c.examples, "success_rate": rate,
                           "package": c.controller.package_dir, "leaves": c.leaves})
         best = max(curve, key=lambda c: (c["success_rate"] or 0.0, c["examples"]))
         fractions[ex], selection[ex] = best["fraction"], curve
-        _log(f"    {F.EXTRACTORS[ex].label}: " + ", ".join(
-            f"{c['examples']} examples -> {c['success_rate']}" for c in curve) + f"; keep {best['examples']}")
+        _log(f"    {F.EXTRACTORS[ex].label}: " + ", ".join(shown) + f"; keep {runlog.count(best['examples'])}", run)
     atomic_write_json(os.path.join(run.out_dir, "selection.json"), selection)
     return fractions, selection
 
@@ -585,9 +611,9 @@ def _human_instructor(run: _Run) -> _TrainingSet | None:
         raise ValueError(f"human_train_dir: no demonstration traces (*.parquet) in {folder!r}")
     specs = [TerrainSpec.from_json(e.terrain_spec) for f in files for e in table_to_episodes(read_traces(f))]
     check_disjoint(specs, run.eval_specs)
-    table = build_dataset(files, run.dataset_config())
+    table = build_dataset(files, run.dataset_config(), progress=run.progress)
     write_dataset(os.path.join(run.out_dir, "dataset.human.parquet"), table)
-    _log(f"    human demonstrations: {len(files)} runs, {table.num_rows} examples")
+    _log(f"    human demonstrations: {runlog.count(len(files))} runs, {runlog.count(table.num_rows)} examples", run)
     return _TrainingSet("Human", "human-", _Examples(table, None, cfg.train_seed),
                         {ex: 1.0 for ex in cfg.extractors}, {ex: {"instructor": "human"} for ex in cfg.extractors}, {})
 
@@ -600,7 +626,7 @@ def _train_and_export(run: _Run, training: list[_TrainingSet]) -> tuple[list[_Cl
     """Stage train+export, per controller: every instructor x extractor x Robot Stuck
     variant (models/<prefix><extractor>-<stuck|nostuck>); every tree's rules in
     models/rules.txt. Returns (the clones, (package prefix, extractor) -> its `_Fit`)."""
-    _log("4/5 export: numpy-only controller packages")
+    _log("4/5 export: numpy-only controller packages", run)
     clones, fits = [], {}
     for t in training:
         for ex in run.cfg.extractors:
@@ -630,8 +656,9 @@ def _dagger(run: _Run, training: list[_TrainingSet], fits: dict, clones: list[_C
         return [], {}
     dc = DaggerConfig(iterations=cfg.dagger_iterations, terrains=cfg.dagger_terrains, beta=cfg.dagger_beta,
                       weighting=cfg.dagger_weighting)
-    _log(f"4b DAgger: {dc.iterations} iterations x {dc.terrains} fresh terrains per tree (beta {dc.beta}, "
-         f"weighting {dc.weighting})")
+    _log(f"4b DAgger: {dc.iterations} iteration{'s' if dc.iterations > 1 else ''} x {runlog.count(dc.terrains)} "
+         f"fresh terrains per tree (beta "
+         f"{', '.join(f'{b:g}' for b in dc.beta)}, weighting {dc.weighting})", run)
     terrains = [build_terrain(s) for s in run.select_specs]
     backend = make_backend(cfg.backend, terrains) if terrains else None
     compiled = CompiledEpisodes(backend) if backend is not None else None
@@ -662,9 +689,16 @@ def _dagger(run: _Run, training: list[_TrainingSet], fits: dict, clones: list[_C
                  "leaves": extra_clone.leaves, "states": None, "labelled": None, "budget": None, "exhausted": None,
                  "selection_rate": None, "shipped": False, "package": extra_clone.controller.package_dir})
         _log(f"    {F.EXTRACTORS[ex].label}: ship DAgger iteration {shipped} (selection success "
-             + ", ".join(f"{c['iteration']}: {c.get('selection_rate')}" for c in curve) + ")")
+             + ", ".join(f"{c['iteration']}: {_selection_rate(c.get('selection_rate'), len(terrains))}"
+                         for c in curve) + ")", run)
     atomic_write_json(os.path.join(run.out_dir, "dagger", "curves.json"), curves)
     return out, curves
+
+
+def _selection_rate(rate: float | None, n: int) -> str:
+    """A DAgger iteration's success rate on the `n` selection terrains (successes / n, as
+    `select_iteration` computes it) as ``3/6 (50 %)``; "not evaluated" without one."""
+    return "not evaluated" if rate is None else runlog.rate(int(round(rate * n)), n)
 
 
 def _training_arff(run: _Run, t: _TrainingSet, extractor: str, table) -> str:
@@ -693,7 +727,8 @@ def _evaluate_held_out(run: _Run, cloned: list) -> tuple[dict, list]:
     from search.default_mdp import DefaultMDP
 
     cfg = run.cfg
-    _log(f"5/5 evaluation: {cfg.eval_episodes} held-out episodes per controller (seed {cfg.eval_seed})")
+    _log(f"5/5 evaluation: {runlog.count(cfg.eval_episodes)} held-out episodes per controller (seed {cfg.eval_seed})",
+         run)
     terrains = [build_terrain(s) for s in run.eval_specs]
     backend = make_backend(cfg.backend, terrains)
     compiled = CompiledEpisodes(backend)
@@ -712,7 +747,8 @@ def _evaluate_held_out(run: _Run, cloned: list) -> tuple[dict, list]:
         human = load_human_results(cfg.human_dir, step_budget=cfg.step_budget)
         check_disjoint(run.train_specs, human.specs())
         results[human.results.controller] = human.results
-        _log(f"  Human Expert: {human.results.successes}/{human.results.n} recorded runs reached the goal")
+        _log(f"  Human Expert: {runlog.rate(human.results.successes, human.results.n)} recorded runs reached the goal",
+             run)
     return results, terrains
 
 
@@ -733,7 +769,7 @@ def _report(run: _Run, training: list[_TrainingSet], clones: list[_Clone], resul
                        title="emu pipeline: cloned controllers against the paper's baselines",
                        note=f"Backend {cfg.backend}; {cfg.eval_episodes} held-out episodes per controller.",
                        dagger=dagger)
-    _log(f"report: {folder} ({time.perf_counter() - t_start:.0f} s)")
+    _log(f"report: {folder} ({runlog.seconds(time.perf_counter() - t_start)})", run)
     return rep
 
 

@@ -127,7 +127,8 @@ def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], 
       config: episode settings.
       sense: for controllers with `needs_frames`, a function (terrain_index (N,), qpos (N, 11),
         step, active (n,)) -> N sensor frames, None where not active (`cloning.evaluate.cloned.make_sensor`).
-      progress: show a tqdm bar over control cycles.
+      progress: show a tqdm bar over the episodes, advanced as each one ends, with the
+        successes so far.
       record_states: keep every cycle's rest state (`EpisodeResults.qpos`, ``qvel``): the
         states a DAgger iteration has its instructor label.
     """
@@ -151,14 +152,12 @@ def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], 
     outcome = np.array([""] * N, dtype=object)
     steps = np.zeros(N, np.int32)
     state = controller.reset(N)
-    cycles = range(T)
-    if progress:
-        from tqdm import tqdm
+    from tqdm import tqdm
 
-        cycles = tqdm(cycles, desc=controller.name, unit="cycle")
     from emu_mjx.sim import RestState
 
-    for t in cycles:
+    bar = tqdm(total=N, desc=controller.name, unit="episode", disable=not progress)
+    for t in range(T):
         active = np.flatnonzero(outcome == "")
         if len(active) == 0:
             break
@@ -184,9 +183,21 @@ def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], 
             moved = np.hypot(*(poses[active, t + 1, :2] - poses[active, t + 1 - config.stuck_window, :2]).T)
             no_progress = (moved < config.stuck_distance) & (outcome[active] == "")
             outcome[active[no_progress]] = EpisodeOutcome.STUCK.label
+        _count_finished(bar, outcome)
     outcome[outcome == ""] = EpisodeOutcome.BUDGET.label
+    _count_finished(bar, outcome)
+    bar.close()
     return EpisodeResults(controller.name, outcome.astype(str), steps, poses, actions, plain,
                           *(states if states is not None else (None, None)))
+
+
+def _count_finished(bar, outcome: np.ndarray) -> None:
+    """Advance the tqdm `bar` to the episodes that have ended (outcome (N,) strings, ""
+    while going), with the successes so far as its postfix."""
+    done = int(np.sum(outcome != ""))
+    if not bar.disable and done > bar.n:
+        bar.set_postfix(goal=int(np.sum(outcome == SUCCESS)), refresh=False)
+        bar.update(done - bar.n)
 
 
 def terrain_seeds(specs) -> set[int]:

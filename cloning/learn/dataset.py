@@ -262,13 +262,18 @@ def _episodes_of(source):
 
 
 def build_dataset(sources: Iterable, cfg: DatasetConfig = DatasetConfig(), names: Sequence[str] | None = None,
-                  functions: ReplayFunctions | None = None, keep: Sequence | None = None) -> pa.Table:
+                  functions: ReplayFunctions | None = None, keep: Sequence | None = None, *,
+                  progress: bool = False) -> pa.Table:
     """Labelled examples from trace files / TraceFiles / lists of Episodes (see module doc).
     functions: the `ReplayFunctions` of the JAX backend (None: new ones for this call).
     keep: per source, per episode, an (S,) bool mask of the steps that become rows (None:
     all). Every step's frame is fused by the world model in order either way, so a kept
     row's features are those the robot had there: DAgger's unlabelled states (the
-    instructor found no path) are driven through but give no example."""
+    instructor found no path) are driven through but give no example.
+    progress: a tqdm bar over the demonstration steps replayed (every source is read
+    first, for the total)."""
+    from tqdm import tqdm
+
     from emu_mjx.robot import ACTION_NAMES
 
     cols_f = feature_columns(cfg.features)
@@ -278,8 +283,9 @@ def build_dataset(sources: Iterable, cfg: DatasetConfig = DatasetConfig(), names
     functions = ReplayFunctions() if functions is None and cfg.backend == "jax" else functions
     prov = {k: [] for k in PROVENANCE}
     feats, source_meta = [], []
-    for si, src in enumerate(sources):
-        name, eps = _episodes_of(src)
+    loaded = [_episodes_of(src) for src in sources]
+    bar = tqdm(total=sum(e.steps for _, eps in loaded for e in eps), desc="dataset", unit="step", disable=not progress)
+    for si, (name, eps) in enumerate(loaded):
         if names is not None:
             name = names[si]
         for ei, e in enumerate(eps):
@@ -288,6 +294,7 @@ def build_dataset(sources: Iterable, cfg: DatasetConfig = DatasetConfig(), names
             if S_ == 0:
                 continue
             bp, pd, fl = replay_episode(e, cfg, functions)
+            bar.update(S_)
             rows = np.ones(S_, bool) if keep is None else np.asarray(keep[si][ei], bool)
             if rows.shape != (S_,):
                 raise ValueError(f"keep[{si}][{ei}]: expected an ({S_},) bool mask, got shape {rows.shape}")
@@ -308,6 +315,7 @@ def build_dataset(sources: Iterable, cfg: DatasetConfig = DatasetConfig(), names
             prov["action"].append(act.astype(np.int8))
             prov["action_name"] += [ACTION_NAMES[int(a)] for a in act]
             prov["flags"].append(fl)
+    bar.close()
     types = {"trace": pa.string(), "episode": pa.int32(), "terrain_id": pa.int64(), "step": pa.int32(),
              "instructor": pa.string(), "footprint": pa.float64(), "terrain_seed": pa.int64(), "seed": pa.int64(),
              "sensor_seed": pa.int64(), "action": pa.int8(), "action_name": pa.string(), "flags": pa.int32()}
