@@ -392,13 +392,15 @@ def select_iteration(run: _Run, curve: list[dict], backend, terrains, compiled) 
     return max(curve, key=lambda c: (c["selection_rate"], -c["iteration"]))["iteration"]
 
 
-def more_data(run: _Run, training: _TrainingSet, extractor: str, base: _Fit, target: int):
-    """The "more data alone" comparison: the plain clone retrained on the demonstrations
-    plus `target` more instructor examples (as many as DAgger added), demonstrated on
-    training-family terrains from id ``train_terrains`` on (DAgger's terrains first, then
-    the next ones). The number of terrains is 1.3 x `target` over the demonstrations'
-    examples per terrain; where they give fewer examples than `target`, all are used (the
-    log and the returned count say so). Returns (the exported `_Clone`, extra examples)."""
+def more_data(run: _Run, training: _TrainingSet, bases: dict, targets: dict) -> dict:
+    """The "more data alone" comparison: each plain clone (`bases`: extractor -> `_Fit`)
+    retrained on its demonstrations plus `targets[extractor]` more instructor examples (as
+    many as DAgger added to it), demonstrated on training-family terrains from id
+    ``train_terrains`` on (DAgger's terrains first, then the next ones), one instructor run
+    for all extractors. Its number of terrains is the largest 1.3 x target over the
+    demonstrations' examples per terrain; where they give fewer examples than a target, all
+    are used (the log and the package's provenance say so). Returns extractor -> (the
+    exported `_Clone`, extra examples)."""
     import math
 
     import pyarrow as pa
@@ -407,20 +409,22 @@ def more_data(run: _Run, training: _TrainingSet, extractor: str, base: _Fit, tar
     from cloning.learn.dataset import filter_footprint
 
     cfg = run.cfg
-    per_terrain = max(base.examples / max(cfg.train_terrains, 1), 0.5)
-    m = max(1, math.ceil(1.3 * target / per_terrain))
+    per_terrain = {ex: max(b.examples / max(cfg.train_terrains, 1), 0.5) for ex, b in bases.items()}
+    m = max(1, *(math.ceil(1.3 * targets[ex] / per_terrain[ex]) for ex in bases))
     _summary, shards = _instruct(run, "instruct-more", m, first=cfg.train_terrains)
     extra = _dataset(run, shards, "dataset.more")
     if cfg.footprint:
         extra = filter_footprint(extra, *cfg.footprint, keep_unknown=True)
-    n = min(target, extra.num_rows)
-    if n < target:
-        runlog.log(run, f"    more data: {m} terrains gave {extra.num_rows} examples, fewer than DAgger's {target}: "
-                        "all used")
-    table = pa.concat_tables([base.table, extra.slice(0, n).replace_schema_metadata(base.table.schema.metadata)])
-    fit = _fit_table(table, extractor, cfg.laplace)
-    label = F.EXTRACTORS[extractor].label
-    clone = _clone(fit, extractor, True, os.path.join(run.models_dir, f"more-data-{extractor}"),
-                   f"{training.instructor} / {label} / more data", {**training.provenance[extractor],
-                                                                    "more_data": {"terrains": m, "examples": n}}, cfg)
-    return clone, n
+    out = {}
+    for ex, base in bases.items():
+        n = min(targets[ex], extra.num_rows)
+        if n < targets[ex]:
+            runlog.log(run, f"    more data: {m} terrains gave {extra.num_rows} examples, fewer than DAgger's "
+                            f"{targets[ex]}: all used")
+        rows = extra.slice(0, n).replace_schema_metadata(base.table.schema.metadata)
+        fit = _fit_table(pa.concat_tables([base.table, rows]), ex, cfg.laplace)
+        label = F.EXTRACTORS[ex].label
+        out[ex] = (_clone(fit, ex, True, os.path.join(run.models_dir, f"more-data-{ex}"),
+                          f"{training.instructor} / {label} / more data",
+                          {**training.provenance[ex], "more_data": {"terrains": m, "examples": n}}, cfg), n)
+    return out

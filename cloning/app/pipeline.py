@@ -505,7 +505,7 @@ def _instruct(run: _Run, folder: str = "instruct", n_terrains: int | None = None
 
     cfg = run.cfg
     n = cfg.train_terrains if n_terrains is None else n_terrains
-    _log(f"1/5 autonomous instructor on {runlog.count(n)} training-family terrains from id {first} "
+    _log(f"4c more data alone: the autonomous instructor on {runlog.count(n)} training-family terrains from id {first} "
          f"(seed {cfg.train_seed}, {cfg.backend})" if first else
          f"1/5 autonomous instructor on {runlog.count(n)} training terrains (seed {cfg.train_seed}, {cfg.backend})",
          run)
@@ -526,7 +526,8 @@ def _dataset(run: _Run, shards: list[str], name: str = "dataset"):
     the training sets are written with the trees)."""
     from cloning.learn.dataset import build_dataset, read_dataset, write_dataset
 
-    _log("2/5 dataset: replaying demonstrations through sensors, world model and feature extractors", run)
+    _log(("2/5 dataset" if name == "dataset" else f"4c {name}")
+         + ": replaying demonstrations through sensors, world model and feature extractors", run)
     dcfg = run.dataset_config()
     inputs = {"shards": [(os.path.basename(f), _file_sha(f)) for f in shards], "config": dataclasses.asdict(dcfg)}
     table, reused = run.stages.reuse(name, inputs, os.path.join(run.out_dir, f"{name}.parquet"),
@@ -662,7 +663,7 @@ def _dagger(run: _Run, training: list[_TrainingSet], fits: dict, clones: list[_C
     terrains = [build_terrain(s) for s in run.select_specs]
     backend = make_backend(cfg.backend, terrains) if terrains else None
     compiled = CompiledEpisodes(backend) if backend is not None else None
-    out, curves = [], {}
+    out, curves, targets = [], {}, {}
     for ex in cfg.extractors:
         curve = run_dagger(run, dc, auto, ex, fits[(auto.package_prefix, ex)])
         shipped = select_iteration(run, curve, backend, terrains, compiled) if backend is not None else dc.iterations
@@ -678,19 +679,20 @@ def _dagger(run: _Run, training: list[_TrainingSet], fits: dict, clones: list[_C
              "selection_rate": c.get("selection_rate"), "shipped": c["iteration"] == shipped,
              "package": c["clone"].controller.package_dir} for c in curve]
         out += [c["clone"] for c in curve[1:]]
-        if cfg.dagger_more_data:
-            from cloning.app.dagger import more_data
-
-            base = fits[(auto.package_prefix, ex)]
-            extra_clone, n = more_data(run, auto, ex, base, curve[-1]["examples"] - base.examples)
-            out.append(extra_clone)
-            curves[F.EXTRACTORS[ex].label].append(
-                {"iteration": None, "controller": extra_clone.controller.name, "examples": extra_clone.examples,
-                 "leaves": extra_clone.leaves, "states": None, "labelled": None, "budget": None, "exhausted": None,
-                 "selection_rate": None, "shipped": False, "package": extra_clone.controller.package_dir})
+        targets[ex] = curve[-1]["examples"] - fits[(auto.package_prefix, ex)].examples
         _log(f"    {F.EXTRACTORS[ex].label}: ship DAgger iteration {shipped} (selection success "
              + ", ".join(f"{c['iteration']}: {_selection_rate(c.get('selection_rate'), len(terrains))}"
                          for c in curve) + ")", run)
+    if cfg.dagger_more_data:
+        from cloning.app.dagger import more_data
+
+        for ex, (clone, _n) in more_data(run, auto, {ex: fits[(auto.package_prefix, ex)] for ex in targets},
+                                         targets).items():
+            out.append(clone)
+            curves[F.EXTRACTORS[ex].label].append(
+                {"iteration": None, "controller": clone.controller.name, "examples": clone.examples,
+                 "leaves": clone.leaves, "states": None, "labelled": None, "budget": None, "exhausted": None,
+                 "selection_rate": None, "shipped": False, "package": clone.controller.package_dir})
     atomic_write_json(os.path.join(run.out_dir, "dagger", "curves.json"), curves)
     return out, curves
 

@@ -149,7 +149,8 @@ def test_pipeline_with_dagger_reports_each_iteration_and_more_data_alone(tmp_pat
     from cloning.app.pipeline import run_pipeline
 
     cfg = dataclasses.replace(CFG, train_terrains=2, eval_episodes=2, select_episodes=1, step_budget=5,
-                              dagger_iterations=1, dagger_terrains=1, recordings=0)
+                              dagger_iterations=1, dagger_terrains=1, recordings=0,
+                              extractors=("planes_deviations", "block_patterns"))
     run_pipeline(cfg, str(tmp_path), progress=False)
     summary = (tmp_path / "report" / "summary.md").read_text()
     assert "## DAgger iterations" in summary and "more data alone" in summary
@@ -157,12 +158,15 @@ def test_pipeline_with_dagger_reports_each_iteration_and_more_data_alone(tmp_pat
     curve = json.loads((tmp_path / "dagger" / "curves.json").read_text())["Planes and Deviations"]
     assert [c["iteration"] for c in curve] == [0, 1, None] and sum(c["shipped"] for c in curve) == 1
     results = json.loads((tmp_path / "report" / "results.json").read_text())
-    assert [r["iteration"] for r in results["dagger"]] == [0, 1, None]
+    pd_rows = [r for r in results["dagger"] if r["tree"] == "Planes and Deviations"]
+    assert [r["iteration"] for r in pd_rows] == [0, 1, None] and len(results["dagger"]) == 6
     # iteration 1 adds its labelled rows to the demonstrations; "more data" adds as many demonstrated ones
     rows = D._load_iteration(str(tmp_path / "dagger" / "planes_deviations" / "iter-01.parquet")).table.num_rows
     assert curve[1]["examples"] == curve[0]["examples"] + rows
     it1 = D._load_iteration(str(tmp_path / "dagger" / "planes_deviations" / "iter-01.parquet")).summary()
-    assert results["dagger"][1]["labels_labelled"] == it1["labelled"] == rows
-    assert results["dagger"][1]["labels_budget"] == it1["budget"] and results["dagger"][0]["labels_budget"] is None
+    assert pd_rows[1]["labels_labelled"] == it1["labelled"] == rows
+    assert pd_rows[1]["labels_budget"] == it1["budget"] and pd_rows[0]["labels_budget"] is None
+    bp = json.loads((tmp_path / "dagger" / "curves.json").read_text())["Block Patterns"]
+    assert [c["iteration"] for c in bp] == [0, 1, None]  # one instructor run serves both trees' "more data"
     more = json.loads((tmp_path / "models" / "more-data-planes_deviations" / "export.json").read_text())["provenance"]
     assert more["more_data"]["examples"] == rows == curve[2]["examples"] - curve[0]["examples"]
