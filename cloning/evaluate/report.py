@@ -371,9 +371,9 @@ def dagger_markdown(rows: Sequence[dict]) -> list[str]:
     return out + ["", "![DAgger success by iteration](dagger.png)"]
 
 
-def dagger_chart(rows: Sequence[dict], path: str, baselines: Mapping[str, float] | None = None) -> str:
+def dagger_chart(rows: Sequence[dict], path: str, baselines: Mapping[str, tuple[float, int]] | None = None) -> str:
     """Held-out success rate (%) by DAgger iteration, one line per tree, 95 % Wilson
-    bars; `baselines` (name -> rate) as horizontal lines."""
+    bars; `baselines` (name -> (rate, episodes)) as horizontal lines, their n in the legend."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for k, tree in enumerate(dict.fromkeys(r["tree"] for r in rows)):
@@ -387,9 +387,11 @@ def dagger_chart(rows: Sequence[dict], path: str, baselines: Mapping[str, float]
         for r in rs:
             if r.get("shipped"):
                 ax.plot([r["iteration"]], [100 * r["rate"]], marker="*", ms=14, color="black", ls="none")
-    for k, (name, rate) in enumerate((baselines or {}).items()):
-        ax.axhline(100 * rate, color=f"C{k + 3}", ls="--", lw=1, label=name)
-    ax.set_xlabel("DAgger iteration (0 = plain clone; star = shipped, chosen on the selection terrains)")
+    styles = [("#7f8c8d", "--"), ("#8e44ad", "-."), ("#c0392b", (0, (5, 2, 1, 2))), ("#16a085", (0, (1, 1)))]
+    for k, (name, (rate, n)) in enumerate((baselines or {}).items()):
+        colour, ls = styles[k % len(styles)]
+        ax.axhline(100 * rate, color=colour, ls=ls, lw=1.2, label=f"{name} (n={n})")
+    ax.set_xlabel("DAgger iteration (0 = plain clone; star = shipped, chosen on selection terrains)", fontsize=9)
     ax.set_ylabel("held-out success rate (%), 95 % Wilson")
     ax.set_ylim(0, 105)
     ax.set_xticks(sorted({r["iteration"] for r in rows if r["iteration"] is not None}))
@@ -627,7 +629,7 @@ def write_report(results: Mapping[str, EpisodeResults], out_dir: str, config: di
     paths["success_chart"] = success_chart(rows, os.path.join(out_dir, "success_rate.png"))
     paths["failure_chart"] = failure_chart(rows, os.path.join(out_dir, "failures.png"))
     if drows:
-        base = {r["name"]: r["rate"] for r in rows if r["group"] == "baseline" and r["name"] in BASELINES}
+        base = {r["name"]: (r["rate"], r["n"]) for r in rows if r["group"] == "baseline" and r["name"] in BASELINES}
         paths["dagger_chart"] = dagger_chart(drows, os.path.join(out_dir, "dagger.png"), base)
     for name, text in (rules_text or {}).items():
         paths["rules"].append(_write_text(os.path.join(out_dir, "rules", f"{slug(name)}.txt"), text))
