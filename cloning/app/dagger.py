@@ -411,8 +411,9 @@ def more_data(run: _Run, training: _TrainingSet, bases: dict, targets: dict) -> 
     cfg = run.cfg
     per_terrain = {ex: max(b.examples / max(cfg.train_terrains, 1), 0.5) for ex, b in bases.items()}
     m = max(1, *(math.ceil(1.3 * targets[ex] / per_terrain[ex]) for ex in bases))
-    _summary, shards = _instruct(run, "instruct-more", m, first=cfg.train_terrains)
-    extra = _dataset(run, shards, "dataset.more")
+    # one folder per terrain count: asking for more iterations later asks for more terrains
+    _summary, shards = _instruct(run, f"instruct-more-{m}", m, first=cfg.train_terrains)
+    extra = _dataset(run, shards, f"dataset.more-{m}")
     if cfg.footprint:
         extra = filter_footprint(extra, *cfg.footprint, keep_unknown=True)
     out = {}
