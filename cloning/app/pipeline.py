@@ -674,8 +674,8 @@ def _dagger(run: _Run, training: list[_TrainingSet], fits: dict, clones: list[_C
             out.append(curve[0]["clone"])
         curves[F.EXTRACTORS[ex].label] = [
             {"iteration": c["iteration"], "controller": plain if c["iteration"] == 0 else c["clone"].controller.name,
-             "examples": c["examples"], "leaves": c["leaves"], **{k: (c["summary"] or {}).get(k) for k in
-                                                                  ("states", "labelled", "budget", "exhausted")},
+             "examples": c["examples"], "leaves": c["leaves"],
+             **{f"labels_{k}": (c["summary"] or {}).get(k) for k in ("states", "labelled", "budget", "exhausted")},
              "selection_rate": c.get("selection_rate"), "shipped": c["iteration"] == shipped,
              "package": c["clone"].controller.package_dir} for c in curve]
         out += [c["clone"] for c in curve[1:]]
@@ -691,7 +691,8 @@ def _dagger(run: _Run, training: list[_TrainingSet], fits: dict, clones: list[_C
             out.append(clone)
             curves[F.EXTRACTORS[ex].label].append(
                 {"iteration": None, "controller": clone.controller.name, "examples": clone.examples,
-                 "leaves": clone.leaves, "states": None, "labelled": None, "budget": None, "exhausted": None,
+                 "leaves": clone.leaves, "labels_states": None, "labels_labelled": None, "labels_budget": None,
+                 "labels_exhausted": None,
                  "selection_rate": None, "shipped": False, "package": clone.controller.package_dir})
     atomic_write_json(os.path.join(run.out_dir, "dagger", "curves.json"), curves)
     return out, curves

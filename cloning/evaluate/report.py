@@ -319,9 +319,6 @@ def summary_markdown(rows: list[dict], tests: list[dict], *, rules: Mapping[str,
     return "\n".join(out) + "\n"
 
 
-LABEL_COUNTS = ("states", "labelled", "budget", "exhausted")  # a DAgger iteration's label counts
-
-
 def dagger_rows(results: Mapping[str, EpisodeResults], curves: Mapping[str, Sequence[dict]]) -> list[dict]:
     """One dict per (tree, DAgger iteration): tree, iteration, controller, examples,
     leaves, the label counts (labels_states, labels_labelled, labels_budget,
@@ -329,8 +326,9 @@ def dagger_rows(results: Mapping[str, EpisodeResults], curves: Mapping[str, Sequ
     ci_low, ci_high (95 % Wilson) and a count per episode outcome.
 
     curves: tree label -> entries {"iteration", "controller" (its name in `results`),
-    "examples", "leaves", "states", "labelled", "budget", "exhausted", "selection_rate",
-    "shipped"} (label counts None for iteration 0)."""
+    "examples", "leaves", "labels_states", "labels_labelled", "labels_budget",
+    "labels_exhausted", "selection_rate", "shipped"} (label counts None for iteration 0;
+    prefixed because "budget" is also an episode outcome, the step budget)."""
     rows = []
     for tree, curve in curves.items():
         for c in curve:
@@ -338,9 +336,7 @@ def dagger_rows(results: Mapping[str, EpisodeResults], curves: Mapping[str, Sequ
             if r is None:
                 raise ValueError(f"dagger: no results for {c['controller']!r}")
             lo, hi = wilson_interval(r.successes, r.n)
-            # the label counts as labels_*: "budget" is also an episode outcome (the step budget)
-            lab = {(f"labels_{k}" if k in LABEL_COUNTS else k): v for k, v in c.items()}
-            rows.append({"tree": tree, **lab, "n": r.n, "successes": r.successes, "rate": r.successes / max(r.n, 1),
+            rows.append({"tree": tree, **c, "n": r.n, "successes": r.successes, "rate": r.successes / max(r.n, 1),
                          "ci_low": lo, "ci_high": hi, **r.breakdown()})
     return rows
 
