@@ -149,6 +149,14 @@ class PipelineConfig:
             raise ValueError(f"PipelineConfig.stuck_pf: expected a penalty factor 0 < pf <= 1, got {self.stuck_pf!r}")
         if not isinstance(self.laplace, bool):
             raise ValueError(f"PipelineConfig.laplace: expected True or False, got {self.laplace!r}")
+        self.dagger_config()  # DAgger settings refused before any work, naming the field
+
+    def dagger_config(self):
+        """The `cloning.app.dagger.DaggerConfig` of the dagger_* fields."""
+        from cloning.app.dagger import DaggerConfig
+
+        return DaggerConfig(iterations=self.dagger_iterations, terrains=self.dagger_terrains, beta=self.dagger_beta,
+                            weighting=self.dagger_weighting)
 
     @staticmethod
     def full() -> "PipelineConfig":
@@ -647,7 +655,7 @@ def _dagger(run: _Run, training: list[_TrainingSet], fits: dict, clones: list[_C
     trees: N iterations from the plain clone, the one to ship chosen on the selection
     terrains. Returns (the clones of iterations 1..N, tree label -> its curve for the
     report, iteration 0 being the plain clone with the Robot Stuck rule)."""
-    from cloning.app.dagger import DaggerConfig, run_dagger, select_iteration
+    from cloning.app.dagger import run_dagger, select_iteration
     from cloning.evaluate.episodes_jax import CompiledEpisodes
     from emu_mjx import build_terrain, make_backend
 
@@ -655,8 +663,7 @@ def _dagger(run: _Run, training: list[_TrainingSet], fits: dict, clones: list[_C
     auto = next((t for t in training if t.instructor == "Autonomous"), None)
     if not cfg.dagger_iterations or auto is None:
         return [], {}
-    dc = DaggerConfig(iterations=cfg.dagger_iterations, terrains=cfg.dagger_terrains, beta=cfg.dagger_beta,
-                      weighting=cfg.dagger_weighting)
+    dc = cfg.dagger_config()
     _log(f"4b DAgger: {dc.iterations} iteration{'s' if dc.iterations > 1 else ''} x {runlog.count(dc.terrains)} "
          f"fresh terrains per tree (beta "
          f"{', '.join(f'{b:g}' for b in dc.beta)}, weighting {dc.weighting})", run)

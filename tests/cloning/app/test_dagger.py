@@ -170,3 +170,12 @@ def test_pipeline_with_dagger_reports_each_iteration_and_more_data_alone(tmp_pat
     assert [c["iteration"] for c in bp] == [0, 1, None]  # one instructor run serves both trees' "more data"
     more = json.loads((tmp_path / "models" / "more-data-planes_deviations" / "export.json").read_text())["provenance"]
     assert more["more_data"]["examples"] == rows == curve[2]["examples"] - curve[0]["examples"]
+
+
+def test_bad_dagger_settings_are_refused_before_any_work():
+    for field, value, match in (("dagger_beta", (2.0,), "DaggerConfig.beta"),
+                                ("dagger_iterations", -1, "DaggerConfig.iterations"),
+                                ("dagger_weighting", "heavy", "DaggerConfig.weighting"),
+                                ("dagger_terrains", 0, "DaggerConfig.terrains")):
+        with pytest.raises(ValueError, match=match):
+            PipelineConfig(**{field: value})
