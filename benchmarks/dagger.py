@@ -78,8 +78,11 @@ def main(argv=None) -> int:
     device = gpu_name() if args.backend == "mjx" else cpu_name()
     with tempfile.TemporaryDirectory() as tmp:
         if args.backend == "mjx":
+            t0 = time.perf_counter()
             _iteration(args, os.path.join(tmp, "warm"), 2)
+            print(f"warm-up iteration (2 terrains, compiles MJX): {time.perf_counter() - t0:.1f} s", flush=True)
         run, specs, it, wall = _iteration(args, os.path.join(tmp, "timed"), args.terrains)
+        print(f"iteration: {len(specs)} terrains, {len(it.cycle)} states, {wall:.1f} s", flush=True)
         lab_s, lab = _relabel(args, run, specs, it)
     c = lab.counts()
     row = {"backend": args.backend, "device": device, "terrains": len(specs), "states": c["states"],

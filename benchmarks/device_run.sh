@@ -2,7 +2,7 @@
 # GPU benchmarks in one device call, each part under its own time limit; logs to $OUT.
 # Usage (on the device machine, from the repo root):
 #   PARTS="rollouts features search" bash benchmarks/device_run.sh
-# Parts: rollouts features search instruct evaluation tests (default: rollouts features search),
+# Parts: rollouts features search instruct evaluation dagger tests (default: rollouts features search),
 #   full (`pipeline --full --out $OUT/full` $FULL_ARGS; resumes from a carried out/full).
 set -u
 out="${OUT:-/tmp/emu-bench}"; mkdir -p "$out"
@@ -26,6 +26,8 @@ for part in ${PARTS:-rollouts features search}; do
     instruct) rm -rf /tmp/emu-instruct; run instruct "${INSTRUCT_S:-150}" python3 -m search.batch --terrains "${INSTRUCT_TERRAINS:-64}" \
         --seed 0 --out /tmp/emu-instruct --backend mjx --pool "${INSTRUCT_POOL:-256}" --batch-nodes "${INSTRUCT_K:-16}" \
         --heuristic-weight "${INSTRUCT_WEIGHT:-1}" --no-progress ;;
+    dagger) run dagger "${DAGGER_S:-330}" python3 benchmarks/dagger.py --backend mjx --package "${DAGGER_PACKAGE:?DAGGER_PACKAGE=an exported package}" \
+        --terrains "${DAGGER_TERRAINS:-48}" --pool "${DAGGER_POOL:-1024}" ;;
     full) run full "${FULL_S:-560}" python3 -m cloning.app.cli pipeline --full --out "$out/full" --no-progress ${FULL_ARGS:-} ;;
     evaluation) run evaluation "${EVAL_S:-200}" python3 benchmarks/evaluation.py --no-native --episodes "${EVAL_EPISODES:-500}" \
         ${EVAL_MODEL:+--model "$EVAL_MODEL"} ${EVAL_ONLY_JAX:+--only-jax-loop} ;;

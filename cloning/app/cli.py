@@ -206,6 +206,34 @@ def cmd_dagger(args: argparse.Namespace) -> int:
     return cmd_pipeline(args)
 
 
+def add_stuck_pf_arguments(p: argparse.ArgumentParser) -> None:
+    """`emu stuck-pf` flags."""
+    from cloning.app.stuck_pf import StuckSweepConfig
+
+    d = StuckSweepConfig()
+    p.add_argument("run_dir", metavar="RUN_DIR", help="a finished pipeline run (its config.json and models/)")
+    p.add_argument("--pf", type=_probabilities, default=d.pfs, metavar="PF,...",
+                   help="penalty factors to try (1 = the rule off)")
+    p.add_argument("--terrains", type=int, default=d.terrains, help="validation terrains of the training family")
+    p.add_argument("--first", type=int, default=d.first, help="id of the first validation terrain")
+    p.add_argument("--extractors", type=_extractors, default=None, metavar="NAME,...",
+                   help="trees to sweep (default: the run's extractors)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def cmd_stuck_pf(args: argparse.Namespace) -> int:
+    """The Robot Stuck rule's pf swept on validation terrains (`cloning.app.stuck_pf`)."""
+    import json
+
+    from cloning.app.stuck_pf import StuckSweepConfig, stuck_pf_markdown, sweep_stuck_pf
+
+    sc = StuckSweepConfig(pfs=tuple(args.pf), terrains=args.terrains, first=args.first, extractors=args.extractors)
+    result = sweep_stuck_pf(args.run_dir, sc, progress=not args.no_progress)
+    print("\n".join(stuck_pf_markdown(result)))
+    print("JSON " + json.dumps({"chosen": result["chosen"], "rows": result["rows"]}))
+    return 0
+
+
 def add_export_arguments(e: argparse.ArgumentParser) -> None:
     """`emu export` flags."""
     e.add_argument("--dataset", required=True, help="a dataset Parquet file (cloning.learn.dataset)")
@@ -306,6 +334,8 @@ def build_parser() -> argparse.ArgumentParser:
                  "(resumable)", add_instruct_arguments, run_instruct)
     _add_command(sub, "console", "serve the human instructor console on 127.0.0.1 and record its runs",
                  add_console_arguments, run_console)
+    _add_command(sub, "stuck-pf", "sweep the Robot Stuck rule's penalty factor on validation terrains of a run",
+                 add_stuck_pf_arguments, cmd_stuck_pf)
     _add_command(sub, "export", "train a tree on a dataset and write the numpy-only controller package",
                  add_export_arguments, cmd_export)
     _add_command(sub, "test", "run the repository's test suite with pytest (a source checkout)",

@@ -267,7 +267,8 @@ def _controller_identity(c) -> dict:
     from cloning.evaluate.cloned import ClonedController
 
     if isinstance(c, ClonedController):
-        return {"cloned": _file_sha(c._model_file()), "name": c.name}
+        ident = {"cloned": _file_sha(c._model_file()), "name": c.name}
+        return ident if c.stuck_pf is None else {**ident, "stuck_pf": float(c.stuck_pf)}
     params = None
     if dataclasses.is_dataclass(c):  # its settings: the fields that define it (a simulator it holds does not)
         params = {f.name: dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v
@@ -432,7 +433,7 @@ def _episodes(c, backend, terrains, ec, sense, cfg: PipelineConfig, progress: bo
     from cloning.evaluate.harness import run_episodes
 
     if cfg.backend == "mjx" and isinstance(c, (ClonedController, AlwaysForward)):
-        policy = TreePolicy.from_package(c.package_dir, c.name) if isinstance(c, ClonedController) else TreePolicy()
+        policy = TreePolicy.from_package(c.package_dir, c.name, c.stuck_pf) if isinstance(c, ClonedController) else TreePolicy()
         return run_episodes_jax(policy, backend, terrains, ec, sensor_cell=cfg.sensor_cell, compiled=compiled)
     return run_episodes(c, backend, np.arange(len(terrains)), ec, sense=sense, progress=progress)
 

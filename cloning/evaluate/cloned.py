@@ -72,11 +72,14 @@ class ClonedController:
     Attributes:
       package_dir: folder written by `export_controller`.
       name: label in reports, e.g. "Autonomous / Planes and Deviations / Robot Stuck".
+      stuck_pf: None (the package as it ships) or the Robot Stuck rule's penalty factor to
+        run it with instead, for experiments on pf (the package's files are not changed).
     """
 
     package_dir: str
     name: str
     needs_frames: bool = True
+    stuck_pf: float | None = None
 
     def _model_file(self) -> str:
         return os.path.join(os.path.abspath(self.package_dir), "emu_controller", "model.json")
@@ -84,6 +87,8 @@ class ClonedController:
     def reset(self, batch: int) -> ClonedState:
         runtime = load_runtime(self.package_dir)
         payload = runtime.load_model_file(self._model_file())
+        if self.stuck_pf is not None:
+            payload = {**payload, "stuck": {**payload["stuck"], "pf": float(self.stuck_pf)}}
         return ClonedState(tuple(runtime.Controller(payload) for _ in range(batch)), np.full(batch, -1, np.int32))
 
     def act(self, state: ClonedState, obs):

@@ -59,9 +59,10 @@ class TreePolicy:
     feature_settings: dict | None = dataclasses.field(default=None, compare=False)
 
     @staticmethod
-    def from_package(package_dir: str, name: str | None = None) -> "TreePolicy":
+    def from_package(package_dir: str, name: str | None = None, stuck_pf: float | None = None) -> "TreePolicy":
         """The policy of an exported controller package (`cloning.deploy.export`), its model file
-        checked by the package's own loader (checksum, schema, feature spec)."""
+        checked by the package's own loader (checksum, schema, feature spec); ``stuck_pf``
+        overrides the rule's penalty factor (as `ClonedController.stuck_pf`)."""
         import os
 
         from cloning.core.stuck import StuckParams
@@ -72,6 +73,8 @@ class TreePolicy:
         payload = runtime.load_model_file(os.path.join(package_dir, "emu_controller", "model.json"))
         st = dict(payload["stuck"])
         enabled = bool(st.pop("enabled"))
+        if stuck_pf is not None:
+            st["pf"] = float(stuck_pf)
         return TreePolicy(tree_from_dict(payload["tree"]), payload["extractor"], payload["missing"],
                           StuckParams(**st) if enabled else None, name or os.path.basename(package_dir),
                           payload["feature_spec"]["settings"])

@@ -137,3 +137,18 @@ def test_the_jax_loop_records_the_rules_changes_as_the_harness_does(wall, wall_m
     assert list(harness.outcome) == list(on.outcome)
     np.testing.assert_array_equal(harness.actions, on.actions)
     np.testing.assert_array_equal(harness.plain_actions, on.plain_actions)
+
+
+def test_pf_override_drives_as_a_package_exported_with_that_pf(wall, forward_leaf, tmp_path):
+    """`ClonedController.stuck_pf` (what `emu stuck-pf` sweeps) runs a pf = 0.5 package exactly
+    as a package exported with pf = 0.8 runs, on both evaluation paths."""
+    terrain, backend = wall
+    ref, cfg = _drive(wall, forward_leaf, tmp_path, stuck_on=True, pf=0.8)
+    pkg = export_controller(forward_leaf, str(tmp_path / "pkg-override"), extractor="planes_deviations",
+                            stuck=StuckParams(pf=0.5))
+    over = run_episodes(ClonedController(pkg, "forward leaf", stuck_pf=0.8), backend, np.zeros(1, int), cfg,
+                        sense=make_sensor([terrain], cell=0.01, seed=0))
+    np.testing.assert_array_equal(over.actions, ref.actions)
+    assert over.outcome[0] == ref.outcome[0] == "stuck"
+    assert TreePolicy.from_package(pkg, stuck_pf=0.8).stuck == StuckParams(pf=0.8)
+    assert TreePolicy.from_package(pkg).stuck == StuckParams(pf=0.5)

@@ -1,0 +1,45 @@
+"""`emu stuck-pf`: the choice rule and the validation terrains (the sweep's episodes are the
+harness's; the pf override is held against an exported package in test_stuck_rule.py)."""
+
+import pytest
+
+from cloning.app.pipeline import PipelineConfig
+from cloning.app.stuck_pf import StuckSweepConfig, _validation_terrains, choose_pf, stuck_pf_markdown
+from emu_mjx import random_sequence_specs
+from search.batch import terrain_specs
+
+
+def _row(extractor, pf, successes, stuck, n=100):
+    return {"extractor": extractor, "pf": pf, "n": n, "successes": successes,
+            "outcomes": {"goal": successes, "stuck": stuck, "left_corridor": n - successes - stuck},
+            "decisions": 1000, "changed": 10}
+
+
+def test_choice_most_successes_then_fewer_stuck_then_larger_pf():
+    rows = [_row("a", 1.0, 50, 30), _row("a", 0.5, 55, 20), _row("a", 0.2, 55, 18),
+            _row("b", 1.0, 40, 30), _row("b", 0.8, 42, 25), _row("b", 0.5, 42, 25)]
+    assert choose_pf(rows) == {"a": 0.2, "b": 0.8}
+
+
+def test_markdown_marks_the_choice_and_tests_stuck_against_the_rule_off():
+    rows = [_row("a", 1.0, 50, 40), _row("a", 0.3, 60, 10)]
+    lines = stuck_pf_markdown({"rows": rows, "chosen": choose_pf(rows)})
+    assert "| a | 0.3 (chosen) | 100 |" in lines[3]
+    p = float(lines[3].split("|")[7])
+    assert p < 0.001  # 10 vs 40 stuck of 100
+
+
+def test_validation_terrains_are_fresh_training_family_terrains():
+    cfg = PipelineConfig(train_terrains=6, eval_episodes=8, select_episodes=4)
+    specs = _validation_terrains(cfg, StuckSweepConfig(terrains=5, first=20))
+    assert specs == terrain_specs(25, cfg.train_seed)[20:]
+    eval_seeds = {s.seed for s in random_sequence_specs(8, cfg.eval_seed)}
+    assert not eval_seeds & {s.seed for s in specs}
+    with pytest.raises(ValueError, match="inside the run's 6 training terrains"):
+        _validation_terrains(cfg, StuckSweepConfig(terrains=5, first=3))
+
+
+@pytest.mark.parametrize("bad", [dict(pfs=()), dict(pfs=(0.0,)), dict(pfs=(1.5,)), dict(terrains=0), dict(first=-1)])
+def test_bad_sweep_settings_are_refused(bad):
+    with pytest.raises(ValueError, match="StuckSweepConfig"):
+        StuckSweepConfig(**bad)
