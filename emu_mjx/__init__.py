@@ -13,6 +13,7 @@ from emu_mjx.terrain import (
     grid_spec_from_file,
     irregular_spec,
     random_sequence_specs,
+    rubble_heights,
     sequence_spec,
     stepfield_spec,
 )
@@ -37,6 +38,7 @@ __all__ = [
     "irregular_spec",
     "make_backend",
     "random_sequence_specs",
+    "rubble_heights",
     "sequence_spec",
     "stepfield_spec",
 ]

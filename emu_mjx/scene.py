@@ -31,10 +31,12 @@ from emu_mjx.robot import RobotParams
 
 __all__ = [
     "PhysicsParams",
+    "boxes_scene_xml",
     "collider_centres",
     "collider_ids",
     "collider_names",
     "collider_offsets",
+    "hfield_scene_xml",
     "quat_to_matrix",
     "robot_mjcf",
     "window_half_width",
@@ -182,10 +184,14 @@ def _header(physics: PhysicsParams) -> str:
 
 def _window_elems(prefix: str, half_width: int, contype: int, block_width: float, mocap: bool) -> list[str]:
     """(2h+1)^2 block boxes of one window: on mocap bodies (MJX) or static world geoms (native)."""
+    return _box_elems(prefix, (2 * half_width + 1) ** 2, contype, block_width, mocap)
+
+
+def _box_elems(prefix: str, n: int, contype: int, block_width: float, mocap: bool) -> list[str]:
+    """n window boxes named prefix_0 ... (sunk, block_width wide until laid)."""
     hb = block_width / 2
     geom = (f'type="box" size="{_f(hb, hb, BLOCK_HALF_HEIGHT)}" contype="{contype}" conaffinity="0" '
             f'friction="{_f(TERRAIN_FRICTION, 0.005, 0.0001)}" rgba="0.75 0.65 0.45 1"')
-    n = (2 * half_width + 1) ** 2
     if mocap:
         return [f'    <body name="{prefix}_{i}" mocap="true" pos="0 0 {SUNK_Z:.6g}"><geom {geom}/></body>'
                 for i in range(n)]
@@ -232,6 +238,36 @@ def windowed_scene_xml(params: RobotParams, physics: PhysicsParams, block_width:
     if static:
         xml = xml.replace('cone="pyramidal"/>', 'cone="pyramidal">\n    <flag midphase="disable"/>\n  </option>', 1)
     return xml
+
+
+def boxes_scene_xml(params: RobotParams, physics: PhysicsParams, cell: float, slots: int,
+                    static: bool = False) -> str:
+    """`windowed_scene_xml` for merged boxes (`emu_mjx.colliders`): `slots` window boxes
+    per collider (win{c}_0 ...), whose positions and sizes are laid per run."""
+    elems = []
+    for c in range(len(params.collider_radii)):
+        elems += _box_elems(f"win{c}", int(slots), 1 << (c + 1), cell, mocap=not static)
+    xml = _scene(params, physics, elems, [1 | (1 << (c + 1)) for c in range(len(params.collider_radii))])
+    return _no_midphase(xml) if static else xml
+
+
+def hfield_scene_xml(params: RobotParams, physics: PhysicsParams, nrow: int, ncol: int,
+                     size: tuple[float, float, float, float]) -> str:
+    """The robot over one height field (`emu_mjx.colliders.HFieldLayout`, elevations laid
+    per run in hfield_data), named "terrain"; it pairs with every collider (bit 1), the
+    floor with none (the field has a flat margin around the grid)."""
+    hf = (f'  <asset><hfield name="terrain" nrow="{int(nrow)}" ncol="{int(ncol)}" size="{_f(*size)}"/></asset>\n'
+          '  <worldbody>')
+    elems = [f'    <geom name="terrain" type="hfield" hfield="terrain" contype="2" conaffinity="0" '
+             f'friction="{_f(TERRAIN_FRICTION, 0.005, 0.0001)}" rgba="0.75 0.65 0.45 1"/>']
+    xml = _scene(params, physics, elems, [2] * len(params.collider_radii))
+    # midphase off: its bounding-volume tree would hold the field where it compiled, not
+    # where each run's terrain puts it (geom_pos)
+    return _no_midphase(xml.replace("  <worldbody>", hf, 1))
+
+
+def _no_midphase(xml: str) -> str:
+    return xml.replace('cone="pyramidal"/>', 'cone="pyramidal">\n    <flag midphase="disable"/>\n  </option>', 1)
 
 
 def collider_names(params: RobotParams) -> list[str]:

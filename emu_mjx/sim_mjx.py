@@ -5,9 +5,16 @@ stacked `TerrainBatch` and, before every physics step, re-places the mocap windo
 boxes under its colliders (see `emu_mjx.scene`). Per-run friction enters through a
 batched ``geom_friction`` (vmap over that model field only); motor gains scale the wheel
 speed targets.
+
+Fine grids (`emu_mjx.colliders`): with merged boxes the window boxes also get per-step
+sizes (a batched ``geom_size``), looked up from one table shared by every run; with a
+height field every run shares one field of all terrains' tiles and moves the field geom
+over its own tile (a per-run ``geom_pos``).
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -15,14 +22,23 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from emu_mjx.colliders import (
+    box_windows,
+    choose_representation,
+    hfield_layout,
+    require_box_windows,
+    unpin_geom_frame,
+)
 from emu_mjx.compiled import CompiledCache
 from emu_mjx.mjx_collision import require_pinned_mjx, sphere_box_contacts
 from emu_mjx.robot import RobotParams
 from emu_mjx.scene import (
     PhysicsParams,
+    boxes_scene_xml,
     collider_centres,
     collider_ids,
     collider_offsets,
+    hfield_scene_xml,
     window_half_width,
     window_positions,
     windowed_scene_xml,
@@ -38,15 +54,37 @@ class MjxBackend(Backend):
     Args:
       terrains: the terrains runs may use (a sequence of `Terrain`, or a `TerrainBatch`).
       robot, physics: robot and simulation parameters (static).
+      representation: "auto", "blocks", "boxes" or "hfield" (`emu_mjx.colliders`; the
+        choice is `self.representation`, the same as the native backend's for the same
+        terrains). A height field sends every candidate contact to the solver (4 per
+        collider), whatever `PhysicsParams.max_contacts` says.
     """
 
-    def __init__(self, terrains, robot: RobotParams = RobotParams(), physics: PhysicsParams = PhysicsParams()):
+    def __init__(self, terrains, robot: RobotParams = RobotParams(), physics: PhysicsParams = PhysicsParams(),
+                 representation: str = "auto"):
         require_pinned_mjx()  # refuse an unpinned mujoco-mjx here, not at the first rollout
         self.robot = robot
         self.physics = physics
         self.terrains = terrains if isinstance(terrains, TerrainBatch) else TerrainBatch.from_terrains(terrains)
         bw = self.terrains.block_width
-        self.mj_model = mujoco.MjModel.from_xml_string(windowed_scene_xml(robot, physics, bw))
+        tb = self.terrains
+        self.representation = choose_representation(tb.blocks, tb.origins, bw, max(robot.collider_radii),
+                                                    representation)
+        self._terrain_args = ()
+        if self.representation == "blocks":
+            self.mj_model = mujoco.MjModel.from_xml_string(windowed_scene_xml(robot, physics, bw))
+        elif self.representation == "boxes":
+            boxes = require_box_windows(tb.blocks, tb.origins, bw, max(robot.collider_radii))
+            self.mj_model = mujoco.MjModel.from_xml_string(boxes_scene_xml(robot, physics, bw, boxes.slots))
+            self._terrain_args = tuple(jnp.asarray(a, t) for a, t in
+                                       ((boxes.geoms, _float()), (boxes.table, jnp.int32), (tb.origins, _float())))
+        else:
+            h = hfield_layout(tb.blocks, tb.origins, bw)
+            scene = hfield_scene_xml(robot, dataclasses.replace(physics, max_contacts=0), h.nrow, h.ncol, h.size)
+            self.mj_model = mujoco.MjModel.from_xml_string(scene)
+            unpin_geom_frame(self.mj_model, "terrain")
+            self.mj_model.hfield_data[:] = h.data
+            self._terrain_args = (jnp.asarray(h.pos, _float()),)
         self.model = mjx.put_model(self.mj_model)
         self._collider_ids = collider_ids(self.mj_model, robot)
         self._offsets = collider_offsets(self.mj_model, self._collider_ids)
@@ -61,7 +99,11 @@ class MjxBackend(Backend):
     def action_fn(self, record_every: int = 0):
         """The pure one-robot rollout, for use inside other JAX programs (vmap, scan, jit):
         f(blocks (ny, nx), origin (2,), qpos0 (11,), qvel0 (10,), targets (2,) rad/s,
-        friction_scale ()) -> (qpos (11,), qvel (10,), trajectory (T, 3) or None)."""
+        friction_scale ()) -> (qpos (11,), qvel (10,), trajectory (T, 3) or None).
+        Block terrain only (`representation == "blocks"`)."""
+        if self.representation != "blocks":
+            raise ValueError(f"action_fn: the one-robot rollout takes a block grid; this backend's terrain is "
+                             f"{self.representation!r} (use representation='blocks' or run_actions)")
         return self._make_one(record_every)
 
     def _make_one(self, record_every: int):
@@ -97,7 +139,52 @@ class MjxBackend(Backend):
 
         return one
 
+    def _make_one_fine(self, record_every: int):
+        """The one-robot rollout on merged boxes or the height field:
+        f(terrain_args, k (), qpos0 (11,), qvel0 (10,), targets (2,), friction_scale ())."""
+        m = self.model
+        physics = self.physics
+        bw = self.terrains.block_width
+        offsets = jnp.asarray(self._offsets)
+        n_drive, n_steps = physics.drive_steps, physics.action_steps
+        cids = jnp.asarray(self._collider_ids)
+        base_friction = m.geom_friction
+        boxes = self.representation == "boxes"
+        mj = self.mj_model
+        # the window boxes: one geom on each mocap body, in mocap order
+        mocap_bodies = np.flatnonzero(mj.body_mocapid >= 0)[np.argsort(mj.body_mocapid[mj.body_mocapid >= 0])]
+        win_ids = jnp.asarray(mj.body_geomadr[mocap_bodies], jnp.int32)
+        field = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, "terrain")
+
+        def one(terrain, k, qpos0, qvel0, targets, friction_scale):
+            with sphere_box_contacts():  # as in _make_one
+                mr = m.replace(geom_friction=base_friction.at[cids, 0].multiply(friction_scale))
+                if not boxes:
+                    mr = mr.replace(geom_pos=mr.geom_pos.at[field].set(terrain[0][k]))
+                d = mjx.make_data(mr).replace(qpos=qpos0, qvel=qvel0)
+                drive = jnp.stack([targets[0], targets[1], targets[0], targets[1]])
+
+                def step(d, t):
+                    ms = mr
+                    if boxes:
+                        centres = collider_centres(d.qpos, offsets, jnp)
+                        pos, size = box_windows(centres[None], *terrain, k[None], bw, jnp)
+                        d = d.replace(mocap_pos=pos[0])
+                        ms = mr.replace(geom_size=mr.geom_size.at[win_ids].set(size[0]))
+                    ctrl = jnp.where(t < n_drive, drive, 0.0)
+                    d = mjx.step(ms, d.replace(ctrl=ctrl))
+                    pose = poses_from_qpos(d.qpos, jnp)[0] if record_every else None
+                    return d, pose
+
+                d, poses = jax.lax.scan(step, d, jnp.arange(n_steps))
+            traj = poses[record_every - 1 :: record_every] if record_every else None
+            return d.qpos, d.qvel, traj
+
+        return one
+
     def _make_rollout(self, record_every: int):
+        if self.representation != "blocks":
+            return jax.vmap(self._make_one_fine(record_every), in_axes=(None, 0, 0, 0, 0, 0))
         one = self._make_one(record_every)
 
         def batched(all_blocks, all_origins, terrain_index, qpos0, qvel0, targets, friction_scale):
@@ -114,9 +201,9 @@ class MjxBackend(Backend):
         pad = lambda a: np.concatenate([np.asarray(a), np.repeat(np.asarray(a)[:1], P - B, 0)]) if P > B else a  # noqa: E731
         fn = self._compiled(int(record_every))
         f = _float()
+        terrain = (self._blocks, self._origins) if self.representation == "blocks" else (self._terrain_args,)
         qpos, qvel, traj = fn(
-            self._blocks,
-            self._origins,
+            *terrain,
             jnp.asarray(pad(terrain_index), jnp.int32),
             jnp.asarray(pad(qpos0), f),
             jnp.asarray(pad(qvel0), f),

@@ -580,6 +580,44 @@ def random_sequence_specs(n: int, seed: int, **kwargs: Any) -> tuple[TerrainSpec
     return tuple(sequence_spec(seed=_seed_from(c), **kwargs) for c in children)
 
 
+def rubble_heights(nx: int = 430, ny: int = 110, cell: float = 0.01, seed: int = 0, *, roughness: float = 0.015,
+                   smoothness: float = 0.08, boulders: int = 40, boulder_height: float = 0.06) -> np.ndarray:
+    """A non-blocky rubble field: smooth noise plus boulders, as a user's scan might be.
+
+    Args:
+        nx, ny: cells along x and y; cell: m, the cell side.
+        seed: PCG64 seed (same seed, same field).
+        roughness: m, standard deviation of the smooth noise (Gaussian, correlation
+            length ``smoothness`` m), shifted so its lowest point is 0.
+        boulders: how many round boulders (spherical caps, radius U(5, 15) cm, height
+            U(0.3, 1) x ``boulder_height`` m) stand on it; they add to the noise.
+    Returns:
+        (ny, nx) float64 heights in m, >= 0.
+    """
+    _check_int(nx, "rubble_heights.nx", minimum=1, maximum=MAX_BLOCKS)
+    _check_int(ny, "rubble_heights.ny", minimum=1, maximum=MAX_BLOCKS)
+    if nx * ny > MAX_BLOCKS:
+        raise ValueError(f"rubble_heights.nx/ny: {nx} x {ny} cells; at most MAX_BLOCKS = {MAX_BLOCKS}")
+    _check_finite(cell, "rubble_heights.cell", minimum=MIN_BLOCK_WIDTH, maximum=MAX_BLOCK_WIDTH)
+    for name, v in (("roughness", roughness), ("smoothness", smoothness), ("boulder_height", boulder_height)):
+        _check_finite(v, f"rubble_heights.{name}", minimum=0.0, maximum=MAX_HEIGHT)
+    _check_int(boulders, "rubble_heights.boulders", minimum=0, maximum=MAX_BLOCKS)
+    rng = np.random.Generator(np.random.PCG64(seed))
+    white = rng.standard_normal((ny, nx))
+    fy = np.fft.fftfreq(ny, d=cell)[:, None]
+    fx = np.fft.rfftfreq(nx, d=cell)[None, :]
+    smooth = np.fft.irfft2(np.fft.rfft2(white) * np.exp(-2 * (np.pi * smoothness) ** 2 * (fx**2 + fy**2)), s=(ny, nx))
+    h = roughness * (smooth - smooth.mean()) / max(float(smooth.std()), 1e-12)
+    h -= h.min()
+    y, x = (np.arange(ny)[:, None] + 0.5) * cell, (np.arange(nx)[None, :] + 0.5) * cell
+    for _ in range(boulders):
+        cx, cy = rng.uniform(0, nx * cell), rng.uniform(0, ny * cell)
+        r, top = rng.uniform(0.05, 0.15), boulder_height * rng.uniform(0.3, 1.0)
+        d2 = (x - cx) ** 2 + (y - cy) ** 2
+        h = h + np.where(d2 < r * r, top * np.sqrt(np.maximum(1 - d2 / (r * r), 0.0)), 0.0)
+    return np.minimum(h, MAX_HEIGHT)
+
+
 def grid_spec_from_file(
     path: str | os.PathLike,
     cell: float,
