@@ -97,7 +97,8 @@ class PipelineConfig:
       instruct_pool: sequences searched together (None: 4 native, 256 MJX); changes
         only speed, not the traces.
       sensor_cell: height-grid cell the simulated range imager casts against (m).
-      recordings: episodes per controller written as rerun recordings.
+      recordings: episodes per controller written as rerun recordings (a success, then
+        failures of each kind: 2 gives one success and one failure where both exist).
       oracle_episodes: held-out episodes of the A* oracle (it plans in the simulator every
         cycle: costly on a CPU, so 0 by default).
       human_dir: the human console's evaluation folder, for the Human Expert baseline
@@ -134,7 +135,7 @@ class PipelineConfig:
     batch_nodes: int = 16
     instruct_pool: int | None = None
     sensor_cell: float = 0.01
-    recordings: int = 1
+    recordings: int = 2
     oracle_episodes: int = 0
     human_dir: str | None = None
     human_train_dir: str | None = None
@@ -765,13 +766,20 @@ def _evaluate_held_out(run: _Run, cloned: list) -> tuple[dict, list]:
 
 def _report(run: _Run, training: list[_TrainingSet], clones: list[_Clone], results: dict, terrains: list,
             t_start: float, dagger: dict | None = None) -> dict:
-    """Stage report: `cloning.evaluate.report` into report/, with the first `recordings`
-    held-out episodes of every controller as rerun recordings. Returns its summary dict."""
-    from cloning.evaluate.report import Recording, write_report
+    """Stage report: `cloning.evaluate.report` into report/, with `recordings` held-out
+    episodes of every controller (a success, then failures: `pick_recordings`) as rerun
+    recordings and the size selection's learning curve. Returns its summary dict."""
+    from cloning.evaluate.harness import EpisodeConfig
+    from cloning.evaluate.human import HUMAN_NAME
+    from cloning.evaluate.report import pick_recordings, selection_curves, write_report
 
     cfg = run.cfg
-    recordings = [Recording(f"{name}, terrain {i}", terrains[i], r.poses[i], r.actions[i], str(r.outcome[i]))
-                  for name, r in results.items() for i in range(min(cfg.recordings, r.n))]
+    # every controller but the Human Expert ran episode i on held-out terrain i (the oracle on the first ones)
+    recordings = pick_recordings(results, terrains, {n: np.arange(r.n) for n, r in results.items() if n != HUMAN_NAME},
+                                 cfg.recordings, episodes=EpisodeConfig(step_budget=cfg.step_budget, seed=cfg.eval_seed),
+                                 sensor_cell=cfg.sensor_cell, packages={c.controller.name: c.controller.package_dir
+                                                                        for c in clones})
+    selection = next((t.notes["selection"] for t in training if t.notes.get("selection")), {})
     config = {**run.config, "wall_time_s": round(time.perf_counter() - t_start, 1)}
     for t in training:
         config.update(t.notes)
@@ -779,7 +787,7 @@ def _report(run: _Run, training: list[_TrainingSet], clones: list[_Clone], resul
     rep = write_report(results, folder, config, {c.controller.name: c.rules for c in clones}, recordings,
                        title="emu pipeline: cloned controllers against the paper's baselines",
                        note=f"Backend {cfg.backend}; {cfg.eval_episodes} held-out episodes per controller.",
-                       dagger=dagger)
+                       dagger=dagger, learning_curve=selection_curves(selection, cfg.select_episodes))
     _log(f"report: {folder} ({runlog.seconds(time.perf_counter() - t_start)})", run)
     return rep
 

@@ -7,6 +7,8 @@ Robot-relative pictures are drawn as in the paper's Fig. 2: forward is up, left 
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import numpy as np
 
 from cloning.core import features as F
@@ -111,9 +113,28 @@ def chassis_half_sizes(robot=None) -> list[float]:
     return [length / 2, width / 2, robot.chassis_size[2] / 2]
 
 
+def drive_blueprint(sensors: bool = True, plots: Sequence[str] = ("features",)):
+    """The rerun blueprint (viewer layout) of a drive: the 3-D world left; right, the range
+    and reflectance images, the world model's height map and the Block Patterns image
+    (``sensors``), then time series of the entities under each of ``plots`` and the text log."""
+    import rerun.blueprint as rrb
+
+    right = []
+    if sensors:
+        right.append(rrb.Grid(rrb.Spatial2DView(origin="sensors/range", name="range (m)"),
+                              rrb.Spatial2DView(origin="sensors/reflectance", name="reflectance"),
+                              rrb.Spatial2DView(origin="world_model/height_map", name="height map (forward up)"),
+                              rrb.Spatial2DView(origin="features/block_patterns", name="Block Patterns")))
+    right += [rrb.TimeSeriesView(origin=p, name=p) for p in plots]
+    right.append(rrb.TextLogView(origin="log", name="actions"))
+    return rrb.Blueprint(rrb.Horizontal(rrb.Spatial3DView(origin="world", name="world"), rrb.Vertical(*right),
+                                        column_shares=[3, 2]), collapse_panels=True)
+
+
 def record_drive(path: str, frames, true_poses=None, terrain=None, grids=None, bps=None, pds=None,
                  params: F.FeatureParams = F.FeatureParams(), max_boxes: int = 20000) -> str:
-    """Write a rerun recording (.rrd) of a drive on one timeline ``step``.
+    """Write a rerun recording (.rrd) of a drive on one timeline ``step``, with its
+    blueprint (`drive_blueprint`).
 
     frames: sequence of single Frames. true_poses: sequence of (p (3,), R (3, 3)) or None
     (then the measured pose at z = base height is drawn). terrain: (heights, cell, origin)
@@ -124,7 +145,7 @@ def record_drive(path: str, frames, true_poses=None, terrain=None, grids=None, b
 
     with atomic_target(path) as tmp:
         rec = rr.RecordingStream("emu_drive")
-        rec.save(tmp)
+        rec.save(tmp, default_blueprint=drive_blueprint(sensors=True, plots=("features", "attitude")))
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         if terrain is not None:
             centres, half, hts = terrain_boxes(*terrain, max_boxes=max_boxes)
@@ -133,37 +154,56 @@ def record_drive(path: str, frames, true_poses=None, terrain=None, grids=None, b
         track = []
         for k, fr in enumerate(frames):
             rec.set_time("step", sequence=k)
-            track.append(_log_drive_step(rec, fr, None if true_poses is None else true_poses[k], track, params))
-            _log_features(rec, None if grids is None else grids[k], None if bps is None else bps[k],
+            if true_poses is not None:
+                p, R = (np.asarray(a, np.float64) for a in true_poses[k])
+            else:
+                pose = np.asarray(fr.pose, np.float64)
+                p, R = np.array([pose[0], pose[1], params.world.base_height]), yaw_matrix(pose[2])
+            track.append(p)
+            log_robot(rec, p, R, track)
+            log_sensors(rec, fr)
+            log_features(rec, None if grids is None else grids[k], None if bps is None else bps[k],
                           None if pds is None else pds[k], params)
         rec.flush()
         rec.disconnect()
     return path
 
 
-def _log_drive_step(rec, fr, true_pose, track, params: F.FeatureParams):
-    """Log the robot, its track and the sensor images of one frame; returns its position (3,)."""
+def yaw_matrix(yaw: float) -> np.ndarray:
+    """(3, 3) rotation about z by ``yaw`` rad (no roll, no pitch)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def log_robot(rec, p, R, track) -> None:
+    """Log the robot's chassis at position p (3,) m with body-to-world rotation R (3, 3),
+    its track so far (list of (3,) positions, p included) and its attitude: roll and
+    pitch (deg) under ``attitude/``."""
     import rerun as rr
 
-    pose = np.asarray(fr.pose, np.float64)
-    if true_pose is not None:
-        p, R = (np.asarray(a, np.float64) for a in true_pose)
-    else:
-        c_, s_ = np.cos(pose[2]), np.sin(pose[2])
-        p = np.array([pose[0], pose[1], params.world.base_height])
-        R = np.array([[c_, -s_, 0], [s_, c_, 0], [0, 0, 1]])
-    rec.log("world/robot", rr.Transform3D(translation=p, mat3x3=R))
+    from emu_mjx.sensors import matrix_to_rpy
+
+    rec.log("world/robot", rr.Transform3D(translation=np.asarray(p, np.float64), mat3x3=np.asarray(R, np.float64)))
     rec.log("world/robot/chassis", rr.Boxes3D(half_sizes=chassis_half_sizes(), colors=[200, 60, 40]))
-    rec.log("world/track", rr.LineStrips3D([np.asarray(track + [p])]))
+    rec.log("world/track", rr.LineStrips3D([np.asarray(track)], colors=[[255, 200, 0]]))
+    roll, pitch, _ = np.rad2deg(matrix_to_rpy(np.asarray(R, np.float64)))
+    rec.log("attitude/roll_deg", rr.Scalars(float(roll)))
+    rec.log("attitude/pitch_deg", rr.Scalars(float(pitch)))
+
+
+def log_sensors(rec, fr) -> None:
+    """Log one sensor frame: the range image (m, 0 = no return), the reflectance image and
+    the common features (measured roll, pitch, ...) under ``features/``."""
+    import rerun as rr
+
     r = np.asarray(fr.range, np.float32)
     rec.log("sensors/range", rr.DepthImage(np.nan_to_num(r, nan=0.0), meter=1.0))
     rec.log("sensors/reflectance", rr.Image((np.clip(np.asarray(fr.reflectance), 0, 1) * 255).astype(np.uint8)))
     for (n, _, _), v in zip(F.COMMON, np.asarray(F.common_features(fr))):
         rec.log(f"features/{n}", rr.Scalars(float(v)))
-    return p
 
 
-def _log_features(rec, grid, bp, pd, params: F.FeatureParams) -> None:
+def log_features(rec, grid, bp, pd, params: F.FeatureParams) -> None:
     """Log the world model's height map and both feature sets of one step (each may be None)."""
     import rerun as rr
 
