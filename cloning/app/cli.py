@@ -218,6 +218,7 @@ def add_stuck_pf_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--first", type=int, default=d.first, help="id of the first validation terrain")
     p.add_argument("--extractors", type=_extractors, default=None, metavar="NAME,...",
                    help="trees to sweep (default: the run's extractors)")
+    p.add_argument("--out", default=None, metavar="FILE", help="the sweep's JSON (default: RUN_DIR/stuck_pf.json)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -228,7 +229,7 @@ def cmd_stuck_pf(args: argparse.Namespace) -> int:
     from cloning.app.stuck_pf import StuckSweepConfig, stuck_pf_markdown, sweep_stuck_pf
 
     sc = StuckSweepConfig(pfs=tuple(args.pf), terrains=args.terrains, first=args.first, extractors=args.extractors)
-    result = sweep_stuck_pf(args.run_dir, sc, progress=not args.no_progress)
+    result = sweep_stuck_pf(args.run_dir, sc, progress=not args.no_progress, out=args.out)
     print("\n".join(stuck_pf_markdown(result)))
     print("JSON " + json.dumps({"chosen": result["chosen"], "rows": result["rows"]}))
     return 0

@@ -79,9 +79,11 @@ def _packages(run_dir: str, cfg, extractors) -> dict[str, str]:
     return out
 
 
-def sweep_stuck_pf(run_dir: str, sc: StuckSweepConfig = StuckSweepConfig(), progress: bool = True) -> dict:
+def sweep_stuck_pf(run_dir: str, sc: StuckSweepConfig = StuckSweepConfig(), progress: bool = True,
+                   out: str | None = None) -> dict:
     """Drive every Robot Stuck package of the pipeline run in ``run_dir`` with each pf of
-    ``sc`` on the validation terrains; writes ``<run_dir>/stuck_pf.json`` and returns it:
+    ``sc`` on the validation terrains; writes ``out`` (default ``<run_dir>/stuck_pf.json``)
+    and returns it:
     {"config", "rows": [{extractor, pf, n, successes, outcomes, changed, decisions, seconds}],
     "chosen": {extractor: pf}}."""
     from cloning.app.pipeline import PipelineConfig, _episodes
@@ -111,22 +113,27 @@ def sweep_stuck_pf(run_dir: str, sc: StuckSweepConfig = StuckSweepConfig(), prog
                          "changed": None if ch is None else ch[1], "seconds": round(time.perf_counter() - t0, 1)})
             print(f"[emu] {extractor}, pf {float(pf):g}: {runlog.rate(r.successes, r.n)} reached the goal; "
                   f"{runlog.outcomes(r.breakdown())}", flush=True)
-    out = {"config": {**dataclasses.asdict(sc), "run_dir": os.path.abspath(run_dir), "train_seed": cfg.train_seed,
+    result = {"config": {**dataclasses.asdict(sc), "run_dir": os.path.abspath(run_dir), "train_seed": cfg.train_seed,
                       "backend": cfg.backend}, "rows": rows, "chosen": choose_pf(rows)}
-    atomic_write_json(os.path.join(run_dir, "stuck_pf.json"), out)
-    return out
+    atomic_write_json(out or os.path.join(run_dir, "stuck_pf.json"), result)
+    return result
 
 
 def choose_pf(rows) -> dict[str, float]:
     """Per extractor, the pf of the most successes on the validation terrains; ties go to
     fewer stuck episodes, then to the larger pf (the nearer the paper's 0.8 and the
-    gentler the rule)."""
-    best = {}
-    for r in rows:
-        key = (r["successes"], -r["outcomes"].get("stuck", 0), r["pf"])
-        if r["extractor"] not in best or key > best[r["extractor"]][0]:
-            best[r["extractor"]] = (key, r["pf"])
-    return {e: pf for e, (_, pf) in best.items()}
+    gentler the rule). Key "pooled": the one pf chosen so over every tree's episodes
+    together (the pipeline has one `PipelineConfig.stuck_pf`), among the pfs every tree ran."""
+    def best(rs):
+        return max(rs, key=lambda r: (r["successes"], -r["outcomes"].get("stuck", 0), r["pf"]))["pf"]
+
+    extractors = sorted({r["extractor"] for r in rows})
+    chosen = {e: best([r for r in rows if r["extractor"] == e]) for e in extractors}
+    common = set.intersection(*({r["pf"] for r in rows if r["extractor"] == e} for e in extractors)) if rows else set()
+    pooled = [{"pf": pf, "successes": sum(r["successes"] for r in rows if r["pf"] == pf),
+               "outcomes": {"stuck": sum(r["outcomes"].get("stuck", 0) for r in rows if r["pf"] == pf)}}
+              for pf in sorted(common)]
+    return {**chosen, "pooled": best(pooled)} if pooled else chosen
 
 
 def stuck_pf_markdown(result: dict) -> list[str]:

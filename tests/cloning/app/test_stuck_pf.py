@@ -18,7 +18,7 @@ def _row(extractor, pf, successes, stuck, n=100):
 def test_choice_most_successes_then_fewer_stuck_then_larger_pf():
     rows = [_row("a", 1.0, 50, 30), _row("a", 0.5, 55, 20), _row("a", 0.2, 55, 18),
             _row("b", 1.0, 40, 30), _row("b", 0.8, 42, 25), _row("b", 0.5, 42, 25)]
-    assert choose_pf(rows) == {"a": 0.2, "b": 0.8}
+    assert choose_pf(rows) == {"a": 0.2, "b": 0.8, "pooled": 0.5}  # 97 successes at 0.5 (and 0.2 absent for b)
 
 
 def test_markdown_marks_the_choice_and_tests_stuck_against_the_rule_off():
