@@ -1,6 +1,7 @@
 """emu_mjx: the simulated Emu robot and its world (terrain, physics backends, sensors)."""
 
 from emu_mjx.robot import ACTION_NAMES, ATOMIC_ACTIONS, RobotParams
+from emu_mjx.robot_logs import RobotLog, read_log_dir
 from emu_mjx.scene import PhysicsParams
 from emu_mjx.sensors import Frame, SensorParams
 from emu_mjx.sim import Outcome, RestState, StepResult, TerrainBatch
@@ -26,6 +27,7 @@ __all__ = [
     "Outcome",
     "PhysicsParams",
     "RestState",
+    "RobotLog",
     "RobotParams",
     "SensorParams",
     "StepResult",
@@ -37,6 +39,7 @@ __all__ = [
     "grid_spec_from_file",
     "irregular_spec",
     "make_backend",
+    "read_log_dir",
     "random_sequence_specs",
     "rubble_heights",
     "sequence_spec",

@@ -8,6 +8,8 @@
     emu instruct --terrains N ...       the autonomous instructor over many terrains
     emu console [--port P]              the human instructor console (a local web page)
     emu export --dataset D --out DIR    J48 on a dataset -> the numpy-only controller package
+    emu sysid --logs DIR                fit robot parameters to robot logs (optax through MJX)
+    emu simreal [--out DIR]             Fig. 5: sim vs a reality proxy, before and after calibration
     emu --version
 
 Each subcommand's code sits with its package and offers ``add_<name>_arguments(parser)``
@@ -28,6 +30,7 @@ import os
 import sys
 
 from cloning.app.pipeline import PipelineConfig
+from cloning.app.simreal import add_simreal_arguments, add_sysid_arguments, run_simreal, run_sysid
 from cloning.console.commands import add_console_arguments, run_console
 from cloning.core.features import EXTRACTORS
 from cloning.learn.learners import TREE_LEARNERS
@@ -339,6 +342,10 @@ def build_parser() -> argparse.ArgumentParser:
                  add_stuck_pf_arguments, cmd_stuck_pf)
     _add_command(sub, "export", "train a tree on a dataset and write the numpy-only controller package",
                  add_export_arguments, cmd_export)
+    _add_command(sub, "sysid", "fit robot parameters to robot logs by gradients through MJX (optax)",
+                 add_sysid_arguments, run_sysid)
+    _add_command(sub, "simreal", "Fig. 5: controllers in nominal sim, a reality PROXY and calibrated sim",
+                 add_simreal_arguments, run_simreal)
     _add_command(sub, "test", "run the repository's test suite with pytest (a source checkout)",
                  add_test_arguments, cmd_test)
     return ap

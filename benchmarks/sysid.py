@@ -1,0 +1,170 @@
+"""System identification through MJX: gradient steps/s and rollouts/s of the differentiable
+rollout against the forward-only rollout of the same batch; optionally a whole fit.
+
+Speed (always): B logged actions from the reality proxy (emu_mjx.reality) on random
+stepfield sequences; per batch size, the forward-only loss (MJX), the loss with its
+gradient over P parameters (forward-mode JVPs under jax.grad, emu_mjx.sysid) and, with
+--backend native, MuJoCo C rollouts of the same actions (no gradient) for comparison.
+
+Fit (--fit-logs N): N proxy logs, fitted from the nominal model by optax Adam and by the
+cross-entropy method; errors of every fitted parameter against the proxy's hidden truth,
+rollouts, wall time, and the Fisher standard errors (identifiability).
+
+    python benchmarks/sysid.py --batch 8,32                   # CPU
+    python benchmarks/sysid.py --batch 256,2048 --fit-logs 200 # one GPU
+
+Prints a table and one JSON line (prefix "JSON ").
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+from _device import cpu_name, gpu_name  # noqa: E402
+
+
+def _logs(n: int, seed: int, params, terrains: str, unmodelled: bool):
+    from emu_mjx import flat_spec, random_sequence_specs
+    from emu_mjx.reality import drive_logs, hidden_reality
+
+    specs = [flat_spec()] * 8 if terrains == "flat" else list(random_sequence_specs(8, seed=777))
+    proxy = hidden_reality(seed, perturb=params, unmodelled=unmodelled)
+    return proxy, drive_logs(proxy, specs, n, seed=seed)
+
+
+def _time(fn, repeats: int) -> tuple[float, float]:
+    t0 = time.perf_counter()
+    fn()
+    first = time.perf_counter() - t0
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return first, float(np.median(ts))
+
+
+def speed_rows(batches, params, repeats: int, backend: str, terrains: str) -> list[dict]:
+    import jax
+
+    from emu_mjx import RobotParams
+    from emu_mjx.scene import PhysicsParams
+    from emu_mjx.sysid import DifferentiableRollout, SysidConfig, log_batch
+
+    rows = []
+    device = gpu_name() or cpu_name()
+    for B in batches:
+        proxy, log = _logs(B, 0, params, terrains, False)
+        cfg = SysidConfig(params=tuple(params))
+        ro = DifferentiableRollout(log.terrains, RobotParams(), PhysicsParams(), cfg)
+        batch = log_batch(log, ro.robot, ro.physics)
+        theta = ro.nominal
+        fwd = lambda: jax.block_until_ready(ro.population_loss(theta[None], batch))  # noqa: E731
+        grad = lambda: jax.block_until_ready(ro.value_and_grad(theta, batch))  # noqa: E731
+        for name, fn in (("mjx forward loss", fwd), (f"mjx loss + gradient ({len(params)} params)", grad)):
+            first, t = _time(fn, repeats)
+            rows.append({"what": name, "device": device, "batch": B, "first_call_s": round(first, 2),
+                         "seconds": round(t, 4), "rollouts_per_s": round(B / t, 1),
+                         "gradient_steps_per_s": round(1 / t, 2) if "gradient" in name else None})
+        if backend == "native":
+            from emu_mjx.sim import RestState
+            from emu_mjx.sim_native import NativeBackend
+            from emu_mjx.terrain import build_terrain
+
+            be = NativeBackend([build_terrain(s) for s in log.terrains])
+            qpos = np.zeros((B, 11))
+            qpos[:, :7] = np.asarray(batch.qpos0[:, :7])
+            keys = np.zeros((B, 2), np.uint32)
+            run = lambda: be.run_actions(log.terrain_id, RestState(qpos, np.zeros((B, 10))), log.action, keys)  # noqa: E731
+            first, t = _time(run, repeats)
+            rows.append({"what": "native forward rollouts", "device": cpu_name(), "batch": B,
+                         "first_call_s": round(first, 2), "seconds": round(t, 4), "rollouts_per_s": round(B / t, 1),
+                         "gradient_steps_per_s": None})
+        print(rows[-1], flush=True)
+    return rows
+
+
+def fit_rows(n_logs: int, params, steps: int, cem_steps: int, terrains: str, unmodelled: bool, seed: int) -> dict:
+    from emu_mjx import RobotParams
+    from emu_mjx.scene import PhysicsParams
+    from emu_mjx.sysid import DifferentiableRollout, SysidConfig, fit_cem, fit_gradient, identifiability
+
+    proxy, log = _logs(n_logs, seed, params, terrains, unmodelled)
+    truth = np.array([getattr(proxy.robot, p) for p in params])
+    cfg = SysidConfig(params=tuple(params), steps=steps)
+    ro = DifferentiableRollout(log.terrains, RobotParams(), PhysicsParams(), cfg)
+    out = {"logs": n_logs, "terrains": terrains, "unmodelled": unmodelled, "params": list(params),
+           "truth": truth.tolist(), "nominal": ro.nominal.tolist()}
+    for key, fit in (("gradient", lambda: fit_gradient(ro, log)), ("cem", lambda: fit_cem(_with_steps(ro, cem_steps), log))):
+        r = fit()
+        out[key] = {"theta": r.theta.tolist(), "loss": r.loss, "rel_error": (np.abs(r.theta - truth) / truth).tolist(),
+                    "rollouts": r.history[-1]["rollouts"], "wall_s": r.history[-1]["wall_s"],
+                    "curve": [(h["rollouts"], h["loss"]) for h in r.history]}
+        print(key, out[key]["theta"], out[key]["rel_error"], out[key]["loss"], flush=True)
+    out["truth_loss"] = float(ro.value_and_grad(truth, _full(ro, log))[0])
+    out["identifiability_at_truth"] = identifiability(ro, log, truth)
+    cem_final = out["cem"]["loss"]
+    reach = [r for r, loss in out["gradient"]["curve"] if loss <= cem_final]
+    out["gradient_rollouts_to_cem_final_loss"] = reach[0] if reach else None
+    return out
+
+
+def _with_steps(ro, steps: int):
+    import dataclasses
+
+    ro2 = object.__new__(type(ro))
+    ro2.__dict__.update(ro.__dict__)
+    ro2.config = dataclasses.replace(ro.config, steps=steps)
+    return ro2
+
+
+def _full(ro, log):
+    from emu_mjx.sysid import log_batch
+
+    return log_batch(log, ro.robot, ro.physics)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--backend", choices=("mjx", "native"), default="mjx",
+                    help="native: also time MuJoCo C rollouts of the same batch (forward only)")
+    ap.add_argument("--batch", default="8,32", help="comma list of batch sizes (logged actions per call)")
+    ap.add_argument("--params", default="friction,motor_torque,chassis_mass,wheel_radius")
+    ap.add_argument("--terrains", choices=("flat", "stepfields"), default="stepfields")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--fit-logs", type=int, default=0, help="also fit this many proxy logs (0: no fit)")
+    ap.add_argument("--fit-steps", type=int, default=40)
+    ap.add_argument("--cem-steps", type=int, default=20)
+    ap.add_argument("--unmodelled", action="store_true", help="the proxy also has a finer time step and solver")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    params = [p for p in args.params.split(",") if p]
+    rows = speed_rows([int(b) for b in args.batch.split(",") if b], params, args.repeats, args.backend, args.terrains)
+    fit = fit_rows(args.fit_logs, params, args.fit_steps, args.cem_steps, args.terrains, args.unmodelled,
+                   args.seed) if args.fit_logs else None
+    print()
+    print("| what | device | batch | first call s (compile) | s per call | rollouts/s | gradient steps/s |")
+    print("|---|---|---:|---:|---:|---:|---:|")
+    for r in rows:
+        g = "" if r["gradient_steps_per_s"] is None else f"{r['gradient_steps_per_s']:.2f}"
+        print(f"| {r['what']} | {r['device']} | {r['batch']} | {r['first_call_s']} | {r['seconds']} | "
+              f"{r['rollouts_per_s']:,.1f} | {g} |")
+    if fit:
+        print()
+        print("| optimiser | " + " | ".join(f"{p} error" for p in params) + " | final loss | rollouts | wall s |")
+        print("|---|" + "---:|" * (len(params) + 3))
+        for k in ("gradient", "cem"):
+            f = fit[k]
+            print(f"| {k} | " + " | ".join(f"{100 * e:.1f} %" for e in f["rel_error"])
+                  + f" | {f['loss']:.3f} | {f['rollouts']} | {f['wall_s']:.1f} |")
+        ident = fit["identifiability_at_truth"]
+        print("Fisher relative SE at the truth: " + ", ".join(
+            f"{p} {100 * s:.2f} %" for p, s in zip(params, ident["relative_se"])))
+    print("JSON " + json.dumps({"benchmark": "sysid", "rows": rows, "fit": fit}))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,449 @@
+"""System identification: fit robot and physics parameters to robot logs by gradients through MJX.
+
+The model: each logged atomic action is replayed in MJX from its logged start pose (the
+chassis put there, wheels braked for `SysidConfig.settle_time`, then the action as the
+backends run it: drive_time of driving, settle_time of braking). The loss is the mean
+squared difference between predicted and logged end poses (x, y, z, roll, pitch, yaw;
+and intermediate poses where the log has them), each divided by its sensor's noise
+(`SensorParams`), so it is a negative log-likelihood up to scale: 1 per component when
+the model is right and only the sensor noise is left (2 for positions, since the start
+reading is noisy too).
+
+Parameters (`PARAMETERS`) enter the compiled MJX model as traced fields, substituted
+with ``Model.replace`` before the steps (`substitute`): friction -> ``geom_friction`` of
+the colliders; motor_torque -> the velocity servos' gain ``actuator_gainprm`` /
+``actuator_biasprm`` (kv = torque / max wheel speed); chassis_mass -> ``body_mass``,
+``body_inertia`` and ``body_invweight0`` of the chassis (scaled; the pole's share is
+scaled with it, a small approximation measured in tests/emu_mjx/test_sysid.py);
+wheel_radius -> the wheel spheres' ``geom_size``, ``geom_rbound`` and the wheels'
+``body_inertia``. Bounds are kept by a transform: a fitted value is
+``lo + (hi - lo) * sigmoid(z)`` and the optimiser moves z.
+
+Gradients: MJX's constraint solver is a ``jax.lax.while_loop``, which reverse mode cannot
+differentiate (and one solver iteration, the loop-free case, changes the physics far
+beyond the effects fitted here). So the rollout's derivative is taken in forward mode,
+one JVP per fitted parameter (a handful), and handed to ``jax.grad`` through a
+``jax.custom_vjp``: ``jax.grad`` of any loss of the predictions works, at the cost of
+1 + P tangent rollouts. The gradient is checked against central finite differences
+(`finite_difference_check`).
+
+Optimisers: optax Adam on z (`fit_gradient`) and, derivative-free, a cross-entropy
+method on the same z and loss (`fit_cem`), with rollouts and wall time counted alike.
+`identifiability` gives the Gauss-Newton (Fisher) standard error of each parameter from
+the logs, and the weakest parameter combination.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from emu_mjx.compiled import CompiledCache
+from emu_mjx.mjx_collision import require_pinned_mjx, sphere_box_contacts
+from emu_mjx.robot import ATOMIC_ACTIONS, RobotParams
+from emu_mjx.robot_logs import RobotLog, pose6_from_qpos, qpos_from_pose6
+from emu_mjx.scene import (
+    PhysicsParams,
+    collider_centres,
+    collider_ids,
+    collider_offsets,
+    window_half_width,
+    window_positions,
+    windowed_scene_xml,
+)
+from emu_mjx.sensors import SensorParams
+from emu_mjx.sim import TerrainBatch
+from emu_mjx.terrain import build_terrain
+
+__all__ = ["PARAMETERS", "SysidConfig", "LogBatch", "DifferentiableRollout", "FitResult", "log_batch",
+           "fit_gradient", "fit_cem", "finite_difference_check", "identifiability", "calibrated_robot",
+           "pose_sigmas"]
+
+# Fitted parameters: RobotParams field -> default bounds as factors of the nominal value.
+PARAMETERS = {"friction": (0.4, 2.0), "motor_torque": (0.4, 2.0), "chassis_mass": (0.5, 2.0),
+              "wheel_radius": (0.8, 1.2)}
+
+
+def pose_sigmas(sensors: SensorParams = SensorParams()) -> tuple[float, ...]:
+    """Noise (1 sigma) of logged x, y, z (m), roll, pitch, yaw (rad) from the sensors."""
+    a = sensors.attitude_sigma_deg
+    return (sensors.tracker_sigma_xy,) * 3 + (math.radians(a[0]), math.radians(a[1]),
+                                              math.radians(sensors.tracker_sigma_yaw_deg))
+
+
+@dataclasses.dataclass(frozen=True)
+class SysidConfig:
+    """Static settings of a fit.
+
+    Attributes:
+      params: RobotParams fields to fit (keys of `PARAMETERS`).
+      bounds: (lo, hi) per param in its units; None: `PARAMETERS` factors x nominal.
+      steps: Adam steps (`fit_gradient`) or CEM iterations (`fit_cem`).
+      learning_rate: Adam's step size in the transformed space z.
+      batch: logged actions per step (0: all; else a random subset each step).
+      settle_time: braked seconds from the logged start pose before the action (s).
+      sigma: noise of x, y, z (m), roll, pitch, yaw (rad); default `pose_sigmas()`.
+      population, elite, cem_std: CEM population, elite count and initial std in z.
+      seed: minibatch and CEM draws.
+    """
+
+    params: tuple[str, ...] = ("friction", "motor_torque")
+    bounds: tuple[tuple[float, float], ...] | None = None
+    steps: int = 40
+    learning_rate: float = 0.15
+    batch: int = 0
+    settle_time: float = 0.2
+    sigma: tuple[float, ...] = pose_sigmas()
+    population: int = 16
+    elite: int = 4
+    cem_std: float = 1.0
+    seed: int = 0
+
+    def __post_init__(self):
+        unknown = [p for p in self.params if p not in PARAMETERS]
+        if not self.params or unknown:
+            raise ValueError(f"SysidConfig.params: expected some of {tuple(PARAMETERS)}, got {self.params!r}")
+        if len(set(self.params)) != len(self.params):
+            raise ValueError(f"SysidConfig.params: a parameter is named twice in {self.params!r}")
+        if self.bounds is not None and (len(self.bounds) != len(self.params)
+                                        or not all(0 < lo < hi for lo, hi in self.bounds)):
+            raise ValueError(f"SysidConfig.bounds: expected one (lo, hi) with 0 < lo < hi per param, got {self.bounds!r}")
+        if len(self.sigma) != 6 or not all(s > 0 for s in self.sigma):
+            raise ValueError(f"SysidConfig.sigma: expected 6 noise levels > 0, got {self.sigma!r}")
+        if self.steps < 1 or self.batch < 0 or not self.learning_rate > 0 or self.settle_time < 0:
+            raise ValueError("SysidConfig: expected steps >= 1, batch >= 0, learning_rate > 0, settle_time >= 0 s")
+        if not 1 <= self.elite < self.population:
+            raise ValueError(f"SysidConfig.elite: expected 1 <= elite < population ({self.population}), got {self.elite}")
+
+    def bounds_for(self, robot: RobotParams) -> np.ndarray:
+        """(P, 2) bounds in the parameters' units."""
+        if self.bounds is not None:
+            return np.asarray(self.bounds, np.float64)
+        return np.array([[getattr(robot, p) * f for f in PARAMETERS[p]] for p in self.params])
+
+
+class LogBatch(NamedTuple):
+    """Logged actions as MJX inputs (a pytree; B rows).
+
+    terrain_index (B,) int32; qpos0 (B, 11) start state; targets (B, 2) wheel speed
+    commands (rad/s, before any scaling); end (B, 6) logged end pose; mid_step (B, K)
+    int32 step of each intermediate pose after the action's start; mid (B, K, 6) logged
+    intermediate poses; mid_mask (B, K, 6) 1 where measured; weight (B,) 1 per real row.
+    """
+
+    terrain_index: jax.Array
+    qpos0: jax.Array
+    targets: jax.Array
+    end: jax.Array
+    mid_step: jax.Array
+    mid: jax.Array
+    mid_mask: jax.Array
+    weight: jax.Array
+
+
+def log_batch(log: RobotLog, robot: RobotParams, physics: PhysicsParams, rows=None) -> LogBatch:
+    """The rows of `log` (all, or `rows`) as a `LogBatch`; the start pose gets a 5 mm lift."""
+    if rows is not None:
+        log = log.take(rows)
+    f = jnp.zeros(()).dtype
+    start = np.array(log.start)
+    start[:, 2] += 0.005
+    qpos0 = np.zeros((len(log), 11))
+    qpos0[:, :7] = qpos_from_pose6(start)
+    speeds = np.array([(a.left, a.right) for a in ATOMIC_ACTIONS]) * robot.max_wheel_speed
+    steps = np.clip(np.round(np.nan_to_num(log.mid_t, nan=0.0) / physics.timestep).astype(np.int32) - 1, 0,
+                    physics.action_steps - 1)
+    mid_mask = np.isfinite(log.mid_pose) & np.isfinite(log.mid_t)[..., None]
+    return LogBatch(jnp.asarray(log.terrain_id, jnp.int32), jnp.asarray(qpos0, f), jnp.asarray(speeds[log.action], f),
+                    jnp.asarray(log.end, f), jnp.asarray(steps, jnp.int32), jnp.asarray(np.nan_to_num(log.mid_pose), f),
+                    jnp.asarray(mid_mask, f), jnp.ones(len(log), f))
+
+
+class _Ids(NamedTuple):
+    colliders: np.ndarray
+    wheels: np.ndarray  # geom ids of the wheel spheres
+    wheel_bodies: np.ndarray
+    chassis: int
+
+
+def substitute(m, robot: RobotParams, ids: _Ids, names, theta):
+    """The MJX model `m` (compiled for `robot`) with fitted values `theta` (P,) of `names`."""
+    for name, v in zip(names, theta):
+        if name == "friction":
+            m = m.replace(geom_friction=m.geom_friction.at[ids.colliders, 0].set(v))
+        elif name == "motor_torque":
+            kv = v / robot.max_wheel_speed
+            m = m.replace(actuator_gainprm=m.actuator_gainprm.at[:, 0].set(kv),
+                          actuator_biasprm=m.actuator_biasprm.at[:, 2].set(-kv))
+        elif name == "chassis_mass":
+            c = ids.chassis
+            s = (m.body_mass[c] + v - robot.chassis_mass) / m.body_mass[c]
+            m = m.replace(body_mass=m.body_mass.at[c].set(m.body_mass[c] * s),
+                          body_inertia=m.body_inertia.at[c].set(m.body_inertia[c] * s),
+                          body_invweight0=m.body_invweight0.at[c].set(m.body_invweight0[c] / s))
+        elif name == "wheel_radius":
+            s = v / robot.wheel_radius
+            m = m.replace(geom_size=m.geom_size.at[ids.wheels, 0].set(v),
+                          geom_rbound=m.geom_rbound.at[ids.wheels].set(v),
+                          body_inertia=m.body_inertia.at[ids.wheel_bodies].set(m.body_inertia[ids.wheel_bodies] * s * s))
+        else:
+            raise ValueError(f"params: unknown parameter {name!r}; expected one of {tuple(PARAMETERS)}")
+    return m
+
+
+def _wrap(a):
+    return (a + jnp.pi) % (2 * jnp.pi) - jnp.pi
+
+
+def _forward_mode(f: Callable):
+    """f(theta (P,), batch) -> array, differentiable by ``jax.grad``: its derivative is
+    taken with one JVP per parameter (reverse mode cannot pass MJX's solver loop)."""
+
+    @jax.custom_vjp
+    def g(theta, batch):
+        return f(theta, batch)
+
+    def fwd(theta, batch):
+        eye = jnp.eye(theta.shape[0], dtype=theta.dtype)
+        y, jac = jax.vmap(lambda t: jax.jvp(lambda th: f(th, batch), (theta,), (t,)), out_axes=(None, -1))(eye)
+        return y, jac
+
+    def bwd(jac, ct):
+        return jnp.tensordot(ct, jac, axes=ct.ndim), None
+
+    g.defvjp(fwd, bwd)
+    return g
+
+
+class DifferentiableRollout:
+    """Logged actions replayed in MJX as a function of fitted parameters.
+
+    Args:
+      terrains: the logs' terrains (`TerrainSpec`s or `Terrain`s), one block width.
+      robot, physics: the nominal model (the fit starts from it; static).
+      config: the fit's settings (which params, noise, settle time).
+    """
+
+    def __init__(self, terrains, robot: RobotParams, physics: PhysicsParams, config: SysidConfig):
+        require_pinned_mjx()
+        built = [build_terrain(t) if not hasattr(t, "blocks") else t for t in terrains]
+        self.terrains = TerrainBatch.from_terrains(built)
+        self.robot, self.physics, self.config = robot, physics, config
+        bw = self.terrains.block_width
+        self.mj_model = mujoco.MjModel.from_xml_string(windowed_scene_xml(robot, physics, bw))
+        self.model = mjx.put_model(self.mj_model)
+        cids = collider_ids(self.mj_model, robot)
+        wheels = cids[:4]
+        self._ids = _Ids(cids, wheels, self.mj_model.geom_bodyid[wheels],
+                         mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_BODY, "chassis"))
+        self._offsets = jnp.asarray(collider_offsets(self.mj_model, cids))
+        self._half_widths = tuple(window_half_width(r, bw) for r in robot.collider_radii)
+        f = jnp.zeros(()).dtype
+        self._blocks, self._origins = jnp.asarray(self.terrains.blocks, f), jnp.asarray(self.terrains.origins, f)
+        self._sigma = jnp.asarray(config.sigma, f)
+        self._fns = CompiledCache(max_size=4)
+        self.nominal = np.array([getattr(robot, p) for p in config.params])
+        self.bounds = config.bounds_for(robot)
+
+    def _one(self, m, blocks, origin, qpos0, targets, mid_step):
+        """(K + 1, 6) poses of one robot at its intermediate steps and at the end."""
+        n_settle = int(round(self.config.settle_time / self.physics.timestep))
+        n_drive, n_steps = self.physics.drive_steps, self.physics.action_steps
+        bw, offsets, hw = self.terrains.block_width, self._offsets, self._half_widths
+        drive = jnp.stack([targets[0], targets[1], targets[0], targets[1]])
+
+        def step(d, t):
+            mocap = window_positions(collider_centres(d.qpos, offsets, jnp), blocks, origin, bw, hw, jnp)
+            ctrl = jnp.where((t >= n_settle) & (t < n_settle + n_drive), drive, 0.0)
+            d = mjx.step(m, d.replace(mocap_pos=mocap, ctrl=ctrl))
+            return d, pose6_from_qpos(d.qpos, jnp)
+
+        d = mjx.make_data(m).replace(qpos=qpos0)
+        d, poses = jax.lax.scan(step, d, jnp.arange(n_settle + n_steps))
+        return jnp.concatenate([poses[n_settle + mid_step], poses[-1:]], 0)
+
+    def predict(self, theta, batch: LogBatch):
+        """(B, K + 1, 6) predicted intermediate and end poses at parameters theta (P,)."""
+        with sphere_box_contacts():  # the exact sphere-box contact while this is traced
+            m = substitute(self.model, self.robot, self._ids, self.config.params, theta)
+            one = lambda k, q, tg, ms: self._one(m, self._blocks[k], self._origins[k], q, tg, ms)  # noqa: E731
+            return jax.vmap(one)(batch.terrain_index, batch.qpos0, batch.targets, batch.mid_step)
+
+    def residuals(self, predicted, batch: LogBatch):
+        """(B, K + 1, 6) noise-normalised differences, 0 where nothing was measured."""
+        logged = jnp.concatenate([batch.mid, batch.end[:, None]], 1)
+        mask = jnp.concatenate([batch.mid_mask, jnp.ones_like(batch.end[:, None])], 1) * batch.weight[:, None, None]
+        diff = predicted - logged
+        diff = jnp.concatenate([diff[..., :3], _wrap(diff[..., 3:])], -1)
+        return diff / self._sigma * mask, mask
+
+    def loss(self, theta, batch: LogBatch):
+        """Mean squared normalised residual (a scalar); ``jax.grad`` works on it."""
+        r, mask = self.residuals(_forward_mode(self.predict)(theta, batch), batch)
+        return jnp.sum(r * r) / jnp.maximum(jnp.sum(mask), 1.0)
+
+    def value_and_grad(self, theta, batch: LogBatch):
+        """(loss, d loss / d theta (P,)), one compiled program per batch shape."""
+        fn = self._fns.get("value_and_grad", lambda _: jax.jit(jax.value_and_grad(self.loss)))
+        return fn(jnp.asarray(theta, self._sigma.dtype), batch)
+
+    def population_loss(self, thetas, batch: LogBatch):
+        """(S,) losses of S parameter vectors thetas (S, P), forward only."""
+        fn = self._fns.get("population", lambda _: jax.jit(
+            lambda th, b: jax.vmap(lambda t: _plain_loss(self, t, b))(th)))
+        return fn(jnp.asarray(thetas, self._sigma.dtype), batch)
+
+    def jacobian(self, theta, batch: LogBatch):
+        """(residuals (B, K+1, 6), d residuals / d log theta (B, K+1, 6, P)), forward mode."""
+        def res_log(u):
+            return self.residuals(self.predict(jnp.exp(u), batch), batch)[0]
+
+        def both(theta, batch):
+            u = jnp.log(theta)
+            eye = jnp.eye(u.shape[0], dtype=u.dtype)
+            return jax.vmap(lambda t: jax.jvp(res_log, (u,), (t,)), out_axes=(None, -1))(eye)
+
+        fn = self._fns.get("jacobian", lambda _: jax.jit(both))
+        return fn(jnp.asarray(theta, self._sigma.dtype), batch)
+
+    # the bounded transform: theta = lo + (hi - lo) * sigmoid(z)
+    def to_theta(self, z):
+        lo, hi = jnp.asarray(self.bounds[:, 0]), jnp.asarray(self.bounds[:, 1])
+        return lo + (hi - lo) * jax.nn.sigmoid(z)
+
+    def to_z(self, theta):
+        lo, hi = self.bounds[:, 0], self.bounds[:, 1]
+        u = np.clip((np.asarray(theta, np.float64) - lo) / (hi - lo), 1e-6, 1 - 1e-6)
+        return np.log(u / (1 - u))
+
+
+def _plain_loss(rollout: DifferentiableRollout, theta, batch: LogBatch):
+    r, mask = rollout.residuals(rollout.predict(theta, batch), batch)
+    return jnp.sum(r * r) / jnp.maximum(jnp.sum(mask), 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class FitResult:
+    """A fit's path. history: one dict per step (step, rollouts so far, wall_s, loss,
+    theta); theta: (P,) the final values; loss: the final loss on all logs."""
+
+    method: str
+    params: tuple[str, ...]
+    theta: np.ndarray
+    loss: float
+    history: list
+
+    def to_dict(self) -> dict:
+        return {"method": self.method, "params": list(self.params), "theta": self.theta.tolist(),
+                "loss": self.loss, "history": self.history}
+
+
+def _subsets(n: int, config: SysidConfig):
+    rng = np.random.default_rng(np.random.SeedSequence([config.seed, 0x51D]))
+    while True:
+        yield None if not config.batch or config.batch >= n else np.sort(rng.choice(n, config.batch, replace=False))
+
+
+def fit_gradient(rollout: DifferentiableRollout, log: RobotLog, theta0=None) -> FitResult:
+    """optax Adam on z (bounded transform) from theta0 (default: nominal), `steps` steps
+    with a cosine-decaying step size; each step's gradient over `batch` logged actions
+    (0: all)."""
+    import optax
+
+    cfg = rollout.config
+    full = log_batch(log, rollout.robot, rollout.physics)
+    z = jnp.asarray(rollout.to_z(rollout.nominal if theta0 is None else theta0), full.end.dtype)
+    # the step size decays (cosine, to 5 %): Adam's steps do not shrink with the gradient
+    opt = optax.adam(optax.cosine_decay_schedule(cfg.learning_rate, cfg.steps, alpha=0.05))
+    state = opt.init(z)
+    history, t0, rollouts = [], time.perf_counter(), 0
+    subsets = _subsets(len(log), cfg)
+    for step in range(cfg.steps):
+        rows = next(subsets)
+        batch = full if rows is None else log_batch(log, rollout.robot, rollout.physics, rows)
+        theta, pullback = jax.vjp(rollout.to_theta, z)
+        loss, g_theta = rollout.value_and_grad(theta, batch)
+        (g_z,) = pullback(g_theta)
+        rollouts += len(batch.weight)
+        history.append({"step": step, "rollouts": rollouts, "wall_s": time.perf_counter() - t0, "loss": float(loss),
+                        "theta": np.asarray(theta).tolist()})
+        updates, state = opt.update(g_z, state)
+        z = optax.apply_updates(z, updates)
+    theta = np.asarray(rollout.to_theta(z), np.float64)
+    final, _ = rollout.value_and_grad(theta, full) if rows is None else (history[-1]["loss"], None)
+    return FitResult("gradient (optax Adam)", cfg.params, theta, float(final), history)
+
+
+def fit_cem(rollout: DifferentiableRollout, log: RobotLog, theta0=None) -> FitResult:
+    """Cross-entropy method on z: `population` draws per iteration from a diagonal Gaussian,
+    refit to the `elite` best; the best draw so far is the estimate. Forward rollouts only."""
+    cfg = rollout.config
+    batch = log_batch(log, rollout.robot, rollout.physics)
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0xCE3]))
+    mean = rollout.to_z(rollout.nominal if theta0 is None else theta0)
+    std = np.full(len(mean), cfg.cem_std)
+    best_z, best = mean, math.inf
+    history, t0, rollouts = [], time.perf_counter(), 0
+    for it in range(cfg.steps):
+        zs = mean + std * rng.standard_normal((cfg.population, len(mean)))
+        zs[0] = best_z if math.isfinite(best) else mean  # keep the incumbent (elitism)
+        thetas = np.asarray(rollout.to_theta(jnp.asarray(zs)))
+        losses = np.asarray(rollout.population_loss(thetas, batch), np.float64)
+        rollouts += cfg.population * len(log)
+        order = np.argsort(np.where(np.isfinite(losses), losses, np.inf))
+        if losses[order[0]] < best:
+            best, best_z = float(losses[order[0]]), zs[order[0]]
+        elite = zs[order[: cfg.elite]]
+        mean, std = elite.mean(0), np.maximum(elite.std(0), 1e-3)
+        history.append({"step": it, "rollouts": rollouts, "wall_s": time.perf_counter() - t0, "loss": best,
+                        "theta": np.asarray(rollout.to_theta(jnp.asarray(best_z))).tolist()})
+    theta = np.asarray(rollout.to_theta(jnp.asarray(best_z)), np.float64)
+    return FitResult("cross-entropy method", cfg.params, theta, best, history)
+
+
+def finite_difference_check(rollout: DifferentiableRollout, batch: LogBatch, theta, rel_step: float = 0.02) -> list:
+    """Per parameter: the ``jax.grad`` derivative of the loss and the central finite
+    difference with step ``rel_step * theta`` (both through the one compiled program)."""
+    theta = np.asarray(theta, np.float64)
+    _, g = rollout.value_and_grad(theta, batch)
+    rows = []
+    for i, name in enumerate(rollout.config.params):
+        h = rel_step * theta[i]
+        up, dn = theta.copy(), theta.copy()
+        up[i] += h
+        dn[i] -= h
+        fd = (float(rollout.value_and_grad(up, batch)[0]) - float(rollout.value_and_grad(dn, batch)[0])) / (2 * h)
+        grad = float(np.asarray(g)[i])
+        rows.append({"param": name, "grad": grad, "fd": fd, "step": h,
+                     "rel_error": abs(grad - fd) / max(abs(fd), 1e-12)})
+    return rows
+
+
+def identifiability(rollout: DifferentiableRollout, log: RobotLog, theta) -> dict:
+    """Gauss-Newton (Fisher) analysis of the logs at theta: the relative standard error of
+    each parameter (1 sigma, fraction of its value) and the weakest parameter direction
+    (in log-parameter space) with its standard error."""
+    batch = log_batch(log, rollout.robot, rollout.physics)
+    _, jac = rollout.jacobian(np.asarray(theta, np.float64), batch)
+    J = np.asarray(jac, np.float64).reshape(-1, len(rollout.config.params))
+    F = J.T @ J
+    w, V = np.linalg.eigh(F)
+    cov = np.linalg.pinv(F)
+    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    weakest = V[:, 0] * np.sign(V[np.argmax(np.abs(V[:, 0])), 0])
+    return {"params": list(rollout.config.params), "relative_se": se.tolist(),
+            "weakest_direction": weakest.tolist(), "weakest_se": float(1 / math.sqrt(max(w[0], 1e-30))),
+            "fisher_eigenvalues": w.tolist()}
+
+
+def calibrated_robot(robot: RobotParams, params, theta) -> RobotParams:
+    """`robot` with the fitted values theta of `params` (RobotParams fields)."""
+    return dataclasses.replace(robot, **{p: float(v) for p, v in zip(params, theta)})

@@ -1,0 +1,80 @@
+"""System identification through MJX (emu_mjx.sysid) against the reality proxy's hidden truth.
+
+One compiled value-and-gradient program for the module (about a minute on a 2-core CPU):
+flat ground, the paper's 1 s actions with 0.3 s of braking, 32 logged straight drives
+with the sensors' noise on every logged pose, one hidden parameter (the wheel radius).
+Spins are left out here: their sideways drift jumps with the parameters (docs/sysid.md).
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from emu_mjx import PhysicsParams, RobotParams, flat_spec
+from emu_mjx.reality import drive_logs, hidden_reality
+from emu_mjx.sysid import (
+    DifferentiableRollout,
+    SysidConfig,
+    finite_difference_check,
+    fit_gradient,
+    log_batch,
+    substitute,
+)
+
+PHYSICS = PhysicsParams(settle_time=0.3, friction_jitter=0.0, motor_gain_jitter=0.0)
+TRUE_RADIUS = 0.070  # m; the nominal model says 0.075
+STRAIGHT = (0, 1, 0, 0, 0, 0, 1, 0)  # forward and backward
+
+
+@pytest.fixture(scope="module")
+def proxy():
+    hidden = hidden_reality(0, physics=PHYSICS, perturb=(), unmodelled=False)
+    return dataclasses.replace(hidden, robot=dataclasses.replace(RobotParams(), wheel_radius=TRUE_RADIUS))
+
+
+@pytest.fixture(scope="module")
+def logs(proxy):
+    return drive_logs(proxy, [flat_spec()] * 8, 32, seed=1, probabilities=STRAIGHT)
+
+
+@pytest.fixture(scope="module")
+def rollout():
+    cfg = SysidConfig(params=("wheel_radius",), steps=20, learning_rate=0.3)
+    return DifferentiableRollout([flat_spec()], RobotParams(), PHYSICS, cfg)
+
+
+def test_the_logs_are_labelled_a_proxy_and_hide_its_truth(logs):
+    assert "NOT a real robot" in logs.source
+    assert "wheel_radius" not in str(logs.extra)
+
+
+def test_substituted_wheel_radius_is_the_compiled_one(rollout):
+    """The traced substitution against MuJoCo's own compile of the changed robot."""
+    import jax.numpy as jnp
+    import mujoco
+
+    from emu_mjx.scene import windowed_scene_xml
+
+    changed = dataclasses.replace(RobotParams(), wheel_radius=TRUE_RADIUS)
+    ref = mujoco.MjModel.from_xml_string(windowed_scene_xml(changed, PHYSICS, 0.1))
+    m = substitute(rollout.model, rollout.robot, rollout._ids, ("wheel_radius",), jnp.array([TRUE_RADIUS]))
+    w = rollout._ids.wheels
+    np.testing.assert_allclose(np.asarray(m.geom_size)[w], ref.geom_size[w], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(m.body_inertia), ref.body_inertia, rtol=1e-5)
+
+
+def test_gradient_fit_recovers_the_hidden_wheel_radius(rollout, logs):
+    fit = fit_gradient(rollout, logs)
+    assert abs(fit.theta[0] - TRUE_RADIUS) / TRUE_RADIUS < 0.05, fit.history
+    assert abs(rollout.nominal[0] - TRUE_RADIUS) / TRUE_RADIUS > 0.05  # the fit had somewhere to go
+    assert fit.loss < fit.history[0]["loss"]
+
+
+def test_gradient_matches_central_finite_differences_on_straight_drives(rollout, logs):
+    """Smooth case: straight drives, wheel radius (distance = wheel speed x radius x time);
+    tolerance 5 % of the derivative, central step 1 % of the radius."""
+    batch = log_batch(logs, rollout.robot, PHYSICS)
+    (row,) = finite_difference_check(rollout, batch, np.array([0.073]), rel_step=0.01)
+    assert abs(row["fd"]) > 100.0  # the loss does depend on the radius here (1/m)
+    assert row["rel_error"] < 0.05, row
