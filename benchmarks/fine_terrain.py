@@ -1,5 +1,6 @@
 """Fine terrain (issue 17): build time and one-second rollout rate, 10 cm blocks vs the
-same stepfield drawn at 1 cm vs 1 cm rubble (a 1.1 x 4.3 m field between 1 m flat ends).
+same stepfield drawn at 1 cm vs 1 cm rubble (a 1.1 x 4.3 m field between 1 m flat ends),
+the rubble on its own 1 cm height field and on a 2 cm one (`hfield_cell=0.02`, opt-in).
 
     python benchmarks/fine_terrain.py                    # native MuJoCo on this CPU
     python benchmarks/fine_terrain.py --backend mjx --batch 8192   # on a GPU
@@ -28,11 +29,12 @@ def _cases(seed: int):
 
     spec = stepfield_spec(nx=43, ny=11, seed=seed)
     fine = np.repeat(np.repeat(field_blocks(spec), 10, 0), 10, 1)
+    rubble = lambda: TerrainSpec(kind="grid", block_width=0.01, heights=rubble_heights(nx=430, ny=110, seed=seed))  # noqa: E731
     return [
-        ("stepfield, 10 cm blocks", lambda: spec),
-        ("stepfield drawn at 1 cm", lambda: TerrainSpec(kind="grid", block_width=0.01, heights=fine)),
-        ("rubble at 1 cm", lambda: TerrainSpec(kind="grid", block_width=0.01,
-                                                 heights=rubble_heights(nx=430, ny=110, seed=seed))),
+        ("stepfield, 10 cm blocks", lambda: spec, {}),
+        ("stepfield drawn at 1 cm", lambda: TerrainSpec(kind="grid", block_width=0.01, heights=fine), {}),
+        ("rubble at 1 cm", rubble, {}),
+        ("rubble at 1 cm, 2 cm physics field", rubble, {"hfield_cell": 0.02}),
     ]
 
 
@@ -49,11 +51,11 @@ def main(argv=None):
 
     kw = {"nthread": args.threads} if args.backend == "native" else {}
     rows = []
-    for name, make_spec in _cases(args.seed):
+    for name, make_spec, extra in _cases(args.seed):
         t0 = time.perf_counter()
         terrain = build_terrain(make_spec())
         t1 = time.perf_counter()
-        be = make_backend(args.backend, [terrain], **kw)
+        be = make_backend(args.backend, [terrain], **kw, **extra)
         t2 = time.perf_counter()
         r = bench(be, 1, args.batch, args.repeats, seed=args.seed)
         r.pop("pose")

@@ -35,6 +35,7 @@ __all__ = [
     "build_box_windows",
     "choose_representation",
     "hfield_layout",
+    "hfield_stride",
     "merge_boxes",
     "row_runs",
     "require_box_windows",
@@ -242,24 +243,51 @@ class HFieldLayout:
     data: np.ndarray
 
 
-def hfield_layout(blocks: np.ndarray, origins: np.ndarray, cell: float) -> HFieldLayout:
+def hfield_layout(blocks: np.ndarray, origins: np.ndarray, cell: float, stride: int = 1) -> HFieldLayout:
     """The `HFieldLayout` of a stacked batch (blocks (T, ny, nx) m, origins (T, 2) m).
 
-    The flat margin stands in for the floor (colliders get no floor pairs): a robot more
-    than HFIELD_MARGIN m off its grid would meet the neighbouring tile.
+    stride: grid cells per physics cell along each axis; the field's vertices sit at the
+    centres of stride x stride blocks of cells, at their mean height (1: at every cell
+    centre, the grid itself; a grid whose size is not a multiple repeats its last row and
+    column). The flat margin stands in for the floor (colliders get no floor pairs): a
+    robot more than HFIELD_MARGIN m off its grid would meet the neighbouring tile.
     """
+    s = int(stride)
+    if s < 1 or s != stride:
+        raise ValueError(f"hfield_layout.stride: expected an integer >= 1, got {stride!r}")
     T, ny, nx = blocks.shape
-    pad = int(math.ceil(HFIELD_MARGIN / cell - 1e-9))
+    if s > 1:
+        my, mx = -(-ny // s), -(-nx // s)
+        padded = np.pad(blocks, ((0, 0), (0, my * s - ny), (0, mx * s - nx)), mode="edge")
+        blocks = padded.reshape(T, my, s, mx, s).mean(axis=(2, 4))
+        T, ny, nx = blocks.shape
+    pcell = s * cell
+    pad = int(math.ceil(HFIELD_MARGIN / pcell - 1e-9))
     tile = ny + 2 * pad
     nrow, ncol = T * tile, nx + 2 * pad
     top = max(float(blocks.max()), 1e-3)
     data = np.zeros((T, tile, ncol), np.float32)
     data[:, pad : pad + ny, pad : pad + nx] = blocks / top
-    sx, sy = (ncol - 1) * cell / 2, (nrow - 1) * cell / 2
+    sx, sy = (ncol - 1) * pcell / 2, (nrow - 1) * pcell / 2
     pos = np.zeros((T, 3))
-    pos[:, 0] = origins[:, 0] + cell / 2 + sx - pad * cell
-    pos[:, 1] = origins[:, 1] + cell / 2 + sy - (np.arange(T) * tile + pad) * cell
+    pos[:, 0] = origins[:, 0] + pcell / 2 + sx - pad * pcell
+    pos[:, 1] = origins[:, 1] + pcell / 2 + sy - (np.arange(T) * tile + pad) * pcell
     return HFieldLayout(nrow, ncol, (sx, sy, top, HFIELD_BASE), pos, data.reshape(-1))
+
+
+def hfield_stride(cell: float, hfield_cell: float | None = None) -> int:
+    """Grid cells per height-field cell (`hfield_layout`'s stride) for a grid of `cell` m.
+
+    hfield_cell: m, a coarser physics cell asked for (rounded to a whole number of grid
+    cells, at least one); None: the grid itself (1). A coarser field is faster but moves
+    the robot's rest poses beyond the parity tolerance (docs/decisions.md, Fine terrain),
+    so it is never chosen automatically.
+    """
+    if hfield_cell is None:
+        return 1
+    if not (hfield_cell > 0 and math.isfinite(hfield_cell)):
+        raise ValueError(f"hfield_cell: expected a cell size > 0 m, got {hfield_cell!r}")
+    return max(1, int(round(hfield_cell / cell)))
 
 
 def unpin_geom_frame(model, name: str) -> None:

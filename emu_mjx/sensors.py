@@ -437,6 +437,28 @@ def sense_numpy(rng_gen: np.random.Generator, heights, cell, origin, p, R, goal,
     return Frame(r.astype(f32), refl.astype(f32), att.astype(f32), pose.astype(f32), np.asarray(goal, f32))
 
 
+def sensing_grid(terrain, cell: float | None = None):
+    """The height grid the range imager casts against for one `Terrain`.
+
+    Args:
+      terrain: an `emu_mjx.Terrain` (its `blocks` at its own `block_width`).
+      cell: m, the sensing cell asked for (e.g. 0.01), or None for the terrain's own.
+    Returns:
+      (heights (my, mx) float32 m, origin (x0, y0) m, cell m): the terrain sampled at
+      `cell` when `cell` divides its block width into whole cells (a 10 cm block field at
+      1 cm), else the terrain's own grid at its own cell (a user's 5 mm or 1.5 cm scan is
+      never resampled, so no detail is lost or invented).
+    """
+    own = float(terrain.block_width)
+    if cell is not None:
+        ratio = own / float(cell)
+        if round(ratio) >= 1 and abs(ratio - round(ratio)) <= 1e-6 * max(1.0, ratio):
+            heights, origin = terrain.height_grid(cell)
+            return heights, origin, float(cell)
+    heights, origin = terrain.height_grid(own)
+    return heights, origin, own
+
+
 def render_batch_fn(params: SensorParams = SensorParams()):
     """Jitted ``sense`` vmapped over a batch: (keys (B,), heights (B, my, mx), cell (B,),
     origin (B, 2), p (B, 3), R (B, 3, 3), goal (B, 3)) -> Frame with leading axis B.

@@ -9,7 +9,9 @@ speed targets.
 Fine grids (`emu_mjx.colliders`): with merged boxes the window boxes also get per-step
 sizes (a batched ``geom_size``), looked up from one table shared by every run; with a
 height field every run shares one field of all terrains' tiles and moves the field geom
-over its own tile (a per-run ``geom_pos``).
+over its own tile (a per-run ``geom_pos``), and spheres meet it through
+`emu_mjx.mjx_collision.hfield_sphere_contacts`, one contact per penetrating prism as in
+native MuJoCo.
 """
 
 from __future__ import annotations
@@ -26,11 +28,12 @@ from emu_mjx.colliders import (
     box_windows,
     choose_representation,
     hfield_layout,
+    hfield_stride,
     require_box_windows,
     unpin_geom_frame,
 )
 from emu_mjx.compiled import CompiledCache
-from emu_mjx.mjx_collision import require_pinned_mjx, sphere_box_contacts
+from emu_mjx.mjx_collision import HFIELD_CONTACTS, require_pinned_mjx, sphere_box_contacts
 from emu_mjx.robot import RobotParams
 from emu_mjx.scene import (
     PhysicsParams,
@@ -56,12 +59,14 @@ class MjxBackend(Backend):
       robot, physics: robot and simulation parameters (static).
       representation: "auto", "blocks", "boxes" or "hfield" (`emu_mjx.colliders`; the
         choice is `self.representation`, the same as the native backend's for the same
-        terrains). A height field sends every candidate contact to the solver (4 per
-        collider), whatever `PhysicsParams.max_contacts` says.
+        terrains). On a height field each sphere keeps its HFIELD_CONTACTS deepest prism
+        contacts and the solver the 2 x HFIELD_CONTACTS deepest of all, whatever
+        `PhysicsParams.max_contacts` says.
+      hfield_cell: the height field's cell (m), as `NativeBackend`'s.
     """
 
     def __init__(self, terrains, robot: RobotParams = RobotParams(), physics: PhysicsParams = PhysicsParams(),
-                 representation: str = "auto"):
+                 representation: str = "auto", hfield_cell: float | None = None):
         require_pinned_mjx()  # refuse an unpinned mujoco-mjx here, not at the first rollout
         self.robot = robot
         self.physics = physics
@@ -76,12 +81,13 @@ class MjxBackend(Backend):
         elif self.representation == "boxes":
             boxes = require_box_windows(tb.blocks, tb.origins, bw, max(robot.collider_radii))
             self.mj_model = mujoco.MjModel.from_xml_string(boxes_scene_xml(robot, physics, bw, boxes.slots))
-            self._terrain_args = tuple(jnp.asarray(a, t) for a, t in
-                                       ((boxes.geoms, _float()), (boxes.table, jnp.int32), (tb.origins, _float())))
+            self._terrain_args = tuple(jnp.asarray(a, t) for a, t in ((boxes.geoms, _float()), (boxes.table, jnp.int32)))
         else:
-            h = hfield_layout(tb.blocks, tb.origins, bw)
-            scene = hfield_scene_xml(robot, dataclasses.replace(physics, max_contacts=0), h.nrow, h.ncol, h.size)
-            self.mj_model = mujoco.MjModel.from_xml_string(scene)
+            self.hfield_stride = hfield_stride(bw, hfield_cell)
+            h = hfield_layout(tb.blocks, tb.origins, bw, self.hfield_stride)
+            field_physics = dataclasses.replace(physics, max_contacts=2 * HFIELD_CONTACTS)
+            self.mj_model = mujoco.MjModel.from_xml_string(hfield_scene_xml(robot, field_physics, h.nrow, h.ncol,
+                                                                            h.size))
             unpin_geom_frame(self.mj_model, "terrain")
             self.mj_model.hfield_data[:] = h.data
             self._terrain_args = (jnp.asarray(h.pos, _float()),)
@@ -96,15 +102,27 @@ class MjxBackend(Backend):
     def _compiled(self, record_every: int):
         return self._compiled_fns.get(int(record_every), lambda r: jax.jit(self._make_rollout(r)))
 
+    def action_terrains(self):
+        """The per-terrain arrays `action_fn`'s first argument is one slice of (leading axis
+        T, one entry per terrain): the block grids (T, ny, nx); for merged boxes a tuple
+        (boxes (T, R + 1, 6), window table (T, ny, nx, S)); for a height field a tuple
+        (field position (T, 3),)."""
+        return self._blocks if self.representation == "blocks" else self._terrain_args
+
     def action_fn(self, record_every: int = 0):
         """The pure one-robot rollout, for use inside other JAX programs (vmap, scan, jit):
-        f(blocks (ny, nx), origin (2,), qpos0 (11,), qvel0 (10,), targets (2,) rad/s,
-        friction_scale ()) -> (qpos (11,), qvel (10,), trajectory (T, 3) or None).
-        Block terrain only (`representation == "blocks"`)."""
-        if self.representation != "blocks":
-            raise ValueError(f"action_fn: the one-robot rollout takes a block grid; this backend's terrain is "
-                             f"{self.representation!r} (use representation='blocks' or run_actions)")
-        return self._make_one(record_every)
+        f(terrain, origin (2,), qpos0 (11,), qvel0 (10,), targets (2,) rad/s,
+        friction_scale ()) -> (qpos (11,), qvel (10,), trajectory (T, 3) or None), with
+        `terrain` one terrain's slice of `action_terrains()` (blocks: its grid (ny, nx))."""
+        if self.representation == "blocks":
+            return self._make_one(record_every)
+        one = self._make_one_fine(record_every)
+
+        def single(terrain, origin, qpos0, qvel0, targets, friction_scale):
+            stacked = jax.tree.map(lambda a: a[None], terrain)
+            return one(stacked, origin[None], jnp.int32(0), qpos0, qvel0, targets, friction_scale)
+
+        return single
 
     def _make_one(self, record_every: int):
         m = self.model
@@ -140,8 +158,9 @@ class MjxBackend(Backend):
         return one
 
     def _make_one_fine(self, record_every: int):
-        """The one-robot rollout on merged boxes or the height field:
-        f(terrain_args, k (), qpos0 (11,), qvel0 (10,), targets (2,), friction_scale ())."""
+        """The one-robot rollout on merged boxes or the height field: f(terrain (stacked as
+        `action_terrains()`), origins (T, 2), k (), qpos0 (11,), qvel0 (10,), targets (2,),
+        friction_scale ()); runs index the shared tables with k, not copies of them."""
         m = self.model
         physics = self.physics
         bw = self.terrains.block_width
@@ -156,7 +175,7 @@ class MjxBackend(Backend):
         win_ids = jnp.asarray(mj.body_geomadr[mocap_bodies], jnp.int32)
         field = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, "terrain")
 
-        def one(terrain, k, qpos0, qvel0, targets, friction_scale):
+        def one(terrain, origins, k, qpos0, qvel0, targets, friction_scale):
             with sphere_box_contacts():  # as in _make_one
                 mr = m.replace(geom_friction=base_friction.at[cids, 0].multiply(friction_scale))
                 if not boxes:
@@ -168,7 +187,7 @@ class MjxBackend(Backend):
                     ms = mr
                     if boxes:
                         centres = collider_centres(d.qpos, offsets, jnp)
-                        pos, size = box_windows(centres[None], *terrain, k[None], bw, jnp)
+                        pos, size = box_windows(centres[None], *terrain, origins, k[None], bw, jnp)
                         d = d.replace(mocap_pos=pos[0])
                         ms = mr.replace(geom_size=mr.geom_size.at[win_ids].set(size[0]))
                     ctrl = jnp.where(t < n_drive, drive, 0.0)
@@ -184,7 +203,7 @@ class MjxBackend(Backend):
 
     def _make_rollout(self, record_every: int):
         if self.representation != "blocks":
-            return jax.vmap(self._make_one_fine(record_every), in_axes=(None, 0, 0, 0, 0, 0))
+            return jax.vmap(self._make_one_fine(record_every), in_axes=(None, None, 0, 0, 0, 0, 0))
         one = self._make_one(record_every)
 
         def batched(all_blocks, all_origins, terrain_index, qpos0, qvel0, targets, friction_scale):
@@ -201,7 +220,8 @@ class MjxBackend(Backend):
         pad = lambda a: np.concatenate([np.asarray(a), np.repeat(np.asarray(a)[:1], P - B, 0)]) if P > B else a  # noqa: E731
         fn = self._compiled(int(record_every))
         f = _float()
-        terrain = (self._blocks, self._origins) if self.representation == "blocks" else (self._terrain_args,)
+        terrain = (self._blocks, self._origins) if self.representation == "blocks" else (self._terrain_args,
+                                                                                         self._origins)
         qpos, qvel, traj = fn(
             *terrain,
             jnp.asarray(pad(terrain_index), jnp.int32),

@@ -40,6 +40,7 @@ from emu_mjx.colliders import (
     box_windows,
     choose_representation,
     hfield_layout,
+    hfield_stride,
     require_box_windows,
     unpin_geom_frame,
 )
@@ -79,10 +80,14 @@ class NativeBackend(Backend):
         windows (fewer geom pairs per step) but more rollout calls; see docs/decisions.md.
       representation: how the terrain collides, "auto" (chosen by the data), "blocks",
         "boxes" or "hfield" (`emu_mjx.colliders`); the choice is `self.representation`.
+      hfield_cell: a height field's cell (m), a whole number of grid cells; None (the
+        default): the grid's own cell. Coarser is faster but is not within the parity
+        tolerance of the grid's own field (docs/decisions.md, Fine terrain).
     """
 
     def __init__(self, terrains, robot: RobotParams = RobotParams(), physics: PhysicsParams = PhysicsParams(),
-                 nthread: int | None = None, chunk_time: float = 0.25, representation: str = "auto"):
+                 nthread: int | None = None, chunk_time: float = 0.25, representation: str = "auto",
+                 hfield_cell: float | None = None):
         self.robot = robot
         self.physics = physics
         self.terrains = terrains if isinstance(terrains, TerrainBatch) else TerrainBatch.from_terrains(terrains)
@@ -102,7 +107,8 @@ class NativeBackend(Backend):
             self._boxes = require_box_windows(tb.blocks, tb.origins, bw, max(robot.collider_radii) + travel)
             self._window_counts = (self._boxes.slots,) * len(self.half_widths)
         elif self.representation == "hfield":
-            self._hfield = hfield_layout(tb.blocks, tb.origins, bw)
+            self.hfield_stride = hfield_stride(bw, hfield_cell)
+            self._hfield = hfield_layout(tb.blocks, tb.origins, bw, self.hfield_stride)
             self._window_counts = (0,) * len(self.half_widths)
         self.model = self._compile(robot, physics, bw)
         self._collider_ids = collider_ids(self.model, robot)

@@ -191,12 +191,10 @@ def _markdown(rows: list[dict], label: str) -> list[str]:
 
 
 def add_sysid_arguments(p: argparse.ArgumentParser) -> None:
-    """`emu sysid` flags."""
-    from emu_mjx.sysid import PARAMETERS
-
+    """`emu sysid` flags (building them imports no simulator: `emu -h` stays light)."""
     p.add_argument("--logs", required=True, metavar="DIR", help="folder of robot logs (*.parquet; *.csv + terrains.json)")
     p.add_argument("--params", default="friction,motor_torque,chassis_mass,wheel_radius",
-                   help=f"comma list of RobotParams fields to fit, of {', '.join(PARAMETERS)}")
+                   help="comma list of RobotParams fields to fit (emu_mjx.sysid.PARAMETERS; docs/sysid.md)")
     p.add_argument("--steps", type=int, default=40, help="Adam steps (or CEM iterations with --cem)")
     p.add_argument("--learning-rate", type=float, default=0.15, help="Adam step size in the bounded transform's space")
     p.add_argument("--batch", type=int, default=0, help="logged actions per step (0: all)")

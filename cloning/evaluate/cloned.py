@@ -113,14 +113,15 @@ def make_sensor(terrains, cell: float = 0.005, seed: int = 0, params=None, rng=N
 
     Args:
       terrains: the `Terrain`s the backend was built from (same order).
-      cell: height-grid cell the imager casts against (m).
+      cell: height-grid cell the imager casts against (m); a terrain whose block width
+        it does not divide is cast at its own cell (`emu_mjx.sensors.sensing_grid`).
       seed: noise seed; episode b's frame at step t draws from SeedSequence([seed, b, t]).
       params: `emu_mjx.sensors.SensorParams` (default: the paper-like defaults).
       rng: instead of `seed`, a function (episode b, step t) -> `numpy.random.Generator`
         of that frame's noise (DAgger draws the dataset replay's, `learn.dataset.frame_rng`).
     """
     from emu_mjx.scene import quat_to_matrix
-    from emu_mjx.sensors import SensorParams, sense_numpy
+    from emu_mjx.sensors import SensorParams, sense_numpy, sensing_grid
 
     params = params or SensorParams()
     grids = {}
@@ -128,19 +129,19 @@ def make_sensor(terrains, cell: float = 0.005, seed: int = 0, params=None, rng=N
     def grid(k: int):
         if k not in grids:
             t = terrains[k]
-            h, origin = t.height_grid(cell)
+            h, origin, c = sensing_grid(t, cell)
             goal = np.array([t.corridor.y_min, t.corridor.y_max, 0.0])
-            grids[k] = (h, origin, goal)
+            grids[k] = (h, origin, c, goal)
         return grids[k]
 
     def sense(terrain_index, qpos, step: int, active):
         frames = [None] * len(qpos)
         R = quat_to_matrix(np.asarray(qpos, np.float64)[:, 3:7], np)
         for b in active:
-            h, origin, goal = grid(int(terrain_index[b]))
+            h, origin, c, goal = grid(int(terrain_index[b]))
             g = (np.random.default_rng(np.random.SeedSequence([seed, int(b), int(step)])) if rng is None
                  else rng(int(b), int(step)))
-            frames[b] = sense_numpy(g, h, cell, origin, qpos[b, :3], R[b], goal, params)
+            frames[b] = sense_numpy(g, h, c, origin, qpos[b, :3], R[b], goal, params)
         return frames
 
     return sense

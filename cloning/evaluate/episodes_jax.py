@@ -144,7 +144,8 @@ def _episode_program(backend, s: _Program):
     qpos, qvel, keys (T, 2), sense_key, tree) -> (code (), poses (T, 3), actions (T,),
     plain (T,), active (T,)); plain: argmax of the tree's P(a|s), the action without the
     Robot Stuck rule (-1 for Always Forward); actions and plain are -1 after the end.
-    `tree` (`TreeArrays`, or None) is shared by all episodes."""
+    `tree` (`TreeArrays`, or None) is shared by all episodes; `blocks` is the episode's
+    slice of `backend.action_terrains()` (its block grid, or its boxes or height field)."""
     import jax
     import jax.numpy as jnp
 
@@ -228,7 +229,7 @@ def _episode_inputs(backend, terrains, config: EpisodeConfig, sensor_cell: float
     rest = backend.teleport(idx, tb.starts, _keys(config.seed, 10**6, idx))
     step_keys = jnp.asarray(np.stack([_keys(config.seed, t, idx) for t in range(config.step_budget)], 1))  # (N, T, 2)
     f = _float()
-    args = (jnp.asarray(tb.blocks, f), jnp.asarray(tb.origins, f), jnp.asarray(heights), jnp.asarray(h_origin),
+    args = (backend.action_terrains(), jnp.asarray(tb.origins, f), jnp.asarray(heights), jnp.asarray(h_origin),
             jnp.asarray(goal), jnp.asarray(tb.corridors, f), jnp.asarray(tb.x_end, f),
             jnp.asarray(rest.state.qpos, f), jnp.asarray(rest.state.qvel, f), step_keys,
             jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(config.seed + 7919), i))(jnp.arange(N)))
@@ -237,6 +238,8 @@ def _episode_inputs(backend, terrains, config: EpisodeConfig, sensor_cell: float
 
 def _program_key(policy: TreePolicy, config: EpisodeConfig, sensor_cell: float, sp, fp, args) -> _Program:
     """The `_Program` of one `run_episodes_jax` call; checks the tree's feature count."""
+    import jax
+
     from cloning.core import features as F
 
     tree, extractor, stuck = None, None, None
@@ -247,7 +250,7 @@ def _program_key(policy: TreePolicy, config: EpisodeConfig, sensor_cell: float, 
                              f"the {policy.extractor} extractor gives {len(spec)}")
         tree, extractor, stuck = (*size_class(policy.tree), policy.tree.n_classes), policy.extractor, policy.stuck
     return _Program(tree, extractor, stuck, dataclasses.replace(config, seed=0), float(sensor_cell), sp, fp,
-                    tuple(tuple(a.shape) for a in args), str(_float()))
+                    tuple(tuple(a.shape) for a in jax.tree.leaves(args)), str(_float()))
 
 
 def run_episodes_jax(policy: TreePolicy, backend, terrains, config: EpisodeConfig = EpisodeConfig(), *,

@@ -144,18 +144,148 @@ def test_mjx_agrees_with_native_on_a_1cm_stepfield(fine_stepfield):
     assert ((dpos < 0.01) & (dyaw < 1.0)).mean() >= 0.75, (dpos, dyaw)  # float32 stepfield bound
 
 
-@pytest.mark.xfail(strict=True, reason="issue 17 open: MJX's hfield contacts (4 manifold points of prism "
-                   "sphere_convex tests) differ from MuJoCo's (one per penetrating prism); measured 0.1-12 degree "
-                   "gaps after a teleport and different outcomes (docs/decisions.md, Fine terrain)")
-def test_mjx_agrees_with_native_on_1cm_rubble():
-    rubble = build_terrain(TerrainSpec(kind="grid", block_width=0.01, heights=rubble_heights(nx=110, ny=110, seed=1)))
-    poses, keys = _poses(8, 0), jax.random.split(jax.random.PRNGKey(0), 8)
-    nat, mjx = make_backend("native", [rubble]), make_backend("mjx", [rubble])
-    assert nat.representation == mjx.representation == "hfield"
-    a, b = _runs(nat, poses, keys), _runs(mjx, poses, keys)
+def test_height_field_contacts_match_native_mujoco():
+    """`hfield_sphere_contacts` (float32, as MJX runs it) against MuJoCo's own contacts
+    for a wheel sphere pressed into 1 cm and 2 cm rubble fields: one contact per
+    penetrating prism, the same depths, points and normals."""
+    import jax.numpy as jnp
+    import mujoco
+    from mujoco.mjx._src import mesh
+    from mujoco.mjx._src.collision_types import GeomInfo
+
+    from emu_mjx.mjx_collision import hfield_sphere_contacts
+
+    t = build_terrain(TerrainSpec(kind="grid", block_width=0.01, heights=rubble_heights(nx=200, ny=110, seed=1)))
+    fn = jax.jit(hfield_sphere_contacts, static_argnums=(2, 3))
+    rng = np.random.default_rng(0)
+    compared = 0
+    for cell in (0.01, 0.02):
+        be = make_backend("native", [t], hfield_cell=cell, nthread=1)
+        m = be._run_models(np.ones(1), np.zeros(1, int))[0]
+        d = mujoco.MjData(m)
+        field, wheel = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "terrain"), int(be._collider_ids[0])
+        r = float(m.geom_size[wheel, 0])
+        sub = tuple(int(np.ceil(2 * r / (2 * m.hfield_size[0, i] / (n - 1)))) + 1
+                    for i, n in ((0, m.hfield_ncol[0]), (1, m.hfield_nrow[0])))
+        for _ in range(40):
+            xy = rng.uniform([0.4, 0.2], [2.6, 0.9])
+            top = be.terrains.max_height_near(np.zeros(1, int), xy[None], r)[0]
+            d.qpos[:] = 0
+            d.qpos[3] = 1
+            d.qpos[:3] = np.r_[xy, top + r - rng.uniform(0.0, 0.008)] - be._offsets[0]
+            mujoco.mj_forward(m, d)
+            mine = [i for i in range(d.ncon) if wheel in (d.contact.geom1[i], d.contact.geom2[i])]
+            want = np.array([np.r_[d.contact.dist[i], d.contact.pos[i], d.contact.frame[i, :3]] for i in mine])
+            hf = mesh.hfield(m, 0).replace(pos=jnp.asarray(d.geom_xpos[field], jnp.float32),
+                                           mat=jnp.asarray(d.geom_xmat[field].reshape(3, 3), jnp.float32))
+            sphere = GeomInfo(jnp.asarray(d.geom_xpos[wheel], jnp.float32), jnp.eye(3), jnp.asarray(m.geom_size[wheel]))
+            dist, pos, n = (np.asarray(a, np.float64) for a in fn(hf, sphere, sub, 50))
+            got = np.c_[dist, pos, n][dist < 0]
+            if len(want) >= 50:  # MuJoCo's cap (mjMAXCONPAIR) keeps the first 50 it meets, we the deepest
+                continue
+            assert len(got) == len(want) or np.any(np.abs(want[:, 0]) < 1e-5), (len(got), len(want))
+            if len(got) != len(want) or not len(want):
+                continue
+            free = list(range(len(got)))  # match each native contact with the nearest of ours
+            for w in want:
+                j = min(free, key=lambda i: np.abs(got[i] - w).max())
+                free.remove(j)
+                np.testing.assert_allclose(got[j], w, atol=2e-5)
+            compared += len(want)
+    assert compared > 100
+
+
+@pytest.fixture(scope="module")
+def rubble_runs():
+    """Native and MJX teleports + actions on 1 cm rubble simulated on a 2 cm field."""
+    rubble = build_terrain(TerrainSpec(kind="grid", block_width=0.01, heights=rubble_heights(nx=200, ny=110, seed=1),
+                                       flat_before=0.5, flat_after=0.5))
+    poses, keys = _poses(B, 0, (0.6, 2.4)), jax.random.split(jax.random.PRNGKey(0), B)
+    nat = make_backend("native", [rubble], hfield_cell=0.02)
+    mjx = make_backend("mjx", [rubble], hfield_cell=0.02)
+    assert nat.representation == mjx.representation == "hfield" and nat.hfield_stride == mjx.hfield_stride == 2
+    return _runs(nat, poses, keys), _runs(mjx, poses, keys)
+
+
+def test_mjx_agrees_with_native_on_rubble_teleports(rubble_runs):
+    (a0, a1), (b0, b1) = rubble_runs
+    dpos, dyaw = _gaps(a0, b0)
+    assert ((dpos < 0.01) & (dyaw < 1.0)).mean() >= 0.75, (dpos, dyaw)  # the float32 parity bound
+    np.testing.assert_array_equal(a1.outcome, b1.outcome)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 17: after an action on rubble MJX (float32) and native MuJoCo differ "
+                   "by more than 1 cm / 1 degree in over a quarter of the runs; so does native MuJoCo with itself on "
+                   "a field shifted by 0.1 mm (docs/decisions.md, Fine terrain)")
+def test_mjx_agrees_with_native_on_rubble_actions(rubble_runs):
+    (_, a1), (_, b1) = rubble_runs
+    dpos, dyaw = _gaps(a1, b1)
+    assert ((dpos < 0.01) & (dyaw < 1.0)).mean() >= 0.75, (dpos, dyaw)
+
+
+def test_mjx_action_fn_runs_merged_boxes_as_run_actions(fine_stepfield):
+    """The one-robot rollout of `MjxBackend.action_fn` (cloning.evaluate.episodes_jax) on
+    a 1 cm stepfield (merged boxes) ends where `run_actions` ends."""
+    import jax.numpy as jnp
+
+    be = make_backend("mjx", [fine_stepfield])
+    poses, keys = _poses(2, 6), jax.random.split(jax.random.PRNGKey(6), 2)
+    start, want = _runs(be, poses, keys)
+    from emu_mjx.robot import ATOMIC_ACTIONS
+    from emu_mjx.sim import draw_run_noise
+
+    noise = draw_run_noise(keys, be.physics)
+    speeds = np.array([(a.left, a.right) for a in ATOMIC_ACTIONS])[np.arange(2) % 8] * be.robot.max_wheel_speed
+    targets = speeds * np.stack([noise.gain_left, noise.gain_right], 1)
+    terrain = jax.tree.map(lambda x: x[0], be.action_terrains())
+    fn = jax.jit(jax.vmap(be.action_fn(), in_axes=(None, None, 0, 0, 0, 0)))
+    f = jnp.float32
+    qpos, _, _ = fn(terrain, jnp.asarray(be.terrains.origins[0], f), jnp.asarray(start.state.qpos, f),
+                    jnp.asarray(start.state.qvel, f), jnp.asarray(targets, f), jnp.asarray(noise.friction, f))
+    np.testing.assert_allclose(np.asarray(qpos)[:, :3], want.state.qpos[:, :3], atol=2e-3)
+    assert np.abs(want.state.qpos[:, :2] - start.state.qpos[:, :2]).max() > 0.05  # the actions moved the robot
+
+
+def test_a_coarser_height_field_moves_the_robot_less_than_the_tolerance_allows_outcomes():
+    """`hfield_cell`: a 2 cm physics field under a 1 cm grid keeps every outcome code of
+    the 1 cm field (the reference) and runs faster, but its rest poses differ by more than
+    the parity tolerance: the reason it is opt-in (docs/decisions.md)."""
+    h = rubble_heights(nx=200, ny=110, seed=2)
+    t = build_terrain(TerrainSpec(kind="grid", block_width=0.01, heights=h, flat_before=0.5, flat_after=0.5))
+    poses, keys = _poses(B, 0, (0.6, 2.4)), jax.random.split(jax.random.PRNGKey(0), B)
+    fine, coarse = make_backend("native", [t]), make_backend("native", [t], hfield_cell=0.02)
+    assert (fine.hfield_stride, coarse.hfield_stride) == (1, 2)
+    a, b = _runs(fine, poses, keys), _runs(coarse, poses, keys)
     for j in (0, 1):
-        dpos, dyaw = _gaps(a[j], b[j])
-        assert ((dpos < 0.01) & (dyaw < 1.0)).mean() >= 0.75, (j, dpos, dyaw)
+        np.testing.assert_array_equal(a[j].outcome, b[j].outcome)
+    dpos, dyaw = _gaps(a[0], b[0])
+    assert ((dpos < 0.01) & (dyaw < 1.0)).mean() < 0.75, (dpos, dyaw)
+    assert np.median(dpos) < 0.03 and np.median(dyaw) < 5.0, (dpos, dyaw)
+
+
+def test_sensing_grid_keeps_a_grid_whose_cell_does_not_divide_the_sensing_cell():
+    from cloning.evaluate.cloned import make_sensor
+    from emu_mjx.scene import quat_to_matrix
+    from emu_mjx.sensors import SensorParams, sense_numpy, sensing_grid
+
+    blocks = build_terrain(stepfield_spec(nx=12, seed=1))
+    h, origin, cell = sensing_grid(blocks, 0.01)
+    want, _ = blocks.height_grid(0.01)
+    assert cell == 0.01 and h.shape == (110, 120 + 200)
+    np.testing.assert_array_equal(h, want)
+    scan = build_terrain(TerrainSpec(kind="grid", block_width=0.015, heights=rubble_heights(nx=80, ny=74, cell=0.015)))
+    with pytest.raises(ValueError, match="divides the block width"):
+        scan.height_grid(0.01)
+    h, origin, cell = sensing_grid(scan, 0.01)
+    assert cell == 0.015
+    np.testing.assert_array_equal(h, scan.blocks.astype(np.float32))
+    qpos = np.array([[0.6, 0.55, 0.1 + scan.blocks.max(), 1, 0, 0, 0, 0, 0, 0, 0]])
+    frame = make_sensor([scan], cell=0.01, params=SensorParams().noiseless())(np.zeros(1, int), qpos, 0, [0])[0]
+    goal = np.array([scan.corridor.y_min, scan.corridor.y_max, 0.0])
+    ref = sense_numpy(np.random.default_rng(0), scan.blocks, 0.015, scan.origin, qpos[0, :3],
+                      quat_to_matrix(qpos[:, 3:7], np)[0], goal, SensorParams().noiseless())
+    np.testing.assert_array_equal(frame.range, ref.range)
+    assert np.isfinite(frame.range).mean() > 0.5
 
 
 def test_native_height_field_carries_the_robot_over_rubble():
