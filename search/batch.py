@@ -3,6 +3,12 @@
     emu instruct --terrains N --seed S --out DIR [--backend native|mjx] [--shard-size G]
                  [--pool P] [--batch-nodes K] [--max-expansions E] [--heuristic-weight W]
                  [--terrain-kind sequence|small] [--no-progress]
+                 [--ray auto|ADDRESS | --workers N | --devices all|LIST [--workers-per-device W]]
+                 [--max-retries R]
+
+--ray, --workers, --devices: the shards are computed by Ray workers or local worker
+processes, one per GPU or group of cores (`search.distributed`); the folder, its checks
+and every shard's bytes are those of a run in this one process.
 
 Terrain i is ``random_sequence_specs(N, S)[i]`` (a random 3.3 m Irregular sequence;
 "small" = a 0.3 m field of low random blocks with one 1 m run, for tests and smoke
@@ -110,7 +116,8 @@ class _Batch:
 
     out: the run's folder (absolute); params: its parameters as the manifest records
     them; groups: shard g -> its terrain ids; specs: every terrain's TerrainSpec;
-    config: the InstructorConfig; pool: searches active at once.
+    config: the InstructorConfig; pool: searches active at once; backend_kw: extra
+    arguments of the backend that change only speed (a scale-out worker's ``nthread``).
     """
 
     out: str
@@ -119,6 +126,7 @@ class _Batch:
     specs: tuple
     config: InstructorConfig
     pool: int
+    backend_kw: dict = dataclasses.field(default_factory=dict)
 
 
 def _check_sizes(n_terrains, seed, shard_size) -> None:
@@ -297,29 +305,31 @@ def _file_sha256(path: str) -> str:
         return hashlib.file_digest(f, "sha256").hexdigest()
 
 
-def _survey(out: str) -> dict[int, _Shard]:
-    """Every DIR/shards/traces-NNNNN.parquet, read and checked (nothing is changed)."""
+def _read_shard(g: int, path: str) -> _Shard:
+    """Shard number g's file at `path`, read and checked (nothing is changed)."""
     from search.traces import read_traces
 
+    try:
+        sha = _file_sha256(path)
+        tf = read_traces(path)
+    except (OSError, ValueError) as e:
+        why = str(e).removeprefix(f"read_traces: {path!r}").lstrip(": ").replace(repr(path), "the file")
+        return _Shard(g, path, "", _one_line(why))
+    extra = tf.metadata if isinstance(tf.metadata, dict) else {}
+    eps = tf.episodes if isinstance(tf.episodes, list) else []
+    return _Shard(g, path, sha, None, extra, tf.digest,
+                  tuple(e.get("terrain_id") if isinstance(e, dict) else None for e in eps))
+
+
+def _survey(out: str) -> dict[int, _Shard]:
+    """Every DIR/shards/traces-NNNNN.parquet, read and checked (nothing is changed)."""
     folder = os.path.join(out, "shards")
     found: dict[int, _Shard] = {}
     for name in sorted(os.listdir(folder)) if os.path.isdir(folder) else []:
         m = _SHARD_RE.match(name)
         path = os.path.join(folder, name)
-        if not (m and os.path.isfile(path)):
-            continue
-        g = int(m.group(1))
-        try:
-            sha = _file_sha256(path)
-            tf = read_traces(path)
-        except (OSError, ValueError) as e:
-            why = str(e).removeprefix(f"read_traces: {path!r}").lstrip(": ").replace(repr(path), "the file")
-            found[g] = _Shard(g, path, "", _one_line(why))
-            continue
-        extra = tf.metadata if isinstance(tf.metadata, dict) else {}
-        eps = tf.episodes if isinstance(tf.episodes, list) else []
-        found[g] = _Shard(g, path, sha, None, extra, tf.digest,
-                          tuple(e.get("terrain_id") if isinstance(e, dict) else None for e in eps))
+        if m and os.path.isfile(path):
+            found[int(m.group(1))] = _read_shard(int(m.group(1)), path)
     return found
 
 
@@ -441,9 +451,9 @@ def _progress_line(session: dict, mux, n_todo: int, elapsed: float) -> str:
             f"in {mux.backend_calls} calls, {100 * mux.backend_s / max(elapsed, 1e-9):.0f} % of the time in the backend")
 
 
-def _bank(batch: _Batch, done: dict[int, dict], buffers: dict, session: dict, bar, tid: int, demo) -> None:
+def _bank(batch: _Batch, done: dict[int, dict], buffers: dict, session: dict, bar, tid: int, demo) -> int | None:
     """Count one terrain's finished demonstration; write its shard (and the manifest) once
-    every terrain of the shard is in."""
+    every terrain of the shard is in. Returns the shard's number if it was written."""
     from search.traces import read_traces, write_traces
 
     st = demo.stats()
@@ -464,12 +474,16 @@ def _bank(batch: _Batch, done: dict[int, dict], buffers: dict, session: dict, ba
                             {"params": batch.params, "shard": g, "terrain_ids": batch.groups[g]})
         done[g] = _record(batch.out, g, batch.groups[g], _file_sha256(path), read_traces(path).digest)  # read back
         _write_manifest(batch, done, False)
+        return g
+    return None
 
 
 def _instruct(batch: _Batch, todo: list[int], done: dict[int, dict], session: dict, progress: bool,
-              progress_every: float) -> None:
+              progress_every: float) -> Iterator[int]:
     """Run the instructor over the terrains `todo`, up to `batch.pool` at once, banking each
-    as it finishes; adds this session's counters (and backend time, s) to `session`."""
+    as it finishes; adds this session's counters (and backend time, s) to `session`.
+    A generator: yields each shard's number once its file is written (a scale-out worker,
+    `search.distributed`, streams the shards from it)."""
     import emu_mjx
     from emu_mjx.terrain import build_terrain
     from search.astar import Multiplexer
@@ -477,7 +491,7 @@ def _instruct(batch: _Batch, todo: list[int], done: dict[int, dict], session: di
 
     terrains = [build_terrain(batch.specs[i]) for i in todo]
     local = {tid: k for k, tid in enumerate(todo)}
-    backend = emu_mjx.make_backend(batch.params["backend"], terrains)
+    backend = emu_mjx.make_backend(batch.params["backend"], terrains, **batch.backend_kw)
     mux = Multiplexer(backend, min_batch=1024)  # see Multiplexer: fewer MJX compilations
     buffers: dict[int, dict] = {}
     queue = list(todo)
@@ -495,7 +509,9 @@ def _instruct(batch: _Batch, todo: list[int], done: dict[int, dict], session: di
         if len(mux):
             mux.step()
         for tid in sorted(mux.finished):
-            _bank(batch, done, buffers, session, bar, tid, mux.finished.pop(tid))
+            g = _bank(batch, done, buffers, session, bar, tid, mux.finished.pop(tid))
+            if g is not None:
+                yield g
         if bar is None and progress_every and time.perf_counter() - t_log >= progress_every:
             t_log = time.perf_counter()
             print(_progress_line(session, mux, len(todo), t_log - t_run), file=sys.stderr, flush=True)
@@ -508,7 +524,7 @@ def _instruct(batch: _Batch, todo: list[int], done: dict[int, dict], session: di
 
 def run_batch(out: str, n_terrains: int, seed: int, backend_name: str = "native", shard_size: int = 8,
               pool: int | None = None, config=None, terrain_kind: str = "sequence", progress: bool = True,
-              progress_every: float = 30.0, first_terrain: int = 0) -> dict:
+              progress_every: float = 30.0, first_terrain: int = 0, scale=None) -> dict:
     """Run the instructor over n_terrains random terrains into `out` (resumable; the
     checks of a resume and the folder's lock: module docstring).
 
@@ -519,6 +535,9 @@ def run_batch(out: str, n_terrains: int, seed: int, backend_name: str = "native"
     Without a progress bar, a line of counters goes to stderr every `progress_every` s
     (0: none): terrains finished, their steps, rollouts, and the share of wall time spent
     inside backend calls.
+
+    scale: a `search.distributed.Scale` hands the shards to Ray workers or to local worker
+    processes (the same shard files, manifest, checks and lock; None: this process).
 
     Returns the summary dict (terrains, solved, steps, examples with a 0.5-1 m footprint,
     expansions, rollouts over all shards; wall_s and this session's numbers).
@@ -546,8 +565,13 @@ def run_batch(out: str, n_terrains: int, seed: int, backend_name: str = "native"
         _write_manifest(batch, done, False)
         session = {"expansions": 0, "rollouts": 0, "backend_calls": 0, "terrains": 0, "steps": 0}
         todo = [i for g in groups if g not in done for i in groups[g]]
-        if todo:
-            _instruct(batch, todo, done, session, progress, progress_every)
+        if todo and scale is not None:
+            from search.distributed import scatter
+
+            scatter(batch, [g for g in groups if g not in done], done, session, progress, progress_every, scale)
+        elif todo:
+            for _ in _instruct(batch, todo, done, session, progress, progress_every):
+                pass
         summary = _summarise(out, len(groups))
         summary.update(wall_s=round(time.perf_counter() - t_start, 3), session=session, backend=backend_name)
         _write_manifest(batch, done, len(done) == len(groups), summary)
@@ -577,22 +601,44 @@ def add_instruct_arguments(parser: argparse.ArgumentParser) -> None:
                         help="sequence: random 3.3 m Irregular sequences; small: 0.3 m fields of low blocks (tests)")
     parser.add_argument("--no-progress", action="store_true",
                         help="no progress bar; a line of counters to stderr every 30 s instead")
+    scale = parser.add_argument_group("scale-out (search.distributed; the same shard files as one process)")
+    scale.add_argument("--ray", metavar="auto|ADDRESS", default=None,
+                       help="hand shards to Ray workers: auto (the cluster this machine is in, else a local one) or "
+                            "a cluster address; needs the ray extra")
+    scale.add_argument("--workers", type=int, default=None,
+                       help="workers: with --ray default one per GPU (mjx) or per CPU; without it, this many local "
+                            "worker processes")
+    scale.add_argument("--devices", metavar="all|LIST", default=None,
+                       help="without Ray: one worker process per GPU of this host (all, or ids such as 0,1,3)")
+    scale.add_argument("--workers-per-device", type=int, default=1, help="worker processes per GPU with --devices")
+    scale.add_argument("--max-retries", type=int, default=2,
+                       help="times a lost shard is redone (and a worker restarted) before the run stops with an error")
 
 
 def run_instruct(args: argparse.Namespace) -> int:
     """`emu instruct`: `run_batch` from the flags, then one line of totals; 2 (one line on
-    stderr) on bad input, a folder in use or holding another run, or a file error."""
+    stderr) on bad input, a folder in use or holding another run, or a file error; 1 (one
+    line) when a scale-out worker kept failing (`search.distributed.WorkerFailed`)."""
     from search.astar import SearchConfig
     from search.instructor import InstructorConfig
 
+    failures: tuple = ()
     try:
         cfg = InstructorConfig(search=SearchConfig(batch_nodes=args.batch_nodes, max_expansions=args.max_expansions,
                                                    heuristic_weight=args.heuristic_weight))
+        scale = None
+        if args.ray is not None or args.workers is not None or args.devices is not None:
+            from search.distributed import WorkerFailed, scale_from_args
+
+            scale, failures = scale_from_args(args), (WorkerFailed,)
         s = run_batch(args.out, args.terrains, args.seed, args.backend, args.shard_size, args.pool, cfg,
-                      args.terrain_kind, progress=not args.no_progress)
+                      args.terrain_kind, progress=not args.no_progress, scale=scale)
     except ValueError as e:
         print(f"emu instruct: error: {e}", file=sys.stderr)
         return 2
+    except failures as e:
+        print(f"emu instruct: error: {e}", file=sys.stderr)
+        return 1
     except OSError as e:  # --out a file, an unwritable folder, a full disk
         print(f"emu instruct: error: out: {e.filename or args.out!r}: {e.strerror}", file=sys.stderr)
         return 2

@@ -10,6 +10,7 @@
     emu export --dataset D --out DIR    J48 on a dataset -> the numpy-only controller package
     emu sysid --logs DIR                fit robot parameters to robot logs (optax through MJX)
     emu simreal [--out DIR]             Fig. 5: sim vs a reality proxy, before and after calibration
+    emu compare --run DIR [--episodes N]  every learner and planner on a run's held-out episodes
     emu --version
 
 Each subcommand's code sits with its package and offers ``add_<name>_arguments(parser)``
@@ -29,6 +30,7 @@ import functools
 import os
 import sys
 
+from cloning.app.compare import add_compare_arguments, run_compare
 from cloning.app.pipeline import PipelineConfig
 from cloning.app.simreal import add_simreal_arguments, add_sysid_arguments, run_simreal, run_sysid
 from cloning.console.commands import add_console_arguments, run_console
@@ -221,7 +223,7 @@ def add_stuck_pf_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--first", type=int, default=d.first, help="id of the first validation terrain")
     p.add_argument("--extractors", type=_extractors, default=None, metavar="NAME,...",
                    help="trees to sweep (default: the run's extractors)")
-    p.add_argument("--out", default=None, metavar="FILE", help="the sweep's JSON (default: RUN_DIR/stuck_pf.json)")
+    p.add_argument("--json", default=None, metavar="FILE", help="the sweep's JSON (default: RUN_DIR/stuck_pf.json)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -232,7 +234,7 @@ def cmd_stuck_pf(args: argparse.Namespace) -> int:
     from cloning.app.stuck_pf import StuckSweepConfig, stuck_pf_markdown, sweep_stuck_pf
 
     sc = StuckSweepConfig(pfs=tuple(args.pf), terrains=args.terrains, first=args.first, extractors=args.extractors)
-    result = sweep_stuck_pf(args.run_dir, sc, progress=not args.no_progress, out=args.out)
+    result = sweep_stuck_pf(args.run_dir, sc, progress=not args.no_progress, out=args.json)
     print("\n".join(stuck_pf_markdown(result)))
     print("JSON " + json.dumps({"chosen": result["chosen"], "rows": result["rows"]}))
     return 0
@@ -342,6 +344,8 @@ def build_parser() -> argparse.ArgumentParser:
                  add_stuck_pf_arguments, cmd_stuck_pf)
     _add_command(sub, "export", "train a tree on a dataset and write the numpy-only controller package",
                  add_export_arguments, cmd_export)
+    _add_command(sub, "compare", "every learner and planner on the same held-out episodes of a run: one table, "
+                 "one figure (resumable)", add_compare_arguments, run_compare)
     _add_command(sub, "sysid", "fit robot parameters to robot logs by gradients through MJX (optax)",
                  add_sysid_arguments, run_sysid)
     _add_command(sub, "simreal", "Fig. 5: controllers in nominal sim, a reality PROXY and calibrated sim",

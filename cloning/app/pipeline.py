@@ -129,7 +129,7 @@ class PipelineConfig:
     extractors: tuple[str, ...] = ("planes_deviations", "block_patterns")
     stuck_variants: tuple[bool, ...] = (True, False)
     laplace: bool = True
-    stuck_pf: float = 0.5
+    stuck_pf: float = 0.3
     max_expansions: int = 1500
     heuristic_weight: float = 1.0
     batch_nodes: int = 16

@@ -4,7 +4,10 @@ terrains (numpy harness; whole episodes inside JAX for MJX), statistics and the 
 from .cloned import ClonedController
 from .controllers import AlwaysForward, Controller, Observation
 from .harness import EpisodeConfig, EpisodeResults, check_disjoint, run_episodes
-from .stats import compare_success, wilson_interval
+from .learner_controller import LearnerController
+from .map_astar import MapAStar, MapConfig
+from .stats import compare_success, holm, wilson_interval
 
 __all__ = ["ClonedController", "AlwaysForward", "Controller", "Observation", "EpisodeConfig", "EpisodeResults",
-           "check_disjoint", "run_episodes", "compare_success", "wilson_interval"]
+           "check_disjoint", "run_episodes", "compare_success", "wilson_interval", "holm", "LearnerController",
+           "MapAStar", "MapConfig"]

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["wilson_interval", "compare_success", "fisher_p"]
+__all__ = ["wilson_interval", "compare_success", "fisher_p", "holm"]
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -37,3 +37,19 @@ def fisher_p(k_a: int, n_a: int, k_b: int, n_b: int, alternative: str = "two-sid
 
     _, p = fisher_exact([[k_a, n_a - k_a], [k_b, n_b - k_b]], alternative=alternative)
     return float(p)
+
+
+def holm(p_values) -> list[float]:
+    """Holm's step-down adjustment of m p-values for multiple comparisons (family-wise
+    error rate): with the p-values sorted ascending, p_(i) becomes
+    max over j <= i of min(1, (m - j + 1) p_(j)); returned in the input order. Reject at
+    level alpha where the adjusted p-value is <= alpha."""
+    p = [float(v) for v in p_values]
+    if any(not (0.0 <= v <= 1.0) for v in p):
+        raise ValueError(f"p_values: expected probabilities in [0, 1], got {p}")
+    m = len(p)
+    out, running = [0.0] * m, 0.0
+    for rank, i in enumerate(sorted(range(m), key=lambda k: p[k])):
+        running = max(running, min(1.0, (m - rank) * p[i]))
+        out[i] = running
+    return out

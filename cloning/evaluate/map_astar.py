@@ -1,0 +1,261 @@
+"""The paper's A* controller on the robot's own map: weighted A* over teleported rollouts on
+a terrain built each cycle from the fused world model.
+
+Each control cycle, for every robot with a frame:
+
+1. the frame is fused into the robot's world model (`cloning.core.world_model.update`, the
+   store the features are made from: 1.92 m x 1.92 m of 1 cm cells around the robot,
+   heights above the robot's base plane, NaN = never observed);
+2. a *map terrain* of ``MapConfig.block_width`` blocks (10 cm, aligned with the world
+   grid: a robot told it drives on a NIST-style stepfield knows the block size) is built
+   from the store (`map_blocks`): a block is *known* where at least ``min_known`` of its
+   store cells were observed, and its height is the median of their heights; an
+   *unknown* block follows the stated rule ``MapConfig.unknown``:
+
+   - ``"flat"``: flat ground at the robot's own level (0 above its base plane);
+   - ``"pessimistic"``: a wall ``wall_height`` (0.30 m) above the robot's level, which
+     no action climbs, so the planner keeps to what it has seen;
+
+   in both, an unknown block under the chassis (centre within ``footprint_radius`` of the
+   tracked pose) is the robot's level: it stands there. The map spans ``behind`` m behind
+   and ``ahead`` m ahead of the robot and the corridor plus ``side_margin`` m across;
+   heights are shifted so the lowest block is at 0 (terrain heights are >= 0);
+3. a native MuJoCo backend is built on the map terrains of all active robots (one per
+   robot), the robot is teleported onto its map at its *tracked* pose (the frame's
+   position tracker reading, never the simulator's state) and settles, and the oracle's
+   ladder of weighted A* searches (`search.oracle.ladder_search`: 1 m with 150 node
+   expansions, then 0.4 m with 50; best progress 0.15 m, i.e. weight 2) runs from there,
+   batched over robots (`search.astar.Multiplexer`);
+4. the first action of the found path is taken (forward where every rung fails).
+
+So the planner is the A* oracle's (`search.oracle.AStarOracle`), with the same
+physics model, keys and budgets, but on the terrain the robot has sensed instead of the
+true one, and from its own pose estimate. On the MJX backend the map terrain would need
+a backend whose block grid is an argument of its compiled program (MJX backends bake
+their terrains into the program; one per cycle would recompile), so this controller
+plans with the native backend.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from cloning.core import features as F
+from cloning.core import world_model as W
+
+__all__ = ["MapConfig", "MapBlocks", "MapAStar", "MapAStarState", "map_blocks", "map_terrain", "UNKNOWN_RULES"]
+
+UNKNOWN_RULES = ("flat", "pessimistic")
+_EPS = 1e-9
+_CLEARANCE = 0.3  # m between a goal line and the map's far edge (more than the robot's half length)
+
+
+@dataclasses.dataclass(frozen=True)
+class MapConfig:
+    """How the map terrain is built from the world store (module docstring).
+
+    unknown: rule for unknown blocks, one of `UNKNOWN_RULES`. block_width: m, the map's
+    blocks (the physics cell of the planning backend). min_known: fraction of a block's
+    store cells that must be observed for it to be known. wall_height: m above the
+    robot's level, a pessimistic unknown block. behind, ahead, side_margin: m the map
+    spans behind, ahead of the robot and beyond the corridor's edges. footprint_radius:
+    m, unknown blocks whose centre is this near the robot take its level.
+    """
+
+    unknown: str = "flat"
+    block_width: float = 0.1
+    min_known: float = 0.25
+    wall_height: float = 0.30
+    behind: float = 0.6
+    ahead: float = 1.6
+    side_margin: float = 0.3
+    footprint_radius: float = 0.25
+
+    def __post_init__(self):
+        if self.unknown not in UNKNOWN_RULES:
+            raise ValueError(f"MapConfig.unknown: expected one of {UNKNOWN_RULES}, got {self.unknown!r}")
+        for name in ("block_width", "wall_height", "behind", "ahead"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"MapConfig.{name}: expected a number > 0 (m), got {v!r}")
+        for name in ("side_margin", "footprint_radius"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"MapConfig.{name}: expected a number >= 0 (m), got {v!r}")
+        if not 0.0 < self.min_known <= 1.0:
+            raise ValueError(f"MapConfig.min_known: expected a fraction in (0, 1], got {self.min_known!r}")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class MapBlocks:
+    """A map as blocks: blocks (ny, nx) float32 m >= 0 (rows = y, columns = x, as
+    `emu_mjx.terrain.Terrain.blocks`), block_width m, origin (x, y) m of block [0, 0]'s
+    corner, known (ny, nx) bool, level: m, the robot's own ground (its base plane) in the
+    map's heights."""
+
+    blocks: np.ndarray
+    block_width: float
+    origin: tuple[float, float]
+    known: np.ndarray
+    level: float
+
+
+def _grouped_median(ids: np.ndarray, h: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(median (n,) float64, NaN where empty; count (n,) int) of the values h grouped by ids in [0, n)."""
+    order = np.lexsort((h, ids))
+    hs = h[order]
+    count = np.bincount(ids, minlength=n)
+    start = np.cumsum(count) - count
+    med = np.full(n, np.nan)
+    has = count > 0
+    lo, hi = start[has] + (count[has] - 1) // 2, start[has] + count[has] // 2
+    med[has] = 0.5 * (hs[lo] + hs[hi])
+    return med, count
+
+
+def map_blocks(heights, x0: float, y0: float, cell: float, pose, corridor_y, config: MapConfig = MapConfig()) -> MapBlocks:
+    """The map terrain's blocks from a world store in world order (`world_model.store_heights`):
+    heights (n, n) m above the robot's base plane, NaN = unobserved, heights[a, b] the cell
+    with corner (x0 + a cell, y0 + b cell); pose (3,) the robot's tracked x, y (m), yaw;
+    corridor_y (2,) its y_min, y_max (m). Rules: module docstring and `MapConfig`."""
+    cfg = config
+    h = np.asarray(heights, np.float64)
+    bw = float(cfg.block_width)
+    px, py = float(pose[0]), float(pose[1])
+    ox = math.floor((px - cfg.behind) / bw + _EPS) * bw
+    oy = math.floor((float(corridor_y[0]) - cfg.side_margin) / bw + _EPS) * bw
+    nx = int(math.ceil((px + cfg.ahead - ox) / bw - _EPS))
+    ny = int(math.ceil((float(corridor_y[1]) + cfg.side_margin - oy) / bw - _EPS))
+    cx = x0 + (np.arange(h.shape[0]) + 0.5) * cell
+    cy = y0 + (np.arange(h.shape[1]) + 0.5) * cell
+    j = np.floor((cx - ox) / bw + _EPS).astype(np.int64)[:, None]
+    i = np.floor((cy - oy) / bw + _EPS).astype(np.int64)[None, :]
+    ok = np.isfinite(h) & (j >= 0) & (j < nx) & (i >= 0) & (i < ny)
+    ids = np.broadcast_to(i * nx + j, h.shape)[ok]
+    med, count = _grouped_median(ids, h[ok], ny * nx)
+    known = (count >= cfg.min_known * (bw / cell) ** 2).reshape(ny, nx)
+    bx = ox + (np.arange(nx) + 0.5) * bw
+    by = oy + (np.arange(ny) + 0.5) * bw
+    under = np.hypot(bx[None, :] - px, by[:, None] - py) <= cfg.footprint_radius
+    rule = 0.0 if cfg.unknown == "flat" else float(cfg.wall_height)
+    level = np.where(known, med.reshape(ny, nx), np.where(under, 0.0, rule))
+    shift = max(0.0, -float(level.min()))
+    return MapBlocks((level + shift).astype(np.float32), bw, (ox, oy), known, shift)
+
+
+def map_terrain(mb: MapBlocks, corridor_y, pose):
+    """An `emu_mjx.terrain.Terrain` of the map's blocks (corridor `corridor_y` (2,) m, start
+    at `pose` (3,)), for a simulation backend."""
+    from emu_mjx.terrain import Corridor, Terrain, TerrainSpec
+
+    ny, nx = mb.blocks.shape
+    width = mb.block_width
+    spec = TerrainSpec(kind="grid", block_width=width, heights=mb.blocks.astype(np.float64),
+                       flat_before=0.0, flat_after=0.0)
+    x_end = mb.origin[0] + nx * width
+    corridor = Corridor(x_start=mb.origin[0], x_end=x_end, y_min=float(corridor_y[0]), y_max=float(corridor_y[1]))
+    return Terrain(blocks=mb.blocks, block_width=width, origin=mb.origin, corridor=corridor,
+                   start=(float(pose[0]), float(pose[1]), float(pose[2])), spec=spec)
+
+
+@dataclasses.dataclass(frozen=True)
+class MapAStarState:
+    """The state of B robots: worlds (B `WorldState`, each robot's fused store) and per-robot
+    counters over the episode, (B,) int64: searches run, searches that failed (fallback
+    taken), node expansions."""
+
+    worlds: tuple
+    searches: np.ndarray
+    fallbacks: np.ndarray
+    expansions: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MapAStar:
+    """The A* controller on the robot's own map, batched (module docstring).
+
+    Attributes:
+      map: how the map terrain is built (`MapConfig`; its ``unknown`` rule names it).
+      oracle: the search settings, the A* oracle's by default (`search.oracle.OracleConfig`:
+        ladder, weighted A*, fallback action, key seed).
+      nthread: threads of the planning backend (None: all cores).
+      feature_params: the world model's settings (those of the features).
+      sensor_params: the imager's (None: `emu_mjx.sensors.SensorParams()`).
+    """
+
+    map: MapConfig = MapConfig()
+    oracle: object = None  # search.oracle.OracleConfig; None = its defaults
+    nthread: int | None = None
+    feature_params: F.FeatureParams = F.FeatureParams()
+    sensor_params: object = None
+    name: str = "A* on its map"
+    needs_frames: bool = True
+
+    def __post_init__(self):
+        from cloning.evaluate.learner_controller import camera_of
+        from search.oracle import OracleConfig
+
+        if self.oracle is None:
+            object.__setattr__(self, "oracle", OracleConfig())
+        if not isinstance(self.oracle, OracleConfig):
+            raise ValueError(f"MapAStar.oracle: expected an OracleConfig, got {type(self.oracle).__name__}")
+        object.__setattr__(self, "_cam", camera_of(self.sensor_params))
+
+    def reset(self, batch: int) -> MapAStarState:
+        z = lambda: np.zeros(batch, np.int64)  # noqa: E731
+        return MapAStarState(tuple(W.init_state(self.feature_params.world, np) for _ in range(batch)), z(), z(), z())
+
+    def maps(self, state: MapAStarState, obs) -> tuple[MapAStarState, list[int], list]:
+        """Fuse the frames: (new state, the robots with a usable frame, their `MapBlocks`)."""
+        worlds = list(state.worlds)
+        wp = self.feature_params.world
+        active, maps = [], []
+        for i, fr in enumerate(obs.frames):
+            if fr is None:
+                continue
+            worlds[i] = W.update(worlds[i], fr, self._cam, wp, np)
+            pose = np.asarray(fr.pose, np.float64)
+            if not (np.all(np.isfinite(pose)) and bool(worlds[i].started)):
+                continue  # no pose to plan from: the fallback action
+            h, x0, y0 = W.store_heights(worlds[i], wp, np)
+            maps.append(map_blocks(h, float(x0), float(y0), wp.world_cell, pose, np.asarray(fr.goal)[:2], self.map))
+            active.append(i)
+        return dataclasses.replace(state, worlds=tuple(worlds)), active, maps
+
+    def act(self, state: MapAStarState, obs) -> tuple[np.ndarray, MapAStarState]:
+        """(actions (B,) int32, new state); the fallback action for a robot without a usable frame."""
+        from emu_mjx import make_backend
+        from search.astar import Multiplexer
+        from search.oracle import first_actions, ladder_search, oracle_keys
+
+        cfg = self.oracle
+        B = len(state.worlds)
+        actions = np.full(B, cfg.fallback_action, np.int32)
+        state, active, maps = self.maps(state, obs)
+        if not active:
+            return actions, state
+        poses = np.array([np.asarray(obs.frames[i].pose, np.float64) for i in active])
+        terrains = [map_terrain(m, np.asarray(obs.frames[i].goal)[:2], p) for m, i, p in zip(maps, active, poses)]
+        backend = make_backend("native", terrains, nthread=self.nthread)
+        keys = oracle_keys(cfg.seed, int(getattr(obs, "step", 0)), np.asarray(active))
+        starts = backend.teleport(np.arange(len(active)), poses, keys).state
+        mux = Multiplexer(backend)
+        for j in range(len(active)):
+            x0, x1, _, _ = backend.terrains.extent(j)
+            x_end = x1 - _CLEARANCE  # goal lines keep the whole robot on the map
+            mux.add(j, ladder_search(j, starts[[j]], float(poses[j, 0]), x_end, keys[j], cfg, (x0, x1)))
+        while len(mux):
+            mux.step()
+        done = [mux.finished[j] for j in range(len(active))]
+        acts, failed = first_actions([d[0] for d in done], cfg.fallback_action)
+        actions[active] = acts
+        add = lambda a, v: a + np.bincount(active, weights=v, minlength=B).astype(np.int64)  # noqa: E731
+        return actions, dataclasses.replace(
+            state, searches=add(state.searches, np.ones(len(active))), fallbacks=add(state.fallbacks, failed * 1.0),
+            expansions=add(state.expansions, np.array([d[2] for d in done], float)))

@@ -1,0 +1,618 @@
+"""Scale-out of `emu instruct` (issue 18): shards of terrains computed by Ray workers
+(a cluster) or by local worker processes (every GPU of one host, or groups of CPU cores).
+
+    emu instruct ... --ray auto|ADDRESS [--workers N]        # Ray (the `ray` extra)
+    emu instruct ... --workers N                             # N local processes
+    emu instruct ... --backend mjx --devices all [--workers-per-device W]
+
+The driver (the process running `search.batch.run_batch`) does to the folder all that a
+single-process run does (lock, checks of a resume, shard files, manifest); only the
+computing moves. A worker is given a *chunk* of whole shards, runs the single-process
+code on their terrains (`search.batch._instruct`, into a private temporary folder) and
+streams each shard file's bytes back as soon as the shard is written. The driver writes
+them under the shard's name (write-then-rename) after reading them back (content hash,
+this run's parameters, shard number and terrain ids; anything else counts as a failure
+of that worker) and rewrites the manifest, as one process does after every shard. A
+terrain's trace depends only on the seed, its id and the instructor's settings, not on
+the pool or on which terrains share a backend call, so the shard files are byte for byte
+those of a single-process run, and a folder started one way resumes the other way.
+
+Workers: with Ray, one actor per GPU (``num_gpus=1``: --backend mjx on a cluster with
+GPUs) or per group of ``num_cpus`` = CPUs / workers (MuJoCo threads to match); without
+Ray, one process per device (``CUDA_VISIBLE_DEVICES``) or N processes splitting the
+cores. Each worker is a JAX process of its own with its own persistent compilation cache
+(``<cache>/worker-<i>``; cache: `Scale.cache_dir`, else $EMU_JAX_CACHE, else
+~/.cache/emu/jax, resolved on the worker's node).
+
+Faults: a worker lost mid-chunk (killed, crashed, its node gone, or a shard refused)
+loses only the shards it had not delivered; they go back to the front of the queue and
+the worker is started again. A shard lost more than `Scale.max_retries` times, or a
+worker that fails more than `max_retries` times in a row without delivering a shard,
+stops the run with `WorkerFailed` naming the shard or worker (slot, pid, host) and the
+last error; the shards delivered until then stay, so the same command resumes from them,
+as after the driver itself is killed (Ray actors and worker processes end with it).
+
+Progress (tqdm bar, or one line every `progress_every` s): terrains finished over all
+workers, demonstration steps per minute, and each worker's rollouts per second.
+
+Nothing here imports Ray unless `Scale.ray` is set.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import dataclasses
+import glob
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import traceback
+import warnings
+from typing import Callable, Iterator
+
+__all__ = ["Scale", "WorkerFailed", "scatter", "scale_from_args", "visible_gpus"]
+
+_COUNTERS = ("terrains", "steps", "expansions", "rollouts")
+
+
+class WorkerFailed(RuntimeError):
+    """A shard or a worker failed more than `Scale.max_retries` times (the message names
+    it and its last error); the shards delivered before are kept in the folder."""
+
+
+class _Refused(Exception):
+    """A shard from a worker that is not this run's (why in the message)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Scale:
+    """Where the shards of a batch run are computed.
+
+    ray: "auto" (the Ray cluster this machine is in, else a local one) or a cluster
+      address; None: local worker processes.
+    workers: number of workers; None: with Ray one per GPU (mjx on GPUs) or per CPU,
+      without it len(devices) x workers_per_device (1 without devices).
+    devices: GPU ids, one local process (x workers_per_device) pinned to each; None: none.
+    workers_per_device: local processes per GPU (their share of its memory divided).
+    threads: CPUs (MuJoCo threads) per native worker; None: the host's CPUs (Ray: the
+      cluster's) / workers.
+    max_retries: times a lost shard is redone and a failed worker restarted in a row.
+    chunk_shards: shards given to a worker at once; None: enough to fill two pools of
+      searches, at most an even share of the shards per worker.
+    cache_dir: root of the workers' JAX compilation caches (module docstring).
+    observer: called in the driver with each event, a dict: {"event": "started" | "chunk"
+      | "shard" | "lost", "worker": slot, ...} (pid, host, device / shards / shard / error).
+    """
+
+    ray: str | None = None
+    workers: int | None = None
+    devices: tuple[str, ...] | None = None
+    workers_per_device: int = 1
+    threads: int | None = None
+    max_retries: int = 2
+    chunk_shards: int | None = None
+    cache_dir: str | None = None
+    observer: Callable[[dict], None] | None = None
+
+    def __post_init__(self):
+        for name, lo in (("workers", 1), ("workers_per_device", 1), ("threads", 1), ("max_retries", 0), ("chunk_shards", 1)):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, int) and not isinstance(v, bool) and v >= lo):
+                raise ValueError(f"{name}: expected an integer >= {lo}, got {v!r}")
+        if self.ray is not None and not (isinstance(self.ray, str) and self.ray):
+            raise ValueError(f"ray: expected 'auto' or a Ray cluster address, got {self.ray!r}")
+        if self.devices is not None:
+            if self.ray is not None:
+                raise ValueError("devices: pins local worker processes; with ray, Ray places one worker per GPU")
+            if not self.devices or not all(isinstance(d, str) and d.strip() for d in self.devices):
+                raise ValueError(f"devices: expected GPU ids such as ('0', '1'), got {self.devices!r}")
+            if self.workers is not None and self.workers != len(self.devices) * self.workers_per_device:
+                raise ValueError(f"workers: {self.workers} differs from devices x workers_per_device = "
+                                 f"{len(self.devices) * self.workers_per_device}; give one of them")
+
+
+def visible_gpus() -> tuple[str, ...]:
+    """Ids of this host's GPUs: CUDA_VISIBLE_DEVICES if set, else nvidia-smi's list
+    (() without NVIDIA GPUs). Nothing initialises CUDA in this process."""
+    env = os.environ.get("CUDA_VISIBLE_DEVICES")
+    if env is not None:
+        return tuple(d.strip() for d in env.split(",") if d.strip() and d.strip() != "-1")
+    try:
+        r = subprocess.run(["nvidia-smi", "--query-gpu=index", "--format=csv,noheader"], capture_output=True,
+                           text=True, timeout=60)
+    except (OSError, subprocess.TimeoutExpired):
+        return ()
+    return tuple(x.strip() for x in r.stdout.splitlines() if x.strip()) if r.returncode == 0 else ()
+
+
+def scale_from_args(args) -> Scale:
+    """The `Scale` of `emu instruct`'s --ray, --workers, --devices, --workers-per-device and
+    --max-retries flags (--devices all: `visible_gpus`)."""
+    devices = None
+    if args.devices is not None:
+        devices = visible_gpus() if args.devices == "all" else tuple(d.strip() for d in args.devices.split(","))
+        if not devices:
+            raise ValueError("devices: 'all' found no GPU (CUDA_VISIBLE_DEVICES is unset and nvidia-smi lists none)")
+    return Scale(ray=args.ray, workers=args.workers, devices=devices, workers_per_device=args.workers_per_device,
+                 max_retries=args.max_retries)
+
+
+def _fields(batch, **change) -> dict:
+    """A `search.batch._Batch`'s fields as a dict (with `change` applied)."""
+    return {f.name: getattr(batch, f.name) for f in dataclasses.fields(batch)} | change
+
+
+def _one_line(text, n: int = 300) -> str:
+    t = " ".join(str(text).split())
+    return t if len(t) <= n else t[:n - 3] + "..."
+
+
+# --------------------------------------------------------------------------------------
+# The worker: whole shards with the single-process code
+# --------------------------------------------------------------------------------------
+
+
+class _ShardWorker:
+    """Computes whole shards of one batch run, in a Ray actor or a worker process.
+
+    batch: the run's `search.batch._Batch` as `_fields` gives it (a dict, so that it
+    unpickles whatever module the driver ran as __main__; its folder is not used);
+    cache_root, slot: the
+    JAX compilation cache is <cache_root>/worker-<slot> (cache_root None: $EMU_JAX_CACHE or
+    ~/.cache/emu/jax on this node); platform: JAX's platform ("cpu" for a native worker,
+    so it never takes a GPU's memory; None: JAX's choice).
+    """
+
+    def __init__(self, batch, cache_root: str | None, slot: int, platform: str | None):
+        import jax
+
+        if platform:
+            jax.config.update("jax_platforms", platform)
+        root = cache_root or os.environ.get("EMU_JAX_CACHE") or os.path.join(os.path.expanduser("~"), ".cache",
+                                                                             "emu", "jax")
+        cache = os.path.join(os.path.abspath(root), f"worker-{slot}")
+        os.makedirs(cache, exist_ok=True)
+        jax.config.update("jax_compilation_cache_dir", cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+        from search.batch import _Batch
+
+        self.batch = _Batch(**batch)
+        _remove_orphans()
+
+    def where(self) -> dict:
+        """This worker's pid, host and visible GPUs."""
+        return {"pid": os.getpid(), "host": socket.gethostname(), "device": os.environ.get("CUDA_VISIBLE_DEVICES")}
+
+    def run(self, shards: list[int]) -> Iterator[tuple]:
+        """Yields ("shard", g, file bytes, counters of g) as each shard of `shards` is
+        written (counters: terrains, steps, expansions, rollouts, busy_s), then ("end",
+        backend counters of the chunk)."""
+        from search.batch import _instruct, _shard_path
+
+        tmp = tempfile.mkdtemp(prefix=f"{_TMP_PREFIX}{os.getpid()}-")
+        try:
+            batch = dataclasses.replace(self.batch, out=tmp)
+            session = {"expansions": 0, "rollouts": 0, "backend_calls": 0, "terrains": 0, "steps": 0}
+            last, t = dict(session), time.perf_counter()
+            for g in _instruct(batch, [i for g in shards for i in batch.groups[g]], {}, session, False, 0):
+                with open(_shard_path(tmp, g), "rb") as f:
+                    data = f.read()
+                os.remove(_shard_path(tmp, g))
+                now = time.perf_counter()
+                counters = {k: session[k] - last[k] for k in _COUNTERS} | {"busy_s": now - t}
+                last, t = dict(session), now
+                yield "shard", g, data, counters
+            yield "end", {k: session.get(k, 0) for k in ("backend_calls", "backend_s")}
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+_TMP_PREFIX = "emu-shards-"
+
+
+def _remove_orphans() -> None:
+    """Delete the temporary folders of this node's killed workers (their pid is in the name)."""
+    for path in glob.glob(os.path.join(tempfile.gettempdir(), f"{_TMP_PREFIX}*-*")):
+        pid = os.path.basename(path)[len(_TMP_PREFIX):].split("-")[0]
+        if pid.isdigit() and not os.path.exists(f"/proc/{pid}"):
+            shutil.rmtree(path, ignore_errors=True)
+
+
+def _exit_with(parent: int) -> None:
+    """End this worker process when the driver that started it is gone (even kill -9)."""
+    while os.getppid() == parent:
+        time.sleep(1.0)
+    os._exit(1)
+
+
+_WORKER_MAIN = "import sys; from search.distributed import _worker_main; sys.exit(_worker_main(int(sys.argv[1])))"
+
+
+def _worker_main(fd: int) -> int:
+    """A local worker process (`_WORKER_MAIN`, the socket's fd as argument): messages on the socket
+    FD: ("init", batch, cache_root, slot, platform), then ("run", shards) ...; replies are
+    `_ShardWorker.run`'s items, or ("error", text) before exiting."""
+    from multiprocessing.connection import Connection
+
+    conn = Connection(fd)
+    threading.Thread(target=_exit_with, args=(os.getppid(),), daemon=True).start()
+    try:
+        _, batch, cache_root, slot, platform = conn.recv()
+        worker = _ShardWorker(batch, cache_root, slot, platform)
+        while True:
+            try:
+                _, shards = conn.recv()
+            except EOFError:
+                return 0
+            for item in worker.run(shards):
+                conn.send(item)
+    except Exception:
+        with contextlib.suppress(OSError):
+            conn.send(("error", _one_line(traceback.format_exc().strip().splitlines()[-1])))
+        return 1
+
+
+# --------------------------------------------------------------------------------------
+# Engines: local processes, Ray actors
+# --------------------------------------------------------------------------------------
+
+
+class _Processes:
+    """Local worker processes, one per slot (pinned to a GPU where `devices` names one)."""
+
+    def __init__(self, batch, scale: Scale):
+        mjx = batch.params["backend"] == "mjx"
+        per = scale.workers_per_device
+        self.devices = [d for d in scale.devices for _ in range(per)] if scale.devices else [None] * (scale.workers or 1)
+        self.size = len(self.devices)
+        threads = scale.threads or max(1, (os.cpu_count() or 1) // self.size)
+        self.batch = _fields(batch, backend_kw={} if mjx else {"nthread": threads})
+        self.platform = None if mjx else "cpu"
+        self.mem_fraction = 0.75 / per if mjx and scale.devices and per > 1 else None  # JAX takes 75 % by default
+        self.scale = scale
+        self.procs: dict[int, subprocess.Popen] = {}
+        self.conns: dict = {}
+
+    def start(self, slot: int) -> dict:
+        from multiprocessing.connection import Connection
+
+        import search
+
+        mine, theirs = socket.socketpair()
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(
+            [os.path.dirname(os.path.dirname(os.path.abspath(search.__file__)))] +
+            [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
+        if self.devices[slot] is not None:
+            env["CUDA_VISIBLE_DEVICES"] = self.devices[slot]
+        if self.mem_fraction:
+            env["XLA_PYTHON_CLIENT_MEM_FRACTION"] = f"{self.mem_fraction:.3f}"
+        with warnings.catch_warnings():  # JAX warns of any fork; this one execs at once, running no Python
+            warnings.filterwarnings("ignore", "os.fork", RuntimeWarning)
+            proc = subprocess.Popen([sys.executable, "-c", _WORKER_MAIN, str(theirs.fileno())],
+                                    pass_fds=[theirs.fileno()], env=env, stdin=subprocess.DEVNULL,
+                                    stdout=subprocess.DEVNULL)
+        theirs.close()
+        conn = Connection(mine.detach())
+        self.procs[slot], self.conns[slot] = proc, conn
+        with contextlib.suppress(OSError):  # a worker already gone: `wait` reports it
+            conn.send(("init", self.batch, self.scale.cache_dir, slot, self.platform))
+        return {"pid": proc.pid, "host": socket.gethostname(), "device": self.devices[slot]}
+
+    def submit(self, slot: int, shards: list[int]) -> None:
+        with contextlib.suppress(OSError):  # a worker already gone: `wait` reports it
+            self.conns[slot].send(("run", list(shards)))
+
+    def wait(self, timeout: float) -> list[tuple[int, tuple]]:
+        from multiprocessing.connection import wait
+
+        by_conn = {c: s for s, c in self.conns.items()}
+        events = []
+        for conn in wait(list(by_conn), timeout):
+            slot = by_conn[conn]
+            try:
+                item = conn.recv()
+            except (EOFError, OSError):
+                item = ("error", self._exit_reason(slot))
+            events.append((slot, ("lost", item[1]) if item[0] == "error" else item))
+        return events
+
+    def _exit_reason(self, slot: int) -> str:
+        try:
+            rc = self.procs[slot].wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            return "stopped answering"
+        return f"killed by signal {signal.Signals(-rc).name}" if rc < 0 else f"exited with code {rc}"
+
+    def stop(self, slot: int) -> None:
+        conn, proc = self.conns.pop(slot, None), self.procs.pop(slot, None)
+        if conn is not None:
+            conn.close()
+        if proc is not None:
+            proc.kill()
+            proc.wait()
+
+    def close(self) -> None:
+        for slot in list(self.procs):
+            self.stop(slot)
+
+
+def _import_ray():
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("ray: --ray needs Ray, the optional extra: pip install -c constraints.txt -e '.[ray]'") from None
+    return ray
+
+
+class _Ray:
+    """Ray actors, one per slot: num_gpus=1 each for mjx on a cluster with GPUs, else
+    num_cpus = the cluster's CPUs / workers."""
+
+    def __init__(self, batch, scale: Scale):
+        ray = self.ray = _import_ray()
+        self.owned = not ray.is_initialized()
+        if self.owned:
+            ray.init(address=None if scale.ray == "auto" else scale.ray)
+        res = ray.cluster_resources()
+        cpus, gpus = int(res.get("CPU", 0)), int(res.get("GPU", 0))
+        mjx = batch.params["backend"] == "mjx"
+        gpu = mjx and gpus > 0
+        self.size = scale.workers or (gpus if gpu else cpus // (scale.threads or 1))
+        threads = 1 if gpu else scale.threads or max(1, cpus // max(self.size, 1))
+        if not (1 <= self.size and (self.size <= gpus if gpu else self.size * threads <= cpus)):
+            if self.owned:
+                ray.shutdown()
+            raise ValueError(f"workers: {self.size} x {threads} CPUs asked, the Ray cluster has {cpus} CPUs and "
+                             f"{gpus} GPUs (one worker per {'GPU' if gpu else 'group of CPUs'} at most)")
+        self.options = {"num_gpus": 1, "num_cpus": 1} if gpu else {"num_cpus": threads}
+        self.platform = None if mjx else "cpu"
+        kw = {} if mjx else {"nthread": self.options["num_cpus"]}
+        self.batch = ray.put(_fields(batch, backend_kw=kw))
+        self.cls = ray.remote(_ShardWorker)
+        self.scale = scale
+        self.actors: dict = {}
+        self.gens: dict = {}
+
+    def start(self, slot: int) -> dict:
+        actor = self.cls.options(max_restarts=0, max_task_retries=0, **self.options).remote(
+            self.batch, self.scale.cache_dir, slot, self.platform)
+        self.actors[slot] = actor
+        try:
+            return self.ray.get(actor.where.remote())
+        except self.ray.exceptions.RayError as e:
+            raise WorkerFailed(f"worker {slot} could not be started: {_one_line(e)}") from None
+
+    def submit(self, slot: int, shards: list[int]) -> None:
+        self.gens[slot] = self.actors[slot].run.remote(list(shards))
+
+    def wait(self, timeout: float) -> list[tuple[int, tuple]]:
+        ray = self.ray
+        if not self.gens:
+            time.sleep(min(timeout, 0.1))
+            return []
+        ready, _ = ray.wait(list(self.gens.values()), num_returns=1, timeout=timeout)
+        events = []
+        for gen in ready:
+            slot = next(s for s, g in self.gens.items() if g is gen)
+            try:
+                item = ray.get(next(gen))
+            except StopIteration:
+                item = ("lost", "its chunk ended without its last message")
+            except ray.exceptions.RayActorError as e:
+                item = ("lost", f"died ({_one_line(str(e).splitlines()[0])})")
+            except ray.exceptions.RayError as e:
+                item = ("lost", _one_line(str(e).strip().splitlines()[-1]))
+            if item[0] in ("lost", "end"):
+                del self.gens[slot]
+            events.append((slot, item))
+        return events
+
+    def stop(self, slot: int) -> None:
+        self.gens.pop(slot, None)
+        actor = self.actors.pop(slot, None)
+        if actor is not None:
+            with contextlib.suppress(Exception):
+                self.ray.kill(actor)
+
+    def close(self) -> None:
+        for slot in list(self.actors):
+            self.stop(slot)
+        if self.owned:
+            self.ray.shutdown()
+
+
+# --------------------------------------------------------------------------------------
+# The driver
+# --------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class _Run:
+    """The driver's state: chunks still to hand out, each busy slot's undelivered shards,
+    failures per shard and per slot (in a row), what each worker is and has done."""
+
+    batch: object
+    scale: Scale
+    done: dict
+    session: dict
+    queue: collections.deque
+    n_todo: int
+    busy: dict = dataclasses.field(default_factory=dict)
+    shard_fails: collections.Counter = dataclasses.field(default_factory=collections.Counter)
+    slot_fails: collections.Counter = dataclasses.field(default_factory=collections.Counter)
+    info: dict = dataclasses.field(default_factory=dict)
+    stats: dict = dataclasses.field(default_factory=dict)
+    lost: int = 0
+    redone: int = 0
+    t0: float = dataclasses.field(default_factory=time.perf_counter)
+
+    def emit(self, event: str, slot: int, **kw) -> None:
+        if self.scale.observer is not None:
+            self.scale.observer({"event": event, "worker": slot, **kw})
+
+
+def _chunks(shards: list[int], workers: int, pool: int, shard_size: int, size: int | None) -> list[list[int]]:
+    """The shards cut into chunks of `size` (None: two pools' worth of shards, at most an
+    even share per worker)."""
+    k = size or max(1, min(-(-len(shards) // workers), 2 * -(-pool // shard_size)))
+    return [shards[i:i + k] for i in range(0, len(shards), k)]
+
+
+def _who(run: _Run, slot: int) -> str:
+    i = run.info.get(slot, {})
+    dev = f", GPU {i['device']}" if i.get("device") not in (None, "") else ""
+    return f"worker {slot} (pid {i.get('pid')} on {i.get('host')}{dev})"
+
+
+def _bank(run: _Run, slot: int, g: int, data: bytes) -> str | None:
+    """Write shard g's bytes from a worker under its name, read back and checked first;
+    returns why it was refused (None: banked, and the manifest rewritten)."""
+    from emu_mjx.files import atomic_target
+    from search.batch import _read_shard, _record, _shard_path, _verdict, _write_manifest
+
+    b = run.batch
+    if g not in run.busy.get(slot, ()):
+        return f"it sent shard {g}, which it was not given"
+    try:
+        with atomic_target(_shard_path(b.out, g)) as tmp:
+            with open(tmp, "wb") as f:
+                f.write(data)
+            sh = _read_shard(g, tmp)
+            why = _verdict(sh, b.groups[g], b.params, None)
+            if why is not None:
+                raise _Refused(why)  # the temporary file is removed, the shard's name left alone
+    except _Refused as e:
+        return str(e)
+    run.done[g] = _record(b.out, g, b.groups[g], sh.sha256, sh.digest)
+    _write_manifest(b, run.done, False)
+    return None
+
+
+def _on_shard(run: _Run, slot: int, g: int, data: bytes, counters: dict, bar) -> str | None:
+    """A shard delivered: banked and counted (returns why it was refused, if it was)."""
+    why = _bank(run, slot, g, data)
+    if why is not None:
+        return f"its shard traces-{g:05d} was refused: {why}"
+    run.busy[slot].remove(g)
+    run.slot_fails[slot] = 0
+    st = run.stats.setdefault(slot, dict.fromkeys(_COUNTERS + ("busy_s",), 0))
+    for k in st:
+        st[k] += counters.get(k, 0)
+    for k in _COUNTERS:
+        run.session[k] += counters.get(k, 0)
+    run.emit("shard", slot, shard=g, terrains=counters.get("terrains", 0))
+    if bar is not None:
+        bar.update(counters.get("terrains", 0))
+        bar.set_postfix_str(_rates(run))
+    return None
+
+
+def _on_lost(run: _Run, engine, slot: int, why: str) -> None:
+    """A worker lost (or refused): its undelivered shards go back to the front of the
+    queue and it is started again; WorkerFailed past `max_retries`."""
+    pending = run.busy.pop(slot, [])
+    run.lost += 1
+    run.redone += len(pending)
+    run.emit("lost", slot, shards=list(pending), error=why)
+    print(f"instruct: {_who(run, slot)} lost ({why}); redoing shards {pending or 'none'}", file=sys.stderr,
+          flush=True)
+    run.shard_fails.update(pending)
+    run.slot_fails[slot] += 1
+    kept = f"the {len(run.done)} shards finished are kept; run the same command again to resume"
+    if run.slot_fails[slot] > run.scale.max_retries:
+        raise WorkerFailed(f"{_who(run, slot)} failed {run.slot_fails[slot]} times in a row (shards {pending}), "
+                           f"last: {why}; {kept}")
+    for g in pending:
+        if run.shard_fails[g] > run.scale.max_retries:
+            ids = run.batch.groups[g]
+            raise WorkerFailed(f"shard traces-{g:05d} (terrains {ids[0]}-{ids[-1]}) was lost {run.shard_fails[g]} "
+                               f"times, last on {_who(run, slot)}: {why}; {kept}")
+    if pending:
+        run.queue.appendleft(pending)
+    engine.stop(slot)
+    _start(run, engine, slot)
+
+
+def _start(run: _Run, engine, slot: int) -> None:
+    run.info[slot] = engine.start(slot)
+    run.emit("started", slot, **run.info[slot])
+
+
+def _rates(run: _Run) -> str:
+    elapsed = max(time.perf_counter() - run.t0, 1e-9)
+    per = ", ".join(f"{s}: {st['rollouts'] / max(st['busy_s'], 1e-9):.0f}" for s, st in sorted(run.stats.items()))
+    return f"steps {run.session['steps']} ({60 * run.session['steps'] / elapsed:.0f}/min), rollouts/s per worker {per}"
+
+
+def _progress_line(run: _Run, size: int) -> str:
+    lost = f", {run.lost} workers lost, {run.redone} shards redone" if run.lost else ""
+    return (f"instruct: {time.perf_counter() - run.t0:.0f} s, terrains {run.session['terrains']}/{run.n_todo} "
+            f"finished on {size} workers, {_rates(run)}{lost}")
+
+
+def _drive(run: _Run, engine, bar, progress_every: float) -> None:
+    """Hand out chunks to idle workers and bank what comes back until every shard is in."""
+    for slot in range(engine.size):
+        _start(run, engine, slot)
+    t_log = time.perf_counter()
+    while run.queue or run.busy:
+        for slot in range(engine.size):
+            if run.queue and slot not in run.busy:
+                run.busy[slot] = list(run.queue.popleft())
+                engine.submit(slot, run.busy[slot])
+                run.emit("chunk", slot, shards=list(run.busy[slot]))
+        for slot, item in engine.wait(1.0):
+            why = None
+            if item[0] == "shard":
+                why = _on_shard(run, slot, item[1], item[2], item[3], bar)
+            elif item[0] == "end":
+                for k, v in item[1].items():
+                    run.session[k] = run.session.get(k, 0) + v
+                if run.busy.get(slot):
+                    why = "its chunk ended with shards undelivered"
+                else:
+                    run.busy.pop(slot, None)
+            else:
+                why = item[1]
+            if why is not None:
+                _on_lost(run, engine, slot, why)
+        if bar is None and progress_every and time.perf_counter() - t_log >= progress_every:
+            t_log = time.perf_counter()
+            print(_progress_line(run, engine.size), file=sys.stderr, flush=True)
+
+
+def scatter(batch, shards: list[int], done: dict, session: dict, progress: bool, progress_every: float,
+            scale: Scale) -> None:
+    """Compute the shards `shards` of `batch` on the workers `scale` names, banking each in
+    `done` and the manifest as it comes (the scale-out hook of `search.batch.run_batch`);
+    adds this session's counters to `session`, with per-worker totals under "workers"."""
+    engine = _Ray(batch, scale) if scale.ray else _Processes(batch, scale)
+    n_todo = sum(len(batch.groups[g]) for g in shards)
+    queue = collections.deque(_chunks(shards, engine.size, batch.pool, batch.params["shard_size"],
+                                      scale.chunk_shards))
+    run = _Run(batch, scale, done, session, queue, n_todo)
+    bar = None
+    try:
+        if progress:
+            from tqdm import tqdm
+
+            n = batch.params["terrains"]
+            bar = tqdm(total=n, initial=n - n_todo, unit="terrain", desc=f"instruct x{engine.size}", file=sys.stderr)
+        _drive(run, engine, bar, progress_every)
+    finally:
+        if bar is not None:
+            bar.close()
+        engine.close()
+        session["run_s"] = round(time.perf_counter() - run.t0, 3)
+        session["backend_s"] = round(session.get("backend_s", 0.0), 3)
+        session.update(workers=[{"worker": s, **run.info.get(s, {}), **{k: round(v, 3) for k, v in st.items()}}
+                                for s, st in sorted(run.stats.items())],
+                       workers_lost=run.lost, shards_redone=run.redone)
