@@ -155,22 +155,45 @@ def _one_line(text, n: int = 300) -> str:
 
 
 # --------------------------------------------------------------------------------------
-# The worker: whole shards with the single-process code
+# The workers: a host process (JAX set up) running a task, part after part
 # --------------------------------------------------------------------------------------
 
 
-class _ShardWorker:
-    """Computes whole shards of one batch run, in a Ray actor or a worker process.
+@dataclasses.dataclass(frozen=True)
+class _Job:
+    """What the workers compute.
 
-    batch: the run's `search.batch._Batch` as `_fields` gives it (a dict, so that it
-    unpickles whatever module the driver ran as __main__; its folder is not used);
-    cache_root, slot: the
-    JAX compilation cache is <cache_root>/worker-<slot> (cache_root None: $EMU_JAX_CACHE or
-    ~/.cache/emu/jax on this node); platform: JAX's platform ("cpu" for a native worker,
-    so it never takes a GPU's memory; None: JAX's choice).
+    task: "module:Class" of the worker-side task, built in each worker as
+      ``Class(**kwargs(backend_kw))``; its ``run(parts)`` yields ("part", p, result,
+      counters of p) as each part p of `parts` is done, then ("end", counters);
+    kwargs: backend_kw -> the task's keyword arguments (backend_kw: {"nthread": CPUs per
+      worker} for the native backend, {} for MJX), all picklable by reference to modules
+      the workers can import (never objects of the driver's __main__);
+    mjx: the backend is MJX (under Ray one GPU per worker where the cluster has GPUs;
+      JAX's own platform), else native (JAX on the CPU, so a worker never takes a GPU);
+    what: the command, in messages ("instruct", "evaluate", "labels");
+    unit: what a part holds, in the progress bar ("terrain", "episode", "state").
     """
 
-    def __init__(self, batch, cache_root: str | None, slot: int, platform: str | None):
+    task: str
+    kwargs: Callable[[dict], dict]
+    mjx: bool
+    what: str
+    unit: str
+
+
+class _Host:
+    """A worker (a Ray actor or a worker process): JAX's platform and compilation cache set
+    up, then the `_Job`'s task built from (task, kwargs).
+
+    cache_root, slot: the JAX compilation cache is <cache_root>/worker-<slot> (cache_root
+    None: $EMU_JAX_CACHE or ~/.cache/emu/jax on this node); platform: JAX's platform ("cpu"
+    for a native worker; None: JAX's choice).
+    """
+
+    def __init__(self, task: str, kwargs: dict, cache_root: str | None, slot: int, platform: str | None):
+        import importlib
+
         import jax
 
         if platform:
@@ -181,17 +204,30 @@ class _ShardWorker:
         os.makedirs(cache, exist_ok=True)
         jax.config.update("jax_compilation_cache_dir", cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-        from search.batch import _Batch
-
-        self.batch = _Batch(**batch)
+        module, _, name = task.partition(":")
         _remove_orphans()
+        self.task = getattr(importlib.import_module(module), name)(**kwargs)
 
     def where(self) -> dict:
         """This worker's pid, host and visible GPUs."""
         return {"pid": os.getpid(), "host": socket.gethostname(), "device": os.environ.get("CUDA_VISIBLE_DEVICES")}
 
+    def run(self, parts: list[int]) -> Iterator[tuple]:
+        yield from self.task.run(parts)
+
+
+class _ShardTask:
+    """Whole shards of one batch run with the single-process code. batch: the run's
+    `search.batch._Batch` as `_fields` gives it (a dict, so that it unpickles whatever
+    module the driver ran as __main__; its folder is not used)."""
+
+    def __init__(self, batch: dict):
+        from search.batch import _Batch
+
+        self.batch = _Batch(**batch)
+
     def run(self, shards: list[int]) -> Iterator[tuple]:
-        """Yields ("shard", g, file bytes, counters of g) as each shard of `shards` is
+        """Yields ("part", g, file bytes, counters of g) as each shard of `shards` is
         written (counters: terrains, steps, expansions, rollouts, busy_s), then ("end",
         backend counters of the chunk)."""
         from search.batch import _instruct, _shard_path
@@ -208,7 +244,7 @@ class _ShardWorker:
                 now = time.perf_counter()
                 counters = {k: session[k] - last[k] for k in _COUNTERS} | {"busy_s": now - t}
                 last, t = dict(session), now
-                yield "shard", g, data, counters
+                yield "part", g, data, counters
             yield "end", {k: session.get(k, 0) for k in ("backend_calls", "backend_s")}
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -237,21 +273,21 @@ _WORKER_MAIN = "import sys; from search.distributed import _worker_main; sys.exi
 
 def _worker_main(fd: int) -> int:
     """A local worker process (`_WORKER_MAIN`, the socket's fd as argument): messages on the socket
-    FD: ("init", batch, cache_root, slot, platform), then ("run", shards) ...; replies are
-    `_ShardWorker.run`'s items, or ("error", text) before exiting."""
+    FD: ("init", task, kwargs, cache_root, slot, platform), then ("run", parts) ...; replies
+    are the task's items (`_Job`), or ("error", text) before exiting."""
     from multiprocessing.connection import Connection
 
     conn = Connection(fd)
     threading.Thread(target=_exit_with, args=(os.getppid(),), daemon=True).start()
     try:
-        _, batch, cache_root, slot, platform = conn.recv()
-        worker = _ShardWorker(batch, cache_root, slot, platform)
+        _, task, kwargs, cache_root, slot, platform = conn.recv()
+        worker = _Host(task, kwargs, cache_root, slot, platform)
         while True:
             try:
-                _, shards = conn.recv()
+                _, parts = conn.recv()
             except EOFError:
                 return 0
-            for item in worker.run(shards):
+            for item in worker.run(parts):
                 conn.send(item)
     except Exception:
         with contextlib.suppress(OSError):
@@ -267,13 +303,13 @@ def _worker_main(fd: int) -> int:
 class _Processes:
     """Local worker processes, one per slot (pinned to a GPU where `devices` names one)."""
 
-    def __init__(self, batch, scale: Scale):
-        mjx = batch.params["backend"] == "mjx"
+    def __init__(self, job: _Job, scale: Scale):
+        mjx = job.mjx
         per = scale.workers_per_device
         self.devices = [d for d in scale.devices for _ in range(per)] if scale.devices else [None] * (scale.workers or 1)
         self.size = len(self.devices)
         threads = scale.threads or max(1, (os.cpu_count() or 1) // self.size)
-        self.batch = _fields(batch, backend_kw={} if mjx else {"nthread": threads})
+        self.init = (job.task, job.kwargs({} if mjx else {"nthread": threads}))
         self.platform = None if mjx else "cpu"
         self.mem_fraction = 0.75 / per if mjx and scale.devices and per > 1 else None  # JAX takes 75 % by default
         self.scale = scale
@@ -303,12 +339,12 @@ class _Processes:
         conn = Connection(mine.detach())
         self.procs[slot], self.conns[slot] = proc, conn
         with contextlib.suppress(OSError):  # a worker already gone: `wait` reports it
-            conn.send(("init", self.batch, self.scale.cache_dir, slot, self.platform))
+            conn.send(("init", *self.init, self.scale.cache_dir, slot, self.platform))
         return {"pid": proc.pid, "host": socket.gethostname(), "device": self.devices[slot]}
 
-    def submit(self, slot: int, shards: list[int]) -> None:
+    def submit(self, slot: int, parts: list[int]) -> None:
         with contextlib.suppress(OSError):  # a worker already gone: `wait` reports it
-            self.conns[slot].send(("run", list(shards)))
+            self.conns[slot].send(("run", list(parts)))
 
     def wait(self, timeout: float) -> list[tuple[int, tuple]]:
         from multiprocessing.connection import wait
@@ -356,14 +392,14 @@ class _Ray:
     """Ray actors, one per slot: num_gpus=1 each for mjx on a cluster with GPUs, else
     num_cpus = the cluster's CPUs / workers."""
 
-    def __init__(self, batch, scale: Scale):
+    def __init__(self, job: _Job, scale: Scale):
         ray = self.ray = _import_ray()
         self.owned = not ray.is_initialized()
         if self.owned:
             ray.init(address=None if scale.ray == "auto" else scale.ray)
         res = ray.cluster_resources()
         cpus, gpus = int(res.get("CPU", 0)), int(res.get("GPU", 0))
-        mjx = batch.params["backend"] == "mjx"
+        mjx = job.mjx
         gpu = mjx and gpus > 0
         self.size = scale.workers or (gpus if gpu else cpus // (scale.threads or 1))
         threads = 1 if gpu else scale.threads or max(1, cpus // max(self.size, 1))
@@ -375,23 +411,23 @@ class _Ray:
         self.options = {"num_gpus": 1, "num_cpus": 1} if gpu else {"num_cpus": threads}
         self.platform = None if mjx else "cpu"
         kw = {} if mjx else {"nthread": self.options["num_cpus"]}
-        self.batch = ray.put(_fields(batch, backend_kw=kw))
-        self.cls = ray.remote(_ShardWorker)
+        self.init = (job.task, ray.put(job.kwargs(kw)))
+        self.cls = ray.remote(_Host)
         self.scale = scale
         self.actors: dict = {}
         self.gens: dict = {}
 
     def start(self, slot: int) -> dict:
         actor = self.cls.options(max_restarts=0, max_task_retries=0, **self.options).remote(
-            self.batch, self.scale.cache_dir, slot, self.platform)
+            *self.init, self.scale.cache_dir, slot, self.platform)
         self.actors[slot] = actor
         try:
             return self.ray.get(actor.where.remote())
         except self.ray.exceptions.RayError as e:
             raise WorkerFailed(f"worker {slot} could not be started: {_one_line(e)}") from None
 
-    def submit(self, slot: int, shards: list[int]) -> None:
-        self.gens[slot] = self.actors[slot].run.remote(list(shards))
+    def submit(self, slot: int, parts: list[int]) -> None:
+        self.gens[slot] = self.actors[slot].run.remote(list(parts))
 
     def wait(self, timeout: float) -> list[tuple[int, tuple]]:
         ray = self.ray
