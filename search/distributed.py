@@ -1,5 +1,8 @@
 """Scale-out of `emu instruct` (issue 18): shards of terrains computed by Ray workers
-(a cluster) or by local worker processes (every GPU of one host, or groups of CPU cores).
+(a cluster) or by local worker processes (every GPU of one host, or groups of CPU cores);
+with the same engine, any work of independent parts kept in memory (`compute_parts`: the
+pipeline's evaluation episodes, `cloning.evaluate.sharded`; DAgger labels,
+`search.labels.label_states_sharded`; `emu pipeline --workers/--ray`).
 
     emu instruct ... --ray auto|ADDRESS [--workers N]        # Ray (the `ray` extra)
     emu instruct ... --workers N                             # N local processes
@@ -35,6 +38,10 @@ as after the driver itself is killed (Ray actors and worker processes end with i
 Progress (tqdm bar, or one line every `progress_every` s): terrains finished over all
 workers, demonstration steps per minute, and each worker's rollouts per second.
 
+In-memory work (`compute_parts`): a worker builds the job's task (a class named by module
+path, so nothing of the driver's __main__ travels) and returns each part's result as an
+object; the same retries and `WorkerFailed` apply, and a failed run keeps nothing.
+
 Nothing here imports Ray unless `Scale.ray` is set.
 """
 
@@ -57,7 +64,7 @@ import traceback
 import warnings
 from typing import Callable, Iterator
 
-__all__ = ["Scale", "WorkerFailed", "scatter", "scale_from_args", "visible_gpus"]
+__all__ = ["Scale", "WorkerFailed", "compute_parts", "scatter", "scale_from_args", "split_ranges", "visible_gpus"]
 
 _COUNTERS = ("terrains", "steps", "expansions", "rollouts")
 
@@ -142,6 +149,20 @@ def scale_from_args(args) -> Scale:
             raise ValueError("devices: 'all' found no GPU (CUDA_VISIBLE_DEVICES is unset and nvidia-smi lists none)")
     return Scale(ray=args.ray, workers=args.workers, devices=devices, workers_per_device=args.workers_per_device,
                  max_retries=args.max_retries)
+
+
+def split_ranges(n: int, scale: Scale, parts: int | None = None) -> list[tuple[int, int]]:
+    """[a, b) ranges cutting items 0..n-1 into at most `parts` contiguous parts (None: two
+    per worker of `scale`: its workers, else devices x workers_per_device, else this host's
+    CPUs) of sizes differing by at most one, none empty."""
+    if parts is None:
+        parts = 2 * (scale.workers or (len(scale.devices) * scale.workers_per_device if scale.devices else
+                                       os.cpu_count() or 1))
+    if not (isinstance(parts, int) and not isinstance(parts, bool) and parts >= 1):
+        raise ValueError(f"parts: expected an integer >= 1, got {parts!r}")
+    parts = min(parts, n)
+    edges = [n * i // parts for i in range(parts + 1)]
+    return list(zip(edges[:-1], edges[1:]))
 
 
 def _fields(batch, **change) -> dict:
@@ -472,23 +493,36 @@ class _Ray:
 
 @dataclasses.dataclass
 class _Run:
-    """The driver's state: chunks still to hand out, each busy slot's undelivered shards,
-    failures per shard and per slot (in a row), what each worker is and has done."""
+    """The driver's state: chunks of parts still to hand out, each busy slot's undelivered
+    parts, failures per part and per slot (in a row), what each worker is and has done.
 
-    batch: object
+    deliver(p, result) -> None, or why part p's result is refused (counted as a failure of
+    the worker that sent it); sizes: part -> items in it (terrains, episodes, states);
+    describe(p): the part in messages; kept: what a failed run leaves behind, in its message.
+    """
+
+    job: _Job
     scale: Scale
-    done: dict
+    deliver: Callable[[int, object], str | None]
+    sizes: dict
+    describe: Callable[[int], str]
+    kept: Callable[[], str]
     session: dict
     queue: collections.deque
-    n_todo: int
     busy: dict = dataclasses.field(default_factory=dict)
     shard_fails: collections.Counter = dataclasses.field(default_factory=collections.Counter)
     slot_fails: collections.Counter = dataclasses.field(default_factory=collections.Counter)
     info: dict = dataclasses.field(default_factory=dict)
     stats: dict = dataclasses.field(default_factory=dict)
+    items: int = 0
     lost: int = 0
     redone: int = 0
     t0: float = dataclasses.field(default_factory=time.perf_counter)
+
+    @property
+    def n_todo(self) -> int:
+        return sum(self.sizes[p] for c in self.queue for p in c) + sum(self.sizes[p] for c in self.busy.values()
+                                                                      for p in c) + self.items
 
     def emit(self, event: str, slot: int, **kw) -> None:
         if self.scale.observer is not None:
@@ -508,69 +542,67 @@ def _who(run: _Run, slot: int) -> str:
     return f"worker {slot} (pid {i.get('pid')} on {i.get('host')}{dev})"
 
 
-def _bank(run: _Run, slot: int, g: int, data: bytes) -> str | None:
+def _bank(batch, done: dict, g: int, data: bytes) -> str | None:
     """Write shard g's bytes from a worker under its name, read back and checked first;
-    returns why it was refused (None: banked, and the manifest rewritten)."""
+    returns why it was refused (None: banked in `done`, and the manifest rewritten)."""
     from emu_mjx.files import atomic_target
     from search.batch import _read_shard, _record, _shard_path, _verdict, _write_manifest
 
-    b = run.batch
-    if g not in run.busy.get(slot, ()):
-        return f"it sent shard {g}, which it was not given"
     try:
-        with atomic_target(_shard_path(b.out, g)) as tmp:
+        with atomic_target(_shard_path(batch.out, g)) as tmp:
             with open(tmp, "wb") as f:
                 f.write(data)
             sh = _read_shard(g, tmp)
-            why = _verdict(sh, b.groups[g], b.params, None)
+            why = _verdict(sh, batch.groups[g], batch.params, None)
             if why is not None:
                 raise _Refused(why)  # the temporary file is removed, the shard's name left alone
     except _Refused as e:
         return str(e)
-    run.done[g] = _record(b.out, g, b.groups[g], sh.sha256, sh.digest)
-    _write_manifest(b, run.done, False)
+    done[g] = _record(batch.out, g, batch.groups[g], sh.sha256, sh.digest)
+    _write_manifest(batch, done, False)
     return None
 
 
-def _on_shard(run: _Run, slot: int, g: int, data: bytes, counters: dict, bar) -> str | None:
-    """A shard delivered: banked and counted (returns why it was refused, if it was)."""
-    why = _bank(run, slot, g, data)
+def _on_part(run: _Run, slot: int, p: int, result, counters: dict, bar) -> str | None:
+    """A part delivered: handed to `run.deliver` and counted (returns why it was refused)."""
+    if p not in run.busy.get(slot, ()):
+        return f"it sent {run.describe(p)}, which it was not given"
+    why = run.deliver(p, result)
     if why is not None:
-        return f"its shard traces-{g:05d} was refused: {why}"
-    run.busy[slot].remove(g)
+        return f"its {run.describe(p)} was refused: {why}"
+    run.busy[slot].remove(p)
     run.slot_fails[slot] = 0
-    st = run.stats.setdefault(slot, dict.fromkeys(_COUNTERS + ("busy_s",), 0))
+    run.items += run.sizes[p]
+    st = run.stats.setdefault(slot, dict.fromkeys(_COUNTERS + ("busy_s", "items"), 0))
     for k in st:
-        st[k] += counters.get(k, 0)
+        st[k] += run.sizes[p] if k == "items" else counters.get(k, 0)
     for k in _COUNTERS:
-        run.session[k] += counters.get(k, 0)
-    run.emit("shard", slot, shard=g, terrains=counters.get("terrains", 0))
+        run.session[k] = run.session.get(k, 0) + counters.get(k, 0)
+    run.emit("shard", slot, shard=p, terrains=run.sizes[p])
     if bar is not None:
-        bar.update(counters.get("terrains", 0))
+        bar.update(run.sizes[p])
         bar.set_postfix_str(_rates(run))
     return None
 
 
 def _on_lost(run: _Run, engine, slot: int, why: str) -> None:
-    """A worker lost (or refused): its undelivered shards go back to the front of the
+    """A worker lost (or refused): its undelivered parts go back to the front of the
     queue and it is started again; WorkerFailed past `max_retries`."""
     pending = run.busy.pop(slot, [])
     run.lost += 1
     run.redone += len(pending)
     run.emit("lost", slot, shards=list(pending), error=why)
-    print(f"instruct: {_who(run, slot)} lost ({why}); redoing shards {pending or 'none'}", file=sys.stderr,
-          flush=True)
+    print(f"{run.job.what}: {_who(run, slot)} lost ({why}); redoing {run.job.unit} parts {pending or 'none'}",
+          file=sys.stderr, flush=True)
     run.shard_fails.update(pending)
     run.slot_fails[slot] += 1
-    kept = f"the {len(run.done)} shards finished are kept; run the same command again to resume"
     if run.slot_fails[slot] > run.scale.max_retries:
-        raise WorkerFailed(f"{_who(run, slot)} failed {run.slot_fails[slot]} times in a row (shards {pending}), "
-                           f"last: {why}; {kept}")
-    for g in pending:
-        if run.shard_fails[g] > run.scale.max_retries:
-            ids = run.batch.groups[g]
-            raise WorkerFailed(f"shard traces-{g:05d} (terrains {ids[0]}-{ids[-1]}) was lost {run.shard_fails[g]} "
-                               f"times, last on {_who(run, slot)}: {why}; {kept}")
+        raise WorkerFailed(f"{_who(run, slot)} failed {run.slot_fails[slot]} times in a row (parts {pending}), "
+                           f"last: {why}; {run.kept()}")
+    for p in pending:
+        if run.shard_fails[p] > run.scale.max_retries:
+            raise WorkerFailed(f"{run.describe(p)} was lost {run.shard_fails[p]} times, last on {_who(run, slot)}: "
+                               f"{why}; {run.kept()}")
     if pending:
         run.queue.appendleft(pending)
     engine.stop(slot)
@@ -584,18 +616,22 @@ def _start(run: _Run, engine, slot: int) -> None:
 
 def _rates(run: _Run) -> str:
     elapsed = max(time.perf_counter() - run.t0, 1e-9)
-    per = ", ".join(f"{s}: {st['rollouts'] / max(st['busy_s'], 1e-9):.0f}" for s, st in sorted(run.stats.items()))
-    return f"steps {run.session['steps']} ({60 * run.session['steps'] / elapsed:.0f}/min), rollouts/s per worker {per}"
+    rate = "rollouts" if any(st["rollouts"] for st in run.stats.values()) else "items"
+    per = ", ".join(f"{s}: {st[rate] / max(st['busy_s'], 1e-9):.{0 if rate == 'rollouts' else 2}f}"
+                    for s, st in sorted(run.stats.items()))
+    steps = run.session.get("steps", 0)
+    what = "rollouts" if rate == "rollouts" else f"{run.job.unit}s"
+    return f"steps {steps} ({60 * steps / elapsed:.0f}/min), {what}/s per worker {per}"
 
 
 def _progress_line(run: _Run, size: int) -> str:
-    lost = f", {run.lost} workers lost, {run.redone} shards redone" if run.lost else ""
-    return (f"instruct: {time.perf_counter() - run.t0:.0f} s, terrains {run.session['terrains']}/{run.n_todo} "
+    lost = f", {run.lost} workers lost, {run.redone} parts redone" if run.lost else ""
+    return (f"{run.job.what}: {time.perf_counter() - run.t0:.0f} s, {run.job.unit}s {run.items}/{run.n_todo} "
             f"finished on {size} workers, {_rates(run)}{lost}")
 
 
 def _drive(run: _Run, engine, bar, progress_every: float) -> None:
-    """Hand out chunks to idle workers and bank what comes back until every shard is in."""
+    """Hand out chunks to idle workers and take what comes back until every part is in."""
     for slot in range(engine.size):
         _start(run, engine, slot)
     t_log = time.perf_counter()
@@ -607,13 +643,13 @@ def _drive(run: _Run, engine, bar, progress_every: float) -> None:
                 run.emit("chunk", slot, shards=list(run.busy[slot]))
         for slot, item in engine.wait(1.0):
             why = None
-            if item[0] == "shard":
-                why = _on_shard(run, slot, item[1], item[2], item[3], bar)
+            if item[0] == "part":
+                why = _on_part(run, slot, item[1], item[2], item[3], bar)
             elif item[0] == "end":
                 for k, v in item[1].items():
                     run.session[k] = run.session.get(k, 0) + v
                 if run.busy.get(slot):
-                    why = "its chunk ended with shards undelivered"
+                    why = "its chunk ended with parts undelivered"
                 else:
                     run.busy.pop(slot, None)
             else:
@@ -625,30 +661,87 @@ def _drive(run: _Run, engine, bar, progress_every: float) -> None:
             print(_progress_line(run, engine.size), file=sys.stderr, flush=True)
 
 
-def scatter(batch, shards: list[int], done: dict, session: dict, progress: bool, progress_every: float,
-            scale: Scale) -> None:
-    """Compute the shards `shards` of `batch` on the workers `scale` names, banking each in
-    `done` and the manifest as it comes (the scale-out hook of `search.batch.run_batch`);
-    adds this session's counters to `session`, with per-worker totals under "workers"."""
-    engine = _Ray(batch, scale) if scale.ray else _Processes(batch, scale)
-    n_todo = sum(len(batch.groups[g]) for g in shards)
-    queue = collections.deque(_chunks(shards, engine.size, batch.pool, batch.params["shard_size"],
-                                      scale.chunk_shards))
-    run = _Run(batch, scale, done, session, queue, n_todo)
+def _serve(run: _Run, engine, progress: bool, progress_every: float, total: int) -> None:
+    """`_drive` with a tqdm bar over `total` items (`progress`), the engine closed at the
+    end, and the session's totals and per-worker counters (under "workers") in `run.session`."""
     bar = None
     try:
         if progress:
             from tqdm import tqdm
 
-            n = batch.params["terrains"]
-            bar = tqdm(total=n, initial=n - n_todo, unit="terrain", desc=f"instruct x{engine.size}", file=sys.stderr)
+            n_todo = run.n_todo
+            bar = tqdm(total=total, initial=total - n_todo, unit=run.job.unit,
+                       desc=f"{run.job.what} x{engine.size}", file=sys.stderr)
         _drive(run, engine, bar, progress_every)
     finally:
         if bar is not None:
             bar.close()
         engine.close()
+        session = run.session
         session["run_s"] = round(time.perf_counter() - run.t0, 3)
         session["backend_s"] = round(session.get("backend_s", 0.0), 3)
         session.update(workers=[{"worker": s, **run.info.get(s, {}), **{k: round(v, 3) for k, v in st.items()}}
                                 for s, st in sorted(run.stats.items())],
                        workers_lost=run.lost, shards_redone=run.redone)
+
+
+def _engine(job: _Job, scale: Scale):
+    return _Ray(job, scale) if scale.ray else _Processes(job, scale)
+
+
+def scatter(batch, shards: list[int], done: dict, session: dict, progress: bool, progress_every: float,
+            scale: Scale) -> None:
+    """Compute the shards `shards` of `batch` on the workers `scale` names, banking each in
+    `done` and the manifest as it comes (the scale-out hook of `search.batch.run_batch`);
+    adds this session's counters to `session`, with per-worker totals under "workers"."""
+    fields = _fields(batch)
+    job = _Job(f"{__name__}:_ShardTask", lambda kw: {"batch": fields | {"backend_kw": kw}},
+               batch.params["backend"] == "mjx", "instruct", "terrain")
+    engine = _engine(job, scale)
+
+    def describe(g: int) -> str:
+        ids = batch.groups[g]
+        return f"shard traces-{g:05d} (terrains {ids[0]}-{ids[-1]})"
+
+    def kept() -> str:
+        return f"the {len(done)} shards finished are kept; run the same command again to resume"
+
+    queue = collections.deque(_chunks(shards, engine.size, batch.pool, batch.params["shard_size"],
+                                      scale.chunk_shards))
+    run = _Run(job, scale, lambda g, data: _bank(batch, done, g, data), {g: len(batch.groups[g]) for g in shards},
+               describe, kept, session, queue)
+    _serve(run, engine, progress, progress_every, batch.params["terrains"])
+
+
+def compute_parts(task: str, kwargs: Callable[[dict], dict], sizes: dict, scale: Scale, *, mjx: bool, what: str,
+                  unit: str, progress: bool = False, progress_every: float = 30.0) -> dict:
+    """Compute the parts of a job on the workers `scale` names, with the engine of
+    `scatter` (its workers, faults and progress), the results kept in memory: the scale-out
+    of work whose parts are independent (evaluation episodes, instructor labels).
+
+    Args:
+      task: "module:Class" of the worker-side task (`_Job`): built in each worker as
+        ``Class(**kwargs(backend_kw))``, its ``run(parts)`` yields ("part", p, result,
+        counters) per part of `parts`, then ("end", counters).
+      kwargs: backend_kw -> the task's keyword arguments (`_Job`).
+      sizes: part id -> items in it (episodes, states: progress and messages).
+      mjx: the task's backend is MJX (`_Job`).
+      what, unit: the command and the name of an item, in messages.
+    Returns part id -> its result. A part lost more than `Scale.max_retries` times, or a
+    worker failing as often, raises `WorkerFailed`; nothing is kept then.
+    """
+    job = _Job(task, kwargs, mjx, what, unit)
+    engine = _engine(job, scale)
+    out: dict = {}
+
+    def deliver(p: int, result) -> str | None:
+        out[p] = result
+        return None
+
+    queue = collections.deque([p] for p in sizes)
+    if scale.chunk_shards:
+        parts = list(sizes)
+        queue = collections.deque(parts[i:i + scale.chunk_shards] for i in range(0, len(parts), scale.chunk_shards))
+    run = _Run(job, scale, deliver, dict(sizes), lambda p: f"{unit} part {p}", lambda: "nothing is kept", {}, queue)
+    _serve(run, engine, progress, progress_every, sum(sizes.values()))
+    return out

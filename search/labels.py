@@ -39,7 +39,7 @@ import numpy as np
 from emu_mjx.sim import Outcome, RestState
 from search.astar import FLAT_FORWARD_PROGRESS, Multiplexer, SearchConfig, astar
 
-__all__ = ["Labels", "label_keys", "label_states", "FATAL_COST"]
+__all__ = ["Labels", "label_keys", "label_states", "label_states_sharded", "FATAL_COST"]
 
 FATAL_COST = 10.0  # cycles charged for an action that ends the run (flip, corridor exit): the weights' cap
 
@@ -186,3 +186,72 @@ def label_states(backend, terrain_index, states: RestState, poses, keys, config:
         goal_x=goal_x.astype(np.float64),
         expansions=np.array([r.stats.expansions for r in results], np.int64),
         weight=np.array([_weight(r) if f else 0.0 for r, f in zip(results, found)]))
+
+
+class _LabelTask:
+    """The worker side of `label_states_sharded` (`search.distributed` builds it in each
+    worker): the terrains' backend built once from their specs, then each part's states
+    labelled with `label_states`. ranges: part -> (a, b) of the N states; the other
+    arguments as `label_states_sharded` takes them (arrays)."""
+
+    def __init__(self, specs, backend: str, backend_kw: dict, terrain_index, qpos, qvel, poses, keys,
+                 config: SearchConfig, pool: int, ranges: list):
+        from emu_mjx import build_terrain, make_backend
+
+        self.backend = make_backend(backend, [build_terrain(s) for s in specs], **backend_kw)
+        self.k, self.qpos, self.qvel, self.poses, self.keys = terrain_index, qpos, qvel, poses, keys
+        self.config, self.pool, self.ranges = config, pool, ranges
+
+    def run(self, parts):
+        """Yields ("part", p, Labels of part p, counters) per part, then ("end", {})."""
+        import time
+
+        for p in parts:
+            a, b = self.ranges[p]
+            t0 = time.perf_counter()
+            lab = label_states(self.backend, self.k[a:b], RestState(self.qpos[a:b], self.qvel[a:b]),
+                               self.poses[a:b], self.keys[a:b], self.config, self.pool)
+            yield "part", p, lab, {"expansions": int(lab.expansions.sum()), "busy_s": time.perf_counter() - t0}
+        yield "end", {}
+
+
+def label_states_sharded(specs, terrain_index, states: RestState, poses, keys, config: SearchConfig = SearchConfig(),
+                         pool: int = 64, *, scale, backend: str = "native", parts: int | None = None,
+                         progress: bool = False) -> Labels:
+    """`label_states` on the workers `scale` names (a `search.distributed.Scale`): the N
+    states cut into contiguous parts, each labelled by a worker on a backend of its own
+    built from `specs`, the parts' `Labels` concatenated in order. Equal to
+    ``label_states(make_backend(backend, [build_terrain(s) for s in specs]), ...)`` in one
+    process, since a state's label depends only on its state, goal line and key.
+
+    Args:
+      specs: the `TerrainSpec`s of the backend's terrains (``terrain_index`` indexes them).
+      terrain_index, states, poses, keys, config, pool: as `label_states` takes them.
+      backend: "native" or "mjx", built on each worker.
+      parts: parts the states are cut into (None: two per worker).
+      progress: a bar over the states, per part finished.
+    Raises `search.distributed.WorkerFailed` when a part or a worker keeps failing.
+    """
+    from search.distributed import compute_parts, split_ranges
+
+    k = np.asarray(terrain_index, np.int64)
+    qpos, qvel = np.asarray(states.qpos), np.asarray(states.qvel)
+    poses, keys = np.asarray(poses, np.float64), np.asarray(keys, np.uint32)
+    N = len(k)
+    if len(qpos) != N or len(qvel) != N or poses.shape != (N, 3) or keys.shape != (N, 2):
+        raise ValueError(f"label_states_sharded: expected {N} states, (N, 3) poses and (N, 2) keys; got "
+                         f"{len(qpos)}, {poses.shape} and {keys.shape}")
+    if not (isinstance(pool, int) and pool >= 1):
+        raise ValueError(f"pool: expected an integer >= 1, got {pool!r}")
+    if N == 0:
+        return Labels.concatenate([])
+    ranges = split_ranges(N, scale, parts)
+    specs = list(specs)
+
+    def kwargs(backend_kw: dict) -> dict:
+        return {"specs": specs, "backend": backend, "backend_kw": backend_kw, "terrain_index": k, "qpos": qpos,
+                "qvel": qvel, "poses": poses, "keys": keys, "config": config, "pool": pool, "ranges": ranges}
+
+    out = compute_parts(f"{__name__}:_LabelTask", kwargs, {p: b - a for p, (a, b) in enumerate(ranges)}, scale,
+                        mjx=backend == "mjx", what="labels", unit="state", progress=progress)
+    return Labels.concatenate(out[p] for p in range(len(ranges)))

@@ -117,6 +117,13 @@ def add_pipeline_arguments(p: argparse.ArgumentParser, dagger_command: bool = Fa
                    help=f"feature extractors to clone with, of {', '.join(EXTRACTORS)} "
                    + f"(default: {','.join(base.extractors)})")
     _add_dagger_arguments(p, d, dagger_command)
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="run the instructor's shards, the evaluation episodes (native backend) and the DAgger "
+                        "labels on this many local worker processes, or Ray workers with "
+                        "--ray; the same results (default: all in this process)")
+    p.add_argument("--ray", metavar="auto|ADDRESS", default=None,
+                   help="hand that work to Ray workers: auto (the cluster this machine is in, else a local one) or "
+                        "a cluster address; needs the ray extra (default: none)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -194,7 +201,16 @@ def cmd_pipeline(args: argparse.Namespace) -> int:
         "dagger_more_data": None if args.dagger_more_data is None else args.dagger_more_data == "on",
     }.items() if v is not None}
     cfg = dataclasses.replace(cfg, **overrides)
-    run_pipeline(cfg, args.out, progress=not args.no_progress)
+    scale, failures = None, ()
+    if args.ray is not None or args.workers is not None:
+        from search.distributed import Scale, WorkerFailed
+
+        scale, failures = Scale(ray=args.ray, workers=args.workers), (WorkerFailed,)
+    try:
+        run_pipeline(cfg, args.out, progress=not args.no_progress, scale=scale)
+    except failures as e:  # one line; the finished stages stay, and the same command resumes from them
+        print(f"emu {args.command}: error: {e}", file=sys.stderr)
+        return 1
     print(f"[emu] open {os.path.join(args.out, 'report', 'summary.md')}")
     return 0
 

@@ -215,14 +215,19 @@ def _rows(run: _Run, specs, ids, ep, cyc, res, labels, iteration: int, seed: int
     return build_dataset([episodes], run.dataset_config(), names=[f"dagger-{iteration:02d}"], keep=[keep])
 
 
-def _label(backend, ctrl, ids, ep, cyc, qpos, qvel, pose, seed: int, search_config, pool: int, progress: bool):
+def _label(backend, ctrl, ids, ep, cyc, qpos, qvel, pose, seed: int, search_config, pool: int, progress: bool,
+           scale=None, specs=(), backend_name: str = "native"):
     """The labels of the visited states: those made during the episodes (beta > 0), else
-    one batch of searches over all of them, with the same keys."""
+    one batch of searches over all of them, with the same keys (on the workers of `scale`
+    where given, each with a `backend_name` backend of the terrains `specs`: the same labels)."""
     from emu_mjx.sim import RestState
-    from search.labels import Labels, label_keys, label_states
+    from search.labels import Labels, label_keys, label_states, label_states_sharded
 
     if isinstance(ctrl, _Mixed):
         return Labels.concatenate([ctrl.record[(int(e), int(c))] for e, c in zip(ep, cyc)])
+    if scale is not None:
+        return label_states_sharded(specs, ep, RestState(qpos, qvel), pose, label_keys(seed, ids[ep], cyc),
+                                    search_config, pool, scale=scale, backend=backend_name, progress=progress)
     return label_states(backend, ep, RestState(qpos, qvel), pose, label_keys(seed, ids[ep], cyc), search_config,
                         pool, progress=progress)
 
@@ -250,7 +255,8 @@ def collect_iteration(run: _Run, package_dir: str, specs, ids, iteration: int, d
                        sense=sense, progress=run.progress, record_states=True)
     ep, cyc = _visited(res)
     qpos, qvel, pose = res.qpos[ep, cyc], res.qvel[ep, cyc], res.poses[ep, cyc]
-    labels = _label(backend, ctrl, ids, ep, cyc, qpos, qvel, pose, seed, search_config, pool, run.progress)
+    labels = _label(backend, ctrl, ids, ep, cyc, qpos, qvel, pose, seed, search_config, pool, run.progress,
+                    run.scale, specs, cfg.backend)
     table = _rows(run, specs, ids, ep, cyc, res, labels, iteration, seed)
     return DaggerIteration(ids[ep], cyc, qpos, qvel, pose, res.actions[ep, cyc].astype(np.int32), labels,
                            np.asarray(res.outcome, str), table)

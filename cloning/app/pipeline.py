@@ -292,6 +292,7 @@ class _Run:
     eval_specs: tuple
     config: dict  # {"pipeline": cfg.to_dict(), "train_seeds": [...], "eval_seeds": [...]}
     log: runlog.RunLog | None = None  # out_dir/run.log (None: lines are only printed)
+    scale: object = None  # search.distributed.Scale: instructor, episodes and labels on workers (None: here)
 
     @property
     def models_dir(self) -> str:
@@ -423,11 +424,13 @@ def _clone(fit: _Fit, extractor: str, stuck: bool, package: str, label: str, pro
     return _Clone(ClonedController(package, label), fit.rules, fit.examples, fit.leaves)
 
 
-def _episodes(c, backend, terrains, ec, sense, cfg: PipelineConfig, progress: bool, compiled):
+def _episodes(c, backend, terrains, ec, sense, cfg: PipelineConfig, progress: bool, compiled, scale=None):
     """One controller's episodes. On MJX, cloned controllers and Always Forward run with
     the controller inside the JAX loop (`cloning.evaluate.episodes_jax`, its programs from
     `compiled`, the `CompiledEpisodes` of `backend`); on the native backend, and for
-    Default MDP, through the Python harness with the exported package's runtime."""
+    Default MDP, through the Python harness with the exported package's runtime; on the
+    native backend on the workers of `scale` where given (`cloning.evaluate.sharded`: the
+    same results; not the A* oracle, which plans in this process's backend)."""
     from cloning.evaluate.cloned import ClonedController
     from cloning.evaluate.controllers import AlwaysForward
     from cloning.evaluate.episodes_jax import TreePolicy, run_episodes_jax
@@ -436,6 +439,11 @@ def _episodes(c, backend, terrains, ec, sense, cfg: PipelineConfig, progress: bo
     if cfg.backend == "mjx" and isinstance(c, (ClonedController, AlwaysForward)):
         policy = TreePolicy.from_package(c.package_dir, c.name, c.stuck_pf) if isinstance(c, ClonedController) else TreePolicy()
         return run_episodes_jax(policy, backend, terrains, ec, sensor_cell=cfg.sensor_cell, compiled=compiled)
+    if scale is not None and cfg.backend == "native" and not hasattr(c, "backend"):
+        from cloning.evaluate.sharded import run_episodes_sharded
+
+        return run_episodes_sharded(c, terrains, ec, scale=scale, backend=cfg.backend, sensor_cell=cfg.sensor_cell,
+                                    sensor_seed=ec.seed, progress=progress)
     return run_episodes(c, backend, np.arange(len(terrains)), ec, sense=sense, progress=progress)
 
 
@@ -459,7 +467,8 @@ def _evaluate(run: _Run, tag: str, controllers, backend, terrains, seed: int, pr
                   "sensor_cell": cfg.sensor_cell}
         path = os.path.join(run.out_dir, "eval", tag, _fingerprint(c.name)[:16] + ".npz")
         r, reused = run.stages.reuse(f"episodes/{tag}/{c.name}", inputs, path,
-                                     lambda c=c: _episodes(c, backend, terrains, ec, sense, cfg, progress, compiled),
+                                     lambda c=c: _episodes(c, backend, terrains, ec, sense, cfg, progress, compiled,
+                                                           run.scale),
                                      _save_results, _load_results)
         out[c.name] = r
         took = "finished before" if reused else runlog.seconds(time.perf_counter() - t0)
@@ -468,8 +477,9 @@ def _evaluate(run: _Run, tag: str, controllers, backend, terrains, seed: int, pr
     return out
 
 
-def _prepare(cfg: PipelineConfig, out_dir: str, progress: bool) -> _Run:
-    """The run folder, the three terrain sets (checked pairwise disjoint) and config.json."""
+def _prepare(cfg: PipelineConfig, out_dir: str, progress: bool, scale=None) -> _Run:
+    """The run folder, the three terrain sets (checked pairwise disjoint) and config.json;
+    scale: the run's workers (`_Run.scale`)."""
     from cloning.evaluate.harness import check_disjoint
     from emu_mjx import random_sequence_specs
     from search.batch import terrain_specs
@@ -491,7 +501,7 @@ def _prepare(cfg: PipelineConfig, out_dir: str, progress: bool) -> _Run:
     log = runlog.RunLog(os.path.join(out_dir, "run.log"))
     log.header(_run_header(cfg))
     return _Run(cfg, out_dir, progress, _Stages(out_dir), tuple(train_specs), tuple(select_specs),
-                tuple(eval_specs), config, log)
+                tuple(eval_specs), config, log, scale)
 
 
 def _run_header(cfg: PipelineConfig) -> str:
@@ -521,7 +531,7 @@ def _instruct(run: _Run, folder: str = "instruct", n_terrains: int | None = None
          run)
     out = os.path.join(run.out_dir, folder)
     summary = run_batch(out, n, cfg.train_seed, cfg.backend, pool=cfg.instruct_pool, config=run.instructor_config(),
-                        progress=run.progress, first_terrain=first)
+                        progress=run.progress, first_terrain=first, scale=run.scale)
     _log(f"    solved {runlog.count(summary.get('solved'))}/{runlog.count(summary.get('terrains'))} terrains, "
          f"{runlog.count(summary.get('steps'))} steps, {runlog.count(summary.get('expansions'))} node expansions", run)
     shards = sorted(os.path.join(out, "shards", f)
@@ -792,10 +802,13 @@ def _report(run: _Run, training: list[_TrainingSet], clones: list[_Clone], resul
     return rep
 
 
-def run_pipeline(cfg: PipelineConfig, out_dir: str, progress: bool = True) -> dict:
-    """Run the whole pipeline into `out_dir`; returns the report's summary dict."""
+def run_pipeline(cfg: PipelineConfig, out_dir: str, progress: bool = True, scale=None) -> dict:
+    """Run the whole pipeline into `out_dir`; returns the report's summary dict. scale: a
+    `search.distributed.Scale` runs the instructor's shards, the evaluation episodes of the
+    native harness path and the DAgger labels on Ray or local workers, with the same results
+    (None: all in this process)."""
     t_start = time.perf_counter()
-    run = _prepare(cfg, out_dir, progress)
+    run = _prepare(cfg, out_dir, progress, scale)
     training = [t for instructor in _INSTRUCTORS for t in [instructor(run)] if t is not None]
     clones, fits = _train_and_export(run, training)
     dagger_clones, curves = _dagger(run, training, fits, clones)

@@ -6,8 +6,9 @@ from .controllers import AlwaysForward, Controller, Observation
 from .harness import EpisodeConfig, EpisodeResults, check_disjoint, run_episodes
 from .learner_controller import LearnerController
 from .map_astar import MapAStar, MapConfig
+from .sharded import run_episodes_sharded
 from .stats import compare_success, holm, wilson_interval
 
 __all__ = ["ClonedController", "AlwaysForward", "Controller", "Observation", "EpisodeConfig", "EpisodeResults",
            "check_disjoint", "run_episodes", "compare_success", "wilson_interval", "holm", "LearnerController",
-           "MapAStar", "MapConfig"]
+           "MapAStar", "MapConfig", "run_episodes_sharded"]

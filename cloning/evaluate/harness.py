@@ -108,6 +108,21 @@ class EpisodeResults:
     def breakdown(self) -> dict:
         return {k: int(np.sum(self.outcome == k)) for k in (SUCCESS, *FAILURES)}
 
+    @staticmethod
+    def concatenate(parts) -> "EpisodeResults":
+        """The episodes of `parts` (results of one controller, same step budget) in order."""
+        parts = list(parts)
+        if not parts:
+            raise ValueError("parts: expected the results of at least one batch of episodes")
+        fields = [f.name for f in dataclasses.fields(EpisodeResults)][1:]
+        out = {}
+        for name in fields:
+            arrays = [getattr(p, name) for p in parts]
+            if any((a is None) != (arrays[0] is None) for a in arrays):
+                raise ValueError(f"parts: {name} recorded in some parts only")
+            out[name] = None if arrays[0] is None else np.concatenate(arrays)
+        return EpisodeResults(parts[0].controller, **out)
+
 
 def _keys(seed: int, step: int, idx: np.ndarray):
     import jax
@@ -117,7 +132,8 @@ def _keys(seed: int, step: int, idx: np.ndarray):
 
 
 def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], config: EpisodeConfig = EpisodeConfig(),
-                 *, sense=None, progress: bool = False, record_states: bool = False) -> EpisodeResults:
+                 *, sense=None, progress: bool = False, record_states: bool = False,
+                 first_episode: int = 0) -> EpisodeResults:
     """Run one episode per entry of `terrain_index` (indices into `backend.terrains`).
 
     Args:
@@ -131,6 +147,10 @@ def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], 
         successes so far.
       record_states: keep every cycle's rest state (`EpisodeResults.qpos`, ``qvel``): the
         states a DAgger iteration has its instructor label.
+      first_episode: these are episodes first_episode, first_episode + 1, ... of a larger
+        run: episode b draws the simulator keys of episode first_episode + b of that run, so
+        its shards [a, b) give that run's episodes (`cloning.evaluate.sharded`; `sense` must
+        draw that episode's noise too). 0: a run of its own.
     """
     k = np.asarray(terrain_index, np.int64)
     N, T = len(k), config.step_budget
@@ -138,8 +158,10 @@ def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], 
         raise ValueError(f"sense: controller {controller.name!r} needs sensor frames; pass a sensing function")
     tb = backend.terrains
     starts, x_end = tb.starts[k], tb.x_end[k]
+    if not (isinstance(first_episode, (int, np.integer)) and first_episode >= 0):
+        raise ValueError(f"first_episode: expected an integer >= 0, got {first_episode!r}")
     idx = np.arange(N)
-    rest = backend.teleport(k, starts, _keys(config.seed, 10**6, idx))
+    rest = backend.teleport(k, starts, _keys(config.seed, 10**6, first_episode + idx))
     qpos, qvel = np.array(rest.state.qpos), np.array(rest.state.qvel)
     poses = np.full((N, T + 1, 3), np.nan)
     poses[:, 0] = rest.pose
@@ -167,7 +189,7 @@ def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], 
         a, state = controller.act(state, obs)
         a = np.asarray(a, np.int32)
         res = backend.run_actions(k[active], RestState(qpos[active], qvel[active]), a[active],
-                                  _keys(config.seed, t, active), goal_x=x_end[active])
+                                  _keys(config.seed, t, first_episode + active), goal_x=x_end[active])
         qpos[active], qvel[active] = res.state.qpos, res.state.qvel
         poses[active, t + 1] = res.pose
         if states is not None:

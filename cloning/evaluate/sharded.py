@@ -1,0 +1,109 @@
+"""Evaluation episodes on many workers (issue 18): the episodes of one controller cut into
+contiguous parts [a, b), each run by a Ray worker or a local worker process
+(`search.distributed.compute_parts`: the workers, faults and progress of `emu instruct
+--ray/--workers`), the parts' `EpisodeResults` put back together in order.
+
+The result equals, array for array, the single-process run
+``run_episodes(controller, make_backend(backend, terrains), arange(N), config,
+sense=make_sensor(terrains, cell, seed))``: episode e's simulator keys depend only on
+(config.seed, cycle, e) (`run_episodes`' ``first_episode``), its sensor noise only on
+(seed, e, cycle), the native backend steps each robot on its own, and every controller
+here acts on each robot from that robot's observations alone. Each worker builds the
+backend from the terrains' specs (`emu_mjx.build_terrain`, as the pipeline does).
+"""
+
+from __future__ import annotations
+
+import pickle
+import time
+from typing import Iterator
+
+import numpy as np
+
+from cloning.evaluate.harness import EpisodeConfig, EpisodeResults, run_episodes
+
+__all__ = ["run_episodes_sharded"]
+
+
+def _noise(seed: int, first: int):
+    """make_sensor's noise of episode first + b at step t, for a part starting at `first`."""
+    return lambda b, t: np.random.default_rng(np.random.SeedSequence([seed, first + b, t]))
+
+
+class _EpisodeTask:
+    """The worker side (`search.distributed` builds it in each worker): the terrains'
+    backend built once, then each part's episodes with the single-process harness.
+
+    controller: the controller (picklable); specs: (N,) `TerrainSpec`s of the terrains;
+    backend, backend_kw: `emu_mjx.make_backend`'s name and speed-only arguments; config:
+    the episodes' settings; sensor_cell, sensor_seed: `make_sensor`'s cell (m) and seed;
+    ranges: part -> (a, b); record_states: `run_episodes`' flag.
+    """
+
+    def __init__(self, controller, specs, backend: str, backend_kw: dict, config: EpisodeConfig,
+                 sensor_cell: float, sensor_seed: int, ranges: list, record_states: bool):
+        from emu_mjx import build_terrain, make_backend
+
+        self.terrains = [build_terrain(s) for s in specs]
+        self.backend = make_backend(backend, self.terrains, **backend_kw)
+        self.controller, self.config, self.ranges, self.record_states = controller, config, ranges, record_states
+        self.sensor_cell, self.sensor_seed = sensor_cell, sensor_seed
+
+    def run(self, parts: list[int]) -> Iterator[tuple]:
+        """Yields ("part", p, EpisodeResults of part p, counters) per part, then ("end", {})."""
+        from cloning.evaluate.cloned import make_sensor
+
+        for p in parts:
+            a, b = self.ranges[p]
+            t0 = time.perf_counter()
+            sense = make_sensor(self.terrains, cell=self.sensor_cell, rng=_noise(self.sensor_seed, a)) \
+                if self.controller.needs_frames else None
+            r = run_episodes(self.controller, self.backend, np.arange(a, b), self.config, sense=sense,
+                             record_states=self.record_states, first_episode=a)
+            yield "part", p, r, {"steps": int(r.steps.sum()), "busy_s": time.perf_counter() - t0}
+        yield "end", {}
+
+
+def run_episodes_sharded(controller, terrains, config: EpisodeConfig = EpisodeConfig(), *, scale,
+                         backend: str = "native", sensor_cell: float = 0.005, sensor_seed: int | None = None,
+                         record_states: bool = False, parts: int | None = None,
+                         progress: bool = False) -> EpisodeResults:
+    """One episode of `controller` on each of `terrains` (episode i on terrain i), on the
+    workers `scale` names (a `search.distributed.Scale`); equal to the single-process run
+    (module docstring).
+
+    Args:
+      controller: a picklable controller (`cloning.evaluate.controllers.Controller`; not one
+        holding a backend, such as the A* oracle).
+      terrains: (N,) `Terrain`s with their specs.
+      config: the episodes' settings (simulator key seed, step budget, stuck rule).
+      backend: "native" or "mjx", built on each worker.
+      sensor_cell, sensor_seed: the sensing function's cell (m) and noise seed (None:
+        config.seed, as the pipeline's evaluation uses).
+      record_states: keep every cycle's rest state (`run_episodes`).
+      parts: parts the episodes are cut into (None: two per worker, so a lost worker
+        loses little and a slow one holds up little).
+      progress: a bar over the episodes, per part finished.
+    Raises `search.distributed.WorkerFailed` when a part or a worker keeps failing.
+    """
+    from search.distributed import compute_parts, split_ranges
+
+    if not len(terrains):
+        raise ValueError("terrains: expected at least one terrain to run an episode on")
+    try:
+        pickle.dumps(controller)
+    except Exception as e:
+        raise ValueError(f"controller: {getattr(controller, 'name', controller)!r} cannot be sent to workers "
+                         f"({type(e).__name__}: {e}); run it with run_episodes in this process") from None
+    ranges = split_ranges(len(terrains), scale, parts)
+    specs = [t.spec for t in terrains]
+    seed = config.seed if sensor_seed is None else sensor_seed
+
+    def kwargs(backend_kw: dict) -> dict:
+        return {"controller": controller, "specs": specs, "backend": backend, "backend_kw": backend_kw,
+                "config": config, "sensor_cell": sensor_cell, "sensor_seed": seed, "ranges": ranges,
+                "record_states": record_states}
+
+    out = compute_parts(f"{__name__}:_EpisodeTask", kwargs, {p: b - a for p, (a, b) in enumerate(ranges)}, scale,
+                        mjx=backend == "mjx", what="evaluate", unit="episode", progress=progress)
+    return EpisodeResults.concatenate(out[p] for p in range(len(ranges)))
