@@ -211,14 +211,16 @@ def _episode_program(backend, s: _Program):
     return jax.jit(jax.vmap(episode, in_axes=(0,) * 11 + (None,)))
 
 
-def _episode_inputs(backend, terrains, config: EpisodeConfig, sensor_cell: float):
-    """(the 11 per-episode arguments of the episode program, the start `StepResult`)."""
+def _episode_inputs(backend, terrains, config: EpisodeConfig, sensor_cell: float, first_episode: int = 0):
+    """(the 11 per-episode arguments of the episode program, the start `StepResult`);
+    episode b draws the keys of episode first_episode + b (as `run_episodes`)."""
     import jax
     import jax.numpy as jnp
 
     tb = backend.terrains
     N = len(terrains)
     idx = np.arange(N)
+    ids = first_episode + idx
     grids = [t.height_grid(sensor_cell) for t in terrains]
     shape = tuple(np.max([g[0].shape for g in grids], axis=0))
     heights = np.zeros((N,) + shape, np.float32)
@@ -226,13 +228,13 @@ def _episode_inputs(backend, terrains, config: EpisodeConfig, sensor_cell: float
         heights[i, : h.shape[0], : h.shape[1]] = h
     h_origin = np.array([g[1] for g in grids], np.float32)
     goal = np.c_[tb.corridors, np.zeros(N)].astype(np.float32)
-    rest = backend.teleport(idx, tb.starts, _keys(config.seed, 10**6, idx))
-    step_keys = jnp.asarray(np.stack([_keys(config.seed, t, idx) for t in range(config.step_budget)], 1))  # (N, T, 2)
+    rest = backend.teleport(idx, tb.starts, _keys(config.seed, 10**6, ids))
+    step_keys = jnp.asarray(np.stack([_keys(config.seed, t, ids) for t in range(config.step_budget)], 1))  # (N, T, 2)
     f = _float()
     args = (backend.action_terrains(), jnp.asarray(tb.origins, f), jnp.asarray(heights), jnp.asarray(h_origin),
             jnp.asarray(goal), jnp.asarray(tb.corridors, f), jnp.asarray(tb.x_end, f),
             jnp.asarray(rest.state.qpos, f), jnp.asarray(rest.state.qvel, f), step_keys,
-            jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(config.seed + 7919), i))(jnp.arange(N)))
+            jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(config.seed + 7919), i))(jnp.asarray(ids)))
     return args, rest
 
 
@@ -255,11 +257,13 @@ def _program_key(policy: TreePolicy, config: EpisodeConfig, sensor_cell: float, 
 
 def run_episodes_jax(policy: TreePolicy, backend, terrains, config: EpisodeConfig = EpisodeConfig(), *,
                      sensor_cell: float = 0.01, sensor_params=None, feature_params=None,
-                     compiled: CompiledEpisodes | None = None) -> EpisodeResults:
+                     compiled: CompiledEpisodes | None = None, first_episode: int = 0) -> EpisodeResults:
     """One episode per terrain of `backend` (an `MjxBackend` built from `terrains`).
 
     compiled: the `CompiledEpisodes` of `backend`, shared by the calls that should reuse
       programs; None builds the program for this call alone.
+    first_episode: these are episodes first_episode, first_episode + 1, ... of a larger run
+      (their simulator and sensor keys are that run's; `run_episodes`' argument of the name).
     Returns the same `EpisodeResults` as `cloning.evaluate.harness.run_episodes`, with
     `plain_actions` (argmax of the tree's P(a|s), before the Robot Stuck penalty) for a
     tree policy, None for Always Forward.
@@ -275,7 +279,9 @@ def run_episodes_jax(policy: TreePolicy, backend, terrains, config: EpisodeConfi
     if policy.feature_settings is not None and json.loads(json.dumps(F._settings(fp))) != policy.feature_settings:
         raise ValueError(f"feature_params: the policy {policy.name!r} was trained with other feature settings; "
                          "pass the matching FeatureParams")
-    args, rest = _episode_inputs(backend, terrains, config, sensor_cell)
+    if not (isinstance(first_episode, (int, np.integer)) and first_episode >= 0):
+        raise ValueError(f"first_episode: expected an integer >= 0, got {first_episode!r}")
+    args, rest = _episode_inputs(backend, terrains, config, sensor_cell, int(first_episode))
     run = compiled.program(_program_key(policy, config, sensor_cell, sp, fp, args))
     code, poses, actions, plain, active = run(*args, policy.tree_arrays())
     # an episode still going after the last cycle spent the step budget

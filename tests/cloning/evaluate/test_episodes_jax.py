@@ -149,3 +149,19 @@ def test_compiled_episodes_are_bounded_and_belong_to_one_backend(setup):
         run_episodes_jax(TreePolicy(), make_backend("mjx", terrains[:1]), terrains[:1], compiled=compiled)
     with pytest.raises(ValueError, match="max_size"):
         CompiledEpisodes(be, max_size=0)
+
+
+def test_first_episode_draws_the_keys_of_the_python_harness(setup):
+    """`first_episode` offsets the JAX loop's simulator keys exactly as the harness's (the
+    two agree on Always Forward, as in the first test), and it changes them."""
+    terrains, be = setup
+    cfg = EpisodeConfig(step_budget=4, stuck_window=4, seed=2)
+    a = run_episodes(AlwaysForward(), be, np.arange(2), cfg, first_episode=5)
+    b = run_episodes_jax(TreePolicy(), be, terrains, cfg, first_episode=5)
+    c = run_episodes_jax(TreePolicy(), be, terrains, cfg)
+    assert list(a.outcome) == list(b.outcome)
+    np.testing.assert_array_equal(a.steps, b.steps)
+    assert np.nanmax(np.abs(a.poses - b.poses)) < 0.01
+    assert np.nanmax(np.abs(b.poses[:, 0] - c.poses[:, 0])) > 1e-5  # other teleport jitter
+    with pytest.raises(ValueError, match="first_episode"):
+        run_episodes_jax(TreePolicy(), be, terrains, cfg, first_episode=-1)
