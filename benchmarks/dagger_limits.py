@@ -92,7 +92,6 @@ def relabel(cfg, its, n: int, seed: int) -> dict:
     from cloning.app.dagger import DaggerConfig, dagger_specs
     from emu_mjx import build_terrain, make_backend
     from emu_mjx.sim import RestState
-    from search.astar import SearchConfig
     from search.labels import label_keys, label_states
 
     tid = np.concatenate([it.terrain_id for it in its])
@@ -110,8 +109,7 @@ def relabel(cfg, its, n: int, seed: int) -> dict:
     terrains = [build_terrain(specs[int(t) - cfg.train_terrains]) for t in used]
     backend = make_backend("native", terrains)
     index = np.searchsorted(used, tid[pick])
-    search = SearchConfig(max_expansions=cfg.max_expansions, batch_nodes=cfg.batch_nodes,
-                          heuristic_weight=cfg.heuristic_weight)  # as `_Run.instructor_config`
+    search = cfg.instructor_config().search  # the demonstrations' search, as DAgger labels with
     t0 = time.perf_counter()
     lab = label_states(backend, index, RestState(qpos[pick], qvel[pick]), pose[pick],
                        label_keys(seed, tid[pick], cyc[pick]), search, pool=16, progress=True)

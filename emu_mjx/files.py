@@ -18,7 +18,7 @@ import os
 import tempfile
 from typing import Iterator
 
-__all__ = ["FILE_MODE", "atomic_target", "atomic_write", "atomic_write_json"]
+__all__ = ["FILE_MODE", "atomic_target", "atomic_write", "atomic_write_json", "read_versioned_table"]
 
 FILE_MODE = 0o644
 
@@ -67,3 +67,23 @@ def atomic_write_json(path, obj, *, indent: int | None = 1, sort_keys: bool = Fa
     unknown as its ``str``) to ``path`` atomically; returns ``path``."""
     text = json.dumps(obj, indent=indent, sort_keys=sort_keys, default=_json_default)
     return atomic_write(path, text, mode=mode)
+
+
+def read_versioned_table(path, prefix: str, fmt: str, version: int, who: str):
+    """Read a Parquet file whose schema metadata names its format and version
+    (``<prefix>.format``, ``<prefix>.version``); returns (table, metadata dict of str).
+    A clear ValueError (naming `who` and the file) for an unreadable file or another
+    format or version. Shared by the trace, dataset and robot-log readers."""
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(path)
+    except Exception as e:  # pyarrow raises several types for a bad file
+        raise ValueError(f"{who}: {path!r} is not a readable Parquet file: {e}") from e
+    meta = {k.decode(): v.decode() for k, v in (table.schema.metadata or {}).items()}
+    if meta.get(f"{prefix}.format") != fmt:
+        raise ValueError(f"{who}: {path!r}: expected format {fmt!r}, got {meta.get(prefix + '.format')!r}")
+    if meta.get(f"{prefix}.version") != str(version):
+        raise ValueError(f"{who}: {path!r}: expected {prefix.split('.')[-1]} version {version}, "
+                         f"got {meta.get(prefix + '.version')!r}")
+    return table, meta

@@ -49,7 +49,7 @@ import os
 
 import numpy as np
 
-from emu_mjx.files import atomic_target
+from emu_mjx.files import atomic_target, read_versioned_table
 from emu_mjx.robot import ACTION_NAMES, ATOMIC_ACTIONS
 from emu_mjx.terrain import TerrainSpec
 
@@ -282,19 +282,9 @@ def _mid_arrays(t_lists, pose_lists, where: str) -> tuple[np.ndarray, np.ndarray
 
 def read_log(path) -> RobotLog:
     """Read and validate a Parquet robot log (ValueError naming the file, row and column)."""
-    import pyarrow.parquet as pq
-
     path = os.fspath(path)
     where = f"read_log: {path!r}"
-    try:
-        table = pq.read_table(path)
-    except Exception as e:  # pyarrow raises several types for a bad file
-        raise ValueError(f"{where}: not a readable Parquet file: {e}") from e
-    meta = {k.decode(): v.decode() for k, v in (table.schema.metadata or {}).items()}
-    if meta.get(f"{_PREFIX}.format") != LOG_FORMAT:
-        raise ValueError(f"{where}: expected format {LOG_FORMAT!r}, got {meta.get(_PREFIX + '.format')!r}")
-    if meta.get(f"{_PREFIX}.version") != str(LOG_VERSION):
-        raise ValueError(f"{where}: expected robot-log version {LOG_VERSION}, got {meta.get(_PREFIX + '.version')!r}")
+    table, meta = read_versioned_table(path, _PREFIX, LOG_FORMAT, LOG_VERSION, "read_log")
     terrains = _parse_terrains(meta.get(f"{_PREFIX}.terrains", ""), where)
     try:
         extra = json.loads(meta.get(f"{_PREFIX}.extra", "{}"))

@@ -51,6 +51,22 @@ from emu_mjx.sim import Backend, TerrainBatch, padded_batch, poses_from_qpos
 __all__ = ["MjxBackend"]
 
 
+def _drive_and_settle(place, d, targets, n_drive: int, n_steps: int, record_every: int):
+    """One atomic action of one robot: n_steps physics steps, the wheels at ``targets`` (2,)
+    (left, right rad/s) for the first n_drive, braked after. ``place(d) -> (model, data)``
+    puts the terrain's colliders where the robot is before each step. Returns (qpos (11,),
+    qvel (10,), poses (n_steps // record_every, 3) or None)."""
+    drive = jnp.stack([targets[0], targets[1], targets[0], targets[1]])
+
+    def step(d, t):
+        ms, d = place(d)
+        d = mjx.step(ms, d.replace(ctrl=jnp.where(t < n_drive, drive, 0.0)))
+        return d, (poses_from_qpos(d.qpos, jnp)[0] if record_every else None)
+
+    d, poses = jax.lax.scan(step, d, jnp.arange(n_steps))
+    return d.qpos, d.qvel, (poses[record_every - 1 :: record_every] if record_every else None)
+
+
 class MjxBackend(Backend):
     """Batched rollouts on MJX (GPU or CPU). See `emu_mjx.sim` for the interface.
 
@@ -141,19 +157,12 @@ class MjxBackend(Backend):
                 friction = base_friction.at[cids, 0].multiply(friction_scale)
                 mr = m.replace(geom_friction=friction)
                 d = mjx.make_data(mr).replace(qpos=qpos0, qvel=qvel0)
-                drive = jnp.stack([targets[0], targets[1], targets[0], targets[1]])
 
-                def step(d, t):
+                def place(d):
                     centres = collider_centres(d.qpos, offsets, jnp)
-                    mocap = window_positions(centres, blocks, origin, bw, half_widths, jnp)
-                    ctrl = jnp.where(t < n_drive, drive, 0.0)
-                    d = mjx.step(mr, d.replace(mocap_pos=mocap, ctrl=ctrl))
-                    pose = poses_from_qpos(d.qpos, jnp)[0] if record_every else None
-                    return d, pose
+                    return mr, d.replace(mocap_pos=window_positions(centres, blocks, origin, bw, half_widths, jnp))
 
-                d, poses = jax.lax.scan(step, d, jnp.arange(n_steps))
-            traj = poses[record_every - 1 :: record_every] if record_every else None
-            return d.qpos, d.qvel, traj
+                return _drive_and_settle(place, d, targets, n_drive, n_steps, record_every)
 
         return one
 
@@ -181,23 +190,15 @@ class MjxBackend(Backend):
                 if not boxes:
                     mr = mr.replace(geom_pos=mr.geom_pos.at[field].set(terrain[0][k]))
                 d = mjx.make_data(mr).replace(qpos=qpos0, qvel=qvel0)
-                drive = jnp.stack([targets[0], targets[1], targets[0], targets[1]])
 
-                def step(d, t):
-                    ms = mr
-                    if boxes:
-                        centres = collider_centres(d.qpos, offsets, jnp)
-                        pos, size = box_windows(centres[None], *terrain, origins, k[None], bw, jnp)
-                        d = d.replace(mocap_pos=pos[0])
-                        ms = mr.replace(geom_size=mr.geom_size.at[win_ids].set(size[0]))
-                    ctrl = jnp.where(t < n_drive, drive, 0.0)
-                    d = mjx.step(ms, d.replace(ctrl=ctrl))
-                    pose = poses_from_qpos(d.qpos, jnp)[0] if record_every else None
-                    return d, pose
+                def place(d):
+                    if not boxes:  # the height field was placed once, above
+                        return mr, d
+                    centres = collider_centres(d.qpos, offsets, jnp)
+                    pos, size = box_windows(centres[None], *terrain, origins, k[None], bw, jnp)
+                    return mr.replace(geom_size=mr.geom_size.at[win_ids].set(size[0])), d.replace(mocap_pos=pos[0])
 
-                d, poses = jax.lax.scan(step, d, jnp.arange(n_steps))
-            traj = poses[record_every - 1 :: record_every] if record_every else None
-            return d.qpos, d.qvel, traj
+                return _drive_and_settle(place, d, targets, n_drive, n_steps, record_every)
 
         return one
 

@@ -58,7 +58,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from emu_mjx.files import atomic_target
+from emu_mjx.files import atomic_target, read_versioned_table
 from emu_mjx.robot import ACTION_NAMES
 
 __all__ = [
@@ -258,24 +258,6 @@ def write_traces(path, episodes: Sequence[Episode], extra_metadata: dict | None 
     with atomic_target(path) as tmp:
         pq.write_table(table, tmp)
     return path
-
-
-def read_versioned_table(path, prefix: str, fmt: str, version: int, who: str):
-    """Read a Parquet file whose schema metadata names its format and version
-    (``<prefix>.format``, ``<prefix>.version``); returns (table, metadata dict of str).
-    A clear ValueError (naming `who` and the file) for an unreadable file or another
-    format or version. Shared by the trace and dataset readers."""
-    try:
-        table = pq.read_table(path)
-    except Exception as e:  # pyarrow raises several types for a bad file
-        raise ValueError(f"{who}: {path!r} is not a readable Parquet file: {e}") from e
-    meta = {k.decode(): v.decode() for k, v in (table.schema.metadata or {}).items()}
-    if meta.get(f"{prefix}.format") != fmt:
-        raise ValueError(f"{who}: {path!r}: expected format {fmt!r}, got {meta.get(prefix + '.format')!r}")
-    if meta.get(f"{prefix}.version") != str(version):
-        raise ValueError(f"{who}: {path!r}: expected {prefix.split('.')[-1]} version {version}, "
-                         f"got {meta.get(prefix + '.version')!r}")
-    return table, meta
 
 
 def read_traces(path) -> TraceFile:

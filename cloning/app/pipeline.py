@@ -152,6 +152,14 @@ class PipelineConfig:
             raise ValueError(f"PipelineConfig.laplace: expected True or False, got {self.laplace!r}")
         self.dagger_config()  # DAgger settings refused before any work, naming the field
 
+    def instructor_config(self):
+        """The autonomous instructor's settings (demonstrations and DAgger labels alike)."""
+        from search.astar import SearchConfig
+        from search.instructor import InstructorConfig
+
+        return InstructorConfig(search=SearchConfig(max_expansions=self.max_expansions, batch_nodes=self.batch_nodes,
+                                                    heuristic_weight=self.heuristic_weight))
+
     def dagger_config(self):
         """The `cloning.app.dagger.DaggerConfig` of the dagger_* fields."""
         from cloning.app.dagger import DaggerConfig
@@ -300,12 +308,7 @@ class _Run:
 
     def instructor_config(self):
         """The autonomous instructor's settings (demonstrations and DAgger labels alike)."""
-        from search.astar import SearchConfig
-        from search.instructor import InstructorConfig
-
-        c = self.cfg
-        return InstructorConfig(search=SearchConfig(max_expansions=c.max_expansions, batch_nodes=c.batch_nodes,
-                                                    heuristic_weight=c.heuristic_weight))
+        return self.cfg.instructor_config()
 
     def dataset_config(self):
         """How every instructor's demonstrations are replayed into examples."""

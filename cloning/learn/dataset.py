@@ -348,7 +348,7 @@ def write_dataset(path, table: pa.Table) -> str:
 
 def read_dataset(path) -> pa.Table:
     """Read and validate a dataset file (format, version, provenance and feature columns)."""
-    from search.traces import read_versioned_table
+    from emu_mjx.files import read_versioned_table
 
     path = os.fspath(path)
     t, meta = read_versioned_table(path, "emu.dataset", DATASET_FORMAT, DATASET_VERSION, "read_dataset")
