@@ -133,6 +133,9 @@ def main(argv=None) -> int:
     ap.add_argument("--relabel", type=int, default=200, help="DAgger states labelled again (0: skip)")
     ap.add_argument("--seed", type=int, default=4242, help="seed of the sample and of the new search keys")
     args = ap.parse_args(argv)
+    for need in ("config.json", "dataset.parquet", os.path.join("dagger", args.extractor)):
+        if not os.path.exists(os.path.join(args.run_dir, need)):
+            ap.error(f"run_dir: {args.run_dir!r} has no {need}: expected a finished run with DAgger iterations")
     cfg, base, table, its = _tables(args.run_dir, args.extractor, args.iterations)
     rows = learner_rows(base, args.extractor, "demonstrations", args.folds)
     rows += learner_rows(table, args.extractor, f"aggregated (DAgger {args.iterations})", args.folds)
