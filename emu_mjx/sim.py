@@ -184,6 +184,12 @@ class Backend:
         trajectory (B, T, 3) or None."""
         raise NotImplementedError
 
+    def with_terrains(self, terrains) -> "Backend":
+        """This backend over other terrains of the same stacked shape and block width,
+        reusing what it has built (compiled programs); backends that can do so override it
+        (`emu_mjx.sim_mjx.MjxBackend.with_terrains`). Others: build a new backend."""
+        raise NotImplementedError(f"{type(self).__name__} has no with_terrains; build a new backend on the terrains")
+
     def teleport(self, terrain_index, poses, keys, *, record_every: int = 0) -> StepResult:
         """Drop the robot at poses (B, 3) x, y (m), yaw (rad), jittered, and let it settle."""
         k = _terrain_index(terrain_index, len(np.asarray(poses)), len(self.terrains))

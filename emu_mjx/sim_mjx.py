@@ -12,10 +12,16 @@ height field every run shares one field of all terrains' tiles and moves the fie
 over its own tile (a per-run ``geom_pos``), and spheres meet it through
 `emu_mjx.mjx_collision.hfield_sphere_contacts`, one contact per penetrating prism as in
 native MuJoCo.
+
+Other terrains, same program: on blocks the stacked grids are arguments of the compiled
+rollout, not part of it, so `MjxBackend.with_terrains` gives a backend over other terrains
+of the same stacked shape and block width that runs the compiled programs of this one (a
+planner that builds a terrain each cycle keeps one backend; `cloning.evaluate.MapAStar`).
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import jax
@@ -114,6 +120,34 @@ class MjxBackend(Backend):
         self._blocks = jnp.asarray(self.terrains.blocks, _float())
         self._origins = jnp.asarray(self.terrains.origins, _float())
         self._compiled_fns = CompiledCache(max_size=4)  # one rollout program per record_every
+
+    def with_terrains(self, terrains) -> "MjxBackend":
+        """This backend over other terrains, sharing its model and compiled programs: no new
+        trace or compile for batch sizes this one (or another backend from it) has run.
+
+        Only on the "blocks" representation (merged boxes and height fields bake tables
+        built from the terrains into the model), and `terrains` (a sequence of `Terrain`
+        or a `TerrainBatch`) must stack to this backend's shape (T, ny, nx) and block
+        width (pad smaller grids with floor, 0 m: off-grid is floor in the physics too);
+        ValueError otherwise. Everything the terrains decide is the new ones': the block
+        grids and origins the rollouts read, and `terrains` (teleport heights, extents,
+        corridors, starts, goal lines).
+        """
+        if self.representation != "blocks":
+            raise ValueError(f"with_terrains: only the 'blocks' representation takes its terrains as arguments; "
+                             f"this backend is {self.representation!r} (build a new backend)")
+        tb = terrains if isinstance(terrains, TerrainBatch) else TerrainBatch.from_terrains(terrains)
+        if tb.block_width != self.terrains.block_width:
+            raise ValueError(f"with_terrains: block_width {tb.block_width!r} m; this backend's is "
+                             f"{self.terrains.block_width!r} m (the model's windows are sized by it)")
+        if tb.blocks.shape != self.terrains.blocks.shape:
+            raise ValueError(f"with_terrains: terrains stack to {tb.blocks.shape} (T, ny, nx); this backend's are "
+                             f"{self.terrains.blocks.shape} (pad the grids with floor, 0 m, to that shape)")
+        new = copy.copy(self)  # shares model, mj_model, colliders and _compiled_fns
+        new.terrains = tb
+        new._blocks = jnp.asarray(tb.blocks, self._blocks.dtype)
+        new._origins = jnp.asarray(tb.origins, self._origins.dtype)
+        return new
 
     def _compiled(self, record_every: int):
         return self._compiled_fns.get(int(record_every), lambda r: jax.jit(self._make_rollout(r)))

@@ -20,20 +20,29 @@ Each control cycle, for every robot with a frame:
    tracked pose) is the robot's level: it stands there. The map spans ``behind`` m behind
    and ``ahead`` m ahead of the robot and the corridor plus ``side_margin`` m across;
    heights are shifted so the lowest block is at 0 (terrain heights are >= 0);
-3. a native MuJoCo backend is built on the map terrains of all active robots (one per
-   robot), the robot is teleported onto its map at its *tracked* pose (the frame's
-   position tracker reading, never the simulator's state) and settles, and the oracle's
-   ladder of weighted A* searches (`search.oracle.ladder_search`: 1 m with 150 node
-   expansions, then 0.4 m with 50; best progress 0.15 m, i.e. weight 2) runs from there,
-   batched over robots (`search.astar.Multiplexer`);
+3. a planning backend is built on the map terrains of all active robots (one per robot),
+   the robot is teleported onto its map at its *tracked* pose (the frame's position
+   tracker reading, never the simulator's state) and settles, and the oracle's ladder of
+   weighted A* searches (`search.oracle.ladder_search`: 1 m with 150 node expansions,
+   then 0.4 m with 50; best progress 0.15 m, i.e. weight 2) runs from there, batched over
+   robots (`search.astar.Multiplexer`); goal lines and x limits are those of the map
+   padded to the longest active map (as a native backend's stacked grid is);
 4. the first action of the found path is taken (forward where every rung fails).
 
 So the planner is the A* oracle's (`search.oracle.AStarOracle`), with the same
 physics model, keys and budgets, but on the terrain the robot has sensed instead of the
-true one, and from its own pose estimate. On the MJX backend the map terrain would need
-a backend whose block grid is an argument of its compiled program (MJX backends bake
-their terrains into the program; one per cycle would recompile), so this controller
-plans with the native backend.
+true one, and from its own pose estimate.
+
+Backends (`MapAStar.backend`): ``"native"`` (default) builds a native MuJoCo backend on
+the active maps each cycle (cheap next to the searches). ``"mjx"`` plans on MJX without
+a compile per cycle: the map grids are padded with floor (0 m; off-grid is floor in the
+physics too) to one shape (the largest map `MapConfig` can give for the corridor's
+width) in one slot per robot of the episode batch (robot i in slot i), so the
+controller builds one `emu_mjx.sim_mjx.MjxBackend` (blocks) on its first cycle, kept in
+the controller's own `CompiledCache` by (slots, ny, nx), and each cycle swaps in the new
+maps (`MjxBackend.with_terrains`: the grids are arguments of its compiled rollout).
+Compiles then happen only for new rollout batch sizes; ``OracleConfig.chunk`` (every
+backend call exactly that many rollouts, e.g. 8 x ``batch_nodes``) makes that one.
 """
 
 from __future__ import annotations
@@ -45,10 +54,13 @@ import numpy as np
 
 from cloning.core import features as F
 from cloning.core import world_model as W
+from emu_mjx.compiled import CompiledCache
 
-__all__ = ["MapConfig", "MapBlocks", "MapAStar", "MapAStarState", "map_blocks", "map_terrain", "UNKNOWN_RULES"]
+__all__ = ["MapConfig", "MapBlocks", "MapAStar", "MapAStarState", "map_blocks", "map_grid_shape", "map_terrain",
+           "UNKNOWN_RULES", "PLANNING_BACKENDS"]
 
 UNKNOWN_RULES = ("flat", "pessimistic")
+PLANNING_BACKENDS = ("native", "mjx")
 _EPS = 1e-9
 _CLEARANCE = 0.3  # m between a goal line and the map's far edge (more than the robot's half length)
 
@@ -149,6 +161,38 @@ def map_blocks(heights, x0: float, y0: float, cell: float, pose, corridor_y, con
     return MapBlocks((level + shift).astype(np.float32), bw, (ox, oy), known, shift)
 
 
+def map_grid_shape(config: MapConfig, corridor_width: float) -> tuple[int, int]:
+    """(ny, nx): the largest block grid `map_blocks` builds with `config` for a corridor
+    ``corridor_width`` m wide, wherever the robot is (the map's origin snaps down to the
+    block grid, so at most one block more than the span in each direction)."""
+    bw = float(config.block_width)
+    nx = math.ceil((config.behind + config.ahead) / bw - _EPS) + 1
+    ny = math.ceil((float(corridor_width) + 2 * config.side_margin) / bw - _EPS) + 1
+    return int(ny), int(nx)
+
+
+def _slot_batch(terrains: list, slots: np.ndarray, n_slots: int, shape: tuple[int, int]):
+    """A `TerrainBatch` of ``n_slots`` terrains of blocks (n_slots, ny, nx) = shape: slot
+    slots[j] holds terrains[j], its grid padded with floor (0 m); the other slots repeat
+    terrains[0] (no search uses them)."""
+    from emu_mjx.sim import TerrainBatch
+
+    per_slot = [terrains[0]] * n_slots
+    for j, i in enumerate(slots):
+        per_slot[int(i)] = terrains[j]
+    tb = TerrainBatch.from_terrains(per_slot)
+    blocks = np.zeros((n_slots, *shape), np.float32)
+    blocks[:, : tb.blocks.shape[1], : tb.blocks.shape[2]] = tb.blocks
+    return dataclasses.replace(tb, blocks=blocks)
+
+
+def _x_limits(maps: list) -> list[tuple[float, float]]:
+    """(x_min, x_max) m of each map on the active maps' common grid: its origin and the
+    longest active map's length (the extent of a native backend's stacked maps)."""
+    nx = max(m.blocks.shape[1] for m in maps)
+    return [(float(m.origin[0]), float(m.origin[0]) + nx * m.block_width) for m in maps]
+
+
 def map_terrain(mb: MapBlocks, corridor_y, pose):
     """An `emu_mjx.terrain.Terrain` of the map's blocks (corridor `corridor_y` (2,) m, start
     at `pose` (3,)), for a simulation backend."""
@@ -184,7 +228,10 @@ class MapAStar:
       map: how the map terrain is built (`MapConfig`; its ``unknown`` rule names it).
       oracle: the search settings, the A* oracle's by default (`search.oracle.OracleConfig`:
         ladder, weighted A*, fallback action, key seed).
-      nthread: threads of the planning backend (None: all cores).
+      nthread: threads of the native planning backend (None: all cores).
+      backend: the planning backend, one of `PLANNING_BACKENDS` (module docstring,
+        "Backends"): "native" (default) or "mjx" (one compiled MJX backend per episode
+        batch size and map shape, the maps swapped in each cycle).
       feature_params: the world model's settings (those of the features).
       sensor_params: the imager's (None: `emu_mjx.sensors.SensorParams()`).
     """
@@ -192,6 +239,7 @@ class MapAStar:
     map: MapConfig = MapConfig()
     oracle: object = None  # search.oracle.OracleConfig; None = its defaults
     nthread: int | None = None
+    backend: str = "native"
     feature_params: F.FeatureParams = F.FeatureParams()
     sensor_params: object = None
     name: str = "A* on its map"
@@ -205,7 +253,12 @@ class MapAStar:
             object.__setattr__(self, "oracle", OracleConfig())
         if not isinstance(self.oracle, OracleConfig):
             raise ValueError(f"MapAStar.oracle: expected an OracleConfig, got {type(self.oracle).__name__}")
+        if self.backend not in PLANNING_BACKENDS:
+            raise ValueError(f"MapAStar.backend: expected one of {PLANNING_BACKENDS}, got {self.backend!r}")
+        if self.backend == "mjx":
+            _require_block_windows(self.map.block_width)
         object.__setattr__(self, "_cam", camera_of(self.sensor_params))
+        object.__setattr__(self, "_planners", CompiledCache(max_size=2))  # (slots, ny, nx) -> MjxBackend
 
     def reset(self, batch: int) -> MapAStarState:
         z = lambda: np.zeros(batch, np.int64)  # noqa: E731
@@ -230,7 +283,6 @@ class MapAStar:
 
     def act(self, state: MapAStarState, obs) -> tuple[np.ndarray, MapAStarState]:
         """(actions (B,) int32, new state); the fallback action for a robot without a usable frame."""
-        from emu_mjx import make_backend
         from search.astar import Multiplexer
         from search.oracle import first_actions, ladder_search, oracle_keys
 
@@ -241,15 +293,15 @@ class MapAStar:
         if not active:
             return actions, state
         poses = np.array([np.asarray(obs.frames[i].pose, np.float64) for i in active])
-        terrains = [map_terrain(m, np.asarray(obs.frames[i].goal)[:2], p) for m, i, p in zip(maps, active, poses)]
-        backend = make_backend("native", terrains, nthread=self.nthread)
+        corridors = [np.asarray(obs.frames[i].goal)[:2] for i in active]
+        terrains = [map_terrain(m, c, p) for m, c, p in zip(maps, corridors, poses)]
+        backend, slots, chunked = self._planning_backend(terrains, maps, corridors, active, B)
         keys = oracle_keys(cfg.seed, int(getattr(obs, "step", 0)), np.asarray(active))
-        starts = backend.teleport(np.arange(len(active)), poses, keys).state
-        mux = Multiplexer(backend)
-        for j in range(len(active)):
-            x0, x1, _, _ = backend.terrains.extent(j)
+        starts = backend.teleport(slots, poses, keys).state
+        mux = Multiplexer(backend, pad=False if chunked else None)
+        for j, (x0, x1) in enumerate(_x_limits(maps)):
             x_end = x1 - _CLEARANCE  # goal lines keep the whole robot on the map
-            mux.add(j, ladder_search(j, starts[[j]], float(poses[j, 0]), x_end, keys[j], cfg, (x0, x1)))
+            mux.add(j, ladder_search(int(slots[j]), starts[[j]], float(poses[j, 0]), x_end, keys[j], cfg, (x0, x1)))
         while len(mux):
             mux.step()
         done = [mux.finished[j] for j in range(len(active))]
@@ -259,3 +311,34 @@ class MapAStar:
         return actions, dataclasses.replace(
             state, searches=add(state.searches, np.ones(len(active))), fallbacks=add(state.fallbacks, failed * 1.0),
             expansions=add(state.expansions, np.array([d[2] for d in done], float)))
+
+    def _planning_backend(self, terrains: list, maps: list, corridors: list, active: list, B: int):
+        """(backend, slots (n,) int64 terrain index of each active robot in it, chunked) for
+        this cycle's maps (module docstring, "Backends")."""
+        if self.backend == "native":
+            from emu_mjx import make_backend
+
+            return make_backend("native", terrains, nthread=self.nthread), np.arange(len(active)), False
+        from emu_mjx.sim_mjx import MjxBackend
+        from search.oracle import ChunkedBackend
+
+        ny, nx = map_grid_shape(self.map, max(float(c[1] - c[0]) for c in corridors))
+        shape = (max([ny] + [m.blocks.shape[0] for m in maps]), max([nx] + [m.blocks.shape[1] for m in maps]))
+        slots = np.asarray(active, np.int64)
+        batch = _slot_batch(terrains, slots, B, shape)
+        base = self._planners.get((B, *shape), lambda key: MjxBackend(batch, representation="blocks"))
+        backend = base.with_terrains(batch)
+        chunk = self.oracle.chunk
+        return (backend if chunk is None else ChunkedBackend(backend, chunk)), slots, chunk is not None
+
+
+def _require_block_windows(block_width: float) -> None:
+    """ValueError unless MJX simulates ``block_width`` m map blocks as block windows (the
+    representation whose grids `MjxBackend.with_terrains` can swap)."""
+    from emu_mjx.colliders import choose_representation
+    from emu_mjx.robot import RobotParams
+
+    one = np.zeros((1, 1, 1), np.float32)
+    if choose_representation(one, np.zeros((1, 2)), float(block_width), max(RobotParams().collider_radii)) != "blocks":
+        raise ValueError(f"MapAStar(backend='mjx'): MapConfig.block_width {block_width!r} m is too fine for MJX "
+                         f"block windows (the only grids it swaps per cycle); use coarser map blocks or 'native'")
