@@ -2,7 +2,7 @@
 # GPU benchmarks in one device call, each part under its own time limit; logs to $OUT.
 # Usage (on the device machine, from the repo root):
 #   PARTS="rollouts features search" bash benchmarks/device_run.sh
-# Parts: rollouts features search instruct evaluation dagger tests (default: rollouts features search),
+# Parts: rollouts features search instruct evaluation dagger sysid fine mapastar tests (default: rollouts features search),
 #   full (`pipeline --full --out $OUT/full` $FULL_ARGS; resumes from a carried out/full).
 set -u
 out="${OUT:-/tmp/emu-bench}"; mkdir -p "$out"
@@ -28,6 +28,11 @@ for part in ${PARTS:-rollouts features search}; do
         --heuristic-weight "${INSTRUCT_WEIGHT:-1}" --no-progress ;;
     dagger) run dagger "${DAGGER_S:-330}" python3 benchmarks/dagger.py --backend mjx --package "${DAGGER_PACKAGE:?DAGGER_PACKAGE=an exported package}" \
         --terrains "${DAGGER_TERRAINS:-48}" --pool "${DAGGER_POOL:-1024}" ;;
+    sysid) run sysid "${SYSID_S:-300}" python3 benchmarks/sysid.py --batch "${SYSID_BATCHES:-256,2048}" \
+        --fit-logs "${SYSID_LOGS:-200}" --fit-steps "${SYSID_STEPS:-40}" --cem-steps "${SYSID_CEM:-20}" ${SYSID_ARGS:-} ;;
+    fine) run fine "${FINE_S:-150}" python3 benchmarks/fine_terrain.py --backend mjx --batch "${FINE_BATCH:-8192}" --repeats 2 ;;
+    mapastar) run mapastar "${MAPASTAR_S:-150}" python3 benchmarks/controllers.py --run "${MAPASTAR_RUN:-out/cpu400_500}" \
+        --map-astar-backend mjx --map-astar-chunk "${MAPASTAR_CHUNK:-128}" ;;
     full) run full "${FULL_S:-560}" python3 -m cloning.app.cli pipeline --full --out "$out/full" --no-progress ${FULL_ARGS:-} ;;
     evaluation) run evaluation "${EVAL_S:-200}" python3 benchmarks/evaluation.py --no-native --episodes "${EVAL_EPISODES:-500}" \
         ${EVAL_MODEL:+--model "$EVAL_MODEL"} ${EVAL_ONLY_JAX:+--only-jax-loop} ;;

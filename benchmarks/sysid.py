@@ -87,16 +87,17 @@ def speed_rows(batches, params, repeats: int, backend: str, terrains: str) -> li
     return rows
 
 
-def fit_rows(n_logs: int, params, steps: int, cem_steps: int, terrains: str, unmodelled: bool, seed: int) -> dict:
+def fit_rows(n_logs: int, params, steps: int, cem_steps: int, terrains: str, unmodelled: bool, seed: int,
+             fit_batch: int = 0) -> dict:
     from emu_mjx import RobotParams
     from emu_mjx.scene import PhysicsParams
     from emu_mjx.sysid import DifferentiableRollout, SysidConfig, fit_cem, fit_gradient, identifiability
 
     proxy, log = _logs(n_logs, seed, params, terrains, unmodelled)
     truth = np.array([getattr(proxy.robot, p) for p in params])
-    cfg = SysidConfig(params=tuple(params), steps=steps)
+    cfg = SysidConfig(params=tuple(params), steps=steps, batch=fit_batch)
     ro = DifferentiableRollout(log.terrains, RobotParams(), PhysicsParams(), cfg)
-    out = {"logs": n_logs, "terrains": terrains, "unmodelled": unmodelled, "params": list(params),
+    out = {"logs": n_logs, "fit_batch": fit_batch, "terrains": terrains, "unmodelled": unmodelled, "params": list(params),
            "truth": truth.tolist(), "nominal": ro.nominal.tolist()}
     for key, fit in (("gradient", lambda: fit_gradient(ro, log)), ("cem", lambda: fit_cem(_with_steps(ro, cem_steps), log))):
         r = fit()
@@ -137,6 +138,7 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--fit-logs", type=int, default=0, help="also fit this many proxy logs (0: no fit)")
     ap.add_argument("--fit-steps", type=int, default=40)
+    ap.add_argument("--fit-batch", type=int, default=0, help="logged actions per Adam step (0: all)")
     ap.add_argument("--cem-steps", type=int, default=20)
     ap.add_argument("--unmodelled", action="store_true", help="the proxy also has a finer time step and solver")
     ap.add_argument("--seed", type=int, default=0)
@@ -144,7 +146,7 @@ def main(argv=None):
     params = [p for p in args.params.split(",") if p]
     rows = speed_rows([int(b) for b in args.batch.split(",") if b], params, args.repeats, args.backend, args.terrains)
     fit = fit_rows(args.fit_logs, params, args.fit_steps, args.cem_steps, args.terrains, args.unmodelled,
-                   args.seed) if args.fit_logs else None
+                   args.seed, args.fit_batch) if args.fit_logs else None
     print()
     print("| what | device | batch | first call s (compile) | s per call | rollouts/s | gradient steps/s |")
     print("|---|---|---:|---:|---:|---:|---:|")

@@ -378,8 +378,11 @@ def fit_gradient(rollout: DifferentiableRollout, log: RobotLog, theta0=None) -> 
         updates, state = opt.update(g_z, state)
         z = optax.apply_updates(z, updates)
     theta = np.asarray(rollout.to_theta(z), np.float64)
-    final, _ = rollout.value_and_grad(theta, full) if rows is None else (history[-1]["loss"], None)
-    return FitResult("gradient (optax Adam)", cfg.params, theta, float(final), history)
+    # the final loss over every log, forward only: the same measure as fit_cem's
+    final = float(np.asarray(rollout.population_loss(theta[None], full))[0])
+    history.append({"step": cfg.steps, "rollouts": rollouts + len(full.weight), "wall_s": time.perf_counter() - t0,
+                    "loss": final, "theta": theta.tolist()})
+    return FitResult("gradient (optax Adam)", cfg.params, theta, final, history)
 
 
 def fit_cem(rollout: DifferentiableRollout, log: RobotLog, theta0=None) -> FitResult:

@@ -41,7 +41,8 @@ class SimRealConfig:
         in the proxy.
       log_actions, log_seed: logged actions of the proxy for the fit, on other terrains.
       proxy_seed: draw of the proxy's hidden parameters.
-      params, fit_steps: what `emu sysid` fits, Adam steps.
+      params, fit_steps, fit_batch: what `emu sysid` fits, Adam steps, logged actions per
+        step (0: all).
       package: an exported controller package to add as the cloned controller (or None).
       step_budget: control cycles per episode.
     """
@@ -55,6 +56,7 @@ class SimRealConfig:
     proxy_seed: int = 0
     params: tuple[str, ...] = ("friction", "motor_torque", "chassis_mass", "wheel_radius")
     fit_steps: int = 40
+    fit_batch: int = 0
     package: str | None = None
     step_budget: int = 60
 
@@ -136,7 +138,8 @@ def _fit(cfg: SimRealConfig, proxy, out: str, progress: bool):
     log = drive_logs(proxy, random_sequence_specs(8, seed=cfg.log_seed), cfg.log_actions, seed=cfg.log_seed)
     write_log(os.path.join(out, "logs", "proxy_log.parquet"), log)
     ro = DifferentiableRollout(log.terrains, RobotParams(), PhysicsParams(), SysidConfig(params=cfg.params,
-                                                                                          steps=cfg.fit_steps))
+                                                                                          steps=cfg.fit_steps,
+                                                                                          batch=cfg.fit_batch))
     fit = fit_gradient(ro, log)
     if progress:
         print(f"[emu simreal] fitted {dict(zip(cfg.params, np.round(fit.theta, 4)))} loss {fit.loss:.3f}", flush=True)
@@ -243,12 +246,14 @@ def add_simreal_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--real-episodes", type=int, default=d.real_episodes, help="episodes per controller and terrain in the proxy")
     p.add_argument("--log-actions", type=int, default=d.log_actions, help="logged proxy actions for the fit")
     p.add_argument("--fit-steps", type=int, default=d.fit_steps, help="Adam steps of the fit")
+    p.add_argument("--fit-batch", type=int, default=d.fit_batch, help="logged actions per Adam step (0: all)")
     p.add_argument("--package", default=None, metavar="DIR", help="an exported controller package (the cloned controller)")
 
 
 def run_simreal(args: argparse.Namespace) -> int:
     cfg = SimRealConfig(sim_episodes=args.sim_episodes, real_episodes=args.real_episodes,
-                        log_actions=args.log_actions, fit_steps=args.fit_steps, package=args.package)
+                        log_actions=args.log_actions, fit_steps=args.fit_steps, fit_batch=args.fit_batch,
+                        package=args.package)
     run_simreal_experiment(cfg, args.out)
     print(f"[emu simreal] wrote {os.path.join(args.out, 'simreal.md')} and simreal.png")
     return 0
