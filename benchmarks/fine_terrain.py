@@ -1,6 +1,7 @@
 """Fine terrain (issue 17): build time and one-second rollout rate, 10 cm blocks vs the
 same stepfield drawn at 1 cm vs 1 cm rubble (a 1.1 x 4.3 m field between 1 m flat ends),
-the rubble on its own 1 cm height field and on a 2 cm one (`hfield_cell=0.02`, opt-in).
+the rubble on the default physics field (auto: 2 cm cells, `colliders.HFIELD_PHYSICS_CELL`)
+and on its exact 1 cm grid (`hfield_cell=0.01`).
 
     python benchmarks/fine_terrain.py                    # native MuJoCo on this CPU
     python benchmarks/fine_terrain.py --backend mjx --batch 8192   # on a GPU
@@ -33,13 +34,13 @@ def _cases(seed: int):
     return [
         ("stepfield, 10 cm blocks", lambda: spec, {}),
         ("stepfield drawn at 1 cm", lambda: TerrainSpec(kind="grid", block_width=0.01, heights=fine), {}),
-        ("rubble at 1 cm", rubble, {}),
-        ("rubble at 1 cm, 2 cm physics field", rubble, {"hfield_cell": 0.02}),
+        ("rubble at 1 cm (auto: 2 cm physics field)", rubble, {}),
+        ("rubble at 1 cm, exact 1 cm physics field (hfield_cell=0.01)", rubble, {"hfield_cell": 0.01}),
     ]
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--backend", default="native", choices=("native", "mjx"))
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=3)

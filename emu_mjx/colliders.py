@@ -13,7 +13,8 @@ docs/decisions.md "Fine terrain (issue 17)"):
   within its reach of the cell it is in (`box_table`, `box_windows`); boxes vary in size,
   so the window boxes carry per-run sizes as well as positions.
 * ``"hfield"``: a MuJoCo height field through the cell centres (both MuJoCo and MJX
-  collide it with spheres), for terrain that is not blocky (rubble, scans).
+  collide it with spheres), for terrain that is not blocky (rubble, scans); under a grid
+  finer than HFIELD_PHYSICS_CELL its cells are about that size (`hfield_stride`).
 
 Everything here is numpy at build time except `box_windows`, written once for numpy and
 jax.numpy (the native backend lays windows per chunk, MJX per step).
@@ -29,6 +30,7 @@ import numpy as np
 __all__ = [
     "REPRESENTATIONS",
     "BoxWindows",
+    "HFIELD_PHYSICS_CELL",
     "HFieldLayout",
     "box_table",
     "box_windows",
@@ -52,6 +54,16 @@ HFIELD_MARGIN = 0.5  # m of flat height field around the grid (no floor pairs th
 HFIELD_BASE = 0.1  # m, the height field's base below z = 0
 BOX_HALF_HEIGHT = 0.5  # m, as scene.BLOCK_HALF_HEIGHT: posts reach 1 m down
 SUNK_Z = -1.0 - BOX_HALF_HEIGHT
+HFIELD_PHYSICS_CELL = 0.02
+"""m: the height field's cell under a finer grid when none is asked for (`hfield_stride`).
+
+A 1 cm rest pose on rubble is not a reproducible reference: native MuJoCo against itself
+with the field raised 0.1 mm keeps only half the teleports and a fifth of the actions
+within 1 cm and 1 degree, while a 2 cm field under the 1 cm grid is as close to the 1 cm
+field as that, gives the same outcome codes, is far less chaotic, throws dropped robots
+a third as often and runs at twice the 1 cm field's rate (docs/decisions.md, Fine
+terrain). Coarser grids keep their own cells.
+"""
 
 
 def merge_boxes(heights: np.ndarray) -> np.ndarray:
@@ -278,13 +290,14 @@ def hfield_layout(blocks: np.ndarray, origins: np.ndarray, cell: float, stride: 
 def hfield_stride(cell: float, hfield_cell: float | None = None) -> int:
     """Grid cells per height-field cell (`hfield_layout`'s stride) for a grid of `cell` m.
 
-    hfield_cell: m, a coarser physics cell asked for (rounded to a whole number of grid
-    cells, at least one); None: the grid itself (1). A coarser field is faster but moves
-    the robot's rest poses beyond the parity tolerance (docs/decisions.md, Fine terrain),
-    so it is never chosen automatically.
+    hfield_cell: m, the physics cell asked for, rounded to a whole number of grid cells
+    (at least one): the grid's own `cell` gives its exact field. None ("auto", both
+    backends' default): about HFIELD_PHYSICS_CELL, ``max(1, round(0.02 / cell))`` (2 under
+    a 1 cm grid, 4 under 5 mm; 1 from about 1.35 cm up: those grids keep their cells).
+    The sensors never see this: they cast against the user's grid (`emu_mjx.sensors`).
     """
     if hfield_cell is None:
-        return 1
+        return max(1, int(round(HFIELD_PHYSICS_CELL / cell)))
     if not (hfield_cell > 0 and math.isfinite(hfield_cell)):
         raise ValueError(f"hfield_cell: expected a cell size > 0 m, got {hfield_cell!r}")
     return max(1, int(round(hfield_cell / cell)))

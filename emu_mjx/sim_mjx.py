@@ -84,7 +84,8 @@ class MjxBackend(Backend):
         terrains). On a height field each sphere keeps its HFIELD_CONTACTS deepest prism
         contacts and the solver the 2 x HFIELD_CONTACTS deepest of all, whatever
         `PhysicsParams.max_contacts` says.
-      hfield_cell: the height field's cell (m), as `NativeBackend`'s.
+      hfield_cell: the height field's cell (m), as `NativeBackend`'s (None, "auto":
+        about 2 cm under a finer grid; `colliders.hfield_stride`, one rule for both).
     """
 
     def __init__(self, terrains, robot: RobotParams = RobotParams(), physics: PhysicsParams = PhysicsParams(),

@@ -80,9 +80,11 @@ class NativeBackend(Backend):
         windows (fewer geom pairs per step) but more rollout calls; see docs/decisions.md.
       representation: how the terrain collides, "auto" (chosen by the data), "blocks",
         "boxes" or "hfield" (`emu_mjx.colliders`); the choice is `self.representation`.
-      hfield_cell: a height field's cell (m), a whole number of grid cells; None (the
-        default): the grid's own cell. Coarser is faster but is not within the parity
-        tolerance of the grid's own field (docs/decisions.md, Fine terrain).
+      hfield_cell: a height field's cell (m), rounded to a whole number of grid cells;
+        None (the default, "auto"): about `colliders.HFIELD_PHYSICS_CELL` (2 cm) under a
+        finer grid, the grid's own cell otherwise (`colliders.hfield_stride`). The grid's
+        own cell (e.g. 0.01) asks for its exact field, about half as fast. The stride is
+        `self.hfield_stride`; the sensors see the grid whatever it is.
     """
 
     def __init__(self, terrains, robot: RobotParams = RobotParams(), physics: PhysicsParams = PhysicsParams(),

@@ -13,10 +13,12 @@ import pytest
 
 from emu_mjx import TerrainSpec, build_terrain, make_backend, stepfield_spec
 from emu_mjx.colliders import (
+    HFIELD_PHYSICS_CELL,
     box_table,
     box_windows,
     build_box_windows,
     choose_representation,
+    hfield_stride,
     merge_boxes,
     row_runs,
 )
@@ -99,6 +101,24 @@ def test_the_representation_follows_the_data():
         choose(fine, "mesh")
     with pytest.raises(ValueError, match="'boxes' needs a blocky grid"):
         make_backend("native", [rubble], representation="boxes")
+
+
+def test_the_physics_field_cell_follows_the_grid():
+    """"auto" gives a height field about HFIELD_PHYSICS_CELL (2 cm) cells under a finer
+    grid and the grid's own cells otherwise; `hfield_cell=<the grid's cell>` asks for the
+    exact grid. Both backends take the stride from `colliders.hfield_stride`."""
+    assert HFIELD_PHYSICS_CELL == 0.02
+    assert [hfield_stride(c) for c in (0.01, 0.015, 0.02, 0.05, 0.005)] == [2, 1, 1, 1, 4]
+    assert (hfield_stride(0.01, 0.01), hfield_stride(0.01, 0.03), hfield_stride(0.01, 0.001)) == (1, 3, 1)
+    with pytest.raises(ValueError, match="hfield_cell"):
+        hfield_stride(0.01, 0.0)
+    for cell, kw, stride in ((0.01, {}, 2), (0.01, {"hfield_cell": 0.01}, 1), (0.015, {}, 1), (0.02, {}, 1)):
+        n = int(round(1.1 / cell))
+        t = build_terrain(TerrainSpec(kind="grid", block_width=cell, heights=rubble_heights(nx=n, ny=n, cell=cell)))
+        be = make_backend("native", [t], nthread=1, **kw)
+        assert (be.representation, be.hfield_stride) == ("hfield", stride), (cell, kw)
+        assert be.model.hfield_nrow[0] == -(-n // stride) + 2 * int(np.ceil(0.5 / (stride * cell) - 1e-9)), (cell, kw)
+        assert be.terrains.block_width == cell  # the sensors' grid (Terrain.blocks at its cell) is the user's
 
 
 def _runs(backend, poses, keys):
@@ -197,12 +217,12 @@ def test_height_field_contacts_match_native_mujoco():
 
 @pytest.fixture(scope="module")
 def rubble_runs():
-    """Native and MJX teleports + actions on 1 cm rubble simulated on a 2 cm field."""
+    """Native and MJX teleports + actions on 1 cm rubble on the field a user gets ("auto":
+    2 cm physics cells)."""
     rubble = build_terrain(TerrainSpec(kind="grid", block_width=0.01, heights=rubble_heights(nx=200, ny=110, seed=1),
                                        flat_before=0.5, flat_after=0.5))
     poses, keys = _poses(B, 0, (0.6, 2.4)), jax.random.split(jax.random.PRNGKey(0), B)
-    nat = make_backend("native", [rubble], hfield_cell=0.02)
-    mjx = make_backend("mjx", [rubble], hfield_cell=0.02)
+    nat, mjx = make_backend("native", [rubble]), make_backend("mjx", [rubble])
     assert nat.representation == mjx.representation == "hfield" and nat.hfield_stride == mjx.hfield_stride == 2
     return _runs(nat, poses, keys), _runs(mjx, poses, keys)
 
@@ -214,9 +234,10 @@ def test_mjx_agrees_with_native_on_rubble_teleports(rubble_runs):
     np.testing.assert_array_equal(a1.outcome, b1.outcome)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 17: after an action on rubble MJX (float32) and native MuJoCo differ "
-                   "by more than 1 cm / 1 degree in over a quarter of the runs; so does native MuJoCo with itself on "
-                   "a field shifted by 0.1 mm (docs/decisions.md, Fine terrain)")
+@pytest.mark.xfail(strict=True, reason="issue 17: after an action on rubble (the auto 2 cm field) MJX (float32) and "
+                   "native MuJoCo differ by more than 1 cm / 1 degree in 8 of 16 runs (all within 1.4 cm, yaw up to "
+                   "3.6 degrees); native MuJoCo on the 1 cm field is no closer to itself shifted by 0.1 mm "
+                   "(docs/decisions.md, Fine terrain)")
 def test_mjx_agrees_with_native_on_rubble_actions(rubble_runs):
     (_, a1), (_, b1) = rubble_runs
     dpos, dyaw = _gaps(a1, b1)
@@ -246,21 +267,47 @@ def test_mjx_action_fn_runs_merged_boxes_as_run_actions(fine_stepfield):
     assert np.abs(want.state.qpos[:, :2] - start.state.qpos[:, :2]).max() > 0.05  # the actions moved the robot
 
 
-def test_a_coarser_height_field_moves_the_robot_less_than_the_tolerance_allows_outcomes():
-    """`hfield_cell`: a 2 cm physics field under a 1 cm grid keeps every outcome code of
-    the 1 cm field (the reference) and runs faster, but its rest poses differ by more than
-    the parity tolerance: the reason it is opt-in (docs/decisions.md)."""
-    h = rubble_heights(nx=200, ny=110, seed=2)
-    t = build_terrain(TerrainSpec(kind="grid", block_width=0.01, heights=h, flat_before=0.5, flat_after=0.5))
+def _rubble(seed):
+    h = rubble_heights(nx=200, ny=110, seed=seed)
+    return build_terrain(TerrainSpec(kind="grid", block_width=0.01, heights=h, flat_before=0.5, flat_after=0.5))
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_the_auto_field_gives_the_exact_1cm_fields_outcomes(seed):
+    """The default ("auto", 2 cm physics cells under 1 cm rubble) against the exact 1 cm
+    field (`hfield_cell=0.01`, the reference): every outcome code of 16 teleports + actions
+    equal (here all "going": no run flips, sticks or leaves on one field and not on the
+    other), rest poses near. Not within 1 cm / 1 degree: the 1 cm field is not within that
+    of itself raised 0.1 mm either (docs/decisions.md, Fine terrain)."""
+    t = _rubble(seed)
     poses, keys = _poses(B, 0, (0.6, 2.4)), jax.random.split(jax.random.PRNGKey(0), B)
-    fine, coarse = make_backend("native", [t]), make_backend("native", [t], hfield_cell=0.02)
-    assert (fine.hfield_stride, coarse.hfield_stride) == (1, 2)
-    a, b = _runs(fine, poses, keys), _runs(coarse, poses, keys)
+    exact, auto = make_backend("native", [t], hfield_cell=0.01), make_backend("native", [t])
+    assert (exact.hfield_stride, auto.hfield_stride) == (1, 2)
+    a, b = _runs(exact, poses, keys), _runs(auto, poses, keys)
     for j in (0, 1):
         np.testing.assert_array_equal(a[j].outcome, b[j].outcome)
-    dpos, dyaw = _gaps(a[0], b[0])
-    assert ((dpos < 0.01) & (dyaw < 1.0)).mean() < 0.75, (dpos, dyaw)
-    assert np.median(dpos) < 0.03 and np.median(dyaw) < 5.0, (dpos, dyaw)
+        dpos, dyaw = _gaps(a[j], b[j])
+        assert np.median(dpos) < 0.03 and np.median(dyaw) < 5.0, (j, dpos, dyaw)
+    travel = np.hypot(*(a[1].pose[:, :2] - a[0].pose[:, :2]).T)
+    assert np.median(travel) > 0.05  # the actions moved the robots over the rubble
+
+
+def _thrown(poses, start):
+    """(B,) bool: a drop of a few cm onto rubble that ends flipped, more than 30 cm away or
+    below the floor: a blown-up step, not physics."""
+    moved = np.hypot(*(start.pose[:, :2] - poses[:, :2]).T)
+    return (start.tilt > np.radians(70)) | (moved > 0.3) | (start.state.qpos[:, 2] < 0)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 17: native MuJoCo's height field sometimes throws a robot dropped on "
+                   "rubble (any yaw): 17 of 1920 drops over 4 fields on the auto 2 cm field, 47 on the exact 1 cm one, "
+                   "whose wheel-field pairs reach MuJoCo's cap of 50 contacts in most drops (docs/decisions.md)")
+def test_dropped_robots_stay_on_the_rubble():
+    t = _rubble(4)
+    poses = _poses(128, 9, (0.8, 2.2))
+    poses[:, 2] = np.random.default_rng(10).uniform(-np.pi, np.pi, 128)
+    start = make_backend("native", [t]).teleport(np.zeros(128, int), poses, jax.random.split(jax.random.PRNGKey(9), 128))
+    assert not np.any(_thrown(poses, start)), np.flatnonzero(_thrown(poses, start))
 
 
 def test_sensing_grid_keeps_a_grid_whose_cell_does_not_divide_the_sensing_cell():
@@ -288,12 +335,14 @@ def test_sensing_grid_keeps_a_grid_whose_cell_does_not_divide_the_sensing_cell()
     assert np.isfinite(frame.range).mean() > 0.5
 
 
-def test_native_height_field_carries_the_robot_over_rubble():
+@pytest.mark.parametrize("hfield_cell", [None, 0.01])
+def test_native_height_field_carries_the_robot_over_rubble(hfield_cell):
     """The robot rests on the rubble under its wheels: between the lowest and the highest
-    point of the grid within its reach, not on the floor below nor through the field."""
+    point of the grid within its reach, not on the floor below nor through the field (the
+    auto 2 cm field and the exact 1 cm one)."""
     h = rubble_heights(nx=110, ny=110, seed=2, boulders=0) + 0.03
     t = build_terrain(TerrainSpec(kind="grid", block_width=0.01, heights=h))
-    be = make_backend("native", [t])
+    be = make_backend("native", [t], hfield_cell=hfield_cell)
     assert be.representation == "hfield"
     poses, keys = _poses(8, 1), jax.random.split(jax.random.PRNGKey(1), 8)
     start = be.teleport(np.zeros(8, int), poses, keys)
