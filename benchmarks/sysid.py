@@ -19,6 +19,7 @@ Prints a table and one JSON line (prefix "JSON ").
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 
@@ -99,7 +100,7 @@ def fit_rows(n_logs: int, params, steps: int, cem_steps: int, terrains: str, unm
     ro = DifferentiableRollout(log.terrains, RobotParams(), PhysicsParams(), cfg)
     out = {"logs": n_logs, "fit_batch": fit_batch, "terrains": terrains, "unmodelled": unmodelled, "params": list(params),
            "truth": truth.tolist(), "nominal": ro.nominal.tolist()}
-    for key, fit in (("gradient", lambda: fit_gradient(ro, log)), ("cem", lambda: fit_cem(_with_steps(ro, cem_steps), log))):
+    for key, fit in (("gradient", lambda: fit_gradient(ro, log)), ("cem", lambda: fit_cem(ro.with_config(dataclasses.replace(cfg, steps=cem_steps)), log))):
         r = fit()
         out[key] = {"theta": r.theta.tolist(), "loss": r.loss, "rel_error": (np.abs(r.theta - truth) / truth).tolist(),
                     "rollouts": r.history[-1]["rollouts"], "wall_s": r.history[-1]["wall_s"],
@@ -111,15 +112,6 @@ def fit_rows(n_logs: int, params, steps: int, cem_steps: int, terrains: str, unm
     reach = [r for r, loss in out["gradient"]["curve"] if loss <= cem_final]
     out["gradient_rollouts_to_cem_final_loss"] = reach[0] if reach else None
     return out
-
-
-def _with_steps(ro, steps: int):
-    import dataclasses
-
-    ro2 = object.__new__(type(ro))
-    ro2.__dict__.update(ro.__dict__)
-    ro2.config = dataclasses.replace(ro.config, steps=steps)
-    return ro2
 
 
 def _full(ro, log):

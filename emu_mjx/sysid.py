@@ -253,6 +253,19 @@ class DifferentiableRollout:
         self.nominal = np.array([getattr(robot, p) for p in config.params])
         self.bounds = config.bounds_for(robot)
 
+    def with_config(self, config: SysidConfig) -> "DifferentiableRollout":
+        """The same rollout (model, terrains, compiled programs) under other optimiser
+        settings (steps, learning rate, batch, CEM population); the fitted params, their
+        bounds, the noise and the settle time must stay those of this rollout's config."""
+        same = ("params", "bounds", "sigma", "settle_time")
+        if any(getattr(config, k) != getattr(self.config, k) for k in same):
+            raise ValueError(f"with_config: {', '.join(same)} must equal this rollout's; build a new "
+                             "DifferentiableRollout for other ones")
+        other = object.__new__(type(self))
+        other.__dict__.update(self.__dict__)
+        other.config = config
+        return other
+
     def _one(self, m, blocks, origin, qpos0, targets, mid_step):
         """(K + 1, 6) poses of one robot at its intermediate steps and at the end."""
         n_settle = int(round(self.config.settle_time / self.physics.timestep))

@@ -26,7 +26,7 @@ from cloning.evaluate.stats import fisher_p, wilson_interval
 from emu_mjx.files import atomic_target, atomic_write, atomic_write_json
 
 __all__ = ["SimRealConfig", "WORLDS", "agreement_rows", "simreal_chart", "run_simreal_experiment",
-           "add_sysid_arguments", "run_sysid", "add_simreal_arguments", "run_simreal"]
+           "fit_markdown", "add_sysid_arguments", "run_sysid", "add_simreal_arguments", "run_simreal"]
 
 WORLDS = ("nominal sim", "reality proxy", "calibrated sim")
 
@@ -43,6 +43,8 @@ class SimRealConfig:
       proxy_seed: draw of the proxy's hidden parameters.
       params, fit_steps, fit_batch: what `emu sysid` fits, Adam steps, logged actions per
         step (0: all).
+      cem: also fit the same logs by the cross-entropy method (`fit_cem`, `cem_steps`
+        iterations) for the comparison with the gradient; the calibration is the gradient's.
       package: an exported controller package to add as the cloned controller (or None).
       step_budget: control cycles per episode.
     """
@@ -57,6 +59,8 @@ class SimRealConfig:
     params: tuple[str, ...] = ("friction", "motor_torque", "chassis_mass", "wheel_radius")
     fit_steps: int = 40
     fit_batch: int = 0
+    cem: bool = False
+    cem_steps: int = 10
     package: str | None = None
     step_budget: int = 60
 
@@ -133,17 +137,21 @@ def _fit(cfg: SimRealConfig, proxy, out: str, progress: bool):
     from emu_mjx.reality import drive_logs
     from emu_mjx.robot_logs import write_log
     from emu_mjx.scene import PhysicsParams
-    from emu_mjx.sysid import DifferentiableRollout, SysidConfig, calibrated_robot, fit_gradient
+    from emu_mjx.sysid import DifferentiableRollout, SysidConfig, calibrated_robot, fit_cem, fit_gradient
 
     log = drive_logs(proxy, random_sequence_specs(8, seed=cfg.log_seed), cfg.log_actions, seed=cfg.log_seed)
     write_log(os.path.join(out, "logs", "proxy_log.parquet"), log)
     ro = DifferentiableRollout(log.terrains, RobotParams(), PhysicsParams(), SysidConfig(params=cfg.params,
                                                                                           steps=cfg.fit_steps,
                                                                                           batch=cfg.fit_batch))
-    fit = fit_gradient(ro, log)
-    if progress:
-        print(f"[emu simreal] fitted {dict(zip(cfg.params, np.round(fit.theta, 4)))} loss {fit.loss:.3f}", flush=True)
-    return calibrated_robot(RobotParams(), cfg.params, fit.theta), fit
+    fits = [fit_gradient(ro, log)]
+    if cfg.cem:
+        fits.append(fit_cem(ro.with_config(dataclasses.replace(ro.config, steps=cfg.cem_steps)), log))
+    for fit in fits:
+        if progress:
+            print(f"[emu simreal] {fit.method}: {dict(zip(cfg.params, np.round(fit.theta, 4)))} loss {fit.loss:.3f}, "
+                  f"{fit.history[-1]['rollouts']} rollouts, {fit.history[-1]['wall_s']:.0f} s", flush=True)
+    return calibrated_robot(RobotParams(), cfg.params, fits[0].theta), fits
 
 
 def run_simreal_experiment(cfg: SimRealConfig, out: str, progress: bool = True) -> dict:
@@ -156,7 +164,7 @@ def run_simreal_experiment(cfg: SimRealConfig, out: str, progress: bool = True) 
 
     os.makedirs(out, exist_ok=True)
     proxy = hidden_reality(cfg.proxy_seed)
-    calibrated, fit = _fit(cfg, proxy, out, progress)
+    calibrated, fits = _fit(cfg, proxy, out, progress)
     terrains = [build_terrain(s) for s in random_sequence_specs(cfg.terrains, seed=cfg.terrain_seed)]
     worlds = {WORLDS[0]: (NativeBackend(terrains, RobotParams()), cfg.sim_episodes),
               WORLDS[1]: (proxy.backend(terrains), cfg.real_episodes),
@@ -174,11 +182,32 @@ def run_simreal_experiment(cfg: SimRealConfig, out: str, progress: bool = True) 
                 print(f"[emu simreal] {ctrl.name} / {world}: {res.successes}/{res.n}", flush=True)
     rows = agreement_rows(counts)
     summary = {"config": dataclasses.asdict(cfg), "proxy_label": proxy.label, "hidden_truth": proxy.to_dict(),
-               "calibrated_robot": calibrated.to_dict(), "fit": fit.to_dict(), "rows": rows}
+               "calibrated_robot": calibrated.to_dict(), "fit": fits[0].to_dict(),
+               "fits": [f.to_dict() for f in fits], "rows": rows}
     atomic_write_json(os.path.join(out, "simreal.json"), summary)
     simreal_chart(rows, os.path.join(out, "simreal.png"))
-    atomic_write(os.path.join(out, "simreal.md"), "\n".join(_markdown(rows, proxy.label)) + "\n")
+    lines = _markdown(rows, proxy.label) + [""] + fit_markdown(summary)
+    atomic_write(os.path.join(out, "simreal.md"), "\n".join(lines) + "\n")
     return summary
+
+
+def fit_markdown(summary: dict) -> list[str]:
+    """The calibration against the proxy's hidden truth: per fitted parameter the truth, the
+    nominal value and each fit's estimate with its relative error; then each fit's final
+    loss (over every log), logged actions simulated and wall time."""
+    from emu_mjx import RobotParams
+
+    truth, nominal = summary["hidden_truth"]["robot"], RobotParams().to_dict()
+    fits = summary.get("fits") or [summary["fit"]]
+    head = "| parameter | hidden truth | nominal | " + " | ".join(f"{f['method']} (error)" for f in fits) + " |"
+    lines = [head, "|---|---:|---:|" + "---:|" * len(fits)]
+    for j, p in enumerate(fits[0]["params"]):
+        cells = [f"{f['theta'][j]:.4g} ({100 * (f['theta'][j] - truth[p]) / truth[p]:+.1f} %)" for f in fits]
+        lines.append(f"| {p} | {truth[p]:.4g} | {nominal[p]:.4g} | " + " | ".join(cells) + " |")
+    lines += ["", "| fit | final loss (all logs) | logged actions simulated | wall s |", "|---|---:|---:|---:|"]
+    lines += [f"| {f['method']} | {f['loss']:.3f} | {f['history'][-1]['rollouts']:,} | {f['history'][-1]['wall_s']:.0f} |"
+              for f in fits]
+    return lines
 
 
 def _markdown(rows: list[dict], label: str) -> list[str]:
@@ -247,13 +276,15 @@ def add_simreal_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log-actions", type=int, default=d.log_actions, help="logged proxy actions for the fit")
     p.add_argument("--fit-steps", type=int, default=d.fit_steps, help="Adam steps of the fit")
     p.add_argument("--fit-batch", type=int, default=d.fit_batch, help="logged actions per Adam step (0: all)")
+    p.add_argument("--cem", action="store_true", help="also fit by the cross-entropy method, for comparison")
+    p.add_argument("--cem-steps", type=int, default=d.cem_steps, help="CEM iterations with --cem")
     p.add_argument("--package", default=None, metavar="DIR", help="an exported controller package (the cloned controller)")
 
 
 def run_simreal(args: argparse.Namespace) -> int:
     cfg = SimRealConfig(sim_episodes=args.sim_episodes, real_episodes=args.real_episodes,
                         log_actions=args.log_actions, fit_steps=args.fit_steps, fit_batch=args.fit_batch,
-                        package=args.package)
+                        cem=args.cem, cem_steps=args.cem_steps, package=args.package)
     run_simreal_experiment(cfg, args.out)
     print(f"[emu simreal] wrote {os.path.join(args.out, 'simreal.md')} and simreal.png")
     return 0
