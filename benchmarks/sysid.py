@@ -100,7 +100,8 @@ def fit_rows(n_logs: int, params, steps: int, cem_steps: int, terrains: str, unm
     ro = DifferentiableRollout(log.terrains, RobotParams(), PhysicsParams(), cfg)
     out = {"logs": n_logs, "fit_batch": fit_batch, "terrains": terrains, "unmodelled": unmodelled, "params": list(params),
            "truth": truth.tolist(), "nominal": ro.nominal.tolist()}
-    for key, fit in (("gradient", lambda: fit_gradient(ro, log)), ("cem", lambda: fit_cem(ro.with_config(dataclasses.replace(cfg, steps=cem_steps)), log))):
+    for key, fit in (("gradient", lambda: fit_gradient(ro, log, progress=True)),
+                     ("cem", lambda: fit_cem(ro.with_config(dataclasses.replace(cfg, steps=cem_steps)), log, progress=True))):
         r = fit()
         out[key] = {"theta": r.theta.tolist(), "loss": r.loss, "rel_error": (np.abs(r.theta - truth) / truth).tolist(),
                     "rollouts": r.history[-1]["rollouts"], "wall_s": r.history[-1]["wall_s"],

@@ -365,10 +365,16 @@ def _subsets(n: int, config: SysidConfig):
         yield None if not config.batch or config.batch >= n else np.sort(rng.choice(n, config.batch, replace=False))
 
 
-def fit_gradient(rollout: DifferentiableRollout, log: RobotLog, theta0=None) -> FitResult:
+def _say_step(progress: bool, method: str, h: dict, steps: int) -> None:
+    if progress:
+        print(f"[sysid] {method} {h['step'] + 1}/{steps}: loss {h['loss']:.4f}, {h['rollouts']:,} logged actions "
+              f"simulated, {h['wall_s']:.0f} s", flush=True)
+
+
+def fit_gradient(rollout: DifferentiableRollout, log: RobotLog, theta0=None, progress: bool = False) -> FitResult:
     """optax Adam on z (bounded transform) from theta0 (default: nominal), `steps` steps
     with a cosine-decaying step size; each step's gradient over `batch` logged actions
-    (0: all)."""
+    (0: all). ``progress`` prints a line per step."""
     import optax
 
     cfg = rollout.config
@@ -388,6 +394,7 @@ def fit_gradient(rollout: DifferentiableRollout, log: RobotLog, theta0=None) -> 
         rollouts += len(batch.weight)
         history.append({"step": step, "rollouts": rollouts, "wall_s": time.perf_counter() - t0, "loss": float(loss),
                         "theta": np.asarray(theta).tolist()})
+        _say_step(progress, "Adam", history[-1], cfg.steps)
         updates, state = opt.update(g_z, state)
         z = optax.apply_updates(z, updates)
     theta = np.asarray(rollout.to_theta(z), np.float64)
@@ -398,9 +405,10 @@ def fit_gradient(rollout: DifferentiableRollout, log: RobotLog, theta0=None) -> 
     return FitResult("gradient (optax Adam)", cfg.params, theta, final, history)
 
 
-def fit_cem(rollout: DifferentiableRollout, log: RobotLog, theta0=None) -> FitResult:
+def fit_cem(rollout: DifferentiableRollout, log: RobotLog, theta0=None, progress: bool = False) -> FitResult:
     """Cross-entropy method on z: `population` draws per iteration from a diagonal Gaussian,
-    refit to the `elite` best; the best draw so far is the estimate. Forward rollouts only."""
+    refit to the `elite` best; the best draw so far is the estimate. Forward rollouts only.
+    ``progress`` prints a line per iteration."""
     cfg = rollout.config
     batch = log_batch(log, rollout.robot, rollout.physics)
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0xCE3]))
@@ -421,6 +429,7 @@ def fit_cem(rollout: DifferentiableRollout, log: RobotLog, theta0=None) -> FitRe
         mean, std = elite.mean(0), np.maximum(elite.std(0), 1e-3)
         history.append({"step": it, "rollouts": rollouts, "wall_s": time.perf_counter() - t0, "loss": best,
                         "theta": np.asarray(rollout.to_theta(jnp.asarray(best_z))).tolist()})
+        _say_step(progress, "CEM", history[-1], cfg.steps)
     theta = np.asarray(rollout.to_theta(jnp.asarray(best_z)), np.float64)
     return FitResult("cross-entropy method", cfg.params, theta, best, history)
 

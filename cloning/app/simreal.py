@@ -144,9 +144,11 @@ def _fit(cfg: SimRealConfig, proxy, out: str, progress: bool):
     ro = DifferentiableRollout(log.terrains, RobotParams(), PhysicsParams(), SysidConfig(params=cfg.params,
                                                                                           steps=cfg.fit_steps,
                                                                                           batch=cfg.fit_batch))
-    fits = [fit_gradient(ro, log)]
+    if progress:
+        print(f"[emu simreal] fitting {', '.join(cfg.params)} to {len(log)} logged proxy actions (MJX)", flush=True)
+    fits = [fit_gradient(ro, log, progress=progress)]
     if cfg.cem:
-        fits.append(fit_cem(ro.with_config(dataclasses.replace(ro.config, steps=cfg.cem_steps)), log))
+        fits.append(fit_cem(ro.with_config(dataclasses.replace(ro.config, steps=cfg.cem_steps)), log, progress=progress))
     for fit in fits:
         if progress:
             print(f"[emu simreal] {fit.method}: {dict(zip(cfg.params, np.round(fit.theta, 4)))} loss {fit.loss:.3f}, "
@@ -252,7 +254,7 @@ def run_sysid(args: argparse.Namespace) -> int:
                       learning_rate=args.learning_rate, batch=args.batch)
     print(f"[emu sysid] {len(log)} logged actions from {log.source}")
     ro = DifferentiableRollout(log.terrains, RobotParams(), PhysicsParams(), cfg)
-    fits = [fit_gradient(ro, log)] + ([fit_cem(ro, log)] if args.cem else [])
+    fits = [fit_gradient(ro, log, progress=True)] + ([fit_cem(ro, log, progress=True)] if args.cem else [])
     result = {"logs": os.path.abspath(args.logs), "source": log.source, "n_actions": len(log),
               "fits": [f.to_dict() for f in fits], "identifiability": identifiability(ro, log, fits[0].theta),
               "calibrated_robot": calibrated_robot(RobotParams(), cfg.params, fits[0].theta).to_dict()}
