@@ -44,7 +44,8 @@ class SimRealConfig:
       params, fit_steps, fit_batch: what `emu sysid` fits, Adam steps, logged actions per
         step (0: all).
       cem: also fit the same logs by the cross-entropy method (`fit_cem`, `cem_steps`
-        iterations) for the comparison with the gradient; the calibration is the gradient's.
+        iterations) for the comparison with the gradient; the calibration is the fit with
+        the lower loss over every log.
       package: an exported controller package to add as the cloned controller (or None).
       step_budget: control cycles per episode.
     """
@@ -137,7 +138,7 @@ def _fit(cfg: SimRealConfig, proxy, out: str, progress: bool):
     from emu_mjx.reality import drive_logs
     from emu_mjx.robot_logs import write_log
     from emu_mjx.scene import PhysicsParams
-    from emu_mjx.sysid import DifferentiableRollout, SysidConfig, calibrated_robot, fit_cem, fit_gradient
+    from emu_mjx.sysid import DifferentiableRollout, SysidConfig, calibrated_robot, fit_cem, fit_gradient, log_batch
 
     log = drive_logs(proxy, random_sequence_specs(8, seed=cfg.log_seed), cfg.log_actions, seed=cfg.log_seed)
     write_log(os.path.join(out, "logs", "proxy_log.parquet"), log)
@@ -153,7 +154,11 @@ def _fit(cfg: SimRealConfig, proxy, out: str, progress: bool):
         if progress:
             print(f"[emu simreal] {fit.method}: {dict(zip(cfg.params, np.round(fit.theta, 4)))} loss {fit.loss:.3f}, "
                   f"{fit.history[-1]['rollouts']} rollouts, {fit.history[-1]['wall_s']:.0f} s", flush=True)
-    return calibrated_robot(RobotParams(), cfg.params, fits[0].theta), fits
+    best = min(fits, key=lambda f: f.loss if np.isfinite(f.loss) else np.inf)
+    nominal_loss = float(np.asarray(ro.population_loss(ro.nominal[None], log_batch(log, ro.robot, ro.physics)))[0])
+    if progress and len(fits) > 1:
+        print(f"[emu simreal] calibrating with {best.method} (the lowest loss over every log)", flush=True)
+    return calibrated_robot(RobotParams(), cfg.params, best.theta), fits, best, nominal_loss
 
 
 def run_simreal_experiment(cfg: SimRealConfig, out: str, progress: bool = True) -> dict:
@@ -166,7 +171,7 @@ def run_simreal_experiment(cfg: SimRealConfig, out: str, progress: bool = True) 
 
     os.makedirs(out, exist_ok=True)
     proxy = hidden_reality(cfg.proxy_seed)
-    calibrated, fits = _fit(cfg, proxy, out, progress)
+    calibrated, fits, best, nominal_loss = _fit(cfg, proxy, out, progress)
     terrains = [build_terrain(s) for s in random_sequence_specs(cfg.terrains, seed=cfg.terrain_seed)]
     worlds = {WORLDS[0]: (NativeBackend(terrains, RobotParams()), cfg.sim_episodes),
               WORLDS[1]: (proxy.backend(terrains), cfg.real_episodes),
@@ -184,7 +189,7 @@ def run_simreal_experiment(cfg: SimRealConfig, out: str, progress: bool = True) 
                 print(f"[emu simreal] {ctrl.name} / {world}: {res.successes}/{res.n}", flush=True)
     rows = agreement_rows(counts)
     summary = {"config": dataclasses.asdict(cfg), "proxy_label": proxy.label, "hidden_truth": proxy.to_dict(),
-               "calibrated_robot": calibrated.to_dict(), "fit": fits[0].to_dict(),
+               "calibrated_robot": calibrated.to_dict(), "fit": best.to_dict(), "nominal_loss": nominal_loss,
                "fits": [f.to_dict() for f in fits], "rows": rows}
     atomic_write_json(os.path.join(out, "simreal.json"), summary)
     simreal_chart(rows, os.path.join(out, "simreal.png"))
@@ -207,6 +212,9 @@ def fit_markdown(summary: dict) -> list[str]:
         cells = [f"{f['theta'][j]:.4g} ({100 * (f['theta'][j] - truth[p]) / truth[p]:+.1f} %)" for f in fits]
         lines.append(f"| {p} | {truth[p]:.4g} | {nominal[p]:.4g} | " + " | ".join(cells) + " |")
     lines += ["", "| fit | final loss (all logs) | logged actions simulated | wall s |", "|---|---:|---:|---:|"]
+    if "fit" in summary:
+        lines.insert(0, f"Calibrated sim: {summary['fit']['method']} (the lowest final loss). Loss of the nominal "
+                        f"model over every log: {summary.get('nominal_loss', float('nan')):.3f}.\n")
     lines += [f"| {f['method']} | {f['loss']:.3f} | {f['history'][-1]['rollouts']:,} | {f['history'][-1]['wall_s']:.0f} |"
               for f in fits]
     return lines
