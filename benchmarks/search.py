@@ -6,7 +6,10 @@ run together through one `Multiplexer` (one backend call per round); the rate is
 expansions (8 rollouts each) over wall time; "s per 1 m" is wall time over searches (a
 throughput), "latency" the time from one search's start to its end (several run at
 once when the pool is > 1; --mjx-latency-terrains adds a row of searches run one at a
-time). MJX runs only when JAX sees a GPU, after a warm-up that compiles it.
+time). MJX runs only when JAX sees a GPU, after a warm-up that compiles it. "own ms/exp"
+is the search's own overhead per node expansion: the loop's wall time minus the wall
+time inside the backend's calls, over expansions ("cpu ms/exp": the same in the main
+thread's CPU time, less disturbed by other jobs on the machine).
 
     python benchmarks/search.py                       # native on this CPU (+ MJX on a GPU)
     python benchmarks/search.py --terrains 64 --mjx-pool 64 --mjx-batch-nodes 64
@@ -30,8 +33,33 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 PAPER_NODES_PER_S = 1.0  # paper II-C: "each node expansion requiring around a second"
 
 
+class _TimedBackend:
+    """A backend proxy that adds up the wall time (s) and the calling thread's CPU time
+    (s) spent inside `teleport` and `run_actions`; everything else is the backend's own.
+    The search's own overhead is the loop's time minus these (benchmark only: the
+    library's hot path carries no timers)."""
 
+    def __init__(self, backend):
+        self._backend = backend
+        self.wall_s = 0.0
+        self.thread_s = 0.0
 
+    def __getattr__(self, name):
+        return getattr(self._backend, name)
+
+    def _timed(self, fn, *args):
+        w, c = time.perf_counter(), time.thread_time()
+        try:
+            return fn(*args)
+        finally:
+            self.wall_s += time.perf_counter() - w
+            self.thread_s += time.thread_time() - c
+
+    def teleport(self, *args):
+        return self._timed(self._backend.teleport, *args)
+
+    def run_actions(self, *args):
+        return self._timed(self._backend.run_actions, *args)
 
 
 def bench(backend_name: str, n_terrains: int, seed: int, pool: int, batch_nodes: int, warmup: bool,
@@ -49,11 +77,14 @@ def bench(backend_name: str, n_terrains: int, seed: int, pool: int, batch_nodes:
     start = be.teleport(np.arange(n_terrains), np.array([t.start for t in terrains]), keys)
     compile_s = time.perf_counter() - t0
 
+    timed = _TimedBackend(be)
+
     def one_round(n):
-        mux = Multiplexer(be)
+        mux = Multiplexer(timed, pad=backend_name == "mjx")
         ks = list(range(n))
         queue = list(ks)
-        t = time.perf_counter()
+        timed.wall_s = timed.thread_s = 0.0
+        t, c = time.perf_counter(), time.thread_time()
         began, took = {}, {}
         while queue or len(mux):
             while queue and len(mux) < pool:
@@ -65,11 +96,13 @@ def bench(backend_name: str, n_terrains: int, seed: int, pool: int, batch_nodes:
             now = time.perf_counter()
             for k in mux.finished:
                 took.setdefault(k, now - began[k])
-        return time.perf_counter() - t, [mux.finished[k] for k in ks], mux.backend_calls, [took[k] for k in ks]
+        wall, cpu = time.perf_counter() - t, time.thread_time() - c
+        own = {"wall_s": wall - timed.wall_s, "thread_cpu_s": cpu - timed.thread_s}
+        return wall, [mux.finished[k] for k in ks], mux.backend_calls, [took[k] for k in ks], own
 
     if warmup:
         one_round(min(2, n_terrains))
-    wall, res, calls, took = one_round(n_terrains)
+    wall, res, calls, took, own = one_round(n_terrains)
     exp = sum(r.stats.expansions for r in res)
     rollouts = sum(r.stats.rollouts for r in res)
     per = [r.stats.expansions for r in res]
@@ -81,7 +114,10 @@ def bench(backend_name: str, n_terrains: int, seed: int, pool: int, batch_nodes:
             "rollouts_per_s": round(rollouts / wall, 1), "s_per_1m_search": round(wall / n_terrains, 3),
             "expansions_per_search_median": float(np.median(per)), "first_call_s": round(compile_s, 2),
             "search_latency_s": {q: round(float(np.percentile(took, q)), 3) for q in (50, 90, 100)},
-            "speedup_vs_paper": round(exp / wall / PAPER_NODES_PER_S, 1)}
+            "speedup_vs_paper": round(exp / wall / PAPER_NODES_PER_S, 1),
+            "backend_wall_s": round(wall - own["wall_s"], 3), "search_own_s": round(own["wall_s"], 3),
+            "search_ms_per_expansion": round(1e3 * own["wall_s"] / max(exp, 1), 4),
+            "search_cpu_ms_per_expansion": round(1e3 * own["thread_cpu_s"] / max(exp, 1), 4)}
 
 
 def main(argv=None) -> int:
@@ -118,15 +154,16 @@ def main(argv=None) -> int:
     device = {"cpu": cpu_name(), "cores": os.cpu_count(), "gpu": gpu}
     print(f"device: {device}")
     hdr = f"{'backend':8} {'w':>4} {'searches':>8} {'K':>4} {'pool':>5} {'expansions/s':>13} {'rollouts/s':>11} " \
-          f"{'s per 1 m':>10} {'latency p50/p90':>16} {'median exp':>10} {'x paper':>8}"
+          f"{'s per 1 m':>10} {'latency p50/p90':>16} {'median exp':>10} {'x paper':>8} {'own ms/exp':>10} {'cpu ms/exp':>10}"
     print(hdr)
     print(f"{'paper':8} {'':>4} {'':>8} {'':>4} {'':>5} {PAPER_NODES_PER_S:13.1f} {8 * PAPER_NODES_PER_S:11.1f} {'':>10} "
-          f"{'':>16} {'':>10} {1.0:8.1f}")
+          f"{'':>16} {'':>10} {1.0:8.1f} {'':>10} {'':>10}")
     for r in rows:
         print(f"{r['backend']:8} {r['heuristic_weight']:4.2g} {r['terrains']:8d} {r['batch_nodes']:4d} {r['pool']:5d} {r['expansions_per_s']:13.1f} "
               f"{r['rollouts_per_s']:11.1f} {r['s_per_1m_search']:10.2f} "
               f"{r['search_latency_s'][50]:7.2f}/{r['search_latency_s'][90]:<8.2f} {r['expansions_per_search_median']:10.0f} "
-              f"{r['speedup_vs_paper']:8.1f}  path {r['path_actions_mean']} actions")
+              f"{r['speedup_vs_paper']:8.1f} {r['search_ms_per_expansion']:10.3f} {r['search_cpu_ms_per_expansion']:10.3f}"
+              f"  path {r['path_actions_mean']} actions")
     print("JSON " + json.dumps({"device": device, "paper_nodes_per_s": PAPER_NODES_PER_S, "results": rows}))
     return 0
 

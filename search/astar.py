@@ -48,6 +48,22 @@ within ``position_tolerance`` (1 cm, Euclidean in x, y) and ``heading_tolerance`
 rest state and, once expanded, its stored action results, never re-simulating. The
 graph is rebuilt for each 1 m run. Same key and config (K included) -> same path.
 
+Bookkeeping
+-----------
+A `Multiplexer` keeps the graphs of all the searches it drives in one set of numpy
+arrays (`_Graph`, one slot per search) and absorbs a round's results of all of them at
+once (`_absorb`: K nodes x 8 actions of each search), each search's results taken in
+its own order (node-major) as one-at-a-time processing would take them: pruning;
+revisits, looked up for all results at once in a sorted array of the nodes' int64 cell
+codes (see `_CELL_OFFSET`), then among the batch's own earlier results; new nodes; and
+relaxation (a node's g the least over its new edges, its parent the first edge that
+gives it; edges that would lower an expanded node's g are relaxed one by one). The
+frontier is still a heap per search (its pops and pushes were about a tenth of the
+remaining overhead in a profile; an array frontier was not tried). Edge keys are numpy
+Threefry-2x32, bit for bit JAX's ``fold_in``, computed ahead for blocks of node ids.
+tests/search/test_astar_reference.py checks paths and counters against a plain A* that
+takes one edge at a time.
+
 Protocol
 --------
 `astar` is a generator: it yields `Request` batches (rollouts it needs) and receives
@@ -253,20 +269,69 @@ def _fold_edge_keys(k, n, a):
     return jax.vmap(lambda n1, a1: jax.random.fold_in(jax.random.fold_in(k, n1), a1))(n, a)
 
 
+# Threefry-2x32's rotations (Salmon et al. 2011; JAX's `threefry2x32`), two sets of four
+_THREEFRY_ROTATIONS = ((13, 15, 26, 6), (17, 29, 16, 24))
+_THREEFRY_PARITY = 0x1BD11BDA
+
+
+def _threefry2x32(k0, k1, x0, x1) -> tuple[np.ndarray, np.ndarray]:
+    """Threefry-2x32 with 20 rounds, bit for bit JAX's ``threefry2x32`` (numpy).
+
+    k0, k1: the key's two uint32 words; x0, x1: the count's two uint32 words; all
+    arrays that broadcast to one shape (S,). Returns the two (S,) uint32 output words.
+    """
+    k0, k1 = np.asarray(k0, np.uint32), np.asarray(k1, np.uint32)
+    ks = (k0, k1, k0 ^ k1 ^ np.uint32(_THREEFRY_PARITY))
+    x0 = np.add(x0, ks[0], dtype=np.uint32)
+    x1 = np.add(x1, ks[1], dtype=np.uint32)
+    x0, x1 = np.broadcast_arrays(x0, x1)
+    x0, x1 = x0.copy(), x1.copy()
+    t = np.empty_like(x1)
+    for i in range(5):
+        for r in _THREEFRY_ROTATIONS[i % 2]:
+            np.add(x0, x1, out=x0)
+            np.left_shift(x1, np.uint32(r), out=t)
+            np.right_shift(x1, np.uint32(32 - r), out=x1)
+            np.bitwise_or(x1, t, out=x1)
+            np.bitwise_xor(x1, x0, out=x1)
+        np.add(x0, ks[(i + 1) % 3], out=x0)
+        np.add(x1, ks[(i + 2) % 3], out=x1)
+        np.add(x1, np.uint32(i + 1), out=x1)
+    return x0, x1
+
+
+def _fold_in(k0, k1, data) -> tuple[np.ndarray, np.ndarray]:
+    """``jax.random.fold_in`` of raw threefry keys (k0, k1) with uint32 data, all (S,)
+    or broadcastable: the key's Threefry of the count (0, data). Returns (S,) words."""
+    data = np.asarray(data, np.uint32)
+    return _threefry2x32(k0, k1, np.zeros_like(data), data)
+
+
+def _node_edge_keys(search_key, lo: int, hi: int) -> np.ndarray:
+    """(hi - lo, 8, 2) uint32 edge keys of nodes lo..hi-1 and every action (numpy)."""
+    k = np.asarray(search_key, np.uint32)
+    n0, n1 = _fold_in(k[0], k[1], np.arange(lo, hi, dtype=np.uint32))
+    a = np.arange(N_ACTIONS, dtype=np.uint32)[None, :]
+    o0, o1 = _fold_in(n0[:, None], n1[:, None], a)
+    return np.stack([o0, o1], axis=-1)
+
+
 def edge_keys(search_key, node_ids, actions, fold=None) -> np.ndarray:
     """(B, 2) uint32 keys ``fold_in(fold_in(search_key, node_id), action)``.
 
-    search_key: (2,) uint32 raw key; node_ids, actions: (B,) ints. Batches are padded to
-    a power of two so the jitted function compiles for few sizes. fold: a held
-    ``jax.jit(_fold_edge_keys)`` (a search keeps one); None jits it for this call (JAX
-    keeps the compiled sizes of this module-level function, by shape).
+    search_key: (2,) uint32 raw (threefry) key; node_ids, actions: (B,) ints. fold: a
+    held ``jax.jit(_fold_edge_keys)`` to compute them with JAX (batches padded to a power
+    of two so it compiles for few sizes); None computes them in numpy (the same bits,
+    `_threefry2x32`), without a JAX call.
     """
-    import jax
-    import jax.numpy as jnp
-
-    fold = jax.jit(_fold_edge_keys) if fold is None else fold
     n = np.asarray(node_ids, np.uint32)
     a = np.asarray(actions, np.uint32)
+    if fold is None:
+        k = np.asarray(search_key, np.uint32)
+        n0, n1 = _fold_in(k[0], k[1], n)
+        return np.stack(_fold_in(n0, n1, a), axis=-1)
+    import jax.numpy as jnp
+
     B = len(n)
     P = padded_batch(B)
     npad = np.zeros(P, np.uint32)
@@ -277,85 +342,272 @@ def edge_keys(search_key, node_ids, actions, fold=None) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------
-# The graph (mutable, private to one search)
+# The graph (mutable: one search's, or a Multiplexer's for all its searches)
 # --------------------------------------------------------------------------------------
 
 
-class _Graph:
-    """Nodes (rest states, poses, costs, search-tree parents) and cached edge results.
+# Revisit lookup. A node's cell: x, y in tolerance steps and its heading bin (bins of at
+# least the heading tolerance); a node within the tolerance of a result is looked for
+# among the nodes of the 27 neighbour cells of the result's cell. They are indexed by
+# coarse cells (two x two steps in x, y, one heading bin), so that the 3 x 3 x 3 fine
+# neighbours lie in 2 x 2 x 3 coarse cells, and filtered by their fine cells. A coarse
+# cell's int64 code is distinct for cells within +-2^20 steps (+-20 km at 1 cm) of the
+# origin and heading bins below 2^11; farther cells may share codes (int64 arithmetic
+# wraps the same way for a node and its neighbours), which only adds candidates that
+# the fine-cell and tolerance tests drop.
+_CELL_OFFSET = 1 << 20
+_CELL_SPAN = 1 << 21
+# the 4 coarse (x, y) neighbours (which of the two coarse cells in x, in y) and the
+# 3 heading steps of the 12 coarse neighbour cells
+_COARSE_XY = np.array([i * _CELL_SPAN + j for i in (0, 1) for j in (0, 1)], np.int64)
+_COARSE_H = np.array([-1, 0, 1], np.int64)
 
-    edge_child[n, a]: -1 not simulated yet, -2 pruned, else the child node id.
+
+def _within_tolerance(stored: np.ndarray, query: np.ndarray, stored_cell: np.ndarray, query_cell: np.ndarray,
+                      tol: float, htol: float) -> np.ndarray:
+    """(C,) bool: stored pose c (C, 3), in a fine cell (C, 2) (x, y steps) next to the
+    query's (C, 2), is within tol (m, Euclidean in x, y) and htol (rad) of query pose c
+    (C, 3), decided as ``math.hypot`` and ``math.remainder`` decide it.
+
+    The heading difference (of yaws in [-pi, pi]) minus the nearest multiple of 2 pi is
+    exact (Sterbenz), so it is the IEEE remainder (up to its sign at +-pi); numpy's
+    hypot may differ from Python's in the last bit, so pairs within 1e-9 (relative) of
+    the distance bound are tested again with ``math.hypot``."""
+    diff = stored - query
+    dh = diff[:, 2]
+    d = np.hypot(diff[:, 0], diff[:, 1])
+    ok = (d <= tol) & (np.abs(dh - 2 * math.pi * np.rint(dh / (2 * math.pi))) <= htol) & \
+        (np.abs(stored_cell - query_cell).max(axis=1) <= 1)
+    near = np.abs(d - tol) <= 1e-9 * tol
+    if near.any():
+        for i in near.nonzero()[0]:
+            ok[i] = math.hypot(diff[i, 0], diff[i, 1]) <= tol and \
+                abs(math.remainder(dh[i], 2 * math.pi)) <= htol and bool(np.abs(stored_cell[i] - query_cell[i]).max() <= 1)
+    return ok
+
+
+def _cell_candidates(neighbour_codes: np.ndarray, codes: np.ndarray, ids: np.ndarray):
+    """Every (query, id) pair whose cell is a neighbour cell of the query's.
+
+    neighbour_codes: (Q, J) int64 the queries' neighbour cells; codes: (M,) int64
+    sorted cell codes of the indexed items and ids: (M,) their ids. Returns (P,) query
+    indices, ascending, and (P,) ids (an id once per neighbour cell it sits in)."""
+    q = neighbour_codes.ravel()
+    lo = codes.searchsorted(q)
+    hit = (codes[np.minimum(lo, len(codes) - 1)] == q).nonzero()[0] if len(codes) else lo[:0]
+    if len(hit) == 0:
+        e = np.zeros(0, np.int64)
+        return e, e
+    lo = lo[hit]
+    cnt = codes.searchsorted(q[hit], "right") - lo
+    owner = hit // neighbour_codes.shape[1]
+    if len(hit) == int(cnt.sum()):  # one item in each cell hit: the usual case
+        return owner, ids[lo]
+    total = int(cnt.sum())
+    first = (lo - (cnt.cumsum() - cnt)).repeat(cnt)
+    return owner.repeat(cnt), ids[first + np.arange(total)]
+
+
+class _Graph:
+    """Nodes of one or more searches (rest states, poses, costs, search-tree parents) and
+    their cached edge results, in rows of shared arrays.
+
+    A search owns a slot: slot[r] is row r's slot, local[r] its node id in that search (0
+    the start; a slot's rows increase with its ids, so "lowest id" and "lowest row" agree
+    within a search). edge_child[r, a]: -1 not simulated yet, -2 pruned, else the child's
+    row; cell[r]: the fine cell (x, y steps). Revisit index (see `_CELL_OFFSET`):
+    cell_codes (M,) int64, sorted, the coarse cell codes (slot included) of the M non-goal
+    rows, cell_ids (M,) their rows. One search's graph is private to it; a `Multiplexer`
+    moves the searches it drives into one graph (per tolerance), so that a round's results
+    of all of them are absorbed together (`_absorb`), and drops the rows of finished
+    searches now and then (`compact`).
     """
+
+    _ARRAYS = {"qpos": (11,), "qvel": (10,), "pose": (3,), "cell": (2,), "slot": (), "local": (), "g": (),
+               "parent": (), "parent_action": (), "goal": (), "expanded": (), "edge_child": (N_ACTIONS,),
+               "edge_outcome": (N_ACTIONS,), "edge_key": (N_ACTIONS, 2)}
+    _DTYPES = {"cell": np.int64, "slot": np.int64, "local": np.int64, "parent": np.int64, "parent_action": np.int64,
+               "goal": bool, "expanded": bool, "edge_child": np.int64, "edge_outcome": np.int8, "edge_key": np.uint32}
+    _FILL = {"slot": -1, "local": -1, "g": np.inf, "parent": -1, "parent_action": -1, "edge_child": -1}
 
     def __init__(self, capacity: int, tol: float, htol: float):
         self.n = 0
-        self.qpos = np.zeros((capacity, 11))
-        self.qvel = np.zeros((capacity, 10))
-        self.pose = np.zeros((capacity, 3))
-        self.g = np.full(capacity, np.inf)
-        self.parent = np.full(capacity, -1, np.int64)
-        self.parent_action = np.full(capacity, -1, np.int64)
-        self.goal = np.zeros(capacity, bool)
-        self.expanded = np.zeros(capacity, bool)
-        self.edge_child = np.full((capacity, N_ACTIONS), -1, np.int64)
-        self.edge_outcome = np.zeros((capacity, N_ACTIONS), np.int8)
-        self.edge_key = np.zeros((capacity, N_ACTIONS, 2), np.uint32)
+        for name, shape in self._ARRAYS.items():
+            setattr(self, name, np.full((capacity,) + shape, self._FILL.get(name, 0), self._DTYPES.get(name, float)))
         self.tol, self.htol = float(tol), float(htol)
         self.n_hbins = max(1, int(math.floor(2 * math.pi / self.htol)))
-        self.cells: dict[tuple[int, int, int], list[int]] = {}
+        self.cell_codes = np.zeros(0, np.int64)
+        self.cell_ids = np.zeros(0, np.int64)
+        # per slot: nodes made, goal line (m), weight and best progress of the heuristic
+        self.slot_count = np.zeros(0, np.int64)
+        self.slot_goal_x = np.zeros(0)
+        self.slot_weight = np.zeros(0)
+        self.slot_progress = np.ones(0)
+        self.searches: dict[int, "_Search"] = {}  # the live slots' searches
+        self.free: list[int] = []
+        self.dead = 0  # rows of released slots
 
-    def _grow(self) -> None:
-        for name in ("qpos", "qvel", "pose", "g", "parent", "parent_action", "goal", "expanded",
-                     "edge_child", "edge_outcome", "edge_key"):
+    def _grow(self, need: int) -> None:
+        """Double the arrays until they hold `need` rows."""
+        cap = self.qpos.shape[0]
+        while cap < need:
+            cap *= 2
+        for name in self._ARRAYS:
             a = getattr(self, name)
-            fill = {"g": np.inf, "parent": -1, "parent_action": -1, "edge_child": -1}.get(name, 0)
-            b = np.full((2 * a.shape[0],) + a.shape[1:], fill, a.dtype)
+            b = np.full((cap,) + a.shape[1:], self._FILL.get(name, 0), a.dtype)
             b[: a.shape[0]] = a
             setattr(self, name, b)
 
-    def _cell(self, pose) -> tuple[int, int, int]:
-        h = int(math.floor((pose[2] % (2 * math.pi)) / (2 * math.pi) * self.n_hbins)) % self.n_hbins
-        return int(math.floor(pose[0] / self.tol)), int(math.floor(pose[1] / self.tol)), h
+    def _more_slots(self) -> int:
+        """Add a slot to the per-slot arrays; returns it."""
+        self.slot_count, self.slot_goal_x = np.append(self.slot_count, 0), np.append(self.slot_goal_x, 0.0)
+        self.slot_weight, self.slot_progress = np.append(self.slot_weight, 1.0), np.append(self.slot_progress, 1.0)
+        return len(self.slot_count) - 1
 
-    def find(self, pose) -> int:
-        """Id of a non-goal node within the tolerance of pose (3,), or -1 (lowest id wins)."""
-        cx, cy, ch = self._cell(pose)
-        best = -1
-        for dx in (-1, 0, 1):
-            for dy in (-1, 0, 1):
-                for dh in (-1, 0, 1):
-                    for m in self.cells.get((cx + dx, cy + dy, (ch + dh) % self.n_hbins), ()):
-                        p = self.pose[m]
-                        if math.hypot(p[0] - pose[0], p[1] - pose[1]) <= self.tol and \
-                                abs(math.remainder(p[2] - pose[2], 2 * math.pi)) <= self.htol:
-                            if best < 0 or m < best:
-                                best = m
+    def new_slot(self, search=None, goal_x: float = 0.0, weight: float = 1.0, progress: float = 1.0) -> int:
+        """A slot for a search (its heuristic: goal line goal_x, m; weight; best progress, m)."""
+        s = self.free.pop() if self.free else self._more_slots()
+        self.slot_count[s], self.slot_goal_x[s], self.slot_weight[s], self.slot_progress[s] = 0, goal_x, weight, progress
+        if search is not None:
+            self.searches[s] = search
+        return s
+
+    def release(self, s: int) -> None:
+        """Free slot s: its rows become dead (slot -1, never matched) until `compact`."""
+        rows = self.slot_rows(s)
+        self.slot[rows] = -1
+        self.dead += len(rows)
+        self.slot_count[s] = 0
+        self.searches.pop(s, None)
+        self.free.append(s)
+
+    def slot_rows(self, s: int) -> np.ndarray:
+        """(N,) the rows of slot s, by node id."""
+        return (self.slot[: self.n] == s).nonzero()[0]
+
+    def cells_of(self, poses: np.ndarray, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cells of poses (Q, 3) of slots (Q,): (Q, 2) int64 fine cells (x, y steps), (Q,)
+        int64 coarse cell codes and (Q, 12) the codes of the coarse cells of their 27
+        neighbours (a slot's codes are shifted by slot x 2^53, wrapping)."""
+        nh = self.n_hbins
+        fine = np.floor(poses[:, :2] / self.tol).astype(np.int64)
+        ch = np.floor(np.mod(poses[:, 2], 2 * math.pi) / (2 * math.pi) * nh).astype(np.int64) % nh
+        shift = slots << 53
+        c = (((fine[:, 0] >> 1) + _CELL_OFFSET) * _CELL_SPAN + (fine[:, 1] >> 1) + _CELL_OFFSET) * nh + ch + shift
+        # the coarse cells of the fine neighbours: the one of fine - 1 and the next, in x and y
+        lo = (((fine[:, 0] - 1) >> 1) + _CELL_OFFSET) * _CELL_SPAN + ((fine[:, 1] - 1) >> 1) + _CELL_OFFSET
+        neigh = ((lo[:, None] + _COARSE_XY) * nh + shift[:, None])[:, :, None] + ((ch[:, None] + _COARSE_H) % nh)[:, None, :]
+        return fine, c, neigh.reshape(len(poses), 12)
+
+    def find_many(self, poses: np.ndarray, slots: np.ndarray, fine: np.ndarray, neigh: np.ndarray) -> np.ndarray:
+        """(Q,) int64 for each pose (Q, 3) of slots (Q,), with fine (Q, 2) and neigh (Q, 12)
+        its cells (`cells_of`): the lowest row of a non-goal node of its slot within the
+        tolerance, or -1."""
+        best = np.full(len(poses), -1, np.int64)
+        owner, cand = _cell_candidates(neigh, self.cell_codes, self.cell_ids)
+        if len(cand):
+            ok = _within_tolerance(self.pose[cand], poses[owner], self.cell[cand], fine[owner], self.tol, self.htol) & \
+                (self.slot[cand] == slots[owner])
+            owner, cand = owner[ok], cand[ok]
+            if len(owner) > 1 and (owner[1:] == owner[:-1]).any():  # several: the lowest row
+                low = np.full(len(poses), np.iinfo(np.int64).max)
+                np.minimum.at(low, owner, cand)
+                cand = low[owner]
+            best[owner] = cand
         return best
 
-    def add(self, qpos, qvel, pose, goal: bool) -> int:
-        if self.n == self.qpos.shape[0]:
-            self._grow()
-        m = self.n
-        self.n += 1
-        self.qpos[m], self.qvel[m], self.pose[m], self.goal[m] = qpos, qvel, pose, goal
-        if not goal:
-            self.cells.setdefault(self._cell(pose), []).append(m)
-        return m
+    def add_many(self, qpos, qvel, poses, goal, slots, fine, codes) -> int:
+        """Add nodes qpos (k, 11), qvel (k, 10), poses (k, 3), goal (k,) bool of slots (k,)
+        with cells fine (k, 2) and codes (k,) (`cells_of`; non-goal nodes are indexed for
+        revisits); their rows are consecutive: returns the first. Node ids follow each
+        slot's count, in order."""
+        k, n = len(poses), self.n
+        if k == 0:
+            return n
+        if n + k > self.qpos.shape[0]:
+            self._grow(n + k)
+        sl = slice(n, n + k)
+        self.qpos[sl], self.qvel[sl], self.pose[sl], self.goal[sl] = qpos, qvel, poses, goal
+        self.cell[sl], self.slot[sl] = fine, slots
+        order = slots.argsort(kind="stable")
+        s = slots[order]
+        first = np.ones(k, bool)
+        first[1:] = s[1:] != s[:-1]
+        start = first.nonzero()[0]
+        rank = np.arange(k) - np.repeat(start, np.diff(np.append(start, k)))
+        self.local[n + order] = self.slot_count[s] + rank
+        np.add.at(self.slot_count, s[start], np.diff(np.append(start, k)))
+        self.n += k
+        keep = (~goal).nonzero()[0]
+        if len(keep):
+            self._index(codes[keep], keep + n)
+        return n
+
+    def _index(self, codes: np.ndarray, rows: np.ndarray) -> None:
+        """Insert rows (k,) with cell codes (k,) into the sorted revisit index."""
+        order = codes.argsort(kind="stable")
+        new_codes, new_ids = codes[order], rows[order]
+        at = self.cell_codes.searchsorted(new_codes, "right") + np.arange(len(rows))
+        M = len(self.cell_codes) + len(rows)
+        old = np.ones(M, bool)
+        old[at] = False
+        codes_out, ids_out = np.empty(M, np.int64), np.empty(M, np.int64)
+        codes_out[at], ids_out[at] = new_codes, new_ids
+        codes_out[old], ids_out[old] = self.cell_codes, self.cell_ids
+        self.cell_codes, self.cell_ids = codes_out, ids_out
+
+    def compact(self) -> None:
+        """Drop the rows of released slots; the live searches' rows are renumbered (in
+        order, so every tie-break keeps)."""
+        n = self.n
+        keep = self.slot[:n] >= 0
+        new = np.cumsum(keep) - 1
+        m = int(keep.sum())
+        for name in self._ARRAYS:
+            a = getattr(self, name)
+            a[:m] = a[:n][keep]
+            a[m:n] = self._FILL.get(name, 0)
+        for a in (self.parent[:m], self.edge_child[:m]):
+            a[a >= 0] = new[a[a >= 0]]
+        alive = keep[self.cell_ids]
+        self.cell_codes, self.cell_ids = self.cell_codes[alive], new[self.cell_ids[alive]]
+        self.n, self.dead = m, 0
+        for search in self.searches.values():
+            search.renumber(new)
+
+    def find(self, pose, slot: int = 0) -> int:
+        """Row of a non-goal node of `slot` within the tolerance of pose (3,), or -1
+        (lowest row wins)."""
+        p = np.asarray(pose, np.float64)[None]
+        s = np.array([slot], np.int64)
+        fine, _, neigh = self.cells_of(p, s)
+        return int(self.find_many(p, s, fine, neigh)[0])
+
+    def add(self, qpos, qvel, pose, goal: bool, slot: int = 0) -> int:
+        """Add one node (qpos (11,), qvel (10,), pose (3,)) to `slot` (made if new);
+        returns its row."""
+        while slot >= len(self.slot_count):
+            self._more_slots()
+        p = np.asarray(pose, np.float64)[None]
+        s = np.array([slot], np.int64)
+        fine, own, _ = self.cells_of(p, s)
+        return self.add_many(np.asarray(qpos)[None], np.asarray(qvel)[None], p, np.array([bool(goal)]), s, fine, own)
 
 
 def _heuristic(x: float, goal_x: float, best_progress: float) -> float:
     return max(0.0, goal_x - x) / best_progress
 
 
-def _footprint(graph: _Graph, path: np.ndarray) -> np.ndarray:
+def _footprint(parent: np.ndarray, g: np.ndarray, pose: np.ndarray, path: np.ndarray) -> np.ndarray:
     """(len(path) - 1,) m: sensing footprint of each path node except the last (see
-    `SearchResult.footprint`)."""
-    N = graph.n
+    `SearchResult.footprint`), from a search's N nodes: parent (N,) ids (-1: none), g
+    (N,), pose (N, 3), path (S + 1,) ids."""
+    N = len(parent)
     on_path = np.full(N, -1, np.int64)
     on_path[path] = np.arange(len(path))
-    reach = graph.g[:N] < np.inf
+    reach = g < np.inf
     anc = np.where(on_path >= 0, on_path, -1)
-    cur = graph.parent[:N].copy()
+    cur = parent.copy()
     todo = (anc < 0) & reach & (cur >= 0)
     while todo.any():
         idx = np.nonzero(todo)[0]
@@ -363,9 +615,8 @@ def _footprint(graph: _Graph, path: np.ndarray) -> np.ndarray:
         anc[idx[hit]] = on_path[cur[idx[hit]]]
         todo[idx[hit]] = False
         nxt = cur[idx[~hit]]
-        cur[idx[~hit]] = graph.parent[nxt]
-        todo[idx[~hit][graph.parent[nxt] < 0]] = False
-    pose = graph.pose[:N]
+        cur[idx[~hit]] = parent[nxt]
+        todo[idx[~hit][parent[nxt] < 0]] = False
     out = np.zeros(len(path) - 1)
     for i in range(len(path) - 1):
         sel = anc >= i
@@ -380,27 +631,62 @@ def _footprint(graph: _Graph, path: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class _SearchRequest(Request):
+    """A search's `Request`, with the search that made it (so a `Multiplexer` can absorb
+    the results of many searches together)."""
+
+    search: object = None
+
+
 class _Search:
-    """The mutable state of one search (private to its `astar` generator): the graph, the
-    frontier (a heap of (f, -x, node, g)), the counters and the held key function."""
+    """The mutable state of one search (private to its `astar` generator): its slot of a
+    graph, the frontier (a heap of (f, -x, row, g)), the counters, the batch in flight
+    (rows) and the edge keys of node ids 0 .. len(keys) - 1 (keys (N, 8, 2) uint32,
+    computed ahead in growing blocks: ids are consecutive, so one numpy call covers many
+    batches)."""
 
-    def __init__(self, start: RestState, goal_x: float, key: np.ndarray, cfg: SearchConfig):
-        import jax
-
+    def __init__(self, start: RestState, goal_x: float, key: np.ndarray, cfg: SearchConfig,
+                 x_limits: tuple[float, float]):
         from emu_mjx.sim import poses_from_qpos
 
-        self.cfg, self.goal_x, self.key = cfg, goal_x, key
-        self.fold = jax.jit(_fold_edge_keys)
-        self.graph = graph = _Graph(1024, cfg.position_tolerance, cfg.heading_tolerance)
+        self.cfg, self.goal_x, self.key, self.x_limits = cfg, goal_x, key, (float(x_limits[0]), float(x_limits[1]))
+        self.graph = graph = _Graph(64, cfg.position_tolerance, cfg.heading_tolerance)
+        self.slot = graph.new_slot(self, goal_x, cfg.heuristic_weight, cfg.best_progress)
+        self.keys = np.zeros((0, N_ACTIONS, 2), np.uint32)
+        self.actions = np.tile(np.arange(N_ACTIONS, dtype=np.int32), cfg.batch_nodes)  # (8 K,) node-major
         q0 = np.asarray(start.qpos, np.float64)[0]
         v0 = np.asarray(start.qvel, np.float64)[0]
         p0 = poses_from_qpos(q0[None])[0][0]
-        self.start = graph.add(q0, v0, p0, goal=bool(p0[0] >= goal_x))
+        self.start = graph.add(q0, v0, p0, bool(p0[0] >= goal_x), self.slot)
         graph.g[self.start] = 0.0
         self.stats = dict(SearchStats().to_dict())
         self.heap: list[tuple[float, float, int, float]] = []
         self.goal_node = -1
+        self.batch: list[int] = []
+        self.pending: Request | None = None
         self.push(self.start)
+
+    def move_to(self, graph: _Graph) -> bool:
+        """Move a search that has only its start node into `graph` (same tolerances);
+        False (and nothing moved) otherwise."""
+        old = self.graph
+        if old is graph or old.n != 1 or (old.tol, old.htol) != (graph.tol, graph.htol):
+            return False
+        slot = graph.new_slot(self, self.goal_x, self.cfg.heuristic_weight, self.cfg.best_progress)
+        row = graph.add(old.qpos[0], old.qvel[0], old.pose[0], bool(old.goal[0]), slot)
+        graph.g[row], graph.expanded[row] = old.g[0], old.expanded[0]
+        old.release(self.slot)
+        self.graph, self.slot = graph, slot
+        self.renumber(np.array([row]))
+        return True
+
+    def renumber(self, new: np.ndarray) -> None:
+        """Rows changed: row r is now new[r] (heap, start, goal, batch in flight)."""
+        self.heap = [(f, t, int(new[m]), g) for f, t, m, g in self.heap]  # in order: still a heap
+        self.start = int(new[self.start])
+        self.goal_node = int(new[self.goal_node]) if self.goal_node >= 0 else -1
+        self.batch = [int(new[m]) for m in self.batch]
 
     def push(self, m: int) -> None:
         graph, cfg = self.graph, self.cfg
@@ -417,9 +703,10 @@ class _Search:
             self.push(m)
 
     def next_batch(self) -> list[int]:
-        """Up to K frontier nodes to expand, best first; [] when a goal result is the best
+        """Up to K frontier rows to expand, best first; [] when a goal result is the best
         (`goal_node` set), the frontier is empty or the node budget is spent."""
-        graph, heap, batch = self.graph, self.heap, []
+        graph, heap, batch, taken = self.graph, self.heap, [], set()
+        room = min(self.cfg.batch_nodes, self.cfg.max_expansions - self.stats["expansions"])
         while heap and len(batch) < self.cfg.batch_nodes:
             f, tie, m, g = heapq.heappop(heap)
             if g > graph.g[m]:
@@ -433,57 +720,31 @@ class _Search:
                     if c >= 0:
                         self.relax(m, a, int(c))
                 continue
-            if m in batch:
+            if m in taken:
                 continue
-            if self.stats["expansions"] + len(batch) >= self.cfg.max_expansions:
+            if len(batch) >= room:
                 heapq.heappush(heap, (f, tie, m, g))
                 break
             batch.append(m)
+            taken.add(m)
         return batch
 
     def request(self, terrain_index: int, batch: list[int]) -> Request:
-        """The rollouts of every action from every node of `batch` (node-major)."""
-        nodes = np.repeat(np.array(batch, np.int64), N_ACTIONS)
-        acts = np.tile(np.arange(N_ACTIONS, dtype=np.int32), len(batch))
-        keys = edge_keys(self.key, nodes, acts, self.fold)
+        """The rollouts of every action from every row of `batch` (node-major)."""
+        graph = self.graph
+        b = np.array(batch, np.int64)
+        ids = graph.local[b]
+        need = int(ids.max()) + 1
+        if need > len(self.keys):
+            hi = max(need, 2 * len(self.keys), 128)
+            self.keys = np.concatenate([self.keys, _node_edge_keys(self.key, len(self.keys), hi)])
+        nodes = b.repeat(N_ACTIONS)
         B = len(nodes)
-        return Request("actions", np.full(B, int(terrain_index), np.int64), keys,
-                       states=RestState(self.graph.qpos[nodes], self.graph.qvel[nodes]), actions=acts,
-                       goal_x=np.full(B, self.goal_x))
-
-    def absorb(self, batch: list[int], req: Request, res: StepResult, x_limits: tuple[float, float]) -> None:
-        """Store the results of `request(batch)`: prune, merge revisits, add and relax."""
-        graph, stats = self.graph, self.stats
-        B = len(req)
-        stats["calls"] += 1
-        stats["expansions"] += len(batch)
-        stats["rollouts"] += B
-        for n in batch:
-            graph.expanded[n] = True
-        for b in range(B):
-            n, a = int(batch[b // N_ACTIONS]), int(req.actions[b])
-            graph.edge_key[n, a] = req.keys[b]
-            out = int(res.outcome[b])
-            graph.edge_outcome[n, a] = out
-            pose = res.pose[b]
-            stats["max_progress"] = max(stats["max_progress"], float(pose[0] - graph.pose[n, 0]))
-            pruned = _PRUNED.get(out)
-            if pruned is None and not (x_limits[0] <= pose[0] <= x_limits[1]):
-                pruned = "pruned_off_terrain"
-            if pruned is not None:
-                stats[pruned] += 1
-                graph.edge_child[n, a] = -2
-                continue
-            if not bool(res.at_rest[b]):
-                stats["not_at_rest"] += 1
-            is_goal = out == Outcome.GOAL
-            m = -1 if is_goal else graph.find(pose)
-            if m >= 0:
-                stats["revisits"] += 1
-            else:
-                m = graph.add(res.state.qpos[b], res.state.qvel[b], pose, is_goal)
-            graph.edge_child[n, a] = m
-            self.relax(n, a, m)
+        self.batch = batch
+        self.pending = _SearchRequest("actions", np.full(B, int(terrain_index), np.int64), self.keys[ids].reshape(B, 2),
+                                      states=RestState(graph.qpos[nodes], graph.qvel[nodes]),
+                                      actions=self.actions[:B].copy(), goal_x=np.full(B, self.goal_x), search=self)
+        return self.pending
 
     def root_edges(self) -> tuple[np.ndarray, np.ndarray]:
         """(8,) int8 outcome and (8,) m result x of each action from the start (see
@@ -495,30 +756,191 @@ class _Search:
         return outcome, x
 
     def result(self, status: str) -> SearchResult:
-        """The `SearchResult` of the finished search (the path to `goal_node` if found)."""
+        """The `SearchResult` of the finished search (the path to `goal_node` if found);
+        frees the search's slot."""
         graph, s = self.graph, self.start
-        self.stats["nodes"] = graph.n
-        stats, explored = SearchStats(**self.stats), graph.pose[: graph.n].copy()
+        rows = graph.slot_rows(self.slot)
+        self.stats["nodes"] = len(rows)
+        stats, explored = SearchStats(**self.stats), graph.pose[rows]
         root = self.root_edges()
         if status != "found":
             e = np.zeros((0,), np.int32)
-            return SearchResult(status, self.goal_x, e, np.zeros((0, 2), np.uint32), e.astype(np.int8),
-                                graph.qpos[[s]], graph.qvel[[s]], graph.pose[[s]], np.zeros(0),
-                                np.array([s]), stats, explored, *root)
-        path = [self.goal_node]
-        while graph.parent[path[-1]] >= 0:
-            path.append(int(graph.parent[path[-1]]))
-        path = np.array(path[::-1], np.int64)
-        acts = graph.parent_action[path[1:]].astype(np.int32)
-        keys = graph.edge_key[path[:-1], acts]
-        outs = graph.edge_outcome[path[:-1], acts]
-        return SearchResult("found", self.goal_x, acts, keys, outs, graph.qpos[path], graph.qvel[path],
-                            graph.pose[path], _footprint(graph, path), path, stats, explored, *root)
+            out = SearchResult(status, self.goal_x, e, np.zeros((0, 2), np.uint32), e.astype(np.int8),
+                               graph.qpos[[s]], graph.qvel[[s]], graph.pose[[s]], np.zeros(0),
+                               graph.local[[s]], stats, explored, *root)
+        else:
+            path = [self.goal_node]
+            while graph.parent[path[-1]] >= 0:
+                path.append(int(graph.parent[path[-1]]))
+            path = np.array(path[::-1], np.int64)
+            acts = graph.parent_action[path[1:]].astype(np.int32)
+            parent = graph.parent[rows]
+            parent = np.where(parent >= 0, graph.local[np.maximum(parent, 0)], -1)
+            ids = graph.local[path]
+            out = SearchResult("found", self.goal_x, acts, graph.edge_key[path[:-1], acts],
+                               graph.edge_outcome[path[:-1], acts], graph.qpos[path], graph.qvel[path],
+                               graph.pose[path], _footprint(parent, graph.g[rows], explored, ids), ids, stats,
+                               explored, *root)
+        graph.release(self.slot)
+        return out
 
 
-# the counter of each pruning outcome (off-terrain is decided by x_limits)
-_PRUNED = {int(Outcome.FLIPPED): "pruned_flipped", int(Outcome.LEFT_CORRIDOR): "pruned_left_corridor",
-           int(Outcome.STUCK): "pruned_no_motion"}
+# a shared graph drops finished searches' rows once they outnumber the live ones and this
+_COMPACT_ROWS = 1 << 14
+# why a result was dropped: 0 kept, else an index into _PRUNED_NAMES (the counter)
+_PRUNED_NAMES = ("", "pruned_flipped", "pruned_left_corridor", "pruned_no_motion", "pruned_off_terrain")
+_PRUNE_REASON = np.zeros(256, np.int64)
+_PRUNE_REASON[[int(Outcome.FLIPPED), int(Outcome.LEFT_CORRIDOR), int(Outcome.STUCK)]] = [1, 2, 3]
+
+
+def _prune_reason(outcome: np.ndarray, x: np.ndarray, lo, hi) -> np.ndarray:
+    """(B,) int64 why each result is dropped (0: kept; see `_PRUNED_NAMES`): flipped, left
+    the corridor, did not move (by outcome, (B,) int8), else off the terrain (x (B,) m
+    outside [lo, hi], scalars or (B,))."""
+    why = _PRUNE_REASON[outcome]  # int8 codes: a negative one counts from the end, as its uint8 would
+    off = ~((lo <= x) & (x <= hi))
+    why[off & (why == 0)] = 4
+    return why
+
+
+def _first_match(pose: np.ndarray, slots: np.ndarray, fine: np.ndarray, own: np.ndarray, neigh: np.ndarray,
+                 tol: float, htol: float) -> np.ndarray:
+    """(U,) int64 for U results in order (pose (U, 3) of slots (U,), cells fine (U, 2), own
+    (U,), neigh (U, 12) as `_Graph.cells_of` gives them), none near an existing node: the
+    index of the earliest earlier result of its slot within the tolerance that made a
+    node of its own (it merges into that node), or -1 (it makes one)."""
+    into = np.full(len(pose), -1, np.int64)
+    if len(pose) < 2:
+        return into
+    order = np.argsort(own, kind="stable")
+    later, earlier = _cell_candidates(neigh, own[order], order)
+    sel = earlier < later
+    if not sel.any():
+        return into
+    later, earlier = later[sel], earlier[sel]
+    ok = _within_tolerance(pose[earlier], pose[later], fine[earlier], fine[later], tol, htol) & \
+        (slots[earlier] == slots[later])
+    for q, c in sorted(zip(later[ok].tolist(), earlier[ok].tolist())):
+        if into[q] < 0 and into[c] < 0:
+            into[q] = c
+    return into
+
+
+def _children(graph: _Graph, slots: np.ndarray, goal: np.ndarray, pose: np.ndarray, state: RestState):
+    """Rows (C,) int64 of C kept results in order (of slots (C,), goal (C,) bool, pose
+    (C, 3), their rest states): an existing node of the slot within the tolerance (lowest
+    row), else an earlier result of the same slot and batch within it (the node it
+    made), else a new node. Also (C,) bool: the result was a revisit."""
+    fine, own, neigh = graph.cells_of(pose, slots)
+    m = np.full(len(goal), -1, np.int64)
+    ng = (~goal).nonzero()[0]
+    m[ng] = graph.find_many(pose[ng], slots[ng], fine[ng], neigh[ng])
+    fresh = ng[m[ng] < 0]
+    into = _first_match(pose[fresh], slots[fresh], fine[fresh], own[fresh], neigh[fresh], graph.tol, graph.htol)
+    make = goal.copy()
+    make[fresh[into < 0]] = True
+    made = make.nonzero()[0]
+    m[made] = graph.add_many(state.qpos[made], state.qvel[made], pose[made], goal[made], slots[made], fine[made],
+                             own[made]) + np.arange(len(made))
+    merged = into >= 0
+    if merged.any():
+        m[fresh[merged]] = m[fresh[into[merged]]]
+    return m, ~make
+
+
+def _relax(graph: _Graph, n: np.ndarray, a: np.ndarray, m: np.ndarray) -> None:
+    """`_Search.relax(n[i], a[i], m[i])` for i = 0, 1, ... in order, (E,) int64 rows and
+    actions, in numpy. A node's g becomes the least of g[n] + 1 over its edges (and its
+    own), its parent the first edge that gives it; only that final entry is pushed (the
+    earlier ones would be stale). When an edge would lower the g of an expanded node (a
+    reopening, or a node of this batch whose own edges then relax from the new g), the
+    edges are relaxed one by one instead."""
+    gc = graph.g[n] + 1.0
+    better = gc < graph.g[m]
+    if not better.any():
+        return
+    if (better & graph.expanded[m]).any():
+        searches = graph.searches
+        for i, s in enumerate(graph.slot[n].tolist()):
+            searches[s].relax(int(n[i]), int(a[i]), int(m[i]))
+        return
+    order = np.lexsort((gc, m))  # by node, then candidate g, then edge order (stable)
+    ms = m[order]
+    first = np.ones(len(ms), bool)
+    first[1:] = ms[1:] != ms[:-1]
+    e = order[first]
+    e = e[better[e]]
+    graph.g[m[e]], graph.parent[m[e]], graph.parent_action[m[e]] = gc[e], n[e], a[e]
+    _push(graph, m[e])
+
+
+def _push(graph: _Graph, rows: np.ndarray) -> None:
+    """`_Search.push` of rows (P,) int64 into their searches' heaps: the same entries, f
+    computed in numpy."""
+    slot = graph.slot[rows]
+    x = graph.pose[rows, 0]
+    h = graph.slot_weight[slot] * (np.maximum(0.0, graph.slot_goal_x[slot] - x) / graph.slot_progress[slot])
+    g = graph.g[rows]
+    f = g + np.where(graph.goal[rows], 0.0, h)
+    searches = graph.searches
+    for s, e in zip(slot.tolist(), zip(f.tolist(), (-x).tolist(), rows.tolist(), g.tolist())):
+        heapq.heappush(searches[s].heap, e)
+
+
+def _absorb(searches: Sequence[_Search], results: Sequence[StepResult]) -> None:
+    """Store the results of the searches' pending requests (all in one graph): prune,
+    merge revisits, add and relax, in numpy over all of them at once; each search's
+    results are taken in its own order, as it would take them alone."""
+    graph = searches[0].graph
+    sizes = np.array([len(s.batch) * N_ACTIONS for s in searches])
+    seg = np.repeat(np.arange(len(searches)), sizes)
+    b = np.array([m for s in searches for m in s.batch], np.int64)
+    graph.expanded[b] = True
+    nodes = b.repeat(N_ACTIONS)
+    acts = np.concatenate([s.pending.actions for s in searches]).astype(np.int64)
+    one = len(results) == 1
+    out = results[0].outcome if one else np.concatenate([r.outcome for r in results])
+    pose = np.asarray(results[0].pose if one else np.concatenate([r.pose for r in results]), np.float64)
+    graph.edge_key[nodes, acts] = np.concatenate([s.pending.keys for s in searches])
+    graph.edge_outcome[nodes, acts] = out
+    prog = pose[:, 0] - graph.pose[nodes, 0]
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    progress = np.fmax.reduceat(prog, starts).tolist()
+    lims = np.array([s.x_limits for s in searches])
+    why = _prune_reason(out, pose[:, 0], *(lims[seg].T if not one else lims[0]))
+    pruned = np.bincount(seg * len(_PRUNED_NAMES) + why, minlength=len(searches) * len(_PRUNED_NAMES))
+    kept = (why == 0).nonzero()[0]
+    graph.edge_child[nodes[why > 0], acts[why > 0]] = -2
+    at_rest = np.asarray(results[0].at_rest if one else np.concatenate([r.at_rest for r in results]), bool)[kept]
+    revisits = np.zeros(len(searches), np.int64)
+    if len(kept):
+        qpos = results[0].state.qpos if one else np.concatenate([r.state.qpos for r in results])
+        qvel = results[0].state.qvel if one else np.concatenate([r.state.qvel for r in results])
+        slots = graph.slot[nodes[kept]]
+        m, revisit = _children(graph, slots, out[kept] == Outcome.GOAL, pose[kept],
+                               RestState(qpos[kept], qvel[kept]))
+        graph.edge_child[nodes[kept], acts[kept]] = m
+        revisits = np.bincount(seg[kept][revisit], minlength=len(searches))
+        _relax(graph, nodes[kept], acts[kept], m)
+    moving = np.bincount(seg[kept][~at_rest], minlength=len(searches)).tolist()
+    pruned = pruned.reshape(len(searches), len(_PRUNED_NAMES)).tolist()
+    for j, s in enumerate(searches):
+        st = s.stats
+        st["calls"] += 1
+        st["expansions"] += len(s.batch)
+        st["rollouts"] += int(sizes[j])
+        st["max_progress"] = float(np.fmax(st["max_progress"], progress[j]))
+        for i in range(1, len(_PRUNED_NAMES)):
+            st[_PRUNED_NAMES[i]] += pruned[j][i]
+        st["not_at_rest"] += moving[j]
+        st["revisits"] += int(revisits[j])
+        s.batch, s.pending = [], None
+    if graph.dead > max(graph.n - graph.dead, _COMPACT_ROWS) and len(graph.searches) == len(searches):
+        graph.compact()
+
+
+# The value a `Multiplexer` sends a search whose results it has absorbed itself
+_ABSORBED = object()
 
 
 def astar(terrain_index: int, start: RestState, goal_x: float, key, config: SearchConfig = SearchConfig(),
@@ -533,23 +955,25 @@ def astar(terrain_index: int, start: RestState, goal_x: float, key, config: Sear
       config: `SearchConfig`.
       x_limits: m, results whose chassis centre leaves [x_min, x_max] are pruned (the
         terrain grid's extent).
-    Yields `Request` ("actions"), receives `StepResult`; returns a `SearchResult`.
+    Yields `Request` ("actions"), receives `StepResult`; returns a `SearchResult`. (A
+    generator that passes these requests on must pass the results back unchanged, as
+    ``yield from`` does: a `Multiplexer` may absorb them for the search.)
     """
     if len(start) != 1:
         raise ValueError(f"start: expected the rest state of one run, got {len(start)}")
     key = np.asarray(key, np.uint32)
     if key.shape != (2,):
         raise ValueError(f"key: expected a (2,) uint32 raw PRNG key, got shape {key.shape}")
-    search = _Search(start, float(goal_x), key, config)
+    search = _Search(start, float(goal_x), key, config, x_limits)
     while True:
         batch = search.next_batch()
         if search.goal_node >= 0:
             return search.result("found")
         if not batch:
             return search.result("budget" if search.heap else "exhausted")
-        req = search.request(terrain_index, batch)
-        res: StepResult = yield req
-        search.absorb(batch, req, res, x_limits)
+        res = yield search.request(terrain_index, batch)
+        if res is not _ABSORBED:
+            _absorb([search], [res])
 
 
 # --------------------------------------------------------------------------------------
@@ -571,6 +995,10 @@ class Multiplexer:
     """Advances many request generators together: each `step` makes at most one
     teleport call and one actions call to the backend for all pending requests.
 
+    The A* searches among them (`astar`) share one graph per tolerance: the results of
+    all of them in a round are absorbed together (`_absorb`), each search as it would
+    absorb its own.
+
     Args:
       backend: an `emu_mjx.sim.Backend`.
       pad: pad every call's batch to a power of two (>= 8) by repeating the first run, so
@@ -590,6 +1018,7 @@ class Multiplexer:
         self.backend_calls = 0
         self.rollouts = 0
         self.backend_s = 0.0  # wall time inside backend calls (s), results fetched to the host
+        self.graphs: dict[tuple[float, float], _Graph] = {}  # the searches' shared graphs, by tolerances
 
     def add(self, name, gen: Gen) -> None:
         """Start a generator; its return value lands in `finished[name]`."""
@@ -603,13 +1032,24 @@ class Multiplexer:
             return
         if not isinstance(req, Request) or len(req) == 0:
             raise ValueError(f"generator {name!r}: expected a non-empty Request, got {req!r}")
+        if isinstance(req, _SearchRequest):  # a new search: into the shared graph
+            g = req.search.graph
+            if (g.tol, g.htol) not in self.graphs:
+                self.graphs[g.tol, g.htol] = _Graph(4096, g.tol, g.htol)
+            req.search.move_to(self.graphs[g.tol, g.htol])
         self.pending[name] = (gen, req)
 
     def __len__(self) -> int:
         return len(self.pending)
 
+    def _ours(self, req: Request) -> bool:
+        """Whether req is a search's pending request in one of our graphs."""
+        return isinstance(req, _SearchRequest) and req.search.pending is req and \
+            self.graphs.get((req.search.graph.tol, req.search.graph.htol)) is req.search.graph
+
     def step(self) -> None:
-        """One round: run every pending request, send each generator its results."""
+        """One round: run every pending request, send each generator its results (the
+        searches in our graphs: their results absorbed, all of a graph's at once)."""
         items = list(self.pending.items())
         self.pending = {}
         for kind in ("teleport", "actions"):
@@ -617,23 +1057,37 @@ class Multiplexer:
             if not group:
                 continue
             results = self._call(kind, [r for _, _, r in group])
-            for (name, gen, _), res in zip(group, results):
-                self._advance(name, gen, res)
+            ours = [self._ours(r) for _, _, r in group]
+            by_graph: dict[int, tuple[list, list]] = {}
+            for (_, _, r), res, o in zip(group, results, ours):
+                if o:
+                    ss, rr = by_graph.setdefault(id(r.search.graph), ([], []))
+                    ss.append(r.search)
+                    rr.append(res)
+            for ss, rr in by_graph.values():
+                _absorb(ss, rr)
+            for (name, gen, _), res, o in zip(group, results, ours):
+                self._advance(name, gen, _ABSORBED if o else res)
 
     def _call(self, kind: str, reqs: Sequence[Request]) -> list[StepResult]:
         sizes = [len(r) for r in reqs]
         B = sum(sizes)
         P = _pad(B, self.pad, self.min_batch)
         idx = np.concatenate([np.arange(B), np.zeros(P - B, np.int64)])
+
+        def cat(arrays):  # the runs of all requests, padded by repeating the first
+            a = np.concatenate(arrays)
+            return a if P == B else a[idx]
+
         t0 = time.perf_counter()
-        k = np.concatenate([r.terrain_index for r in reqs])[idx]
-        keys = np.concatenate([r.keys for r in reqs])[idx]
+        k = cat([r.terrain_index for r in reqs])
+        keys = cat([r.keys for r in reqs])
         if kind == "teleport":
-            res = self.backend.teleport(k, np.concatenate([r.poses for r in reqs])[idx], keys)
+            res = self.backend.teleport(k, cat([r.poses for r in reqs]), keys)
         else:
-            states = RestState.concatenate([r.states for r in reqs])[idx]
-            res = self.backend.run_actions(k, states, np.concatenate([r.actions for r in reqs])[idx], keys,
-                                           np.concatenate([r.goal_x for r in reqs])[idx])
+            states = RestState(cat([r.states.qpos for r in reqs]), cat([r.states.qvel for r in reqs]))
+            res = self.backend.run_actions(k, states, cat([r.actions for r in reqs]), keys,
+                                           cat([r.goal_x for r in reqs]))
         self.backend_calls += 1
         self.rollouts += P
         self.backend_s += time.perf_counter() - t0
