@@ -35,6 +35,7 @@ the logs, and the weakest parameter combination.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import time
@@ -261,8 +262,7 @@ class DifferentiableRollout:
         if any(getattr(config, k) != getattr(self.config, k) for k in same):
             raise ValueError(f"with_config: {', '.join(same)} must equal this rollout's; build a new "
                              "DifferentiableRollout for other ones")
-        other = object.__new__(type(self))
-        other.__dict__.update(self.__dict__)
+        other = copy.copy(self)  # shares the model, terrains and compiled programs
         other.config = config
         return other
 
