@@ -65,6 +65,11 @@ class SimRealConfig:
     package: str | None = None
     step_budget: int = 60
 
+    def __post_init__(self):
+        for name, least in (("fit_steps", 1), ("fit_batch", 0), ("cem_steps", 1), ("log_actions", 1)):
+            if int(getattr(self, name)) < least:
+                raise ValueError(f"SimRealConfig.{name}: expected >= {least}, got {getattr(self, name)!r}")
+
 
 def agreement_rows(counts: dict) -> list[dict]:
     """Rows per (controller, terrain, world) from counts {(controller, terrain, world): (k, n)}:
