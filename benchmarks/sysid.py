@@ -6,8 +6,8 @@ stepfield sequences; per batch size, the forward-only loss (MJX), the loss with 
 gradient over P parameters (forward-mode JVPs under jax.grad, emu_mjx.sysid) and, with
 --backend native, MuJoCo C rollouts of the same actions (no gradient) for comparison.
 
-Fit (--fit-logs N): N proxy logs, fitted from the nominal model by optax Adam and by the
-cross-entropy method; errors of every fitted parameter against the proxy's hidden truth,
+Fit (--fit-logs N): N proxy logs, fitted from the nominal model by optax Adam, by
+Levenberg-Marquardt (forward-mode Jacobian) and by the cross-entropy method (--fits); errors of every fitted parameter against the proxy's hidden truth,
 rollouts, wall time, and the Fisher standard errors (identifiability).
 
     python benchmarks/sysid.py --batch 8,32                   # CPU
@@ -89,10 +89,17 @@ def speed_rows(batches, params, repeats: int, backend: str, terrains: str) -> li
 
 
 def fit_rows(n_logs: int, params, steps: int, cem_steps: int, terrains: str, unmodelled: bool, seed: int,
-             fit_batch: int = 0) -> dict:
+             fit_batch: int = 0, lm_steps: int = 8, fits=("gradient", "lm", "cem")) -> dict:
     from emu_mjx import RobotParams
     from emu_mjx.scene import PhysicsParams
-    from emu_mjx.sysid import DifferentiableRollout, SysidConfig, fit_cem, fit_gradient, identifiability
+    from emu_mjx.sysid import (
+        DifferentiableRollout,
+        SysidConfig,
+        fit_cem,
+        fit_gradient,
+        fit_levenberg_marquardt,
+        identifiability,
+    )
 
     proxy, log = _logs(n_logs, seed, params, terrains, unmodelled)
     truth = np.array([getattr(proxy.robot, p) for p in params])
@@ -101,17 +108,22 @@ def fit_rows(n_logs: int, params, steps: int, cem_steps: int, terrains: str, unm
     out = {"logs": n_logs, "fit_batch": fit_batch, "terrains": terrains, "unmodelled": unmodelled, "params": list(params),
            "truth": truth.tolist(), "nominal": ro.nominal.tolist()}
     for key, fit in (("gradient", lambda: fit_gradient(ro, log, progress=True)),
+                     ("lm", lambda: fit_levenberg_marquardt(ro.with_config(dataclasses.replace(cfg, steps=lm_steps)), log,
+                                                            progress=True)),
                      ("cem", lambda: fit_cem(ro.with_config(dataclasses.replace(cfg, steps=cem_steps)), log, progress=True))):
+        if key not in fits:
+            continue
         r = fit()
         out[key] = {"theta": r.theta.tolist(), "loss": r.loss, "rel_error": (np.abs(r.theta - truth) / truth).tolist(),
                     "rollouts": r.history[-1]["rollouts"], "wall_s": r.history[-1]["wall_s"],
                     "curve": [(h["rollouts"], h["loss"]) for h in r.history]}
         print(key, out[key]["theta"], out[key]["rel_error"], out[key]["loss"], flush=True)
-    out["truth_loss"] = float(ro.value_and_grad(truth, _full(ro, log))[0])
+    out["truth_loss"] = float(np.asarray(ro.population_loss(truth[None], _full(ro, log)))[0])
     out["identifiability_at_truth"] = identifiability(ro, log, truth)
-    cem_final = out["cem"]["loss"]
-    reach = [r for r, loss in out["gradient"]["curve"] if loss <= cem_final]
-    out["gradient_rollouts_to_cem_final_loss"] = reach[0] if reach else None
+    for key in ("gradient", "lm"):
+        if key in out and "cem" in out:
+            reach = [r for r, loss in out[key]["curve"] if loss <= out["cem"]["loss"]]
+            out[f"{key}_rollouts_to_cem_final_loss"] = reach[0] if reach else None
     return out
 
 
@@ -133,13 +145,15 @@ def main(argv=None):
     ap.add_argument("--fit-steps", type=int, default=40)
     ap.add_argument("--fit-batch", type=int, default=0, help="logged actions per Adam step (0: all)")
     ap.add_argument("--cem-steps", type=int, default=20)
+    ap.add_argument("--lm-steps", type=int, default=8, help="Levenberg-Marquardt iterations")
+    ap.add_argument("--fits", default="gradient,lm,cem", help="comma list of the fits to run (gradient = optax Adam)")
     ap.add_argument("--unmodelled", action="store_true", help="the proxy also has a finer time step and solver")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     params = [p for p in args.params.split(",") if p]
     rows = speed_rows([int(b) for b in args.batch.split(",") if b], params, args.repeats, args.backend, args.terrains)
     fit = fit_rows(args.fit_logs, params, args.fit_steps, args.cem_steps, args.terrains, args.unmodelled,
-                   args.seed, args.fit_batch) if args.fit_logs else None
+                   args.seed, args.fit_batch, args.lm_steps, args.fits.split(",")) if args.fit_logs else None
     print()
     print("| what | device | batch | first call s (compile) | s per call | rollouts/s | gradient steps/s |")
     print("|---|---|---:|---:|---:|---:|---:|")
@@ -151,7 +165,7 @@ def main(argv=None):
         print()
         print("| optimiser | " + " | ".join(f"{p} error" for p in params) + " | final loss | rollouts | wall s |")
         print("|---|" + "---:|" * (len(params) + 3))
-        for k in ("gradient", "cem"):
+        for k in [k for k in ("gradient", "lm", "cem") if k in fit]:
             f = fit[k]
             print(f"| {k} | " + " | ".join(f"{100 * e:.1f} %" for e in f["rel_error"])
                   + f" | {f['loss']:.3f} | {f['rollouts']} | {f['wall_s']:.1f} |")

@@ -65,7 +65,7 @@ from emu_mjx.sim import TerrainBatch
 from emu_mjx.terrain import build_terrain
 
 __all__ = ["PARAMETERS", "SysidConfig", "LogBatch", "DifferentiableRollout", "FitResult", "log_batch",
-           "fit_gradient", "fit_cem", "finite_difference_check", "identifiability", "calibrated_robot",
+           "fit_gradient", "fit_levenberg_marquardt", "fit_cem", "finite_difference_check", "identifiability", "calibrated_robot",
            "pose_sigmas"]
 
 # Fitted parameters: RobotParams field -> default bounds as factors of the nominal value.
@@ -432,6 +432,55 @@ def fit_cem(rollout: DifferentiableRollout, log: RobotLog, theta0=None, progress
         _say_step(progress, "CEM", history[-1], cfg.steps)
     theta = np.asarray(rollout.to_theta(jnp.asarray(best_z)), np.float64)
     return FitResult("cross-entropy method", cfg.params, theta, best, history)
+
+
+def fit_levenberg_marquardt(rollout: DifferentiableRollout, log: RobotLog, theta0=None,
+                            progress: bool = False) -> FitResult:
+    """Levenberg-Marquardt on log theta, `steps` iterations, derivatives by forward mode.
+
+    Each iteration takes the residuals and their Jacobian over every log (`jacobian`:
+    1 + P tangent rollouts per log), solves the damped Gauss-Newton system for a ladder of
+    damping factors at once, and evaluates every candidate in one forward population call
+    (`population_loss`); the best candidate is kept only if it lowers the loss (else the
+    damping grows). So, unlike Adam's steps on a loss as rough as contact makes it, the loss
+    never rises. Values are clipped to the bounds.
+    """
+    cfg = rollout.config
+    batch = log_batch(log, rollout.robot, rollout.physics)
+    lo, hi = np.log(rollout.bounds[:, 0]), np.log(rollout.bounds[:, 1])
+    theta = np.asarray(rollout.nominal if theta0 is None else theta0, np.float64)
+    ladder = np.array([1e-3, 1e-2, 1e-1, 1.0, 10.0])  # lambda, times diag(J^T J) (Marquardt's scaling)
+    measured = float(jnp.sum(jnp.concatenate([batch.mid_mask, jnp.ones_like(batch.end[:, None])], 1)
+                             * batch.weight[:, None, None]))
+    scale, best = 1.0, math.inf
+    history, t0, rollouts, P = [], time.perf_counter(), 0, len(theta)
+    r = J = None
+    for it in range(cfg.steps):
+        if J is None:  # after a rejected step theta is unchanged: its Jacobian still holds
+            r, jac = rollout.jacobian(theta, batch)
+            r = np.asarray(r, np.float64).reshape(-1)
+            J = np.asarray(jac, np.float64).reshape(-1, P)
+            rollouts += (1 + P) * len(log)
+        if not math.isfinite(best):
+            best = float(r @ r) / max(measured, 1.0)
+            history.append({"step": -1, "rollouts": rollouts, "wall_s": time.perf_counter() - t0, "loss": best,
+                            "theta": theta.tolist()})
+        A, g = J.T @ J, J.T @ r
+        D = np.diag(np.maximum(np.diag(A), 1e-9 * max(float(np.max(np.diag(A))), 1e-30)))
+        steps = [np.linalg.solve(A + scale * lam * D, -g) for lam in ladder]
+        cands = np.exp(np.clip(np.log(theta)[None] + np.array(steps), lo, hi))
+        losses = np.asarray(rollout.population_loss(cands, batch), np.float64)
+        rollouts += len(cands) * len(log)
+        k = int(np.nanargmin(np.where(np.isfinite(losses), losses, np.inf)))
+        if losses[k] < best:
+            theta, best, J = cands[k], float(losses[k]), None
+            scale = max(scale * 0.3, 1e-3) if k == 0 else scale
+        else:
+            scale *= 10.0
+        history.append({"step": it, "rollouts": rollouts, "wall_s": time.perf_counter() - t0, "loss": best,
+                        "theta": theta.tolist()})
+        _say_step(progress, "LM", history[-1], cfg.steps)
+    return FitResult("gradient (Levenberg-Marquardt)", cfg.params, theta, best, history)
 
 
 def finite_difference_check(rollout: DifferentiableRollout, batch: LogBatch, theta, rel_step: float = 0.02) -> list:

@@ -50,7 +50,8 @@ PLANNER_TIMING_CYCLES = 3
 class CompareConfig:
     """What `emu compare` runs (module docstring). learners: of `LEARNER_LABELS`;
     extractors: feature sets the learners are trained on; stuck_variants: the Robot Stuck
-    rule on and/or off for them; map_unknown: the map A*'s rule for unknown cells."""
+    rule on and/or off for them; map_unknown: the map A*'s rule for unknown cells;
+    map_astar_backend: where the map A* runs its rollouts ("native" or "mjx": a GPU's)."""
 
     run_dir: str
     out_dir: str
@@ -61,6 +62,7 @@ class CompareConfig:
     clones: bool = True
     map_astar_episodes: int = 0
     map_unknown: str = "flat"
+    map_astar_backend: str = "native"
     oracle_episodes: int = 0
     timing_cycles: int = 20
 
@@ -68,6 +70,8 @@ class CompareConfig:
         bad = [k for k in self.learners if k not in LEARNER_LABELS]
         if bad:
             raise ValueError(f"--learners: unknown {bad}; expected some of {', '.join(LEARNER_LABELS)}")
+        if self.map_astar_backend not in ("native", "mjx"):
+            raise ValueError(f"--map-astar-backend: expected native or mjx, got {self.map_astar_backend!r}")
         for name in ("episodes", "map_astar_episodes", "oracle_episodes", "timing_cycles"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < (1 if name == "episodes" else 0):
@@ -188,9 +192,12 @@ def _controllers(cfg: CompareConfig, pcfg, table, backend) -> list[_Entry]:
         out += _clones(cfg, pcfg)
     out += _learners(cfg, pcfg, table)
     if cfg.map_astar_episodes:
-        m = MapAStar(map=MapConfig(unknown=cfg.map_unknown), name=f"A* on its map ({cfg.map_unknown} unknown)")
+        mjx = cfg.map_astar_backend == "mjx"
+        m = MapAStar(map=MapConfig(unknown=cfg.map_unknown), backend=cfg.map_astar_backend,
+                     name=f"A* on its map ({cfg.map_unknown} unknown{', MJX' if mjx else ''})")
         out.append(_Entry(m, min(cfg.map_astar_episodes, cfg.episodes),
-                          {"kind": "map_astar", "map": m.map.to_dict(), "search": m.oracle.to_dict()}))
+                          {"kind": "map_astar", "map": m.map.to_dict(), "search": m.oracle.to_dict(),
+                           **({"backend": "mjx"} if mjx else {})}))  # native keys as before: cached episodes hold
     if cfg.oracle_episodes:
         o = AStarOracle(backend)
         out.append(_Entry(o, min(cfg.oracle_episodes, cfg.episodes), {"kind": "oracle", "search": o.config.to_dict()}))
@@ -424,6 +431,8 @@ def add_compare_arguments(p) -> None:
                    help="episodes of the A* controller on the robot's own map (the first held-out terrains)")
     p.add_argument("--map-unknown", choices=("flat", "pessimistic"), default="flat",
                    help="the map A*'s rule for unknown cells")
+    p.add_argument("--map-astar-backend", choices=("native", "mjx"), default="native",
+                   help="where the map A* runs its rollouts (mjx: on the GPU)")
     p.add_argument("--oracle-episodes", type=int, default=0, help="episodes of the A* oracle (true terrain)")
     p.add_argument("--timing-cycles", type=int, default=20,
                    help="decisions timed per controller on one core (3 for the planners; 0: no timing)")
@@ -442,7 +451,8 @@ def run_compare(args) -> int:
                         extractors=extractors,
                         stuck_variants={"both": (True, False), "on": (True,), "off": (False,)}[args.stuck],
                         clones=not args.no_clones, map_astar_episodes=args.map_astar_episodes,
-                        map_unknown=args.map_unknown, oracle_episodes=args.oracle_episodes,
+                        map_unknown=args.map_unknown, map_astar_backend=args.map_astar_backend,
+                        oracle_episodes=args.oracle_episodes,
                         timing_cycles=args.timing_cycles)
     os.makedirs(cfg.out_dir, exist_ok=True)
     pcfg, table = _read_run(cfg.run_dir, examples=bool(cfg.learners))

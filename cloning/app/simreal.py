@@ -43,9 +43,11 @@ class SimRealConfig:
       proxy_seed: draw of the proxy's hidden parameters.
       params, fit_steps, fit_batch: what `emu sysid` fits, Adam steps, logged actions per
         step (0: all).
+      lm_steps: also fit the same logs by Levenberg-Marquardt (`fit_levenberg_marquardt`,
+        this many iterations; 0: not).
       cem: also fit the same logs by the cross-entropy method (`fit_cem`, `cem_steps`
         iterations) for the comparison with the gradient; the calibration is the fit with
-        the lower loss over every log.
+        the lowest loss over every log.
       package: an exported controller package to add as the cloned controller (or None).
       step_budget: control cycles per episode.
     """
@@ -60,13 +62,15 @@ class SimRealConfig:
     params: tuple[str, ...] = ("friction", "motor_torque", "chassis_mass", "wheel_radius")
     fit_steps: int = 40
     fit_batch: int = 0
+    lm_steps: int = 8
     cem: bool = False
     cem_steps: int = 10
     package: str | None = None
     step_budget: int = 60
 
     def __post_init__(self):
-        for name, least in (("fit_steps", 1), ("fit_batch", 0), ("cem_steps", 1), ("log_actions", 1)):
+        for name, least in (("fit_steps", 1), ("fit_batch", 0), ("lm_steps", 0), ("cem_steps", 1),
+                            ("log_actions", 1)):
             if int(getattr(self, name)) < least:
                 raise ValueError(f"SimRealConfig.{name}: expected >= {least}, got {getattr(self, name)!r}")
 
@@ -143,7 +147,15 @@ def _fit(cfg: SimRealConfig, proxy, out: str, progress: bool):
     from emu_mjx.reality import drive_logs
     from emu_mjx.robot_logs import write_log
     from emu_mjx.scene import PhysicsParams
-    from emu_mjx.sysid import DifferentiableRollout, SysidConfig, calibrated_robot, fit_cem, fit_gradient, log_batch
+    from emu_mjx.sysid import (
+        DifferentiableRollout,
+        SysidConfig,
+        calibrated_robot,
+        fit_cem,
+        fit_gradient,
+        fit_levenberg_marquardt,
+        log_batch,
+    )
 
     log = drive_logs(proxy, random_sequence_specs(8, seed=cfg.log_seed), cfg.log_actions, seed=cfg.log_seed)
     write_log(os.path.join(out, "logs", "proxy_log.parquet"), log)
@@ -153,6 +165,9 @@ def _fit(cfg: SimRealConfig, proxy, out: str, progress: bool):
     if progress:
         print(f"[emu simreal] fitting {', '.join(cfg.params)} to {len(log)} logged proxy actions (MJX)", flush=True)
     fits = [fit_gradient(ro, log, progress=progress)]
+    if cfg.lm_steps:
+        fits.append(fit_levenberg_marquardt(ro.with_config(dataclasses.replace(ro.config, steps=cfg.lm_steps)), log,
+                                            progress=progress))
     if cfg.cem:
         fits.append(fit_cem(ro.with_config(dataclasses.replace(ro.config, steps=cfg.cem_steps)), log, progress=progress))
     for fit in fits:
@@ -245,6 +260,8 @@ def add_sysid_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, default=40, help="Adam steps (or CEM iterations with --cem)")
     p.add_argument("--learning-rate", type=float, default=0.15, help="Adam step size in the bounded transform's space")
     p.add_argument("--batch", type=int, default=0, help="logged actions per step (0: all)")
+    p.add_argument("--lm-steps", type=int, default=8,
+                   help="also fit by Levenberg-Marquardt with this many iterations (0: not)")
     p.add_argument("--cem", action="store_true", help="also fit by the cross-entropy method, for comparison")
     p.add_argument("--out", default="out/sysid", metavar="DIR", help="output folder (sysid.json)")
 
@@ -259,6 +276,7 @@ def run_sysid(args: argparse.Namespace) -> int:
         calibrated_robot,
         fit_cem,
         fit_gradient,
+        fit_levenberg_marquardt,
         identifiability,
     )
 
@@ -267,10 +285,17 @@ def run_sysid(args: argparse.Namespace) -> int:
                       learning_rate=args.learning_rate, batch=args.batch)
     print(f"[emu sysid] {len(log)} logged actions from {log.source}")
     ro = DifferentiableRollout(log.terrains, RobotParams(), PhysicsParams(), cfg)
-    fits = [fit_gradient(ro, log, progress=True)] + ([fit_cem(ro, log, progress=True)] if args.cem else [])
+    fits = [fit_gradient(ro, log, progress=True)]
+    if args.lm_steps:
+        fits.append(fit_levenberg_marquardt(ro.with_config(dataclasses.replace(cfg, steps=args.lm_steps)), log,
+                                            progress=True))
+    if args.cem:
+        fits.append(fit_cem(ro, log, progress=True))
+    best = min(fits, key=lambda f: f.loss if np.isfinite(f.loss) else np.inf)
     result = {"logs": os.path.abspath(args.logs), "source": log.source, "n_actions": len(log),
-              "fits": [f.to_dict() for f in fits], "identifiability": identifiability(ro, log, fits[0].theta),
-              "calibrated_robot": calibrated_robot(RobotParams(), cfg.params, fits[0].theta).to_dict()}
+              "fits": [f.to_dict() for f in fits], "calibrated_by": best.method,
+              "identifiability": identifiability(ro, log, best.theta),
+              "calibrated_robot": calibrated_robot(RobotParams(), cfg.params, best.theta).to_dict()}
     for f in fits:
         vals = ", ".join(f"{p} {v:.4g}" for p, v in zip(cfg.params, f.theta))
         print(f"[emu sysid] {f.method}: {vals}; loss {f.loss:.3f}; {f.history[-1]['rollouts']} rollouts, "
@@ -291,6 +316,8 @@ def add_simreal_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log-actions", type=int, default=d.log_actions, help="logged proxy actions for the fit")
     p.add_argument("--fit-steps", type=int, default=d.fit_steps, help="Adam steps of the fit")
     p.add_argument("--fit-batch", type=int, default=d.fit_batch, help="logged actions per Adam step (0: all)")
+    p.add_argument("--lm-steps", type=int, default=d.lm_steps,
+                   help="also fit by Levenberg-Marquardt with this many iterations (0: not)")
     p.add_argument("--cem", action="store_true", help="also fit by the cross-entropy method, for comparison")
     p.add_argument("--cem-steps", type=int, default=d.cem_steps, help="CEM iterations with --cem")
     p.add_argument("--package", default=None, metavar="DIR", help="an exported controller package (the cloned controller)")
@@ -299,7 +326,7 @@ def add_simreal_arguments(p: argparse.ArgumentParser) -> None:
 def run_simreal(args: argparse.Namespace) -> int:
     cfg = SimRealConfig(sim_episodes=args.sim_episodes, real_episodes=args.real_episodes,
                         log_actions=args.log_actions, fit_steps=args.fit_steps, fit_batch=args.fit_batch,
-                        cem=args.cem, cem_steps=args.cem_steps, package=args.package)
+                        lm_steps=args.lm_steps, cem=args.cem, cem_steps=args.cem_steps, package=args.package)
     run_simreal_experiment(cfg, args.out)
     print(f"[emu simreal] wrote {os.path.join(args.out, 'simreal.md')} and simreal.png")
     return 0

@@ -18,6 +18,7 @@ from emu_mjx.sysid import (
     SysidConfig,
     finite_difference_check,
     fit_gradient,
+    fit_levenberg_marquardt,
     log_batch,
     substitute,
 )
@@ -78,3 +79,14 @@ def test_gradient_matches_central_finite_differences_on_straight_drives(rollout,
     (row,) = finite_difference_check(rollout, batch, np.array([0.073]), rel_step=0.01)
     assert abs(row["fd"]) > 100.0  # the loss does depend on the radius here (1/m)
     assert row["rel_error"] < 0.05, row
+
+
+def test_levenberg_marquardt_recovers_the_hidden_wheel_radius_and_never_raises_the_loss(rollout, logs):
+    fit = fit_levenberg_marquardt(rollout.with_config(dataclasses.replace(rollout.config, steps=3)), logs)
+    assert abs(fit.theta[0] - TRUE_RADIUS) / TRUE_RADIUS < 0.05, fit.history
+    losses = [h["loss"] for h in fit.history]
+    assert losses == sorted(losses, reverse=True) and losses[-1] < losses[0], losses
+    # the accepted loss is the forward loss at the fitted value (the measure CEM reports)
+    assert np.isclose(fit.loss, float(np.asarray(rollout.population_loss(fit.theta[None], log_batch(logs, rollout.robot,
+                                                                                                    PHYSICS)))[0]),
+                      rtol=1e-3)  # float32: a population of 5 and of 1 round differently

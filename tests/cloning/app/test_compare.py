@@ -70,9 +70,12 @@ def test_table_and_figure(results, tmp_path):
 
 def test_command_line():
     args = build_parser().parse_args(["compare", "--run", "r", "--episodes", "7", "--learners", "svm,mlp",
-                                      "--map-astar-episodes", "3", "--map-unknown", "pessimistic"])
-    assert (args.episodes, args.learners, args.map_astar_episodes, args.map_unknown) == (7, "svm,mlp", 3,
-                                                                                         "pessimistic")
+                                      "--map-astar-episodes", "3", "--map-unknown", "pessimistic",
+                                      "--map-astar-backend", "mjx"])
+    assert (args.episodes, args.learners, args.map_astar_episodes, args.map_unknown,
+            args.map_astar_backend) == (7, "svm,mlp", 3, "pessimistic", "mjx")
+    with pytest.raises(ValueError, match="--map-astar-backend"):
+        CompareConfig("r", "o", map_astar_backend="gpu")
     with pytest.raises(ValueError, match="--learners"):
         CompareConfig("r", "o", learners=("lwr",))
     with pytest.raises(ValueError, match="--episodes"):
