@@ -7,7 +7,10 @@ squared difference between predicted and logged end poses (x, y, z, roll, pitch,
 and intermediate poses where the log has them), each divided by its sensor's noise
 (`SensorParams`), so it is a negative log-likelihood up to scale: 1 per component when
 the model is right and only the sensor noise is left (2 for positions, since the start
-reading is noisy too).
+reading is noisy too). Squares up to `SysidConfig.huber` noise units, linear beyond
+(Huber's loss, `robust_loss`): on stepfields a few logged actions whose contacts went
+another way in the model (a wheel over a post's edge) have residuals of 30-60 sigma and
+would otherwise set the fit (docs/sysid.md).
 
 Parameters (`PARAMETERS`) enter the compiled MJX model as traced fields, substituted
 with ``Model.replace`` before the steps (`substitute`): friction -> ``geom_friction`` of
@@ -65,7 +68,7 @@ from emu_mjx.sim import TerrainBatch
 from emu_mjx.terrain import build_terrain
 
 __all__ = ["PARAMETERS", "SysidConfig", "LogBatch", "DifferentiableRollout", "FitResult", "log_batch",
-           "fit_gradient", "fit_levenberg_marquardt", "fit_cem", "finite_difference_check", "identifiability", "calibrated_robot",
+           "fit_gradient", "fit_levenberg_marquardt", "fit_cem", "robust_loss", "finite_difference_check", "identifiability", "calibrated_robot",
            "pose_sigmas"]
 
 # Fitted parameters: RobotParams field -> default bounds as factors of the nominal value.
@@ -92,6 +95,9 @@ class SysidConfig:
       batch: logged actions per step (0: all; else a random subset each step).
       settle_time: braked seconds from the logged start pose before the action (s).
       sigma: noise of x, y, z (m), roll, pitch, yaw (rad); default `pose_sigmas()`.
+      huber: the loss's Huber threshold in noise units (`robust_loss`): residuals beyond it
+        count linearly, so the few logged actions whose contacts went another way in the
+        model (a wheel over a post edge) do not set the fit; 0: plain squares.
       population, elite, cem_std: CEM population, elite count and initial std in z.
       seed: minibatch and CEM draws.
     """
@@ -103,6 +109,7 @@ class SysidConfig:
     batch: int = 0
     settle_time: float = 0.2
     sigma: tuple[float, ...] = pose_sigmas()
+    huber: float = 3.0
     population: int = 16
     elite: int = 4
     cem_std: float = 1.0
@@ -119,8 +126,9 @@ class SysidConfig:
             raise ValueError(f"SysidConfig.bounds: expected one (lo, hi) with 0 < lo < hi per param, got {self.bounds!r}")
         if len(self.sigma) != 6 or not all(s > 0 for s in self.sigma):
             raise ValueError(f"SysidConfig.sigma: expected 6 noise levels > 0, got {self.sigma!r}")
-        if self.steps < 1 or self.batch < 0 or not self.learning_rate > 0 or self.settle_time < 0:
-            raise ValueError("SysidConfig: expected steps >= 1, batch >= 0, learning_rate > 0, settle_time >= 0 s")
+        if self.steps < 1 or self.batch < 0 or not self.learning_rate > 0 or self.settle_time < 0 or self.huber < 0:
+            raise ValueError("SysidConfig: expected steps >= 1, batch >= 0, learning_rate > 0, settle_time >= 0 s, "
+                             "huber >= 0")
         if not 1 <= self.elite < self.population:
             raise ValueError(f"SysidConfig.elite: expected 1 <= elite < population ({self.population}), got {self.elite}")
 
@@ -299,9 +307,9 @@ class DifferentiableRollout:
         return diff / self._sigma * mask, mask
 
     def loss(self, theta, batch: LogBatch):
-        """Mean squared normalised residual (a scalar); ``jax.grad`` works on it."""
+        """Mean robust loss of the normalised residuals (a scalar, `robust_loss`); ``jax.grad`` works on it."""
         r, mask = self.residuals(_forward_mode(self.predict)(theta, batch), batch)
-        return jnp.sum(r * r) / jnp.maximum(jnp.sum(mask), 1.0)
+        return robust_loss(r, mask, self.config.huber, jnp)
 
     def value_and_grad(self, theta, batch: LogBatch):
         """(loss, d loss / d theta (P,)), one compiled program per batch shape."""
@@ -338,9 +346,27 @@ class DifferentiableRollout:
         return np.log(u / (1 - u))
 
 
+def robust_loss(r, mask, huber: float, xp=np):
+    """Mean over the measured components of Huber's rho of the normalised residuals r
+    (any shape; mask 1 where measured): r^2 inside ``huber``, 2 huber |r| - huber^2 beyond
+    (plain squares with huber = 0). So it is 1 per component where the model is right."""
+    return xp.sum(_rho(r, huber, xp)) / xp.maximum(xp.sum(mask), 1.0)
+
+
+def _rho(r, huber: float, xp):
+    a = xp.abs(r)
+    return r * r if huber <= 0 else xp.where(a <= huber, r * r, 2.0 * huber * a - huber * huber)
+
+
+def huber_weights(r, huber: float):
+    """Iteratively reweighted least squares weights of Huber's rho: 1 inside, huber/|r| beyond."""
+    a = np.abs(r)
+    return np.ones_like(r) if huber <= 0 else np.where(a <= huber, 1.0, huber / np.maximum(a, 1e-30))
+
+
 def _plain_loss(rollout: DifferentiableRollout, theta, batch: LogBatch):
     r, mask = rollout.residuals(rollout.predict(theta, batch), batch)
-    return jnp.sum(r * r) / jnp.maximum(jnp.sum(mask), 1.0)
+    return robust_loss(r, mask, rollout.config.huber, jnp)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -439,7 +465,8 @@ def fit_levenberg_marquardt(rollout: DifferentiableRollout, log: RobotLog, theta
     """Levenberg-Marquardt on log theta, `steps` iterations, derivatives by forward mode.
 
     Each iteration takes the residuals and their Jacobian over every log (`jacobian`:
-    1 + P tangent rollouts per log), solves the damped Gauss-Newton system for a ladder of
+    1 + P tangent rollouts per log), weights them for Huber's loss (`huber_weights`, as
+    iteratively reweighted least squares), solves the damped Gauss-Newton system for a ladder of
     damping factors at once, and evaluates every candidate in one forward population call
     (`population_loss`); the best candidate is kept only if it lowers the loss (else the
     damping grows). So, unlike Adam's steps on a loss as rough as contact makes it, the loss
@@ -462,10 +489,11 @@ def fit_levenberg_marquardt(rollout: DifferentiableRollout, log: RobotLog, theta
             J = np.asarray(jac, np.float64).reshape(-1, P)
             rollouts += (1 + P) * len(log)
         if not math.isfinite(best):
-            best = float(r @ r) / max(measured, 1.0)
+            best = float(np.sum(_rho(r, cfg.huber, np))) / max(measured, 1.0)
             history.append({"step": -1, "rollouts": rollouts, "wall_s": time.perf_counter() - t0, "loss": best,
                             "theta": theta.tolist()})
-        A, g = J.T @ J, J.T @ r
+        w = huber_weights(r, cfg.huber)  # Huber's rho by reweighted least squares
+        A, g = J.T @ (w[:, None] * J), J.T @ (w * r)
         D = np.diag(np.maximum(np.diag(A), 1e-9 * max(float(np.max(np.diag(A))), 1e-30)))
         steps = [np.linalg.solve(A + scale * lam * D, -g) for lam in ladder]
         cands = np.exp(np.clip(np.log(theta)[None] + np.array(steps), lo, hi))
