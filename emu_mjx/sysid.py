@@ -38,9 +38,11 @@ the logs, and the weakest parameter combination.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import math
+import threading
 import time
 from typing import Callable, NamedTuple
 
@@ -208,6 +210,70 @@ def substitute(m, robot: RobotParams, ids: _Ids, names, theta):
     return m
 
 
+def _cholesky_upper(a):
+    """U with a = U^T U for symmetric positive definite a (..., n, n), in plain jnp ops."""
+    n = a.shape[-1]
+    L = jnp.zeros_like(a)
+    for j in range(n):  # n is the robot's dof count (10): unrolled
+        d = jnp.sqrt(a[..., j, j] - jnp.sum(L[..., j, :j] ** 2, -1))
+        col = (a[..., j + 1:, j] - jnp.einsum("...ik,...k->...i", L[..., j + 1:, :j], L[..., j, :j])) / d[..., None]
+        L = L.at[..., j, j].set(d).at[..., j + 1:, j].set(col)
+    return jnp.swapaxes(L, -1, -2)
+
+
+def _cho_solve_upper(c_and_lower, b):
+    """x with (U^T U) x = b, U from `_cholesky_upper`; b (..., n) or (..., n, k)."""
+    U, lower = c_and_lower
+    if lower:
+        raise NotImplementedError("lower Cholesky factors: MJX asks for upper ones")
+    vec = b.ndim == U.ndim - 1
+    x = b[..., None] if vec else b
+    x = _substitute(U, x)
+    return x[..., 0] if vec else x
+
+
+def _substitute(U, b):
+    """Solve U^T y = b forward, then U x = y backward, in plain jnp ops (b (..., n, k))."""
+    n = U.shape[-1]
+    y = jnp.zeros_like(b)
+    for i in range(n):
+        y = y.at[..., i, :].set((b[..., i, :] - jnp.einsum("...k,...kj->...j", U[..., :i, i], y[..., :i, :]))
+                                / U[..., i, i][..., None])
+    x = jnp.zeros_like(b)
+    for i in reversed(range(n)):
+        x = x.at[..., i, :].set((y[..., i, :] - jnp.einsum("...k,...kj->...j", U[..., i, i + 1:], x[..., i + 1:, :]))
+                                / U[..., i, i][..., None])
+    return x
+
+
+@contextlib.contextmanager
+def _lapack_free_cholesky():
+    """While open (CPU only), ``jax.scipy.linalg.cho_factor``/``cho_solve`` traced in this
+    thread are plain jnp ops: jaxlib 0.10's batched LAPACK kernels can deadlock the CPU
+    thread pool (docs/sysid.md, "A CPU hang"). Other threads and backends are untouched."""
+    import jax.scipy.linalg as jsl
+
+    if jax.default_backend() != "cpu":
+        yield
+        return
+    owner, orig = threading.get_ident(), (jsl.cho_factor, jsl.cho_solve)
+    mine = (lambda a, lower=False, **_: (_cholesky_upper(a), False) if not lower else orig[0](a, lower=True),
+            _cho_solve_upper)
+
+    def pick(k):
+        return lambda *a, **kw: (mine[k] if threading.get_ident() == owner else orig[k])(*a, **kw)
+
+    with _CHOLESKY_LOCK:
+        jsl.cho_factor, jsl.cho_solve = pick(0), pick(1)
+        try:
+            yield
+        finally:
+            jsl.cho_factor, jsl.cho_solve = orig
+
+
+_CHOLESKY_LOCK = threading.RLock()
+
+
 def _wrap(a):
     return (a + jnp.pi) % (2 * jnp.pi) - jnp.pi
 
@@ -293,7 +359,7 @@ class DifferentiableRollout:
 
     def predict(self, theta, batch: LogBatch):
         """(B, K + 1, 6) predicted intermediate and end poses at parameters theta (P,)."""
-        with sphere_box_contacts():  # the exact sphere-box contact while this is traced
+        with sphere_box_contacts(), _lapack_free_cholesky():  # the exact sphere-box contact while traced
             m = substitute(self.model, self.robot, self._ids, self.config.params, theta)
             one = lambda k, q, tg, ms: self._one(m, self._blocks[k], self._origins[k], q, tg, ms)  # noqa: E731
             return jax.vmap(one)(batch.terrain_index, batch.qpos0, batch.targets, batch.mid_step)
