@@ -90,3 +90,24 @@ def test_levenberg_marquardt_recovers_the_hidden_wheel_radius_and_never_raises_t
     assert np.isclose(fit.loss, float(np.asarray(rollout.population_loss(fit.theta[None], log_batch(logs, rollout.robot,
                                                                                                     PHYSICS)))[0]),
                       rtol=1e-3)  # float32: a population of 5 and of 1 round differently
+
+
+def test_lapack_free_cholesky_matches_jax_scipy_and_is_scoped():
+    """The CPU stand-in for MJX's Cholesky solves (emu_mjx.sysid) against jax.scipy's."""
+    import jax
+    import jax.numpy as jnp
+    import jax.scipy.linalg as jsl
+
+    from emu_mjx.sysid import _lapack_free_cholesky
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(5, 10, 10))
+    a = jnp.asarray(a @ a.transpose(0, 2, 1) + 0.1 * np.eye(10), jnp.float32)
+    b = jnp.asarray(rng.normal(size=(5, 10)), jnp.float32)
+    ref = jax.vmap(lambda m, v: jsl.cho_solve(jsl.cho_factor(m), v))(a, b)
+    orig = (jsl.cho_factor, jsl.cho_solve)
+    with _lapack_free_cholesky():
+        got = jax.jit(jax.vmap(lambda m, v: jsl.cho_solve(jsl.cho_factor(m), v)))(a, b)
+        assert jsl.cho_factor is not orig[0]
+    assert (jsl.cho_factor, jsl.cho_solve) == orig
+    np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=1e-4, atol=1e-4 * float(jnp.abs(ref).max()))
