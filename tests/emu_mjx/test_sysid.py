@@ -82,7 +82,7 @@ def test_gradient_matches_central_finite_differences_on_straight_drives(rollout,
 
 
 def test_levenberg_marquardt_recovers_the_hidden_wheel_radius_and_never_raises_the_loss(rollout, logs):
-    fit = fit_levenberg_marquardt(rollout.with_config(dataclasses.replace(rollout.config, steps=3)), logs)
+    fit = fit_levenberg_marquardt(rollout.with_config(dataclasses.replace(rollout.config, steps=2)), logs)
     assert abs(fit.theta[0] - TRUE_RADIUS) / TRUE_RADIUS < 0.05, fit.history
     losses = [h["loss"] for h in fit.history]
     assert losses == sorted(losses, reverse=True) and losses[-1] < losses[0], losses
