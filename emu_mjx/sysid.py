@@ -70,7 +70,7 @@ from emu_mjx.sim import TerrainBatch
 from emu_mjx.terrain import build_terrain
 
 __all__ = ["PARAMETERS", "SysidConfig", "LogBatch", "DifferentiableRollout", "FitResult", "log_batch",
-           "fit_gradient", "fit_levenberg_marquardt", "fit_cem", "robust_loss", "finite_difference_check", "identifiability", "calibrated_robot",
+           "fit_gradient", "fit_levenberg_marquardt", "fit_cem", "fit_and_compare", "robust_loss", "finite_difference_check", "identifiability", "calibrated_robot",
            "pose_sigmas"]
 
 # Fitted parameters: RobotParams field -> default bounds as factors of the nominal value.
@@ -228,11 +228,11 @@ def _cho_solve_upper(c_and_lower, b):
         raise NotImplementedError("lower Cholesky factors: MJX asks for upper ones")
     vec = b.ndim == U.ndim - 1
     x = b[..., None] if vec else b
-    x = _substitute(U, x)
+    x = _triangular_solves(U, x)
     return x[..., 0] if vec else x
 
 
-def _substitute(U, b):
+def _triangular_solves(U, b):
     """Solve U^T y = b forward, then U x = y backward, in plain jnp ops (b (..., n, k))."""
     n = U.shape[-1]
     y = jnp.zeros_like(b)
@@ -367,7 +367,7 @@ class DifferentiableRollout:
     def residuals(self, predicted, batch: LogBatch):
         """(B, K + 1, 6) noise-normalised differences, 0 where nothing was measured."""
         logged = jnp.concatenate([batch.mid, batch.end[:, None]], 1)
-        mask = jnp.concatenate([batch.mid_mask, jnp.ones_like(batch.end[:, None])], 1) * batch.weight[:, None, None]
+        mask = measured_mask(batch)
         diff = predicted - logged
         diff = jnp.concatenate([diff[..., :3], _wrap(diff[..., 3:])], -1)
         return diff / self._sigma * mask, mask
@@ -410,6 +410,12 @@ class DifferentiableRollout:
         lo, hi = self.bounds[:, 0], self.bounds[:, 1]
         u = np.clip((np.asarray(theta, np.float64) - lo) / (hi - lo), 1e-6, 1 - 1e-6)
         return np.log(u / (1 - u))
+
+
+def measured_mask(batch: LogBatch):
+    """(B, K + 1, 6) 1 where a pose component was logged (every end pose; the intermediate
+    poses the log has), times the row's weight."""
+    return jnp.concatenate([batch.mid_mask, jnp.ones_like(batch.end[:, None])], 1) * batch.weight[:, None, None]
 
 
 def robust_loss(r, mask, huber: float, xp=np):
@@ -543,8 +549,7 @@ def fit_levenberg_marquardt(rollout: DifferentiableRollout, log: RobotLog, theta
     lo, hi = np.log(rollout.bounds[:, 0]), np.log(rollout.bounds[:, 1])
     theta = np.asarray(rollout.nominal if theta0 is None else theta0, np.float64)
     ladder = np.array([1e-3, 1e-2, 1e-1, 1.0, 10.0])  # lambda, times diag(J^T J) (Marquardt's scaling)
-    measured = float(jnp.sum(jnp.concatenate([batch.mid_mask, jnp.ones_like(batch.end[:, None])], 1)
-                             * batch.weight[:, None, None]))
+    mask = np.asarray(measured_mask(batch))
     scale, best = 1.0, math.inf
     history, t0, rollouts, P = [], time.perf_counter(), 0, len(theta)
     r = J = None
@@ -555,7 +560,7 @@ def fit_levenberg_marquardt(rollout: DifferentiableRollout, log: RobotLog, theta
             J = np.asarray(jac, np.float64).reshape(-1, P)
             rollouts += (1 + P) * len(log)
         if not math.isfinite(best):
-            best = float(np.sum(_rho(r, cfg.huber, np))) / max(measured, 1.0)
+            best = float(robust_loss(r, mask, cfg.huber))
             history.append({"step": -1, "rollouts": rollouts, "wall_s": time.perf_counter() - t0, "loss": best,
                             "theta": theta.tolist()})
         w = huber_weights(r, cfg.huber)  # Huber's rho by reweighted least squares
@@ -575,6 +580,18 @@ def fit_levenberg_marquardt(rollout: DifferentiableRollout, log: RobotLog, theta
                         "theta": theta.tolist()})
         _say_step(progress, "LM", history[-1], cfg.steps)
     return FitResult("gradient (Levenberg-Marquardt)", cfg.params, theta, best, history)
+
+
+def fit_and_compare(rollout: DifferentiableRollout, log: RobotLog, lm_steps: int = 0, cem_steps: int = 0,
+                    progress: bool = False) -> tuple[list[FitResult], FitResult]:
+    """(fits, the one with the lowest final loss over every log): optax Adam
+    (`fit_gradient`, the rollout's `steps`), then, where their step counts are > 0,
+    Levenberg-Marquardt and the cross-entropy method on the same logs and loss."""
+    fits = [fit_gradient(rollout, log, progress=progress)]
+    for steps, fit in ((lm_steps, fit_levenberg_marquardt), (cem_steps, fit_cem)):
+        if steps:
+            fits.append(fit(rollout.with_config(dataclasses.replace(rollout.config, steps=steps)), log, progress=progress))
+    return fits, min(fits, key=lambda f: f.loss if np.isfinite(f.loss) else np.inf)
 
 
 def finite_difference_check(rollout: DifferentiableRollout, batch: LogBatch, theta, rel_step: float = 0.02) -> list:

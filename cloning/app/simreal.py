@@ -147,15 +147,7 @@ def _fit(cfg: SimRealConfig, proxy, out: str, progress: bool):
     from emu_mjx.reality import drive_logs
     from emu_mjx.robot_logs import write_log
     from emu_mjx.scene import PhysicsParams
-    from emu_mjx.sysid import (
-        DifferentiableRollout,
-        SysidConfig,
-        calibrated_robot,
-        fit_cem,
-        fit_gradient,
-        fit_levenberg_marquardt,
-        log_batch,
-    )
+    from emu_mjx.sysid import DifferentiableRollout, SysidConfig, calibrated_robot, fit_and_compare, log_batch
 
     log = drive_logs(proxy, random_sequence_specs(8, seed=cfg.log_seed), cfg.log_actions, seed=cfg.log_seed)
     write_log(os.path.join(out, "logs", "proxy_log.parquet"), log)
@@ -164,17 +156,11 @@ def _fit(cfg: SimRealConfig, proxy, out: str, progress: bool):
                                                                                           batch=cfg.fit_batch))
     if progress:
         print(f"[emu simreal] fitting {', '.join(cfg.params)} to {len(log)} logged proxy actions (MJX)", flush=True)
-    fits = [fit_gradient(ro, log, progress=progress)]
-    if cfg.lm_steps:
-        fits.append(fit_levenberg_marquardt(ro.with_config(dataclasses.replace(ro.config, steps=cfg.lm_steps)), log,
-                                            progress=progress))
-    if cfg.cem:
-        fits.append(fit_cem(ro.with_config(dataclasses.replace(ro.config, steps=cfg.cem_steps)), log, progress=progress))
+    fits, best = fit_and_compare(ro, log, cfg.lm_steps, cfg.cem_steps if cfg.cem else 0, progress)
     for fit in fits:
         if progress:
             print(f"[emu simreal] {fit.method}: {dict(zip(cfg.params, np.round(fit.theta, 4)))} loss {fit.loss:.3f}, "
                   f"{fit.history[-1]['rollouts']} rollouts, {fit.history[-1]['wall_s']:.0f} s", flush=True)
-    best = min(fits, key=lambda f: f.loss if np.isfinite(f.loss) else np.inf)
     nominal_loss = float(np.asarray(ro.population_loss(ro.nominal[None], log_batch(log, ro.robot, ro.physics)))[0])
     if progress and len(fits) > 1:
         print(f"[emu simreal] calibrating with {best.method} (the lowest loss over every log)", flush=True)
@@ -274,9 +260,7 @@ def run_sysid(args: argparse.Namespace) -> int:
         DifferentiableRollout,
         SysidConfig,
         calibrated_robot,
-        fit_cem,
-        fit_gradient,
-        fit_levenberg_marquardt,
+        fit_and_compare,
         identifiability,
     )
 
@@ -285,13 +269,7 @@ def run_sysid(args: argparse.Namespace) -> int:
                       learning_rate=args.learning_rate, batch=args.batch)
     print(f"[emu sysid] {len(log)} logged actions from {log.source}")
     ro = DifferentiableRollout(log.terrains, RobotParams(), PhysicsParams(), cfg)
-    fits = [fit_gradient(ro, log, progress=True)]
-    if args.lm_steps:
-        fits.append(fit_levenberg_marquardt(ro.with_config(dataclasses.replace(cfg, steps=args.lm_steps)), log,
-                                            progress=True))
-    if args.cem:
-        fits.append(fit_cem(ro, log, progress=True))
-    best = min(fits, key=lambda f: f.loss if np.isfinite(f.loss) else np.inf)
+    fits, best = fit_and_compare(ro, log, args.lm_steps, args.steps if args.cem else 0, progress=True)
     result = {"logs": os.path.abspath(args.logs), "source": log.source, "n_actions": len(log),
               "fits": [f.to_dict() for f in fits], "calibrated_by": best.method,
               "identifiability": identifiability(ro, log, best.theta),
