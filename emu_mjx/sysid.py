@@ -472,7 +472,9 @@ def _say_step(progress: bool, method: str, h: dict, steps: int) -> None:
 def fit_gradient(rollout: DifferentiableRollout, log: RobotLog, theta0=None, progress: bool = False) -> FitResult:
     """optax Adam on z (bounded transform) from theta0 (default: nominal), `steps` steps
     with a cosine-decaying step size; each step's gradient over `batch` logged actions
-    (0: all). ``progress`` prints a line per step."""
+    (0: all). With all logs in every step the result is the lowest-loss point of the path
+    (the loss of each step is then over every log); with minibatches, the last point.
+    ``progress`` prints a line per step."""
     import optax
 
     cfg = rollout.config
@@ -500,6 +502,11 @@ def fit_gradient(rollout: DifferentiableRollout, log: RobotLog, theta0=None, pro
     final = float(np.asarray(rollout.population_loss(theta[None], full))[0])
     history.append({"step": cfg.steps, "rollouts": rollouts + len(full.weight), "wall_s": time.perf_counter() - t0,
                     "loss": final, "theta": theta.tolist()})
+    if not cfg.batch or cfg.batch >= len(log):
+        # every step's loss was over all logs: keep the lowest point of the path, as CEM keeps its best draw
+        # (a rough loss lets Adam's fixed-size steps overshoot after a good first one)
+        best = min((h for h in history if np.isfinite(h["loss"])), key=lambda h: h["loss"], default=history[-1])
+        theta, final = np.asarray(best["theta"], np.float64), best["loss"]
     return FitResult("gradient (optax Adam)", cfg.params, theta, final, history)
 
 

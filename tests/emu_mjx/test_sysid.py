@@ -41,7 +41,7 @@ def logs(proxy):
 
 @pytest.fixture(scope="module")
 def rollout():
-    cfg = SysidConfig(params=("wheel_radius",), steps=20, learning_rate=0.3)
+    cfg = SysidConfig(params=("wheel_radius",), steps=8, learning_rate=0.3)
     return DifferentiableRollout([flat_spec()], RobotParams(), PHYSICS, cfg)
 
 
@@ -70,6 +70,9 @@ def test_gradient_fit_recovers_the_hidden_wheel_radius(rollout, logs):
     assert abs(fit.theta[0] - TRUE_RADIUS) / TRUE_RADIUS < 0.05, fit.history
     assert abs(rollout.nominal[0] - TRUE_RADIUS) / TRUE_RADIUS > 0.05  # the fit had somewhere to go
     assert fit.loss < fit.history[0]["loss"]
+    # every step saw all logs: the result is the path's lowest point, with its own theta
+    best = min(fit.history, key=lambda h: h["loss"])
+    assert fit.loss == best["loss"] and fit.theta.tolist() == best["theta"], fit.history
 
 
 def test_gradient_matches_central_finite_differences_on_straight_drives(rollout, logs):
