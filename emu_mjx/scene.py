@@ -36,6 +36,7 @@ __all__ = [
     "collider_ids",
     "collider_names",
     "collider_offsets",
+    "collider_positions",
     "hfield_scene_xml",
     "quat_to_matrix",
     "robot_mjcf",
@@ -115,6 +116,18 @@ def _f(*xs) -> str:
     return " ".join(f"{x:.6g}" for x in xs)
 
 
+WHEEL_CORNERS = (("fl", 1, 1), ("fr", 1, -1), ("rl", -1, 1), ("rr", -1, -1))
+
+
+def collider_positions(params: RobotParams) -> np.ndarray:
+    """(n_coll, 3) centres of the terrain colliders in the chassis frame at rest (m): the
+    four wheels FL, FR, RL, RR, then the belly spheres (`RobotParams.collider_radii`)."""
+    hz = params.chassis_size[2] / 2
+    wheels = [(sx * params.wheelbase / 2, sy * params.track / 2, -hz + params.axle_height) for _, sx, sy in WHEEL_CORNERS]
+    belly = [(bx, by, -hz + params.belly_radius) for bx, by in params.belly_spheres]
+    return np.array(wheels + belly, np.float64)
+
+
 def robot_mjcf(params: RobotParams, collider_affinity: list[int] | None = None) -> str:
     """The robot's <body> element. `collider_affinity[c]` is the conaffinity of collider c
     (four wheels FL, FR, RL, RR, then the belly spheres); default: floor bit only."""
@@ -122,9 +135,8 @@ def robot_mjcf(params: RobotParams, collider_affinity: list[int] | None = None) 
     hx, hy, hz = (s / 2 for s in p.chassis_size)
     n_coll = 4 + len(p.belly_spheres)
     aff = collider_affinity or [1] * n_coll
-    axle_z = -hz + p.axle_height
+    centres = collider_positions(p)
     fr = _f(p.friction, 0.005, 0.0001)
-    wheels = [("fl", 1, 1), ("fr", 1, -1), ("rl", -1, 1), ("rr", -1, -1)]
     parts = [
         f'<body name="chassis" pos="0 0 {p.rest_height:.6g}">',
         '  <freejoint name="root"/>',
@@ -135,15 +147,15 @@ def robot_mjcf(params: RobotParams, collider_affinity: list[int] | None = None) 
         f'  <site name="imager" pos="{_f(p.sensor_pole_x, 0, hz + p.sensor_pole_height)}" '
         f'euler="0 {p.sensor_tilt:.6g} 0" size="0.02"/>',
     ]
-    for b, (bx, by) in enumerate(p.belly_spheres):
+    for b in range(len(p.belly_spheres)):
         parts.append(
             f'  <geom name="belly{b}" type="sphere" size="{p.belly_radius:.6g}" '
-            f'pos="{_f(bx, by, -hz + p.belly_radius)}" mass="0" contype="0" conaffinity="{aff[4 + b]}" '
+            f'pos="{_f(*centres[4 + b])}" mass="0" contype="0" conaffinity="{aff[4 + b]}" '
             f'condim="3" friction="{fr}" rgba="0.5 0.3 0.1 0.4"/>'
         )
-    for w, (name, sx, sy) in enumerate(wheels):
+    for w, (name, _, _) in enumerate(WHEEL_CORNERS):
         parts += [
-            f'  <body name="wheel_{name}" pos="{_f(sx * p.wheelbase / 2, sy * p.track / 2, axle_z)}">',
+            f'  <body name="wheel_{name}" pos="{_f(*centres[w])}">',
             f'    <joint name="wheel_{name}" type="hinge" axis="0 1 0" damping="0.01" armature="{p.wheel_armature:.6g}"/>',
             f'    <geom name="wheel_{name}" type="sphere" size="{p.wheel_radius:.6g}" mass="{p.wheel_mass:.6g}" '
             f'contype="0" conaffinity="{aff[w]}" condim="3" friction="{fr}" rgba="0.1 0.1 0.1 1"/>',

@@ -5,7 +5,7 @@ or a teleport has settled; setting it again reproduces the robot exactly, which 
 the A* instructor's node expansion needs. Every call takes a batch:
 
 * ``teleport(terrain_index (B,), poses (B, 3), keys (B, 2))``: place the robot at
-  (x, y, yaw) just above the blocks under it, with a small pose jitter, and let it drop
+  (x, y, yaw) just above the terrain under its colliders, with a small pose jitter, and let it drop
   and settle with the wheels braked for one action's duration;
 * ``run_actions(terrain_index (B,), states, actions (B,), keys (B, 2), goal_x (B,))``:
   from each rest state drive the wheels at the action's preset speeds for
@@ -26,7 +26,7 @@ from typing import Sequence
 import numpy as np
 
 from emu_mjx.robot import ATOMIC_ACTIONS, RobotParams
-from emu_mjx.scene import PhysicsParams
+from emu_mjx.scene import PhysicsParams, collider_positions
 
 __all__ = [
     "Outcome",
@@ -152,18 +152,25 @@ class TerrainBatch:
         x0, y0 = self.origins[k]
         return x0, x0 + nx * self.block_width, y0, y0 + ny * self.block_width
 
-    def max_height_near(self, k: np.ndarray, xy: np.ndarray, radius: float) -> np.ndarray:
-        """(B,) highest block top within `radius` of each (x, y) in xy (B, 2) on terrains k (B,)."""
-        bw = self.block_width
+    def sphere_clearance(self, k: np.ndarray, xy: np.ndarray, radius: float) -> np.ndarray:
+        """(B,) the lowest height of the centre of a sphere of ``radius`` (m) over each
+        (x, y) in xy (B, 2) on terrains k (B,) that touches no block top (a cell as a
+        flat-topped column) and not the floor (0 m): max over the cells nearer than the
+        radius of top + sqrt(radius^2 - d^2), d the horizontal distance to the cell."""
+        bw, r = self.block_width, float(radius)
         ny, nx = self.blocks.shape[1:]
-        n = int(np.ceil(radius / bw)) + 1
-        ij = np.floor((xy - self.origins[k]) / bw).astype(np.int64)  # (B, 2) as (col, row)
+        n = int(np.ceil(r / bw)) + 1
+        rel = np.asarray(xy, np.float64) - self.origins[k]
         d = np.arange(-n, n + 1)
-        cols = ij[:, None, 0] + d[None, :]
-        rows = ij[:, None, 1] + d[None, :]
-        valid = (rows[:, :, None] >= 0) & (rows[:, :, None] < ny) & (cols[:, None, :] >= 0) & (cols[:, None, :] < nx)
+        cols = np.floor(rel[:, 0:1] / bw).astype(np.int64) + d[None, :]  # (B, m)
+        rows = np.floor(rel[:, 1:2] / bw).astype(np.int64) + d[None, :]
+        gap_x = np.maximum(np.maximum(cols * bw - rel[:, 0:1], rel[:, 0:1] - (cols + 1) * bw), 0.0)
+        gap_y = np.maximum(np.maximum(rows * bw - rel[:, 1:2], rel[:, 1:2] - (rows + 1) * bw), 0.0)
+        d2 = gap_y[:, :, None] ** 2 + gap_x[:, None, :] ** 2
+        inside = (rows[:, :, None] >= 0) & (rows[:, :, None] < ny) & (cols[:, None, :] >= 0) & (cols[:, None, :] < nx)
         h = self.blocks[k[:, None, None], np.clip(rows, 0, ny - 1)[:, :, None], np.clip(cols, 0, nx - 1)[:, None, :]]
-        return np.where(valid, h, 0.0).reshape(len(k), -1).max(axis=1)
+        top = np.where(inside & (d2 < r * r), h + np.sqrt(np.maximum(r * r - d2, 0.0)), r)
+        return top.reshape(len(k), -1).max(axis=1)
 
 
 class Backend:
@@ -299,7 +306,11 @@ def _quat_yaw(yaw):
 
 
 def teleport_qpos(terrains: TerrainBatch, robot: RobotParams, terrain_index, poses, noise: RunNoise) -> np.ndarray:
-    """(B, 11) drop poses: jittered (x, y, yaw), chassis just above the highest block nearby."""
+    """(B, 11) drop poses: jittered (x, y, yaw), level, the chassis 5 mm above the lowest
+    height at which none of its terrain colliders (`collider_positions`) touches the
+    terrain (`TerrainBatch.sphere_clearance`), so the robot drops by no more than the
+    terrain under its own colliders asks (from the highest cell within reach, as before,
+    a boulder's top on rubble dropped it from a height that threw it)."""
     poses = np.asarray(poses, np.float64)
     if poses.ndim == 1 and poses.shape == (3,):
         poses = poses[None]
@@ -319,11 +330,14 @@ def teleport_qpos(terrains: TerrainBatch, robot: RobotParams, terrain_index, pos
     x = poses[:, 0] + noise.dx
     y = poses[:, 1] + noise.dy
     yaw = poses[:, 2] + noise.dyaw
-    reach = float(np.hypot(robot.chassis_size[0] / 2 + robot.wheel_radius, robot.track / 2 + robot.wheel_radius))
-    ground = terrains.max_height_near(k, np.stack([x, y], 1), reach)
+    c, s = np.cos(yaw), np.sin(yaw)
+    z = np.full(B, -np.inf)
+    for (ox, oy, oz), r in zip(collider_positions(robot), robot.collider_radii):
+        xy = np.stack([x + c * ox - s * oy, y + s * ox + c * oy], 1)
+        z = np.maximum(z, terrains.sphere_clearance(k, xy, r) - oz)
     qpos = np.zeros((B, 11))
     qpos[:, 0], qpos[:, 1] = x, y
-    qpos[:, 2] = ground + robot.rest_height + 0.005
+    qpos[:, 2] = z + 0.005
     qpos[:, 3:7] = _quat_yaw(yaw)
     return qpos
 

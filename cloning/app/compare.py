@@ -401,8 +401,11 @@ def compare_chart(rows: list[dict], timing: dict, path: str) -> str:
     a.set_xlabel("success rate (%), 95 % Wilson interval")
     ms = np.array([timing.get(r["name"], {}).get("p50_ms", np.nan) for r in rows])
     b.barh(y, np.where(np.isfinite(ms), ms, 0), color=colour, edgecolor="black", linewidth=0.5)
-    b.set_xscale("log")
-    b.set_xlabel("per-decision time, ms (median, one CPU core)")
+    if np.any(ms > 0):
+        b.set_xscale("log")
+        b.set_xlabel("per-decision time, ms (median, one CPU core)")
+    else:  # --timing-cycles 0: nothing was timed (a log axis of no values warns)
+        b.set_xlabel("per-decision time: not measured (--timing-cycles 0)")
     for ax in (a, b):
         ax.grid(axis="x", alpha=0.3)
         ax.set_axisbelow(True)

@@ -189,10 +189,10 @@ def test_height_field_contacts_match_native_mujoco():
                     for i, n in ((0, m.hfield_ncol[0]), (1, m.hfield_nrow[0])))
         for _ in range(40):
             xy = rng.uniform([0.4, 0.2], [2.6, 0.9])
-            top = be.terrains.max_height_near(np.zeros(1, int), xy[None], r)[0]
+            clear = be.terrains.sphere_clearance(np.zeros(1, int), xy[None], r)[0]
             d.qpos[:] = 0
             d.qpos[3] = 1
-            d.qpos[:3] = np.r_[xy, top + r - rng.uniform(0.0, 0.008)] - be._offsets[0]
+            d.qpos[:3] = np.r_[xy, clear - rng.uniform(0.0, 0.008)] - be._offsets[0]
             mujoco.mj_forward(m, d)
             mine = [i for i in range(d.ncon) if wheel in (d.contact.geom1[i], d.contact.geom2[i])]
             want = np.array([np.r_[d.contact.dist[i], d.contact.pos[i], d.contact.frame[i, :3]] for i in mine])
@@ -299,10 +299,10 @@ def _thrown(poses, start):
     return (start.tilt > np.radians(70)) | (moved > 0.3) | (start.state.qpos[:, 2] < 0)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 17: native MuJoCo's height field sometimes throws a robot dropped on "
-                   "rubble (any yaw): 17 of 1920 drops over 4 fields on the auto 2 cm field, 47 on the exact 1 cm one, "
-                   "whose wheel-field pairs reach MuJoCo's cap of 50 contacts in most drops (docs/decisions.md)")
 def test_dropped_robots_stay_on_the_rubble():
+    """128 drops at any yaw on the default (2 cm) field. Dropped from above the highest cell
+    within reach (before 2026-12-18), runs 22, 55 and 116 here fell up to 12 cm onto a
+    boulder and were thrown 35-83 cm (10 ms steps: the wheels bounce off at 1.3 m/s)."""
     t = _rubble(4)
     poses = _poses(128, 9, (0.8, 2.2))
     poses[:, 2] = np.random.default_rng(10).uniform(-np.pi, np.pi, 128)
@@ -347,7 +347,10 @@ def test_native_height_field_carries_the_robot_over_rubble(hfield_cell):
     poses, keys = _poses(8, 1), jax.random.split(jax.random.PRNGKey(1), 8)
     start = be.teleport(np.zeros(8, int), poses, keys)
     z = start.state.qpos[:, 2] - be.robot.rest_height
-    top = be.terrains.max_height_near(np.zeros(8, int), start.pose[:, :2], 0.3)
+    tb = be.terrains
+    centres = (np.indices(tb.blocks.shape[1:])[::-1].reshape(2, -1).T + 0.5) * tb.block_width + tb.origins[0]
+    near = np.hypot(*(centres[None] - start.pose[:, None, :2]).transpose(2, 0, 1)) < 0.3
+    top = np.where(near, tb.blocks[0].reshape(-1)[None], 0.0).max(1)  # the highest cell within 30 cm
     assert np.all(z > h.min() - 0.005) and np.all(z < top + 0.005), (z, top)
 
 

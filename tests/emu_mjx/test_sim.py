@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from emu_mjx import Outcome, RobotParams, TerrainSpec, build_terrain, flat_spec, make_backend
+from emu_mjx import Outcome, PhysicsParams, RobotParams, TerrainSpec, build_terrain, flat_spec, make_backend
 from emu_mjx.scene import window_half_width, window_positions
 from emu_mjx.sim import classify_outcomes, poses_from_qpos
 
@@ -28,6 +28,44 @@ def flat():
 def flat_rest(flat):
     res = flat.teleport(np.zeros(8, int), np.tile([1.5, 0.55, 0.0], (8, 1)), keys(8))
     return res
+
+
+def test_collider_positions_are_the_compiled_scenes():
+    from emu_mjx.scene import collider_ids, collider_offsets, collider_positions
+
+    be = make_backend("native", [build_terrain(flat_spec())], nthread=1)
+    want = collider_offsets(be.model, collider_ids(be.model, be.robot))  # MuJoCo's kinematics at rest
+    np.testing.assert_allclose(collider_positions(be.robot), want, atol=1e-9)
+
+
+def test_a_drop_pose_is_just_clear_of_the_blocks_under_the_colliders():
+    """MuJoCo's own contacts at drop poses on a stepfield, against the drop height less
+    its 5 mm: 1 mm higher no collider touches a block, 1 mm lower one does and none is
+    more than 1 mm deep (the height follows the colliders' own cells, not the highest
+    block within reach)."""
+    import mujoco
+
+    from emu_mjx import random_sequence_specs
+    from emu_mjx.sim import draw_run_noise, teleport_qpos
+
+    be = make_backend("native", [build_terrain(random_sequence_specs(1, 5)[0])], nthread=1)
+    rng = np.random.default_rng(2)
+    poses = np.stack([rng.uniform(1.0, 3.2, 12), rng.uniform(0.35, 0.75, 12), rng.uniform(-np.pi, np.pi, 12)], 1)
+    qpos = teleport_qpos(be.terrains, be.robot, np.zeros(12, int), poses, draw_run_noise(keys(12), be.physics))
+    m = be._run_models(np.ones(1), np.zeros(1, int))[0]
+    d = mujoco.MjData(m)
+
+    def deepest(q, dz):
+        q = q.copy()
+        q[2] += dz
+        be._lay_windows([m.geom_pos], [(m.geom_size, m.geom_rbound, m.geom_aabb)], np.zeros(1, int), q[None])
+        d.qpos[:] = q
+        mujoco.mj_forward(m, d)
+        return -d.contact.dist[: d.ncon].min() if d.ncon else -np.inf
+
+    above, below = (np.array([deepest(q, dz) for q in qpos]) for dz in (-0.004, -0.006))
+    assert np.all(above <= 0), above
+    assert np.all((below > 0) & (below <= 0.001 + 1e-6)), below
 
 
 def test_teleport_settles_at_rest_height(flat_rest):
@@ -76,9 +114,11 @@ def test_wall_makes_the_robot_stuck_and_belly_high_centres():
     h = np.zeros((11, 40))
     h[:, 20:] = 0.3  # a wall across the corridor at x = 2.0
     h[5, 10] = 0.095  # a pillar taller than the ground clearance, under the belly at x = 1.05
-    be = make_backend("native", [grid_terrain(h)])
-    start = be.teleport(np.zeros(2, int), np.array([[1.82, 0.55, 0.0], [1.05, 0.55, 0.0]]), keys(2))
+    # no pose jitter: the front wheels 2 mm from the wall (a wheel over the wall's edge drops onto its top)
+    be = make_backend("native", [grid_terrain(h)], physics=PhysicsParams(pose_jitter=(0.0, 0.0)))
     p = RobotParams()
+    start = be.teleport(np.zeros(2, int), np.array([[2.0 - p.wheelbase / 2 - p.wheel_radius - 0.002, 0.55, 0.0],
+                                                    [1.05, 0.55, 0.0]]), keys(2))
     # on the pillar the belly carries the robot: the chassis sits well above its rest height
     assert start.state.qpos[1, 2] > p.rest_height + 0.02
     out = be.run_actions(np.zeros(1, int), start.state[:1], np.array([1]), keys(1))

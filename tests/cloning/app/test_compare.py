@@ -1,6 +1,8 @@
 """`emu compare`'s numbers: Holm's correction against a hand-computed reference, the Fisher
 tests against Default MDP on the same episodes, the table and figure, and the command line."""
 
+import warnings
+
 import numpy as np
 import pytest
 from scipy.stats import fisher_exact
@@ -66,6 +68,9 @@ def test_table_and_figure(results, tmp_path):
     png = compare_chart(rows, timing, str(tmp_path / "c.png"))
     with open(png, "rb") as f:
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+    with warnings.catch_warnings():  # --timing-cycles 0: no time panel values, no log-axis warning
+        warnings.simplefilter("error")
+        compare_chart(rows, {}, str(tmp_path / "untimed.png"))
 
 
 def test_command_line():

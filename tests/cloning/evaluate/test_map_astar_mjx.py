@@ -115,7 +115,9 @@ def test_a_swapped_cycle_decides_as_a_fresh_backend(monkeypatch):
     np.testing.assert_array_equal(a2, b2)
     for name in ("searches", "fallbacks", "expansions"):
         np.testing.assert_array_equal(getattr(s2, name), getattr(f2, name))
-    assert s2.searches.tolist() == [1, 2] and s2.fallbacks.tolist() == [0, 0] and a2[1] != FORWARD
+    # robot 1 searched in both cycles and found its turn back each time (robot 0's one search, from a
+    # drop at the corridor's edge, may end in the fallback: it is out of cycle 2)
+    assert s2.searches.tolist() == [1, 2] and s2.fallbacks[1] == 0 and a2[1] != FORWARD
     native = _planners(oracle=oracle)["native"]  # and here the two physics agree (measured): native's decisions
     n1, t1 = native.act(native.reset(2), obs1)
     n2, t2 = native.act(t1, obs2)
