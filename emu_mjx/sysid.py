@@ -443,7 +443,8 @@ def _plain_loss(rollout: DifferentiableRollout, theta, batch: LogBatch):
 
 @dataclasses.dataclass(frozen=True)
 class FitResult:
-    """A fit's path. history: one dict per step (step, rollouts so far, wall_s, loss,
+    """A fit's path. history: one dict per step (step, rollouts so far: logged actions
+    simulated, each JVP tangent counted as one, wall_s, loss,
     theta); theta: (P,) the final values; loss: the final loss on all logs."""
 
     method: str
@@ -491,7 +492,7 @@ def fit_gradient(rollout: DifferentiableRollout, log: RobotLog, theta0=None, pro
         theta, pullback = jax.vjp(rollout.to_theta, z)
         loss, g_theta = rollout.value_and_grad(theta, batch)
         (g_z,) = pullback(g_theta)
-        rollouts += len(batch.weight)
+        rollouts += (1 + len(theta)) * len(batch.weight)  # the primal and one tangent per parameter, as LM counts
         history.append({"step": step, "rollouts": rollouts, "wall_s": time.perf_counter() - t0, "loss": float(loss),
                         "theta": np.asarray(theta).tolist()})
         _say_step(progress, "Adam", history[-1], cfg.steps)

@@ -73,6 +73,8 @@ def test_gradient_fit_recovers_the_hidden_wheel_radius(rollout, logs):
     # every step saw all logs: the result is the path's lowest point, with its own theta
     best = min(fit.history, key=lambda h: h["loss"])
     assert fit.loss == best["loss"] and fit.theta.tolist() == best["theta"], fit.history
+    # a step over every log simulates each once and once more per parameter (its JVP tangent), as LM counts
+    assert [h["rollouts"] for h in fit.history[:2]] == [2 * len(logs), 4 * len(logs)]
 
 
 def test_gradient_matches_central_finite_differences_on_straight_drives(rollout, logs):
