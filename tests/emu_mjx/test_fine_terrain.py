@@ -235,8 +235,8 @@ def test_mjx_agrees_with_native_on_rubble_teleports(rubble_runs):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 17: after an action on rubble (the auto 2 cm field) MJX (float32) and "
-                   "native MuJoCo differ by more than 1 cm / 1 degree in 8 of 16 runs (all within 1.4 cm, yaw up to "
-                   "3.6 degrees); native MuJoCo on the 1 cm field is no closer to itself shifted by 0.1 mm "
+                   "native MuJoCo differ by more than 1 cm / 1 degree in 9 of 16 runs (all within 2.3 cm, yaw up to "
+                   "3.9 degrees, since the drop change of 1079392; before 8 of 16); native MuJoCo on the 1 cm field is no closer to itself shifted by 0.1 mm "
                    "(docs/decisions.md, Fine terrain)")
 def test_mjx_agrees_with_native_on_rubble_actions(rubble_runs):
     (_, a1), (_, b1) = rubble_runs
