@@ -170,7 +170,7 @@ def _actuators(params: RobotParams) -> str:
     # and MJX and MuJoCo differ in the implicit derivative of a clamped actuator.
     return "\n".join(
         f'    <velocity name="motor_{n}" joint="wheel_{n}" kv="{params.motor_kv:.6g}"/>'
-        for n in ("fl", "fr", "rl", "rr")
+        for n, _, _ in WHEEL_CORNERS
     )
 
 
@@ -284,7 +284,7 @@ def _no_midphase(xml: str) -> str:
 
 def collider_names(params: RobotParams) -> list[str]:
     """Geom names of the terrain colliders: wheels FL, FR, RL, RR, then the belly spheres."""
-    return [f"wheel_{w}" for w in ("fl", "fr", "rl", "rr")] + [f"belly{b}" for b in range(len(params.belly_spheres))]
+    return [f"wheel_{w}" for w, _, _ in WHEEL_CORNERS] + [f"belly{b}" for b in range(len(params.belly_spheres))]
 
 
 def collider_ids(model, params: RobotParams) -> np.ndarray:

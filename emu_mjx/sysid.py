@@ -485,9 +485,10 @@ def fit_gradient(rollout: DifferentiableRollout, log: RobotLog, theta0=None, pro
     opt = optax.adam(optax.cosine_decay_schedule(cfg.learning_rate, cfg.steps, alpha=0.05))
     state = opt.init(z)
     history, t0, rollouts = [], time.perf_counter(), 0
-    subsets = _subsets(len(log), cfg)
+    subsets, every_log = _subsets(len(log), cfg), True
     for step in range(cfg.steps):
         rows = next(subsets)
+        every_log &= rows is None
         batch = full if rows is None else log_batch(log, rollout.robot, rollout.physics, rows)
         theta, pullback = jax.vjp(rollout.to_theta, z)
         loss, g_theta = rollout.value_and_grad(theta, batch)
@@ -503,7 +504,7 @@ def fit_gradient(rollout: DifferentiableRollout, log: RobotLog, theta0=None, pro
     final = float(np.asarray(rollout.population_loss(theta[None], full))[0])
     history.append({"step": cfg.steps, "rollouts": rollouts + len(full.weight), "wall_s": time.perf_counter() - t0,
                     "loss": final, "theta": theta.tolist()})
-    if not cfg.batch or cfg.batch >= len(log):
+    if every_log:
         # every step's loss was over all logs: keep the lowest point of the path, as CEM keeps its best draw
         # (a rough loss lets Adam's fixed-size steps overshoot after a good first one)
         best = min((h for h in history if np.isfinite(h["loss"])), key=lambda h: h["loss"], default=history[-1])
