@@ -596,6 +596,8 @@ def fit_and_compare(rollout: DifferentiableRollout, log: RobotLog, lm_steps: int
     """(fits, the one with the lowest final loss over every log): optax Adam
     (`fit_gradient`, the rollout's `steps`), then, where their step counts are > 0,
     Levenberg-Marquardt and the cross-entropy method on the same logs and loss."""
+    if lm_steps < 0 or cem_steps < 0:
+        raise ValueError(f"fit_and_compare: lm_steps, cem_steps: expected >= 0, got {lm_steps}, {cem_steps}")
     fits = [fit_gradient(rollout, log, progress=progress)]
     for steps, fit in ((lm_steps, fit_levenberg_marquardt), (cem_steps, fit_cem)):
         if steps:

@@ -264,6 +264,8 @@ def run_sysid(args: argparse.Namespace) -> int:
         identifiability,
     )
 
+    if args.lm_steps < 0:  # before any fit runs, naming the flag
+        raise ValueError(f"--lm-steps: expected >= 0 iterations, got {args.lm_steps}")
     log = read_log_dir(args.logs)
     cfg = SysidConfig(params=tuple(p for p in args.params.split(",") if p), steps=args.steps,
                       learning_rate=args.learning_rate, batch=args.batch)

@@ -236,6 +236,7 @@ def _bad_inputs(tmp: str) -> list[tuple[list[str], str]]:
         (["console", "--port", "99999"], "--port"),
         (["pipeline", "--human", j("no_such_folder"), "--out", j("p")], "--human"),
         (["instruct", "--terrains", "1", "--out", j("i")], "--seed"),
+        (["sysid", "--logs", j("no_such_logs"), "--lm-steps", "-1"], "--lm-steps"),
     ]
 
 
