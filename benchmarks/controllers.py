@@ -15,13 +15,19 @@ The map A* planning on MJX (a GPU's figure; `cloning.evaluate.MapAStar` with
 ``backend="mjx"``) is a section of its own, and the process is then NOT pinned (the
 option is read from the command line before anything is imported):
 
-    .venv/bin/python benchmarks/controllers.py --run out/cpu400_500 --map-astar-backend mjx [--map-astar-chunk 128]
+    .venv/bin/python benchmarks/controllers.py --run out/cpu400_500 --map-astar-backend mjx \
+        [--map-astar-batch-nodes 16,32,64] [--map-astar-decisions 8] [--map-astar-episodes 16]
 
 times only that controller, on the same observations and decisions as the native row,
-after one untimed first decision whose wall time (the compile) is printed apart; every
-backend call is one chunk of ``--map-astar-chunk`` rollouts (default 128 = 16 nodes x 8
-actions, one search batch), so one program is compiled. ``--map-astar-ladder 0.4:6``
-shrinks the search (a quick check on a CPU; not the controller's figure).
+after one untimed first decision whose wall time (the compile) is printed apart, once per
+K (``--map-astar-batch-nodes``: nodes each search expands per backend call; the
+oracle's is 16), with node expansions per decision and ms per search round (a GPU call
+costs about the same at any small batch, so the rounds set the time). Every backend
+call is one chunk of ``--map-astar-chunk`` rollouts (default 8 K, one search batch), so
+one program is compiled per K. ``--map-astar-episodes N`` also drives N held-out
+episodes per K, the N robots planning together (chunk 8 K N): successes show what a K
+costs the controller. ``--map-astar-ladder 0.4:6`` shrinks the search (a quick check on
+a CPU; not the controller's figure).
 """
 
 from __future__ import annotations
@@ -64,7 +70,13 @@ def main(argv=None):
     ap.add_argument("--no-planners", action="store_true", help="leave out the map A* and the oracle")
     ap.add_argument("--map-astar-backend", choices=("native", "mjx"), default="native",
                     help="mjx: time only the map A* planning on MJX, unpinned (module docstring)")
-    ap.add_argument("--map-astar-chunk", type=int, default=128, help="mjx: rollouts per backend call")
+    ap.add_argument("--map-astar-chunk", type=int, default=0,
+                    help="mjx: rollouts per backend call (0: 8 K per robot, one search batch)")
+    ap.add_argument("--map-astar-batch-nodes", default="16",
+                    help="mjx: comma list of K, nodes each search expands per backend call, timed side by side")
+    ap.add_argument("--map-astar-decisions", type=int, default=3, help="mjx: decisions timed per K")
+    ap.add_argument("--map-astar-episodes", type=int, default=0,
+                    help="mjx: also run this many held-out episodes per K, the robots planning together")
     ap.add_argument("--map-astar-ladder", default=None,
                     help="mjx: the search ladder as DIST:BUDGET,... (default: the oracle's, 1.0:150,0.4:50)")
     args = ap.parse_args(argv)
@@ -87,45 +99,86 @@ def main(argv=None):
 
 
 def _map_astar_mjx(args):
-    """The map A*'s per-decision time planning on MJX (module docstring); prints a row and a JSON line."""
-    import dataclasses
-
+    """The map A*'s per-decision time planning on MJX (module docstring), one row per
+    ``--map-astar-batch-nodes`` K side by side; with ``--map-astar-episodes N`` also N
+    held-out episodes per K, the N robots planning together. Prints rows and a JSON line."""
     import jax
 
     from cloning.app import compare
     from cloning.evaluate.cloned import make_sensor
     from cloning.evaluate.harness import EpisodeConfig, run_episodes
-    from cloning.evaluate.map_astar import MapAStar
     from emu_mjx import build_terrain, make_backend, random_sequence_specs
-    from search.oracle import OracleConfig
 
     pcfg, _ = compare._read_run(os.path.abspath(args.run), examples=False)
-    terrains = [build_terrain(s) for s in random_sequence_specs(1, pcfg.eval_seed)]
-    oracle = OracleConfig(chunk=args.map_astar_chunk)
-    if args.map_astar_ladder:
-        oracle = dataclasses.replace(oracle, ladder=tuple((float(d), int(b)) for d, b in
-                                                          (r.split(":") for r in args.map_astar_ladder.split(","))))
-    ctl = MapAStar(oracle=oracle, backend="mjx", name="A* on its map (flat unknown), MJX")
-    n = compare.PLANNER_TIMING_CYCLES
+    n_ep = args.map_astar_episodes
+    terrains = [build_terrain(s) for s in random_sequence_specs(max(1, n_ep), pcfg.eval_seed)]
+    n = args.map_astar_decisions
     rec = compare._Recorder()  # the native row's observations: an Always Forward drive over terrain 0
     run_episodes(rec, make_backend("native", terrains[:1]), [0], EpisodeConfig(step_budget=max(args.cycles, n),
                                                                                seed=pcfg.eval_seed),
                  sense=make_sensor(terrains[:1], cell=pcfg.sensor_cell, seed=pcfg.eval_seed))
     obs = rec.observations[:n]
-    t0 = time.perf_counter()
-    ctl.act(ctl.reset(1), obs[0])
-    first_s = time.perf_counter() - t0
-    t = compare.decision_times(ctl, obs)
     device = gpu_name() or f"CPU {cpu_name()}"
     cores = len(os.sched_getaffinity(0))
-    print(f"device: {device} (JAX {jax.__version__}, {jax.devices()[0].platform}), {cores} CPU cores; run {args.run}")
-    print(f"search: ladder {list(oracle.ladder)}, {oracle.chunk} rollouts per backend call; "
-          f"first decision (compile) {first_s:.1f} s")
-    print(f"{'controller':<62}{'p50 ms':>10}{'p90 ms':>10}{'n':>5}")
-    print(f"{ctl.name:<62}{t['p50_ms']:>10.2f}{t['p90_ms']:>10.2f}{t['n']:>5}")
+    print(f"device: {device} (JAX {jax.__version__}, {jax.devices()[0].platform}), {cores} CPU cores; run {args.run}",
+          flush=True)
+    rows = []
+    for k in [int(v) for v in args.map_astar_batch_nodes.split(",") if v]:
+        ctl = _map_astar(args, k, args.map_astar_chunk or 8 * k)
+        row = {"batch_nodes": k, "chunk": ctl.oracle.chunk, "search": ctl.oracle.to_dict(), **_decisions(ctl, obs)}
+        if n_ep:
+            ep = _map_astar(args, k, args.map_astar_chunk or 8 * k * n_ep)
+            t0 = time.perf_counter()
+            r = run_episodes(ep, make_backend("native", terrains[:n_ep]), np.arange(n_ep),
+                             EpisodeConfig(step_budget=pcfg.step_budget, seed=pcfg.eval_seed),
+                             sense=make_sensor(terrains[:n_ep], cell=pcfg.sensor_cell, seed=pcfg.eval_seed))
+            row.update(episodes=n_ep, successes=r.successes, episode_cycles=int(np.max(r.steps)),
+                       episodes_wall_s=round(time.perf_counter() - t0, 1))
+        rows.append(row)
+        print({k_: v for k_, v in row.items() if k_ != "search"}, flush=True)
+    print(f"{'K':>4}{'chunk':>7}{'first s':>9}{'p50 ms':>10}{'p90 ms':>10}{'expansions':>12}{'ms/round':>10}"
+          f"{'n':>4}{'episodes':>10}{'goal':>6}{'wall s':>8}")
+    for r in rows:
+        print(f"{r['batch_nodes']:>4}{r['chunk']:>7}{r['first_decision_s']:>9.1f}{r['p50_ms']:>10.1f}{r['p90_ms']:>10.1f}"
+              f"{r['mean_expansions']:>12.1f}{r['ms_per_round']:>10.1f}{r['n']:>4}{r.get('episodes', 0):>10}"
+              f"{r.get('successes', '-'):>6}{r.get('episodes_wall_s', '-'):>8}")
     print("JSON " + json.dumps({"benchmark": "controllers", "section": "map_astar_mjx", "device": device,
-                                "cpu_cores": cores, "run": args.run, "search": oracle.to_dict(),
-                                "first_decision_s": first_s, "results": {ctl.name: t}}))
+                                "cpu_cores": cores, "run": args.run, "rows": rows}))
+
+
+def _map_astar(args, batch_nodes: int, chunk: int):
+    """The MJX map A* with the oracle's search at K = ``batch_nodes``, ``chunk`` rollouts per backend call."""
+    import dataclasses
+
+    from cloning.evaluate.map_astar import MapAStar
+    from search.oracle import OracleConfig
+
+    base = OracleConfig()
+    oracle = OracleConfig(search=dataclasses.replace(base.search, batch_nodes=batch_nodes), chunk=chunk)
+    if args.map_astar_ladder:
+        oracle = dataclasses.replace(oracle, ladder=tuple((float(d), int(b)) for d, b in
+                                                          (r.split(":") for r in args.map_astar_ladder.split(","))))
+    return MapAStar(oracle=oracle, backend="mjx", name=f"A* on its map (flat unknown), MJX, K={batch_nodes}")
+
+
+def _decisions(ctl, obs) -> dict:
+    """One robot's decisions on `obs` after an untimed first one (its wall time: the compile):
+    p50/p90 ms, node expansions per decision and ms per search round (K nodes at a time)."""
+    t0 = time.perf_counter()
+    ctl.act(ctl.reset(1), obs[0])
+    first = time.perf_counter() - t0
+    state, dt, ex = ctl.reset(1), [], []
+    for o in obs:
+        before = int(state.expansions[0])
+        t0 = time.perf_counter()
+        _, state = ctl.act(state, o)
+        dt.append(time.perf_counter() - t0)
+        ex.append(int(state.expansions[0]) - before)
+    k = ctl.oracle.search.batch_nodes
+    rounds = sum(-(-e // k) for e in ex)
+    ms = np.asarray(dt) * 1e3
+    return {"first_decision_s": round(first, 2), "p50_ms": float(np.median(ms)), "p90_ms": float(np.percentile(ms, 90)),
+            "n": len(ms), "mean_expansions": float(np.mean(ex)), "ms_per_round": float(ms.sum() / max(rounds, 1))}
 
 
 if __name__ == "__main__":

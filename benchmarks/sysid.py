@@ -70,6 +70,7 @@ def speed_rows(batches, params, repeats: int, backend: str, terrains: str) -> li
             rows.append({"what": name, "device": device, "batch": B, "first_call_s": round(first, 2),
                          "seconds": round(t, 4), "rollouts_per_s": round(B / t, 1),
                          "gradient_steps_per_s": round(1 / t, 2) if "gradient" in name else None})
+            print(rows[-1], flush=True)
         if backend == "native":
             from emu_mjx.sim import RestState
             from emu_mjx.sim_native import NativeBackend
@@ -84,7 +85,7 @@ def speed_rows(batches, params, repeats: int, backend: str, terrains: str) -> li
             rows.append({"what": "native forward rollouts", "device": cpu_name(), "batch": B,
                          "first_call_s": round(first, 2), "seconds": round(t, 4), "rollouts_per_s": round(B / t, 1),
                          "gradient_steps_per_s": None})
-        print(rows[-1], flush=True)
+            print(rows[-1], flush=True)
     return rows
 
 
