@@ -16,12 +16,12 @@ The map A* planning on MJX (a GPU's figure; `cloning.evaluate.MapAStar` with
 option is read from the command line before anything is imported):
 
     .venv/bin/python benchmarks/controllers.py --run out/cpu400_500 --map-astar-backend mjx \
-        [--map-astar-batch-nodes 16,32,64] [--map-astar-decisions 8] [--map-astar-episodes 16]
+        [--map-astar-batch-nodes 16,32] [--map-astar-weights 1,2] [--map-astar-decisions 8] [--map-astar-episodes 16]
 
 times only that controller, on the same observations and decisions as the native row,
 after one untimed first decision whose wall time (the compile) is printed apart, once per
 K (``--map-astar-batch-nodes``: nodes each search expands per backend call; the
-oracle's is 16), with node expansions per decision and ms per search round (a GPU call
+oracle's is 16) and heuristic weight (``--map-astar-weights``; the oracle's is 1), with node expansions per decision and ms per search round (a GPU call
 costs about the same at any small batch, so the rounds set the time). Every backend
 call is one chunk of ``--map-astar-chunk`` rollouts (default 8 K, one search batch), so
 one program is compiled per K. ``--map-astar-episodes N`` also drives N held-out
@@ -74,6 +74,8 @@ def main(argv=None):
                     help="mjx: rollouts per backend call (0: 8 K per robot, one search batch)")
     ap.add_argument("--map-astar-batch-nodes", default="16",
                     help="mjx: comma list of K, nodes each search expands per backend call, timed side by side")
+    ap.add_argument("--map-astar-weights", default="1",
+                    help="mjx: comma list of heuristic weights w of the weighted A* (the oracle's: 1), crossed with K")
     ap.add_argument("--map-astar-decisions", type=int, default=3, help="mjx: decisions timed per K")
     ap.add_argument("--map-astar-episodes", type=int, default=0,
                     help="mjx: also run this many held-out episodes per K, the robots planning together")
@@ -123,11 +125,14 @@ def _map_astar_mjx(args):
     print(f"device: {device} (JAX {jax.__version__}, {jax.devices()[0].platform}), {cores} CPU cores; run {args.run}",
           flush=True)
     rows = []
-    for k in [int(v) for v in args.map_astar_batch_nodes.split(",") if v]:
-        ctl = _map_astar(args, k, args.map_astar_chunk or 8 * k)
-        row = {"batch_nodes": k, "chunk": ctl.oracle.chunk, "search": ctl.oracle.to_dict(), **_decisions(ctl, obs)}
+    variants = [(int(k), float(w)) for k in args.map_astar_batch_nodes.split(",") if k
+                for w in args.map_astar_weights.split(",") if w]
+    for k, w in variants:
+        ctl = _map_astar(args, k, w, args.map_astar_chunk or 8 * k)
+        row = {"batch_nodes": k, "heuristic_weight": w, "chunk": ctl.oracle.chunk, "search": ctl.oracle.to_dict(),
+               **_decisions(ctl, obs)}
         if n_ep:
-            ep = _map_astar(args, k, args.map_astar_chunk or 8 * k * n_ep)
+            ep = _map_astar(args, k, w, args.map_astar_chunk or 8 * k * n_ep)
             t0 = time.perf_counter()
             r = run_episodes(ep, make_backend("native", terrains[:n_ep]), np.arange(n_ep),
                              EpisodeConfig(step_budget=pcfg.step_budget, seed=pcfg.eval_seed),
@@ -136,29 +141,31 @@ def _map_astar_mjx(args):
                        episodes_wall_s=round(time.perf_counter() - t0, 1))
         rows.append(row)
         print({k_: v for k_, v in row.items() if k_ != "search"}, flush=True)
-    print(f"{'K':>4}{'chunk':>7}{'first s':>9}{'p50 ms':>10}{'p90 ms':>10}{'expansions':>12}{'ms/round':>10}"
+    print(f"{'K':>4}{'w':>5}{'chunk':>7}{'first s':>9}{'p50 ms':>10}{'p90 ms':>10}{'expansions':>12}{'ms/round':>10}"
           f"{'n':>4}{'episodes':>10}{'goal':>6}{'wall s':>8}")
     for r in rows:
-        print(f"{r['batch_nodes']:>4}{r['chunk']:>7}{r['first_decision_s']:>9.1f}{r['p50_ms']:>10.1f}{r['p90_ms']:>10.1f}"
+        print(f"{r['batch_nodes']:>4}{r['heuristic_weight']:>5.1f}{r['chunk']:>7}{r['first_decision_s']:>9.1f}{r['p50_ms']:>10.1f}{r['p90_ms']:>10.1f}"
               f"{r['mean_expansions']:>12.1f}{r['ms_per_round']:>10.1f}{r['n']:>4}{r.get('episodes', 0):>10}"
               f"{r.get('successes', '-'):>6}{r.get('episodes_wall_s', '-'):>8}")
     print("JSON " + json.dumps({"benchmark": "controllers", "section": "map_astar_mjx", "device": device,
                                 "cpu_cores": cores, "run": args.run, "rows": rows}))
 
 
-def _map_astar(args, batch_nodes: int, chunk: int):
-    """The MJX map A* with the oracle's search at K = ``batch_nodes``, ``chunk`` rollouts per backend call."""
+def _map_astar(args, batch_nodes: int, weight: float, chunk: int):
+    """The MJX map A* with the oracle's search at K = ``batch_nodes`` and heuristic weight
+    ``weight``, ``chunk`` rollouts per backend call."""
     import dataclasses
 
     from cloning.evaluate.map_astar import MapAStar
     from search.oracle import OracleConfig
 
     base = OracleConfig()
-    oracle = OracleConfig(search=dataclasses.replace(base.search, batch_nodes=batch_nodes), chunk=chunk)
+    oracle = OracleConfig(search=dataclasses.replace(base.search, batch_nodes=batch_nodes, heuristic_weight=weight),
+                          chunk=chunk)
     if args.map_astar_ladder:
         oracle = dataclasses.replace(oracle, ladder=tuple((float(d), int(b)) for d, b in
                                                           (r.split(":") for r in args.map_astar_ladder.split(","))))
-    return MapAStar(oracle=oracle, backend="mjx", name=f"A* on its map (flat unknown), MJX, K={batch_nodes}")
+    return MapAStar(oracle=oracle, backend="mjx", name=f"A* on its map (flat unknown), MJX, K={batch_nodes}, w={weight:g}")
 
 
 def _decisions(ctl, obs) -> dict:

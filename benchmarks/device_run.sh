@@ -32,7 +32,7 @@ for part in ${PARTS:-rollouts features search}; do
         --fit-logs "${SYSID_LOGS:-200}" --fit-steps "${SYSID_STEPS:-40}" --cem-steps "${SYSID_CEM:-20}" ${SYSID_ARGS:-} ;;
     fine) run fine "${FINE_S:-150}" python3 benchmarks/fine_terrain.py --backend mjx --batch "${FINE_BATCH:-8192}" --repeats 2 ;;
     mapastar) run mapastar "${MAPASTAR_S:-150}" python3 benchmarks/controllers.py --run "${MAPASTAR_RUN:-out/cpu400_500}" \
-        --map-astar-backend mjx --map-astar-chunk "${MAPASTAR_CHUNK:-0}" --map-astar-batch-nodes "${MAPASTAR_K:-16}" \
+        --map-astar-backend mjx --map-astar-chunk "${MAPASTAR_CHUNK:-0}" --map-astar-batch-nodes "${MAPASTAR_K:-16}" --map-astar-weights "${MAPASTAR_W:-1}" \
         --map-astar-decisions "${MAPASTAR_DECISIONS:-3}" --map-astar-episodes "${MAPASTAR_EPISODES:-0}" ;;
     full) run full "${FULL_S:-560}" python3 -m cloning.app.cli pipeline --full --out "$out/full" --no-progress ${FULL_ARGS:-} ;;
     evaluation) run evaluation "${EVAL_S:-200}" python3 benchmarks/evaluation.py --no-native --episodes "${EVAL_EPISODES:-500}" \

@@ -8,6 +8,11 @@ a closed form: clamp the sphere centre, in the box frame, to the box's half size
 is what native MuJoCo's own sphere-box routine does, so it is also the closer match to
 the reference backend.
 
+`traced_physics()` is the scope every MJX step function of the project is traced in:
+`sphere_box_contacts()` below, and float32 matrix products at full precision (on Ampere
+and later GPUs JAX's default runs them as TF32, a 10-bit mantissa; docs/decisions.md,
+MJX contacts).
+
 `sphere_box_contacts()` is a context manager that puts `sphere_box_contact` in MJX's
 collision-function table for (sphere, box) pairs while it is open, and puts MJX's own
 routine back when it closes. The table is MJX's (private) module state, read when a step
@@ -40,6 +45,7 @@ __all__ = [
     "require_pinned_mjx",
     "sphere_box_contact",
     "sphere_box_contacts",
+    "traced_physics",
     "sphere_prism_contact",
 ]
 
@@ -303,3 +309,12 @@ def sphere_box_contacts():
             if not _OPEN:
                 for k, orig in entries:
                     table[k] = orig
+
+
+@contextlib.contextmanager
+def traced_physics():
+    """The scope the project's MJX step functions are traced in (module docstring):
+    `sphere_box_contacts()` and ``jax.default_matmul_precision("highest")`` (no TF32 in the
+    contact solver, its Cholesky factorisations or forward-mode tangents through them)."""
+    with sphere_box_contacts(), jax.default_matmul_precision("highest"):
+        yield

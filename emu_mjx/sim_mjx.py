@@ -39,7 +39,7 @@ from emu_mjx.colliders import (
     unpin_geom_frame,
 )
 from emu_mjx.compiled import CompiledCache
-from emu_mjx.mjx_collision import HFIELD_CONTACTS, require_pinned_mjx, sphere_box_contacts
+from emu_mjx.mjx_collision import HFIELD_CONTACTS, require_pinned_mjx, traced_physics
 from emu_mjx.robot import RobotParams
 from emu_mjx.scene import (
     PhysicsParams,
@@ -188,7 +188,7 @@ class MjxBackend(Backend):
         def one(blocks, origin, qpos0, qvel0, targets, friction_scale):
             # This body runs while JAX traces it (each retrace too): the exact sphere-box
             # contact is in MJX's collision table exactly then, and for this thread only.
-            with sphere_box_contacts():
+            with traced_physics():
                 friction = base_friction.at[cids, 0].multiply(friction_scale)
                 mr = m.replace(geom_friction=friction)
                 d = mjx.make_data(mr).replace(qpos=qpos0, qvel=qvel0)
@@ -220,7 +220,7 @@ class MjxBackend(Backend):
         field = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, "terrain")
 
         def one(terrain, origins, k, qpos0, qvel0, targets, friction_scale):
-            with sphere_box_contacts():  # as in _make_one
+            with traced_physics():  # as in _make_one
                 mr = m.replace(geom_friction=base_friction.at[cids, 0].multiply(friction_scale))
                 if not boxes:
                     mr = mr.replace(geom_pos=mr.geom_pos.at[field].set(terrain[0][k]))

@@ -53,7 +53,7 @@ import numpy as np
 from mujoco import mjx
 
 from emu_mjx.compiled import CompiledCache
-from emu_mjx.mjx_collision import require_pinned_mjx, sphere_box_contacts
+from emu_mjx.mjx_collision import require_pinned_mjx, traced_physics
 from emu_mjx.robot import ATOMIC_ACTIONS, RobotParams
 from emu_mjx.robot_logs import RobotLog, pose6_from_qpos, qpos_from_pose6
 from emu_mjx.scene import (
@@ -359,7 +359,7 @@ class DifferentiableRollout:
 
     def predict(self, theta, batch: LogBatch):
         """(B, K + 1, 6) predicted intermediate and end poses at parameters theta (P,)."""
-        with sphere_box_contacts(), _lapack_free_cholesky():  # the exact sphere-box contact while traced
+        with traced_physics(), _lapack_free_cholesky():  # the exact sphere-box contact while traced
             m = substitute(self.model, self.robot, self._ids, self.config.params, theta)
             one = lambda k, q, tg, ms: self._one(m, self._blocks[k], self._origins[k], q, tg, ms)  # noqa: E731
             return jax.vmap(one)(batch.terrain_index, batch.qpos0, batch.targets, batch.mid_step)

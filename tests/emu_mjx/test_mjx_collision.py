@@ -151,6 +151,46 @@ def test_mjx_backend_traces_with_exact_contact(monkeypatch):
     assert _entry() is sphere_convex
 
 
+def _dot_precisions(jaxpr) -> list:
+    """The precision of every dot_general in a closed jaxpr and its sub-jaxprs (scan, cond, jit)."""
+    out = []
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "dot_general":
+            out.append(eqn.params.get("precision"))
+        for v in eqn.params.values():
+            for sub in v if isinstance(v, (tuple, list)) else (v,):
+                inner = getattr(sub, "jaxpr", None)
+                if inner is not None:
+                    out += _dot_precisions(inner if hasattr(inner, "eqns") else sub.jaxpr)
+    return out
+
+
+def test_backend_and_sysid_rollouts_trace_full_precision_matmuls():
+    """Every matrix product of the MJX backend's step and of the differentiable rollout's
+    forward-mode loss is traced at HIGHEST precision (no TF32 on a GPU); a plain MJX step
+    traced outside the scope keeps JAX's default."""
+    from emu_mjx import PhysicsParams, RobotParams
+    from emu_mjx.sysid import DifferentiableRollout, SysidConfig, log_batch
+    from emu_mjx.reality import drive_logs, hidden_reality
+
+    highest = (jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)
+    be = make_backend("mjx", [build_terrain(flat_spec())])
+    qpos0 = np.asarray(be.mj_model.qpos0, np.float32)
+    closed = jax.make_jaxpr(be.action_fn())(be._blocks[0], be._origins[0], qpos0, np.zeros(10, np.float32),
+                                            np.array([3.0, 3.0], np.float32), np.float32(1.0))
+    backend_dots = _dot_precisions(closed.jaxpr)
+    assert backend_dots and all(p == highest for p in backend_dots)
+
+    log = drive_logs(hidden_reality(0, perturb=("motor_torque",)), [flat_spec()], 2, seed=0)
+    ro = DifferentiableRollout(log.terrains, RobotParams(), PhysicsParams(), SysidConfig(params=("motor_torque",)))
+    batch = log_batch(log, ro.robot, ro.physics)
+    loss_dots = _dot_precisions(jax.make_jaxpr(ro.loss)(ro.nominal, batch).jaxpr)
+    assert loss_dots and all(p == highest for p in loss_dots)
+
+    plain = jax.make_jaxpr(mjx.step)(be.model, mjx.make_data(be.model)).jaxpr
+    assert any(p != highest for p in _dot_precisions(plain))
+
+
 def test_nested_scopes_patch_once_and_restore_at_the_outermost_exit():
     with sphere_box_contacts():
         patched = _entry()
