@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import time
 
@@ -51,7 +52,8 @@ class CompareConfig:
     """What `emu compare` runs (module docstring). learners: of `LEARNER_LABELS`;
     extractors: feature sets the learners are trained on; stuck_variants: the Robot Stuck
     rule on and/or off for them; map_unknown: the map A*'s rule for unknown cells;
-    map_astar_backend: where the map A* runs its rollouts ("native" or "mjx": a GPU's)."""
+    map_astar_backend: where the map A* runs its rollouts ("native" or "mjx": a GPU's);
+    map_astar_weight: the heuristic weight w of its weighted A* searches (the oracle's: 1)."""
 
     run_dir: str
     out_dir: str
@@ -63,6 +65,7 @@ class CompareConfig:
     map_astar_episodes: int = 0
     map_unknown: str = "flat"
     map_astar_backend: str = "native"
+    map_astar_weight: float = 1.0
     oracle_episodes: int = 0
     timing_cycles: int = 20
 
@@ -72,6 +75,9 @@ class CompareConfig:
             raise ValueError(f"--learners: unknown {bad}; expected some of {', '.join(LEARNER_LABELS)}")
         if self.map_astar_backend not in ("native", "mjx"):
             raise ValueError(f"--map-astar-backend: expected native or mjx, got {self.map_astar_backend!r}")
+        w = self.map_astar_weight
+        if not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 1):
+            raise ValueError(f"--map-astar-weight: expected a number >= 1, got {w!r}")
         for name in ("episodes", "map_astar_episodes", "oracle_episodes", "timing_cycles"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < (1 if name == "episodes" else 0):
@@ -141,7 +147,7 @@ def _learners(cfg: CompareConfig, pcfg, table) -> list[_Entry]:
     from cloning.learn.dataset import examples
 
     out = []
-    for ex in cfg.extractors:
+    for ex in cfg.extractors if cfg.learners else ():  # no learners: no examples read (run_compare's table is None)
         X, y, _ = examples(table, ex)
         for kind in cfg.learners:
             model, took, size = _fit(kind, X, y)
@@ -184,7 +190,7 @@ def _controllers(cfg: CompareConfig, pcfg, table, backend) -> list[_Entry]:
     from cloning.evaluate.controllers import AlwaysForward
     from cloning.evaluate.map_astar import MapAStar, MapConfig
     from search.default_mdp import DefaultMDP
-    from search.oracle import AStarOracle
+    from search.oracle import AStarOracle, OracleConfig
 
     out = [_Entry(AlwaysForward(), cfg.episodes, {"kind": "baseline"}),
            _Entry(DefaultMDP(), cfg.episodes, {"kind": "baseline", **dataclasses.asdict(DefaultMDP())})]
@@ -193,8 +199,11 @@ def _controllers(cfg: CompareConfig, pcfg, table, backend) -> list[_Entry]:
     out += _learners(cfg, pcfg, table)
     if cfg.map_astar_episodes:
         mjx = cfg.map_astar_backend == "mjx"
-        m = MapAStar(map=MapConfig(unknown=cfg.map_unknown), backend=cfg.map_astar_backend,
-                     name=f"A* on its map ({cfg.map_unknown} unknown{', MJX' if mjx else ''})")
+        w = float(cfg.map_astar_weight)
+        search = dataclasses.replace(OracleConfig().search, heuristic_weight=w)
+        m = MapAStar(map=MapConfig(unknown=cfg.map_unknown), oracle=OracleConfig(search=search),
+                     backend=cfg.map_astar_backend,
+                     name=f"A* on its map ({cfg.map_unknown} unknown{', MJX' if mjx else ''}{f', w={w:g}' if w != 1 else ''})")
         out.append(_Entry(m, min(cfg.map_astar_episodes, cfg.episodes),
                           {"kind": "map_astar", "map": m.map.to_dict(), "search": m.oracle.to_dict(),
                            **({"backend": "mjx"} if mjx else {})}))  # native keys as before: cached episodes hold
@@ -436,6 +445,8 @@ def add_compare_arguments(p) -> None:
                    help="the map A*'s rule for unknown cells")
     p.add_argument("--map-astar-backend", choices=("native", "mjx"), default="native",
                    help="where the map A* runs its rollouts (mjx: on the GPU)")
+    p.add_argument("--map-astar-weight", type=float, default=1.0,
+                   help="heuristic weight w >= 1 of the map A*'s weighted A* searches (the oracle's: 1)")
     p.add_argument("--oracle-episodes", type=int, default=0, help="episodes of the A* oracle (true terrain)")
     p.add_argument("--timing-cycles", type=int, default=20,
                    help="decisions timed per controller on one core (3 for the planners; 0: no timing)")
@@ -455,6 +466,7 @@ def run_compare(args) -> int:
                         stuck_variants={"both": (True, False), "on": (True,), "off": (False,)}[args.stuck],
                         clones=not args.no_clones, map_astar_episodes=args.map_astar_episodes,
                         map_unknown=args.map_unknown, map_astar_backend=args.map_astar_backend,
+                        map_astar_weight=args.map_astar_weight,
                         oracle_episodes=args.oracle_episodes,
                         timing_cycles=args.timing_cycles)
     os.makedirs(cfg.out_dir, exist_ok=True)

@@ -11,6 +11,7 @@ from cloning.app.cli import build_parser
 from cloning.app.compare import CompareConfig, _markdown, compare_chart, holm_table
 from cloning.evaluate.harness import EpisodeResults
 from cloning.evaluate.stats import holm
+from search.oracle import OracleConfig as AStarOracleConfig
 
 
 def test_holm_matches_a_hand_computed_reference():
@@ -76,12 +77,31 @@ def test_table_and_figure(results, tmp_path):
 def test_command_line():
     args = build_parser().parse_args(["compare", "--run", "r", "--episodes", "7", "--learners", "svm,mlp",
                                       "--map-astar-episodes", "3", "--map-unknown", "pessimistic",
-                                      "--map-astar-backend", "mjx"])
+                                      "--map-astar-backend", "mjx", "--map-astar-weight", "2"])
     assert (args.episodes, args.learners, args.map_astar_episodes, args.map_unknown,
-            args.map_astar_backend) == (7, "svm,mlp", 3, "pessimistic", "mjx")
+            args.map_astar_backend, args.map_astar_weight) == (7, "svm,mlp", 3, "pessimistic", "mjx", 2.0)
     with pytest.raises(ValueError, match="--map-astar-backend"):
         CompareConfig("r", "o", map_astar_backend="gpu")
+    with pytest.raises(ValueError, match="--map-astar-weight"):
+        CompareConfig("r", "o", map_astar_weight=0.5)
     with pytest.raises(ValueError, match="--learners"):
         CompareConfig("r", "o", learners=("lwr",))
     with pytest.raises(ValueError, match="--episodes"):
         CompareConfig("r", "o", episodes=0)
+
+
+def test_map_astar_weight_reaches_its_searches_and_episode_key():
+    """--map-astar-weight sets the map A*'s weighted A* (its name and cached-episode key
+    say so); the default keeps the oracle's search and the name and key of before."""
+    from cloning.app.compare import _controllers
+    from cloning.app.pipeline import PipelineConfig
+
+    def map_entry(w):
+        cfg = CompareConfig("r", "o", learners=(), clones=False, map_astar_episodes=2, map_astar_weight=w)
+        return [e for e in _controllers(cfg, PipelineConfig(), None, None) if e.info["kind"] == "map_astar"][0]
+
+    plain, weighted = map_entry(1.0), map_entry(2.0)
+    assert plain.controller.oracle.search.heuristic_weight == 1.0 and plain.controller.name == "A* on its map (flat unknown)"
+    assert weighted.controller.oracle.search.heuristic_weight == 2.0
+    assert weighted.info["search"]["search"]["heuristic_weight"] == 2.0 and "w=2" in weighted.controller.name
+    assert plain.info["search"] == AStarOracleConfig().to_dict()
