@@ -51,6 +51,11 @@ BLOCK_HALF_HEIGHT = 0.5
 SUNK_Z = -1.0 - BLOCK_HALF_HEIGHT
 MAX_BLOCK_HEIGHT = 2 * BLOCK_HALF_HEIGHT - 0.05
 TERRAIN_FRICTION = 0.1  # MuJoCo takes the larger of the two geoms' friction: the robot's.
+# Constraint-solver iterations at least on a height field (docs/decisions.md, Fine terrain):
+# with 10-30 contacts per step the 4 that block fields need leave the solver unconverged,
+# and MJX and native MuJoCo then end an action on rubble apart (7 of 16 within 1 cm and 1
+# degree at 4 iterations, 13 at 5, 15 at 6, 16 at 8 and at 30).
+HFIELD_SOLVER_ITERATIONS = 8
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,7 +66,8 @@ class PhysicsParams:
       timestep: physics time step (s).
       drive_time: how long an atomic action drives the wheels (s); the paper's 1 s.
       settle_time: how long the robot stands with wheels braked after an action (s).
-      iterations: constraint-solver iterations.
+      iterations: constraint-solver iterations (on a height field at least
+        `HFIELD_SOLVER_ITERATIONS`).
       ls_iterations: line-search iterations of the Newton solver.
       friction_jitter: per-run friction is friction * U(1 - j, 1 + j).
       motor_gain_jitter: per-run, per-side wheel-speed gain is U(1 - j, 1 + j).
@@ -267,7 +273,10 @@ def hfield_scene_xml(params: RobotParams, physics: PhysicsParams, nrow: int, nco
                      size: tuple[float, float, float, float]) -> str:
     """The robot over one height field (`emu_mjx.colliders.HFieldLayout`, elevations laid
     per run in hfield_data), named "terrain"; it pairs with every collider (bit 1), the
-    floor with none (the field has a flat margin around the grid)."""
+    floor with none (the field has a flat margin around the grid). The solver runs at least
+    `HFIELD_SOLVER_ITERATIONS` iterations, whatever `physics.iterations` says (both
+    backends build their height-field scene here)."""
+    physics = dataclasses.replace(physics, iterations=max(physics.iterations, HFIELD_SOLVER_ITERATIONS))
     hf = (f'  <asset><hfield name="terrain" nrow="{int(nrow)}" ncol="{int(ncol)}" size="{_f(*size)}"/></asset>\n'
           '  <worldbody>')
     elems = [f'    <geom name="terrain" type="hfield" hfield="terrain" contype="2" conaffinity="0" '

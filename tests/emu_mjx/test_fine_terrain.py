@@ -22,6 +22,7 @@ from emu_mjx.colliders import (
     merge_boxes,
     row_runs,
 )
+from emu_mjx.scene import HFIELD_SOLVER_ITERATIONS
 from emu_mjx.sim import TerrainBatch
 from emu_mjx.terrain import field_blocks, rubble_heights
 
@@ -224,6 +225,7 @@ def rubble_runs():
     poses, keys = _poses(B, 0, (0.6, 2.4)), jax.random.split(jax.random.PRNGKey(0), B)
     nat, mjx = make_backend("native", [rubble]), make_backend("mjx", [rubble])
     assert nat.representation == mjx.representation == "hfield" and nat.hfield_stride == mjx.hfield_stride == 2
+    assert nat.model.opt.iterations == mjx.mj_model.opt.iterations == HFIELD_SOLVER_ITERATIONS > nat.physics.iterations
     return _runs(nat, poses, keys), _runs(mjx, poses, keys)
 
 
@@ -234,11 +236,10 @@ def test_mjx_agrees_with_native_on_rubble_teleports(rubble_runs):
     np.testing.assert_array_equal(a1.outcome, b1.outcome)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 17: after an action on rubble (the auto 2 cm field) MJX (float32) and "
-                   "native MuJoCo differ by more than 1 cm / 1 degree in 9 of 16 runs (all within 2.3 cm, yaw up to "
-                   "3.9 degrees, since the drop change of 1079392; before 8 of 16); native MuJoCo on the 1 cm field is no closer to itself shifted by 0.1 mm "
-                   "(docs/decisions.md, Fine terrain)")
 def test_mjx_agrees_with_native_on_rubble_actions(rubble_runs):
+    """After an action (1 s drive, 0.5 s braked) on the default rubble field, within the
+    block parity bound: both solvers converge there at `HFIELD_SOLVER_ITERATIONS` (at the
+    block fields' 4 iterations 7 of these 16 runs were within it; docs/decisions.md)."""
     (_, a1), (_, b1) = rubble_runs
     dpos, dyaw = _gaps(a1, b1)
     assert ((dpos < 0.01) & (dyaw < 1.0)).mean() >= 0.75, (dpos, dyaw)
