@@ -170,8 +170,8 @@ def test_backend_and_sysid_rollouts_trace_full_precision_matmuls():
     forward-mode loss is traced at HIGHEST precision (no TF32 on a GPU); a plain MJX step
     traced outside the scope keeps JAX's default."""
     from emu_mjx import PhysicsParams, RobotParams
-    from emu_mjx.sysid import DifferentiableRollout, SysidConfig, log_batch
     from emu_mjx.reality import drive_logs, hidden_reality
+    from emu_mjx.sysid import DifferentiableRollout, SysidConfig, log_batch
 
     highest = (jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)
     be = make_backend("mjx", [build_terrain(flat_spec())])
