@@ -170,22 +170,20 @@ def _map_astar(args, batch_nodes: int, weight: float, chunk: int):
 
 def _decisions(ctl, obs) -> dict:
     """One robot's decisions on `obs` after an untimed first one (its wall time: the compile):
-    p50/p90 ms, node expansions per decision and ms per search round (K nodes at a time)."""
+    `compare.decision_times`, node expansions per decision and ms per search round (K nodes
+    at a time)."""
+    from cloning.app import compare
+
     t0 = time.perf_counter()
     ctl.act(ctl.reset(1), obs[0])
     first = time.perf_counter() - t0
-    state, dt, ex = ctl.reset(1), [], []
-    for o in obs:
-        before = int(state.expansions[0])
-        t0 = time.perf_counter()
-        _, state = ctl.act(state, o)
-        dt.append(time.perf_counter() - t0)
-        ex.append(int(state.expansions[0]) - before)
-    k = ctl.oracle.search.batch_nodes
-    rounds = sum(-(-e // k) for e in ex)
-    ms = np.asarray(dt) * 1e3
-    return {"first_decision_s": round(first, 2), "p50_ms": float(np.median(ms)), "p90_ms": float(np.percentile(ms, 90)),
-            "n": len(ms), "mean_expansions": float(np.mean(ex)), "ms_per_round": float(ms.sum() / max(rounds, 1))}
+    states, t0 = [], time.perf_counter()
+    t = compare.decision_times(ctl, obs, warm_up=False, states=states)
+    total_ms = (time.perf_counter() - t0) * 1e3
+    ex = np.diff([0] + [int(st.expansions[0]) for st in states])
+    rounds = int(np.sum(-(-ex // ctl.oracle.search.batch_nodes)))
+    return {"first_decision_s": round(first, 2), **t, "mean_expansions": float(np.mean(ex)),
+            "ms_per_round": total_ms / max(rounds, 1)}
 
 
 if __name__ == "__main__":

@@ -232,15 +232,20 @@ class _Recorder:
         return np.ones(len(obs.pose), np.int32), state
 
 
-def decision_times(controller, observations) -> dict:
+def decision_times(controller, observations, warm_up: bool = True, states: list | None = None) -> dict:
     """Wall time of ``controller.act`` for one robot on `observations` (in order, from one
-    reset, after one untimed warm-up decision on the first): {"p50_ms", "p90_ms", "n"}."""
-    controller.act(controller.reset(1), observations[0])
+    reset, after one untimed warm-up decision on the first unless ``warm_up`` is False):
+    {"p50_ms", "p90_ms", "n"}. ``states``: a list the controller's state after each
+    decision is appended to (its counters, e.g. `MapAStarState.expansions`)."""
+    if warm_up:
+        controller.act(controller.reset(1), observations[0])
     state, dt = controller.reset(1), []
     for obs in observations:
         t0 = time.perf_counter()
         _, state = controller.act(state, obs)
         dt.append(time.perf_counter() - t0)
+        if states is not None:
+            states.append(state)
     dt = np.asarray(dt) * 1e3
     return {"p50_ms": float(np.median(dt)), "p90_ms": float(np.percentile(dt, 90)), "n": len(dt)}
 

@@ -159,9 +159,9 @@ def _dot_precisions(jaxpr) -> list:
             out.append(eqn.params.get("precision"))
         for v in eqn.params.values():
             for sub in v if isinstance(v, (tuple, list)) else (v,):
-                inner = getattr(sub, "jaxpr", None)
-                if inner is not None:
-                    out += _dot_precisions(inner if hasattr(inner, "eqns") else sub.jaxpr)
+                inner = getattr(sub, "jaxpr", None)  # a ClosedJaxpr's Jaxpr
+                if hasattr(inner, "eqns"):
+                    out += _dot_precisions(inner)
     return out
 
 

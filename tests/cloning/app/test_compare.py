@@ -105,3 +105,22 @@ def test_map_astar_weight_reaches_its_searches_and_episode_key():
     assert weighted.controller.oracle.search.heuristic_weight == 2.0
     assert weighted.info["search"]["search"]["heuristic_weight"] == 2.0 and "w=2" in weighted.controller.name
     assert plain.info["search"] == AStarOracleConfig().to_dict()
+
+
+def test_decision_times_warm_up_and_states():
+    """One untimed warm-up decision unless asked not to; the state after each timed one."""
+    from cloning.app.compare import decision_times
+
+    class Counter:
+        def reset(self, batch):
+            return 0
+
+        def act(self, state, obs):
+            calls.append(obs)
+            return np.ones(1, np.int32), state + 1
+
+    calls, states = [], []
+    t = decision_times(Counter(), ["a", "b", "c"], states=states)
+    assert calls == ["a", "a", "b", "c"] and states == [1, 2, 3] and t["n"] == 3
+    calls.clear()
+    assert decision_times(Counter(), ["a", "b"], warm_up=False)["n"] == 2 and calls == ["a", "b"]
