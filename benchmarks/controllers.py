@@ -37,6 +37,21 @@ import os
 import sys
 
 
+def _number_list(kind, least, one: bool = False):
+    """argparse type: a comma list (or with ``one`` a single value) of `kind` numbers >= least."""
+    def parse(text):
+        try:
+            values = [kind(v) for v in str(text).split(",") if v.strip()]
+        except ValueError:
+            values = []
+        if not values or (one and len(values) > 1) or not all(least <= v < float("inf") for v in values):
+            what = {int: "integer", float: "number"}[kind]
+            raise argparse.ArgumentTypeError(f"expected {'one ' + what if one else 'a comma list of ' + what + 's'} "
+                                             f">= {least}, got {text!r}")
+        return values[0] if one else values
+    return parse
+
+
 def _mjx_section(argv) -> bool:
     """Whether the command line asks for the map A* on MJX (then nothing is pinned)."""
     ap = argparse.ArgumentParser(add_help=False)
@@ -70,14 +85,15 @@ def main(argv=None):
     ap.add_argument("--no-planners", action="store_true", help="leave out the map A* and the oracle")
     ap.add_argument("--map-astar-backend", choices=("native", "mjx"), default="native",
                     help="mjx: time only the map A* planning on MJX, unpinned (module docstring)")
-    ap.add_argument("--map-astar-chunk", type=int, default=0,
+    ap.add_argument("--map-astar-chunk", type=_number_list(int, 0, one=True), default=0,
                     help="mjx: rollouts per backend call (0: 8 K per robot, one search batch)")
-    ap.add_argument("--map-astar-batch-nodes", default="16",
+    ap.add_argument("--map-astar-batch-nodes", type=_number_list(int, 1), default="16",
                     help="mjx: comma list of K, nodes each search expands per backend call, timed side by side")
-    ap.add_argument("--map-astar-weights", default="1",
+    ap.add_argument("--map-astar-weights", type=_number_list(float, 1), default="1",
                     help="mjx: comma list of heuristic weights w of the weighted A* (the oracle's: 1), crossed with K")
-    ap.add_argument("--map-astar-decisions", type=int, default=3, help="mjx: decisions timed per K")
-    ap.add_argument("--map-astar-episodes", type=int, default=0,
+    ap.add_argument("--map-astar-decisions", type=_number_list(int, 1, one=True), default=3,
+                    help="mjx: decisions timed per K")
+    ap.add_argument("--map-astar-episodes", type=_number_list(int, 0, one=True), default=0,
                     help="mjx: also run this many held-out episodes per K, the robots planning together")
     ap.add_argument("--map-astar-ladder", default=None,
                     help="mjx: the search ladder as DIST:BUDGET,... (default: the oracle's, 1.0:150,0.4:50)")
@@ -125,8 +141,7 @@ def _map_astar_mjx(args):
     print(f"device: {device} (JAX {jax.__version__}, {jax.devices()[0].platform}), {cores} CPU cores; run {args.run}",
           flush=True)
     rows = []
-    variants = [(int(k), float(w)) for k in args.map_astar_batch_nodes.split(",") if k
-                for w in args.map_astar_weights.split(",") if w]
+    variants = [(k, w) for k in args.map_astar_batch_nodes for w in args.map_astar_weights]
     for k, w in variants:
         ctl = _map_astar(args, k, w, args.map_astar_chunk or 8 * k)
         row = {"batch_nodes": k, "heuristic_weight": w, "chunk": ctl.oracle.chunk, "search": ctl.oracle.to_dict(),
