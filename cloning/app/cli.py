@@ -323,15 +323,38 @@ def add_test_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("pytest_args", nargs=argparse.REMAINDER, help="arguments passed on to pytest (e.g. -q -x)")
 
 
+MAX_TEST_WORKERS = 8  # each worker holds its own JAX programs (1-3 GB on the CPU)
+_ONE_PROCESS_FLAGS = ("-n", "--numprocesses", "--pdb", "--trace", "no:xdist")
+
+
+def pytest_worker_flags(pytest_args, cpu_count: int | None = None, have_xdist: bool | None = None) -> list[str]:
+    """pytest-xdist flags `emu test` adds: one worker process per core (at most
+    ``MAX_TEST_WORKERS``), whole test files per
+    worker (``--dist loadfile``: a file's module-scoped fixtures, e.g. a compiled MJX
+    backend, are built once). None when the caller chose (``-n``, ``-p no:xdist``), debugs
+    (``--pdb``, ``--trace``), the machine has one core, or pytest-xdist is not installed."""
+    import importlib.util
+
+    cpu_count = os.cpu_count() if cpu_count is None else cpu_count
+    have_xdist = importlib.util.find_spec("xdist") is not None if have_xdist is None else have_xdist
+    chose = any(a == f or a.startswith(f + "=") or (f == "-n" and a.startswith("-n") and a[2:].isdigit())
+                for a in pytest_args for f in _ONE_PROCESS_FLAGS)
+    if chose or not have_xdist or (cpu_count or 1) < 2:
+        return []
+    return ["-n", str(min(cpu_count, MAX_TEST_WORKERS)), "--dist", "loadfile"]
+
+
 def cmd_test(args: argparse.Namespace) -> int:
-    """The repository's test suite (what `./emu test` runs), for a source checkout."""
+    """The repository's test suite (what `./emu test` runs), for a source checkout: pytest
+    with its flags passed through, on every core (:func:`pytest_worker_flags`)."""
     import subprocess
 
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     if not os.path.isfile(os.path.join(root, "tests", "conftest.py")):
         raise ValueError(f"emu test runs the repository's tests, and {root!r} has none: install the project "
                          "from its checkout (pip install -e '.[dev]') to test it")
-    return subprocess.call([sys.executable, "-m", "pytest", *args.pytest_args], cwd=root)
+    extra = pytest_worker_flags(args.pytest_args)
+    return subprocess.call([sys.executable, "-m", "pytest", *extra, *args.pytest_args], cwd=root)
 
 
 def build_parser() -> argparse.ArgumentParser:

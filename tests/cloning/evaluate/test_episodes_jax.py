@@ -155,7 +155,7 @@ def test_first_episode_draws_the_keys_of_the_python_harness(setup):
     """`first_episode` offsets the JAX loop's simulator keys exactly as the harness's (the
     two agree on Always Forward, as in the first test), and it changes them."""
     terrains, be = setup
-    cfg = EpisodeConfig(step_budget=4, stuck_window=4, seed=2)
+    cfg = EpisodeConfig(step_budget=9, stuck_window=4, seed=2)  # the first test's: its compiled program again
     a = run_episodes(AlwaysForward(), be, np.arange(2), cfg, first_episode=5)
     b = run_episodes_jax(TreePolicy(), be, terrains, cfg, first_episode=5)
     c = run_episodes_jax(TreePolicy(), be, terrains, cfg)
