@@ -24,10 +24,13 @@ import argparse
 import collections
 import json
 import os
+import sys
 import time
 
 import numpy as np
 from _device import cpu_name
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the repo's cloning/, not cloning.py here
 
 
 def stuck_final_states(res, window: int):
