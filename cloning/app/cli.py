@@ -323,25 +323,37 @@ def add_test_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("pytest_args", nargs=argparse.REMAINDER, help="arguments passed on to pytest (e.g. -q -x)")
 
 
-MAX_TEST_WORKERS = 8  # each worker holds its own JAX programs (1-3 GB on the CPU)
+MAX_TEST_WORKERS = 8
+GB_PER_TEST_WORKER = 2.0  # a worker's JAX programs and MJX models: 1.2 GB peak measured on the CPU
 _ONE_PROCESS_FLAGS = ("-n", "--numprocesses", "--pdb", "--trace", "no:xdist")
 
 
-def pytest_worker_flags(pytest_args, cpu_count: int | None = None, have_xdist: bool | None = None) -> list[str]:
+def _memory_gb() -> float:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+    except (ValueError, OSError, AttributeError):
+        return float("inf")
+
+
+def pytest_worker_flags(pytest_args, cpu_count: int | None = None, have_xdist: bool | None = None,
+                        memory_gb: float | None = None) -> list[str]:
     """pytest-xdist flags `emu test` adds: one worker process per core (at most
-    ``MAX_TEST_WORKERS``), whole test files per
+    ``MAX_TEST_WORKERS``, and one per ``GB_PER_TEST_WORKER`` of memory), whole test files per
     worker (``--dist loadfile``: a file's module-scoped fixtures, e.g. a compiled MJX
     backend, are built once). None when the caller chose (``-n``, ``-p no:xdist``), debugs
-    (``--pdb``, ``--trace``), the machine has one core, or pytest-xdist is not installed."""
+    (``--pdb``, ``--trace``), fewer than two workers fit, or pytest-xdist is not installed."""
     import importlib.util
 
     cpu_count = os.cpu_count() if cpu_count is None else cpu_count
     have_xdist = importlib.util.find_spec("xdist") is not None if have_xdist is None else have_xdist
+    memory_gb = _memory_gb() if memory_gb is None else memory_gb
     chose = any(a == f or a.startswith(f + "=") or (f == "-n" and a.startswith("-n") and a[2:].isdigit())
                 for a in pytest_args for f in _ONE_PROCESS_FLAGS)
-    if chose or not have_xdist or (cpu_count or 1) < 2:
+    by_memory = MAX_TEST_WORKERS if memory_gb == float("inf") else int(memory_gb // GB_PER_TEST_WORKER)
+    workers = min(cpu_count or 1, MAX_TEST_WORKERS, by_memory)
+    if chose or not have_xdist or workers < 2:
         return []
-    return ["-n", str(min(cpu_count, MAX_TEST_WORKERS)), "--dist", "loadfile"]
+    return ["-n", str(workers), "--dist", "loadfile"]
 
 
 def cmd_test(args: argparse.Namespace) -> int:

@@ -196,13 +196,15 @@ def test_emu_test_runs_the_suite_with_pytest_flags():
 def test_emu_test_spreads_the_files_over_the_cores_unless_told_otherwise():
     from cloning.app.cli import MAX_TEST_WORKERS, pytest_worker_flags
 
-    assert pytest_worker_flags(["-q"], cpu_count=2, have_xdist=True) == ["-n", "2", "--dist", "loadfile"]
-    assert pytest_worker_flags([], cpu_count=64, have_xdist=True)[1] == str(MAX_TEST_WORKERS)
+    assert pytest_worker_flags(["-q"], cpu_count=2, have_xdist=True, memory_gb=8) == ["-n", "2", "--dist", "loadfile"]
+    assert pytest_worker_flags([], cpu_count=64, have_xdist=True, memory_gb=512)[1] == str(MAX_TEST_WORKERS)
     for chosen in (["-n", "0"], ["-n4"], ["--numprocesses=3"], ["-p", "no:xdist"], ["-x", "--pdb"], ["--trace"]):
         assert pytest_worker_flags(["-q", *chosen], cpu_count=8, have_xdist=True) == [], chosen
     assert pytest_worker_flags(["-q"], cpu_count=1, have_xdist=True) == []
     assert pytest_worker_flags(["-q"], cpu_count=8, have_xdist=False) == []
-    assert pytest_worker_flags(["-k", "-n_thing"], cpu_count=2, have_xdist=True) != []  # a -k expression is not -n
+    assert pytest_worker_flags(["-q"], cpu_count=8, have_xdist=True, memory_gb=5.0)[1] == "2"  # 2 GB a worker
+    assert pytest_worker_flags(["-q"], cpu_count=8, have_xdist=True, memory_gb=3.0) == []
+    assert pytest_worker_flags(["-k", "-n_thing"], cpu_count=2, have_xdist=True, memory_gb=8) != []  # a -k expression is not -n
 
 
 def test_a_bad_stuck_pf_is_one_line_before_any_work(capsys):
