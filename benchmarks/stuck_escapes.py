@@ -56,9 +56,13 @@ def main(argv=None):
     ap.add_argument("--episodes", type=int, default=200, help="the run's first N held-out episodes")
     ap.add_argument("--pool", type=int, default=16, help="instructor searches in flight at once")
     args = ap.parse_args(argv)
-    if args.episodes < 1:
-        ap.error(f"--episodes: expected >= 1, got {args.episodes}")
-    pcfg, _ = compare._read_run(args.run, examples=False)
+    for flag, value in (("--episodes", args.episodes), ("--pool", args.pool)):
+        if value < 1:
+            ap.error(f"{flag}: expected >= 1, got {value}")
+    try:
+        pcfg, _ = compare._read_run(args.run, examples=False)
+    except ValueError as e:
+        ap.error(str(e))
     pkg = os.path.join(args.run, args.package)
     if not os.path.isdir(pkg):
         ap.error(f"--package {pkg!r}: no such folder")

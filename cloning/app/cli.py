@@ -329,10 +329,11 @@ _ONE_PROCESS_FLAGS = ("-n", "--numprocesses", "--pdb", "--trace", "no:xdist")
 
 
 def _memory_gb() -> float:
+    """Physical memory in GB; where the OS does not say, enough for every worker."""
     try:
         return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
     except (ValueError, OSError, AttributeError):
-        return float("inf")
+        return MAX_TEST_WORKERS * GB_PER_TEST_WORKER
 
 
 def pytest_worker_flags(pytest_args, cpu_count: int | None = None, have_xdist: bool | None = None,
@@ -349,8 +350,7 @@ def pytest_worker_flags(pytest_args, cpu_count: int | None = None, have_xdist: b
     memory_gb = _memory_gb() if memory_gb is None else memory_gb
     chose = any(a == f or a.startswith(f + "=") or (f == "-n" and a.startswith("-n") and a[2:].isdigit())
                 for a in pytest_args for f in _ONE_PROCESS_FLAGS)
-    by_memory = MAX_TEST_WORKERS if memory_gb == float("inf") else int(memory_gb // GB_PER_TEST_WORKER)
-    workers = min(cpu_count or 1, MAX_TEST_WORKERS, by_memory)
+    workers = min(cpu_count or 1, MAX_TEST_WORKERS, int(memory_gb // GB_PER_TEST_WORKER))
     if chose or not have_xdist or workers < 2:
         return []
     return ["-n", str(workers), "--dist", "loadfile"]
