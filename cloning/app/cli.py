@@ -136,12 +136,13 @@ def _extractors(text: str) -> tuple[str, ...]:
     return names
 
 
-def _probabilities(text: str) -> tuple[float, ...]:
-    """argparse type: comma-separated probabilities, e.g. '0.5,0.25'."""
+def _numbers(text: str) -> tuple[float, ...]:
+    """argparse type: comma-separated numbers, e.g. '0.5,0.25' (their range is checked by
+    the config they go into)."""
     try:
         return tuple(float(v) for v in text.split(",") if v.strip())
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated probabilities, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
 
 
 def _add_dagger_arguments(p: argparse.ArgumentParser, d, dagger_command: bool) -> None:
@@ -152,7 +153,7 @@ def _add_dagger_arguments(p: argparse.ArgumentParser, d, dagger_command: bool) -
     p.add_argument("--dagger-terrains", type=int, default=None,
                    help="fresh training-family terrains the clone drives per DAgger iteration "
                    + d("dagger_terrains"))
-    p.add_argument("--dagger-beta", type=_probabilities, default=None, metavar="B1,B2,...",
+    p.add_argument("--dagger-beta", type=_numbers, default=None, metavar="B1,B2,...",
                    help="P(execute the instructor's action) at DAgger iterations 1, 2, ... (0 after) "
                    + d("dagger_beta"))
     p.add_argument("--dagger-more-data", choices=("on", "off"), default=None,
@@ -233,8 +234,12 @@ def add_stuck_pf_arguments(p: argparse.ArgumentParser) -> None:
 
     d = StuckSweepConfig()
     p.add_argument("run_dir", metavar="RUN_DIR", help="a finished pipeline run (its config.json and models/)")
-    p.add_argument("--pf", type=_probabilities, default=d.pfs, metavar="PF,...",
+    p.add_argument("--pf", type=_numbers, default=d.pfs, metavar="PF,...",
                    help="penalty factors to try (1 = the rule off)")
+    p.add_argument("--radius", type=_numbers, default=d.radii, metavar="M,...",
+                   help="the rule's 'same position' radii to try, m (default: each package's own, 0.05)")
+    p.add_argument("--heading-tol", type=_numbers, default=d.heading_tols, metavar="DEG,...",
+                   help="the rule's 'same position' heading tolerances to try, deg (default: each package's own, 10)")
     p.add_argument("--terrains", type=int, default=d.terrains, help="validation terrains of the training family")
     p.add_argument("--first", type=int, default=d.first, help="id of the first validation terrain")
     p.add_argument("--extractors", type=_extractors, default=None, metavar="NAME,...",
@@ -244,12 +249,13 @@ def add_stuck_pf_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_stuck_pf(args: argparse.Namespace) -> int:
-    """The Robot Stuck rule's pf swept on validation terrains (`cloning.app.stuck_pf`)."""
+    """The Robot Stuck rule's pf and memory settings swept on validation terrains (`cloning.app.stuck_pf`)."""
     import json
 
     from cloning.app.stuck_pf import StuckSweepConfig, stuck_pf_markdown, sweep_stuck_pf
 
-    sc = StuckSweepConfig(pfs=tuple(args.pf), terrains=args.terrains, first=args.first, extractors=args.extractors)
+    sc = StuckSweepConfig(pfs=tuple(args.pf), radii=tuple(args.radius), heading_tols=tuple(args.heading_tol),
+                          terrains=args.terrains, first=args.first, extractors=args.extractors)
     result = sweep_stuck_pf(args.run_dir, sc, progress=not args.no_progress, out=args.json)
     print("\n".join(stuck_pf_markdown(result)))
     print("JSON " + json.dumps({"chosen": result["chosen"], "rows": result["rows"]}))
@@ -391,7 +397,7 @@ def build_parser() -> argparse.ArgumentParser:
                  "(resumable)", add_instruct_arguments, run_instruct)
     _add_command(sub, "console", "serve the human instructor console on 127.0.0.1 and record its runs",
                  add_console_arguments, run_console)
-    _add_command(sub, "stuck-pf", "sweep the Robot Stuck rule's penalty factor on validation terrains of a run",
+    _add_command(sub, "stuck-pf", "sweep the Robot Stuck rule's pf and 'same position' settings on validation terrains of a run",
                  add_stuck_pf_arguments, cmd_stuck_pf)
     _add_command(sub, "export", "train a tree on a dataset and write the numpy-only controller package",
                  add_export_arguments, cmd_export)

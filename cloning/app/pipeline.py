@@ -277,7 +277,7 @@ def _controller_identity(c) -> dict:
 
     if isinstance(c, ClonedController):
         ident = {"cloned": _file_sha(c._model_file()), "name": c.name}
-        return ident if c.stuck_pf is None else {**ident, "stuck_pf": float(c.stuck_pf)}
+        return ident if not c.stuck_override else {**ident, "stuck_override": dict(c.stuck_override)}
     params = None
     if dataclasses.is_dataclass(c):  # its settings: the fields that define it (a simulator it holds does not)
         params = {f.name: dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v
@@ -440,7 +440,7 @@ def _episodes(c, backend, terrains, ec, sense, cfg: PipelineConfig, progress: bo
     from cloning.evaluate.harness import run_episodes
 
     if cfg.backend == "mjx" and isinstance(c, (ClonedController, AlwaysForward)):
-        policy = TreePolicy.from_package(c.package_dir, c.name, c.stuck_pf) if isinstance(c, ClonedController) else TreePolicy()
+        policy = TreePolicy.from_package(c.package_dir, c.name, c.stuck_override) if isinstance(c, ClonedController) else TreePolicy()
         return run_episodes_jax(policy, backend, terrains, ec, sensor_cell=cfg.sensor_cell, compiled=compiled)
     if scale is not None and cfg.backend == "native" and not hasattr(c, "backend"):
         from cloning.evaluate.sharded import run_episodes_sharded

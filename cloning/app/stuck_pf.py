@@ -1,14 +1,18 @@
-"""Choosing the Robot Stuck rule's penalty factor pf on validation terrains.
+"""Choosing the Robot Stuck rule's settings on validation terrains.
 
-The rule (paper II-E) takes argmax P(a|s) * pf ** n_a, n_a the failed tries of action a at
-the robot's position. How fast it gives up on the tree's choice is set by pf alone; the
-paper's 0.8 was chosen for its robot, not for this harness's stuck window. `sweep_stuck_pf`
-drives a pipeline run's exported Robot Stuck packages with several pf values on fresh
-terrains of the *training* seed family (ids from ``first`` on: disjoint from the
-selection and held-out terrains, checked), so pf is chosen without looking at the
-held-out evaluation. pf = 1 is the rule off (every penalty 1: the tree's own argmax).
+The rule (paper II-E) takes argmax P(a|s) * pf ** n_a, n_a the tries of action a at the
+robot's position. How fast it gives up on the tree's choice is set by pf; what counts as
+"the same position" by the memory's radius and heading tolerance (`StuckParams`). The
+paper's 0.8 was chosen for its robot, not for this harness's stuck window, and the paper
+does not say how near a position must be to count as the same. `sweep_stuck_pf` drives a
+pipeline run's exported Robot Stuck packages with every combination of the given pf,
+radius and heading tolerance values on fresh terrains of the *training* seed family (ids
+from ``first`` on: disjoint from the selection and held-out terrains, checked), so the
+settings are chosen without looking at the held-out evaluation. pf = 1 is the rule off
+(every penalty 1: the tree's own argmax).
 
     emu stuck-pf out/cpu400_500 --pf 1,0.8,0.5,0.3,0.2 --terrains 150
+    emu stuck-pf out/cpu400_500 --pf 1,0.3 --radius 0.05,0.12,0.2 --heading-tol 10,25
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ import time
 from cloning.app import runlog
 from emu_mjx.files import atomic_write_json
 
-__all__ = ["StuckSweepConfig", "sweep_stuck_pf", "choose_pf", "stuck_pf_markdown"]
+__all__ = ["StuckSweepConfig", "sweep_stuck_pf", "choose_setting", "stuck_pf_markdown"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,6 +34,8 @@ class StuckSweepConfig:
 
     Attributes:
       pfs: penalty factors to try, each in (0, 1] (1 = the rule off).
+      radii, heading_tols: the memory's "same position" radius (m) and heading tolerance
+        (deg) to try, each > 0; () keeps each package's own (`StuckParams`: 5 cm, 10 deg).
       terrains: validation terrains (one episode each per pf and tree).
       first: id of the first validation terrain in the training seed family (the run's
         instructor used ids 0 .. train_terrains - 1, DAgger the next ones).
@@ -37,6 +43,8 @@ class StuckSweepConfig:
     """
 
     pfs: tuple[float, ...] = (1.0, 0.8, 0.5, 0.3, 0.2)
+    radii: tuple[float, ...] = ()
+    heading_tols: tuple[float, ...] = ()
     terrains: int = 150
     first: int = 1000
     extractors: tuple[str, ...] | None = None
@@ -44,6 +52,10 @@ class StuckSweepConfig:
     def __post_init__(self):
         if not self.pfs or not all(isinstance(p, (int, float)) and 0.0 < float(p) <= 1.0 for p in self.pfs):
             raise ValueError(f"StuckSweepConfig.pfs: expected penalty factors 0 < pf <= 1, got {self.pfs!r}")
+        for name in ("radii", "heading_tols"):
+            values = getattr(self, name)
+            if not all(isinstance(v, (int, float)) and float(v) > 0 for v in values):
+                raise ValueError(f"StuckSweepConfig.{name}: expected values > 0, got {values!r}")
         if int(self.terrains) < 1:
             raise ValueError(f"StuckSweepConfig.terrains: expected >= 1, got {self.terrains}")
         if int(self.first) < 0:
@@ -79,15 +91,35 @@ def _packages(run_dir: str, cfg, extractors) -> dict[str, str]:
     return out
 
 
+SETTINGS = ("pf", "radius", "heading_tol_deg")  # a row's rule settings, in the order of ties (choose_setting)
+
+
+def _settings_grid(sc: StuckSweepConfig, own: dict) -> list[dict]:
+    """Every combination of `sc`'s pf, radius and heading tolerance values (a package's
+    ``own`` where `sc` gives none); pf = 1 (the rule off, where the memory's settings do
+    nothing) once, with the package's own memory settings."""
+    radii = sc.radii or (own["radius"],)
+    headings = sc.heading_tols or (own["heading_tol_deg"],)
+    grid = [{"pf": float(pf), "radius": float(r), "heading_tol_deg": float(h)}
+            for pf in sc.pfs for r in radii for h in headings if float(pf) < 1.0]
+    if any(float(pf) >= 1.0 for pf in sc.pfs):
+        grid.insert(0, {"pf": 1.0, "radius": float(own["radius"]), "heading_tol_deg": float(own["heading_tol_deg"])})
+    return grid
+
+
+def _label(setting: dict) -> str:
+    return f"pf {setting['pf']:g}, {100 * setting['radius']:g} cm, {setting['heading_tol_deg']:g} deg"
+
+
 def sweep_stuck_pf(run_dir: str, sc: StuckSweepConfig = StuckSweepConfig(), progress: bool = True,
                    out: str | None = None) -> dict:
-    """Drive every Robot Stuck package of the pipeline run in ``run_dir`` with each pf of
-    ``sc`` on the validation terrains; writes ``out`` (default ``<run_dir>/stuck_pf.json``)
-    and returns it:
-    {"config", "rows": [{extractor, pf, n, successes, outcomes, changed, decisions, seconds}],
-    "chosen": {extractor: pf}}."""
+    """Drive every Robot Stuck package of the pipeline run in ``run_dir`` with each rule
+    setting of ``sc`` (`_settings_grid`) on the validation terrains; writes ``out``
+    (default ``<run_dir>/stuck_pf.json``) and returns it:
+    {"config", "rows": [{extractor, pf, radius, heading_tol_deg, n, successes, outcomes,
+    changed, decisions, seconds}], "chosen": `choose_setting` of the rows}."""
     from cloning.app.pipeline import PipelineConfig, _episodes
-    from cloning.evaluate.cloned import ClonedController, make_sensor
+    from cloning.evaluate.cloned import ClonedController, load_runtime, make_sensor
     from cloning.evaluate.episodes_jax import CompiledEpisodes
     from cloning.evaluate.harness import EpisodeConfig
     from cloning.evaluate.report import rule_changes
@@ -103,36 +135,46 @@ def sweep_stuck_pf(run_dir: str, sc: StuckSweepConfig = StuckSweepConfig(), prog
     sense = make_sensor(terrains, cell=cfg.sensor_cell, seed=cfg.train_seed)
     rows = []
     for extractor, pkg in packages.items():
-        for pf in sc.pfs:
+        own = load_runtime(pkg).load_model_file(os.path.join(pkg, "emu_controller", "model.json"))["stuck"]
+        for setting in _settings_grid(sc, own):
             t0 = time.perf_counter()
-            c = ClonedController(pkg, f"{extractor} / Robot Stuck / pf {float(pf):g}", stuck_pf=float(pf))
+            c = ClonedController(pkg, f"{extractor} / Robot Stuck / {_label(setting)}",
+                                 stuck_override=tuple(setting.items()))
             r = _episodes(c, backend, terrains, ec, sense, cfg, progress, compiled)
             ch = rule_changes(r)
-            rows.append({"extractor": extractor, "pf": float(pf), "n": r.n, "successes": r.successes,
+            rows.append({"extractor": extractor, **setting, "n": r.n, "successes": r.successes,
                          "outcomes": r.breakdown(), "decisions": None if ch is None else ch[0],
                          "changed": None if ch is None else ch[1], "seconds": round(time.perf_counter() - t0, 1)})
-            print(f"[emu] {extractor}, pf {float(pf):g}: {runlog.rate(r.successes, r.n)} reached the goal; "
+            print(f"[emu] {extractor}, {_label(setting)}: {runlog.rate(r.successes, r.n)} reached the goal; "
                   f"{runlog.outcomes(r.breakdown())}", flush=True)
     result = {"config": {**dataclasses.asdict(sc), "run_dir": os.path.abspath(run_dir), "train_seed": cfg.train_seed,
-                      "backend": cfg.backend}, "rows": rows, "chosen": choose_pf(rows)}
+                      "backend": cfg.backend}, "rows": rows, "chosen": choose_setting(rows)}
     atomic_write_json(out or os.path.join(run_dir, "stuck_pf.json"), result)
     return result
 
 
-def choose_pf(rows) -> dict[str, float]:
-    """Per extractor, the pf of the most successes on the validation terrains; ties go to
-    fewer stuck episodes, then to the larger pf (the nearer the paper's 0.8 and the
-    gentler the rule). Key "pooled": the one pf chosen so over every tree's episodes
-    together (the pipeline has one `PipelineConfig.stuck_pf`), among the pfs every tree ran."""
+def choose_setting(rows) -> dict[str, dict]:
+    """Per extractor, the rule settings ({pf, radius, heading_tol_deg}) of the most
+    successes on the validation terrains; ties go to fewer stuck episodes, then to the
+    larger pf (the nearer the paper's 0.8), then the smaller radius and heading tolerance
+    (the gentler rule). Key "pooled": the one setting chosen so over every tree's episodes
+    together (the pipeline has one rule setting for all trees), among the settings every
+    tree ran."""
+    def key(r):
+        return r["successes"], -r["outcomes"].get("stuck", 0), r["pf"], -r["radius"], -r["heading_tol_deg"]
+
     def best(rs):
-        return max(rs, key=lambda r: (r["successes"], -r["outcomes"].get("stuck", 0), r["pf"]))["pf"]
+        return {k: max(rs, key=key)[k] for k in SETTINGS}
+
+    def setting(r):
+        return tuple(r[k] for k in SETTINGS)
 
     extractors = sorted({r["extractor"] for r in rows})
     chosen = {e: best([r for r in rows if r["extractor"] == e]) for e in extractors}
-    common = set.intersection(*({r["pf"] for r in rows if r["extractor"] == e} for e in extractors)) if rows else set()
-    pooled = [{"pf": pf, "successes": sum(r["successes"] for r in rows if r["pf"] == pf),
-               "outcomes": {"stuck": sum(r["outcomes"].get("stuck", 0) for r in rows if r["pf"] == pf)}}
-              for pf in sorted(common)]
+    common = set.intersection(*({setting(r) for r in rows if r["extractor"] == e} for e in extractors)) if rows else set()
+    pooled = [{**dict(zip(SETTINGS, st)), "successes": sum(r["successes"] for r in rows if setting(r) == st),
+               "outcomes": {"stuck": sum(r["outcomes"].get("stuck", 0) for r in rows if setting(r) == st)}}
+              for st in sorted(common)]
     return {**chosen, "pooled": best(pooled)} if pooled else chosen
 
 
@@ -141,15 +183,17 @@ def stuck_pf_markdown(result: dict) -> list[str]:
     stuck against pf = 1, the rule off, where that row exists)."""
     from cloning.evaluate.stats import fisher_p, wilson_interval
 
-    lines = ["| tree | pf | n | success | 95 % Wilson | stuck | p stuck vs rule off | left corridor | "
-             "decisions changed |", "|---|---:|---:|---:|---|---:|---:|---:|---:|"]
+    lines = ["| tree | pf | radius | heading tolerance | n | success | 95 % Wilson | stuck | p stuck vs rule off | "
+             "left corridor | decisions changed |", "|---|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|"]
     for r in result["rows"]:
         off = next((o for o in result["rows"] if o["extractor"] == r["extractor"] and o["pf"] == 1.0), None)
         lo, hi = wilson_interval(r["successes"], r["n"])
         k = r["outcomes"].get("stuck", 0)
         p = "-" if off is None or r["pf"] == 1.0 else f"{fisher_p(k, r['n'], off['outcomes'].get('stuck', 0), off['n']):.3f}"
-        mark = " (chosen)" if result["chosen"].get(r["extractor"]) == r["pf"] else ""
-        lines.append(f"| {r['extractor']} | {r['pf']:g}{mark} | {r['n']} | {r['successes']} "
-                     f"({100 * r['successes'] / r['n']:.1f} %) | {100 * lo:.1f} - {100 * hi:.1f} % | {k} | {p} | "
+        chosen = result["chosen"].get(r["extractor"])
+        mark = " (chosen)" if chosen is not None and all(chosen[s] == r[s] for s in SETTINGS) else ""
+        lines.append(f"| {r['extractor']} | {r['pf']:g}{mark} | {100 * r['radius']:g} cm | {r['heading_tol_deg']:g} deg | "
+                     f"{r['n']} | {r['successes']} ({100 * r['successes'] / r['n']:.1f} %) | "
+                     f"{100 * lo:.1f} - {100 * hi:.1f} % | {k} | {p} | "
                      f"{r['outcomes'].get('left_corridor', 0)} | {r['changed']} of {r['decisions']} |")
     return lines

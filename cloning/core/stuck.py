@@ -33,7 +33,7 @@ import numpy as np
 from .world_model import wrap_angle
 
 __all__ = ["StuckParams", "StuckState", "stuck_init", "stuck_update", "stuck_penalty", "stuck_choose",
-           "stuck_act", "tries_to_switch"]
+           "stuck_act", "tries_to_switch", "override_settings", "OVERRIDABLE"]
 
 N_ACTIONS = 8
 
@@ -69,6 +69,24 @@ class StuckParams:
     @classmethod
     def from_dict(cls, d: dict) -> "StuckParams":
         return cls(**d)
+
+
+# StuckParams fields an experiment may change in an exported package's rule (`override_settings`)
+OVERRIDABLE = ("pf", "radius", "heading_tol_deg")
+
+
+def override_settings(settings: dict, override=()) -> dict:
+    """A package's Robot Stuck settings (its model file's ``stuck``: `StuckParams` fields
+    and ``enabled``) with ``override`` ((name, value) pairs, names of `OVERRIDABLE`)
+    applied; the result is checked by `StuckParams`. Raises ValueError naming a bad
+    field or value."""
+    override = dict(override)
+    unknown = sorted(set(override) - set(OVERRIDABLE))
+    if unknown:
+        raise ValueError(f"Robot Stuck override: unknown settings {unknown}; expected some of {list(OVERRIDABLE)}")
+    out = {**settings, **{k: float(v) for k, v in override.items()}}
+    StuckParams(**{k: v for k, v in out.items() if k != "enabled"})  # refuses a bad value
+    return out
 
 
 class StuckState(NamedTuple):

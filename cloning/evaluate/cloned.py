@@ -22,6 +22,7 @@ import sys
 
 import numpy as np
 
+from cloning.core.stuck import override_settings
 from cloning.deploy.export import import_package
 
 __all__ = ["ClonedController", "ClonedState", "make_sensor", "load_runtime"]
@@ -72,14 +73,16 @@ class ClonedController:
     Attributes:
       package_dir: folder written by `export_controller`.
       name: label in reports, e.g. "Autonomous / Planes and Deviations / Robot Stuck".
-      stuck_pf: None (the package as it ships) or the Robot Stuck rule's penalty factor to
-        run it with instead, for experiments on pf (the package's files are not changed).
+      stuck_override: (name, value) pairs of the Robot Stuck rule's settings to run the
+        package with instead of its own, e.g. (("pf", 0.5),) or (("radius", 0.12),), for
+        experiments on the rule (`cloning.core.stuck.override_settings`; names of
+        `OVERRIDABLE`); () runs the package as it ships. Its files are not changed.
     """
 
     package_dir: str
     name: str
     needs_frames: bool = True
-    stuck_pf: float | None = None
+    stuck_override: tuple[tuple[str, float], ...] = ()
 
     def _model_file(self) -> str:
         return os.path.join(os.path.abspath(self.package_dir), "emu_controller", "model.json")
@@ -87,8 +90,8 @@ class ClonedController:
     def reset(self, batch: int) -> ClonedState:
         runtime = load_runtime(self.package_dir)
         payload = runtime.load_model_file(self._model_file())
-        if self.stuck_pf is not None:
-            payload = {**payload, "stuck": {**payload["stuck"], "pf": float(self.stuck_pf)}}
+        if self.stuck_override:
+            payload = {**payload, "stuck": override_settings(payload["stuck"], self.stuck_override)}
         return ClonedState(tuple(runtime.Controller(payload) for _ in range(batch)), np.full(batch, -1, np.int32))
 
     def act(self, state: ClonedState, obs):

@@ -59,22 +59,20 @@ class TreePolicy:
     feature_settings: dict | None = dataclasses.field(default=None, compare=False)
 
     @staticmethod
-    def from_package(package_dir: str, name: str | None = None, stuck_pf: float | None = None) -> "TreePolicy":
+    def from_package(package_dir: str, name: str | None = None, stuck_override=()) -> "TreePolicy":
         """The policy of an exported controller package (`cloning.deploy.export`), its model file
-        checked by the package's own loader (checksum, schema, feature spec); ``stuck_pf``
-        overrides the rule's penalty factor (as `ClonedController.stuck_pf`)."""
+        checked by the package's own loader (checksum, schema, feature spec); ``stuck_override``
+        changes the rule's settings (as `ClonedController.stuck_override`)."""
         import os
 
-        from cloning.core.stuck import StuckParams
+        from cloning.core.stuck import StuckParams, override_settings
         from cloning.core.tree import tree_from_dict
         from cloning.evaluate.cloned import load_runtime
 
         runtime = load_runtime(package_dir)
         payload = runtime.load_model_file(os.path.join(package_dir, "emu_controller", "model.json"))
-        st = dict(payload["stuck"])
+        st = override_settings(payload["stuck"], stuck_override)
         enabled = bool(st.pop("enabled"))
-        if stuck_pf is not None:
-            st["pf"] = float(stuck_pf)
         return TreePolicy(tree_from_dict(payload["tree"]), payload["extractor"], payload["missing"],
                           StuckParams(**st) if enabled else None, name or os.path.basename(package_dir),
                           payload["feature_spec"]["settings"])

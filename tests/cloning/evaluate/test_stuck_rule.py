@@ -140,15 +140,25 @@ def test_the_jax_loop_records_the_rules_changes_as_the_harness_does(wall, wall_m
 
 
 def test_pf_override_drives_as_a_package_exported_with_that_pf(wall, forward_leaf, tmp_path):
-    """`ClonedController.stuck_pf` (what `emu stuck-pf` sweeps) runs a pf = 0.5 package exactly
-    as a package exported with pf = 0.8 runs, on both evaluation paths."""
+    """`ClonedController.stuck_override` (what `emu stuck-pf` sweeps) runs a pf = 0.5 package
+    exactly as a package exported with pf = 0.8 runs, on both evaluation paths; the memory's
+    settings are overridden alike, and a bad override is refused naming it."""
     terrain, backend = wall
     ref, cfg = _drive(wall, forward_leaf, tmp_path, stuck_on=True, pf=0.8)
     pkg = export_controller(forward_leaf, str(tmp_path / "pkg-override"), extractor="planes_deviations",
                             stuck=StuckParams(pf=0.5))
-    over = run_episodes(ClonedController(pkg, "forward leaf", stuck_pf=0.8), backend, np.zeros(1, int), cfg,
+    over = run_episodes(ClonedController(pkg, "forward leaf", stuck_override=(("pf", 0.8),)), backend, np.zeros(1, int), cfg,
                         sense=make_sensor([terrain], cell=0.01, seed=0))
     np.testing.assert_array_equal(over.actions, ref.actions)
     assert over.outcome[0] == ref.outcome[0] == "stuck"
-    assert TreePolicy.from_package(pkg, stuck_pf=0.8).stuck == StuckParams(pf=0.8)
+    assert TreePolicy.from_package(pkg, stuck_override=(("pf", 0.8),)).stuck == StuckParams(pf=0.8)
     assert TreePolicy.from_package(pkg).stuck == StuckParams(pf=0.5)
+    wide = (("radius", 0.2), ("heading_tol_deg", 30))
+    assert TreePolicy.from_package(pkg, stuck_override=wide).stuck == StuckParams(pf=0.5, radius=0.2,
+                                                                                 heading_tol_deg=30.0)
+    state = ClonedController(pkg, "forward leaf", stuck_override=wide).reset(1)
+    assert state.controllers[0].stuck_params.to_dict() == StuckParams(pf=0.5, radius=0.2, heading_tol_deg=30.0).to_dict()
+    with pytest.raises(ValueError, match="unknown settings .'capacity'."):
+        TreePolicy.from_package(pkg, stuck_override=(("capacity", 8),))
+    with pytest.raises(ValueError, match="StuckParams.pf"):
+        ClonedController(pkg, "forward leaf", stuck_override=(("pf", 1.5),)).reset(1)
