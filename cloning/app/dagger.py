@@ -212,7 +212,8 @@ def _rows(run: _Run, specs, ids, ep, cyc, res, labels, iteration: int, seed: int
                                 res.poses[n, 1:S + 1], act, np.zeros(S, np.int8), lab.footprint, np.zeros(S, np.int16),
                                 lab.goal_x, np.zeros((S, 2), np.uint32), {"dagger_iteration": iteration}))
         keep.append(lab.labelled)
-    return build_dataset([episodes], run.dataset_config(), names=[f"dagger-{iteration:02d}"], keep=[keep])
+    return build_dataset([episodes], run.dataset_config(), names=[f"dagger-{iteration:02d}"], keep=[keep],
+                         scale=run.scale)
 
 
 def _label(backend, ctrl, ids, ep, cyc, qpos, qvel, pose, seed: int, search_config, pool: int, progress: bool,

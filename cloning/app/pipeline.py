@@ -554,7 +554,8 @@ def _dataset(run: _Run, shards: list[str], name: str = "dataset"):
     dcfg = run.dataset_config()
     inputs = {"shards": [(os.path.basename(f), _file_sha(f)) for f in shards], "config": dataclasses.asdict(dcfg)}
     table, reused = run.stages.reuse(name, inputs, os.path.join(run.out_dir, f"{name}.parquet"),
-                                     lambda: build_dataset(shards, dcfg, progress=run.progress), write_dataset,
+                                     lambda: build_dataset(shards, dcfg, progress=run.progress, scale=run.scale),
+                                     write_dataset,
                                      read_dataset)
     if reused:
         _log("    (finished before)", run)
@@ -635,7 +636,7 @@ def _human_instructor(run: _Run) -> _TrainingSet | None:
         raise ValueError(f"human_train_dir: no demonstration traces (*.parquet) in {folder!r}")
     specs = [TerrainSpec.from_json(e.terrain_spec) for f in files for e in table_to_episodes(read_traces(f))]
     check_disjoint(specs, run.eval_specs)
-    table = build_dataset(files, run.dataset_config(), progress=run.progress)
+    table = build_dataset(files, run.dataset_config(), progress=run.progress, scale=run.scale)
     write_dataset(os.path.join(run.out_dir, "dataset.human.parquet"), table)
     _log(f"    human demonstrations: {runlog.count(len(files))} runs, {runlog.count(table.num_rows)} examples", run)
     return _TrainingSet("Human", "human-", _Examples(table, None, cfg.train_seed),

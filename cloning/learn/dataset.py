@@ -67,7 +67,7 @@ from cloning.core import world_model as W
 from cloning.learn.arff import write_arff
 
 __all__ = ["DATASET_FORMAT", "DATASET_VERSION", "DatasetConfig", "ReplayFunctions", "replay_episode", "frame_rng",
-           "build_dataset", "write_dataset", "read_dataset", "filter_footprint", "examples", "export_arff",
+           "build_dataset", "replay_sharded", "write_dataset", "read_dataset", "filter_footprint", "examples", "export_arff",
            "feature_spec_of", "PROVENANCE"]
 
 DATASET_FORMAT = "emu-dataset"
@@ -261,9 +261,66 @@ def _episodes_of(source):
     return "episodes", list(source)
 
 
+def _replay_in_order(episodes: Sequence, cfg: DatasetConfig, functions: ReplayFunctions | None, progress: bool):
+    """`replay_episode` of each episode in turn (a generator), with a tqdm bar over steps."""
+    from tqdm import tqdm
+
+    functions = ReplayFunctions() if functions is None and cfg.backend == "jax" else functions
+    with tqdm(total=sum(e.steps for e in episodes), desc="dataset", unit="step", disable=not progress) as bar:
+        for e in episodes:
+            out = replay_episode(e, cfg, functions)
+            bar.update(e.steps)
+            yield out
+
+
+class _ReplayTask:
+    """The worker side of `replay_sharded` (`search.distributed` builds it in each worker):
+    episodes: every episode; ranges: part -> [a, b) of them. backend_kw is the engine's
+    (threads for a simulator) and unused: the replay simulates nothing."""
+
+    def __init__(self, episodes: Sequence, cfg: DatasetConfig, ranges: list, backend_kw: dict):
+        self.episodes, self.cfg, self.ranges = episodes, cfg, ranges
+        self.functions = ReplayFunctions() if cfg.backend == "jax" else None
+
+    def run(self, parts: list[int]):
+        """Yields ("part", p, [replay_episode of each episode of part p], counters), then ("end", {})."""
+        import time
+
+        for p in parts:
+            a, b = self.ranges[p]
+            t0 = time.perf_counter()
+            out = [replay_episode(self.episodes[i], self.cfg, self.functions) for i in range(a, b)]
+            yield "part", p, out, {"steps": sum(self.episodes[i].steps for i in range(a, b)),
+                                   "busy_s": time.perf_counter() - t0}
+        yield "end", {}
+
+
+def replay_sharded(episodes: Sequence, cfg: DatasetConfig = DatasetConfig(), *, scale, parts: int | None = None,
+                   progress: bool = False) -> list:
+    """`replay_episode` of every episode, on the workers `scale` names (a
+    `search.distributed.Scale`: local processes or Ray), in the episodes' order: the same
+    arrays as replaying them here (an episode's frames, noise and world model depend on
+    it alone). parts: contiguous parts the episodes are cut into (None: two per worker).
+    Raises `search.distributed.WorkerFailed` when a part or a worker keeps failing."""
+    from search.distributed import compute_parts, split_ranges
+
+    episodes = list(episodes)
+    if not episodes:
+        return []
+    ranges = split_ranges(len(episodes), scale, parts)
+
+    def kwargs(backend_kw: dict) -> dict:
+        return {"episodes": episodes, "cfg": cfg, "ranges": ranges, "backend_kw": backend_kw}
+
+    sizes = {p: sum(episodes[i].steps for i in range(a, b)) for p, (a, b) in enumerate(ranges)}
+    out = compute_parts(f"{__name__}:_ReplayTask", kwargs, sizes, scale, mjx=cfg.backend == "jax", what="dataset",
+                        unit="step", progress=progress)
+    return [r for p in range(len(ranges)) for r in out[p]]
+
+
 def build_dataset(sources: Iterable, cfg: DatasetConfig = DatasetConfig(), names: Sequence[str] | None = None,
                   functions: ReplayFunctions | None = None, keep: Sequence | None = None, *,
-                  progress: bool = False) -> pa.Table:
+                  progress: bool = False, scale=None) -> pa.Table:
     """Labelled examples from trace files / TraceFiles / lists of Episodes (see module doc).
     functions: the `ReplayFunctions` of the JAX backend (None: new ones for this call).
     keep: per source, per episode, an (S,) bool mask of the steps that become rows (None:
@@ -271,30 +328,33 @@ def build_dataset(sources: Iterable, cfg: DatasetConfig = DatasetConfig(), names
     row's features are those the robot had there: DAgger's unlabelled states (the
     instructor found no path) are driven through but give no example.
     progress: a tqdm bar over the demonstration steps replayed (every source is read
-    first, for the total)."""
-    from tqdm import tqdm
-
+    first, for the total).
+    scale: a `search.distributed.Scale`: the episodes are replayed on its workers
+    (`replay_sharded`); the table is the same, row for row and byte for byte, since an
+    episode's replay depends only on the episode and `cfg`."""
     from emu_mjx.robot import ACTION_NAMES
 
     cols_f = feature_columns(cfg.features)
     bp_names = F.block_patterns_spec(cfg.features).names
     pd_names = F.planes_deviations_spec(cfg.features).names
     pd_extra = [i for i, n in enumerate(pd_names) if n not in set(bp_names)]
-    functions = ReplayFunctions() if functions is None and cfg.backend == "jax" else functions
     prov = {k: [] for k in PROVENANCE}
     feats, source_meta = [], []
     loaded = [_episodes_of(src) for src in sources]
-    bar = tqdm(total=sum(e.steps for _, eps in loaded for e in eps), desc="dataset", unit="step", disable=not progress)
+    flat = [e for _, eps in loaded for e in eps]
+    if scale is not None:
+        replayed = iter(replay_sharded(flat, cfg, scale=scale, progress=progress))
+    else:
+        replayed = _replay_in_order(flat, cfg, functions, progress)
     for si, (name, eps) in enumerate(loaded):
         if names is not None:
             name = names[si]
         for ei, e in enumerate(eps):
+            bp, pd, fl = next(replayed)
             S_ = e.steps
             source_meta.append({"trace": name, "episode": ei, **e.meta()})
             if S_ == 0:
                 continue
-            bp, pd, fl = replay_episode(e, cfg, functions)
-            bar.update(S_)
             rows = np.ones(S_, bool) if keep is None else np.asarray(keep[si][ei], bool)
             if rows.shape != (S_,):
                 raise ValueError(f"keep[{si}][{ei}]: expected an ({S_},) bool mask, got shape {rows.shape}")
@@ -315,7 +375,6 @@ def build_dataset(sources: Iterable, cfg: DatasetConfig = DatasetConfig(), names
             prov["action"].append(act.astype(np.int8))
             prov["action_name"] += [ACTION_NAMES[int(a)] for a in act]
             prov["flags"].append(fl)
-    bar.close()
     types = {"trace": pa.string(), "episode": pa.int32(), "terrain_id": pa.int64(), "step": pa.int32(),
              "instructor": pa.string(), "footprint": pa.float64(), "terrain_seed": pa.int64(), "seed": pa.int64(),
              "sensor_seed": pa.int64(), "action": pa.int8(), "action_name": pa.string(), "flags": pa.int32()}

@@ -158,3 +158,24 @@ def test_bad_config():
         D.DatasetConfig(backend="torch")
     with pytest.raises(ValueError, match="extractor"):
         D.feature_spec_of("edges")
+
+
+def test_replay_on_workers_gives_the_same_table(trace_file, tmp_path):
+    """`build_dataset(..., scale=)`: two local worker processes, three parts (one episode
+    of each source per part at most, an empty episode among them, and a keep mask): the
+    table equals the one replayed in this process, column for column and its metadata."""
+    from search.distributed import Scale
+
+    other = tmp_path / "u.parquet"
+    write_traces(other, [episode(4, 13, y0=0.6), episode(0, 14), episode(2, 15)])
+    keep = [[np.ones(5, bool), np.array([True, False, True])], [np.array([True, True, False, True]),
+                                                                  np.zeros(0, bool), np.ones(2, bool)]]
+    cfg = D.DatasetConfig(seed=7)
+    ref = D.build_dataset([trace_file, str(other)], cfg, keep=keep)
+    got = D.build_dataset([trace_file, str(other)], cfg, keep=keep, scale=Scale(workers=2))
+    assert ref.num_rows == 5 + 2 + 3 + 2 and got.schema == ref.schema
+    assert got.schema.metadata == ref.schema.metadata
+    for name in ref.schema.names:
+        a, b = got.column(name).to_numpy(zero_copy_only=False), ref.column(name).to_numpy(zero_copy_only=False)
+        assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), name
+    assert D.replay_sharded([], cfg, scale=Scale(workers=2)) == []
