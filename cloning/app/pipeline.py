@@ -702,6 +702,8 @@ def _dagger(run: _Run, training: list[_TrainingSet], fits: dict, clones: list[_C
              "selection_rate": c.get("selection_rate"), "shipped": c["iteration"] == shipped,
              "package": c["clone"].controller.package_dir} for c in curve]
         out += [c["clone"] for c in curve[1:]]
+        if False in cfg.stuck_variants and shipped > 0:
+            out.append(_without_rule(curve[shipped]["clone"]))
         targets[ex] = curve[-1]["examples"] - fits[(auto.package_prefix, ex)].examples
         _log(f"    {F.EXTRACTORS[ex].label}: ship DAgger iteration {shipped} (selection success "
              + ", ".join(f"{c['iteration']}: {_selection_rate(c.get('selection_rate'), len(terrains))}"
@@ -719,6 +721,19 @@ def _dagger(run: _Run, training: list[_TrainingSet], fits: dict, clones: list[_C
                  "selection_rate": None, "shipped": False, "package": clone.controller.package_dir})
     atomic_write_json(os.path.join(run.out_dir, "dagger", "curves.json"), curves)
     return out, curves
+
+
+def _without_rule(clone: _Clone) -> _Clone:
+    """A DAgger iteration's package (exported with the Robot Stuck rule, as it ships) driven
+    with the rule off, "<its name> / no Robot Stuck": pf = 1 makes every penalty 1, so the
+    runtime takes the tree's first-maximum argmax, as a package exported without the rule
+    does (the report's comparison with and without the rule, `report.stuck_rule_rows`)."""
+    from cloning.evaluate.cloned import ClonedController
+    from cloning.evaluate.report import RULE_OFF
+
+    c = clone.controller
+    return dataclasses.replace(clone, controller=ClonedController(c.package_dir, c.name + RULE_OFF,
+                                                                  stuck_override=(("pf", 1.0),)))
 
 
 def _selection_rate(rate: float | None, n: int) -> str:

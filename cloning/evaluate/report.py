@@ -239,17 +239,20 @@ def rule_changes(r: EpisodeResults, radius: float = StuckParams().radius,
 def stuck_rule_rows(results: Mapping[str, EpisodeResults], radius: float = StuckParams().radius,
                     heading_tol_deg: float = StuckParams().heading_tol_deg) -> list[dict]:
     """The paper's comparison of each cloned tree with and without its Robot Stuck rule
-    (controllers named "<tree> / Robot Stuck" and "<tree> / no Robot Stuck"): success and
-    stuck episodes of both with two-sided Fisher tests, and how often the rule changed the
-    action (`rule_changes`; ``radius`` m and ``heading_tol_deg`` as the rule's StuckParams)."""
+    (controllers named "<tree> / no Robot Stuck" and "<tree> / Robot Stuck", or just
+    "<tree>" for a controller that ships with the rule, as the DAgger iterations do):
+    success and stuck episodes of both with two-sided Fisher tests, and how often the rule
+    changed the action (`rule_changes`; ``radius`` m and ``heading_tol_deg`` as the rule's
+    StuckParams)."""
     rows = []
-    for name, on in results.items():
-        off = results.get(name[: -len(RULE_ON)] + RULE_OFF) if name.endswith(RULE_ON) else None
-        if off is None:
+    for name, off in results.items():
+        tree = name[: -len(RULE_OFF)] if name.endswith(RULE_OFF) else None
+        on = None if tree is None else results.get(tree + RULE_ON, results.get(tree))
+        if on is None:
             continue
         k_on, k_off = int(np.sum(on.outcome == _E.STUCK.label)), int(np.sum(off.outcome == _E.STUCK.label))
         changes = rule_changes(on, radius, heading_tol_deg)
-        rows.append({"tree": name[: -len(RULE_ON)], "n_with": on.n, "n_without": off.n,
+        rows.append({"tree": tree, "n_with": on.n, "n_without": off.n,
                      "success_with": on.successes, "success_without": off.successes,
                      "p_success": fisher_p(on.successes, on.n, off.successes, off.n),
                      "stuck_with": k_on, "stuck_without": k_off, "p_stuck": fisher_p(k_on, on.n, k_off, off.n),

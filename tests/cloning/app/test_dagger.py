@@ -148,9 +148,10 @@ def test_pipeline_with_dagger_reports_each_iteration_and_more_data_alone(tmp_pat
 
     from cloning.app.pipeline import run_pipeline
 
-    cfg = dataclasses.replace(CFG, train_terrains=2, eval_episodes=2, select_episodes=1, step_budget=5,
+    # no selection terrains: each tree ships its last iteration, evaluated with its rule and without
+    cfg = dataclasses.replace(CFG, train_terrains=2, eval_episodes=2, select_episodes=0, step_budget=5,
                               dagger_iterations=1, dagger_terrains=1, recordings=0,
-                              extractors=("planes_deviations", "block_patterns"))
+                              extractors=("planes_deviations", "block_patterns"), stuck_variants=(True, False))
     run_pipeline(cfg, str(tmp_path), progress=False)
     summary = (tmp_path / "report" / "summary.md").read_text()
     assert "## DAgger iterations" in summary and "more data alone" in summary
@@ -160,6 +161,11 @@ def test_pipeline_with_dagger_reports_each_iteration_and_more_data_alone(tmp_pat
     results = json.loads((tmp_path / "report" / "results.json").read_text())
     pd_rows = [r for r in results["dagger"] if r["tree"] == "Planes and Deviations"]
     assert [r["iteration"] for r in pd_rows] == [0, 1, None] and len(results["dagger"]) == 6
+    assert curve[1]["shipped"]
+    pairs = {r["tree"]: r for r in results["robot_stuck"]}
+    assert set(pairs) == {f"Autonomous / {t}{d}" for t in ("Planes and Deviations", "Block Patterns")
+                          for d in ("", " / DAgger 1")}
+    assert pairs["Autonomous / Planes and Deviations / DAgger 1"]["n_without"] == 2
     # iteration 1 adds its labelled rows to the demonstrations; "more data" adds as many demonstrated ones
     rows = D._load_iteration(str(tmp_path / "dagger" / "planes_deviations" / "iter-01.parquet")).table.num_rows
     assert curve[1]["examples"] == curve[0]["examples"] + rows

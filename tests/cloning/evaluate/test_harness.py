@@ -291,3 +291,6 @@ def test_report_compares_each_tree_with_and_without_its_stuck_rule():
     assert (r["decisions"], r["changed"], r["changed_and_moved"]) == (12, 2, 1)
     assert "| Autonomous / PD | 3/4 / 1/4 |" in "\n".join(stuck_rule_markdown(rows))
     assert stuck_rule_rows({off.controller: off}) == []
+    # a DAgger iteration ships with the rule: "<tree>" pairs with "<tree> / no Robot Stuck"
+    dagger = stuck_rule_rows({"Autonomous / PD / DAgger 1": on, "Autonomous / PD / DAgger 1 / no Robot Stuck": off})
+    assert [(d["tree"], d["stuck_with"], d["stuck_without"]) for d in dagger] == [("Autonomous / PD / DAgger 1", 1, 3)]
