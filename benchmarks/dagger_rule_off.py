@@ -1,0 +1,71 @@
+"""A pipeline run's DAgger iterations with and without the Robot Stuck rule, on its held-out
+terrains (issue 21): the pipeline pairs only the shipped iteration; this pairs the ones named.
+
+Each iteration's package (models/dagger-<extractor>-<i>, exported with the rule, as it ships)
+and the same package with the rule off (pf = 1, the pipeline's `_without_rule`) go through
+the run's own evaluation stage (`cloning.app.pipeline._evaluate`: the run's terrains, seeds
+and backend; finished controllers are read back from eval/evaluation, new ones kept there),
+then the report's pairing (`stuck_rule_rows`: two-sided Fisher tests).
+
+    .venv/bin/python benchmarks/dagger_rule_off.py --run out/dagger1 --iterations 1,2 [--workers 2]
+
+Prints a table and one JSON line (prefix "JSON ").
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the repo's cloning/, not cloning.py here
+
+
+def main(argv=None) -> int:
+    from cloning.app.pipeline import PipelineConfig, _Clone, _evaluate, _prepare, _without_rule
+    from cloning.core import features as F
+    from cloning.evaluate.cloned import ClonedController
+    from cloning.evaluate.episodes_jax import CompiledEpisodes
+    from cloning.evaluate.report import stuck_rule_rows
+    from emu_mjx import build_terrain, make_backend
+    from search.distributed import Scale
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", required=True, metavar="DIR", help="a pipeline run folder with DAgger iterations")
+    ap.add_argument("--iterations", default="1", help="DAgger iterations, comma-separated")
+    ap.add_argument("--workers", type=int, default=0, help="local worker processes for the episodes (0: this one)")
+    args = ap.parse_args(argv)
+    try:
+        iterations = [int(i) for i in args.iterations.split(",") if i.strip()]
+        with open(os.path.join(args.run, "config.json")) as f:
+            cfg = PipelineConfig.from_dict(json.load(f)["pipeline"])
+    except (ValueError, OSError, KeyError) as e:
+        ap.error(f"--run/--iterations: {e}")
+    if not iterations or min(iterations) < 1 or args.workers < 0:
+        ap.error("--iterations: expected integers >= 1; --workers: expected >= 0")
+    controllers = []
+    for ex in cfg.extractors:
+        for i in iterations:
+            pkg = os.path.join(args.run, "models", f"dagger-{ex}-{i}")
+            if not os.path.isdir(pkg):
+                ap.error(f"no package {pkg!r}: the run has no DAgger iteration {i} of {ex}")
+            c = ClonedController(pkg, f"Autonomous / {F.EXTRACTORS[ex].label} / DAgger {i}")
+            controllers += [c, _without_rule(_Clone(c, "", 0, 0)).controller]
+    run = _prepare(cfg, args.run, progress=False, scale=Scale(workers=args.workers) if args.workers else None)
+    terrains = [build_terrain(s) for s in run.eval_specs]
+    backend = make_backend(cfg.backend, terrains)
+    results = _evaluate(run, "evaluation", controllers, backend, terrains, cfg.eval_seed, True, CompiledEpisodes(backend))
+    rows = stuck_rule_rows(results)
+    print("| tree | success with / without | p | stuck with / without | p | changed (of decisions) | moved |")
+    print("|---|---|---:|---|---:|---|---:|")
+    for r in rows:
+        print(f"| {r['tree']} | {r['success_with']} / {r['success_without']} | {r['p_success']:.2f} | "
+              f"{r['stuck_with']} / {r['stuck_without']} | {r['p_stuck']:.3f} | {r['changed']} (of {r['decisions']}) | "
+              f"{r['changed_and_moved']} |")
+    print("JSON " + json.dumps({"benchmark": "dagger_rule_off", "run": os.path.abspath(args.run), "rows": rows}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
