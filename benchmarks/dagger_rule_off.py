@@ -23,7 +23,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__)))) 
 
 
 def main(argv=None) -> int:
-    from cloning.app.pipeline import PipelineConfig, _Clone, _evaluate, _prepare, _without_rule
+    from cloning.app.pipeline import PipelineConfig, _evaluate, _prepare, _without_rule
     from cloning.core import features as F
     from cloning.evaluate.cloned import ClonedController
     from cloning.evaluate.episodes_jax import CompiledEpisodes
@@ -51,7 +51,7 @@ def main(argv=None) -> int:
             if not os.path.isdir(pkg):
                 ap.error(f"no package {pkg!r}: the run has no DAgger iteration {i} of {ex}")
             c = ClonedController(pkg, f"Autonomous / {F.EXTRACTORS[ex].label} / DAgger {i}")
-            controllers += [c, _without_rule(_Clone(c, "", 0, 0)).controller]
+            controllers += [c, _without_rule(c)]
     run = _prepare(cfg, args.run, progress=False, scale=Scale(workers=args.workers) if args.workers else None)
     terrains = [build_terrain(s) for s in run.eval_specs]
     backend = make_backend(cfg.backend, terrains)

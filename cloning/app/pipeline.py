@@ -703,7 +703,8 @@ def _dagger(run: _Run, training: list[_TrainingSet], fits: dict, clones: list[_C
              "package": c["clone"].controller.package_dir} for c in curve]
         out += [c["clone"] for c in curve[1:]]
         if False in cfg.stuck_variants and shipped > 0:
-            out.append(_without_rule(curve[shipped]["clone"]))
+            ship = curve[shipped]["clone"]
+            out.append(dataclasses.replace(ship, controller=_without_rule(ship.controller)))
         targets[ex] = curve[-1]["examples"] - fits[(auto.package_prefix, ex)].examples
         _log(f"    {F.EXTRACTORS[ex].label}: ship DAgger iteration {shipped} (selection success "
              + ", ".join(f"{c['iteration']}: {_selection_rate(c.get('selection_rate'), len(terrains))}"
@@ -723,17 +724,15 @@ def _dagger(run: _Run, training: list[_TrainingSet], fits: dict, clones: list[_C
     return out, curves
 
 
-def _without_rule(clone: _Clone) -> _Clone:
-    """A DAgger iteration's package (exported with the Robot Stuck rule, as it ships) driven
-    with the rule off, "<its name> / no Robot Stuck": pf = 1 makes every penalty 1, so the
-    runtime takes the tree's first-maximum argmax, as a package exported without the rule
-    does (the report's comparison with and without the rule, `report.stuck_rule_rows`)."""
+def _without_rule(c):
+    """A `ClonedController` whose package ships with the Robot Stuck rule (a DAgger
+    iteration's), driven with the rule off as "<its name> / no Robot Stuck": pf = 1 makes
+    every penalty 1, so the runtime takes the tree's first-maximum argmax, as a package
+    exported without the rule does (the report's pairing, `report.stuck_rule_rows`)."""
     from cloning.evaluate.cloned import ClonedController
     from cloning.evaluate.report import RULE_OFF
 
-    c = clone.controller
-    return dataclasses.replace(clone, controller=ClonedController(c.package_dir, c.name + RULE_OFF,
-                                                                  stuck_override=(("pf", 1.0),)))
+    return ClonedController(c.package_dir, c.name + RULE_OFF, stuck_override=(("pf", 1.0),))
 
 
 def _selection_rate(rate: float | None, n: int) -> str:

@@ -90,8 +90,7 @@ class ClonedController:
     def reset(self, batch: int) -> ClonedState:
         runtime = load_runtime(self.package_dir)
         payload = runtime.load_model_file(self._model_file())
-        if self.stuck_override:
-            payload = {**payload, "stuck": override_settings(payload["stuck"], self.stuck_override)}
+        payload = {**payload, "stuck": override_settings(payload["stuck"], self.stuck_override)}
         return ClonedState(tuple(runtime.Controller(payload) for _ in range(batch)), np.full(batch, -1, np.int32))
 
     def act(self, state: ClonedState, obs):
