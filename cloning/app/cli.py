@@ -244,6 +244,12 @@ def add_stuck_pf_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--first", type=int, default=d.first, help="id of the first validation terrain")
     p.add_argument("--extractors", type=_extractors, default=None, metavar="NAME,...",
                    help="trees to sweep (default: the run's extractors)")
+    p.add_argument("--package", default=d.package, metavar="NAME",
+                   help="the package under RUN_DIR/models to drive, {extractor} for each tree's extractor "
+                        "(dagger-{extractor}-2: its DAgger iteration 2)")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="run the episodes (native backend) on this many local worker processes; the same "
+                        "episodes (default: all in this process)")
     p.add_argument("--json", default=None, metavar="FILE", help="the sweep's JSON (default: RUN_DIR/stuck_pf.json)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
@@ -255,8 +261,14 @@ def cmd_stuck_pf(args: argparse.Namespace) -> int:
     from cloning.app.stuck_pf import StuckSweepConfig, stuck_pf_markdown, sweep_stuck_pf
 
     sc = StuckSweepConfig(pfs=tuple(args.pf), radii=tuple(args.radius), heading_tols=tuple(args.heading_tol),
-                          terrains=args.terrains, first=args.first, extractors=args.extractors)
-    result = sweep_stuck_pf(args.run_dir, sc, progress=not args.no_progress, out=args.json)
+                          terrains=args.terrains, first=args.first, extractors=args.extractors,
+                          package=args.package)
+    scale = None
+    if args.workers is not None:
+        from search.distributed import Scale
+
+        scale = Scale(workers=args.workers)
+    result = sweep_stuck_pf(args.run_dir, sc, progress=not args.no_progress, out=args.json, scale=scale)
     print("\n".join(stuck_pf_markdown(result)))
     print("JSON " + json.dumps({"chosen": result["chosen"], "rows": result["rows"]}))
     return 0

@@ -40,6 +40,9 @@ class StuckSweepConfig:
       first: id of the first validation terrain in the training seed family (the run's
         instructor used ids 0 .. train_terrains - 1, DAgger the next ones).
       extractors: trees to sweep (None: every extractor of the run with a Robot Stuck package).
+      package: the package folder under the run's models/ to drive, with ``{extractor}`` for
+        the tree's extractor: "{extractor}-stuck" the plain clone, "dagger-{extractor}-2" its
+        second DAgger iteration.
     """
 
     pfs: tuple[float, ...] = (1.0, 0.8, 0.5, 0.3, 0.2)
@@ -48,6 +51,7 @@ class StuckSweepConfig:
     terrains: int = 150
     first: int = 1000
     extractors: tuple[str, ...] | None = None
+    package: str = "{extractor}-stuck"
 
     def __post_init__(self):
         if not self.pfs or not all(isinstance(p, (int, float)) and 0.0 < float(p) <= 1.0 for p in self.pfs):
@@ -60,6 +64,9 @@ class StuckSweepConfig:
             raise ValueError(f"StuckSweepConfig.terrains: expected >= 1, got {self.terrains}")
         if int(self.first) < 0:
             raise ValueError(f"StuckSweepConfig.first: expected >= 0, got {self.first}")
+        if "{extractor}" not in self.package or os.sep in self.package.replace("{extractor}", ""):
+            raise ValueError(f"StuckSweepConfig.package: expected a folder name under models/ containing "
+                             f"'{{extractor}}', such as 'dagger-{{extractor}}-2', got {self.package!r}")
 
 
 def _validation_terrains(cfg, sc: StuckSweepConfig):
@@ -79,14 +86,14 @@ def _validation_terrains(cfg, sc: StuckSweepConfig):
     return specs
 
 
-def _packages(run_dir: str, cfg, extractors) -> dict[str, str]:
-    names = tuple(extractors or cfg.extractors)
+def _packages(run_dir: str, cfg, sc: StuckSweepConfig) -> dict[str, str]:
+    """extractor -> its package folder (`StuckSweepConfig.package` under models/)."""
     out = {}
-    for e in names:
-        pkg = os.path.join(run_dir, "models", f"{e}-stuck")
+    for e in tuple(sc.extractors or cfg.extractors):
+        pkg = os.path.join(run_dir, "models", sc.package.format(extractor=e))
         if not os.path.isfile(os.path.join(pkg, "emu_controller", "model.json")):
-            raise FileNotFoundError(f"extractors: no Robot Stuck package {pkg!r}; run the pipeline with the rule "
-                                    f"on (stuck_variants) first, or choose among {list(cfg.extractors)}")
+            raise FileNotFoundError(f"no package {pkg!r}; run the pipeline with the rule on (stuck_variants) "
+                                    f"or DAgger first, or choose among the extractors {list(cfg.extractors)}")
         out[e] = pkg
     return out
 
@@ -112,9 +119,11 @@ def _label(setting: dict) -> str:
 
 
 def sweep_stuck_pf(run_dir: str, sc: StuckSweepConfig = StuckSweepConfig(), progress: bool = True,
-                   out: str | None = None) -> dict:
+                   out: str | None = None, scale=None) -> dict:
     """Drive every Robot Stuck package of the pipeline run in ``run_dir`` with each rule
-    setting of ``sc`` (`_settings_grid`) on the validation terrains; writes ``out``
+    setting of ``sc`` (`_settings_grid`) on the validation terrains (native backend: on the
+    workers of ``scale``, a `search.distributed.Scale`, when given; the same episodes as in
+    one process); writes ``out``
     (default ``<run_dir>/stuck_pf.json``) and returns it:
     {"config", "rows": [{extractor, pf, radius, heading_tol_deg, n, successes, outcomes,
     changed, decisions, seconds}], "chosen": `choose_setting` of the rows}."""
@@ -127,7 +136,7 @@ def sweep_stuck_pf(run_dir: str, sc: StuckSweepConfig = StuckSweepConfig(), prog
 
     with open(os.path.join(run_dir, "config.json")) as f:
         cfg = PipelineConfig.from_dict(json.load(f)["pipeline"])
-    packages = _packages(run_dir, cfg, sc.extractors)
+    packages = _packages(run_dir, cfg, sc)
     terrains = [build_terrain(s) for s in _validation_terrains(cfg, sc)]
     backend = make_backend(cfg.backend, terrains)
     compiled = CompiledEpisodes(backend) if cfg.backend == "mjx" else None
@@ -140,7 +149,7 @@ def sweep_stuck_pf(run_dir: str, sc: StuckSweepConfig = StuckSweepConfig(), prog
             t0 = time.perf_counter()
             c = ClonedController(pkg, f"{extractor} / Robot Stuck / {_label(setting)}",
                                  stuck_override=tuple(setting.items()))
-            r = _episodes(c, backend, terrains, ec, sense, cfg, progress, compiled)
+            r = _episodes(c, backend, terrains, ec, sense, cfg, progress, compiled, scale)
             ch = rule_changes(r)
             rows.append({"extractor": extractor, **setting, "n": r.n, "successes": r.successes,
                          "outcomes": r.breakdown(), "decisions": None if ch is None else ch[0],
@@ -148,7 +157,7 @@ def sweep_stuck_pf(run_dir: str, sc: StuckSweepConfig = StuckSweepConfig(), prog
             print(f"[emu] {extractor}, {_label(setting)}: {runlog.rate(r.successes, r.n)} reached the goal; "
                   f"{runlog.outcomes(r.breakdown())}", flush=True)
     result = {"config": {**dataclasses.asdict(sc), "run_dir": os.path.abspath(run_dir), "train_seed": cfg.train_seed,
-                      "backend": cfg.backend}, "rows": rows, "chosen": choose_setting(rows)}
+                      "backend": cfg.backend}, "packages": packages, "rows": rows, "chosen": choose_setting(rows)}
     atomic_write_json(out or os.path.join(run_dir, "stuck_pf.json"), result)
     return result
 

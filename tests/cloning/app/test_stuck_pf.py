@@ -6,6 +6,7 @@ import pytest
 from cloning.app.pipeline import PipelineConfig
 from cloning.app.stuck_pf import (
     StuckSweepConfig,
+    _packages,
     _settings_grid,
     _validation_terrains,
     choose_setting,
@@ -64,7 +65,19 @@ def test_validation_terrains_are_fresh_training_family_terrains():
 
 
 @pytest.mark.parametrize("bad", [dict(pfs=()), dict(pfs=(0.0,)), dict(pfs=(1.5,)), dict(terrains=0), dict(first=-1),
-                                 dict(radii=(0.0,)), dict(heading_tols=(-5.0,))])
+                                 dict(radii=(0.0,)), dict(heading_tols=(-5.0,)), dict(package="dagger-2"),
+                                 dict(package="../{extractor}-stuck")])
 def test_bad_sweep_settings_are_refused(bad):
     with pytest.raises(ValueError, match="StuckSweepConfig"):
         StuckSweepConfig(**bad)
+
+
+def test_the_package_template_names_each_trees_folder(tmp_path):
+    cfg = PipelineConfig(extractors=("planes_deviations", "block_patterns"))
+    for name in ("dagger-planes_deviations-2", "dagger-block_patterns-2", "planes_deviations-stuck"):
+        (tmp_path / "models" / name / "emu_controller").mkdir(parents=True)
+        (tmp_path / "models" / name / "emu_controller" / "model.json").write_text("{}")
+    got = _packages(str(tmp_path), cfg, StuckSweepConfig(package="dagger-{extractor}-2"))
+    assert got == {e: str(tmp_path / "models" / f"dagger-{e}-2") for e in cfg.extractors}
+    with pytest.raises(FileNotFoundError, match="block_patterns-stuck"):
+        _packages(str(tmp_path), cfg, StuckSweepConfig())
