@@ -7,7 +7,13 @@ Default MDP, optionally a cloned controller package) runs many episodes in the n
 simulator, fewer in the proxy (the paper: 300 and 10), and many again in the simulator
 calibrated by `emu sysid` on the proxy's logs. Per terrain: success rates with 95 % Wilson
 intervals, a Fisher test of sim against the proxy, and whether the difference lies inside
-both intervals (the issue's agreement criterion).
+both intervals (the issue's agreement criterion), with the chance that a simulator equal to
+reality would meet that criterion at those sizes (`perfect_sim_pass_probability`).
+
+The four terrains are chosen as the paper chose them (III): candidates are screened in the
+nominal simulator with the representative controller, and "one where the controller usually
+succeeded, one where it usually failed and two in between" are kept
+(`choose_terrains`, on episodes of their own seed, so the measured rates are a fresh draw).
 
 Also here: the glue of ``emu sysid --logs DIR`` (fit logged actions, write the calibrated
 parameters) and ``emu simreal``.
@@ -25,10 +31,12 @@ from cloning.evaluate.harness import EpisodeConfig, run_episodes
 from cloning.evaluate.stats import fisher_p, wilson_interval
 from emu_mjx.files import atomic_target, atomic_write, atomic_write_json
 
-__all__ = ["SimRealConfig", "WORLDS", "agreement_rows", "simreal_chart", "run_simreal_experiment",
-           "fit_markdown", "add_sysid_arguments", "run_sysid", "add_simreal_arguments", "run_simreal"]
+__all__ = ["SimRealConfig", "WORLDS", "agreement_rows", "inside_both_intervals", "perfect_sim_pass_probability",
+           "choose_terrains", "simreal_chart", "run_simreal_experiment", "fit_markdown", "add_sysid_arguments",
+           "run_sysid", "add_simreal_arguments", "run_simreal"]
 
 WORLDS = ("nominal sim", "reality proxy", "calibrated sim")
+SCREEN_SEED = 7  # the screening episodes' seed: apart from the worlds' seeds 0, 1, 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,6 +58,14 @@ class SimRealConfig:
         the lowest loss over every log.
       package: an exported controller package to add as the cloned controller (or None).
       step_budget: control cycles per episode.
+      screen_terrains: candidate sequences screened for the paper's choice of terrains
+        (`choose_terrains`; 0: the first `terrains` sequences, no screening).
+      screen_episodes: nominal-sim episodes per candidate, by the cloned controller (Default
+        MDP without a package).
+      screen_targets: the success rates the chosen terrains are nearest to, one terrain
+        each (the paper: usually succeeded, two in between, usually failed).
+      calibration: a JSON file with a "calibrated_robot" (`emu sysid`'s sysid.json, or an
+        earlier simreal.json) fitted to this proxy's logs, used instead of fitting again.
     """
 
     terrains: int = 4
@@ -67,12 +83,22 @@ class SimRealConfig:
     cem_steps: int = 10
     package: str | None = None
     step_budget: int = 60
+    screen_terrains: int = 0
+    screen_episodes: int = 20
+    screen_targets: tuple[float, ...] = (0.9, 2 / 3, 1 / 3, 0.1)
+    calibration: str | None = None
 
     def __post_init__(self):
         for name, least in (("fit_steps", 1), ("fit_batch", 0), ("lm_steps", 0), ("cem_steps", 1),
-                            ("log_actions", 1)):
+                            ("log_actions", 1), ("terrains", 1), ("sim_episodes", 1), ("real_episodes", 1),
+                            ("screen_terrains", 0), ("screen_episodes", 1)):
             if int(getattr(self, name)) < least:
                 raise ValueError(f"SimRealConfig.{name}: expected >= {least}, got {getattr(self, name)!r}")
+        if not self.screen_targets or not all(0.0 <= float(t) <= 1.0 for t in self.screen_targets):
+            raise ValueError(f"SimRealConfig.screen_targets: expected success rates in [0, 1], got {self.screen_targets!r}")
+        if self.screen_terrains and self.screen_terrains < len(self.screen_targets):
+            raise ValueError(f"SimRealConfig.screen_terrains: {self.screen_terrains} candidates cannot give "
+                             f"{len(self.screen_targets)} terrains; screen at least that many")
 
 
 def agreement_rows(counts: dict) -> list[dict]:
@@ -90,10 +116,44 @@ def agreement_rows(counts: dict) -> list[dict]:
             rk, rn = real
             rlo, rhi = wilson_interval(rk, rn)
             row["fisher_p_vs_proxy"] = fisher_p(k, n, rk, rn)
-            # each rate inside the other's interval
-            row["difference_inside_both_intervals"] = bool(rlo <= k / max(n, 1) <= rhi and lo <= rk / max(rn, 1) <= hi)
+            row["difference_inside_both_intervals"] = inside_both_intervals(k, n, rk, rn)
+            row["perfect_sim_pass_probability"] = perfect_sim_pass_probability(k / max(n, 1), n, rn)
         rows.append(row)
     return rows
+
+
+def inside_both_intervals(k: int, n: int, rk: int, rn: int) -> bool:
+    """The issue's agreement criterion for k of n simulated and rk of rn real successes:
+    each success rate lies inside the other's 95 % Wilson interval."""
+    lo, hi = wilson_interval(k, n)
+    rlo, rhi = wilson_interval(rk, rn)
+    return bool(rlo <= k / max(n, 1) <= rhi and lo <= rk / max(rn, 1) <= hi)
+
+
+def perfect_sim_pass_probability(rate: float, n: int, rn: int) -> float:
+    """P(`inside_both_intervals`) for n simulated and rn real episodes when simulation and
+    reality share the success probability `rate`: what a simulator identical to reality
+    would score on the criterion (exact, over both binomial counts)."""
+    from scipy.stats import binom
+
+    ks, rks = np.arange(n + 1), np.arange(rn + 1)
+    inside = np.array([[inside_both_intervals(k, n, r, rn) for r in rks] for k in ks], float)
+    return float(binom.pmf(ks, n, rate) @ inside @ binom.pmf(rks, rn, rate))
+
+
+def choose_terrains(rates, targets=SimRealConfig.screen_targets) -> list[int]:
+    """The paper's choice of Fig. 5's terrains from screened candidates: for each target
+    success rate in turn, the unused candidate whose screened rate (`rates`, (C,)) is
+    nearest (ties: the lower index). Returns one candidate index per target."""
+    rates = np.asarray(rates, float)
+    if len(rates) < len(targets):
+        raise ValueError(f"rates: {len(rates)} candidates cannot give {len(targets)} terrains")
+    chosen: list[int] = []
+    for t in targets:
+        gap = np.abs(rates - float(t))
+        gap[chosen] = np.inf
+        chosen.append(int(np.argmin(gap)))
+    return chosen
 
 
 def simreal_chart(rows: list[dict], path: str) -> str:
@@ -167,39 +227,100 @@ def _fit(cfg: SimRealConfig, proxy, out: str, progress: bool):
     return calibrated_robot(RobotParams(), cfg.params, best.theta), fits, best, nominal_loss
 
 
-def run_simreal_experiment(cfg: SimRealConfig, out: str, progress: bool = True) -> dict:
-    """Run the experiment into folder `out`: logs, fit, episodes, simreal.json, simreal.md,
-    simreal.png. Returns the summary dict."""
+def _episodes(cfg: SimRealConfig, ctrl, terrains, index, robot, physics, seed: int, scale):
+    """`ctrl`'s episodes on terrains[index] (native MuJoCo with `robot`, `physics`; keys and
+    sensor noise from `seed`), on the workers of `scale` if given: the same episodes."""
     from cloning.evaluate.cloned import make_sensor
-    from emu_mjx import RobotParams, build_terrain, random_sequence_specs
+    from cloning.evaluate.sharded import run_episodes_sharded
+    from emu_mjx import make_backend
+
+    ec = EpisodeConfig(step_budget=cfg.step_budget, seed=seed)
+    if scale is not None:
+        return run_episodes_sharded(ctrl, terrains, ec, scale=scale, terrain_index=index, robot=robot, physics=physics,
+                                    sensor_cell=0.01, sensor_seed=seed)
+    sense = make_sensor(terrains, cell=0.01, seed=seed) if ctrl.needs_frames else None
+    return run_episodes(ctrl, make_backend("native", terrains, robot, physics), index, ec, sense=sense)
+
+
+def _terrains(cfg: SimRealConfig, controllers, progress: bool, scale):
+    """(Fig. 5's terrains, the screening's record or None): the first `cfg.terrains`
+    sequences, or with `cfg.screen_terrains` the paper's choice among that many candidates,
+    screened in the nominal simulator by the cloned controller (else Default MDP)."""
+    from emu_mjx import PhysicsParams, RobotParams, build_terrain, random_sequence_specs
+
+    if not cfg.screen_terrains:
+        return [build_terrain(s) for s in random_sequence_specs(cfg.terrains, seed=cfg.terrain_seed)], None
+    candidates = [build_terrain(s) for s in random_sequence_specs(cfg.screen_terrains, seed=cfg.terrain_seed)]
+    judge = controllers[-1]
+    index = np.repeat(np.arange(len(candidates)), cfg.screen_episodes)
+    res = _episodes(cfg, judge, candidates, index, RobotParams(), PhysicsParams(), SCREEN_SEED, scale)
+    rates = [float(np.mean(res.outcome[index == c] == "goal")) for c in range(len(candidates))]
+    chosen = choose_terrains(rates, cfg.screen_targets)
+    if progress:
+        print(f"[emu simreal] screened {len(candidates)} candidate sequences with {judge.name} "
+              f"({cfg.screen_episodes} nominal-sim episodes each); chose candidates {chosen} at rates "
+              f"{[round(rates[c], 2) for c in chosen]} for targets {[round(t, 2) for t in cfg.screen_targets]}", flush=True)
+    screening = {"controller": judge.name, "episodes": cfg.screen_episodes, "seed": SCREEN_SEED, "rates": rates,
+                 "chosen": chosen, "targets": list(cfg.screen_targets),
+                 "specs": [candidates[c].spec.to_json() for c in chosen]}
+    return [candidates[c] for c in chosen], screening
+
+
+def _calibration(cfg: SimRealConfig, proxy, out: str, progress: bool):
+    """(calibrated RobotParams, fits, the chosen fit's dict, nominal loss or None): fitted
+    here (`_fit`) or read from `cfg.calibration`."""
+    import json
+
+    from emu_mjx import RobotParams
+
+    if cfg.calibration is None:
+        calibrated, fits, best, nominal_loss = _fit(cfg, proxy, out, progress)
+        return calibrated, [f.to_dict() for f in fits], best.to_dict(), nominal_loss
+    with open(cfg.calibration) as f:
+        saved = json.load(f)
+    if "calibrated_robot" not in saved:
+        raise ValueError(f"calibration: {cfg.calibration!r} has no 'calibrated_robot' (expected emu sysid's "
+                         f"sysid.json or a simreal.json)")
+    fits = saved.get("fits") or ([saved["fit"]] if "fit" in saved else [])
+    best = saved.get("fit") or next((f for f in fits if f.get("method") == saved.get("calibrated_by")), None)
+    if progress:
+        print(f"[emu simreal] calibrated robot read from {cfg.calibration}", flush=True)
+    return RobotParams.from_dict(saved["calibrated_robot"]), fits, best, saved.get("nominal_loss")
+
+
+def run_simreal_experiment(cfg: SimRealConfig, out: str, progress: bool = True, scale=None) -> dict:
+    """Run the experiment into folder `out`: logs, fit, episodes, simreal.json, simreal.md,
+    simreal.png; episodes (native) on the workers of `scale` (`search.distributed.Scale`)
+    when given, the same episodes as in this process. Returns the summary dict."""
+    from emu_mjx import PhysicsParams, RobotParams
     from emu_mjx.reality import hidden_reality
-    from emu_mjx.sim_native import NativeBackend
 
     os.makedirs(out, exist_ok=True)
     proxy = hidden_reality(cfg.proxy_seed)
-    calibrated, fits, best, nominal_loss = _fit(cfg, proxy, out, progress)
-    terrains = [build_terrain(s) for s in random_sequence_specs(cfg.terrains, seed=cfg.terrain_seed)]
-    worlds = {WORLDS[0]: (NativeBackend(terrains, RobotParams()), cfg.sim_episodes),
-              WORLDS[1]: (proxy.backend(terrains), cfg.real_episodes),
-              WORLDS[2]: (NativeBackend(terrains, calibrated), cfg.sim_episodes)}
+    calibrated, fits, best, nominal_loss = _calibration(cfg, proxy, out, progress)
+    controllers = _controllers(cfg)
+    terrains, screening = _terrains(cfg, controllers, progress, scale)
+    worlds = {WORLDS[0]: (RobotParams(), PhysicsParams(), cfg.sim_episodes),
+              WORLDS[1]: (proxy.robot, proxy.physics, cfg.real_episodes),
+              WORLDS[2]: (calibrated, PhysicsParams(), cfg.sim_episodes)}
     counts = {}
-    for ctrl in _controllers(cfg):
-        for world, (be, n) in worlds.items():
+    for ctrl in controllers:
+        for world, (robot, physics, n) in worlds.items():
             k = np.repeat(np.arange(len(terrains)), n)
-            sense = make_sensor(terrains, cell=0.01, seed=WORLDS.index(world)) if ctrl.needs_frames else None
-            res = run_episodes(ctrl, be, k, EpisodeConfig(step_budget=cfg.step_budget, seed=WORLDS.index(world)),
-                               sense=sense)
+            res = _episodes(cfg, ctrl, terrains, k, robot, physics, WORLDS.index(world), scale)
             for t in range(len(terrains)):
                 counts[(ctrl.name, t, world)] = (int(np.sum(res.outcome[k == t] == "goal")), n)
             if progress:
-                print(f"[emu simreal] {ctrl.name} / {world}: {res.successes}/{res.n}", flush=True)
+                print(f"[emu simreal] {ctrl.name} / {world}: {res.successes}/{res.n} "
+                      f"({', '.join(str(counts[(ctrl.name, t, world)][0]) for t in range(len(terrains)))} per terrain)",
+                      flush=True)
     rows = agreement_rows(counts)
     summary = {"config": dataclasses.asdict(cfg), "proxy_label": proxy.label, "hidden_truth": proxy.to_dict(),
-               "calibrated_robot": calibrated.to_dict(), "fit": best.to_dict(), "nominal_loss": nominal_loss,
-               "fits": [f.to_dict() for f in fits], "rows": rows}
+               "calibrated_robot": calibrated.to_dict(), "fit": best, "nominal_loss": nominal_loss,
+               "fits": fits, "screening": screening, "rows": rows}
     atomic_write_json(os.path.join(out, "simreal.json"), summary)
     simreal_chart(rows, os.path.join(out, "simreal.png"))
-    lines = _markdown(rows, proxy.label) + [""] + fit_markdown(summary)
+    lines = _markdown(rows, proxy.label, screening) + [""] + fit_markdown(summary)
     atomic_write(os.path.join(out, "simreal.md"), "\n".join(lines) + "\n")
     return summary
 
@@ -211,30 +332,55 @@ def fit_markdown(summary: dict) -> list[str]:
     from emu_mjx import RobotParams
 
     truth, nominal = summary["hidden_truth"]["robot"], RobotParams().to_dict()
-    fits = summary.get("fits") or [summary["fit"]]
+    fits = summary.get("fits") or ([summary["fit"]] if summary.get("fit") else [])
+    if not fits:
+        return ["Calibrated sim: " + ", ".join(f"{k} {v:.4g}" for k, v in summary.get("calibrated_robot", {}).items()
+                                               if isinstance(v, (int, float)) and v != nominal.get(k))
+                + f" (read from {summary.get('config', {}).get('calibration')}; no fit record)."]
     head = "| parameter | hidden truth | nominal | " + " | ".join(f"{f['method']} (error)" for f in fits) + " |"
     lines = [head, "|---|---:|---:|" + "---:|" * len(fits)]
     for j, p in enumerate(fits[0]["params"]):
         cells = [f"{f['theta'][j]:.4g} ({100 * (f['theta'][j] - truth[p]) / truth[p]:+.1f} %)" for f in fits]
         lines.append(f"| {p} | {truth[p]:.4g} | {nominal[p]:.4g} | " + " | ".join(cells) + " |")
     lines += ["", "| fit | final loss (all logs) | logged actions simulated | wall s |", "|---|---:|---:|---:|"]
-    if "fit" in summary:
-        lines.insert(0, f"Calibrated sim: {summary['fit']['method']} (the lowest final loss). Loss of the nominal "
-                        f"model over every log: {summary.get('nominal_loss', float('nan')):.3f}.\n")
+    if summary.get("fit"):
+        nominal_loss = summary.get("nominal_loss")
+        lines.insert(0, f"Calibrated sim: {summary['fit']['method']} (the lowest final loss)."
+                        + (f" Loss of the nominal model over every log: {nominal_loss:.3f}." if nominal_loss is not None else "")
+                        + (f" Read from {summary['config']['calibration']}." if summary.get("config", {}).get("calibration") else "")
+                        + "\n")
     lines += [f"| {f['method']} | {f['loss']:.3f} | {f['history'][-1]['rollouts']:,} | {f['history'][-1]['wall_s']:.0f} |"
               for f in fits]
     return lines
 
 
-def _markdown(rows: list[dict], label: str) -> list[str]:
-    lines = [f"Reality here is a {label}.", "",
-             "| controller | terrain | world | success | 95 % Wilson | Fisher p vs proxy | inside both intervals |",
-             "|---|---:|---|---:|---|---:|---|"]
+def _markdown(rows: list[dict], label: str, screening: dict | None = None) -> list[str]:
+    lines = [f"Reality here is a {label}.", ""]
+    if screening:
+        rates = ", ".join(f"{100 * screening['rates'][c]:.0f} %" for c in screening["chosen"])
+        lines += [f"Terrains chosen as the paper chose them: {len(screening['rates'])} candidate sequences screened "
+                  f"with {screening['controller']} in the nominal sim ({screening['episodes']} episodes each, seed "
+                  f"{screening['seed']}, not the episodes below); kept candidates {screening['chosen']} (screened "
+                  f"rates {rates}) for the "
+                  f"target rates {', '.join(f'{100 * t:.0f} %' for t in screening['targets'])}.", ""]
+    lines += ["| controller | terrain | world | success | 95 % Wilson | Fisher p vs proxy | inside both intervals | "
+              "a perfect sim passes |", "|---|---:|---|---:|---|---:|---|---:|"]
     for r in rows:
         p = f"{r['fisher_p_vs_proxy']:.3f}" if "fisher_p_vs_proxy" in r else ""
         inside = {True: "yes", False: "NO"}.get(r.get("difference_inside_both_intervals"), "")
+        chance = f"{100 * r['perfect_sim_pass_probability']:.0f} %" if "perfect_sim_pass_probability" in r else ""
         lines.append(f"| {r['controller']} | {r['terrain'] + 1} | {r['world']} | {r['successes']}/{r['n']} "
-                     f"({100 * r['rate']:.0f} %) | {100 * r['wilson'][0]:.0f}-{100 * r['wilson'][1]:.0f} % | {p} | {inside} |")
+                     f"({100 * r['rate']:.0f} %) | {100 * r['wilson'][0]:.0f}-{100 * r['wilson'][1]:.0f} % | {p} | "
+                     f"{inside} | {chance} |")
+    for world in (WORLDS[0], WORLDS[2]):
+        cells = [r for r in rows if r["world"] == world and "difference_inside_both_intervals" in r]
+        if cells:
+            hits = sum(r["difference_inside_both_intervals"] for r in cells)
+            everywhere = float(np.prod([r["perfect_sim_pass_probability"] for r in cells]))
+            lines += ["", f"{world}: inside both intervals in {hits} of {len(cells)} cells; a simulator identical to "
+                          f"reality, at these rates and episode counts, would be inside in all {len(cells)} with "
+                          f"probability {100 * everywhere:.1f} % (in {sum(r['perfect_sim_pass_probability'] for r in cells):.1f} "
+                          f"cells on average)."]
     return lines
 
 
@@ -301,12 +447,28 @@ def add_simreal_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cem", action="store_true", help="also fit by the cross-entropy method, for comparison")
     p.add_argument("--cem-steps", type=int, default=d.cem_steps, help="CEM iterations with --cem")
     p.add_argument("--package", default=None, metavar="DIR", help="an exported controller package (the cloned controller)")
+    p.add_argument("--screen-terrains", type=int, default=d.screen_terrains,
+                   help="choose the four terrains as the paper did, from this many candidate sequences screened in "
+                        "the nominal sim (0: the first four)")
+    p.add_argument("--screen-episodes", type=int, default=d.screen_episodes,
+                   help="nominal-sim episodes per screened candidate")
+    p.add_argument("--calibration", default=None, metavar="FILE",
+                   help="use this fit of the proxy's logs (emu sysid's sysid.json, or a simreal.json) instead of fitting")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="run the episodes on this many local worker processes; the same episodes (default: this process)")
 
 
 def run_simreal(args: argparse.Namespace) -> int:
     cfg = SimRealConfig(sim_episodes=args.sim_episodes, real_episodes=args.real_episodes,
                         log_actions=args.log_actions, fit_steps=args.fit_steps, fit_batch=args.fit_batch,
-                        lm_steps=args.lm_steps, cem=args.cem, cem_steps=args.cem_steps, package=args.package)
-    run_simreal_experiment(cfg, args.out)
+                        lm_steps=args.lm_steps, cem=args.cem, cem_steps=args.cem_steps, package=args.package,
+                        screen_terrains=args.screen_terrains, screen_episodes=args.screen_episodes,
+                        calibration=args.calibration)
+    scale = None
+    if args.workers is not None:
+        from search.distributed import Scale
+
+        scale = Scale(workers=args.workers)
+    run_simreal_experiment(cfg, args.out, scale=scale)
     print(f"[emu simreal] wrote {os.path.join(args.out, 'simreal.md')} and simreal.png")
     return 0

@@ -1,6 +1,7 @@
 """Fig. 5 statistics and chart (cloning.app.simreal) against scipy / the Wilson formula."""
 
 import numpy as np
+import pytest
 
 from cloning.app.simreal import agreement_rows, simreal_chart
 from cloning.evaluate.stats import wilson_interval
@@ -37,3 +38,45 @@ def test_fit_markdown_errors_against_the_hidden_truth():
     assert "(+5.0 %)" in radius and "(-5.0 %)" in radius
     assert "(+0.0 %)" in torque and "(-50.0 %)" in torque
     assert any("| cem | 1.500 | 5,120 | 3 |" in line for line in lines)
+
+
+def test_terrains_are_chosen_nearest_each_target_rate_once_each():
+    from cloning.app.simreal import choose_terrains
+
+    assert choose_terrains([0.0, 0.5, 0.95, 0.3, 0.7, 0.1]) == [2, 4, 3, 5]
+    assert choose_terrains([0.5, 0.5, 0.5, 0.5]) == [0, 1, 2, 3]  # ties to the lower index, none twice
+    with pytest.raises(ValueError, match="3 candidates cannot give 4 terrains"):
+        choose_terrains([0.1, 0.2, 0.3])
+
+
+@pytest.mark.parametrize("rate, n, rn", [(0.5, 300, 10), (0.2, 100, 30), (0.97, 300, 10)])
+def test_a_perfect_simulators_pass_probability_matches_sampling(rate, n, rn):
+    from cloning.app.simreal import inside_both_intervals, perfect_sim_pass_probability
+
+    rng = np.random.default_rng(0)
+    k, rk = rng.binomial(n, rate, 20000), rng.binomial(rn, rate, 20000)
+    sampled = np.mean([inside_both_intervals(a, n, b, rn) for a, b in zip(k, rk)])
+    assert abs(perfect_sim_pass_probability(rate, n, rn) - sampled) < 0.015
+    assert perfect_sim_pass_probability(0.0, n, rn) == pytest.approx(1.0)  # 0 of n and 0 of rn always agree
+
+
+def test_a_small_experiment_screens_terrains_and_reads_a_calibration(tmp_path):
+    import json
+
+    from cloning.app.simreal import SimRealConfig, run_simreal_experiment
+    from emu_mjx import RobotParams
+
+    cal = tmp_path / "sysid.json"
+    cal.write_text(json.dumps({"calibrated_robot": {**RobotParams().to_dict(), "motor_torque": 9.0}}))
+    cfg = SimRealConfig(sim_episodes=2, real_episodes=1, step_budget=6, screen_terrains=5, screen_episodes=1,
+                        calibration=str(cal))
+    summary = run_simreal_experiment(cfg, str(tmp_path / "out"), progress=False)
+    assert summary["calibrated_robot"]["motor_torque"] == 9.0 and summary["fits"] == []
+    assert len(summary["screening"]["chosen"]) == 4 == len(set(summary["screening"]["chosen"]))
+    assert len(summary["rows"]) == 2 * 4 * 3  # Always Forward and Default MDP, 4 terrains, 3 worlds
+    md = (tmp_path / "out" / "simreal.md").read_text()
+    assert "Terrains chosen as the paper chose them: 5 candidate sequences" in md and "identical to reality" in md
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    with pytest.raises(ValueError, match="no 'calibrated_robot'"):
+        run_simreal_experiment(SimRealConfig(calibration=str(bad)), str(tmp_path / "out2"), progress=False)

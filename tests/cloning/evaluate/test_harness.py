@@ -145,6 +145,8 @@ def test_wilson_interval_known_values():
     lo, hi = wilson_interval(8, 40)
     # 8/40 by hand: centre (0.2 + z^2/80) / (1 + z^2/40) = 0.2263, half width 0.1213
     assert lo == pytest.approx(0.1050, abs=1e-4) and hi == pytest.approx(0.3476, abs=1e-4)
+    for n in (1, 10, 30, 300, 1000):  # exactly 0 and 1 at the ends: 0/300 lies inside 0/10's interval
+        assert wilson_interval(0, n)[0] == 0.0 and wilson_interval(n, n)[1] == 1.0
 
 
 # ---- Human Expert --------------------------------------------------------------------

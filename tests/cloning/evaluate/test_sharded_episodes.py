@@ -6,6 +6,7 @@ keys and noise only with `first_episode` and the shifted noise (and visibly not 
 
 Cheap by design: 5 random sequence terrains, 10 cycles, native backend."""
 
+import dataclasses
 import warnings
 
 import numpy as np
@@ -111,3 +112,24 @@ def test_a_controller_that_cannot_travel_is_refused(terrains):
         run_episodes_sharded(Local(), terrains, CONFIG, scale=Scale(workers=2))
     with pytest.raises(ValueError, match="first_episode"):
         run_episodes(Local(), make_backend("native", terrains[:1]), [0], CONFIG, first_episode=-1)
+
+
+def test_workers_run_repeated_terrains_with_other_robot_parameters_as_one_process(terrains, controller):
+    """Fig. 5's use (cloning.app.simreal): many episodes per terrain, in a simulator whose
+    robot is not the nominal one (a calibration, a reality proxy's hidden parameters)."""
+    from emu_mjx import RobotParams
+    from emu_mjx.scene import PhysicsParams
+
+    robot = dataclasses.replace(RobotParams(), motor_torque=0.7 * RobotParams().motor_torque)
+    physics = dataclasses.replace(PhysicsParams(), timestep=PhysicsParams().timestep / 2)
+    index = np.repeat([3, 1], 3)
+    ref = run_episodes(controller, make_backend("native", terrains, robot, physics), index, CONFIG,
+                       sense=make_sensor(terrains, cell=CELL, seed=SEED), record_states=True)
+    r = run_episodes_sharded(controller, terrains, CONFIG, scale=Scale(workers=2), terrain_index=index, robot=robot,
+                             physics=physics, sensor_cell=CELL, record_states=True, parts=3)
+    _assert_equal(r, ref)
+    nominal = run_episodes(controller, make_backend("native", terrains), index, CONFIG,
+                           sense=make_sensor(terrains, cell=CELL, seed=SEED), record_states=True)
+    assert not np.array_equal(nominal.poses, ref.poses, equal_nan=True)  # the parameters reached the workers
+    with pytest.raises(ValueError, match="terrain_index"):
+        run_episodes_sharded(controller, terrains, CONFIG, scale=Scale(workers=2), terrain_index=[0, N])
