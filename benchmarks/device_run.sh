@@ -2,7 +2,7 @@
 # GPU benchmarks in one device call, each part under its own time limit; logs to $OUT.
 # Usage (on the device machine, from the repo root):
 #   PARTS="rollouts features search" bash benchmarks/device_run.sh
-# Parts: rollouts features search instruct evaluation dagger sysid fine mapastar tests (default: rollouts features search),
+# Parts: rollouts features search instruct evaluation dagger sysid fine mapastar simreal replay tests (default: rollouts features search),
 #   full (`pipeline --full --out $OUT/full` $FULL_ARGS; resumes from a carried out/full).
 set -u
 out="${OUT:-/tmp/emu-bench}"; mkdir -p "$out"
@@ -34,6 +34,12 @@ for part in ${PARTS:-rollouts features search}; do
     mapastar) run mapastar "${MAPASTAR_S:-150}" python3 benchmarks/controllers.py --run "${MAPASTAR_RUN:-out/cpu400_500}" \
         --map-astar-backend mjx --map-astar-chunk "${MAPASTAR_CHUNK:-0}" --map-astar-batch-nodes "${MAPASTAR_K:-16}" --map-astar-weights "${MAPASTAR_W:-1}" \
         --map-astar-decisions "${MAPASTAR_DECISIONS:-3}" --map-astar-episodes "${MAPASTAR_EPISODES:-0}" ;;
+    simreal) run simreal "${SIMREAL_S:-400}" python3 -m cloning.app.cli simreal --sim-episodes "${SIMREAL_SIM:-300}" \
+        --real-episodes "${SIMREAL_REAL:-30}" --screen-terrains "${SIMREAL_SCREEN:-16}" --screen-episodes 20 --log-actions 200 \
+        --fit-steps 40 --lm-steps 8 --cem --cem-steps 20 --package "${SIMREAL_PACKAGE:?SIMREAL_PACKAGE=an exported package}" \
+        --workers "$(nproc)" --out "$out/simreal" ;;
+    replay) run replay "${REPLAY_S:-170}" python3 benchmarks/replay.py --traces "${REPLAY_TRACES:-out/cpu400_500/instruct}" \
+        --shards 8 --workers "${REPLAY_WORKERS:-2,4,8,16}" ;;
     full) run full "${FULL_S:-560}" python3 -m cloning.app.cli pipeline --full --out "$out/full" --no-progress ${FULL_ARGS:-} ;;
     evaluation) run evaluation "${EVAL_S:-200}" python3 benchmarks/evaluation.py --no-native --episodes "${EVAL_EPISODES:-500}" \
         ${EVAL_MODEL:+--model "$EVAL_MODEL"} ${EVAL_ONLY_JAX:+--only-jax-loop} ;;

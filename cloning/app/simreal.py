@@ -276,16 +276,24 @@ def _calibration(cfg: SimRealConfig, proxy, out: str, progress: bool):
     if cfg.calibration is None:
         calibrated, fits, best, nominal_loss = _fit(cfg, proxy, out, progress)
         return calibrated, [f.to_dict() for f in fits], best.to_dict(), nominal_loss
-    with open(cfg.calibration) as f:
-        saved = json.load(f)
-    if "calibrated_robot" not in saved:
+    try:
+        with open(cfg.calibration) as f:
+            saved = json.load(f)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"calibration: {cfg.calibration!r} is not a JSON file ({e})") from None
+    if not isinstance(saved, dict) or "calibrated_robot" not in saved:
         raise ValueError(f"calibration: {cfg.calibration!r} has no 'calibrated_robot' (expected emu sysid's "
                          f"sysid.json or a simreal.json)")
     fits = saved.get("fits") or ([saved["fit"]] if "fit" in saved else [])
     best = saved.get("fit") or next((f for f in fits if f.get("method") == saved.get("calibrated_by")), None)
     if progress:
         print(f"[emu simreal] calibrated robot read from {cfg.calibration}", flush=True)
-    return RobotParams.from_dict(saved["calibrated_robot"]), fits, best, saved.get("nominal_loss")
+    nominal = RobotParams().to_dict()
+    unknown = sorted(set(saved["calibrated_robot"]) - set(nominal))
+    if unknown:
+        raise ValueError(f"calibration: {cfg.calibration!r} names {unknown}, which are not RobotParams fields")
+    robot = RobotParams.from_dict({**nominal, **saved["calibrated_robot"]})  # fields it lacks stay nominal
+    return robot, fits, best, saved.get("nominal_loss")
 
 
 def run_simreal_experiment(cfg: SimRealConfig, out: str, progress: bool = True, scale=None) -> dict:

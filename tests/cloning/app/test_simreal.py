@@ -77,6 +77,6 @@ def test_a_small_experiment_screens_terrains_and_reads_a_calibration(tmp_path):
     md = (tmp_path / "out" / "simreal.md").read_text()
     assert "Terrains chosen as the paper chose them: 5 candidate sequences" in md and "identical to reality" in md
     bad = tmp_path / "bad.json"
-    bad.write_text("{}")
+    bad.write_text("[]")
     with pytest.raises(ValueError, match="no 'calibrated_robot'"):
         run_simreal_experiment(SimRealConfig(calibration=str(bad)), str(tmp_path / "out2"), progress=False)
