@@ -8,6 +8,11 @@ and backend; finished controllers are read back from eval/evaluation, new ones k
 then the report's pairing (`stuck_rule_rows`: two-sided Fisher tests).
 
     .venv/bin/python benchmarks/dagger_rule_off.py --run out/dagger1 --iterations 1,2 [--workers 2]
+    .venv/bin/python benchmarks/dagger_rule_off.py --run out/dagger1 --iterations 2 --pf 0.2,0.1
+
+With ``--pf``, the rule's pf of each package is replaced (as `emu stuck-pf` sweeps it, to
+take the pf chosen there on validation terrains to the held-out ones): each such run is
+named "<tree> / pf <pf>" and paired with the same rule-off run.
 
 Prints a table and one JSON line (prefix "JSON ").
 """
@@ -27,7 +32,7 @@ def main(argv=None) -> int:
     from cloning.core import features as F
     from cloning.evaluate.cloned import ClonedController
     from cloning.evaluate.episodes_jax import CompiledEpisodes
-    from cloning.evaluate.report import stuck_rule_rows
+    from cloning.evaluate.report import RULE_OFF, stuck_rule_rows
     from emu_mjx import build_terrain, make_backend
     from search.distributed import Scale
 
@@ -35,28 +40,41 @@ def main(argv=None) -> int:
     ap.add_argument("--run", required=True, metavar="DIR", help="a pipeline run folder with DAgger iterations")
     ap.add_argument("--iterations", default="1", help="DAgger iterations, comma-separated")
     ap.add_argument("--workers", type=int, default=0, help="local worker processes for the episodes (0: this one)")
+    ap.add_argument("--pf", default="", help="penalty factors to drive the packages with instead of their own, "
+                                             "comma-separated (default: the package's own)")
     args = ap.parse_args(argv)
     try:
         iterations = [int(i) for i in args.iterations.split(",") if i.strip()]
+        pfs = [float(v) for v in args.pf.split(",") if v.strip()]
+        if not all(0.0 < v < 1.0 for v in pfs):
+            raise ValueError(f"--pf: expected penalty factors 0 < pf < 1, got {args.pf!r}")
         with open(os.path.join(args.run, "config.json")) as f:
             cfg = PipelineConfig.from_dict(json.load(f)["pipeline"])
     except (ValueError, OSError, KeyError) as e:
         ap.error(f"--run/--iterations: {e}")
     if not iterations or min(iterations) < 1 or args.workers < 0:
         ap.error("--iterations: expected integers >= 1; --workers: expected >= 0")
-    controllers = []
+    controllers, pairs = [], []  # pairs: (tree label, with-rule name, rule-off name)
     for ex in cfg.extractors:
         for i in iterations:
             pkg = os.path.join(args.run, "models", f"dagger-{ex}-{i}")
             if not os.path.isdir(pkg):
                 ap.error(f"no package {pkg!r}: the run has no DAgger iteration {i} of {ex}")
             c = ClonedController(pkg, f"Autonomous / {F.EXTRACTORS[ex].label} / DAgger {i}")
-            controllers += [c, _without_rule(c)]
+            off = _without_rule(c)
+            controllers += [c, off]
+            pairs.append((c.name, c.name, off.name))
+            for pf in pfs:
+                swept = ClonedController(pkg, f"{c.name} / pf {pf:g}", stuck_override=(("pf", pf),))
+                controllers.append(swept)
+                pairs.append((swept.name, swept.name, off.name))
     run = _prepare(cfg, args.run, progress=False, scale=Scale(workers=args.workers) if args.workers else None)
     terrains = [build_terrain(s) for s in run.eval_specs]
     backend = make_backend(cfg.backend, terrains)
     results = _evaluate(run, "evaluation", controllers, backend, terrains, cfg.eval_seed, True, CompiledEpisodes(backend))
-    rows = stuck_rule_rows(results)
+    rows = []
+    for tree, on, off in pairs:
+        rows += [{**r, "tree": tree} for r in stuck_rule_rows({tree: results[on], tree + RULE_OFF: results[off]})]
     print("| tree | success with / without | p | stuck with / without | p | changed (of decisions) | moved |")
     print("|---|---|---:|---|---:|---|---:|")
     for r in rows:
