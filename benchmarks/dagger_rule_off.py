@@ -10,6 +10,12 @@ then the report's pairing (`stuck_rule_rows`: two-sided Fisher tests).
     .venv/bin/python benchmarks/dagger_rule_off.py --run out/dagger1 --iterations 1,2 [--workers 2]
     .venv/bin/python benchmarks/dagger_rule_off.py --run out/dagger1 --iterations 2 --pf 0.2,0.1
 
+With ``--eval-seed S`` the episodes run on a fresh held-out set instead of the run's own: as
+many terrains, drawn from seed S (keys and sensor noise from S too), checked disjoint from the
+run's training family (its first 2,000 ids: the instructor's, DAgger's and `emu stuck-pf`'s
+validation terrains), selection and held-out terrains; kept in eval/evaluation-seed<S>. A
+setting chosen after looking at the run's held-out episodes is confirmed there.
+
 With ``--pf``, the rule's pf of each package is replaced (as `emu stuck-pf` sweeps it, to
 take the pf chosen there on validation terrains to the held-out ones): each such run is
 named "<tree> / pf <pf>" and paired with the same rule-off run.
@@ -32,8 +38,10 @@ def main(argv=None) -> int:
     from cloning.core import features as F
     from cloning.evaluate.cloned import ClonedController
     from cloning.evaluate.episodes_jax import CompiledEpisodes
+    from cloning.evaluate.harness import check_disjoint
     from cloning.evaluate.report import RULE_OFF, stuck_rule_rows
-    from emu_mjx import build_terrain, make_backend
+    from emu_mjx import build_terrain, make_backend, random_sequence_specs
+    from search.batch import terrain_specs
     from search.distributed import Scale
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -42,6 +50,8 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=0, help="local worker processes for the episodes (0: this one)")
     ap.add_argument("--pf", default="", help="penalty factors to drive the packages with instead of their own, "
                                              "comma-separated (default: the package's own)")
+    ap.add_argument("--eval-seed", type=int, default=None,
+                    help="run on a fresh held-out set of this seed (default: the run's own held-out terrains)")
     args = ap.parse_args(argv)
     try:
         iterations = [int(i) for i in args.iterations.split(",") if i.strip()]
@@ -69,9 +79,14 @@ def main(argv=None) -> int:
                 controllers.append(swept)
                 pairs.append((swept.name, swept.name, off.name))
     run = _prepare(cfg, args.run, progress=False, scale=Scale(workers=args.workers) if args.workers else None)
-    terrains = [build_terrain(s) for s in run.eval_specs]
+    specs, seed, tag = run.eval_specs, cfg.eval_seed, "evaluation"
+    if args.eval_seed is not None:
+        specs, seed, tag = random_sequence_specs(cfg.eval_episodes, args.eval_seed), args.eval_seed, f"evaluation-seed{args.eval_seed}"
+        for used in (terrain_specs(2000, cfg.train_seed), run.select_specs, run.eval_specs):
+            check_disjoint(used, specs)
+    terrains = [build_terrain(s) for s in specs]
     backend = make_backend(cfg.backend, terrains)
-    results = _evaluate(run, "evaluation", controllers, backend, terrains, cfg.eval_seed, True, CompiledEpisodes(backend))
+    results = _evaluate(run, tag, controllers, backend, terrains, seed, True, CompiledEpisodes(backend))
     rows = []
     for tree, on, off in pairs:
         rows += [{**r, "tree": tree} for r in stuck_rule_rows({tree: results[on], tree + RULE_OFF: results[off]})]
@@ -81,7 +96,8 @@ def main(argv=None) -> int:
         print(f"| {r['tree']} | {r['success_with']} / {r['success_without']} | {r['p_success']:.2f} | "
               f"{r['stuck_with']} / {r['stuck_without']} | {r['p_stuck']:.3f} | {r['changed']} (of {r['decisions']}) | "
               f"{r['changed_and_moved']} |")
-    print("JSON " + json.dumps({"benchmark": "dagger_rule_off", "run": os.path.abspath(args.run), "rows": rows}))
+    print("JSON " + json.dumps({"benchmark": "dagger_rule_off", "run": os.path.abspath(args.run), "eval_seed": seed,
+                                "terrains": len(specs), "rows": rows}))
     return 0
 
 
