@@ -283,6 +283,13 @@ def add_export_arguments(e: argparse.ArgumentParser) -> None:
     e.add_argument("--learner", choices=TREE_LEARNERS, default="j48", help="a tree learner (exportable)")
     e.add_argument("--footprint", type=float, nargs=2, metavar=("LO", "HI"), default=(0.5, 1.0),
                    help="sensing-footprint filter in m (the paper: 0.5 1.0)")
+    e.add_argument("--leaf-estimate", choices=("laplace", "frequency"), default=None,
+                   help="how J48's leaves estimate P(a|s): Weka's Laplace correction (-A), as the pipeline ships "
+                        "them, with which the Robot Stuck rule can rank every action, or relative frequencies "
+                        "(default: laplace for j48; cart has frequency leaves)")
+    e.add_argument("--stuck-pf", type=float, default=None,
+                   help="the Robot Stuck rule's penalty factor pf, e.g. the one `emu stuck-pf` chose "
+                        "(default: the pipeline's, 0.3)")
     e.add_argument("--no-stuck", action="store_true", help="export with the Robot Stuck rule off")
     e.add_argument("--overwrite", action="store_true", help="replace an existing package folder")
     e.add_argument("--name", default="emu_controller",
@@ -296,15 +303,22 @@ def cmd_export(args: argparse.Namespace) -> int:
     """Train a tree on a dataset and export the numpy-only controller package."""
     import json
 
+    from cloning.app.pipeline import PipelineConfig
+    from cloning.core.stuck import StuckParams
     from cloning.core.tree import to_text
     from cloning.deploy.export import check_name, check_version, export_controller
     from cloning.learn.dataset import examples, filter_footprint, read_dataset
-    from cloning.learn.learners import fit_learner
+    from cloning.learn.learners import fit_learner, with_laplace
     from emu_mjx.robot import ACTION_NAMES
 
-    check_name(args.name)  # before training: a bad --name / --version costs nothing
+    check_name(args.name)  # before training: a bad --name / --version / --stuck-pf costs nothing
     if args.version is not None:
         check_version(args.version)
+    stuck = StuckParams(pf=PipelineConfig().stuck_pf if args.stuck_pf is None else args.stuck_pf)
+    leaf_estimate = args.leaf_estimate or ("laplace" if args.learner == "j48" else "frequency")
+    if leaf_estimate == "laplace" and args.learner != "j48":
+        raise ValueError(f"--leaf-estimate laplace: Weka's Laplace leaves are J48's option, not {args.learner!r}'s; "
+                         f"pass --leaf-estimate frequency")
     table = read_dataset(args.dataset)
     if args.footprint:
         table = filter_footprint(table, *args.footprint)
@@ -314,13 +328,16 @@ def cmd_export(args: argparse.Namespace) -> int:
     names = [f["name"] for f in spec["features"]]
     units = [f.get("unit", "") for f in spec["features"]]
     model = fit_learner(args.learner, X, y, feature_names=names, units=units, class_names=ACTION_NAMES)
-    out = export_controller(model, args.out, extractor=args.extractor, stuck_enabled=not args.no_stuck,
+    plain = model
+    if leaf_estimate == "laplace":
+        model = with_laplace(model)
+    out = export_controller(model, args.out, extractor=args.extractor, stuck_enabled=not args.no_stuck, stuck=stuck,
                             overwrite=args.overwrite, name=args.name, version=args.version,
                             dataset=args.dataset, provenance={"examples": int(len(y)),
                                                               "footprint": list(args.footprint or ())})
     with open(os.path.join(out, "export.json")) as f:
         info = json.load(f)
-    print(to_text(model.tree, names, units, ACTION_NAMES))
+    print(to_text(plain.tree, names, units, ACTION_NAMES))
     print(f"[emu] exported {args.learner} on {len(y)} examples -> {out}: {info['name']} {info['version']}")
     print(f"[emu] install it offline (numpy present; replaces an installed {info['name']} of another version): "
           f"pip install --no-index --no-deps {os.path.join(out, info['wheel'])}")

@@ -178,7 +178,17 @@ def test_export_command_writes_a_package(tmp_path):
     out = tmp_path / "pkg"
     assert main(["export", "--dataset", str(ds), "--out", str(out)]) == 0
     runtime = load_runtime(str(out))
-    runtime.load_model_file(str(out / "emu_controller" / "model.json"))
+    payload = runtime.load_model_file(str(out / "emu_controller" / "model.json"))
+    # as the pipeline ships its clones: Laplace leaves (every action P > 0), the rule at pf 0.3
+    assert payload["leaf_estimate"] == "laplace" and payload["stuck"]["pf"] == 0.3
+    leaves = lambda t: np.asarray(t["value"])[np.asarray(t["left"]) < 0]  # noqa: E731
+    assert np.all(leaves(payload["tree"]) > 0)
+    other = tmp_path / "pkg2"
+    assert main(["export", "--dataset", str(ds), "--out", str(other), "--leaf-estimate", "frequency",
+                 "--stuck-pf", "0.1"]) == 0
+    payload = runtime.load_model_file(str(other / "emu_controller" / "model.json"))
+    assert payload["leaf_estimate"] == "frequency" and payload["stuck"]["pf"] == 0.1
+    assert np.any(leaves(payload["tree"]) == 0)  # a leaf of class 1 or 3 only gives the others P = 0
 
 
 def test_emu_test_runs_the_suite_with_pytest_flags():
@@ -245,6 +255,9 @@ def _bad_inputs(tmp: str) -> list[tuple[list[str], str]]:
         (["instruct", "--terrains", "1", "--seed", "1", "--out", j("a_file")], "--out"),
         (["export", "--dataset", j("d.parquet"), "--out", j("pkg")], "--overwrite"),
         (["export", "--dataset", j("missing.parquet"), "--out", j("new_pkg")], "missing.parquet"),
+        (["export", "--dataset", j("d.parquet"), "--out", j("new_pkg"), "--stuck-pf", "1.5"], "pf"),
+        (["export", "--dataset", j("d.parquet"), "--out", j("new_pkg"), "--learner", "cart", "--leaf-estimate",
+          "laplace"], "--leaf-estimate laplace"),
         (["drive", "--terrains", "-1", "--out", j("drive")], "--terrains"),
         (["drive", "--terrains", "x"], "--terrains"),
         (["console", "--port", "99999"], "--port"),
