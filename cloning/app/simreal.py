@@ -387,7 +387,7 @@ def _markdown(rows: list[dict], label: str, screening: dict | None = None) -> li
             everywhere = float(np.prod([r["perfect_sim_pass_probability"] for r in cells]))
             lines += ["", f"{world}: inside both intervals in {hits} of {len(cells)} cells; a simulator identical to "
                           f"reality, at these rates and episode counts, would be inside in all {len(cells)} with "
-                          f"probability {100 * everywhere:.1f} % (in {sum(r['perfect_sim_pass_probability'] for r in cells):.1f} "
+                          f"probability {100 * everywhere:.2g} % (in {sum(r['perfect_sim_pass_probability'] for r in cells):.1f} "
                           f"cells on average)."]
     return lines
 
