@@ -114,7 +114,6 @@ def agreement_rows(counts: dict) -> list[dict]:
         real = counts.get((ctrl, terrain, WORLDS[1]))
         if world != WORLDS[1] and real is not None:
             rk, rn = real
-            rlo, rhi = wilson_interval(rk, rn)
             row["fisher_p_vs_proxy"] = fisher_p(k, n, rk, rn)
             row["difference_inside_both_intervals"] = inside_both_intervals(k, n, rk, rn)
             row["perfect_sim_pass_probability"] = perfect_sim_pass_probability(k / max(n, 1), n, rn)
@@ -137,8 +136,12 @@ def perfect_sim_pass_probability(rate: float, n: int, rn: int) -> float:
     from scipy.stats import binom
 
     ks, rks = np.arange(n + 1), np.arange(rn + 1)
-    inside = np.array([[inside_both_intervals(k, n, r, rn) for r in rks] for k in ks], float)
-    return float(binom.pmf(ks, n, rate) @ inside @ binom.pmf(rks, rn, rate))
+    sim = np.array([wilson_interval(k, n) for k in ks])  # (n + 1, 2), each count's interval once
+    real = np.array([wilson_interval(r, rn) for r in rks])  # (rn + 1, 2)
+    p, rp = ks / max(n, 1), rks / max(rn, 1)
+    inside = ((real[None, :, 0] <= p[:, None]) & (p[:, None] <= real[None, :, 1])  # inside_both_intervals, all pairs
+              & (sim[:, None, 0] <= rp[None, :]) & (rp[None, :] <= sim[:, None, 1]))
+    return float(binom.pmf(ks, n, rate) @ inside.astype(float) @ binom.pmf(rks, rn, rate))
 
 
 def choose_terrains(rates, targets=SimRealConfig.screen_targets) -> list[int]:
