@@ -82,8 +82,12 @@ def main(argv=None) -> int:
     specs, seed, tag = run.eval_specs, cfg.eval_seed, "evaluation"
     if args.eval_seed is not None:
         specs, seed, tag = random_sequence_specs(cfg.eval_episodes, args.eval_seed), args.eval_seed, f"evaluation-seed{args.eval_seed}"
-        for used in (terrain_specs(2000, cfg.train_seed), run.select_specs, run.eval_specs):
-            check_disjoint(used, specs)
+        for which, used in (("training family's", terrain_specs(2000, cfg.train_seed)), ("selection", run.select_specs),
+                            ("held-out", run.eval_specs)):
+            try:
+                check_disjoint(used, specs)
+            except ValueError as e:
+                ap.error(f"--eval-seed {args.eval_seed}: its terrains overlap the run's {which} terrains ({e})")
     terrains = [build_terrain(s) for s in specs]
     backend = make_backend(cfg.backend, terrains)
     results = _evaluate(run, tag, controllers, backend, terrains, seed, True, CompiledEpisodes(backend))

@@ -282,6 +282,8 @@ def _calibration(cfg: SimRealConfig, proxy, out: str, progress: bool):
     try:
         with open(cfg.calibration) as f:
             saved = json.load(f)
+    except OSError as e:
+        raise ValueError(f"calibration: cannot read {cfg.calibration!r} ({e.strerror or e})") from None
     except json.JSONDecodeError as e:
         raise ValueError(f"calibration: {cfg.calibration!r} is not a JSON file ({e})") from None
     if not isinstance(saved, dict) or "calibrated_robot" not in saved:
