@@ -90,7 +90,8 @@ def speed_rows(batches, params, repeats: int, backend: str, terrains: str) -> li
 
 
 def fit_rows(n_logs: int, params, steps: int, cem_steps: int, terrains: str, unmodelled: bool, seed: int,
-             fit_batch: int = 0, lm_steps: int = 8, fits=("gradient", "lm", "cem")) -> dict:
+             fit_batch: int = 0, lm_steps: int = 8, fits=("gradient", "lm", "cem"), fit_physics=None,
+             learning_rate: float = 0.15) -> dict:
     from emu_mjx import RobotParams
     from emu_mjx.scene import PhysicsParams
     from emu_mjx.sysid import (
@@ -104,10 +105,14 @@ def fit_rows(n_logs: int, params, steps: int, cem_steps: int, terrains: str, unm
 
     proxy, log = _logs(n_logs, seed, params, terrains, unmodelled)
     truth = np.array([getattr(proxy.robot, p) for p in params])
-    cfg = SysidConfig(params=tuple(params), steps=steps, batch=fit_batch)
-    ro = DifferentiableRollout(log.terrains, RobotParams(), PhysicsParams(), cfg)
+    cfg = SysidConfig(params=tuple(params), steps=steps, batch=fit_batch, learning_rate=learning_rate)
+    physics = fit_physics or PhysicsParams()
+    ro = DifferentiableRollout(log.terrains, RobotParams(), physics, cfg)
     out = {"logs": n_logs, "fit_batch": fit_batch, "terrains": terrains, "unmodelled": unmodelled, "params": list(params),
-           "truth": truth.tolist(), "nominal": ro.nominal.tolist()}
+           "truth": truth.tolist(), "nominal": ro.nominal.tolist(), "seed": seed, "learning_rate": learning_rate,
+           "fit_physics": {"timestep": physics.timestep, "iterations": physics.iterations,
+                           "ls_iterations": physics.ls_iterations},
+           "proxy_physics": {"timestep": proxy.physics.timestep, "iterations": proxy.physics.iterations}}
     for key, fit in (("gradient", lambda: fit_gradient(ro, log, progress=True)),
                      ("lm", lambda: fit_levenberg_marquardt(ro.with_config(dataclasses.replace(cfg, steps=lm_steps)), log,
                                                             progress=True)),
@@ -121,11 +126,53 @@ def fit_rows(n_logs: int, params, steps: int, cem_steps: int, terrains: str, unm
         print(key, out[key]["theta"], out[key]["rel_error"], out[key]["loss"], flush=True)
     out["truth_loss"] = float(np.asarray(ro.population_loss(truth[None], _full(ro, log)))[0])
     out["identifiability_at_truth"] = identifiability(ro, log, truth)
+    _direction_errors(out, truth)
     for key in ("gradient", "lm"):
         if key in out and "cem" in out:
             reach = [r for r, loss in out[key]["curve"] if loss <= out["cem"]["loss"]]
             out[f"{key}_rollouts_to_cem_final_loss"] = reach[0] if reach else None
     return out
+
+
+def timestep_rows(n_logs: int, params, terrains: str, unmodelled: bool, seed: int, timesteps) -> list[dict]:
+    """The loss over the same proxy logs at the nominal parameters (what a user can compute)
+    and at the hidden truth, for the fitted simulator at each time step (solver iterations
+    scaled with 1 / step, as the proxy's): halve the step until the nominal loss stops falling."""
+    from emu_mjx import RobotParams
+    from emu_mjx.sysid import DifferentiableRollout, SysidConfig, fitted_physics
+
+    proxy, log = _logs(n_logs, seed, params, terrains, unmodelled)
+    truth = np.array([getattr(proxy.robot, p) for p in params])
+    rows = []
+    for dt in timesteps:
+        physics = fitted_physics(dt)
+        ro = DifferentiableRollout(log.terrains, RobotParams(), physics, SysidConfig(params=tuple(params)))
+        losses = np.asarray(ro.population_loss(np.stack([ro.nominal, truth]), _full(ro, log)))
+        rows.append({"timestep": dt, "iterations": physics.iterations, "loss_nominal": float(losses[0]),
+                     "loss_truth": float(losses[1])})
+        print(rows[-1], flush=True)
+    return rows
+
+
+def _direction_errors(out: dict, truth) -> None:
+    """Each fit's error along every Fisher direction at the truth (direction . log(fit / truth),
+    about a relative error), and how far apart the fits ended on each (`fits_spread`)."""
+    from emu_mjx.sysid import fits_spread
+
+    ident = out["identifiability_at_truth"]
+    V = np.array([d["direction"] for d in ident["directions"]])
+    keys = [k for k in ("gradient", "lm", "cem") if k in out]
+    for k in keys:
+        out[k]["direction_error"] = (V @ np.log(np.asarray(out[k]["theta"]) / truth)).tolist()
+    if len(keys) > 1:
+        out["fits_spread"] = fits_spread(ident, [out[k]["theta"] for k in keys])
+
+
+def _fitted(timestep, iterations):
+    from emu_mjx.scene import PhysicsParams
+    from emu_mjx.sysid import fitted_physics
+
+    return fitted_physics(timestep or PhysicsParams().timestep, iterations or 0)
 
 
 def _full(ro, log):
@@ -150,11 +197,22 @@ def main(argv=None):
     ap.add_argument("--fits", default="gradient,lm,cem", help="comma list of the fits to run (gradient = optax Adam)")
     ap.add_argument("--unmodelled", action="store_true", help="the proxy also has a finer time step and solver")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--fit-timestep", type=float, default=None,
+                    help="time step (s) of the fitted simulator (default: the nominal PhysicsParams)")
+    ap.add_argument("--fit-iterations", type=int, default=None,
+                    help="solver iterations of the fitted simulator (line search: 1.5x, at least 6)")
+    ap.add_argument("--learning-rate", type=float, default=0.15, help="Adam's step size in z")
+    ap.add_argument("--timestep-study", default="",
+                    help="comma list of time steps (s): the loss over --fit-logs logs at the nominal and true "
+                         "parameters for each (choosing the fitted simulator's step)")
     args = ap.parse_args(argv)
     params = [p for p in args.params.split(",") if p]
     rows = speed_rows([int(b) for b in args.batch.split(",") if b], params, args.repeats, args.backend, args.terrains)
     fit = fit_rows(args.fit_logs, params, args.fit_steps, args.cem_steps, args.terrains, args.unmodelled,
-                   args.seed, args.fit_batch, args.lm_steps, args.fits.split(",")) if args.fit_logs else None
+                   args.seed, args.fit_batch, args.lm_steps, args.fits.split(","),
+                   _fitted(args.fit_timestep, args.fit_iterations), args.learning_rate) if args.fit_logs and args.fits else None
+    study = timestep_rows(args.fit_logs, params, args.terrains, args.unmodelled, args.seed,
+                          [float(t) for t in args.timestep_study.split(",") if t]) if args.timestep_study else []
     print()
     print("| what | device | batch | first call s (compile) | s per call | rollouts/s | gradient steps/s |")
     print("|---|---|---:|---:|---:|---:|---:|")
@@ -171,9 +229,26 @@ def main(argv=None):
             print(f"| {k} | " + " | ".join(f"{100 * e:.1f} %" for e in f["rel_error"])
                   + f" | {f['loss']:.3f} | {f['rollouts']} | {f['wall_s']:.1f} |")
         ident = fit["identifiability_at_truth"]
+        keys = [k for k in ("gradient", "lm", "cem") if k in fit]
+        print()
+        print("| direction (weakest first) | Fisher SE at the truth | fits apart | "
+              + " | ".join(f"{k} error" for k in keys) + " |")
+        print("|---|---:|---:|" + "---:|" * len(keys))
+        for i, d in enumerate(ident["directions"]):
+            apart = f"{100 * fit['fits_spread'][i]:.1f} %" if "fits_spread" in fit else ""
+            print(f"| {d['name']} | {100 * d['se']:.2f} % | {apart} | "
+                  + " | ".join(f"{100 * fit[k]['direction_error'][i]:+.1f} %" for k in keys) + " |")
+        print(f"fitted simulator {fit['fit_physics']}, proxy {fit['proxy_physics']}, loss at the truth "
+              f"{fit['truth_loss']:.3f}")
         print("Fisher relative SE at the truth: " + ", ".join(
             f"{p} {100 * s:.2f} %" for p, s in zip(params, ident["relative_se"])))
-    print("JSON " + json.dumps({"benchmark": "sysid", "rows": rows, "fit": fit}))
+    if study:
+        print()
+        print("| fitted simulator's time step s | solver iterations | loss at the nominal model | loss at the truth |")
+        print("|---:|---:|---:|---:|")
+        for r in study:
+            print(f"| {r['timestep']} | {r['iterations']} | {r['loss_nominal']:.3f} | {r['loss_truth']:.3f} |")
+    print("JSON " + json.dumps({"benchmark": "sysid", "rows": rows, "fit": fit, "timestep_study": study}))
 
 
 if __name__ == "__main__":

@@ -70,8 +70,8 @@ from emu_mjx.sim import TerrainBatch
 from emu_mjx.terrain import build_terrain
 
 __all__ = ["PARAMETERS", "SysidConfig", "LogBatch", "DifferentiableRollout", "FitResult", "log_batch",
-           "fit_gradient", "fit_levenberg_marquardt", "fit_cem", "fit_and_compare", "robust_loss", "finite_difference_check", "identifiability", "calibrated_robot",
-           "pose_sigmas"]
+           "fit_gradient", "fit_levenberg_marquardt", "fit_cem", "fit_and_compare", "robust_loss", "finite_difference_check",
+           "identifiability", "parameter_combination", "fits_spread", "fitted_physics", "calibrated_robot", "pose_sigmas"]
 
 # Fitted parameters: RobotParams field -> default bounds as factors of the nominal value.
 PARAMETERS = {"friction": (0.4, 2.0), "motor_torque": (0.4, 2.0), "chassis_mass": (0.5, 2.0),
@@ -383,10 +383,19 @@ class DifferentiableRollout:
         return fn(jnp.asarray(theta, self._sigma.dtype), batch)
 
     def population_loss(self, thetas, batch: LogBatch):
-        """(S,) losses of S parameter vectors thetas (S, P), forward only."""
+        """(S,) losses of S parameter vectors thetas (S, P), forward only.
+
+        The population is padded (with its first row) to `population_size(S)`, so a fit's
+        single final evaluation, Levenberg-Marquardt's candidates and a small study share
+        one compiled program per batch shape."""
+        thetas = np.asarray(thetas, np.float64)
+        if thetas.ndim != 2 or len(thetas) < 1:
+            raise ValueError(f"population_loss: expected thetas (S >= 1, P), got shape {thetas.shape}")
+        n = len(thetas)
+        padded = np.concatenate([thetas, np.repeat(thetas[:1], population_size(n) - n, 0)])
         fn = self._fns.get("population", lambda _: jax.jit(
             lambda th, b: jax.vmap(lambda t: _plain_loss(self, t, b))(th)))
-        return fn(jnp.asarray(thetas, self._sigma.dtype), batch)
+        return fn(jnp.asarray(padded, self._sigma.dtype), batch)[:n]
 
     def jacobian(self, theta, batch: LogBatch):
         """(residuals (B, K+1, 6), d residuals / d log theta (B, K+1, 6, P)), forward mode."""
@@ -410,6 +419,11 @@ class DifferentiableRollout:
         lo, hi = self.bounds[:, 0], self.bounds[:, 1]
         u = np.clip((np.asarray(theta, np.float64) - lo) / (hi - lo), 1e-6, 1 - 1e-6)
         return np.log(u / (1 - u))
+
+
+def population_size(n: int) -> int:
+    """The compiled population size for n parameter vectors: 8, or the next power of two."""
+    return max(8, 1 << (int(n) - 1).bit_length())
 
 
 def measured_mask(batch: LogBatch):
@@ -625,19 +639,65 @@ def finite_difference_check(rollout: DifferentiableRollout, batch: LogBatch, the
 
 def identifiability(rollout: DifferentiableRollout, log: RobotLog, theta) -> dict:
     """Gauss-Newton (Fisher) analysis of the logs at theta: the relative standard error of
-    each parameter (1 sigma, fraction of its value) and the weakest parameter direction
-    (in log-parameter space) with its standard error."""
+    each parameter (1 sigma, fraction of its value), and every parameter direction (unit
+    vectors in log-parameter space, weakest first) with its standard error and its name as
+    a product of powers (`parameter_combination`). The noise alone sets these errors; a
+    model that differs from the robot can move a fit much further along a weak direction
+    (`fits_spread` measures that from the fits)."""
     batch = log_batch(log, rollout.robot, rollout.physics)
     _, jac = rollout.jacobian(np.asarray(theta, np.float64), batch)
-    J = np.asarray(jac, np.float64).reshape(-1, len(rollout.config.params))
+    params = list(rollout.config.params)
+    J = np.asarray(jac, np.float64).reshape(-1, len(params))
     F = J.T @ J
     w, V = np.linalg.eigh(F)
+    V = V * np.sign(V[np.argmax(np.abs(V), 0), np.arange(len(w))])  # largest component positive
     cov = np.linalg.pinv(F)
     se = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    weakest = V[:, 0] * np.sign(V[np.argmax(np.abs(V[:, 0])), 0])
-    return {"params": list(rollout.config.params), "relative_se": se.tolist(),
-            "weakest_direction": weakest.tolist(), "weakest_se": float(1 / math.sqrt(max(w[0], 1e-30))),
-            "fisher_eigenvalues": w.tolist()}
+    directions = [{"direction": V[:, i].tolist(), "se": float(1 / math.sqrt(max(w[i], 1e-30))),
+                   "name": parameter_combination(params, V[:, i])} for i in range(len(w))]
+    return {"params": params, "relative_se": se.tolist(), "weakest_direction": V[:, 0].tolist(),
+            "weakest_se": directions[0]["se"], "fisher_eigenvalues": w.tolist(), "directions": directions}
+
+
+def parameter_combination(params, direction, floor: float = 0.2) -> str:
+    """A log-parameter direction as the product of powers it measures, the largest power 1
+    and components below ``floor`` of it left out: (0.71, 0.70) on motor torque and chassis
+    mass is "motor_torque * chassis_mass^0.98", (0.70, -0.71) "chassis_mass / motor_torque^0.98"."""
+    d = np.asarray(direction, np.float64)
+    d = d / d[np.argmax(np.abs(d))]
+    up = [(p, c) for p, c in zip(params, d) if c >= floor]
+    down = [(p, -c) for p, c in zip(params, d) if c <= -floor]
+
+    def term(p, c):
+        return p if abs(c - 1) < 0.005 else f"{p}^{c:.2f}"
+
+    text = " * ".join(term(p, c) for p, c in up)
+    return text + "".join(f" / {term(p, c)}" for p, c in down)
+
+
+def fits_spread(ident: dict, thetas) -> list[float]:
+    """Per direction of `identifiability` (weakest first): how far apart the fits thetas
+    (K, P) lie along it, max - min of the direction times log theta (so 0.05 is about 5 %).
+    Fits of the same logs by different optimisers that end far apart along a direction
+    have not pinned it: the loss is flat there, whatever the Fisher error says."""
+    u = np.log(np.asarray(thetas, np.float64))
+    if u.ndim != 2 or len(u) < 2:
+        raise ValueError(f"fits_spread: expected two or more fits (K >= 2, P), got shape {u.shape}")
+    along = u @ np.array([d["direction"] for d in ident["directions"]]).T  # (K, P)
+    return (along.max(0) - along.min(0)).tolist()
+
+
+def fitted_physics(timestep: float, iterations: int = 0, physics: PhysicsParams = PhysicsParams()) -> PhysicsParams:
+    """`physics` at another time step (s) for the fitted simulator, with `iterations` solver
+    iterations (0: `physics`' iterations scaled with its time step / `timestep`, so 8 at
+    0.005 s from the nominal 4 at 0.01 s) and a line search of 1.5 times that (at least
+    `physics`' own). A coarse step's discretisation error is a model error the fit absorbs
+    into the parameters (docs/sysid.md)."""
+    if not timestep > 0 or iterations < 0:
+        raise ValueError(f"fitted_physics: expected timestep > 0 s and iterations >= 0, got {timestep}, {iterations}")
+    it = int(iterations) or max(1, round(physics.iterations * physics.timestep / timestep))
+    return dataclasses.replace(physics, timestep=float(timestep), iterations=it,
+                               ls_iterations=max(physics.ls_iterations, 3 * it // 2))
 
 
 def calibrated_robot(robot: RobotParams, params, theta) -> RobotParams:

@@ -408,42 +408,77 @@ def add_sysid_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lm-steps", type=int, default=8,
                    help="also fit by Levenberg-Marquardt with this many iterations (0: not)")
     p.add_argument("--cem", action="store_true", help="also fit by the cross-entropy method, for comparison")
+    p.add_argument("--timestep", type=float, default=0.01,
+                   help="time step (s) of the fitted simulator: halve it until the loss at the nominal model "
+                        "stops falling (docs/sysid.md)")
+    p.add_argument("--iterations", type=int, default=0,
+                   help="its solver iterations (0: 4 at 0.01 s, scaled with 1 / time step)")
+    p.add_argument("--tolerance", type=float, default=0.05,
+                   help="a parameter direction counts as identified when the fits agree along it within this "
+                        "(fraction; needs two or more fits)")
     p.add_argument("--out", default="out/sysid", metavar="DIR", help="output folder (sysid.json)")
 
 
 def run_sysid(args: argparse.Namespace) -> int:
     """Fit the chosen parameters to the logs; write the calibrated RobotParams."""
-    from emu_mjx import PhysicsParams, RobotParams
+    from emu_mjx import RobotParams
     from emu_mjx.robot_logs import read_log_dir
     from emu_mjx.sysid import (
         DifferentiableRollout,
         SysidConfig,
         calibrated_robot,
         fit_and_compare,
+        fits_spread,
+        fitted_physics,
         identifiability,
     )
 
     if args.lm_steps < 0:  # before any fit runs, naming the flag
         raise ValueError(f"--lm-steps: expected >= 0 iterations, got {args.lm_steps}")
+    if not 0 < args.tolerance < 1:
+        raise ValueError(f"--tolerance: expected a fraction in (0, 1), got {args.tolerance}")
+    if not args.timestep > 0 or args.iterations < 0:
+        raise ValueError(f"--timestep, --iterations: expected a step > 0 s and iterations >= 0, got {args.timestep}, "
+                         f"{args.iterations}")
+    physics = fitted_physics(args.timestep, args.iterations)
     log = read_log_dir(args.logs)
     cfg = SysidConfig(params=tuple(p for p in args.params.split(",") if p), steps=args.steps,
                       learning_rate=args.learning_rate, batch=args.batch)
-    print(f"[emu sysid] {len(log)} logged actions from {log.source}")
-    ro = DifferentiableRollout(log.terrains, RobotParams(), PhysicsParams(), cfg)
+    print(f"[emu sysid] {len(log)} logged actions from {log.source}; fitted simulator: time step "
+          f"{physics.timestep} s, {physics.iterations} solver iterations")
+    ro = DifferentiableRollout(log.terrains, RobotParams(), physics, cfg)
     fits, best = fit_and_compare(ro, log, args.lm_steps, args.steps if args.cem else 0, progress=True)
+    ident = identifiability(ro, log, best.theta)
+    if len(fits) > 1:
+        for d, spread in zip(ident["directions"], fits_spread(ident, [f.theta for f in fits])):
+            d.update(fits_spread=spread, identified=bool(spread <= args.tolerance))
     result = {"logs": os.path.abspath(args.logs), "source": log.source, "n_actions": len(log),
-              "fits": [f.to_dict() for f in fits], "calibrated_by": best.method,
-              "identifiability": identifiability(ro, log, best.theta),
+              "physics": physics.to_dict(), "fits": [f.to_dict() for f in fits], "calibrated_by": best.method,
+              "identifiability": ident, "tolerance": args.tolerance,
               "calibrated_robot": calibrated_robot(RobotParams(), cfg.params, best.theta).to_dict()}
     for f in fits:
         vals = ", ".join(f"{p} {v:.4g}" for p, v in zip(cfg.params, f.theta))
         print(f"[emu sysid] {f.method}: {vals}; loss {f.loss:.3f}; {f.history[-1]['rollouts']} rollouts, "
               f"{f.history[-1]['wall_s']:.1f} s")
-    se = result["identifiability"]["relative_se"]
-    print("[emu sysid] relative standard error (Fisher): " + ", ".join(f"{p} {100 * s:.1f} %" for p, s in zip(cfg.params, se)))
+    for line in identifiability_lines(ident, args.tolerance):
+        print("[emu sysid] " + line)
     path = atomic_write_json(os.path.join(args.out, "sysid.json"), result)
     print(f"[emu sysid] wrote {path}")
     return 0
+
+
+def identifiability_lines(ident: dict, tolerance: float) -> list[str]:
+    """What the logs pin: per parameter its Fisher error; per direction (weakest first) its
+    combination, Fisher error and, with two or more fits, how far apart they ended on it."""
+    lines = ["relative standard error (Fisher, from the noise): " + ", ".join(
+        f"{p} {100 * s:.2f} %" for p, s in zip(ident["params"], ident["relative_se"]))]
+    for d in ident["directions"]:
+        tail = ""
+        if "fits_spread" in d:
+            verdict = "identified" if d["identified"] else f"NOT identified (fits more than {100 * tolerance:g} % apart)"
+            tail = f"; the fits {100 * d['fits_spread']:.1f} % apart: {verdict}"
+        lines.append(f"  {d['name']}: Fisher {100 * d['se']:.2f} %{tail}")
+    return lines
 
 
 def add_simreal_arguments(p: argparse.ArgumentParser) -> None:

@@ -116,3 +116,50 @@ def test_lapack_free_cholesky_matches_jax_scipy_and_is_scoped():
         assert jsl.cho_factor is not orig[0]
     assert (jsl.cho_factor, jsl.cho_solve) == orig
     np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=1e-4, atol=1e-4 * float(jnp.abs(ref).max()))
+
+
+def test_a_fits_final_loss_and_lm_candidates_share_one_compiled_population(rollout, logs):
+    """population_loss pads S to population_size(S): S = 1 (a fit's final loss), 2 and 5
+    (Levenberg-Marquardt's ladder) are one program per batch shape, with the unpadded values."""
+    from emu_mjx.sysid import population_size
+
+    assert [population_size(n) for n in (1, 5, 8, 9, 16, 17)] == [8, 8, 8, 16, 16, 32]
+    batch = log_batch(logs, rollout.robot, PHYSICS)
+    thetas = np.array([[0.070], [0.072], [0.075], [0.078], [0.080]])
+    five = np.asarray(rollout.population_loss(thetas, batch))
+    one = np.asarray(rollout.population_loss(thetas[2:3], batch))
+    assert five.shape == (5,) and one.shape == (1,)
+    np.testing.assert_allclose(one[0], five[2], rtol=1e-5)
+    assert np.argmin(five) == 0  # nearest the hidden 0.070 m
+    program = rollout._fns.get("population", None)
+    assert program._cache_size() == 1
+
+
+def test_identifiability_directions_of_one_parameter_are_its_standard_error(rollout, logs):
+    from emu_mjx.sysid import identifiability
+
+    ident = identifiability(rollout, logs, np.array([TRUE_RADIUS]))
+    (d,) = ident["directions"]
+    assert d["name"] == "wheel_radius" and d["direction"] == [1.0]
+    assert np.isclose(d["se"], ident["relative_se"][0]) and 0 < d["se"] < 0.01
+
+
+def test_parameter_combinations_and_the_fits_spread_along_them():
+    from emu_mjx.sysid import fits_spread, fitted_physics, parameter_combination
+
+    names = ["friction", "motor_torque", "chassis_mass"]
+    assert parameter_combination(names, [0.0, 0.7137, 0.7003]) == "motor_torque * chassis_mass^0.98"
+    assert parameter_combination(names, [0.05, 0.7003, -0.7137]) == "chassis_mass / motor_torque^0.98"
+    assert parameter_combination(names, [0.0, -0.5, 0.0]) == "motor_torque"
+    s = 1 / np.sqrt(2)
+    ident = {"directions": [{"direction": [0.0, s, s]}, {"direction": [0.0, s, -s]}, {"direction": [1.0, 0.0, 0.0]}]}
+    # two fits that differ by 10 % in torque and in mass: apart along their product only
+    spread = fits_spread(ident, [[1.0, 8.0, 8.0], [1.0, 8.8, 8.8]])
+    np.testing.assert_allclose(spread, [np.sqrt(2) * np.log(1.1), 0.0, 0.0], atol=1e-12)
+    with pytest.raises(ValueError, match="two or more fits"):
+        fits_spread(ident, [[1.0, 8.0, 8.0]])
+    assert fitted_physics(PhysicsParams().timestep) == PhysicsParams()
+    fine = fitted_physics(0.005)
+    assert (fine.timestep, fine.iterations, fine.ls_iterations) == (0.005, 8, 12)
+    with pytest.raises(ValueError, match="timestep"):
+        fitted_physics(0.0)

@@ -264,6 +264,8 @@ def _bad_inputs(tmp: str) -> list[tuple[list[str], str]]:
         (["pipeline", "--human", j("no_such_folder"), "--out", j("p")], "--human"),
         (["instruct", "--terrains", "1", "--out", j("i")], "--seed"),
         (["sysid", "--logs", j("no_such_logs"), "--lm-steps", "-1"], "--lm-steps"),
+        (["sysid", "--logs", j("no_such_logs"), "--tolerance", "5"], "--tolerance"),
+        (["sysid", "--logs", j("no_such_logs"), "--timestep", "0"], "--timestep"),
     ]
 
 
