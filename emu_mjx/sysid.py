@@ -100,7 +100,8 @@ class SysidConfig:
       huber: the loss's Huber threshold in noise units (`robust_loss`): residuals beyond it
         count linearly, so the few logged actions whose contacts went another way in the
         model (a wheel over a post edge) do not set the fit; 0: plain squares.
-      population, elite, cem_std: CEM population, elite count and initial std in z.
+      population, elite, cem_std: CEM population (simulated padded to `population_size`:
+        a power of two of at least 8 wastes nothing), elite count and initial std in z.
       seed: minibatch and CEM draws.
     """
 
@@ -514,10 +515,10 @@ def fit_gradient(rollout: DifferentiableRollout, log: RobotLog, theta0=None, pro
         updates, state = opt.update(g_z, state)
         z = optax.apply_updates(z, updates)
     theta = np.asarray(rollout.to_theta(z), np.float64)
-    # the final loss over every log, forward only: the same measure as fit_cem's
-    final = float(np.asarray(rollout.population_loss(theta[None], full))[0])
-    history.append({"step": cfg.steps, "rollouts": rollouts + len(full.weight), "wall_s": time.perf_counter() - t0,
-                    "loss": final, "theta": theta.tolist()})
+    # the final loss over every log (the same measure as fit_cem's), by the program the steps compiled
+    final = float(rollout.value_and_grad(theta, full)[0])
+    history.append({"step": cfg.steps, "rollouts": rollouts + (1 + len(theta)) * len(full.weight),
+                    "wall_s": time.perf_counter() - t0, "loss": final, "theta": theta.tolist()})
     if every_log:
         # every step's loss was over all logs: keep the lowest point of the path, as CEM keeps its best draw
         # (a rough loss lets Adam's fixed-size steps overshoot after a good first one)
@@ -542,7 +543,7 @@ def fit_cem(rollout: DifferentiableRollout, log: RobotLog, theta0=None, progress
         zs[0] = best_z if math.isfinite(best) else mean  # keep the incumbent (elitism)
         thetas = np.asarray(rollout.to_theta(jnp.asarray(zs)))
         losses = np.asarray(rollout.population_loss(thetas, batch), np.float64)
-        rollouts += cfg.population * len(log)
+        rollouts += population_size(cfg.population) * len(log)  # as simulated: a padded population's copies too
         order = np.argsort(np.where(np.isfinite(losses), losses, np.inf))
         if losses[order[0]] < best:
             best, best_z = float(losses[order[0]]), zs[order[0]]
@@ -562,7 +563,7 @@ def fit_levenberg_marquardt(rollout: DifferentiableRollout, log: RobotLog, theta
     Each iteration takes the residuals and their Jacobian over every log (`jacobian`:
     1 + P tangent rollouts per log), weights them for Huber's loss (`huber_weights`, as
     iteratively reweighted least squares), solves the damped Gauss-Newton system for a ladder of
-    damping factors at once, and evaluates every candidate in one forward population call
+    eight damping factors at once, and evaluates every candidate in one forward population call
     (`population_loss`); the best candidate is kept only if it lowers the loss (else the
     damping grows). So, unlike Adam's steps on a loss as rough as contact makes it, the loss
     never rises. Values are clipped to the bounds.
@@ -571,7 +572,8 @@ def fit_levenberg_marquardt(rollout: DifferentiableRollout, log: RobotLog, theta
     batch = log_batch(log, rollout.robot, rollout.physics)
     lo, hi = np.log(rollout.bounds[:, 0]), np.log(rollout.bounds[:, 1])
     theta = np.asarray(rollout.nominal if theta0 is None else theta0, np.float64)
-    ladder = np.array([1e-3, 1e-2, 1e-1, 1.0, 10.0])  # lambda, times diag(J^T J) (Marquardt's scaling)
+    # lambda, times diag(J^T J) (Marquardt's scaling): 8 candidates, the compiled population's size
+    ladder = np.array([1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0, 1000.0])
     mask = np.asarray(measured_mask(batch))
     scale, best = 1.0, math.inf
     history, t0, rollouts, P = [], time.perf_counter(), 0, len(theta)
@@ -592,7 +594,7 @@ def fit_levenberg_marquardt(rollout: DifferentiableRollout, log: RobotLog, theta
         steps = [np.linalg.solve(A + scale * lam * D, -g) for lam in ladder]
         cands = np.exp(np.clip(np.log(theta)[None] + np.array(steps), lo, hi))
         losses = np.asarray(rollout.population_loss(cands, batch), np.float64)
-        rollouts += len(cands) * len(log)
+        rollouts += population_size(len(cands)) * len(log)
         k = int(np.nanargmin(np.where(np.isfinite(losses), losses, np.inf)))
         if losses[k] < best:
             theta, best, J = cands[k], float(losses[k]), None
