@@ -80,3 +80,20 @@ def test_a_small_experiment_screens_terrains_and_reads_a_calibration(tmp_path):
     bad.write_text("[]")
     with pytest.raises(ValueError, match="no 'calibrated_robot'"):
         run_simreal_experiment(SimRealConfig(calibration=str(bad)), str(tmp_path / "out2"), progress=False)
+
+
+def test_identifiability_lines_name_each_direction_and_its_verdict():
+    from cloning.app.simreal import identifiability_lines
+
+    ident = {"params": ["motor_torque", "chassis_mass"], "relative_se": [0.005, 0.0049],
+             "directions": [{"name": "motor_torque * chassis_mass^0.98", "se": 0.007, "fits_spread": 0.13,
+                             "identified": False},
+                            {"name": "chassis_mass / motor_torque^0.98", "se": 0.001, "fits_spread": 0.004,
+                             "identified": True}]}
+    lines = identifiability_lines(ident, 0.05)
+    assert lines[0] == "relative standard error (Fisher, from the noise): motor_torque 0.50 %, chassis_mass 0.49 %"
+    assert lines[1] == ("  motor_torque * chassis_mass^0.98: Fisher 0.70 %; the fits 13.0 % apart: "
+                        "NOT identified (fits more than 5 % apart)")
+    assert lines[2] == "  chassis_mass / motor_torque^0.98: Fisher 0.10 %; the fits 0.4 % apart: identified"
+    one_fit = {**ident, "directions": [{"name": "wheel_radius", "se": 0.001}]}
+    assert identifiability_lines(one_fit, 0.05)[1] == "  wheel_radius: Fisher 0.10 %"
