@@ -135,22 +135,18 @@ def fit_rows(n_logs: int, params, steps: int, cem_steps: int, terrains: str, unm
 
 
 def timestep_rows(n_logs: int, params, terrains: str, unmodelled: bool, seed: int, timesteps) -> list[dict]:
-    """The loss over the same proxy logs at the nominal parameters (what a user can compute)
-    and at the hidden truth, for the fitted simulator at each time step (solver iterations
-    scaled with 1 / step, as the proxy's): halve the step until the nominal loss stops falling."""
+    """`emu_mjx.sysid.timestep_study` over the proxy's logs: the loss at the nominal
+    parameters (what a user can compute) and at the hidden truth, per time step."""
     from emu_mjx import RobotParams
-    from emu_mjx.sysid import DifferentiableRollout, SysidConfig, fitted_physics
+    from emu_mjx.scene import PhysicsParams
+    from emu_mjx.sysid import SysidConfig, timestep_study
 
     proxy, log = _logs(n_logs, seed, params, terrains, unmodelled)
     truth = np.array([getattr(proxy.robot, p) for p in params])
-    rows = []
-    for dt in timesteps:
-        physics = fitted_physics(dt)
-        ro = DifferentiableRollout(log.terrains, RobotParams(), physics, SysidConfig(params=tuple(params)))
-        losses = np.asarray(ro.population_loss(np.stack([ro.nominal, truth]), _full(ro, log)))
-        rows.append({"timestep": dt, "iterations": physics.iterations, "loss_nominal": float(losses[0]),
-                     "loss_truth": float(losses[1])})
-        print(rows[-1], flush=True)
+    rows = timestep_study(log, RobotParams(), PhysicsParams(), SysidConfig(params=tuple(params)), timesteps, truth)
+    for r in rows:
+        r["loss_truth"] = r.pop("loss_theta")
+        print(r, flush=True)
     return rows
 
 

@@ -71,7 +71,8 @@ from emu_mjx.terrain import build_terrain
 
 __all__ = ["PARAMETERS", "SysidConfig", "LogBatch", "DifferentiableRollout", "FitResult", "log_batch",
            "fit_gradient", "fit_levenberg_marquardt", "fit_cem", "fit_and_compare", "robust_loss", "finite_difference_check",
-           "identifiability", "parameter_combination", "fits_spread", "fitted_physics", "calibrated_robot", "pose_sigmas"]
+           "identifiability", "parameter_combination", "fits_spread", "fitted_physics", "timestep_study", "choose_timestep",
+           "calibrated_robot", "pose_sigmas"]
 
 # Fitted parameters: RobotParams field -> default bounds as factors of the nominal value.
 PARAMETERS = {"friction": (0.4, 2.0), "motor_torque": (0.4, 2.0), "chassis_mass": (0.5, 2.0),
@@ -700,6 +701,36 @@ def fitted_physics(timestep: float, iterations: int = 0, physics: PhysicsParams 
     it = int(iterations) or max(1, round(physics.iterations * physics.timestep / timestep))
     return dataclasses.replace(physics, timestep=float(timestep), iterations=it,
                                ls_iterations=max(physics.ls_iterations, 3 * it // 2))
+
+
+def timestep_study(log: RobotLog, robot: RobotParams, physics: PhysicsParams, config: SysidConfig, timesteps,
+                   theta=None) -> list[dict]:
+    """Per time step (s, coarsest first): the loss over every log at the nominal parameters
+    (what a user can compute) and, with ``theta`` (P,), at theta too (a proxy's hidden
+    truth), with the fitted simulator at that step (`fitted_physics`). One compile each."""
+    steps = [float(t) for t in timesteps]
+    if not steps or any(b >= a for a, b in zip(steps, steps[1:])):
+        raise ValueError(f"timestep_study: expected time steps from coarsest to finest, got {steps}")
+    rows = []
+    for dt in steps:
+        ro = DifferentiableRollout(log.terrains, robot, fitted_physics(dt, 0, physics), config)
+        thetas = np.stack([ro.nominal] + ([np.asarray(theta, np.float64)] if theta is not None else []))
+        losses = np.asarray(ro.population_loss(thetas, log_batch(log, ro.robot, ro.physics)), np.float64)
+        rows.append({"timestep": dt, "iterations": ro.physics.iterations, "loss_nominal": float(losses[0])}
+                    | ({"loss_theta": float(losses[1])} if theta is not None else {}))
+    return rows
+
+
+def choose_timestep(rows, rel_tol: float = 0.01) -> float:
+    """The coarsest step of a `timestep_study` (coarsest first) after which refining no longer
+    lowers the loss at the nominal model by ``rel_tol`` or more: there the simulator's own
+    discretisation error has fallen below what the logs can see."""
+    if not rows:
+        raise ValueError("choose_timestep: expected a non-empty timestep_study")
+    for a, b in zip(rows, rows[1:]):
+        if b["loss_nominal"] > a["loss_nominal"] * (1 - rel_tol):
+            return a["timestep"]
+    return rows[-1]["timestep"]
 
 
 def calibrated_robot(robot: RobotParams, params, theta) -> RobotParams:

@@ -408,9 +408,9 @@ def add_sysid_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lm-steps", type=int, default=8,
                    help="also fit by Levenberg-Marquardt with this many iterations (0: not)")
     p.add_argument("--cem", action="store_true", help="also fit by the cross-entropy method, for comparison")
-    p.add_argument("--timestep", type=float, default=0.01,
-                   help="time step (s) of the fitted simulator: halve it until the loss at the nominal model "
-                        "stops falling (docs/sysid.md)")
+    p.add_argument("--timestep", default="0.01",
+                   help="time step (s) of the fitted simulator, or 'auto': the coarsest of 0.01, 0.005, 0.0025 "
+                        "after which halving lowers the loss at the nominal model by less than 1 %% (docs/sysid.md)")
     p.add_argument("--iterations", type=int, default=0,
                    help="its solver iterations (0: 4 at 0.01 s, scaled with 1 / time step)")
     p.add_argument("--tolerance", type=float, default=0.05,
@@ -421,29 +421,37 @@ def add_sysid_arguments(p: argparse.ArgumentParser) -> None:
 
 def run_sysid(args: argparse.Namespace) -> int:
     """Fit the chosen parameters to the logs; write the calibrated RobotParams."""
-    from emu_mjx import RobotParams
+    from emu_mjx import PhysicsParams, RobotParams
     from emu_mjx.robot_logs import read_log_dir
     from emu_mjx.sysid import (
         DifferentiableRollout,
         SysidConfig,
         calibrated_robot,
+        choose_timestep,
         fit_and_compare,
         fits_spread,
         fitted_physics,
         identifiability,
+        timestep_study,
     )
 
     if args.lm_steps < 0:  # before any fit runs, naming the flag
         raise ValueError(f"--lm-steps: expected >= 0 iterations, got {args.lm_steps}")
     if not 0 < args.tolerance < 1:
         raise ValueError(f"--tolerance: expected a fraction in (0, 1), got {args.tolerance}")
-    if not args.timestep > 0 or args.iterations < 0:
-        raise ValueError(f"--timestep, --iterations: expected a step > 0 s and iterations >= 0, got {args.timestep}, "
-                         f"{args.iterations}")
-    physics = fitted_physics(args.timestep, args.iterations)
+    timestep = _timestep_flag(args.timestep)
+    if args.iterations < 0:
+        raise ValueError(f"--iterations: expected >= 0, got {args.iterations}")
     log = read_log_dir(args.logs)
     cfg = SysidConfig(params=tuple(p for p in args.params.split(",") if p), steps=args.steps,
                       learning_rate=args.learning_rate, batch=args.batch)
+    study = []
+    if timestep == "auto":
+        study = timestep_study(log, RobotParams(), PhysicsParams(), cfg, AUTO_TIMESTEPS)
+        timestep = choose_timestep(study)
+        print("[emu sysid] loss at the nominal model per time step: " + ", ".join(
+            f"{r['timestep']} s {r['loss_nominal']:.3f}" for r in study) + f"; fitting at {timestep} s")
+    physics = fitted_physics(timestep, args.iterations)
     print(f"[emu sysid] {len(log)} logged actions from {log.source}; fitted simulator: time step "
           f"{physics.timestep} s, {physics.iterations} solver iterations")
     ro = DifferentiableRollout(log.terrains, RobotParams(), physics, cfg)
@@ -453,7 +461,8 @@ def run_sysid(args: argparse.Namespace) -> int:
         for d, spread in zip(ident["directions"], fits_spread(ident, [f.theta for f in fits])):
             d.update(fits_spread=spread, identified=bool(spread <= args.tolerance))
     result = {"logs": os.path.abspath(args.logs), "source": log.source, "n_actions": len(log),
-              "physics": physics.to_dict(), "fits": [f.to_dict() for f in fits], "calibrated_by": best.method,
+              "physics": physics.to_dict(), "timestep_study": study, "fits": [f.to_dict() for f in fits],
+              "calibrated_by": best.method,
               "identifiability": ident, "tolerance": args.tolerance,
               "calibrated_robot": calibrated_robot(RobotParams(), cfg.params, best.theta).to_dict()}
     for f in fits:
@@ -465,6 +474,22 @@ def run_sysid(args: argparse.Namespace) -> int:
     path = atomic_write_json(os.path.join(args.out, "sysid.json"), result)
     print(f"[emu sysid] wrote {path}")
     return 0
+
+
+AUTO_TIMESTEPS = (0.01, 0.005, 0.0025)  # s: `emu sysid --timestep auto` tries these, coarsest first
+
+
+def _timestep_flag(text: str):
+    """--timestep: 'auto' or a step > 0 s."""
+    if str(text).strip().lower() == "auto":
+        return "auto"
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value > 0 or value == float("inf"):
+        raise ValueError(f"--timestep: expected a time step > 0 s or 'auto', got {text!r}")
+    return value
 
 
 def identifiability_lines(ident: dict, tolerance: float) -> list[str]:

@@ -163,3 +163,21 @@ def test_parameter_combinations_and_the_fits_spread_along_them():
     assert (fine.timestep, fine.iterations, fine.ls_iterations) == (0.005, 8, 12)
     with pytest.raises(ValueError, match="timestep"):
         fitted_physics(0.0)
+
+
+def test_the_chosen_timestep_is_where_refining_stops_lowering_the_nominal_loss():
+    from emu_mjx.sysid import choose_timestep
+
+    def study(*losses):
+        return [{"timestep": 0.01 / 2**i, "loss_nominal": v} for i, v in enumerate(losses)]
+
+    assert choose_timestep(study(12.95, 8.92, 8.98)) == 0.005  # the 48 proxy logs of docs/sysid.md
+    assert choose_timestep(study(10.0, 9.95, 9.0)) == 0.01  # a 0.5 % gain is no gain
+    assert choose_timestep(study(10.0, 8.0, 6.0)) == 0.0025  # still falling: the finest tried
+    assert choose_timestep(study(10.0)) == 0.01
+    with pytest.raises(ValueError, match="non-empty"):
+        choose_timestep([])
+    from emu_mjx.sysid import timestep_study
+
+    with pytest.raises(ValueError, match="coarsest to finest"):
+        timestep_study(None, RobotParams(), PHYSICS, SysidConfig(params=("wheel_radius",)), [0.005, 0.01])

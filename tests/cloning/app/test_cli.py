@@ -266,6 +266,7 @@ def _bad_inputs(tmp: str) -> list[tuple[list[str], str]]:
         (["sysid", "--logs", j("no_such_logs"), "--lm-steps", "-1"], "--lm-steps"),
         (["sysid", "--logs", j("no_such_logs"), "--tolerance", "5"], "--tolerance"),
         (["sysid", "--logs", j("no_such_logs"), "--timestep", "0"], "--timestep"),
+        (["sysid", "--logs", j("no_such_logs"), "--timestep", "fine"], "--timestep"),
     ]
 
 
