@@ -445,6 +445,7 @@ def run_sysid(args: argparse.Namespace) -> int:
     log = read_log_dir(args.logs)
     cfg = SysidConfig(params=tuple(p for p in args.params.split(",") if p), steps=args.steps,
                       learning_rate=args.learning_rate, batch=args.batch)
+    print(f"[emu sysid] {len(log)} logged actions from {log.source}")
     study = []
     if timestep == "auto":
         study = timestep_study(log, RobotParams(), PhysicsParams(), cfg, AUTO_TIMESTEPS)
@@ -452,8 +453,7 @@ def run_sysid(args: argparse.Namespace) -> int:
         print("[emu sysid] loss at the nominal model per time step: " + ", ".join(
             f"{r['timestep']} s {r['loss_nominal']:.3f}" for r in study) + f"; fitting at {timestep} s")
     physics = fitted_physics(timestep, args.iterations)
-    print(f"[emu sysid] {len(log)} logged actions from {log.source}; fitted simulator: time step "
-          f"{physics.timestep} s, {physics.iterations} solver iterations")
+    print(f"[emu sysid] fitted simulator: time step {physics.timestep} s, {physics.iterations} solver iterations")
     ro = DifferentiableRollout(log.terrains, RobotParams(), physics, cfg)
     fits, best = fit_and_compare(ro, log, args.lm_steps, args.steps if args.cem else 0, progress=True)
     ident = identifiability(ro, log, best.theta)
