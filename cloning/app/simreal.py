@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 
 import numpy as np
@@ -274,7 +275,7 @@ def _calibration(cfg: SimRealConfig, proxy, out: str, progress: bool):
     here (`_fit`) or read from `cfg.calibration`."""
     import json
 
-    from emu_mjx import RobotParams
+    from emu_mjx import PhysicsParams, RobotParams
 
     if cfg.calibration is None:
         calibrated, fits, best, nominal_loss = _fit(cfg, proxy, out, progress)
@@ -293,12 +294,25 @@ def _calibration(cfg: SimRealConfig, proxy, out: str, progress: bool):
     best = saved.get("fit") or next((f for f in fits if f.get("method") == saved.get("calibrated_by")), None)
     if progress:
         print(f"[emu simreal] calibrated robot read from {cfg.calibration}", flush=True)
+        note = timestep_note(saved, PhysicsParams().timestep)
+        if note:
+            print(f"[emu simreal] note: {note}", flush=True)
     nominal = RobotParams().to_dict()
     unknown = sorted(set(saved["calibrated_robot"]) - set(nominal))
     if unknown:
         raise ValueError(f"calibration: {cfg.calibration!r} names {unknown}, which are not RobotParams fields")
     robot = RobotParams.from_dict({**nominal, **saved["calibrated_robot"]})  # fields it lacks stay nominal
     return robot, fits, best, saved.get("nominal_loss")
+
+
+def timestep_note(saved: dict, episode_timestep: float) -> str | None:
+    """A warning when a read calibration (sysid.json) was fitted at another time step than
+    the episodes run at: its parameters then describe the robot, not this simulator."""
+    fitted = (saved.get("physics") or {}).get("timestep")
+    if fitted is None or math.isclose(fitted, episode_timestep):
+        return None
+    return (f"it was fitted with a {fitted} s step and the episodes run at {episode_timestep} s; a calibration "
+            f"for this simulator is fitted at its own step (docs/sysid.md)")
 
 
 def run_simreal_experiment(cfg: SimRealConfig, out: str, progress: bool = True, scale=None) -> dict:
@@ -486,8 +500,8 @@ def _timestep_flag(text: str):
     try:
         value = float(text)
     except ValueError:
-        value = float("nan")
-    if not value > 0 or value == float("inf"):
+        value = math.nan
+    if not (value > 0 and math.isfinite(value)):
         raise ValueError(f"--timestep: expected a time step > 0 s or 'auto', got {text!r}")
     return value
 

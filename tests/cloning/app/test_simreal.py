@@ -97,3 +97,12 @@ def test_identifiability_lines_name_each_direction_and_its_verdict():
     assert lines[2] == "  chassis_mass / motor_torque^0.98: Fisher 0.10 %; the fits 0.4 % apart: identified"
     one_fit = {**ident, "directions": [{"name": "wheel_radius", "se": 0.001}]}
     assert identifiability_lines(one_fit, 0.05)[1] == "  wheel_radius: Fisher 0.10 %"
+
+
+def test_a_calibration_fitted_at_another_step_is_noted():
+    from cloning.app.simreal import timestep_note
+
+    assert timestep_note({"calibrated_robot": {}}, 0.01) is None  # a simreal.json or an older sysid.json
+    assert timestep_note({"physics": {"timestep": 0.01}}, 0.01) is None
+    assert "fitted with a 0.005 s step and the episodes run at 0.01 s" in timestep_note({"physics": {"timestep": 0.005}},
+                                                                                         0.01)
