@@ -110,9 +110,7 @@ def fit_rows(n_logs: int, params, steps: int, cem_steps: int, terrains: str, unm
     ro = DifferentiableRollout(log.terrains, RobotParams(), physics, cfg)
     out = {"logs": n_logs, "fit_batch": fit_batch, "terrains": terrains, "unmodelled": unmodelled, "params": list(params),
            "truth": truth.tolist(), "nominal": ro.nominal.tolist(), "seed": seed, "learning_rate": learning_rate,
-           "fit_physics": {"timestep": physics.timestep, "iterations": physics.iterations,
-                           "ls_iterations": physics.ls_iterations},
-           "proxy_physics": {"timestep": proxy.physics.timestep, "iterations": proxy.physics.iterations}}
+           "fit_physics": physics.to_dict(), "proxy_physics": proxy.physics.to_dict()}
     for key, fit in (("gradient", lambda: fit_gradient(ro, log, progress=True)),
                      ("lm", lambda: fit_levenberg_marquardt(ro.with_config(dataclasses.replace(cfg, steps=lm_steps)), log,
                                                             progress=True)),
@@ -143,7 +141,7 @@ def timestep_rows(n_logs: int, params, terrains: str, unmodelled: bool, seed: in
 
     proxy, log = _logs(n_logs, seed, params, terrains, unmodelled)
     truth = np.array([getattr(proxy.robot, p) for p in params])
-    rows = timestep_study(log, RobotParams(), PhysicsParams(), SysidConfig(params=tuple(params)), timesteps, truth)
+    rows, _ = timestep_study(log, RobotParams(), PhysicsParams(), SysidConfig(params=tuple(params)), timesteps, truth)
     for r in rows:
         r["loss_truth"] = r.pop("loss_theta")
         print(r, flush=True)
@@ -234,8 +232,9 @@ def main(argv=None):
             apart = f"{100 * fit['fits_spread'][i]:.1f} %" if "fits_spread" in fit else ""
             print(f"| {d['name']} | {100 * d['se']:.2f} % | {apart} | "
                   + " | ".join(f"{100 * fit[k]['direction_error'][i]:+.1f} %" for k in keys) + " |")
-        print(f"fitted simulator {fit['fit_physics']}, proxy {fit['proxy_physics']}, loss at the truth "
-              f"{fit['truth_loss']:.3f}")
+        fp, pp = fit["fit_physics"], fit["proxy_physics"]
+        print(f"fitted simulator {fp['timestep']} s / {fp['iterations']} iterations, proxy {pp['timestep']} s / "
+              f"{pp['iterations']} iterations, loss at the truth {fit['truth_loss']:.3f}")
         print("Fisher relative SE at the truth: " + ", ".join(
             f"{p} {100 * s:.2f} %" for p, s in zip(params, ident["relative_se"])))
     if study:

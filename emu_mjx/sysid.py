@@ -704,21 +704,24 @@ def fitted_physics(timestep: float, iterations: int = 0, physics: PhysicsParams 
 
 
 def timestep_study(log: RobotLog, robot: RobotParams, physics: PhysicsParams, config: SysidConfig, timesteps,
-                   theta=None) -> list[dict]:
-    """Per time step (s, coarsest first): the loss over every log at the nominal parameters
-    (what a user can compute) and, with ``theta`` (P,), at theta too (a proxy's hidden
-    truth), with the fitted simulator at that step (`fitted_physics`). One compile each."""
+                   theta=None, iterations: int = 0) -> tuple[list[dict], list[DifferentiableRollout]]:
+    """(rows, rollouts), per time step (s, coarsest first): the loss over every log at the
+    nominal parameters (what a user can compute) and, with ``theta`` (P,), at theta too (a
+    proxy's hidden truth), with the fitted simulator at that step (`fitted_physics` with
+    `iterations`); and that step's rollout, whose compiled programs a fit at the chosen step
+    can go on with. One compile each."""
     steps = [float(t) for t in timesteps]
     if not steps or any(b >= a for a, b in zip(steps, steps[1:])):
         raise ValueError(f"timestep_study: expected time steps from coarsest to finest, got {steps}")
-    rows = []
+    rows, rollouts = [], []
     for dt in steps:
-        ro = DifferentiableRollout(log.terrains, robot, fitted_physics(dt, 0, physics), config)
+        ro = DifferentiableRollout(log.terrains, robot, fitted_physics(dt, iterations, physics), config)
         thetas = np.stack([ro.nominal] + ([np.asarray(theta, np.float64)] if theta is not None else []))
         losses = np.asarray(ro.population_loss(thetas, log_batch(log, ro.robot, ro.physics)), np.float64)
         rows.append({"timestep": dt, "iterations": ro.physics.iterations, "loss_nominal": float(losses[0])}
                     | ({"loss_theta": float(losses[1])} if theta is not None else {}))
-    return rows
+        rollouts.append(ro)
+    return rows, rollouts
 
 
 def choose_timestep(rows, rel_tol: float = 0.01) -> float:

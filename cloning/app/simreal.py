@@ -125,9 +125,14 @@ def agreement_rows(counts: dict) -> list[dict]:
 def inside_both_intervals(k: int, n: int, rk: int, rn: int) -> bool:
     """The issue's agreement criterion for k of n simulated and rk of rn real successes:
     each success rate lies inside the other's 95 % Wilson interval."""
-    lo, hi = wilson_interval(k, n)
-    rlo, rhi = wilson_interval(rk, rn)
-    return bool(rlo <= k / max(n, 1) <= rhi and lo <= rk / max(rn, 1) <= hi)
+    return bool(_inside_both(k / max(n, 1), np.array(wilson_interval(k, n)),
+                             rk / max(rn, 1), np.array(wilson_interval(rk, rn))))
+
+
+def _inside_both(p, interval, rp, rinterval):
+    """`inside_both_intervals` on arrays that broadcast: rates p, rp and their (..., 2) intervals."""
+    return ((rinterval[..., 0] <= p) & (p <= rinterval[..., 1])
+            & (interval[..., 0] <= rp) & (rp <= interval[..., 1]))
 
 
 def perfect_sim_pass_probability(rate: float, n: int, rn: int) -> float:
@@ -139,9 +144,7 @@ def perfect_sim_pass_probability(rate: float, n: int, rn: int) -> float:
     ks, rks = np.arange(n + 1), np.arange(rn + 1)
     sim = np.array([wilson_interval(k, n) for k in ks])  # (n + 1, 2), each count's interval once
     real = np.array([wilson_interval(r, rn) for r in rks])  # (rn + 1, 2)
-    p, rp = ks / max(n, 1), rks / max(rn, 1)
-    inside = ((real[None, :, 0] <= p[:, None]) & (p[:, None] <= real[None, :, 1])  # inside_both_intervals, all pairs
-              & (sim[:, None, 0] <= rp[None, :]) & (rp[None, :] <= sim[:, None, 1]))
+    inside = _inside_both((ks / max(n, 1))[:, None], sim[:, None], (rks / max(rn, 1))[None, :], real[None])  # all pairs
     return float(binom.pmf(ks, n, rate) @ inside.astype(float) @ binom.pmf(rks, rn, rate))
 
 
@@ -460,15 +463,17 @@ def run_sysid(args: argparse.Namespace) -> int:
     cfg = SysidConfig(params=tuple(p for p in args.params.split(",") if p), steps=args.steps,
                       learning_rate=args.learning_rate, batch=args.batch)
     print(f"[emu sysid] {len(log)} logged actions from {log.source}")
-    study = []
+    study, ro = [], None
     if timestep == "auto":
-        study = timestep_study(log, RobotParams(), PhysicsParams(), cfg, AUTO_TIMESTEPS)
+        study, rollouts = timestep_study(log, RobotParams(), PhysicsParams(), cfg, AUTO_TIMESTEPS, iterations=args.iterations)
         timestep = choose_timestep(study)
+        ro = rollouts[[r["timestep"] for r in study].index(timestep)]  # its compiled programs serve the fit
         print("[emu sysid] loss at the nominal model per time step: " + ", ".join(
             f"{r['timestep']} s {r['loss_nominal']:.3f}" for r in study) + f"; fitting at {timestep} s")
-    physics = fitted_physics(timestep, args.iterations)
+    if ro is None:
+        ro = DifferentiableRollout(log.terrains, RobotParams(), fitted_physics(timestep, args.iterations), cfg)
+    physics = ro.physics
     print(f"[emu sysid] fitted simulator: time step {physics.timestep} s, {physics.iterations} solver iterations")
-    ro = DifferentiableRollout(log.terrains, RobotParams(), physics, cfg)
     fits, best = fit_and_compare(ro, log, args.lm_steps, args.steps if args.cem else 0, progress=True)
     ident = identifiability(ro, log, best.theta)
     if len(fits) > 1:
