@@ -166,7 +166,7 @@ def _fitted(timestep, iterations):
     from emu_mjx.scene import PhysicsParams
     from emu_mjx.sysid import fitted_physics
 
-    return fitted_physics(timestep or PhysicsParams().timestep, iterations or 0)
+    return fitted_physics(PhysicsParams().timestep if timestep is None else timestep, iterations or 0)
 
 
 def _full(ro, log):
@@ -200,13 +200,19 @@ def main(argv=None):
                     help="comma list of time steps (s): the loss over --fit-logs logs at the nominal and true "
                          "parameters for each (choosing the fitted simulator's step)")
     args = ap.parse_args(argv)
+    try:  # bad flags: one line naming the flag
+        study_steps = [float(t) for t in args.timestep_study.split(",") if t]
+        _fitted(args.fit_timestep, args.fit_iterations)
+    except ValueError as e:
+        ap.error(f"--timestep-study / --fit-timestep / --fit-iterations: {e}")
+    if any(b >= a for a, b in zip(study_steps, study_steps[1:])):
+        ap.error(f"--timestep-study: expected time steps from coarsest to finest, got {args.timestep_study}")
     params = [p for p in args.params.split(",") if p]
     rows = speed_rows([int(b) for b in args.batch.split(",") if b], params, args.repeats, args.backend, args.terrains)
     fit = fit_rows(args.fit_logs, params, args.fit_steps, args.cem_steps, args.terrains, args.unmodelled,
                    args.seed, args.fit_batch, args.lm_steps, args.fits.split(","),
                    _fitted(args.fit_timestep, args.fit_iterations), args.learning_rate) if args.fit_logs and args.fits else None
-    study = timestep_rows(args.fit_logs, params, args.terrains, args.unmodelled, args.seed,
-                          [float(t) for t in args.timestep_study.split(",") if t]) if args.timestep_study else []
+    study = timestep_rows(args.fit_logs, params, args.terrains, args.unmodelled, args.seed, study_steps) if study_steps else []
     print()
     print("| what | device | batch | first call s (compile) | s per call | rollouts/s | gradient steps/s |")
     print("|---|---|---:|---:|---:|---:|---:|")
