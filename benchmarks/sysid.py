@@ -27,13 +27,13 @@ import numpy as np
 from _device import cpu_name, gpu_name  # noqa: E402
 
 
-def _logs(n: int, seed: int, params, terrains: str, unmodelled: bool):
+def _logs(n: int, seed: int, params, terrains: str, unmodelled: bool, mid_interval: float | None = None):
     from emu_mjx import flat_spec, random_sequence_specs
     from emu_mjx.reality import drive_logs, hidden_reality
 
     specs = [flat_spec()] * 8 if terrains == "flat" else list(random_sequence_specs(8, seed=777))
     proxy = hidden_reality(seed, perturb=params, unmodelled=unmodelled)
-    return proxy, drive_logs(proxy, specs, n, seed=seed)
+    return proxy, drive_logs(proxy, specs, n, seed=seed, mid_interval=mid_interval)
 
 
 def _time(fn, repeats: int) -> tuple[float, float]:
@@ -91,7 +91,7 @@ def speed_rows(batches, params, repeats: int, backend: str, terrains: str) -> li
 
 def fit_rows(n_logs: int, params, steps: int, cem_steps: int, terrains: str, unmodelled: bool, seed: int,
              fit_batch: int = 0, lm_steps: int = 8, fits=("gradient", "lm", "cem"), fit_physics=None,
-             learning_rate: float = 0.15) -> dict:
+             learning_rate: float = 0.15, mid_interval: float | None = None) -> dict:
     from emu_mjx import RobotParams
     from emu_mjx.scene import PhysicsParams
     from emu_mjx.sysid import (
@@ -103,13 +103,14 @@ def fit_rows(n_logs: int, params, steps: int, cem_steps: int, terrains: str, unm
         identifiability,
     )
 
-    proxy, log = _logs(n_logs, seed, params, terrains, unmodelled)
+    proxy, log = _logs(n_logs, seed, params, terrains, unmodelled, mid_interval)
     truth = np.array([getattr(proxy.robot, p) for p in params])
     cfg = SysidConfig(params=tuple(params), steps=steps, batch=fit_batch, learning_rate=learning_rate)
     physics = fit_physics or PhysicsParams()
     ro = DifferentiableRollout(log.terrains, RobotParams(), physics, cfg)
     out = {"logs": n_logs, "fit_batch": fit_batch, "terrains": terrains, "unmodelled": unmodelled, "params": list(params),
            "truth": truth.tolist(), "nominal": ro.nominal.tolist(), "seed": seed, "learning_rate": learning_rate,
+           "mid_interval_s": log.extra.get("mid_interval_s"),
            "fit_physics": physics.to_dict(), "proxy_physics": proxy.physics.to_dict()}
     for key, fit in (("gradient", lambda: fit_gradient(ro, log, progress=True)),
                      ("lm", lambda: fit_levenberg_marquardt(ro.with_config(dataclasses.replace(cfg, steps=lm_steps)), log,
@@ -196,6 +197,8 @@ def main(argv=None):
     ap.add_argument("--fit-iterations", type=int, default=None,
                     help="solver iterations of the fitted simulator (line search: 1.5x, at least 6)")
     ap.add_argument("--learning-rate", type=float, default=0.15, help="Adam's step size in z")
+    ap.add_argument("--mid-interval", type=float, default=None, metavar="S",
+                    help="the proxy also logs x, y and yaw every S seconds of each action (default: end poses only)")
     ap.add_argument("--timestep-study", default="",
                     help="comma list of time steps (s): the loss over --fit-logs logs at the nominal and true "
                          "parameters for each (choosing the fitted simulator's step)")
@@ -205,13 +208,16 @@ def main(argv=None):
         _fitted(args.fit_timestep, args.fit_iterations)
     except ValueError as e:
         ap.error(f"--timestep-study / --fit-timestep / --fit-iterations: {e}")
+    if args.mid_interval is not None and not 0 < args.mid_interval < 1.0:
+        ap.error(f"--mid-interval: expected seconds between 0 and 1 (an action lasts 1.5 s), got {args.mid_interval}")
     if any(b >= a for a, b in zip(study_steps, study_steps[1:])):
         ap.error(f"--timestep-study: expected time steps from coarsest to finest, got {args.timestep_study}")
     params = [p for p in args.params.split(",") if p]
     rows = speed_rows([int(b) for b in args.batch.split(",") if b], params, args.repeats, args.backend, args.terrains)
     fit = fit_rows(args.fit_logs, params, args.fit_steps, args.cem_steps, args.terrains, args.unmodelled,
                    args.seed, args.fit_batch, args.lm_steps, args.fits.split(","),
-                   _fitted(args.fit_timestep, args.fit_iterations), args.learning_rate) if args.fit_logs and args.fits else None
+                   _fitted(args.fit_timestep, args.fit_iterations), args.learning_rate,
+                   args.mid_interval) if args.fit_logs and args.fits else None
     study = timestep_rows(args.fit_logs, params, args.terrains, args.unmodelled, args.seed, study_steps) if study_steps else []
     print()
     print("| what | device | batch | first call s (compile) | s per call | rollouts/s | gradient steps/s |")
@@ -240,7 +246,8 @@ def main(argv=None):
                   + " | ".join(f"{100 * fit[k]['direction_error'][i]:+.1f} %" for k in keys) + " |")
         fp, pp = fit["fit_physics"], fit["proxy_physics"]
         print(f"fitted simulator {fp['timestep']} s / {fp['iterations']} iterations, proxy {pp['timestep']} s / "
-              f"{pp['iterations']} iterations, loss at the truth {fit['truth_loss']:.3f}")
+              f"{pp['iterations']} iterations, loss at the truth {fit['truth_loss']:.3f}, intermediate poses every "
+              f"{fit['mid_interval_s'] or 'none'} s")
         print("Fisher relative SE at the truth: " + ", ".join(
             f"{p} {100 * s:.2f} %" for p, s in zip(params, ident["relative_se"])))
     if study:

@@ -69,6 +69,12 @@ def atomic_write_json(path, obj, *, indent: int | None = 1, sort_keys: bool = Fa
     return atomic_write(path, text, mode=mode)
 
 
+def read_json(path):
+    """The JSON value in the file at `path` (the counterpart of `atomic_write_json`)."""
+    with open(path) as f:
+        return json.load(f)
+
+
 def read_versioned_table(path, prefix: str, fmt: str, version: int, who: str):
     """Read a Parquet file whose schema metadata names its format and version
     (``<prefix>.format``, ``<prefix>.version``); returns (table, metadata dict of str).

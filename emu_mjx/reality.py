@@ -25,7 +25,7 @@ from emu_mjx.scene import PhysicsParams
 from emu_mjx.sensors import SensorParams, wrap_angle
 from emu_mjx.terrain import TerrainSpec, build_terrain
 
-__all__ = ["PROXY_LABEL", "PERTURBABLE", "RealityProxy", "hidden_reality", "drive_logs", "measure_poses"]
+__all__ = ["PROXY_LABEL", "PERTURBABLE", "RealityProxy", "hidden_reality", "drive_logs", "measure_poses", "mid_tracker_poses"]
 
 PROXY_LABEL = "reality proxy (a perturbed simulator, NOT a real robot)"
 # RobotParams fields the proxy may perturb, with the default relative spread of the draw.
@@ -103,7 +103,7 @@ def _restart(backend, rows, rng, key_seed: int, count: int):
 
 
 def drive_logs(proxy: RealityProxy, specs, n_actions: int, seed: int, *, robots_per_terrain: int = 1,
-               probabilities=DRIVE_PROBABILITIES, backend=None) -> RobotLog:
+               probabilities=DRIVE_PROBABILITIES, backend=None, mid_interval: float | None = None) -> RobotLog:
     """Drive the proxy over `specs` (TerrainSpecs) and log `n_actions` atomic actions.
 
     One robot per terrain (times `robots_per_terrain`) drives random atomic actions
@@ -111,23 +111,31 @@ def drive_logs(proxy: RealityProxy, specs, n_actions: int, seed: int, *, robots_
     corridor or passes its far end starts again. Each logged start and end pose is a
     noisy reading (`measure_poses`); one reading serves as an action's end and the next
     action's start, as on a robot. The hidden truth is not in the log.
+
+    mid_interval: also log intermediate poses every this many seconds of each action
+    (rounded to the proxy's time steps; before the action's end), as a position tracker
+    reads them while the robot drives: x, y and yaw with the tracker's noise, z, roll and
+    pitch NaN (`mid_tracker_poses`). None: end poses only. The end poses are the same
+    readings either way (the intermediate noise has a stream of its own).
     """
     import jax
 
     if n_actions < 1:
         raise ValueError(f"n_actions: expected >= 1, got {n_actions}")
+    record_every = _mid_steps(mid_interval, proxy.physics)
     specs = tuple(specs)
     if not specs or not all(isinstance(s, TerrainSpec) for s in specs):
         raise ValueError("specs: expected a non-empty sequence of TerrainSpec")
     terrains = [build_terrain(s) for s in specs]
     be = backend or proxy.backend(terrains)
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x1065]))
+    mid_rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x1066]))
     robots = np.repeat(np.arange(len(specs)), robots_per_terrain)
     B = len(robots)
     state = _restart(be, robots, rng, seed, 0)
     qpos, qvel = np.array(state.state.qpos), np.array(state.state.qvel)
     reading = measure_poses(rng, qpos, proxy.sensors)
-    cols = {"terrain_id": [], "action": [], "start": [], "end": []}
+    cols = {"terrain_id": [], "action": [], "start": [], "end": [], "mid_pose": []}
     p = np.asarray(probabilities, np.float64)
     from emu_mjx.sim import Outcome, RestState
 
@@ -135,8 +143,12 @@ def drive_logs(proxy: RealityProxy, specs, n_actions: int, seed: int, *, robots_
     while len(cols["action"]) * B < n_actions:
         a = rng.choice(len(ATOMIC_ACTIONS), size=B, p=p / p.sum()).astype(np.int32)
         keys = np.asarray(jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed + 1), step), B))
-        res = be.run_actions(robots, RestState(qpos, qvel), a, keys, goal_x=be.terrains.x_end[robots])
+        res = be.run_actions(robots, RestState(qpos, qvel), a, keys, goal_x=be.terrains.x_end[robots],
+                             record_every=record_every)
         end = measure_poses(rng, res.state.qpos, proxy.sensors)
+        if record_every:
+            K = (proxy.physics.action_steps - 1) // record_every  # readings strictly before the action's end
+            cols["mid_pose"].append(mid_tracker_poses(mid_rng, res.trajectory[:, :K], proxy.sensors))
         cols["terrain_id"].append(robots.copy())
         cols["action"].append(a)
         cols["start"].append(reading)
@@ -149,8 +161,35 @@ def drive_logs(proxy: RealityProxy, specs, n_actions: int, seed: int, *, robots_
             qpos[again], qvel[again] = fresh.state.qpos, fresh.state.qvel
             reading[again] = measure_poses(rng, fresh.state.qpos, proxy.sensors)
         step += 1
-    cat = {k: np.concatenate(v)[:n_actions] for k, v in cols.items()}  # time-major: every robot alike
+    cat = {k: np.concatenate(v)[:n_actions] for k, v in cols.items() if v}  # time-major: every robot alike
     N = len(cat["action"])
+    mid_pose = cat.get("mid_pose", np.zeros((N, 0, 6)))
+    K = mid_pose.shape[1]
+    mid_t = np.broadcast_to((np.arange(K) + 1) * record_every * proxy.physics.timestep, (N, K)).copy()
+    extra = {"seed": int(seed), "robots_per_terrain": int(robots_per_terrain)}
+    if record_every:
+        extra["mid_interval_s"] = float(record_every * proxy.physics.timestep)
     return RobotLog(specs, cat["terrain_id"].astype(np.int64), cat["action"], cat["start"], cat["end"],
-                    np.full(N, np.nan), np.zeros((N, 0)), np.zeros((N, 0, 6)), proxy.label,
-                    {"seed": int(seed), "robots_per_terrain": int(robots_per_terrain)})
+                    np.full(N, np.nan), mid_t, mid_pose, proxy.label, extra)
+
+
+def _mid_steps(mid_interval: float | None, physics: PhysicsParams) -> int:
+    """Proxy time steps between logged intermediate poses (0: none logged)."""
+    if mid_interval is None:
+        return 0
+    if not (np.isfinite(mid_interval) and 0 < mid_interval < physics.action_steps * physics.timestep):
+        raise ValueError(f"mid_interval: expected seconds in (0, {physics.action_steps * physics.timestep:g}) "
+                         f"(one action's duration), got {mid_interval!r}")
+    return max(1, int(round(mid_interval / physics.timestep)))
+
+
+def mid_tracker_poses(rng: np.random.Generator, trajectory, sensors: SensorParams) -> np.ndarray:
+    """(B, K, 6) noisy tracker readings of a recorded trajectory (B, K, 3) of x, y (m) and
+    yaw (rad) (`Backend.run_actions`'s ``record_every``): x, y with ``tracker_sigma_xy``,
+    yaw with ``tracker_sigma_yaw_deg``; z, roll and pitch NaN, which a planar tracker does
+    not read."""
+    traj = np.asarray(trajectory, np.float64)
+    out = np.full(traj.shape[:2] + (6,), np.nan)
+    out[..., :2] = traj[..., :2] + sensors.tracker_sigma_xy * rng.standard_normal(traj[..., :2].shape)
+    out[..., 5] = wrap_angle(traj[..., 2] + np.radians(sensors.tracker_sigma_yaw_deg) * rng.standard_normal(traj.shape[:2]))
+    return out

@@ -106,8 +106,13 @@ def add_pipeline_arguments(p: argparse.ArgumentParser, dagger_command: bool = Fa
     p.add_argument("--leaf-estimate", choices=("laplace", "frequency"), default=None,
                    help="how J48's leaves estimate P(a|s): Weka's Laplace correction (-A) or relative "
                         "frequencies (default: laplace)")
-    p.add_argument("--stuck-pf", type=float, default=None,
-                   help="the Robot Stuck rule's penalty factor pf (the paper: 0.8) " + d("stuck_pf"))
+    p.add_argument("--stuck-pf", type=_penalty_factors, default=None, metavar="PF[,PF...]",
+                   help="the Robot Stuck rule's penalty factor pf (the paper: 0.8), or several: each shipped "
+                        "tree's pf is then chosen among them on --stuck-pf-terrains validation terrains "
+                        + d("stuck_pf"))
+    p.add_argument("--stuck-pf-terrains", type=int, default=None, metavar="N",
+                   help="validation terrains (training family) for choosing among several --stuck-pf "
+                        + d("stuck_pf_terrains"))
     p.add_argument("--human", default=None, metavar="DIR",
                    help="the human console's evaluation folder (Human Expert) " + d("human_dir"))
     p.add_argument("--human-demos", default=None, metavar="DIR",
@@ -125,6 +130,14 @@ def add_pipeline_arguments(p: argparse.ArgumentParser, dagger_command: bool = Fa
                    help="hand that work to Ray workers: auto (the cluster this machine is in, else a local one) or "
                         "a cluster address; needs the ray extra (default: none)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _penalty_factors(text: str) -> tuple[float, ...]:
+    """--stuck-pf: one penalty factor or a comma list of candidates."""
+    try:
+        return tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or a comma list of numbers, got {text!r}") from None
 
 
 def _extractors(text: str) -> tuple[str, ...]:
@@ -195,7 +208,9 @@ def cmd_pipeline(args: argparse.Namespace) -> int:
         "select_episodes": args.select_episodes, "step_budget": args.step_budget,
         "oracle_episodes": args.oracle_episodes, "human_dir": args.human,
         "heuristic_weight": args.heuristic_weight, "batch_nodes": args.batch_nodes, "instruct_pool": args.pool,
-        "human_train_dir": args.human_demos, "stuck_pf": args.stuck_pf,
+        "human_train_dir": args.human_demos, "stuck_pf_terrains": args.stuck_pf_terrains,
+        **({} if args.stuck_pf is None else {"stuck_pf": args.stuck_pf[0], "stuck_pf_choices": ()}
+           if len(args.stuck_pf) == 1 else {"stuck_pf_choices": args.stuck_pf}),
         "laplace": None if args.leaf_estimate is None else args.leaf_estimate == "laplace",
         "dagger_iterations": args.dagger, "dagger_terrains": args.dagger_terrains, "dagger_beta": args.dagger_beta,
         "dagger_weighting": args.dagger_weighting, "extractors": args.extractors,

@@ -38,7 +38,7 @@ import time
 
 import numpy as np
 
-from emu_mjx.files import atomic_write, atomic_write_json
+from emu_mjx.files import atomic_write, atomic_write_json, read_json
 
 __all__ = ["CompareConfig", "add_compare_arguments", "run_compare", "holm_table", "decision_times"]
 
@@ -289,18 +289,12 @@ def _timed(cfg: CompareConfig, pcfg, entries: list[_Entry], terrains) -> dict:
     controllers and cycles (`stages.json`): a resumed run does not time again."""
     from cloning.app.pipeline import _Stages
 
-    def save(path, t):
-        atomic_write_json(path, t)
-
-    def load(path):
-        with open(path) as f:
-            return json.load(f)
-
     inputs = {"controllers": [[e.controller.name, {k: v for k, v in e.info.items() if k != "train_s"}]
                               for e in entries], "cycles": cfg.timing_cycles,
               "terrain": terrains[0].spec.to_json()}
     t, _ = _Stages(cfg.out_dir).reuse("timing", inputs, os.path.join(cfg.out_dir, "timing.json"),
-                                      lambda: _timing(entries, terrains, pcfg, cfg.timing_cycles), save, load)
+                                      lambda: _timing(entries, terrains, pcfg, cfg.timing_cycles), atomic_write_json,
+                                      read_json)
     return t
 
 

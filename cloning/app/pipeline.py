@@ -11,6 +11,9 @@ exported controllers -> held-out evaluation -> report.
                    (paper II-D): one tree per fraction of the examples, each run there
     train+export   per cloned controller (instructor x extractor x Robot Stuck on/off): J48
                    on the instructor's examples, exported as a numpy-only package
+    dagger         (dagger_iterations) DAgger iterations per tree, one shipped (`cloning.app.dagger`)
+    stuck pf       (stuck_pf_choices) each shipped Robot Stuck tree's pf chosen on validation
+                   terrains and its package exported again with it (`cloning.app.stuck_pf`)
     evaluate       per controller, episodes on the held-out terrains: the cloned ones and
                    the baselines (Always Forward, Default MDP, the A* oracle, Human Expert)
     report         `cloning.evaluate.report` over all of them
@@ -33,6 +36,7 @@ The run folder::
       dataset.<extractor>.arff each tree's training set exactly (footprint filter, fraction), for Weka
       dataset.human.parquet    the human demonstrations' examples (with human_train_dir)
       selection.json           training size chosen by task performance
+      stuck_pf.json            the Robot Stuck pf sweep and choice (with stuck_pf_choices)
       models/<package>/        exported controller packages (numpy only); rules.txt, every tree as text
       eval/<selection|evaluation>/  finished episodes, one file per controller
       stages.json              fingerprints of the finished stages
@@ -64,7 +68,7 @@ import numpy as np
 
 from cloning.app import runlog
 from cloning.core import features as F
-from emu_mjx.files import atomic_target, atomic_write, atomic_write_json
+from emu_mjx.files import atomic_target, atomic_write, atomic_write_json, read_json
 
 __all__ = ["PipelineConfig", "run_pipeline"]
 
@@ -88,6 +92,14 @@ class PipelineConfig:
         (n_a + 1) / (n + 8)) instead of relative frequencies, so that no action has P = 0
         and the Robot Stuck rule can leave any leaf (docs/decisions.md, "Robot Stuck").
       stuck_pf: the Robot Stuck rule's penalty factor (docs/decisions.md, "Robot Stuck").
+      stuck_pf_choices: candidate penalty factors; when given, the pf of each Robot Stuck tree
+        the run ships (every instructor's plain clone and DAgger's shipped iteration) is
+        chosen among them on `stuck_pf_terrains` fresh validation terrains of the training
+        family (`cloning.app.stuck_pf.choose_setting`: most successes, then fewer stuck), never
+        on the held-out ones, and its package re-exported with it (a pf of 1 is the rule
+        off). Trees not shipped (the other DAgger iterations, "more data") keep `stuck_pf`.
+        (): every tree has `stuck_pf`.
+      stuck_pf_terrains: validation terrains for that choice (training-family ids from 1000 on).
       max_expansions: node budget of each 1 m A* search.
       heuristic_weight: w of the instructor's weighted A* (1 = optimal A*; the full size
         uses 2, which finds paths as short with far fewer expansions: docs/instructor.md).
@@ -130,6 +142,8 @@ class PipelineConfig:
     stuck_variants: tuple[bool, ...] = (True, False)
     laplace: bool = True
     stuck_pf: float = 0.3
+    stuck_pf_choices: tuple[float, ...] = ()
+    stuck_pf_terrains: int = 150
     max_expansions: int = 1500
     heuristic_weight: float = 1.0
     batch_nodes: int = 16
@@ -148,6 +162,8 @@ class PipelineConfig:
     def __post_init__(self):
         if not (isinstance(self.stuck_pf, (int, float)) and 0.0 < float(self.stuck_pf) <= 1.0):
             raise ValueError(f"PipelineConfig.stuck_pf: expected a penalty factor 0 < pf <= 1, got {self.stuck_pf!r}")
+        if self.stuck_pf_choices:
+            self.stuck_sweep_config()  # refused before any work, naming the field
         if not isinstance(self.laplace, bool):
             raise ValueError(f"PipelineConfig.laplace: expected True or False, got {self.laplace!r}")
         self.dagger_config()  # DAgger settings refused before any work, naming the field
@@ -159,6 +175,17 @@ class PipelineConfig:
 
         return InstructorConfig(search=SearchConfig(max_expansions=self.max_expansions, batch_nodes=self.batch_nodes,
                                                     heuristic_weight=self.heuristic_weight))
+
+    def stuck_sweep_config(self):
+        """The `cloning.app.stuck_pf.StuckSweepConfig` of the stuck_pf_* fields (the rule's
+        memory settings are each package's own)."""
+        from cloning.app.stuck_pf import StuckSweepConfig
+
+        try:
+            return StuckSweepConfig(pfs=tuple(self.stuck_pf_choices), terrains=self.stuck_pf_terrains)
+        except ValueError as e:
+            raise ValueError(str(e).replace("StuckSweepConfig.pfs", "PipelineConfig.stuck_pf_choices")
+                             .replace("StuckSweepConfig.terrains", "PipelineConfig.stuck_pf_terrains")) from None
 
     def dagger_config(self):
         """The `cloning.app.dagger.DaggerConfig` of the dagger_* fields."""
@@ -199,7 +226,7 @@ class PipelineConfig:
         unknown = sorted(set(d) - fields)
         if unknown:
             raise ValueError(f"PipelineConfig: unknown settings {unknown} (known: {', '.join(sorted(fields))})")
-        tuples = ("select_fractions", "footprint", "extractors", "stuck_variants", "dagger_beta")
+        tuples = ("select_fractions", "footprint", "extractors", "stuck_variants", "dagger_beta", "stuck_pf_choices")
         return cls(**{k: tuple(v) if k in tuples and isinstance(v, list) else v for k, v in d.items()})
 
 
@@ -356,12 +383,16 @@ class _TrainingSet:
 @dataclasses.dataclass(frozen=True)
 class _Clone:
     """An exported cloned controller: the controller, its tree as text, the number of
-    examples it was trained on and its number of leaves."""
+    examples it was trained on and its number of leaves; what exported it (`_clone`'s fit,
+    extractor and provenance), so that it can be exported again with another pf."""
 
     controller: object  # cloning.evaluate.cloned.ClonedController
     rules: str
     examples: int
     leaves: int
+    fit: object = dataclasses.field(default=None, compare=False, repr=False)  # _Fit
+    extractor: str | None = None
+    provenance: dict | None = dataclasses.field(default=None, compare=False, repr=False)
 
 
 def _training_table(examples: _Examples, fraction: float):
@@ -415,16 +446,17 @@ def _fit(examples: _Examples, extractor: str, fraction: float, laplace: bool) ->
 
 
 def _clone(fit: _Fit, extractor: str, stuck: bool, package: str, label: str, provenance: dict,
-           cfg: PipelineConfig) -> _Clone:
+           cfg: PipelineConfig, pf: float | None = None) -> _Clone:
     """Export -> controller: `fit` exported to the folder `package` with the Robot Stuck
-    rule (``cfg.stuck_pf``) on or off, as the controller called `label`."""
+    rule (penalty factor `pf`, default ``cfg.stuck_pf``) on or off, as the controller called
+    `label`."""
     from cloning.core.stuck import StuckParams
     from cloning.deploy.export import export_controller
     from cloning.evaluate.cloned import ClonedController
 
-    export_controller(fit.model, package, extractor=extractor, stuck=StuckParams(pf=cfg.stuck_pf),
+    export_controller(fit.model, package, extractor=extractor, stuck=StuckParams(pf=cfg.stuck_pf if pf is None else pf),
                       stuck_enabled=stuck, overwrite=True, provenance={**provenance, "examples": fit.examples})
-    return _Clone(ClonedController(package, label), fit.rules, fit.examples, fit.leaves)
+    return _Clone(ClonedController(package, label), fit.rules, fit.examples, fit.leaves, fit, extractor, provenance)
 
 
 def _episodes(c, backend, terrains, ec, sense, cfg: PipelineConfig, progress: bool, compiled, scale=None):
@@ -724,6 +756,51 @@ def _dagger(run: _Run, training: list[_TrainingSet], fits: dict, clones: list[_C
     return out, curves
 
 
+def _choose_stuck_pf(run: _Run, clones: list[_Clone], dagger_clones: list[_Clone], curves: dict
+                     ) -> tuple[list[_Clone], list[_Clone], dict]:
+    """Stage 4c (``stuck_pf_choices``): each shipped Robot Stuck tree (models/<prefix><extractor>-stuck
+    and DAgger's shipped iteration) driven with every candidate pf on the validation
+    terrains (`cloning.app.stuck_pf.drive_settings`), its pf chosen (`choose_setting`) and
+    its package exported again with it; the sweep in stuck_pf.json. Returns (clones, DAgger
+    clones) with those packages, and package name -> its chosen pf."""
+    from cloning.app.stuck_pf import choose_setting, drive_settings, stuck_pf_markdown, validation_terrains
+
+    cfg = run.cfg
+    if not cfg.stuck_pf_choices:
+        return clones, dagger_clones, {}
+    sc = cfg.stuck_sweep_config()
+    shipped = {e["package"] for curve in curves.values() for e in curve if e["shipped"] and e["iteration"]}
+    targets = [c for c in clones if c.controller.package_dir.endswith(f"{c.extractor}-stuck")]
+    targets += [c for c in dagger_clones if c.controller.package_dir in shipped and not c.controller.stuck_override]
+    packages = {os.path.basename(c.controller.package_dir): c.controller.package_dir for c in targets}
+    specs = validation_terrains(cfg, sc, run.out_dir)
+    _log(f"4c Robot Stuck pf: {len(packages)} tree{'s' if len(packages) != 1 else ''} x pf "
+         f"{', '.join(f'{pf:g}' for pf in sc.pfs)} on {runlog.count(len(specs))} validation terrains", run)
+    inputs = {"packages": {k: _file_sha(os.path.join(v, "emu_controller", "model.json")) for k, v in packages.items()},
+              "sweep": dataclasses.asdict(sc), "terrains": [t.to_json() for t in specs], "backend": cfg.backend,
+              "step_budget": cfg.step_budget, "sensor_cell": cfg.sensor_cell}
+    path = os.path.join(run.out_dir, "stuck_pf.json")
+
+    def sweep():
+        rows = drive_settings(packages, specs, cfg, sc, run.progress, run.scale)
+        return {"config": {**dataclasses.asdict(sc), "train_seed": cfg.train_seed, "backend": cfg.backend},
+                "packages": packages, "rows": rows, "chosen": choose_setting(rows)}
+
+    result, reused = run.stages.reuse("stuck_pf", inputs, path, sweep, atomic_write_json, read_json)
+    for line in stuck_pf_markdown(result):
+        _log("    " + line, run)
+    chosen = {k: float(result["chosen"][k]["pf"]) for k in packages}
+    again = {}
+    for c in targets:
+        key = os.path.basename(c.controller.package_dir)
+        choice = {"candidates": list(sc.pfs), "validation_terrains": len(specs),
+                  "successes": {f"{r['pf']:g}": r["successes"] for r in result["rows"] if r["tree"] == key}}
+        again[id(c)] = _clone(c.fit, c.extractor, True, c.controller.package_dir, c.controller.name,
+                              {**c.provenance, "stuck_pf_choice": choice}, cfg, pf=chosen[key])
+        _log(f"    {c.controller.name}: pf {chosen[key]:g}" + (" (finished before)" if reused else ""), run)
+    return ([again.get(id(c), c) for c in clones], [again.get(id(c), c) for c in dagger_clones], chosen)
+
+
 def _without_rule(c):
     """A `ClonedController` whose package ships with the Robot Stuck rule (a DAgger
     iteration's), driven with the rule off as "<its name> / no Robot Stuck": pf = 1 makes
@@ -793,7 +870,7 @@ def _evaluate_held_out(run: _Run, cloned: list) -> tuple[dict, list]:
 
 
 def _report(run: _Run, training: list[_TrainingSet], clones: list[_Clone], results: dict, terrains: list,
-            t_start: float, dagger: dict | None = None) -> dict:
+            t_start: float, dagger: dict | None = None, stuck_pf: dict | None = None) -> dict:
     """Stage report: `cloning.evaluate.report` into report/, with `recordings` held-out
     episodes of every controller (a success, then failures: `pick_recordings`) as rerun
     recordings and the size selection's learning curve. Returns its summary dict."""
@@ -811,6 +888,8 @@ def _report(run: _Run, training: list[_TrainingSet], clones: list[_Clone], resul
     config = {**run.config, "wall_time_s": round(time.perf_counter() - t_start, 1)}
     for t in training:
         config.update(t.notes)
+    if stuck_pf:
+        config["stuck_pf_chosen"] = stuck_pf
     folder = os.path.join(run.out_dir, "report")
     rep = write_report(results, folder, config, {c.controller.name: c.rules for c in clones}, recordings,
                        title="emu pipeline: cloned controllers against the paper's baselines",
@@ -830,5 +909,6 @@ def run_pipeline(cfg: PipelineConfig, out_dir: str, progress: bool = True, scale
     training = [t for instructor in _INSTRUCTORS for t in [instructor(run)] if t is not None]
     clones, fits = _train_and_export(run, training)
     dagger_clones, curves = _dagger(run, training, fits, clones)
+    clones, dagger_clones, stuck_pf = _choose_stuck_pf(run, clones, dagger_clones, curves)
     results, terrains = _evaluate_held_out(run, [c.controller for c in clones + dagger_clones])
-    return _report(run, training, clones + dagger_clones, results, terrains, t_start, curves)
+    return _report(run, training, clones + dagger_clones, results, terrains, t_start, curves, stuck_pf)

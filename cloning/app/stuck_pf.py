@@ -25,7 +25,7 @@ import time
 from cloning.app import runlog
 from emu_mjx.files import atomic_write_json
 
-__all__ = ["StuckSweepConfig", "sweep_stuck_pf", "choose_setting", "stuck_pf_markdown"]
+__all__ = ["StuckSweepConfig", "sweep_stuck_pf", "drive_settings", "validation_terrains", "choose_setting", "stuck_pf_markdown"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,16 +69,25 @@ class StuckSweepConfig:
                              f"'{{extractor}}', such as 'dagger-{{extractor}}-2', got {self.package!r}")
 
 
-def _validation_terrains(cfg, sc: StuckSweepConfig):
-    """(validation specs, their ids) of the run's training family, checked disjoint from
-    its selection and evaluation terrains."""
+def validation_terrains(cfg, sc: StuckSweepConfig, run_dir: str | None = None):
+    """The validation TerrainSpecs (training-family ids ``sc.first`` ..): refused where they
+    overlap the ids the run's instructor, DAgger or its "more data" demonstrations used
+    (the latter read from ``run_dir``'s instruct-more-<m> folders), and checked disjoint
+    from its selection and evaluation terrains."""
     from cloning.evaluate.harness import check_disjoint
     from emu_mjx import random_sequence_specs
     from search.batch import terrain_specs
 
-    if sc.first < cfg.train_terrains:
-        raise ValueError(f"first: validation terrains start at id {sc.first}, inside the run's "
-                         f"{cfg.train_terrains} training terrains; use first >= {cfg.train_terrains}")
+    used, who = cfg.train_terrains, f"the run's {cfg.train_terrains} training terrains"
+    if cfg.dagger_iterations:
+        used, who = used + cfg.dagger_iterations * cfg.dagger_terrains, "the run's training and DAgger terrains"
+    more = [int(n.rsplit("-", 1)[1]) for n in (os.listdir(run_dir) if run_dir and os.path.isdir(run_dir) else ())
+            if n.startswith("instruct-more-") and n.rsplit("-", 1)[1].isdigit()]
+    if more and cfg.train_terrains + max(more) > used:
+        used, who = cfg.train_terrains + max(more), "the run's training and more-data terrains"
+    if sc.first < used:
+        raise ValueError(f"first: validation terrains start at id {sc.first}, inside {who} (ids 0-{used - 1}); "
+                         f"use first >= {used}")
     specs = terrain_specs(sc.first + sc.terrains, cfg.train_seed)[sc.first:]
     check_disjoint(specs, random_sequence_specs(cfg.eval_episodes, cfg.eval_seed))
     if cfg.select_episodes:
@@ -125,45 +134,60 @@ def sweep_stuck_pf(run_dir: str, sc: StuckSweepConfig = StuckSweepConfig(), prog
     workers of ``scale``, a `search.distributed.Scale`, when given; the same episodes as in
     one process); writes ``out``
     (default ``<run_dir>/stuck_pf.json``) and returns it:
-    {"config", "rows": [{extractor, pf, radius, heading_tol_deg, n, successes, outcomes,
-    changed, decisions, seconds}], "chosen": `choose_setting` of the rows}."""
-    from cloning.app.pipeline import PipelineConfig, _episodes
-    from cloning.evaluate.cloned import ClonedController, load_runtime, make_sensor
-    from cloning.evaluate.episodes_jax import CompiledEpisodes
-    from cloning.evaluate.harness import EpisodeConfig
-    from cloning.evaluate.report import rule_changes
-    from emu_mjx import build_terrain, make_backend
+    {"config", "rows": [{tree, pf, radius, heading_tol_deg, n, successes, outcomes,
+    changed, decisions, seconds}], "chosen": `choose_setting` of the rows}; a row's tree is
+    its extractor."""
+    from cloning.app.pipeline import PipelineConfig
 
     with open(os.path.join(run_dir, "config.json")) as f:
         cfg = PipelineConfig.from_dict(json.load(f)["pipeline"])
     packages = _packages(run_dir, cfg, sc)
-    terrains = [build_terrain(s) for s in _validation_terrains(cfg, sc)]
-    backend = make_backend(cfg.backend, terrains)
-    compiled = CompiledEpisodes(backend) if cfg.backend == "mjx" else None
-    ec = EpisodeConfig(step_budget=cfg.step_budget, seed=cfg.train_seed)
-    sense = make_sensor(terrains, cell=cfg.sensor_cell, seed=cfg.train_seed)
-    rows = []
-    for extractor, pkg in packages.items():
-        own = load_runtime(pkg).load_model_file(os.path.join(pkg, "emu_controller", "model.json"))["stuck"]
-        for setting in _settings_grid(sc, own):
-            t0 = time.perf_counter()
-            c = ClonedController(pkg, f"{extractor} / Robot Stuck / {_label(setting)}",
-                                 stuck_override=tuple(setting.items()))
-            r = _episodes(c, backend, terrains, ec, sense, cfg, progress, compiled, scale)
-            ch = rule_changes(r)
-            rows.append({"extractor": extractor, **setting, "n": r.n, "successes": r.successes,
-                         "outcomes": r.breakdown(), "decisions": None if ch is None else ch[0],
-                         "changed": None if ch is None else ch[1], "seconds": round(time.perf_counter() - t0, 1)})
-            print(f"[emu] {extractor}, {_label(setting)}: {runlog.rate(r.successes, r.n)} reached the goal; "
-                  f"{runlog.outcomes(r.breakdown())}", flush=True)
+    rows = drive_settings(packages, validation_terrains(cfg, sc, run_dir), cfg, sc, progress, scale)
     result = {"config": {**dataclasses.asdict(sc), "run_dir": os.path.abspath(run_dir), "train_seed": cfg.train_seed,
                       "backend": cfg.backend}, "packages": packages, "rows": rows, "chosen": choose_setting(rows)}
     atomic_write_json(out or os.path.join(run_dir, "stuck_pf.json"), result)
     return result
 
 
+def drive_settings(packages: dict[str, str], specs, cfg, sc: StuckSweepConfig, progress: bool = True,
+                   scale=None) -> list[dict]:
+    """Rows {tree, pf, radius, heading_tol_deg, n, successes, outcomes, changed, decisions,
+    seconds}: each Robot Stuck package of ``packages`` (tree name -> package folder) driven
+    with every rule setting of ``sc`` (`_settings_grid` of its own memory settings) for one
+    episode on each validation terrain of ``specs`` (TerrainSpecs), with the episode
+    settings, sensor and backend of the pipeline configuration ``cfg`` and its training
+    seed."""
+    from cloning.app.pipeline import _episodes
+    from cloning.evaluate.cloned import ClonedController, load_runtime, make_sensor
+    from cloning.evaluate.episodes_jax import CompiledEpisodes
+    from cloning.evaluate.harness import EpisodeConfig
+    from cloning.evaluate.report import rule_changes
+    from emu_mjx import build_terrain, make_backend
+
+    terrains = [build_terrain(s) for s in specs]
+    backend = make_backend(cfg.backend, terrains)
+    compiled = CompiledEpisodes(backend) if cfg.backend == "mjx" else None
+    ec = EpisodeConfig(step_budget=cfg.step_budget, seed=cfg.train_seed)
+    sense = make_sensor(terrains, cell=cfg.sensor_cell, seed=cfg.train_seed)
+    rows = []
+    for tree, pkg in packages.items():
+        own = load_runtime(pkg).load_model_file(os.path.join(pkg, "emu_controller", "model.json"))["stuck"]
+        for setting in _settings_grid(sc, own):
+            t0 = time.perf_counter()
+            c = ClonedController(pkg, f"{tree} / Robot Stuck / {_label(setting)}",
+                                 stuck_override=tuple(setting.items()))
+            r = _episodes(c, backend, terrains, ec, sense, cfg, progress, compiled, scale)
+            ch = rule_changes(r)
+            rows.append({"tree": tree, **setting, "n": r.n, "successes": r.successes,
+                         "outcomes": r.breakdown(), "decisions": None if ch is None else ch[0],
+                         "changed": None if ch is None else ch[1], "seconds": round(time.perf_counter() - t0, 1)})
+            print(f"[emu] {tree}, {_label(setting)}: {runlog.rate(r.successes, r.n)} reached the goal; "
+                  f"{runlog.outcomes(r.breakdown())}", flush=True)
+    return rows
+
+
 def choose_setting(rows) -> dict[str, dict]:
-    """Per extractor, the rule settings ({pf, radius, heading_tol_deg}) of the most
+    """Per tree, the rule settings ({pf, radius, heading_tol_deg}) of the most
     successes on the validation terrains; ties go to fewer stuck episodes, then to the
     larger pf (the nearer the paper's 0.8), then the smaller radius and heading tolerance
     (the gentler rule). Key "pooled": the one setting chosen so over every tree's episodes
@@ -178,9 +202,9 @@ def choose_setting(rows) -> dict[str, dict]:
     def setting(r):
         return tuple(r[k] for k in SETTINGS)
 
-    extractors = sorted({r["extractor"] for r in rows})
-    chosen = {e: best([r for r in rows if r["extractor"] == e]) for e in extractors}
-    common = set.intersection(*({setting(r) for r in rows if r["extractor"] == e} for e in extractors)) if rows else set()
+    trees = sorted({r["tree"] for r in rows})
+    chosen = {e: best([r for r in rows if r["tree"] == e]) for e in trees}
+    common = set.intersection(*({setting(r) for r in rows if r["tree"] == e} for e in trees)) if rows else set()
     pooled = [{**dict(zip(SETTINGS, st)), "successes": sum(r["successes"] for r in rows if setting(r) == st),
                "outcomes": {"stuck": sum(r["outcomes"].get("stuck", 0) for r in rows if setting(r) == st)}}
               for st in sorted(common)]
@@ -195,13 +219,13 @@ def stuck_pf_markdown(result: dict) -> list[str]:
     lines = ["| tree | pf | radius | heading tolerance | n | success | 95 % Wilson | stuck | p stuck vs rule off | "
              "left corridor | decisions changed |", "|---|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|"]
     for r in result["rows"]:
-        off = next((o for o in result["rows"] if o["extractor"] == r["extractor"] and o["pf"] == 1.0), None)
+        off = next((o for o in result["rows"] if o["tree"] == r["tree"] and o["pf"] == 1.0), None)
         lo, hi = wilson_interval(r["successes"], r["n"])
         k = r["outcomes"].get("stuck", 0)
         p = "-" if off is None or r["pf"] == 1.0 else f"{fisher_p(k, r['n'], off['outcomes'].get('stuck', 0), off['n']):.3f}"
-        chosen = result["chosen"].get(r["extractor"])
+        chosen = result["chosen"].get(r["tree"])
         mark = " (chosen)" if chosen is not None and all(chosen[s] == r[s] for s in SETTINGS) else ""
-        lines.append(f"| {r['extractor']} | {r['pf']:g}{mark} | {100 * r['radius']:g} cm | {r['heading_tol_deg']:g} deg | "
+        lines.append(f"| {r['tree']} | {r['pf']:g}{mark} | {100 * r['radius']:g} cm | {r['heading_tol_deg']:g} deg | "
                      f"{r['n']} | {r['successes']} ({100 * r['successes'] / r['n']:.1f} %) | "
                      f"{100 * lo:.1f} - {100 * hi:.1f} % | {k} | {p} | "
                      f"{r['outcomes'].get('left_corridor', 0)} | {r['changed']} of {r['decisions']} |")

@@ -97,6 +97,25 @@ def test_levenberg_marquardt_recovers_the_hidden_wheel_radius_and_never_raises_t
                       rtol=1e-3)  # float32: a population of 5 and of 1 round differently
 
 
+def test_logged_intermediate_poses_are_on_the_rollouts_clock(proxy, rollout):
+    """The proxy's intermediate poses (native MuJoCo, noise-free) against the differentiable
+    rollout's prediction at the hidden truth (MJX) at the same times since the action's
+    start: a clock off by 0.1 s would put them ~2 cm apart on these drives (0.2 m/s)."""
+    import jax
+    import jax.numpy as jnp
+
+    quiet = dataclasses.replace(proxy, sensors=proxy.sensors.noiseless())
+    log = drive_logs(quiet, [flat_spec()] * 2, 4, seed=3, probabilities=STRAIGHT, mid_interval=0.2)
+    np.testing.assert_allclose(log.mid_t[0], [0.2, 0.4, 0.6, 0.8, 1.0, 1.2])  # before the 1.3 s action's end
+    assert np.isnan(log.mid_pose[..., 2:5]).all() and np.isfinite(log.mid_pose[..., [0, 1, 5]]).all()
+    moved = np.hypot(*(log.mid_pose[:, 4, :2] - log.start[:, :2]).T)
+    assert (moved > 0.15).all(), moved  # driving by 1.0 s
+    batch = log_batch(log, rollout.robot, PHYSICS)
+    pred = np.asarray(jax.jit(rollout.predict)(jnp.array([TRUE_RADIUS]), batch))
+    np.testing.assert_allclose(pred[:, :-1, :2], log.mid_pose[..., :2], atol=0.01)
+    np.testing.assert_allclose(pred[:, -1, :2], log.end[:, :2], atol=0.01)
+
+
 def test_lapack_free_cholesky_matches_jax_scipy_and_is_scoped():
     """The CPU stand-in for MJX's Cholesky solves (emu_mjx.sysid) against jax.scipy's."""
     import jax

@@ -221,6 +221,12 @@ def test_a_bad_stuck_pf_is_one_line_before_any_work(capsys):
     assert main(["pipeline", "--stuck-pf", "1.5", "--out", "/nonexistent/never-written"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["emu: error: PipelineConfig.stuck_pf: expected a penalty factor 0 < pf <= 1, got 1.5"]
+    assert main(["pipeline", "--stuck-pf", "0.3,1.5", "--out", "/nonexistent/never-written"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["emu: error: PipelineConfig.stuck_pf_choices: expected penalty factors 0 < pf <= 1, got (0.3, 1.5)"]
+    assert main(["pipeline", "--stuck-pf", "0.3,0.1", "--stuck-pf-terrains", "0", "--out", "/nonexistent/x"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "emu: error: PipelineConfig.stuck_pf_terrains: expected >= 1, got 0"]
 
 
 def _bad_inputs(tmp: str) -> list[tuple[list[str], str]]:

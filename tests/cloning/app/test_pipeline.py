@@ -107,6 +107,47 @@ def test_pipeline_resumes_finished_stages(tmp_path, capsys):
     assert log.count("(finished before)") == 1  # only the dataset
 
 
+def test_the_pf_chosen_on_validation_terrains_ships_in_the_package(tmp_path, capsys):
+    """With candidate pfs, the shipped Robot Stuck tree is driven with each on validation
+    terrains, the choice rule picks one, and the package is exported again with it: the
+    package driven as shipped (no override) repeats the sweep's episodes at that pf."""
+    from cloning.app.pipeline import _episodes
+    from cloning.app.stuck_pf import choose_setting, validation_terrains
+    from cloning.evaluate.cloned import ClonedController, make_sensor
+    from cloning.evaluate.harness import EpisodeConfig
+    from emu_mjx import build_terrain, make_backend
+
+    cfg = PipelineConfig(train_terrains=2, eval_episodes=2, select_episodes=0, step_budget=6, max_expansions=400,
+                         extractors=("planes_deviations",), stuck_variants=(True, False), recordings=0,
+                         stuck_pf_choices=(1.0, 0.05), stuck_pf_terrains=3)
+    run_pipeline(cfg, str(tmp_path), progress=False)
+    sweep = json.loads((tmp_path / "stuck_pf.json").read_text())
+    assert [(r["tree"], r["pf"], r["n"]) for r in sweep["rows"]] == [("planes_deviations-stuck", 1.0, 3),
+                                                                       ("planes_deviations-stuck", 0.05, 3)]
+    pf = choose_setting(sweep["rows"])["planes_deviations-stuck"]["pf"]
+    pkg = tmp_path / "models" / "planes_deviations-stuck"
+    model = json.loads((pkg / "emu_controller" / "model.json").read_text())["payload"]
+    assert model["stuck"]["pf"] == pf and model["stuck"]["enabled"]
+    assert model["provenance"]["stuck_pf_choice"]["candidates"] == [1.0, 0.05]
+    nostuck = json.loads((tmp_path / "models" / "planes_deviations-nostuck" / "emu_controller" / "model.json")
+                         .read_text())["payload"]
+    assert nostuck["stuck"]["pf"] == cfg.stuck_pf and "stuck_pf_choice" not in nostuck["provenance"]
+    assert json.loads((tmp_path / "report" / "config.json").read_text())["stuck_pf_chosen"] == {
+        "planes_deviations-stuck": pf}
+    terrains = [build_terrain(s) for s in validation_terrains(cfg, cfg.stuck_sweep_config(), str(tmp_path))]
+    ec = EpisodeConfig(step_budget=cfg.step_budget, seed=cfg.train_seed)
+    r = _episodes(ClonedController(str(pkg), "as shipped"), make_backend("native", terrains), terrains, ec,
+                  make_sensor(terrains, cell=cfg.sensor_cell, seed=cfg.train_seed), cfg, False, None)
+    row = next(x for x in sweep["rows"] if x["pf"] == pf)
+    assert (r.successes, r.breakdown()) == (row["successes"], row["outcomes"])
+    capsys.readouterr()
+    run_pipeline(cfg, str(tmp_path), progress=False)  # resumed: the sweep and every episode are reused
+    log = capsys.readouterr().out
+    assert f"Autonomous / Planes and Deviations / Robot Stuck: pf {pf:g} (finished before)" in log, log
+    assert log.count("(finished before)") == 1 + 4 + 1  # the dataset, four controllers' episodes, the sweep
+    assert json.loads((tmp_path / "stuck_pf.json").read_text()) == sweep
+
+
 def test_held_out_evaluation_on_mjx_shares_one_compiled_episodes(tmp_path, monkeypatch):
     """On MJX every JAX episode call of the held-out evaluation (Always Forward and each
     cloned controller) gets the one `CompiledEpisodes` of the held-out backend, so trees of

@@ -8,16 +8,16 @@ from cloning.app.stuck_pf import (
     StuckSweepConfig,
     _packages,
     _settings_grid,
-    _validation_terrains,
     choose_setting,
     stuck_pf_markdown,
+    validation_terrains,
 )
 from emu_mjx import random_sequence_specs
 from search.batch import terrain_specs
 
 
-def _row(extractor, pf, successes, stuck, n=100, radius=0.05, heading=10.0):
-    return {"extractor": extractor, "pf": pf, "radius": radius, "heading_tol_deg": heading, "n": n,
+def _row(tree, pf, successes, stuck, n=100, radius=0.05, heading=10.0):
+    return {"tree": tree, "pf": pf, "radius": radius, "heading_tol_deg": heading, "n": n,
             "successes": successes,
             "outcomes": {"goal": successes, "stuck": stuck, "left_corridor": n - successes - stuck},
             "decisions": 1000, "changed": 10}
@@ -56,12 +56,23 @@ def test_markdown_marks_the_choice_and_tests_stuck_against_the_rule_off():
 
 def test_validation_terrains_are_fresh_training_family_terrains():
     cfg = PipelineConfig(train_terrains=6, eval_episodes=8, select_episodes=4)
-    specs = _validation_terrains(cfg, StuckSweepConfig(terrains=5, first=20))
+    specs = validation_terrains(cfg, StuckSweepConfig(terrains=5, first=20))
     assert specs == terrain_specs(25, cfg.train_seed)[20:]
     eval_seeds = {s.seed for s in random_sequence_specs(8, cfg.eval_seed)}
     assert not eval_seeds & {s.seed for s in specs}
     with pytest.raises(ValueError, match="inside the run's 6 training terrains"):
-        _validation_terrains(cfg, StuckSweepConfig(terrains=5, first=3))
+        validation_terrains(cfg, StuckSweepConfig(terrains=5, first=3))
+
+
+def test_validation_terrains_skip_the_dagger_and_more_data_terrains(tmp_path):
+    cfg = PipelineConfig(train_terrains=6, dagger_iterations=2, dagger_terrains=5)
+    with pytest.raises(ValueError, match=r"training and DAgger terrains \(ids 0-15\)"):
+        validation_terrains(cfg, StuckSweepConfig(terrains=2, first=15))
+    assert validation_terrains(cfg, StuckSweepConfig(terrains=2, first=16), str(tmp_path))
+    (tmp_path / "instruct-more-30").mkdir()  # "more data" demonstrated on ids 6-35
+    with pytest.raises(ValueError, match=r"more-data terrains \(ids 0-35\)"):
+        validation_terrains(cfg, StuckSweepConfig(terrains=2, first=16), str(tmp_path))
+    assert validation_terrains(cfg, StuckSweepConfig(terrains=2, first=36), str(tmp_path))
 
 
 @pytest.mark.parametrize("bad", [dict(pfs=()), dict(pfs=(0.0,)), dict(pfs=(1.5,)), dict(terrains=0), dict(first=-1),
