@@ -109,7 +109,8 @@ def add_pipeline_arguments(p: argparse.ArgumentParser, dagger_command: bool = Fa
     p.add_argument("--stuck-pf", type=_penalty_factors, default=None, metavar="PF[,PF...]",
                    help="the Robot Stuck rule's penalty factor pf (the paper: 0.8), or several: each shipped "
                         "tree's pf is then chosen among them on --stuck-pf-terrains validation terrains "
-                        + d("stuck_pf"))
+                        + d("stuck_pf")[:-1] + "; --full chooses among "
+                        + ",".join(f"{v:g}" for v in full.stuck_pf_choices) + ")")
     p.add_argument("--stuck-pf-terrains", type=int, default=None, metavar="N",
                    help="validation terrains (training family) for choosing among several --stuck-pf "
                         + d("stuck_pf_terrains"))

@@ -196,12 +196,14 @@ class PipelineConfig:
 
     @staticmethod
     def full() -> "PipelineConfig":
-        """The paper's sizes: 500 held-out episodes per controller, many training terrains."""
+        """The paper's sizes: 500 held-out episodes per controller, many training terrains;
+        each shipped tree's Robot Stuck pf chosen on 150 validation terrains."""
         return PipelineConfig(train_terrains=400, eval_episodes=500, select_episodes=100,
                               select_fractions=(0.1, 0.25, 0.5, 1.0), backend="mjx", step_budget=60,
                               max_expansions=4000, heuristic_weight=2.0, batch_nodes=2,
                               instruct_pool=1024, sensor_cell=0.005, recordings=3,
-                              oracle_episodes=100, dagger_iterations=3, dagger_terrains=100)
+                              oracle_episodes=100, dagger_iterations=3, dagger_terrains=100,
+                              stuck_pf_choices=(1.0, 0.5, 0.3, 0.2, 0.1))
 
     @staticmethod
     def small_dagger() -> "PipelineConfig":
