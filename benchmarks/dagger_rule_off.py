@@ -9,6 +9,11 @@ then the report's pairing (`stuck_rule_rows`: two-sided Fisher tests).
 
     .venv/bin/python benchmarks/dagger_rule_off.py --run out/dagger1 --iterations 1,2 [--workers 2]
     .venv/bin/python benchmarks/dagger_rule_off.py --run out/dagger1 --iterations 2 --pf 0.2,0.1
+    .venv/bin/python benchmarks/dagger_rule_off.py --run out/dagger_pf --packages planes_deviations-stuck --eval-seed 23
+
+With ``--packages NAME,...`` it pairs those package folders under the run's models/ instead of
+DAgger iterations (e.g. the plain clones' ``<extractor>-stuck``, with the pf the pipeline
+chose for them), each with itself at pf = 1.
 
 With ``--eval-seed S`` the episodes run on a fresh held-out set instead of the run's own: as
 many terrains, drawn from seed S (keys and sensor noise from S too), checked disjoint from the
@@ -47,6 +52,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", required=True, metavar="DIR", help="a pipeline run folder with DAgger iterations")
     ap.add_argument("--iterations", default="1", help="DAgger iterations, comma-separated")
+    ap.add_argument("--packages", default="", metavar="NAME,...",
+                    help="package folders under models/ to pair instead of DAgger iterations, comma-separated")
     ap.add_argument("--workers", type=int, default=0, help="local worker processes for the episodes (0: this one)")
     ap.add_argument("--pf", default="", help="penalty factors to drive the packages with instead of their own, "
                                              "comma-separated (default: the package's own)")
@@ -64,20 +71,23 @@ def main(argv=None) -> int:
         ap.error(f"--run/--iterations: {e}")
     if not iterations or min(iterations) < 1 or args.workers < 0:
         ap.error("--iterations: expected integers >= 1; --workers: expected >= 0")
+    named = [n for n in args.packages.split(",") if n.strip()]
+    packages = [(n, f"package {n}") for n in named] or [
+        (f"dagger-{ex}-{i}", f"Autonomous / {F.EXTRACTORS[ex].label} / DAgger {i}")
+        for ex in cfg.extractors for i in iterations]
     controllers, pairs = [], []  # pairs: (tree label, with-rule name, rule-off name)
-    for ex in cfg.extractors:
-        for i in iterations:
-            pkg = os.path.join(args.run, "models", f"dagger-{ex}-{i}")
-            if not os.path.isdir(pkg):
-                ap.error(f"no package {pkg!r}: the run has no DAgger iteration {i} of {ex}")
-            c = ClonedController(pkg, f"Autonomous / {F.EXTRACTORS[ex].label} / DAgger {i}")
-            off = _without_rule(c)
-            controllers += [c, off]
-            pairs.append((c.name, c.name, off.name))
-            for pf in pfs:
-                swept = ClonedController(pkg, f"{c.name} / pf {pf:g}", stuck_override=(("pf", pf),))
-                controllers.append(swept)
-                pairs.append((swept.name, swept.name, off.name))
+    for folder, name in packages:
+        pkg = os.path.join(args.run, "models", folder)
+        if not os.path.isfile(os.path.join(pkg, "emu_controller", "model.json")):
+            ap.error(f"no package {pkg!r} in the run (--packages / --iterations)")
+        c = ClonedController(pkg, name)
+        off = _without_rule(c)
+        controllers += [c, off]
+        pairs.append((c.name, c.name, off.name))
+        for pf in pfs:
+            swept = ClonedController(pkg, f"{c.name} / pf {pf:g}", stuck_override=(("pf", pf),))
+            controllers.append(swept)
+            pairs.append((swept.name, swept.name, off.name))
     run = _prepare(cfg, args.run, progress=False, scale=Scale(workers=args.workers) if args.workers else None)
     specs, seed, tag = run.eval_specs, cfg.eval_seed, "evaluation"
     if args.eval_seed is not None:
