@@ -83,69 +83,67 @@ def test_pipeline_end_to_end(tmp_path):
                                   "examples": selection["planes_deviations"][0]["examples"]}
 
 
-def test_pipeline_resumes_finished_stages(tmp_path, capsys):
-    """Started again on the same folder, a run reuses its dataset and episodes (same numbers);
-    a changed evaluation setting runs the episodes again but keeps the dataset."""
-    import dataclasses
-
-    cfg = PipelineConfig(train_terrains=2, eval_episodes=2, select_episodes=0, step_budget=6, max_expansions=400,
-                         extractors=("planes_deviations",), stuck_variants=(True,), recordings=0)
-    run_pipeline(cfg, str(tmp_path), progress=False)
-    first = json.loads((tmp_path / "report" / "results.json").read_text())
-    stages = (tmp_path / "stages.json").read_text()
-    model = tmp_path / "models" / "planes_deviations-stuck" / "emu_controller" / "model.json"
-    model_bytes = model.read_bytes()
-    capsys.readouterr()
-    run_pipeline(cfg, str(tmp_path), progress=False)
-    log = capsys.readouterr().out
-    assert log.count("(finished before)") == 1 + 3  # the dataset, then all three controllers' episodes
-    assert json.loads((tmp_path / "report" / "results.json").read_text()) == first
-    assert (tmp_path / "stages.json").read_text() == stages
-    assert model.read_bytes() == model_bytes  # training and export are redone, to the same bytes
-    run_pipeline(dataclasses.replace(cfg, step_budget=7), str(tmp_path), progress=False)
-    log = capsys.readouterr().out
-    assert log.count("(finished before)") == 1  # only the dataset
-
-
-def test_the_pf_chosen_on_validation_terrains_ships_in_the_package(tmp_path, capsys):
-    """With candidate pfs, the shipped Robot Stuck tree is driven with each on validation
-    terrains, the choice rule picks one, and the package is exported again with it: the
-    package driven as shipped (no override) repeats the sweep's episodes at that pf."""
+def _the_chosen_pf_ships_in_the_package(out, cfg: PipelineConfig) -> float:
+    """The shipped Robot Stuck tree was driven with each candidate pf on the validation
+    terrains, the choice rule picked one, and its package was exported again with it: the
+    package driven as shipped (no override) repeats the sweep's episodes at that pf; the
+    rule-off package keeps the fixed pf. Returns the chosen pf."""
     from cloning.app.pipeline import _episodes
     from cloning.app.stuck_pf import choose_setting, validation_terrains
     from cloning.evaluate.cloned import ClonedController, make_sensor
     from cloning.evaluate.harness import EpisodeConfig
     from emu_mjx import build_terrain, make_backend
 
-    cfg = PipelineConfig(train_terrains=2, eval_episodes=2, select_episodes=0, step_budget=6, max_expansions=400,
-                         extractors=("planes_deviations",), stuck_variants=(True, False), recordings=0,
-                         stuck_pf_choices=(1.0, 0.05), stuck_pf_terrains=3)
-    run_pipeline(cfg, str(tmp_path), progress=False)
-    sweep = json.loads((tmp_path / "stuck_pf.json").read_text())
-    assert [(r["tree"], r["pf"], r["n"]) for r in sweep["rows"]] == [("planes_deviations-stuck", 1.0, 3),
-                                                                       ("planes_deviations-stuck", 0.05, 3)]
+    sweep = json.loads((out / "stuck_pf.json").read_text())
+    n = cfg.stuck_pf_terrains
+    assert [(r["tree"], r["pf"], r["n"]) for r in sweep["rows"]] == [
+        ("planes_deviations-stuck", pf, n) for pf in cfg.stuck_pf_choices]
     pf = choose_setting(sweep["rows"])["planes_deviations-stuck"]["pf"]
-    pkg = tmp_path / "models" / "planes_deviations-stuck"
+    pkg = out / "models" / "planes_deviations-stuck"
     model = json.loads((pkg / "emu_controller" / "model.json").read_text())["payload"]
     assert model["stuck"]["pf"] == pf and model["stuck"]["enabled"]
-    assert model["provenance"]["stuck_pf_choice"]["candidates"] == [1.0, 0.05]
-    nostuck = json.loads((tmp_path / "models" / "planes_deviations-nostuck" / "emu_controller" / "model.json")
+    assert model["provenance"]["stuck_pf_choice"]["candidates"] == list(cfg.stuck_pf_choices)
+    nostuck = json.loads((out / "models" / "planes_deviations-nostuck" / "emu_controller" / "model.json")
                          .read_text())["payload"]
     assert nostuck["stuck"]["pf"] == cfg.stuck_pf and "stuck_pf_choice" not in nostuck["provenance"]
-    assert json.loads((tmp_path / "report" / "config.json").read_text())["stuck_pf_chosen"] == {
-        "planes_deviations-stuck": pf}
-    terrains = [build_terrain(s) for s in validation_terrains(cfg, cfg.stuck_sweep_config(), str(tmp_path))]
+    assert json.loads((out / "report" / "config.json").read_text())["stuck_pf_chosen"] == {"planes_deviations-stuck": pf}
+    terrains = [build_terrain(s) for s in validation_terrains(cfg, cfg.stuck_sweep_config(), str(out))]
     ec = EpisodeConfig(step_budget=cfg.step_budget, seed=cfg.train_seed)
     r = _episodes(ClonedController(str(pkg), "as shipped"), make_backend("native", terrains), terrains, ec,
                   make_sensor(terrains, cell=cfg.sensor_cell, seed=cfg.train_seed), cfg, False, None)
     row = next(x for x in sweep["rows"] if x["pf"] == pf)
     assert (r.successes, r.breakdown()) == (row["successes"], row["outcomes"])
+    return pf
+
+
+def test_pipeline_resumes_finished_stages_and_ships_the_pf_chosen_on_validation_terrains(tmp_path, capsys):
+    """Started again on the same folder, a run reuses its dataset, the Robot Stuck pf sweep
+    and the episodes (same numbers); a changed evaluation setting runs the sweep and the
+    episodes again but keeps the dataset."""
+    import dataclasses
+
+    cfg = PipelineConfig(train_terrains=2, eval_episodes=2, select_episodes=0, step_budget=6, max_expansions=400,
+                         extractors=("planes_deviations",), stuck_variants=(True, False), recordings=0,
+                         stuck_pf_choices=(1.0, 0.05), stuck_pf_terrains=3)
+    run_pipeline(cfg, str(tmp_path), progress=False)
+    pf = _the_chosen_pf_ships_in_the_package(tmp_path, cfg)
+    first = json.loads((tmp_path / "report" / "results.json").read_text())
+    stages = (tmp_path / "stages.json").read_text()
+    sweep = (tmp_path / "stuck_pf.json").read_text()
+    model = tmp_path / "models" / "planes_deviations-stuck" / "emu_controller" / "model.json"
+    model_bytes = model.read_bytes()
     capsys.readouterr()
-    run_pipeline(cfg, str(tmp_path), progress=False)  # resumed: the sweep and every episode are reused
+    run_pipeline(cfg, str(tmp_path), progress=False)
     log = capsys.readouterr().out
-    assert f"Autonomous / Planes and Deviations / Robot Stuck: pf {pf:g} (finished before)" in log, log
     assert log.count("(finished before)") == 1 + 4 + 1  # the dataset, four controllers' episodes, the sweep
-    assert json.loads((tmp_path / "stuck_pf.json").read_text()) == sweep
+    assert f"Autonomous / Planes and Deviations / Robot Stuck: pf {pf:g} (finished before)" in log, log
+    assert json.loads((tmp_path / "report" / "results.json").read_text()) == first
+    assert (tmp_path / "stages.json").read_text() == stages
+    assert (tmp_path / "stuck_pf.json").read_text() == sweep
+    assert model.read_bytes() == model_bytes  # training and both exports are redone, to the same bytes
+    run_pipeline(dataclasses.replace(cfg, step_budget=7), str(tmp_path), progress=False)
+    log = capsys.readouterr().out
+    assert log.count("(finished before)") == 1  # only the dataset
 
 
 def test_held_out_evaluation_on_mjx_shares_one_compiled_episodes(tmp_path, monkeypatch):
