@@ -775,6 +775,8 @@ def _choose_stuck_pf(run: _Run, clones: list[_Clone], dagger_clones: list[_Clone
     targets = [c for c in clones if c.controller.package_dir.endswith(f"{c.extractor}-stuck")]
     targets += [c for c in dagger_clones if c.controller.package_dir in shipped and not c.controller.stuck_override]
     packages = {os.path.basename(c.controller.package_dir): c.controller.package_dir for c in targets}
+    if not packages:  # no tree ships with the rule (stuck_variants without True, no DAgger)
+        return clones, dagger_clones, {}
     specs = validation_terrains(cfg, sc, run.out_dir)
     _log(f"4c Robot Stuck pf: {len(packages)} tree{'s' if len(packages) != 1 else ''} x pf "
          f"{', '.join(f'{pf:g}' for pf in sc.pfs)} on {runlog.count(len(specs))} validation terrains", run)
