@@ -208,8 +208,12 @@ def main(argv=None):
         _fitted(args.fit_timestep, args.fit_iterations)
     except ValueError as e:
         ap.error(f"--timestep-study / --fit-timestep / --fit-iterations: {e}")
-    if args.mid_interval is not None and not 0 < args.mid_interval < 1.0:
-        ap.error(f"--mid-interval: expected seconds between 0 and 1 (an action lasts 1.5 s), got {args.mid_interval}")
+    try:
+        from emu_mjx.reality import hidden_reality, mid_record_steps
+
+        mid_record_steps(args.mid_interval, hidden_reality(args.seed, unmodelled=args.unmodelled).physics)
+    except ValueError as e:
+        ap.error(f"--mid-interval: {e}")
     if any(b >= a for a, b in zip(study_steps, study_steps[1:])):
         ap.error(f"--timestep-study: expected time steps from coarsest to finest, got {args.timestep_study}")
     params = [p for p in args.params.split(",") if p]

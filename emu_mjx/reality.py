@@ -25,7 +25,8 @@ from emu_mjx.scene import PhysicsParams
 from emu_mjx.sensors import SensorParams, wrap_angle
 from emu_mjx.terrain import TerrainSpec, build_terrain
 
-__all__ = ["PROXY_LABEL", "PERTURBABLE", "RealityProxy", "hidden_reality", "drive_logs", "measure_poses", "mid_tracker_poses"]
+__all__ = ["PROXY_LABEL", "PERTURBABLE", "RealityProxy", "hidden_reality", "drive_logs", "measure_poses",
+           "mid_tracker_poses", "mid_record_steps"]
 
 PROXY_LABEL = "reality proxy (a perturbed simulator, NOT a real robot)"
 # RobotParams fields the proxy may perturb, with the default relative spread of the draw.
@@ -84,11 +85,15 @@ def hidden_reality(seed: int, robot: RobotParams = RobotParams(), physics: Physi
 def measure_poses(rng: np.random.Generator, qpos, sensors: SensorParams) -> np.ndarray:
     """(B, 6) noisy x, y, z (m), roll, pitch, yaw (rad) readings of true states qpos (B, 11)."""
     true = pose6_from_qpos(np.asarray(qpos, np.float64))
-    sig = np.array([sensors.tracker_sigma_xy] * 3 + list(np.radians(sensors.attitude_sigma_deg[:2]))
-                   + [np.radians(sensors.tracker_sigma_yaw_deg)])
-    out = true + sig * rng.standard_normal(true.shape)
+    out = true + _pose_sigmas(sensors) * rng.standard_normal(true.shape)
     out[:, 3:] = wrap_angle(out[:, 3:])
     return out
+
+
+def _pose_sigmas(sensors: SensorParams) -> np.ndarray:
+    """(6,) reading noise of x, y, z (m), roll, pitch, yaw (rad): the tracker's and the attitude unit's."""
+    return np.array([sensors.tracker_sigma_xy] * 3 + list(np.radians(sensors.attitude_sigma_deg[:2]))
+                    + [np.radians(sensors.tracker_sigma_yaw_deg)])
 
 
 def _restart(backend, rows, rng, key_seed: int, count: int):
@@ -122,7 +127,8 @@ def drive_logs(proxy: RealityProxy, specs, n_actions: int, seed: int, *, robots_
 
     if n_actions < 1:
         raise ValueError(f"n_actions: expected >= 1, got {n_actions}")
-    record_every = _mid_steps(mid_interval, proxy.physics)
+    record_every = mid_record_steps(mid_interval, proxy.physics)
+    n_mid = (proxy.physics.action_steps - 1) // record_every if record_every else 0  # readings before the end
     specs = tuple(specs)
     if not specs or not all(isinstance(s, TerrainSpec) for s in specs):
         raise ValueError("specs: expected a non-empty sequence of TerrainSpec")
@@ -147,8 +153,7 @@ def drive_logs(proxy: RealityProxy, specs, n_actions: int, seed: int, *, robots_
                              record_every=record_every)
         end = measure_poses(rng, res.state.qpos, proxy.sensors)
         if record_every:
-            K = (proxy.physics.action_steps - 1) // record_every  # readings strictly before the action's end
-            cols["mid_pose"].append(mid_tracker_poses(mid_rng, res.trajectory[:, :K], proxy.sensors))
+            cols["mid_pose"].append(mid_tracker_poses(mid_rng, res.trajectory[:, :n_mid], proxy.sensors))
         cols["terrain_id"].append(robots.copy())
         cols["action"].append(a)
         cols["start"].append(reading)
@@ -164,8 +169,7 @@ def drive_logs(proxy: RealityProxy, specs, n_actions: int, seed: int, *, robots_
     cat = {k: np.concatenate(v)[:n_actions] for k, v in cols.items() if v}  # time-major: every robot alike
     N = len(cat["action"])
     mid_pose = cat.get("mid_pose", np.zeros((N, 0, 6)))
-    K = mid_pose.shape[1]
-    mid_t = np.broadcast_to((np.arange(K) + 1) * record_every * proxy.physics.timestep, (N, K)).copy()
+    mid_t = np.broadcast_to((np.arange(n_mid) + 1) * record_every * proxy.physics.timestep, (N, n_mid)).copy()
     extra = {"seed": int(seed), "robots_per_terrain": int(robots_per_terrain)}
     if record_every:
         extra["mid_interval_s"] = float(record_every * proxy.physics.timestep)
@@ -173,8 +177,9 @@ def drive_logs(proxy: RealityProxy, specs, n_actions: int, seed: int, *, robots_
                     np.full(N, np.nan), mid_t, mid_pose, proxy.label, extra)
 
 
-def _mid_steps(mid_interval: float | None, physics: PhysicsParams) -> int:
-    """Proxy time steps between logged intermediate poses (0: none logged)."""
+def mid_record_steps(mid_interval: float | None, physics: PhysicsParams) -> int:
+    """Time steps of `physics` between logged intermediate poses every ``mid_interval`` s
+    (0: None, none logged); refuses an interval outside one action's duration."""
     if mid_interval is None:
         return 0
     if not (np.isfinite(mid_interval) and 0 < mid_interval < physics.action_steps * physics.timestep):
@@ -189,7 +194,8 @@ def mid_tracker_poses(rng: np.random.Generator, trajectory, sensors: SensorParam
     yaw with ``tracker_sigma_yaw_deg``; z, roll and pitch NaN, which a planar tracker does
     not read."""
     traj = np.asarray(trajectory, np.float64)
+    sig = _pose_sigmas(sensors)
     out = np.full(traj.shape[:2] + (6,), np.nan)
-    out[..., :2] = traj[..., :2] + sensors.tracker_sigma_xy * rng.standard_normal(traj[..., :2].shape)
-    out[..., 5] = wrap_angle(traj[..., 2] + np.radians(sensors.tracker_sigma_yaw_deg) * rng.standard_normal(traj.shape[:2]))
+    out[..., :2] = traj[..., :2] + sig[0] * rng.standard_normal(traj[..., :2].shape)
+    out[..., 5] = wrap_angle(traj[..., 2] + sig[5] * rng.standard_normal(traj.shape[:2]))
     return out

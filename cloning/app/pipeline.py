@@ -395,6 +395,7 @@ class _Clone:
     fit: object = dataclasses.field(default=None, compare=False, repr=False)  # _Fit
     extractor: str | None = None
     provenance: dict | None = dataclasses.field(default=None, compare=False, repr=False)
+    stuck: bool = False  # exported with the Robot Stuck rule on
 
 
 def _training_table(examples: _Examples, fraction: float):
@@ -458,7 +459,8 @@ def _clone(fit: _Fit, extractor: str, stuck: bool, package: str, label: str, pro
 
     export_controller(fit.model, package, extractor=extractor, stuck=StuckParams(pf=cfg.stuck_pf if pf is None else pf),
                       stuck_enabled=stuck, overwrite=True, provenance={**provenance, "examples": fit.examples})
-    return _Clone(ClonedController(package, label), fit.rules, fit.examples, fit.leaves, fit, extractor, provenance)
+    return _Clone(ClonedController(package, label), fit.rules, fit.examples, fit.leaves, fit, extractor, provenance,
+                  stuck)
 
 
 def _episodes(c, backend, terrains, ec, sense, cfg: PipelineConfig, progress: bool, compiled, scale=None):
@@ -772,7 +774,7 @@ def _choose_stuck_pf(run: _Run, clones: list[_Clone], dagger_clones: list[_Clone
         return clones, dagger_clones, {}
     sc = cfg.stuck_sweep_config()
     shipped = {e["package"] for curve in curves.values() for e in curve if e["shipped"] and e["iteration"]}
-    targets = [c for c in clones if c.controller.package_dir.endswith(f"{c.extractor}-stuck")]
+    targets = [c for c in clones if c.stuck]
     targets += [c for c in dagger_clones if c.controller.package_dir in shipped and not c.controller.stuck_override]
     packages = {os.path.basename(c.controller.package_dir): c.controller.package_dir for c in targets}
     if not packages:  # no tree ships with the rule (stuck_variants without True, no DAgger)
@@ -799,10 +801,11 @@ def _choose_stuck_pf(run: _Run, clones: list[_Clone], dagger_clones: list[_Clone
         key = os.path.basename(c.controller.package_dir)
         choice = {"candidates": list(sc.pfs), "validation_terrains": len(specs),
                   "successes": {f"{r['pf']:g}": r["successes"] for r in result["rows"] if r["tree"] == key}}
-        again[id(c)] = _clone(c.fit, c.extractor, True, c.controller.package_dir, c.controller.name,
-                              {**c.provenance, "stuck_pf_choice": choice}, cfg, pf=chosen[key])
+        again[c.controller.name] = _clone(c.fit, c.extractor, True, c.controller.package_dir, c.controller.name,
+                                       {**c.provenance, "stuck_pf_choice": choice}, cfg, pf=chosen[key])
         _log(f"    {c.controller.name}: pf {chosen[key]:g}" + (" (finished before)" if reused else ""), run)
-    return ([again.get(id(c), c) for c in clones], [again.get(id(c), c) for c in dagger_clones], chosen)
+    return ([again.get(c.controller.name, c) for c in clones], [again.get(c.controller.name, c) for c in dagger_clones],
+            chosen)
 
 
 def _without_rule(c):

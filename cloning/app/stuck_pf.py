@@ -18,12 +18,11 @@ settings are chosen without looking at the held-out evaluation. pf = 1 is the ru
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import time
 
 from cloning.app import runlog
-from emu_mjx.files import atomic_write_json
+from emu_mjx.files import atomic_write_json, read_json
 
 __all__ = ["StuckSweepConfig", "sweep_stuck_pf", "drive_settings", "validation_terrains", "choose_setting", "stuck_pf_markdown"]
 
@@ -139,8 +138,7 @@ def sweep_stuck_pf(run_dir: str, sc: StuckSweepConfig = StuckSweepConfig(), prog
     its extractor."""
     from cloning.app.pipeline import PipelineConfig
 
-    with open(os.path.join(run_dir, "config.json")) as f:
-        cfg = PipelineConfig.from_dict(json.load(f)["pipeline"])
+    cfg = PipelineConfig.from_dict(read_json(os.path.join(run_dir, "config.json"))["pipeline"])
     packages = _packages(run_dir, cfg, sc)
     rows = drive_settings(packages, validation_terrains(cfg, sc, run_dir), cfg, sc, progress, scale)
     result = {"config": {**dataclasses.asdict(sc), "run_dir": os.path.abspath(run_dir), "train_seed": cfg.train_seed,
