@@ -176,6 +176,33 @@ def _full(ro, log):
     return log_batch(log, ro.robot, ro.physics)
 
 
+def _print_fit(fit: dict, params) -> None:
+    """The fit's tables: each optimiser's parameter errors, and each Fisher direction's error."""
+    keys = [k for k in ("gradient", "lm", "cem") if k in fit]
+    print()
+    print("| optimiser | " + " | ".join(f"{p} error" for p in params) + " | final loss | rollouts | wall s |")
+    print("|---|" + "---:|" * (len(params) + 3))
+    for k in keys:
+        f = fit[k]
+        print(f"| {k} | " + " | ".join(f"{100 * e:.1f} %" for e in f["rel_error"])
+              + f" | {f['loss']:.3f} | {f['rollouts']} | {f['wall_s']:.1f} |")
+    ident = fit["identifiability_at_truth"]
+    print()
+    print("| direction (weakest first) | Fisher SE at the truth | fits apart | "
+          + " | ".join(f"{k} error" for k in keys) + " |")
+    print("|---|---:|---:|" + "---:|" * len(keys))
+    for i, d in enumerate(ident["directions"]):
+        apart = f"{100 * fit['fits_spread'][i]:.1f} %" if "fits_spread" in fit else ""
+        print(f"| {d['name']} | {100 * d['se']:.2f} % | {apart} | "
+              + " | ".join(f"{100 * fit[k]['direction_error'][i]:+.1f} %" for k in keys) + " |")
+    fp, pp = fit["fit_physics"], fit["proxy_physics"]
+    print(f"fitted simulator {fp['timestep']} s / {fp['iterations']} iterations, proxy {pp['timestep']} s / "
+          f"{pp['iterations']} iterations, loss at the truth {fit['truth_loss']:.3f}, intermediate poses every "
+          f"{fit['mid_interval_s'] or 'none'} s")
+    print("Fisher relative SE at the truth: " + ", ".join(
+        f"{p} {100 * s:.2f} %" for p, s in zip(params, ident["relative_se"])))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--backend", choices=("mjx", "native"), default="mjx",
@@ -231,29 +258,7 @@ def main(argv=None):
         print(f"| {r['what']} | {r['device']} | {r['batch']} | {r['first_call_s']} | {r['seconds']} | "
               f"{r['rollouts_per_s']:,.1f} | {g} |")
     if fit:
-        print()
-        print("| optimiser | " + " | ".join(f"{p} error" for p in params) + " | final loss | rollouts | wall s |")
-        print("|---|" + "---:|" * (len(params) + 3))
-        for k in [k for k in ("gradient", "lm", "cem") if k in fit]:
-            f = fit[k]
-            print(f"| {k} | " + " | ".join(f"{100 * e:.1f} %" for e in f["rel_error"])
-                  + f" | {f['loss']:.3f} | {f['rollouts']} | {f['wall_s']:.1f} |")
-        ident = fit["identifiability_at_truth"]
-        keys = [k for k in ("gradient", "lm", "cem") if k in fit]
-        print()
-        print("| direction (weakest first) | Fisher SE at the truth | fits apart | "
-              + " | ".join(f"{k} error" for k in keys) + " |")
-        print("|---|---:|---:|" + "---:|" * len(keys))
-        for i, d in enumerate(ident["directions"]):
-            apart = f"{100 * fit['fits_spread'][i]:.1f} %" if "fits_spread" in fit else ""
-            print(f"| {d['name']} | {100 * d['se']:.2f} % | {apart} | "
-                  + " | ".join(f"{100 * fit[k]['direction_error'][i]:+.1f} %" for k in keys) + " |")
-        fp, pp = fit["fit_physics"], fit["proxy_physics"]
-        print(f"fitted simulator {fp['timestep']} s / {fp['iterations']} iterations, proxy {pp['timestep']} s / "
-              f"{pp['iterations']} iterations, loss at the truth {fit['truth_loss']:.3f}, intermediate poses every "
-              f"{fit['mid_interval_s'] or 'none'} s")
-        print("Fisher relative SE at the truth: " + ", ".join(
-            f"{p} {100 * s:.2f} %" for p, s in zip(params, ident["relative_se"])))
+        _print_fit(fit, params)
     if study:
         print()
         print("| fitted simulator's time step s | solver iterations | loss at the nominal model | loss at the truth |")
