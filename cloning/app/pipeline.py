@@ -182,10 +182,15 @@ class PipelineConfig:
         from cloning.app.stuck_pf import StuckSweepConfig
 
         try:
-            return StuckSweepConfig(pfs=tuple(self.stuck_pf_choices), terrains=self.stuck_pf_terrains)
+            sc = StuckSweepConfig(pfs=tuple(self.stuck_pf_choices), terrains=self.stuck_pf_terrains)
         except ValueError as e:
             raise ValueError(str(e).replace("StuckSweepConfig.pfs", "PipelineConfig.stuck_pf_choices")
                              .replace("StuckSweepConfig.terrains", "PipelineConfig.stuck_pf_terrains")) from None
+        used = self.train_terrains + self.dagger_iterations * self.dagger_terrains
+        if used > sc.first:  # known before any work; "more data"'s terrains are checked when they exist
+            raise ValueError(f"PipelineConfig.stuck_pf_choices: the validation terrains start at training-family id "
+                             f"{sc.first}, but the demonstrations and DAgger use ids 0-{used - 1}")
+        return sc
 
     def dagger_config(self):
         """The `cloning.app.dagger.DaggerConfig` of the dagger_* fields."""

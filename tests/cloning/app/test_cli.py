@@ -227,6 +227,10 @@ def test_a_bad_stuck_pf_is_one_line_before_any_work(capsys):
     assert main(["pipeline", "--stuck-pf", "0.3,0.1", "--stuck-pf-terrains", "0", "--out", "/nonexistent/x"]) == 2
     assert capsys.readouterr().err.strip().splitlines() == [
         "emu: error: PipelineConfig.stuck_pf_terrains: expected >= 1, got 0"]
+    assert main(["pipeline", "--stuck-pf", "0.3,0.1", "--train-terrains", "1001", "--out", "/nonexistent/x"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "emu: error: PipelineConfig.stuck_pf_choices: the validation terrains start at training-family id 1000, "
+        "but the demonstrations and DAgger use ids 0-1000"]
 
 
 def _bad_inputs(tmp: str) -> list[tuple[list[str], str]]:
