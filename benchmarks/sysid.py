@@ -91,7 +91,7 @@ def speed_rows(batches, params, repeats: int, backend: str, terrains: str) -> li
 
 def fit_rows(n_logs: int, params, steps: int, cem_steps: int, terrains: str, unmodelled: bool, seed: int,
              fit_batch: int = 0, lm_steps: int = 8, fits=("gradient", "lm", "cem"), fit_physics=None,
-             learning_rate: float = 0.15, mid_interval: float | None = None) -> dict:
+             learning_rate: float = 0.15, mid_interval: float | None = None, tangent_clip: float = 3.0) -> dict:
     from emu_mjx import RobotParams
     from emu_mjx.scene import PhysicsParams
     from emu_mjx.sysid import (
@@ -105,12 +105,13 @@ def fit_rows(n_logs: int, params, steps: int, cem_steps: int, terrains: str, unm
 
     proxy, log = _logs(n_logs, seed, params, terrains, unmodelled, mid_interval)
     truth = np.array([getattr(proxy.robot, p) for p in params])
-    cfg = SysidConfig(params=tuple(params), steps=steps, batch=fit_batch, learning_rate=learning_rate)
+    cfg = SysidConfig(params=tuple(params), steps=steps, batch=fit_batch, learning_rate=learning_rate,
+                      tangent_clip=tangent_clip)
     physics = fit_physics or PhysicsParams()
     ro = DifferentiableRollout(log.terrains, RobotParams(), physics, cfg)
     out = {"logs": n_logs, "fit_batch": fit_batch, "terrains": terrains, "unmodelled": unmodelled, "params": list(params),
            "truth": truth.tolist(), "nominal": ro.nominal.tolist(), "seed": seed, "learning_rate": learning_rate,
-           "mid_interval_s": log.extra.get("mid_interval_s"),
+           "mid_interval_s": log.extra.get("mid_interval_s"), "tangent_clip": tangent_clip,
            "fit_physics": physics.to_dict(), "proxy_physics": proxy.physics.to_dict()}
     for key, fit in (("gradient", lambda: fit_gradient(ro, log, progress=True)),
                      ("lm", lambda: fit_levenberg_marquardt(ro.with_config(dataclasses.replace(cfg, steps=lm_steps)), log,
@@ -226,6 +227,8 @@ def main(argv=None):
     ap.add_argument("--learning-rate", type=float, default=0.15, help="Adam's step size in z")
     ap.add_argument("--mid-interval", type=float, default=None, metavar="S",
                     help="the proxy also logs x, y and yaw every S seconds of each action (default: end poses only)")
+    ap.add_argument("--tangent-clip", type=float, default=3.0,
+                    help="cap on each logged action's tangent in Adam and LM, times the median (0: none)")
     ap.add_argument("--timestep-study", default="",
                     help="comma list of time steps (s): the loss over --fit-logs logs at the nominal and true "
                          "parameters for each (choosing the fitted simulator's step)")
@@ -241,6 +244,8 @@ def main(argv=None):
         mid_record_steps(args.mid_interval, hidden_reality(args.seed, unmodelled=args.unmodelled).physics)
     except ValueError as e:
         ap.error(f"--mid-interval: {e}")
+    if not args.tangent_clip >= 0:
+        ap.error(f"--tangent-clip: expected >= 0 (0: no cap), got {args.tangent_clip}")
     if any(b >= a for a, b in zip(study_steps, study_steps[1:])):
         ap.error(f"--timestep-study: expected time steps from coarsest to finest, got {args.timestep_study}")
     params = [p for p in args.params.split(",") if p]
@@ -248,7 +253,7 @@ def main(argv=None):
     fit = fit_rows(args.fit_logs, params, args.fit_steps, args.cem_steps, args.terrains, args.unmodelled,
                    args.seed, args.fit_batch, args.lm_steps, args.fits.split(","),
                    _fitted(args.fit_timestep, args.fit_iterations), args.learning_rate,
-                   args.mid_interval) if args.fit_logs and args.fits else None
+                   args.mid_interval, args.tangent_clip) if args.fit_logs and args.fits else None
     study = timestep_rows(args.fit_logs, params, args.terrains, args.unmodelled, args.seed, study_steps) if study_steps else []
     print()
     print("| what | device | batch | first call s (compile) | s per call | rollouts/s | gradient steps/s |")

@@ -41,6 +41,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import dataclasses
+import functools
 import math
 import threading
 import time
@@ -72,7 +73,7 @@ from emu_mjx.terrain import build_terrain
 __all__ = ["PARAMETERS", "SysidConfig", "LogBatch", "DifferentiableRollout", "FitResult", "log_batch",
            "fit_gradient", "fit_levenberg_marquardt", "fit_cem", "fit_and_compare", "robust_loss", "finite_difference_check",
            "identifiability", "parameter_combination", "fits_spread", "fitted_physics", "timestep_study", "choose_timestep",
-           "calibrated_robot", "pose_sigmas"]
+           "calibrated_robot", "pose_sigmas", "tangent_scales", "clipped_value_and_grad"]
 
 # Fitted parameters: RobotParams field -> default bounds as factors of the nominal value.
 PARAMETERS = {"friction": (0.4, 2.0), "motor_torque": (0.4, 2.0), "chassis_mass": (0.5, 2.0),
@@ -101,6 +102,12 @@ class SysidConfig:
       huber: the loss's Huber threshold in noise units (`robust_loss`): residuals beyond it
         count linearly, so the few logged actions whose contacts went another way in the
         model (a wheel over a post edge) do not set the fit; 0: plain squares.
+      tangent_clip: the derivative fits' (Adam's and Levenberg-Marquardt's) cap on each logged
+        action's tangent, in multiples of the median over the logs (`tangent_scales`): an action
+        whose end pose sits next to a contact switch (a wheel on a post's edge) has a tangent
+        hundreds of times the others', valid over a far smaller step, and would otherwise set
+        the whole step (48 stepfield logs: one action held 96 % of the trace of J^T J).
+        0: no cap (the exact derivative of the loss; `jax.grad`'s path).
       population, elite, cem_std: CEM population (simulated padded to `population_size`:
         a power of two of at least 8 wastes nothing), elite count and initial std in z.
       seed: minibatch and CEM draws.
@@ -114,6 +121,7 @@ class SysidConfig:
     settle_time: float = 0.2
     sigma: tuple[float, ...] = pose_sigmas()
     huber: float = 3.0
+    tangent_clip: float = 3.0
     population: int = 16
     elite: int = 4
     cem_std: float = 1.0
@@ -130,9 +138,10 @@ class SysidConfig:
             raise ValueError(f"SysidConfig.bounds: expected one (lo, hi) with 0 < lo < hi per param, got {self.bounds!r}")
         if len(self.sigma) != 6 or not all(s > 0 for s in self.sigma):
             raise ValueError(f"SysidConfig.sigma: expected 6 noise levels > 0, got {self.sigma!r}")
-        if self.steps < 1 or self.batch < 0 or not self.learning_rate > 0 or self.settle_time < 0 or self.huber < 0:
+        if self.steps < 1 or self.batch < 0 or not self.learning_rate > 0 or self.settle_time < 0 or self.huber < 0 \
+                or not self.tangent_clip >= 0:
             raise ValueError("SysidConfig: expected steps >= 1, batch >= 0, learning_rate > 0, settle_time >= 0 s, "
-                             "huber >= 0")
+                             "huber >= 0, tangent_clip >= 0")
         if not 1 <= self.elite < self.population:
             raise ValueError(f"SysidConfig.elite: expected 1 <= elite < population ({self.population}), got {self.elite}")
 
@@ -452,6 +461,44 @@ def huber_weights(r, huber: float):
     return np.ones_like(r) if huber <= 0 else np.where(a <= huber, 1.0, huber / np.maximum(a, 1e-30))
 
 
+def tangent_scales(jac, clip: float) -> np.ndarray:
+    """(B,) factors that cap each logged action's tangent at ``clip`` times the median.
+
+    jac: (B, ..., P) derivatives of each action's residuals (`DifferentiableRollout.jacobian`);
+    an action's tangent norm is that of its whole block. Factor min(1, clip * median / norm),
+    the median over the actions with a nonzero tangent; all ones with clip = 0."""
+    jac = np.asarray(jac, np.float64)
+    norms = np.sqrt(np.sum(jac.reshape(len(jac), -1) ** 2, 1))
+    if clip <= 0 or not np.any(norms > 0):
+        return np.ones(len(jac))
+    cap = clip * float(np.median(norms[norms > 0]))
+    return np.where(norms > cap, cap / np.maximum(norms, 1e-300), 1.0)
+
+
+def _clipped_jacobian(rollout: DifferentiableRollout, theta, batch: LogBatch):
+    """(r (B, K+1, 6), d r / d log theta (B, K+1, 6, P)) in float64, each action's tangent
+    capped by `tangent_scales` at the rollout's ``tangent_clip``."""
+    r, jac = rollout.jacobian(theta, batch)
+    jac = np.asarray(jac, np.float64)
+    return np.asarray(r, np.float64), jac * tangent_scales(jac, rollout.config.tangent_clip)[:, None, None, None]
+
+
+def clipped_value_and_grad(rollout: DifferentiableRollout, theta, batch: LogBatch):
+    """(loss, d loss / d theta (P,)) with each action's tangent capped (`tangent_scales`).
+
+    The loss's derivative is the sum over actions of rho'(r) dr/dtheta over the measured count;
+    with tangent_clip = 0 it equals ``rollout.value_and_grad``'s (`jax.grad`), with a cap the
+    few actions next to a contact switch no longer set its direction. Same rollouts as
+    ``value_and_grad``: the primal and one tangent per parameter."""
+    theta = np.asarray(theta, np.float64)
+    r, jac = _clipped_jacobian(rollout, theta, batch)
+    mask = np.asarray(measured_mask(batch), np.float64)
+    huber = rollout.config.huber
+    drho = 2.0 * huber_weights(r, huber) * r  # Huber's rho'(r)
+    g_log = np.einsum("bkcp,bkc->p", jac, drho) / max(float(mask.sum()), 1.0)
+    return float(robust_loss(r, mask, huber)), g_log / theta
+
+
 def _plain_loss(rollout: DifferentiableRollout, theta, batch: LogBatch):
     r, mask = rollout.residuals(rollout.predict(theta, batch), batch)
     return robust_loss(r, mask, rollout.config.huber, jnp)
@@ -489,9 +536,10 @@ def _say_step(progress: bool, method: str, h: dict, steps: int) -> None:
 def fit_gradient(rollout: DifferentiableRollout, log: RobotLog, theta0=None, progress: bool = False) -> FitResult:
     """optax Adam on z (bounded transform) from theta0 (default: nominal), `steps` steps
     with a cosine-decaying step size; each step's gradient over `batch` logged actions
-    (0: all). With all logs in every step the result is the lowest-loss point of the path
-    (the loss of each step is then over every log); with minibatches, the last point.
-    ``progress`` prints a line per step."""
+    (0: all), each action's tangent capped at ``tangent_clip`` times the median
+    (`clipped_value_and_grad`; 0: ``jax.grad`` of the loss). With all logs in every step the
+    result is the lowest-loss point of the path (the loss of each step is then over every
+    log); with minibatches, the last point. ``progress`` prints a line per step."""
     import optax
 
     cfg = rollout.config
@@ -502,13 +550,15 @@ def fit_gradient(rollout: DifferentiableRollout, log: RobotLog, theta0=None, pro
     state = opt.init(z)
     history, t0, rollouts = [], time.perf_counter(), 0
     subsets, every_log = _subsets(len(log), cfg), True
+    value_and_grad = (functools.partial(clipped_value_and_grad, rollout) if cfg.tangent_clip > 0
+                      else rollout.value_and_grad)
     for step in range(cfg.steps):
         rows = next(subsets)
         every_log &= rows is None
         batch = full if rows is None else log_batch(log, rollout.robot, rollout.physics, rows)
         theta, pullback = jax.vjp(rollout.to_theta, z)
-        loss, g_theta = rollout.value_and_grad(theta, batch)
-        (g_z,) = pullback(g_theta)
+        loss, g_theta = value_and_grad(theta, batch)
+        (g_z,) = pullback(jnp.asarray(g_theta, z.dtype))
         rollouts += (1 + len(theta)) * len(batch.weight)  # the primal and one tangent per parameter, as LM counts
         history.append({"step": step, "rollouts": rollouts, "wall_s": time.perf_counter() - t0, "loss": float(loss),
                         "theta": np.asarray(theta).tolist()})
@@ -517,7 +567,7 @@ def fit_gradient(rollout: DifferentiableRollout, log: RobotLog, theta0=None, pro
         z = optax.apply_updates(z, updates)
     theta = np.asarray(rollout.to_theta(z), np.float64)
     # the final loss over every log (the same measure as fit_cem's), by the program the steps compiled
-    final = float(rollout.value_and_grad(theta, full)[0])
+    final = float(value_and_grad(theta, full)[0])
     history.append({"step": cfg.steps, "rollouts": rollouts + (1 + len(theta)) * len(full.weight),
                     "wall_s": time.perf_counter() - t0, "loss": final, "theta": theta.tolist()})
     if every_log:
@@ -562,7 +612,8 @@ def fit_levenberg_marquardt(rollout: DifferentiableRollout, log: RobotLog, theta
     """Levenberg-Marquardt on log theta, `steps` iterations, derivatives by forward mode.
 
     Each iteration takes the residuals and their Jacobian over every log (`jacobian`:
-    1 + P tangent rollouts per log), weights them for Huber's loss (`huber_weights`, as
+    1 + P tangent rollouts per log; each action's row capped at ``tangent_clip`` times the
+    median, `tangent_scales`), weights them for Huber's loss (`huber_weights`, as
     iteratively reweighted least squares), solves the damped Gauss-Newton system for a ladder of
     eight damping factors at once, and evaluates every candidate in one forward population call
     (`population_loss`); the best candidate is kept only if it lowers the loss (else the
@@ -581,9 +632,8 @@ def fit_levenberg_marquardt(rollout: DifferentiableRollout, log: RobotLog, theta
     r = J = None
     for it in range(cfg.steps):
         if J is None:  # after a rejected step theta is unchanged: its Jacobian still holds
-            r, jac = rollout.jacobian(theta, batch)
-            r = np.asarray(r, np.float64).reshape(-1)
-            J = np.asarray(jac, np.float64).reshape(-1, P)
+            r, jac = _clipped_jacobian(rollout, theta, batch)
+            r, J = r.reshape(-1), jac.reshape(-1, P)
             rollouts += (1 + P) * len(log)
         if not math.isfinite(best):
             best = float(robust_loss(r, mask, cfg.huber))

@@ -425,6 +425,9 @@ def add_sysid_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lm-steps", type=int, default=8,
                    help="also fit by Levenberg-Marquardt with this many iterations (0: not)")
     p.add_argument("--cem", action="store_true", help="also fit by the cross-entropy method, for comparison")
+    p.add_argument("--tangent-clip", type=float, default=3.0,
+                   help="Adam's and LM's cap on each logged action's tangent, times the median over the logs "
+                        "(0: none, the exact gradient; docs/sysid.md)")
     p.add_argument("--timestep", default="0.01",
                    help="time step (s) of the fitted simulator, or 'auto': the coarsest of 0.01, 0.005, 0.0025 "
                         "after which halving lowers the loss at the nominal model by less than 1 %% (docs/sysid.md)")
@@ -456,12 +459,14 @@ def run_sysid(args: argparse.Namespace) -> int:
         raise ValueError(f"--lm-steps: expected >= 0 iterations, got {args.lm_steps}")
     if not 0 < args.tolerance < 1:
         raise ValueError(f"--tolerance: expected a fraction in (0, 1), got {args.tolerance}")
+    if not args.tangent_clip >= 0:
+        raise ValueError(f"--tangent-clip: expected >= 0 (0: no cap), got {args.tangent_clip}")
     timestep = _timestep_flag(args.timestep)
     if args.iterations < 0:
         raise ValueError(f"--iterations: expected >= 0, got {args.iterations}")
     log = read_log_dir(args.logs)
     cfg = SysidConfig(params=tuple(p for p in args.params.split(",") if p), steps=args.steps,
-                      learning_rate=args.learning_rate, batch=args.batch)
+                      learning_rate=args.learning_rate, batch=args.batch, tangent_clip=args.tangent_clip)
     print(f"[emu sysid] {len(log)} logged actions from {log.source}")
     study, ro = [], None
     if timestep == "auto":

@@ -16,11 +16,13 @@ from emu_mjx.reality import drive_logs, hidden_reality
 from emu_mjx.sysid import (
     DifferentiableRollout,
     SysidConfig,
+    clipped_value_and_grad,
     finite_difference_check,
     fit_gradient,
     fit_levenberg_marquardt,
     log_batch,
     substitute,
+    tangent_scales,
 )
 
 PHYSICS = PhysicsParams(settle_time=0.3, friction_jitter=0.0, motor_gain_jitter=0.0)
@@ -84,6 +86,33 @@ def test_gradient_matches_central_finite_differences_on_straight_drives(rollout,
     (row,) = finite_difference_check(rollout, batch, np.array([0.073]), rel_step=0.01)
     assert abs(row["fd"]) > 100.0  # the loss does depend on the radius here (1/m)
     assert row["rel_error"] < 0.05, row
+
+
+def test_the_uncapped_tangent_gradient_is_jax_grads(rollout, logs):
+    """The Jacobian path Adam and LM use, with no cap, against ``jax.grad`` of the loss."""
+    batch = log_batch(logs, rollout.robot, PHYSICS)
+    theta = np.array([0.073])
+    uncapped = rollout.with_config(dataclasses.replace(rollout.config, tangent_clip=0.0))
+    loss, grad = clipped_value_and_grad(uncapped, theta, batch)
+    ref_loss, ref_grad = rollout.value_and_grad(theta, batch)
+    assert abs(float(ref_grad[0])) > 100.0
+    np.testing.assert_allclose(loss, float(ref_loss), rtol=1e-4)  # float64 sums of float32 residuals
+    np.testing.assert_allclose(grad, np.asarray(ref_grad, np.float64), rtol=1e-3)
+
+
+def test_tangent_scales_cap_only_the_outlying_actions():
+    rng = np.random.default_rng(0)
+    jac = rng.normal(size=(9, 2, 6, 3))
+    jac[4] *= 200.0  # an action next to a contact switch
+    jac[7] = 0.0  # an unweighted action: no tangent, left out of the median
+    norms = np.sqrt((jac.reshape(9, -1) ** 2).sum(1))
+    s = tangent_scales(jac, 3.0)
+    cap = 3.0 * np.median(norms[norms > 0])
+    assert s[4] < 0.05 and np.isclose(s[4] * norms[4], cap)
+    assert np.all(s[np.arange(9) != 4] == 1.0)
+    assert np.all(tangent_scales(jac, 0.0) == 1.0)
+    with pytest.raises(ValueError, match="tangent_clip"):
+        SysidConfig(tangent_clip=-1.0)
 
 
 def test_levenberg_marquardt_recovers_the_hidden_wheel_radius_and_never_raises_the_loss(rollout, logs):

@@ -275,6 +275,7 @@ def _bad_inputs(tmp: str) -> list[tuple[list[str], str]]:
         (["instruct", "--terrains", "1", "--out", j("i")], "--seed"),
         (["sysid", "--logs", j("no_such_logs"), "--lm-steps", "-1"], "--lm-steps"),
         (["sysid", "--logs", j("no_such_logs"), "--tolerance", "5"], "--tolerance"),
+        (["sysid", "--logs", j("no_such_logs"), "--tangent-clip", "-1"], "--tangent-clip"),
         (["sysid", "--logs", j("no_such_logs"), "--timestep", "0"], "--timestep"),
         (["sysid", "--logs", j("no_such_logs"), "--timestep", "fine"], "--timestep"),
     ]
