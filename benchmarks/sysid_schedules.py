@@ -33,14 +33,16 @@ def _plateau_fit(ro, full, steps: int, lr: float) -> list[dict]:
     import jax.numpy as jnp
     import optax
 
+    from emu_mjx.sysid import step_value_and_grad
+
     z = jnp.asarray(ro.to_z(ro.nominal), full.end.dtype)
     opt = optax.chain(optax.adam(lr), optax.contrib.reduce_on_plateau(factor=0.5, patience=1))
     state, path = opt.init(z), []
     for _ in range(steps):
         theta, pullback = jax.vjp(ro.to_theta, z)
-        loss, g_theta = ro.value_and_grad(theta, full)
+        loss, g_theta = step_value_and_grad(ro, theta, full)  # as fit_gradient steps (the tangent cap)
         path.append({"loss": float(loss), "theta": np.asarray(theta)})
-        updates, state = opt.update(pullback(g_theta)[0], state, value=loss)
+        updates, state = opt.update(pullback(jnp.asarray(g_theta, z.dtype))[0], state, value=loss)
         z = optax.apply_updates(z, updates)
     return path
 

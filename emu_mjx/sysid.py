@@ -41,7 +41,6 @@ from __future__ import annotations
 import contextlib
 import copy
 import dataclasses
-import functools
 import math
 import threading
 import time
@@ -73,7 +72,8 @@ from emu_mjx.terrain import build_terrain
 __all__ = ["PARAMETERS", "SysidConfig", "LogBatch", "DifferentiableRollout", "FitResult", "log_batch",
            "fit_gradient", "fit_levenberg_marquardt", "fit_cem", "fit_and_compare", "robust_loss", "finite_difference_check",
            "identifiability", "parameter_combination", "fits_spread", "fitted_physics", "timestep_study", "choose_timestep",
-           "calibrated_robot", "pose_sigmas", "tangent_scales", "clipped_value_and_grad"]
+           "calibrated_robot", "pose_sigmas", "tangent_scales", "clipped_value_and_grad",
+           "step_value_and_grad"]
 
 # Fitted parameters: RobotParams field -> default bounds as factors of the nominal value.
 PARAMETERS = {"friction": (0.4, 2.0), "motor_torque": (0.4, 2.0), "chassis_mass": (0.5, 2.0),
@@ -499,6 +499,14 @@ def clipped_value_and_grad(rollout: DifferentiableRollout, theta, batch: LogBatc
     return float(robust_loss(r, mask, huber)), g_log / theta
 
 
+def step_value_and_grad(rollout: DifferentiableRollout, theta, batch: LogBatch):
+    """(loss, gradient (P,)) as Adam steps by: `clipped_value_and_grad` at the rollout's
+    ``tangent_clip``, or ``jax.grad``'s exact one (``rollout.value_and_grad``) with no cap."""
+    if rollout.config.tangent_clip > 0:
+        return clipped_value_and_grad(rollout, theta, batch)
+    return rollout.value_and_grad(theta, batch)
+
+
 def _plain_loss(rollout: DifferentiableRollout, theta, batch: LogBatch):
     r, mask = rollout.residuals(rollout.predict(theta, batch), batch)
     return robust_loss(r, mask, rollout.config.huber, jnp)
@@ -550,14 +558,12 @@ def fit_gradient(rollout: DifferentiableRollout, log: RobotLog, theta0=None, pro
     state = opt.init(z)
     history, t0, rollouts = [], time.perf_counter(), 0
     subsets, every_log = _subsets(len(log), cfg), True
-    value_and_grad = (functools.partial(clipped_value_and_grad, rollout) if cfg.tangent_clip > 0
-                      else rollout.value_and_grad)
     for step in range(cfg.steps):
         rows = next(subsets)
         every_log &= rows is None
         batch = full if rows is None else log_batch(log, rollout.robot, rollout.physics, rows)
         theta, pullback = jax.vjp(rollout.to_theta, z)
-        loss, g_theta = value_and_grad(theta, batch)
+        loss, g_theta = step_value_and_grad(rollout, theta, batch)
         (g_z,) = pullback(jnp.asarray(g_theta, z.dtype))
         rollouts += (1 + len(theta)) * len(batch.weight)  # the primal and one tangent per parameter, as LM counts
         history.append({"step": step, "rollouts": rollouts, "wall_s": time.perf_counter() - t0, "loss": float(loss),
@@ -567,7 +573,7 @@ def fit_gradient(rollout: DifferentiableRollout, log: RobotLog, theta0=None, pro
         z = optax.apply_updates(z, updates)
     theta = np.asarray(rollout.to_theta(z), np.float64)
     # the final loss over every log (the same measure as fit_cem's), by the program the steps compiled
-    final = float(value_and_grad(theta, full)[0])
+    final = float(step_value_and_grad(rollout, theta, full)[0])
     history.append({"step": cfg.steps, "rollouts": rollouts + (1 + len(theta)) * len(full.weight),
                     "wall_s": time.perf_counter() - t0, "loss": final, "theta": theta.tolist()})
     if every_log:

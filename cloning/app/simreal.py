@@ -486,7 +486,7 @@ def run_sysid(args: argparse.Namespace) -> int:
             d.update(fits_spread=spread, identified=bool(spread <= args.tolerance))
     result = {"logs": os.path.abspath(args.logs), "source": log.source, "n_actions": len(log),
               "physics": physics.to_dict(), "timestep_study": study, "fits": [f.to_dict() for f in fits],
-              "calibrated_by": best.method,
+              "calibrated_by": best.method, "tangent_clip": cfg.tangent_clip,
               "identifiability": ident, "tolerance": args.tolerance,
               "calibrated_robot": calibrated_robot(RobotParams(), cfg.params, best.theta).to_dict()}
     for f in fits:
