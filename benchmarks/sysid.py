@@ -53,7 +53,7 @@ def speed_rows(batches, params, repeats: int, backend: str, terrains: str) -> li
 
     from emu_mjx import RobotParams
     from emu_mjx.scene import PhysicsParams
-    from emu_mjx.sysid import DifferentiableRollout, SysidConfig, log_batch
+    from emu_mjx.sysid import DifferentiableRollout, SysidConfig, clipped_value_and_grad, log_batch, population_size
 
     rows = []
     device = gpu_name() or cpu_name()
@@ -63,12 +63,16 @@ def speed_rows(batches, params, repeats: int, backend: str, terrains: str) -> li
         ro = DifferentiableRollout(log.terrains, RobotParams(), PhysicsParams(), cfg)
         batch = log_batch(log, ro.robot, ro.physics)
         theta = ro.nominal
-        fwd = lambda: jax.block_until_ready(ro.population_loss(theta[None], batch))  # noqa: E731
+        population = np.repeat(theta[None], population_size(1), 0)  # the smallest compiled population
+        fwd = lambda: jax.block_until_ready(ro.population_loss(population, batch))  # noqa: E731
         grad = lambda: jax.block_until_ready(ro.value_and_grad(theta, batch))  # noqa: E731
-        for name, fn in (("mjx forward loss", fwd), (f"mjx loss + gradient ({len(params)} params)", grad)):
+        capped = lambda: clipped_value_and_grad(ro, theta, batch)  # noqa: E731  (Adam's default: the tangent cap)
+        for name, fn, n in ((f"mjx forward loss (a population of {len(population)})", fwd, len(population) * B),
+                            (f"mjx loss + gradient ({len(params)} params)", grad, B),
+                            (f"mjx loss + capped gradient ({len(params)} params)", capped, B)):
             first, t = _time(fn, repeats)
             rows.append({"what": name, "device": device, "batch": B, "first_call_s": round(first, 2),
-                         "seconds": round(t, 4), "rollouts_per_s": round(B / t, 1),
+                         "seconds": round(t, 4), "rollouts_per_s": round(n / t, 1),
                          "gradient_steps_per_s": round(1 / t, 2) if "gradient" in name else None})
             print(rows[-1], flush=True)
         if backend == "native":
