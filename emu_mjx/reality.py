@@ -22,7 +22,7 @@ import numpy as np
 from emu_mjx.robot import ATOMIC_ACTIONS, RobotParams
 from emu_mjx.robot_logs import RobotLog, pose6_from_qpos
 from emu_mjx.scene import PhysicsParams
-from emu_mjx.sensors import SensorParams, wrap_angle
+from emu_mjx.sensors import SensorParams, pose_sigmas, wrap_angle
 from emu_mjx.terrain import TerrainSpec, build_terrain
 
 __all__ = ["PROXY_LABEL", "PERTURBABLE", "RealityProxy", "hidden_reality", "drive_logs", "measure_poses",
@@ -85,15 +85,9 @@ def hidden_reality(seed: int, robot: RobotParams = RobotParams(), physics: Physi
 def measure_poses(rng: np.random.Generator, qpos, sensors: SensorParams) -> np.ndarray:
     """(B, 6) noisy x, y, z (m), roll, pitch, yaw (rad) readings of true states qpos (B, 11)."""
     true = pose6_from_qpos(np.asarray(qpos, np.float64))
-    out = true + _pose_sigmas(sensors) * rng.standard_normal(true.shape)
+    out = true + np.asarray(pose_sigmas(sensors)) * rng.standard_normal(true.shape)
     out[:, 3:] = wrap_angle(out[:, 3:])
     return out
-
-
-def _pose_sigmas(sensors: SensorParams) -> np.ndarray:
-    """(6,) reading noise of x, y, z (m), roll, pitch, yaw (rad): the tracker's and the attitude unit's."""
-    return np.array([sensors.tracker_sigma_xy] * 3 + list(np.radians(sensors.attitude_sigma_deg[:2]))
-                    + [np.radians(sensors.tracker_sigma_yaw_deg)])
 
 
 def _restart(backend, rows, rng, key_seed: int, count: int):
@@ -194,7 +188,7 @@ def mid_tracker_poses(rng: np.random.Generator, trajectory, sensors: SensorParam
     yaw with ``tracker_sigma_yaw_deg``; z, roll and pitch NaN, which a planar tracker does
     not read."""
     traj = np.asarray(trajectory, np.float64)
-    sig = _pose_sigmas(sensors)
+    sig = pose_sigmas(sensors)
     out = np.full(traj.shape[:2] + (6,), np.nan)
     out[..., :2] = traj[..., :2] + sig[0] * rng.standard_normal(traj[..., :2].shape)
     out[..., 5] = wrap_angle(traj[..., 2] + sig[5] * rng.standard_normal(traj.shape[:2]))

@@ -24,6 +24,7 @@ camera geometry (:func:`pixel_rays_body`) is usable with numpy alone.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -130,6 +131,13 @@ def matrix_to_rpy(R, xp=np):
     pitch = -xp.arcsin(xp.clip(R[2, 0], -1.0, 1.0))
     yaw = xp.arctan2(R[1, 0], R[0, 0])
     return xp.stack([roll, pitch, yaw])
+
+
+def pose_sigmas(sensors: SensorParams = SensorParams()) -> tuple[float, ...]:
+    """Noise (1 sigma) of logged x, y, z (m), roll, pitch, yaw (rad): the tracker's and the attitude unit's."""
+    a = sensors.attitude_sigma_deg
+    return (sensors.tracker_sigma_xy,) * 3 + (math.radians(a[0]), math.radians(a[1]),
+                                              math.radians(sensors.tracker_sigma_yaw_deg))
 
 
 def wrap_angle(a, xp=np):

@@ -65,7 +65,7 @@ from emu_mjx.scene import (
     window_positions,
     windowed_scene_xml,
 )
-from emu_mjx.sensors import SensorParams
+from emu_mjx.sensors import pose_sigmas
 from emu_mjx.sim import TerrainBatch
 from emu_mjx.terrain import build_terrain
 
@@ -78,13 +78,6 @@ __all__ = ["PARAMETERS", "SysidConfig", "LogBatch", "DifferentiableRollout", "Fi
 # Fitted parameters: RobotParams field -> default bounds as factors of the nominal value.
 PARAMETERS = {"friction": (0.4, 2.0), "motor_torque": (0.4, 2.0), "chassis_mass": (0.5, 2.0),
               "wheel_radius": (0.8, 1.2)}
-
-
-def pose_sigmas(sensors: SensorParams = SensorParams()) -> tuple[float, ...]:
-    """Noise (1 sigma) of logged x, y, z (m), roll, pitch, yaw (rad) from the sensors."""
-    a = sensors.attitude_sigma_deg
-    return (sensors.tracker_sigma_xy,) * 3 + (math.radians(a[0]), math.radians(a[1]),
-                                              math.radians(sensors.tracker_sigma_yaw_deg))
 
 
 @dataclasses.dataclass(frozen=True)
