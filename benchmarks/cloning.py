@@ -61,11 +61,12 @@ def drive(n_frames: int, seed: int = 0):
 
 
 def frames_of(ep, seed=0):
-    from cloning.learn.dataset import DatasetConfig, _terrain_arrays, quat_to_matrix
+    from cloning.learn.dataset import DatasetConfig, terrain_arrays
+    from emu_mjx.scene import quat_to_matrix
     from emu_mjx.sensors import sense_numpy
 
     cfg = DatasetConfig()
-    h, origin, goal = _terrain_arrays(ep.terrain_spec, cfg.sensor_cell)
+    h, origin, goal = terrain_arrays(ep.terrain_spec, cfg.sensor_cell)
     g = np.random.default_rng(seed)
     out = []
     for s in range(ep.steps):

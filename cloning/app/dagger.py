@@ -195,8 +195,9 @@ def _visited(res) -> tuple[np.ndarray, np.ndarray]:
     return ep, cyc
 
 
-def _rows(run: _Run, specs, ids, ep, cyc, res, labels, iteration: int, seed: int):
-    """The dataset rows of the labelled visited states (every state's frame fused in order)."""
+def _rows(run: _Run, specs, ids, ep, cyc, res, labels, iteration: int, seed: int, dcfg):
+    """The dataset rows of the labelled visited states (every state's frame fused in order),
+    replayed with `dcfg` (the noise stream the controller's frames were drawn from)."""
     from cloning.learn.dataset import build_dataset
     from search.traces import Episode
 
@@ -212,7 +213,7 @@ def _rows(run: _Run, specs, ids, ep, cyc, res, labels, iteration: int, seed: int
                                 res.poses[n, 1:S + 1], act, np.zeros(S, np.int8), lab.footprint, np.zeros(S, np.int16),
                                 lab.goal_x, np.zeros((S, 2), np.uint32), {"dagger_iteration": iteration}))
         keep.append(lab.labelled)
-    return build_dataset([episodes], run.dataset_config(), names=[f"dagger-{iteration:02d}"], keep=[keep],
+    return build_dataset([episodes], dcfg, names=[f"dagger-{iteration:02d}"], keep=[keep],
                          scale=run.scale)
 
 
@@ -258,7 +259,9 @@ def collect_iteration(run: _Run, package_dir: str, specs, ids, iteration: int, d
     qpos, qvel, pose = res.qpos[ep, cyc], res.qvel[ep, cyc], res.poses[ep, cyc]
     labels = _label(backend, ctrl, ids, ep, cyc, qpos, qvel, pose, seed, search_config, pool, run.progress,
                     run.scale, specs, cfg.backend)
-    table = _rows(run, specs, ids, ep, cyc, res, labels, iteration, seed)
+    # the harness's frames draw the numpy replay's noise (frame_rng): replayed with it
+    table = _rows(run, specs, ids, ep, cyc, res, labels, iteration, seed,
+                  dataclasses.replace(run.dataset_config(), backend="numpy"))
     return DaggerIteration(ids[ep], cyc, qpos, qvel, pose, res.actions[ep, cyc].astype(np.int32), labels,
                            np.asarray(res.outcome, str), table)
 

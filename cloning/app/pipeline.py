@@ -83,7 +83,7 @@ class PipelineConfig:
       eval_episodes, eval_seed: held-out terrains, one episode each per controller.
       select_episodes, select_seed, select_fractions: training-size selection on the task
         (fractions of the training examples; one random subset per fraction).
-      backend: "native" (CPU) or "mjx" (GPU) for instructor and evaluation.
+      backend: "native" (CPU) or "mjx" (GPU) for the instructor, the dataset replay (JAX), DAgger and evaluation.
       step_budget: control cycles per evaluation episode.
       footprint: the paper's sensing-footprint filter (m) for training examples, or None.
       extractors: feature extractors to clone with.
@@ -345,10 +345,12 @@ class _Run:
         return self.cfg.instructor_config()
 
     def dataset_config(self):
-        """How every instructor's demonstrations are replayed into examples."""
+        """How every instructor's demonstrations are replayed into examples: on the MJX
+        backend in JAX on the device (`cloning.learn.dataset`'s batched replay), else numpy."""
         from cloning.learn.dataset import DatasetConfig
 
-        return DatasetConfig(seed=self.cfg.train_seed, sensor_cell=self.cfg.sensor_cell)
+        return DatasetConfig(seed=self.cfg.train_seed, sensor_cell=self.cfg.sensor_cell,
+                             backend="jax" if self.cfg.backend == "mjx" else "numpy")
 
 
 @dataclasses.dataclass(frozen=True)

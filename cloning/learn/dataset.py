@@ -12,16 +12,22 @@ Two sensor/feature paths (same definitions, see DESIGN.md):
 
 - ``backend="numpy"``: :func:`emu_mjx.sensors.sense_numpy` (exact caster) and the numpy
   world model; for small sets and the reference.
-- ``backend="jax"``: :func:`emu_mjx.sensors.sense` ``vmap``-ped over a chunk of steps,
-  then the world model + extractors ``lax.scan``-ned over the chunk (state carried from
-  chunk to chunk). Chunks have a fixed length (``DatasetConfig.chunk``) so one compile
-  serves every episode; the last chunk is padded with NaN-pose frames, which the world
-  model drops without touching its store, and the padded rows are discarded.
+- ``backend="jax"``: :func:`emu_mjx.sensors.sense` and the same world model and
+  extractors in one jitted program (`jax_replay_functions`), ``vmap``-ped over a batch of
+  episodes (up to ``DatasetConfig.batch``, those of similar length together) and
+  ``lax.scan``-ned over a chunk of ``DatasetConfig.chunk`` steps, the world model carried
+  from chunk to chunk: one compile serves every group of one batch size and terrain
+  shape. Shorter episodes and the padding of a batch to a power of two are NaN-pose
+  frames, which the world model drops without touching its store; their rows are
+  discarded. This is the dataset stage on a GPU (the pipeline's ``backend="mjx"``).
 
 Noise seeds: the frame of step ``s`` of an episode is drawn from
 ``SeedSequence([config.seed, terrain_id, episode seed, s])`` (numpy) or
-``fold_in(fold_in(fold_in(key(config.seed), terrain_id), episode seed), s)`` (JAX); the
-two paths draw different noise and the table records which was used.
+``fold_in(fold_in(fold_in(key(config.seed), terrain_id), episode seed), s)`` (JAX,
+`frame_keys`), so an episode's features do not depend on the batch it is replayed in.
+The two paths draw different noise (the same distribution) and the table records which
+was used; given the same frames (`jax_replay_functions`'s ``frames``), the two give the
+same features (tests/cloning/learn/test_dataset.py).
 
 Dataset table (pyarrow, written as Parquet by :func:`write_dataset`), one row per example:
 
@@ -66,7 +72,8 @@ from cloning.core import features as F
 from cloning.core import world_model as W
 from cloning.learn.arff import write_arff
 
-__all__ = ["DATASET_FORMAT", "DATASET_VERSION", "DatasetConfig", "ReplayFunctions", "replay_episode", "frame_rng",
+__all__ = ["DATASET_FORMAT", "DATASET_VERSION", "DatasetConfig", "ReplayFunctions", "replay_episode", "replay_episodes",
+           "frame_rng", "frame_keys", "jax_replay_functions", "terrain_arrays",
            "build_dataset", "replay_sharded", "write_dataset", "read_dataset", "filter_footprint", "examples", "export_arff",
            "feature_spec_of", "PROVENANCE"]
 
@@ -83,13 +90,16 @@ class DatasetConfig:
 
     seed: noise entropy. backend: "numpy" | "jax". sensor_cell: m, cell of the terrain
     height grid the imager casts against (must divide the block width). chunk: steps per
-    JAX call. sensors / features: sensor and feature parameters (paper defaults).
+    JAX call; batch: most episodes per JAX call (a group is padded to a power of two;
+    neither changes the features). sensors / features: sensor and feature parameters
+    (paper defaults).
     """
 
     seed: int = 0
     backend: str = "numpy"
     sensor_cell: float = 0.005
     chunk: int = 16
+    batch: int = 256
     sensors: object = None  # emu_mjx.sensors.SensorParams; None = defaults
     features: F.FeatureParams = dataclasses.field(default_factory=F.FeatureParams)
 
@@ -98,6 +108,8 @@ class DatasetConfig:
             raise ValueError(f"DatasetConfig.backend: expected 'numpy' or 'jax', got {self.backend!r}")
         if int(self.chunk) < 1:
             raise ValueError(f"DatasetConfig.chunk: expected >= 1, got {self.chunk}")
+        if int(self.batch) < 1:
+            raise ValueError(f"DatasetConfig.batch: expected >= 1 episodes per JAX call, got {self.batch}")
         if self.sensors is None:
             from emu_mjx.sensors import SensorParams
 
@@ -105,7 +117,7 @@ class DatasetConfig:
 
     def to_dict(self) -> dict:
         return {"seed": int(self.seed), "backend": self.backend, "sensor_cell": float(self.sensor_cell),
-                "chunk": int(self.chunk), "sensors": dataclasses.asdict(self.sensors)}
+                "chunk": int(self.chunk), "batch": int(self.batch), "sensors": dataclasses.asdict(self.sensors)}
 
 
 def feature_spec_of(extractor: str, params: F.FeatureParams = F.FeatureParams()) -> F.FeatureSpec:
@@ -119,7 +131,9 @@ def feature_columns(params: F.FeatureParams = F.FeatureParams()) -> tuple[str, .
     return bp + tuple(n for n in F.planes_deviations_spec(params).names if n not in set(bp))
 
 
-def _terrain_arrays(terrain_spec: str, cell: float):
+def terrain_arrays(terrain_spec: str, cell: float):
+    """(heights (my, mx) m, origin (2,) m, goal (3,)) of a terrain spec's height grid at
+    `cell` m: what the imager casts against, and the corridor (y_min, y_max, heading 0)."""
     from emu_mjx.terrain import TerrainSpec, build_terrain
 
     t = build_terrain(TerrainSpec.from_json(terrain_spec))
@@ -139,20 +153,38 @@ def replay_episode(episode, cfg: DatasetConfig = DatasetConfig(), functions: Rep
     ``terrain_id``, ``seed``, ``qpos`` (S, 11)): returns (bp (S, 484), pd (S, 100),
     flags (S,)) float32 / int32, rows in step order. functions: the `ReplayFunctions`
     the JAX backend compiles into (None: new ones for this call)."""
-    qpos = np.asarray(episode.qpos, np.float64).reshape(-1, 11)
-    S_ = qpos.shape[0]
-    nb, npd = len(F.block_patterns_spec(cfg.features)), len(F.planes_deviations_spec(cfg.features))
-    if S_ == 0:
-        return np.zeros((0, nb), np.float32), np.zeros((0, npd), np.float32), np.zeros(0, np.int32)
-    from emu_mjx.scene import quat_to_matrix
+    return replay_episodes([episode], cfg, functions)[0]
 
-    h, origin, goal = _terrain_arrays(episode.terrain_spec, cfg.sensor_cell)
-    R = quat_to_matrix(np.asarray(qpos[:, 3:7], np.float64), np)
-    p = qpos[:, :3]
+
+def replay_episodes(episodes: Sequence, cfg: DatasetConfig = DatasetConfig(), functions: ReplayFunctions | None = None,
+                    bar=None) -> list:
+    """`replay_episode` of every episode, in order. The numpy backend replays them one by
+    one; the JAX backend replays up to ``cfg.batch`` episodes per program call (`vmap`
+    over episodes, `lax.scan` over ``cfg.chunk`` steps, the world model carried from call
+    to call), episodes of similar length together. bar: a tqdm bar advanced by the steps
+    replayed (None: none)."""
+    episodes = list(episodes)
+    out: list = [None] * len(episodes)
+    nb, npd = len(F.block_patterns_spec(cfg.features)), len(F.planes_deviations_spec(cfg.features))
+    todo = []
+    for i, e in enumerate(episodes):
+        if np.asarray(e.qpos).size == 0:
+            out[i] = np.zeros((0, nb), np.float32), np.zeros((0, npd), np.float32), np.zeros(0, np.int32)
+        else:
+            todo.append(i)
     if cfg.backend == "numpy":
-        return _replay_numpy(h, origin, goal, p, R, _camera(cfg), cfg, int(episode.terrain_id), int(episode.seed))
-    return _replay_jax(h, origin, goal, p, R, cfg, int(episode.terrain_id), int(episode.seed),
-                       ReplayFunctions() if functions is None else functions)
+        for i in todo:
+            out[i] = _replay_numpy(episodes[i], cfg)
+            bar is None or bar.update(len(out[i][2]))
+        return out
+    functions = ReplayFunctions() if functions is None else functions
+    todo.sort(key=lambda i: -np.asarray(episodes[i].qpos).reshape(-1, 11).shape[0])  # similar lengths together
+    grids: dict = {}  # terrain spec -> its arrays, for this call
+    for g0 in range(0, len(todo), int(cfg.batch)):
+        group = todo[g0:g0 + int(cfg.batch)]
+        for i, r in zip(group, _replay_jax_group([episodes[i] for i in group], cfg, functions, grids, bar)):
+            out[i] = r
+    return out
 
 
 def frame_rng(seed: int, terrain_id: int, episode_seed: int, step: int) -> np.random.Generator:
@@ -162,13 +194,25 @@ def frame_rng(seed: int, terrain_id: int, episode_seed: int, step: int) -> np.ra
         [int(seed), int(terrain_id) & 0xFFFFFFFF, int(episode_seed) & 0xFFFFFFFF, int(step)])))
 
 
-def _replay_numpy(h, origin, goal, p, R, cam, cfg, terrain_id, ep_seed):
+def frame_keys(seed: int, terrain_id: int, episode_seed: int, steps: int):
+    """(steps,) JAX keys of an episode's frames in the JAX replay (module docstring)."""
+    import jax
+    import jax.numpy as jnp
+
+    base = jax.random.fold_in(jax.random.fold_in(jax.random.key(int(seed)), int(terrain_id) & 0x7FFFFFFF),
+                              int(episode_seed) & 0x7FFFFFFF)
+    return jax.vmap(lambda s: jax.random.fold_in(base, s))(jnp.arange(int(steps)))
+
+
+def _replay_numpy(episode, cfg: DatasetConfig):
     from emu_mjx.sensors import sense_numpy
 
+    h, origin, goal, p, R = _poses_on(terrain_arrays(episode.terrain_spec, cfg.sensor_cell), episode)
+    cam = _camera(cfg)
     st = W.init_state(cfg.features.world, np)
     bps, pds, flags = [], [], []
     for s in range(len(p)):
-        g = frame_rng(cfg.seed, terrain_id, ep_seed, s)
+        g = frame_rng(cfg.seed, int(episode.terrain_id), int(episode.seed), s)
         fr = sense_numpy(g, h, cfg.sensor_cell, origin, p[s], R[s], goal, cfg.sensors)
         st, _, bp, pd = F.step(st, fr, cam, cfg.features, np)
         bps.append(bp), pds.append(pd), flags.append(int(st.flags))
@@ -176,10 +220,12 @@ def _replay_numpy(h, origin, goal, p, R, cam, cfg, terrain_id, ep_seed):
 
 
 class ReplayFunctions:
-    """The jitted functions of the JAX replay (sense over a chunk, feature scan over a
-    chunk) for each (sensors, features, chunk) of a `DatasetConfig` (compared by value),
-    the `max_size` most recently used. `build_dataset` makes one per call; share one
-    between `replay_episode` calls to compile once. `compilations` counts the pairs built.
+    """The jitted functions of the JAX replay for each (sensors, features, chunk) of a
+    `DatasetConfig` (compared by value), the `max_size` most recently used: ``frames``
+    senses the frames of a chunk of steps of a batch of episodes, ``scan`` senses them
+    and scans the world model and extractors over them (`jax_replay_functions`).
+    `build_dataset` makes one per call; share one between `replay_episodes` calls to
+    compile once. `compilations` counts the pairs built.
     """
 
     def __init__(self, max_size: int = 4):
@@ -195,59 +241,98 @@ class ReplayFunctions:
         return len(self._fns)
 
     def get(self, cfg: DatasetConfig):
-        """(sense_chunk, scan_chunk) of `cfg`'s settings, built on first use."""
-        return self._fns.get((cfg.sensors, cfg.features, int(cfg.chunk)), lambda _: _jax_fns(_camera(cfg), cfg))
+        """(frames, scan) of `cfg`'s settings, built on first use."""
+        return self._fns.get((cfg.sensors, cfg.features, int(cfg.chunk)),
+                             lambda _: jax_replay_functions(_camera(cfg), cfg.sensors, cfg.features))
 
 
-def _jax_fns(cam: W.Camera, cfg: DatasetConfig):
-    """Jitted (sense over a chunk, feature scan over a chunk) of `cfg`'s settings."""
+def jax_replay_functions(cam: W.Camera, sensors, features: F.FeatureParams):
+    """The JAX replay's two jitted programs, batched over B episodes and C steps:
+
+    ``frames(keys (B, C), h (B, my, mx), cell, origin (B, 2), p (B, C, 3), R (B, C, 3, 3),
+    goal (B, 3), valid (B, C)) -> Frame`` with (B, C) leading axes: the frames the replay
+    fuses (pose NaN where not `valid`, which the world model drops);
+    ``scan(state (B, ...), <the same arguments>) -> (state, (bp (B, C, 484), pd (B, C, 100),
+    flags (B, C)))``: those frames sensed one step at a time and fused in order."""
     import jax
     import jax.numpy as jnp
 
     from emu_mjx.sensors import sense
 
-    sp, fp = cfg.sensors, cfg.features
+    def frame(key, h, cell, origin, p, R, goal, valid):
+        fr = sense(key, h, cell, origin, p, R, goal, sensors)
+        return fr._replace(pose=jnp.where(valid, fr.pose, jnp.nan))
 
-    @jax.jit
-    def sense_chunk(keys, h, cell, origin, p, R, goal):
-        return jax.vmap(lambda k, pp, RR: sense(k, h, cell, origin, pp, RR, goal, sp))(keys, p, R)
+    per_step = (0, None, None, None, 0, 0, None, 0)
+    per_episode = (0, 0, None, 0, 0, 0, 0, 0)
+    frames = jax.jit(jax.vmap(jax.vmap(frame, in_axes=per_step), in_axes=per_episode))
 
-    def body(st, fr):
-        st, _, bp, pd = F.step(st, fr, cam, fp, jnp)
-        return st, (bp, pd, st.flags)
+    def episode(st, keys, h, cell, origin, p, R, goal, valid):
+        def body(st, x):
+            st, _, bp, pd = F.step(st, frame(x[0], h, cell, origin, x[1], x[2], goal, x[3]), cam, features, jnp)
+            return st, (bp, pd, st.flags)
 
-    @jax.jit
-    def scan_chunk(st, frames):
-        return jax.lax.scan(body, st, frames)
+        return jax.lax.scan(body, st, (keys, p, R, valid))
 
-    return sense_chunk, scan_chunk
+    return frames, jax.jit(jax.vmap(episode, in_axes=(0, *per_episode)))
 
 
-def _replay_jax(h, origin, goal, p, R, cfg, terrain_id, ep_seed, functions: ReplayFunctions):
-    import jax
+def _group_arrays(episodes: Sequence, cfg: DatasetConfig, grids: dict):
+    """The JAX replay's inputs for a group of episodes padded to B = a power of two
+    (`emu_mjx.sim.padded_batch`) and n steps (a multiple of ``cfg.chunk``): keys (B, n),
+    h (B, my, mx) (zero beyond a smaller terrain: the imager's height outside a grid),
+    origin (B, 2), goal (B, 3), p (B, n, 3), R (B, n, 3, 3), valid (B, n) bool, steps (b,)."""
     import jax.numpy as jnp
 
-    sense_chunk, scan_chunk = functions.get(cfg)
-    S_, C = len(p), int(cfg.chunk)
-    n = -(-S_ // C) * C
-    pp = np.zeros((n, 3)), np.tile(np.eye(3), (n, 1, 1))
-    pp[0][:S_], pp[1][:S_] = p, R
-    base = jax.random.fold_in(jax.random.fold_in(jax.random.key(int(cfg.seed)), terrain_id & 0x7FFFFFFF),
-                              ep_seed & 0x7FFFFFFF)
-    keys = jax.vmap(lambda s: jax.random.fold_in(base, s))(jnp.arange(n))
-    hj, oj, gj = jnp.asarray(h), jnp.asarray(origin, jnp.float32), jnp.asarray(goal)
-    st = W.init_state(cfg.features.world, jnp)
-    out = []
-    for c0 in range(0, n, C):
-        fr = sense_chunk(keys[c0:c0 + C], hj, jnp.float32(cfg.sensor_cell), oj, jnp.asarray(pp[0][c0:c0 + C], jnp.float32),
-                         jnp.asarray(pp[1][c0:c0 + C], jnp.float32), gj)
-        pad = np.arange(c0, c0 + C) >= S_
-        if pad.any():  # NaN pose: the world model drops the frame, the store is untouched
-            fr = fr._replace(pose=jnp.where(jnp.asarray(pad)[:, None], jnp.nan, fr.pose))
-        st, (bp, pd, fl) = scan_chunk(st, fr)
+    from emu_mjx.sim import padded_batch
+
+    arrays = []
+    for e in episodes:
+        if e.terrain_spec not in grids:
+            grids[e.terrain_spec] = terrain_arrays(e.terrain_spec, cfg.sensor_cell)
+        arrays.append(_poses_on(grids[e.terrain_spec], e))
+    steps = np.array([len(a[3]) for a in arrays])
+    B, C = padded_batch(len(episodes), 1), int(cfg.chunk)
+    n = -(-int(steps.max()) // C) * C
+    shape = tuple(np.max([a[0].shape for a in arrays], axis=0))
+    h = np.zeros((B, *shape), np.float32)
+    origin, goal = np.zeros((B, 2), np.float32), np.zeros((B, 3), np.float32)
+    p, R = np.zeros((B, n, 3), np.float32), np.tile(np.eye(3, dtype=np.float32), (B, n, 1, 1))
+    valid = np.zeros((B, n), bool)
+    keys = [frame_keys(cfg.seed, e.terrain_id, e.seed, n) for e in episodes]
+    keys += [keys[0]] * (B - len(episodes))
+    for b, (hh, o, g, pp, RR) in enumerate(arrays):
+        h[b, :hh.shape[0], :hh.shape[1]], origin[b], goal[b] = hh, o, g
+        p[b, :len(pp)], R[b, :len(pp)], valid[b, :len(pp)] = pp, RR, True
+    return jnp.stack(keys), jnp.asarray(h), jnp.asarray(origin), jnp.asarray(goal), p, R, valid, steps
+
+
+def _poses_on(grid, episode):
+    """(heights, origin, goal, p (S, 3), R (S, 3, 3)) of `episode` on its terrain `grid`."""
+    from emu_mjx.scene import quat_to_matrix
+
+    qpos = np.asarray(episode.qpos, np.float64).reshape(-1, 11)
+    return (*grid, qpos[:, :3], quat_to_matrix(np.asarray(qpos[:, 3:7], np.float64), np))
+
+
+def _replay_jax_group(episodes: Sequence, cfg: DatasetConfig, functions: ReplayFunctions, grids: dict, bar) -> list:
+    """The JAX replay of a group of episodes in one batch (`_group_arrays`), ``cfg.chunk``
+    steps per call; [(bp, pd, flags)] in the group's order."""
+    import jax.numpy as jnp
+
+    _, scan = functions.get(cfg)
+    keys, h, origin, goal, p, R, valid, steps = _group_arrays(episodes, cfg, grids)
+    st = F.batch_state(cfg.features, len(h))
+    cell, C, out = jnp.float32(cfg.sensor_cell), int(cfg.chunk), []
+    for c0 in range(0, valid.shape[1], C):
+        sl = slice(c0, c0 + C)
+        st, (bp, pd, fl) = scan(st, keys[:, sl], h, cell, origin, jnp.asarray(p[:, sl]), jnp.asarray(R[:, sl]), goal,
+                                jnp.asarray(valid[:, sl]))
         out.append((np.asarray(bp), np.asarray(pd), np.asarray(fl)))
-    bp, pd, fl = (np.concatenate([o[i] for o in out])[:S_] for i in range(3))
-    return bp.astype(np.float32), pd.astype(np.float32), fl.astype(np.int32)
+        bar is None or bar.update(int(valid[:, sl].sum()))
+    bp, pd, fl = (np.concatenate([o[i] for o in out], axis=1) for i in range(3))
+    return [(bp[b, :s].astype(np.float32), pd[b, :s].astype(np.float32), fl[b, :s].astype(np.int32))
+            for b, s in enumerate(steps)]
 
 
 def _episodes_of(source):
@@ -262,15 +347,11 @@ def _episodes_of(source):
 
 
 def _replay_in_order(episodes: Sequence, cfg: DatasetConfig, functions: ReplayFunctions | None, progress: bool):
-    """`replay_episode` of each episode in turn (a generator), with a tqdm bar over steps."""
+    """`replay_episodes` of all `episodes` (an iterator in their order), with a tqdm bar over steps."""
     from tqdm import tqdm
 
-    functions = ReplayFunctions() if functions is None and cfg.backend == "jax" else functions
     with tqdm(total=sum(e.steps for e in episodes), desc="dataset", unit="step", disable=not progress) as bar:
-        for e in episodes:
-            out = replay_episode(e, cfg, functions)
-            bar.update(e.steps)
-            yield out
+        return iter(replay_episodes(episodes, cfg, functions, bar))
 
 
 class _ReplayTask:
@@ -283,13 +364,13 @@ class _ReplayTask:
         self.functions = ReplayFunctions() if cfg.backend == "jax" else None
 
     def run(self, parts: list[int]):
-        """Yields ("part", p, [replay_episode of each episode of part p], counters), then ("end", {})."""
+        """Yields ("part", p, `replay_episodes` of part p's episodes, counters), then ("end", {})."""
         import time
 
         for p in parts:
             a, b = self.ranges[p]
             t0 = time.perf_counter()
-            out = [replay_episode(self.episodes[i], self.cfg, self.functions) for i in range(a, b)]
+            out = replay_episodes(self.episodes[a:b], self.cfg, self.functions)
             yield "part", p, out, {"steps": sum(self.episodes[i].steps for i in range(a, b)),
                                    "busy_s": time.perf_counter() - t0}
         yield "end", {}

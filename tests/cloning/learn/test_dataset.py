@@ -131,6 +131,58 @@ def test_jax_batched_path_agrees_with_numpy():
     assert np.median(np.abs(pn[:, 0:96:6][heights] - pj[:, 0:96:6][heights])) < 1e-3
 
 
+def test_batched_jax_replay_gives_each_episode_its_own_features():
+    """Episodes of different lengths, replayed together (one batch padded to 4, chunks of 4
+    steps) or each alone, give the same features and flags: an episode's replay depends on
+    the episode alone, not on the batch it shares."""
+    eps = [episode(6, 21), episode(3, 22, y0=0.5), episode(0, 23), episode(5, 24, y0=0.6)]
+    cfg = D.DatasetConfig(backend="jax", chunk=4, seed=5)
+    fns = D.ReplayFunctions()
+    together = D.replay_episodes(eps, cfg, fns)
+    alone = [D.replay_episode(e, dataclasses.replace(cfg, batch=1), fns) for e in eps]
+    assert [t[0].shape for t in together] == [(6, 484), (3, 484), (0, 484), (5, 484)]
+    for t, a in zip(together, alone):
+        for x, y in zip(t, a):
+            np.testing.assert_allclose(x, y, rtol=0, atol=1e-5)
+            np.testing.assert_array_equal(np.isnan(x), np.isnan(y))
+    assert np.isfinite(together[0][0]).mean() > 0.5
+
+
+def test_jax_and_numpy_replays_give_the_same_features_from_the_same_frames():
+    """The frames the JAX replay fuses (`jax_replay_functions`' frames, noisy) fused by the
+    numpy world model and extractors give the JAX replay's features and flags: Block
+    Patterns within 1e-4 m; Planes and Deviations too but for the few regions where a
+    point lying within float32 rounding of a cell boundary falls into the neighbouring
+    cell in one library (test_world_model's parity note), which moves a region's fit by
+    up to ~1 cm."""
+    import jax.numpy as jnp
+
+    e = episode(5, 31)
+    cfg = D.DatasetConfig(backend="jax", chunk=8, seed=2)
+    frames_fn, _ = D.ReplayFunctions().get(cfg)
+    bp_j, pd_j, fl_j = D.replay_episode(e, cfg)
+    h, origin, goal = (np.asarray(a) for a in D.terrain_arrays(e.terrain_spec, cfg.sensor_cell))
+    qpos = np.asarray(e.qpos)
+    R = quat_to_matrix(qpos[:, 3:7], np)
+    keys = D.frame_keys(cfg.seed, e.terrain_id, e.seed, 5)
+    fr = frames_fn(keys[None], jnp.asarray(h[None], jnp.float32), jnp.float32(cfg.sensor_cell),
+                   jnp.asarray(origin[None], jnp.float32), jnp.asarray(qpos[None, :, :3], jnp.float32),
+                   jnp.asarray(R[None], jnp.float32), jnp.asarray(goal[None]), jnp.ones((1, 5), bool))
+    cam = W.Camera(*S.camera_arrays(cfg.sensors))
+    st = W.init_state(cfg.features.world, np)
+    for s in range(5):
+        frame = S.Frame(*(np.asarray(a[0, s]) for a in fr))
+        st, _, bp, pd = F.step(st, frame, cam, cfg.features, np)
+        assert int(st.flags) == fl_j[s]
+        for a, b in ((bp, bp_j[s]), (pd, pd_j[s])):
+            np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+        ok = ~np.isnan(bp)
+        np.testing.assert_allclose(bp[ok], bp_j[s][ok], rtol=0, atol=1e-4)
+        d = np.abs(pd - pd_j[s])[~np.isnan(pd)]
+        assert np.mean(d < 1e-4) > 0.9 and d.max() < 0.03
+    assert np.isfinite(bp_j[-1]).mean() > 0.5
+
+
 def test_replay_functions_compile_once_per_settings_and_are_bounded():
     """One `ReplayFunctions` serves every replay with equal settings (compared by value) and
     gives the numbers of a replay that compiles its own; it keeps `max_size` settings."""
@@ -156,6 +208,8 @@ def test_replay_functions_compile_once_per_settings_and_are_bounded():
 def test_bad_config():
     with pytest.raises(ValueError, match="backend"):
         D.DatasetConfig(backend="torch")
+    with pytest.raises(ValueError, match="DatasetConfig.batch"):
+        D.DatasetConfig(batch=0)
     with pytest.raises(ValueError, match="extractor"):
         D.feature_spec_of("edges")
 
