@@ -2,12 +2,19 @@
 Robot Stuck rule and the MJX physics in one jitted `lax.scan` over control cycles,
 `vmap`-ped over episodes. This is how the evaluation runs at the paper's size on a GPU.
 
+Policies that run inside JAX (`policy_for` maps a harness controller to its own): a cloned
+tree (`TreePolicy` of an exported package), Always Forward (`TreePolicy()`, no tree) and
+the Default MDP baseline (`MDPPolicy`: `search.default_mdp.plan_actions` with jax.numpy on
+the simulator's pose after the previous action, as the harness gives it; the two
+baselines sense nothing). The A* oracle and the human console run through the harness.
+
 The cycle is the same as `cloning.evaluate.harness.run_episodes` with a `ClonedController`:
 the JAX range imager (`emu_mjx.sensors.sense`) instead of the numpy one, the same world
 model, feature extractor (`cloning.core.features.step`), tree evaluator
 (`cloning.core.tree.proba_from_arrays`) and stuck rule (`cloning.core.stuck`) with `xp = jax.numpy`, and
 `MjxBackend.action_fn` for the atomic action. Per-run physics noise is drawn from the
-same keys as `run_episodes` (so Always Forward gives identical episodes in both); the
+same keys as `run_episodes` (so Always Forward and Default MDP give the same episodes in
+both, up to the rounding of two compiled programs, which a hard contact can amplify); the
 sensor noise comes from JAX keys, so a tree's episodes follow the same distribution as
 the numpy path's but not the same draws.
 
@@ -32,11 +39,14 @@ import json
 
 import numpy as np
 
+from cloning.evaluate.cloned import ClonedController
+from cloning.evaluate.controllers import AlwaysForward
 from cloning.evaluate.harness import EpisodeConfig, EpisodeOutcome, EpisodeResults, _keys
 from emu_mjx.compiled import CompiledCache
 from emu_mjx.sim import padded_batch
+from search.default_mdp import DefaultMDP, plan_actions
 
-__all__ = ["TreePolicy", "CompiledEpisodes", "run_episodes_jax", "size_class"]
+__all__ = ["TreePolicy", "MDPPolicy", "CompiledEpisodes", "policy_for", "run_episodes_jax", "size_class"]
 
 
 def size_class(tree) -> tuple[int, int]:
@@ -85,14 +95,46 @@ class TreePolicy:
 
 
 @dataclasses.dataclass(frozen=True)
+class MDPPolicy:
+    """The Default MDP baseline in the JAX loop: `search.default_mdp.plan_actions` with
+    jax.numpy on the simulator's pose after the previous action (as `run_episodes` gives
+    `DefaultMDP` in ``Observation.pose``) and the corridor; no sensing.
+
+    planner: the `DefaultMDP` whose settings (horizon, margin, heading_weight) the program
+    bakes in, and whose name the results carry.
+    """
+
+    planner: DefaultMDP = DefaultMDP()
+
+    @property
+    def name(self) -> str:
+        return self.planner.name
+
+
+def policy_for(controller) -> TreePolicy | MDPPolicy | None:
+    """The JAX-loop policy of a harness controller: a `ClonedController` (its package, name
+    and Robot Stuck override), `AlwaysForward` or `search.DefaultMDP`; None for a controller
+    that has none (the A* oracle, the human console, ...), which runs through `run_episodes`."""
+    if isinstance(controller, ClonedController):
+        return TreePolicy.from_package(controller.package_dir, controller.name, controller.stuck_override)
+    if isinstance(controller, AlwaysForward):
+        return TreePolicy(name=controller.name)
+    if isinstance(controller, DefaultMDP):
+        return MDPPolicy(controller)
+    return None
+
+
+@dataclasses.dataclass(frozen=True)
 class _Program:
     """The settings an episode program bakes in (its key in `CompiledEpisodes`).
 
-    tree: (nodes, depth, n_classes) of the padded tree, None for Always Forward.
-    extractor, stuck: the policy's feature vector and Robot Stuck rule (None for Always Forward).
+    tree: (nodes, depth, n_classes) of the padded tree, None for Always Forward and Default MDP.
+    extractor, stuck: the policy's feature vector and Robot Stuck rule (None without a tree).
     episode: the `EpisodeConfig` with seed 0 (the seed only enters through the keys).
     sensor_cell: m; sensors, features: `SensorParams`, `FeatureParams`.
     shapes: the shapes of the program's arguments (terrains, batch); dtype: JAX's float.
+    mdp: the Default MDP's settings (a `DefaultMDP` with its default name), None for the
+      tree policies.
     """
 
     tree: tuple[int, int, int] | None
@@ -104,6 +146,7 @@ class _Program:
     features: object
     shapes: tuple
     dtype: str
+    mdp: DefaultMDP | None = None
 
 
 class CompiledEpisodes:
@@ -141,7 +184,9 @@ def _episode_program(backend, s: _Program):
     """jit(vmap(episode)): episode(blocks, origin, hgrid, horigin, goal, corridor, x_end,
     qpos, qvel, keys (T, 2), sense_key, tree) -> (code (), poses (T, 3), actions (T,),
     plain (T,), active (T,)); plain: argmax of the tree's P(a|s), the action without the
-    Robot Stuck rule (-1 for Always Forward); actions and plain are -1 after the end.
+    Robot Stuck rule (-1 for Always Forward and Default MDP); actions and plain are -1
+    after the end. Default MDP plans from the pose of the cycle's start state, which is
+    the pose recorded after the previous action; it and Always Forward sense nothing.
     `tree` (`TreeArrays`, or None) is shared by all episodes; `blocks` is the episode's
     slice of `backend.action_terrains()` (its block grid, or its boxes or height field)."""
     import jax
@@ -162,7 +207,10 @@ def _episode_program(backend, s: _Program):
     one = backend.action_fn()
     W_ = cfg.stuck_window
 
-    def act(tree, ws, ss, qpos, hgrid, horigin, g, sense_key, t):
+    def act(tree, ws, ss, qpos, hgrid, horigin, g, corridor, sense_key, t):
+        if s.mdp is not None:
+            pose, _ = poses_from_qpos(qpos, jnp)
+            return plan_actions(pose[None], corridor[None], s.mdp, jnp)[0], jnp.int32(-1), ws, ss
         if s.tree is None:
             return jnp.int32(1), jnp.int32(-1), ws, ss
         R = quat_to_matrix(qpos[3:7], jnp)
@@ -183,7 +231,7 @@ def _episode_program(backend, s: _Program):
 
         def cycle(carry, t):
             qpos, qvel, ws, ss, hist, code = carry
-            a, plain, ws, ss = act(tree, ws, ss, qpos, hgrid, horigin, g, sense_key, t)
+            a, plain, ws, ss = act(tree, ws, ss, qpos, hgrid, horigin, g, corridor, sense_key, t)
             noise = scale_run_noise(run_noise_uniforms(keys[t]), physics, jnp)
             q1, v1, _ = one(blocks, origin, qpos, qvel, speeds[a] * noise[1:3], noise[0])
             pose, _ = poses_from_qpos(q1, jnp)
@@ -236,57 +284,67 @@ def _episode_inputs(backend, terrains, config: EpisodeConfig, sensor_cell: float
     return args, rest
 
 
-def _program_key(policy: TreePolicy, config: EpisodeConfig, sensor_cell: float, sp, fp, args) -> _Program:
+def _program_key(policy: TreePolicy | MDPPolicy, config: EpisodeConfig, sensor_cell: float, sp, fp,
+                 args) -> _Program:
     """The `_Program` of one `run_episodes_jax` call; checks the tree's feature count."""
     import jax
 
     from cloning.core import features as F
 
-    tree, extractor, stuck = None, None, None
-    if policy.tree is not None:
+    tree, extractor, stuck, mdp = None, None, None, None
+    if isinstance(policy, MDPPolicy):
+        p = policy.planner
+        mdp = DefaultMDP(int(p.horizon), float(p.margin), float(p.heading_weight))  # the name bakes in nothing
+    elif policy.tree is not None:
         spec = F.extractor(policy.extractor).spec(fp)
         if policy.tree.n_features != len(spec):
             raise ValueError(f"policy {policy.name!r}: the tree takes {policy.tree.n_features} features, "
                              f"the {policy.extractor} extractor gives {len(spec)}")
         tree, extractor, stuck = (*size_class(policy.tree), policy.tree.n_classes), policy.extractor, policy.stuck
     return _Program(tree, extractor, stuck, dataclasses.replace(config, seed=0), float(sensor_cell), sp, fp,
-                    tuple(tuple(a.shape) for a in jax.tree.leaves(args)), str(_float()))
+                    tuple(tuple(a.shape) for a in jax.tree.leaves(args)), str(_float()), mdp)
 
 
-def run_episodes_jax(policy: TreePolicy, backend, terrains, config: EpisodeConfig = EpisodeConfig(), *,
+def run_episodes_jax(policy: TreePolicy | MDPPolicy, backend, terrains, config: EpisodeConfig = EpisodeConfig(), *,
                      sensor_cell: float = 0.01, sensor_params=None, feature_params=None,
                      compiled: CompiledEpisodes | None = None, first_episode: int = 0) -> EpisodeResults:
     """One episode per terrain of `backend` (an `MjxBackend` built from `terrains`).
 
+    policy: a `TreePolicy` (a cloned tree, or Always Forward) or an `MDPPolicy`
+      (`policy_for` gives the one of a harness controller).
     compiled: the `CompiledEpisodes` of `backend`, shared by the calls that should reuse
       programs; None builds the program for this call alone.
     first_episode: these are episodes first_episode, first_episode + 1, ... of a larger run
       (their simulator and sensor keys are that run's; `run_episodes`' argument of the name).
     Returns the same `EpisodeResults` as `cloning.evaluate.harness.run_episodes`, with
     `plain_actions` (argmax of the tree's P(a|s), before the Robot Stuck penalty) for a
-    tree policy, None for Always Forward.
+    tree policy, None for Always Forward and Default MDP.
     """
     from cloning.core import features as F
     from emu_mjx.sensors import SensorParams
 
+    if not isinstance(policy, (TreePolicy, MDPPolicy)):
+        raise TypeError(f"policy: expected a TreePolicy or an MDPPolicy (see policy_for), got {policy!r}")
+    has_tree = isinstance(policy, TreePolicy) and policy.tree is not None
+    settings = policy.feature_settings if isinstance(policy, TreePolicy) else None
     compiled = CompiledEpisodes(backend, max_size=1) if compiled is None else compiled
     if compiled.backend is not backend:
         raise ValueError("compiled: the CompiledEpisodes of another backend")
     sp = sensor_params or SensorParams()
     fp = feature_params or F.FeatureParams()
-    if policy.feature_settings is not None and json.loads(json.dumps(F._settings(fp))) != policy.feature_settings:
+    if settings is not None and json.loads(json.dumps(F._settings(fp))) != settings:
         raise ValueError(f"feature_params: the policy {policy.name!r} was trained with other feature settings; "
                          "pass the matching FeatureParams")
     if not (isinstance(first_episode, (int, np.integer)) and first_episode >= 0):
         raise ValueError(f"first_episode: expected an integer >= 0, got {first_episode!r}")
     args, rest = _episode_inputs(backend, terrains, config, sensor_cell, int(first_episode))
     run = compiled.program(_program_key(policy, config, sensor_cell, sp, fp, args))
-    code, poses, actions, plain, active = run(*args, policy.tree_arrays())
+    code, poses, actions, plain, active = run(*args, policy.tree_arrays() if has_tree else None)
     # an episode still going after the last cycle spent the step budget
     outcome = np.array([EpisodeOutcome(int(c) or EpisodeOutcome.BUDGET).label for c in np.asarray(code)])
     steps = np.asarray(active).sum(1).astype(np.int32)
     all_poses = np.concatenate([rest.pose[:, None], np.asarray(poses, np.float64)], 1)
-    plain = None if policy.tree is None else np.asarray(plain, np.int32)
+    plain = np.asarray(plain, np.int32) if has_tree else None
     return EpisodeResults(policy.name, outcome, steps, all_poses, np.asarray(actions, np.int32), plain)
 
 

@@ -1,6 +1,7 @@
 """Evaluation with the controller inside the JAX loop (cloning.evaluate.episodes_jax) against the
-Python harness (cloning.evaluate.harness.run_episodes) on the same MJX backend; trees of one
-size class in one compiled program, with the numbers of the unpadded tree."""
+Python harness (cloning.evaluate.harness.run_episodes) on the same MJX backend: Always Forward
+and Default MDP give the harness's episodes; trees of one size class in one compiled program,
+with the numbers of the unpadded tree."""
 
 import dataclasses
 
@@ -10,9 +11,17 @@ import pytest
 from cloning.core.tree import Tree, predict_proba, proba_from_arrays, tree_arrays, weights_from_arrays
 from cloning.evaluate import episodes_jax
 from cloning.evaluate.controllers import AlwaysForward
-from cloning.evaluate.episodes_jax import CompiledEpisodes, TreePolicy, run_episodes_jax, size_class
+from cloning.evaluate.episodes_jax import (
+    CompiledEpisodes,
+    MDPPolicy,
+    TreePolicy,
+    policy_for,
+    run_episodes_jax,
+    size_class,
+)
 from cloning.evaluate.harness import EpisodeConfig, run_episodes
 from emu_mjx import TerrainSpec, build_terrain, flat_spec, make_backend
+from search.default_mdp import DefaultMDP
 
 
 @pytest.fixture(scope="module")
@@ -37,9 +46,47 @@ def test_always_forward_matches_the_python_harness(setup):
     assert np.nanmax(np.abs(a.poses - b.poses)) < 0.01
 
 
+def test_default_mdp_matches_the_python_harness(setup):
+    """The planner on the simulator's pose after each action, in both paths: its own
+    settings (straight on, here) and settings that reward heading away from +x (turns and
+    spins that follow the pose: forward-left first, then the yaw decides), on episodes 0-1
+    and (turning) 3-4; each settings one program whatever the planner's name. (Episode 4
+    with the planner's own settings is Always Forward's, whose wall contact parts the two
+    paths by 5 cm before the flip: the two compiled programs' rounding, amplified.)"""
+    terrains, be = setup
+    cfg = EpisodeConfig(step_budget=12, stuck_window=6, seed=2)
+    compiled = CompiledEpisodes(be)
+    turning = DefaultMDP(heading_weight=-0.18, name="Default MDP, heading away rewarded")
+    for planner, first in ((DefaultMDP(), 0), (turning, 0), (turning, 3)):
+        policy = policy_for(planner)
+        assert policy == MDPPolicy(planner) and policy.name == planner.name
+        a = run_episodes(planner, be, np.arange(2), cfg, first_episode=first)
+        b = run_episodes_jax(policy, be, terrains, cfg, compiled=compiled, first_episode=first)
+        assert b.controller == planner.name and a.plain_actions is None and b.plain_actions is None
+        assert list(a.outcome) == list(b.outcome)
+        np.testing.assert_array_equal(a.steps, b.steps)
+        np.testing.assert_array_equal(a.actions, b.actions)
+        np.testing.assert_array_equal(np.isnan(a.poses), np.isnan(b.poses))
+        assert np.nanmax(np.abs(a.poses - b.poses)) < 0.01
+        assert planner is turning or set(a.actions[a.actions >= 0].tolist()) == {1}
+    assert compiled.compilations == 2
+    assert set(a.actions[a.actions >= 0].tolist()) >= {0, 1, 3, 7}  # the turning planner turns, spins, reverses
+    renamed = run_episodes_jax(policy_for(DefaultMDP(name="MDP")), be, terrains, cfg, compiled=compiled)
+    assert compiled.compilations == 2 and renamed.controller == "MDP"
+
+
+def test_policy_for_maps_the_harness_controllers():
+    assert policy_for(AlwaysForward()) == TreePolicy() and policy_for(AlwaysForward(name="AF")).name == "AF"
+    assert policy_for(DefaultMDP(horizon=2)) == MDPPolicy(DefaultMDP(horizon=2))
+    assert policy_for(object()) is None  # no JAX policy: the harness runs it
+    with pytest.raises(TypeError, match="policy_for"):
+        run_episodes_jax(DefaultMDP(), None, [])
+
+
 def test_a_cloned_tree_runs_inside_the_loop(setup, tmp_path):
     from cloning.core.features import planes_deviations_spec
     from cloning.deploy.export import export_controller
+    from cloning.evaluate.cloned import ClonedController
     from cloning.learn.learners import fit_learner
 
     terrains, be = setup
@@ -50,6 +97,9 @@ def test_a_cloned_tree_runs_inside_the_loop(setup, tmp_path):
     y = np.where(np.nan_to_num(X[:, 0]) > 0, 1, 3)  # forward or spin left
     pkg = export_controller(fit_learner("j48", X, y), str(tmp_path / "pkg"), extractor="planes_deviations")
     policy = TreePolicy.from_package(pkg)
+    from_controller = policy_for(ClonedController(pkg, "tree", stuck_override=(("pf", 0.5),)))
+    assert from_controller.name == "tree" and from_controller.tree.n_nodes == policy.tree.n_nodes
+    assert from_controller.stuck.pf == 0.5
     res = run_episodes_jax(policy, be, terrains, EpisodeConfig(step_budget=2, seed=1))
     assert res.n == 2 and set(res.outcome) <= {"goal", "flipped", "stuck", "left_corridor", "budget"}
     acted = res.actions[res.actions >= 0]
