@@ -69,7 +69,8 @@ class DaggerConfig:
       weighting: "none" or "viper" (examples weighted by the label's cost-to-go gap).
       label_footprint: sensing-footprint window (m) for DAgger rows, or None (keep all).
       seed: seed of the label searches, the beta draws and the iterations' episodes.
-      pool: label searches in flight at once (None: 16 native, 1024 MJX).
+      pool: label searches in flight at once (None: 16 native; on MJX 1024 with the beta mixture, else
+        every visited state of the iteration in one batch).
     """
 
     iterations: int = 0
@@ -237,33 +238,64 @@ def _label(backend, ctrl, ids, ep, cyc, qpos, qvel, pose, seed: int, search_conf
 def collect_iteration(run: _Run, package_dir: str, specs, ids, iteration: int, dc: DaggerConfig,
                       search_config) -> DaggerIteration:
     """Steps 1-3 of the module docstring for one iteration: the controller in `package_dir`
-    drives the terrains `specs` (training-family ids `ids`), its visited states labelled."""
-    from cloning.evaluate.cloned import ClonedController, make_sensor
-    from cloning.evaluate.harness import EpisodeConfig, run_episodes
-    from cloning.learn.dataset import frame_rng
+    drives the terrains `specs` (training-family ids `ids`), its visited states labelled.
+    On MJX without the beta mixture the episodes run inside the JAX episode loop, sensing
+    with the JAX replay's keys (`cloning.learn.dataset.frame_base_keys`), and the states
+    are labelled in one batch of searches as large as the states; otherwise (the mixture
+    needs the instructor inside the control cycle, or the native backend) through the
+    harness with the numpy replay's noise (`frame_rng`)."""
+    from cloning.evaluate.cloned import ClonedController
     from emu_mjx import build_terrain, make_backend
 
     cfg = run.cfg
     terrains = [build_terrain(s) for s in specs]
     backend = make_backend(cfg.backend, terrains)
-    seed = dc.seed * 1000 + iteration
-    dseed, ids = run.dataset_config().seed, np.asarray(ids, np.int64)
-    sense = make_sensor(terrains, cell=cfg.sensor_cell, rng=lambda b, t: frame_rng(dseed, ids[b], seed, t))
-    pool = dc.pool or (1024 if cfg.backend == "mjx" else 16)
+    seed, ids = dc.seed * 1000 + iteration, np.asarray(ids, np.int64)
     clone = ClonedController(package_dir, f"DAgger {iteration - 1}")
     beta = dc.beta_at(iteration)
-    ctrl = clone if beta == 0 else _Mixed(clone, backend, ids, search_config, seed, beta, pool)
-    res = run_episodes(ctrl, backend, np.arange(len(terrains)), EpisodeConfig(step_budget=cfg.step_budget, seed=seed),
-                       sense=sense, progress=run.progress, record_states=True)
+    if cfg.backend == "mjx" and beta == 0:
+        res, dcfg = _drive_jax(run, clone, backend, terrains, ids, seed), run.dataset_config()
+        ctrl, pool = clone, dc.pool or max(int(res.steps.sum()), 1)
+    else:
+        pool = dc.pool or (1024 if cfg.backend == "mjx" else 16)
+        ctrl = clone if beta == 0 else _Mixed(clone, backend, ids, search_config, seed, beta, pool)
+        res, dcfg = _drive_harness(run, ctrl, backend, terrains, ids, seed)
     ep, cyc = _visited(res)
     qpos, qvel, pose = res.qpos[ep, cyc], res.qvel[ep, cyc], res.poses[ep, cyc]
     labels = _label(backend, ctrl, ids, ep, cyc, qpos, qvel, pose, seed, search_config, pool, run.progress,
                     run.scale, specs, cfg.backend)
-    # the harness's frames draw the numpy replay's noise (frame_rng): replayed with it
-    table = _rows(run, specs, ids, ep, cyc, res, labels, iteration, seed,
-                  dataclasses.replace(run.dataset_config(), backend="numpy"))
+    table = _rows(run, specs, ids, ep, cyc, res, labels, iteration, seed, dcfg)
     return DaggerIteration(ids[ep], cyc, qpos, qvel, pose, res.actions[ep, cyc].astype(np.int32), labels,
                            np.asarray(res.outcome, str), table)
+
+
+def _drive_jax(run: _Run, clone, backend, terrains, ids, seed: int):
+    """The clone's episodes inside the JAX loop, every cycle's state recorded; its frames
+    are those the JAX replay (`run.dataset_config()`) fuses for these episodes."""
+    from cloning.evaluate.episodes_jax import TreePolicy, run_episodes_jax
+    from cloning.evaluate.harness import EpisodeConfig
+    from cloning.learn.dataset import frame_base_keys
+
+    cfg = run.cfg
+    keys = frame_base_keys(run.dataset_config().seed, ids, np.full(len(ids), seed))
+    return run_episodes_jax(TreePolicy.from_package(clone.package_dir, clone.name), backend, terrains,
+                            EpisodeConfig(step_budget=cfg.step_budget, seed=seed), sensor_cell=cfg.sensor_cell,
+                            record_states=True, sense_keys=keys)
+
+
+def _drive_harness(run: _Run, ctrl, backend, terrains, ids, seed: int):
+    """(the controller's episodes through the Python harness, every cycle's state recorded,
+    with frames of the numpy replay's noise; the `DatasetConfig` that replays them)."""
+    from cloning.evaluate.cloned import make_sensor
+    from cloning.evaluate.harness import EpisodeConfig, run_episodes
+    from cloning.learn.dataset import frame_rng
+
+    cfg = run.cfg
+    dcfg = dataclasses.replace(run.dataset_config(), backend="numpy")
+    sense = make_sensor(terrains, cell=cfg.sensor_cell, rng=lambda b, t: frame_rng(dcfg.seed, ids[b], seed, t))
+    res = run_episodes(ctrl, backend, np.arange(len(terrains)), EpisodeConfig(step_budget=cfg.step_budget, seed=seed),
+                       sense=sense, progress=run.progress, record_states=True)
+    return res, dcfg
 
 
 def _save_iteration(path: str, it: DaggerIteration) -> None:

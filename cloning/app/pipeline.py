@@ -202,12 +202,14 @@ class PipelineConfig:
     @staticmethod
     def full() -> "PipelineConfig":
         """The paper's sizes: 500 held-out episodes per controller, many training terrains;
-        each shipped tree's Robot Stuck pf chosen on 150 validation terrains."""
+        each shipped tree's Robot Stuck pf chosen on 150 validation terrains; DAgger 3 x 100
+        terrains without the beta mixture (beta 0 from iteration 1: the clone drives inside
+        the JAX episode loop, docs/decisions.md "Every stage on the device")."""
         return PipelineConfig(train_terrains=400, eval_episodes=500, select_episodes=100,
                               select_fractions=(0.1, 0.25, 0.5, 1.0), backend="mjx", step_budget=60,
                               max_expansions=4000, heuristic_weight=2.0, batch_nodes=2,
                               instruct_pool=1024, sensor_cell=0.005, recordings=3,
-                              oracle_episodes=100, dagger_iterations=3, dagger_terrains=100,
+                              oracle_episodes=100, dagger_iterations=3, dagger_terrains=100, dagger_beta=(),
                               stuck_pf_choices=(1.0, 0.5, 0.3, 0.2, 0.1))
 
     @staticmethod
@@ -470,56 +472,78 @@ def _clone(fit: _Fit, extractor: str, stuck: bool, package: str, label: str, pro
                   stuck)
 
 
-def _episodes(c, backend, terrains, ec, sense, cfg: PipelineConfig, progress: bool, compiled, scale=None):
-    """One controller's episodes. On MJX, cloned controllers and Always Forward run with
-    the controller inside the JAX loop (`cloning.evaluate.episodes_jax`, its programs from
-    `compiled`, the `CompiledEpisodes` of `backend`); on the native backend, and for
-    Default MDP, through the Python harness with the exported package's runtime; on the
-    native backend on the workers of `scale` where given (`cloning.evaluate.sharded`: the
-    same results; not the A* oracle, which plans in this process's backend)."""
-    from cloning.evaluate.cloned import ClonedController
-    from cloning.evaluate.controllers import AlwaysForward
-    from cloning.evaluate.episodes_jax import TreePolicy, run_episodes_jax
+def episodes_of(controllers, backend, terrains, ec, sense, cfg: PipelineConfig, progress: bool, compiled,
+                scale=None) -> list:
+    """Each controller's episodes on `terrains` (`EpisodeResults`, in the controllers'
+    order). On MJX every controller with a JAX policy (`episodes_jax.policy_for`: the cloned
+    trees, Always Forward, Default MDP) runs inside the JAX episode loop, all of them in
+    one batch (`run_policies_jax`: the trees share one compiled program, their programs
+    from `compiled`, the `CompiledEpisodes` of `backend`); the others (the A* oracle) and
+    every controller on the native backend run through the Python harness with the
+    exported package's runtime, on the workers of `scale` where given
+    (`cloning.evaluate.sharded`: the same results; not the oracle, which plans in this
+    process's backend)."""
+    from cloning.evaluate.episodes_jax import policy_for, run_policies_jax
     from cloning.evaluate.harness import run_episodes
 
-    if cfg.backend == "mjx" and isinstance(c, (ClonedController, AlwaysForward)):
-        policy = TreePolicy.from_package(c.package_dir, c.name, c.stuck_override) if isinstance(c, ClonedController) else TreePolicy()
-        return run_episodes_jax(policy, backend, terrains, ec, sensor_cell=cfg.sensor_cell, compiled=compiled)
-    if scale is not None and cfg.backend == "native" and not hasattr(c, "backend"):
-        from cloning.evaluate.sharded import run_episodes_sharded
+    controllers = list(controllers)
+    policies = [policy_for(c) if cfg.backend == "mjx" else None for c in controllers]
+    jax_at = [i for i, p in enumerate(policies) if p is not None]
+    out = [None] * len(controllers)
+    if jax_at:
+        results = run_policies_jax([policies[i] for i in jax_at], backend, terrains, ec, sensor_cell=cfg.sensor_cell,
+                                   compiled=compiled)
+        for i, r in zip(jax_at, results):
+            out[i] = r
+    for i, c in enumerate(controllers):
+        if out[i] is not None:
+            continue
+        if scale is not None and cfg.backend == "native" and not hasattr(c, "backend"):
+            from cloning.evaluate.sharded import run_episodes_sharded
 
-        return run_episodes_sharded(c, terrains, ec, scale=scale, backend=cfg.backend, sensor_cell=cfg.sensor_cell,
-                                    sensor_seed=ec.seed, progress=progress)
-    return run_episodes(c, backend, np.arange(len(terrains)), ec, sense=sense, progress=progress)
+            out[i] = run_episodes_sharded(c, terrains, ec, scale=scale, backend=cfg.backend,
+                                          sensor_cell=cfg.sensor_cell, sensor_seed=ec.seed, progress=progress)
+        else:
+            out[i] = run_episodes(c, backend, np.arange(len(terrains)), ec, sense=sense, progress=progress)
+    return out
 
 
 def _evaluate(run: _Run, tag: str, controllers, backend, terrains, seed: int, progress: bool, compiled) -> dict:
     """Stage evaluate, per controller: name -> `EpisodeResults` on `terrains` (one episode
     each, noise and episode seed `seed`). A controller whose episodes were finished before
     (same identity, episode settings, terrains, backend and sensor cell) is read back from
-    ``eval/<tag>/`` instead of run again. compiled: the `episodes_jax.CompiledEpisodes` of
-    `backend`, shared by every evaluation on it (trees of one size class, one program)."""
+    ``eval/<tag>/`` instead of run again; the others run together (`episodes_of`: on MJX in
+    one batch of the JAX episode loop). compiled: the `episodes_jax.CompiledEpisodes` of
+    `backend`, shared by every evaluation on it."""
     from cloning.evaluate.cloned import make_sensor
     from cloning.evaluate.harness import EpisodeConfig
 
     cfg = run.cfg
     sense = make_sensor(terrains, cell=cfg.sensor_cell, seed=seed)
     ec = EpisodeConfig(step_budget=cfg.step_budget, seed=seed)
-    out = {}
+    out, todo = {}, []
     for c in controllers:
-        t0 = time.perf_counter()
         inputs = {"controller": _controller_identity(c), "episodes": dataclasses.asdict(ec),
                   "terrains": [t.spec.to_json() for t in terrains], "backend": cfg.backend,
                   "sensor_cell": cfg.sensor_cell}
+        key, fingerprint = f"episodes/{tag}/{c.name}", _fingerprint(inputs)
         path = os.path.join(run.out_dir, "eval", tag, _fingerprint(c.name)[:16] + ".npz")
-        r, reused = run.stages.reuse(f"episodes/{tag}/{c.name}", inputs, path,
-                                     lambda c=c: _episodes(c, backend, terrains, ec, sense, cfg, progress, compiled,
-                                                           run.scale),
-                                     _save_results, _load_results)
+        if run.stages.finished(key, fingerprint, path):
+            out[c.name] = _load_results(path)
+        else:
+            todo.append((c, key, fingerprint, path))
+    t0 = time.perf_counter()
+    for (c, key, fingerprint, path), r in zip(todo, episodes_of([t[0] for t in todo], backend, terrains, ec, sense,
+                                                                 cfg, progress, compiled, run.scale)):
+        _save_results(path, r)
+        run.stages.mark(key, fingerprint)
         out[c.name] = r
-        took = "finished before" if reused else runlog.seconds(time.perf_counter() - t0)
+    took = runlog.seconds(time.perf_counter() - t0) + (f" for {len(todo)} controllers together" if len(todo) > 1 else "")
+    ran = {t[0].name for t in todo}
+    for c in controllers:
+        r = out[c.name]
         _log(f"  {c.name}: {runlog.rate(r.successes, r.n)} reached the goal; {runlog.outcomes(r.breakdown())} "
-             f"({took})", run)
+             f"({took if c.name in ran else 'finished before'})", run)
     return out
 
 
@@ -625,18 +649,19 @@ def _select(run: _Run, examples: _Examples) -> tuple[dict, dict]:
     backend = make_backend(cfg.backend, terrains) if terrains else None
     compiled = CompiledEpisodes(backend) if backend is not None else None
     fractions, selection = {}, {}
+    candidates = {(ex, frac): _clone(_fit(examples, ex, frac, cfg.laplace), ex, True,
+                                     os.path.join(run.models_dir, f"{ex}-{frac:g}"), f"{F.EXTRACTORS[ex].label} ({frac:g})",
+                                     {"train_seed": cfg.train_seed, "fraction": frac}, cfg)
+                  for ex in cfg.extractors for frac in (cfg.select_fractions if backend is not None else (1.0,))}
+    results = _evaluate(run, "selection", [c.controller for c in candidates.values()], backend, terrains,
+                        cfg.select_seed, run.progress, compiled) if backend is not None else {}
     for ex in cfg.extractors:
         curve, shown = [], []
-        for frac in (cfg.select_fractions if backend is not None else (1.0,)):
-            c = _clone(_fit(examples, ex, frac, cfg.laplace), ex, True,
-                       os.path.join(run.models_dir, f"{ex}-{frac:g}"), f"{F.EXTRACTORS[ex].label} ({frac:g})",
-                       {"train_seed": cfg.train_seed, "fraction": frac}, cfg)
-            rate, res = None, None
-            if backend is not None:
-                r = _evaluate(run, "selection", [c.controller], backend, terrains, cfg.select_seed, run.progress,
-                              compiled)
-                res = r[c.controller.name]
-                rate = res.successes / max(res.n, 1)
+        for (e, frac), c in candidates.items():
+            if e != ex:
+                continue
+            res = results.get(c.controller.name)
+            rate = None if res is None else res.successes / max(res.n, 1)
             shown.append(f"{runlog.count(c.examples)} examples -> "
                          + (runlog.rate(res.successes, res.n) if res is not None else "not evaluated"))
             curve.append({"fraction": frac, "examples": c.examples, "success_rate": rate,
@@ -725,7 +750,7 @@ def _dagger(run: _Run, training: list[_TrainingSet], fits: dict, clones: list[_C
     dc = cfg.dagger_config()
     _log(f"4b DAgger: {dc.iterations} iteration{'s' if dc.iterations > 1 else ''} x {runlog.count(dc.terrains)} "
          f"fresh terrains per tree (beta "
-         f"{', '.join(f'{b:g}' for b in dc.beta)}, weighting {dc.weighting})", run)
+         f"{', '.join(f'{b:g}' for b in dc.beta) or '0'}, weighting {dc.weighting})", run)
     terrains = [build_terrain(s) for s in run.select_specs]
     backend = make_backend(cfg.backend, terrains) if terrains else None
     compiled = CompiledEpisodes(backend) if backend is not None else None

@@ -154,8 +154,9 @@ def drive_settings(packages: dict[str, str], specs, cfg, sc: StuckSweepConfig, p
     with every rule setting of ``sc`` (`_settings_grid` of its own memory settings) for one
     episode on each validation terrain of ``specs`` (TerrainSpecs), with the episode
     settings, sensor and backend of the pipeline configuration ``cfg`` and its training
-    seed."""
-    from cloning.app.pipeline import _episodes
+    seed. Every (tree, setting) runs in one `episodes_of` call (on MJX one batch of the
+    JAX episode loop); "seconds" is that call's wall time over the number of rows."""
+    from cloning.app.pipeline import episodes_of
     from cloning.evaluate.cloned import ClonedController, load_runtime, make_sensor
     from cloning.evaluate.episodes_jax import CompiledEpisodes
     from cloning.evaluate.harness import EpisodeConfig
@@ -167,20 +168,23 @@ def drive_settings(packages: dict[str, str], specs, cfg, sc: StuckSweepConfig, p
     compiled = CompiledEpisodes(backend) if cfg.backend == "mjx" else None
     ec = EpisodeConfig(step_budget=cfg.step_budget, seed=cfg.train_seed)
     sense = make_sensor(terrains, cell=cfg.sensor_cell, seed=cfg.train_seed)
-    rows = []
+    runs = []  # (tree, setting, controller): every setting of every tree, driven together
     for tree, pkg in packages.items():
         own = load_runtime(pkg).load_model_file(os.path.join(pkg, "emu_controller", "model.json"))["stuck"]
-        for setting in _settings_grid(sc, own):
-            t0 = time.perf_counter()
-            c = ClonedController(pkg, f"{tree} / Robot Stuck / {_label(setting)}",
-                                 stuck_override=tuple(setting.items()))
-            r = _episodes(c, backend, terrains, ec, sense, cfg, progress, compiled, scale)
-            ch = rule_changes(r)
-            rows.append({"tree": tree, **setting, "n": r.n, "successes": r.successes,
-                         "outcomes": r.breakdown(), "decisions": None if ch is None else ch[0],
-                         "changed": None if ch is None else ch[1], "seconds": round(time.perf_counter() - t0, 1)})
-            print(f"[emu] {tree}, {_label(setting)}: {runlog.rate(r.successes, r.n)} reached the goal; "
-                  f"{runlog.outcomes(r.breakdown())}", flush=True)
+        runs += [(tree, setting, ClonedController(pkg, f"{tree} / Robot Stuck / {_label(setting)}",
+                                                  stuck_override=tuple(setting.items())))
+                 for setting in _settings_grid(sc, own)]
+    t0 = time.perf_counter()
+    results = episodes_of([c for _, _, c in runs], backend, terrains, ec, sense, cfg, progress, compiled, scale)
+    seconds = round((time.perf_counter() - t0) / max(len(runs), 1), 1)
+    rows = []
+    for (tree, setting, _c), r in zip(runs, results):
+        ch = rule_changes(r)
+        rows.append({"tree": tree, **setting, "n": r.n, "successes": r.successes,
+                     "outcomes": r.breakdown(), "decisions": None if ch is None else ch[0],
+                     "changed": None if ch is None else ch[1], "seconds": seconds})
+        print(f"[emu] {tree}, {_label(setting)}: {runlog.rate(r.successes, r.n)} reached the goal; "
+              f"{runlog.outcomes(r.breakdown())}", flush=True)
     return rows
 
 

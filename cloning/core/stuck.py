@@ -119,7 +119,7 @@ def _match(state: StuckState, pose, params: StuckParams, xp):
     d = state.pos[:, :2] - pose[None, :2]
     dxy = xp.sqrt(xp.sum(d * d, axis=1))
     dyaw = xp.abs(wrap_angle(state.pos[:, 2] - pose[2]))
-    ok = state.used & (dxy <= params.radius) & (dyaw <= np.deg2rad(params.heading_tol_deg))
+    ok = state.used & (dxy <= params.radius) & (dyaw <= xp.deg2rad(params.heading_tol_deg))
     ok = ok & xp.all(xp.isfinite(pose))
     k = xp.argmin(xp.where(ok, dxy, np.inf))
     return k, xp.any(ok)

@@ -23,19 +23,25 @@ flipped; left the corridor; stuck = under `stuck_distance` of progress over the 
 `stuck_window` cycles; else the step budget. A tree policy's episodes also record the
 action without the Robot Stuck rule (argmax P(a|s)) as `EpisodeResults.plain_actions`.
 
-Compiled programs: a tree enters the program as arguments, its `cloning.core.tree.TreeArrays`
-padded to its size class (`size_class`: node count and depth, each rounded up to a power
-of two), so every tree of one size class runs in one compiled program. A
-`CompiledEpisodes` holds the programs of one backend, keyed by the settings they bake in
-(frozen dataclasses compared by value, and array shapes), the most recently used
-`max_size` of them; whoever owns the backend creates one and passes it to every
-`run_episodes_jax` call that should share programs.
+Batches and compiled programs: `run_policies_jax` runs many policies on the same terrains
+in one batch (P policies x N terrains episodes, in calls of at most ``max_batch``). Trees
+enter the program as per-episode arguments: their `cloning.core.tree.TreeArrays` padded
+to the largest `size_class` among them (node count and depth, each rounded up to a power
+of two), reading one feature vector [Block Patterns, Planes and Deviations] at their
+extractor's offset, with the Robot Stuck rule's on/off, pf, radius and heading tolerance
+as arguments too; so the cloned trees of a report, with and without the rule and at every
+pf of a sweep, run in one compiled program, and each policy's episodes are those it runs
+alone (the same keys). A `CompiledEpisodes` holds the programs of one backend, keyed by
+the settings they bake in (frozen dataclasses compared by value, and array shapes), the
+most recently used `max_size` of them; whoever owns the backend creates one and passes
+it to every call that should share programs.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+from typing import NamedTuple
 
 import numpy as np
 
@@ -46,7 +52,8 @@ from emu_mjx.compiled import CompiledCache
 from emu_mjx.sim import padded_batch
 from search.default_mdp import DefaultMDP, plan_actions
 
-__all__ = ["TreePolicy", "MDPPolicy", "CompiledEpisodes", "policy_for", "run_episodes_jax", "size_class"]
+__all__ = ["TreePolicy", "MDPPolicy", "CompiledEpisodes", "policy_for", "run_policies_jax", "run_episodes_jax",
+           "size_class"]
 
 
 def size_class(tree) -> tuple[int, int]:
@@ -128,18 +135,21 @@ def policy_for(controller) -> TreePolicy | MDPPolicy | None:
 class _Program:
     """The settings an episode program bakes in (its key in `CompiledEpisodes`).
 
-    tree: (nodes, depth, n_classes) of the padded tree, None for Always Forward and Default MDP.
-    extractor, stuck: the policy's feature vector and Robot Stuck rule (None without a tree).
+    kind: "tree" (cloned trees), "forward" (Always Forward) or "mdp" (Default MDP).
+    tree: (nodes, depth, n_classes) every tree of the batch is padded to; None without trees.
+    capacity: the Robot Stuck memory (positions; 1 without trees). The rule's pf, radius
+      and heading tolerance are per-episode arguments.
+    record_states: the program also returns every cycle's rest state.
     episode: the `EpisodeConfig` with seed 0 (the seed only enters through the keys).
     sensor_cell: m; sensors, features: `SensorParams`, `FeatureParams`.
-    shapes: the shapes of the program's arguments (terrains, batch); dtype: JAX's float.
-    mdp: the Default MDP's settings (a `DefaultMDP` with its default name), None for the
-      tree policies.
+    shapes: the shapes of one call's per-episode arguments; dtype: JAX's float.
+    mdp: the Default MDP's settings (a `DefaultMDP` with its default name), None otherwise.
     """
 
+    kind: str
     tree: tuple[int, int, int] | None
-    extractor: str | None
-    stuck: object
+    capacity: int
+    record_states: bool
     episode: EpisodeConfig
     sensor_cell: float
     sensors: object
@@ -149,11 +159,21 @@ class _Program:
     mdp: DefaultMDP | None = None
 
 
+class _Rule(NamedTuple):
+    """A Robot Stuck rule's settings as traced arrays (`cloning.core.stuck.stuck_act` reads
+    these fields of a `StuckParams`); on: () bool, off = the tree's first-maximum action."""
+
+    on: object
+    pf: object
+    radius: object
+    heading_tol_deg: object
+
+
 class CompiledEpisodes:
     """The compiled episode programs of one MJX backend, the `max_size` most recently used.
 
     `compilations` counts the programs built; each compiles once (its argument shapes are
-    part of its key). Share one object between the `run_episodes_jax` calls on `backend`.
+    part of its key). Share one object between the `run_policies_jax` calls on `backend`.
     """
 
     def __init__(self, backend, max_size: int = 8):
@@ -180,58 +200,74 @@ class CompiledEpisodes:
         return self._programs.get(key, lambda k: _episode_program(self.backend, k))
 
 
-def _episode_program(backend, s: _Program):
-    """jit(vmap(episode)): episode(blocks, origin, hgrid, horigin, goal, corridor, x_end,
-    qpos, qvel, keys (T, 2), sense_key, tree) -> (code (), poses (T, 3), actions (T,),
-    plain (T,), active (T,)); plain: argmax of the tree's P(a|s), the action without the
-    Robot Stuck rule (-1 for Always Forward and Default MDP); actions and plain are -1
-    after the end. Default MDP plans from the pose of the cycle's start state, which is
-    the pose recorded after the previous action; it and Always Forward sense nothing.
-    `tree` (`TreeArrays`, or None) is shared by all episodes; `blocks` is the episode's
-    slice of `backend.action_terrains()` (its block grid, or its boxes or height field)."""
+def _policy_act(s: _Program, cam):
+    """act(policy, ws, ss, qpos, hgrid, horigin, g, corridor, sense_key, t) -> (action, plain,
+    ws, ss) of one episode's policy at cycle t; `policy` is (TreeArrays, feature offset,
+    `_Rule`) for trees, None for the baselines. A tree reads [Block Patterns, Planes and
+    Deviations] at its features' offset (0 or 484), so trees of both extractors share one
+    program; plain is the tree's first-maximum action, the action without the rule (-1
+    for the baselines). Default MDP plans from the pose of the cycle's start state, which
+    is the pose recorded after the previous action; it and Always Forward sense nothing."""
     import jax
     import jax.numpy as jnp
 
     from cloning.core import features as F
     from cloning.core import stuck as ST
     from cloning.core import tree as T
+    from emu_mjx.scene import quat_to_matrix
+    from emu_mjx.sensors import sense
+    from emu_mjx.sim import poses_from_qpos
+
+    def act(policy, ws, ss, qpos, hgrid, horigin, g, corridor, sense_key, t):
+        if s.kind == "mdp":
+            pose, _ = poses_from_qpos(qpos, jnp)
+            return plan_actions(pose[None], corridor[None], s.mdp, jnp)[0], jnp.int32(-1), ws, ss
+        if s.kind == "forward":
+            return jnp.int32(1), jnp.int32(-1), ws, ss
+        tree, rule = policy
+        R = quat_to_matrix(qpos[3:7], jnp)
+        frame = sense(jax.random.fold_in(sense_key, t), hgrid, s.sensor_cell, horigin, qpos[:3], R, g, s.sensors)
+        ws, _, bp, pd = F.step(ws, frame, cam, s.features, jnp)
+        x = jnp.concatenate([bp, pd])[None].astype(jnp.float32)
+        proba = T.proba_from_arrays(tree, x, s.tree[1], jnp)[0]
+        plain = jnp.argmax(proba)  # first maximum: the action without the rule
+        a, _, ss1 = ST.stuck_act(ss, frame.pose, proba, jnp, rule)
+        ss = jax.tree.map(lambda n, o: jnp.where(rule.on, n, o), ss1, ss)
+        return jnp.where(rule.on, a, plain), plain, ws, ss
+
+    return act
+
+
+def _episode_program(backend, s: _Program):
+    """jit(vmap(episode)): episode(blocks, origin, hgrid, horigin, goal, corridor, x_end,
+    qpos, qvel, keys (T, 2), sense_key, policy) -> (code (), poses (T, 3), actions (T,),
+    plain (T,), active (T,)[, qpos (T, 11), qvel (T, 10)]); actions and plain are -1 and
+    poses and states NaN after the end; `policy` is the episode's (`_policy_act`);
+    `blocks` is the episode's slice of `backend.action_terrains()` (its block grid, or its
+    boxes or height field)."""
+    import jax
+    import jax.numpy as jnp
+
+    from cloning.core import stuck as ST
     from cloning.core import world_model as W
     from emu_mjx.robot import ATOMIC_ACTIONS
-    from emu_mjx.scene import quat_to_matrix
-    from emu_mjx.sensors import camera_arrays, sense
+    from emu_mjx.sensors import camera_arrays
     from emu_mjx.sim import Outcome, classify_outcomes, poses_from_qpos, run_noise_uniforms, scale_run_noise
 
-    sp, fp, cfg, physics = s.sensors, s.features, s.episode, backend.physics
-    cam = W.Camera(*camera_arrays(sp))
+    cfg, physics = s.episode, backend.physics
+    act = _policy_act(s, W.Camera(*camera_arrays(s.sensors)))
     speeds = jnp.asarray(np.array([(a.left, a.right) for a in ATOMIC_ACTIONS]) * backend.robot.max_wheel_speed)
     one = backend.action_fn()
     W_ = cfg.stuck_window
 
-    def act(tree, ws, ss, qpos, hgrid, horigin, g, corridor, sense_key, t):
-        if s.mdp is not None:
-            pose, _ = poses_from_qpos(qpos, jnp)
-            return plan_actions(pose[None], corridor[None], s.mdp, jnp)[0], jnp.int32(-1), ws, ss
-        if s.tree is None:
-            return jnp.int32(1), jnp.int32(-1), ws, ss
-        R = quat_to_matrix(qpos[3:7], jnp)
-        frame = sense(jax.random.fold_in(sense_key, t), hgrid, s.sensor_cell, horigin, qpos[:3], R, g, sp)
-        ws, _, bp, pd = F.step(ws, frame, cam, fp, jnp)
-        x = pd if s.extractor == "planes_deviations" else bp
-        proba = T.proba_from_arrays(tree, x[None].astype(jnp.float32), s.tree[1], jnp)[0]
-        plain = jnp.argmax(proba)  # first maximum: the action without the rule
-        if s.stuck is not None:
-            a, _, ss = ST.stuck_act(ss, frame.pose, proba, jnp, s.stuck)
-            return a, plain, ws, ss
-        return plain, plain, ws, ss
-
-    def episode(blocks, origin, hgrid, horigin, g, corridor, x_end, qpos, qvel, keys, sense_key, tree):
-        ws = W.init_state(fp.world, jnp)
-        ss = ST.stuck_init(s.stuck.capacity if s.stuck else 1, jnp)
+    def episode(blocks, origin, hgrid, horigin, g, corridor, x_end, qpos, qvel, keys, sense_key, policy):
+        ws = W.init_state(s.features.world, jnp)
+        ss = ST.stuck_init(s.capacity, jnp)
         hist = jnp.tile(qpos[None, :2], (W_ + 1, 1))
 
         def cycle(carry, t):
             qpos, qvel, ws, ss, hist, code = carry
-            a, plain, ws, ss = act(tree, ws, ss, qpos, hgrid, horigin, g, corridor, sense_key, t)
+            a, plain, ws, ss = act(policy, ws, ss, qpos, hgrid, horigin, g, corridor, sense_key, t)
             noise = scale_run_noise(run_noise_uniforms(keys[t]), physics, jnp)
             q1, v1, _ = one(blocks, origin, qpos, qvel, speeds[a] * noise[1:3], noise[0])
             pose, _ = poses_from_qpos(q1, jnp)
@@ -242,24 +278,25 @@ def _episode_program(backend, s: _Program):
             moved = jnp.hypot(*(hist1[-1] - hist1[0]))
             new = jnp.where((new == 0) & (t + 1 >= W_) & (moved < cfg.stuck_distance), int(EpisodeOutcome.STUCK), new)
             active = code == 0
-            carry = (jnp.where(active, q1, qpos), jnp.where(active, v1, qvel),
-                     jax.tree.map(lambda n, o: jnp.where(active, n, o), ws, carry[2]),
-                     jax.tree.map(lambda n, o: jnp.where(active, n, o), ss, carry[3]),
-                     jnp.where(active, hist1, hist), jnp.where(active, new, code))
-            return carry, (jnp.where(active, pose, jnp.nan), jnp.where(active, a, -1),
-                           jnp.where(active, plain, -1), active)
+            keep = lambda n, o: jnp.where(active, n, o)  # noqa: E731
+            carry = (keep(q1, qpos), keep(v1, qvel), jax.tree.map(keep, ws, carry[2]), jax.tree.map(keep, ss, carry[3]),
+                     keep(hist1, hist), keep(new, code))
+            out = (jnp.where(active, pose, jnp.nan), jnp.where(active, a, -1), jnp.where(active, plain, -1), active)
+            if s.record_states:
+                out += (jnp.where(active, q1, jnp.nan), jnp.where(active, v1, jnp.nan))
+            return carry, out
 
-        code0 = jnp.int32(0)
-        (qpos, qvel, ws, ss, hist, code), (poses, actions, plain, active) = jax.lax.scan(
-            cycle, (qpos, qvel, ws, ss, hist, code0), jnp.arange(cfg.step_budget))
-        return code, poses, actions, plain, active
+        carry, out = jax.lax.scan(cycle, (qpos, qvel, ws, ss, hist, jnp.int32(0)), jnp.arange(cfg.step_budget))
+        return (carry[-1], *out)
 
-    return jax.jit(jax.vmap(episode, in_axes=(0,) * 11 + (None,)))
+    return jax.jit(jax.vmap(episode))
 
 
-def _episode_inputs(backend, terrains, config: EpisodeConfig, sensor_cell: float, first_episode: int = 0):
-    """(the 11 per-episode arguments of the episode program, the start `StepResult`);
-    episode b draws the keys of episode first_episode + b (as `run_episodes`)."""
+def _episode_inputs(backend, terrains, config: EpisodeConfig, sensor_cell: float, first_episode: int = 0,
+                    sense_keys=None):
+    """(the 11 per-terrain arguments of the episode program, the start `StepResult`);
+    terrain b's episode draws the keys of episode first_episode + b (as `run_episodes`);
+    sense_keys: (N, 2) uint32 its sensor key instead (None: the loop's own)."""
     import jax
     import jax.numpy as jnp
 
@@ -276,76 +313,175 @@ def _episode_inputs(backend, terrains, config: EpisodeConfig, sensor_cell: float
     goal = np.c_[tb.corridors, np.zeros(N)].astype(np.float32)
     rest = backend.teleport(idx, tb.starts, _keys(config.seed, 10**6, ids))
     step_keys = jnp.asarray(np.stack([_keys(config.seed, t, ids) for t in range(config.step_budget)], 1))  # (N, T, 2)
+    if sense_keys is None:
+        sense_keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(config.seed + 7919), i))(jnp.asarray(ids))
+    elif np.shape(sense_keys) != (N, 2):
+        raise ValueError(f"sense_keys: expected ({N}, 2) uint32 keys, one per terrain, got shape {np.shape(sense_keys)}")
     f = _float()
     args = (backend.action_terrains(), jnp.asarray(tb.origins, f), jnp.asarray(heights), jnp.asarray(h_origin),
             jnp.asarray(goal), jnp.asarray(tb.corridors, f), jnp.asarray(tb.x_end, f),
             jnp.asarray(rest.state.qpos, f), jnp.asarray(rest.state.qvel, f), step_keys,
-            jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(config.seed + 7919), i))(jnp.asarray(ids)))
+            jnp.asarray(sense_keys, jnp.uint32))
     return args, rest
 
 
-def _program_key(policy: TreePolicy | MDPPolicy, config: EpisodeConfig, sensor_cell: float, sp, fp,
-                 args) -> _Program:
-    """The `_Program` of one `run_episodes_jax` call; checks the tree's feature count."""
-    import jax
+def _kind(policy) -> str:
+    if isinstance(policy, MDPPolicy):
+        return "mdp"
+    if not isinstance(policy, TreePolicy):
+        raise TypeError(f"policy: expected a TreePolicy or an MDPPolicy (see policy_for), got {policy!r}")
+    return "forward" if policy.tree is None else "tree"
 
+
+def _check_tree(policy: TreePolicy, fp) -> None:
+    """Refuse a tree whose features are not its extractor's under `fp`, naming the policy."""
     from cloning.core import features as F
 
-    tree, extractor, stuck, mdp = None, None, None, None
+    spec = F.extractor(policy.extractor).spec(fp)
+    if policy.tree.n_features != len(spec):
+        raise ValueError(f"policy {policy.name!r}: the tree takes {policy.tree.n_features} features, "
+                         f"the {policy.extractor} extractor gives {len(spec)}")
+    if policy.feature_settings is not None and json.loads(json.dumps(spec.settings)) != policy.feature_settings:
+        raise ValueError(f"feature_params: the policy {policy.name!r} was trained with other feature settings; "
+                         "pass the matching FeatureParams")
+
+
+def _tree_args(policies, fp):
+    """(nodes, depth) the trees of `policies` are padded to, and each one's (TreeArrays of
+    that size, its features' offset in [bp, pd] added to its split features; `_Rule`)."""
+    from cloning.core import features as F
+    from cloning.core.tree import tree_arrays
+
+    nodes = max(size_class(p.tree)[0] for p in policies)
+    depth = max(size_class(p.tree)[1] for p in policies)
+    offset = {"block_patterns": 0, "planes_deviations": len(F.block_patterns_spec(fp))}
+    out = []
+    for p in policies:
+        _check_tree(p, fp)
+        a = tree_arrays(p.tree, p.missing, nodes)
+        a = a._replace(split_feature=a.split_feature + np.int32(offset[p.extractor]))
+        st = p.stuck
+        values = (st.pf, st.radius, st.heading_tol_deg) if st is not None else (1.0, 1.0, 1.0)
+        out.append((a, _Rule(np.bool_(st is not None), *(np.float32(v) for v in values))))
+    return (nodes, depth), out
+
+
+def _group_key(policy) -> tuple:
+    """What a policy's program bakes in: (kind, n_classes, Robot Stuck capacity, planner)."""
     if isinstance(policy, MDPPolicy):
         p = policy.planner
-        mdp = DefaultMDP(int(p.horizon), float(p.margin), float(p.heading_weight))  # the name bakes in nothing
-    elif policy.tree is not None:
-        spec = F.extractor(policy.extractor).spec(fp)
-        if policy.tree.n_features != len(spec):
-            raise ValueError(f"policy {policy.name!r}: the tree takes {policy.tree.n_features} features, "
-                             f"the {policy.extractor} extractor gives {len(spec)}")
-        tree, extractor, stuck = (*size_class(policy.tree), policy.tree.n_classes), policy.extractor, policy.stuck
-    return _Program(tree, extractor, stuck, dataclasses.replace(config, seed=0), float(sensor_cell), sp, fp,
-                    tuple(tuple(a.shape) for a in jax.tree.leaves(args)), str(_float()), mdp)
+        return "mdp", None, 1, DefaultMDP(int(p.horizon), float(p.margin), float(p.heading_weight))
+    if not isinstance(policy, TreePolicy):
+        raise TypeError(f"policy: expected a TreePolicy or an MDPPolicy (see policy_for), got {policy!r}")
+    if policy.tree is None:
+        return "forward", None, 1, None
+    from cloning.core.stuck import StuckParams
+
+    # a tree without the rule joins the trees with the default memory (its rule is switched off)
+    return "tree", policy.tree.n_classes, (policy.stuck or StuckParams()).capacity, None
 
 
-def run_episodes_jax(policy: TreePolicy | MDPPolicy, backend, terrains, config: EpisodeConfig = EpisodeConfig(), *,
+def _run_group(compiled, key: _Program, args, policy_args, n_terrains: int, max_batch: int) -> list:
+    """The program of `key` over every (policy, terrain) pair, P x N episodes (policy-major;
+    P = 1 without `policy_args`) in calls of one padded size of at most `max_batch`, so one
+    compile serves them: each output (P x N, ...) as numpy."""
+    import jax
+    import jax.numpy as jnp
+
+    E = (1 if policy_args is None else len(policy_args)) * n_terrains
+    size = min(padded_batch(E, 8), padded_batch(max_batch, 8))
+    # the program's key holds a call's shapes, not the terrain set's: evaluations on other
+    # numbers of terrains (selection, validation, held-out) share it
+    shapes = tuple((size, *a.shape[1:]) for a in jax.tree.leaves(args))
+    run = compiled.program(dataclasses.replace(key, shapes=shapes))
+    stacked = None if policy_args is None else jax.tree.map(lambda *a: np.stack(a), *policy_args)
+    outs = []
+    for e0 in range(0, E, size):
+        e = np.minimum(np.arange(e0, e0 + size), E - 1)  # the last call repeats its last episode
+        t = jnp.asarray(e % n_terrains)
+        pol = None if stacked is None else jax.tree.map(lambda a: jnp.asarray(a[e // n_terrains]), stacked)
+        res = run(*jax.tree.map(lambda a: a[t], args), pol)
+        outs.append([np.asarray(r)[: min(size, E - e0)] for r in res])
+    return [np.concatenate(o) for o in zip(*outs)]
+
+
+def _results(name: str, res: list, j: int, n: int, rest, tree: bool) -> EpisodeResults:
+    """Policy j's `EpisodeResults` from a group's outputs (`_run_group`)."""
+    code, poses, actions, plain, active, *states = (r[j * n:(j + 1) * n] for r in res)
+    # an episode still going after the last cycle spent the step budget
+    outcome = np.array([EpisodeOutcome(int(c) or EpisodeOutcome.BUDGET).label for c in code])
+    steps = active.sum(1).astype(np.int32)
+    all_poses = np.concatenate([rest.pose[:, None], poses.astype(np.float64)], 1)
+    qpos = qvel = None
+    if states:
+        qpos = np.concatenate([rest.state.qpos[:, None], states[0].astype(np.float64)], 1)
+        qvel = np.concatenate([rest.state.qvel[:, None], states[1].astype(np.float64)], 1)
+    return EpisodeResults(name, outcome, steps, all_poses, actions.astype(np.int32),
+                          plain.astype(np.int32) if tree else None, qpos, qvel)
+
+
+def run_policies_jax(policies, backend, terrains, config: EpisodeConfig = EpisodeConfig(), *,
                      sensor_cell: float = 0.01, sensor_params=None, feature_params=None,
-                     compiled: CompiledEpisodes | None = None, first_episode: int = 0) -> EpisodeResults:
-    """One episode per terrain of `backend` (an `MjxBackend` built from `terrains`).
+                     compiled: CompiledEpisodes | None = None, first_episode: int = 0, record_states: bool = False,
+                     sense_keys=None, max_batch: int = 4096) -> list[EpisodeResults]:
+    """One episode per terrain of `backend` (an `MjxBackend` built from `terrains`) for each
+    policy, all in one batch: the cloned trees (of either extractor, any size class, with
+    or without the Robot Stuck rule, any pf) share one compiled program, Always Forward and
+    Default MDP one each. A policy's episodes are those it runs alone: the same simulator
+    and sensor keys per terrain.
 
-    policy: a `TreePolicy` (a cloned tree, or Always Forward) or an `MDPPolicy`
-      (`policy_for` gives the one of a harness controller).
+    policies: `TreePolicy`s and `MDPPolicy`s (`policy_for` gives a harness controller's).
     compiled: the `CompiledEpisodes` of `backend`, shared by the calls that should reuse
-      programs; None builds the program for this call alone.
+      programs; None builds the programs for this call alone.
     first_episode: these are episodes first_episode, first_episode + 1, ... of a larger run
       (their simulator and sensor keys are that run's; `run_episodes`' argument of the name).
-    Returns the same `EpisodeResults` as `cloning.evaluate.harness.run_episodes`, with
-    `plain_actions` (argmax of the tree's P(a|s), before the Robot Stuck penalty) for a
-    tree policy, None for Always Forward and Default MDP.
+    record_states: also keep every cycle's rest state (`EpisodeResults.qpos`, ``qvel``).
+    sense_keys: (N, 2) uint32, each terrain's sensor key (cycle t senses with
+      ``fold_in(key, t)``); None: the loop's own, from the episode seed.
+    max_batch: most episodes per program call (their memory is the limit).
+    Returns per policy, in order, the same `EpisodeResults` as
+    `cloning.evaluate.harness.run_episodes`, with `plain_actions` (argmax of the tree's
+    P(a|s), before the Robot Stuck penalty) for a tree, None for the baselines.
     """
+
     from cloning.core import features as F
     from emu_mjx.sensors import SensorParams
 
-    if not isinstance(policy, (TreePolicy, MDPPolicy)):
-        raise TypeError(f"policy: expected a TreePolicy or an MDPPolicy (see policy_for), got {policy!r}")
-    has_tree = isinstance(policy, TreePolicy) and policy.tree is not None
-    settings = policy.feature_settings if isinstance(policy, TreePolicy) else None
-    compiled = CompiledEpisodes(backend, max_size=1) if compiled is None else compiled
+    compiled = CompiledEpisodes(backend, max_size=3) if compiled is None else compiled
     if compiled.backend is not backend:
         raise ValueError("compiled: the CompiledEpisodes of another backend")
-    sp = sensor_params or SensorParams()
-    fp = feature_params or F.FeatureParams()
-    if settings is not None and json.loads(json.dumps(F._settings(fp))) != settings:
-        raise ValueError(f"feature_params: the policy {policy.name!r} was trained with other feature settings; "
-                         "pass the matching FeatureParams")
     if not (isinstance(first_episode, (int, np.integer)) and first_episode >= 0):
         raise ValueError(f"first_episode: expected an integer >= 0, got {first_episode!r}")
-    args, rest = _episode_inputs(backend, terrains, config, sensor_cell, int(first_episode))
-    run = compiled.program(_program_key(policy, config, sensor_cell, sp, fp, args))
-    code, poses, actions, plain, active = run(*args, policy.tree_arrays() if has_tree else None)
-    # an episode still going after the last cycle spent the step budget
-    outcome = np.array([EpisodeOutcome(int(c) or EpisodeOutcome.BUDGET).label for c in np.asarray(code)])
-    steps = np.asarray(active).sum(1).astype(np.int32)
-    all_poses = np.concatenate([rest.pose[:, None], np.asarray(poses, np.float64)], 1)
-    plain = np.asarray(plain, np.int32) if has_tree else None
-    return EpisodeResults(policy.name, outcome, steps, all_poses, np.asarray(actions, np.int32), plain)
+    if int(max_batch) < 1:
+        raise ValueError(f"max_batch: expected >= 1 episodes per call, got {max_batch}")
+    policies = list(policies)
+    groups: dict = {}
+    for i, p in enumerate(policies):
+        groups.setdefault(_group_key(p), []).append(i)
+    sp, fp = sensor_params or SensorParams(), feature_params or F.FeatureParams()
+    args, rest = _episode_inputs(backend, terrains, config, sensor_cell, int(first_episode), sense_keys)
+    base = _Program("forward", None, 1, bool(record_states), dataclasses.replace(config, seed=0), float(sensor_cell),
+                    sp, fp, (), str(_float()))
+    out: list = [None] * len(policies)
+    for (kind, classes, capacity, mdp), at in groups.items():
+        key = dataclasses.replace(base, kind=kind, capacity=capacity, mdp=mdp)
+        if kind != "tree":  # the baselines: one set of episodes, whatever their names
+            res = _run_group(compiled, key, args, None, len(terrains), max_batch)
+            for i in at:
+                out[i] = _results(policies[i].name, res, 0, len(terrains), rest, False)
+            continue
+        (nodes, depth), pol_args = _tree_args([policies[i] for i in at], fp)
+        res = _run_group(compiled, dataclasses.replace(key, tree=(nodes, depth, classes)), args, pol_args,
+                         len(terrains), max_batch)
+        for j, i in enumerate(at):
+            out[i] = _results(policies[i].name, res, j, len(terrains), rest, True)
+    return out
+
+
+def run_episodes_jax(policy: TreePolicy | MDPPolicy, backend, terrains, config: EpisodeConfig = EpisodeConfig(),
+                     **kwargs) -> EpisodeResults:
+    """`run_policies_jax` of one policy (the same keyword arguments)."""
+    return run_policies_jax([policy], backend, terrains, config, **kwargs)[0]
 
 
 def _float():

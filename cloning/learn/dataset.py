@@ -73,7 +73,7 @@ from cloning.core import world_model as W
 from cloning.learn.arff import write_arff
 
 __all__ = ["DATASET_FORMAT", "DATASET_VERSION", "DatasetConfig", "ReplayFunctions", "replay_episode", "replay_episodes",
-           "frame_rng", "frame_keys", "jax_replay_functions", "terrain_arrays",
+           "frame_rng", "frame_keys", "frame_base_keys", "jax_replay_functions", "terrain_arrays",
            "build_dataset", "replay_sharded", "write_dataset", "read_dataset", "filter_footprint", "examples", "export_arff",
            "feature_spec_of", "PROVENANCE"]
 
@@ -195,13 +195,33 @@ def frame_rng(seed: int, terrain_id: int, episode_seed: int, step: int) -> np.ra
 
 
 def frame_keys(seed: int, terrain_id: int, episode_seed: int, steps: int):
-    """(steps,) JAX keys of an episode's frames in the JAX replay (module docstring)."""
+    """(steps,) JAX keys of an episode's frames in the JAX replay (module docstring): step
+    s senses with ``fold_in(base, s)``, base = `frame_base_keys`' key of the episode."""
+    return _step_keys(frame_base_keys(seed, [terrain_id], [episode_seed]), int(steps))[0]
+
+
+def _step_keys(bases: np.ndarray, steps: int):
+    """(B, steps) JAX keys ``fold_in(base, s)`` of the base keys (B, 2) uint32."""
     import jax
     import jax.numpy as jnp
 
-    base = jax.random.fold_in(jax.random.fold_in(jax.random.key(int(seed)), int(terrain_id) & 0x7FFFFFFF),
-                              int(episode_seed) & 0x7FFFFFFF)
-    return jax.vmap(lambda s: jax.random.fold_in(base, s))(jnp.arange(int(steps)))
+    one = lambda b: jax.vmap(lambda s: jax.random.fold_in(jax.random.wrap_key_data(b), s))(jnp.arange(steps))  # noqa: E731
+    return jax.vmap(one)(jnp.asarray(bases))
+
+
+def frame_base_keys(seed: int, terrain_ids, episode_seeds) -> np.ndarray:
+    """(n, 2) uint32: the base key of each episode's frames in the JAX replay,
+    ``fold_in(fold_in(key(seed), terrain_id), episode seed)``; a controller that senses
+    cycle t with ``fold_in(base, t)`` (DAgger in the JAX episode loop) sees exactly the
+    frames the replay fuses."""
+    import jax
+    import jax.numpy as jnp
+
+    root = jax.random.key(int(seed))
+    t = jnp.asarray(np.asarray(terrain_ids, np.int64).reshape(-1) & 0x7FFFFFFF, jnp.uint32)
+    e = jnp.asarray(np.asarray(episode_seeds, np.int64).reshape(-1) & 0x7FFFFFFF, jnp.uint32)
+    fold = jax.vmap(lambda a, b: jax.random.key_data(jax.random.fold_in(jax.random.fold_in(root, a), b)))
+    return np.asarray(fold(t, e), np.uint32)
 
 
 def _replay_numpy(episode, cfg: DatasetConfig):
@@ -299,12 +319,13 @@ def _group_arrays(episodes: Sequence, cfg: DatasetConfig, grids: dict):
     origin, goal = np.zeros((B, 2), np.float32), np.zeros((B, 3), np.float32)
     p, R = np.zeros((B, n, 3), np.float32), np.tile(np.eye(3, dtype=np.float32), (B, n, 1, 1))
     valid = np.zeros((B, n), bool)
-    keys = [frame_keys(cfg.seed, e.terrain_id, e.seed, n) for e in episodes]
-    keys += [keys[0]] * (B - len(episodes))
+    bases = frame_base_keys(cfg.seed, [e.terrain_id for e in episodes], [e.seed for e in episodes])
+    bases = np.concatenate([bases, np.repeat(bases[:1], B - len(episodes), 0)])
+    keys = _step_keys(bases, n)
     for b, (hh, o, g, pp, RR) in enumerate(arrays):
         h[b, :hh.shape[0], :hh.shape[1]], origin[b], goal[b] = hh, o, g
         p[b, :len(pp)], R[b, :len(pp)], valid[b, :len(pp)] = pp, RR, True
-    return jnp.stack(keys), jnp.asarray(h), jnp.asarray(origin), jnp.asarray(goal), p, R, valid, steps
+    return keys, jnp.asarray(h), jnp.asarray(origin), jnp.asarray(goal), p, R, valid, steps
 
 
 def _poses_on(grid, episode):

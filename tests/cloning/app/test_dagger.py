@@ -185,3 +185,33 @@ def test_bad_dagger_settings_are_refused_before_any_work():
                                 ("dagger_terrains", 0, "DaggerConfig.terrains")):
         with pytest.raises(ValueError, match=match):
             PipelineConfig(**{field: value})
+
+
+def test_on_mjx_the_clone_drives_in_the_jax_loop_and_its_rows_hold_what_it_saw(tmp_path):
+    """On MJX (beta 0) an iteration's episodes run inside the JAX loop, sensing with the
+    JAX replay's keys: the visited states replayed through the dataset (JAX) give rows on
+    which the tree picks the action the loop's tree picked there (without the rule)."""
+    from cloning.core.tree import predict, tree_from_dict
+    from cloning.learn.dataset import build_dataset
+    from search.traces import Episode
+
+    cfg = dataclasses.replace(CFG, backend="mjx", step_budget=5)
+    run = _prepare(cfg, str(tmp_path / "run"), progress=False)
+    assert run.dataset_config().backend == "jax"
+    specs = D.dagger_specs(cfg.train_terrains, cfg.train_seed, DC)[:2]
+    terrains = [build_terrain(s) for s in specs]
+    ids = np.arange(1, 3)
+    pkg = _package(tmp_path / "pkg", [1, 1, 3, 0, 2])
+    clone = ClonedController(pkg, "clone")
+    res = D._drive_jax(run, clone, make_backend("mjx", terrains), terrains, ids, 1001)
+    ep, cyc = D._visited(res)
+    assert len(ep) == int(res.steps.sum()) > 0 and np.isfinite(res.qpos[ep, cyc]).all()
+    episodes = [Episode(int(ids[n]), "autonomous", s.to_json(), int(s.seed), 1001, str(res.outcome[n]),
+                        res.qpos[n, :S], res.qvel[n, :S], res.poses[n, :S], res.poses[n, 1:S + 1], res.actions[n, :S],
+                        np.zeros(S, np.int8), np.zeros(S), np.zeros(S, np.int16), np.zeros(S), np.zeros((S, 2), np.uint32))
+                for n, (s, S) in enumerate(zip(specs, res.steps))]
+    X, _, _ = examples(build_dataset([episodes], run.dataset_config()), "planes_deviations")
+    runtime = load_runtime(pkg)
+    tree = tree_from_dict(runtime.load_model_file(os.path.join(pkg, "emu_controller", "model.json"))["tree"])
+    agree = predict(tree, X) == res.plain_actions[ep, cyc]
+    assert agree.mean() >= 0.9, agree

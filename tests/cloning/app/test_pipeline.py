@@ -88,7 +88,7 @@ def _the_chosen_pf_ships_in_the_package(out, cfg: PipelineConfig) -> float:
     terrains, the choice rule picked one, and its package was exported again with it: the
     package driven as shipped (no override) repeats the sweep's episodes at that pf; the
     rule-off package keeps the fixed pf. Returns the chosen pf."""
-    from cloning.app.pipeline import _episodes
+    from cloning.app.pipeline import episodes_of
     from cloning.app.stuck_pf import choose_setting, validation_terrains
     from cloning.evaluate.cloned import ClonedController, make_sensor
     from cloning.evaluate.harness import EpisodeConfig
@@ -109,8 +109,8 @@ def _the_chosen_pf_ships_in_the_package(out, cfg: PipelineConfig) -> float:
     assert json.loads((out / "report" / "config.json").read_text())["stuck_pf_chosen"] == {"planes_deviations-stuck": pf}
     terrains = [build_terrain(s) for s in validation_terrains(cfg, cfg.stuck_sweep_config(), str(out))]
     ec = EpisodeConfig(step_budget=cfg.step_budget, seed=cfg.train_seed)
-    r = _episodes(ClonedController(str(pkg), "as shipped"), make_backend("native", terrains), terrains, ec,
-                  make_sensor(terrains, cell=cfg.sensor_cell, seed=cfg.train_seed), cfg, False, None)
+    r, = episodes_of([ClonedController(str(pkg), "as shipped")], make_backend("native", terrains), terrains, ec,
+                     make_sensor(terrains, cell=cfg.sensor_cell, seed=cfg.train_seed), cfg, False, None)
     row = next(x for x in sweep["rows"] if x["pf"] == pf)
     assert (r.successes, r.breakdown()) == (row["successes"], row["outcomes"])
     return pf
@@ -146,10 +146,11 @@ def test_pipeline_resumes_finished_stages_and_ships_the_pf_chosen_on_validation_
     assert log.count("(finished before)") == 1  # only the dataset
 
 
-def test_held_out_evaluation_on_mjx_shares_one_compiled_episodes(tmp_path, monkeypatch):
-    """On MJX every JAX episode call of the held-out evaluation (Always Forward and each
-    cloned controller) gets the one `CompiledEpisodes` of the held-out backend, so trees of
-    one size class share one compiled program; Default MDP runs in the Python harness."""
+def test_held_out_evaluation_on_mjx_runs_every_controller_in_one_jax_batch(tmp_path, monkeypatch):
+    """On MJX the held-out evaluation runs Always Forward, Default MDP and every cloned
+    controller in one `run_policies_jax` call on the held-out backend with its one
+    `CompiledEpisodes` (trees of any size class share one program); nothing goes through
+    the Python harness."""
     import numpy as np
 
     import emu_mjx
@@ -165,29 +166,25 @@ def test_held_out_evaluation_on_mjx_shares_one_compiled_episodes(tmp_path, monke
     d = len(planes_deviations_spec())
     cloned = [ClonedController(export_controller(fit_learner("j48", np.zeros((4, d), np.float32), np.full(4, a)),
                                                  str(tmp_path / f"pkg{a}")), f"tree {a}") for a in (1, 3)]
-    backend, calls = object(), []  # nothing runs on the backend: both episode loops are recorded
+    backend, calls = object(), []  # nothing runs on the backend: the episode loops are recorded
 
     def episodes(name, n=2):
         return harness.EpisodeResults(name, np.array(["budget"] * n), np.full(n, 3, np.int32), np.zeros((n, 4, 3)),
                                       np.ones((n, 3), np.int32))
 
-    def jax_loop(policy, be, terrains, ec, *, sensor_cell, compiled):
-        calls.append(("jax", policy.name, be, compiled))
-        return episodes(policy.name)
+    def jax_loop(policies, be, terrains, ec, *, sensor_cell, compiled):
+        calls.append(("jax", [p.name for p in policies], be, compiled))
+        return [episodes(p.name) for p in policies]
 
     def python_harness(c, be, idx, ec, *, sense, progress):
         calls.append(("harness", c.name, be, None))
         return episodes(c.name)
 
     monkeypatch.setattr(emu_mjx, "make_backend", lambda kind, terrains: backend)
-    monkeypatch.setattr(episodes_jax, "run_episodes_jax", jax_loop)
+    monkeypatch.setattr(episodes_jax, "run_policies_jax", jax_loop)
     monkeypatch.setattr(harness, "run_episodes", python_harness)
     results, _ = pipeline._evaluate_held_out(run, cloned)
-    assert [(k, n) for k, n, _, _ in calls] == [("jax", "Always Forward"), ("harness", "Default MDP"),
-                                                ("jax", "tree 1"), ("jax", "tree 3")]
-    assert all(be is backend for _, _, be, _ in calls)
-    shared = {id(c) for k, _, _, c in calls if k == "jax"}
-    assert len(shared) == 1
-    compiled = next(c for k, _, _, c in calls if k == "jax")
-    assert isinstance(compiled, episodes_jax.CompiledEpisodes) and compiled.backend is backend
+    assert [(k, n) for k, n, _, _ in calls] == [("jax", ["Always Forward", "Default MDP", "tree 1", "tree 3"])]
+    _, _, be, compiled = calls[0]
+    assert be is backend and isinstance(compiled, episodes_jax.CompiledEpisodes) and compiled.backend is backend
     assert sorted(results) == ["Always Forward", "Default MDP", "tree 1", "tree 3"]

@@ -37,13 +37,18 @@ def setup():
 def test_always_forward_matches_the_python_harness(setup):
     terrains, be = setup
     cfg = EpisodeConfig(step_budget=9, stuck_window=4, seed=2)
-    a = run_episodes(AlwaysForward(), be, np.arange(2), cfg)
-    b = run_episodes_jax(TreePolicy(), be, terrains, cfg)
+    a = run_episodes(AlwaysForward(), be, np.arange(2), cfg, record_states=True)
+    b = run_episodes_jax(TreePolicy(), be, terrains, cfg, record_states=True)
     assert list(a.outcome) == list(b.outcome)
     assert a.outcome[0] == "goal" and a.outcome[1] in ("stuck", "flipped")
     assert a.plain_actions is None and b.plain_actions is None  # no tree, no rule: nothing to record
     np.testing.assert_array_equal(a.steps, b.steps)
     assert np.nanmax(np.abs(a.poses - b.poses)) < 0.01
+    # every cycle's rest state, NaN after the end (DAgger's visited states)
+    assert b.qpos.shape == a.qpos.shape == (2, 10, 11) and b.qvel.shape == a.qvel.shape == (2, 10, 10)
+    np.testing.assert_array_equal(np.isnan(a.qpos), np.isnan(b.qpos))
+    assert np.nanmax(np.abs(a.qpos[..., :3] - b.qpos[..., :3])) < 0.01
+    assert run_episodes_jax(TreePolicy(), be, terrains, cfg).qpos is None
 
 
 def test_default_mdp_matches_the_python_harness(setup):
@@ -181,13 +186,58 @@ def test_trees_of_one_size_class_share_one_program_with_the_unpadded_numbers(set
         np.testing.assert_array_equal(a.plain_actions >= 0, a.actions >= 0)  # -1 exactly after the end
 
 
+def test_policies_in_one_batch_run_as_each_alone(setup):
+    """Five trees (both extractors, with and without the Robot Stuck rule, two pfs) in one
+    `run_policies_jax` batch of 10 episodes, cut into calls of 8 (the last padded), give
+    each tree's episodes run alone, from one compiled program; the baselines in the same
+    call give theirs; the loop's own sensor keys passed as `sense_keys` change nothing."""
+    import jax
+
+    from cloning.core.stuck import StuckParams
+
+    terrains, be = setup
+    cfg = EpisodeConfig(step_budget=7, stuck_window=4, seed=3)  # the previous test's: its program again
+    BP_A = ("split", 483, 0.0, 0.5, leaf(0, 3, 0, 1), ("split", 482, 0.0, 0.3, leaf(0, 1, 0, 0, 2),
+                                                       leaf(0, 2, 0, 0, 0, 0, 0, 1)))
+    trees = [TreePolicy(_tree(TREE_A), stuck=StuckParams(), name="A"),
+             TreePolicy(_tree(TREE_B), name="B, no rule"),
+             TreePolicy(_tree(TREE_B), stuck=StuckParams(pf=0.3), name="B, pf 0.3"),
+             TreePolicy(_tree(BP_A, 484), "block_patterns", stuck=StuckParams(pf=0.5), name="BP A"),
+             TreePolicy(_tree(TREE_A), name="A, no rule")]
+    compiled = CompiledEpisodes(be)
+    batch = episodes_jax.run_policies_jax([*trees, TreePolicy()], be, terrains, cfg, compiled=compiled, max_batch=8)
+    assert compiled.compilations == 2  # the trees' program and Always Forward's
+    alone = [run_episodes_jax(p, be, terrains, cfg, compiled=compiled) for p in trees]
+    assert compiled.compilations == 2
+    for a, b in zip(batch, alone):
+        assert a.controller == b.controller and list(a.outcome) == list(b.outcome)
+        np.testing.assert_array_equal(a.actions, b.actions)
+        np.testing.assert_array_equal(a.plain_actions, b.plain_actions)
+        np.testing.assert_array_equal(a.poses, b.poses)
+    assert len({tuple(r.actions.ravel()) for r in batch[:5]}) >= 3
+    ruled = [r for r, p in zip(batch, trees) if p.stuck is not None]
+    unruled = [r for r, p in zip(batch, trees) if p.stuck is None]
+    assert all(np.array_equal(r.actions, r.plain_actions) for r in unruled)
+    forward = run_episodes_jax(TreePolicy(), be, terrains, cfg, compiled=compiled)
+    np.testing.assert_array_equal(batch[-1].poses, forward.poses)
+    own = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 7919), i))(np.arange(2))
+    again = run_episodes_jax(trees[2], be, terrains, cfg, compiled=compiled, sense_keys=np.asarray(own))
+    np.testing.assert_array_equal(again.actions, alone[2].actions)
+    assert ruled and compiled.compilations == 2
+    with pytest.raises(ValueError, match="sense_keys"):
+        run_episodes_jax(trees[0], be, terrains, cfg, compiled=compiled, sense_keys=np.zeros((3, 2), np.uint32))
+    with pytest.raises(ValueError, match="max_batch"):
+        episodes_jax.run_policies_jax(trees, be, terrains, cfg, compiled=compiled, max_batch=0)
+
+
 def test_compiled_episodes_are_bounded_and_belong_to_one_backend(setup):
     from cloning.core.features import FeatureParams
     from emu_mjx.sensors import SensorParams
 
     terrains, be = setup
     compiled = CompiledEpisodes(be, max_size=2)  # programs are built here, compiled at their first call
-    key = episodes_jax._Program(None, None, None, EpisodeConfig(), 0.01, SensorParams(), FeatureParams(), (), "float32")
+    key = episodes_jax._Program("forward", None, 1, False, EpisodeConfig(), 0.01, SensorParams(), FeatureParams(), (),
+                                "float32")
     keys = [dataclasses.replace(key, episode=EpisodeConfig(step_budget=n)) for n in (1, 2, 3)]
     first = compiled.program(keys[0])
     compiled.program(keys[1])
