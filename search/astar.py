@@ -37,6 +37,12 @@ Search problem of one 1 m run
   off the terrain grid in x are not added to the graph.
 * budget: at most ``max_expansions`` node expansions; a search that reaches it ends
   with status "budget" (and one whose frontier empties with "exhausted").
+* nodes per round: a search pops its K best frontier nodes per backend call, and more
+  once it has run long (`round_nodes`: max(K, min(max_batch_nodes, floor(batch_growth x
+  expansions so far)))), so that the few long searches a batch run ends with do not
+  cost one backend call's latency per K nodes. The rule reads only the search's own
+  counter: a search's path depends on its key and config alone, not on which other
+  searches share its calls.
 
 Frozen stochasticity
 --------------------
@@ -89,6 +95,7 @@ __all__ = [
     "FLAT_FORWARD_PROGRESS",
     "PROGRESS_MARGIN",
     "SearchConfig",
+    "round_nodes",
     "SearchStats",
     "SearchResult",
     "Request",
@@ -122,8 +129,16 @@ class SearchConfig:
       heading_tolerance: rad, ... a heading this close is a revisit of that node.
       best_progress: m, the heuristic's best single-action progress along +x.
       max_expansions: node budget; the search fails with status "budget" past it.
-      batch_nodes: K, frontier nodes expanded per backend call (K x 8 rollouts).
+      batch_nodes: K, frontier nodes expanded per backend call (K x 8 rollouts) while
+        the search is short.
       heuristic_weight: w >= 1 of weighted A* (f = g + w h); 1 = optimal A*.
+      batch_growth: >= 0; after e node expansions the search pops
+        max(K, min(max_batch_nodes, floor(batch_growth x e))) nodes per call
+        (`round_nodes`); 0: always K. At 1/8 a search passes K = 2 after 24 expansions and
+        reaches 64 nodes per call at 512.
+      max_batch_nodes: >= 1, the most nodes one search pops per call under batch_growth.
+    Older records (no batch_growth) are searches with batch_growth 0; `to_dict` leaves
+    both fields out at 0 so such a record still reads as the same settings.
     """
 
     goal_distance: float = 1.0
@@ -133,6 +148,8 @@ class SearchConfig:
     max_expansions: int = 4000
     batch_nodes: int = 16
     heuristic_weight: float = 1.0
+    batch_growth: float = 0.125
+    max_batch_nodes: int = 64
 
     def __post_init__(self):
         for name in ("goal_distance", "position_tolerance", "heading_tolerance", "best_progress"):
@@ -142,17 +159,44 @@ class SearchConfig:
         w = self.heuristic_weight
         if not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 1.0):
             raise ValueError(f"SearchConfig.heuristic_weight: expected a finite number >= 1, got {w!r}")
-        for name in ("max_expansions", "batch_nodes"):
+        b = self.batch_growth
+        if not (isinstance(b, (int, float)) and not isinstance(b, bool) and math.isfinite(b) and b >= 0):
+            raise ValueError(f"SearchConfig.batch_growth: expected a finite number >= 0, got {b!r}")
+        for name in ("max_expansions", "batch_nodes", "max_batch_nodes"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise ValueError(f"SearchConfig.{name}: expected an integer >= 1, got {v!r}")
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        """The settings as a dict; without batch_growth and max_batch_nodes when batch_growth
+        is 0 (a record written before they existed reads the same)."""
+        d = dataclasses.asdict(self)
+        if not self.batch_growth:
+            del d["batch_growth"], d["max_batch_nodes"]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "SearchConfig":
-        return cls(**d)
+        """The inverse of `to_dict` (a dict without batch_growth: 0, as written before it existed)."""
+        return cls(**({"batch_growth": 0.0} | dict(d)))
+
+
+def round_nodes(expansions: int, config: SearchConfig) -> int:
+    """K_eff: how many frontier nodes a search pops for its next backend call.
+
+    K_eff = max(K, min(max_batch_nodes, floor(batch_growth x expansions))), K =
+    config.batch_nodes, `expansions` the node expansions the search has made so far (>= 0).
+    A short search (the usual 1 m run: tens of expansions) keeps K; a long one (the tail
+    of a batch run, hundreds to thousands of expansions at K = 2, one call each) pops a
+    share of what it has expanded, so its rounds grow with the logarithm of its
+    expansions, not linearly. The frontier's size and the node budget cap the batch too
+    (`_Search.next_batch`). Depends on the search's own counter only, so a terrain's
+    trace does not depend on the pool or the other searches. Returns a count >= K.
+    """
+    k = config.batch_nodes
+    if not config.batch_growth:
+        return k
+    return max(k, min(config.max_batch_nodes, math.floor(config.batch_growth * expansions)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -654,7 +698,8 @@ class _Search:
         self.graph = graph = _Graph(64, cfg.position_tolerance, cfg.heading_tolerance)
         self.slot = graph.new_slot(self, goal_x, cfg.heuristic_weight, cfg.best_progress)
         self.keys = np.zeros((0, N_ACTIONS, 2), np.uint32)
-        self.actions = np.tile(np.arange(N_ACTIONS, dtype=np.int32), cfg.batch_nodes)  # (8 K,) node-major
+        most = max(cfg.batch_nodes, cfg.max_batch_nodes if cfg.batch_growth else 1)
+        self.actions = np.tile(np.arange(N_ACTIONS, dtype=np.int32), most)  # (8 K_eff,) node-major
         q0 = np.asarray(start.qpos, np.float64)[0]
         v0 = np.asarray(start.qvel, np.float64)[0]
         p0 = poses_from_qpos(q0[None])[0][0]
@@ -703,11 +748,13 @@ class _Search:
             self.push(m)
 
     def next_batch(self) -> list[int]:
-        """Up to K frontier rows to expand, best first; [] when a goal result is the best
-        (`goal_node` set), the frontier is empty or the node budget is spent."""
+        """Up to K_eff (`round_nodes`) frontier rows to expand, best first; [] when a goal
+        result is the best (`goal_node` set), the frontier is empty or the node budget is
+        spent."""
         graph, heap, batch, taken = self.graph, self.heap, [], set()
-        room = min(self.cfg.batch_nodes, self.cfg.max_expansions - self.stats["expansions"])
-        while heap and len(batch) < self.cfg.batch_nodes:
+        k = round_nodes(self.stats["expansions"], self.cfg)
+        room = min(k, self.cfg.max_expansions - self.stats["expansions"])
+        while heap and len(batch) < k:
             f, tie, m, g = heapq.heappop(heap)
             if g > graph.g[m]:
                 continue  # stale entry

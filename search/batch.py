@@ -2,7 +2,7 @@
 
     emu instruct --terrains N --seed S --out DIR [--backend native|mjx] [--shard-size G]
                  [--pool P] [--batch-nodes K] [--max-expansions E] [--heuristic-weight W]
-                 [--terrain-kind sequence|small] [--no-progress]
+                 [--batch-growth G] [--max-batch-nodes C] [--terrain-kind sequence|small] [--no-progress]
                  [--ray auto|ADDRESS | --workers N | --devices all|LIST [--workers-per-device W]]
                  [--max-retries R]
 
@@ -18,6 +18,9 @@ depend on N, the pool, the shard size or the order terrains finish in.
 Batching: up to P terrains' instructors are active at once (`search.astar.Multiplexer`);
 each round makes one backend call holding every active search's K frontier nodes x 8
 actions (teleports in a second call), so several terrains' searches advance together.
+A search that has run long pops more nodes per call (`search.astar.round_nodes`: up to
+--max-batch-nodes, G x its expansions so far), so the few long searches a run ends with
+take few calls; the rule is part of the search's settings (the manifest's parameters).
 
 Output, resumable: terrains are grouped into shards of G consecutive ids,
 ``DIR/shards/traces-{g:05d}.parquet`` (format: `search.traces`; an unsolved terrain is
@@ -597,6 +600,11 @@ def add_instruct_arguments(parser: argparse.ArgumentParser) -> None:
                         help="node budget of one 1 m search")
     parser.add_argument("--heuristic-weight", type=float, default=search.heuristic_weight,
                         help="w of weighted A* (f = g + w h; path cost <= w x optimal; 1 = optimal A*)")
+    parser.add_argument("--batch-growth", type=float, default=search.batch_growth,
+                        help="a search that has expanded e nodes pops max(K, min(C, G x e)) per call "
+                             "(search.astar.round_nodes); 0: always K")
+    parser.add_argument("--max-batch-nodes", type=int, default=search.max_batch_nodes,
+                        help="C, the most nodes one search pops per call under --batch-growth")
     parser.add_argument("--terrain-kind", choices=TERRAIN_KINDS, default="sequence",
                         help="sequence: random 3.3 m Irregular sequences; small: 0.3 m fields of low blocks (tests)")
     parser.add_argument("--no-progress", action="store_true",
@@ -625,7 +633,8 @@ def run_instruct(args: argparse.Namespace) -> int:
     failures: tuple = ()
     try:
         cfg = InstructorConfig(search=SearchConfig(batch_nodes=args.batch_nodes, max_expansions=args.max_expansions,
-                                                   heuristic_weight=args.heuristic_weight))
+                                                   heuristic_weight=args.heuristic_weight,
+                                                   batch_growth=args.batch_growth, max_batch_nodes=args.max_batch_nodes))
         scale = None
         if args.ray is not None or args.workers is not None or args.devices is not None:
             from search.distributed import WorkerFailed, scale_from_args

@@ -104,7 +104,7 @@ def test_padded_batches_give_the_same_search(world):
     for pad, min_batch in ((False, 8), (True, 64)):
         mux = Multiplexer(be, pad=pad, min_batch=min_batch)
         mux.add(0, astar(0, start.state[[0]], terrains[0].start[0] + 1.0, instructor_key(0, 100),
-                         SearchConfig(batch_nodes=2), x_limits))
+                         SearchConfig(batch_nodes=2, batch_growth=0.0), x_limits))  # calls <= 16 rollouts
         while len(mux):
             mux.step()
         paths.append((mux.finished[0], mux.rollouts, mux.backend_calls))

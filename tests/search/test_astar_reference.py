@@ -2,7 +2,8 @@
 
 The reference is the search's specification one edge at a time, in plain Python: a heap
 of (f, -x, node, g) entries, weighted f = g + w h with h = max(0, goal_x - x) / best
-progress (0 for goal results), K best nodes expanded per backend call (8 actions each,
+progress (0 for goal results), the K_eff best nodes expanded per backend call (K_eff = K,
+or max(K, min(cap, floor(growth x expansions so far))) with batch growth; 8 actions each,
 keys ``fold_in(fold_in(key, node), action)`` from JAX), results pruned by outcome and x
 limits, a result within the tolerance of a non-goal node (the lowest id, by a scan of
 all nodes) being that node, reopened nodes re-relaxed from their stored edges. Both run
@@ -90,7 +91,10 @@ def reference_astar(be, k, start, goal_x, key, cfg, x_limits):
     push(0)
     while True:
         batch, found = [], -1
-        while heap and len(batch) < cfg.batch_nodes:
+        k_eff = cfg.batch_nodes
+        if cfg.batch_growth:
+            k_eff = max(k_eff, min(cfg.max_batch_nodes, math.floor(cfg.batch_growth * c["expansions"])))
+        while heap and len(batch) < k_eff:
             f, t, m, gm = heapq.heappop(heap)
             if gm > g[m]:
                 continue
@@ -217,6 +221,10 @@ LATTICE_CASES = [(0.6, (-0.3, 0.9), dict(batch_nodes=K, heuristic_weight=w, max_
     (0.6, (-0.1, 0.1), dict(batch_nodes=4, heuristic_weight=10.0)),
     (0.6, (-0.2, 0.2), dict(batch_nodes=16, heuristic_weight=10.0, max_expansions=150)),
     (0.6, (-0.2, 0.2), dict(batch_nodes=3, heuristic_weight=3.0, max_expansions=150)),
+    # the batch growth off, and steep with a low cap (K_eff 2 -> 7 within the budget)
+    (0.6, (-0.2, 0.2), dict(batch_nodes=2, heuristic_weight=2.0, max_expansions=150, batch_growth=0.0)),
+    (0.6, (-0.2, 0.2), dict(batch_nodes=2, heuristic_weight=2.0, max_expansions=150, batch_growth=0.5,
+                            max_batch_nodes=7)),
 ]
 
 
