@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import time
 
 import numpy as np
 
@@ -253,6 +254,7 @@ def collect_iteration(run: _Run, package_dir: str, specs, ids, iteration: int, d
     seed, ids = dc.seed * 1000 + iteration, np.asarray(ids, np.int64)
     clone = ClonedController(package_dir, f"DAgger {iteration - 1}")
     beta = dc.beta_at(iteration)
+    t0 = time.perf_counter()
     if cfg.backend == "mjx" and beta == 0:
         res, dcfg = _drive_jax(run, clone, backend, terrains, ids, seed), run.dataset_config()
         ctrl, pool = clone, dc.pool or max(int(res.steps.sum()), 1)
@@ -261,10 +263,18 @@ def collect_iteration(run: _Run, package_dir: str, specs, ids, iteration: int, d
         ctrl = clone if beta == 0 else _Mixed(clone, backend, ids, search_config, seed, beta, pool)
         res, dcfg = _drive_harness(run, ctrl, backend, terrains, ids, seed)
     ep, cyc = _visited(res)
+    t1 = time.perf_counter()
+    runlog.log(run, f"      iteration {iteration}: drove {runlog.count(len(terrains))} terrains, "
+                    f"{runlog.count(len(ep))} states ({runlog.seconds(t1 - t0)})")
     qpos, qvel, pose = res.qpos[ep, cyc], res.qvel[ep, cyc], res.poses[ep, cyc]
     labels = _label(backend, ctrl, ids, ep, cyc, qpos, qvel, pose, seed, search_config, pool, run.progress,
                     run.scale, specs, cfg.backend)
+    t2 = time.perf_counter()
+    runlog.log(run, f"      iteration {iteration}: labelled {runlog.count(int(labels.labelled.sum()))} of "
+                    f"{runlog.count(len(ep))} states, pool {runlog.count(pool)} ({runlog.seconds(t2 - t1)})")
     table = _rows(run, specs, ids, ep, cyc, res, labels, iteration, seed, dcfg)
+    runlog.log(run, f"      iteration {iteration}: replayed {runlog.count(table.num_rows)} rows "
+                    f"({runlog.seconds(time.perf_counter() - t2)})")
     return DaggerIteration(ids[ep], cyc, qpos, qvel, pose, res.actions[ep, cyc].astype(np.int32), labels,
                            np.asarray(res.outcome, str), table)
 
@@ -416,9 +426,12 @@ def run_dagger(run: _Run, dc: DaggerConfig, training: _TrainingSet, extractor: s
         ids = np.arange(cfg.train_terrains + lo, cfg.train_terrains + lo + len(specs))
         iterations.append(_iteration(run, dc, extractor, i, out[-1]["clone"].controller.package_dir, specs, ids))
         table, weights = _aggregate(base.table, iterations, dc)
+        t0 = time.perf_counter()
         fit = _fit_table(table, extractor, cfg.laplace, weights)
         out.append({"iteration": i, "clone": export(fit, i), "examples": fit.examples, "leaves": fit.leaves,
                     "summary": iterations[-1].summary()})
+        runlog.log(run, f"      iteration {i}: J48 on {runlog.count(fit.examples)} examples, {fit.leaves} leaves, "
+                        f"exported ({runlog.seconds(time.perf_counter() - t0)})")
     return out
 
 
