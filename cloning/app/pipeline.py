@@ -381,6 +381,8 @@ class _TrainingSet:
       fractions: extractor -> fraction of the examples each tree is trained on.
       provenance: extractor -> what each package records of its training (plus "examples").
       notes: entries it adds to the report's configuration.
+      fits: extractor -> the `_Fit` of its fraction where one was made already (the size
+        selection's candidate); the others are fitted by train+export.
     """
 
     instructor: str
@@ -389,6 +391,7 @@ class _TrainingSet:
     fractions: dict
     provenance: dict
     notes: dict
+    fits: dict = dataclasses.field(default_factory=dict, compare=False, repr=False)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -455,6 +458,22 @@ def _fit_table(table, extractor: str, laplace: bool, sample_weight=None) -> _Fit
 def _fit(examples: _Examples, extractor: str, fraction: float, laplace: bool) -> _Fit:
     """J48 on `fraction` of `examples` with `extractor`'s features."""
     return _fit_table(_training_table(examples, fraction), extractor, laplace)
+
+
+def _fit_all(jobs: list[tuple]) -> list[_Fit]:
+    """`_fit` of each (examples, extractor, fraction, laplace) job: in worker processes
+    when there are several jobs and cores (J48 is numpy on one core; a Block Patterns tree
+    on 4,000 examples takes 15-20 s), else here. The fits are deterministic: the same
+    trees either way. The workers are spawned, not forked (this process may hold JAX's
+    threads)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    workers = min(len(jobs), os.cpu_count() or 1)
+    if workers < 2:
+        return [_fit(*job) for job in jobs]
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return list(pool.map(_fit, *zip(*jobs)))
 
 
 def _clone(fit: _Fit, extractor: str, stuck: bool, package: str, label: str, provenance: dict,
@@ -538,7 +557,7 @@ def _evaluate(run: _Run, tag: str, controllers, backend, terrains, seed: int, pr
         _save_results(path, r)
         run.stages.mark(key, fingerprint)
         out[c.name] = r
-    took = runlog.seconds(time.perf_counter() - t0) + (f" for {len(todo)} controllers together" if len(todo) > 1 else "")
+    took = runlog.seconds(time.perf_counter() - t0) + (f" for all {len(todo)} run" if len(todo) > 1 else "")
     ran = {t[0].name for t in todo}
     for c in controllers:
         r = out[c.name]
@@ -637,8 +656,9 @@ def _select(run: _Run, examples: _Examples) -> tuple[dict, dict]:
     """Stage select (paper II-D): per extractor, one tree per fraction of `examples`, each
     exported (models/<extractor>-<fraction>) and run on the selection terrains; the
     fraction with the highest success rate (then the most examples) is kept. Without
-    selection terrains, all examples. Writes selection.json. Returns (extractor ->
-    fraction kept, extractor -> the curve of candidates)."""
+    selection terrains, all examples. The candidates are fitted together (`_fit_all`) and
+    run in one batch. Writes selection.json. Returns (extractor -> fraction kept,
+    extractor -> the curve of candidates, extractor -> the kept candidate's `_Fit`)."""
     from cloning.evaluate.episodes_jax import CompiledEpisodes
     from emu_mjx import build_terrain, make_backend
 
@@ -649,10 +669,12 @@ def _select(run: _Run, examples: _Examples) -> tuple[dict, dict]:
     backend = make_backend(cfg.backend, terrains) if terrains else None
     compiled = CompiledEpisodes(backend) if backend is not None else None
     fractions, selection = {}, {}
-    candidates = {(ex, frac): _clone(_fit(examples, ex, frac, cfg.laplace), ex, True,
-                                     os.path.join(run.models_dir, f"{ex}-{frac:g}"), f"{F.EXTRACTORS[ex].label} ({frac:g})",
+    jobs = [(ex, frac) for ex in cfg.extractors for frac in (cfg.select_fractions if backend is not None else (1.0,))]
+    fits = _fit_all([(examples, ex, frac, cfg.laplace) for ex, frac in jobs])
+    candidates = {(ex, frac): _clone(fit, ex, True, os.path.join(run.models_dir, f"{ex}-{frac:g}"),
+                                     f"{F.EXTRACTORS[ex].label} ({frac:g})",
                                      {"train_seed": cfg.train_seed, "fraction": frac}, cfg)
-                  for ex in cfg.extractors for frac in (cfg.select_fractions if backend is not None else (1.0,))}
+                  for (ex, frac), fit in zip(jobs, fits)}
     results = _evaluate(run, "selection", [c.controller for c in candidates.values()], backend, terrains,
                         cfg.select_seed, run.progress, compiled) if backend is not None else {}
     for ex in cfg.extractors:
@@ -670,7 +692,7 @@ def _select(run: _Run, examples: _Examples) -> tuple[dict, dict]:
         fractions[ex], selection[ex] = best["fraction"], curve
         _log(f"    {F.EXTRACTORS[ex].label}: " + ", ".join(shown) + f"; keep {runlog.count(best['examples'])}", run)
     atomic_write_json(os.path.join(run.out_dir, "selection.json"), selection)
-    return fractions, selection
+    return fractions, selection, {ex: candidates[(ex, f)].fit for ex, f in fractions.items()}
 
 
 def _autonomous_instructor(run: _Run) -> _TrainingSet:
@@ -679,10 +701,10 @@ def _autonomous_instructor(run: _Run) -> _TrainingSet:
     cfg = run.cfg
     summary, shards = _instruct(run)
     examples = _Examples(_dataset(run, shards), cfg.footprint, cfg.train_seed)
-    fractions, selection = _select(run, examples)
+    fractions, selection, fits = _select(run, examples)
     return _TrainingSet("Autonomous", "", examples, fractions,
                         {ex: {"train_seed": cfg.train_seed, "fraction": f} for ex, f in fractions.items()},
-                        {"instructor_summary": summary, "selection": selection})
+                        {"instructor_summary": summary, "selection": selection}, fits)
 
 
 def _human_instructor(run: _Run) -> _TrainingSet | None:
@@ -721,9 +743,12 @@ def _train_and_export(run: _Run, training: list[_TrainingSet]) -> tuple[list[_Cl
     models/rules.txt. Returns (the clones, (package prefix, extractor) -> its `_Fit`)."""
     _log("4/5 export: numpy-only controller packages", run)
     clones, fits = [], {}
-    for t in training:
+    todo = [(i, ex) for i, t in enumerate(training) for ex in run.cfg.extractors if ex not in t.fits]
+    made = dict(zip(todo, _fit_all([(training[i].examples, ex, training[i].fractions[ex], run.cfg.laplace)
+                                    for i, ex in todo])))
+    for i, t in enumerate(training):
         for ex in run.cfg.extractors:
-            fit = fits[(t.package_prefix, ex)] = _fit(t.examples, ex, t.fractions[ex], run.cfg.laplace)  # one tree
+            fit = fits[(t.package_prefix, ex)] = t.fits.get(ex) or made[(i, ex)]  # one tree
             for stuck in run.cfg.stuck_variants:
                 label = f"{t.instructor} / {F.EXTRACTORS[ex].label} / {'Robot Stuck' if stuck else 'no Robot Stuck'}"
                 package = os.path.join(run.models_dir, f"{t.package_prefix}{ex}-{'stuck' if stuck else 'nostuck'}")
