@@ -104,10 +104,10 @@ def main(argv=None):
     cfg = compare.CompareConfig(run_dir=os.path.abspath(args.run), out_dir="/tmp", episodes=1,
                                 learners=tuple(args.learners.split(",")), extractors=tuple(args.extractors.split(",")),
                                 map_astar_episodes=plan, oracle_episodes=plan, timing_cycles=args.cycles)
-    pcfg, table = compare._read_run(cfg.run_dir)
+    pcfg, table = compare.read_run(cfg.run_dir)
     terrains = [build_terrain(s) for s in random_sequence_specs(1, pcfg.eval_seed)]
-    entries = compare._controllers(cfg, pcfg, table, make_backend("native", terrains, nthread=1))
-    timing = compare._timing(entries, terrains, pcfg, args.cycles)
+    entries = compare.controller_entries(cfg, pcfg, table, make_backend("native", terrains, nthread=1))
+    timing = compare.decision_timing(entries, terrains, pcfg, args.cycles)
     print(f"device: CPU {cpu_name()}, one core; numpy {np.__version__}; run {args.run}")
     print(f"{'controller':<62}{'p50 ms':>10}{'p90 ms':>10}{'n':>5}")
     for name, t in timing.items():
@@ -127,14 +127,14 @@ def _map_astar_mjx(args):
     from cloning.evaluate.harness import EpisodeConfig, run_episodes
     from emu_mjx import build_terrain, make_backend, random_sequence_specs
 
-    pcfg, _ = compare._read_run(os.path.abspath(args.run), examples=False)
+    pcfg, _ = compare.read_run(os.path.abspath(args.run), examples=False)
     n_ep = args.map_astar_episodes
     terrains = [build_terrain(s) for s in random_sequence_specs(max(1, n_ep), pcfg.eval_seed)]
     n = args.map_astar_decisions
-    rec = compare._Recorder()  # the native row's observations: an Always Forward drive over terrain 0
+    rec = compare.ObservationRecorder()  # the native row's observations: an Always Forward drive over terrain 0
     run_episodes(rec, make_backend("native", terrains[:1]), [0], EpisodeConfig(step_budget=max(args.cycles, n),
                                                                                seed=pcfg.eval_seed),
-                 sense=make_sensor(terrains[:1], cell=pcfg.sensor_cell, seed=pcfg.eval_seed))
+                 sense=make_sensor(terrains[:1], cell=pcfg.dataset.sensor_cell, seed=pcfg.eval_seed))
     obs = rec.observations[:n]
     device = gpu_name() or f"CPU {cpu_name()}"
     cores = len(os.sched_getaffinity(0))
@@ -151,7 +151,7 @@ def _map_astar_mjx(args):
             t0 = time.perf_counter()
             r = run_episodes(ep, make_backend("native", terrains[:n_ep]), np.arange(n_ep),
                              EpisodeConfig(step_budget=pcfg.step_budget, seed=pcfg.eval_seed),
-                             sense=make_sensor(terrains[:n_ep], cell=pcfg.sensor_cell, seed=pcfg.eval_seed))
+                             sense=make_sensor(terrains[:n_ep], cell=pcfg.dataset.sensor_cell, seed=pcfg.eval_seed))
             row.update(episodes=n_ep, successes=r.successes, episode_cycles=int(np.max(r.steps)),
                        episodes_wall_s=round(time.perf_counter() - t0, 1))
         rows.append(row)

@@ -39,8 +39,8 @@ LEARNERS = ("j48", "cart", "knn", "adaboost")  # svm: Platt scaling refuses fold
 
 def _tables(run_dir: str, extractor: str, iterations: int):
     """(demonstration rows in the footprint, aggregated rows, the iterations) as the run trained."""
-    from cloning.app.dagger import _aggregate, _load_iteration
-    from cloning.app.pipeline import PipelineConfig
+    from cloning.app.config import PipelineConfig
+    from cloning.app.dagger import aggregate_iterations, load_iteration
     from cloning.learn.dataset import filter_footprint, read_dataset
 
     with open(os.path.join(run_dir, "config.json")) as f:
@@ -48,9 +48,9 @@ def _tables(run_dir: str, extractor: str, iterations: int):
     base = read_dataset(os.path.join(run_dir, "dataset.parquet"))
     if cfg.footprint is not None:
         base = filter_footprint(base, *cfg.footprint)
-    its = [_load_iteration(os.path.join(run_dir, "dagger", extractor, f"iter-{i:02d}.parquet"))
+    its = [load_iteration(os.path.join(run_dir, "dagger", extractor, f"iter-{i:02d}.parquet"))
            for i in range(1, iterations + 1)]
-    table, _ = _aggregate(base, its, dataclasses.replace(cfg.dagger_config(), weighting="none"))
+    table, _ = aggregate_iterations(base, its, dataclasses.replace(cfg.dagger, weighting="none"))
     return cfg, base, table, its
 
 
@@ -102,14 +102,14 @@ def relabel(cfg, its, n: int, seed: int) -> dict:
     weight = np.concatenate([it.labels.weight for it in its])
     ok = np.flatnonzero(action >= 0)
     pick = np.sort(np.random.default_rng(seed).choice(ok, size=min(n, len(ok)), replace=False))
-    dc = cfg.dagger_config()
+    dc = cfg.dagger
     specs = dagger_specs(cfg.train_terrains, cfg.train_seed, DaggerConfig(iterations=dc.iterations,
                                                                            terrains=dc.terrains))
     used = np.unique(tid[pick])
     terrains = [build_terrain(specs[int(t) - cfg.train_terrains]) for t in used]
     backend = make_backend("native", terrains)
     index = np.searchsorted(used, tid[pick])
-    search = cfg.instructor_config().search  # the demonstrations' search, as DAgger labels with
+    search = cfg.search  # the demonstrations' search, as DAgger labels with
     t0 = time.perf_counter()
     lab = label_states(backend, index, RestState(qpos[pick], qvel[pick]), pose[pick],
                        label_keys(seed, tid[pick], cyc[pick]), search, pool=16, progress=True)

@@ -2,8 +2,8 @@
 terrains (issue 21): the pipeline pairs only the shipped iteration; this pairs the ones named.
 
 Each iteration's package (models/dagger-<extractor>-<i>, exported with the rule, as it ships)
-and the same package with the rule off (pf = 1, the pipeline's `_without_rule`) go through
-the run's own evaluation stage (`cloning.app.pipeline._evaluate`: the run's terrains, seeds
+and the same package with the rule off (pf = 1, the pipeline's `without_rule`) go through
+the run's own evaluation stage (`cloning.app.evaluation.evaluate_controllers`: the run's terrains, seeds
 and backend; finished controllers are read back from eval/evaluation, new ones kept there),
 then the report's pairing (`stuck_rule_rows`: two-sided Fisher tests).
 
@@ -39,12 +39,14 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__)))) 
 
 
 def main(argv=None) -> int:
-    from cloning.app.pipeline import PipelineConfig, _evaluate, _prepare, _without_rule
+    from cloning.app.config import PipelineConfig
+    from cloning.app.evaluation import evaluate_controllers, without_rule
+    from cloning.app.run import prepare_run
     from cloning.core import features as F
     from cloning.evaluate.cloned import ClonedController
     from cloning.evaluate.episodes_jax import CompiledEpisodes
     from cloning.evaluate.harness import check_disjoint
-    from cloning.evaluate.report import RULE_OFF, stuck_rule_rows
+    from cloning.evaluate.tables import RULE_OFF, stuck_rule_rows
     from emu_mjx import build_terrain, make_backend, random_sequence_specs
     from search.batch import terrain_specs
     from search.distributed import Scale
@@ -81,14 +83,14 @@ def main(argv=None) -> int:
         if not os.path.isfile(os.path.join(pkg, "emu_controller", "model.json")):
             ap.error(f"no package {pkg!r} in the run (--packages / --iterations)")
         c = ClonedController(pkg, name)
-        off = _without_rule(c)
+        off = without_rule(c)
         controllers += [c, off]
         pairs.append((c.name, c.name, off.name))
         for pf in pfs:
             swept = ClonedController(pkg, f"{c.name} / pf {pf:g}", stuck_override=(("pf", pf),))
             controllers.append(swept)
             pairs.append((swept.name, swept.name, off.name))
-    run = _prepare(cfg, args.run, progress=False, scale=Scale(workers=args.workers) if args.workers else None)
+    run = prepare_run(cfg, args.run, progress=False, scale=Scale(workers=args.workers) if args.workers else None)
     specs, seed, tag = run.eval_specs, cfg.eval_seed, "evaluation"
     if args.eval_seed is not None:
         specs, seed, tag = random_sequence_specs(cfg.eval_episodes, args.eval_seed), args.eval_seed, f"evaluation-seed{args.eval_seed}"
@@ -100,7 +102,7 @@ def main(argv=None) -> int:
                 ap.error(f"--eval-seed {args.eval_seed}: its terrains overlap the run's {which} terrains ({e})")
     terrains = [build_terrain(s) for s in specs]
     backend = make_backend(cfg.backend, terrains)
-    results = _evaluate(run, tag, controllers, backend, terrains, seed, True, CompiledEpisodes(backend))
+    results = evaluate_controllers(run, tag, controllers, backend, terrains, seed, True, CompiledEpisodes(backend))
     rows = []
     for tree, on, off in pairs:
         rows += [{**r, "tree": tree} for r in stuck_rule_rows({tree: results[on], tree + RULE_OFF: results[off]})]

@@ -23,7 +23,7 @@ for part in ${PARTS:-rollouts features search}; do
     features) run features "${FEATURE_S:-120}" python3 benchmarks/features.py --max-batch "${FEATURE_MAX:-65536}" --numpy-steps 50 --repeats 2 ;;
     search) run search "${SEARCH_S:-150}" python3 benchmarks/search.py --no-native --mjx-terrains "${SEARCH_TERRAINS:-32}" \
         --mjx-pool "${SEARCH_POOL:-32}" --mjx-batch-nodes 16 --mjx-latency-terrains "${LATENCY_TERRAINS:-8}" --weights "${SEARCH_WEIGHTS:-1}" ;;
-    instruct) rm -rf /tmp/emu-instruct; run instruct "${INSTRUCT_S:-150}" python3 -m search.batch --terrains "${INSTRUCT_TERRAINS:-64}" \
+    instruct) rm -rf /tmp/emu-instruct; run instruct "${INSTRUCT_S:-150}" python3 -m cloning.app.instruct_commands --terrains "${INSTRUCT_TERRAINS:-64}" \
         --seed 0 --out /tmp/emu-instruct --backend mjx --pool "${INSTRUCT_POOL:-256}" --batch-nodes "${INSTRUCT_K:-16}" \
         --heuristic-weight "${INSTRUCT_WEIGHT:-1}" --no-progress ;;
     dagger) run dagger "${DAGGER_S:-330}" python3 benchmarks/dagger.py --backend mjx --package "${DAGGER_PACKAGE:?DAGGER_PACKAGE=an exported package}" \

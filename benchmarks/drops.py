@@ -24,8 +24,7 @@ def thrown_counts(seeds, drops: int, hfield_cell):
     """Per field seed: (thrown, drops) for `drops` teleports at any yaw."""
     import jax
 
-    from emu_mjx import TerrainSpec, build_terrain, make_backend
-    from emu_mjx.terrain import rubble_heights
+    from emu_mjx import TerrainSpec, build_terrain, make_backend, rubble_heights
 
     out = {}
     for seed in seeds:

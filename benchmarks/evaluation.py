@@ -7,7 +7,8 @@ controller with ``--model PACKAGE_DIR`` (an exported `emu_controller` package fo
 senses with `cloning.evaluate.cloned.make_sensor`), skipped with a message when absent.
 
 Backends: native MuJoCo on this CPU (``--native-episodes``, default 40: 500 takes long on a
-2-core CPU), and MJX when JAX sees a GPU (``--episodes``, default 500). On MJX every
+2-core CPU), and MJX when JAX sees a GPU (``--episodes``, default 500; ``--mjx-cpu`` runs it
+on the CPU too: a check, not a figure). On MJX every
 backend call is padded to the episode batch size (`search.oracle.ChunkedBackend`), so the
 episodes compile once although fewer robots stay active over time; the first run is
 timed as "cold" (compilation included), a second identical run as "warm".
@@ -71,7 +72,7 @@ def controllers(args, backend, terrains, k):
 def bench(backend_name: str, n: int, args) -> list[dict]:
     import emu_mjx
     from cloning.evaluate.harness import EpisodeConfig, run_episodes
-    from emu_mjx.terrain import build_terrain, random_sequence_specs
+    from emu_mjx import build_terrain, random_sequence_specs
 
     specs = random_sequence_specs(n, args.seed)
     terrains = [build_terrain(s) for s in specs]
@@ -141,6 +142,8 @@ def main(argv=None) -> int:
     p.add_argument("--no-mjx", action="store_true")
     p.add_argument("--only-jax-loop", action="store_true",
                    help="on MJX, time only the episodes with the controller inside the JAX loop")
+    p.add_argument("--mjx-cpu", action="store_true",
+                   help="run the MJX rows on the CPU too when JAX sees no GPU (slow: a check, not a figure)")
     args = p.parse_args(argv)
     gpu = gpu_name()
     device = {"cpu": cpu_name(), "cpu_count": os.cpu_count(), "gpu": gpu}
@@ -148,10 +151,10 @@ def main(argv=None) -> int:
     if not args.no_native:
         rows += bench("native", args.native_episodes, args)
     if not args.no_mjx:
-        if gpu:
+        if gpu or args.mjx_cpu:
             rows += bench("mjx", args.episodes, args)
         else:
-            print("[skip] MJX: JAX sees no GPU")
+            print("[skip] MJX: JAX sees no GPU (--mjx-cpu runs it on the CPU)")
     print()
     print(f"{'backend':7s} {'controller':28s} {'episodes':>8s} {'wall s':>8s} {'cold s':>8s} {'ep/s':>7s} "
           f"{'cycles':>7s} {'goal':>5s}")

@@ -2,10 +2,13 @@
 (the parity test's measure: within 1 cm and 1 degree after teleports and after actions,
 equal outcome codes) and its rollout rate against the 10 cm block field.
 
-    nice -n 10 python benchmarks/fine_terrain_levers.py parity [LEVER ...]  # 2 fields x 16 (SEEDS=1,2,3,4 for 4)
+    nice -n 10 python benchmarks/fine_terrain_levers.py parity [LEVER ...]  # 2 fields x 16 (--seeds 1,2,3,4 for 4)
     nice -n 10 python benchmarks/fine_terrain_levers.py parity calib        # the reference against itself, 0.1 mm shifts
     nice -n 10 python benchmarks/fine_terrain_levers.py rate [LEVER ...]    # wall time, batch 64, 2 threads
     nice -n 10 python benchmarks/fine_terrain_levers.py cpu [LEVER ...]     # CPU time, one MuJoCo thread
+
+(``--runs``, ``--rounds`` and ``--batch`` shrink a mode, e.g. for a quick check.) Prints its
+rows and one JSON line (prefix "JSON ").
 
 The reference is the exact 1 cm field (`hfield_cell=0.01`)
 "2 cm physics field (default)"
@@ -13,6 +16,8 @@ is what a 1 cm grid gets by default (`colliders.HFIELD_PHYSICS_CELL`). Levers re
 the native backend's per-run models (private attributes): an exploration tool, not an API.
 Results: docs/decisions.md and docs/benchmarks.md (Fine terrain).
 """
+import argparse
+import json
 import os
 import sys
 import time
@@ -24,9 +29,9 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import rollouts  # noqa: E402
+from _device import cpu_name  # noqa: E402
 
-from emu_mjx import TerrainSpec, build_terrain, make_backend, stepfield_spec  # noqa: E402
-from emu_mjx.terrain import rubble_heights  # noqa: E402
+from emu_mjx import TerrainSpec, build_terrain, make_backend, rubble_heights, stepfield_spec  # noqa: E402
 
 EXACT = {"hfield_cell": 0.01}
 
@@ -112,11 +117,10 @@ def poses16(seed=0, n=16):
     rng = np.random.default_rng(seed)
     return np.stack([rng.uniform(0.6, 2.4, n), rng.uniform(0.35, 0.75, n), rng.uniform(-0.5, 0.5, n)], 1)
 
-def parity(names, seeds=(1, 2)):
-    seeds = tuple(int(x) for x in os.environ.get("SEEDS", "1,2").split(","))
+def parity(names, seeds=(1, 2), n_runs=16):
     terr = {s: build_terrain(TerrainSpec(kind="grid", block_width=0.01, heights=rubble_heights(nx=200, ny=110, seed=s),
                                          flat_before=0.5, flat_after=0.5)) for s in seeds}
-    poses, keys = poses16(), jax.random.split(jax.random.PRNGKey(0), 16)
+    poses, keys = poses16(n=n_runs), jax.random.split(jax.random.PRNGKey(0), n_runs)
     ref = {s: runs(backend(terr[s], "reference (exact 1 cm field)", 2), poses, keys) for s in seeds}
     rows = []
     variants = [(n, n, 0.0) for n in names]
@@ -139,7 +143,7 @@ def parity(names, seeds=(1, 2)):
                 tele, act = (tele + close, act) if j == 0 else (tele, act + close)
                 out += int(np.sum(a[j].outcome == b[j].outcome))
                 dp.append(dpos)
-        n = 16 * len(seeds)
+        n = n_runs * len(seeds)
         row = dict(lever=label, teleports_close=f"{tele}/{n}", actions_close=f"{act}/{n}", outcomes_equal=f"{out}/{2*n}",
                    median_dpos_mm=round(float(np.median(np.concatenate(dp))) * 1e3, 2))
         print(row, flush=True)
@@ -188,15 +192,33 @@ def cpu_rate(names, rounds=3, batch=32):
         print("round", r, {n: round(ratios[n][-1], 3) for n in names}, flush=True)
     for n in names:
         print(f"{n:34s} CPU-time rate vs blocks {np.median(ratios[n]):.3f} (rounds: {[round(x, 3) for x in ratios[n]]})")
+    return {n: float(np.median(ratios[n])) for n in names}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("what", choices=("parity", "rate", "cpu"))
+    ap.add_argument("levers", nargs="*", metavar="LEVER", help=f"default: all ({', '.join(LEVERS)}); parity: also calib")
+    ap.add_argument("--seeds", default=os.environ.get("SEEDS", "1,2"), help="parity: rubble field seeds, comma-separated")
+    ap.add_argument("--runs", type=int, default=16, help="parity: teleports (and actions after them) per field")
+    ap.add_argument("--rounds", type=int, default=3, help="rate, cpu: rounds against the block field")
+    ap.add_argument("--batch", type=int, default=None, help="rate, cpu: rollouts per call (default: 64 rate, 32 cpu)")
+    args = ap.parse_args(argv)
+    names = args.levers or list(LEVERS)
+    unknown = [n for n in names if n not in LEVERS and not (n == "calib" and args.what == "parity")]
+    if unknown or min(args.runs, args.rounds, args.batch or 1) < 1:
+        ap.error(f"unknown levers {unknown} or --runs/--rounds/--batch < 1")
+    if args.what == "cpu":
+        results = cpu_rate(names, args.rounds, args.batch or 32)
+    elif args.what == "parity":
+        seeds = tuple(int(x) for x in args.seeds.split(",") if x)
+        results = parity([n for n in names if n != "reference (exact 1 cm field)"], seeds, args.runs)
+    else:
+        results = rate(names, args.rounds, args.batch or 64)
+    print("JSON " + json.dumps({"benchmark": "fine_terrain_levers", "mode": args.what, "device": cpu_name(),
+                                "results": results}))
 
 
 if __name__ == "__main__":
-    what = sys.argv[1]
-    names = sys.argv[2:] or list(LEVERS)
-    if what == "cpu":
-        cpu_rate(names)
-    elif what == "parity":
-        parity([n for n in names if n != "reference (exact 1 cm field)"])
-    else:
-        rate(names)
+    main()
 

@@ -39,11 +39,11 @@ from _device import cpu_name, gpu_name  # noqa: E402
 def run_pool(backend, terrains, seed: int, pool: int, config) -> tuple[list, list]:
     """Drive the instructor over every terrain, `pool` at a time (`search.batch`'s order).
 
-    Returns the Demonstrations (terrain order) and the log of rounds: (t_s since the start,
+    Returns the Episodes (terrain order) and the log of rounds: (t_s since the start,
     backend calls so far, rollouts so far, sequences finished so far) after each round.
     """
-    from search.astar import Multiplexer
     from search.instructor import instruct, instructor_key
+    from search.multiplexer import Multiplexer
 
     mux = Multiplexer(backend, min_batch=1024)
     queue, log, done = list(range(len(terrains))), [], 0
@@ -72,8 +72,8 @@ def _same(a, b) -> bool:
 
 
 def row(name: str, demos: list, log: list, share: float, ref: list | None) -> dict:
-    """One row of the table from a run's Demonstrations and round log (ref: the first row's)."""
-    st = [d.stats() for d in demos]
+    """One row of the table from a run's Episodes and round log (ref: the first row's)."""
+    st = [d.stats for d in demos]
     rounds = np.array([s["calls"] for s in st])
     steps = np.array([d.steps for d in demos])
     runs = [len(r.actions) for d in demos for r in d.runs if r.found]
@@ -89,7 +89,7 @@ def row(name: str, demos: list, log: list, share: float, ref: list | None) -> di
         out.update(identical_traces=sum(_same(a, b) for a, b in zip(demos, ref)),
                    steps_diff_mean=round(float(d.mean()), 3), steps_diff_ci95=round(half, 3),
                    expansions_diff_mean=round(float(np.mean([s["expansions"] for s in st])
-                                                    - np.mean([r.stats()["expansions"] for r in ref])), 2))
+                                                    - np.mean([r.stats["expansions"] for r in ref])), 2))
     return out
 
 
@@ -123,7 +123,7 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
 
     import emu_mjx
-    from emu_mjx.terrain import build_terrain, random_sequence_specs
+    from emu_mjx import build_terrain, random_sequence_specs
     from search.instructor import InstructorConfig
 
     terrains = [build_terrain(s) for s in random_sequence_specs(a.terrains, a.seed)]

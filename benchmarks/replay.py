@@ -7,6 +7,7 @@ run's ``instruct/``). Wall time includes the workers' start-up; every row's tabl
 compared with the in-process one (it must be equal, column for column).
 
     python benchmarks/replay.py --traces out/cpu400_500/instruct --shards 4 --workers 1,2
+    python benchmarks/replay.py --traces RUN/instruct --shards 1000 --workers "" --backend jax   # a GPU
 
 Prints a table and one JSON line (prefix "JSON ").
 """
@@ -38,7 +39,7 @@ def _same(a, b) -> bool:
 
 
 def main(argv=None) -> int:
-    from cloning.learn.dataset import DatasetConfig, build_dataset
+    from cloning.learn.dataset import DatasetConfig, ReplayFunctions, build_dataset
     from search.distributed import Scale
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -47,6 +48,9 @@ def main(argv=None) -> int:
     p.add_argument("--workers", default="1,2", help="worker counts, comma-separated")
     p.add_argument("--ray", default=None, metavar="auto|ADDRESS", help="through Ray actors instead")
     p.add_argument("--cell", type=float, default=0.01, help="the sensors' height-grid cell (m), as the pipeline's")
+    p.add_argument("--backend", choices=("numpy", "jax"), default="numpy",
+                   help="the replay's backend (jax: episodes batched on the default JAX device)")
+    p.add_argument("--batch", type=int, default=DatasetConfig.batch, help="jax: most episodes per call")
     args = p.parse_args(argv)
     files = sorted(glob.glob(os.path.join(args.traces, "shards", "*.parquet")))[: args.shards]
     if not files:
@@ -55,27 +59,39 @@ def main(argv=None) -> int:
         counts = [int(w) for w in args.workers.split(",") if w.strip()]
     except ValueError:
         p.error(f"--workers: expected comma-separated integers, got {args.workers!r}")
-    if not counts or min(counts) < 1:
-        p.error(f"--workers: expected integers >= 1, got {args.workers!r}")
-    cfg = DatasetConfig(sensor_cell=args.cell)
+    if counts and min(counts) < 1:
+        p.error(f"--workers: expected integers >= 1 (or none), got {args.workers!r}")
+    if args.batch < 1:
+        p.error(f"--batch: expected >= 1 episodes per call, got {args.batch}")
+    cfg = DatasetConfig(sensor_cell=args.cell, backend=args.backend, batch=args.batch)
+    fns = ReplayFunctions()
     t0 = time.perf_counter()
-    ref = build_dataset(files, cfg)
+    ref = build_dataset(files, cfg, functions=fns)
     rows = [{"where": "this process", "workers": 0, "steps": ref.num_rows, "wall_s": time.perf_counter() - t0,
              "same": True}]
+    if args.backend == "jax":  # once more: the compiled programs of the first pass reused
+        t0 = time.perf_counter()
+        again = build_dataset(files, cfg, functions=fns)
+        rows.append({"where": "this process, compiled", "workers": 0, "steps": again.num_rows,
+                     "wall_s": time.perf_counter() - t0, "same": _same(again, ref)})
     for n in counts:
         t0 = time.perf_counter()
         got = build_dataset(files, cfg, scale=Scale(workers=n, ray=args.ray))
         rows.append({"where": "Ray" if args.ray else "local processes", "workers": n, "steps": got.num_rows,
                      "wall_s": time.perf_counter() - t0, "same": _same(got, ref)})
     base = rows[0]["steps"] / rows[0]["wall_s"]
-    print(f"dataset replay, {len(files)} shard files, {ref.num_rows:,} steps, {cpu_name()} ({os.cpu_count()} CPUs)")
+    import jax
+
+    print(f"dataset replay ({args.backend}), {len(files)} shard files, {ref.num_rows:,} steps, {cpu_name()} "
+          f"({os.cpu_count()} CPUs), JAX device {jax.devices()[0].device_kind}")
     print("| where | workers | steps/s | vs this process | same table |")
     print("|---|---:|---:|---:|---|")
     for r in rows:
         r["steps_per_s"] = r["steps"] / r["wall_s"]
         print(f"| {r['where']} | {r['workers'] or '-'} | {r['steps_per_s']:.1f} | {r['steps_per_s'] / base:.2f}x | "
               f"{'yes' if r['same'] else 'NO'} |")
-    print("JSON " + json.dumps({"benchmark": "replay", "cpu": cpu_name(), "cpus": os.cpu_count(), "rows": rows}))
+    print("JSON " + json.dumps({"benchmark": "replay", "backend": args.backend, "cpu": cpu_name(), "cpus": os.cpu_count(),
+                                "device": jax.devices()[0].device_kind, "rows": rows}))
     return 0 if all(r["same"] for r in rows) else 1
 
 

@@ -13,6 +13,7 @@ Prints a table and one JSON line (prefix "JSON ").
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import time
@@ -103,7 +104,7 @@ def main(argv=None):
             rows.append({"backend": f"native x{nt} threads", "device": cpu_name(), **r})
             print(rows[-1], flush=True)
     if args.mjx_batches:
-        from emu_mjx.mjx_collision import restore_mjx_sphere_box
+        from emu_mjx.mjx_collision import mjx_own_sphere_box
         from emu_mjx.scene import PhysicsParams
         from emu_mjx.sim_mjx import MjxBackend
 
@@ -111,10 +112,9 @@ def main(argv=None):
         for variant in [v for v in args.mjx_variants.split(",") if v]:
             exact, max_contacts, _ = MJX_VARIANTS[variant]
             be = MjxBackend(terrains, physics=PhysicsParams(max_contacts=max_contacts))
-            if not exact:
-                restore_mjx_sphere_box()  # before the first call, which traces the step
             for b in [int(x) for x in args.mjx_batches.split(",") if x]:
-                r = bench(be, len(terrains), b, args.repeats)
+                with contextlib.nullcontext() if exact else mjx_own_sphere_box():  # open while the step is traced
+                    r = bench(be, len(terrains), b, args.repeats)
                 pose = r.pop("pose")
                 ref = first_pose.setdefault(b, pose)
                 r["pose_diff_vs_first_variant_cm"] = {

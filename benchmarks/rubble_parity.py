@@ -29,9 +29,8 @@ def parity_row(seed: int, iterations: int) -> dict:
     """Teleports and actions within 1 cm / 1 degree, and the largest gaps, on field `seed`."""
     import jax
 
-    from emu_mjx import TerrainSpec, build_terrain, make_backend
+    from emu_mjx import TerrainSpec, build_terrain, make_backend, rubble_heights
     from emu_mjx.scene import PhysicsParams
-    from emu_mjx.terrain import rubble_heights
 
     terrain = build_terrain(TerrainSpec(kind="grid", block_width=0.01, heights=rubble_heights(nx=200, ny=110, seed=seed),
                                         flat_before=0.5, flat_after=0.5))

@@ -6,10 +6,10 @@ run together through one `Multiplexer` (one backend call per round); the rate is
 expansions (8 rollouts each) over wall time; "s per 1 m" is wall time over searches (a
 throughput), "latency" the time from one search's start to its end (several run at
 once when the pool is > 1; --mjx-latency-terrains adds a row of searches run one at a
-time). MJX runs only when JAX sees a GPU, after a warm-up that compiles it. "own ms/exp"
-is the search's own overhead per node expansion: the loop's wall time minus the wall
-time inside the backend's calls, over expansions ("cpu ms/exp": the same in the main
-thread's CPU time, less disturbed by other jobs on the machine).
+time). MJX runs only when JAX sees a GPU (or with --mjx-cpu), after a warm-up that
+compiles it. "own ms/exp" is the search's own overhead per node expansion: the loop's
+wall time minus the wall time inside the backend's calls, over expansions ("cpu ms/exp":
+the same in the main thread's CPU time, less disturbed by other jobs on the machine).
 
     python benchmarks/search.py                       # native on this CPU (+ MJX on a GPU)
     python benchmarks/search.py --terrains 64 --mjx-pool 64 --mjx-batch-nodes 64
@@ -63,15 +63,17 @@ class _TimedBackend:
 
 
 def bench(backend_name: str, n_terrains: int, seed: int, pool: int, batch_nodes: int, warmup: bool,
-          weight: float = 1.0) -> dict:
+          weight: float = 1.0, max_expansions: int | None = None) -> dict:
     import emu_mjx
-    from emu_mjx.terrain import build_terrain, random_sequence_specs
-    from search.astar import Multiplexer, SearchConfig, astar
+    from emu_mjx import build_terrain, random_sequence_specs
+    from search.astar import SearchConfig, astar
     from search.instructor import fold_key, instructor_key
+    from search.multiplexer import Multiplexer
 
     terrains = [build_terrain(s) for s in random_sequence_specs(n_terrains, seed)]
     be = emu_mjx.make_backend(backend_name, terrains)
-    cfg = SearchConfig(batch_nodes=batch_nodes, heuristic_weight=weight)
+    cfg = SearchConfig(batch_nodes=batch_nodes, heuristic_weight=weight,
+                       **({} if max_expansions is None else {"max_expansions": max_expansions}))
     keys = np.stack([fold_key(instructor_key(seed, k), 0) for k in range(n_terrains)])
     t0 = time.perf_counter()
     start = be.teleport(np.arange(n_terrains), np.array([t.start for t in terrains]), keys)
@@ -131,9 +133,13 @@ def main(argv=None) -> int:
     p.add_argument("--mjx-batch-nodes", type=int, default=32)
     p.add_argument("--no-native", action="store_true")
     p.add_argument("--weights", default="1", help="comma list of heuristic weights w (1 = optimal A*)")
+    p.add_argument("--max-expansions", type=int, default=None,
+                   help="node budget of each search (default: SearchConfig's)")
     p.add_argument("--mjx-latency-batch-nodes", type=int, default=64, help="K of the one-at-a-time searches")
     p.add_argument("--mjx-latency-terrains", type=int, default=0,
                    help="also run this many MJX searches one at a time (pool 1): the latency of one 1 m search")
+    p.add_argument("--mjx-cpu", action="store_true",
+                   help="run the MJX rows on the CPU too when JAX sees no GPU (slow: a check, not a figure)")
     a = p.parse_args(argv)
     rows = []
 
@@ -145,12 +151,14 @@ def main(argv=None) -> int:
     gpu = gpu_name()
     for w in weights:
         if not a.no_native:
-            add(bench("native", a.terrains, a.seed, a.pool, a.batch_nodes, warmup=True, weight=w))
-        if gpu:
-            add(bench("mjx", a.mjx_terrains, a.seed, a.mjx_pool, a.mjx_batch_nodes, warmup=True, weight=w))
+            add(bench("native", a.terrains, a.seed, a.pool, a.batch_nodes, warmup=True, weight=w,
+                      max_expansions=a.max_expansions))
+        if gpu or a.mjx_cpu:
+            add(bench("mjx", a.mjx_terrains, a.seed, a.mjx_pool, a.mjx_batch_nodes, warmup=True, weight=w,
+                      max_expansions=a.max_expansions))
             if a.mjx_latency_terrains:
                 add(bench("mjx", a.mjx_latency_terrains, a.seed, 1, a.mjx_latency_batch_nodes, warmup=True,
-                          weight=w))
+                          weight=w, max_expansions=a.max_expansions))
     device = {"cpu": cpu_name(), "cores": os.cpu_count(), "gpu": gpu}
     print(f"device: {device}")
     hdr = f"{'backend':8} {'w':>4} {'searches':>8} {'K':>4} {'pool':>5} {'expansions/s':>13} {'rollouts/s':>11} " \

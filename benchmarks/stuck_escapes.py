@@ -15,7 +15,8 @@ demonstrations' 1 m weighted A*, as a DAgger label). It prints:
 
     .venv/bin/python benchmarks/stuck_escapes.py --run out/cpu400_500 [--package models/planes_deviations-stuck] [--episodes 200]
 
-Native backend, this machine's CPU. Prints a table and one JSON line.
+Native backend, this machine's CPU. Prints a table and one JSON line (prefix "JSON "; with
+no stuck episode, only the drive's fields).
 """
 
 from __future__ import annotations
@@ -42,47 +43,65 @@ def stuck_final_states(res, window: int):
     return ids, cycles, tried
 
 
-def main(argv=None):
-    from cloning.app import compare
-    from cloning.evaluate.cloned import ClonedController, make_sensor
-    from cloning.evaluate.harness import EpisodeConfig, run_episodes
-    from emu_mjx import ACTION_NAMES, build_terrain, make_backend, random_sequence_specs
-    from emu_mjx.sim import RestState
-    from search.labels import label_keys, label_states
-
+def _args(argv):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", required=True, help="a pipeline run folder (config.json, models/)")
     ap.add_argument("--package", default="models/planes_deviations-stuck", help="package folder, relative to --run")
     ap.add_argument("--episodes", type=int, default=200, help="the run's first N held-out episodes")
     ap.add_argument("--pool", type=int, default=16, help="instructor searches in flight at once")
+    ap.add_argument("--step-budget", type=int, default=None, help="cycles per episode (default: the run's)")
     args = ap.parse_args(argv)
-    for flag, value in (("--episodes", args.episodes), ("--pool", args.pool)):
-        if value < 1:
+    for flag, value in (("--episodes", args.episodes), ("--pool", args.pool), ("--step-budget", args.step_budget)):
+        if value is not None and value < 1:
             ap.error(f"{flag}: expected >= 1, got {value}")
+    from cloning.app import compare
+
     try:
-        pcfg, _ = compare._read_run(args.run, examples=False)
+        pcfg, _ = compare.read_run(args.run, examples=False)
     except ValueError as e:
         ap.error(str(e))
+    if not os.path.isdir(os.path.join(args.run, args.package)):
+        ap.error(f"--package {os.path.join(args.run, args.package)!r}: no such folder")
+    return args, pcfg
+
+
+def main(argv=None):
+    from cloning.evaluate.cloned import ClonedController, make_sensor
+    from cloning.evaluate.harness import EpisodeConfig, run_episodes
+    from emu_mjx import build_terrain, make_backend, random_sequence_specs
+
+    args, pcfg = _args(argv)
     pkg = os.path.join(args.run, args.package)
-    if not os.path.isdir(pkg):
-        ap.error(f"--package {pkg!r}: no such folder")
     terrains = [build_terrain(s) for s in random_sequence_specs(args.episodes, pcfg.eval_seed)]
     backend = make_backend("native", terrains)
-    ec = EpisodeConfig(step_budget=pcfg.step_budget, seed=pcfg.eval_seed)
+    ec = EpisodeConfig(step_budget=args.step_budget or pcfg.step_budget, seed=pcfg.eval_seed)
     t0 = time.perf_counter()
     res = run_episodes(ClonedController(pkg, os.path.basename(pkg)), backend, np.arange(args.episodes), ec,
-                       sense=make_sensor(terrains, cell=pcfg.sensor_cell, seed=pcfg.eval_seed), progress=True,
+                       sense=make_sensor(terrains, cell=pcfg.dataset.sensor_cell, seed=pcfg.eval_seed), progress=True,
                        record_states=True)
     drive_s = time.perf_counter() - t0
     ids, cycles, tried = stuck_final_states(res, ec.stuck_window)
     print(f"{res.successes}/{res.n} reached the goal, {len(ids)} stuck ({drive_s:.0f} s)", flush=True)
-    if len(ids) == 0:
-        return 0
+    out = {"benchmark": "stuck_escapes", "device": cpu_name(), "run": args.run, "package": args.package,
+           "episodes": res.n, "step_budget": ec.step_budget, "successes": res.successes, "stuck": len(ids),
+           "drive_s": round(drive_s, 1)}
+    if len(ids):
+        out.update(_escapes(args, pcfg, backend, res, ids, cycles, tried))
+    print("JSON " + json.dumps(out))
+    return 0
+
+
+def _escapes(args, pcfg, backend, res, ids, cycles, tried) -> dict:
+    """The instructor from each stuck episode's final state: printed, and the JSON fields."""
+    from emu_mjx import ACTION_NAMES
+    from emu_mjx.sim import RestState
+    from search.labels import label_keys, label_states
+
     states = RestState(res.qpos[ids, cycles], res.qvel[ids, cycles])
     poses = res.poses[ids, cycles]
     t0 = time.perf_counter()
     lab = label_states(backend, ids, states, poses, label_keys(pcfg.eval_seed, ids, cycles),
-                       pcfg.instructor_config().search, pool=args.pool, progress=True)
+                       pcfg.search, pool=args.pool, progress=True)
     label_s = time.perf_counter() - t0
     status = collections.Counter(lab.status.tolist())
     found = lab.action >= 0
@@ -99,12 +118,9 @@ def main(argv=None):
         print(f"path length to 1 m ahead (actions): median {np.median(lab.cost[found]):.0f}, "
               f"max {lab.cost[found].max()}")
         print(f"first action among those tried in the stuck window: {in_window} of {int(found.sum())}")
-    print("JSON " + json.dumps({
-        "benchmark": "stuck_escapes", "device": cpu_name(), "run": args.run, "package": args.package,
-        "episodes": res.n, "successes": res.successes, "stuck": len(ids), "status": dict(status),
-        "first_action": dict(first), "path_cost_median": float(np.median(lab.cost[found])) if found.any() else None,
-        "first_action_tried_in_window": in_window, "drive_s": round(drive_s, 1), "label_s": round(label_s, 1)}))
-    return 0
+    return {"status": dict(status), "first_action": dict(first),
+            "path_cost_median": float(np.median(lab.cost[found])) if found.any() else None,
+            "first_action_tried_in_window": in_window, "label_s": round(label_s, 1)}
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """cloning: from demonstrations to a controller, and its evaluation, by concern.
 
-Subpackages follow DESIGN.md's data flow; each imports only those before it:
+Subpackages follow the data flow of docs/design.md; each imports only those before it:
 
 * `cloning.core`      the one numpy / JAX definition that ships onboard (array namespace,
                       world model, features, tree evaluator, Robot Stuck rule); numpy only.

@@ -1,22 +1,28 @@
 """emu_mjx: the simulated Emu robot and its world (terrain, physics backends, sensors)."""
 
+from emu_mjx.height_files import grid_spec_from_file
 from emu_mjx.robot import ACTION_NAMES, ATOMIC_ACTIONS, RobotParams
 from emu_mjx.robot_logs import RobotLog, read_log_dir
 from emu_mjx.scene import PhysicsParams
 from emu_mjx.sensors import Frame, SensorParams
 from emu_mjx.sim import Outcome, RestState, StepResult, TerrainBatch
-from emu_mjx.terrain import (
-    Corridor,
-    Terrain,
-    TerrainSpec,
-    build_terrain,
+from emu_mjx.stepfields import (
     flat_spec,
-    grid_spec_from_file,
     irregular_spec,
     random_sequence_specs,
     rubble_heights,
     sequence_spec,
     stepfield_spec,
+)
+from emu_mjx.terrain import Terrain, build_terrain
+from emu_mjx.terrain_specs import (
+    TERRAIN_KINDS,
+    Corridor,
+    TerrainKind,
+    TerrainSpec,
+    draw_terrain_specs,
+    register_terrain_kind,
+    unregister_terrain_kind,
 )
 
 __all__ = [
@@ -31,19 +37,24 @@ __all__ = [
     "RobotParams",
     "SensorParams",
     "StepResult",
+    "TERRAIN_KINDS",
     "Terrain",
     "TerrainBatch",
+    "TerrainKind",
     "TerrainSpec",
     "build_terrain",
+    "draw_terrain_specs",
     "flat_spec",
     "grid_spec_from_file",
     "irregular_spec",
     "make_backend",
     "read_log_dir",
     "random_sequence_specs",
+    "register_terrain_kind",
     "rubble_heights",
     "sequence_spec",
     "stepfield_spec",
+    "unregister_terrain_kind",
 ]
 
 

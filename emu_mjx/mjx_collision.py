@@ -26,6 +26,10 @@ manifold points of its prism tests; docs/decisions.md, Fine terrain). The patch
 is written against one mujoco-mjx version (`PINNED_MJX_VERSION`, the pin in
 pyproject.toml); any other version, or a table not shaped as expected, is refused
 (docs/decisions.md, MJX contacts).
+
+`mjx_own_sphere_box()` is the opposite scope, for comparisons (benchmarks/rollouts.py's
+``generic`` variants): the project's step functions traced inside it collide spheres with
+boxes through MJX's own routine.
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ __all__ = [
     "PINNED_MJX_VERSION",
     "UnsupportedMjxError",
     "hfield_sphere_contacts",
+    "mjx_own_sphere_box",
     "require_pinned_mjx",
     "sphere_box_contact",
     "sphere_box_contacts",
@@ -309,6 +314,23 @@ def sphere_box_contacts():
             if not _OPEN:
                 for k, orig in entries:
                     table[k] = orig
+
+
+@contextlib.contextmanager
+def mjx_own_sphere_box():
+    """While open, MJX functions traced in this thread collide spheres with boxes through
+    MJX's own `sphere_convex`, also inside the project's `traced_physics()` scopes (which
+    then patch nothing: they nest in this one); height fields keep `hfield_sphere_contacts`.
+    On leaving (also on an exception) MJX's own table is back. For comparing the exact
+    contact with MJX's routine: open it before the project's rollout is first traced."""
+    with sphere_box_contacts():
+        table, entries = _OPEN[-1]
+        (key, original), _ = entries
+        exact, table[key] = table[key], original
+        try:
+            yield
+        finally:
+            table[key] = exact  # the outer scope's exit restores MJX's own table
 
 
 @contextlib.contextmanager

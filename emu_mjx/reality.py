@@ -23,7 +23,8 @@ from emu_mjx.robot import ATOMIC_ACTIONS, RobotParams
 from emu_mjx.robot_logs import RobotLog, pose6_from_qpos
 from emu_mjx.scene import PhysicsParams
 from emu_mjx.sensors import SensorParams, pose_sigmas, wrap_angle
-from emu_mjx.terrain import TerrainSpec, build_terrain
+from emu_mjx.terrain import build_terrain
+from emu_mjx.terrain_specs import TerrainSpec
 
 __all__ = ["PROXY_LABEL", "PERTURBABLE", "RealityProxy", "hidden_reality", "drive_logs", "measure_poses",
            "mid_tracker_poses", "mid_record_steps"]

@@ -51,7 +51,7 @@ import numpy as np
 
 from emu_mjx.files import atomic_target, read_versioned_table
 from emu_mjx.robot import ACTION_NAMES, ATOMIC_ACTIONS
-from emu_mjx.terrain import TerrainSpec
+from emu_mjx.terrain_specs import TerrainSpec
 
 __all__ = ["LOG_FORMAT", "LOG_VERSION", "POSE_FIELDS", "RobotLog", "write_log", "read_log", "import_csv",
            "read_log_dir", "concatenate_logs", "pose6_from_qpos", "qpos_from_pose6"]

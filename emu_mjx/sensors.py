@@ -35,6 +35,10 @@ import numpy as np
 # --------------------------------------------------------------------------------------
 
 
+# m, the height-grid cell the range imager casts against unless a caller names one: the
+# one default of every "sensor_cell" (the dataset replay, the episode loops, recordings)
+SENSOR_CELL = 0.01
+
 @dataclass(frozen=True)
 class SensorParams:
     """Static sensor settings (hashable, usable as a jit static argument).
@@ -201,7 +205,7 @@ def _cell_index(x, y, cell, origin, shape, xp):
     return i, j, inside
 
 
-def _height_at(heights, x, y, cell, origin, xp):
+def grid_height_at(heights, x, y, cell, origin, xp):
     """Terrain height at world (x, y) (any shape), 0 outside the grid."""
     i, j, inside = _cell_index(x, y, cell, origin, heights.shape, xp)
     ic = xp.clip(i, 0, heights.shape[0] - 1)
@@ -262,7 +266,7 @@ def render_range(heights, cell, origin, p, R, params: SensorParams = SensorParam
 
     def below(t):
         q = o[None, :] + t[:, None] * d
-        return q[:, 2] <= _height_at(heights, q[:, 0], q[:, 1], cell, origin, jnp)
+        return q[:, 2] <= grid_height_at(heights, q[:, 0], q[:, 1], cell, origin, jnp)
 
     def march(k, carry):
         k_hit = carry
@@ -294,7 +298,7 @@ def _incidence(heights, cell, origin, o, d, t_lo, t_hi, xp):
     q_lo = o[None, :] + t_lo[:, None] * d
     i_hi, j_hi, _ = _cell_index(q_hi[:, 0], q_hi[:, 1], cell, origin, heights.shape, xp)
     i_lo, j_lo, _ = _cell_index(q_lo[:, 0], q_lo[:, 1], cell, origin, heights.shape, xp)
-    h_hi = _height_at(heights, q_hi[:, 0], q_hi[:, 1], cell, origin, xp)
+    h_hi = grid_height_at(heights, q_hi[:, 0], q_hi[:, 1], cell, origin, xp)
     top = (q_hi[:, 2] >= h_hi - 2e-3) | ((i_hi == i_lo) & (j_hi == j_lo))
     wall_y = i_hi != i_lo
     c = xp.where(top, xp.abs(d[:, 2]), xp.where(wall_y, xp.abs(d[:, 1]), xp.abs(d[:, 0])))
@@ -403,7 +407,7 @@ def _exact_chunk(heights, cell, origin, o, d, hmin, hmax, params):
     mid = 0.5 * (t_in + t_out)
     qx = o[0] + mid * d[:, 0:1]
     qy = o[1] + mid * d[:, 1:2]
-    h = _height_at(heights, qx, qy, cell, origin, np)
+    h = grid_height_at(heights, qx, qy, cell, origin, np)
     z_in = o[2] + t_in * dz[:, None]
     z_out = o[2] + t_out * dz[:, None]
     seg = t_out > t_in

@@ -57,7 +57,7 @@ from emu_mjx.sim import Backend, TerrainBatch, padded_batch, poses_from_qpos
 __all__ = ["MjxBackend"]
 
 
-def _drive_and_settle(place, d, targets, n_drive: int, n_steps: int, record_every: int):
+def drive_and_settle(place, d, targets, n_drive: int, n_steps: int, record_every: int):
     """One atomic action of one robot: n_steps physics steps, the wheels at ``targets`` (2,)
     (left, right rad/s) for the first n_drive, braked after. ``place(d) -> (model, data)``
     puts the terrain's colliders where the robot is before each step. Returns (qpos (11,),
@@ -197,7 +197,7 @@ class MjxBackend(Backend):
                     centres = collider_centres(d.qpos, offsets, jnp)
                     return mr, d.replace(mocap_pos=window_positions(centres, blocks, origin, bw, half_widths, jnp))
 
-                return _drive_and_settle(place, d, targets, n_drive, n_steps, record_every)
+                return drive_and_settle(place, d, targets, n_drive, n_steps, record_every)
 
         return one
 
@@ -233,7 +233,7 @@ class MjxBackend(Backend):
                     pos, size = box_windows(centres[None], *terrain, origins, k[None], bw, jnp)
                     return mr.replace(geom_size=mr.geom_size.at[win_ids].set(size[0])), d.replace(mocap_pos=pos[0])
 
-                return _drive_and_settle(place, d, targets, n_drive, n_steps, record_every)
+                return drive_and_settle(place, d, targets, n_drive, n_steps, record_every)
 
         return one
 

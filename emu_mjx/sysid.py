@@ -251,7 +251,7 @@ def _triangular_solves(U, b):
 
 
 @contextlib.contextmanager
-def _lapack_free_cholesky():
+def lapack_free_cholesky():
     """While open (CPU only), ``jax.scipy.linalg.cho_factor``/``cho_solve`` traced in this
     thread are plain jnp ops: jaxlib 0.10's batched LAPACK kernels can deadlock the CPU
     thread pool (docs/sysid.md, "A CPU hang"). Other threads and backends are untouched."""
@@ -363,7 +363,7 @@ class DifferentiableRollout:
 
     def predict(self, theta, batch: LogBatch):
         """(B, K + 1, 6) predicted intermediate and end poses at parameters theta (P,)."""
-        with traced_physics(), _lapack_free_cholesky():  # the exact sphere-box contact while traced
+        with traced_physics(), lapack_free_cholesky():  # the exact sphere-box contact while traced
             m = substitute(self.model, self.robot, self._ids, self.config.params, theta)
             one = lambda k, q, tg, ms: self._one(m, self._blocks[k], self._origins[k], q, tg, ms)  # noqa: E731
             return jax.vmap(one)(batch.terrain_index, batch.qpos0, batch.targets, batch.mid_step)
@@ -403,10 +403,10 @@ class DifferentiableRollout:
 
     def jacobian(self, theta, batch: LogBatch):
         """(residuals (B, K+1, 6), d residuals / d log theta (B, K+1, 6, P)), forward mode."""
-        def res_log(u):
-            return self.residuals(self.predict(jnp.exp(u), batch), batch)[0]
-
         def both(theta, batch):
+            def res_log(u):  # of the traced batch: the compiled program serves every batch of its shape
+                return self.residuals(self.predict(jnp.exp(u), batch), batch)[0]
+
             u = jnp.log(theta)
             eye = jnp.eye(u.shape[0], dtype=u.dtype)
             return jax.vmap(lambda t: jax.jvp(res_log, (u,), (t,)), out_axes=(None, -1))(eye)

@@ -11,7 +11,7 @@ pipeline's evaluation episodes, `cloning.evaluate.sharded`; DAgger labels,
 The driver (the process running `search.batch.run_batch`) does to the folder all that a
 single-process run does (lock, checks of a resume, shard files, manifest); only the
 computing moves. A worker is given a *chunk* of whole shards, runs the single-process
-code on their terrains (`search.batch._instruct`, into a private temporary folder) and
+code on their terrains (`search.batch.ShardTask`, into a private temporary folder) and
 streams each shard file's bytes back as soon as the shard is written. The driver writes
 them under the shard's name (write-then-rename) after reading them back (content hash,
 this run's parameters, shard number and terrain ids; anything else counts as a failure
@@ -64,9 +64,11 @@ import traceback
 import warnings
 from typing import Callable, Iterator
 
-__all__ = ["Scale", "WorkerFailed", "compute_parts", "scatter", "scale_from_args", "split_ranges", "visible_gpus"]
+from search.shards import one_line, read_shard, record, shard_path, verdict, write_manifest
 
-_COUNTERS = ("terrains", "steps", "expansions", "rollouts")
+__all__ = ["COUNTERS", "TMP_PREFIX", "Scale", "WorkerFailed", "compute_parts", "scatter", "split_ranges", "visible_gpus"]
+
+COUNTERS = ("terrains", "steps", "expansions", "rollouts")  # what a task reports per part, summed per worker
 
 
 class WorkerFailed(RuntimeError):
@@ -139,18 +141,6 @@ def visible_gpus() -> tuple[str, ...]:
     return tuple(x.strip() for x in r.stdout.splitlines() if x.strip()) if r.returncode == 0 else ()
 
 
-def scale_from_args(args) -> Scale:
-    """The `Scale` of `emu instruct`'s --ray, --workers, --devices, --workers-per-device and
-    --max-retries flags (--devices all: `visible_gpus`)."""
-    devices = None
-    if args.devices is not None:
-        devices = visible_gpus() if args.devices == "all" else tuple(d.strip() for d in args.devices.split(","))
-        if not devices:
-            raise ValueError("devices: 'all' found no GPU (CUDA_VISIBLE_DEVICES is unset and nvidia-smi lists none)")
-    return Scale(ray=args.ray, workers=args.workers, devices=devices, workers_per_device=args.workers_per_device,
-                 max_retries=args.max_retries)
-
-
 def split_ranges(n: int, scale: Scale, parts: int | None = None) -> list[tuple[int, int]]:
     """[a, b) ranges cutting items 0..n-1 into at most `parts` contiguous parts (None: two
     per worker of `scale`: its workers, else devices x workers_per_device, else this host's
@@ -166,13 +156,8 @@ def split_ranges(n: int, scale: Scale, parts: int | None = None) -> list[tuple[i
 
 
 def _fields(batch, **change) -> dict:
-    """A `search.batch._Batch`'s fields as a dict (with `change` applied)."""
+    """A dataclass's fields (a `search.batch.Batch`'s) as a dict (with `change` applied)."""
     return {f.name: getattr(batch, f.name) for f in dataclasses.fields(batch)} | change
-
-
-def _one_line(text, n: int = 300) -> str:
-    t = " ".join(str(text).split())
-    return t if len(t) <= n else t[:n - 3] + "..."
 
 
 # --------------------------------------------------------------------------------------
@@ -237,47 +222,13 @@ class _Host:
         yield from self.task.run(parts)
 
 
-class _ShardTask:
-    """Whole shards of one batch run with the single-process code. batch: the run's
-    `search.batch._Batch` as `_fields` gives it (a dict, so that it unpickles whatever
-    module the driver ran as __main__; its folder is not used)."""
-
-    def __init__(self, batch: dict):
-        from search.batch import _Batch
-
-        self.batch = _Batch(**batch)
-
-    def run(self, shards: list[int]) -> Iterator[tuple]:
-        """Yields ("part", g, file bytes, counters of g) as each shard of `shards` is
-        written (counters: terrains, steps, expansions, rollouts, busy_s), then ("end",
-        backend counters of the chunk)."""
-        from search.batch import _instruct, _shard_path
-
-        tmp = tempfile.mkdtemp(prefix=f"{_TMP_PREFIX}{os.getpid()}-")
-        try:
-            batch = dataclasses.replace(self.batch, out=tmp)
-            session = {"expansions": 0, "rollouts": 0, "backend_calls": 0, "terrains": 0, "steps": 0}
-            last, t = dict(session), time.perf_counter()
-            for g in _instruct(batch, [i for g in shards for i in batch.groups[g]], {}, session, False, 0):
-                with open(_shard_path(tmp, g), "rb") as f:
-                    data = f.read()
-                os.remove(_shard_path(tmp, g))
-                now = time.perf_counter()
-                counters = {k: session[k] - last[k] for k in _COUNTERS} | {"busy_s": now - t}
-                last, t = dict(session), now
-                yield "part", g, data, counters
-            yield "end", {k: session.get(k, 0) for k in ("backend_calls", "backend_s")}
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
-
-
-_TMP_PREFIX = "emu-shards-"
+TMP_PREFIX = "emu-shards-"  # a shard task's temporary folder: <tmp>/emu-shards-<pid>-*, removed by the next worker if its pid is gone
 
 
 def _remove_orphans() -> None:
     """Delete the temporary folders of this node's killed workers (their pid is in the name)."""
-    for path in glob.glob(os.path.join(tempfile.gettempdir(), f"{_TMP_PREFIX}*-*")):
-        pid = os.path.basename(path)[len(_TMP_PREFIX):].split("-")[0]
+    for path in glob.glob(os.path.join(tempfile.gettempdir(), f"{TMP_PREFIX}*-*")):
+        pid = os.path.basename(path)[len(TMP_PREFIX):].split("-")[0]
         if pid.isdigit() and not os.path.exists(f"/proc/{pid}"):
             shutil.rmtree(path, ignore_errors=True)
 
@@ -312,7 +263,7 @@ def _worker_main(fd: int) -> int:
                 conn.send(item)
     except Exception:
         with contextlib.suppress(OSError):
-            conn.send(("error", _one_line(traceback.format_exc().strip().splitlines()[-1])))
+            conn.send(("error", one_line(traceback.format_exc().strip().splitlines()[-1], 300)))
         return 1
 
 
@@ -340,12 +291,10 @@ class _Processes:
     def start(self, slot: int) -> dict:
         from multiprocessing.connection import Connection
 
-        import search
-
         mine, theirs = socket.socketpair()
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(
-            [os.path.dirname(os.path.dirname(os.path.abspath(search.__file__)))] +
+            [os.path.dirname(os.path.dirname(os.path.abspath(__file__)))] +
             [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
         if self.devices[slot] is not None:
             env["CUDA_VISIBLE_DEVICES"] = self.devices[slot]
@@ -445,7 +394,7 @@ class _Ray:
         try:
             return self.ray.get(actor.where.remote())
         except self.ray.exceptions.RayError as e:
-            raise WorkerFailed(f"worker {slot} could not be started: {_one_line(e)}") from None
+            raise WorkerFailed(f"worker {slot} could not be started: {one_line(e, 300)}") from None
 
     def submit(self, slot: int, parts: list[int]) -> None:
         self.gens[slot] = self.actors[slot].run.remote(list(parts))
@@ -464,9 +413,9 @@ class _Ray:
             except StopIteration:
                 item = ("lost", "its chunk ended without its last message")
             except ray.exceptions.RayActorError as e:
-                item = ("lost", f"died ({_one_line(str(e).splitlines()[0])})")
+                item = ("lost", f"died ({one_line(str(e).splitlines()[0], 300)})")
             except ray.exceptions.RayError as e:
-                item = ("lost", _one_line(str(e).strip().splitlines()[-1]))
+                item = ("lost", one_line(str(e).strip().splitlines()[-1], 300))
             if item[0] in ("lost", "end"):
                 del self.gens[slot]
             events.append((slot, item))
@@ -546,20 +495,19 @@ def _bank(batch, done: dict, g: int, data: bytes) -> str | None:
     """Write shard g's bytes from a worker under its name, read back and checked first;
     returns why it was refused (None: banked in `done`, and the manifest rewritten)."""
     from emu_mjx.files import atomic_target
-    from search.batch import _read_shard, _record, _shard_path, _verdict, _write_manifest
 
     try:
-        with atomic_target(_shard_path(batch.out, g)) as tmp:
+        with atomic_target(shard_path(batch.out, g)) as tmp:
             with open(tmp, "wb") as f:
                 f.write(data)
-            sh = _read_shard(g, tmp)
-            why = _verdict(sh, batch.groups[g], batch.params, None)
+            sh = read_shard(g, tmp)
+            why = verdict(sh, batch.groups[g], batch.params, None)
             if why is not None:
                 raise _Refused(why)  # the temporary file is removed, the shard's name left alone
     except _Refused as e:
         return str(e)
-    done[g] = _record(batch.out, g, batch.groups[g], sh.sha256, sh.digest)
-    _write_manifest(batch, done, False)
+    done[g] = record(batch.out, g, batch.groups[g], sh.sha256, sh.digest)
+    write_manifest(batch.out, batch.params, done, False)
     return None
 
 
@@ -573,10 +521,10 @@ def _on_part(run: _Run, slot: int, p: int, result, counters: dict, bar) -> str |
     run.busy[slot].remove(p)
     run.slot_fails[slot] = 0
     run.items += run.sizes[p]
-    st = run.stats.setdefault(slot, dict.fromkeys(_COUNTERS + ("busy_s", "items"), 0))
+    st = run.stats.setdefault(slot, dict.fromkeys(COUNTERS + ("busy_s", "items"), 0))
     for k in st:
         st[k] += run.sizes[p] if k == "items" else counters.get(k, 0)
-    for k in _COUNTERS:
+    for k in COUNTERS:
         run.session[k] = run.session.get(k, 0) + counters.get(k, 0)
     run.emit("shard", slot, shard=p, terrains=run.sizes[p])
     if bar is not None:
@@ -690,12 +638,15 @@ def _engine(job: _Job, scale: Scale):
 
 
 def scatter(batch, shards: list[int], done: dict, session: dict, progress: bool, progress_every: float,
-            scale: Scale) -> None:
-    """Compute the shards `shards` of `batch` on the workers `scale` names, banking each in
-    `done` and the manifest as it comes (the scale-out hook of `search.batch.run_batch`);
-    adds this session's counters to `session`, with per-worker totals under "workers"."""
+            scale: Scale, task: str) -> None:
+    """Compute the shards `shards` of `batch` (a `search.batch.Batch`) on the workers `scale`
+    names, banking each in `done` and the manifest as it comes (the scale-out hook of
+    `search.batch.run_batch`); adds this session's counters to `session`, with per-worker
+    totals under "workers". task: "module:Class" of the worker-side task (`_Job`; built as
+    ``Class(batch=<the batch's fields as a dict>)``, its parts whole shards, each result the
+    shard file's bytes: `search.batch.ShardTask`)."""
     fields = _fields(batch)
-    job = _Job(f"{__name__}:_ShardTask", lambda kw: {"batch": fields | {"backend_kw": kw}},
+    job = _Job(task, lambda kw: {"batch": fields | {"backend_kw": kw}},
                batch.params["backend"] == "mjx", "instruct", "terrain")
     engine = _engine(job, scale)
 

@@ -16,6 +16,11 @@ with its stored key and reports how far the result lies from the next stored sta
 or at most the revisit tolerance where the search merged the result into an existing
 node): the check that a trace reproduces the search.
 
+The result is a `search.traces.Episode` (instructor "autonomous"): the steps above, the
+searches' summed counters in ``stats`` and, in memory only, every 1 m search's
+`SearchResult` in ``runs``. `AutonomousInstructor` is the instructor behind the
+`search.instructors.Instructor` protocol (registered as "autonomous").
+
 Keys: the instructor key of a terrain is ``fold_in(PRNGKey(seed), terrain_id)``
 (`instructor_key`); the teleport uses ``fold_in(key, 0)`` and the r-th 1 m search
 ``fold_in(key, r + 1)``.
@@ -28,11 +33,14 @@ import dataclasses
 import numpy as np
 
 from emu_mjx.sim import RestState
-from search.astar import Gen, Request, SearchConfig, SearchResult, astar, drive
+from emu_mjx.terrain import build_terrain
+from search.astar import Gen, Request, SearchConfig, SearchResult, astar
+from search.instructors import register_instructor
+from search.multiplexer import drive
 from search.traces import Episode
 
-__all__ = ["InstructorConfig", "Demonstration", "instruct", "run_instructor", "instructor_key", "fold_key", "replay",
-           "footprint_mask"]
+__all__ = ["InstructorConfig", "AutonomousInstructor", "instruct", "run_instructor", "instructor_key", "fold_key",
+           "replay", "footprint_mask"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,60 +65,6 @@ class InstructorConfig:
         return {"search": self.search.to_dict(), "max_runs": self.max_runs}
 
 
-@dataclasses.dataclass(frozen=True)
-class Demonstration:
-    """What the instructor did on one terrain; S steps over all 1 m runs.
-
-    Attributes:
-      status: "solved", or "failed:budget" / "failed:exhausted" (a 1 m search failed),
-        "failed:runs" (max_runs spent).
-      qpos (S, 11), qvel (S, 10): rest state before each step.
-      pose (S, 3), next_pose (S, 3): x, y (m), yaw (rad) before and after each step.
-      action (S,) int32, outcome (S,) int8, footprint (S,) m, run (S,) 1 m run number,
-      goal_x (S,) m, key (S, 2) uint32 (the rollout key of each step).
-      runs: the `SearchResult` of every 1 m search, failed one included.
-      start_pose: (3,) the settled start pose; end_pose: (3,) where the robot ended.
-    """
-
-    status: str
-    qpos: np.ndarray
-    qvel: np.ndarray
-    pose: np.ndarray
-    next_pose: np.ndarray
-    action: np.ndarray
-    outcome: np.ndarray
-    footprint: np.ndarray
-    run: np.ndarray
-    goal_x: np.ndarray
-    key: np.ndarray
-    runs: tuple
-    start_pose: np.ndarray
-    end_pose: np.ndarray
-
-    @property
-    def solved(self) -> bool:
-        return self.status == "solved"
-
-    @property
-    def steps(self) -> int:
-        return int(len(self.action))
-
-    def stats(self) -> dict:
-        """Summed search counters (expansions, rollouts, ...) and the run count."""
-        tot: dict = {}
-        for r in self.runs:
-            for k, v in r.stats.to_dict().items():
-                tot[k] = max(tot.get(k, 0.0), v) if k == "max_progress" else tot.get(k, 0) + v
-        tot["runs"] = len(self.runs)
-        tot["end_x"] = float(self.end_pose[0])
-        return tot
-
-    def to_episode(self, terrain_id: int, terrain_spec_json: str, terrain_seed: int, seed: int) -> Episode:
-        return Episode(int(terrain_id), "autonomous", terrain_spec_json, int(terrain_seed), int(seed), self.status,
-                       self.qpos, self.qvel, self.pose, self.next_pose, self.action, self.outcome, self.footprint,
-                       self.run, self.goal_x, self.key, self.stats())
-
-
 def fold_key(key, data: int) -> np.ndarray:
     """(2,) uint32 ``jax.random.fold_in(key, data)`` of a raw (2,) uint32 key."""
     import jax
@@ -125,21 +79,25 @@ def instructor_key(seed: int, terrain_id: int) -> np.ndarray:
     return fold_key(np.asarray(jax.random.PRNGKey(int(seed)), np.uint32), int(terrain_id))
 
 
-def instruct(terrain_index: int, terrain, key, config: InstructorConfig = InstructorConfig()) -> Gen:
+def instruct(terrain_index: int, terrain, key, config: InstructorConfig = InstructorConfig(), *,
+             terrain_id: int | None = None, seed: int = 0) -> Gen:
     """Generator of the instructor over one terrain (see the module docstring).
 
     Args:
       terrain_index: the terrain's index in the backend.
-      terrain: the built `emu_mjx.terrain.Terrain` (start pose, corridor, extent).
+      terrain: the built `emu_mjx.terrain.Terrain` (start pose, corridor, extent, spec).
       key: (2,) uint32 raw instructor key.
-    Yields `Request`s, receives `StepResult`s; returns a `Demonstration`.
+      terrain_id, seed: what the episode records as the terrain's number (None: its
+        index) and the instructor's seed (``key`` is ``instructor_key(seed, terrain_id)``
+        in a batch run).
+    Yields `Request`s, receives `StepResult`s; returns the `Episode` (instructor
+    "autonomous", its 1 m searches in ``runs``).
     """
     key = np.asarray(key, np.uint32)
     tele = yield Request("teleport", np.array([int(terrain_index)], np.int64), fold_key(key, 0)[None],
                          poses=np.array([terrain.start], np.float64))
     state = tele.state
-    start_pose = np.asarray(tele.pose[0], np.float64)
-    pose = start_pose
+    pose = np.asarray(tele.pose[0], np.float64)
     x0, x1, _, _ = terrain.extent
     x_end = float(terrain.corridor.x_end)
     runs: list[SearchResult] = []
@@ -156,15 +114,30 @@ def instruct(terrain_index: int, terrain, key, config: InstructorConfig = Instru
             break
         state = RestState(res.qpos[-1:], res.qvel[-1:])
         pose = res.poses[-1]
-    return _demonstration(status, runs, start_pose, pose)
+    tid = int(terrain_index if terrain_id is None else terrain_id)
+    return _episode(status, runs, pose, tid, terrain.spec, int(seed))
 
 
-def _demonstration(status: str, runs, start_pose, end_pose) -> Demonstration:
+def _search_stats(runs, end_pose) -> dict:
+    """An autonomous episode's ``stats``: the 1 m searches' counters summed (expansions,
+    rollouts, ...; ``max_progress`` their maximum), ``runs`` their number and ``end_x``
+    (m) where the robot ended."""
+    tot: dict = {}
+    for r in runs:
+        for k, v in r.stats.to_dict().items():
+            tot[k] = max(tot.get(k, 0.0), v) if k == "max_progress" else tot.get(k, 0) + v
+    tot["runs"] = len(runs)
+    tot["end_x"] = float(np.asarray(end_pose, np.float64)[0])
+    return tot
+
+
+def _episode(status: str, runs, end_pose, terrain_id: int, spec, seed: int) -> Episode:
     ok = [r for r in runs if r.found and len(r.actions)]
     cat = lambda f, shape, dtype: (np.concatenate([f(r) for r in ok]).astype(dtype) if ok  # noqa: E731
                                    else np.zeros(shape, dtype))
-    return Demonstration(
-        status=status,
+    return Episode(
+        terrain_id=terrain_id, instructor=AutonomousInstructor.name, terrain_spec=spec.to_json(),
+        terrain_seed=int(spec.seed), seed=seed, status=status,
         qpos=cat(lambda r: r.qpos[:-1], (0, 11), np.float64),
         qvel=cat(lambda r: r.qvel[:-1], (0, 10), np.float64),
         pose=cat(lambda r: r.poses[:-1], (0, 3), np.float64),
@@ -176,20 +149,42 @@ def _demonstration(status: str, runs, start_pose, end_pose) -> Demonstration:
                             if r.found and len(r.actions)]) if ok else np.zeros(0, np.int16),
         goal_x=cat(lambda r: np.full(len(r.actions), r.goal_x), (0,), np.float64),
         key=cat(lambda r: r.keys, (0, 2), np.uint32),
+        stats=_search_stats(runs, end_pose),
         runs=tuple(runs),
-        start_pose=np.asarray(start_pose, np.float64),
-        end_pose=np.asarray(end_pose, np.float64),
     )
 
 
-def run_instructor(backend, terrain_index: int, terrain, key,
-                   config: InstructorConfig = InstructorConfig()) -> Demonstration:
+def run_instructor(backend, terrain_index: int, terrain, key, config: InstructorConfig = InstructorConfig(), *,
+                   terrain_id: int | None = None, seed: int = 0) -> Episode:
     """The instructor over one terrain on `backend` (one generator driven alone)."""
-    return drive(backend, [instruct(terrain_index, terrain, key, config)])[0]
+    return drive(backend, [instruct(terrain_index, terrain, key, config, terrain_id=terrain_id, seed=seed)])[0]
 
 
-def replay(backend, terrain_index: int, demo: Demonstration) -> np.ndarray:
-    """Re-simulate every step of a demonstration from its stored rest state and key.
+@dataclasses.dataclass(frozen=True)
+class AutonomousInstructor:
+    """The autonomous instructor as a `search.instructors.Instructor` (registered as
+    "autonomous"): `run_instructor` on a backend of its own (``backend``, an
+    `emu_mjx.make_backend` name) over the one terrain, keyed ``instructor_key(seed,
+    terrain_id)`` as in a batch run, so its episode is the one `emu instruct` records."""
+
+    config: InstructorConfig = InstructorConfig()
+    backend: str = "native"
+    name = "autonomous"  # a class attribute: every episode it records says "autonomous"
+
+    def demonstrate(self, spec, *, terrain_id: int = 0, seed: int = 0) -> Episode:
+        import emu_mjx
+
+        terrain = build_terrain(spec)
+        backend = emu_mjx.make_backend(self.backend, [terrain])
+        return run_instructor(backend, 0, terrain, instructor_key(seed, terrain_id), self.config,
+                              terrain_id=terrain_id, seed=seed)
+
+
+register_instructor(AutonomousInstructor())
+
+
+def replay(backend, terrain_index: int, demo: Episode) -> np.ndarray:
+    """Re-simulate every step of an episode from its stored rest state and key.
 
     Returns (S,) m: distance (x, y) between each re-simulated result and the step's
     stored next pose; 0 unless the search merged that result into an existing node

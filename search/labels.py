@@ -9,7 +9,7 @@ the path found. A search that finds no path within its budget (status "budget" o
 never a made-up action.
 
 Many labels are many independent searches: `label_states` runs them through one
-`search.astar.Multiplexer`, at most ``pool`` at once (a finished search's place is taken
+`search.multiplexer.Multiplexer`, at most ``pool`` at once (a finished search's place is taken
 by the next), so each backend call holds every active search's K nodes x 8 actions on
 either backend.
 
@@ -37,7 +37,8 @@ import math
 import numpy as np
 
 from emu_mjx.sim import Outcome, RestState
-from search.astar import FLAT_FORWARD_PROGRESS, Multiplexer, SearchConfig, astar
+from search.astar import FLAT_FORWARD_PROGRESS, SearchConfig, astar
+from search.multiplexer import Multiplexer
 
 __all__ = ["Labels", "label_keys", "label_states", "label_states_sharded", "FATAL_COST"]
 

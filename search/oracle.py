@@ -2,7 +2,7 @@
 
 Each control cycle, for every active robot, the oracle runs one budget-limited 1 m A*
 search (`search.astar.astar`) from the robot's current *rest state* in the simulator
-itself, batched over robots through one `search.astar.Multiplexer`, and takes the first
+itself, batched over robots through one `search.multiplexer.Multiplexer`, and takes the first
 action of the found path (it replans every step; the rest of the path is thrown away).
 
 What it sees: the oracle reads the simulator's exact rest state (qpos, qvel) and
@@ -37,6 +37,16 @@ action. Only when every rung fails (budget spent or frontier empty) does the ora
 
 Keys: the search of robot ``i`` at control cycle ``t`` uses
 ``fold_in(fold_in(PRNGKey(seed), t), i)``, so the same seed gives the same decisions.
+
+As an instructor (`OracleInstructor`, registered as "oracle" in `search.instructors`):
+one robot on one terrain, driven by `control_episode`, the step loop of every
+instructor that decides one action per control cycle (the map A* uses it too): the
+teleport keyed ``fold_in(key, 0)`` and step i ``fold_in(key, i + 1)`` of the
+instructor key ``fold_in(PRNGKey(seed), terrain_id)`` (the console's convention), each
+step's rollout towards the corridor's far end; the episode ends "solved" at the goal,
+"failed:flipped" / "failed:left_corridor", "failed:stuck" when the robot moved less than
+`STUCK_DISTANCE` over `STUCK_WINDOW` steps (the evaluation harness's rule) or
+"failed:steps" after ``max_steps``.
 """
 
 from __future__ import annotations
@@ -45,12 +55,20 @@ import dataclasses
 
 import numpy as np
 
-from emu_mjx.sim import RestState, StepResult
-from search.astar import Multiplexer, SearchConfig, SearchResult, astar
+from emu_mjx.sim import Outcome, RestState, StepResult
+from emu_mjx.terrain import build_terrain
+from search.astar import SearchConfig, SearchResult, astar
+from search.instructor import fold_key, instructor_key
+from search.instructors import register_instructor
+from search.multiplexer import Multiplexer
+from search.traces import Episode
 
-__all__ = ["OracleConfig", "OracleState", "AStarOracle", "ChunkedBackend", "oracle_keys", "ladder_search", "first_actions"]
+__all__ = ["OracleConfig", "OracleState", "AStarOracle", "ChunkedBackend", "oracle_keys", "ladder_search", "first_actions",
+           "OracleInstructor", "control_episode", "STUCK_WINDOW", "STUCK_DISTANCE"]
 
 FORWARD = 1  # emu_mjx.robot.ATOMIC_ACTIONS index of "forward"
+STUCK_WINDOW, STUCK_DISTANCE = 8, 0.05  # steps, m: `control_episode`'s no-progress rule (the harness's defaults)
+_ENDS = {Outcome.GOAL: "solved", Outcome.FLIPPED: "failed:flipped", Outcome.LEFT_CORRIDOR: "failed:left_corridor"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -260,3 +278,79 @@ class AStarOracle:
             expansions=add(state.expansions, np.array([d[2] for d in done], float)),
             rollouts=add(state.rollouts, 8 * np.array([d[2] for d in done], float)))
         return actions, state
+
+
+def control_episode(name: str, act, backend, terrain, *, terrain_id: int, seed: int, max_steps: int,
+                    stats=None) -> Episode:
+    """One robot driven over terrain 0 of ``backend`` (the built ``terrain``), one action
+    per step, recorded as an `Episode` of instructor ``name`` (module docstring).
+
+    act: ``act(step, state, pose) -> action``: the rest state (`RestState` of one run) and
+    pose (3,) x, y, yaw before the step. stats: None, or a function () -> dict of the
+    instructor's counters, called at the end, kept in the episode's stats beside
+    ``end_x`` (m). Steps record run 0, footprint NaN and the goal line ``x_end``.
+    """
+    if not (isinstance(max_steps, int) and max_steps >= 1):
+        raise ValueError(f"max_steps: expected an integer >= 1, got {max_steps!r}")
+    key = instructor_key(seed, terrain_id)
+    zero = np.zeros(1, np.int64)
+    x_end = float(terrain.corridor.x_end)
+    res = backend.teleport(zero, np.array([terrain.start], np.float64), fold_key(key, 0)[None])
+    state, pose = RestState(np.asarray(res.state.qpos), np.asarray(res.state.qvel)), np.asarray(res.pose[0], np.float64)
+    steps, status = [], "incomplete"
+    while status == "incomplete":
+        t = len(steps)
+        a = int(act(t, state, pose))
+        k = fold_key(key, t + 1)
+        res = backend.run_actions(zero, state, np.array([a], np.int32), k[None], goal_x=np.array([x_end]))
+        nxt = np.asarray(res.pose[0], np.float64)
+        steps.append((state.qpos[0], state.qvel[0], pose, a, int(res.outcome[0]), nxt, k))
+        state, pose = RestState(np.asarray(res.state.qpos), np.asarray(res.state.qvel)), nxt
+        poses = [s[2] for s in steps] + [pose]
+        if int(res.outcome[0]) in _ENDS:
+            status = _ENDS[Outcome(int(res.outcome[0]))]
+        elif len(steps) >= STUCK_WINDOW and np.hypot(*(poses[-1][:2] - poses[-1 - STUCK_WINDOW][:2])) < STUCK_DISTANCE:
+            status = "failed:stuck"
+        elif len(steps) >= max_steps:
+            status = "failed:steps"
+    col = lambda i, dtype, shape: np.array([s[i] for s in steps], dtype).reshape((len(steps),) + shape)  # noqa: E731
+    S = len(steps)
+    return Episode(int(terrain_id), name, terrain.spec.to_json(), int(terrain.spec.seed), int(seed), status,
+                   col(0, np.float64, (11,)), col(1, np.float64, (10,)), col(2, np.float64, (3,)),
+                   col(5, np.float64, (3,)), col(3, np.int32, ()), col(4, np.int8, ()), np.full(S, np.nan),
+                   np.zeros(S, np.int16), np.full(S, x_end), col(6, np.uint32, (2,)),
+                   {**(stats() if stats is not None else {}), "end_x": float(pose[0])})
+
+
+@dataclasses.dataclass(frozen=True)
+class OracleInstructor:
+    """The A* oracle as a `search.instructors.Instructor` (registered as "oracle"): an
+    `AStarOracle` on a backend of its own (``backend``, an `emu_mjx.make_backend` name) over
+    the one terrain, its search keys seeded by the episode's ``seed``, stepped by
+    `control_episode` for at most ``max_steps``; stats: its `OracleState` totals."""
+
+    config: OracleConfig = OracleConfig()
+    max_steps: int = 60
+    backend: str = "native"
+    name = "oracle"  # a class attribute: every episode it records says "oracle"
+
+    def demonstrate(self, spec, *, terrain_id: int = 0, seed: int = 0) -> Episode:
+        import types
+
+        import emu_mjx
+
+        terrain = build_terrain(spec)
+        be = emu_mjx.make_backend(self.backend, [terrain])
+        oracle = AStarOracle(be, np.zeros(1, np.int64), dataclasses.replace(self.config, seed=int(seed)))
+        memo = {"state": oracle.reset(1)}
+
+        def act(t, state, pose):
+            obs = types.SimpleNamespace(pose=pose[None], states=state, step=t, terrain_index=np.zeros(1, np.int64))
+            a, memo["state"] = oracle.act(memo["state"], obs)
+            return a[0]
+
+        return control_episode(self.name, act, be, terrain, terrain_id=terrain_id, seed=seed,
+                               max_steps=self.max_steps, stats=lambda: memo["state"].totals())
+
+
+register_instructor(OracleInstructor())

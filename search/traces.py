@@ -1,4 +1,4 @@
-"""Demonstration traces: ONE versioned format for the autonomous and the human instructor.
+"""Demonstration traces: ONE versioned format for every instructor (`search.instructors`).
 
 A trace file is Parquet (pyarrow) holding one or more *episodes* (one terrain driven
 by one instructor). One row per step: the rest state before the step, the action the
@@ -33,7 +33,8 @@ next_pose      fixed_size_list<f64>3  x, y, yaw after the action
 footprint      float64                m, sensing footprint of the search from this step
                                       (autonomous); NaN for a human step
 goal_x         float64                m, the goal line the step was driving to
-instructor     string                 "autonomous" or "human"
+instructor     string                 the instructor's name ("autonomous", "human",
+                                      ...: `search.instructors.trace_instructors`)
 terrain_spec   string                 TerrainSpec JSON (emu_mjx.terrain.TerrainSpec)
 terrain_seed   int64                  the spec's seed
 seed           int64                  the instructor's seed (search / session seed)
@@ -60,12 +61,12 @@ import pyarrow.parquet as pq
 
 from emu_mjx.files import atomic_target, read_versioned_table
 from emu_mjx.robot import ACTION_NAMES
+from search.instructors import trace_instructors
 
 __all__ = [
     "TRACE_FORMAT",
     "TRACE_VERSION",
     "TRACE_SCHEMA",
-    "INSTRUCTORS",
     "Episode",
     "TraceFile",
     "content_digest",
@@ -77,7 +78,6 @@ __all__ = [
 
 TRACE_FORMAT = "emu-trace"
 TRACE_VERSION = 1
-INSTRUCTORS = ("autonomous", "human")
 
 _F64 = pa.float64()
 TRACE_SCHEMA = pa.schema([
@@ -108,7 +108,8 @@ class Episode:
 
     Attributes:
       terrain_id: the terrain's number.
-      instructor: "autonomous" or "human".
+      instructor: the instructor's name, one of `search.instructors.trace_instructors()`
+        ("autonomous", "human", "oracle", "map_astar" or a registered one).
       terrain_spec: TerrainSpec JSON text.
       terrain_seed, seed: the spec's seed and the instructor's seed.
       status: "solved" or a failure ("failed:budget", "failed:exhausted", "quit", ...).
@@ -116,6 +117,9 @@ class Episode:
       action (S,) int, outcome (S,) int, footprint (S,) m, run (S,) int, goal_x (S,) m,
       key (S, 2) uint32.
       stats: JSON-able dict (nodes expanded, rollouts, ...), kept in the file metadata.
+      runs: the autonomous instructor's `search.astar.SearchResult` of every 1 m search
+        (the failed one included), in memory only: not written to trace files, () for an
+        episode read from one or recorded by another instructor; not compared.
     """
 
     terrain_id: int
@@ -135,10 +139,12 @@ class Episode:
     goal_x: np.ndarray
     key: np.ndarray
     stats: dict = dataclasses.field(default_factory=dict)
+    runs: tuple = dataclasses.field(default=(), repr=False, compare=False)
 
     def __post_init__(self):
-        if self.instructor not in INSTRUCTORS:
-            raise ValueError(f"Episode.instructor: expected one of {INSTRUCTORS}, got {self.instructor!r}")
+        if self.instructor not in trace_instructors():
+            raise ValueError(f"Episode.instructor: expected one of {trace_instructors()} (a registered instructor), "
+                             f"got {self.instructor!r}")
         S = len(np.asarray(self.action))
         shapes = {"qpos": (S, 11), "qvel": (S, 10), "pose": (S, 3), "next_pose": (S, 3), "outcome": (S,),
                   "footprint": (S,), "run": (S,), "goal_x": (S,), "key": (S, 2)}
@@ -153,6 +159,10 @@ class Episode:
     @property
     def steps(self) -> int:
         return int(len(np.asarray(self.action)))
+
+    @property
+    def solved(self) -> bool:
+        return self.status == "solved"
 
     def meta(self) -> dict:
         return {"terrain_id": int(self.terrain_id), "instructor": self.instructor, "status": self.status,

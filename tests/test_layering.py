@@ -1,4 +1,4 @@
-"""The layout holds DESIGN.md's data flow: import rules (import-linter) and lint (ruff).
+"""The layout holds the data flow of docs/design.md: import rules (import-linter) and lint (ruff).
 
 The contracts live in pyproject.toml ([tool.importlinter]): emu_mjx <- search <- cloning;
 inside cloning core <- learn <- deploy <- evaluate | console <- app; and cloning.core

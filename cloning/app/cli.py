@@ -13,13 +13,13 @@
     emu compare --run DIR [--episodes N]  every learner and planner on a run's held-out episodes
     emu --version
 
-Each subcommand's code sits with its package and offers ``add_<name>_arguments(parser)``
-and ``run_<name>(args) -> int``: `emu_mjx.commands` (drive, actions, terrain show),
-`search.batch` (instruct), `cloning.console.commands` (console); pipeline and export,
-which need all of cloning, are here. This module builds the tree and dispatches. One
+Each subcommand offers ``add_<name>_arguments(parser)`` and ``run_<name>(args) -> int``:
+`cloning.app.sim_commands` (drive, actions, terrain show), `cloning.app.instruct_commands`
+(instruct), `cloning.console.commands` (console); pipeline and export, which need all of
+cloning, are here. This module builds the tree and dispatches. One
 spelling per idea: ``--out`` is always a folder, ``--terrains`` a count of terrains,
 ``--step-budget`` the control cycles of one run, ``--seed``, ``--backend``,
-``--no-progress``. The CLI sits at the end of the data flow (DESIGN.md), so it may
+``--no-progress``. The CLI sits at the end of the data flow (docs/design.md), so it may
 import every package.
 """
 
@@ -31,14 +31,10 @@ import os
 import sys
 
 from cloning.app.compare import add_compare_arguments, run_compare
-from cloning.app.pipeline import PipelineConfig
-from cloning.app.simreal import add_simreal_arguments, add_sysid_arguments, run_simreal, run_sysid
-from cloning.console.commands import add_console_arguments, run_console
-from cloning.core.features import EXTRACTORS
-from cloning.learn.learners import TREE_LEARNERS
-from emu_mjx.commands import (
+from cloning.app.config import PipelineConfig, get_setting, with_settings
+from cloning.app.instruct_commands import add_instruct_arguments, run_instruct
+from cloning.app.sim_commands import (
     BACKENDS,
-    HelpFormatter,
     add_actions_arguments,
     add_drive_arguments,
     add_terrain_show_arguments,
@@ -46,7 +42,10 @@ from emu_mjx.commands import (
     run_drive,
     run_terrain_show,
 )
-from search.batch import add_instruct_arguments, run_instruct
+from cloning.app.simreal import add_simreal_arguments, add_sysid_arguments, run_simreal, run_sysid
+from cloning.console.commands import HelpFormatter, add_console_arguments, run_console
+from cloning.core.features import EXTRACTORS
+from cloning.learn.learners import TREE_LEARNERS
 
 __all__ = ["build_parser", "main", "package_version"]
 
@@ -63,9 +62,9 @@ def package_version() -> str:
 
 
 def _config_default(field: str, none: str = "none", base: PipelineConfig | None = None) -> str:
-    """'(default: ...)' of a pipeline flag that overrides `PipelineConfig.<field>` (None: keep
-    it); base: the small configuration the command starts from (default `PipelineConfig()`)."""
-    small, full = getattr(base or PipelineConfig(), field), getattr(PipelineConfig.full(), field)
+    """'(default: ...)' of a pipeline flag that overrides `PipelineConfig.<field>` (a field name
+    or "part.field", `with_settings`; None: keep it); base: the small configuration the command starts from (default `PipelineConfig()`)."""
+    small, full = get_setting(base or PipelineConfig(), field), get_setting(PipelineConfig.full(), field)
     if small is None and full is None:
         return f"(default: {none})"
     show = lambda v: none if v is None else str(v)
@@ -98,9 +97,9 @@ def add_pipeline_arguments(p: argparse.ArgumentParser, dagger_command: bool = Fa
     p.add_argument("--oracle-episodes", type=int, default=None,
                    help="held-out episodes of the A* oracle " + d("oracle_episodes"))
     p.add_argument("--heuristic-weight", type=float, default=None,
-                   help="the instructor's weighted A* w, 1 = optimal " + d("heuristic_weight"))
+                   help="the instructor's weighted A* w, 1 = optimal " + d("search.heuristic_weight"))
     p.add_argument("--batch-nodes", type=int, default=None,
-                   help="K, frontier nodes per search per backend call " + d("batch_nodes"))
+                   help="K, frontier nodes per search per backend call " + d("search.batch_nodes"))
     p.add_argument("--pool", type=int, default=None, help="training sequences searched together "
                    + d("instruct_pool", none="native 4, mjx 256"))
     p.add_argument("--leaf-estimate", choices=("laplace", "frequency"), default=None,
@@ -109,11 +108,11 @@ def add_pipeline_arguments(p: argparse.ArgumentParser, dagger_command: bool = Fa
     p.add_argument("--stuck-pf", type=_penalty_factors, default=None, metavar="PF[,PF...]",
                    help="the Robot Stuck rule's penalty factor pf (the paper: 0.8), or several: each shipped "
                         "tree's pf is then chosen among them on --stuck-pf-terrains validation terrains "
-                        + d("stuck_pf")[:-1] + "; --full chooses among "
-                        + ",".join(f"{v:g}" for v in full.stuck_pf_choices) + ")")
+                        + d("stuck.pf")[:-1] + "; --full chooses among "
+                        + ",".join(f"{v:g}" for v in full.stuck_sweep.pfs) + ")")
     p.add_argument("--stuck-pf-terrains", type=int, default=None, metavar="N",
                    help="validation terrains (training family) for choosing among several --stuck-pf "
-                        + d("stuck_pf_terrains"))
+                        + d("stuck_sweep.terrains"))
     p.add_argument("--human", default=None, metavar="DIR",
                    help="the human console's evaluation folder (Human Expert) " + d("human_dir"))
     p.add_argument("--human-demos", default=None, metavar="DIR",
@@ -163,23 +162,23 @@ def _add_dagger_arguments(p: argparse.ArgumentParser, d, dagger_command: bool) -
     """The DAgger flags of `emu pipeline` (--dagger N, off by default) and `emu dagger`
     (the same flags, on by default); d: field -> its '(default: ...)' text."""
     p.add_argument("--dagger", type=int, default=None, metavar="N",
-                   help="DAgger iterations after the plain clone of each autonomous tree " + d("dagger_iterations"))
+                   help="DAgger iterations after the plain clone of each autonomous tree " + d("dagger.iterations"))
     p.add_argument("--dagger-terrains", type=int, default=None,
                    help="fresh training-family terrains the clone drives per DAgger iteration "
-                   + d("dagger_terrains"))
+                   + d("dagger.terrains"))
     p.add_argument("--dagger-beta", type=_numbers, default=None, metavar="B1,B2,...",
                    help="P(execute the instructor's action) at DAgger iterations 1, 2, ... (0 after) "
-                   + d("dagger_beta"))
+                   + d("dagger.beta"))
     p.add_argument("--dagger-more-data", choices=("on", "off"), default=None,
                    help="also clone with as many more instructor demonstrations as DAgger added examples "
                    "(the 'more data alone' comparison) " + d("dagger_more_data").replace("True", "on")
                    .replace("False", "off"))
     p.add_argument("--dagger-weighting", choices=("none", "viper"), default=None,
                    help="weight DAgger examples by how much the choice matters (VIPER) "
-                   + d("dagger_weighting"))
+                   + d("dagger.weighting"))
 
 
-def _read_config(path: str) -> PipelineConfig:
+def read_pipeline_config(path: str) -> PipelineConfig:
     """--config FILE: a run's config.json (its "pipeline" entry) or a bare settings object."""
     import json
 
@@ -196,28 +195,20 @@ def _read_config(path: str) -> PipelineConfig:
 
 def cmd_pipeline(args: argparse.Namespace) -> int:
     """The main job: terrains -> instructor -> dataset -> J48 -> export -> evaluation -> report."""
-    import dataclasses
-
     from cloning.app.pipeline import run_pipeline
 
     if args.config is not None and args.full:
         raise ValueError("--config and --full: give one starting configuration")
-    cfg = _read_config(args.config) if args.config is not None else PipelineConfig.full() if args.full else (
+    cfg = read_pipeline_config(args.config) if args.config is not None else PipelineConfig.full() if args.full else (
         PipelineConfig.small_dagger() if args.command == "dagger" else PipelineConfig())
-    overrides = {k: v for k, v in {
-        "train_terrains": args.train_terrains, "eval_episodes": args.episodes, "backend": args.backend,
-        "select_episodes": args.select_episodes, "step_budget": args.step_budget,
-        "oracle_episodes": args.oracle_episodes, "human_dir": args.human,
-        "heuristic_weight": args.heuristic_weight, "batch_nodes": args.batch_nodes, "instruct_pool": args.pool,
-        "human_train_dir": args.human_demos, "stuck_pf_terrains": args.stuck_pf_terrains,
-        **({} if args.stuck_pf is None else {"stuck_pf": args.stuck_pf[0], "stuck_pf_choices": ()}
-           if len(args.stuck_pf) == 1 else {"stuck_pf_choices": args.stuck_pf}),
-        "laplace": None if args.leaf_estimate is None else args.leaf_estimate == "laplace",
-        "dagger_iterations": args.dagger, "dagger_terrains": args.dagger_terrains, "dagger_beta": args.dagger_beta,
-        "dagger_weighting": args.dagger_weighting, "extractors": args.extractors,
-        "dagger_more_data": None if args.dagger_more_data is None else args.dagger_more_data == "on",
-    }.items() if v is not None}
-    cfg = dataclasses.replace(cfg, **overrides)
+    for flag, settings in _pipeline_settings(args):
+        if flag == "--stuck-pf-terrains" and cfg.stuck_sweep is None:
+            raise ValueError("--stuck-pf-terrains: no pf is chosen on validation terrains here; give several "
+                             "--stuck-pf candidates")
+        try:
+            cfg = with_settings(cfg, settings)
+        except ValueError as e:
+            raise ValueError(f"{flag}: {e}") from None
     scale, failures = None, ()
     if args.ray is not None or args.workers is not None:
         from search.distributed import Scale, WorkerFailed
@@ -230,6 +221,32 @@ def cmd_pipeline(args: argparse.Namespace) -> int:
         return 1
     print(f"[emu] open {os.path.join(args.out, 'report', 'summary.md')}")
     return 0
+
+
+def _pipeline_settings(args: argparse.Namespace) -> list[tuple[str, dict]]:
+    """The pipeline flags given, each with the `PipelineConfig` settings it changes
+    (`with_settings` keys: a field or "part.field"), in the order they are applied."""
+    on = lambda v: None if v is None else v == "on"
+    flags = [("--train-terrains", "train_terrains", args.train_terrains), ("--episodes", "eval_episodes", args.episodes),
+             ("--backend", "backend", args.backend), ("--select-episodes", "select_episodes", args.select_episodes),
+             ("--step-budget", "step_budget", args.step_budget), ("--oracle-episodes", "oracle_episodes",
+                                                                    args.oracle_episodes),
+             ("--human", "human_dir", args.human), ("--human-demos", "human_train_dir", args.human_demos),
+             ("--heuristic-weight", "search.heuristic_weight", args.heuristic_weight),
+             ("--batch-nodes", "search.batch_nodes", args.batch_nodes), ("--pool", "instruct_pool", args.pool),
+             ("--leaf-estimate", "laplace", None if args.leaf_estimate is None else args.leaf_estimate == "laplace"),
+             ("--extractors", "extractors", args.extractors), ("--dagger", "dagger.iterations", args.dagger),
+             ("--dagger-terrains", "dagger.terrains", args.dagger_terrains),
+             ("--dagger-beta", "dagger.beta", args.dagger_beta),
+             ("--dagger-weighting", "dagger.weighting", args.dagger_weighting),
+             ("--dagger-more-data", "dagger_more_data", on(args.dagger_more_data))]
+    out = [(flag, {key: value}) for flag, key, value in flags if value is not None]
+    if args.stuck_pf is not None:  # one pf for every tree, or the candidates each shipped tree's pf is chosen among
+        out.append(("--stuck-pf", {"stuck.pf": args.stuck_pf[0], "stuck_sweep": None} if len(args.stuck_pf) == 1
+                    else {"stuck_sweep.pfs": args.stuck_pf}))
+    if args.stuck_pf_terrains is not None:
+        out.append(("--stuck-pf-terrains", {"stuck_sweep.terrains": args.stuck_pf_terrains}))
+    return out
 
 
 def add_dagger_command_arguments(p: argparse.ArgumentParser) -> None:
@@ -274,6 +291,7 @@ def cmd_stuck_pf(args: argparse.Namespace) -> int:
     """The Robot Stuck rule's pf and memory settings swept on validation terrains (`cloning.app.stuck_pf`)."""
     import json
 
+    from cloning.app.config import load_run_config
     from cloning.app.stuck_pf import StuckSweepConfig, stuck_pf_markdown, sweep_stuck_pf
 
     sc = StuckSweepConfig(pfs=tuple(args.pf), radii=tuple(args.radius), heading_tols=tuple(args.heading_tol),
@@ -284,7 +302,8 @@ def cmd_stuck_pf(args: argparse.Namespace) -> int:
         from search.distributed import Scale
 
         scale = Scale(workers=args.workers)
-    result = sweep_stuck_pf(args.run_dir, sc, progress=not args.no_progress, out=args.json, scale=scale)
+    result = sweep_stuck_pf(args.run_dir, load_run_config(args.run_dir), sc, progress=not args.no_progress,
+                            out=args.json, scale=scale)
     print("\n".join(stuck_pf_markdown(result)))
     print("JSON " + json.dumps({"chosen": result["chosen"], "rows": result["rows"]}))
     return 0
@@ -319,7 +338,6 @@ def cmd_export(args: argparse.Namespace) -> int:
     """Train a tree on a dataset and export the numpy-only controller package."""
     import json
 
-    from cloning.app.pipeline import PipelineConfig
     from cloning.core.stuck import StuckParams
     from cloning.core.tree import to_text
     from cloning.deploy.export import check_name, check_version, export_controller
@@ -330,7 +348,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     check_name(args.name)  # before training: a bad --name / --version / --stuck-pf costs nothing
     if args.version is not None:
         check_version(args.version)
-    stuck = StuckParams(pf=PipelineConfig().stuck_pf if args.stuck_pf is None else args.stuck_pf)
+    stuck = PipelineConfig().stuck if args.stuck_pf is None else StuckParams(pf=args.stuck_pf)
     leaf_estimate = args.leaf_estimate or ("laplace" if args.learner == "j48" else "frequency")
     if leaf_estimate == "laplace" and args.learner != "j48":
         raise ValueError(f"--leaf-estimate laplace: Weka's Laplace leaves are J48's option, not {args.learner!r}'s; "

@@ -38,11 +38,14 @@ import time
 
 import numpy as np
 
+from cloning.learn.learners import LEARNERS
 from emu_mjx.files import atomic_write, atomic_write_json, read_json
 
-__all__ = ["CompareConfig", "add_compare_arguments", "run_compare", "holm_table", "decision_times"]
+__all__ = ["CompareConfig", "CompareEntry", "ObservationRecorder", "add_compare_arguments", "compare_markdown",
+           "controller_entries", "decision_timing", "decision_times", "holm_table", "read_run", "run_compare"]
 
-LEARNER_LABELS = {"cart": "CART", "svm": "SVM", "knn": "kNN (LWR)", "adaboost": "AdaBoost", "mlp": "MLP"}
+# the registered learners trained here, by label (J48 is compared as the run's exported clones)
+LEARNER_LABELS = {k: s.label for k, s in LEARNERS.items() if k != "j48"}
 DEFAULT_MDP = "Default MDP"
 PLANNER_TIMING_CYCLES = 3
 
@@ -86,7 +89,7 @@ class CompareConfig:
 
 
 @dataclasses.dataclass(frozen=True)
-class _Entry:
+class CompareEntry:
     """One controller of the comparison: the controller, the episodes it runs (the first
     n held-out terrains), what it is (JSON-able, its identity for the episode cache)."""
 
@@ -95,9 +98,9 @@ class _Entry:
     info: dict
 
 
-def _read_run(run_dir: str, examples: bool = True):
+def read_run(run_dir: str, examples: bool = True):
     """(PipelineConfig, training table, or None without `examples`) of a pipeline run folder."""
-    from cloning.app.pipeline import PipelineConfig
+    from cloning.app.config import PipelineConfig
     from cloning.learn.dataset import filter_footprint, read_dataset
 
     path = os.path.join(run_dir, "config.json")
@@ -114,35 +117,22 @@ def _read_run(run_dir: str, examples: bool = True):
 
 
 def _fit(kind: str, X, y):
-    """(model, training seconds, size text) of learner `kind` on X, y (svm: without the
-    examples of classes seen only once, which its Platt scaling cannot calibrate)."""
+    """(model, training seconds, size text) of learner `kind` on X, y, without the examples
+    of classes rarer than it can fit (`LearnerSpec.min_class_examples`; svm: classes seen
+    only once, which its Platt scaling cannot calibrate)."""
     from cloning.learn.learners import fit_learner
-    from cloning.learn.neural import fit_mlp
 
-    if kind == "svm":  # Platt scaling's cross-validation needs 2 examples of every class it sees
-        keep = np.bincount(y, minlength=8)[y] >= 2
+    spec = LEARNERS[kind]
+    if spec.min_class_examples > 1:
+        keep = np.bincount(y, minlength=8)[y] >= spec.min_class_examples
         X, y = X[keep], y[keep]
     t0 = time.perf_counter()
-    if kind == "mlp":
-        m = fit_mlp(X, y)
-        return m, m.train_seconds, f"{m.n_params:,} weights ({'-'.join(map(str, m.config.hidden))} hidden)"
     m = fit_learner(kind, X, y, seed=0)
-    took = time.perf_counter() - t0
-    if kind == "cart":
-        from cloning.core.tree import num_leaves
-
-        return m, took, f"{int(num_leaves(m.tree))} leaves"
-    if kind == "svm":
-        svc = m.estimator[-1].calibrated_classifiers_[0].estimator
-        return m, took, f"{int(svc.n_support_.sum()):,} support vectors"
-    if kind == "knn":
-        return m, took, f"{len(y):,} stored examples"
-    return m, took, f"{len(m.estimator[-1].estimators_)} trees of depth <= 3"
+    return m, time.perf_counter() - t0, spec.size_of(m, len(y))
 
 
-def _learners(cfg: CompareConfig, pcfg, table) -> list[_Entry]:
+def _learners(cfg: CompareConfig, pcfg, table) -> list[CompareEntry]:
     from cloning.core import features as F
-    from cloning.core.stuck import StuckParams
     from cloning.evaluate.learner_controller import LearnerController
     from cloning.learn.dataset import examples
 
@@ -154,16 +144,16 @@ def _learners(cfg: CompareConfig, pcfg, table) -> list[_Entry]:
             print(f"[emu] {LEARNER_LABELS[kind]} on {len(y):,} {ex} examples: {took:.1f} s, {size}", flush=True)
             for stuck in cfg.stuck_variants:
                 name = f"{LEARNER_LABELS[kind]} / {F.EXTRACTORS[ex].label} / {'Robot Stuck' if stuck else 'no Robot Stuck'}"
-                c = LearnerController(model, name, extractor=ex, stuck=StuckParams(pf=pcfg.stuck_pf) if stuck else None)
-                out.append(_Entry(c, cfg.episodes, {"kind": kind, "extractor": ex, "stuck": stuck, "examples": len(y),
-                                                    "size": size, "train_s": round(took, 2), "exportable": kind == "cart",
-                                                    "options": getattr(model, "options", None) or
-                                                    model.config.to_dict()}))
+                c = LearnerController(model, name, extractor=ex, stuck=pcfg.stuck if stuck else None)
+                out.append(CompareEntry(c, cfg.episodes, {"kind": kind, "extractor": ex, "stuck": stuck, "examples": len(y),
+                                                    "size": size, "train_s": round(took, 2),
+                                                    "exportable": LEARNERS[kind].exportable,
+                                                    "options": model.options}))
     return out
 
 
-def _clones(cfg: CompareConfig, pcfg) -> list[_Entry]:
-    from cloning.app.pipeline import _file_sha
+def _clones(cfg: CompareConfig, pcfg) -> list[CompareEntry]:
+    from cloning.app.run import file_sha
     from cloning.core import features as F
     from cloning.core.tree import num_leaves, tree_from_dict
     from cloning.evaluate.cloned import ClonedController, load_runtime
@@ -179,21 +169,21 @@ def _clones(cfg: CompareConfig, pcfg) -> list[_Entry]:
             payload = rt.load_model_file(model)
             leaves = int(num_leaves(tree_from_dict(payload["tree"])))
             name = f"J48 (exported) / {F.EXTRACTORS[ex].label} / {'Robot Stuck' if stuck else 'no Robot Stuck'}"
-            out.append(_Entry(ClonedController(pkg, name), cfg.episodes,
-                              {"kind": "j48", "extractor": ex, "stuck": stuck, "model_sha": _file_sha(model),
+            out.append(CompareEntry(ClonedController(pkg, name), cfg.episodes,
+                              {"kind": "j48", "extractor": ex, "stuck": stuck, "model_sha": file_sha(model),
                                "examples": payload["provenance"].get("examples"), "size": f"{leaves} leaves",
                                "exportable": True}))
     return out
 
 
-def _controllers(cfg: CompareConfig, pcfg, table, backend) -> list[_Entry]:
+def controller_entries(cfg: CompareConfig, pcfg, table, backend) -> list[CompareEntry]:
     from cloning.evaluate.controllers import AlwaysForward
     from cloning.evaluate.map_astar import MapAStar, MapConfig
     from search.default_mdp import DefaultMDP
     from search.oracle import AStarOracle, OracleConfig
 
-    out = [_Entry(AlwaysForward(), cfg.episodes, {"kind": "baseline"}),
-           _Entry(DefaultMDP(), cfg.episodes, {"kind": "baseline", **dataclasses.asdict(DefaultMDP())})]
+    out = [CompareEntry(AlwaysForward(), cfg.episodes, {"kind": "baseline"}),
+           CompareEntry(DefaultMDP(), cfg.episodes, {"kind": "baseline", **dataclasses.asdict(DefaultMDP())})]
     if cfg.clones:
         out += _clones(cfg, pcfg)
     out += _learners(cfg, pcfg, table)
@@ -204,19 +194,19 @@ def _controllers(cfg: CompareConfig, pcfg, table, backend) -> list[_Entry]:
         m = MapAStar(map=MapConfig(unknown=cfg.map_unknown), oracle=OracleConfig(search=search),
                      backend=cfg.map_astar_backend,
                      name=f"A* on its map ({cfg.map_unknown} unknown{', MJX' if mjx else ''}{f', w={w:g}' if w != 1 else ''})")
-        out.append(_Entry(m, min(cfg.map_astar_episodes, cfg.episodes),
+        out.append(CompareEntry(m, min(cfg.map_astar_episodes, cfg.episodes),
                           {"kind": "map_astar", "map": m.map.to_dict(), "search": m.oracle.to_dict(),
                            **({"backend": "mjx"} if mjx else {})}))  # native keys as before: cached episodes hold
     if cfg.oracle_episodes:
         o = AStarOracle(backend)
-        out.append(_Entry(o, min(cfg.oracle_episodes, cfg.episodes), {"kind": "oracle", "search": o.config.to_dict()}))
+        out.append(CompareEntry(o, min(cfg.oracle_episodes, cfg.episodes), {"kind": "oracle", "search": o.config.to_dict()}))
     return out
 
 
 # ------------------------------------------------------------------------------ timing
 
 
-class _Recorder:
+class ObservationRecorder:
     """Always Forward that keeps every observation it was given."""
 
     name, needs_frames = "recorder", True
@@ -250,7 +240,7 @@ def decision_times(controller, observations, warm_up: bool = True, states: list 
     return {"p50_ms": float(np.median(dt)), "p90_ms": float(np.percentile(dt, 90)), "n": len(dt)}
 
 
-def _timing(entries: list[_Entry], terrains, pcfg, cycles: int) -> dict:
+def decision_timing(entries: list[CompareEntry], terrains, pcfg, cycles: int) -> dict:
     """name -> `decision_times` on one pinned CPU core (module docstring); the affinity is
     restored afterwards. Planners get a single-threaded backend of their own."""
     from threadpoolctl import threadpool_limits
@@ -266,10 +256,10 @@ def _timing(entries: list[_Entry], terrains, pcfg, cycles: int) -> dict:
     try:
         with threadpool_limits(1):
             backend = make_backend("native", terrains[:1], nthread=1)
-            rec = _Recorder()
+            rec = ObservationRecorder()
             run_episodes(rec, backend, [0], EpisodeConfig(step_budget=max(cycles, PLANNER_TIMING_CYCLES),
                                                           seed=pcfg.eval_seed),
-                         sense=make_sensor(terrains[:1], cell=pcfg.sensor_cell, seed=pcfg.eval_seed))
+                         sense=make_sensor(terrains[:1], cell=pcfg.dataset.sensor_cell, seed=pcfg.eval_seed))
             out = {}
             for e in entries:
                 c, obs = e.controller, rec.observations[:cycles]
@@ -284,16 +274,16 @@ def _timing(entries: list[_Entry], terrains, pcfg, cycles: int) -> dict:
         os.sched_setaffinity(0, before)
 
 
-def _timed(cfg: CompareConfig, pcfg, entries: list[_Entry], terrains) -> dict:
-    """`_timing`, reused from ``out/timing.json`` when measured before for the same
+def _timed(cfg: CompareConfig, pcfg, entries: list[CompareEntry], terrains) -> dict:
+    """`decision_timing`, reused from ``out/timing.json`` when measured before for the same
     controllers and cycles (`stages.json`): a resumed run does not time again."""
-    from cloning.app.pipeline import _Stages
+    from cloning.app.run import Stages
 
     inputs = {"controllers": [[e.controller.name, {k: v for k, v in e.info.items() if k != "train_s"}]
                               for e in entries], "cycles": cfg.timing_cycles,
               "terrain": terrains[0].spec.to_json()}
-    t, _ = _Stages(cfg.out_dir).reuse("timing", inputs, os.path.join(cfg.out_dir, "timing.json"),
-                                      lambda: _timing(entries, terrains, pcfg, cfg.timing_cycles), atomic_write_json,
+    t, _ = Stages(cfg.out_dir).reuse("timing", inputs, os.path.join(cfg.out_dir, "timing.json"),
+                                      lambda: decision_timing(entries, terrains, pcfg, cfg.timing_cycles), atomic_write_json,
                                       read_json)
     return t
 
@@ -301,9 +291,9 @@ def _timed(cfg: CompareConfig, pcfg, entries: list[_Entry], terrains) -> dict:
 # ------------------------------------------------------------------------------ episodes
 
 
-def episode_inputs(e: _Entry, ec, terrains, sensor_cell: float, dataset_sha: str | None) -> dict:
+def episode_inputs(e: CompareEntry, ec, terrains, sensor_cell: float, dataset_sha: str | None) -> dict:
     """What one controller's episodes depend on (their cache key): its name and identity
-    (`_Entry.info` without the measured training time), the episode settings, its terrains,
+    (`CompareEntry.info` without the measured training time), the episode settings, its terrains,
     the sensing cell and, for a learner trained here, the dataset's SHA-256."""
     info = {k: v for k, v in e.info.items() if k != "train_s"}
     inputs = {"name": e.controller.name, "info": info, "episodes": dataclasses.asdict(ec), "n": e.n,
@@ -313,26 +303,26 @@ def episode_inputs(e: _Entry, ec, terrains, sensor_cell: float, dataset_sha: str
     return inputs
 
 
-def _episodes(cfg: CompareConfig, pcfg, entries: list[_Entry], backend, terrains) -> dict:
+def _episodes(cfg: CompareConfig, pcfg, entries: list[CompareEntry], backend, terrains) -> dict:
     """name -> `EpisodeResults` of each entry on its first n held-out terrains, reused from
     ``out/episodes/`` when finished before from the same inputs (`stages.json`)."""
-    from cloning.app.pipeline import _file_sha, _fingerprint, _load_results, _save_results, _Stages
+    from cloning.app.run import Stages, file_sha, fingerprint, load_results, save_results
     from cloning.evaluate.cloned import make_sensor
     from cloning.evaluate.harness import EpisodeConfig, run_episodes
 
-    stages = _Stages(cfg.out_dir)
-    sense = make_sensor(terrains, cell=pcfg.sensor_cell, seed=pcfg.eval_seed)
+    stages = Stages(cfg.out_dir)
+    sense = make_sensor(terrains, cell=pcfg.dataset.sensor_cell, seed=pcfg.eval_seed)
     ec = EpisodeConfig(step_budget=pcfg.step_budget, seed=pcfg.eval_seed)
-    dataset_sha = _file_sha(os.path.join(cfg.run_dir, "dataset.parquet")) if cfg.learners else None
+    dataset_sha = file_sha(os.path.join(cfg.run_dir, "dataset.parquet")) if cfg.learners else None
     out = {}
     for e in entries:
         name = e.controller.name
-        inputs = episode_inputs(e, ec, terrains, pcfg.sensor_cell, dataset_sha)
-        path = os.path.join(cfg.out_dir, "episodes", _fingerprint(name)[:16] + ".npz")
+        inputs = episode_inputs(e, ec, terrains, pcfg.dataset.sensor_cell, dataset_sha)
+        path = os.path.join(cfg.out_dir, "episodes", fingerprint(name)[:16] + ".npz")
         t0 = time.perf_counter()
         r, reused = stages.reuse(f"episodes/{name}", inputs, path,
                                  lambda e=e: run_episodes(e.controller, backend, np.arange(e.n), ec, sense=sense),
-                                 _save_results, _load_results)
+                                 save_results, load_results)
         out[name] = r
         print(f"[emu] {name}: {r.successes}/{r.n} reached the goal "
               f"({'finished before' if reused else f'{time.perf_counter() - t0:.0f} s'})", flush=True)
@@ -348,8 +338,8 @@ def holm_table(results: dict, reference: str = DEFAULT_MDP) -> list[dict]:
     first n, a controller with fewer episodes ran on the first n terrains), and p_holm:
     Holm's correction over every controller compared (None for the reference itself)."""
     from cloning.evaluate.harness import SUCCESS
-    from cloning.evaluate.report import summary_rows
     from cloning.evaluate.stats import fisher_p, holm
+    from cloning.evaluate.tables import summary_rows
 
     rows = summary_rows(results, baselines=[n for n in ("Always Forward", reference) if n in results])
     ref = np.asarray(results[reference].outcome) == SUCCESS
@@ -370,7 +360,7 @@ def _p(p) -> str:
     return "-" if p is None else ("< 0.001" if p < 0.001 else f"{p:.3f}")
 
 
-def _markdown(rows: list[dict], info: dict, timing: dict, header: str) -> str:
+def compare_markdown(rows: list[dict], info: dict, timing: dict, header: str) -> str:
     lines = [header, "",
              "| controller | n | success | 95 % Wilson | vs Default MDP (same episodes) | Fisher p | Holm p | "
              "flipped | stuck | left corridor | budget | decision ms p50 (p90), one core | model | training s |",
@@ -390,9 +380,9 @@ def _markdown(rows: list[dict], info: dict, timing: dict, header: str) -> str:
 def compare_chart(rows: list[dict], timing: dict, path: str) -> str:
     """PNG: success rate with 95 % Wilson intervals (left) and per-decision time on one
     core, log scale (right), one row per controller."""
-    from cloning.evaluate.report import _plt, _save
+    from cloning.evaluate.charts import pyplot, save_png
 
-    plt = _plt()
+    plt = pyplot()
     n = len(rows)
     fig, (a, b) = plt.subplots(1, 2, figsize=(13, 0.42 * n + 1.6), sharey=True,
                                gridspec_kw={"width_ratios": [3, 2]})
@@ -419,7 +409,7 @@ def compare_chart(rows: list[dict], timing: dict, path: str) -> str:
         ax.set_axisbelow(True)
     fig.suptitle("Every controller on the same held-out Irregular stepfield sequences", fontsize=10)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 # ------------------------------------------------------------------------------ command
@@ -469,10 +459,10 @@ def run_compare(args) -> int:
                         oracle_episodes=args.oracle_episodes,
                         timing_cycles=args.timing_cycles)
     os.makedirs(cfg.out_dir, exist_ok=True)
-    pcfg, table = _read_run(cfg.run_dir, examples=bool(cfg.learners))
+    pcfg, table = read_run(cfg.run_dir, examples=bool(cfg.learners))
     terrains = [build_terrain(s) for s in random_sequence_specs(cfg.episodes, pcfg.eval_seed)]
     backend = make_backend("native", terrains)
-    entries = _controllers(cfg, pcfg, table, backend)
+    entries = controller_entries(cfg, pcfg, table, backend)
     timing = _timed(cfg, pcfg, entries, terrains) if cfg.timing_cycles else {}
     results = _episodes(cfg, pcfg, entries, backend, terrains)
     rows = holm_table(results)
@@ -481,7 +471,7 @@ def run_compare(args) -> int:
               f"{pcfg.step_budget}, native backend); {cfg.episodes} held-out episodes per controller unless n says "
               "fewer (the first n terrains). Fisher: two-sided exact test against Default MDP on the same episodes; "
               f"Holm: corrected over the {sum(r['p_value'] is not None for r in rows)} comparisons.")
-    atomic_write(os.path.join(cfg.out_dir, "compare.md"), _markdown(rows, info, timing, header))
+    atomic_write(os.path.join(cfg.out_dir, "compare.md"), compare_markdown(rows, info, timing, header))
     atomic_write_json(os.path.join(cfg.out_dir, "compare.json"),
                       {"config": dataclasses.asdict(cfg), "rows": rows, "info": info, "timing": timing})
     compare_chart(rows, timing, os.path.join(cfg.out_dir, "compare.png"))

@@ -44,17 +44,15 @@ import time
 import numpy as np
 
 from cloning.app import runlog
-from cloning.app.pipeline import (
-    _clone,
-    _evaluate,
-    _Fit,
-    _fit_table,
-    _Run,
-    _TrainingSet,
-)
+from cloning.app.demonstrations import instruct, replay_dataset
+from cloning.app.evaluation import evaluate_controllers
+from cloning.app.run import Run
+from cloning.app.training import Fit, TrainingSet, export_clone, fit_table
 from cloning.core import features as F
 
-__all__ = ["DaggerConfig", "DaggerIteration", "run_dagger", "dagger_specs", "collect_iteration"]
+__all__ = ["DaggerConfig", "DaggerIteration", "aggregate_iterations", "collect_iteration", "dagger_specs",
+           "drive_clone_jax", "label_search_config", "load_iteration", "more_data", "run_dagger", "save_iteration",
+           "select_iteration", "visited_states"]
 
 WEIGHTINGS = ("none", "viper")
 
@@ -190,14 +188,14 @@ def _beta_draws(seed: int, terrain_id, cycle: int) -> np.ndarray:
     return np.array([np.random.default_rng([int(seed), 7, int(t), int(cycle)]).random() for t in terrain_id])
 
 
-def _visited(res) -> tuple[np.ndarray, np.ndarray]:
+def visited_states(res) -> tuple[np.ndarray, np.ndarray]:
     """(episode, cycle) of every visited state: each cycle before its episode ended."""
     ep = np.concatenate([np.full(int(s), n, np.int64) for n, s in enumerate(res.steps)]) if res.n else np.zeros(0, int)
     cyc = np.concatenate([np.arange(int(s), dtype=np.int32) for s in res.steps]) if res.n else np.zeros(0, np.int32)
     return ep, cyc
 
 
-def _rows(run: _Run, specs, ids, ep, cyc, res, labels, iteration: int, seed: int, dcfg):
+def _rows(run: Run, specs, ids, ep, cyc, res, labels, iteration: int, seed: int, dcfg):
     """The dataset rows of the labelled visited states (every state's frame fused in order),
     replayed with `dcfg` (the noise stream the controller's frames were drawn from)."""
     from cloning.learn.dataset import build_dataset
@@ -215,7 +213,7 @@ def _rows(run: _Run, specs, ids, ep, cyc, res, labels, iteration: int, seed: int
                                 res.poses[n, 1:S + 1], act, np.zeros(S, np.int8), lab.footprint, np.zeros(S, np.int16),
                                 lab.goal_x, np.zeros((S, 2), np.uint32), {"dagger_iteration": iteration}))
         keep.append(lab.labelled)
-    return build_dataset([episodes], dcfg, names=[f"dagger-{iteration:02d}"], keep=[keep],
+    return build_dataset([episodes], dcfg, names=[f"dagger-{iteration:02d}"], keep=[keep], functions=run.replay,
                          scale=run.scale)
 
 
@@ -236,7 +234,7 @@ def _label(backend, ctrl, ids, ep, cyc, qpos, qvel, pose, seed: int, search_conf
                         pool, progress=progress)
 
 
-def collect_iteration(run: _Run, package_dir: str, specs, ids, iteration: int, dc: DaggerConfig,
+def collect_iteration(run: Run, package_dir: str, specs, ids, iteration: int, dc: DaggerConfig,
                       search_config) -> DaggerIteration:
     """Steps 1-3 of the module docstring for one iteration: the controller in `package_dir`
     drives the terrains `specs` (training-family ids `ids`), its visited states labelled.
@@ -256,13 +254,13 @@ def collect_iteration(run: _Run, package_dir: str, specs, ids, iteration: int, d
     beta = dc.beta_at(iteration)
     t0 = time.perf_counter()
     if cfg.backend == "mjx" and beta == 0:
-        res, dcfg = _drive_jax(run, clone, backend, terrains, ids, seed), run.dataset_config()
+        res, dcfg = drive_clone_jax(run, clone, backend, terrains, ids, seed), run.cfg.dataset_config()
         ctrl, pool = clone, dc.pool or max(int(res.steps.sum()), 1)
     else:
         pool = dc.pool or (1024 if cfg.backend == "mjx" else 16)
         ctrl = clone if beta == 0 else _Mixed(clone, backend, ids, search_config, seed, beta, pool)
         res, dcfg = _drive_harness(run, ctrl, backend, terrains, ids, seed)
-    ep, cyc = _visited(res)
+    ep, cyc = visited_states(res)
     t1 = time.perf_counter()
     runlog.log(run, f"      iteration {iteration}: drove {runlog.count(len(terrains))} terrains, "
                     f"{runlog.count(len(ep))} states ({runlog.seconds(t1 - t0)})")
@@ -279,21 +277,21 @@ def collect_iteration(run: _Run, package_dir: str, specs, ids, iteration: int, d
                            np.asarray(res.outcome, str), table)
 
 
-def _drive_jax(run: _Run, clone, backend, terrains, ids, seed: int):
+def drive_clone_jax(run: Run, clone, backend, terrains, ids, seed: int):
     """The clone's episodes inside the JAX loop, every cycle's state recorded; its frames
-    are those the JAX replay (`run.dataset_config()`) fuses for these episodes."""
+    are those the JAX replay (`run.cfg.dataset_config()`) fuses for these episodes."""
     from cloning.evaluate.episodes_jax import TreePolicy, run_episodes_jax
     from cloning.evaluate.harness import EpisodeConfig
     from cloning.learn.dataset import frame_base_keys
 
     cfg = run.cfg
-    keys = frame_base_keys(run.dataset_config().seed, ids, np.full(len(ids), seed))
+    keys = frame_base_keys(run.cfg.dataset_config().seed, ids, np.full(len(ids), seed))
     return run_episodes_jax(TreePolicy.from_package(clone.package_dir, clone.name), backend, terrains,
-                            EpisodeConfig(step_budget=cfg.step_budget, seed=seed), sensor_cell=cfg.sensor_cell,
+                            EpisodeConfig(step_budget=cfg.step_budget, seed=seed), sensor_cell=cfg.dataset.sensor_cell,
                             record_states=True, sense_keys=keys)
 
 
-def _drive_harness(run: _Run, ctrl, backend, terrains, ids, seed: int):
+def _drive_harness(run: Run, ctrl, backend, terrains, ids, seed: int):
     """(the controller's episodes through the Python harness, every cycle's state recorded,
     with frames of the numpy replay's noise; the `DatasetConfig` that replays them)."""
     from cloning.evaluate.cloned import make_sensor
@@ -301,14 +299,14 @@ def _drive_harness(run: _Run, ctrl, backend, terrains, ids, seed: int):
     from cloning.learn.dataset import frame_rng
 
     cfg = run.cfg
-    dcfg = dataclasses.replace(run.dataset_config(), backend="numpy")
-    sense = make_sensor(terrains, cell=cfg.sensor_cell, rng=lambda b, t: frame_rng(dcfg.seed, ids[b], seed, t))
+    dcfg = dataclasses.replace(run.cfg.dataset_config(), backend="numpy")
+    sense = make_sensor(terrains, cell=cfg.dataset.sensor_cell, rng=lambda b, t: frame_rng(dcfg.seed, ids[b], seed, t))
     res = run_episodes(ctrl, backend, np.arange(len(terrains)), EpisodeConfig(step_budget=cfg.step_budget, seed=seed),
                        sense=sense, progress=run.progress, record_states=True)
     return res, dcfg
 
 
-def _save_iteration(path: str, it: DaggerIteration) -> None:
+def save_iteration(path: str, it: DaggerIteration) -> None:
     """``<path>`` (the rows, Parquet) and ``<path>.npz`` (visited states, labels, outcomes);
     the npz first, so a present Parquet file means a complete iteration."""
     from cloning.learn.dataset import write_dataset
@@ -321,7 +319,7 @@ def _save_iteration(path: str, it: DaggerIteration) -> None:
     write_dataset(path, it.table)
 
 
-def _load_iteration(path: str) -> DaggerIteration:
+def load_iteration(path: str) -> DaggerIteration:
     from cloning.learn.dataset import read_dataset
     from search.labels import Labels
 
@@ -331,7 +329,7 @@ def _load_iteration(path: str) -> DaggerIteration:
                            z["outcome"].astype(str), read_dataset(path))
 
 
-def _aggregate(base_table, iterations: list[DaggerIteration], dc: DaggerConfig):
+def aggregate_iterations(base_table, iterations: list[DaggerIteration], dc: DaggerConfig):
     """(table, weights (n,) or None): the demonstrations' training rows, then every
     iteration's rows (in the footprint window if one is set), as J48 trains on them."""
     import pyarrow as pa
@@ -355,9 +353,9 @@ def _aggregate(base_table, iterations: list[DaggerIteration], dc: DaggerConfig):
     return table, np.concatenate([weights[0], w_dagger * scale])
 
 
-def _search_config(run: _Run):
+def label_search_config(run: Run):
     """The demonstrations' 1 m search settings (the labels are made with the same)."""
-    return run.instructor_config().search
+    return run.cfg.instructor_config().search
 
 
 def _behaviour_sha(package_dir: str) -> str:
@@ -372,23 +370,23 @@ def _behaviour_sha(package_dir: str) -> str:
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
 
-def _iteration_inputs(run: _Run, dc: DaggerConfig, i: int, package_dir: str, specs, ids) -> dict:
+def _iteration_inputs(run: Run, dc: DaggerConfig, i: int, package_dir: str, specs, ids) -> dict:
     """What iteration i's collection depends on (its stage fingerprint)."""
     return {"controller": _behaviour_sha(package_dir),
             "terrains": [s.to_json() for s in specs], "ids": [int(x) for x in ids],
             "dagger": {"seed": dc.seed, "beta": dc.beta_at(i)},  # what collection depends on (not the weighting)
-            "search": _search_config(run).to_dict(), "backend": run.cfg.backend, "sensor_cell": run.cfg.sensor_cell,
-            "step_budget": run.cfg.step_budget, "dataset": dataclasses.asdict(run.dataset_config()), "iteration": i}
+            "search": label_search_config(run).to_dict(), "backend": run.cfg.backend, "sensor_cell": run.cfg.dataset.sensor_cell,
+            "step_budget": run.cfg.step_budget, "dataset": dataclasses.asdict(run.cfg.dataset_config()), "iteration": i}
 
 
-def _iteration(run: _Run, dc: DaggerConfig, extractor: str, i: int, package_dir: str, specs, ids) -> DaggerIteration:
+def _iteration(run: Run, dc: DaggerConfig, extractor: str, i: int, package_dir: str, specs, ids) -> DaggerIteration:
     """Iteration i's collection, reused when finished before from the same inputs."""
     inputs = _iteration_inputs(run, dc, i, package_dir, specs, ids)
     folder = os.path.join(run.out_dir, "dagger", extractor)
     os.makedirs(folder, exist_ok=True)
     it, reused = run.stages.reuse(f"dagger/{extractor}/{i}", inputs, os.path.join(folder, f"iter-{i:02d}.parquet"),
-                                  lambda: collect_iteration(run, package_dir, specs, ids, i, dc, _search_config(run)),
-                                  _save_iteration, _load_iteration)
+                                  lambda: collect_iteration(run, package_dir, specs, ids, i, dc, label_search_config(run)),
+                                  save_iteration, load_iteration)
     s, n = it.summary(), runlog.count
     runlog.log(run, f"    DAgger {i} ({F.EXTRACTORS[extractor].label}): {n(s['states'])} states visited, "
                f"{n(s['labelled'])} labelled ({n(s['budget'])} budget, {n(s['exhausted'])} exhausted), "
@@ -396,10 +394,10 @@ def _iteration(run: _Run, dc: DaggerConfig, extractor: str, i: int, package_dir:
     return it
 
 
-def run_dagger(run: _Run, dc: DaggerConfig, training: _TrainingSet, extractor: str, base: _Fit) -> list[dict]:
+def run_dagger(run: Run, dc: DaggerConfig, training: TrainingSet, extractor: str, base: Fit) -> list[dict]:
     """The DAgger iterations of one extractor's tree, from the plain clone `base`.
 
-    Returns one entry per iteration 0..N: {"iteration", "clone" (`pipeline._Clone`, its
+    Returns one entry per iteration 0..N: {"iteration", "clone" (`training.Clone`, its
     package models/dagger-<extractor>-<i>), "examples", "leaves", "summary" (what the
     iteration collected; None for 0)}. Iteration 0's package is the plain fit exported
     with the Robot Stuck rule, as it ships."""
@@ -415,7 +413,7 @@ def run_dagger(run: _Run, dc: DaggerConfig, training: _TrainingSet, extractor: s
                                                          if k not in ("iterations", "pool")}}
 
     def export(fit, i):
-        return _clone(fit, extractor, True, os.path.join(run.models_dir, f"dagger-{extractor}-{i}"),
+        return export_clone(fit, extractor, True, os.path.join(run.models_dir, f"dagger-{extractor}-{i}"),
                       f"{training.instructor} / {label} / DAgger {i}", {**prov, "dagger_iteration": i}, cfg)
 
     out = [{"iteration": 0, "clone": export(base, 0), "examples": base.examples, "leaves": base.leaves, "summary": None}]
@@ -425,9 +423,9 @@ def run_dagger(run: _Run, dc: DaggerConfig, training: _TrainingSet, extractor: s
         specs = all_specs[lo:lo + dc.terrains]
         ids = np.arange(cfg.train_terrains + lo, cfg.train_terrains + lo + len(specs))
         iterations.append(_iteration(run, dc, extractor, i, out[-1]["clone"].controller.package_dir, specs, ids))
-        table, weights = _aggregate(base.table, iterations, dc)
+        table, weights = aggregate_iterations(base.table, iterations, dc)
         t0 = time.perf_counter()
-        fit = _fit_table(table, extractor, cfg.laplace, weights)
+        fit = fit_table(table, extractor, cfg.laplace, weights)
         out.append({"iteration": i, "clone": export(fit, i), "examples": fit.examples, "leaves": fit.leaves,
                     "summary": iterations[-1].summary()})
         runlog.log(run, f"      iteration {i}: J48 on {runlog.count(fit.examples)} examples, {fit.leaves} leaves, "
@@ -435,11 +433,11 @@ def run_dagger(run: _Run, dc: DaggerConfig, training: _TrainingSet, extractor: s
     return out
 
 
-def select_iteration(run: _Run, curve: list[dict], backend, terrains, compiled) -> int:
+def select_iteration(run: Run, curve: list[dict], backend, terrains, compiled) -> int:
     """The iteration to ship, chosen on the selection terrains (never the held-out ones):
     the highest success rate, then the earliest iteration. Adds "selection_rate" to each
     entry of `curve`."""
-    r = _evaluate(run, "selection", [c["clone"].controller for c in curve], backend, terrains, run.cfg.select_seed,
+    r = evaluate_controllers(run, "selection", [c["clone"].controller for c in curve], backend, terrains, run.cfg.select_seed,
                   False, compiled)
     for c in curve:
         res = r[c["clone"].controller.name]
@@ -447,28 +445,27 @@ def select_iteration(run: _Run, curve: list[dict], backend, terrains, compiled) 
     return max(curve, key=lambda c: (c["selection_rate"], -c["iteration"]))["iteration"]
 
 
-def more_data(run: _Run, training: _TrainingSet, bases: dict, targets: dict) -> dict:
-    """The "more data alone" comparison: each plain clone (`bases`: extractor -> `_Fit`)
+def more_data(run: Run, training: TrainingSet, bases: dict, targets: dict) -> dict:
+    """The "more data alone" comparison: each plain clone (`bases`: extractor -> `Fit`)
     retrained on its demonstrations plus `targets[extractor]` more instructor examples (as
     many as DAgger added to it), demonstrated on training-family terrains from id
     ``train_terrains`` on (DAgger's terrains first, then the next ones), one instructor run
     for all extractors. Its number of terrains is the largest 1.3 x target over the
     demonstrations' examples per terrain; where they give fewer examples than a target, all
     are used (the log and the package's provenance say so). Returns extractor -> (the
-    exported `_Clone`, extra examples)."""
+    exported `Clone`, extra examples)."""
     import math
 
     import pyarrow as pa
 
-    from cloning.app.pipeline import _dataset, _instruct
     from cloning.learn.dataset import filter_footprint
 
     cfg = run.cfg
     per_terrain = {ex: max(b.examples / max(cfg.train_terrains, 1), 0.5) for ex, b in bases.items()}
     m = max(1, *(math.ceil(1.3 * targets[ex] / per_terrain[ex]) for ex in bases))
     # one folder per terrain count: asking for more iterations later asks for more terrains
-    _summary, shards = _instruct(run, f"instruct-more-{m}", m, first=cfg.train_terrains)
-    extra = _dataset(run, shards, f"dataset.more-{m}")
+    _summary, shards = instruct(run, f"instruct-more-{m}", m, first=cfg.train_terrains)
+    extra = replay_dataset(run, shards, f"dataset.more-{m}")
     if cfg.footprint:
         extra = filter_footprint(extra, *cfg.footprint, keep_unknown=True)
     out = {}
@@ -478,9 +475,9 @@ def more_data(run: _Run, training: _TrainingSet, bases: dict, targets: dict) -> 
             runlog.log(run, f"    more data: {m} terrains gave {extra.num_rows} examples, fewer than DAgger's "
                             f"{targets[ex]}: all used")
         rows = extra.slice(0, n).replace_schema_metadata(base.table.schema.metadata)
-        fit = _fit_table(pa.concat_tables([base.table, rows]), ex, cfg.laplace)
+        fit = fit_table(pa.concat_tables([base.table, rows]), ex, cfg.laplace)
         label = F.EXTRACTORS[ex].label
-        out[ex] = (_clone(fit, ex, True, os.path.join(run.models_dir, f"more-data-{ex}"),
+        out[ex] = (export_clone(fit, ex, True, os.path.join(run.models_dir, f"more-data-{ex}"),
                           f"{training.instructor} / {label} / more data",
                           {**training.provenance[ex], "more_data": {"terrains": m, "examples": n}}, cfg), n)
     return out

@@ -3,7 +3,7 @@
 
 `RunLog` is one run's log (it holds only the file's path; nothing process-wide, no
 `logging` configuration). `log(run, msg)` writes through the run's `RunLog` when it has
-one (`pipeline._Run.log`) and only prints otherwise. A new run on the same folder appends
+one (`cloning.app.run.Run.log`) and only prints otherwise. A new run on the same folder appends
 to the same file after a header line (`RunLog.header`).
 
 The formatters: `rate` (``11/20 (55 %)``), `outcomes` (``goal 2, stuck 1, left corridor 3``,

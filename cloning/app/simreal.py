@@ -244,8 +244,8 @@ def _episodes(cfg: SimRealConfig, ctrl, terrains, index, robot, physics, seed: i
     ec = EpisodeConfig(step_budget=cfg.step_budget, seed=seed)
     if scale is not None:
         return run_episodes_sharded(ctrl, terrains, ec, scale=scale, terrain_index=index, robot=robot, physics=physics,
-                                    sensor_cell=0.01, sensor_seed=seed)
-    sense = make_sensor(terrains, cell=0.01, seed=seed) if ctrl.needs_frames else None
+                                    sensor_seed=seed)
+    sense = make_sensor(terrains, seed=seed) if ctrl.needs_frames else None
     return run_episodes(ctrl, make_backend("native", terrains, robot, physics), index, ec, sense=sense)
 
 

@@ -22,9 +22,10 @@ import os
 import time
 
 from cloning.app import runlog
-from emu_mjx.files import atomic_write_json, read_json
+from emu_mjx.files import atomic_write_json
 
-__all__ = ["StuckSweepConfig", "sweep_stuck_pf", "drive_settings", "validation_terrains", "choose_setting", "stuck_pf_markdown"]
+__all__ = ["StuckSweepConfig", "choose_setting", "drive_settings", "settings_grid", "stuck_packages", "stuck_pf_markdown",
+           "sweep_stuck_pf", "validation_terrains"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,8 +79,8 @@ def validation_terrains(cfg, sc: StuckSweepConfig, run_dir: str | None = None):
     from search.batch import terrain_specs
 
     used, who = cfg.train_terrains, f"the run's {cfg.train_terrains} training terrains"
-    if cfg.dagger_iterations:
-        used, who = used + cfg.dagger_iterations * cfg.dagger_terrains, "the run's training and DAgger terrains"
+    if cfg.dagger.iterations:
+        used, who = used + cfg.dagger.iterations * cfg.dagger.terrains, "the run's training and DAgger terrains"
     more = [int(n.rsplit("-", 1)[1]) for n in (os.listdir(run_dir) if run_dir and os.path.isdir(run_dir) else ())
             if n.startswith("instruct-more-") and n.rsplit("-", 1)[1].isdigit()]
     if more and cfg.train_terrains + max(more) > used:
@@ -94,7 +95,7 @@ def validation_terrains(cfg, sc: StuckSweepConfig, run_dir: str | None = None):
     return specs
 
 
-def _packages(run_dir: str, cfg, sc: StuckSweepConfig) -> dict[str, str]:
+def stuck_packages(run_dir: str, cfg, sc: StuckSweepConfig) -> dict[str, str]:
     """extractor -> its package folder (`StuckSweepConfig.package` under models/)."""
     out = {}
     for e in tuple(sc.extractors or cfg.extractors):
@@ -109,7 +110,7 @@ def _packages(run_dir: str, cfg, sc: StuckSweepConfig) -> dict[str, str]:
 SETTINGS = ("pf", "radius", "heading_tol_deg")  # a row's rule settings, in the order of ties (choose_setting)
 
 
-def _settings_grid(sc: StuckSweepConfig, own: dict) -> list[dict]:
+def settings_grid(sc: StuckSweepConfig, own: dict) -> list[dict]:
     """Every combination of `sc`'s pf, radius and heading tolerance values (a package's
     ``own`` where `sc` gives none); pf = 1 (the rule off, where the memory's settings do
     nothing) once, with the package's own memory settings."""
@@ -126,20 +127,18 @@ def _label(setting: dict) -> str:
     return f"pf {setting['pf']:g}, {100 * setting['radius']:g} cm, {setting['heading_tol_deg']:g} deg"
 
 
-def sweep_stuck_pf(run_dir: str, sc: StuckSweepConfig = StuckSweepConfig(), progress: bool = True,
+def sweep_stuck_pf(run_dir: str, cfg, sc: StuckSweepConfig = StuckSweepConfig(), progress: bool = True,
                    out: str | None = None, scale=None) -> dict:
-    """Drive every Robot Stuck package of the pipeline run in ``run_dir`` with each rule
-    setting of ``sc`` (`_settings_grid`) on the validation terrains (native backend: on the
+    """Drive every Robot Stuck package of the pipeline run in ``run_dir`` (whose
+    `PipelineConfig` is ``cfg``: `cloning.app.config.load_run_config`) with each rule
+    setting of ``sc`` (`settings_grid`) on the validation terrains (native backend: on the
     workers of ``scale``, a `search.distributed.Scale`, when given; the same episodes as in
     one process); writes ``out``
     (default ``<run_dir>/stuck_pf.json``) and returns it:
     {"config", "rows": [{tree, pf, radius, heading_tol_deg, n, successes, outcomes,
     changed, decisions, seconds}], "chosen": `choose_setting` of the rows}; a row's tree is
     its extractor."""
-    from cloning.app.pipeline import PipelineConfig
-
-    cfg = PipelineConfig.from_dict(read_json(os.path.join(run_dir, "config.json"))["pipeline"])
-    packages = _packages(run_dir, cfg, sc)
+    packages = stuck_packages(run_dir, cfg, sc)
     rows = drive_settings(packages, validation_terrains(cfg, sc, run_dir), cfg, sc, progress, scale)
     result = {"config": {**dataclasses.asdict(sc), "run_dir": os.path.abspath(run_dir), "train_seed": cfg.train_seed,
                       "backend": cfg.backend}, "packages": packages, "rows": rows, "chosen": choose_setting(rows)}
@@ -151,29 +150,29 @@ def drive_settings(packages: dict[str, str], specs, cfg, sc: StuckSweepConfig, p
                    scale=None) -> list[dict]:
     """Rows {tree, pf, radius, heading_tol_deg, n, successes, outcomes, changed, decisions,
     seconds}: each Robot Stuck package of ``packages`` (tree name -> package folder) driven
-    with every rule setting of ``sc`` (`_settings_grid` of its own memory settings) for one
+    with every rule setting of ``sc`` (`settings_grid` of its own memory settings) for one
     episode on each validation terrain of ``specs`` (TerrainSpecs), with the episode
     settings, sensor and backend of the pipeline configuration ``cfg`` and its training
     seed. Every (tree, setting) runs in one `episodes_of` call (on MJX one batch of the
     JAX episode loop); "seconds" is that call's wall time over the number of rows."""
-    from cloning.app.pipeline import episodes_of
+    from cloning.app.evaluation import episodes_of
     from cloning.evaluate.cloned import ClonedController, load_runtime, make_sensor
     from cloning.evaluate.episodes_jax import CompiledEpisodes
     from cloning.evaluate.harness import EpisodeConfig
-    from cloning.evaluate.report import rule_changes
+    from cloning.evaluate.tables import rule_changes
     from emu_mjx import build_terrain, make_backend
 
     terrains = [build_terrain(s) for s in specs]
     backend = make_backend(cfg.backend, terrains)
     compiled = CompiledEpisodes(backend) if cfg.backend == "mjx" else None
     ec = EpisodeConfig(step_budget=cfg.step_budget, seed=cfg.train_seed)
-    sense = make_sensor(terrains, cell=cfg.sensor_cell, seed=cfg.train_seed)
+    sense = make_sensor(terrains, cell=cfg.dataset.sensor_cell, seed=cfg.train_seed)
     runs = []  # (tree, setting, controller): every setting of every tree, driven together
     for tree, pkg in packages.items():
         own = load_runtime(pkg).load_model_file(os.path.join(pkg, "emu_controller", "model.json"))["stuck"]
         runs += [(tree, setting, ClonedController(pkg, f"{tree} / Robot Stuck / {_label(setting)}",
                                                   stuck_override=tuple(setting.items())))
-                 for setting in _settings_grid(sc, own)]
+                 for setting in settings_grid(sc, own)]
     t0 = time.perf_counter()
     results = episodes_of([c for _, _, c in runs], backend, terrains, ec, sense, cfg, progress, compiled, scale)
     seconds = round((time.perf_counter() - t0) / max(len(runs), 1), 1)

@@ -8,7 +8,7 @@ PNG data URLs); `cloning.console.commands` is the ``emu console`` command (also
 first use, so importing the package costs nothing.
 """
 
-_HOMES = {"ConsoleConfig": "session", "ConsoleServer": "server", "make_server": "server",
+_HOMES = {"ConsoleConfig": "session", "HumanInstructor": "session", "ConsoleServer": "server", "make_server": "server",
           "add_console_arguments": "commands", "run_console": "commands"}
 
 __all__ = sorted(_HOMES)

@@ -15,9 +15,21 @@ import sys
 
 from cloning.console.server import make_server
 from cloning.console.session import ConsoleConfig
-from emu_mjx.commands import HelpFormatter
 
-__all__ = ["add_console_arguments", "run_console"]
+__all__ = ["HelpFormatter", "add_console_arguments", "run_console"]
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """The help formatter of every ``emu`` parser (here, in the lowest package with a
+    command line, so that `cloning.app.cli`'s tree and this module's own entry point share
+    it): every flag's default in its help, except a default of None: such a flag (an
+    override of a config, a setting that depends on another flag) says in its own help
+    what it falls back to."""
+
+    def _get_help_string(self, action):
+        if action.default is None:
+            return action.help
+        return super()._get_help_string(action)
 
 
 def add_console_arguments(parser: argparse.ArgumentParser) -> None:

@@ -30,10 +30,18 @@ action, or "Declare stuck" (ends the run as failed:stuck). Random actions cannot
 apart from deliberate ones automatically; every action that did not move the robot is
 recorded as a "no_motion" event so that an evaluator can audit the run.
 
-Randomness: the session key is ``fold_in(PRNGKey(seed), terrain_id)``; the teleport uses
-``fold_in(key, 0)`` and step i ``fold_in(key, i + 1)`` (stored per step in the trace).
-Sensor noise for the frame shown before step i comes from
-``numpy.random.default_rng([seed, terrain_id, i])``.
+Randomness: the session key is ``fold_in(PRNGKey(seed), terrain_id)`` (the instructor
+key, `search.instructor.instructor_key`); the teleport uses ``fold_in(key, 0)`` and step i
+``fold_in(key, i + 1)`` (stored per step in the trace). Sensor noise for the frame shown
+before step i comes from ``numpy.random.default_rng([seed, terrain_id, i])``.
+
+As an instructor (`HumanInstructor`, registered as "human" in `search.instructors` when
+this module is imported): one `Session` on the terrain, recorded as above, whose actions
+come from a ``choose`` function given each frame the page would show (a person behind a
+user interface of their own, or a script in tests) instead of the page's key presses.
+The registered instance has no ``choose``: its `demonstrate` raises, as only a person
+can supply one; register one that has with ``register_instructor(HumanInstructor(choose),
+replace=True)``.
 """
 
 from __future__ import annotations
@@ -54,12 +62,17 @@ from emu_mjx.robot import ACTION_NAMES
 from emu_mjx.scene import quat_to_matrix
 from emu_mjx.sensors import SensorParams, sense_numpy, wrap_angle
 from emu_mjx.sim import Outcome, RestState, poses_from_qpos
-from emu_mjx.terrain import TerrainSpec, build_terrain, random_sequence_specs
+from emu_mjx.stepfields import random_sequence_specs
+from emu_mjx.terrain import build_terrain
+from emu_mjx.terrain_specs import TerrainSpec
+from search.instructor import fold_key, instructor_key
+from search.instructors import register_instructor
 
 __all__ = [
     "ConsoleConfig",
     "ApiError",
     "Session",
+    "HumanInstructor",
     "FOLDERS",
     "REVERSING",
     "session_key",
@@ -137,17 +150,10 @@ class ApiError(Exception):
         self.status, self.code, self.message = status, code, message
 
 
-def _fold(key, data: int) -> np.ndarray:
-    import jax
-
-    return np.asarray(jax.random.fold_in(np.asarray(key, np.uint32), int(data)), np.uint32)
-
-
 def session_key(seed: int, terrain_id: int) -> np.ndarray:
-    """(2,) uint32 raw key of the run on terrain terrain_id under seed."""
-    import jax
-
-    return _fold(np.asarray(jax.random.PRNGKey(int(seed)), np.uint32), int(terrain_id))
+    """(2,) uint32 raw key of the run on terrain terrain_id under seed (the instructor key,
+    `search.instructor.instructor_key`)."""
+    return instructor_key(seed, terrain_id)
 
 
 def first_free_terrain(config: ConsoleConfig) -> int:
@@ -189,7 +195,7 @@ class Session:
         self.last: dict | None = None
         self.started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
         self.touched = time.monotonic()
-        res = self.backend.teleport(np.zeros(1, np.int64), np.array([self.terrain.start]), _fold(self.key, 0)[None])
+        res = self.backend.teleport(np.zeros(1, np.int64), np.array([self.terrain.start]), fold_key(self.key, 0)[None])
         self.state = res.state
         self.frame = self._sense()
         self.path = self._flush()
@@ -288,7 +294,7 @@ class Session:
                                     "or press 'Declare stuck' if the robot cannot go on without it.")
 
     def _run(self, action: int) -> None:
-        key = _fold(self.key, self.seq + 1)
+        key = fold_key(self.key, self.seq + 1)
         q0 = np.asarray(self.state.qpos[0], np.float64)
         v0 = np.asarray(self.state.qvel[0], np.float64)
         before = self.frame.pose
@@ -385,3 +391,51 @@ class Session:
 def poses_from_state(state: RestState) -> np.ndarray:
     """(3,) x, y, yaw of a one-run rest state."""
     return np.asarray(poses_from_qpos(np.asarray(state.qpos[0], np.float64))[0])
+
+
+@dataclasses.dataclass(frozen=True)
+class HumanInstructor:
+    """A person at the console as a `search.instructors.Instructor` (registered as "human";
+    module docstring): one `Session` on the terrain, driven by ``choose`` through the
+    session's own `Session.step` and `Session.finish`, so its episode (instructor "human")
+    and files are a console run's.
+
+    Attributes:
+      choose: ``choose(frame) -> action`` given the frame the page shows before each step
+        (`emu_mjx.sensors.Frame`: range and reflectance images, attitude (3,) rad, tracked
+        pose (3,) x m, y m, yaw rad, goal (3,)); the action is an index 0..7
+        (`emu_mjx.robot.ACTION_NAMES`), or None to quit, which ends the run as the page's
+        "Declare stuck" does (failed:stuck). None (the registered instance): `demonstrate`
+        raises a ValueError, a person must supply it.
+      config: the console's settings (the recording folder ``out``, ``max_steps``, the
+        evaluation rule, the sensor); the terrain and the seed are the episode's. In
+        evaluation mode a refused reversing action raises the session's `ApiError` (422).
+    """
+
+    choose: Callable | None = None
+    config: ConsoleConfig = ConsoleConfig()
+    name = "human"  # a class attribute: every episode it records says "human"
+
+    def demonstrate(self, spec, *, terrain_id: int = 0, seed: int = 0):
+        """One run (`search.traces.Episode`, instructor "human") on the terrain of ``spec``,
+        recorded under ``config.out`` as the console records it."""
+        if self.choose is None:
+            raise ValueError("HumanInstructor: no choose: the human instructor's actions come from a person; "
+                             "pass choose(frame) -> action 0..7 or None, e.g. register_instructor("
+                             "HumanInstructor(choose), replace=True), or record runs with `emu console`")
+        cfg = dataclasses.replace(self.config, seed=int(seed), spec_for=lambda _terrain_id: spec)
+        run = Session(secrets.token_hex(6), terrain_id, cfg)
+        while not run.done:
+            action = self.choose(run.frame)
+            if action is None:
+                run.finish(run.seq, "stuck")
+            elif isinstance(action, (int, np.integer)) and not isinstance(action, bool) \
+                    and 0 <= action < len(ACTION_NAMES):
+                run.step(run.seq, int(action))
+            else:
+                raise ValueError(f"HumanInstructor.choose: expected an action index 0..{len(ACTION_NAMES) - 1} "
+                                 f"(emu_mjx.robot.ACTION_NAMES) or None, got {action!r}")
+        return run.episode()
+
+
+register_instructor(HumanInstructor())

@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, field
 from functools import cached_property, lru_cache
-from typing import Callable, NamedTuple
+from typing import Callable
 
 import numpy as np
 
@@ -188,7 +188,7 @@ def common_features(frame, xp=np):
     return xp.stack([att[1], att[0], head, off]).astype(xp.float32)
 
 
-def _block_sums(a, f: int):
+def block_sums(a, f: int):
     """(nx // f, ny // f) sums of the f x f blocks of ``a`` (nx, ny).
 
     Strided slices added one phase at a time along each axis: the additions, in order, of
@@ -215,8 +215,8 @@ def _pool(grid: wm.RobotGrid, f: int, xp):
     each (nx // f, ny // f)."""
     obs = grid.observed
     hz = xp.where(obs > 0, grid.height, 0.0) * obs
-    s = _block_sums(hz, f)
-    c = _block_sums(obs, f)
+    s = block_sums(hz, f)
+    c = block_sums(obs, f)
     return s / xp.maximum(c, 1e-12), c / (f * f)
 
 
@@ -350,20 +350,56 @@ def planes_deviations(grid: wm.RobotGrid, frame, params: FeatureParams = Feature
     return xp.concatenate([out.astype(xp.float32), common_features(frame, xp)])
 
 
-class Extractor(NamedTuple):
-    """One feature extractor: its paper name, version string, spec and function
-    ``extract(grid, frame, params, xp) -> (n_features,)``."""
+@dataclass(frozen=True)
+class Extractor:
+    """One feature extractor of the registry :data:`EXTRACTORS`.
 
+    name: its key (the dataset's, the model file's and the command line's name for it).
+    label: its name in reports (the paper's). version: of its feature definition, written
+    into its :class:`FeatureSpec`, every dataset and every model file; a change of what it
+    computes must change it (the runtime refuses a model file of another version).
+    spec: ``spec(params) -> FeatureSpec`` (names, units, meaning), cached. extract:
+    ``extract(grid, frame, params, xp) -> (len(spec(params)),) float32`` (NaN = unknown),
+    written once against ``xp`` (numpy or jax.numpy) as the functions above: the runtime
+    calls it with numpy, the JAX replay and episodes under ``jit``/``vmap``.
+    """
+
+    name: str
     label: str
     version: str
     spec: Callable[[FeatureParams], FeatureSpec]
     extract: Callable
 
+    def size(self, params: FeatureParams = FeatureParams()) -> int:
+        """The length of its vector: ``len(spec(params))``."""
+        return len(self.spec(params))
 
-EXTRACTORS = {
-    "block_patterns": Extractor("Block Patterns", BP_VERSION, block_patterns_spec, block_patterns),
-    "planes_deviations": Extractor("Planes and Deviations", PD_VERSION, planes_deviations_spec, planes_deviations),
-}
+
+# name -> Extractor: the one table of extractors and their versions, for the dataset, the
+# runtime (this module is shipped in the package), the pipeline and the command line
+EXTRACTORS: dict[str, Extractor] = {}
+
+
+def register_extractor(ext: Extractor, replace: bool = False) -> Extractor:
+    """Add ``ext`` to :data:`EXTRACTORS` under ``ext.name`` (ValueError if the name is taken,
+    unless ``replace``, or if a name, label or version is empty); returns it."""
+    if not isinstance(ext, Extractor):
+        raise ValueError(f"register_extractor: expected an Extractor, got {type(ext).__name__}")
+    for f in ("name", "label", "version"):
+        if not isinstance(getattr(ext, f), str) or not getattr(ext, f):
+            raise ValueError(f"register_extractor: Extractor.{f} must be a non-empty string, got {getattr(ext, f)!r}")
+    if not (callable(ext.spec) and callable(ext.extract)):
+        raise ValueError(f"register_extractor: {ext.name}: spec and extract must be functions")
+    if ext.name in EXTRACTORS and not replace:
+        raise ValueError(f"register_extractor: an extractor {ext.name!r} is registered already (replace=True to replace it)")
+    EXTRACTORS[ext.name] = ext
+    return ext
+
+
+def unregister_extractor(name: str) -> Extractor:
+    """Remove the extractor ``name`` from :data:`EXTRACTORS` and return it."""
+    extractor(name)
+    return EXTRACTORS.pop(name)
 
 
 def extractor(name: str) -> Extractor:
@@ -371,6 +407,13 @@ def extractor(name: str) -> Extractor:
     if name not in EXTRACTORS:
         raise ValueError(f"extractor: expected one of {tuple(EXTRACTORS)}, got {name!r}")
     return EXTRACTORS[name]
+
+
+register_extractor(Extractor("block_patterns", "Block Patterns", BP_VERSION, block_patterns_spec, block_patterns))
+register_extractor(Extractor("planes_deviations", "Planes and Deviations", PD_VERSION, planes_deviations_spec,
+                             planes_deviations))
+# the extractors `step` computes, in the order it returns their vectors: the dataset's columns
+STEP_EXTRACTORS = ("block_patterns", "planes_deviations")
 
 
 # --------------------------------------------------------------------------------------
@@ -400,6 +443,20 @@ def step_checked(state: wm.WorldState, frame, cam: wm.Camera, params: FeaturePar
     (ValueError on a bad frame or a pose jump)."""
     wm.check_frame(frame, cam, state, params.world)
     return step(state, frame, cam, params, np)
+
+
+def step_extractor(state: wm.WorldState, frame, cam: wm.Camera, name: str, params: FeatureParams = FeatureParams(),
+                   xp=np):
+    """Fuse ``frame`` and compute one registered extractor's vector: returns (state, grid,
+    x (``EXTRACTORS[name].size(params)``,) float32). The same world model update, the same
+    function and the same dropped-frame rule (all NaN) as :func:`step`, so for the
+    extractors of `STEP_EXTRACTORS` x is the vector :func:`step` returns for it."""
+    ext = extractor(name)
+    state = wm.update(state, frame, cam, params.world, xp)
+    grid = wm.robot_grid(state, params.world, xp)
+    x = ext.extract(grid, frame, params, xp)
+    dropped = (state.flags & (wm.FLAG_BAD_RANGE | wm.FLAG_BAD_POSE)) > 0
+    return state, grid, xp.where(dropped, np.float32(np.nan), x)
 
 
 def jax_step_fn(cam: wm.Camera, params: FeatureParams = FeatureParams(), batched: bool = True):

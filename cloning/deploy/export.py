@@ -66,7 +66,7 @@ import numpy as np
 from cloning.core import features as F
 from cloning.core.stuck import StuckParams
 from cloning.core.tree import Tree, tree_to_dict
-from cloning.learn.learners import Model
+from cloning.learn.learners import Model, exportable_learners
 from emu_mjx.files import atomic_write, atomic_write_json
 
 __all__ = ["export_controller", "build_model_payload", "write_model_file", "COPIED_MODULES", "PACKAGE_NAME",
@@ -141,16 +141,18 @@ def build_model_payload(model: Model | Tree, *, extractor: str = "planes_deviati
                         robot_params=None, stuck: StuckParams = StuckParams(), stuck_enabled: bool = True,
                         missing: str | None = None, provenance: dict | None = None,
                         leaf_estimate: str = "frequency") -> dict:
-    """The model file's payload (JSON-able dict). ``model``: a tree :class:`Model` (j48, cart)
-    or a bare :class:`Tree` (then give ``missing``, and ``leaf_estimate`` if its leaves hold
-    Laplace pseudo-counts). For a J48 model the leaf estimate is read from its options."""
+    """The model file's payload (JSON-able dict). ``model``: a :class:`Model` of an exportable
+    learner (``LearnerSpec.exportable``: j48, cart; any other learner's model is refused,
+    naming the exportable ones) or a bare :class:`Tree` (then give ``missing``, and
+    ``leaf_estimate`` if its leaves hold Laplace pseudo-counts). For a J48 model the leaf
+    estimate is read from its options."""
     from emu_mjx.robot import ACTION_NAMES, RobotParams
     from emu_mjx.sensors import SensorParams
 
+    if not isinstance(model, Tree) and getattr(model, "exportable", None) is False:  # any registered learner's
+        raise ValueError(f"export: a {getattr(model, 'kind', type(model).__name__)!r} model has no tree; only "
+                         f"{' and '.join(exportable_learners())} models export to the onboard runtime")
     if isinstance(model, Model):
-        if not model.exportable:
-            raise ValueError(f"export: a {model.kind!r} model has no tree; only j48 and cart models export "
-                             "to the onboard runtime")
         tree, missing, kind, options = model.tree, model.missing, model.kind, model.options
         leaf_estimate = "laplace" if options.get("laplace") else "frequency"
     elif isinstance(model, Tree):

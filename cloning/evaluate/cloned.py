@@ -24,6 +24,7 @@ import numpy as np
 
 from cloning.core.stuck import override_settings
 from cloning.deploy.export import import_package
+from emu_mjx.sensors import SENSOR_CELL
 
 __all__ = ["ClonedController", "ClonedState", "make_sensor", "load_runtime"]
 
@@ -109,7 +110,7 @@ class ClonedController:
         return state.plain
 
 
-def make_sensor(terrains, cell: float = 0.005, seed: int = 0, params=None, rng=None):
+def make_sensor(terrains, cell: float = SENSOR_CELL, seed: int = 0, params=None, rng=None):
     """A sensing function for `run_episodes`: (terrain_index (B,), qpos (B, 11), step,
     active (n,)) -> list of B frames (None where not active).
 

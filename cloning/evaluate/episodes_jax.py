@@ -47,8 +47,9 @@ import numpy as np
 
 from cloning.evaluate.cloned import ClonedController
 from cloning.evaluate.controllers import AlwaysForward
-from cloning.evaluate.harness import EpisodeConfig, EpisodeOutcome, EpisodeResults, _keys
+from cloning.evaluate.harness import EpisodeConfig, EpisodeOutcome, EpisodeResults, episode_keys
 from emu_mjx.compiled import CompiledCache
+from emu_mjx.sensors import SENSOR_CELL
 from emu_mjx.sim import padded_batch
 from search.default_mdp import DefaultMDP, plan_actions
 
@@ -132,7 +133,7 @@ def policy_for(controller) -> TreePolicy | MDPPolicy | None:
 
 
 @dataclasses.dataclass(frozen=True)
-class _Program:
+class EpisodeProgram:
     """The settings an episode program bakes in (its key in `CompiledEpisodes`).
 
     kind: "tree" (cloned trees), "forward" (Always Forward) or "mdp" (Default MDP).
@@ -195,12 +196,12 @@ class CompiledEpisodes:
         """The jitted programs held, least recently used first."""
         return self._programs.values()
 
-    def program(self, key: _Program):
+    def program(self, key: EpisodeProgram):
         """The jitted, vmapped episode function of `key`, built on first use."""
         return self._programs.get(key, lambda k: _episode_program(self.backend, k))
 
 
-def _policy_act(s: _Program, cam):
+def _policy_act(s: EpisodeProgram, cam):
     """act(policy, ws, ss, qpos, hgrid, horigin, g, corridor, sense_key, t) -> (action, plain,
     ws, ss) of one episode's policy at cycle t; `policy` is (TreeArrays, feature offset,
     `_Rule`) for trees, None for the baselines. A tree reads [Block Patterns, Planes and
@@ -238,7 +239,7 @@ def _policy_act(s: _Program, cam):
     return act
 
 
-def _episode_program(backend, s: _Program):
+def _episode_program(backend, s: EpisodeProgram):
     """jit(vmap(episode)): episode(blocks, origin, hgrid, horigin, goal, corridor, x_end,
     qpos, qvel, keys (T, 2), sense_key, policy) -> (code (), poses (T, 3), actions (T,),
     plain (T,), active (T,)[, qpos (T, 11), qvel (T, 10)]); actions and plain are -1 and
@@ -311,8 +312,8 @@ def _episode_inputs(backend, terrains, config: EpisodeConfig, sensor_cell: float
         heights[i, : h.shape[0], : h.shape[1]] = h
     h_origin = np.array([g[1] for g in grids], np.float32)
     goal = np.c_[tb.corridors, np.zeros(N)].astype(np.float32)
-    rest = backend.teleport(idx, tb.starts, _keys(config.seed, 10**6, ids))
-    step_keys = jnp.asarray(np.stack([_keys(config.seed, t, ids) for t in range(config.step_budget)], 1))  # (N, T, 2)
+    rest = backend.teleport(idx, tb.starts, episode_keys(config.seed, 10**6, ids))
+    step_keys = jnp.asarray(np.stack([episode_keys(config.seed, t, ids) for t in range(config.step_budget)], 1))  # (N, T, 2)
     if sense_keys is None:
         sense_keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(config.seed + 7919), i))(jnp.asarray(ids))
     elif np.shape(sense_keys) != (N, 2):
@@ -381,7 +382,7 @@ def _group_key(policy) -> tuple:
     return "tree", policy.tree.n_classes, (policy.stuck or StuckParams()).capacity, None
 
 
-def _run_group(compiled, key: _Program, args, policy_args, n_terrains: int, max_batch: int) -> list:
+def _run_group(compiled, key: EpisodeProgram, args, policy_args, n_terrains: int, max_batch: int) -> list:
     """The program of `key` over every (policy, terrain) pair, P x N episodes (policy-major;
     P = 1 without `policy_args`) in calls of one padded size of at most `max_batch`, so one
     compile serves them: each output (P x N, ...) as numpy."""
@@ -421,7 +422,7 @@ def _results(name: str, res: list, j: int, n: int, rest, tree: bool) -> EpisodeR
 
 
 def run_policies_jax(policies, backend, terrains, config: EpisodeConfig = EpisodeConfig(), *,
-                     sensor_cell: float = 0.01, sensor_params=None, feature_params=None,
+                     sensor_cell: float = SENSOR_CELL, sensor_params=None, feature_params=None,
                      compiled: CompiledEpisodes | None = None, first_episode: int = 0, record_states: bool = False,
                      sense_keys=None, max_batch: int = 4096) -> list[EpisodeResults]:
     """One episode per terrain of `backend` (an `MjxBackend` built from `terrains`) for each
@@ -460,7 +461,7 @@ def run_policies_jax(policies, backend, terrains, config: EpisodeConfig = Episod
         groups.setdefault(_group_key(p), []).append(i)
     sp, fp = sensor_params or SensorParams(), feature_params or F.FeatureParams()
     args, rest = _episode_inputs(backend, terrains, config, sensor_cell, int(first_episode), sense_keys)
-    base = _Program("forward", None, 1, bool(record_states), dataclasses.replace(config, seed=0), float(sensor_cell),
+    base = EpisodeProgram("forward", None, 1, bool(record_states), dataclasses.replace(config, seed=0), float(sensor_cell),
                     sp, fp, (), str(_float()))
     out: list = [None] * len(policies)
     for (kind, classes, capacity, mdp), at in groups.items():

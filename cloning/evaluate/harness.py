@@ -33,6 +33,7 @@ __all__ = [
     "run_episodes",
     "check_disjoint",
     "terrain_seeds",
+    "episode_keys",
 ]
 
 
@@ -124,7 +125,11 @@ class EpisodeResults:
         return EpisodeResults(parts[0].controller, **out)
 
 
-def _keys(seed: int, step: int, idx: np.ndarray):
+def episode_keys(seed: int, step: int, idx) -> np.ndarray:
+    """The simulator's keys of episodes ``idx`` (N,) at control cycle ``step`` (10**6: the
+    teleport to the start pose): (N, 2) uint32, ``fold_in(fold_in(PRNGKey(seed), step), i)``
+    for each episode i, so an episode's physics noise depends only on (seed, step, i), not
+    on its batch. Used by `run_episodes`, the JAX episode loop and the recordings' replay."""
     import jax
 
     base = jax.random.fold_in(jax.random.PRNGKey(seed), step)
@@ -161,7 +166,7 @@ def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], 
     if not (isinstance(first_episode, (int, np.integer)) and first_episode >= 0):
         raise ValueError(f"first_episode: expected an integer >= 0, got {first_episode!r}")
     idx = np.arange(N)
-    rest = backend.teleport(k, starts, _keys(config.seed, 10**6, first_episode + idx))
+    rest = backend.teleport(k, starts, episode_keys(config.seed, 10**6, first_episode + idx))
     qpos, qvel = np.array(rest.state.qpos), np.array(rest.state.qvel)
     poses = np.full((N, T + 1, 3), np.nan)
     poses[:, 0] = rest.pose
@@ -189,7 +194,7 @@ def run_episodes(controller: Controller, backend, terrain_index: Sequence[int], 
         a, state = controller.act(state, obs)
         a = np.asarray(a, np.int32)
         res = backend.run_actions(k[active], RestState(qpos[active], qvel[active]), a[active],
-                                  _keys(config.seed, t, first_episode + active), goal_x=x_end[active])
+                                  episode_keys(config.seed, t, first_episode + active), goal_x=x_end[active])
         qpos[active], qvel[active] = res.state.qpos, res.state.qvel
         poses[active, t + 1] = res.pose
         if states is not None:

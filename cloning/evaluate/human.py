@@ -70,7 +70,7 @@ class HumanRuns:
 
     def specs(self):
         """The runs' `emu_mjx.terrain.TerrainSpec`s (for `cloning.evaluate.harness.check_disjoint`)."""
-        from emu_mjx.terrain import TerrainSpec
+        from emu_mjx import TerrainSpec
 
         return [TerrainSpec.from_json(s) for s in self.terrain_specs]
 

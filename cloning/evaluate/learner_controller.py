@@ -4,11 +4,12 @@
 (`cloning.learn.learners.Model` of any kind: j48, cart, svm, knn, adaboost; or the MLP
 of `cloning.learn.neural`). Each cycle, for each robot with a frame:
 
-1. features: `cloning.core.features.step` fuses the frame into the robot's world model
-   and computes the feature vectors, exactly as the dataset replay made the training
-   examples (`cloning.learn.dataset`) and as the exported runtime computes them (its
-   feature code is a verbatim copy of `cloning.core`, tested against ``features.step``);
-   the vector of the controller's extractor is kept (a dropped frame gives all NaN);
+1. features: `cloning.core.features.step_extractor` fuses the frame into the robot's world
+   model and computes the vector of the controller's extractor (any of
+   `cloning.core.features.EXTRACTORS`), exactly as the dataset replay made the training
+   examples (`cloning.learn.dataset`, by ``features.step``) and as the exported runtime
+   computes them (its feature code is a verbatim copy of `cloning.core`, tested against
+   ``features.step``); a dropped frame gives all NaN;
 2. P(a|s) = ``model.predict_proba`` of the active robots' rows in one call (n, 8);
 3. the action: with the rule on (``stuck`` a `StuckParams`), `cloning.core.stuck.stuck_act`
    on the frame's tracked pose, as the runtime's ``Controller.decide``; with it off
@@ -19,8 +20,9 @@ test_learner_controller.py holds both that and every learner against ``predict_p
 the rule on recorded frames). The state is pure: per robot its world store and stuck
 memory, replaced (never mutated) each cycle.
 
-Which learners can ship as a numpy-only package: the trees (j48, cart), whose
-``Model.tree`` is the runtime's format (`cloning.deploy.export`). The others cannot today:
+Which learners can ship as a numpy-only package: those registered ``exportable``
+(`cloning.learn.learners.LEARNERS`): the trees (j48, cart), whose ``Model.tree`` is the
+runtime's format (`cloning.deploy.export`). The others cannot today:
 svm (RBF support vectors + Platt sigmoids), knn (the whole training set) and adaboost
 (50 depth-3 trees + an imputer) would need their own evaluators in the runtime; the MLP's
 forward pass is numpy already (`cloning.learn.neural.MLPPolicy.predict_proba`) but the
@@ -55,9 +57,10 @@ class LearnerState:
 def frame_features(world: W.WorldState, frame, cam: W.Camera, extractor: str,
                    params: F.FeatureParams = F.FeatureParams()) -> tuple[W.WorldState, np.ndarray]:
     """Fuse one sensor frame and return (new world state, the extractor's features (d,)
-    float32, NaN = unknown), by `cloning.core.features.step` (numpy)."""
-    world, _, bp, pd = F.step(world, frame, cam, params, np)
-    return world, {"block_patterns": bp, "planes_deviations": pd}[extractor]
+    float32, NaN = unknown): `cloning.core.features.step_extractor` (numpy) of any
+    registered extractor, the vector `cloning.core.features.step` gives for it."""
+    world, _, x = F.step_extractor(world, frame, cam, extractor, params, np)
+    return world, x
 
 
 def camera_of(sensor_params=None) -> W.Camera:
@@ -85,7 +88,7 @@ class LearnerController:
     model: object
     name: str
     extractor: str = "planes_deviations"
-    stuck: StuckParams | None = StuckParams(pf=0.5)
+    stuck: StuckParams | None = StuckParams()
     feature_params: F.FeatureParams = F.FeatureParams()
     sensor_params: object = None
     needs_frames: bool = True

@@ -25,7 +25,7 @@ Each control cycle, for every robot with a frame:
    tracker reading, never the simulator's state) and settles, and the oracle's ladder of
    weighted A* searches (`search.oracle.ladder_search`: 1 m with 150 node expansions,
    then 0.4 m with 50; best progress 0.15 m, i.e. weight 2) runs from there, batched over
-   robots (`search.astar.Multiplexer`); goal lines and x limits are those of the map
+   robots (`search.multiplexer.Multiplexer`); goal lines and x limits are those of the map
    padded to the longest active map (as a native backend's stacked grid is);
 4. the first action of the found path is taken (forward where every rung fails).
 
@@ -43,6 +43,11 @@ the controller's own `CompiledCache` by (slots, ny, nx), and each cycle swaps in
 maps (`MjxBackend.with_terrains`: the grids are arguments of its compiled rollout).
 Compiles then happen only for new rollout batch sizes; ``OracleConfig.chunk`` (every
 backend call exactly that many rollouts, e.g. 8 x ``batch_nodes``) makes that one.
+
+As an instructor (`MapAStarInstructor`, registered as "map_astar" in `search.instructors`
+when this module is imported, as `cloning.evaluate` does): one robot on one terrain,
+stepped by `search.oracle.control_episode` (the oracle instructor's step loop and keys),
+planning each step on the map fused from the frame sensed at its rest state.
 """
 
 from __future__ import annotations
@@ -55,9 +60,11 @@ import numpy as np
 from cloning.core import features as F
 from cloning.core import world_model as W
 from emu_mjx.compiled import CompiledCache
+from emu_mjx.sensors import SENSOR_CELL
+from search.instructors import register_instructor
 
-__all__ = ["MapConfig", "MapBlocks", "MapAStar", "MapAStarState", "map_blocks", "map_grid_shape", "map_terrain",
-           "UNKNOWN_RULES", "PLANNING_BACKENDS"]
+__all__ = ["MapConfig", "MapBlocks", "MapAStar", "MapAStarState", "MapAStarInstructor", "map_blocks", "map_grid_shape",
+           "map_terrain", "UNKNOWN_RULES", "PLANNING_BACKENDS"]
 
 UNKNOWN_RULES = ("flat", "pessimistic")
 PLANNING_BACKENDS = ("native", "mjx")
@@ -196,7 +203,7 @@ def _x_limits(maps: list) -> list[tuple[float, float]]:
 def map_terrain(mb: MapBlocks, corridor_y, pose):
     """An `emu_mjx.terrain.Terrain` of the map's blocks (corridor `corridor_y` (2,) m, start
     at `pose` (3,)), for a simulation backend."""
-    from emu_mjx.terrain import Corridor, Terrain, TerrainSpec
+    from emu_mjx import Corridor, Terrain, TerrainSpec
 
     ny, nx = mb.blocks.shape
     width = mb.block_width
@@ -283,7 +290,7 @@ class MapAStar:
 
     def act(self, state: MapAStarState, obs) -> tuple[np.ndarray, MapAStarState]:
         """(actions (B,) int32, new state); the fallback action for a robot without a usable frame."""
-        from search.astar import Multiplexer
+        from search.multiplexer import Multiplexer
         from search.oracle import first_actions, ladder_search, oracle_keys
 
         cfg = self.oracle
@@ -342,3 +349,60 @@ def _require_block_windows(block_width: float) -> None:
     if choose_representation(one, np.zeros((1, 2)), float(block_width), max(RobotParams().collider_radii)) != "blocks":
         raise ValueError(f"MapAStar(backend='mjx'): MapConfig.block_width {block_width!r} m is too fine for MJX "
                          f"block windows (the only grids it swaps per cycle); use coarser map blocks or 'native'")
+
+
+@dataclasses.dataclass(frozen=True)
+class MapAStarInstructor:
+    """The A* on the robot's own map as a `search.instructors.Instructor` (registered as
+    "map_astar"): a `MapAStar` controller drives one robot over the one terrain, on a
+    simulator of its own, stepped by `search.oracle.control_episode` for at most
+    ``max_steps``.
+
+    Before step t the controller gets the frame sensed at the robot's rest state
+    (`cloning.evaluate.cloned.make_sensor`, cast at ``sensor_cell`` m, its noise from
+    ``numpy.random.default_rng([seed, terrain_id, t])`` as the console's frames), fuses it
+    into its world model and plans on the map; its search keys are seeded by the episode's
+    ``seed``. Stats: its searches, fallbacks and node expansions over the episode.
+
+    Attributes:
+      controller: the `MapAStar` (map rule, search ladder, planning backend); None: `MapAStar()`.
+      max_steps: most steps (control cycles) of an episode.
+      sensor_cell: m, the height-grid cell the range imager casts against.
+      backend: the simulator the robot drives in, an `emu_mjx.make_backend` name.
+    """
+
+    controller: MapAStar | None = None
+    max_steps: int = 60
+    sensor_cell: float = SENSOR_CELL
+    backend: str = "native"
+    name = "map_astar"  # a class attribute: every episode it records says "map_astar"
+
+    def demonstrate(self, spec, *, terrain_id: int = 0, seed: int = 0):
+        """One episode (`search.traces.Episode`, instructor "map_astar") on the terrain of ``spec``."""
+        import emu_mjx
+        from cloning.evaluate.cloned import make_sensor
+        from cloning.evaluate.controllers import Observation
+        from search.oracle import control_episode
+
+        terrain = emu_mjx.build_terrain(spec)
+        sim = emu_mjx.make_backend(self.backend, [terrain])
+        ctl = self.controller if self.controller is not None else MapAStar()
+        ctl = dataclasses.replace(ctl, oracle=dataclasses.replace(ctl.oracle, seed=int(seed)))
+        sense = make_sensor([terrain], self.sensor_cell, params=ctl.sensor_params,
+                            rng=lambda _b, t: np.random.default_rng([int(seed), int(terrain_id), int(t)]))
+        corridor = np.array([[terrain.corridor.y_min, terrain.corridor.y_max]])
+        memo = {"state": ctl.reset(1)}
+
+        def act(t, state, pose):
+            frames = sense(np.zeros(1, np.int64), np.asarray(state.qpos), t, [0])
+            a, memo["state"] = ctl.act(memo["state"], Observation(pose[None], corridor, frames, step=t))
+            return a[0]
+
+        def stats():
+            return {k: int(getattr(memo["state"], k).sum()) for k in ("searches", "fallbacks", "expansions")}
+
+        return control_episode(self.name, act, sim, terrain, terrain_id=terrain_id, seed=seed,
+                               max_steps=self.max_steps, stats=stats)
+
+
+register_instructor(MapAStarInstructor())

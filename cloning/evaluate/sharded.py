@@ -21,12 +21,16 @@ from typing import Iterator
 import numpy as np
 
 from cloning.evaluate.harness import EpisodeConfig, EpisodeResults, run_episodes
+from emu_mjx.sensors import SENSOR_CELL
 
-__all__ = ["run_episodes_sharded"]
+__all__ = ["run_episodes_sharded", "part_sensor_noise"]
 
 
-def _noise(seed: int, first: int):
-    """make_sensor's noise of episode first + b at step t, for a part starting at `first`."""
+def part_sensor_noise(seed: int, first: int):
+    """`make_sensor`'s ``rng`` for a part of episodes starting at episode ``first``: a
+    function (b, t) -> the `numpy.random.Generator` of SeedSequence([seed, first + b, t]),
+    the noise that episode first + b draws at cycle t in the single-process run
+    (``make_sensor(terrains, cell, seed)``), though it is the part's b-th episode."""
     return lambda b, t: np.random.default_rng(np.random.SeedSequence([seed, first + b, t]))
 
 
@@ -58,7 +62,7 @@ class _EpisodeTask:
         for p in parts:
             a, b = self.ranges[p]
             t0 = time.perf_counter()
-            sense = make_sensor(self.terrains, cell=self.sensor_cell, rng=_noise(self.sensor_seed, a)) \
+            sense = make_sensor(self.terrains, cell=self.sensor_cell, rng=part_sensor_noise(self.sensor_seed, a)) \
                 if self.controller.needs_frames else None
             r = run_episodes(self.controller, self.backend, self.terrain_index[a:b], self.config, sense=sense,
                              record_states=self.record_states, first_episode=a)
@@ -68,7 +72,7 @@ class _EpisodeTask:
 
 def run_episodes_sharded(controller, terrains, config: EpisodeConfig = EpisodeConfig(), *, scale,
                          terrain_index=None, backend: str = "native", robot=None, physics=None,
-                         sensor_cell: float = 0.005, sensor_seed: int | None = None,
+                         sensor_cell: float = SENSOR_CELL, sensor_seed: int | None = None,
                          record_states: bool = False, parts: int | None = None,
                          progress: bool = False) -> EpisodeResults:
     """One episode of `controller` per entry of `terrain_index` (default: episode i on

@@ -8,7 +8,7 @@ Planes and Deviations) are applied after every frame. The class is the action th
 instructor took from that rest state. Goal = the corridor (y_min, y_max) and desired
 heading 0 (world x).
 
-Two sensor/feature paths (same definitions, see DESIGN.md):
+Two sensor/feature paths (same definitions, see docs/design.md):
 
 - ``backend="numpy"``: :func:`emu_mjx.sensors.sense_numpy` (exact caster) and the numpy
   world model; for small sets and the reference.
@@ -71,6 +71,7 @@ import pyarrow.parquet as pq
 from cloning.core import features as F
 from cloning.core import world_model as W
 from cloning.learn.arff import write_arff
+from emu_mjx.sensors import SENSOR_CELL
 
 __all__ = ["DATASET_FORMAT", "DATASET_VERSION", "DatasetConfig", "ReplayFunctions", "replay_episode", "replay_episodes",
            "frame_rng", "frame_keys", "frame_base_keys", "jax_replay_functions", "terrain_arrays",
@@ -79,7 +80,7 @@ __all__ = ["DATASET_FORMAT", "DATASET_VERSION", "DatasetConfig", "ReplayFunction
 
 DATASET_FORMAT = "emu-dataset"
 DATASET_VERSION = 1
-EXTRACTORS = tuple(F.EXTRACTORS)  # the dataset holds the columns of every registered extractor
+EXTRACTORS = F.STEP_EXTRACTORS  # the dataset holds the columns of the registered extractors features.step computes
 PROVENANCE = ("trace", "episode", "terrain_id", "step", "instructor", "footprint", "terrain_seed", "seed",
               "sensor_seed", "action", "action_name", "flags")
 
@@ -97,7 +98,7 @@ class DatasetConfig:
 
     seed: int = 0
     backend: str = "numpy"
-    sensor_cell: float = 0.005
+    sensor_cell: float = SENSOR_CELL
     chunk: int = 16
     batch: int = 256
     sensors: object = None  # emu_mjx.sensors.SensorParams; None = defaults
@@ -134,7 +135,7 @@ def feature_columns(params: F.FeatureParams = F.FeatureParams()) -> tuple[str, .
 def terrain_arrays(terrain_spec: str, cell: float):
     """(heights (my, mx) m, origin (2,) m, goal (3,)) of a terrain spec's height grid at
     `cell` m: what the imager casts against, and the corridor (y_min, y_max, heading 0)."""
-    from emu_mjx.terrain import TerrainSpec, build_terrain
+    from emu_mjx import TerrainSpec, build_terrain
 
     t = build_terrain(TerrainSpec.from_json(terrain_spec))
     h, origin = t.height_grid(cell)

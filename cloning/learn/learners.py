@@ -1,4 +1,5 @@
-"""Learners behind one interface that yields P(a|s): (n, 8) class probabilities.
+"""Learners behind one interface that yields P(a|s): (n, 8) class probabilities, and the
+registry they are found in.
 
 The paper (section II-D) uses Weka's J48 and compares it with Support Vector Machines,
 Locally Weighted Regression and AdaBoost. Here:
@@ -21,38 +22,50 @@ knn       ``SimpleImputer(median) -> StandardScaler -> KNeighborsClassifier(k=10
           class indicator is this vote with an inverse-distance kernel)
 adaboost  ``SimpleImputer(median, add_indicator) -> AdaBoostClassifier`` over depth-3
           ``DecisionTreeClassifier`` (sklearn's AdaBoost does not accept NaN)
+mlp       :func:`cloning.learn.neural.fit_mlp` -> :class:`cloning.learn.neural.MLPPolicy`
+          (registered by `cloning.learn.neural`)
 ========  ===========================================================================
 
 The class set is fixed to ``n_classes`` (8 actions) even when some are absent from the
-training data: absent classes get probability 0. Only the tree learners (j48, cart)
-can be exported to the onboard runtime (:mod:`cloning.deploy.export`), whose evaluator is
-:func:`cloning.core.tree.predict_proba`; their :meth:`Model.predict_proba` uses that same
-evaluator, so the learner and the runtime agree by construction.
+training data: absent classes get probability 0 (the MLP: a small one). Only the tree
+learners (j48, cart; ``LearnerSpec.exportable``) can be exported to the onboard runtime
+(:mod:`cloning.deploy.export`), whose evaluator is :func:`cloning.core.tree.predict_proba`;
+their :meth:`Model.predict_proba` uses that same evaluator, so the learner and the runtime
+agree by construction.
+
+Registry. :data:`LEARNERS` maps each learner's name to its :class:`LearnerSpec` (label,
+default hyper-parameters, fit function, exportable, ...); :func:`fit_learner` looks the
+name up there, validates the examples and the options once for every learner, and hands
+the fit function a :class:`FitRequest`. A new learner is one module that defines its fit
+function and calls :func:`register_learner` at import, imported by
+``cloning/learn/__init__.py`` (docs/extending.md, "A new learner"). Every registered
+learner must pass tests/cloning/learn/test_learner_checks.py.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Sequence
+import types
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from cloning.core.tree import Tree
+from cloning.core.tree import Tree, num_leaves
 from cloning.core.tree import predict_proba as tree_predict_proba
 from cloning.learn.j48 import J48Config, fit_j48, laplace_leaves
 
-__all__ = ["LEARNERS", "Model", "fit_learner", "with_laplace", "sklearn_tree_to_tree", "N_CLASSES"]
+__all__ = ["LEARNERS", "TREE_LEARNERS", "N_CLASSES", "FitRequest", "LearnerSpec", "Model", "check_features",
+           "exportable_learners", "fit_learner", "learner_spec", "register_learner", "unregister_learner",
+           "sklearn_tree_to_tree", "with_laplace"]
 
 N_CLASSES = 8
-LEARNERS = ("j48", "cart", "svm", "knn", "adaboost")
-TREE_LEARNERS = ("j48", "cart")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Model:
     """A fitted learner.
 
-    kind: one of :data:`LEARNERS`. n_classes: fixed class count. options: the settings
+    kind: a name of :data:`LEARNERS`. n_classes: fixed class count. options: the settings
     it was fitted with (JSON-able). tree: the :class:`Tree` (j48, cart) or None.
     missing: the tree's missing-value mode ("fractional" | "one_side") or None.
     estimator: the fitted sklearn object (svm, knn, adaboost; cart keeps its original
@@ -74,7 +87,7 @@ class Model:
 
     def predict_proba(self, X) -> np.ndarray:
         """P(a|s): X (n, d) float, NaN = unknown -> (n, n_classes) float64, rows sum to 1."""
-        X = _check_X(X, self.n_features)
+        X = check_features(X, self.n_features)
         if self.tree is not None:
             p = np.asarray(tree_predict_proba(self.tree, X, np, self.missing), np.float64)
         elif len(self.classes) == 1:
@@ -92,7 +105,10 @@ class Model:
         return np.argmax(self.predict_proba(X), axis=1)
 
 
-def _check_X(X, d: int | None = None) -> np.ndarray:
+def check_features(X, d: int | None = None) -> np.ndarray:
+    """X as an (n, d) float64 array of feature rows (NaN = unknown), or ValueError naming
+    what is wrong: not two-dimensional, not ``d`` columns (when ``d`` is given and not 0),
+    or an infinite value. Every learner's fit and predict check their rows with it."""
     X = np.asarray(X, dtype=np.float64)
     if X.ndim != 2:
         raise ValueError(f"X: expected shape (n, d), got {X.shape}")
@@ -103,19 +119,154 @@ def _check_X(X, d: int | None = None) -> np.ndarray:
     return X
 
 
-def _defaults(kind: str) -> dict:
-    return {
-        "j48": {"confidence": 0.25, "min_num_obj": 2},
-        "cart": {"min_samples_leaf": 2, "criterion": "gini", "max_depth": None},
-        "svm": {"C": 1.0, "gamma": "scale"},
-        "knn": {"n_neighbors": 10},
-        "adaboost": {"n_estimators": 50, "max_depth": 3, "learning_rate": 1.0},
-    }[kind]
+# ------------------------------------------------------------------------------ registry
 
 
-# options a kind also accepts beyond its defaults; recorded in Model.options only when
-# given, so the model files of fits without them are unchanged
-_EXTRA_OPTIONS = {"j48": ("laplace",)}  # laplace: Weka J48 -A (J48Config.laplace)
+@dataclasses.dataclass(frozen=True)
+class FitRequest:
+    """What :func:`fit_learner` hands a learner's fit function, checked.
+
+    kind: the learner's name. X: (n, d) float64 (NaN = unknown, no inf). y: (n,) int64 in
+    [0, n_classes), n >= 1. options: the learner's defaults updated by the caller's
+    options (only names the learner accepts). n_classes: fixed class count (8 actions).
+    seed: of any randomness. sample_weight: (n,) or None, as the caller gave it.
+    feature_names, units, class_names: for the model's tree, or None.
+    """
+
+    kind: str
+    X: np.ndarray
+    y: np.ndarray
+    options: dict
+    n_classes: int = N_CLASSES
+    seed: int = 0
+    sample_weight: Any = None
+    feature_names: Sequence[str] | None = None
+    units: Sequence[str] | None = None
+    class_names: Sequence[str] | None = None
+
+    @property
+    def classes(self) -> tuple[int, ...]:
+        """The classes present in y, ascending."""
+        return tuple(int(c) for c in np.unique(self.y))
+
+    def model(self, **parts) -> Model:
+        """A :class:`Model` of this request (kind, n_classes, options with the seed, classes,
+        n_features) with ``parts`` (tree, missing, estimator)."""
+        return Model(kind=self.kind, n_classes=self.n_classes, options={**self.options, "seed": self.seed},
+                     classes=self.classes, n_features=self.X.shape[1], **parts)
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnerSpec:
+    """One learner of the registry :data:`LEARNERS`.
+
+    name: its key (``fit_learner(name, ...)``, ``emu compare --learners``, a model's
+    ``kind``). label: its name in reports ("CART"). defaults: its hyper-parameters and
+    their default values (read-only mapping). fit: ``fit(FitRequest) -> model``, a model
+    with ``predict_proba(X (n, d)) -> (n, n_classes)`` rows summing to 1 (refusing rows of
+    another width with ValueError), ``predict(X) -> (n,)`` int, ``n_features``, ``kind``,
+    ``options`` and ``exportable``; equal requests must give equal models.
+    extra_options: options accepted beyond the defaults, recorded in the model's options
+    only when given (j48: ``laplace``). exportable: its models carry a :class:`Tree` that
+    `cloning.deploy.export` ships to the numpy-only runtime. min_class_examples: the fewest
+    examples of each present class it can fit (svm: 2, Platt scaling's cross-validation);
+    `emu compare` leaves rarer classes out for it. describe_size: ``(model, n_examples) ->
+    str``, the fitted model's size for reports ("57 leaves"); None: "-".
+    """
+
+    name: str
+    label: str
+    defaults: Mapping[str, Any]
+    fit: Callable[[FitRequest], Any]
+    extra_options: tuple[str, ...] = ()
+    exportable: bool = False
+    min_class_examples: int = 1
+    describe_size: Callable[[Any, int], str] | None = None
+
+    def __post_init__(self):
+        for field in ("name", "label"):
+            v = getattr(self, field)
+            if not isinstance(v, str) or not v.strip():
+                raise ValueError(f"LearnerSpec.{field}: expected a non-empty string, got {v!r}")
+        if not callable(self.fit):
+            raise ValueError(f"LearnerSpec.fit: expected a function of a FitRequest, got {self.fit!r}")
+        if not isinstance(self.min_class_examples, int) or self.min_class_examples < 1:
+            raise ValueError(f"LearnerSpec.min_class_examples: expected an integer >= 1, got {self.min_class_examples!r}")
+        object.__setattr__(self, "defaults", types.MappingProxyType(dict(self.defaults)))
+        object.__setattr__(self, "extra_options", tuple(self.extra_options))
+
+    @property
+    def options(self) -> tuple[str, ...]:
+        """Every option name it accepts: its defaults' names, then ``extra_options``."""
+        return (*self.defaults, *self.extra_options)
+
+    def size_of(self, model, n_examples: int) -> str:
+        """``describe_size(model, n_examples)``, or "-" without one."""
+        return "-" if self.describe_size is None else self.describe_size(model, n_examples)
+
+
+LEARNERS: dict[str, LearnerSpec] = {}
+
+
+def register_learner(spec: LearnerSpec, *, replace: bool = False) -> LearnerSpec:
+    """Add ``spec`` to :data:`LEARNERS` under ``spec.name`` (ValueError if that name is taken,
+    unless ``replace``); returns it."""
+    if not isinstance(spec, LearnerSpec):
+        raise ValueError(f"register_learner: expected a LearnerSpec, got {type(spec).__name__}")
+    if spec.name in LEARNERS and not replace:
+        raise ValueError(f"register_learner: a learner {spec.name!r} is registered already (replace=True to replace it)")
+    LEARNERS[spec.name] = spec
+    return spec
+
+
+def unregister_learner(name: str) -> LearnerSpec:
+    """Remove the learner ``name`` from :data:`LEARNERS` and return its spec."""
+    learner_spec(name)
+    return LEARNERS.pop(name)
+
+
+def learner_spec(name: str) -> LearnerSpec:
+    """The registered learner ``name``; ValueError naming the registered ones otherwise."""
+    if name not in LEARNERS:
+        raise ValueError(f"kind: unknown learner {name!r}; expected one of {tuple(LEARNERS)}")
+    return LEARNERS[name]
+
+
+def exportable_learners() -> tuple[str, ...]:
+    """The names of the registered learners whose models export to the onboard runtime."""
+    return tuple(k for k, s in LEARNERS.items() if s.exportable)
+
+
+def fit_learner(kind: str, X, y, *, n_classes: int = N_CLASSES, seed: int = 0, sample_weight=None,
+                feature_names: Sequence[str] | None = None, units: Sequence[str] | None = None,
+                class_names: Sequence[str] | None = None, **options):
+    """Fit learner ``kind`` on X (n, d) float (NaN = unknown), y (n,) int in [0, n_classes).
+
+    ``options`` override the kind's defaults (``LEARNERS[kind].defaults``; j48 also takes
+    ``laplace``, Weka's -A, default off); ``seed`` fixes any randomness (CART
+    tie-breaking, SVC's Platt CV, AdaBoost, the MLP). Returns the learner's model: a
+    :class:`Model` (j48, cart, svm, knn, adaboost) or a `cloning.learn.neural.MLPPolicy`.
+    """
+    spec = learner_spec(kind)
+    X = check_features(X)
+    y = np.asarray(y)
+    if y.shape != (X.shape[0],):
+        raise ValueError(f"y: expected shape ({X.shape[0]},), got {y.shape}")
+    y = y.astype(np.int64)
+    if X.shape[0] == 0 or y.min() < 0 or y.max() >= n_classes:
+        raise ValueError(f"y: expected class ids in [0, {n_classes}) and at least one row")
+    unknown = set(options) - set(spec.options)
+    if unknown:
+        raise ValueError(f"{kind}: unknown options {sorted(unknown)}; expected some of {sorted(spec.options)}")
+    if class_names is None:
+        try:
+            from emu_mjx.robot import ACTION_NAMES
+
+            class_names = ACTION_NAMES if n_classes == len(ACTION_NAMES) else None
+        except ImportError:  # pragma: no cover
+            class_names = None
+    return spec.fit(FitRequest(kind, X, y, {**spec.defaults, **options}, n_classes, seed, sample_weight,
+                               feature_names, units, class_names))
 
 
 def with_laplace(model: Model) -> Model:
@@ -127,97 +278,6 @@ def with_laplace(model: Model) -> Model:
     if model.options.get("laplace"):
         return model
     return dataclasses.replace(model, tree=laplace_leaves(model.tree), options={**model.options, "laplace": True})
-
-
-def fit_learner(kind: str, X, y, *, n_classes: int = N_CLASSES, seed: int = 0, sample_weight=None,
-                feature_names: Sequence[str] | None = None, units: Sequence[str] | None = None,
-                class_names: Sequence[str] | None = None, **options) -> Model:
-    """Fit learner ``kind`` on X (n, d) float (NaN = unknown), y (n,) int in [0, n_classes).
-
-    ``options`` override the kind's defaults (see :func:`_defaults`; j48 also takes
-    ``laplace``, Weka's -A, default off); ``seed`` fixes any randomness (CART
-    tie-breaking, SVC's Platt CV, AdaBoost). Returns a :class:`Model`.
-    """
-    if kind not in LEARNERS:
-        raise ValueError(f"kind: unknown learner {kind!r}; expected one of {LEARNERS}")
-    X = _check_X(X)
-    y = np.asarray(y)
-    if y.shape != (X.shape[0],):
-        raise ValueError(f"y: expected shape ({X.shape[0]},), got {y.shape}")
-    y = y.astype(np.int64)
-    if X.shape[0] == 0 or y.min() < 0 or y.max() >= n_classes:
-        raise ValueError(f"y: expected class ids in [0, {n_classes}) and at least one row")
-    accepted = {*_defaults(kind), *_EXTRA_OPTIONS.get(kind, ())}
-    unknown = set(options) - accepted
-    if unknown:
-        raise ValueError(f"{kind}: unknown options {sorted(unknown)}; expected some of {sorted(accepted)}")
-    opts = {**_defaults(kind), **options}
-    classes = tuple(int(c) for c in np.unique(y))
-    if class_names is None:
-        try:
-            from emu_mjx.robot import ACTION_NAMES
-
-            class_names = ACTION_NAMES if n_classes == len(ACTION_NAMES) else None
-        except ImportError:  # pragma: no cover
-            class_names = None
-    common = dict(kind=kind, n_classes=n_classes, options={**opts, "seed": seed}, classes=classes,
-                  n_features=X.shape[1])
-
-    if kind == "j48":
-        cfg = J48Config(confidence=opts["confidence"], min_num_obj=opts["min_num_obj"],
-                        laplace=bool(opts.get("laplace", False)))
-        tree = fit_j48(X, y, n_classes, sample_weight=sample_weight, config=cfg, feature_names=feature_names,
-                       units=units, class_names=class_names)
-        return Model(tree=tree, missing="fractional", **common)
-
-    from sklearn.tree import DecisionTreeClassifier
-
-    if kind == "cart":
-        est = DecisionTreeClassifier(min_samples_leaf=opts["min_samples_leaf"], criterion=opts["criterion"],
-                                     max_depth=opts["max_depth"], random_state=seed)
-        est.fit(X, y, sample_weight=sample_weight)
-        tree = sklearn_tree_to_tree(est, n_classes, feature_names=feature_names, units=units,
-                                    class_names=class_names)
-        return Model(tree=tree, missing="one_side", estimator=est, **common)
-
-    if len(classes) == 1:  # sklearn's SVC cannot fit one class; the answer is constant anyway
-        return Model(**common)
-
-    from sklearn.impute import SimpleImputer
-    from sklearn.pipeline import make_pipeline
-    from sklearn.preprocessing import StandardScaler
-
-    imp = SimpleImputer(strategy="median", keep_empty_features=True)
-    if kind == "svm":
-        from sklearn.calibration import CalibratedClassifierCV
-        from sklearn.svm import SVC
-
-        n_min = int(np.bincount(y).astype(float)[list(classes)].min())
-        if n_min < 2:
-            raise ValueError("svm: Platt scaling needs at least 2 examples of every class present; "
-                             f"class counts {np.bincount(y, minlength=n_classes).tolist()}")
-        # = SVC(probability=True), deprecated in sklearn 1.9: Platt scaling by internal CV
-        svc = CalibratedClassifierCV(SVC(C=opts["C"], gamma=opts["gamma"], random_state=seed),
-                                     method="sigmoid", cv=min(5, n_min), ensemble=False)
-        est = make_pipeline(imp, StandardScaler(), svc)
-        est.fit(X, y, calibratedclassifiercv__sample_weight=sample_weight)
-    elif kind == "knn":
-        from sklearn.neighbors import KNeighborsClassifier
-
-        k = int(min(opts["n_neighbors"], X.shape[0]))
-        est = make_pipeline(imp, StandardScaler(), KNeighborsClassifier(n_neighbors=k, weights="distance"))
-        if sample_weight is not None:
-            raise ValueError("knn: sample_weight is not supported")
-        est.fit(X, y)
-    else:  # adaboost
-        from sklearn.ensemble import AdaBoostClassifier
-
-        imp = SimpleImputer(strategy="median", add_indicator=True, keep_empty_features=True)
-        est = make_pipeline(imp, AdaBoostClassifier(
-            estimator=DecisionTreeClassifier(max_depth=opts["max_depth"], random_state=seed),
-            n_estimators=opts["n_estimators"], learning_rate=opts["learning_rate"], random_state=seed))
-        est.fit(X, y, adaboostclassifier__sample_weight=sample_weight)
-    return Model(estimator=est, **common)
 
 
 def sklearn_tree_to_tree(est, n_classes: int = N_CLASSES, feature_names=None, units=None,
@@ -273,3 +333,122 @@ def sklearn_tree_to_tree(est, n_classes: int = N_CLASSES, feature_names=None, un
         units=None if units is None else tuple(units),
         class_names=None if class_names is None else tuple(class_names),
     )
+
+
+# ------------------------------------------------------------------------------ the built-in learners
+
+
+def _fit_j48(req: FitRequest) -> Model:
+    o = req.options
+    cfg = J48Config(confidence=o["confidence"], min_num_obj=o["min_num_obj"], laplace=bool(o.get("laplace", False)))
+    tree = fit_j48(req.X, req.y, req.n_classes, sample_weight=req.sample_weight, config=cfg,
+                   feature_names=req.feature_names, units=req.units, class_names=req.class_names)
+    return req.model(tree=tree, missing="fractional")
+
+
+def _fit_cart(req: FitRequest) -> Model:
+    from sklearn.tree import DecisionTreeClassifier
+
+    o = req.options
+    est = DecisionTreeClassifier(min_samples_leaf=o["min_samples_leaf"], criterion=o["criterion"],
+                                 max_depth=o["max_depth"], random_state=req.seed)
+    est.fit(req.X, req.y, sample_weight=req.sample_weight)
+    tree = sklearn_tree_to_tree(est, req.n_classes, feature_names=req.feature_names, units=req.units,
+                                class_names=req.class_names)
+    return req.model(tree=tree, missing="one_side", estimator=est)
+
+
+def _median_imputer(**kw):
+    from sklearn.impute import SimpleImputer
+
+    return SimpleImputer(strategy="median", keep_empty_features=True, **kw)
+
+
+def _fit_svm(req: FitRequest) -> Model:
+    if len(req.classes) == 1:  # sklearn's SVC cannot fit one class; the answer is constant anyway
+        return req.model()
+    from sklearn.calibration import CalibratedClassifierCV
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+    from sklearn.svm import SVC
+
+    X, y, o = req.X, req.y, req.options
+    n_min = int(np.bincount(y).astype(float)[list(req.classes)].min())
+    if n_min < 2:
+        raise ValueError("svm: Platt scaling needs at least 2 examples of every class present; "
+                         f"class counts {np.bincount(y, minlength=req.n_classes).tolist()}")
+    # = SVC(probability=True), deprecated in sklearn 1.9: Platt scaling by internal CV
+    svc = CalibratedClassifierCV(SVC(C=o["C"], gamma=o["gamma"], random_state=req.seed),
+                                 method="sigmoid", cv=min(5, n_min), ensemble=False)
+    est = make_pipeline(_median_imputer(), StandardScaler(), svc)
+    est.fit(X, y, calibratedclassifiercv__sample_weight=req.sample_weight)
+    return req.model(estimator=est)
+
+
+def _fit_knn(req: FitRequest) -> Model:
+    if len(req.classes) == 1:  # the answer is constant
+        return req.model()
+    from sklearn.neighbors import KNeighborsClassifier
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    k = int(min(req.options["n_neighbors"], req.X.shape[0]))
+    est = make_pipeline(_median_imputer(), StandardScaler(), KNeighborsClassifier(n_neighbors=k, weights="distance"))
+    if req.sample_weight is not None:
+        raise ValueError("knn: sample_weight is not supported")
+    est.fit(req.X, req.y)
+    return req.model(estimator=est)
+
+
+def _fit_adaboost(req: FitRequest) -> Model:
+    if len(req.classes) == 1:  # the answer is constant
+        return req.model()
+    from sklearn.ensemble import AdaBoostClassifier
+    from sklearn.pipeline import make_pipeline
+    from sklearn.tree import DecisionTreeClassifier
+
+    o = req.options
+    est = make_pipeline(_median_imputer(add_indicator=True), AdaBoostClassifier(
+        estimator=DecisionTreeClassifier(max_depth=o["max_depth"], random_state=req.seed),
+        n_estimators=o["n_estimators"], learning_rate=o["learning_rate"], random_state=req.seed))
+    est.fit(req.X, req.y, adaboostclassifier__sample_weight=req.sample_weight)
+    return req.model(estimator=est)
+
+
+def _leaves(model: Model, n_examples: int) -> str:
+    return f"{int(num_leaves(model.tree))} leaves"
+
+
+def _support_vectors(model: Model, n_examples: int) -> str:
+    if model.estimator is None:
+        return "constant (one class)"
+    svc = model.estimator[-1].calibrated_classifiers_[0].estimator
+    return f"{int(svc.n_support_.sum()):,} support vectors"
+
+
+def _stored_examples(model: Model, n_examples: int) -> str:
+    return f"{n_examples:,} stored examples"
+
+
+def _boosted_trees(model: Model, n_examples: int) -> str:
+    if model.estimator is None:
+        return "constant (one class)"
+    return f"{len(model.estimator[-1].estimators_)} trees of depth <= {model.options['max_depth']}"
+
+
+for _spec in (
+    LearnerSpec("j48", "J48", {"confidence": 0.25, "min_num_obj": 2}, _fit_j48,
+                extra_options=("laplace",),  # laplace: Weka J48 -A (J48Config.laplace)
+                exportable=True, describe_size=_leaves),
+    LearnerSpec("cart", "CART", {"min_samples_leaf": 2, "criterion": "gini", "max_depth": None}, _fit_cart,
+                exportable=True, describe_size=_leaves),
+    LearnerSpec("svm", "SVM", {"C": 1.0, "gamma": "scale"}, _fit_svm, min_class_examples=2,
+                describe_size=_support_vectors),
+    LearnerSpec("knn", "kNN (LWR)", {"n_neighbors": 10}, _fit_knn, describe_size=_stored_examples),
+    LearnerSpec("adaboost", "AdaBoost", {"n_estimators": 50, "max_depth": 3, "learning_rate": 1.0}, _fit_adaboost,
+                describe_size=_boosted_trees),
+):
+    register_learner(_spec)
+del _spec
+
+TREE_LEARNERS = exportable_learners()  # the built-in tree learners (j48, cart): `emu export --learner`

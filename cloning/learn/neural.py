@@ -1,5 +1,9 @@
 """A small neural policy trained by behavioural cloning: the MLP baseline beside the trees.
 
+Registered as the learner ``"mlp"`` (`cloning.learn.learners.LEARNERS`):
+``fit_learner("mlp", X, y, seed=s, **options)`` is ``fit_mlp(X, y, MLPConfig(**options,
+seed=s))``, its options the fields of `MLPConfig` but the seed (`MLP_DEFAULTS`).
+
 `fit_mlp(X, y, config)` trains a multilayer perceptron P(a|s) on the same examples as
 J48 (features = inputs, instructor action = class) with optax (AdamW, softmax
 cross-entropy, minibatches), in JAX on the CPU; `MLPPolicy.predict_proba` runs the
@@ -35,9 +39,9 @@ import time
 
 import numpy as np
 
-from cloning.learn.learners import N_CLASSES, _check_X
+from cloning.learn.learners import N_CLASSES, FitRequest, LearnerSpec, check_features, register_learner
 
-__all__ = ["MLPConfig", "MLPPolicy", "fit_mlp"]
+__all__ = ["MLPConfig", "MLPPolicy", "fit_mlp", "MLP_DEFAULTS"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,17 +117,22 @@ class MLPPolicy:
         return False
 
     @property
+    def options(self) -> dict:
+        """The settings it was trained with (JSON-able): ``config.to_dict()``."""
+        return self.config.to_dict()
+
+    @property
     def n_params(self) -> int:
         return int(sum(W.size + b.size for W, b in self.weights))
 
     def inputs(self, X) -> np.ndarray:
         """The network's inputs for X (n, d), NaN = unknown: (n, 2 d) float32 ``[z, isnan(X)]``."""
-        X = _check_X(X, self.n_features)
+        X = check_features(X, self.n_features)
         return _inputs(X, self.mean, self.scale, np)
 
     def predict_proba(self, X) -> np.ndarray:
         """P(a|s): X (n, d) float -> (n, n_classes) float64, rows sum to 1 (numpy only)."""
-        logits = _forward([(np.asarray(W), np.asarray(b)) for W, b in self.weights], self.inputs(X), np)
+        logits = mlp_logits([(np.asarray(W), np.asarray(b)) for W, b in self.weights], self.inputs(X), np)
         logits = logits.astype(np.float64)
         e = np.exp(logits - logits.max(axis=1, keepdims=True))
         return e / e.sum(axis=1, keepdims=True)
@@ -139,7 +148,7 @@ def _inputs(X, mean, scale, xp):
     return xp.concatenate([z, (~known).astype(z.dtype)], axis=1).astype(xp.float32)
 
 
-def _forward(params, h, xp):
+def mlp_logits(params, h, xp):
     """Logits (n, n_classes) of inputs h (n, 2 d); params ((W, b), ...)."""
     for W, b in params[:-1]:
         h = xp.maximum(h @ W + b, 0.0)
@@ -175,7 +184,7 @@ def _epoch_fn(opt, batch: int):
     import optax
 
     def loss_fn(params, z, y, w):
-        ce = optax.softmax_cross_entropy_with_integer_labels(_forward(params, z, jnp), y)
+        ce = optax.softmax_cross_entropy_with_integer_labels(mlp_logits(params, z, jnp), y)
         return jnp.sum(w * ce) / jnp.maximum(jnp.sum(w), 1e-12)
 
     @jax.jit
@@ -192,7 +201,7 @@ def _epoch_fn(opt, batch: int):
     return epoch
 
 
-def _split(n: int, validation: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+def validation_split(n: int, validation: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """(training rows, held-out rows) of n examples: a seeded random `validation` fraction
     held out (at least one row each when validation > 0 and n >= 2)."""
     k = int(round(validation * n)) if n >= 2 else 0
@@ -209,7 +218,7 @@ def fit_mlp(X, y, config: MLPConfig = MLPConfig(), *, n_classes: int = N_CLASSES
     import optax
 
     t0 = time.perf_counter()
-    X = _check_X(X)
+    X = check_features(X)
     y = np.asarray(y).astype(np.int64)
     n, d = X.shape
     if y.shape != (n,) or n == 0 or y.min() < 0 or y.max() >= n_classes:
@@ -218,7 +227,7 @@ def fit_mlp(X, y, config: MLPConfig = MLPConfig(), *, n_classes: int = N_CLASSES
     if w.shape != (n,) or not np.all(np.isfinite(w)) or np.any(w < 0):
         raise ValueError(f"sample_weight: expected ({n},) finite weights >= 0")
     cfg = config
-    tr, va = _split(n, cfg.validation, cfg.seed)
+    tr, va = validation_split(n, cfg.validation, cfg.seed)
     mean, scale = _standardisation(X[tr])
     Z = _inputs(X, mean, scale, np)
     m = len(tr)
@@ -234,7 +243,7 @@ def fit_mlp(X, y, config: MLPConfig = MLPConfig(), *, n_classes: int = N_CLASSES
     state = opt.init(params)
     epoch = _epoch_fn(opt, batch)
     held = jax.jit(lambda p: jnp.sum(jnp.asarray(w[va]) * optax.softmax_cross_entropy_with_integer_labels(
-        _forward(p, jnp.asarray(Z[va]), jnp), jnp.asarray(y[va], jnp.int32))) / max(float(w[va].sum()), 1e-12))
+        mlp_logits(p, jnp.asarray(Z[va]), jnp), jnp.asarray(y[va], jnp.int32))) / max(float(w[va].sum()), 1e-12))
     losses, val, best = [], [], (np.inf, -1, params)
     for e in range(cfg.epochs):
         perm = jax.random.permutation(jax.random.fold_in(key, e), m)
@@ -249,3 +258,19 @@ def fit_mlp(X, y, config: MLPConfig = MLPConfig(), *, n_classes: int = N_CLASSES
     weights = tuple((np.asarray(W, np.float32), np.asarray(b, np.float32)) for W, b in best[2])
     return MLPPolicy(n_classes, d, mean, scale, weights, cfg, np.asarray(losses), np.asarray(val), int(best[1]),
                      time.perf_counter() - t0)
+
+
+MLP_DEFAULTS = {k: v for k, v in dataclasses.asdict(MLPConfig()).items() if k != "seed"}  # fit_learner's options
+
+
+def _fit_request(req: FitRequest) -> MLPPolicy:
+    """`fit_mlp` of a `fit_learner` request: the options as `MLPConfig` fields, its seed the config's."""
+    return fit_mlp(req.X, req.y, MLPConfig(**req.options, seed=req.seed), n_classes=req.n_classes,
+                   sample_weight=req.sample_weight)
+
+
+def _weights(model: MLPPolicy, n_examples: int) -> str:
+    return f"{model.n_params:,} weights ({'-'.join(map(str, model.config.hidden))} hidden)"
+
+
+register_learner(LearnerSpec("mlp", "MLP", MLP_DEFAULTS, _fit_request, describe_size=_weights))

@@ -11,7 +11,7 @@ import jax
 import numpy as np
 import pytest
 
-from emu_mjx import TerrainSpec, build_terrain, make_backend, stepfield_spec
+from emu_mjx import TerrainSpec, build_terrain, make_backend, rubble_heights, stepfield_spec
 from emu_mjx.colliders import (
     HFIELD_PHYSICS_CELL,
     box_table,
@@ -24,7 +24,7 @@ from emu_mjx.colliders import (
 )
 from emu_mjx.scene import HFIELD_SOLVER_ITERATIONS
 from emu_mjx.sim import TerrainBatch
-from emu_mjx.terrain import field_blocks, rubble_heights
+from emu_mjx.terrain import field_blocks
 
 B = 16
 

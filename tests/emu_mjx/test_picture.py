@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from emu_mjx import build_terrain, irregular_spec, sequence_spec
 from emu_mjx.picture import draw_terrain, robot_footprint
-from emu_mjx.terrain import build_terrain, irregular_spec, sequence_spec
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

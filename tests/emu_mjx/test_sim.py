@@ -160,8 +160,8 @@ def test_window_covers_every_block_a_collider_can_touch():
 
 def test_window_positions_of_collider_groups_equal_one_collider_at_a_time():
     # window_positions lays consecutive colliders of one half width together
+    from emu_mjx import random_sequence_specs
     from emu_mjx.sim import TerrainBatch
-    from emu_mjx.terrain import random_sequence_specs
 
     tb = TerrainBatch.from_terrains([build_terrain(s) for s in random_sequence_specs(3, 5)])
     rng = np.random.default_rng(0)

@@ -100,6 +100,19 @@ def test_the_uncapped_tangent_gradient_is_jax_grads(rollout, logs):
     np.testing.assert_allclose(grad, np.asarray(ref_grad, np.float64), rtol=1e-3)
 
 
+def test_the_jacobian_program_replays_the_batch_it_is_given(rollout, logs):
+    """One compiled Jacobian serves every batch of its shape: the logs in reverse order give
+    the residuals in reverse order (it once replayed the first call's batch, held as constants)."""
+    theta = np.array([0.073])
+    r, jac = rollout.jacobian(theta, log_batch(logs, rollout.robot, PHYSICS))
+    r_rev, jac_rev = rollout.jacobian(theta, log_batch(logs.take(np.arange(len(logs))[::-1]), rollout.robot, PHYSICS))
+    r, jac, r_rev, jac_rev = (np.asarray(a) for a in (r, jac, r_rev, jac_rev))
+    assert np.abs(r[0] - r[-1]).max() > 0.5  # the reversal is visible
+    # float32 contact physics: a log's place in the batch moves its residuals by a few 1e-3 sigma
+    np.testing.assert_allclose(r_rev, r[::-1], rtol=0, atol=0.02)
+    np.testing.assert_allclose(jac_rev, jac[::-1], rtol=0, atol=0.02 * np.abs(jac).max())
+
+
 def test_tangent_scales_cap_only_the_outlying_actions():
     rng = np.random.default_rng(0)
     jac = rng.normal(size=(9, 2, 6, 3))
@@ -151,7 +164,7 @@ def test_lapack_free_cholesky_matches_jax_scipy_and_is_scoped():
     import jax.numpy as jnp
     import jax.scipy.linalg as jsl
 
-    from emu_mjx.sysid import _lapack_free_cholesky
+    from emu_mjx.sysid import lapack_free_cholesky
 
     rng = np.random.default_rng(3)
     a = rng.normal(size=(5, 10, 10))
@@ -159,7 +172,7 @@ def test_lapack_free_cholesky_matches_jax_scipy_and_is_scoped():
     b = jnp.asarray(rng.normal(size=(5, 10)), jnp.float32)
     ref = jax.vmap(lambda m, v: jsl.cho_solve(jsl.cho_factor(m), v))(a, b)
     orig = (jsl.cho_factor, jsl.cho_solve)
-    with _lapack_free_cholesky():
+    with lapack_free_cholesky():
         got = jax.jit(jax.vmap(lambda m, v: jsl.cho_solve(jsl.cho_factor(m), v)))(a, b)
         assert jsl.cho_factor is not orig[0]
     assert (jsl.cho_factor, jsl.cho_solve) == orig

@@ -1,4 +1,5 @@
-"""Tests for emu_mjx.terrain: specs, generators, layout, sampling, import and validation."""
+"""Tests for the terrain modules (emu_mjx.terrain_specs, stepfields, height_files, terrain): specs,
+generators, layout, sampling, import and validation."""
 
 from __future__ import annotations
 
@@ -7,8 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from emu_mjx.terrain import (
-    PATTERNS,
+from emu_mjx import (
     Corridor,
     Terrain,
     TerrainSpec,
@@ -20,6 +20,7 @@ from emu_mjx.terrain import (
     sequence_spec,
     stepfield_spec,
 )
+from emu_mjx.terrain_specs import PATTERNS
 
 GRID = ((0.0, 0.05, 0.1), (0.2, 0.0, 0.025))
 

@@ -1,4 +1,4 @@
-"""Terrain specs and imported height grids have documented bounds (emu_mjx.terrain, "Bounds"),
+"""Terrain specs and imported height grids have documented bounds (emu_mjx.terrain_specs, "Bounds"),
 checked before anything is allocated: sizes, extent, heights, levels, seeds and dtypes (real
 numbers only); a .npy file's header is checked against the bounds and the file's size before
 its data is read. Fuzzed (hypothesis): every generated spec JSON, .npy file and CSV file gives
@@ -15,8 +15,18 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from emu_mjx import terrain as T
-from emu_mjx.terrain import TerrainSpec, build_terrain, grid_spec_from_file, stepfield_spec
+from emu_mjx import (
+    TerrainSpec,
+    build_terrain,
+    flat_spec,
+    grid_spec_from_file,
+    height_files,
+    irregular_spec,
+    random_sequence_specs,
+    sequence_spec,
+    stepfield_spec,
+)
+from emu_mjx import terrain_specs as T
 
 FUZZ = settings(max_examples=150, deadline=None, database=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
@@ -107,7 +117,7 @@ def test_a_csv_file_is_refused_past_its_size_bound_and_when_binary(tmp_path, mon
     p = tmp_path / "g.csv"
     p.write_text("0,0.1\n0.2,0\n")
     assert grid_spec_from_file(p, 0.1).ny == 2
-    monkeypatch.setattr(T, "MAX_CSV_BYTES", 8)
+    monkeypatch.setattr(height_files, "MAX_CSV_BYTES", 8)
     with pytest.raises(ValueError, match=r"g\.csv'?: 12 bytes, at most MAX_CSV_BYTES = 8"):
         grid_spec_from_file(p, 0.1)
     monkeypatch.undo()
@@ -131,7 +141,7 @@ def test_the_bounds_are_exact():
     with pytest.raises(ValueError, match="height_grid.resolution: .* at most MAX_SENSED_CELLS"):
         t.height_grid(0.1 / 11)
     with pytest.raises(ValueError, match=r"random_sequence_specs\.n: expected an integer in \[0, 1000000\]"):
-        T.random_sequence_specs(10**9, seed=0)
+        random_sequence_specs(10**9, seed=0)
 
 
 # --------------------------------------------------------------------------- fuzzing
@@ -143,7 +153,7 @@ JSON = st.recursive(
 SIZES = st.integers(-2, 40) | st.sampled_from([0, 1, 11, 999, 1000, 10**6, 10**8, 2**63])
 LENGTHS = st.floats(-1.0, 3.0) | st.sampled_from([0.0, 0.001, 0.05, 0.1, 1e-300, 1e300, 10.0, 1000.0])
 VALUES = {
-    "kind": st.sampled_from(T.KINDS) | JSON,
+    "kind": st.sampled_from(T.kind_names()) | JSON,
     "block_width": st.sampled_from([0.05, 0.1, 0.2, 1e-4, 0.0, -0.1, 11.0]) | LENGTHS,
     "nx": SIZES, "ny": SIZES,
     "height_unit": st.sampled_from([0.01, 0.02, 0.05, 1.0, 1e30]) | LENGTHS,
@@ -156,7 +166,7 @@ VALUES = {
 
 
 BASES = [json.loads(spec.to_json()) for spec in (
-    stepfield_spec(seed=1), T.irregular_spec("ramp", seed=2), T.flat_spec(), T.sequence_spec(seed=3),
+    stepfield_spec(seed=1), irregular_spec("ramp", seed=2), flat_spec(), sequence_spec(seed=3),
     TerrainSpec(kind="grid", heights=[[0.0, 0.1], [0.2, 0.0]], block_width=0.05))]
 
 
@@ -291,5 +301,5 @@ def test_fuzzed_csv_grids_import_or_raise_value_error(tmp_path_factory):
 
 def test_a_spec_file_of_the_default_size_is_far_from_the_bounds():
     """The bounds leave room: the paper's sequence is 583 blocks of 10 cm, at most 8 cm high."""
-    t = build_terrain(T.sequence_spec(seed=1))
+    t = build_terrain(sequence_spec(seed=1))
     assert t.blocks.size * 1000 < T.MAX_BLOCKS and t.blocks.max() * 100 < T.MAX_HEIGHT

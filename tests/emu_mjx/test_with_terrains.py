@@ -30,13 +30,13 @@ def fields():
 
 def test_swapped_terrains_give_a_fresh_backends_rollouts_without_a_new_trace(fields, monkeypatch):
     traces = []
-    drive_and_settle = sim_mjx._drive_and_settle
+    drive_and_settle = sim_mjx.drive_and_settle
 
     def counted(*args):
         traces.append(1)
         return drive_and_settle(*args)
 
-    monkeypatch.setattr(sim_mjx, "_drive_and_settle", counted)
+    monkeypatch.setattr(sim_mjx, "drive_and_settle", counted)
     first, other = fields
     base = MjxBackend(first)
     r_base = _drive(base)

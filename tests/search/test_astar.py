@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 
 import emu_mjx
-from emu_mjx.terrain import TerrainSpec, build_terrain, flat_spec
-from search.astar import FLAT_FORWARD_PROGRESS, Multiplexer, SearchConfig, _Graph, astar, search
+from emu_mjx import TerrainSpec, build_terrain, flat_spec
+from search.astar import FLAT_FORWARD_PROGRESS, SearchConfig, astar
+from search.graph import Graph
 from search.instructor import fold_key, instructor_key
+from search.multiplexer import Multiplexer, search
 
 LANE = (0.4, 1.0)  # m: the passable lane's y bounds (walls y < 0.4 and y >= 1.0)
 
@@ -117,7 +119,7 @@ def test_padded_batches_give_the_same_search(world):
 
 
 def test_revisit_tolerance():
-    g = _Graph(4, 0.01, math.radians(2.0))
+    g = Graph(4, 0.01, math.radians(2.0))
     m = g.add(np.zeros(11), np.zeros(10), np.array([1.0, 0.5, math.pi - 0.01]), goal=False)
     assert g.find(np.array([1.006, 0.505, -math.pi + 0.01])) == m  # 7.8 mm, 1.1 deg across +-pi
     assert g.find(np.array([1.012, 0.5, math.pi - 0.01])) == -1  # 12 mm away
@@ -139,12 +141,12 @@ def test_config_errors():
 def test_edge_keys_are_the_folded_search_key_with_or_without_a_held_function():
     import jax
 
-    from search.astar import _fold_edge_keys, edge_keys
+    from search.keys import edge_keys, fold_edge_keys
 
     key = np.asarray(instructor_key(3, 7), np.uint32)
     nodes, acts = np.array([0, 0, 5, 1023, 40000]), np.array([0, 7, 3, 1, 6])
     ref = np.array([np.asarray(jax.random.fold_in(jax.random.fold_in(key, n), a)) for n, a in zip(nodes, acts)])
-    held = jax.jit(_fold_edge_keys)
+    held = jax.jit(fold_edge_keys)
     np.testing.assert_array_equal(edge_keys(key, nodes, acts), ref)
     np.testing.assert_array_equal(edge_keys(key, nodes, acts, held), ref)
     np.testing.assert_array_equal(edge_keys(key, nodes[:3], acts[:3], held), ref[:3])

@@ -22,10 +22,11 @@ import numpy as np
 import pytest
 
 import emu_mjx
+from emu_mjx import TerrainSpec, build_terrain, flat_spec, random_sequence_specs
 from emu_mjx.sim import Outcome, RestState, StepResult, poses_from_qpos
-from emu_mjx.terrain import TerrainSpec, build_terrain, flat_spec, random_sequence_specs
-from search.astar import Multiplexer, SearchConfig, astar, drive
+from search.astar import SearchConfig, astar
 from search.instructor import fold_key, instructor_key
+from search.multiplexer import Multiplexer, drive
 
 PRUNED = {int(Outcome.FLIPPED): "pruned_flipped", int(Outcome.LEFT_CORRIDOR): "pruned_left_corridor",
           int(Outcome.STUCK): "pruned_no_motion"}
@@ -249,11 +250,11 @@ def test_a_pool_whose_searches_join_and_finish_matches_the_reference(monkeypatch
     """Searches join one Multiplexer as others finish (as batch generation runs them),
     with different settings, and their shared graph drops finished searches' rows
     often: each search equals the reference run alone."""
-    impl = importlib.import_module("search.astar")
-    monkeypatch.setattr(impl, "_COMPACT_ROWS", 64)
+    impl = importlib.import_module("search.graph")
+    monkeypatch.setattr(impl, "COMPACT_ROWS", 64)
     compactions = []
-    compact = impl._Graph.compact
-    monkeypatch.setattr(impl._Graph, "compact", lambda self: (compactions.append(self.n), compact(self))[1])
+    compact = impl.Graph.compact
+    monkeypatch.setattr(impl.Graph, "compact", lambda self: (compactions.append(self.n), compact(self))[1])
     be = _Lattice(3)
     cases = [((-0.2, 0.2) if i % 3 else (-0.3, 0.9), dict(batch_nodes=1 + i % 5, heuristic_weight=(1.0, 2.0, 8.0)[i % 3],
                                                            max_expansions=40 + 15 * i)) for i in range(18)]

@@ -15,11 +15,13 @@ import numpy as np
 import pytest
 
 import emu_mjx
+from cloning.app.instruct_commands import add_instruct_arguments, run_instruct
+from emu_mjx import build_terrain, random_sequence_specs
 from emu_mjx.sim import RestState
-from emu_mjx.terrain import build_terrain, random_sequence_specs
-from search.astar import SearchConfig, astar, drive, round_nodes
-from search.batch import add_instruct_arguments, run_batch, run_instruct, terrain_specs
+from search.astar import SearchConfig, astar, round_nodes
+from search.batch import run_batch, terrain_specs
 from search.instructor import InstructorConfig, fold_key, instructor_key
+from search.multiplexer import drive
 from search.traces import read_traces, table_to_episodes
 
 N, SEED, SHARD = 4, 4, 2

@@ -18,9 +18,11 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from cloning.app.instruct_commands import add_instruct_arguments, run_instruct
 from search.astar import SearchConfig
-from search.batch import LOCK_NAME, add_instruct_arguments, run_batch, run_instruct
+from search.batch import run_batch
 from search.instructor import InstructorConfig
+from search.shards import LOCK_NAME
 from search.traces import read_traces, table_to_episodes, write_traces
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -183,7 +185,7 @@ def test_truncated_manifest_is_an_error_naming_the_file(reference, copy):
 def test_a_second_run_on_the_folder_is_refused(reference, tmp_path, capsys):
     out = tmp_path / "run"
     env = {**os.environ, "PYTHONPATH": ROOT}
-    first = subprocess.Popen([sys.executable, "-m", "search.batch", *_argv(str(out))], cwd=ROOT, env=env,
+    first = subprocess.Popen([sys.executable, "-m", "cloning.app.instruct_commands", *_argv(str(out))], cwd=ROOT, env=env,
                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         lock, deadline = out / LOCK_NAME, time.time() + 120

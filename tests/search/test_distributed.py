@@ -123,7 +123,7 @@ def test_ray_worker_killed_mid_shard_loses_only_that_shard(reference, ray_cluste
 def test_local_processes_write_the_same_shards_without_ray(reference, tmp_path):
     out = tmp_path / "run"
     code = ("import sys, cloning.app.cli\n"
-            "from search.batch import add_instruct_arguments, run_instruct\n"
+            "from cloning.app.instruct_commands import add_instruct_arguments, run_instruct\n"
             "import argparse\n"
             "p = argparse.ArgumentParser(); add_instruct_arguments(p)\n"
             "rc = run_instruct(p.parse_args(sys.argv[1:]))\n"
@@ -140,7 +140,7 @@ def test_local_processes_write_the_same_shards_without_ray(reference, tmp_path):
 
 def test_killed_driver_resumes_in_one_process(reference, tmp_path):
     out = tmp_path / "run"
-    driver = subprocess.Popen([sys.executable, "-m", "search.batch", *FLAGS, "--out", str(out), "--pool", "1",
+    driver = subprocess.Popen([sys.executable, "-m", "cloning.app.instruct_commands", *FLAGS, "--out", str(out), "--pool", "1",
                                "--workers", "2"], cwd=ROOT, stderr=subprocess.DEVNULL,
                               env={**os.environ, "EMU_JAX_CACHE": CACHE})
     deadline = time.monotonic() + 240

@@ -1,5 +1,6 @@
 """Instructor along a sequence, trace format round trip, and the kill-and-resume batch run."""
 
+import dataclasses
 import glob
 import json
 import os
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 
 import emu_mjx
-from emu_mjx.terrain import build_terrain, flat_spec
+from emu_mjx import build_terrain, flat_spec
 from search.instructor import footprint_mask, instructor_key, replay, run_instructor
 from search.traces import TRACE_VERSION, Episode, read_traces, table_to_episodes, write_traces
 
@@ -28,7 +29,7 @@ def flat_demo():
 
 def test_successive_runs_reach_the_far_end(flat_demo):
     be, t, d = flat_demo
-    assert d.solved and d.end_pose[0] >= t.corridor.x_end
+    assert d.solved and d.stats["end_x"] >= t.corridor.x_end and d.instructor == "autonomous"
     assert len(d.runs) == 3 and list(np.unique(d.run)) == [0, 1, 2]
     for r in d.runs[:-1]:  # each run's goal line is 1 m ahead of where it started
         assert r.goal_x == pytest.approx(r.poses[0, 0] + 1.0)
@@ -47,7 +48,7 @@ def test_replay_reproduces_the_search(flat_demo):
 
 def test_trace_round_trip(flat_demo, tmp_path):
     be, t, d = flat_demo
-    e = d.to_episode(7, t.spec.to_json(), t.spec.seed, 0)
+    e = dataclasses.replace(d, terrain_id=7)
     human = Episode(8, "human", t.spec.to_json(), 0, 5, "quit", d.qpos[:2], d.qvel[:2], d.pose[:2], d.next_pose[:2],
                     d.action[:2], d.outcome[:2], np.full(2, np.nan), np.zeros(2), d.goal_x[:2], d.key[:2])
     p = write_traces(tmp_path / "t.parquet", [e, human])
@@ -56,7 +57,7 @@ def test_trace_round_trip(flat_demo, tmp_path):
     e2, h2 = table_to_episodes(tf)
     np.testing.assert_array_equal(e2.qpos, d.qpos)
     np.testing.assert_array_equal(e2.key, d.key)
-    assert e2.stats["expansions"] == d.stats()["expansions"] and h2.instructor == "human"
+    assert e2.stats == d.stats and e2.runs == () and h2.instructor == "human"
     assert not [f for f in os.listdir(tmp_path) if f.startswith(".")]  # no temporary left
     import pyarrow.parquet as pq
 
@@ -69,7 +70,7 @@ def test_trace_round_trip(flat_demo, tmp_path):
 
 
 def _cmd(out):
-    return [sys.executable, "-m", "search.batch", "--terrains", "6", "--seed", "4", "--out", str(out),
+    return [sys.executable, "-m", "cloning.app.instruct_commands", "--terrains", "6", "--seed", "4", "--out", str(out),
             "--terrain-kind", "small", "--shard-size", "2", "--pool", "2", "--max-expansions", "150", "--no-progress"]
 
 

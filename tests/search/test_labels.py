@@ -4,10 +4,11 @@ import numpy as np
 import pytest
 
 from emu_mjx import build_terrain, make_backend
-from search.astar import SearchConfig, search
+from search.astar import SearchConfig
 from search.batch import terrain_specs
 from search.instructor import fold_key, instructor_key
 from search.labels import FATAL_COST, label_keys, label_states
+from search.multiplexer import search
 
 CFG = SearchConfig(max_expansions=200, batch_nodes=4, heuristic_weight=2.0)
 

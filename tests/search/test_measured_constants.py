@@ -1,7 +1,7 @@
 """The planners' measured constants, re-measured with the functions that measured them.
 
 `search.default_mdp.FLAT_GROUND_EFFECTS` comes from `emu actions`
-(`emu_mjx.commands.action_effects`), `search.astar.FLAT_FORWARD_PROGRESS` from
+(`emu_mjx.driving.action_effects`), `search.astar.FLAT_FORWARD_PROGRESS` from
 `search.astar.measure_flat_forward`. A change of the robot or the physics that moves an
 atomic action's effect by more than the tolerance (well inside the run-to-run spread of
 3-5 mm and 0.5-1.4 deg) makes these tests fail, and the constants must be re-measured.
@@ -10,7 +10,7 @@ atomic action's effect by more than the tolerance (well inside the run-to-run sp
 import numpy as np
 import pytest
 
-from emu_mjx.commands import action_effects
+from emu_mjx.driving import action_effects
 from search.astar import FLAT_FORWARD_PROGRESS, PROGRESS_MARGIN, measure_flat_forward
 from search.default_mdp import FLAT_GROUND_EFFECTS
 

@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 import tomllib
+from pathlib import Path
 
 import pytest
 
@@ -73,7 +74,7 @@ def test_every_flag_has_help_and_one_spelling_per_idea():
 
 
 def test_defaults_show_in_help_and_overrides_say_what_they_fall_back_to():
-    from cloning.app.pipeline import PipelineConfig
+    from cloning.app.config import PipelineConfig
 
     tree = dict(_parsers(build_parser()))
     drive = " ".join(tree[("drive",)].format_help().split())
@@ -92,7 +93,7 @@ def test_old_spelling_of_step_budget_still_parses():
         assert tree[path].parse_args([]).step_budget == tree[path].get_default("step_budget")
 
 
-@pytest.mark.parametrize("module, expect", [("cloning.app.cli", "pipeline"), ("search.batch", "--heuristic-weight"),
+@pytest.mark.parametrize("module, expect", [("cloning.app.cli", "pipeline"), ("cloning.app.instruct_commands", "--heuristic-weight"),
                                             ("cloning.console.commands", "--step-budget")])
 def test_module_entry_points(module, expect):
     r = subprocess.run([sys.executable, "-m", module, "-h"], capture_output=True, text=True, cwd=ROOT,
@@ -220,16 +221,16 @@ def test_emu_test_spreads_the_files_over_the_cores_unless_told_otherwise():
 def test_a_bad_stuck_pf_is_one_line_before_any_work(capsys):
     assert main(["pipeline", "--stuck-pf", "1.5", "--out", "/nonexistent/never-written"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["emu: error: PipelineConfig.stuck_pf: expected a penalty factor 0 < pf <= 1, got 1.5"]
+    assert err == ["emu: error: --stuck-pf: StuckParams.pf: expected 0 < pf <= 1, got 1.5"]
     assert main(["pipeline", "--stuck-pf", "0.3,1.5", "--out", "/nonexistent/never-written"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["emu: error: PipelineConfig.stuck_pf_choices: expected penalty factors 0 < pf <= 1, got (0.3, 1.5)"]
+    assert err == ["emu: error: --stuck-pf: StuckSweepConfig.pfs: expected penalty factors 0 < pf <= 1, got (0.3, 1.5)"]
     assert main(["pipeline", "--stuck-pf", "0.3,0.1", "--stuck-pf-terrains", "0", "--out", "/nonexistent/x"]) == 2
     assert capsys.readouterr().err.strip().splitlines() == [
-        "emu: error: PipelineConfig.stuck_pf_terrains: expected >= 1, got 0"]
+        "emu: error: --stuck-pf-terrains: StuckSweepConfig.terrains: expected >= 1, got 0"]
     assert main(["pipeline", "--stuck-pf", "0.3,0.1", "--train-terrains", "1001", "--out", "/nonexistent/x"]) == 2
     assert capsys.readouterr().err.strip().splitlines() == [
-        "emu: error: PipelineConfig.stuck_pf_choices: the validation terrains start at training-family id 1000, "
+        "emu: error: --stuck-pf: PipelineConfig.stuck_sweep: the validation terrains start at training-family id 1000, "
         "but the demonstrations and DAgger use ids 0-1000"]
 
 
@@ -300,16 +301,42 @@ def test_bad_input_is_one_line_naming_the_flag_or_file_with_status_2(tmp_path):
     assert not os.path.exists(tmp_path / "p") and not os.path.exists(tmp_path / "drive")  # refused before any work
 
 
+def test_config_files_of_older_runs_read_as_the_same_settings(tmp_path):
+    """config.json files written before PipelineConfig composed its parts (flat keys: one
+    written by that code for each of the three starting configurations, data/flat_configs.json)
+    read as today's configurations, and today's nested ones read back the same."""
+    import json
+
+    from cloning.app.cli import read_pipeline_config
+    from cloning.app.config import PipelineConfig
+
+    old = json.loads((Path(__file__).parent / "data" / "flat_configs.json").read_text())
+    for name, cfg in (("small", PipelineConfig()), ("full", PipelineConfig.full()),
+                      ("small_dagger", PipelineConfig.small_dagger())):
+        assert "max_expansions" in old[name] and "search" not in old[name]  # the flat form
+        (tmp_path / f"{name}.json").write_text(json.dumps({"pipeline": old[name]}))
+        assert read_pipeline_config(str(tmp_path / f"{name}.json")) == cfg, name
+        assert PipelineConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg, name
+    # a flat setting lands in its part, and refusals name the part's own field
+    assert PipelineConfig.from_dict({"batch_nodes": 3, "stuck_pf": 0.5}).search.batch_nodes == 3
+    with pytest.raises(ValueError, match="StuckParams.pf"):
+        PipelineConfig.from_dict({"stuck_pf": 2.0})
+    with pytest.raises(ValueError, match=r"PipelineConfig.search: unknown settings \['depth'\]"):
+        PipelineConfig.from_dict({"search": {"depth": 3}})
+
+
 def test_config_reads_back_what_a_run_wrote(tmp_path):
     """--config FILE starts from a written config.json; other flags override it; bad files are one line."""
     import json
 
-    from cloning.app.cli import _read_config
-    from cloning.app.pipeline import PipelineConfig
+    from cloning.app.cli import read_pipeline_config
+    from cloning.app.config import PipelineConfig
+    from cloning.app.dagger import DaggerConfig
 
-    cfg = PipelineConfig(train_terrains=3, extractors=("block_patterns",), dagger_beta=(0.25, 0.1), footprint=None)
+    cfg = PipelineConfig(train_terrains=3, extractors=("block_patterns",), dagger=DaggerConfig(beta=(0.25, 0.1)),
+                         footprint=None)
     (tmp_path / "config.json").write_text(json.dumps({"pipeline": cfg.to_dict(), "train_seeds": [1]}))
-    assert _read_config(str(tmp_path / "config.json")) == cfg
+    assert read_pipeline_config(str(tmp_path / "config.json")) == cfg
     (tmp_path / "bad.json").write_text(json.dumps({"pipeline": {"train_terrain": 3}}))
     r = subprocess.run([sys.executable, "-m", "cloning.app.cli", "pipeline", "--config", str(tmp_path / "bad.json")],
                        capture_output=True, text=True, cwd=ROOT)

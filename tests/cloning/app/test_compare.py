@@ -8,7 +8,7 @@ import pytest
 from scipy.stats import fisher_exact
 
 from cloning.app.cli import build_parser
-from cloning.app.compare import CompareConfig, _markdown, compare_chart, holm_table
+from cloning.app.compare import CompareConfig, compare_chart, compare_markdown, holm_table
 from cloning.evaluate.harness import EpisodeResults
 from cloning.evaluate.stats import holm
 from search.oracle import OracleConfig as AStarOracleConfig
@@ -61,7 +61,7 @@ def test_fisher_against_default_mdp_on_the_same_episodes_and_holm(results):
 def test_table_and_figure(results, tmp_path):
     rows = holm_table(results)
     timing = {"CART / PD / Robot Stuck": {"p50_ms": 1.9, "p90_ms": 2.4, "n": 20}}
-    md = _markdown(rows, {"CART / PD / Robot Stuck": {"size": "12 leaves", "exportable": True, "train_s": 0.5}},
+    md = compare_markdown(rows, {"CART / PD / Robot Stuck": {"size": "12 leaves", "exportable": True, "train_s": 0.5}},
                    timing, "# t")
     line = next(ln for ln in md.splitlines() if ln.startswith("| CART"))
     assert "1.9 (2.4)" in line and "12 leaves (numpy-only package)" in line and "| 60 |" in line
@@ -93,12 +93,12 @@ def test_command_line():
 def test_map_astar_weight_reaches_its_searches_and_episode_key():
     """--map-astar-weight sets the map A*'s weighted A* (its name and cached-episode key
     say so); the default keeps the oracle's search and the name and key of before."""
-    from cloning.app.compare import _controllers
+    from cloning.app.compare import controller_entries
     from cloning.app.pipeline import PipelineConfig
 
     def map_entry(w):
         cfg = CompareConfig("r", "o", learners=(), clones=False, map_astar_episodes=2, map_astar_weight=w)
-        return [e for e in _controllers(cfg, PipelineConfig(), None, None) if e.info["kind"] == "map_astar"][0]
+        return [e for e in controller_entries(cfg, PipelineConfig(), None, None) if e.info["kind"] == "map_astar"][0]
 
     plain, weighted = map_entry(1.0), map_entry(2.0)
     assert plain.controller.oracle.search.heuristic_weight == 1.0 and plain.controller.name == "A* on its map (flat unknown)"

@@ -8,16 +8,20 @@ import numpy as np
 import pytest
 
 from cloning.app import dagger as D
-from cloning.app.pipeline import PipelineConfig, _fit_table, _prepare, _TrainingSet
+from cloning.app.config import PipelineConfig
+from cloning.app.run import prepare_run
+from cloning.app.training import TrainingSet, fit_table
 from cloning.evaluate.cloned import ClonedController, load_runtime, make_sensor
 from cloning.evaluate.harness import EpisodeConfig, run_episodes
 from cloning.learn.dataset import examples, frame_rng
 from emu_mjx import build_terrain, make_backend
-from search.astar import search
+from search import SearchConfig
 from search.labels import label_keys
+from search.multiplexer import search
 
-CFG = PipelineConfig(train_terrains=1, eval_episodes=1, select_episodes=1, step_budget=4, max_expansions=300,
-                     heuristic_weight=2.0, batch_nodes=4, extractors=("planes_deviations",), stuck_variants=(True,))
+CFG = PipelineConfig(train_terrains=1, eval_episodes=1, select_episodes=1, step_budget=4,
+                     search=SearchConfig(max_expansions=300, heuristic_weight=2.0, batch_nodes=4),
+                     extractors=("planes_deviations",), stuck_variants=(True,))
 DC = D.DaggerConfig(iterations=2, terrains=2, beta=(0.0,))
 
 
@@ -34,11 +38,11 @@ def _package(folder, actions) -> str:
 
 @pytest.fixture(scope="module")
 def setting(tmp_path_factory):
-    run = _prepare(CFG, str(tmp_path_factory.mktemp("run")), progress=False)
+    run = prepare_run(CFG, str(tmp_path_factory.mktemp("run")), progress=False)
     specs = D.dagger_specs(CFG.train_terrains, CFG.train_seed, DC)[:2]
     ids = np.arange(CFG.train_terrains, CFG.train_terrains + 2)
     pkg = _package(tmp_path_factory.mktemp("pkg") / "p", [1, 1, 1, 4])
-    it = D.collect_iteration(run, pkg, specs, ids, 1, DC, D._search_config(run))
+    it = D.collect_iteration(run, pkg, specs, ids, 1, DC, D.label_search_config(run))
     return run, specs, ids, pkg, it
 
 
@@ -47,8 +51,8 @@ def test_an_iteration_adds_exactly_the_visited_states_labelled_by_the_instructor
     terrains = [build_terrain(s) for s in specs]
     be = make_backend("native", terrains)
     seed = DC.seed * 1000 + 1
-    sense = make_sensor(terrains, cell=CFG.sensor_cell,
-                        rng=lambda b, t: frame_rng(run.dataset_config().seed, ids[b], seed, t))
+    sense = make_sensor(terrains, cell=CFG.dataset.sensor_cell,
+                        rng=lambda b, t: frame_rng(run.cfg.dataset_config().seed, ids[b], seed, t))
     ref = run_episodes(ClonedController(pkg, "ref"), be, np.arange(2), EpisodeConfig(step_budget=CFG.step_budget,
                        seed=seed), sense=sense, record_states=True)
     assert len(it.cycle) == int(ref.steps.sum()) > 0
@@ -59,7 +63,7 @@ def test_an_iteration_adds_exactly_the_visited_states_labelled_by_the_instructor
     for j in (0, len(ep) // 2, len(ep) - 1):
         x_end = be.terrains.x_end[ep[j]]
         r = search(be, int(ep[j]), _state(it, j),
-                   min(it.pose[j, 0] + 1.0, x_end), keys[j], D._search_config(run))
+                   min(it.pose[j, 0] + 1.0, x_end), keys[j], D.label_search_config(run))
         assert it.labels.action[j] == (r.actions[0] if r.found else -1)
     # rows: one per labelled state, with the features the exported runtime computed there
     lab = it.labels.labelled
@@ -82,7 +86,7 @@ def _state(it, j):
 
 def test_beta_executes_the_instructors_labels_made_during_the_episode(setting):
     run, specs, ids, pkg, it = setting
-    mixed = D.collect_iteration(run, pkg, specs, ids, 1, dataclasses.replace(DC, beta=(1.0,)), D._search_config(run))
+    mixed = D.collect_iteration(run, pkg, specs, ids, 1, dataclasses.replace(DC, beta=(1.0,)), D.label_search_config(run))
     lab = mixed.labels.labelled
     assert lab.any() and np.array_equal(mixed.executed[lab], mixed.labels.action[lab])
     # the labels made during the episodes are those a batch over the same states gives afterwards
@@ -91,7 +95,7 @@ def test_beta_executes_the_instructors_labels_made_during_the_episode(setting):
     be = make_backend("native", [build_terrain(s) for s in specs])
     ep = mixed.terrain_id - ids[0]
     after = label_states(be, ep, _states(mixed), mixed.pose, label_keys(DC.seed * 1000 + 1, mixed.terrain_id,
-                                                                       mixed.cycle), D._search_config(run))
+                                                                       mixed.cycle), D.label_search_config(run))
     assert np.array_equal(after.action, mixed.labels.action)
 
 
@@ -104,19 +108,19 @@ def _states(it):
 def test_dagger_terrains_overlapping_selection_or_evaluation_are_refused(setting):
     run, specs, ids, pkg, it = setting
     bad = dataclasses.replace(run, eval_specs=tuple(specs[:1]))
-    base = _fit_table(it.table, "planes_deviations", True)
-    training = _TrainingSet("Autonomous", "", None, {"planes_deviations": 1.0}, {"planes_deviations": {}}, {})
+    base = fit_table(it.table, "planes_deviations", True)
+    training = TrainingSet("Autonomous", "", None, {"planes_deviations": 1.0}, {"planes_deviations": {}}, {})
     with pytest.raises(ValueError, match="overlap"):
         D.run_dagger(bad, DC, training, "planes_deviations", base)
 
 
 def test_interrupted_and_restarted_ends_with_the_same_datasets_and_tree(setting, tmp_path, monkeypatch):
     run, specs, ids, pkg, it = setting
-    base = _fit_table(it.table, "planes_deviations", True)
-    training = _TrainingSet("Autonomous", "", None, {"planes_deviations": 1.0}, {"planes_deviations": {}}, {})
+    base = fit_table(it.table, "planes_deviations", True)
+    training = TrainingSet("Autonomous", "", None, {"planes_deviations": 1.0}, {"planes_deviations": {}}, {})
 
     def fresh(folder):
-        return _prepare(CFG, str(folder), progress=False)
+        return prepare_run(CFG, str(folder), progress=False)
 
     whole = D.run_dagger(fresh(tmp_path / "a"), DC, training, "planes_deviations", base)
     real = D.collect_iteration
@@ -150,7 +154,7 @@ def test_pipeline_with_dagger_reports_each_iteration_and_more_data_alone(tmp_pat
 
     # no selection terrains: each tree ships its last iteration, evaluated with its rule and without
     cfg = dataclasses.replace(CFG, train_terrains=2, eval_episodes=2, select_episodes=0, step_budget=5,
-                              dagger_iterations=1, dagger_terrains=1, recordings=0,
+                              dagger=dataclasses.replace(CFG.dagger, iterations=1, terrains=1), recordings=0,
                               extractors=("planes_deviations", "block_patterns"), stuck_variants=(True, False))
     run_pipeline(cfg, str(tmp_path), progress=False)
     summary = (tmp_path / "report" / "summary.md").read_text()
@@ -167,9 +171,9 @@ def test_pipeline_with_dagger_reports_each_iteration_and_more_data_alone(tmp_pat
                           for d in ("", " / DAgger 1")}
     assert pairs["Autonomous / Planes and Deviations / DAgger 1"]["n_without"] == 2
     # iteration 1 adds its labelled rows to the demonstrations; "more data" adds as many demonstrated ones
-    rows = D._load_iteration(str(tmp_path / "dagger" / "planes_deviations" / "iter-01.parquet")).table.num_rows
+    rows = D.load_iteration(str(tmp_path / "dagger" / "planes_deviations" / "iter-01.parquet")).table.num_rows
     assert curve[1]["examples"] == curve[0]["examples"] + rows
-    it1 = D._load_iteration(str(tmp_path / "dagger" / "planes_deviations" / "iter-01.parquet")).summary()
+    it1 = D.load_iteration(str(tmp_path / "dagger" / "planes_deviations" / "iter-01.parquet")).summary()
     assert pd_rows[1]["labels_labelled"] == it1["labelled"] == rows
     assert pd_rows[1]["labels_budget"] == it1["budget"] and pd_rows[0]["labels_budget"] is None
     bp = json.loads((tmp_path / "dagger" / "curves.json").read_text())["Block Patterns"]
@@ -184,7 +188,7 @@ def test_bad_dagger_settings_are_refused_before_any_work():
                                 ("dagger_weighting", "heavy", "DaggerConfig.weighting"),
                                 ("dagger_terrains", 0, "DaggerConfig.terrains")):
         with pytest.raises(ValueError, match=match):
-            PipelineConfig(**{field: value})
+            PipelineConfig.from_dict({field: value})  # the flat keys of older files, validated by their part
 
 
 def test_on_mjx_the_clone_drives_in_the_jax_loop_and_its_rows_hold_what_it_saw(tmp_path):
@@ -196,21 +200,21 @@ def test_on_mjx_the_clone_drives_in_the_jax_loop_and_its_rows_hold_what_it_saw(t
     from search.traces import Episode
 
     cfg = dataclasses.replace(CFG, backend="mjx", step_budget=5)
-    run = _prepare(cfg, str(tmp_path / "run"), progress=False)
-    assert run.dataset_config().backend == "jax"
+    run = prepare_run(cfg, str(tmp_path / "run"), progress=False)
+    assert run.cfg.dataset_config().backend == "jax"
     specs = D.dagger_specs(cfg.train_terrains, cfg.train_seed, DC)[:2]
     terrains = [build_terrain(s) for s in specs]
     ids = np.arange(1, 3)
     pkg = _package(tmp_path / "pkg", [1, 1, 3, 0, 2])
     clone = ClonedController(pkg, "clone")
-    res = D._drive_jax(run, clone, make_backend("mjx", terrains), terrains, ids, 1001)
-    ep, cyc = D._visited(res)
+    res = D.drive_clone_jax(run, clone, make_backend("mjx", terrains), terrains, ids, 1001)
+    ep, cyc = D.visited_states(res)
     assert len(ep) == int(res.steps.sum()) > 0 and np.isfinite(res.qpos[ep, cyc]).all()
     episodes = [Episode(int(ids[n]), "autonomous", s.to_json(), int(s.seed), 1001, str(res.outcome[n]),
                         res.qpos[n, :S], res.qvel[n, :S], res.poses[n, :S], res.poses[n, 1:S + 1], res.actions[n, :S],
                         np.zeros(S, np.int8), np.zeros(S), np.zeros(S, np.int16), np.zeros(S), np.zeros((S, 2), np.uint32))
                 for n, (s, S) in enumerate(zip(specs, res.steps))]
-    X, _, _ = examples(build_dataset([episodes], run.dataset_config()), "planes_deviations")
+    X, _, _ = examples(build_dataset([episodes], run.cfg.dataset_config()), "planes_deviations")
     runtime = load_runtime(pkg)
     tree = tree_from_dict(runtime.load_model_file(os.path.join(pkg, "emu_controller", "model.json"))["tree"])
     agree = predict(tree, X) == res.plain_actions[ep, cyc]

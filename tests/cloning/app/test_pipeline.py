@@ -3,8 +3,11 @@ same code on the small default)."""
 
 import json
 
-from cloning.app.pipeline import PipelineConfig, run_pipeline
+from cloning.app.config import PipelineConfig
+from cloning.app.pipeline import run_pipeline
+from cloning.app.stuck_pf import StuckSweepConfig
 from cloning.learn.dataset import read_dataset
+from search import SearchConfig
 
 
 def _human_demonstrations(folder):
@@ -54,8 +57,8 @@ def _training_arff_is_the_training_set(out, prefix: str, package: str):
 def test_pipeline_end_to_end(tmp_path):
     human_dir, n_human = _human_demonstrations(tmp_path / "demos")
     assert n_human > 0
-    cfg = PipelineConfig(train_terrains=2, eval_episodes=2, select_episodes=0, step_budget=8, max_expansions=600,
-                         extractors=("planes_deviations",), stuck_variants=(True,), human_train_dir=str(human_dir))
+    cfg = PipelineConfig(train_terrains=2, eval_episodes=2, select_episodes=0, step_budget=8,
+                         search=SearchConfig(max_expansions=600), extractors=("planes_deviations",), stuck_variants=(True,), human_train_dir=str(human_dir))
     run_pipeline(cfg, str(tmp_path), progress=False)
     summary = (tmp_path / "report" / "summary.md").read_text()
     for name in ("Always Forward", "Default MDP", "Autonomous / Planes and Deviations / Robot Stuck",
@@ -88,29 +91,29 @@ def _the_chosen_pf_ships_in_the_package(out, cfg: PipelineConfig) -> float:
     terrains, the choice rule picked one, and its package was exported again with it: the
     package driven as shipped (no override) repeats the sweep's episodes at that pf; the
     rule-off package keeps the fixed pf. Returns the chosen pf."""
-    from cloning.app.pipeline import episodes_of
+    from cloning.app.evaluation import episodes_of
     from cloning.app.stuck_pf import choose_setting, validation_terrains
     from cloning.evaluate.cloned import ClonedController, make_sensor
     from cloning.evaluate.harness import EpisodeConfig
     from emu_mjx import build_terrain, make_backend
 
     sweep = json.loads((out / "stuck_pf.json").read_text())
-    n = cfg.stuck_pf_terrains
+    n = cfg.stuck_sweep.terrains
     assert [(r["tree"], r["pf"], r["n"]) for r in sweep["rows"]] == [
-        ("planes_deviations-stuck", pf, n) for pf in cfg.stuck_pf_choices]
+        ("planes_deviations-stuck", pf, n) for pf in cfg.stuck_sweep.pfs]
     pf = choose_setting(sweep["rows"])["planes_deviations-stuck"]["pf"]
     pkg = out / "models" / "planes_deviations-stuck"
     model = json.loads((pkg / "emu_controller" / "model.json").read_text())["payload"]
     assert model["stuck"]["pf"] == pf and model["stuck"]["enabled"]
-    assert model["provenance"]["stuck_pf_choice"]["candidates"] == list(cfg.stuck_pf_choices)
+    assert model["provenance"]["stuck_pf_choice"]["candidates"] == list(cfg.stuck_sweep.pfs)
     nostuck = json.loads((out / "models" / "planes_deviations-nostuck" / "emu_controller" / "model.json")
                          .read_text())["payload"]
-    assert nostuck["stuck"]["pf"] == cfg.stuck_pf and "stuck_pf_choice" not in nostuck["provenance"]
+    assert nostuck["stuck"]["pf"] == cfg.stuck.pf and "stuck_pf_choice" not in nostuck["provenance"]
     assert json.loads((out / "report" / "config.json").read_text())["stuck_pf_chosen"] == {"planes_deviations-stuck": pf}
-    terrains = [build_terrain(s) for s in validation_terrains(cfg, cfg.stuck_sweep_config(), str(out))]
+    terrains = [build_terrain(s) for s in validation_terrains(cfg, cfg.stuck_sweep, str(out))]
     ec = EpisodeConfig(step_budget=cfg.step_budget, seed=cfg.train_seed)
     r, = episodes_of([ClonedController(str(pkg), "as shipped")], make_backend("native", terrains), terrains, ec,
-                     make_sensor(terrains, cell=cfg.sensor_cell, seed=cfg.train_seed), cfg, False, None)
+                     make_sensor(terrains, cell=cfg.dataset.sensor_cell, seed=cfg.train_seed), cfg, False, None)
     row = next(x for x in sweep["rows"] if x["pf"] == pf)
     assert (r.successes, r.breakdown()) == (row["successes"], row["outcomes"])
     return pf
@@ -122,9 +125,9 @@ def test_pipeline_resumes_finished_stages_and_ships_the_pf_chosen_on_validation_
     episodes again but keeps the dataset."""
     import dataclasses
 
-    cfg = PipelineConfig(train_terrains=2, eval_episodes=2, select_episodes=0, step_budget=6, max_expansions=400,
-                         extractors=("planes_deviations",), stuck_variants=(True, False), recordings=0,
-                         stuck_pf_choices=(1.0, 0.05), stuck_pf_terrains=3)
+    cfg = PipelineConfig(train_terrains=2, eval_episodes=2, select_episodes=0, step_budget=6,
+                         search=SearchConfig(max_expansions=400), extractors=("planes_deviations",),
+                         stuck_variants=(True, False), recordings=0, stuck_sweep=StuckSweepConfig(pfs=(1.0, 0.05), terrains=3))
     run_pipeline(cfg, str(tmp_path), progress=False)
     pf = _the_chosen_pf_ships_in_the_package(tmp_path, cfg)
     first = json.loads((tmp_path / "report" / "results.json").read_text())
@@ -154,7 +157,8 @@ def test_held_out_evaluation_on_mjx_runs_every_controller_in_one_jax_batch(tmp_p
     import numpy as np
 
     import emu_mjx
-    from cloning.app import pipeline
+    from cloning.app.run import prepare_run
+    from cloning.app.stages import evaluate_held_out
     from cloning.core.features import planes_deviations_spec
     from cloning.deploy.export import export_controller
     from cloning.evaluate import episodes_jax, harness
@@ -162,7 +166,7 @@ def test_held_out_evaluation_on_mjx_runs_every_controller_in_one_jax_batch(tmp_p
     from cloning.learn.learners import fit_learner
 
     cfg = PipelineConfig(train_terrains=1, eval_episodes=2, select_episodes=0, backend="mjx", step_budget=3)
-    run = pipeline._prepare(cfg, str(tmp_path), progress=False)
+    run = prepare_run(cfg, str(tmp_path), progress=False)
     d = len(planes_deviations_spec())
     cloned = [ClonedController(export_controller(fit_learner("j48", np.zeros((4, d), np.float32), np.full(4, a)),
                                                  str(tmp_path / f"pkg{a}")), f"tree {a}") for a in (1, 3)]
@@ -183,7 +187,7 @@ def test_held_out_evaluation_on_mjx_runs_every_controller_in_one_jax_batch(tmp_p
     monkeypatch.setattr(emu_mjx, "make_backend", lambda kind, terrains: backend)
     monkeypatch.setattr(episodes_jax, "run_policies_jax", jax_loop)
     monkeypatch.setattr(harness, "run_episodes", python_harness)
-    results, _ = pipeline._evaluate_held_out(run, cloned)
+    results, _ = evaluate_held_out(run, cloned)
     assert [(k, n) for k, n, _, _ in calls] == [("jax", ["Always Forward", "Default MDP", "tree 1", "tree 3"])]
     _, _, be, compiled = calls[0]
     assert be is backend and isinstance(compiled, episodes_jax.CompiledEpisodes) and compiled.backend is backend

@@ -13,10 +13,12 @@ import tqdm
 
 import emu_mjx
 from cloning.app import runlog
-from cloning.app.pipeline import PipelineConfig, run_pipeline
+from cloning.app.config import PipelineConfig
+from cloning.app.pipeline import run_pipeline
 from cloning.evaluate.harness import EpisodeConfig, run_episodes
 from cloning.learn.dataset import read_dataset
-from emu_mjx.terrain import build_terrain, flat_spec
+from emu_mjx import build_terrain, flat_spec
+from search import SearchConfig
 
 STAMP = re.compile(r"^(\d{4}-\d\d-\d\dT\d\d:\d\d:\d\dZ) (.*)$")
 
@@ -65,8 +67,8 @@ def _logged(text: str) -> list[tuple[datetime.datetime, str]]:
 
 
 def test_run_log_holds_every_line_and_a_second_run_appends(tmp_path, capsys, bars):
-    cfg = PipelineConfig(train_terrains=2, eval_episodes=2, select_episodes=0, step_budget=6, max_expansions=400,
-                         extractors=("planes_deviations",), stuck_variants=(True,), recordings=0)
+    cfg = PipelineConfig(train_terrains=2, eval_episodes=2, select_episodes=0, step_budget=6,
+                         search=SearchConfig(max_expansions=400), extractors=("planes_deviations",), stuck_variants=(True,), recordings=0)
     t0 = _now()
     run_pipeline(cfg, str(tmp_path), progress=True)
     t1 = _now()
@@ -80,7 +82,7 @@ def test_run_log_holds_every_line_and_a_second_run_appends(tmp_path, capsys, bar
         assert any(text.startswith(f"[emu] {stage}") for text in printed), stage
     goal_lines = [text for text in printed if "reached the goal" in text]
     assert len(goal_lines) == 3  # Always Forward, Default MDP, the clone
-    assert all(re.search(r": \d+/2 \(\d+(\.\d)? %\) reached the goal; [a-z ]+ \d+(, [a-z ]+ \d+)* \(\d+\.\d s\)$", t)
+    assert all(re.search(r": \d+/2 \(\d+(\.\d)? %\) reached the goal; [a-z ]+ \d+(, [a-z ]+ \d+)* \(\d+\.\d s( for the 3 controllers together)?\)$", t)
                for t in goal_lines), goal_lines
     assert not [t for t in printed if "{" in t or re.search(r"\d\.\d{3,}", t)]  # no dict reprs, no raw floats
     # the bars: the dataset's over every demonstration step (each is a row), the evaluation's over episodes

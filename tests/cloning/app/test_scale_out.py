@@ -10,16 +10,20 @@ import pytest
 
 from cloning.app import dagger as D
 from cloning.app.cli import main
-from cloning.app.pipeline import PipelineConfig, _evaluate, _prepare
+from cloning.app.config import PipelineConfig
+from cloning.app.evaluation import evaluate_controllers
+from cloning.app.run import prepare_run
 from cloning.evaluate.cloned import ClonedController
+from cloning.learn.dataset import DatasetConfig
 from emu_mjx import build_terrain, make_backend
+from search import SearchConfig
 from search.default_mdp import DefaultMDP
 from search.distributed import Scale
 from search.labels import Labels
 
-CFG = PipelineConfig(train_terrains=1, eval_episodes=3, select_episodes=1, step_budget=5, max_expansions=200,
-                     heuristic_weight=2.0, batch_nodes=4, extractors=("planes_deviations",), stuck_variants=(True,),
-                     sensor_cell=0.02)
+CFG = PipelineConfig(train_terrains=1, eval_episodes=3, select_episodes=1, step_budget=5,
+                     search=SearchConfig(max_expansions=200, heuristic_weight=2.0, batch_nodes=4),
+                     extractors=("planes_deviations",), stuck_variants=(True,), dataset=DatasetConfig(sensor_cell=0.02))
 DC = D.DaggerConfig(iterations=1, terrains=2, beta=(0.0,))
 FIELDS = ("outcome", "steps", "poses", "actions", "plain_actions")
 
@@ -38,8 +42,8 @@ def package(tmp_path_factory):
 
 def _runs(tmp_path_factory):
     """The same run prepared in two folders: in this process, and with 2 worker processes."""
-    here = _prepare(CFG, str(tmp_path_factory.mktemp("here")), progress=False)
-    there = _prepare(CFG, str(tmp_path_factory.mktemp("there")), progress=False, scale=Scale(workers=2))
+    here = prepare_run(CFG, str(tmp_path_factory.mktemp("here")), progress=False)
+    there = prepare_run(CFG, str(tmp_path_factory.mktemp("there")), progress=False, scale=Scale(workers=2))
     return here, there
 
 
@@ -48,8 +52,8 @@ def test_the_evaluation_stage_on_workers_gives_the_same_episodes(tmp_path_factor
     terrains = [build_terrain(s) for s in here.eval_specs]
     backend = make_backend("native", terrains)
     controllers = [DefaultMDP(), ClonedController(package, "tree")]
-    ref = _evaluate(here, "evaluation", controllers, backend, terrains, CFG.eval_seed, False, None)
-    got = _evaluate(there, "evaluation", controllers, backend, terrains, CFG.eval_seed, False, None)
+    ref = evaluate_controllers(here, "evaluation", controllers, backend, terrains, CFG.eval_seed, False, None)
+    got = evaluate_controllers(there, "evaluation", controllers, backend, terrains, CFG.eval_seed, False, None)
     for c in controllers:
         for name in FIELDS:
             a, b = getattr(got[c.name], name), getattr(ref[c.name], name)
@@ -62,8 +66,8 @@ def test_a_dagger_iterations_labels_on_workers_are_the_single_process_labels(tmp
     here, there = _runs(tmp_path_factory)
     specs = D.dagger_specs(CFG.train_terrains, CFG.train_seed, DC)[:2]
     ids = np.arange(CFG.train_terrains, CFG.train_terrains + 2)
-    ref = D.collect_iteration(here, package, specs, ids, 1, DC, D._search_config(here))
-    got = D.collect_iteration(there, package, specs, ids, 1, DC, D._search_config(there))
+    ref = D.collect_iteration(here, package, specs, ids, 1, DC, D.label_search_config(here))
+    got = D.collect_iteration(there, package, specs, ids, 1, DC, D.label_search_config(there))
     assert len(ref.labels) > 0
     for f in dataclasses.fields(Labels):
         a, b = getattr(got.labels, f.name), getattr(ref.labels, f.name)

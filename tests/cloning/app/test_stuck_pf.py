@@ -3,12 +3,13 @@ harness's; the pf override is held against an exported package in test_stuck_rul
 
 import pytest
 
-from cloning.app.pipeline import PipelineConfig
+from cloning.app.config import PipelineConfig
+from cloning.app.dagger import DaggerConfig
 from cloning.app.stuck_pf import (
     StuckSweepConfig,
-    _packages,
-    _settings_grid,
     choose_setting,
+    settings_grid,
+    stuck_packages,
     stuck_pf_markdown,
     validation_terrains,
 )
@@ -40,8 +41,8 @@ def test_choice_most_successes_then_fewer_stuck_then_larger_pf_then_the_smaller_
 
 def test_the_grid_runs_the_rule_off_once_and_keeps_the_packages_memory_unless_given():
     own = {"enabled": True, "pf": 0.3, "radius": 0.05, "heading_tol_deg": 10.0}
-    assert _settings_grid(StuckSweepConfig(pfs=(1.0, 0.3)), own) == [_pf(1.0), _pf(0.3)]
-    grid = _settings_grid(StuckSweepConfig(pfs=(1.0, 0.5, 0.3), radii=(0.05, 0.12), heading_tols=(25,)), own)
+    assert settings_grid(StuckSweepConfig(pfs=(1.0, 0.3)), own) == [_pf(1.0), _pf(0.3)]
+    grid = settings_grid(StuckSweepConfig(pfs=(1.0, 0.5, 0.3), radii=(0.05, 0.12), heading_tols=(25,)), own)
     assert grid[0] == _pf(1.0) and len(grid) == 5
     assert grid[1:] == [_pf(0.5, 0.05, 25.0), _pf(0.5, 0.12, 25.0), _pf(0.3, 0.05, 25.0), _pf(0.3, 0.12, 25.0)]
 
@@ -65,7 +66,7 @@ def test_validation_terrains_are_fresh_training_family_terrains():
 
 
 def test_validation_terrains_skip_the_dagger_and_more_data_terrains(tmp_path):
-    cfg = PipelineConfig(train_terrains=6, dagger_iterations=2, dagger_terrains=5)
+    cfg = PipelineConfig(train_terrains=6, dagger=DaggerConfig(iterations=2, terrains=5))
     with pytest.raises(ValueError, match=r"training and DAgger terrains \(ids 0-15\)"):
         validation_terrains(cfg, StuckSweepConfig(terrains=2, first=15))
     assert validation_terrains(cfg, StuckSweepConfig(terrains=2, first=16), str(tmp_path))
@@ -88,7 +89,7 @@ def test_the_package_template_names_each_trees_folder(tmp_path):
     for name in ("dagger-planes_deviations-2", "dagger-block_patterns-2", "planes_deviations-stuck"):
         (tmp_path / "models" / name / "emu_controller").mkdir(parents=True)
         (tmp_path / "models" / name / "emu_controller" / "model.json").write_text("{}")
-    got = _packages(str(tmp_path), cfg, StuckSweepConfig(package="dagger-{extractor}-2"))
+    got = stuck_packages(str(tmp_path), cfg, StuckSweepConfig(package="dagger-{extractor}-2"))
     assert got == {e: str(tmp_path / "models" / f"dagger-{e}-2") for e in cfg.extractors}
     with pytest.raises(FileNotFoundError, match="block_patterns-stuck"):
-        _packages(str(tmp_path), cfg, StuckSweepConfig())
+        stuck_packages(str(tmp_path), cfg, StuckSweepConfig())

@@ -219,6 +219,6 @@ def test_block_sums_bit_identical_to_reshape_and_sum(f):
     a[:f, :f] = -0.0  # an all -0 block sums to +0
     nx, ny = a.shape
     want = a.reshape(nx // f, f, ny).sum(axis=1).reshape(nx // f, ny // f, f).sum(axis=2)
-    got = F._block_sums(a, f)
+    got = F.block_sums(a, f)
     assert got.dtype == want.dtype and np.array_equal(got, want)
     assert np.array_equal(np.signbit(got), np.signbit(want))

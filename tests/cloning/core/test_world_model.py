@@ -69,7 +69,7 @@ def truth_store(terrain, st, z_chassis):
     xc = float(x0) + (np.arange(n) + 0.5) * WP.world_cell
     yc = float(y0) + (np.arange(n) + 0.5) * WP.world_cell
     X, Y = np.meshgrid(xc, yc, indexing="ij")
-    tr = S._height_at(terrain, X, Y, CELL, ORIGIN, np) - (z_chassis - WP.base_height)
+    tr = S.grid_height_at(terrain, X, Y, CELL, ORIGIN, np) - (z_chassis - WP.base_height)
     a = np.arange(n)
     cnt = st.cnt[(st.lo[0] + a) % n][:, (st.lo[1] + a) % n]
     return h, tr, cnt

@@ -236,7 +236,7 @@ def test_compiled_episodes_are_bounded_and_belong_to_one_backend(setup):
 
     terrains, be = setup
     compiled = CompiledEpisodes(be, max_size=2)  # programs are built here, compiled at their first call
-    key = episodes_jax._Program("forward", None, 1, False, EpisodeConfig(), 0.01, SensorParams(), FeatureParams(), (),
+    key = episodes_jax.EpisodeProgram("forward", None, 1, False, EpisodeConfig(), 0.01, SensorParams(), FeatureParams(), (),
                                 "float32")
     keys = [dataclasses.replace(key, episode=EpisodeConfig(step_budget=n)) for n in (1, 2, 3)]
     first = compiled.program(keys[0])

@@ -15,7 +15,7 @@ import emu_mjx
 from cloning.evaluate.controllers import AlwaysForward, Observation
 from cloning.evaluate.harness import EpisodeConfig, EpisodeResults, check_disjoint, run_episodes
 from cloning.evaluate.stats import wilson_interval
-from emu_mjx.terrain import TerrainSpec, build_terrain, flat_spec, random_sequence_specs
+from emu_mjx import TerrainSpec, build_terrain, flat_spec, random_sequence_specs
 from search.astar import SearchConfig
 from search.default_mdp import DefaultMDP
 from search.oracle import AStarOracle, OracleConfig
@@ -194,7 +194,8 @@ def _fake(name, outcomes):
 
 
 def test_report_writes_its_files(tmp_path, terrains):
-    from cloning.evaluate.report import Recording, write_report
+    from cloning.evaluate.recordings import Recording
+    from cloning.evaluate.report import write_report
 
     results = {"Always Forward": _fake("Always Forward", ["goal", "stuck", "stuck", "flipped"]),
                "Default MDP": _fake("Default MDP", ["goal", "goal", "left_corridor", "budget"]),
@@ -226,7 +227,8 @@ def test_report_is_complete_without_rerun(tmp_path, terrains, monkeypatch):
     import stat
     import sys
 
-    from cloning.evaluate.report import Recording, write_report
+    from cloning.evaluate.recordings import Recording
+    from cloning.evaluate.report import write_report
 
     monkeypatch.setitem(sys.modules, "rerun", None)  # as if it were not installed
     results = {"Always Forward": _fake("Always Forward", ["goal", "stuck"])}
@@ -244,7 +246,7 @@ def test_report_answers_the_papers_question():
     is beaten by, for the best learned controller against each baseline."""
     from scipy.stats import fisher_exact
 
-    from cloning.evaluate.report import answer_lines, significance, summary_rows
+    from cloning.evaluate.tables import answer_lines, significance, summary_rows
 
     def res(name, k, n):
         return _fake(name, ["goal"] * k + ["stuck"] * (n - k))
@@ -272,7 +274,7 @@ def test_report_compares_each_tree_with_and_without_its_stuck_rule():
     from scipy.stats import fisher_exact
 
     from cloning.evaluate.harness import EpisodeResults
-    from cloning.evaluate.report import stuck_rule_markdown, stuck_rule_rows
+    from cloning.evaluate.tables import stuck_rule_markdown, stuck_rule_rows
 
     T = 3
     poses = np.zeros((4, T + 1, 3))

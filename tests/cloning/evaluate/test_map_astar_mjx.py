@@ -90,8 +90,8 @@ def test_a_swapped_cycle_decides_as_a_fresh_backend(monkeypatch):
     same actions and search counters as a planner that builds its backend afresh (and, on
     this case, as the native planner)."""
     traces = []
-    drive_and_settle = sim_mjx._drive_and_settle
-    monkeypatch.setattr(sim_mjx, "_drive_and_settle", lambda *a: traces.append(1) or drive_and_settle(*a))
+    drive_and_settle = sim_mjx.drive_and_settle
+    monkeypatch.setattr(sim_mjx, "drive_and_settle", lambda *a: traces.append(1) or drive_and_settle(*a))
     t = build_terrain(sequence_spec(seed=7))
     world = make_backend("native", [t], nthread=1)
     sense = make_sensor([t], cell=0.01, seed=1)

@@ -49,7 +49,7 @@ def drive(tmp_path_factory):
 
 
 def test_pick_recordings_takes_a_success_and_a_failure_per_controller():
-    from cloning.evaluate.report import pick_recordings
+    from cloning.evaluate.recordings import pick_recordings
 
     results = {"A": _fake("A", ["stuck", "goal", "goal", "left_corridor"]),
                "B": _fake("B", ["stuck", "flipped", "stuck"]),
@@ -68,7 +68,7 @@ def test_resimulation_reproduces_the_harness_episode(drive):
     """The recording's episode simulated again from its actions is the harness's: the
     same rest states (so the same roll and pitch), and the package's decisions on the
     re-made frames are the recorded actions, step for step."""
-    from cloning.evaluate.report import pick_recordings, resimulate
+    from cloning.evaluate.recordings import pick_recordings, resimulate
 
     terrains, k, results, pkg = drive
     recs = pick_recordings(results, terrains, k, 2, episodes=EC, sensor_cell=CELL, packages={"tree": pkg})
@@ -99,7 +99,7 @@ def _entities(path):
 
 def test_recording_holds_attitude_views_and_a_blueprint(drive, tmp_path):
     pytest.importorskip("rerun")
-    from cloning.evaluate.report import pick_recordings, record_episode
+    from cloning.evaluate.recordings import pick_recordings, record_episode
     from emu_mjx.scene import quat_to_matrix
     from emu_mjx.sensors import matrix_to_rpy
 
@@ -131,7 +131,9 @@ def test_recording_holds_attitude_views_and_a_blueprint(drive, tmp_path):
 
 def test_report_has_a_learning_curve_and_says_how_to_open_recordings(tmp_path, drive):
     pytest.importorskip("rerun")
-    from cloning.evaluate.report import pick_recordings, selection_curves, write_report
+    from cloning.evaluate.recordings import pick_recordings
+    from cloning.evaluate.report import write_report
+    from cloning.evaluate.tables import selection_curves
 
     terrains, k, results, pkg = drive
     selection = {"planes_deviations": [{"fraction": 0.5, "examples": 20, "success_rate": 2 / 6},
@@ -168,7 +170,8 @@ def test_success_chart_marks_bars_of_another_n(tmp_path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from cloning.evaluate.report import success_chart, summary_rows
+    from cloning.evaluate.charts import success_chart
+    from cloning.evaluate.tables import summary_rows
 
     rows = summary_rows({"Always Forward": _fake("Always Forward", ["goal", "stuck"] * 4),
                          "A* Oracle": _fake("A* Oracle", ["goal"] * 4),

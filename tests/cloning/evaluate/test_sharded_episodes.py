@@ -17,7 +17,7 @@ from cloning.core.stuck import StuckParams
 from cloning.deploy.export import export_controller
 from cloning.evaluate.cloned import ClonedController, make_sensor
 from cloning.evaluate.harness import EpisodeConfig, EpisodeResults, run_episodes
-from cloning.evaluate.sharded import _noise, run_episodes_sharded
+from cloning.evaluate.sharded import part_sensor_noise, run_episodes_sharded
 from emu_mjx import build_terrain, make_backend, random_sequence_specs
 from search.distributed import Scale
 
@@ -73,7 +73,7 @@ def _assert_equal(r: EpisodeResults, ref: EpisodeResults, sl=slice(None)):
 def test_a_part_draws_the_full_runs_keys_and_noise_only_with_its_offset(terrains, controller, reference):
     backend = make_backend("native", terrains)
     a, b = 2, 5
-    shifted = make_sensor(terrains, cell=CELL, rng=_noise(SEED, a))
+    shifted = make_sensor(terrains, cell=CELL, rng=part_sensor_noise(SEED, a))
     full = make_sensor(terrains, cell=CELL, seed=SEED)
     qpos = np.nan_to_num(reference.qpos[:, 3])
     frames = full(np.arange(N), qpos, 3, np.arange(a, b))[a:b]

@@ -21,8 +21,7 @@ from cloning.evaluate.cloned import ClonedController, load_runtime, make_sensor
 from cloning.evaluate.episodes_jax import CompiledEpisodes, TreePolicy, run_episodes_jax
 from cloning.evaluate.harness import EpisodeConfig, run_episodes
 from cloning.learn.learners import fit_learner
-from emu_mjx import build_terrain, make_backend
-from emu_mjx.terrain import TerrainSpec
+from emu_mjx import TerrainSpec, build_terrain, make_backend
 
 FORWARD = 1
 N_EXAMPLES = 60  # one pure leaf of 60 "forward" demonstrations

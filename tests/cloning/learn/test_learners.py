@@ -5,7 +5,12 @@ import numpy as np
 import pytest
 
 from cloning.core.tree import predict_proba
-from cloning.learn.learners import LEARNERS, fit_learner, sklearn_tree_to_tree
+from cloning.learn.learners import LEARNERS, Model, fit_learner, sklearn_tree_to_tree
+
+# the learners of one `Model` (the paper's): absent classes get exactly 0, one class is
+# certain (the MLP gives them a small probability: tests/cloning/learn/test_neural.py);
+# what every registered learner must do: test_learner_checks.py
+MODEL_LEARNERS = ("j48", "cart", "svm", "knn", "adaboost")
 
 
 def problem(n, seed, nan_frac=0.05):
@@ -23,10 +28,11 @@ def data():
     return problem(600, 0), problem(300, 1, nan_frac=0.0)
 
 
-@pytest.mark.parametrize("kind", LEARNERS)
+@pytest.mark.parametrize("kind", MODEL_LEARNERS)
 def test_learner_learns_and_yields_eight_class_probabilities(kind, data):
     (X, y), (Xt, yt) = data
     m = fit_learner(kind, X, y, seed=0)
+    assert isinstance(m, Model) and kind in LEARNERS
     p = m.predict_proba(Xt)
     assert p.shape == (len(Xt), 8)
     np.testing.assert_allclose(p.sum(axis=1), 1.0, atol=1e-9)
@@ -63,7 +69,7 @@ def test_j48_model_is_its_tree(data):
 def test_one_class_and_bad_input():
     X, _ = problem(50, 5)
     y = np.full(50, 2)
-    for kind in LEARNERS:
+    for kind in MODEL_LEARNERS:
         p = fit_learner(kind, X, y).predict_proba(X[:4])
         assert np.all(p[:, 2] == 1)
     with pytest.raises(ValueError, match="unknown learner"):

@@ -35,13 +35,25 @@ def test_training_is_seeded_and_reproducible(task, fitted):
     assert not np.array_equal(other.weights[0][0], fitted.weights[0][0])
 
 
+def test_fit_learner_mlp_is_fit_mlp(task, fitted):
+    """The registered learner "mlp": fit_learner's options are MLPConfig's fields, its seed the config's."""
+    from cloning.learn.learners import LEARNERS, fit_learner
+
+    options = {k: v for k, v in CFG.to_dict().items() if k != "seed"}
+    assert set(options) == set(LEARNERS["mlp"].defaults) and LEARNERS["mlp"].label == "MLP"
+    m = fit_learner("mlp", *task, seed=CFG.seed, **options)
+    assert isinstance(m, neural.MLPPolicy) and m.config == CFG and m.options == CFG.to_dict()
+    for (W1, b1), (W2, b2) in zip(fitted.weights, m.weights):
+        assert np.array_equal(W1, W2) and np.array_equal(b1, b2)
+
+
 def test_numpy_forward_matches_jax(task, fitted):
     import jax
     import jax.numpy as jnp
 
     X, _ = task
     params = [(jnp.asarray(W), jnp.asarray(b)) for W, b in fitted.weights]
-    ref = np.asarray(jax.nn.softmax(neural._forward(params, jnp.asarray(fitted.inputs(X)), jnp), axis=1))
+    ref = np.asarray(jax.nn.softmax(neural.mlp_logits(params, jnp.asarray(fitted.inputs(X)), jnp), axis=1))
     p = fitted.predict_proba(X)
     np.testing.assert_allclose(p, ref, atol=1e-5)
     np.testing.assert_allclose(p.sum(axis=1), 1.0, atol=1e-12)
@@ -50,7 +62,7 @@ def test_numpy_forward_matches_jax(task, fitted):
 
 def test_unknown_values_are_mean_imputed_with_an_indicator(task, fitted):
     X, _ = task
-    tr, _ = neural._split(len(X), CFG.validation, CFG.seed)
+    tr, _ = neural.validation_split(len(X), CFG.validation, CFG.seed)
     known = X[tr, 0][~np.isnan(X[tr, 0])]
     Z = fitted.inputs(X)
     i = np.flatnonzero(~np.isnan(X[:, 0]))[0]
@@ -62,7 +74,7 @@ def test_unknown_values_are_mean_imputed_with_an_indicator(task, fitted):
 
 def test_keeps_the_weights_of_the_best_held_out_epoch(task, fitted):
     X, y = task
-    _, va = neural._split(len(X), CFG.validation, CFG.seed)
+    _, va = neural.validation_split(len(X), CFG.validation, CFG.seed)
     ce = -np.mean(np.log(fitted.predict_proba(X[va])[np.arange(len(va)), y[va]]))
     assert len(fitted.val_losses) == CFG.epochs
     np.testing.assert_allclose(ce, fitted.val_losses[fitted.best_epoch], rtol=1e-4)

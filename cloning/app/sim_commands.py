@@ -1,13 +1,12 @@
-"""The ``emu`` commands that need only the simulated robot and its world.
+"""The ``emu`` commands that need only the simulated robot and its world: their flags.
 
     emu drive           each atomic action and Always Forward over random stepfield sequences
     emu actions         what each atomic action does on flat ground
     emu terrain show    a PNG of a terrain, its corridor and the robot
 
 Each command is a pair: ``add_<name>_arguments(parser)`` declares its flags on a parser
-the ``emu`` tree (`cloning.app.cli`) made, ``run_<name>(args) -> int`` runs it. The
-tree's help formatter sits here too, in the lowest package, so that every package's
-commands (``python -m search.batch`` as well) show their help the same way.
+the ``emu`` tree (`cloning.app.cli`) made, ``run_<name>(args) -> int`` runs it with the
+functions of the simulation layer (`emu_mjx.driving`, `emu_mjx.picture`).
 """
 
 from __future__ import annotations
@@ -18,23 +17,16 @@ import math
 import os
 import time
 
-import numpy as np
-
+from emu_mjx.driving import action_effects, drive, effects_table, first_actions
 from emu_mjx.files import atomic_write
 from emu_mjx.robot import ACTION_NAMES
-from emu_mjx.sensors import wrap_angle
-from emu_mjx.sim import Outcome
 
 __all__ = [
     "BACKENDS",
-    "HelpFormatter",
-    "action_effects",
     "add_actions_arguments",
     "add_drive_arguments",
     "add_terrain_show_arguments",
     "check_count",
-    "drive",
-    "effects_table",
     "parse_pose",
     "read_spec_file",
     "run_actions",
@@ -42,67 +34,9 @@ __all__ = [
     "run_terrain_show",
 ]
 
-BACKENDS = ("native", "mjx")
+BACKENDS = ("native", "mjx")  # the --backend choices: `emu_mjx.make_backend`'s names
 ALWAYS_FORWARD = ACTION_NAMES.index("forward")
 MAX_SPEC_BYTES = 64 << 20  # a --spec file (a grid spec of MAX_BLOCKS numbers fits)
-
-
-class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Every flag's default in its help, except a default of None: such a flag (an
-    override of a config, a setting that depends on another flag) says in its own help
-    what it falls back to."""
-
-    def _get_help_string(self, action):
-        if action.default is None:
-            return action.help
-        return super()._get_help_string(action)
-
-
-def _keys(n: int, seed: int):
-    import jax
-
-    return jax.random.split(jax.random.PRNGKey(seed), n)
-
-
-def action_effects(backend_name: str = "native", seed: int = 0, runs: int = 8) -> list[dict]:
-    """Mean and spread of each atomic action's effect on flat ground over `runs` stochastic runs.
-
-    Returns one dict per action: name, forward_m and left_m (m, robot frame at the start),
-    turn_deg (deg), each as [mean, standard deviation].
-    """
-    from emu_mjx import make_backend
-    from emu_mjx.terrain import build_terrain, flat_spec
-
-    be = make_backend(backend_name, [build_terrain(flat_spec())])
-    n = 8 * runs
-    k = np.zeros(n, int)
-    start = be.teleport(k, np.tile([1.5, 0.55, 0.0], (n, 1)), _keys(n, seed))
-    end = be.run_actions(k, start.state, np.repeat(np.arange(8), runs), _keys(n, seed + 1))
-    d = end.pose - start.pose
-    c, s = np.cos(start.pose[:, 2]), np.sin(start.pose[:, 2])
-    fwd, left = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
-    dyaw = np.degrees(wrap_angle(d[:, 2]))
-    rows = []
-    for a, name in enumerate(ACTION_NAMES):
-        sl = slice(a * runs, (a + 1) * runs)
-        rows.append({
-            "action": name,
-            "forward_m": [round(float(fwd[sl].mean()), 4), round(float(fwd[sl].std()), 4)],
-            "left_m": [round(float(left[sl].mean()), 4), round(float(left[sl].std()), 4)],
-            "turn_deg": [round(float(dyaw[sl].mean()), 2), round(float(dyaw[sl].std()), 2)],
-        })
-    return rows
-
-
-def effects_table(rows: list[dict]) -> str:
-    """`action_effects` rows as a Markdown table (mean ± standard deviation)."""
-    lines = ["| # | action | forward (m) | left (m) | turn (deg) |", "|---|---|---|---|---|"]
-    for i, r in enumerate(rows):
-        lines.append(
-            f"| {i} | {r['action']} | {r['forward_m'][0]:+.3f} ± {r['forward_m'][1]:.3f} | "
-            f"{r['left_m'][0]:+.3f} ± {r['left_m'][1]:.3f} | {r['turn_deg'][0]:+.1f} ± {r['turn_deg'][1]:.1f} |"
-        )
-    return "\n".join(lines)
 
 
 def _add_backend_and_seed(parser: argparse.ArgumentParser) -> None:
@@ -146,7 +80,7 @@ def add_terrain_show_arguments(parser: argparse.ArgumentParser) -> None:
 def read_spec_file(path: str):
     """The TerrainSpec in the JSON file ``path`` (a --spec flag); ValueError naming the flag,
     the file and what is wrong (unreadable, a folder, not UTF-8 text, not a valid spec)."""
-    from emu_mjx.terrain import TerrainSpec
+    from emu_mjx import TerrainSpec
 
     try:
         with open(path, "rb") as f:
@@ -178,7 +112,7 @@ def parse_pose(text: str) -> tuple[float, float, float]:
 
 
 def _terrain_from_args(args: argparse.Namespace):
-    from emu_mjx.terrain import build_terrain, sequence_spec
+    from emu_mjx import build_terrain, sequence_spec
 
     if args.spec:
         return build_terrain(read_spec_file(args.spec))
@@ -201,29 +135,6 @@ def run_terrain_show(args: argparse.Namespace) -> int:
     return 0
 
 
-def drive(backend, terrain_index: int, start_pose, actions_fn, step_budget: int, seed: int, goal_x: float):
-    """Drive one robot step by step; actions_fn(step, pose) -> action index.
-
-    start_pose: (3,) x m, y m, yaw rad; step_budget: most control cycles (atomic actions).
-    Returns (poses (T+1, 3), trajectory (N, 3) at 0.1 s, actions (T,), final Outcome).
-    """
-    k = np.array([terrain_index])
-    res = backend.teleport(k, np.asarray([start_pose]), _keys(1, seed))
-    poses, traj, acts = [res.pose[0]], [res.pose[0][None]], []
-    outcome = Outcome.GOING
-    for step in range(step_budget):
-        a = int(actions_fn(step, res.pose[0]))
-        res = backend.run_actions(k, res.state, np.array([a]), _keys(1, seed * 1000 + step + 1),
-                                  goal_x=np.array([goal_x]), record_every=10)
-        acts.append(a)
-        poses.append(res.pose[0])
-        traj.append(res.trajectory[0])
-        outcome = Outcome(int(res.outcome[0]))
-        if outcome != Outcome.GOING:
-            break
-    return np.array(poses), np.concatenate(traj), acts, outcome
-
-
 def add_drive_arguments(parser: argparse.ArgumentParser) -> None:
     """`emu drive` flags."""
     parser.add_argument("--out", default="out/drive", metavar="DIR", help="report folder")
@@ -232,19 +143,6 @@ def add_drive_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--step-budget", type=int, default=40, help="control cycles (atomic actions) per drive")
     parser.add_argument("--max-steps", dest="step_budget", type=int, default=argparse.SUPPRESS,
                         help=argparse.SUPPRESS)  # the old spelling of --step-budget
-
-
-def _first_actions(be, terrains, seed: int) -> dict:
-    """Each atomic action once from every terrain's start: its mean forward progress (m) and outcomes."""
-    n = len(terrains)
-    k = np.repeat(np.arange(n), 8)
-    starts = np.array([t.start for t in terrains])
-    first = np.tile(np.arange(8), n)
-    start = be.teleport(k, starts[k], _keys(8 * n, seed))
-    once = be.run_actions(k, start.state, first, _keys(8 * n, seed + 1))
-    return {name: {"mean_forward_m": round(float((once.pose[first == a, 0] - start.pose[first == a, 0]).mean()), 4),
-                   "outcomes": [int(o) for o in once.outcome[first == a]]}
-            for a, name in enumerate(ACTION_NAMES)}
 
 
 def _always_forward(be, terrains, args: argparse.Namespace) -> list[dict]:
@@ -283,8 +181,8 @@ def _drive_report(summary: dict) -> str:
 
 def run_drive(args: argparse.Namespace) -> int:
     """`emu drive`: stepfields -> each atomic action -> Always Forward drives -> pictures + summary."""
-    from emu_mjx import make_backend
-    from emu_mjx.terrain import MAX_SEQUENCES, build_terrain, random_sequence_specs
+    from emu_mjx import build_terrain, make_backend, random_sequence_specs
+    from emu_mjx.terrain_specs import MAX_SEQUENCES
 
     t0 = time.perf_counter()
     check_count(args.terrains, "--terrains", 1, MAX_SEQUENCES)
@@ -297,7 +195,7 @@ def run_drive(args: argparse.Namespace) -> int:
 
     effects = action_effects(args.backend, args.seed)
     print("[emu] flat-ground effect of each atomic action:\n" + effects_table(effects))
-    first = _first_actions(be, terrains, args.seed)
+    first = first_actions(be, terrains, args.seed)
     drives = _always_forward(be, terrains, args)
     summary = {
         "backend": args.backend,
