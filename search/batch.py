@@ -170,8 +170,9 @@ def instruct_shards(batch: Batch, todo: list[int], done: dict[int, dict], sessio
             tid = queue.pop(0)
             mux.add(tid, instruct(local[tid], terrains[local[tid]], instructor_key(batch.params["seed"], tid),
                                   batch.config, terrain_id=tid, seed=batch.params["seed"]))
-        if len(mux):
-            mux.step()
+        if not len(mux) and not mux.finished:  # the watchdog: a round that advances nothing would spin for ever
+            raise RuntimeError(f"instruct: no search active while {len(queue)} terrains wait (pool {batch.pool})")
+        mux.step()
         for tid in sorted(mux.finished):
             g = _bank(batch, done, buffers, session, bar, tid, mux.finished.pop(tid))
             if g is not None:
@@ -246,7 +247,9 @@ def run_batch(out: str, n_terrains: int, seed: int, backend_name: str = "native"
     _check_sizes(n_terrains, seed, shard_size)
     if not (isinstance(first_terrain, int) and first_terrain >= 0):
         raise ValueError(f"first_terrain: expected an integer >= 0, got {first_terrain!r}")
-    pool = int(pool or (256 if backend_name == "mjx" else 4))
+    if pool is not None and (isinstance(pool, bool) or not isinstance(pool, int) or pool < 1):
+        raise ValueError(f"pool: expected an integer >= 1 (searches active at once) or None, got {pool!r}")
+    pool = pool or (256 if backend_name == "mjx" else 4)
     t_start = time.perf_counter()
     params = {"terrains": n_terrains, "seed": seed, "backend": backend_name, "shard_size": shard_size,
               "terrain_kind": terrain_kind, "instructor": config.to_dict(),

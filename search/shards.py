@@ -191,7 +191,7 @@ def _read_lock(path: str) -> dict:
     return holder if isinstance(holder, dict) else {}
 
 
-def _take_lock(path: str, me: dict) -> None:
+def _take_lock(path: str, me: dict, command: str) -> None:
     """Create the lock file exclusively (O_EXCL), taking over a stale one."""
     for _ in range(3):
         try:
@@ -199,7 +199,7 @@ def _take_lock(path: str, me: dict) -> None:
         except FileExistsError:
             holder = _read_lock(path)
             if _holder_alive(holder):
-                raise ValueError(f"out: {os.path.dirname(path)!r} is in use by another emu instruct (pid "
+                raise ValueError(f"out: {os.path.dirname(path)!r} is in use by another {command} (pid "
                                  f"{holder.get('pid')} on {holder.get('host')}); wait for it to end, or delete "
                                  f"{path!r} if no run is active") from None
             _say(f"taking over the lock {path!r} of a run that is gone (pid {holder.get('pid')})")
@@ -213,16 +213,17 @@ def _take_lock(path: str, me: dict) -> None:
 
 
 @contextlib.contextmanager
-def folder_lock(out: str) -> Iterator[None]:
-    """Hold DIR/instruct.lock for the block. Taking it (create, or take over a stale one)
-    is serialised between processes by flock on the folder, so two runs that find the same
-    stale lock cannot both take it."""
-    path = os.path.join(out, LOCK_NAME)
+def folder_lock(out: str, name: str = LOCK_NAME, command: str = "emu instruct") -> Iterator[None]:
+    """Hold DIR/``name`` (instruct.lock; the pipeline's: pipeline.lock) for the block, a
+    second holder getting a ValueError naming ``command`` and the holder's PID. Taking it
+    (create, or take over a stale one) is serialised between processes by flock on the
+    folder, so two runs that find the same stale lock cannot both take it."""
+    path = os.path.join(out, name)
     me = _lock_owner(os.getpid())
     dfd = os.open(out, os.O_RDONLY)
     try:
         fcntl.flock(dfd, fcntl.LOCK_EX)
-        _take_lock(path, me)
+        _take_lock(path, me, command)
     finally:
         os.close(dfd)  # also releases the flock
     try:

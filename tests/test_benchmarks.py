@@ -77,6 +77,7 @@ CASES = [
     case("j48_laplace_leaves", f"{RUN}/dataset.parquet", bare=True, expect=('"trees"',)),
     case("j48_vs_weka", "--repeats", "1", "--datasets", "iris", bare=True, expect=('"iris"',),
          marks=pytest.mark.skipif(NO_WEKA, reason="java and mvn are needed to fetch and run Weka 3.8.7")),
+    case("tree_bounds", "--repeats", "2", expect=('"largest: MAX_NODES x MAX_DEPTH"',)),
     case("replay", "--traces", f"{RUN}/instruct", "--shards", "1", "--workers", "1"),
     # MJX in local worker processes hangs on a 2-core CPU with jaxlib 0.10 (docs/sysid.md, "A CPU hang"): native
     case("scale", "--workers", "1", "--terrains", "1", "--terrain-kind", "small", "--max-expansions", "50"),

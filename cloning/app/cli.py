@@ -493,8 +493,15 @@ def _check_paths(args: argparse.Namespace) -> None:
     out = getattr(args, "out", None)
     if out is not None and os.path.exists(out) and not os.path.isdir(out):
         raise ValueError(f"--out {out!r}: is a file; expected a folder (made if missing)")
-    if args.command == "export" and os.path.exists(args.out) and not args.overwrite:
-        raise ValueError(f"--out {args.out!r}: exists; pass --overwrite to replace it")
+    if args.command == "export" and os.path.lexists(args.out):
+        if not args.overwrite:
+            raise ValueError(f"--out {args.out!r}: exists; pass --overwrite to replace it")
+        from cloning.deploy.export import check_replaceable
+
+        try:
+            check_replaceable(args.out)
+        except FileExistsError as e:
+            raise ValueError(f"--out: {e}") from None
     for flag, folder in (("--human", getattr(args, "human", None)), ("--human-demos", getattr(args, "human_demos", None))):
         if folder is not None and not os.path.isdir(folder):
             raise ValueError(f"{flag} {folder!r}: no such folder (the human console's output folder)")

@@ -15,6 +15,7 @@ import os
 
 from cloning.app.dagger import DaggerConfig
 from cloning.app.stuck_pf import StuckSweepConfig
+from cloning.core.features import extractor
 from cloning.core.stuck import StuckParams
 from cloning.learn.dataset import DatasetConfig
 from emu_mjx.files import read_json
@@ -36,6 +37,7 @@ FLAT_KEYS = {
 # The dataset settings a run holds; the replay's seed and backend are the run's (train_seed, backend)
 DATASET_KEYS = ("sensor_cell", "chunk", "batch")
 _TUPLES = ("select_fractions", "footprint", "extractors", "stuck_variants")
+MAX_SEED = 2**31 - 1  # jax.random.PRNGKey's range without 64-bit integers; numpy's SeedSequence takes it too
 
 
 @dataclasses.dataclass(frozen=True)
@@ -131,8 +133,44 @@ class PipelineConfig:
                 chunk=1, batch=1):
             raise ValueError("PipelineConfig.dataset: a run sets only sensor_cell, chunk and batch (its seed and "
                              "backend are the run's train_seed and backend; sensors and features the paper's)")
+        self._check_sizes()
         if not isinstance(self.laplace, bool):
             raise ValueError(f"PipelineConfig.laplace: expected True or False, got {self.laplace!r}")
+
+    def _check_sizes(self) -> None:
+        """Counts, seeds, fractions and names in range, before any work (a bad setting once
+        failed after the instructor stage, or ran to a report of zeros)."""
+        def integer(name: str, lo: int, hi: int | None = None, none_ok: bool = False) -> None:
+            v = getattr(self, name)
+            if none_ok and v is None:
+                return
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo or (hi is not None and v > hi):
+                want = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+                raise ValueError(f"PipelineConfig.{name}: expected an integer {want}{' or None' if none_ok else ''}, "
+                                 f"got {v!r}")
+
+        for name in ("train_terrains", "eval_episodes", "step_budget"):
+            integer(name, 1)
+        for name in ("select_episodes", "recordings", "oracle_episodes"):
+            integer(name, 0)
+        for name in ("train_seed", "eval_seed", "select_seed"):
+            integer(name, 0, MAX_SEED)
+        integer("instruct_pool", 1, none_ok=True)
+        if not (isinstance(self.select_fractions, tuple) and self.select_fractions and all(
+                isinstance(f, (int, float)) and not isinstance(f, bool) and 0 < f <= 1 for f in self.select_fractions)):
+            raise ValueError(f"PipelineConfig.select_fractions: expected fractions in (0, 1] of the training "
+                             f"examples, got {self.select_fractions!r}")
+        if not (isinstance(self.extractors, tuple) and self.extractors):
+            raise ValueError(f"PipelineConfig.extractors: expected a non-empty tuple of names, got {self.extractors!r}")
+        for name in self.extractors:
+            try:
+                extractor(name)
+            except ValueError as e:
+                raise ValueError(f"PipelineConfig.extractors: {e}") from None
+        if not (isinstance(self.stuck_variants, tuple) and self.stuck_variants
+                and all(isinstance(v, bool) for v in self.stuck_variants)):
+            raise ValueError(f"PipelineConfig.stuck_variants: expected a non-empty tuple of True/False, "
+                             f"got {self.stuck_variants!r}")
 
     def instructor_config(self) -> InstructorConfig:
         """The autonomous instructor's settings (demonstrations and DAgger labels alike)."""

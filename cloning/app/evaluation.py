@@ -102,7 +102,7 @@ def evaluate_controllers(run: Run, tag: str, controllers, backend, terrains, see
     for (c, key, fp, path), r in zip(todo, episodes_of([t[0] for t in todo], backend, terrains, ec, sense,
                                                                  cfg, progress, compiled, run.scale)):
         save_results(path, r)
-        run.stages.mark(key, fp)
+        run.stages.mark(key, fp, path)
         out[c.name] = r
     took = runlog.seconds(time.perf_counter() - t0) + (f" for the {len(todo)} controllers together" if len(todo) > 1 else "")
     ran = {t[0].name for t in todo}

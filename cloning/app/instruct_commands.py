@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from cloning.app.sim_commands import BACKENDS
+from cloning.app.sim_commands import BACKENDS, check_count
 from search.batch import TERRAIN_KINDS, run_batch
 
 __all__ = ["add_instruct_arguments", "run_instruct", "scale_from_args"]
@@ -83,6 +83,8 @@ def run_instruct(args: argparse.Namespace) -> int:
 
     failures: tuple = ()
     try:
+        if args.pool is not None:
+            check_count(args.pool, "--pool")
         cfg = InstructorConfig(search=SearchConfig(batch_nodes=args.batch_nodes, max_expansions=args.max_expansions,
                                                    heuristic_weight=args.heuristic_weight,
                                                    batch_growth=args.batch_growth, max_batch_nodes=args.max_batch_nodes))

@@ -44,7 +44,8 @@ The run folder::
       stuck_pf.json            the Robot Stuck pf sweep and choice (with stuck_pf_choices)
       models/<package>/        exported controller packages (numpy only); rules.txt, every tree as text
       eval/<selection|evaluation>/  finished episodes, one file per controller
-      stages.json              fingerprints of the finished stages
+      stages.json              the finished stages: their inputs' fingerprints, their outputs' sha256
+      pipeline.lock            while a run holds the folder (a second run is refused)
       report/                  the evaluation report: summary.md, results.json, figures, rules,
                                config, rerun recordings
 
@@ -55,18 +56,20 @@ Resumable: killed and started again with the same configuration on the same fold
 run keeps what it finished. The instructor's shards are kept by `search.batch`; the
 dataset and every controller's episodes (size selection and evaluation) are recorded in
 ``out_dir/stages.json`` with a fingerprint of everything they depend on (configuration,
-input files' contents, the controller package's model file) and are reused only when it
-matches (`cloning.app.run.Stages.reuse`). Training and export are redone (deterministic, and cheap next
+input files' contents, the controller package's model file) and the sha256 of the file
+they wrote, and are reused only while both match (`cloning.app.run.Stages.reuse`): an
+edited or truncated output is redone, with one line on stderr naming it. Training and export are redone (deterministic, and cheap next
 to episodes). Training and evaluation terrains come from different seeds and
 `check_disjoint` refuses any overlap; the size-selection terrains come from a third seed.
 """
 
 from __future__ import annotations
 
+import os
 import time
 
 from cloning.app.config import PipelineConfig
-from cloning.app.run import prepare_run
+from cloning.app.run import PIPELINE_LOCK, prepare_run
 from cloning.app.stages import (
     TRAINING_SETS,
     choose_stuck_pf,
@@ -75,6 +78,7 @@ from cloning.app.stages import (
     train_and_export,
     write_run_report,
 )
+from search.shards import folder_lock
 
 __all__ = ["PipelineConfig", "run_pipeline"]
 
@@ -85,11 +89,13 @@ def run_pipeline(cfg: PipelineConfig, out_dir: str, progress: bool = True, scale
     native harness path and the DAgger labels on Ray or local workers, with the same results
     (None: all in this process)."""
     t_start = time.perf_counter()
-    run = prepare_run(cfg, out_dir, progress, scale)
-    training = [t for instructor in TRAINING_SETS for t in [instructor(run)] if t is not None]
-    clones, fits = train_and_export(run, training)
-    dagger_clones, curves = dagger_stage(run, training, fits, clones)
-    clones, dagger_clones, stuck_pf = choose_stuck_pf(run, clones, dagger_clones, curves)
-    results, terrains = evaluate_held_out(run, [c.controller for c in clones + dagger_clones])
-    return write_run_report(run, training, clones + dagger_clones, results, terrains, t_start, curves, stuck_pf)
+    os.makedirs(out_dir, exist_ok=True)
+    with folder_lock(out_dir, PIPELINE_LOCK, "emu pipeline"):  # a second run on the folder is refused
+        run = prepare_run(cfg, out_dir, progress, scale)
+        training = [t for instructor in TRAINING_SETS for t in [instructor(run)] if t is not None]
+        clones, fits = train_and_export(run, training)
+        dagger_clones, curves = dagger_stage(run, training, fits, clones)
+        clones, dagger_clones, stuck_pf = choose_stuck_pf(run, clones, dagger_clones, curves)
+        results, terrains = evaluate_held_out(run, [c.controller for c in clones + dagger_clones])
+        return write_run_report(run, training, clones + dagger_clones, results, terrains, t_start, curves, stuck_pf)
 

@@ -3,7 +3,8 @@
 `prepare_run(config, out_dir)` makes the folder (config.json, run.log, models/), draws the
 three disjoint terrain sets and returns the `Run` every stage takes. `Stages` records the
 finished stages in ``out_dir/stages.json`` with a fingerprint of everything each depends
-on (`fingerprint`, `file_sha`): a stage is reused only while its fingerprint matches.
+on (`fingerprint`) and the sha256 of what it wrote (`file_sha`): a stage is reused only
+while both match.
 `save_results` / `load_results` keep one controller's episodes (`EpisodeResults`) as .npz.
 """
 
@@ -22,7 +23,8 @@ from emu_mjx.files import atomic_target, atomic_write_json
 if TYPE_CHECKING:
     from cloning.app.config import PipelineConfig
 
-__all__ = ["Run", "Stages", "file_sha", "fingerprint", "load_results", "prepare_run", "run_header", "save_results"]
+__all__ = ["PIPELINE_LOCK", "Run", "Stages", "file_sha", "fingerprint", "load_results", "prepare_run", "read_stages",
+           "run_header", "save_results"]
 
 
 def fingerprint(obj) -> str:
@@ -42,34 +44,79 @@ def file_sha(path: str) -> str:
     return h.hexdigest()
 
 
+PIPELINE_LOCK = "pipeline.lock"  # held by `run_pipeline` for the whole run (`search.shards.folder_lock`)
+
+
+def read_stages(path: str) -> dict:
+    """stages.json's record ({} when absent): stage key -> {"inputs": fingerprint,
+    "outputs": {file relative to the run folder: sha256}}. A file that is not a JSON object
+    of such entries is set aside (one line on stderr saying why) and every stage is redone;
+    an entry of an older run (the fingerprint alone, no outputs) is kept as it is and its
+    stage redone when it is asked for (`Stages.finished`)."""
+    if not os.path.exists(path):
+        return {}
+    try:
+        with open(path) as f:
+            done = json.load(f)
+        if not isinstance(done, dict):
+            raise ValueError(f"expected a JSON object, got {type(done).__name__}")
+    except (OSError, ValueError) as e:
+        _say(f"{path}: unreadable ({str(e)[:120]}); every stage is redone")
+        return {}
+    return done
+
+
+def _say(line: str) -> None:
+    import sys
+
+    print(f"[emu] {line}", file=sys.stderr, flush=True)
+
+
 class Stages:
     """Finished stages of one run folder: ``stages.json`` maps a stage key to the
-    fingerprint of its inputs; a stage is reused only while its fingerprint matches."""
+    fingerprint of its inputs and the sha256 of each file it wrote (`read_stages`); a
+    stage is reused only while both match, so an edited, truncated or swapped output is
+    redone (one line on stderr naming the file), never read back."""
 
     def __init__(self, out_dir: str):
-        self.path = os.path.join(out_dir, "stages.json")
-        self.done = {}
-        if os.path.exists(self.path):
-            with open(self.path) as f:
-                self.done = json.load(f)
+        self.out_dir = os.path.abspath(out_dir)
+        self.path = os.path.join(self.out_dir, "stages.json")
+        self.done = read_stages(self.path)
+
+    def _name(self, path: str) -> str:
+        return os.path.relpath(os.path.abspath(path), self.out_dir)
 
     def finished(self, key: str, fp: str, *files: str) -> bool:
-        return self.done.get(key) == fp and all(os.path.exists(f) for f in files)
+        """Whether stage ``key`` ran from inputs of fingerprint ``fp`` and each of ``files``
+        still holds the bytes it wrote."""
+        entry = self.done.get(key)
+        if not (isinstance(entry, dict) and entry.get("inputs") == fp and isinstance(entry.get("outputs"), dict)):
+            return False
+        for f in files:
+            want = entry["outputs"].get(self._name(f))
+            if not os.path.isfile(f) or want is None:
+                return False
+            if file_sha(f) != want:
+                _say(f"{self._name(f)} changed since stage {key!r} wrote it (its sha256 differs); redoing the stage")
+                return False
+        return True
 
-    def mark(self, key: str, fp: str) -> None:
-        self.done[key] = fp
+    def mark(self, key: str, fp: str, *files: str) -> None:
+        """Record stage ``key`` finished from inputs ``fp``, with the sha256 of its ``files``."""
+        self.done[key] = {"inputs": fp, "outputs": {self._name(f): file_sha(f) for f in files}}
         atomic_write_json(self.path, self.done)
 
     def reuse(self, key: str, inputs: dict, path: str, compute: Callable, save: Callable, load: Callable):
         """Stage `key`'s result: ``load(path)`` when it was finished before from the same
-        `inputs` (a JSON-able description, fingerprinted), else ``compute()``, written with
-        ``save(path, result)`` and marked finished. Returns (result, reused)."""
+        `inputs` (a JSON-able description, fingerprinted) and ``path`` is the file it wrote,
+        else ``compute()``, written with ``save(path, result)`` and marked finished.
+        Returns (result, reused)."""
         fp = fingerprint(inputs)
         if self.finished(key, fp, path):
             return load(path), True
         result = compute()
         save(path, result)
-        self.mark(key, fp)
+        self.mark(key, fp, path)
         return result, False
 
 
@@ -81,12 +128,19 @@ def save_results(path: str, r) -> None:
 
 
 def load_results(path: str):
+    """One controller's `EpisodeResults` from ``save_results``' .npz; ValueError naming the
+    file if it does not read as one."""
+    import zipfile
+
     from cloning.evaluate.harness import EpisodeResults
 
-    z = np.load(path)
-    plain = z["plain_actions"] if "plain_actions" in z.files else None
-    return EpisodeResults(str(z["controller"]), z["outcome"].astype(object), z["steps"], z["poses"], z["actions"],
-                          plain)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            plain = z["plain_actions"] if "plain_actions" in z.files else None
+            return EpisodeResults(str(z["controller"]), z["outcome"].astype(object), z["steps"], z["poses"],
+                                  z["actions"], plain)
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
+        raise ValueError(f"{path}: not an episode results file ({type(e).__name__}: {str(e)[:120]})") from None
 
 
 

@@ -53,6 +53,13 @@ _MISSING_MODES = ("fractional", "one_side")
 # A leaf with less training weight than this has no class distribution (the evaluator
 # gives it probabilities 0); :func:`check_tree` refuses such leaves in a model file.
 MIN_LEAF_WEIGHT = 1e-6
+# Bounds of a tree read from a file (`check_tree`): a decision costs about n_nodes x
+# log2(max_depth) operations (`weights_from_arrays`), so a valid but huge tree (a 50,000-
+# split chain once took 26 s per decision) is refused at load. J48 trees here have up to
+# ~700 nodes (the paper-size DAgger tree: 345 leaves), well inside; the largest accepted
+# tree decides in about a millisecond on one CPU core (benchmarks/tree_bounds.py).
+MAX_NODES = 16383
+MAX_DEPTH = 128
 _INT32 = (-(2**31), 2**31 - 1)
 
 
@@ -253,8 +260,15 @@ def node_weights(tree: Tree, X, xp=np, missing: str = "fractional"):
 def weights_from_arrays(arrays: TreeArrays, X, depth: int, xp=np):
     """:func:`node_weights` from a tree's :class:`TreeArrays` (P nodes): (n, P).
 
-    ``depth``: static number of propagation steps, at least the tree's ``max_depth``
-    (more change nothing: the root's weight is 1, so every weight stays as it is).
+    ``depth``: static, at least the tree's ``max_depth`` (more change nothing: the root's
+    weight is 1 and it is its own parent, so every weight stays as it is).
+
+    A node's weight is the product of the shares along its path from the root, found by
+    pointer jumping: after step k each node holds the product over its 2^k nearest
+    ancestors' shares and points at its 2^k-th ancestor, so ceil(log2(depth + 1)) steps
+    of P gathers do what ``depth`` steps of walking one level up would (a 128-deep tree:
+    8 steps, not 128). How a node's product is grouped depends only on its own depth, so
+    padding a tree (`tree_arrays`) or passing a larger ``depth`` changes no bit.
     """
     x = X[:, xp.asarray(arrays.split_feature)]  # (n, P): the parent's split feature
     thr = xp.asarray(arrays.split_threshold, dtype=X.dtype)
@@ -262,10 +276,11 @@ def weights_from_arrays(arrays: TreeArrays, X, depth: int, xp=np):
     f_left = xp.where(xp.isnan(x), xp.asarray(arrays.missing_left, dtype=X.dtype), go_left)
     f = xp.where(xp.asarray(arrays.is_left), f_left, 1.0 - f_left)
     f = xp.where(xp.asarray(arrays.is_root), xp.ones_like(f), f)
-    parent = xp.asarray(arrays.parent)
+    ancestor = xp.asarray(arrays.parent)
     w = f
-    for _ in range(int(depth)):  # static: fixed number of iterations
-        w = w[:, parent] * f
+    for _ in range(max(int(depth), 1).bit_length()):  # static: ceil(log2(depth + 1)) steps
+        w = w * w[:, ancestor]
+        ancestor = ancestor[ancestor]
     return w
 
 
@@ -363,11 +378,13 @@ def to_text(tree: Tree, feature_names=None, units=None, class_names=None) -> str
 
 
 def decision_path_rules(tree: Tree, x, feature_names=None, units=None, class_names=None,
-                        missing: str = "fractional") -> list[dict[str, Any]]:
+                        missing: str = "fractional", max_paths: int | None = None) -> list[dict[str, Any]]:
     """The rules that fired for one decision ``x`` (shape (n_features,)).
 
     Returns one entry per reached leaf (more than one only when an unknown value sent
-    the instance down several branches), heaviest first:
+    the instance down several branches), heaviest first, at most ``max_paths`` of them
+    (None: all; an unknown value early in a big tree reaches thousands of leaves, whose
+    text would cost a control cycle many times over):
     ``{"leaf": int, "weight": float, "conditions": [str, ...], "class": str,
     "class_weights": [float, ...]}``. An unknown value is shown as ``name (unit) = ?``
     followed by the branch taken.
@@ -377,8 +394,11 @@ def decision_path_rules(tree: Tree, x, feature_names=None, units=None, class_nam
     if x.shape != (tree.n_features,):
         raise ValueError(f"x: expected shape ({tree.n_features},), got {x.shape}")
     w = node_weights(tree, x[None, :], xp=np, missing=missing)[0]
+    reached = np.flatnonzero(tree.is_leaf & (w > 0))
+    if max_paths is not None and len(reached) > max_paths:  # the heaviest, ties by leaf index
+        reached = np.sort(reached[np.argsort(-w[reached], kind="stable")[:max_paths]])
     out = []
-    for leaf in np.flatnonzero(tree.is_leaf & (w > 0)):
+    for leaf in reached:
         conds = []
         node = int(leaf)
         while node != 0:
@@ -523,6 +543,9 @@ def check_tree(tree: Tree, n_features: int | None = None, n_classes: int | None 
       ``MIN_LEAF_WEIGHT``, so its P(a|s) = value / value.sum() is a distribution (sums to 1).
     """
     n, nf = tree.n_nodes, tree.n_features
+    if n > MAX_NODES:
+        raise ValueError(f"Tree: {n} nodes, more than the {MAX_NODES} a controller's tree may have (MAX_NODES: a "
+                         "decision's cost grows with nodes x depth)")
     if n_features is not None and nf != n_features:
         raise ValueError(f"Tree.n_features: expected {n_features}, got {nf}")
     if n_classes is not None and tree.n_classes != n_classes:
@@ -560,6 +583,9 @@ def check_tree(tree: Tree, n_features: int | None = None, n_classes: int | None 
         tot = val.sum(axis=1)
     _refuse_first(leaf & ~(np.isfinite(tot) & (tot > MIN_LEAF_WEIGHT)), lambda i: f"Tree.value[{i}]: a leaf needs "
                   f"a finite total class weight > {MIN_LEAF_WEIGHT} (its P(a|s)), got {tot[i]}")
+    if tree.max_depth > MAX_DEPTH:  # after the structure checks: depth is defined on a valid tree
+        raise ValueError(f"Tree: depth {tree.max_depth}, more than the {MAX_DEPTH} a controller's tree may have "
+                         "(MAX_DEPTH)")
     return tree
 
 

@@ -70,8 +70,8 @@ from cloning.learn.learners import Model, exportable_learners
 from emu_mjx.files import atomic_write, atomic_write_json
 
 __all__ = ["export_controller", "build_model_payload", "write_model_file", "COPIED_MODULES", "PACKAGE_NAME",
-           "PACKAGE_VERSION", "SCHEMA", "SCHEMA_VERSION", "check_name", "check_version", "emu_version", "git_commit",
-           "wheel_path"]
+           "PACKAGE_VERSION", "SCHEMA", "SCHEMA_VERSION", "EXPORTED_ENTRIES", "check_name", "check_replaceable",
+           "check_version", "emu_version", "git_commit", "shipped_code_sha", "verify_package_code", "wheel_path"]
 
 SCHEMA = "emu-controller-model"
 SCHEMA_VERSION = 2  # 2: payload["leaf_estimate"] (J48's Laplace option); the runtime also reads 1
@@ -364,9 +364,50 @@ def _write_code(pkg: str) -> dict:
     return sources
 
 
-def _code_sha(sources: dict) -> str:
+def shipped_code_sha(sources: dict) -> str:
     """sha256 over the shipped modules' names and sha256s (sorted)."""
     return hashlib.sha256("".join(f"{m}\0{v['sha256']}\n" for m, v in sorted(sources.items())).encode()).hexdigest()
+
+
+def verify_package_code(package_dir: str) -> bool:
+    """Check the .py files of the exported package in ``package_dir`` against its
+    export.json (each module's sha256 and ``code_sha256``) before anything runs them.
+
+    Returns True when they are the code the export shipped, False when the folder has no
+    export.json to check against (a package assembled by hand: the caller says it runs
+    unverified code). Raises ValueError naming the first file that differs, is missing or
+    was added, or an export.json that does not read."""
+    pkg = os.path.join(package_dir, PACKAGE_NAME)
+    path = os.path.join(package_dir, "export.json")
+    if not os.path.isfile(path):
+        return False
+    try:
+        with open(path) as f:
+            info = json.load(f)
+        modules, version, want = info["modules"], info["version"], info["code_sha256"]
+        if not (isinstance(modules, dict) and all(isinstance(v, dict) and "sha256" in v for v in modules.values())):
+            raise ValueError("modules: expected an object of {sha256} per module")
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{path}: not an export record ({type(e).__name__}: {str(e)[:120]})") from None
+    present = {fn[:-3] for fn in os.listdir(pkg) if fn.endswith(".py")}
+    for extra in sorted(present - set(modules)):
+        raise ValueError(f"{os.path.join(pkg, extra + '.py')}: a module the export did not ship")
+    shipped = {}
+    for mod in sorted(modules):
+        file = os.path.join(pkg, f"{mod}.py")
+        if not os.path.isfile(file):
+            raise ValueError(f"{file}: missing (export.json lists it)")
+        with open(file) as f:
+            src = f.read()
+        if mod == "__init__":  # recorded as its template, before its version was filled in
+            src = src.replace(f'__version__ = "{version}"', '__version__ = "@VERSION@"', 1)
+        shipped[mod] = {"sha256": hashlib.sha256(src.encode()).hexdigest()}
+        if shipped[mod]["sha256"] != modules[mod]["sha256"]:
+            raise ValueError(f"{file}: differs from the code this package was exported with (its sha256); "
+                             "export it again")
+    if shipped_code_sha(shipped) != want:
+        raise ValueError(f"{path}: code_sha256 does not match the modules it lists")
+    return True
 
 
 def _write_identity(tmp: str, info: dict) -> None:
@@ -401,9 +442,11 @@ def export_controller(model: Model | Tree, out_dir: str, *, extractor: str = "pl
     if version is not None:
         check_version(version)
     out_dir = os.path.abspath(os.fspath(out_dir))
-    if os.path.exists(out_dir) and not overwrite:
+    if os.path.lexists(out_dir) and not overwrite:
         raise FileExistsError(f"export: {out_dir!r} exists (pass overwrite=True, or --overwrite to emu export, "
                               "to replace it)")
+    if os.path.lexists(out_dir):
+        check_replaceable(out_dir)
     provenance = dict(provenance or {})
     if dataset is not None:
         with open(dataset, "rb") as f:
@@ -423,7 +466,7 @@ def export_controller(model: Model | Tree, out_dir: str, *, extractor: str = "pl
         sources = _write_code(pkg)
         with open(os.path.join(pkg, "model.json"), "rb") as f:
             model_sha = hashlib.file_digest(f, "sha256").hexdigest()
-        code_sha = _code_sha(sources)
+        code_sha = shipped_code_sha(sources)
         version = version or f"{PACKAGE_VERSION}+m{model_sha[:12]}.c{code_sha[:8]}"
         info = {"package": PACKAGE_NAME, "name": name, "version": version,
                 "wheel": os.path.join("dist", f"{_dist_info_stem(name, version)}-py3-none-any.whl"),
@@ -441,6 +484,35 @@ def export_controller(model: Model | Tree, out_dir: str, *, extractor: str = "pl
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out_dir
+
+
+# What an export writes at the top of its folder: an existing folder is replaced only when
+# it holds these names and nothing else, and its export.json names this tool's package
+EXPORTED_ENTRIES = frozenset({PACKAGE_NAME, "dist", "export.json", "pyproject.toml", "README.md"})
+
+
+def check_replaceable(out_dir: str) -> None:
+    """Refuse (FileExistsError, one line) to replace ``out_dir`` unless it is a package folder
+    this exporter wrote: a real directory (no symlink) whose entries are among
+    :data:`EXPORTED_ENTRIES` and whose export.json records ``"package": "emu_controller"``
+    with a model sha256. Anything else (a user's folder, a half-finished copy with files of
+    its own) is left untouched."""
+    def refuse(why: str):
+        raise FileExistsError(f"export: refusing to replace {out_dir!r}: {why}; only a folder emu export wrote "
+                              "is replaced (choose another --out, or remove it yourself)")
+
+    if os.path.islink(out_dir) or not os.path.isdir(out_dir):
+        refuse("it is not a directory" if not os.path.islink(out_dir) else "it is a symbolic link")
+    foreign = sorted(set(os.listdir(out_dir)) - EXPORTED_ENTRIES)
+    if foreign:
+        refuse(f"it holds {', '.join(foreign[:5])}{' ...' if len(foreign) > 5 else ''}, which no export writes")
+    try:
+        with open(os.path.join(out_dir, "export.json")) as f:
+            info = json.load(f)
+    except (OSError, ValueError):
+        refuse("it has no readable export.json")
+    if not (isinstance(info, dict) and info.get("package") == PACKAGE_NAME and "model_file_sha256" in info):
+        refuse("its export.json is not one emu export wrote")
 
 
 def wheel_path(out_dir: str) -> str:

@@ -23,7 +23,7 @@ import sys
 import numpy as np
 
 from cloning.core.stuck import override_settings
-from cloning.deploy.export import import_package
+from cloning.deploy.export import import_package, verify_package_code
 from emu_mjx.sensors import SENSOR_CELL
 
 __all__ = ["ClonedController", "ClonedState", "make_sensor", "load_runtime"]
@@ -33,7 +33,9 @@ def load_runtime(package_dir: str):
     """The `emu_controller.runtime` module of the exported package in `package_dir`, run
     from that folder's own files.
 
-    The package is imported under a name of its own, ``emu_controller_<digest>``, the
+    Its .py files are first checked against its export.json (`cloning.deploy.export.
+    verify_package_code`): code that is not what the export shipped is refused before it
+    runs. The package is imported under a name of its own, ``emu_controller_<digest>``, the
     digest of the folder's path and of its Python files: two packages in one process each
     run their own code (and `Controller.load()` finds each its own model file), and a
     folder loaded again unchanged gives the module imported before.
@@ -42,6 +44,9 @@ def load_runtime(package_dir: str):
     pkg = os.path.join(package_dir, "emu_controller")
     if not os.path.isfile(os.path.join(pkg, "model.json")):
         raise FileNotFoundError(f"package_dir: no emu_controller/model.json under {package_dir!r}")
+    if not verify_package_code(package_dir):  # ValueError naming a file that is not the exported code
+        print(f"[emu] {package_dir}: no export.json to check its code against; running it unverified",
+              file=sys.stderr, flush=True)
     digest = hashlib.sha256(package_dir.encode())
     for fn in sorted(f for f in os.listdir(pkg) if f.endswith(".py")):
         with open(os.path.join(pkg, fn), "rb") as f:

@@ -241,3 +241,12 @@ def test_a_run_from_a_later_terrain_writes_the_traces_a_run_from_0_writes(tmp_pa
     params = json.loads((tmp_path / "later" / "manifest.json").read_text())["params"]
     assert params["first_terrain"] == 2
     assert "first_terrain" not in json.loads((tmp_path / "whole" / "manifest.json").read_text())["params"]
+
+
+def test_a_pool_below_one_is_refused_before_any_work(tmp_path):
+    """`--pool -1` once spun at full CPU with "0 searching" until killed (issue 40): refused
+    in one line, no folder made."""
+    for pool in (-1, 0, 2.5, True):
+        with pytest.raises(ValueError, match="pool: expected an integer >= 1"):
+            run_batch(str(tmp_path / "x"), 2, SEED, "native", pool=pool, terrain_kind="small", progress=False)
+    assert not (tmp_path / "x").exists()

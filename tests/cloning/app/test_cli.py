@@ -239,7 +239,8 @@ def _bad_inputs(tmp: str) -> list[tuple[list[str], str]]:
     j = lambda *p: os.path.join(tmp, *p)
     os.makedirs(j("folder"), exist_ok=True)
     os.makedirs(j("pkg"), exist_ok=True)
-    files = {"a_file": "x\n", "deep.json": "[" * 100_000 + "]" * 100_000,
+    os.makedirs(j("victim", "sub"), exist_ok=True)  # a user's folder: --overwrite must not delete it
+    files = {"a_file": "x\n", os.path.join("victim", "thesis.txt"): "draft\n", "deep.json": "[" * 100_000 + "]" * 100_000,
              "fields.json": '{"kind": "sequence", "fields": [' * 300 + '{"kind": "flat"}' + "]}" * 300,
              "levels.json": '{"kind": "stepfield", "levels": 1e30}',
              "levels_int.json": '{"kind": "stepfield", "levels": 1' + "0" * 30 + "}",
@@ -264,6 +265,8 @@ def _bad_inputs(tmp: str) -> list[tuple[list[str], str]]:
         (["drive", "--out", j("a_file")], "--out"),
         (["pipeline", "--out", j("a_file")], "--out"),
         (["instruct", "--terrains", "1", "--seed", "1", "--out", j("a_file")], "--out"),
+        (["instruct", "--terrains", "1", "--seed", "1", "--out", j("inst"), "--pool", "-1"], "--pool"),
+        (["export", "--dataset", j("d.parquet"), "--out", j("victim"), "--overwrite"], "thesis.txt"),
         (["export", "--dataset", j("d.parquet"), "--out", j("pkg")], "--overwrite"),
         (["export", "--dataset", j("missing.parquet"), "--out", j("new_pkg")], "missing.parquet"),
         (["export", "--dataset", j("d.parquet"), "--out", j("new_pkg"), "--stuck-pf", "1.5"], "pf"),
@@ -299,6 +302,8 @@ def test_bad_input_is_one_line_naming_the_flag_or_file_with_status_2(tmp_path):
             wrong.append((" ".join(args[:4]), r.returncode, r.stderr[-400:]))
     assert not wrong, wrong
     assert not os.path.exists(tmp_path / "p") and not os.path.exists(tmp_path / "drive")  # refused before any work
+    assert not os.path.exists(tmp_path / "inst")
+    assert (tmp_path / "victim" / "thesis.txt").read_text() == "draft\n" and (tmp_path / "victim" / "sub").is_dir()
 
 
 def test_config_files_of_older_runs_read_as_the_same_settings(tmp_path):
@@ -317,6 +322,9 @@ def test_config_files_of_older_runs_read_as_the_same_settings(tmp_path):
         (tmp_path / f"{name}.json").write_text(json.dumps({"pipeline": old[name]}))
         assert read_pipeline_config(str(tmp_path / f"{name}.json")) == cfg, name
         assert PipelineConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg, name
+    for pool in (-1, 0, 2.5, True):  # {"instruct_pool": -1} once made the instructor spin for ever (issue 40)
+        with pytest.raises(ValueError, match="PipelineConfig.instruct_pool"):
+            PipelineConfig.from_dict({"instruct_pool": pool})
     # a flat setting lands in its part, and refusals name the part's own field
     assert PipelineConfig.from_dict({"batch_nodes": 3, "stuck_pf": 0.5}).search.batch_nodes == 3
     with pytest.raises(ValueError, match="StuckParams.pf"):

@@ -192,3 +192,54 @@ def test_held_out_evaluation_on_mjx_runs_every_controller_in_one_jax_batch(tmp_p
     _, _, be, compiled = calls[0]
     assert be is backend and isinstance(compiled, episodes_jax.CompiledEpisodes) and compiled.backend is backend
     assert sorted(results) == ["Always Forward", "Default MDP", "tree 1", "tree 3"]
+
+
+def test_edited_or_broken_outputs_are_redone_never_reused_and_a_second_run_is_refused(tmp_path, capsys):
+    """Issue 40: a stage's record holds its outputs' sha256, so a dataset rewritten with
+    every action 0, a truncated episodes file and a stages.json that is not a record are
+    each redone (one line on stderr naming the file), to the numbers of the first run;
+    while a run holds the folder, a second one is refused naming the first one's PID."""
+    import glob
+    import os
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    import pytest
+
+    from search.shards import folder_lock
+
+    cfg = PipelineConfig(train_terrains=2, eval_episodes=2, select_episodes=0, step_budget=5,
+                         search=SearchConfig(max_expansions=400), extractors=("planes_deviations",),
+                         stuck_variants=(True,), recordings=0)
+    run_pipeline(cfg, str(tmp_path), progress=False)
+    first = json.loads((tmp_path / "report" / "results.json").read_text())
+    dataset = tmp_path / "dataset.parquet"
+    labels = read_dataset(str(dataset)).column("action").to_pylist()
+    assert len(set(labels)) > 1
+    t = pq.read_table(dataset)
+    zeros = t.set_column(t.schema.get_field_index("action"), t.schema.field("action"),
+                         pa.array([0] * t.num_rows, t.schema.field("action").type))
+    pq.write_table(zeros.replace_schema_metadata(t.schema.metadata), dataset)
+    episodes = sorted(glob.glob(str(tmp_path / "eval" / "*" / "*.npz")))
+    with open(episodes[0], "r+b") as f:
+        f.truncate(os.path.getsize(episodes[0]) // 2)
+    capsys.readouterr()
+    run_pipeline(cfg, str(tmp_path), progress=False)
+    out, err = capsys.readouterr()
+    assert "dataset.parquet changed since stage 'dataset' wrote it" in err, err
+    assert f"{os.path.relpath(episodes[0], tmp_path)} changed since stage" in err, err
+    assert read_dataset(str(dataset)).column("action").to_pylist() == labels
+    assert "(finished before)" in out  # the untouched controllers' episodes are still reused
+    assert json.loads((tmp_path / "report" / "results.json").read_text()) == first
+
+    (tmp_path / "stages.json").write_text("[]")
+    run_pipeline(cfg, str(tmp_path), progress=False)
+    out, err = capsys.readouterr()
+    assert "stages.json: unreadable (expected a JSON object, got list); every stage is redone" in err, err
+    assert "(finished before)" not in out
+    assert json.loads((tmp_path / "report" / "results.json").read_text()) == first
+
+    with folder_lock(str(tmp_path), "pipeline.lock", "emu pipeline"):
+        with pytest.raises(ValueError, match=rf"in use by another emu pipeline \(pid {os.getpid()}"):
+            run_pipeline(cfg, str(tmp_path), progress=False)
+    assert not (tmp_path / "pipeline.lock").exists()

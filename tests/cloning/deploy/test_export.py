@@ -326,3 +326,31 @@ def test_export_refusals(models, tmp_path):
         export_controller(models["j48"], str(tmp_path / "j"))
     assert not [p for p in os.listdir(tmp_path) if p.startswith(".export-")]  # nothing half-written
     shutil.rmtree(tmp_path / "j")
+
+
+def test_overwrite_replaces_only_a_folder_this_exporter_wrote(models, tmp_path):
+    """--overwrite once deleted whatever --out named (issue 40): now an exported package is
+    replaced, and a user's folder, a package folder holding files of its own, a folder
+    whose export.json is not this tool's and a symlink are refused, untouched."""
+    model = models["j48"]
+    pkg = export_controller(model, str(tmp_path / "pkg"))
+    again = export_controller(model, pkg, overwrite=True)  # a package it wrote: replaced
+    assert again == pkg and json.loads((tmp_path / "pkg" / "export.json").read_text())["package"] == "emu_controller"
+
+    victim = tmp_path / "victim"
+    (victim / "sub").mkdir(parents=True)
+    (victim / "thesis.txt").write_text("draft")
+    (tmp_path / "pkg" / "notes.txt").write_text("mine")  # a file of the user's inside a package folder
+    forged = tmp_path / "forged"
+    forged.mkdir()
+    (forged / "export.json").write_text(json.dumps({"package": "something_else"}))
+    link = tmp_path / "link"
+    link.symlink_to(victim)
+    for folder, why in ((victim, "sub, thesis.txt"), (tmp_path / "pkg", "notes.txt"), (forged, "export.json"),
+                        (link, "symbolic link")):
+        before = sorted(p.name for p in Path(folder).iterdir())
+        with pytest.raises(FileExistsError, match=f"refusing to replace.*{re.escape(why)}"):
+            export_controller(model, str(folder), overwrite=True)
+        assert sorted(p.name for p in Path(folder).iterdir()) == before
+    assert (victim / "thesis.txt").read_text() == "draft" and (victim / "sub").is_dir()
+

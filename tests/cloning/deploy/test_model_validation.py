@@ -153,6 +153,7 @@ def _cases(good):
         (("stuck", "enabled"), "yes", "payload.stuck.enabled: expected a bool"),
         (("n_classes",), 9, "payload.n_classes: expected 8"),
         (("class_names",), ["forward"] * 8, "payload.class_names: expected 8 different"),
+        (("class_names",), _swapped(good["payload"]["class_names"]), "expected the robot's atomic actions in order"),
         (("feature_spec", "settings", "world", "window"), 10**9, "payload.feature_spec.settings.world.window"),
         (("feature_spec", "settings", "world", "grid_cell"), 1e-5, "the robot grid has"),
         (("feature_spec", "settings", "world"), ..., "payload.feature_spec.settings: missing field"),
@@ -162,6 +163,50 @@ def _cases(good):
         (("extractor",), ["planes_deviations"], "unknown extractor"),
         (("provenance",), ..., r"payload: missing field\(s\) \['provenance'\]"),
     ]
+
+
+def _swapped(names: list) -> list:
+    """The class names with forward and backward swapped (a re-signed file that would drive backwards)."""
+    i, j = names.index("forward"), names.index("backward")
+    out = list(names)
+    out[i], out[j] = out[j], out[i]
+    return out
+
+
+def _chain(good, splits: int, depth_only: bool = False) -> dict:
+    """The model document with its tree replaced by a chain of ``splits`` splits (each a
+    leaf on the left, the chain on the right): 2 splits + 1 nodes, depth ``splits``."""
+    t = good["payload"]["tree"]
+    n = 2 * splits + 1
+    split = np.arange(n) % 2 == 0
+    split[-1] = False
+    idx = np.arange(n)
+    tree = {**t, "feature": np.where(split, 0, -1).tolist(), "threshold": [0.0 if s else None for s in split],
+            "left": np.where(split, idx + 1, -1).tolist(), "right": np.where(split, idx + 2, -1).tolist(),
+            "parent": np.concatenate([[0], (idx[1:] - 1) // 2 * 2]).tolist(), "missing_left": [0.5] * n,
+            "value": [[1.0] * 8] * n}
+    return _edit(good, ("tree",), tree)
+
+
+def test_the_runtimes_action_table_is_the_robots(ec):
+    from emu_mjx.robot import ACTION_NAMES
+
+    assert ec.runtime.ACTION_NAMES == ACTION_NAMES
+
+
+def test_a_tree_past_the_node_or_depth_bound_is_refused_at_load(ec, good, tmp_path):
+    """A valid, re-signed 50,000-split chain once loaded and then took 26 s per decision
+    (issue 40): refused at load by node count, and a deep chain within the node bound by
+    depth; a chain at both bounds' edge loads and decides."""
+    T = ec.runtime.T
+    for splits, message in ((50_000, f"more than the {T.MAX_NODES} a controller's tree may have"),
+                            (T.MAX_DEPTH + 1, f"depth {T.MAX_DEPTH + 1}, more than the {T.MAX_DEPTH}")):
+        p = _write(tmp_path, _signed(ec, _chain(good, splits)), f"chain{splits}.json")
+        with pytest.raises(ec.ModelFileError, match=message):
+            ec.load_model_file(p)
+    edge = _chain(good, T.MAX_DEPTH)
+    ctrl = ec.Controller(edge["payload"])
+    assert ctrl.tree.max_depth == T.MAX_DEPTH
 
 
 def test_a_resigned_file_with_a_bad_field_is_refused_by_name(ec, good, tmp_path):

@@ -160,7 +160,12 @@ def test_a_padded_tree_has_the_unpadded_weights():
         tree_arrays(tree, "fractional", 4)
 
 
-def test_trees_of_one_size_class_share_one_program_with_the_unpadded_numbers(setup, monkeypatch):
+def test_trees_of_one_size_class_share_one_program(setup):
+    """Two trees of one size class run in one compiled program, each with its own
+    behaviour. That a padded tree decides as the unpadded one, bit for bit, is
+    `test_a_padded_tree_has_the_unpadded_weights` (the program's only tree-dependent part:
+    its weights and P(a|s)); the episodes of each tree in a batch against the tree run
+    alone are `test_policies_in_one_batch_run_as_each_alone`."""
     from cloning.core.stuck import StuckParams
 
     terrains, be = setup
@@ -172,17 +177,7 @@ def test_trees_of_one_size_class_share_one_program_with_the_unpadded_numbers(set
     padded = [run_episodes_jax(p, be, terrains, cfg, compiled=compiled) for p in policies]
     assert compiled.compilations == len(compiled) == 1 and compiled.programs()[0]._cache_size() == 1
     assert padded[0].actions.tolist() != padded[1].actions.tolist()  # two trees, two behaviours
-    # the reference: each tree unpadded, in a program of its own
-    monkeypatch.setattr(episodes_jax, "size_class", lambda tree: (tree.n_nodes, tree.max_depth))
-    exact = CompiledEpisodes(be)
-    unpadded = [run_episodes_jax(p, be, terrains, cfg, compiled=exact) for p in policies]
-    assert exact.compilations == 2
-    for a, b in zip(padded, unpadded):
-        assert list(a.outcome) == list(b.outcome)
-        np.testing.assert_array_equal(a.steps, b.steps)
-        np.testing.assert_array_equal(a.actions, b.actions)
-        np.testing.assert_array_equal(a.plain_actions, b.plain_actions)
-        np.testing.assert_array_equal(a.poses, b.poses)
+    for a in padded:
         np.testing.assert_array_equal(a.plain_actions >= 0, a.actions >= 0)  # -1 exactly after the end
 
 

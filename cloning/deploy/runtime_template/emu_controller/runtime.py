@@ -192,6 +192,12 @@ _WORLD = {  # world_model.WorldModelParams
 }
 _REGION = {"name": str, "set": ("A", "B"), "x0": _Num(-10.0, 10.0), "x1": _Num(-10.0, 10.0),
            "y0": _Num(-10.0, 10.0), "y1": _Num(-10.0, 10.0)}
+# The robot's atomic actions in class order (emu_mjx.robot.ACTION_NAMES, which a test holds
+# equal): a model's class names must be these, so that a re-signed file whose names were
+# swapped (forward <-> backward) is refused instead of driving the robot the wrong way.
+ACTION_NAMES = ("forward_left", "forward", "forward_right", "spin_left", "spin_right", "backward_left", "backward",
+                "backward_right")
+MAX_RULE_PATHS = 3  # a Decision's rules_fired: the heaviest paths only (their text costs ~3 us a condition)
 _PAYLOAD_KEYS = ("extractor", "missing", "leaf_estimate", "learner", "n_classes", "class_names", "feature_spec",
                  "sensor_params", "robot_params", "tree", "stuck", "provenance")
 
@@ -317,6 +323,9 @@ def _check_kinds(p: dict) -> None:
     if (not isinstance(names, list) or len(names) != n or not all(isinstance(c, str) and c for c in names)
             or len(set(names)) != n):
         raise ModelFileError(f"payload.class_names: expected {n} different non-empty names, got {names!r:.120}")
+    if tuple(names) != ACTION_NAMES:
+        raise ModelFileError(f"payload.class_names: expected the robot's atomic actions in order {list(ACTION_NAMES)}, "
+                             f"got {names!r:.200}")
     for k in ("learner", "provenance"):
         if not isinstance(p[k], dict):
             raise ModelFileError(f"payload.{k}: expected a JSON object, got {type(p[k]).__name__}")
@@ -393,7 +402,8 @@ class Decision:
 
     action: int in [0, 8). action_name: its name. proba: (8,) P(a|s) from the tree.
     penalty: (8,) Robot Stuck penalty pf^n_a (ones when the rule is off).
-    rules_fired: the tree paths that decided (see tree.decision_path_rules), heaviest first.
+    rules_fired: the tree paths that decided (see tree.decision_path_rules), heaviest first,
+      at most `MAX_RULE_PATHS` of them.
     features: (d,) float32 the feature vector (NaN = unknown). flags: world-model flags.
     """
 
@@ -466,7 +476,8 @@ class Controller:
         else:
             pen = np.ones_like(proba)
             a = int(np.argmax(proba))
-        rules = T.decision_path_rules(self.tree, x.astype(np.float64), missing=self.missing) if explain else []
+        rules = T.decision_path_rules(self.tree, x.astype(np.float64), missing=self.missing,
+                                      max_paths=MAX_RULE_PATHS) if explain else []
         return Decision(a, self.class_names[a], proba, pen, rules, x)
 
     def features(self, frame):
