@@ -325,6 +325,13 @@ def test_config_files_of_older_runs_read_as_the_same_settings(tmp_path):
     for pool in (-1, 0, 2.5, True):  # {"instruct_pool": -1} once made the instructor spin for ever (issue 40)
         with pytest.raises(ValueError, match="PipelineConfig.instruct_pool"):
             PipelineConfig.from_dict({"instruct_pool": pool})
+    # settings that once failed after the instructor stage, or ran to a report of zeros (issue 40)
+    for bad, field in (({"step_budget": -5}, "step_budget"), ({"step_budget": 0}, "step_budget"),
+                       ({"eval_episodes": 0}, "eval_episodes"), ({"extractors": ["nope"]}, "extractors"),
+                       ({"select_fractions": [2, -1]}, "select_fractions"), ({"train_seed": 2**70}, "train_seed"),
+                       ({"stuck_variants": []}, "stuck_variants"), ({"recordings": -1}, "recordings")):
+        with pytest.raises(ValueError, match=f"PipelineConfig.{field}"):
+            PipelineConfig.from_dict(bad)
     # a flat setting lands in its part, and refusals name the part's own field
     assert PipelineConfig.from_dict({"batch_nodes": 3, "stuck_pf": 0.5}).search.batch_nodes == 3
     with pytest.raises(ValueError, match="StuckParams.pf"):
