@@ -38,6 +38,7 @@ import time
 
 import numpy as np
 
+from cloning.app.sim_commands import check_count
 from cloning.learn.learners import LEARNERS
 from emu_mjx.files import atomic_write, atomic_write_json, read_json
 
@@ -446,6 +447,10 @@ def run_compare(args) -> int:
     from cloning.core.features import EXTRACTORS
     from emu_mjx import build_terrain, make_backend, random_sequence_specs
 
+    check_count(args.episodes, "--episodes")  # before the output folder exists
+    for flag, value in (("--map-astar-episodes", args.map_astar_episodes), ("--oracle-episodes", args.oracle_episodes),
+                        ("--timing-cycles", args.timing_cycles)):
+        check_count(value, flag, minimum=0)
     extractors = tuple(e.strip() for e in args.extractors.split(",") if e.strip())
     if not extractors or any(e not in EXTRACTORS for e in extractors):
         raise ValueError(f"--extractors: expected names of {', '.join(EXTRACTORS)}, got {args.extractors!r}")

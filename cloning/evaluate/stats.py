@@ -5,21 +5,19 @@ Both take counts (or `EpisodeResults`, which carry ``successes``, ``n`` and ``co
 
 from __future__ import annotations
 
-import math
-
 __all__ = ["wilson_interval", "compare_success", "fisher_p", "holm"]
 
 
-def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """95 % Wilson score interval of a success rate (as fractions)."""
+def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """The Wilson score interval of a success rate (fractions), scipy's
+    (``binomtest(successes, n).proportion_ci(confidence, method="wilson")``); (0, 1) when
+    there are no trials."""
     if n <= 0:
         return (0.0, 1.0)
-    p = successes / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    # exact at the ends (the formula's bound is 0 or 1 there, up to rounding)
-    return (0.0 if successes <= 0 else max(0.0, centre - half), 1.0 if successes >= n else min(1.0, centre + half))
+    from scipy.stats import binomtest
+
+    ci = binomtest(int(successes), int(n)).proportion_ci(confidence_level=confidence, method="wilson")
+    return (float(ci.low), float(ci.high))
 
 
 def compare_success(a, b) -> dict:

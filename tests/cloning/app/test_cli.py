@@ -266,6 +266,7 @@ def _bad_inputs(tmp: str) -> list[tuple[list[str], str]]:
         (["pipeline", "--out", j("a_file")], "--out"),
         (["instruct", "--terrains", "1", "--seed", "1", "--out", j("a_file")], "--out"),
         (["instruct", "--terrains", "1", "--seed", "1", "--out", j("inst"), "--pool", "-1"], "--pool"),
+        (["compare", "--run", j("folder"), "--out", j("cmp"), "--episodes", "-3"], "--episodes"),
         (["export", "--dataset", j("d.parquet"), "--out", j("victim"), "--overwrite"], "thesis.txt"),
         (["export", "--dataset", j("d.parquet"), "--out", j("pkg")], "--overwrite"),
         (["export", "--dataset", j("missing.parquet"), "--out", j("new_pkg")], "missing.parquet"),
@@ -302,7 +303,7 @@ def test_bad_input_is_one_line_naming_the_flag_or_file_with_status_2(tmp_path):
             wrong.append((" ".join(args[:4]), r.returncode, r.stderr[-400:]))
     assert not wrong, wrong
     assert not os.path.exists(tmp_path / "p") and not os.path.exists(tmp_path / "drive")  # refused before any work
-    assert not os.path.exists(tmp_path / "inst")
+    assert not os.path.exists(tmp_path / "inst") and not os.path.exists(tmp_path / "cmp")
     assert (tmp_path / "victim" / "thesis.txt").read_text() == "draft\n" and (tmp_path / "victim" / "sub").is_dir()
 
 
