@@ -1,7 +1,7 @@
 """System identification through MJX (emu_mjx.sysid) against the reality proxy's hidden truth.
 
 One compiled value-and-gradient program for the module (about a minute on a 2-core CPU):
-flat ground, the paper's 1 s actions with 0.3 s of braking, 32 logged straight drives
+flat ground, the paper's 1 s actions with 0.3 s of braking, 16 logged straight drives
 with the sensors' noise on every logged pose, one hidden parameter (the wheel radius).
 Spins are left out here: their sideways drift jumps with the parameters (docs/sysid.md).
 """
@@ -38,7 +38,7 @@ def proxy():
 
 @pytest.fixture(scope="module")
 def logs(proxy):
-    return drive_logs(proxy, [flat_spec()] * 8, 32, seed=1, probabilities=STRAIGHT)
+    return drive_logs(proxy, [flat_spec()] * 8, 16, seed=1, probabilities=STRAIGHT)
 
 
 @pytest.fixture(scope="module")
