@@ -59,6 +59,7 @@ CASES = [
     case("controllers", "--run", RUN, "--cycles", "2", "--learners", "cart", "--no-planners",
          expect=('"CART / Planes and Deviations / Robot Stuck"',)),
     # native and numpy only
+    case("arff_reader", "--values", "50", "--repeats", "1", expect=('"3 attributes: refused"',)),
     case("cloning", "--frames", "10", "--repeats", "1", "--train", "100", bare=True),
     case("dagger_limits", RUN, "--iterations", "1", "--folds", "2", "--relabel", "2", expect=('"agreement"',)),
     case("dagger_rule_off", "--run", RUN, "--iterations", "1", expect=('"DAgger 1"',)),

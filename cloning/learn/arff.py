@@ -115,6 +115,7 @@ class ArffError(ValueError):
 # the line), a word, or a quote that never closes.
 _TOKEN = re.compile(r"""\s*(?:(?P<quoted>'(?:[^'\\]|\\.)*'|"(?:[^"\\]|\\.)*")|(?P<punct>[{},])|(?P<comment>%.*)"""
                     r"""|(?P<word>[^\s{},'"%]+)|(?P<open>['"].*))""")
+_WORDS = re.compile(r"""[^{},'"%]*""")  # a line of words and blanks only
 _NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
 
 
@@ -125,8 +126,10 @@ class _Tok(NamedTuple):
 
 def _tokens(line: str, where: str) -> list[_Tok]:
     """The tokens of one line (after a '%' nothing counts); ArffError for an open quote."""
-    out, pos = [], 0
-    while pos < len(line) and line[pos:].strip():
+    if _WORDS.fullmatch(line):  # words only (most header lines): what the pattern below finds, at C speed
+        return [_Tok(w, "word") for w in line.split()]
+    out, pos, end = [], 0, len(line.rstrip())  # the end once: testing the rest each token was quadratic
+    while pos < end:
         m = _TOKEN.match(line, pos)
         if m.group("open") is not None:
             raise ArffError(f"{where}: unterminated quote: {m.group('open').strip()[:40]!r}")
@@ -160,6 +163,7 @@ class _Header:
         self.names: list[str] = []
         self.kinds: list[object] = []  # "numeric" or the list of nominal labels
         self.lookup: dict[str, int] = {}
+        self._declared: set[str] = set()  # the names, for the duplicate check (a list search was quadratic)
 
     def line(self, tokens: list[_Tok], where: str) -> bool:
         """Read one header line; True at @data (then the header is complete and checked)."""
@@ -185,7 +189,7 @@ class _Header:
         name = rest[0].text
         if len(rest) == 1:
             raise ArffError(f"{where}: attribute {name!r}: no type (expected numeric, real, integer or {{labels}})")
-        if name in self.names:
+        if name in self._declared:
             raise ArffError(f"{where}: attribute {name!r} is declared twice")
         typ = rest[1:]
         if typ[0] == _Tok("{", "punct"):
@@ -204,6 +208,7 @@ class _Header:
             raise ArffError(f"{where}: attribute {name!r}: unsupported type {' '.join(t.text for t in typ)[:60]!r} "
                             "(this reader takes numeric attributes and a nominal class)")
         self.names.append(name)
+        self._declared.add(name)
         self.kinds.append(kind)
 
     def _check(self, where: str) -> None:
@@ -284,6 +289,30 @@ def _row(tokens: list[_Tok], h: _Header, where: str) -> tuple[list[float], int, 
     return x, k, (_weight(wgroup, where) if wgroup else None)
 
 
+_PLAIN = re.compile(r"[^'\"{}%]*")  # a data line that needs no tokeniser: no quotes, braces or comment
+_BLANK_INSIDE = re.compile(r"\S\s+\S")
+
+
+def _plain_row(text: str, h: _Header, where: str) -> tuple[list[float], int, None] | None:
+    """A dense row without quotes, braces or comment read by ``str.split`` (C speed; a
+    10^6-value line in about a second), or None where the tokeniser must read it (then its
+    errors are the ones `_row` gives): the same values, class and refusals as `_row`."""
+    if not _PLAIN.fullmatch(text):
+        return None
+    values = [v.strip() for v in text.split(",")]
+    if len(values) != len(h.kinds):
+        raise ArffError(f"{where}: expected {len(h.kinds)} values, got {len(values)}")
+    if any(not v or _BLANK_INSIDE.search(v) for v in values):
+        return None  # an empty value or two words in one: the tokeniser's messages
+    x = [_number(_Tok(v, "word"), name, where) for v, name in zip(values[:-1], h.names)]
+    c = values[-1]
+    if c == "?":
+        return x, -1, None
+    if c not in h.lookup:
+        raise ArffError(f"{where}: class {c[:40]!r} is not one of the declared labels {h.kinds[-1][:10]}")
+    return x, h.lookup[c], None
+
+
 def _lines(path: str):
     """(line number, text) of each line; ArffError for bytes that are not UTF-8."""
     with open(path, "rb") as fh:
@@ -308,6 +337,10 @@ def read_arff(path) -> ArffData:
     X, y, w = [], [], []
     for lineno, text in _lines(path):
         where = f"{path}:{lineno}"
+        plain = _plain_row(text, h, where) if in_data and text.strip() else None
+        if plain is not None:
+            X.append(plain[0]), y.append(plain[1]), w.append(None)
+            continue
         tokens = _tokens(text, where)
         if not tokens:
             continue

@@ -213,3 +213,15 @@ def test_fuzzed_files_of_the_writer_read_back_exactly(tmp_path_factory, X, class
     np.testing.assert_array_equal(d.y, y)
     np.testing.assert_array_equal(np.isnan(d.X), np.isnan(X))
     np.testing.assert_array_equal(d.X[~np.isnan(X)], X[~np.isnan(X)])
+
+
+def test_a_long_data_line_with_spaces_and_a_comment_reads_every_value(tmp_path):
+    """The tokeniser walks a line once (it once re-tested the rest of the line for every
+    token: quadratic, minutes for 10^6 values; benchmarks/arff_reader.py): values padded
+    by spaces and tabs, a trailing comment and trailing blanks read as Weka does."""
+    n = 20_000
+    p = tmp_path / "long.arff"
+    p.write_text("@relation r\n" + "".join(f"@attribute a{i} numeric\n" for i in range(n))
+                 + "@attribute c {x,y}\n@data\n" + ", \t".join(f"{i}" for i in range(n)) + " ,y  % note \t \n")
+    d = read_arff(str(p))
+    assert d.X.shape == (1, n) and d.X[0].tolist() == list(range(n)) and d.y.tolist() == [1]
