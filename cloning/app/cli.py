@@ -92,6 +92,9 @@ def add_pipeline_arguments(p: argparse.ArgumentParser, dagger_command: bool = Fa
                    help="held-out evaluation episodes per controller " + d("eval_episodes"))
     p.add_argument("--select-episodes", type=int, default=None,
                    help="episodes per candidate in size selection " + d("select_episodes"))
+    p.add_argument("--seed", type=int, default=None, metavar="S",
+                   help="every seed of the run from one (training S, held-out S+1, selection S+2, DAgger S+3; "
+                        "default: the configuration's own, 11, 22, 33, 44)")
     p.add_argument("--step-budget", type=int, default=None,
                    help="control cycles per evaluation episode " + d("step_budget"))
     p.add_argument("--oracle-episodes", type=int, default=None,
@@ -209,6 +212,11 @@ def cmd_pipeline(args: argparse.Namespace) -> int:
             cfg = with_settings(cfg, settings)
         except ValueError as e:
             raise ValueError(f"{flag}: {e}") from None
+    if args.seed is not None:
+        try:
+            cfg = cfg.with_seed(args.seed)
+        except ValueError as e:
+            raise ValueError(f"--seed: {e}") from None
     scale, failures = None, ()
     if args.ray is not None or args.workers is not None:
         from search.distributed import Scale, WorkerFailed

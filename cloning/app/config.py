@@ -172,6 +172,16 @@ class PipelineConfig:
             raise ValueError(f"PipelineConfig.stuck_variants: expected a non-empty tuple of True/False, "
                              f"got {self.stuck_variants!r}")
 
+    def with_seed(self, seed: int) -> PipelineConfig:
+        """Every seed of the run from one: training terrains ``seed``, held-out terrains
+        ``seed + 1``, size-selection terrains ``seed + 2``, DAgger ``seed + 3`` (`emu pipeline
+        --seed`). The three terrain families stay independent (each a `numpy.random.
+        SeedSequence` of its own seed, checked disjoint before any work)."""
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED - 3:
+            raise ValueError(f"seed: expected an integer in [0, {MAX_SEED - 3}], got {seed!r}")
+        return dataclasses.replace(self, train_seed=seed, eval_seed=seed + 1, select_seed=seed + 2,
+                                   dagger=dataclasses.replace(self.dagger, seed=seed + 3))
+
     def instructor_config(self) -> InstructorConfig:
         """The autonomous instructor's settings (demonstrations and DAgger labels alike)."""
         return InstructorConfig(search=self.search)

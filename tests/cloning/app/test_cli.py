@@ -1,6 +1,7 @@
 """The `emu` command as a user runs it: one argparse tree, consistent flags, each command."""
 
 import argparse
+import dataclasses
 import json
 import os
 import subprocess
@@ -267,6 +268,7 @@ def _bad_inputs(tmp: str) -> list[tuple[list[str], str]]:
         (["instruct", "--terrains", "1", "--seed", "1", "--out", j("a_file")], "--out"),
         (["instruct", "--terrains", "1", "--seed", "1", "--out", j("inst"), "--pool", "-1"], "--pool"),
         (["compare", "--run", j("folder"), "--out", j("cmp"), "--episodes", "-3"], "--episodes"),
+        (["pipeline", "--seed", "-1", "--out", j("p")], "--seed"),
         (["export", "--dataset", j("d.parquet"), "--out", j("victim"), "--overwrite"], "thesis.txt"),
         (["export", "--dataset", j("d.parquet"), "--out", j("pkg")], "--overwrite"),
         (["export", "--dataset", j("missing.parquet"), "--out", j("new_pkg")], "missing.parquet"),
@@ -333,6 +335,11 @@ def test_config_files_of_older_runs_read_as_the_same_settings(tmp_path):
                        ({"stuck_variants": []}, "stuck_variants"), ({"recordings": -1}, "recordings")):
         with pytest.raises(ValueError, match=f"PipelineConfig.{field}"):
             PipelineConfig.from_dict(bad)
+    # --seed S: every seed of the run from one, the terrain families kept apart
+    seeded = PipelineConfig().with_seed(5)
+    assert (seeded.train_seed, seeded.eval_seed, seeded.select_seed, seeded.dagger.seed) == (5, 6, 7, 8)
+    assert dataclasses.replace(seeded, train_seed=11, eval_seed=22, select_seed=33,
+                               dagger=PipelineConfig().dagger) == PipelineConfig()  # nothing else changes
     # a flat setting lands in its part, and refusals name the part's own field
     assert PipelineConfig.from_dict({"batch_nodes": 3, "stuck_pf": 0.5}).search.batch_nodes == 3
     with pytest.raises(ValueError, match="StuckParams.pf"):
