@@ -64,7 +64,7 @@ from emu_mjx.sensors import SensorParams, sense_numpy, wrap_angle
 from emu_mjx.sim import Outcome, RestState, poses_from_qpos
 from emu_mjx.stepfields import random_sequence_specs
 from emu_mjx.terrain import build_terrain
-from emu_mjx.terrain_specs import TerrainSpec
+from emu_mjx.terrain_specs import MAX_SEQUENCES, TerrainSpec
 from search.instructor import fold_key, instructor_key
 from search.instructors import register_instructor
 
@@ -157,10 +157,24 @@ def session_key(seed: int, terrain_id: int) -> np.ndarray:
 
 
 def first_free_terrain(config: ConsoleConfig) -> int:
-    """One past the highest terrain number already recorded under config.seed in config.out."""
-    pat = re.compile(rf"^s{config.seed}_t(\d+)_")
-    ids = [int(m.group(1)) for d in FOLDERS for f in os.listdir(os.path.join(config.out, d))
-           if (m := pat.match(f))]
+    """One past the highest terrain number already recorded under config.seed in config.out.
+
+    Only names of this console's recordings count (``s<seed>_t<id>_<session>.parquet``)
+    with an id below `emu_mjx.terrain_specs.MAX_SEQUENCES`; a stray file past it (say
+    ``partial/s1_t00999999_x.parquet``, which once made every new run fail with a 500) is
+    skipped with one line on stderr."""
+    import sys
+
+    pat = re.compile(rf"^s{config.seed}_t(\d+)_[A-Za-z0-9_-]+\.parquet$")
+    ids = []
+    for d in FOLDERS:
+        for f in sorted(os.listdir(os.path.join(config.out, d))):
+            m = pat.match(f)
+            if m and int(m.group(1)) + 1 >= MAX_SEQUENCES:
+                print(f"emu console: skipping {os.path.join(d, f)}: terrain number {int(m.group(1))} is past the "
+                      f"{MAX_SEQUENCES} random sequences a console draws", file=sys.stderr, flush=True)
+            elif m:
+                ids.append(int(m.group(1)))
     return max(ids) + 1 if ids else 0
 
 

@@ -378,3 +378,21 @@ def test_browser_drive_records_a_loadable_demonstration(tmp_path):
     # the closed second tab left its run behind as a valid partial file, marked incomplete
     (left,) = glob.glob(os.path.join(str(tmp_path), "partial", "*.parquet"))
     assert other_sid in left and only_episode(left)[1].status == "incomplete"
+
+
+def test_a_stray_file_in_partial_is_skipped_not_a_server_error(tmp_path, capsys):
+    """Issue 40: ``partial/s1_t00999999_x.parquet`` once made every new run fail with a 500
+    (the next terrain number was past the random sequences). Files that are not this
+    console's recordings, and numbers past the sequences, are skipped with one line."""
+    from cloning.console.session import FOLDERS, first_free_terrain
+
+    for d in FOLDERS:
+        (tmp_path / d).mkdir()
+    cfg = ConsoleConfig(out=str(tmp_path), seed=1)
+    (tmp_path / "train" / "s1_t00004_ab12cd34ef56.parquet").write_bytes(b"")
+    (tmp_path / "partial" / "s1_t00999999_x.parquet").write_bytes(b"")
+    (tmp_path / "partial" / "s1_t00007_notes.txt").write_bytes(b"")  # not a recording's name
+    (tmp_path / "failed" / "s2_t00050_ab12cd34ef56.parquet").write_bytes(b"")  # another seed's
+    assert first_free_terrain(cfg) == 5
+    err = capsys.readouterr().err
+    assert "skipping partial/s1_t00999999_x.parquet: terrain number 999999" in err and len(err.splitlines()) == 1
