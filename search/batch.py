@@ -40,6 +40,7 @@ import tempfile
 import time
 from typing import TYPE_CHECKING, Iterator
 
+from emu_mjx.terrain_specs import check_int
 from search.shards import file_sha256, folder_lock, open_folder, record, shard_groups, shard_path, write_manifest
 
 if TYPE_CHECKING:
@@ -247,8 +248,8 @@ def run_batch(out: str, n_terrains: int, seed: int, backend_name: str = "native"
     _check_sizes(n_terrains, seed, shard_size)
     if not (isinstance(first_terrain, int) and first_terrain >= 0):
         raise ValueError(f"first_terrain: expected an integer >= 0, got {first_terrain!r}")
-    if pool is not None and (isinstance(pool, bool) or not isinstance(pool, int) or pool < 1):
-        raise ValueError(f"pool: expected an integer >= 1 (searches active at once) or None, got {pool!r}")
+    if pool is not None:
+        check_int(pool, "pool", minimum=1)
     pool = pool or (256 if backend_name == "mjx" else 4)
     t_start = time.perf_counter()
     params = {"terrains": n_terrains, "seed": seed, "backend": backend_name, "shard_size": shard_size,

@@ -20,6 +20,7 @@ from cloning.core.stuck import StuckParams
 from cloning.learn.dataset import DatasetConfig
 from emu_mjx.files import read_json
 from emu_mjx.sensors import SENSOR_CELL
+from emu_mjx.terrain_specs import check_int
 from search import InstructorConfig, SearchConfig
 
 __all__ = ["PipelineConfig", "get_setting", "load_run_config", "with_settings"]
@@ -140,22 +141,14 @@ class PipelineConfig:
     def _check_sizes(self) -> None:
         """Counts, seeds, fractions and names in range, before any work (a bad setting once
         failed after the instructor stage, or ran to a report of zeros)."""
-        def integer(name: str, lo: int, hi: int | None = None, none_ok: bool = False) -> None:
-            v = getattr(self, name)
-            if none_ok and v is None:
-                return
-            if isinstance(v, bool) or not isinstance(v, int) or v < lo or (hi is not None and v > hi):
-                want = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
-                raise ValueError(f"PipelineConfig.{name}: expected an integer {want}{' or None' if none_ok else ''}, "
-                                 f"got {v!r}")
-
         for name in ("train_terrains", "eval_episodes", "step_budget"):
-            integer(name, 1)
+            check_int(getattr(self, name), f"PipelineConfig.{name}", minimum=1)
         for name in ("select_episodes", "recordings", "oracle_episodes"):
-            integer(name, 0)
+            check_int(getattr(self, name), f"PipelineConfig.{name}", minimum=0)
         for name in ("train_seed", "eval_seed", "select_seed"):
-            integer(name, 0, MAX_SEED)
-        integer("instruct_pool", 1, none_ok=True)
+            check_int(getattr(self, name), f"PipelineConfig.{name}", minimum=0, maximum=MAX_SEED)
+        if self.instruct_pool is not None:
+            check_int(self.instruct_pool, "PipelineConfig.instruct_pool", minimum=1)
         if not (isinstance(self.select_fractions, tuple) and self.select_fractions and all(
                 isinstance(f, (int, float)) and not isinstance(f, bool) and 0 < f <= 1 for f in self.select_fractions)):
             raise ValueError(f"PipelineConfig.select_fractions: expected fractions in (0, 1] of the training "
@@ -177,8 +170,7 @@ class PipelineConfig:
         ``seed + 1``, size-selection terrains ``seed + 2``, DAgger ``seed + 3`` (`emu pipeline
         --seed`). The three terrain families stay independent (each a `numpy.random.
         SeedSequence` of its own seed, checked disjoint before any work)."""
-        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED - 3:
-            raise ValueError(f"seed: expected an integer in [0, {MAX_SEED - 3}], got {seed!r}")
+        check_int(seed, "seed", minimum=0, maximum=MAX_SEED - 3)
         return dataclasses.replace(self, train_seed=seed, eval_seed=seed + 1, select_seed=seed + 2,
                                    dagger=dataclasses.replace(self.dagger, seed=seed + 3))
 

@@ -279,14 +279,16 @@ def _row(tokens: list[_Tok], h: _Header, where: str) -> tuple[list[float], int, 
                                 f"{' '.join(t.text for t in g)[:40]!r}")
         values = [g[0] for g in groups]
     x = [_number(t, name, where) for t, name in zip(values[:-1], h.names)]
-    c = values[-1]
+    return x, _class_index(values[-1], h, where), (_weight(wgroup, where) if wgroup else None)
+
+
+def _class_index(c: _Tok, h: _Header, where: str) -> int:
+    """The class value's label index, -1 for an unquoted '?'; ArffError for an undeclared label."""
     if c.kind == "word" and c.text == "?":
-        k = -1
-    elif c.text in h.lookup:
-        k = h.lookup[c.text]
-    else:
+        return -1
+    if c.text not in h.lookup:
         raise ArffError(f"{where}: class {c.text[:40]!r} is not one of the declared labels {h.kinds[-1][:10]}")
-    return x, k, (_weight(wgroup, where) if wgroup else None)
+    return h.lookup[c.text]
 
 
 _PLAIN = re.compile(r"[^'\"{}%]*")  # a data line that needs no tokeniser: no quotes, braces or comment
@@ -305,12 +307,7 @@ def _plain_row(text: str, h: _Header, where: str) -> tuple[list[float], int, Non
     if any(not v or _BLANK_INSIDE.search(v) for v in values):
         return None  # an empty value or two words in one: the tokeniser's messages
     x = [_number(_Tok(v, "word"), name, where) for v, name in zip(values[:-1], h.names)]
-    c = values[-1]
-    if c == "?":
-        return x, -1, None
-    if c not in h.lookup:
-        raise ArffError(f"{where}: class {c[:40]!r} is not one of the declared labels {h.kinds[-1][:10]}")
-    return x, h.lookup[c], None
+    return x, _class_index(_Tok(values[-1], "word"), h, where), None
 
 
 def _lines(path: str):
