@@ -1,7 +1,9 @@
 """DAgger with the A* instructor (Ross et al. 2011; with trees, VIPER, Bastani et al. 2018).
 
 Iteration 0 is the plain clone (the pipeline's tree, trained on the instructor's
-demonstrations). Iteration i = 1..N:
+demonstrations). Iteration i = 1..N (the loop is `cloning.learn.dagger.dagger_loop`, the
+one `cloning.learn.dagger.dagger` runs for any expert, learner and world; steps 1-3 are
+its ``collect``, step 4 its ``fit``):
 
 1. the controller of iteration i-1, the exported package exactly as it ships (Robot
    Stuck rule on), drives one episode on each of ``DaggerConfig.terrains`` fresh terrains
@@ -49,6 +51,7 @@ from cloning.app.evaluation import evaluate_controllers
 from cloning.app.run import Run
 from cloning.app.training import Fit, TrainingSet, export_clone, fit_table
 from cloning.core import features as F
+from cloning.learn.dagger import beta_at, dagger_loop
 
 __all__ = ["DaggerConfig", "DaggerIteration", "aggregate_iterations", "collect_iteration", "dagger_specs",
            "drive_clone_jax", "label_search_config", "load_iteration", "more_data", "run_dagger", "save_iteration",
@@ -95,8 +98,8 @@ class DaggerConfig:
             raise ValueError(f"DaggerConfig.pool: expected None or an integer >= 1, got {self.pool!r}")
 
     def beta_at(self, i: int) -> float:
-        """beta of iteration i (1-based); 0 past the schedule."""
-        return self.beta[i - 1] if i - 1 < len(self.beta) else 0.0
+        """beta of iteration i (1-based); 0 past the schedule (`cloning.learn.dagger.beta_at`)."""
+        return beta_at(self.beta, i)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -416,21 +419,24 @@ def run_dagger(run: Run, dc: DaggerConfig, training: TrainingSet, extractor: str
         return export_clone(fit, extractor, True, os.path.join(run.models_dir, f"dagger-{extractor}-{i}"),
                       f"{training.instructor} / {label} / DAgger {i}", {**prov, "dagger_iteration": i}, cfg)
 
-    out = [{"iteration": 0, "clone": export(base, 0), "examples": base.examples, "leaves": base.leaves, "summary": None}]
-    iterations: list[DaggerIteration] = []
-    for i in range(1, dc.iterations + 1):
+    def collect(i, previous, beta):  # steps 1-3 with the controller of iteration i-1 (beta: dc.beta_at(i))
         lo = (i - 1) * dc.terrains
         specs = all_specs[lo:lo + dc.terrains]
         ids = np.arange(cfg.train_terrains + lo, cfg.train_terrains + lo + len(specs))
-        iterations.append(_iteration(run, dc, extractor, i, out[-1]["clone"].controller.package_dir, specs, ids))
+        return _iteration(run, dc, extractor, i, previous["clone"].controller.package_dir, specs, ids)
+
+    def fit(i, iterations):  # step 4: J48 on the demonstrations and every iteration's rows so far
         table, weights = aggregate_iterations(base.table, iterations, dc)
         t0 = time.perf_counter()
-        fit = fit_table(table, extractor, cfg.laplace, weights)
-        out.append({"iteration": i, "clone": export(fit, i), "examples": fit.examples, "leaves": fit.leaves,
-                    "summary": iterations[-1].summary()})
-        runlog.log(run, f"      iteration {i}: J48 on {runlog.count(fit.examples)} examples, {fit.leaves} leaves, "
+        f = fit_table(table, extractor, cfg.laplace, weights)
+        entry = {"iteration": i, "clone": export(f, i), "examples": f.examples, "leaves": f.leaves,
+                 "summary": iterations[-1].summary()}
+        runlog.log(run, f"      iteration {i}: J48 on {runlog.count(f.examples)} examples, {f.leaves} leaves, "
                         f"exported ({runlog.seconds(time.perf_counter() - t0)})")
-    return out
+        return entry
+
+    first = {"iteration": 0, "clone": export(base, 0), "examples": base.examples, "leaves": base.leaves, "summary": None}
+    return dagger_loop(first, collect, fit, dc.iterations, dc.beta)[0]
 
 
 def select_iteration(run: Run, curve: list[dict], backend, terrains, compiled) -> int:

@@ -1,11 +1,14 @@
 """Learning: labelled datasets from demonstration traces (Parquet, ARFF for Weka), J48 as
-Weka's C4.5, and the registry of learners (`LEARNERS`: J48, CART, SVM, kNN, AdaBoost
-behind one `Model`, and the MLP), fitted by `fit_learner`.
+Weka's C4.5 (`fit_j48`, and `J48Classifier`, its scikit-learn estimator), the registry of
+learners (`LEARNERS`: J48, CART, SVM, kNN, AdaBoost behind one `Model`, and the MLP),
+fitted by `fit_learner`, and DAgger for any expert, learner and world (`dagger`).
 
 Each learner registers itself when its module is imported: the built-in ones in
 `learners`, the MLP in `neural`; a new learner's module is imported here, after them
-(docs/extending.md, "A new learner")."""
+(docs/extending.md, "A new learner"). `J48Classifier` loads on first use (it imports
+scikit-learn, about 2 s)."""
 
+from .dagger import DaggerResult, MixedPolicy, beta_at, dagger, dagger_loop
 from .dataset import DatasetConfig, build_dataset, examples, filter_footprint, read_dataset, write_dataset
 from .j48 import J48Config, fit_j48
 from .learners import (
@@ -22,5 +25,14 @@ from .learners import (
 from .neural import MLPConfig, MLPPolicy, fit_mlp
 
 __all__ = ["DatasetConfig", "build_dataset", "examples", "filter_footprint", "read_dataset", "write_dataset",
-           "J48Config", "fit_j48", "LEARNERS", "FitRequest", "LearnerSpec", "Model", "check_features", "fit_learner",
-           "learner_spec", "register_learner", "unregister_learner", "MLPConfig", "MLPPolicy", "fit_mlp"]
+           "J48Config", "fit_j48", "J48Classifier", "LEARNERS", "FitRequest", "LearnerSpec", "Model", "check_features",
+           "fit_learner", "learner_spec", "register_learner", "unregister_learner", "MLPConfig", "MLPPolicy", "fit_mlp",
+           "DaggerResult", "MixedPolicy", "beta_at", "dagger", "dagger_loop"]
+
+
+def __getattr__(name):
+    if name == "J48Classifier":
+        from .j48_estimator import J48Classifier
+
+        return J48Classifier
+    raise AttributeError(f"module 'cloning.learn' has no attribute {name!r}")

@@ -7,7 +7,8 @@ Locally Weighted Regression and AdaBoost. Here:
 ========  ===========================================================================
 kind      model
 ========  ===========================================================================
-j48       :func:`cloning.learn.j48.fit_j48` (Weka J48 -C 0.25 -M 2 port) -> :class:`Tree`;
+j48       :class:`cloning.learn.j48_estimator.J48Classifier` (the scikit-learn estimator of
+          :func:`cloning.learn.j48.fit_j48`, Weka J48 -C 0.25 -M 2 port) -> :class:`Tree`;
           unknown values by fractional instances (``missing="fractional"``)
 cart      scikit-learn ``DecisionTreeClassifier`` with its native missing-value
           support, converted to the same :class:`Tree` arrays; an unknown value goes to
@@ -44,6 +45,7 @@ learner must pass tests/cloning/learn/test_learner_checks.py.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import types
 from typing import Any, Callable, Mapping, Sequence
@@ -52,13 +54,14 @@ import numpy as np
 
 from cloning.core.tree import Tree, num_leaves
 from cloning.core.tree import predict_proba as tree_predict_proba
-from cloning.learn.j48 import J48Config, fit_j48, laplace_leaves
+from cloning.learn.j48 import J48Config, laplace_leaves
 
 __all__ = ["LEARNERS", "TREE_LEARNERS", "N_CLASSES", "FitRequest", "LearnerSpec", "Model", "check_features",
-           "exportable_learners", "fit_learner", "learner_spec", "register_learner", "unregister_learner",
+           "exportable_learners", "fit_learner", "J48_OPTIONS", "learner_spec", "register_learner", "unregister_learner",
            "sklearn_tree_to_tree", "with_laplace"]
 
 N_CLASSES = 8
+J48_OPTIONS = tuple(f.name for f in dataclasses.fields(J48Config))  # j48's options: J48Config's fields
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -68,8 +71,8 @@ class Model:
     kind: a name of :data:`LEARNERS`. n_classes: fixed class count. options: the settings
     it was fitted with (JSON-able). tree: the :class:`Tree` (j48, cart) or None.
     missing: the tree's missing-value mode ("fractional" | "one_side") or None.
-    estimator: the fitted sklearn object (svm, knn, adaboost; cart keeps its original
-    for reference) or None. classes: (k,) int the classes seen in training.
+    estimator: the fitted sklearn object (svm, knn, adaboost; j48 keeps its
+    `J48Classifier` and cart its original, whose trees ``tree`` is) or None. classes: (k,) int the classes seen in training.
     """
 
     kind: str
@@ -167,7 +170,7 @@ class LearnerSpec:
     another width with ValueError), ``predict(X) -> (n,)`` int, ``n_features``, ``kind``,
     ``options`` and ``exportable``; equal requests must give equal models.
     extra_options: options accepted beyond the defaults, recorded in the model's options
-    only when given (j48: ``laplace``). exportable: its models carry a :class:`Tree` that
+    only when given (j48: ``laplace`` and J48Config's other fields). exportable: its models carry a :class:`Tree` that
     `cloning.deploy.export` ships to the numpy-only runtime. min_class_examples: the fewest
     examples of each present class it can fit (svm: 2, Platt scaling's cross-validation);
     `emu compare` leaves rarer classes out for it. describe_size: ``(model, n_examples) ->
@@ -243,7 +246,7 @@ def fit_learner(kind: str, X, y, *, n_classes: int = N_CLASSES, seed: int = 0, s
     """Fit learner ``kind`` on X (n, d) float (NaN = unknown), y (n,) int in [0, n_classes).
 
     ``options`` override the kind's defaults (``LEARNERS[kind].defaults``; j48 also takes
-    ``laplace``, Weka's -A, default off); ``seed`` fixes any randomness (CART
+    the other fields of `J48Config`: ``laplace``, Weka's -A, default off, ``prune``, ...); ``seed`` fixes any randomness (CART
     tie-breaking, SVC's Platt CV, AdaBoost, the MLP). Returns the learner's model: a
     :class:`Model` (j48, cart, svm, knn, adaboost) or a `cloning.learn.neural.MLPPolicy`.
     """
@@ -277,7 +280,11 @@ def with_laplace(model: Model) -> Model:
         raise ValueError(f"model: Laplace leaves are J48's option (-A), not {model.kind!r}'s")
     if model.options.get("laplace"):
         return model
-    return dataclasses.replace(model, tree=laplace_leaves(model.tree), options={**model.options, "laplace": True})
+    tree, est = laplace_leaves(model.tree), model.estimator
+    if est is not None:  # the J48Classifier as a laplace=True fit leaves it
+        est = copy.copy(est).set_params(laplace=True)
+        est.tree_ = tree
+    return dataclasses.replace(model, tree=tree, estimator=est, options={**model.options, "laplace": True})
 
 
 def sklearn_tree_to_tree(est, n_classes: int = N_CLASSES, feature_names=None, units=None,
@@ -339,11 +346,14 @@ def sklearn_tree_to_tree(est, n_classes: int = N_CLASSES, feature_names=None, un
 
 
 def _fit_j48(req: FitRequest) -> Model:
-    o = req.options
-    cfg = J48Config(confidence=o["confidence"], min_num_obj=o["min_num_obj"], laplace=bool(o.get("laplace", False)))
-    tree = fit_j48(req.X, req.y, req.n_classes, sample_weight=req.sample_weight, config=cfg,
-                   feature_names=req.feature_names, units=req.units, class_names=req.class_names)
-    return req.model(tree=tree, missing="fractional")
+    """Through :class:`J48Classifier` with the fixed class set 0..n_classes-1 (so K = n_classes
+    enters Weka's minSplit rule, and class id = column of P(a|s))."""
+    from cloning.learn.j48_estimator import J48Classifier
+
+    est = J48Classifier(classes=np.arange(req.n_classes), **{k: req.options[k] for k in J48_OPTIONS if k in req.options})
+    est.fit(req.X, req.y, req.sample_weight, feature_names=req.feature_names, units=req.units,
+            class_names=req.class_names)
+    return req.model(tree=est.tree_, missing="fractional", estimator=est)
 
 
 def _fit_cart(req: FitRequest) -> Model:
@@ -437,8 +447,9 @@ def _boosted_trees(model: Model, n_examples: int) -> str:
 
 
 for _spec in (
-    LearnerSpec("j48", "J48", {"confidence": 0.25, "min_num_obj": 2}, _fit_j48,
-                extra_options=("laplace",),  # laplace: Weka J48 -A (J48Config.laplace)
+    # J48Config's defaults; its other fields (laplace: Weka's -A, prune, ...) only when given
+    LearnerSpec("j48", "J48", {"confidence": J48Config.confidence, "min_num_obj": J48Config.min_num_obj}, _fit_j48,
+                extra_options=tuple(k for k in J48_OPTIONS if k not in ("confidence", "min_num_obj")),
                 exportable=True, describe_size=_leaves),
     LearnerSpec("cart", "CART", {"min_samples_leaf": 2, "criterion": "gini", "max_depth": None}, _fit_cart,
                 exportable=True, describe_size=_leaves),
