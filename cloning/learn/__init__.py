@@ -8,6 +8,8 @@ Each learner registers itself when its module is imported: the built-in ones in
 (docs/extending.md, "A new learner"). `J48Classifier` loads on first use (it imports
 scikit-learn, about 2 s)."""
 
+from typing import TYPE_CHECKING
+
 from .dagger import DaggerResult, MixedPolicy, beta_at, dagger, dagger_loop
 from .dataset import DatasetConfig, build_dataset, examples, filter_footprint, read_dataset, write_dataset
 from .j48 import J48Config, fit_j48
@@ -23,6 +25,9 @@ from .learners import (
                        unregister_learner,
 )
 from .neural import MLPConfig, MLPPolicy, fit_mlp
+
+if TYPE_CHECKING:  # loaded on first use, by __getattr__ below
+    from .j48_estimator import J48Classifier
 
 __all__ = ["DatasetConfig", "build_dataset", "examples", "filter_footprint", "read_dataset", "write_dataset",
            "J48Config", "fit_j48", "J48Classifier", "LEARNERS", "FitRequest", "LearnerSpec", "Model", "check_features",

@@ -4,9 +4,9 @@
 
     result = dagger(expert, DecisionTreeClassifier(), rollout, iterations=5, X=X0, y=y0)
 
-- ``expert(states) -> actions``: the labels, (n,) for a batch of n states (an integer
-  action < 0 means "no label": that state gives no row, and the mixture keeps the
-  learner's action there);
+- ``expert(states) -> actions``: the labels, (n,) for a batch of n states (where the
+  expert cannot answer it may return ``no_label``: that state gives no row, and the
+  mixture keeps the learner's action there);
 - ``learner``: a scikit-learn classifier, cloned (``sklearn.base.clone``) and fitted on the
   aggregate at every iteration;
 - ``rollout(policy) -> states``: drives the world with ``policy(states) -> actions`` (a
@@ -69,13 +69,15 @@ class MixedPolicy:
 
     learner: ``learner(states) -> actions`` or None. expert: ``expert(states) -> actions``.
     beta: P(expert) per state. iteration: the DAgger iteration it drives (1-based).
-    rng: the draws, one per state in the order the rollout asks."""
+    rng: the draws, one per state in the order the rollout asks. no_label: the expert's
+    "no answer" action (None: it always answers)."""
 
     learner: Callable | None
     expert: Callable
     beta: float
     iteration: int
     rng: np.random.Generator
+    no_label: Any = None
 
     def __call__(self, states) -> np.ndarray:
         if self.learner is None:
@@ -87,7 +89,7 @@ class MixedPolicy:
         if not take.any():
             return actions
         expert = np.asarray(self.expert(states))
-        take &= _labelled(expert)
+        take &= _labelled(expert, self.no_label)
         return np.where(take, expert, actions)
 
 
@@ -110,21 +112,23 @@ class DaggerResult:
     visited: tuple[int, ...]
 
 
-def _labelled(actions: np.ndarray) -> np.ndarray:
-    """(n,) bool: a label was given (integer actions < 0 mean none)."""
-    if np.issubdtype(actions.dtype, np.integer):
-        return actions >= 0
-    return np.ones(actions.shape[0], bool)
+def _labelled(actions: np.ndarray, no_label) -> np.ndarray:
+    """(n,) bool: the expert answered (its action is not ``no_label``)."""
+    if no_label is None:
+        return np.ones(actions.shape[0], bool)
+    return actions != no_label
 
 
 def dagger(expert: Callable, learner, rollout: Callable, *, iterations: int, beta: Sequence[float] = (),
-           X=None, y=None, features: Callable | None = None, seed: int = 0, progress: bool = False) -> DaggerResult:
+           X=None, y=None, features: Callable | None = None, no_label=None, seed: int = 0,
+           progress: bool = False) -> DaggerResult:
     """DAgger with `expert` (states -> (n,) actions), the scikit-learn classifier `learner`
     and `rollout` (policy -> visited states); see the module docstring.
 
     iterations: N >= 0. beta: (beta_1, beta_2, ...) P(expert's action) per state at
     iterations 1, 2, ...; 0 after. X (n0, d), y (n0,): demonstrations (None: none).
-    features: states -> (m, d) rows (None: the states). seed: of the beta draws.
+    features: states -> (m, d) rows (None: the states). no_label: the action the expert
+    returns where it has no answer (no row; None: it always answers). seed: of the beta draws.
     progress: a tqdm bar over the iterations."""
     from sklearn.base import clone
 
@@ -142,10 +146,10 @@ def dagger(expert: Callable, learner, rollout: Callable, *, iterations: int, bet
         return None if est is None else (lambda states: est.predict(feats(states)))
 
     def collect(i, est, b):
-        policy = MixedPolicy(act(est), expert, b, i, np.random.default_rng([int(seed), i]))
+        policy = MixedPolicy(act(est), expert, b, i, np.random.default_rng([int(seed), i]), no_label)
         states = rollout(policy)
         actions = np.asarray(expert(states))
-        keep = _labelled(actions)
+        keep = _labelled(actions, no_label)
         rows = np.asarray(feats(states))
         return rows[keep], actions[keep], int(len(actions))
 
