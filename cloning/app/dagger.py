@@ -1,8 +1,8 @@
 """DAgger with the A* instructor (Ross et al. 2011; with trees, VIPER, Bastani et al. 2018).
 
 Iteration 0 is the plain clone (the pipeline's tree, trained on the instructor's
-demonstrations). Iteration i = 1..N (the loop is `cloning.learn.dagger.dagger_loop`, the
-one `cloning.learn.dagger.dagger` runs for any expert, learner and world; steps 1-3 are
+demonstrations). Iteration i = 1..N (the loop is `cloning.learn.imitation.dagger_loop`, the
+one `cloning.learn.imitation.dagger` runs for any expert, learner and world; steps 1-3 are
 its ``collect``, step 4 its ``fit``):
 
 1. the controller of iteration i-1, the exported package exactly as it ships (Robot
@@ -51,7 +51,7 @@ from cloning.app.evaluation import evaluate_controllers
 from cloning.app.run import Run
 from cloning.app.training import Fit, TrainingSet, export_clone, fit_table
 from cloning.core import features as F
-from cloning.learn.dagger import beta_at, dagger_loop
+from cloning.learn.imitation import beta_at, dagger_loop
 
 __all__ = ["DaggerConfig", "DaggerIteration", "aggregate_iterations", "collect_iteration", "dagger_specs",
            "drive_clone_jax", "label_search_config", "load_iteration", "more_data", "run_dagger", "save_iteration",
@@ -98,7 +98,7 @@ class DaggerConfig:
             raise ValueError(f"DaggerConfig.pool: expected None or an integer >= 1, got {self.pool!r}")
 
     def beta_at(self, i: int) -> float:
-        """beta of iteration i (1-based); 0 past the schedule (`cloning.learn.dagger.beta_at`)."""
+        """beta of iteration i (1-based); 0 past the schedule (`cloning.learn.imitation.beta_at`)."""
         return beta_at(self.beta, i)
 
     def to_dict(self) -> dict:

@@ -10,8 +10,8 @@ scikit-learn, about 2 s)."""
 
 from typing import TYPE_CHECKING
 
-from .dagger import DaggerResult, MixedPolicy, beta_at, dagger, dagger_loop
 from .dataset import DatasetConfig, build_dataset, examples, filter_footprint, read_dataset, write_dataset
+from .imitation import DaggerResult, MixedPolicy, beta_at, dagger, dagger_loop
 from .j48 import J48Config, fit_j48
 from .learners import (
                        LEARNERS,

@@ -1,4 +1,4 @@
-"""cloning.learn.dagger with a toy expert and scikit-learn's DecisionTreeClassifier.
+"""cloning.learn.imitation with a toy expert and scikit-learn's DecisionTreeClassifier.
 
 The world: a point on a line, x' = x - 0.4 a + noise; the expert's action is sign(x)
 (-1 or +1, so it steers back to 0). The demonstrations cover only |x| >= 0.5 and leave
