@@ -54,7 +54,7 @@ __all__ = [
     "sphere_prism_contact",
 ]
 
-PINNED_MJX_VERSION = "3.17.0"  # as pinned in pyproject.toml and constraints.txt
+PINNED_MJX_VERSION = "3.17.0"  # as pinned in constraints.txt (pyproject.toml: a range holding it)
 # Contacts kept per (height field, sphere) pair, the deepest: native MuJoCo keeps every
 # penetrating prism (up to 50); on 2 cm rubble a wheel has at most 23, 99 % of steps <= 10.
 HFIELD_CONTACTS = 16
@@ -234,7 +234,8 @@ def require_pinned_mjx():
         raise UnsupportedMjxError(
             f"the exact sphere-box contact (emu_mjx.mjx_collision) patches MJX's private collision table "
             f"of mujoco-mjx=={PINNED_MJX_VERSION}; found mujoco-mjx {found}. "
-            f"Install the pinned version (constraints.txt).")
+            f"Install it: pip install 'mujoco=={PINNED_MJX_VERSION}' 'mujoco-mjx=={PINNED_MJX_VERSION}' "
+            f"(the exact pins of constraints.txt; the native backend runs on any mujoco of emu's range).")
     try:
         from mujoco.mjx._src import collision_driver
         from mujoco.mjx._src.collision_convex import sphere_convex

@@ -354,7 +354,7 @@ def _import_ray():
     try:
         import ray
     except ImportError:
-        raise ValueError("ray: --ray needs Ray, the optional extra: pip install -c constraints.txt -e '.[ray]'") from None
+        raise ValueError("ray: --ray needs Ray, emu's ray extra: pip install 'emu-stepfield[ray]'") from None
     return ray
 
 

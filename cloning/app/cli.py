@@ -11,6 +11,7 @@
     emu sysid --logs DIR                fit robot parameters to robot logs (optax through MJX)
     emu simreal [--out DIR]             Fig. 5: sim vs a reality proxy, before and after calibration
     emu compare --run DIR [--episodes N]  every learner and planner on a run's held-out episodes
+    emu stuck-pf --run DIR [--pf PF,...]  the Robot Stuck rule's settings swept on validation terrains
     emu --version
 
 Each subcommand offers ``add_<name>_arguments(parser)`` and ``run_<name>(args) -> int``:
@@ -18,8 +19,12 @@ Each subcommand offers ``add_<name>_arguments(parser)`` and ``run_<name>(args) -
 (instruct), `cloning.console.commands` (console); pipeline and export, which need all of
 cloning, are here. This module builds the tree and dispatches. One
 spelling per idea: ``--out`` is always a folder, ``--terrains`` a count of terrains,
-``--step-budget`` the control cycles of one run, ``--seed``, ``--backend``,
-``--no-progress``. The CLI sits at the end of the data flow (docs/design.md), so it may
+``--step-budget`` the control cycles of one run, ``--run`` a pipeline run folder,
+``--package`` a package folder, ``--fit-steps`` / ``--fit-batch`` a fit's steps and
+batch, ``--seed``, ``--backend``, ``--no-progress`` on every command with progress bars;
+an old spelling stays as a hidden alias that says which to use (`DeprecatedAlias`). A bad
+value is one line naming its flag (`flag_named`), exit status 2, before any output folder
+is made. The CLI sits at the end of the data flow (docs/design.md), so it may
 import every package.
 """
 
@@ -43,8 +48,9 @@ from cloning.app.sim_commands import (
     run_terrain_show,
 )
 from cloning.app.simreal import add_simreal_arguments, add_sysid_arguments, run_simreal, run_sysid
-from cloning.console.commands import HelpFormatter, add_console_arguments, run_console
+from cloning.console.commands import DeprecatedAlias, HelpFormatter, add_console_arguments, flag_named, run_console
 from cloning.core.features import EXTRACTORS
+from cloning.deploy.export import DISTRIBUTION
 from cloning.learn.learners import TREE_LEARNERS
 
 __all__ = ["build_parser", "main", "package_version"]
@@ -52,7 +58,7 @@ __all__ = ["build_parser", "main", "package_version"]
 
 
 def package_version() -> str:
-    """The installed ``emu`` distribution's version, else pyproject.toml's (a source tree)."""
+    """The installed ``emu-stepfield`` distribution's version, else pyproject.toml's (a source tree)."""
     from cloning.deploy.export import emu_version
 
     v = emu_version()
@@ -67,7 +73,7 @@ def _config_default(field: str, none: str = "none", base: PipelineConfig | None 
     small, full = get_setting(base or PipelineConfig(), field), get_setting(PipelineConfig.full(), field)
     if small is None and full is None:
         return f"(default: {none})"
-    show = lambda v: none if v is None else str(v)
+    show = lambda v: none if v is None or v == () else ",".join(map(str, v)) if isinstance(v, tuple) else str(v)
     return f"(default: the config's {show(small)}" + ("" if small == full else f", or {show(full)} with --full") + ")"
 
 
@@ -274,7 +280,9 @@ def add_stuck_pf_arguments(p: argparse.ArgumentParser) -> None:
     from cloning.app.stuck_pf import StuckSweepConfig
 
     d = StuckSweepConfig()
-    p.add_argument("run_dir", metavar="RUN_DIR", help="a finished pipeline run (its config.json and models/)")
+    p.add_argument("--run", default=None, metavar="DIR", help="a finished pipeline run folder (its config.json and "
+                   "models/); required")
+    p.add_argument("run", nargs="?", metavar="RUN_DIR", action=DeprecatedAlias, new="--run DIR")  # the old spelling
     p.add_argument("--pf", type=_numbers, default=d.pfs, metavar="PF,...",
                    help="penalty factors to try (1 = the rule off)")
     p.add_argument("--radius", type=_numbers, default=d.radii, metavar="M,...",
@@ -285,13 +293,14 @@ def add_stuck_pf_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--first", type=int, default=d.first, help="id of the first validation terrain")
     p.add_argument("--extractors", type=_extractors, default=None, metavar="NAME,...",
                    help="trees to sweep (default: the run's extractors)")
-    p.add_argument("--package", default=d.package, metavar="NAME",
-                   help="the package under RUN_DIR/models to drive, {extractor} for each tree's extractor "
+    p.add_argument("--model", default=d.package, metavar="NAME",
+                   help="the package folder under the run's models/ to drive, {extractor} for each tree's extractor "
                         "(dagger-{extractor}-2: its DAgger iteration 2)")
+    p.add_argument("--package", dest="model", action=DeprecatedAlias, new="--model")  # the old spelling
     p.add_argument("--workers", type=int, default=None, metavar="N",
                    help="run the episodes (native backend) on this many local worker processes; the same "
                         "episodes (default: all in this process)")
-    p.add_argument("--json", default=None, metavar="FILE", help="the sweep's JSON (default: RUN_DIR/stuck_pf.json)")
+    p.add_argument("--json", default=None, metavar="FILE", help="the sweep's JSON (default: <run>/stuck_pf.json)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -302,15 +311,22 @@ def cmd_stuck_pf(args: argparse.Namespace) -> int:
     from cloning.app.config import load_run_config
     from cloning.app.stuck_pf import StuckSweepConfig, stuck_pf_markdown, sweep_stuck_pf
 
-    sc = StuckSweepConfig(pfs=tuple(args.pf), radii=tuple(args.radius), heading_tols=tuple(args.heading_tol),
-                          terrains=args.terrains, first=args.first, extractors=args.extractors,
-                          package=args.package)
+    if args.run is None:
+        raise ValueError("--run: required: the finished pipeline run folder to sweep")
+    try:
+        sc = StuckSweepConfig(pfs=tuple(args.pf), radii=tuple(args.radius), heading_tols=tuple(args.heading_tol),
+                              terrains=args.terrains, first=args.first, extractors=args.extractors,
+                              package=args.model)
+    except ValueError as e:  # StuckSweepConfig's fields -> the flags that set them
+        raise ValueError(flag_named(str(e), (), {"pfs": "--pf", "radii": "--radius", "heading_tols": "--heading-tol",
+                                                 "terrains": "--terrains", "first": "--first", "package": "--model",
+                                                 "extractors": "--extractors"})) from None
     scale = None
     if args.workers is not None:
         from search.distributed import Scale
 
         scale = Scale(workers=args.workers)
-    result = sweep_stuck_pf(args.run_dir, load_run_config(args.run_dir), sc, progress=not args.no_progress,
+    result = sweep_stuck_pf(args.run, load_run_config(args.run), sc, progress=not args.no_progress,
                             out=args.json, scale=scale)
     print("\n".join(stuck_pf_markdown(result)))
     print("JSON " + json.dumps({"chosen": result["chosen"], "rows": result["rows"]}))
@@ -319,7 +335,7 @@ def cmd_stuck_pf(args: argparse.Namespace) -> int:
 
 def add_export_arguments(e: argparse.ArgumentParser) -> None:
     """`emu export` flags."""
-    e.add_argument("--dataset", required=True, help="a dataset Parquet file (cloning.learn.dataset)")
+    e.add_argument("--dataset", required=True, metavar="FILE", help="a dataset Parquet file (cloning.learn.dataset)")
     e.add_argument("--out", required=True, metavar="DIR", help="package folder to write")
     e.add_argument("--extractor", choices=tuple(EXTRACTORS), default="planes_deviations",
                    help="the feature extractor the controller senses with")
@@ -330,7 +346,7 @@ def add_export_arguments(e: argparse.ArgumentParser) -> None:
                    help="how J48's leaves estimate P(a|s): Weka's Laplace correction (-A), as the pipeline ships "
                         "them, with which the Robot Stuck rule can rank every action, or relative frequencies "
                         "(default: laplace for j48; cart has frequency leaves)")
-    e.add_argument("--stuck-pf", type=float, default=None,
+    e.add_argument("--stuck-pf", type=float, default=None, metavar="PF",
                    help="the Robot Stuck rule's penalty factor pf, e.g. the one `emu stuck-pf` chose "
                         "(default: the pipeline's, 0.3)")
     e.add_argument("--no-stuck", action="store_true", help="export with the Robot Stuck rule off")
@@ -345,6 +361,7 @@ def add_export_arguments(e: argparse.ArgumentParser) -> None:
 def cmd_export(args: argparse.Namespace) -> int:
     """Train a tree on a dataset and export the numpy-only controller package."""
     import json
+    import math
 
     from cloning.core.stuck import StuckParams
     from cloning.core.tree import to_text
@@ -356,7 +373,13 @@ def cmd_export(args: argparse.Namespace) -> int:
     check_name(args.name)  # before training: a bad --name / --version / --stuck-pf costs nothing
     if args.version is not None:
         check_version(args.version)
-    stuck = PipelineConfig().stuck if args.stuck_pf is None else StuckParams(pf=args.stuck_pf)
+    lo, hi = args.footprint
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
+        raise ValueError(f"--footprint: expected LO HI in m with 0 <= LO <= HI, got {lo:g} {hi:g}")
+    try:
+        stuck = PipelineConfig().stuck if args.stuck_pf is None else StuckParams(pf=args.stuck_pf)
+    except ValueError as e:
+        raise ValueError(f"--stuck-pf: {e}") from None
     leaf_estimate = args.leaf_estimate or ("laplace" if args.learner == "j48" else "frequency")
     if leaf_estimate == "laplace" and args.learner != "j48":
         raise ValueError(f"--leaf-estimate laplace: Weka's Laplace leaves are J48's option, not {args.learner!r}'s; "
@@ -391,7 +414,7 @@ def _add_command(sub, name: str, summary: str, add_arguments, run) -> argparse.A
     p = sub.add_parser(name, help=summary, description=summary[0].upper() + summary[1:] + ".",
                        formatter_class=HelpFormatter)
     add_arguments(p)
-    p.set_defaults(fn=run)
+    p.set_defaults(fn=run, flags=tuple(a.dest for a in p._actions if a.option_strings))
     return p
 
 
@@ -450,7 +473,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The one tree of every `emu` subcommand."""
     ap = argparse.ArgumentParser(prog="emu", description="Behavioural cloning for driving Emu over stepfields.",
                                  formatter_class=HelpFormatter)
-    ap.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
+    ap.add_argument("--version", action="version", version=f"%(prog)s {package_version()} ({DISTRIBUTION})")
     sub = ap.add_subparsers(dest="command", required=True)
     _add_command(sub, "pipeline", "the main job: instructor, dataset, J48, export, evaluation, report",
                  add_pipeline_arguments, cmd_pipeline)
@@ -534,15 +557,32 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     if args.command == "test":  # pytest's own flags (-q, -x, -k ...) pass through
         args.pytest_args = [*args.pytest_args, *extra]
+    out = getattr(args, "out", None)
+    made = out is not None and not os.path.lexists(out)  # an --out this command would make
     try:
         _check_paths(args)
         return int(args.fn(args) or 0)
-    except ValueError as e:  # bad input from the user: a clear message, not a traceback
-        print("emu: error: " + " ".join(str(e).splitlines()), file=sys.stderr)
-        return 2
+    except ValueError as e:  # bad input from the user: a clear message naming its flag, not a traceback
+        message = flag_named(" ".join(str(e).splitlines()), args.flags)
     except OSError as e:  # a file or folder named on the command line cannot be read or written
-        print(f"emu: error: {_os_error_line(e)}", file=sys.stderr)
-        return 2
+        message = _os_error_line(e)
+    print(f"emu: error: {message}", file=sys.stderr)
+    if made:  # refused: no empty output folder is left behind
+        remove_empty_folders(out)
+    return 2
+
+
+def remove_empty_folders(path: str) -> None:
+    """Remove ``path`` if it is a folder holding nothing but empty folders (what a command
+    refused on bad input leaves of the --out it made; never a file, never a folder with one)."""
+    if not os.path.isdir(path) or os.path.islink(path):
+        return
+    for sub in os.listdir(path):
+        remove_empty_folders(os.path.join(path, sub))
+    try:
+        os.rmdir(path)
+    except OSError:  # not empty: something was written, and stays
+        pass
 
 
 if __name__ == "__main__":

@@ -304,9 +304,10 @@ def episode_inputs(e: CompareEntry, ec, terrains, sensor_cell: float, dataset_sh
     return inputs
 
 
-def _episodes(cfg: CompareConfig, pcfg, entries: list[CompareEntry], backend, terrains) -> dict:
+def _episodes(cfg: CompareConfig, pcfg, entries: list[CompareEntry], backend, terrains, progress: bool = False) -> dict:
     """name -> `EpisodeResults` of each entry on its first n held-out terrains, reused from
-    ``out/episodes/`` when finished before from the same inputs (`stages.json`)."""
+    ``out/episodes/`` when finished before from the same inputs (`stages.json`); progress:
+    a bar over each entry's episodes."""
     from cloning.app.run import Stages, file_sha, fingerprint, load_results, save_results
     from cloning.evaluate.cloned import make_sensor
     from cloning.evaluate.harness import EpisodeConfig, run_episodes
@@ -322,7 +323,8 @@ def _episodes(cfg: CompareConfig, pcfg, entries: list[CompareEntry], backend, te
         path = os.path.join(cfg.out_dir, "episodes", fingerprint(name)[:16] + ".npz")
         t0 = time.perf_counter()
         r, reused = stages.reuse(f"episodes/{name}", inputs, path,
-                                 lambda e=e: run_episodes(e.controller, backend, np.arange(e.n), ec, sense=sense),
+                                 lambda e=e: run_episodes(e.controller, backend, np.arange(e.n), ec, sense=sense,
+                                                          progress=progress),
                                  save_results, load_results)
         out[name] = r
         print(f"[emu] {name}: {r.successes}/{r.n} reached the goal "
@@ -440,6 +442,7 @@ def add_compare_arguments(p) -> None:
     p.add_argument("--oracle-episodes", type=int, default=0, help="episodes of the A* oracle (true terrain)")
     p.add_argument("--timing-cycles", type=int, default=20,
                    help="decisions timed per controller on one core (3 for the planners; 0: no timing)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
 def run_compare(args) -> int:
@@ -469,7 +472,7 @@ def run_compare(args) -> int:
     backend = make_backend("native", terrains)
     entries = controller_entries(cfg, pcfg, table, backend)
     timing = _timed(cfg, pcfg, entries, terrains) if cfg.timing_cycles else {}
-    results = _episodes(cfg, pcfg, entries, backend, terrains)
+    results = _episodes(cfg, pcfg, entries, backend, terrains, progress=not args.no_progress)
     rows = holm_table(results)
     info = {e.controller.name: e.info for e in entries}
     header = (f"# Every controller on the task\n\nRun {cfg.run_dir} (eval seed {pcfg.eval_seed}, step budget "

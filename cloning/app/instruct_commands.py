@@ -12,6 +12,7 @@ import argparse
 import sys
 
 from cloning.app.sim_commands import BACKENDS, check_count
+from cloning.console.commands import flag_named
 from search.batch import TERRAIN_KINDS, run_batch
 
 __all__ = ["add_instruct_arguments", "run_instruct", "scale_from_args"]
@@ -49,7 +50,7 @@ def add_instruct_arguments(parser: argparse.ArgumentParser) -> None:
     scale.add_argument("--ray", metavar="auto|ADDRESS", default=None,
                        help="hand shards to Ray workers: auto (the cluster this machine is in, else a local one) or "
                             "a cluster address; needs the ray extra")
-    scale.add_argument("--workers", type=int, default=None,
+    scale.add_argument("--workers", type=int, default=None, metavar="N",
                        help="workers: with --ray default one per GPU (mjx) or per CPU; without it, this many local "
                             "worker processes")
     scale.add_argument("--devices", metavar="all|LIST", default=None,
@@ -85,6 +86,8 @@ def run_instruct(args: argparse.Namespace) -> int:
     try:
         if args.pool is not None:
             check_count(args.pool, "--pool")
+        check_count(args.workers_per_device, "--workers-per-device")  # checked here even where unused (no --devices)
+        check_count(args.max_retries, "--max-retries", 0)
         cfg = InstructorConfig(search=SearchConfig(batch_nodes=args.batch_nodes, max_expansions=args.max_expansions,
                                                    heuristic_weight=args.heuristic_weight,
                                                    batch_growth=args.batch_growth, max_batch_nodes=args.max_batch_nodes))
@@ -95,8 +98,8 @@ def run_instruct(args: argparse.Namespace) -> int:
             scale, failures = scale_from_args(args), (WorkerFailed,)
         s = run_batch(args.out, args.terrains, args.seed, args.backend, args.shard_size, args.pool, cfg,
                       args.terrain_kind, progress=not args.no_progress, scale=scale)
-    except ValueError as e:
-        print(f"emu instruct: error: {e}", file=sys.stderr)
+    except ValueError as e:  # a config's own check names its field: the flag goes in front
+        print(f"emu instruct: error: {flag_named(str(e), vars(args))}", file=sys.stderr)
         return 2
     except failures as e:
         print(f"emu instruct: error: {e}", file=sys.stderr)

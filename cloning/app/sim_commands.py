@@ -17,6 +17,7 @@ import math
 import os
 import time
 
+from cloning.console.commands import DeprecatedAlias
 from emu_mjx.driving import action_effects, drive, effects_table, first_actions
 from emu_mjx.files import atomic_write
 from emu_mjx.robot import ACTION_NAMES
@@ -141,8 +142,7 @@ def add_drive_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--terrains", type=int, default=3, help="random stepfield sequences")
     _add_backend_and_seed(parser)
     parser.add_argument("--step-budget", type=int, default=40, help="control cycles (atomic actions) per drive")
-    parser.add_argument("--max-steps", dest="step_budget", type=int, default=argparse.SUPPRESS,
-                        help=argparse.SUPPRESS)  # the old spelling of --step-budget
+    parser.add_argument("--max-steps", dest="step_budget", type=int, action=DeprecatedAlias, new="--step-budget")
 
 
 def _always_forward(be, terrains, args: argparse.Namespace) -> list[dict]:

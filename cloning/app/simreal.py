@@ -28,6 +28,8 @@ import os
 
 import numpy as np
 
+from cloning.app.sim_commands import check_count
+from cloning.console.commands import DeprecatedAlias
 from cloning.evaluate.harness import EpisodeConfig, run_episodes
 from cloning.evaluate.stats import fisher_p, wilson_interval
 from emu_mjx.files import atomic_target, atomic_write, atomic_write_json
@@ -419,12 +421,15 @@ def add_sysid_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--logs", required=True, metavar="DIR", help="folder of robot logs (*.parquet; *.csv + terrains.json)")
     p.add_argument("--params", default="friction,motor_torque,chassis_mass,wheel_radius",
                    help="comma list of RobotParams fields to fit (emu_mjx.sysid.PARAMETERS; docs/sysid.md)")
-    p.add_argument("--steps", type=int, default=40, help="Adam steps (or CEM iterations with --cem)")
+    p.add_argument("--fit-steps", type=int, default=40, help="Adam steps of the fit")
+    p.add_argument("--steps", dest="fit_steps", type=int, action=DeprecatedAlias, new="--fit-steps")  # the old spelling
     p.add_argument("--learning-rate", type=float, default=0.15, help="Adam step size in the bounded transform's space")
-    p.add_argument("--batch", type=int, default=0, help="logged actions per step (0: all)")
+    p.add_argument("--fit-batch", type=int, default=0, help="logged actions per Adam step (0: all)")
+    p.add_argument("--batch", dest="fit_batch", type=int, action=DeprecatedAlias, new="--fit-batch")  # the old spelling
     p.add_argument("--lm-steps", type=int, default=8,
                    help="also fit by Levenberg-Marquardt with this many iterations (0: not)")
     p.add_argument("--cem", action="store_true", help="also fit by the cross-entropy method, for comparison")
+    p.add_argument("--cem-steps", type=int, default=None, help="CEM iterations with --cem (default: --fit-steps)")
     p.add_argument("--tangent-clip", type=float, default=3.0,
                    help="Adam's and LM's cap on each logged action's tangent, times the median over the logs "
                         "(0: none, the exact gradient; docs/sysid.md)")
@@ -437,6 +442,7 @@ def add_sysid_arguments(p: argparse.ArgumentParser) -> None:
                    help="a parameter direction counts as identified when the fits agree along it within this "
                         "(fraction; needs two or more fits)")
     p.add_argument("--out", default="out/sysid", metavar="DIR", help="output folder (sysid.json)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
 def run_sysid(args: argparse.Namespace) -> int:
@@ -455,18 +461,24 @@ def run_sysid(args: argparse.Namespace) -> int:
         timestep_study,
     )
 
-    if args.lm_steps < 0:  # before any fit runs, naming the flag
+    check_count(args.fit_steps, "--fit-steps")  # before any fit runs or any log is read, naming the flag
+    check_count(args.fit_batch, "--fit-batch", 0)
+    cem_steps = args.fit_steps if args.cem_steps is None else args.cem_steps
+    check_count(cem_steps, "--cem-steps")
+    if not (math.isfinite(args.learning_rate) and args.learning_rate > 0):
+        raise ValueError(f"--learning-rate: expected a finite number > 0, got {args.learning_rate}")
+    if args.lm_steps < 0:
         raise ValueError(f"--lm-steps: expected >= 0 iterations, got {args.lm_steps}")
     if not 0 < args.tolerance < 1:
         raise ValueError(f"--tolerance: expected a fraction in (0, 1), got {args.tolerance}")
-    if not args.tangent_clip >= 0:
-        raise ValueError(f"--tangent-clip: expected >= 0 (0: no cap), got {args.tangent_clip}")
+    if not (math.isfinite(args.tangent_clip) and args.tangent_clip >= 0):
+        raise ValueError(f"--tangent-clip: expected a finite number >= 0 (0: no cap), got {args.tangent_clip}")
     timestep = _timestep_flag(args.timestep)
     if args.iterations < 0:
         raise ValueError(f"--iterations: expected >= 0, got {args.iterations}")
+    cfg = SysidConfig(params=tuple(p for p in args.params.split(",") if p), steps=args.fit_steps,
+                      learning_rate=args.learning_rate, batch=args.fit_batch, tangent_clip=args.tangent_clip)
     log = read_log_dir(args.logs)
-    cfg = SysidConfig(params=tuple(p for p in args.params.split(",") if p), steps=args.steps,
-                      learning_rate=args.learning_rate, batch=args.batch, tangent_clip=args.tangent_clip)
     print(f"[emu sysid] {len(log)} logged actions from {log.source}")
     study, ro = [], None
     if timestep == "auto":
@@ -479,7 +491,7 @@ def run_sysid(args: argparse.Namespace) -> int:
         ro = DifferentiableRollout(log.terrains, RobotParams(), fitted_physics(timestep, args.iterations), cfg)
     physics = ro.physics
     print(f"[emu sysid] fitted simulator: time step {physics.timestep} s, {physics.iterations} solver iterations")
-    fits, best = fit_and_compare(ro, log, args.lm_steps, args.steps if args.cem else 0, progress=True)
+    fits, best = fit_and_compare(ro, log, args.lm_steps, cem_steps if args.cem else 0, progress=not args.no_progress)
     ident = identifiability(ro, log, best.theta)
     if len(fits) > 1:
         for d, spread in zip(ident["directions"], fits_spread(ident, [f.theta for f in fits])):
@@ -553,6 +565,7 @@ def add_simreal_arguments(p: argparse.ArgumentParser) -> None:
                    help="use this fit of the proxy's logs (emu sysid's sysid.json, or a simreal.json) instead of fitting")
     p.add_argument("--workers", type=int, default=None, metavar="N",
                    help="run the episodes on this many local worker processes; the same episodes (default: this process)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
 def run_simreal(args: argparse.Namespace) -> int:
@@ -566,6 +579,6 @@ def run_simreal(args: argparse.Namespace) -> int:
         from search.distributed import Scale
 
         scale = Scale(workers=args.workers)
-    run_simreal_experiment(cfg, args.out, scale=scale)
+    run_simreal_experiment(cfg, args.out, progress=not args.no_progress, scale=scale)
     print(f"[emu simreal] wrote {os.path.join(args.out, 'simreal.md')} and simreal.png")
     return 0

@@ -69,11 +69,12 @@ from cloning.core.tree import Tree, tree_to_dict
 from cloning.learn.learners import Model, exportable_learners
 from emu_mjx.files import atomic_write, atomic_write_json
 
-__all__ = ["export_controller", "build_model_payload", "write_model_file", "COPIED_MODULES", "PACKAGE_NAME",
+__all__ = ["export_controller", "build_model_payload", "write_model_file", "COPIED_MODULES", "DISTRIBUTION", "PACKAGE_NAME",
            "PACKAGE_VERSION", "SCHEMA", "SCHEMA_VERSION", "EXPORTED_ENTRIES", "check_name", "check_replaceable",
            "check_version", "emu_version", "git_commit", "shipped_code_sha", "verify_package_code", "wheel_path"]
 
 SCHEMA = "emu-controller-model"
+DISTRIBUTION = "emu-stepfield"  # this project's distribution on PyPI (pyproject.toml; "emu" there is another's)
 SCHEMA_VERSION = 2  # 2: payload["leaf_estimate"] (J48's Laplace option); the runtime also reads 1
 PACKAGE_NAME = "emu_controller"  # the import package, always; the default distribution name
 PACKAGE_VERSION = "1.0.0"  # the public part of the default version (its local part names model and code)
@@ -222,12 +223,13 @@ def _dist_info_stem(name: str, version: str) -> str:
 
 
 def emu_version() -> str | None:
-    """The emu distribution's version: its installed metadata, else the source tree's
-    pyproject.toml (what `emu --version` prints); None where neither can be read."""
+    """The emu-stepfield distribution's version (`DISTRIBUTION`): its installed metadata,
+    else the source tree's pyproject.toml (what `emu --version` prints); None where neither
+    can be read. (An installed distribution called "emu" is someone else's, never read.)"""
     from importlib import metadata
 
     try:
-        return metadata.version("emu")
+        return metadata.version(DISTRIBUTION)
     except metadata.PackageNotFoundError:
         pass
     try:

@@ -289,8 +289,8 @@ def recordings_markdown(paths: Sequence[str], out_dir: str, version: str | None,
         return []
     if version is None:
         return ["", "## Recordings", "", f"None written: rerun-sdk is not installed ({wanted} episodes chosen). "
-                "Install it (`pip install 'rerun-sdk>=0.23'`; in a checkout, `pip install -c constraints.txt -e '.[vis]'` "
-                "for the tested version) and run the same `emu pipeline` command "
+                "Install it with emu's vis extra (`pip install 'emu-stepfield[vis]'`; `./emu` in a checkout has it) "
+                "and run the same `emu pipeline` command "
                 "again: its finished stages are reused and the report is written with them."]
     out = ["", "## Recordings", "",
            f"Rerun recordings (rerun-sdk {version}), one success and one failure per controller where both "

@@ -166,7 +166,7 @@ def write_report(results: Mapping[str, EpisodeResults], out_dir: str, config: di
     wanted = len(recordings or ())
     if recordings and version is None:
         warnings.warn("report: rerun-sdk is not installed, so no .rrd recordings are written "
-                      "(pip install 'rerun-sdk>=0.23', or the project's [vis] extra)", stacklevel=2)
+                      "(pip install 'emu-stepfield[vis]')", stacklevel=2)
         recordings = ()
     seen: dict = {}
     for rec in recordings or ():

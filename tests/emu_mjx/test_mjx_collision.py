@@ -246,7 +246,11 @@ def test_unexpected_collision_table_is_refused(monkeypatch):
 
 
 def test_pinned_version_is_the_project_pin():
+    """constraints.txt pins the version the patch is written against; pyproject's range holds it."""
+    from packaging.requirements import Requirement
+
     root = Path(__file__).resolve().parents[2]
-    deps = tomllib.loads((root / "pyproject.toml").read_text())["project"]["dependencies"]
-    assert f"mujoco-mjx=={PINNED_MJX_VERSION}" in deps
+    deps = [Requirement(d) for d in tomllib.loads((root / "pyproject.toml").read_text())["project"]["dependencies"]]
+    assert [d.specifier.contains(PINNED_MJX_VERSION) for d in deps if d.name in ("mujoco", "mujoco-mjx")] == [True] * 2
     assert f"mujoco-mjx=={PINNED_MJX_VERSION}" in (root / "constraints.txt").read_text().split()
+    assert f"mujoco=={PINNED_MJX_VERSION}" in (root / "constraints.txt").read_text().split()
