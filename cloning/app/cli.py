@@ -311,8 +311,6 @@ def cmd_stuck_pf(args: argparse.Namespace) -> int:
     from cloning.app.config import load_run_config
     from cloning.app.stuck_pf import StuckSweepConfig, stuck_pf_markdown, sweep_stuck_pf
 
-    if args.run is None:
-        raise ValueError("--run: required: the finished pipeline run folder to sweep")
     try:
         sc = StuckSweepConfig(pfs=tuple(args.pf), radii=tuple(args.radius), heading_tols=tuple(args.heading_tol),
                               terrains=args.terrains, first=args.first, extractors=args.extractors,
@@ -326,6 +324,8 @@ def cmd_stuck_pf(args: argparse.Namespace) -> int:
         from search.distributed import Scale
 
         scale = Scale(workers=args.workers)
+    if args.run is None:  # after the numbers: every bad value is named before any file is looked at
+        raise ValueError("--run: required: the finished pipeline run folder to sweep")
     result = sweep_stuck_pf(args.run, load_run_config(args.run), sc, progress=not args.no_progress,
                             out=args.json, scale=scale)
     print("\n".join(stuck_pf_markdown(result)))

@@ -4,6 +4,7 @@ import argparse
 import dataclasses
 import json
 import os
+import re
 import subprocess
 import sys
 import tomllib
@@ -16,7 +17,13 @@ from cloning.app.cli import build_parser, main
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 COMMANDS = (["pipeline"], ["dagger"], ["drive"], ["terrain"], ["terrain", "show"], ["actions"], ["instruct"], ["console"],
             ["export"], ["stuck-pf"], ["sysid"], ["simreal"], ["compare"], ["test"])
-HIDDEN_ALIASES = {"--max-steps": "step_budget"}  # old spellings, accepted but not shown
+# old spellings, accepted (with a warning) but not shown: flag -> the setting it sets
+HIDDEN_ALIASES = {"--max-steps": "step_budget", "--package": "model", "--steps": "fit_steps", "--batch": "fit_batch"}
+# the commands with progress bars (each has --no-progress), and those without, with why
+PROGRESS_COMMANDS = {("pipeline",), ("dagger",), ("instruct",), ("stuck-pf",), ("compare",), ("sysid",), ("simreal",)}
+NO_PROGRESS = {(): "the tree's root", ("terrain",): "a group", ("drive",): "a line per terrain",
+               ("terrain", "show"): "one picture", ("actions",): "one table", ("console",): "a server",
+               ("export",): "one tree", ("test",): "pytest's own output"}
 
 
 def _parsers(parser, path=()):
@@ -51,7 +58,41 @@ def test_version_is_the_package_version(capsys):
         version = tomllib.load(f)["project"]["version"]
     with pytest.raises(SystemExit) as e:
         main(["--version"])
-    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"emu {version}"
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"emu {version} (emu-stepfield)"
+
+
+def test_pyproject_is_a_distribution_of_its_own_with_ranges_pinned_in_constraints():
+    """The distribution is emu-stepfield ("emu" on PyPI is someone else's), its metadata
+    full; pyproject holds ranges only, and constraints.txt pins every requirement of it
+    (extras included) to one version inside its range."""
+    from packaging.requirements import Requirement
+    from packaging.utils import canonicalize_name
+
+    from cloning.deploy.export import DISTRIBUTION
+
+    with open(os.path.join(ROOT, "pyproject.toml"), "rb") as f:
+        project = tomllib.load(f)["project"]
+    assert project["name"] == DISTRIBUTION == "emu-stepfield" and project["scripts"] == {"emu": "cloning.app.cli:main"}
+    assert project["authors"] and project["keywords"] and len(project["classifiers"]) >= 5
+    assert {"Homepage", "Source", "Issues", "Documentation"} <= set(project["urls"])
+    pins = {}
+    with open(os.path.join(ROOT, "constraints.txt")) as f:
+        for line in f:
+            if line.split("#")[0].strip():
+                name, version = line.split("#")[0].strip().split("==")
+                pins[canonicalize_name(name)] = version
+    requirements = [Requirement(r) for r in project["dependencies"]]
+    requirements += [Requirement(r) for extra in project["optional-dependencies"].values() for r in extra]
+    assert len(requirements) > 25
+    for r in requirements:
+        assert not any(s.operator in ("==", "===") for s in r.specifier), f"{r}: an exact pin belongs in constraints.txt"
+        assert r.specifier, f"{r}: no range"
+        pin = pins.get(canonicalize_name(r.name))
+        assert pin is not None and r.specifier.contains(pin), (str(r), pin)
+    extras = project["optional-dependencies"]
+    names = lambda extra: {canonicalize_name(Requirement(r).name) for r in extras[extra]}
+    assert "jupyterlab" in names("notebooks") and "jupyterlab" not in names("dev")  # dev stays light
+    assert "pandas" in names("dev") and pins["pandas"] == "3.1.2"
 
 
 def test_every_flag_has_help_and_one_spelling_per_idea():
@@ -87,11 +128,125 @@ def test_defaults_show_in_help_and_overrides_say_what_they_fall_back_to():
     assert "(default: None)" not in pipeline
 
 
-def test_old_spelling_of_step_budget_still_parses():
+def test_old_spellings_still_parse_and_say_the_new_one(capsys):
     tree = dict(_parsers(build_parser()))
     for path in (("drive",), ("console",)):
         assert tree[path].parse_args(["--max-steps", "7"]).step_budget == 7
         assert tree[path].parse_args([]).step_budget == tree[path].get_default("step_budget")
+    assert "--max-steps is deprecated; use --step-budget" in capsys.readouterr().err
+    sysid = tree[("sysid",)].parse_args(["--logs", "L", "--steps", "3", "--batch", "5"])
+    assert (sysid.fit_steps, sysid.fit_batch, sysid.cem_steps) == (3, 5, None)  # CEM: as many as the fit's steps
+    assert "--steps is deprecated; use --fit-steps" in capsys.readouterr().err
+    old = tree[("stuck-pf",)].parse_args(["out/run", "--package", "dagger-{extractor}-2"])  # before: RUN_DIR, --package
+    new = tree[("stuck-pf",)].parse_args(["--run", "out/run", "--model", "dagger-{extractor}-2"])
+    assert vars(old) == vars(new) and new.run == "out/run" and new.model == "dagger-{extractor}-2"
+    err = capsys.readouterr().err
+    assert "a bare RUN_DIR is deprecated; use --run DIR" in err and "--package is deprecated; use --model" in err
+    assert tree[("stuck-pf",)].parse_args(["--run", "r"]).model == "{extractor}-stuck"
+    assert main(["stuck-pf"]) == 2 and "--run: required" in capsys.readouterr().err
+
+
+def _help_texts(parser):
+    """(flag, its help as printed) of each shown option of ``parser``."""
+    formatter = parser._get_formatter()
+    return [(max(a.option_strings, key=len), " ".join(formatter._expand_help(a).split()))
+            for a in _options(parser) if a.help not in (None, argparse.SUPPRESS)]
+
+
+def test_help_shows_defaults_as_typed_never_a_tuple_or_twice():
+    """No "(default: (0.5, 1.0))", no "(default: ...) (default: ())", no "(default: False)"
+    in any command's help; a list default reads as the comma list one would type."""
+    from cloning.app.config import PipelineConfig
+    from cloning.app.stuck_pf import StuckSweepConfig
+
+    shown = {}
+    for path, parser in _parsers(build_parser()):
+        for flag, text in _help_texts(parser):
+            shown[(path, flag)] = text
+            assert text.count("(default:") <= 1, (path, flag, text)
+            assert not re.search(r"\(default:[^)]*[(\[]", text), (path, flag, text)
+            assert "(default: False)" not in text and "(default: None)" not in text, (path, flag, text)
+    assert len(shown) > 120
+    pfs = ",".join(f"{v:g}" for v in StuckSweepConfig().pfs)
+    assert shown[(("stuck-pf",), "--pf")].endswith(f"(default: {pfs})")
+    assert shown[(("stuck-pf",), "--radius")].endswith("(default: each package's own, 0.05)")
+    assert shown[(("export",), "--footprint")].endswith("(default: 0.5 1)")
+    beta = ",".join(map(str, PipelineConfig().dagger.beta))
+    assert f"(default: the config's {beta}, or none with --full)" in shown[(("pipeline",), "--dagger-beta")]
+
+
+def test_every_command_with_progress_bars_has_no_progress():
+    paths = {path for path, _ in _parsers(build_parser())}
+    assert paths == PROGRESS_COMMANDS | set(NO_PROGRESS) and not PROGRESS_COMMANDS & set(NO_PROGRESS)
+    for path, parser in _parsers(build_parser()):
+        flags = {f: a for a in _options(parser) for f in a.option_strings}
+        if path in PROGRESS_COMMANDS:
+            a = flags["--no-progress"]  # a switch: off, and on when given
+            assert (a.dest, a.nargs, a.default, a.const) == ("no_progress", 0, False, True), path
+        else:
+            assert "--no-progress" not in flags, (path, "has no progress bar:", NO_PROGRESS[path])
+
+
+def _numeric_options(parser):
+    """The shown options of ``parser`` that take numbers: (flag, action)."""
+    numeric = lambda a: a.type in (int, float) or getattr(a.type, "__name__", "") in ("_numbers", "_penalty_factors")
+    return [(max(a.option_strings, key=len), a) for a in _options(parser) if a.help != argparse.SUPPRESS and numeric(a)]
+
+
+def _required_arguments(parser, tmp: str, skip: str) -> list[str]:
+    """Stand-ins for ``parser``'s required arguments other than ``skip``: a count of 1, a
+    path in ``tmp`` that does not exist, or the first choice."""
+    args = []
+    for a in parser._actions:
+        flag = max(a.option_strings, key=len) if a.option_strings else None
+        if flag == skip or a.help == argparse.SUPPRESS or not (a.required or (flag is None and a.nargs in (None, "+"))):
+            continue
+        value = a.choices[0] if a.choices else "1" if a.type in (int, float) else os.path.join(tmp, "missing")
+        args += [flag, str(value)] if flag else [str(value)]
+    return args
+
+
+def test_every_bad_number_is_named_by_its_flag_and_makes_no_folder(tmp_path, monkeypatch, capsys):
+    """Every numeric flag of every command, given a value out of its range (-3; NaN for a
+    real number): exit status 2, one line on stderr naming the flag, and nothing written (no
+    --out folder, nothing in the working folder)."""
+    monkeypatch.chdir(tmp_path)
+    cases = 0
+    for path, parser in _parsers(build_parser()):
+        if not path or path in (("terrain",), ("test",)):
+            continue
+        for flag, action in _numeric_options(parser):
+            for bad in ["-3"] + (["nan"] if action.type is not int else []):
+                out = tmp_path / ("out-" + "-".join(path) + flag + bad)
+                args = [*path, *_required_arguments(parser, str(tmp_path / "in"), flag), flag, *[bad] * (action.nargs or 1)]
+                if "--out" in {f for a in _options(parser) for f in a.option_strings}:
+                    args += ["--out", str(out)]
+                code = main(args)
+                err = capsys.readouterr().err.strip().splitlines()
+                assert code == 2 and len(err) == 1 and flag in err[0], (args, code, err)
+                assert sorted(os.listdir(tmp_path)) == [], (args, os.listdir(tmp_path))
+                cases += 1
+    assert cases > 60
+
+
+def test_refused_commands_leave_no_empty_folder_they_made(tmp_path):
+    from cloning.app.cli import remove_empty_folders
+
+    (tmp_path / "made" / "a" / "b").mkdir(parents=True)
+    (tmp_path / "made" / "c").mkdir()
+    remove_empty_folders(str(tmp_path / "made"))
+    assert not (tmp_path / "made").exists()
+    (tmp_path / "kept" / "empty").mkdir(parents=True)
+    (tmp_path / "kept" / "config.json").write_text("{}")
+    remove_empty_folders(str(tmp_path / "kept"))
+    assert sorted(os.listdir(tmp_path / "kept")) == ["config.json"]
+
+
+def test_the_no_rerun_hint_names_the_extra_not_a_checkout_file():
+    from cloning.evaluate.recordings import recordings_markdown
+
+    text = " ".join(recordings_markdown([], "report", None, 2))
+    assert "pip install 'emu-stepfield[vis]'" in text and "constraints.txt" not in text
 
 
 @pytest.mark.parametrize("module, expect", [("cloning.app.cli", "pipeline"), ("cloning.app.instruct_commands", "--heuristic-weight"),
