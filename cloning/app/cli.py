@@ -563,7 +563,7 @@ def main(argv: list[str] | None = None) -> int:
         _check_paths(args)
         return int(args.fn(args) or 0)
     except ValueError as e:  # bad input from the user: a clear message naming its flag, not a traceback
-        message = flag_named(" ".join(str(e).splitlines()), args.flags)
+        message = flag_named(" ".join(str(e).splitlines()), getattr(args, "flags", ()))
     except OSError as e:  # a file or folder named on the command line cannot be read or written
         message = _os_error_line(e)
     print(f"emu: error: {message}", file=sys.stderr)

@@ -11,8 +11,8 @@ from ``first`` on: disjoint from the selection and held-out terrains, checked), 
 settings are chosen without looking at the held-out evaluation. pf = 1 is the rule off
 (every penalty 1: the tree's own argmax).
 
-    emu stuck-pf out/cpu400_500 --pf 1,0.8,0.5,0.3,0.2 --terrains 150
-    emu stuck-pf out/cpu400_500 --pf 1,0.3 --radius 0.05,0.12,0.2 --heading-tol 10,25
+    emu stuck-pf --run out/cpu400_500 --pf 1,0.8,0.5,0.3,0.2 --terrains 150
+    emu stuck-pf --run out/cpu400_500 --pf 1,0.3 --radius 0.05,0.12,0.2 --heading-tol 10,25
 """
 
 from __future__ import annotations
