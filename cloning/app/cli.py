@@ -341,7 +341,7 @@ def add_export_arguments(e: argparse.ArgumentParser) -> None:
                    help="the feature extractor the controller senses with")
     e.add_argument("--learner", choices=TREE_LEARNERS, default="j48", help="a tree learner (exportable)")
     e.add_argument("--footprint", type=float, nargs=2, metavar=("LO", "HI"), default=(0.5, 1.0),
-                   help="sensing-footprint filter in m (the paper: 0.5 1.0)")
+                   help="the sensing-footprint filter in m, the paper's")
     e.add_argument("--leaf-estimate", choices=("laplace", "frequency"), default=None,
                    help="how J48's leaves estimate P(a|s): Weka's Laplace correction (-A), as the pipeline ships "
                         "them, with which the Robot Stuck rule can rank every action, or relative frequencies "

@@ -170,7 +170,7 @@ def test_help_shows_defaults_as_typed_never_a_tuple_or_twice():
     pfs = ",".join(f"{v:g}" for v in StuckSweepConfig().pfs)
     assert shown[(("stuck-pf",), "--pf")].endswith(f"(default: {pfs})")
     assert shown[(("stuck-pf",), "--radius")].endswith("(default: each package's own, 0.05)")
-    assert shown[(("export",), "--footprint")].endswith("(default: 0.5 1)")
+    assert shown[(("export",), "--footprint")].endswith("the paper's (default: 0.5 1)")
     beta = ",".join(map(str, PipelineConfig().dagger.beta))
     assert f"(default: the config's {beta}, or none with --full)" in shown[(("pipeline",), "--dagger-beta")]
 
