@@ -11,6 +11,7 @@
     emu sysid --logs DIR                fit robot parameters to robot logs (optax through MJX)
     emu simreal [--out DIR]             Fig. 5: sim vs a reality proxy, before and after calibration
     emu compare --run DIR [--episodes N]  every learner and planner on a run's held-out episodes
+    emu evaluate PACKAGE... [--run DIR]  exported packages on held-out terrains or grids: the report
     emu --version
 
 Each subcommand offers ``add_<name>_arguments(parser)`` and ``run_<name>(args) -> int``:
@@ -32,6 +33,7 @@ import sys
 
 from cloning.app.compare import add_compare_arguments, run_compare
 from cloning.app.config import PipelineConfig, get_setting, with_settings
+from cloning.app.evaluate_command import add_evaluate_arguments, run_evaluate
 from cloning.app.instruct_commands import add_instruct_arguments, run_instruct
 from cloning.app.sim_commands import (
     BACKENDS,
@@ -474,6 +476,8 @@ def build_parser() -> argparse.ArgumentParser:
                  add_export_arguments, cmd_export)
     _add_command(sub, "compare", "every learner and planner on the same held-out episodes of a run: one table, "
                  "one figure (resumable)", add_compare_arguments, run_compare)
+    _add_command(sub, "evaluate", "exported controller packages on held-out terrains of any seed or kind, or on "
+                 "height grids: the pipeline's report", add_evaluate_arguments, run_evaluate)
     _add_command(sub, "sysid", "fit robot parameters to robot logs by gradients through MJX (optax)",
                  add_sysid_arguments, run_sysid)
     _add_command(sub, "simreal", "Fig. 5: controllers in nominal sim, a reality PROXY and calibrated sim",
