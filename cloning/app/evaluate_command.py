@@ -71,7 +71,7 @@ def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--grid-cell", type=float, default=None, metavar="M",
                    help="side of one --grid cell, m (needed with --grid)")
     p.add_argument("--grid-episodes", type=int, default=None, metavar="N",
-                   help="episodes on each --grid terrain (default: 1)")
+                   help="episodes on each --grid terrain, at most 1,000 (default: 1)")
     p.add_argument("--backend", choices=BACKENDS, default=None,
                    help=f"physics backend: native (CPU) or mjx (GPU) (default: {d.backend}, or the run's)")
     p.add_argument("--step-budget", type=int, default=None, metavar="N",
@@ -142,7 +142,7 @@ def _grid_specs(args: argparse.Namespace) -> tuple[tuple, str, dict]:
     if not (np.isfinite(args.grid_cell) and args.grid_cell > 0):
         raise ValueError(f"--grid-cell: expected the side of one grid cell in m (> 0), got {args.grid_cell}")
     episodes = 1 if args.grid_episodes is None else args.grid_episodes
-    check_count(episodes, "--grid-episodes", 1, 10_000)
+    check_count(episodes, "--grid-episodes", 1, 1_000)
     specs = []
     for path in args.grid:
         if not os.path.isfile(path):
@@ -172,7 +172,8 @@ def _terrain_specs(args: argparse.Namespace, cfg: PipelineConfig) -> tuple[tuple
     check_count(n, "--terrains", 1, MAX_SEQUENCES)
     kind = args.terrain_kind or DEFAULT_KIND
     specs = draw_terrain_specs(kind, n, cfg.eval_seed)
-    where = f"{n} {kind} terrain{'s' if n > 1 else ''} of seed {cfg.eval_seed}"
+    where = f"{n} {kind} terrain{'s' if n > 1 else ''} of seed {cfg.eval_seed}" + (
+        f" (run {args.run}'s held-out settings)" if args.run is not None else "")
     return tuple(specs), where, {"terrain_kind": kind, "terrains": n,
                                  "terrain_seeds": [int(s.seed) for s in specs]}
 
