@@ -29,7 +29,8 @@ The two paths draw different noise (the same distribution) and the table records
 was used; given the same frames (`jax_replay_functions`'s ``frames``), the two give the
 same features (tests/cloning/learn/test_dataset.py).
 
-Dataset table (pyarrow, written as Parquet by :func:`write_dataset`), one row per example:
+Dataset table (pyarrow, written as Parquet by :func:`write_dataset`), one row per example;
+the provenance columns are `PROVENANCE_FIELDS` (name -> type, unit, meaning):
 
 ===============  =========  ===========================================================
 column           type       meaning
@@ -50,10 +51,20 @@ flags            int32      world-model flags of the frame (bad range / pose, ju
                             spec name (the 4 common features appear once), NaN = unknown
 ===============  =========  ===========================================================
 
+Column metadata (`with_column_metadata`): every field carries Arrow field metadata
+``unit`` ("" = none: a label, index or count) and ``description``; a feature column's
+come from its extractor's own `FeatureSpec` and add ``extractors`` (those whose vector
+holds it). The schema key ``PANDAS_ATTRS`` holds the same as JSON ({"units": {column:
+unit}, "descriptions": {column: description}}), which pandas (>= 2.1) restores as
+``DataFrame.attrs`` in ``pd.read_parquet``. Files written before this carry neither;
+`read_dataset` adds both from their stored specs.
+
 Schema metadata: ``emu.dataset.format`` = "emu-dataset", ``emu.dataset.version`` = "1",
 ``emu.dataset.feature_specs`` (both specs as JSON: names, units, descriptions, version,
 settings), ``emu.dataset.config`` (sensor parameters, backend, seed, chunk),
 ``emu.dataset.sources`` (the trace episodes' metadata).
+
+`write_dataset` writes the dataset card beside the file (`cloning.learn.dataset_card`).
 """
 
 from __future__ import annotations
@@ -76,13 +87,28 @@ from emu_mjx.sensors import SENSOR_CELL
 __all__ = ["DATASET_FORMAT", "DATASET_VERSION", "DatasetConfig", "ReplayFunctions", "replay_episode", "replay_episodes",
            "frame_rng", "frame_keys", "frame_base_keys", "jax_replay_functions", "terrain_arrays",
            "build_dataset", "replay_sharded", "write_dataset", "read_dataset", "filter_footprint", "examples", "export_arff",
-           "feature_spec_of", "PROVENANCE"]
+           "feature_spec_of", "PROVENANCE", "PROVENANCE_FIELDS", "column_metadata", "with_column_metadata",
+           "dataset_specs", "replay_frames"]
 
 DATASET_FORMAT = "emu-dataset"
 DATASET_VERSION = 1
 EXTRACTORS = F.STEP_EXTRACTORS  # the dataset holds the columns of the registered extractors features.step computes
-PROVENANCE = ("trace", "episode", "terrain_id", "step", "instructor", "footprint", "terrain_seed", "seed",
-              "sensor_seed", "action", "action_name", "flags")
+# name -> (Arrow type, unit ("" = none: a label, index or count), meaning) of the provenance columns
+PROVENANCE_FIELDS: dict[str, tuple[pa.DataType, str, str]] = {
+    "trace": (pa.string(), "", "source trace (file name or id given to the builder)"),
+    "episode": (pa.int32(), "", "episode index in that trace file"),
+    "terrain_id": (pa.int64(), "", "the episode's terrain number"),
+    "step": (pa.int32(), "", "step (control cycle) within the episode, from 0"),
+    "instructor": (pa.string(), "", "who demonstrated: 'autonomous' (A*) or 'human'"),
+    "footprint": (pa.float64(), "m", "the search's sensing footprint at this step (NaN: a human step)"),
+    "terrain_seed": (pa.int64(), "", "the terrain spec's seed"),
+    "seed": (pa.int64(), "", "the instructor's seed (search or session seed)"),
+    "sensor_seed": (pa.int64(), "", "DatasetConfig.seed: entropy of the replayed sensor noise"),
+    "action": (pa.int8(), "", "class: the instructor's atomic action, 0..7 (emu_mjx.robot.ACTION_NAMES)"),
+    "action_name": (pa.string(), "", "the name of that action"),
+    "flags": (pa.int32(), "", "world-model flags of the frame (bits: bad range, bad pose, pose jump)"),
+}
+PROVENANCE = tuple(PROVENANCE_FIELDS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,6 +145,18 @@ class DatasetConfig:
     def to_dict(self) -> dict:
         return {"seed": int(self.seed), "backend": self.backend, "sensor_cell": float(self.sensor_cell),
                 "chunk": int(self.chunk), "batch": int(self.batch), "sensors": dataclasses.asdict(self.sensors)}
+
+    @classmethod
+    def from_dict(cls, d: dict, features: F.FeatureParams | None = None) -> DatasetConfig:
+        """The config `to_dict` gave (a dataset's ``emu.dataset.config``); features: its
+        feature parameters, which that dict does not hold (None: the defaults)."""
+        from emu_mjx.sensors import SensorParams
+
+        tup = lambda v: tuple(tup(x) for x in v) if isinstance(v, list) else v  # noqa: E731 (JSON lists -> tuples)
+        sensors = SensorParams(**{k: tup(v) for k, v in d["sensors"].items()}) if d.get("sensors") else None
+        return cls(seed=int(d["seed"]), backend=d["backend"], sensor_cell=float(d["sensor_cell"]), chunk=int(d["chunk"]),
+                   batch=int(d.get("batch", cls.batch)), sensors=sensors,
+                   features=F.FeatureParams() if features is None else features)
 
 
 def feature_spec_of(extractor: str, params: F.FeatureParams = F.FeatureParams()) -> F.FeatureSpec:
@@ -225,18 +263,27 @@ def frame_base_keys(seed: int, terrain_ids, episode_seeds) -> np.ndarray:
     return np.asarray(fold(t, e), np.uint32)
 
 
-def _replay_numpy(episode, cfg: DatasetConfig):
+def replay_frames(episode, cfg: DatasetConfig = DatasetConfig()):
+    """The numpy replay of one episode, step by step: yields (frame (an
+    `emu_mjx.sensors.Frame`), grid (the world model's `RobotGrid` after fusing it), bp
+    (484,), pd (100,) float32, flags int) per step, the frames sensed and fused exactly as
+    the dataset's numpy backend does (`frame_rng` noise): what `emu view` shows."""
     from emu_mjx.sensors import sense_numpy
 
     h, origin, goal, p, R = _poses_on(terrain_arrays(episode.terrain_spec, cfg.sensor_cell), episode)
     cam = _camera(cfg)
     st = W.init_state(cfg.features.world, np)
-    bps, pds, flags = [], [], []
     for s in range(len(p)):
         g = frame_rng(cfg.seed, int(episode.terrain_id), int(episode.seed), s)
         fr = sense_numpy(g, h, cfg.sensor_cell, origin, p[s], R[s], goal, cfg.sensors)
-        st, _, bp, pd = F.step(st, fr, cam, cfg.features, np)
-        bps.append(bp), pds.append(pd), flags.append(int(st.flags))
+        st, grid, bp, pd = F.step(st, fr, cam, cfg.features, np)
+        yield fr, grid, bp, pd, int(st.flags)
+
+
+def _replay_numpy(episode, cfg: DatasetConfig):
+    bps, pds, flags = [], [], []
+    for _, _, bp, pd, fl in replay_frames(episode, cfg):
+        bps.append(bp), pds.append(pd), flags.append(fl)
     return np.stack(bps), np.stack(pds), np.asarray(flags, np.int32)
 
 
@@ -478,9 +525,7 @@ def build_dataset(sources: Iterable, cfg: DatasetConfig = DatasetConfig(), names
             prov["action"].append(act.astype(np.int8))
             prov["action_name"] += [ACTION_NAMES[int(a)] for a in act]
             prov["flags"].append(fl)
-    types = {"trace": pa.string(), "episode": pa.int32(), "terrain_id": pa.int64(), "step": pa.int32(),
-             "instructor": pa.string(), "footprint": pa.float64(), "terrain_seed": pa.int64(), "seed": pa.int64(),
-             "sensor_seed": pa.int64(), "action": pa.int8(), "action_name": pa.string(), "flags": pa.int32()}
+    types = {k: v[0] for k, v in PROVENANCE_FIELDS.items()}
     arrays, fields = [], []
     for k in PROVENANCE:
         v = prov[k]
@@ -496,20 +541,55 @@ def build_dataset(sources: Iterable, cfg: DatasetConfig = DatasetConfig(), names
             "emu.dataset.feature_specs": json.dumps({e: feature_spec_of(e, cfg.features).to_dict() for e in EXTRACTORS}),
             "emu.dataset.config": json.dumps(cfg.to_dict()),
             "emu.dataset.sources": json.dumps(source_meta)}
-    return pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=meta))
+    return with_column_metadata(pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=meta)))
+
+
+def column_metadata(specs: dict) -> dict[str, dict[str, str]]:
+    """column -> {"unit", "description"} of every column of a dataset whose stored feature
+    specs are `specs` ({extractor: `FeatureSpec.to_dict()`}): the provenance columns'
+    from `PROVENANCE_FIELDS`, a feature column's from the spec of the first extractor
+    holding it, plus "extractors": every extractor holding it, comma-separated."""
+    out = {k: {"unit": u, "description": d} for k, (_, u, d) in PROVENANCE_FIELDS.items()}
+    for ex, spec in specs.items():
+        for f in spec["features"]:
+            m = out.setdefault(f["name"], {"unit": f.get("unit") or "", "description": f.get("description") or ""})
+            m["extractors"] = ",".join(filter(None, (m.get("extractors"), ex)))
+    return out
+
+
+def with_column_metadata(table: pa.Table) -> pa.Table:
+    """The dataset table with every column's `column_metadata` (from its own stored
+    feature specs) as Arrow field metadata (b"unit", b"description", b"extractors"), so
+    ``pyarrow.parquet.read_schema(path).field(name).metadata`` gives them, and the same
+    as the schema key b"PANDAS_ATTRS" ({"units": {column: unit}, "descriptions":
+    {column: description}}), which ``pandas.read_parquet`` (pandas >= 2.1) restores as
+    ``DataFrame.attrs``. The columns' data are untouched."""
+    cols = column_metadata(dataset_specs(table))
+    fields = [f.with_metadata(cols[f.name]) if f.name in cols else f for f in table.schema]
+    attrs = {"emu.dataset.format": DATASET_FORMAT,
+             "units": {n: cols[n]["unit"] for n in table.schema.names if n in cols},
+             "descriptions": {n: cols[n]["description"] for n in table.schema.names if n in cols}}
+    meta = {**(table.schema.metadata or {}), b"PANDAS_ATTRS": json.dumps(attrs).encode()}
+    return pa.Table.from_arrays(table.columns, schema=pa.schema(fields, metadata=meta))
 
 
 def write_dataset(path, table: pa.Table) -> str:
-    """Write the dataset table as Parquet atomically (`emu_mjx.files.atomic_target`)."""
+    """Write the dataset table (with its `with_column_metadata`) as Parquet atomically
+    (`emu_mjx.files.atomic_target`), then its dataset card beside it (`cloning.learn.dataset_card.write_dataset_card`:
+    ``<stem>.info.json`` and ``<stem>.README.md``)."""
+    from cloning.learn.dataset_card import write_dataset_card
     from emu_mjx.files import atomic_target
 
+    table = with_column_metadata(table)
     with atomic_target(path) as tmp:
         pq.write_table(table, tmp)
+    write_dataset_card(path, table)
     return os.fspath(path)
 
 
 def read_dataset(path) -> pa.Table:
-    """Read and validate a dataset file (format, version, provenance and feature columns)."""
+    """Read and validate a dataset file (format, version, provenance and feature columns);
+    the table carries its `with_column_metadata` whether the file has it or not."""
     from emu_mjx.files import read_versioned_table
 
     path = os.fspath(path)
@@ -519,7 +599,7 @@ def read_dataset(path) -> pa.Table:
     missing = [c for c in need if c not in t.schema.names]
     if missing:
         raise ValueError(f"read_dataset: {path!r}: missing columns {missing[:5]}{'...' if len(missing) > 5 else ''}")
-    return t
+    return with_column_metadata(t)  # a file written before the field metadata gets it too
 
 
 def dataset_specs(table: pa.Table) -> dict:
