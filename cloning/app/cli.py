@@ -11,6 +11,7 @@
     emu sysid --logs DIR                fit robot parameters to robot logs (optax through MJX)
     emu simreal [--out DIR]             Fig. 5: sim vs a reality proxy, before and after calibration
     emu compare --run DIR [--episodes N]  every learner and planner on a run's held-out episodes
+    emu view DATASET|TRACES [--rrd FILE]  a rerun recording of demonstrations (cloning.app.view_commands)
     emu --version
 
 Each subcommand offers ``add_<name>_arguments(parser)`` and ``run_<name>(args) -> int``:
@@ -43,6 +44,7 @@ from cloning.app.sim_commands import (
     run_terrain_show,
 )
 from cloning.app.simreal import add_simreal_arguments, add_sysid_arguments, run_simreal, run_sysid
+from cloning.app.view_commands import add_view_arguments, run_view
 from cloning.console.commands import HelpFormatter, add_console_arguments, run_console
 from cloning.core.features import EXTRACTORS
 from cloning.learn.learners import TREE_LEARNERS
@@ -478,6 +480,8 @@ def build_parser() -> argparse.ArgumentParser:
                  add_sysid_arguments, run_sysid)
     _add_command(sub, "simreal", "Fig. 5: controllers in nominal sim, a reality PROXY and calibrated sim",
                  add_simreal_arguments, run_simreal)
+    _add_command(sub, "view", "write a rerun recording of the demonstrations of a dataset or of traces",
+                 add_view_arguments, run_view)
     _add_command(sub, "test", "run the repository's test suite with pytest (a source checkout)",
                  add_test_arguments, cmd_test)
     return ap

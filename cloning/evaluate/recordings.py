@@ -1,7 +1,8 @@
 """The report's rerun recordings: a few episodes per controller (`pick_recordings`), each
 simulated again from its recorded actions with the evaluation's keys (`resimulate`) and
 written as an .rrd with its viewer layout (`record_episode`), and the report's section on
-them (`recordings_markdown`). rerun-sdk is imported inside the functions that use it.
+them (`recordings_markdown`). `log_terrain` is shared with `emu view`
+(`cloning.app.view_commands`). rerun-sdk is imported inside the functions that use it.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ __all__ = [
     "Resimulated",
     "resimulate",
     "record_episode",
+    "log_terrain",
     "rerun_version",
     "recordings_markdown",
 ]
@@ -223,7 +225,7 @@ def record_episode(path: str, rec: Recording, base_height: float = 0.10) -> str:
         stream.save(tmp, default_blueprint=drive_blueprint(sensors=views, plots=("attitude", "plots")
                                                            + (("features",) if views else ())))
         stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        _log_terrain(stream, rec.terrain)
+        log_terrain(stream, rec.terrain)
         stream.log("episode", rr.TextDocument(f"{rec.name}\noutcome: {rec.outcome}\n{_replay_note(rec, sim)}"),
                    static=True)
         track, recorded = [], []
@@ -256,21 +258,26 @@ def record_episode(path: str, rec: Recording, base_height: float = 0.10) -> str:
     return path
 
 
-def _log_terrain(stream, terrain) -> None:
-    """The terrain's raised blocks as boxes (coloured by height) and the corridor's edges."""
+def log_terrain(stream, terrain, static: bool = True) -> None:
+    """Log `terrain` (an `emu_mjx.terrain.Terrain`, or any object with blocks (ny, nx) m,
+    block_width m, origin (x, y) m and optionally corridor) into the rerun `stream`: its
+    raised blocks as boxes coloured by height (``world/terrain``) and the corridor's
+    edges and goal line (``world/corridor``). static: for the whole recording; False: at
+    the stream's current time, replacing the terrain logged before (a recording of
+    several episodes, `emu view`)."""
     import rerun as rr
 
     centres, half, hts = terrain_boxes(terrain.blocks, terrain.block_width, terrain.origin)
     if len(hts):
         cm = pyplot().get_cmap("viridis")
         col = (np.asarray(cm(np.clip(hts / 0.2, 0, 1)))[:, :3] * 255).astype(np.uint8)
-        stream.log("world/terrain", rr.Boxes3D(centers=centres, half_sizes=half, colors=col), static=True)
+        stream.log("world/terrain", rr.Boxes3D(centers=centres, half_sizes=half, colors=col), static=static)
     corr = getattr(terrain, "corridor", None)
     if corr is not None:
         x0, x1 = 0.0, float(np.asarray(terrain.blocks).shape[1] * terrain.block_width)
         lines = [[[x0, corr.y_min, 0.0], [x1, corr.y_min, 0.0]], [[x0, corr.y_max, 0.0], [x1, corr.y_max, 0.0]],
                  [[corr.x_end, corr.y_min, 0.0], [corr.x_end, corr.y_max, 0.0]]]
-        stream.log("world/corridor", rr.LineStrips3D(lines, colors=[[240, 240, 240]]), static=True)
+        stream.log("world/corridor", rr.LineStrips3D(lines, colors=[[240, 240, 240]]), static=static)
 
 
 def rerun_version() -> str | None:
