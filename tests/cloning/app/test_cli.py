@@ -15,7 +15,7 @@ from cloning.app.cli import build_parser, main
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 COMMANDS = (["pipeline"], ["dagger"], ["drive"], ["terrain"], ["terrain", "show"], ["actions"], ["instruct"], ["console"],
-            ["export"], ["stuck-pf"], ["sysid"], ["simreal"], ["compare"], ["test"])
+            ["export"], ["stuck-pf"], ["sysid"], ["simreal"], ["compare"], ["view"], ["test"])
 HIDDEN_ALIASES = {"--max-steps": "step_budget"}  # old spellings, accepted but not shown
 
 

@@ -233,3 +233,87 @@ def test_replay_on_workers_gives_the_same_table(trace_file, tmp_path):
         a, b = got.column(name).to_numpy(zero_copy_only=False), ref.column(name).to_numpy(zero_copy_only=False)
         assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), name
     assert D.replay_sharded([], cfg, scale=Scale(workers=2)) == []
+
+
+def _strip_column_metadata(table):
+    """The table as a file written before the column metadata existed holds it."""
+    import pyarrow as pa
+
+    meta = {k: v for k, v in table.schema.metadata.items() if k != b"PANDAS_ATTRS"}
+    return pa.Table.from_arrays(table.columns, schema=pa.schema([f.remove_metadata() for f in table.schema], metadata=meta))
+
+
+def test_every_column_carries_its_unit_and_description_in_the_file(table, tmp_path):
+    """read_schema(...).field(name).metadata: each feature column's unit and description are
+    those of its extractor's own FeatureSpec; every column has both."""
+    import pyarrow.parquet as pq
+
+    p = D.write_dataset(tmp_path / "d.parquet", table)
+    schema = pq.read_schema(p)
+    checked = 0
+    for ex in F.STEP_EXTRACTORS:
+        spec = F.extractor(ex).spec(F.FeatureParams())
+        for n, u, d in zip(spec.names, spec.units, spec.descriptions):
+            m = schema.field(n).metadata
+            assert m[b"unit"] == u.encode() and m[b"description"] == d.encode(), n
+            assert ex in m[b"extractors"].decode().split(","), n
+            checked += 1
+    assert checked == 484 + 100 and {u for ex in F.STEP_EXTRACTORS for u in F.extractor(ex).spec().units} == {"m", "rad"}
+    assert schema.field("pitch").metadata[b"extractors"] == b"block_patterns,planes_deviations"  # in both vectors
+    for f in schema:
+        assert f.metadata is not None and b"unit" in f.metadata and f.metadata[b"description"], f.name
+    assert schema.field("footprint").metadata[b"unit"] == b"m" and schema.field("action").metadata[b"unit"] == b""
+
+
+def test_pandas_gets_units_and_descriptions_as_attrs(table, tmp_path):
+    pd = pytest.importorskip("pandas")
+    p = D.write_dataset(tmp_path / "d.parquet", table)
+    df = pd.read_parquet(p)
+    assert set(df.attrs["units"]) == set(df.columns) == set(df.attrs["descriptions"])
+    for ex in F.STEP_EXTRACTORS:
+        spec = F.extractor(ex).spec()
+        assert [df.attrs["units"][n] for n in spec.names] == list(spec.units)
+        assert [df.attrs["descriptions"][n] for n in spec.names] == list(spec.descriptions)
+    assert df.attrs["units"]["footprint"] == "m" and len(df) == table.num_rows
+
+
+def test_a_dataset_file_without_column_metadata_still_reads(table, tmp_path):
+    """A file written before the field metadata: read_dataset reads it, with the metadata
+    added from its stored specs (the same schema as a new file's), and the same values."""
+    import pyarrow.parquet as pq
+
+    old = tmp_path / "old.parquet"
+    pq.write_table(_strip_column_metadata(table), old)
+    assert pq.read_schema(old).field("pitch").metadata is None
+    t = D.read_dataset(old)
+    assert t.schema.equals(D.read_dataset(D.write_dataset(tmp_path / "new.parquet", table)).schema, check_metadata=True)
+    X0, y0, _ = D.examples(table)
+    X1, y1, _ = D.examples(t)
+    np.testing.assert_array_equal(X0, X1), np.testing.assert_array_equal(y0, y1)
+
+
+def test_the_dataset_card_describes_the_file_beside_it(table, tmp_path):
+    """<stem>.info.json: rows and sha256 equal the Parquet file's, every column with its
+    dtype and unit, the sources' seeds and footprint; <stem>.README.md names the sha."""
+    import hashlib
+
+    import pyarrow.parquet as pq
+
+    p = D.write_dataset(tmp_path / "d.parquet", table)
+    info = json.loads((tmp_path / "d.info.json").read_text())
+    assert info["rows"] == pq.ParquetFile(p).metadata.num_rows == 8
+    assert info["sha256"] == hashlib.sha256(open(p, "rb").read()).hexdigest() and info["bytes"] == len(open(p, "rb").read())
+    schema = pq.read_schema(p)
+    assert list(info["features"]) == schema.names
+    for f in schema:
+        assert info["features"][f.name]["unit"] == f.metadata[b"unit"].decode(), f.name
+    assert info["features"]["pitch"] == {"dtype": "float32", "shape": [1], "names": None, "unit": "rad",
+                                         "description": F.COMMON[0][2]}
+    assert info["features"]["action"]["names"][1] == "forward" and info["features"]["trace"]["dtype"] == "string"
+    assert info["episodes"] == 2 and info["instructors"] == {"autonomous": 5, "human": 3}
+    assert info["seeds"] == {"sensor_seed": 7, "terrain_seeds": [3], "instructor_seeds": [11, 12]}
+    assert info["footprint"] == {"unit": "m", "min": 0.4, "max": 1.2, "rows_without": 3}
+    assert info["extractors"]["planes_deviations"]["version"] == F.PD_VERSION
+    assert info["extractors"]["block_patterns"]["columns"] == list(F.block_patterns_spec().names)
+    readme = (tmp_path / "d.README.md").read_text()
+    assert info["sha256"] in readme and "8 from 2 episodes" in readme
