@@ -78,11 +78,12 @@ def _trace_files(folder: str) -> list[str]:
 
 def _kind(path: str) -> str:
     """"dataset" or "traces" from a Parquet file's schema metadata (ValueError otherwise)."""
+    import pyarrow as pa
     import pyarrow.parquet as pq
 
     try:
         meta = pq.read_schema(path).metadata or {}
-    except Exception as e:  # pyarrow raises ArrowInvalid, OSError, ... for a file that is not Parquet
+    except (OSError, ValueError, pa.ArrowException) as e:  # not Parquet (ArrowInvalid), unreadable
         raise ValueError(f"emu view: {path!r}: not a Parquet file ({e})") from None
     if b"emu.dataset.format" in meta:
         return "dataset"
@@ -135,7 +136,7 @@ def _dataset_config(table, path: str):
 
 def _dataset_demonstrations(table, path: str, traces: str | None) -> tuple[list[Demonstration], list[str]]:
     """The dataset's episodes with rows, each matched to its episode in the trace files
-    (by file name, index, terrain and step count), with its rows' features."""
+    (by file name and index; its terrain id and steps must agree), with its rows' features."""
     from cloning.learn.dataset import examples
 
     where = [traces] if traces else [os.path.dirname(os.path.abspath(path)),
@@ -150,14 +151,14 @@ def _dataset_demonstrations(table, path: str, traces: str | None) -> tuple[list[
     bp, _, _ = examples(table, "block_patterns")
     pd, _, _ = examples(table, "planes_deviations")
     col = {k: np.asarray(table.column(k).to_pylist(), object if k == "trace" else np.int64)
-           for k in ("trace", "episode", "step")}
+           for k in ("trace", "episode", "step", "terrain_id")}
     wanted = list(dict.fromkeys(zip(col["trace"].tolist(), col["episode"].tolist())))
     by_file = {n: {i: e for _, i, e in _episodes([files[n]])} for n in {t for t, _ in wanted} if n in files}
     demos, missing = [], []
     for name, i in wanted:
         e = by_file.get(name, {}).get(i)
         rows = np.flatnonzero((col["trace"] == name) & (col["episode"] == i))
-        if e is None or int(col["step"][rows].max()) >= e.steps:
+        if e is None or int(col["step"][rows].max()) >= e.steps or int(col["terrain_id"][rows[0]]) != e.terrain_id:
             missing.append(f"{name} episode {i}")
             continue
         fb, fp = np.full((e.steps, bp.shape[1]), np.nan, np.float32), np.full((e.steps, pd.shape[1]), np.nan, np.float32)
