@@ -23,9 +23,11 @@ evaluation's recordings (`cloning.evaluate.views.drive_blueprint`):
   (its index and name) and the search's sensing footprint.
 
 A dataset holds no robot poses, so its traces are looked up by their names (its
-``trace`` column) in ``--traces DIR`` (default: the dataset's folder and its
-``instruct/shards/``, the run folder's layout); its rows without a trace file found are
-left out, with one line saying so. rerun-sdk is needed (the ``vis`` extra); without it
+``trace`` column) in ``--traces DIR`` (default: the run folder's layout: the dataset's
+folder, its ``instruct/shards/`` and the ``human_train_dir`` its config.json names); its
+rows without a trace file found are left out, with one line saying so (DAgger's
+iteration datasets have none: their episodes were driven by the clone, not recorded as
+traces). rerun-sdk is needed (the ``vis`` extra); without it
 the command says so in one line (exit status 2).
 """
 
@@ -60,8 +62,8 @@ def add_view_arguments(p: argparse.ArgumentParser) -> None:
                    help="a dataset (.parquet), a demonstration trace file, or a folder of trace files")
     p.add_argument("--rrd", default="out/demonstrations.rrd", metavar="FILE", help="the rerun recording to write")
     p.add_argument("--traces", default=None, metavar="DIR",
-                   help="for a dataset: the folder of its trace files (default: the dataset's folder and its "
-                        "instruct/shards/)")
+                   help="for a dataset: the folder of its trace files (default: the dataset's folder, its "
+                        "instruct/shards/ and its run's human_train_dir)")
     p.add_argument("--episodes", type=int, default=None, help="at most this many episodes, in order (default: all)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -139,10 +141,9 @@ def _dataset_demonstrations(table, path: str, traces: str | None) -> tuple[list[
     (by file name and index; its terrain id and steps must agree), with its rows' features."""
     from cloning.learn.dataset import examples
 
-    where = [traces] if traces else [os.path.dirname(os.path.abspath(path)),
-                                     os.path.join(os.path.dirname(os.path.abspath(path)), "instruct", "shards")]
     if traces and not os.path.isdir(traces):
         raise ValueError(f"--traces {traces!r}: no such folder")
+    where = [traces] if traces else _run_folder_traces(os.path.dirname(os.path.abspath(path)))
     files = {}
     for d in where:
         for f in sorted(glob.glob(os.path.join(d, "*.parquet"))):
@@ -170,6 +171,18 @@ def _dataset_demonstrations(table, path: str, traces: str | None) -> tuple[list[
     if not demos:
         raise ValueError(notes[0] if notes else f"emu view: {path!r}: the dataset has no rows")
     return demos, notes
+
+
+def _run_folder_traces(folder: str) -> list[str]:
+    """Where a run folder's datasets come from: the folder, its instruct/shards/, and the
+    human demonstrations its config.json names (``human_train_dir`` and its train/)."""
+    where = [folder, os.path.join(folder, "instruct", "shards")]
+    try:
+        with open(os.path.join(folder, "config.json")) as f:
+            human = json.load(f).get("pipeline", {}).get("human_train_dir")
+    except (OSError, ValueError, AttributeError):
+        human = None
+    return where + ([os.path.join(human, "train"), human] if isinstance(human, str) else [])
 
 
 def _kind_or_none(path: str) -> str | None:

@@ -2,6 +2,7 @@
 autonomous instructor on two small terrains, `emu instruct`), read back and checked
 against the traces and the dataset they came from."""
 
+import json
 import os
 import shutil
 import sys
@@ -133,3 +134,6 @@ def test_view_says_in_one_line_what_is_missing(run_folder, tmp_path, capsys, mon
     assert main(["view", str(alone / "dataset.parquet"), "--rrd", str(rrd), "--no-progress", "--episodes", "1",
                  "--traces", str(run / "instruct" / "shards")]) == 0
     assert "1 episodes" in capsys.readouterr().out and os.path.getsize(rrd) > 0
+    # a run folder whose config.json names the human demonstrations' folder: found there
+    (alone / "config.json").write_text(json.dumps({"pipeline": {"human_train_dir": str(run / "instruct" / "shards")}}))
+    assert main(["view", str(alone / "dataset.parquet"), "--rrd", str(tmp_path / "h.rrd"), "--no-progress"]) == 0
