@@ -317,3 +317,10 @@ def test_the_dataset_card_describes_the_file_beside_it(table, tmp_path):
     assert info["extractors"]["block_patterns"]["columns"] == list(F.block_patterns_spec().names)
     readme = (tmp_path / "d.README.md").read_text()
     assert info["sha256"] in readme and "8 from 2 episodes" in readme
+
+
+def test_config_round_trips_through_its_dict():
+    """What a dataset stores as emu.dataset.config gives the config back (emu view senses with it)."""
+    cfg = D.DatasetConfig(seed=9, chunk=4, batch=8, sensors=dataclasses.replace(S.SensorParams(), width=40))
+    back = D.DatasetConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
+    assert back == cfg and back.sensors.width == 40 and back != D.DatasetConfig()
