@@ -16,11 +16,11 @@ from cloning.app.cli import build_parser, main
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 COMMANDS = (["pipeline"], ["dagger"], ["drive"], ["terrain"], ["terrain", "show"], ["actions"], ["instruct"], ["console"],
-            ["export"], ["stuck-pf"], ["sysid"], ["simreal"], ["compare"], ["evaluate"], ["test"])
+            ["export"], ["stuck-pf"], ["sysid"], ["simreal"], ["compare"], ["evaluate"], ["view"], ["test"])
 # old spellings, accepted (with a warning) but not shown: flag -> the setting it sets
 HIDDEN_ALIASES = {"--max-steps": "step_budget", "--package": "model", "--steps": "fit_steps", "--batch": "fit_batch"}
 # the commands with progress bars (each has --no-progress), and those without, with why
-PROGRESS_COMMANDS = {("pipeline",), ("dagger",), ("instruct",), ("stuck-pf",), ("compare",), ("sysid",), ("simreal",), ("evaluate",)}
+PROGRESS_COMMANDS = {("pipeline",), ("dagger",), ("instruct",), ("stuck-pf",), ("compare",), ("sysid",), ("simreal",), ("evaluate",), ("view",)}
 NO_PROGRESS = {(): "the tree's root", ("terrain",): "a group", ("drive",): "a line per terrain",
                ("terrain", "show"): "one picture", ("actions",): "one table", ("console",): "a server",
                ("export",): "one tree", ("test",): "pytest's own output"}
