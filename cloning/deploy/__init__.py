@@ -1,5 +1,6 @@
-"""Deployment: a fitted tree -> the numpy-only ``emu_controller`` package (wheel included)."""
+"""Deployment: a fitted tree -> the numpy-only ``emu_controller`` package (wheel included),
+its README and model card (`cloning.deploy.contract`)."""
 
-from .export import export_controller, wheel_path
+from .export import describe_package, export_controller, share_wheels, wheel_path, write_model_card
 
-__all__ = ["export_controller", "wheel_path"]
+__all__ = ["describe_package", "export_controller", "share_wheels", "wheel_path", "write_model_card"]

@@ -66,16 +66,19 @@ import numpy as np
 from cloning.core import features as F
 from cloning.core.stuck import StuckParams
 from cloning.core.tree import Tree, tree_to_dict
+from cloning.deploy.contract import model_card, package_readme
 from cloning.learn.learners import Model, exportable_learners
 from emu_mjx.files import atomic_write, atomic_write_json
 
 __all__ = ["export_controller", "build_model_payload", "write_model_file", "COPIED_MODULES", "PACKAGE_NAME",
            "PACKAGE_VERSION", "SCHEMA", "SCHEMA_VERSION", "EXPORTED_ENTRIES", "check_name", "check_replaceable",
-           "check_version", "emu_version", "git_commit", "shipped_code_sha", "verify_package_code", "wheel_path"]
+           "check_version", "describe_package", "emu_version", "git_commit", "MODEL_CARD", "share_wheels",
+           "shipped_code_sha", "verify_package_code", "wheel_path", "write_model_card"]
 
 SCHEMA = "emu-controller-model"
 SCHEMA_VERSION = 2  # 2: payload["leaf_estimate"] (J48's Laplace option); the runtime also reads 1
 PACKAGE_NAME = "emu_controller"  # the import package, always; the default distribution name
+MODEL_CARD = "MODEL.md"  # the model card, inside the import package (so the wheel ships it)
 PACKAGE_VERSION = "1.0.0"  # the public part of the default version (its local part names model and code)
 # PEP 508 distribution names; PEP 440 versions in canonical form (public part of Appendix B,
 # local labels lower case, numeric ones without leading zeros), as pip and wheel names write them
@@ -253,29 +256,6 @@ def git_commit(root: str = _ROOT) -> str | None:
     return lines[1] if re.fullmatch(r"[0-9a-f]{40,64}", lines[1]) else None
 
 
-def _readme(info: dict) -> str:
-    """README.md of the package (also the wheel's long description): identity, provenance,
-    the offline install line and what installing over another model does."""
-    none = lambda v, why: v if v else f"not recorded ({why})"
-    return "\n".join([
-        f"# {info['name']} {info['version']}", "",
-        "The onboard behavioural-cloning controller of the Emu robot, exported by emu (numpy only).", "",
-        f"- import package: `{PACKAGE_NAME}` (`from emu_controller import Controller; Controller.load()`)",
-        f"- model file sha256: `{info['model_file_sha256']}`",
-        f"- shipped code sha256: `{info['code_sha256']}`",
-        f"- learner: {info['learner']['kind']}, extractor: {info['extractor']}, "
-        f"Robot Stuck rule: {'on' if info['stuck']['enabled'] else 'off'}",
-        f"- dataset sha256: {none(info['dataset_sha256'], 'no dataset file given to the export')}",
-        f"- emu version: {none(info['emu_version'], 'emu not installed and no pyproject.toml')}",
-        f"- git commit: {none(info['git_commit'], 'not exported from a git checkout')}", "",
-        "## Install (offline; numpy >= 1.24 must be present)", "",
-        f"    pip install --no-index --no-deps {info['wheel']}", "",
-        f"Installed where another version of `{info['name']}` is, pip uninstalls that one and installs this",
-        "one. A package of another distribution name (`emu export --name`) ships the same `emu_controller`",
-        "files, and pip does not notice: `pip uninstall` the installed one before installing it (uninstalled",
-        "afterwards, the old one would take the new one's files with it).", ""])
-
-
 def _write_wheel(pkg_dir: str, dist_dir: str, name: str, version: str, readme: str) -> str:
     """A pure-Python wheel of ``pkg_dir`` (the emu_controller folder) as the distribution
     ``name`` ``version``, built by hand (PEP 427: METADATA, WHEEL, RECORD with sha256s)."""
@@ -283,7 +263,7 @@ def _write_wheel(pkg_dir: str, dist_dir: str, name: str, version: str, readme: s
     files = {}
     for fn in sorted(os.listdir(pkg_dir)):
         p = os.path.join(pkg_dir, fn)
-        if os.path.isfile(p) and (fn.endswith(".py") or fn == "model.json"):
+        if os.path.isfile(p) and (fn.endswith(".py") or fn in ("model.json", MODEL_CARD)):
             with open(p, "rb") as f:
                 files[f"{PACKAGE_NAME}/{fn}"] = f.read()
     files[f"{dist_info}/METADATA"] = (f"Metadata-Version: 2.1\nName: {name}\nVersion: {version}\n"
@@ -330,14 +310,17 @@ def forget_package(name: str) -> None:
         del sys.modules[k]
 
 
-def _self_check(pkg_dir: str, version: str) -> None:
-    """Import the written package from its folder, check its ``__version__`` and load its model file."""
+def _self_check(pkg_dir: str, info: dict, payload: dict) -> str:
+    """Import the written package from its folder, check its ``__version__``, load its model
+    file; returns its README (`contract.package_readme`, from the package's own code)."""
     tag = "emu_controller_selfcheck_" + hashlib.sha1(pkg_dir.encode()).hexdigest()[:8]
     try:
         module = import_package(pkg_dir, tag)
-        if module.__version__ != version:
-            raise RuntimeError(f"export: the written package says version {module.__version__!r}, not {version!r}")
+        if module.__version__ != info["version"]:
+            raise RuntimeError(f"export: the written package says version {module.__version__!r}, "
+                               f"not {info['version']!r}")
         module.Controller.load(os.path.join(pkg_dir, "model.json"))
+        return package_readme(info, payload, module)
     finally:
         forget_package(tag)
 
@@ -410,17 +393,24 @@ def verify_package_code(package_dir: str) -> bool:
     return True
 
 
-def _write_identity(tmp: str, info: dict) -> None:
-    """__init__.py (its ``__version__``), pyproject.toml, README.md and the wheel
-    (``info["wheel"]``) of the identity in ``info`` (name, version) into the folder ``tmp``."""
+def _write_identity(tmp: str, info: dict, payload: dict) -> None:
+    """__init__.py (its ``__version__``), then, after the self-check, pyproject.toml,
+    README.md, emu_controller/MODEL.md and the wheel (``info["wheel"]``) of the identity in
+    ``info`` (name, version) into the folder ``tmp``."""
     with open(os.path.join(TEMPLATE, "emu_controller", "__init__.py")) as f:
         atomic_write(os.path.join(tmp, PACKAGE_NAME, "__init__.py"), f.read().replace("@VERSION@", info["version"]))
+    readme = _self_check(os.path.join(tmp, PACKAGE_NAME), info, payload)
     with open(os.path.join(TEMPLATE, "pyproject.toml")) as f:
         pyproject = f.read().replace("@NAME@", info["name"]).replace("@VERSION@", info["version"])
     atomic_write(os.path.join(tmp, "pyproject.toml"), pyproject)
-    readme = _readme(info)
     atomic_write(os.path.join(tmp, "README.md"), readme)
-    _write_wheel(os.path.join(tmp, PACKAGE_NAME), os.path.join(tmp, "dist"), info["name"], info["version"], readme)
+    _write_card_and_wheel(tmp, info, payload, readme)
+
+
+def _write_card_and_wheel(folder: str, info: dict, payload: dict, readme: str) -> None:
+    """emu_controller/MODEL.md (`contract.model_card` of ``info``) and the wheel of ``folder``."""
+    atomic_write(os.path.join(folder, PACKAGE_NAME, MODEL_CARD), model_card(info, payload))
+    _write_wheel(os.path.join(folder, PACKAGE_NAME), os.path.join(folder, "dist"), info["name"], info["version"], readme)
 
 
 def export_controller(model: Model | Tree, out_dir: str, *, extractor: str = "planes_deviations",
@@ -474,8 +464,7 @@ def export_controller(model: Model | Tree, out_dir: str, *, extractor: str = "pl
                 "dataset_sha256": payload["provenance"].get("dataset_sha256"), "emu_version": emu_version(),
                 "git_commit": git_commit(), "extractor": extractor, "learner": payload["learner"],
                 "stuck": payload["stuck"], "modules": sources, "provenance": payload["provenance"]}
-        _write_identity(tmp, info)
-        _self_check(pkg, version)
+        _write_identity(tmp, info, payload)
         atomic_write_json(os.path.join(tmp, "export.json"), info, indent=1, sort_keys=True)
         if os.path.exists(out_dir):
             shutil.rmtree(out_dir)
@@ -516,6 +505,69 @@ def check_replaceable(out_dir: str) -> None:
 
 
 def wheel_path(out_dir: str) -> str:
-    """The wheel inside an exported folder."""
+    """The wheel of an exported folder: inside it, or another folder's of the same model
+    (`share_wheels`)."""
     with open(os.path.join(out_dir, "export.json")) as f:
-        return os.path.join(out_dir, json.load(f)["wheel"])
+        return os.path.normpath(os.path.join(out_dir, json.load(f)["wheel"]))
+
+
+def _read_export(package_dir: str) -> tuple[dict, dict]:
+    """(export.json, the model file's payload) of an exported folder."""
+    with open(os.path.join(package_dir, "export.json")) as f:
+        info = json.load(f)
+    with open(os.path.join(package_dir, PACKAGE_NAME, "model.json")) as f:
+        return info, json.load(f)["payload"]
+
+
+def write_model_card(package_dir: str, evaluation: list[dict] | None) -> str:
+    """Record ``evaluation`` (entries with controller, rule, n, successes, ci_low, ci_high,
+    terrains, report; None or []: not evaluated) in the exported folder ``package_dir``'s
+    export.json, write its emu_controller/MODEL.md again and rebuild its wheel (same name and
+    version: the model and code are unchanged). Returns the card's path."""
+    info, payload = _read_export(package_dir)
+    if evaluation:
+        info["evaluation"] = [dict(e) for e in evaluation]
+    else:
+        info.pop("evaluation", None)
+    with open(os.path.join(package_dir, "README.md")) as f:
+        readme = f.read()
+    _write_card_and_wheel(package_dir, info, payload, readme)
+    atomic_write_json(os.path.join(package_dir, "export.json"), info, indent=1, sort_keys=True)
+    return os.path.join(package_dir, PACKAGE_NAME, MODEL_CARD)
+
+
+def share_wheels(package_dirs: list[str]) -> dict[str, str]:
+    """One wheel per distinct model among the exported folders ``package_dirs``: folders
+    whose distribution name, version and model file are the same keep the wheel of the
+    first of them (in the order given); the others' dist/ is removed and their export.json
+    ``wheel`` points at it (relative, so `wheel_path` finds it) with ``wheel_shared_with``
+    naming that folder. Returns folder -> the path of its wheel."""
+    first: dict = {}
+    out = {}
+    for d in package_dirs:
+        d = os.path.abspath(d)
+        info, _ = _read_export(d)
+        key = (info["name"], info["version"], info["model_file_sha256"])
+        owner = first.setdefault(key, d)
+        if owner != d:
+            wheel = os.path.join(owner, "dist", os.path.basename(info["wheel"]))
+            if not os.path.isfile(wheel):
+                raise FileNotFoundError(f"share_wheels: {owner!r} has no wheel {os.path.basename(wheel)!r}")
+            info["wheel"] = os.path.relpath(wheel, d)
+            info["wheel_shared_with"] = os.path.basename(owner)
+            atomic_write_json(os.path.join(d, "export.json"), info, indent=1, sort_keys=True)
+            shutil.rmtree(os.path.join(d, "dist"), ignore_errors=True)
+        out[d] = wheel_path(d)
+    return out
+
+
+def describe_package(package_dir: str) -> dict:
+    """What an exported folder is, for listings: folder (its name), name, version, extractor,
+    learner, stuck (on/off), pf, model_sha256, examples, wheel (its path), shared_with (the
+    folder whose wheel it uses, or None)."""
+    info, payload = _read_export(package_dir)
+    return {"folder": os.path.basename(os.path.abspath(package_dir)), "name": info["name"], "version": info["version"],
+            "extractor": info["extractor"], "learner": info["learner"]["kind"], "stuck": bool(info["stuck"]["enabled"]),
+            "pf": float(info["stuck"]["pf"]), "model_sha256": info["model_file_sha256"],
+            "examples": payload["provenance"].get("examples"), "wheel": wheel_path(package_dir),
+            "shared_with": info.get("wheel_shared_with")}

@@ -26,7 +26,7 @@ import hashlib
 import json
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -336,10 +336,10 @@ def _check_tree(p: dict, names: tuple) -> T.Tree:
         tree = T.check_tree(T.tree_from_dict(p["tree"]), n_features=len(names), n_classes=p["n_classes"])
     except ValueError as e:
         raise ModelFileError(f"payload.tree: {e}") from e
-    for field, want in (("feature_names", names), ("class_names", tuple(p["class_names"]))):
-        got = getattr(tree, field)
+    for name, want in (("feature_names", names), ("class_names", tuple(p["class_names"]))):
+        got = getattr(tree, name)
         if got is not None and tuple(got) != want:
-            raise ModelFileError(f"payload.tree.{field}: differ from the payload's (feature spec / class_names)")
+            raise ModelFileError(f"payload.tree.{name}: differ from the payload's (feature spec / class_names)")
     return tree
 
 
@@ -398,7 +398,8 @@ class _Frame(NamedTuple):
 
 @dataclass(frozen=True)
 class Decision:
-    """One control decision.
+    """One control decision (each field's ``metadata["doc"]`` says what it holds: the
+    package's README lists them from there).
 
     action: int in [0, 8). action_name: its name. proba: (8,) P(a|s) from the tree.
     penalty: (8,) Robot Stuck penalty pf^n_a (ones when the rule is off).
@@ -407,13 +408,22 @@ class Decision:
     features: (d,) float32 the feature vector (NaN = unknown). flags: world-model flags.
     """
 
-    action: int
-    action_name: str
-    proba: np.ndarray
-    penalty: np.ndarray
-    rules_fired: list
-    features: np.ndarray
-    flags: int = 0
+    action: int = field(metadata={"doc": "the atomic action to run, its index in the action table (0..7)"})
+    action_name: str = field(metadata={"doc": "that action's name (the action table's)"})
+    proba: np.ndarray = field(metadata={"doc": "(8,) float64, P(a|s) of every action in table order from the "
+                                               "tree's leaves; sums to 1"})
+    penalty: np.ndarray = field(metadata={"doc": "(8,) float64, the Robot Stuck penalty pf^n_a of every action "
+                                                 "(n_a: tries of action a at this pose); all 1 with the rule off "
+                                                 "or at a new pose. action = argmax(proba * penalty), first on ties"})
+    rules_fired: list = field(metadata={"doc": "the tree paths that decided, heaviest first (at most "
+                                               f"{MAX_RULE_PATHS}): dicts {{leaf, weight, conditions (the "
+                                               "path's tests as text), class, class_weights}; [] with "
+                                               "explain=False"})
+    features: np.ndarray = field(metadata={"doc": "(d,) float32, the feature vector the tree read (NaN = "
+                                                  "unknown); all NaN for a dropped frame"})
+    flags: int = field(default=0, metadata={"doc": "world-model flags of this frame, bits: 1 bad range "
+                                                   "(frame dropped), 2 bad pose (dropped), 4 pose jump (map "
+                                                   "restarted from this frame); 0 from decide()"})
 
 
 class Controller:
