@@ -348,6 +348,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
     from cloning.core.stuck import StuckParams
     from cloning.core.tree import to_text
+    from cloning.deploy.contract import terrain_count
     from cloning.deploy.export import check_name, check_version, export_controller
     from cloning.learn.dataset import examples, filter_footprint, read_dataset
     from cloning.learn.learners import fit_learner, with_laplace
@@ -375,7 +376,7 @@ def cmd_export(args: argparse.Namespace) -> int:
         model = with_laplace(model)
     out = export_controller(model, args.out, extractor=args.extractor, stuck_enabled=not args.no_stuck, stuck=stuck,
                             overwrite=args.overwrite, name=args.name, version=args.version,
-                            dataset=args.dataset, provenance={"examples": int(len(y)),
+                            dataset=args.dataset, provenance={"examples": int(len(y)), "terrains": terrain_count(table),
                                                               "footprint": list(args.footprint or ())})
     with open(os.path.join(out, "export.json")) as f:
         info = json.load(f)

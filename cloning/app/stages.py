@@ -26,7 +26,7 @@ from cloning.app import runlog
 from cloning.app.demonstrations import instruct, replay_dataset
 from cloning.app.evaluation import evaluate_controllers, without_rule
 from cloning.app.run import Run, file_sha
-from cloning.app.training import Clone, Examples, TrainingSet, export_clone, fit_all, training_arff
+from cloning.app.training import Clone, Examples, TrainingSet, dataset_provenance, export_clone, fit_all, training_arff
 from cloning.core import features as F
 from emu_mjx.files import atomic_write, atomic_write_json, read_json
 
@@ -54,7 +54,7 @@ def select_training_size(run: Run, examples: Examples) -> tuple[dict, dict]:
     fits = fit_all([(examples, ex, frac, cfg.laplace) for ex, frac in jobs])
     candidates = {(ex, frac): export_clone(fit, ex, True, os.path.join(run.models_dir, f"{ex}-{frac:g}"),
                                      f"{F.EXTRACTORS[ex].label} ({frac:g})",
-                                     {"train_seed": cfg.train_seed, "fraction": frac}, cfg)
+                                     {"train_seed": cfg.train_seed, "fraction": frac, **examples.dataset}, cfg)
                   for (ex, frac), fit in zip(jobs, fits)}
     results = evaluate_controllers(run, "selection", [c.controller for c in candidates.values()], backend, terrains,
                         cfg.select_seed, run.progress, compiled) if backend is not None else {}
@@ -81,10 +81,12 @@ def autonomous_instructor(run: Run) -> TrainingSet:
     with the sensing-footprint filter) and the training size kept (select)."""
     cfg = run.cfg
     summary, shards = instruct(run)
-    examples = Examples(replay_dataset(run, shards), cfg.footprint, cfg.train_seed)
+    examples = Examples(replay_dataset(run, shards), cfg.footprint, cfg.train_seed,
+                        dataset_provenance(os.path.join(run.out_dir, "dataset.parquet"), run.out_dir))
     fractions, selection, fits = select_training_size(run, examples)
     return TrainingSet("Autonomous", "", examples, fractions,
-                        {ex: {"train_seed": cfg.train_seed, "fraction": f} for ex, f in fractions.items()},
+                        {ex: {"train_seed": cfg.train_seed, "fraction": f, **examples.dataset}
+                         for ex, f in fractions.items()},
                         {"instructor_summary": summary, "selection": selection}, fits)
 
 
@@ -108,10 +110,11 @@ def human_instructor(run: Run) -> TrainingSet | None:
     specs = [TerrainSpec.from_json(e.terrain_spec) for f in files for e in table_to_episodes(read_traces(f))]
     check_disjoint(specs, run.eval_specs)
     table = build_dataset(files, run.cfg.dataset_config(), functions=run.replay, progress=run.progress, scale=run.scale)
-    write_dataset(os.path.join(run.out_dir, "dataset.human.parquet"), table)
+    path = write_dataset(os.path.join(run.out_dir, "dataset.human.parquet"), table)
     runlog.log(run, f"    human demonstrations: {runlog.count(len(files))} runs, {runlog.count(table.num_rows)} examples")
-    return TrainingSet("Human", "human-", Examples(table, None, cfg.train_seed),
-                        {ex: 1.0 for ex in cfg.extractors}, {ex: {"instructor": "human"} for ex in cfg.extractors}, {})
+    examples = Examples(table, None, cfg.train_seed, dataset_provenance(path, run.out_dir))
+    return TrainingSet("Human", "human-", examples, {ex: 1.0 for ex in cfg.extractors},
+                        {ex: {"instructor": "human", **examples.dataset} for ex in cfg.extractors}, {})
 
 
 # The instructors, in the report's order: each a function of the run -> TrainingSet or None.
@@ -293,6 +296,7 @@ def write_run_report(run: Run, training: list[TrainingSet], clones: list[Clone],
     """Stage report: `cloning.evaluate.report` into report/, with `recordings` held-out
     episodes of every controller (a success, then failures: `pick_recordings`) as rerun
     recordings and the size selection's learning curve. Returns its summary dict."""
+    from cloning.app.packages import ship_packages
     from cloning.evaluate.harness import EpisodeConfig
     from cloning.evaluate.human import HUMAN_NAME
     from cloning.evaluate.recordings import pick_recordings
@@ -312,9 +316,11 @@ def write_run_report(run: Run, training: list[TrainingSet], clones: list[Clone],
     if stuck_pf:
         config["stuck_pf_chosen"] = stuck_pf
     folder = os.path.join(run.out_dir, "report")
+    packages = ship_packages(run, clones, results, folder)  # model cards with the held-out success, one wheel a model
     rep = write_report(results, folder, config, {c.controller.name: c.rules for c in clones}, recordings,
                        title="emu pipeline: cloned controllers against the paper's baselines",
                        note=f"Backend {cfg.backend}; {cfg.eval_episodes} held-out episodes per controller.",
-                       dagger=dagger, learning_curve=selection_curves(selection, cfg.select_episodes))
+                       dagger=dagger, learning_curve=selection_curves(selection, cfg.select_episodes),
+                       packages=packages)
     runlog.log(run, f"report: {folder} ({runlog.seconds(time.perf_counter() - t_start)})")
     return rep

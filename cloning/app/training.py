@@ -17,7 +17,7 @@ if TYPE_CHECKING:
     from cloning.app.config import PipelineConfig
     from cloning.app.run import Run
 
-__all__ = ["Clone", "Examples", "Fit", "TrainingSet", "export_clone", "fit_all", "fit_examples", "fit_table",
+__all__ = ["Clone", "Examples", "Fit", "TrainingSet", "dataset_provenance", "export_clone", "fit_all", "fit_examples", "fit_table",
            "training_arff", "training_table"]
 
 
@@ -29,11 +29,14 @@ class Examples:
       table: `cloning.learn.dataset` table, one row per demonstration step.
       footprint: the sensing-footprint filter (m) for steps that have a footprint, or None.
       seed: seed of the random subset when a fraction of the examples is kept.
+      dataset: the dataset file the table is (`dataset_provenance`: its name and sha256;
+        every package trained on these examples records it, and its model card shows it).
     """
 
     table: object
     footprint: tuple[float, float] | None
     seed: int
+    dataset: dict = dataclasses.field(default_factory=dict)  # `dataset_provenance` of the file `table` was read from
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,17 +145,26 @@ def fit_all(jobs: list[tuple]) -> list[Fit]:
         return list(pool.map(fit_examples, *zip(*jobs)))
 
 
+def dataset_provenance(path: str, run_dir: str) -> dict:
+    """What a package records of the dataset file ``path`` of the run folder ``run_dir``:
+    {"dataset": its path relative to the run folder, "dataset_sha256": its sha256}."""
+    from cloning.app.run import file_sha
+
+    return {"dataset": os.path.relpath(path, run_dir), "dataset_sha256": file_sha(path)}
+
+
 def export_clone(fit: Fit, extractor: str, stuck: bool, package: str, label: str, provenance: dict,
                  cfg: PipelineConfig, pf: float | None = None) -> Clone:
     """Export -> controller: `fit` exported to the folder `package` with the Robot Stuck
     rule (penalty factor `pf`, default ``cfg.stuck.pf``) on or off, as the controller called
     `label`."""
+    from cloning.deploy.contract import terrain_count
     from cloning.deploy.export import export_controller
     from cloning.evaluate.cloned import ClonedController
 
     rule = cfg.stuck if pf is None else dataclasses.replace(cfg.stuck, pf=pf)
     export_controller(fit.model, package, extractor=extractor, stuck=rule, stuck_enabled=stuck, overwrite=True,
-                      provenance={**provenance, "examples": fit.examples})
+                      provenance={**provenance, "examples": fit.examples, "terrains": terrain_count(fit.table)})
     return Clone(ClonedController(package, label), fit.rules, fit.examples, fit.leaves, fit, extractor, provenance,
                  stuck)
 

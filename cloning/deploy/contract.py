@@ -24,7 +24,7 @@ import json
 
 from cloning.core.tree import num_leaves, tree_from_dict
 
-__all__ = ["EXAMPLE", "action_rows", "model_card", "package_readme"]
+__all__ = ["EXAMPLE", "action_rows", "model_card", "package_readme", "terrain_count"]
 
 # The README's example: one control cycle of a level robot at rest on flat floor, the range
 # image made from the package's own camera geometry (as an imager would measure it).
@@ -42,6 +42,14 @@ frame = {"range": rng, "attitude": np.zeros(3), "pose": np.zeros(3), "goal": np.
 d = ctl.act(frame)                                     # one control cycle
 print(d.action, d.action_name)
 """
+
+
+def terrain_count(table) -> int | None:
+    """The number of terrains a dataset table's rows come from (distinct ``terrain_id``);
+    None for a table without that column. For the model card's training sizes."""
+    if "terrain_id" not in table.column_names:
+        return None
+    return len(set(table.column("terrain_id").to_pylist()))
 
 
 def _fmt(v) -> str:

@@ -563,11 +563,12 @@ def share_wheels(package_dirs: list[str]) -> dict[str, str]:
 
 def describe_package(package_dir: str) -> dict:
     """What an exported folder is, for listings: folder (its name), name, version, extractor,
-    learner, stuck (on/off), pf, model_sha256, examples, wheel (its path), shared_with (the
-    folder whose wheel it uses, or None)."""
+    learner, stuck (on/off), pf, model_sha256, examples, provenance, wheel (its path),
+    shared_with (the folder whose wheel it uses, or None)."""
     info, payload = _read_export(package_dir)
     return {"folder": os.path.basename(os.path.abspath(package_dir)), "name": info["name"], "version": info["version"],
             "extractor": info["extractor"], "learner": info["learner"]["kind"], "stuck": bool(info["stuck"]["enabled"]),
             "pf": float(info["stuck"]["pf"]), "model_sha256": info["model_file_sha256"],
-            "examples": payload["provenance"].get("examples"), "wheel": wheel_path(package_dir),
+            "examples": payload["provenance"].get("examples"), "provenance": payload["provenance"],
+            "wheel": wheel_path(package_dir),
             "shared_with": info.get("wheel_shared_with")}

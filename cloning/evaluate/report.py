@@ -110,6 +110,11 @@ def _json_default(o):
     raise TypeError(f"config: value of type {type(o).__name__} is not JSON-serialisable")
 
 
+def _package_rows(rows: Sequence[dict]) -> list[dict]:
+    """The package rows as results.json lists them (no provenance: it is in each package)."""
+    return [{k: v for k, v in r.items() if k != "provenance"} for r in rows]
+
+
 def _dumps(obj) -> str:
     return json.dumps(obj, indent=2, sort_keys=True, default=_json_default, allow_nan=False) + "\n"
 
@@ -118,7 +123,8 @@ def write_report(results: Mapping[str, EpisodeResults], out_dir: str, config: di
                  rules_text: Mapping[str, str] | None = None, recordings: Sequence[Recording] | None = None, *,
                  baselines: Sequence[str] | None = None, title: str = "Evaluation report", note: str = "",
                  dagger: Mapping[str, Sequence[dict]] | None = None,
-                 learning_curve: Mapping[str, Sequence[dict]] | None = None) -> dict:
+                 learning_curve: Mapping[str, Sequence[dict]] | None = None,
+                 packages: Sequence[dict] | None = None) -> dict:
     """Write the report folder (see the module docstring).
 
     Args:
@@ -135,6 +141,8 @@ def write_report(results: Mapping[str, EpisodeResults], out_dir: str, config: di
       learning_curve: tree label -> [{"examples", "successes", "n"}] on the selection
         terrains (`selection_curves`), or None; with several sizes of one tree the report
         has a learning-curve section and figure (learning_curve.png).
+      packages: one row per controller package folder (`tables.packages_markdown`), or
+        None; listed in summary.md and results.json ("packages").
     Returns {"summary", "results", "config", "success_chart", "failure_chart",
     ["learning_curve", "dagger_chart",] "rules": [...], "recordings": [...]}: the written paths.
     """
@@ -152,7 +160,8 @@ def write_report(results: Mapping[str, EpisodeResults], out_dir: str, config: di
     paths["config"] = atomic_write(os.path.join(out_dir, "config.json"), config_text)
     paths["results"] = atomic_write(os.path.join(out_dir, "results.json"),
                                    _dumps({"controllers": rows, "significance": tests, "robot_stuck": stuck_rows,
-                                           "dagger": drows, "learning_curve": crows}))
+                                           "dagger": drows, "learning_curve": crows,
+                                           **({"packages": _package_rows(packages)} if packages else {})}))
     paths["success_chart"] = success_chart(rows, os.path.join(out_dir, "success_rate.png"))
     paths["failure_chart"] = failure_chart(rows, os.path.join(out_dir, "failures.png"))
     if drows:
@@ -188,6 +197,7 @@ def write_report(results: Mapping[str, EpisodeResults], out_dir: str, config: di
                     *paths["rules"], *paths["recordings"]])
     md = summary_markdown(rows, tests, rules=rules_text, files=["summary.md", *files], title=title, note=note,
                           stuck_rows=stuck_rows, dagger_rows=drows, curve_rows=crows,
-                          recordings=recordings_markdown(paths["recordings"], out_dir, version, wanted))
+                          recordings=recordings_markdown(paths["recordings"], out_dir, version, wanted),
+                          packages=packages or ())
     paths["summary"] = atomic_write(os.path.join(out_dir, "summary.md"), md)
     return paths

@@ -39,6 +39,7 @@ __all__ = [
     "learning_curve_rows",
     "several_sizes",
     "learning_curve_markdown",
+    "packages_markdown",
 ]
 
 # Baseline controllers (paper Section III), in the order the chart shows them; the
@@ -223,9 +224,11 @@ def stuck_rule_markdown(rows: list[dict]) -> list[str]:
 def summary_markdown(rows: list[dict], tests: list[dict], *, rules: Mapping[str, str] | None = None,
                      files: Sequence[str] = (), title: str = "Evaluation report", note: str = "",
                      stuck_rows: Sequence[dict] = (), dagger_rows: Sequence[dict] = (),
-                     curve_rows: Sequence[dict] = (), recordings: Sequence[str] = ()) -> str:
+                     curve_rows: Sequence[dict] = (), recordings: Sequence[str] = (),
+                     packages: Sequence[dict] = ()) -> str:
     """The report's markdown text from `summary_rows`, `significance`, `stuck_rule_rows`,
-    `dagger_rows`, `learning_curve_rows` and the lines of `recordings_markdown`."""
+    `dagger_rows`, `learning_curve_rows`, the lines of `recordings_markdown` and the
+    package rows of `packages_markdown`."""
     out = [f"# {title}", ""]
     if note:
         out += [note, ""]
@@ -263,6 +266,7 @@ def summary_markdown(rows: list[dict], tests: list[dict], *, rules: Mapping[str,
     out += stuck_rule_markdown(list(stuck_rows))
     out += dagger_markdown(dagger_rows)
     out += learning_curve_markdown(curve_rows)
+    out += packages_markdown(packages)
     out += ["", "## Figures", "", "![success rate](success_rate.png)", "", "![failures](failures.png)"]
     out += list(recordings)
     if rules:
@@ -372,3 +376,23 @@ def learning_curve_markdown(rows: Sequence[dict], where: str = "the selection te
         out.append(f"| {r['tree']} | {r['examples']} | {r['successes']}/{r['n']} ({_pct(r['rate'])}) | "
                    f"{_pct(r['ci_low'])} - {_pct(r['ci_high'])} |")
     return out + ["", "![learning curve](learning_curve.png)"]
+
+
+def packages_markdown(rows: Sequence[dict], where: str = "models/") -> list[str]:
+    """The report's package listing: one row per package folder (`cloning.deploy.describe_package`
+    rows plus ``controller``, what it is, and ``wheel``, its wheel's path relative to the
+    models folder), and which folders share one wheel (the same model file)."""
+    if not rows:
+        return []
+    out = ["", "## Controller packages", "",
+           f"Every folder under `{where}`: an installable numpy-only package (its README says what it reads and "
+           "returns; `emu_controller/MODEL.md` is its model card). Folders of the same model file share one wheel.",
+           "", "| folder | what it is | extractor | learner | Robot Stuck | examples | model sha256 | wheel |",
+           "|---|---|---|---|---|---:|---|---|"]
+    for r in rows:
+        rule = f"on, pf {r['pf']:g}" if r["stuck"] else "off"
+        wheel = f"`{r['wheel']}`" + (f" (shared with `{r['shared_with']}`)" if r.get("shared_with") else "")
+        ex = "-" if r.get("examples") is None else str(r["examples"])
+        out.append(f"| `{r['folder']}` | {r['controller']} | {r['extractor']} | {r['learner']} | {rule} | {ex} | "
+                   f"`{r['model_sha256'][:12]}` | {wheel} |")
+    return out

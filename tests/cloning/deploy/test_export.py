@@ -143,6 +143,55 @@ def venv_run(exported, fresh_venv, tmp_path_factory):
     return py, work, X, frames, dict(np.load(os.path.join(work, "outputs.npz")))
 
 
+# in the venv: the installed distribution's README, from its metadata, followed to a decision
+README_SCRIPT = r"""
+import dataclasses, json, re
+from importlib import metadata
+import numpy as np
+import emu_controller
+readme = metadata.metadata("emu_controller").get_payload()
+example = re.search(r"```python\n(.*?)```", readme, re.S).group(1)
+exec(example)
+np.save("readme_features.npy", d.features)
+open("readme.md", "w").write(readme)
+print(json.dumps([f.name for f in dataclasses.fields(emu_controller.Decision)]))
+"""
+
+
+def test_the_installed_readme_says_what_it_reads_and_its_example_decides(venv_run, models):
+    """The README comes from importlib.metadata in the numpy-only venv; its example runs
+    there and prints the action the learner gives for the frame's features; its frame,
+    action, Decision and rule tables are the sensor's, the simulator's, the runtime's and
+    the rule's settings."""
+    from emu_mjx.robot import ACTION_NAMES, RobotParams, wheel_speeds
+    from emu_mjx.scene import PhysicsParams
+
+    py, work = venv_run[0], venv_run[1]
+    r = run_in(py, README_SCRIPT, work)
+    assert r.returncode == 0, r.stderr[-3000:]
+    printed, fields = r.stdout.strip().splitlines()
+    index, name = printed.split()
+    features = np.load(os.path.join(work, "readme_features.npy"))
+    assert np.isfinite(features).mean() > 0.3  # the floor was seen: a decision on features, not on unknowns
+    assert name == ACTION_NAMES[int(index)] and int(index) == models["j48"].predict(features[None])[0]
+    readme = open(os.path.join(work, "readme.md")).read()
+    sp = S.SensorParams()
+    assert f"| `range` | ({sp.height}, {sp.width}) | m |" in readme
+    for field in ("attitude", "pose", "goal", "reflectance"):
+        assert f"| `{field}` |" in readme
+    rows = re.findall(r"^\| (\d) \| `(\w+)` \| ([^|]+) \| ([^|]+) \|", readme, re.M)
+    assert [(int(i), n) for i, n, _, _ in rows] == list(enumerate(ACTION_NAMES))
+    for i, _, _, rad in rows:
+        assert tuple(float(v) for v in rad.split(",")) == wheel_speeds(int(i), RobotParams())
+    assert f"for {PhysicsParams().drive_time:g} s, then brakes them for {PhysicsParams().settle_time:g} s" in readme
+    decision = readme[readme.index("## `Decision`"):readme.index("## Actions")]
+    assert re.findall(r"^\| `(\w+)` \|", decision, re.M) == json.loads(fields)
+    st = StuckParams()  # the export's default rule
+    for key, value in (("pf", st.pf), ("radius", f"{st.radius:g} m"), ("heading_tol_deg", f"{st.heading_tol_deg:g} deg"),
+                       ("capacity", st.capacity)):
+        assert f"| `{key}` | {value:g} |" in readme if isinstance(value, float) else f"| `{key}` | {value} |" in readme
+
+
 @pytest.mark.parametrize("mod", ["jax", "sklearn", "mujoco", "cloning", "emu_mjx", "scipy"])
 def test_fresh_venv_has_numpy_only(venv_run, mod):
     py, work = venv_run[0], venv_run[1]

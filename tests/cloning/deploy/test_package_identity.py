@@ -208,3 +208,35 @@ def test_bad_name_or_version_is_a_one_line_error_before_any_work(flags, flag, tm
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and flag in err and "missing.parquet" not in err
     assert not out.exists()
+
+
+def test_model_card_names_the_training_data_and_ships_in_the_wheel(packages):
+    """MODEL.md in the wheel: the dataset file's sha256 (computed here from the file) and
+    "not evaluated" for a package `emu export` wrote."""
+    a, b, dataset = packages
+    card = _wheel_files(wheel_path(a))["emu_controller/MODEL.md"].decode()
+    assert f"- dataset sha256: `{_sha(dataset)}`" in card
+    assert card == open(os.path.join(a, "emu_controller", "MODEL.md")).read()
+    assert "## Held-out evaluation" in card and "Not evaluated" in card
+    assert "- dataset sha256: not recorded" in _wheel_files(wheel_path(b))["emu_controller/MODEL.md"].decode()
+
+
+def test_evaluated_card_and_one_wheel_for_folders_of_one_model(tmp_path):
+    """Two folders of the same model (as the pipeline's kept size-selection candidate and
+    its shipped package are) share one wheel; the card written after an evaluation carries
+    its numbers into that wheel, under the same version (the model did not change)."""
+    from cloning.deploy import describe_package, share_wheels, write_model_card
+
+    a, b, c = _export(tmp_path / "a", 1), _export(tmp_path / "b", 1), _export(tmp_path / "c", 3)
+    version = _info(a)["version"]
+    entry = {"controller": "Autonomous / X / Robot Stuck", "rule": "on, pf 0.8", "n": 16, "successes": 5,
+             "ci_low": 0.142, "ci_high": 0.559, "terrains": "16 of seed 22 (native backend)", "report": "/r/summary.md"}
+    write_model_card(b, [entry])
+    wheels = share_wheels([b, a, c])
+    assert wheels[b] == wheels[a] == wheel_path(a) == wheel_path(b) != wheels[c]
+    assert not os.path.exists(os.path.join(a, "dist")) and os.path.isfile(wheels[b])
+    assert describe_package(a)["shared_with"] == "b" and describe_package(b)["shared_with"] is None
+    card = _wheel_files(wheels[a])["emu_controller/MODEL.md"].decode()
+    assert "| Autonomous / X / Robot Stuck | on, pf 0.8 | 16 | 5 | 31.2 % | 14.2 % - 55.9 % |" in card
+    assert "`/r/summary.md`" in card and "Not evaluated" not in card
+    assert _info(b)["version"] == version and os.path.basename(wheels[b]).startswith(f"emu_controller-{version}-")
