@@ -34,7 +34,7 @@ def _role(prov: dict, names: list[str]) -> str:
     if "dagger_iteration" in prov:
         return f"DAgger iteration {prov['dagger_iteration']} (selection terrains only)"
     if "fraction" in prov:
-        return f"training-size candidate, {prov['fraction']:g} of the examples (selection terrains only)"
+        return f"training-size candidate on {prov['fraction']:.0%} of the examples (selection terrains only)"
     return "not evaluated on the held-out terrains"
 
 

@@ -540,8 +540,8 @@ def share_wheels(package_dirs: list[str]) -> dict[str, str]:
     """One wheel per distinct model among the exported folders ``package_dirs``: folders
     whose distribution name, version and model file are the same keep the wheel of the
     first of them (in the order given); the others' dist/ is removed and their export.json
-    ``wheel`` points at it (relative, so `wheel_path` finds it) with ``wheel_shared_with``
-    naming that folder. Returns folder -> the path of its wheel."""
+    ``wheel`` (and README.md's install line) points at it, relative, so `wheel_path` finds
+    it, with ``wheel_shared_with`` naming that folder. Returns folder -> the path of its wheel."""
     first: dict = {}
     out = {}
     for d in package_dirs:
@@ -553,8 +553,10 @@ def share_wheels(package_dirs: list[str]) -> dict[str, str]:
             wheel = os.path.join(owner, "dist", os.path.basename(info["wheel"]))
             if not os.path.isfile(wheel):
                 raise FileNotFoundError(f"share_wheels: {owner!r} has no wheel {os.path.basename(wheel)!r}")
-            info["wheel"] = os.path.relpath(wheel, d)
+            own, info["wheel"] = info["wheel"], os.path.relpath(wheel, d)
             info["wheel_shared_with"] = os.path.basename(owner)
+            with open(os.path.join(d, "README.md")) as f:  # its install line names the wheel it has now
+                atomic_write(os.path.join(d, "README.md"), f.read().replace(own, info["wheel"]))
             atomic_write_json(os.path.join(d, "export.json"), info, indent=1, sort_keys=True)
             shutil.rmtree(os.path.join(d, "dist"), ignore_errors=True)
         out[d] = wheel_path(d)

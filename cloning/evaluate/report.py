@@ -141,8 +141,7 @@ def write_report(results: Mapping[str, EpisodeResults], out_dir: str, config: di
       learning_curve: tree label -> [{"examples", "successes", "n"}] on the selection
         terrains (`selection_curves`), or None; with several sizes of one tree the report
         has a learning-curve section and figure (learning_curve.png).
-      packages: one row per controller package folder (`tables.packages_markdown`), or
-        None; listed in summary.md and results.json ("packages").
+      packages: rows of the package folders (`tables.packages_markdown`), or None.
     Returns {"summary", "results", "config", "success_chart", "failure_chart",
     ["learning_curve", "dagger_chart",] "rules": [...], "recordings": [...]}: the written paths.
     """
@@ -158,10 +157,9 @@ def write_report(results: Mapping[str, EpisodeResults], out_dir: str, config: di
     os.makedirs(out_dir, exist_ok=True)
     paths: dict = {"rules": [], "recordings": []}
     paths["config"] = atomic_write(os.path.join(out_dir, "config.json"), config_text)
-    paths["results"] = atomic_write(os.path.join(out_dir, "results.json"),
-                                   _dumps({"controllers": rows, "significance": tests, "robot_stuck": stuck_rows,
-                                           "dagger": drows, "learning_curve": crows,
-                                           **({"packages": _package_rows(packages)} if packages else {})}))
+    numbers = {"controllers": rows, "significance": tests, "robot_stuck": stuck_rows, "dagger": drows,
+               "learning_curve": crows, **({"packages": _package_rows(packages)} if packages else {})}
+    paths["results"] = atomic_write(os.path.join(out_dir, "results.json"), _dumps(numbers))
     paths["success_chart"] = success_chart(rows, os.path.join(out_dir, "success_rate.png"))
     paths["failure_chart"] = failure_chart(rows, os.path.join(out_dir, "failures.png"))
     if drows:

@@ -79,11 +79,54 @@ def test_pipeline_end_to_end(tmp_path):
     n_human_examples = read_dataset(str(tmp_path / "dataset.human.parquet")).num_rows
     assert 0 < n_human_examples
     human = json.loads((tmp_path / "models" / "human-planes_deviations-stuck" / "export.json").read_text())
-    assert human["provenance"] == {"instructor": "human", "examples": n_human_examples}
+    human_sha = _sha(tmp_path / "dataset.human.parquet")
+    assert human["provenance"] == {"instructor": "human", "examples": n_human_examples, "terrains": n_human,
+                                   "dataset": "dataset.human.parquet", "dataset_sha256": human_sha}
     selection = json.loads((tmp_path / "selection.json").read_text())
     auto = json.loads((tmp_path / "models" / "planes_deviations-stuck" / "export.json").read_text())
+    auto_sha = _sha(tmp_path / "dataset.parquet")
     assert auto["provenance"] == {"train_seed": cfg.train_seed, "fraction": 1.0,
-                                  "examples": selection["planes_deviations"][0]["examples"]}
+                                  "examples": selection["planes_deviations"][0]["examples"],
+                                  "terrains": cfg.train_terrains, "dataset": "dataset.parquet",
+                                  "dataset_sha256": auto_sha}
+    _packages_are_carded_and_listed(tmp_path, results, {"planes_deviations-stuck": auto_sha,
+                                                        "human-planes_deviations-stuck": human_sha})
+
+
+def _sha(path) -> str:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _packages_are_carded_and_listed(out, results, dataset_sha):
+    """Every package's MODEL.md (in its wheel too) names its dataset file's sha256 and the
+    held-out success of report/results.json; the kept size-selection candidate, the same
+    model as the shipped package, shares its wheel; the report lists every folder."""
+    import zipfile
+
+    from cloning.deploy import wheel_path
+
+    summary = (out / "report" / "summary.md").read_text()
+    listed = {r["folder"]: r for r in results["packages"]}
+    folders = {p.name for p in (out / "models").iterdir() if (p / "export.json").exists()}
+    assert set(listed) == folders and {"planes_deviations-1", "planes_deviations-stuck"} <= folders
+    for folder in folders:
+        assert f"| `{folder}` |" in summary
+    ctl = {r["name"]: r for r in results["controllers"]}
+    for folder, sha in dataset_sha.items():
+        name = listed[folder]["controller"]
+        card = (out / "models" / folder / "emu_controller" / "MODEL.md").read_text()
+        assert f"- dataset sha256: `{sha}`" in card
+        r = ctl[name]
+        assert (f"| {name} | on, pf 0.3 | {r['n']} | {r['successes']} | {100 * r['rate']:.1f} % | "
+                f"{100 * r['ci_low']:.1f} % - {100 * r['ci_high']:.1f} % |") in card
+        with zipfile.ZipFile(wheel_path(str(out / "models" / folder))) as z:
+            assert z.read("emu_controller/MODEL.md").decode() == card
+    shared = listed["planes_deviations-1"]
+    assert shared["shared_with"] == "planes_deviations-stuck" and shared["wheel"] == listed["planes_deviations-stuck"]["wheel"]
+    assert not (out / "models" / "planes_deviations-1" / "dist").exists()
+    assert len({r["wheel"] for r in listed.values()}) == len({r["model_sha256"] for r in listed.values()})
 
 
 def _the_chosen_pf_ships_in_the_package(out, cfg: PipelineConfig) -> float:

@@ -236,6 +236,7 @@ def test_evaluated_card_and_one_wheel_for_folders_of_one_model(tmp_path):
     assert wheels[b] == wheels[a] == wheel_path(a) == wheel_path(b) != wheels[c]
     assert not os.path.exists(os.path.join(a, "dist")) and os.path.isfile(wheels[b])
     assert describe_package(a)["shared_with"] == "b" and describe_package(b)["shared_with"] is None
+    assert f"pip install --no-index --no-deps {os.path.relpath(wheels[b], a)}\n" in open(os.path.join(a, "README.md")).read()
     card = _wheel_files(wheels[a])["emu_controller/MODEL.md"].decode()
     assert "| Autonomous / X / Robot Stuck | on, pf 0.8 | 16 | 5 | 31.2 % | 14.2 % - 55.9 % |" in card
     assert "`/r/summary.md`" in card and "Not evaluated" not in card
