@@ -522,8 +522,9 @@ def _read_export(package_dir: str) -> tuple[dict, dict]:
 def write_model_card(package_dir: str, evaluation: list[dict] | None) -> str:
     """Record ``evaluation`` (entries with controller, rule, n, successes, ci_low, ci_high,
     terrains, report; None or []: not evaluated) in the exported folder ``package_dir``'s
-    export.json, write its emu_controller/MODEL.md again and rebuild its wheel (same name and
-    version: the model and code are unchanged). Returns the card's path."""
+    export.json, write its emu_controller/MODEL.md again and rebuild its wheel in its dist/
+    (same name and version: the model and code are unchanged; a folder that shared another's
+    wheel has its own again). Returns the card's path."""
     info, payload = _read_export(package_dir)
     if evaluation:
         info["evaluation"] = [dict(e) for e in evaluation]
@@ -531,6 +532,10 @@ def write_model_card(package_dir: str, evaluation: list[dict] | None) -> str:
         info.pop("evaluation", None)
     with open(os.path.join(package_dir, "README.md")) as f:
         readme = f.read()
+    if info.pop("wheel_shared_with", None):  # its own wheel again (`share_wheels` may share it anew)
+        own = os.path.join("dist", os.path.basename(info["wheel"]))
+        readme, info["wheel"] = readme.replace(info["wheel"], own), own
+        atomic_write(os.path.join(package_dir, "README.md"), readme)
     _write_card_and_wheel(package_dir, info, payload, readme)
     atomic_write_json(os.path.join(package_dir, "export.json"), info, indent=1, sort_keys=True)
     return os.path.join(package_dir, PACKAGE_NAME, MODEL_CARD)

@@ -241,3 +241,8 @@ def test_evaluated_card_and_one_wheel_for_folders_of_one_model(tmp_path):
     assert "| Autonomous / X / Robot Stuck | on, pf 0.8 | 16 | 5 | 31.2 % | 14.2 % - 55.9 % |" in card
     assert "`/r/summary.md`" in card and "Not evaluated" not in card
     assert _info(b)["version"] == version and os.path.basename(wheels[b]).startswith(f"emu_controller-{version}-")
+    write_model_card(a, None)  # a card written again: the folder has its own wheel, as exported
+    own = os.path.join(a, "dist", os.path.basename(wheels[b]))
+    assert wheel_path(a) == own and os.path.isfile(own) and describe_package(a)["shared_with"] is None
+    assert "pip install --no-index --no-deps dist/" in open(os.path.join(a, "README.md")).read()
+    assert "Not evaluated" in _wheel_files(own)["emu_controller/MODEL.md"].decode()
