@@ -17,8 +17,8 @@ if TYPE_CHECKING:
     from cloning.app.config import PipelineConfig
     from cloning.app.run import Run
 
-__all__ = ["Clone", "Examples", "Fit", "TrainingSet", "dataset_provenance", "export_clone", "fit_all", "fit_examples", "fit_table",
-           "training_arff", "training_table"]
+__all__ = ["Clone", "Examples", "Fit", "TrainingSet", "dataset_provenance", "export_clone", "fit_all",
+           "fit_examples", "fit_table", "training_arff", "training_table"]
 
 
 @dataclasses.dataclass(frozen=True)
