@@ -100,7 +100,7 @@ def _frame_lines(payload: dict, package) -> list[str]:
         f"| `range` | ({sp['height']}, {sp['width']}) | m | the range imager's image: the radial distance along "
         f"each pixel's ray from the imager (not the depth along its optical axis); row 0 is the top of the "
         f"image, column 0 its left (+y) edge; NaN = no return; each value NaN or in [0, {_fmt(sp['max_range'])}] "
-        f"(a pixel beyond, negative or inf drops the frame, flag 1). Imager: at {_fmt(sp['mount'])} m in the "
+        f"(a pixel beyond, negative or inf raises `FrameError`). Imager: at {_fmt(sp['mount'])} m in the "
         f"body frame, optical axis {_fmt(sp['tilt_deg'])} deg below body x, field of view "
         f"{_fmt(sp['hfov_deg'])} x {_fmt(sp['vfov_deg'])} deg (pinhole; `sensors.pixel_rays_body(ctl.sensor_params)` "
         "gives every pixel's ray) |",
@@ -108,10 +108,11 @@ def _frame_lines(payload: dict, package) -> list[str]:
         "unit measures them: body to world is Rz(yaw) Ry(pitch) Rx(roll); positive pitch is nose down, positive "
         f"roll left side up; roll and pitch within +-pi, yaw within +-{_fmt(rt.ANGLE_LIMIT_RAD)} |",
         "| `pose` | (3,) | m, m, rad | the position tracker's x, y and yaw of the chassis centre in the world "
-        f"frame; x, y within +-{_fmt(rt.POSITION_LIMIT_M)} m. A move of more than {_fmt(world['max_jump_xy'])} m "
+        f"frame; x, y within +-{_fmt(rt.POSITION_LIMIT_M)} m, yaw within +-{_fmt(rt.ANGLE_LIMIT_RAD)}. A move of more than {_fmt(world['max_jump_xy'])} m "
         f"or {_fmt(world['max_jump_yaw_deg'])} deg since the last accepted frame restarts the map (flag 4) |",
         "| `goal` | (3,) | m, m, rad | the corridor: y_min and y_max, the world y of its right and left edges "
-        "(y_min <= y_max), and the desired heading (world yaw; 0 = along world x) |",
+        f"(y_min <= y_max, within +-{_fmt(rt.POSITION_LIMIT_M)} m), and the desired heading (world yaw; 0 = "
+        f"along world x; within +-{_fmt(rt.ANGLE_LIMIT_RAD)}) |",
         "| `reflectance` | - | - | not read by this controller (the simulator's `Frame` carries a (H, W) "
         "reflectance in [0, 1]; pass it or leave it out) |", "",
         f"Each frame is fused into a height map around the robot (the world model; cells of "

@@ -421,9 +421,10 @@ class Decision:
                                                "explain=False"})
     features: np.ndarray = field(metadata={"doc": "(d,) float32, the feature vector the tree read (NaN = "
                                                   "unknown); all NaN for a dropped frame"})
-    flags: int = field(default=0, metadata={"doc": "world-model flags of this frame, bits: 1 bad range "
-                                                   "(frame dropped), 2 bad pose (dropped), 4 pose jump (map "
-                                                   "restarted from this frame); 0 from decide()"})
+    flags: int = field(default=0, metadata={"doc": "world-model flags of this frame: 4 = the pose jumped, the "
+                                                   "map restarted from this frame; else 0 (0 from decide()). The "
+                                                   "world model's bits 1 and 2 (bad range, bad pose: frame dropped) "
+                                                   "do not occur here: act raises FrameError for those frames"})
 
 
 class Controller:
