@@ -179,6 +179,11 @@ def test_export_command_writes_a_package(tmp_path):
     write_dataset(str(ds), table)
     out = tmp_path / "pkg"
     assert main(["export", "--dataset", str(ds), "--out", str(out)]) == 0
+    import hashlib
+
+    card = (out / "emu_controller" / "MODEL.md").read_text()  # the model card names the dataset and its sizes
+    assert f"- dataset sha256: `{hashlib.sha256(ds.read_bytes()).hexdigest()}`" in card
+    assert "- examples the tree was fitted on: 60\n- terrains they come from: 1\n" in card and "Not evaluated" in card
     runtime = load_runtime(str(out))
     payload = runtime.load_model_file(str(out / "emu_controller" / "model.json"))
     # as the pipeline ships its clones: Laplace leaves (every action P > 0), the rule at pf 0.3
