@@ -42,13 +42,21 @@ Against other web pages and local misbehaviour (docs/console.md, "Security"):
   ``Transfer-Encoding``: 411), JSON objects only (deep nesting, huge numbers: 400).
   Methods other than GET and POST: 405. A request the standard library itself refuses
   (bad request line, header too long) gets its status with a JSON body.
-* Per connection: a 30 s socket timeout and at most 64 connections at once (503 beyond);
-  clients that hang up (broken pipe, reset) are dropped without a traceback.
+* Slow and many clients: each request must arrive whole within 10 s of the moment the
+  server starts waiting for it (`REQUEST_DEADLINE_S`: the whole request, not each read, so
+  a client sending one byte every few seconds is dropped too). 64 connections are served
+  at once for anyone; 4 more are kept for the pages of live runs (a request on them must
+  carry a live run's token, at most 2 connections per token; a slow client that has not
+  shown one is pushed out by the next connection), so slow clients holding every open
+  connection do not lock the page out of its run. 503 "connections" beyond. Clients that
+  hang up (broken pipe, reset) are dropped without a traceback.
 """
 
 from __future__ import annotations
 
+import heapq
 import http.server
+import io
 import json
 import os
 import secrets
@@ -69,8 +77,12 @@ STATIC_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "static")
 KEYS = {name: (digit, letter) for name, digit, letter in zip(ACTION_NAMES, "78946123", "qweadzxc")}
 MAX_BODY = 64 * 1024
 TOKEN_HEADER = "X-Emu-Token"
-SOCKET_TIMEOUT_S = 30.0
-MAX_CONNECTIONS = 64
+SOCKET_TIMEOUT_S = 30.0  # a reply's writes (a client that does not read it is dropped)
+REQUEST_DEADLINE_S = 10.0  # a whole request, the wait for its first byte included, not each read
+MAX_CONNECTIONS = 64  # connections of clients the console cannot tell apart (no run's token yet)
+RESERVED_CONNECTIONS = 4  # beyond those: only for requests that carry a live run's token
+MAX_PER_TOKEN = 2  # reserved connections one run's page may hold
+PUSHED_OUT = "this one was pushed out by a newer connection before it showed a run's token"
 _METHODS = ("GET", "POST")
 _HUNG_UP = (ConnectionError, TimeoutError)  # BrokenPipe, ConnectionReset, ConnectionAborted; socket timeouts
 _STATIC_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
@@ -93,6 +105,7 @@ class ConsoleServer:
         for d in FOLDERS:
             os.makedirs(os.path.join(config.out, d), exist_ok=True)
         self.next_terrain = first_free_terrain(config)
+        self.free_terrains: list[int] = []  # a heap: terrains of dropped runs that were never stepped
 
     def info(self) -> dict:
         return {"mode": self.config.mode, "seed": self.config.seed, "max_reverse": self.config.max_reverse,
@@ -113,24 +126,41 @@ class ConsoleServer:
             if not free:
                 raise ApiError(503, "capacity", f"{self.config.max_sessions} runs are live and none has ended or been "
                                                 f"idle for {self.config.idle_s:g} s; finish a run or try again later")
-            del self.sessions[free[0]]  # its partial file stays
+            dropped = self.sessions.pop(free[0])  # its partial file stays
+            if not dropped.written:  # never stepped: no file holds its terrain, the next run gets it
+                heapq.heappush(self.free_terrains, dropped.terrain_id)
 
     def create(self) -> Session:
-        """A new run on the next unused terrain (see `_make_room` for when it is refused)."""
+        """A new run on the lowest terrain a dropped, never-stepped run gave back, else the
+        next unused one (see `_make_room` for when it is refused)."""
         with self.lock:
             self._make_room()
-            tid = self.next_terrain
-            self.next_terrain += 1
+            if self.free_terrains:
+                tid = heapq.heappop(self.free_terrains)
+            else:
+                tid = self.next_terrain
+                self.next_terrain += 1
             self.starting += 1
             sid = secrets.token_hex(6)
+        made = False
         try:
             s = Session(sid, tid, self.config)
+            made = True
         finally:
             with self.lock:
                 self.starting -= 1
-        with self.lock:
-            self.sessions[sid] = s
+                if made:
+                    self.sessions[sid] = s
+                else:
+                    heapq.heappush(self.free_terrains, tid)
         return s
+
+    def holds_token(self, token: str | None) -> bool:
+        """Whether `token` is the token of a live run (constant time per run)."""
+        if not isinstance(token, str):
+            return False
+        with self.lock:
+            return any(secrets.compare_digest(token.encode(), s.token.encode()) for s in self.sessions.values())
 
     def get(self, sid: str, token: str | None) -> Session:
         """The live session `sid`, if `token` is its token (404 unknown, 403 wrong token)."""
@@ -225,6 +255,16 @@ class _Handler(http.server.BaseHTTPRequestHandler):
     server_version = "emu-console/1"
     protocol_version = "HTTP/1.1"
     timeout = SOCKET_TIMEOUT_S  # StreamRequestHandler sets it on the connection's socket
+    deadline = 0.0  # time.monotonic() by which the request being read must have arrived whole
+
+    def setup(self):
+        super().setup()
+        self.rfile.close()  # the stdlib's reader (it holds a reference that keeps the socket open)
+        self.rfile = io.BufferedReader(_DeadlineReader(self.connection, self))
+
+    def handle_one_request(self):
+        self.deadline = time.monotonic() + self.server.request_deadline_s
+        super().handle_one_request()  # a TimeoutError while reading closes the connection
 
     def __getattr__(self, name: str):
         if name.startswith("do_"):  # HEAD, OPTIONS, PUT, DELETE, PATCH, ...: a JSON 405, not the stdlib's HTML 501
@@ -242,10 +282,14 @@ class _Handler(http.server.BaseHTTPRequestHandler):
             super().log_message(fmt, *args)
 
     def send_error(self, code, message=None, explain=None):
-        """The standard library's own refusals (bad request line, headers too long, ...) as JSON."""
+        """The standard library's own refusals (bad request line, headers too long, ...) as JSON;
+        a 503 on a connection pushed out before its request came in whole."""
         self.close_connection = True
         if self.request_version == "HTTP/0.9":  # an unparsable request line: answer with headers all the same
             self.request_version = self.protocol_version
+        if self.request in self.server.pushed:
+            return self._json(503, {"error": f"more than {MAX_CONNECTIONS} connections at once, and {PUSHED_OUT}",
+                                    "code": "connections"})
         reason = self.responses.get(code, ("error",))[0]
         self._json(int(code), {"error": message or reason, "code": "http"})
 
@@ -304,6 +348,7 @@ class _Handler(http.server.BaseHTTPRequestHandler):
 
     def _dispatch(self, method: str) -> None:
         try:
+            self.server.admit(self.request, self.headers.get(TOKEN_HEADER))
             body = self._body()
             if not self._host_ok():
                 raise ApiError(403, "host", "the console answers only requests for 127.0.0.1 or localhost")
@@ -318,6 +363,8 @@ class _Handler(http.server.BaseHTTPRequestHandler):
                                               "only its own page")
             self._json(200, self.server.console.handle(method, self.path, body, self.headers.get(TOKEN_HEADER)))
         except ApiError as e:
+            if e.status == 503 and e.code == "connections":
+                self.close_connection = True
             self._json(e.status, {"error": e.message, "code": e.code})
         except _HUNG_UP:
             self.close_connection = True
@@ -333,7 +380,7 @@ class _Handler(http.server.BaseHTTPRequestHandler):
         try:
             self.wfile.flush()
             self.connection.shutdown(socket.SHUT_WR)
-            self.connection.settimeout(1.0)
+            self.deadline = time.monotonic() + 1.0
             for _ in range(16):
                 if not self.rfile.read1(65536):
                     break
@@ -350,46 +397,131 @@ class _Handler(http.server.BaseHTTPRequestHandler):
         self._send(200, data, _STATIC_TYPES.get(os.path.splitext(name)[1], "application/octet-stream"))
 
 
+class _DeadlineReader(io.RawIOBase):
+    """The connection's bytes for ``rfile``, each read bounded by what is left of the
+    handler's ``deadline``: a request must arrive whole by then, however slowly its bytes
+    trickle in (a per-read timeout restarts with every byte). Writes keep the socket's
+    own timeout."""
+
+    def __init__(self, sock: socket.socket, handler: _Handler):
+        self.sock, self.handler = sock, handler
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, b) -> int:
+        left = self.handler.deadline - time.monotonic()
+        if left <= 0:
+            raise TimeoutError("the request did not arrive whole within its deadline")
+        self.sock.settimeout(left)
+        try:
+            return self.sock.recv_into(b)
+        finally:
+            self.sock.settimeout(SOCKET_TIMEOUT_S)
+
+
 class _HttpServer(http.server.ThreadingHTTPServer):
-    """ThreadingHTTPServer with at most MAX_CONNECTIONS connections at once (a JSON 503
-    beyond) and no traceback for clients that hang up."""
+    """ThreadingHTTPServer whose connections slow or many clients cannot use up.
+
+    Up to MAX_CONNECTIONS connections are served at once for anyone. Past them up to
+    RESERVED_CONNECTIONS more are taken in for the pages of live runs: such a connection's
+    first request must carry a live run's token (`admit`; a JSON 503 and the connection
+    closed otherwise), at most MAX_PER_TOKEN per token. When every reserved place is taken,
+    a new connection pushes out the oldest one that has not shown a token yet (a slow
+    client still sending its headers), so slow clients cannot hold the reserve against
+    the page; with every reserved place held by runs' pages, it gets a JSON 503. Each
+    request must arrive whole within `request_deadline_s` (`_DeadlineReader`). No
+    traceback for clients that hang up."""
 
     daemon_threads = True
     request_queue_size = 128  # listen backlog (the stdlib's 5 stalls a burst of connections)
 
-    def __init__(self, address, handler):
+    def __init__(self, address, handler, request_deadline_s: float = REQUEST_DEADLINE_S):
         super().__init__(address, handler)
-        self.slots = threading.BoundedSemaphore(MAX_CONNECTIONS)
+        self.request_deadline_s = float(request_deadline_s)
         self.count_lock = threading.Lock()
         self.open_connections = 0  # connections being served now
+        self.general = 0  # of them in the MAX_CONNECTIONS open to anyone
+        self.reserved: dict[socket.socket, str | None] = {}  # reserved connection -> its run's token (None: not yet)
+        self.kind: dict[socket.socket, str] = {}  # connection -> "general" | "reserved"
+        self.pushed: set[socket.socket] = set()  # reserved connections pushed out, until they close
 
     def process_request(self, request, client_address):
-        if not self.slots.acquire(blocking=False):
-            body = json.dumps({"error": f"more than {MAX_CONNECTIONS} connections at once", "code": "capacity"})
+        pushed_out = kind = None
+        with self.count_lock:
+            if self.general < MAX_CONNECTIONS:
+                self.general, kind = self.general + 1, "general"
+            else:
+                if len(self.reserved) >= RESERVED_CONNECTIONS:
+                    pushed_out = next((c for c, token in self.reserved.items() if token is None), None)
+                    if pushed_out is not None:
+                        del self.reserved[pushed_out]
+                        self.pushed.add(pushed_out)
+                if len(self.reserved) < RESERVED_CONNECTIONS:
+                    self.reserved[request], kind = None, "reserved"
+            if kind is not None:
+                self.kind[request] = kind
+                self.open_connections += 1
+        if kind is None:
+            return self._refuse(request)
+        if pushed_out is not None:  # its handler reads the end of the stream and closes it
             try:
-                request.sendall(f"HTTP/1.1 503 Service Unavailable\r\nContent-Type: application/json\r\n"
-                                f"Content-Length: {len(body)}\r\nConnection: close\r\n\r\n{body}".encode())
+                pushed_out.shutdown(socket.SHUT_RD)
             except OSError:
                 pass
-            self.shutdown_request(request)
-            return
-        with self.count_lock:
-            self.open_connections += 1
         try:
             super().process_request(request, client_address)
-        except BaseException:  # no thread started: give the slot back
-            with self.count_lock:
-                self.open_connections -= 1
-            self.slots.release()
+        except BaseException:  # no thread started: give the place back
+            self._release(request)
             raise
+
+    def _refuse(self, request) -> None:
+        body = json.dumps({"error": f"more than {MAX_CONNECTIONS + RESERVED_CONNECTIONS} connections at once",
+                           "code": "connections"})
+        try:
+            request.sendall(f"HTTP/1.1 503 Service Unavailable\r\nContent-Type: application/json\r\n"
+                            f"Content-Length: {len(body)}\r\nConnection: close\r\n\r\n{body}".encode())
+        except OSError:
+            pass
+        self.shutdown_request(request)
+
+    def _release(self, request) -> None:
+        with self.count_lock:
+            kind = self.kind.pop(request, None)
+            if kind == "general":
+                self.general -= 1
+            self.reserved.pop(request, None)
+            self.pushed.discard(request)
+            if kind is not None:
+                self.open_connections -= 1
+
+    def admit(self, request, token: str | None) -> None:
+        """Let a request be served on its connection, or raise a 503 ("connections"): a
+        reserved connection serves only requests that carry a live run's token, at most
+        MAX_PER_TOKEN connections per token; a general one serves every request."""
+        with self.count_lock:
+            if self.kind.get(request) != "reserved":
+                return
+            if request in self.pushed:
+                why = PUSHED_OUT
+            elif self.reserved[request] is not None:
+                return
+            elif not self.console.holds_token(token):
+                why = f"the {RESERVED_CONNECTIONS} kept beyond them serve only requests that carry a live run's " \
+                      f"{TOKEN_HEADER}"
+            elif sum(t == token for t in self.reserved.values()) >= MAX_PER_TOKEN:
+                why = f"this run's page holds {MAX_PER_TOKEN} of the connections kept for runs' pages already"
+            else:
+                self.reserved[request] = token
+                return
+        raise ApiError(503, "connections", f"more than {MAX_CONNECTIONS} connections at once, and {why}; "
+                                           "try again later")
 
     def process_request_thread(self, request, client_address):
         try:
             super().process_request_thread(request, client_address)
         finally:
-            with self.count_lock:
-                self.open_connections -= 1
-            self.slots.release()
+            self._release(request)
 
     def handle_error(self, request, client_address):
         if isinstance(sys.exc_info()[1], _HUNG_UP):
@@ -397,9 +529,12 @@ class _HttpServer(http.server.ThreadingHTTPServer):
         super().handle_error(request, client_address)
 
 
-def make_server(config: ConsoleConfig, port: int = 8765, verbose: bool = False) -> http.server.ThreadingHTTPServer:
-    """A ThreadingHTTPServer on 127.0.0.1:port (0 = a free port) serving the console."""
-    srv = _HttpServer(("127.0.0.1", int(port)), _Handler)
+def make_server(config: ConsoleConfig, port: int = 8765, verbose: bool = False,
+                request_deadline_s: float = REQUEST_DEADLINE_S) -> http.server.ThreadingHTTPServer:
+    """A ThreadingHTTPServer on 127.0.0.1:port (0 = a free port) serving the console;
+    each request must arrive whole within request_deadline_s s of the moment the server
+    starts waiting for it."""
+    srv = _HttpServer(("127.0.0.1", int(port)), _Handler, request_deadline_s)
     srv.console = ConsoleServer(config)
     srv.verbose = verbose
     return srv

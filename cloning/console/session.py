@@ -8,9 +8,11 @@ Expert rule; the HTTP side (`cloning.console.server`) only routes requests to it
 Refusals are `ApiError` (an HTTP status, a short code, a message for people).
 
 Recording (the shared trace format, `search.traces`, instructor "human"): the run is
-written after the teleport and after every step to ``<out>/partial/`` with status
-"incomplete" (atomic temp-name + rename, so a closed browser or killed server leaves a
-valid partial file). When the run ends the final file is written to
+written after every step to ``<out>/partial/`` with status "incomplete" (atomic
+temp-name + rename, so a closed browser or killed server leaves a valid partial file). A
+run never stepped writes nothing (`Session.written` stays False): a reloaded or closed
+tab leaves no 0-step recording, and the console gives its terrain to the next new run.
+When the run ends the final file is written to
 
 * ``<out>/train/``      solved runs (recovered mistakes included): training data;
 * ``<out>/failed/``     flipped, left the corridor, declared stuck, step budget spent:
@@ -186,7 +188,8 @@ class Session:
 
     token: the unguessable secret (`secrets.token_urlsafe`, 32 characters) every request on
     the session must carry (checked by `cloning.console.server`); touched: time.monotonic()
-    of the last request that carried it.
+    of the last request that carried it; written: whether the run has a file yet (its
+    first step, rule event or end writes one; `path` is where it is or will be).
     """
 
     def __init__(self, sid: str, terrain_id: int, config: ConsoleConfig):
@@ -212,7 +215,8 @@ class Session:
         res = self.backend.teleport(np.zeros(1, np.int64), np.array([self.terrain.start]), fold_key(self.key, 0)[None])
         self.state = res.state
         self.frame = self._sense()
-        self.path = self._flush()
+        self.written = False  # nothing on disk until the run has a step, a rule event or an end
+        self.path = os.path.join(config.out, self.folder(), self.file_name())
 
     # ---- sensing and payloads -------------------------------------------------------
 
@@ -392,6 +396,7 @@ class Session:
         path = os.path.join(self.config.out, self.folder(), self.file_name())
         extra = {"source": "emu console", "mode": self.config.mode, "complete": self.done, "session": self.sid}
         write_traces(path, [self.episode()], extra)
+        self.written = True
         return path
 
     def _finalise(self) -> None:

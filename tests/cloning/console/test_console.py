@@ -198,8 +198,7 @@ def test_abandoned_run_is_a_valid_partial_file_marked_incomplete(console):
     j = console.new()
     sid = j["session"]
     assert os.path.dirname(j["file"]).endswith("partial")
-    _, ep = only_episode(j["file"])  # written already after the teleport
-    assert ep.steps == 0 and ep.status == "incomplete"
+    assert not os.path.exists(j["file"])  # nothing to record before the first step
     for seq, a in enumerate([1, 3]):
         assert console.step(sid, seq, a)[0] == 200
     # the browser is closed here: nothing more arrives
@@ -254,8 +253,39 @@ def test_leaving_the_corridor_fails_the_run(tmp_path):
         c.close()
 
 
+def test_runs_never_stepped_leave_no_recording_and_give_their_terrain_back(tmp_path):
+    """Issue 40: runs started and never stepped (a reloaded or closed tab) left 0-step
+    recordings in partial/ and used up terrain numbers. Now they write nothing, and a
+    dropped one's terrain goes to the next new run; runs that were stepped keep theirs."""
+    c = Console(ConsoleConfig(out=str(tmp_path), seed=1, spec_for=short_flat, max_sessions=3, idle_s=0.0))
+    try:
+        a, b, d = c.new(), c.new(), c.new()
+        assert [a["terrain_id"], b["terrain_id"], d["terrain_id"]] == [0, 1, 2]
+        assert c.step(b["session"], 0, 1)[0] == 200  # only b is stepped
+        assert glob.glob(os.path.join(str(tmp_path), "*", "*.parquet")) == [b["file"]]
+        # the least recently used go to make room (idle_s 0): a, then d (b's step came after them)
+        e = c.new()
+        assert a["session"] not in c.srv.console.sessions and e["terrain_id"] == 0  # a's terrain, given back
+        f = c.new()
+        assert d["session"] not in c.srv.console.sessions and f["terrain_id"] == 2
+        assert c.srv.console.next_terrain == 3  # no terrain used up by a run never stepped
+        g = c.new()  # drops b, which was stepped: its terrain stays its own (its recording holds it)
+        assert b["session"] not in c.srv.console.sessions and g["terrain_id"] == 3
+        assert glob.glob(os.path.join(str(tmp_path), "*", "*.parquet")) == [b["file"]]
+    finally:
+        c.close()
+    srv = make_server(ConsoleConfig(out=str(tmp_path), seed=1, spec_for=short_flat), 0)  # a restart
+    try:
+        assert srv.console.next_terrain == 2  # after b's recording: the unstepped runs' terrains are free again
+    finally:
+        srv.server_close()
+
+
 def test_new_server_continues_terrain_numbers(console):
-    ids = {console.new()["terrain_id"] for _ in range(2)}
+    runs = [console.new() for _ in range(2)]
+    for j in runs:
+        assert console.step(j["session"], 0, 3)[0] == 200  # recorded: their terrains are taken
+    ids = {j["terrain_id"] for j in runs}
     srv = make_server(console.config, 0)
     try:
         assert srv.console.next_terrain > max(ids)
@@ -375,9 +405,9 @@ def test_browser_drive_records_a_loadable_demonstration(tmp_path):
     assert ep.action.tolist() == want and ep.instructor == "human" and ep.status == "solved"
     assert ep.outcome[-1] == Outcome.GOAL and tf.metadata["complete"] is True
     assert ep.qpos.shape == (len(want), 11) and np.all(np.isnan(ep.footprint))
-    # the closed second tab left its run behind as a valid partial file, marked incomplete
-    (left,) = glob.glob(os.path.join(str(tmp_path), "partial", "*.parquet"))
-    assert other_sid in left and only_episode(left)[1].status == "incomplete"
+    # the closed second tab never stepped its run: no recording of it (issue 40)
+    assert glob.glob(os.path.join(str(tmp_path), "partial", "*.parquet")) == []
+    assert not [f for f in glob.glob(os.path.join(str(tmp_path), "*", "*")) if other_sid in f]
 
 
 def test_a_stray_file_in_partial_is_skipped_not_a_server_error(tmp_path, capsys):

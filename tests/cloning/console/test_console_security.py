@@ -7,13 +7,21 @@ import glob
 import http.client
 import json
 import os
+import select
 import socket
 import threading
 import time
 
 import pytest
 
-from cloning.console.server import MAX_CONNECTIONS, TOKEN_HEADER, make_server
+from cloning.console.server import (
+    MAX_CONNECTIONS,
+    MAX_PER_TOKEN,
+    REQUEST_DEADLINE_S,
+    RESERVED_CONNECTIONS,
+    TOKEN_HEADER,
+    make_server,
+)
 from cloning.console.session import ConsoleConfig
 from emu_mjx import flat_spec
 
@@ -27,9 +35,9 @@ def short_flat(_terrain_id):
 class Console:
     """A console on a free port in a thread and an http.client client (any method, any header)."""
 
-    def __init__(self, tmp_path, **cfg):
+    def __init__(self, tmp_path, deadline_s=REQUEST_DEADLINE_S, **cfg):
         self.config = ConsoleConfig(out=str(tmp_path), seed=1, spec_for=short_flat, **cfg)
-        self.srv = make_server(self.config, 0)
+        self.srv = make_server(self.config, 0, request_deadline_s=deadline_s)
         self.port = self.srv.server_address[1]
         self.own = f"http://127.0.0.1:{self.port}"
         threading.Thread(target=self.srv.serve_forever, daemon=True).start()
@@ -67,6 +75,13 @@ class Console:
             while chunk := s.recv(65536):
                 out += chunk
         return out
+
+    def wait_for(self, test, what):
+        """Wait until test() holds (a state, bounded by a generous deadline)."""
+        deadline = time.time() + 60
+        while not test() and time.time() < deadline:
+            time.sleep(0.01)
+        assert test(), what
 
     def quiet(self):
         """Wait until no connection accepted so far is still being served (a state, bounded by
@@ -123,9 +138,10 @@ def test_a_live_session_survives_a_burst_of_foreign_requests(tmp_path):
             st, _, j = c.request("POST", f"/api/session/{sid}/step", {"seq": 0, "action": 5}, h)
             assert st == 403 and j["code"] == "token", (h, st, j)
             assert c.request("GET", f"/api/session/{sid}", headers=h)[0] == 403
-        assert c.partial_files() == [mine["file"]]
+        assert c.partial_files() == []  # a run not stepped yet has no file
         st, _, j = c.step(mine, 0, 1)
         assert st == 200 and j["seq"] == 1 and j["last"]["action"] == "forward"
+        assert c.partial_files() == [mine["file"]]
     finally:
         c.close()
 
@@ -175,7 +191,7 @@ def test_malformed_and_nested_json_get_400(console):
         st, _, r = console.request("POST", "/api/session", body)
         assert st == 400 and r["code"] == "json"
     assert console.request("GET", f"/api/session/{j['session']}", headers=h)[2]["seq"] == 0
-    assert console.partial_files() == [j["file"]]
+    assert console.partial_files() == []
 
 
 def test_every_other_method_gets_a_json_405(console):
@@ -226,13 +242,180 @@ def test_clients_that_hang_up_are_handled_quietly(console, capfd):
     assert seq in (0, 1) and console.step(j, seq)[0] == 200  # the server still serves that run
 
 
+def reply_of(sock) -> tuple[int, dict]:
+    """Read one JSON reply (status, body) from a raw socket, by its Content-Length."""
+    data = b""
+    while b"\r\n\r\n" not in data:
+        chunk = sock.recv(65536)
+        assert chunk, data
+        data += chunk
+    head, body = data.split(b"\r\n\r\n", 1)
+    n = int(next(v for k, v in (h.split(b": ", 1) for h in head.split(b"\r\n")[1:]) if k.lower() == b"content-length"))
+    while len(body) < n:
+        body += sock.recv(65536)
+    return int(head.split()[1]), json.loads(body)
+
+
 def test_connections_beyond_the_cap_get_a_json_503(console):
+    """Past MAX_CONNECTIONS open ones, the reserved connections serve only a live run's page."""
     idle = [socket.create_connection(("127.0.0.1", console.port), timeout=60) for _ in range(MAX_CONNECTIONS)]
     try:
-        out = console.raw(b"")
-        assert out.startswith(b"HTTP/1.1 503 ") and json.loads(out.split(b"\r\n\r\n", 1)[1])["code"] == "capacity"
+        console.wait_for(lambda: console.srv.general == MAX_CONNECTIONS, "the idle connections were taken in")
+        st, _, j = console.request("GET", "/api/info")  # no token: not for the reserved places
+        assert st == 503 and j["code"] == "connections" and "X-Emu-Token" in j["error"], j
+        st, _, j = console.request("POST", "/api/session", {})
+        assert st == 503 and j["code"] == "connections"
     finally:
         for s in idle:
             s.close()
     console.quiet()
     assert console.request("GET", "/api/info")[0] == 200
+    assert console.partial_files() == []
+
+
+class SlowClients:
+    """n connections that each send one byte of a request every `every` s (a new connection
+    when the server drops one), in a thread of their own until `close`."""
+
+    def __init__(self, port: int, n: int, every: float):
+        self.port, self.every, self.dropped = port, every, 0
+        self.request = f"GET /api/info HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n\r\n".encode()
+        self.socks = [self.connect() for _ in range(n)]
+        self.sent = {s: 1 for s in self.socks}
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self.run, daemon=True)
+        self.thread.start()
+
+    def connect(self) -> socket.socket:
+        s = socket.create_connection(("127.0.0.1", self.port), timeout=60)
+        s.sendall(self.request[:1])
+        return s
+
+    def replace(self, s) -> None:
+        s.close()
+        self.socks.remove(s)
+        del self.sent[s]
+        self.dropped += 1
+        new = self.connect()
+        self.socks.append(new)
+        self.sent[new] = 1
+
+    def run(self) -> None:
+        next_byte = time.monotonic() + self.every
+        while not self.stop.is_set():
+            ready, _, _ = select.select(self.socks, [], [], 0.05)
+            for s in ready:  # the server answered or closed: a slow client comes back at once
+                self.replace(s)
+            if time.monotonic() >= next_byte:
+                next_byte += self.every
+                for s in list(self.socks):
+                    try:
+                        s.sendall(self.request[self.sent[s]:self.sent[s] + 1])
+                        self.sent[s] += 1
+                    except OSError:
+                        self.replace(s)
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(60)
+        for s in self.socks:
+            s.close()
+
+
+def test_slow_clients_do_not_lock_the_page_out_of_its_run(console):
+    """Issue 40: 64 connections that each send one byte every 10 s once got every other
+    request of the page a 503 for as long as they lasted (the 30 s timeout applied to each
+    read). Now the page is answered within 2 s throughout, on a new connection every time,
+    while the slow clients hold every open connection (each dropped at its request's
+    deadline, and back at once)."""
+    mine = console.new()
+    slow = SlowClients(console.port, MAX_CONNECTIONS, every=10.0)
+    try:
+        console.wait_for(lambda: console.srv.general == MAX_CONNECTIONS, "the slow clients hold every open connection")
+        st, _, j = console.request("GET", "/api/info")  # a client without a run's token: no room
+        assert st == 503 and j["code"] == "connections", j
+        h = {TOKEN_HEADER: mine["token"]}
+        seq, times, end = 0, [], time.monotonic() + REQUEST_DEADLINE_S + 3  # past the slow clients' deadline
+        while time.monotonic() < end:
+            t = time.monotonic()
+            st, _, j = console.request("GET", f"/api/session/{mine['session']}", headers=h)
+            assert st == 200 and j["seq"] == seq, (st, j)
+            if seq < 3:
+                st, _, j = console.step(mine, seq, 3 + seq % 2)  # spin left / right: the run goes on
+                assert st == 200 and j["seq"] == seq + 1, (st, j)
+                seq += 1
+            times.append(time.monotonic() - t)
+        assert slow.dropped >= MAX_CONNECTIONS  # every slow client was dropped at its deadline at least once ...
+        console.wait_for(lambda: console.srv.general == MAX_CONNECTIONS, "the slow clients came back")
+        assert len(times) >= 5 and max(times) < 2.0, times  # the issue's check
+    finally:
+        slow.close()
+    console.quiet()
+    assert console.request("GET", "/api/info")[0] == 200
+
+
+def test_a_request_must_arrive_whole_within_its_deadline(tmp_path):
+    """A client that sends a byte every 0.2 s (no read ever waits long) is dropped when its
+    request has not arrived whole by the deadline, not served forever."""
+    c = Console(tmp_path, deadline_s=2.0)
+    try:
+        request = f"GET /api/info HTTP/1.1\r\nHost: 127.0.0.1:{c.port}\r\n".encode() + b"X-Pad: " + b"a" * 1000
+        with socket.create_connection(("127.0.0.1", c.port), timeout=60) as s:
+            t0, sent, closed = time.monotonic(), 0, False
+            while sent < len(request) and time.monotonic() < t0 + 60:
+                try:
+                    s.sendall(request[sent:sent + 1])
+                except OSError:
+                    closed = True
+                    break
+                sent += 1
+                if select.select([s], [], [], 0.2)[0]:
+                    closed = s.recv(1) == b""
+                    break
+            assert closed and sent < len(request)
+            assert time.monotonic() - t0 >= 2.0  # not before the deadline
+        c.quiet()
+        assert c.request("GET", "/api/info")[0] == 200  # a whole request is served
+    finally:
+        c.close()
+
+
+def test_the_reserved_connections_serve_a_runs_page_only(console):
+    """With every open connection held, slow clients in the reserved places are pushed out
+    by the page's connection; a page may hold MAX_PER_TOKEN reserved connections."""
+    mine = console.new()
+    h = f"Host: 127.0.0.1:{console.port}\r\n{TOKEN_HEADER}: {mine['token']}\r\n"
+    get_mine = f"GET /api/session/{mine['session']} HTTP/1.1\r\n{h}\r\n".encode()
+    held = [socket.create_connection(("127.0.0.1", console.port), timeout=60) for _ in range(MAX_CONNECTIONS)]
+    try:
+        console.wait_for(lambda: console.srv.general == MAX_CONNECTIONS, "every open connection is held")
+        slow = [socket.create_connection(("127.0.0.1", console.port), timeout=60)
+                for _ in range(RESERVED_CONNECTIONS)]
+        held += slow
+        for s in slow:
+            s.sendall(b"G")
+        console.wait_for(lambda: len(console.srv.reserved) == RESERVED_CONNECTIONS, "the slow ones are reserved")
+        pages = []
+        for _ in range(MAX_PER_TOKEN):  # each pushes out the oldest slow one and is served (kept alive)
+            s = socket.create_connection(("127.0.0.1", console.port), timeout=60)
+            held.append(s)
+            s.sendall(get_mine)
+            st, j = reply_of(s)
+            assert st == 200 and j["session"] == mine["session"], j
+            pages.append(s)
+        for s in slow[:MAX_PER_TOKEN]:  # the oldest two were pushed out: a 503, then closed
+            st, j = reply_of(s)
+            assert st == 503 and j["code"] == "connections" and "pushed out" in j["error"], j
+            assert s.recv(1) == b""
+        s = socket.create_connection(("127.0.0.1", console.port), timeout=60)  # the page's third
+        held.append(s)
+        s.sendall(get_mine)
+        st, j = reply_of(s)
+        assert st == 503 and j["code"] == "connections" and f"holds {MAX_PER_TOKEN}" in j["error"], j
+        for s in pages:  # its kept-alive two still serve it
+            s.sendall(get_mine)
+            assert reply_of(s)[0] == 200
+    finally:
+        for s in held:
+            s.close()
+    console.quiet()
