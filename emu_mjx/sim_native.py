@@ -58,9 +58,14 @@ from emu_mjx.scene import (
 )
 from emu_mjx.sim import Backend, TerrainBatch, poses_from_qpos
 
-__all__ = ["NativeBackend"]
+__all__ = ["MODEL_COPY_BYTES", "NativeBackend"]
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+# Memory the backend keeps per rollout of its largest call: one copy of the scene's
+# MjModel each (`_run_models`; a run's own friction), 372 KB of resident memory per copy
+# (500 copies of the small and of the sequence kinds' scenes; its mjModel buffer,
+# model.nbuffer, is 133,187 B of that).
+MODEL_COPY_BYTES = 370_000
 GROUPS_PER_THREAD = 4  # groups of runs per worker thread and call (see NativeBackend._rollout)
 MIN_GROUP = 4  # runs; smaller calls use fewer groups (the A* sends calls of 8 rollouts)
 

@@ -427,6 +427,50 @@ def check_int(v: Any, name: str, *, minimum: int, maximum: int | None = None) ->
         raise ValueError(f"{name}: expected {want}, got {v!r:.60}")
 
 
+def available_memory() -> int | None:
+    """Bytes of memory a new allocation can have now: ``MemAvailable`` of /proc/meminfo
+    (Linux), no more than a cgroup v2 limit leaves (``memory.max - memory.current``), else
+    the free physical pages (``os.sysconf``); None where none of them says."""
+    import os
+
+    avail = None
+    try:
+        with open("/proc/meminfo") as f:
+            avail = next(int(line.split()[1]) * 1024 for line in f if line.startswith("MemAvailable:"))
+    except (OSError, ValueError, IndexError, StopIteration):
+        try:
+            avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        except (ValueError, OSError, AttributeError):
+            pass
+    try:
+        with open("/sys/fs/cgroup/memory.max") as f, open("/sys/fs/cgroup/memory.current") as g:
+            limit = f.read().strip()
+            if limit != "max":
+                left = int(limit) - int(g.read().strip())
+                avail = left if avail is None else min(avail, left)
+    except (OSError, ValueError):
+        pass
+    return avail
+
+
+def size_text(n: float) -> str:
+    """A byte count for people: "300 MiB", "2.8 TiB"."""
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if abs(n) < 1024 or unit == "TiB":
+            return f"{n:.3g} {unit}" if unit != "B" else f"{int(n)} B"
+        n /= 1024
+    return f"{n:.3g} PiB"  # pragma: no cover
+
+
+def check_memory(name: str, need: float, what: str) -> None:
+    """ValueError naming ``name`` when ``need`` bytes (``what``: the estimate, for the
+    message) are more than `available_memory` (nothing where the OS does not say)."""
+    avail = available_memory()
+    if avail is not None and need > avail:
+        raise ValueError(f"{name}: {what} would need about {size_text(need)} of memory; "
+                         f"{size_text(avail)} is available")
+
+
 def whole_blocks(length: float, bw: float, name: str, *, round_up: bool = False) -> int:
     """Number of blocks of width ``bw`` m in ``length`` m (exact multiple unless round_up)."""
     if round_up:

@@ -82,11 +82,13 @@ from typing import Generator
 import numpy as np
 
 from emu_mjx.sim import RestState, StepResult
+from emu_mjx.terrain_specs import check_memory
 from search.graph import Graph, absorb
 from search.keys import N_ACTIONS, node_edge_keys
 
 __all__ = [
     "ABSORBED",
+    "ROLLOUT_BYTES",
     "FLAT_FORWARD_PROGRESS",
     "PROGRESS_MARGIN",
     "Gen",
@@ -100,6 +102,11 @@ __all__ = [
     "measure_flat_forward",
 ]
 
+# Bytes one rollout of a backend call holds for certain (native backend): its request
+# (terrain index int64 8, key 2 x uint32 8, qpos 11 + qvel 10 float64 168, action int32 4,
+# goal_x float64 8) and its result (the rest state 168, pose 3 x float64 24, tilt 8,
+# outcome int8 1, at_rest bool 1): 196 + 202 (a test sums a real call's arrays).
+ROLLOUT_BYTES = 398
 FLAT_FORWARD_PROGRESS = 0.225  # m: mean "forward" on flat ground (measure_flat_forward, 16 runs; max 0.229)
 PROGRESS_MARGIN = 1.35  # best single-action progress = margin x flat forward distance (0.30 m; 0.268 m seen on a stepfield)
 
@@ -158,6 +165,20 @@ class SearchConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise ValueError(f"SearchConfig.{name}: expected an integer >= 1, got {v!r}")
+        n = self.call_nodes()
+        check_memory("SearchConfig.batch_nodes", self.round_bytes(),
+                     f"a backend call of {n} nodes ({n * N_ACTIONS} rollouts of {ROLLOUT_BYTES} B)")
+
+    def call_nodes(self) -> int:
+        """Nodes in a search's first backend call, which every search makes: K, and never more
+        than the node budget (`_Search.next_batch` pops at most what is left of it). Later
+        calls of a long search may hold up to max_batch_nodes (`round_nodes`)."""
+        return min(self.batch_nodes, self.max_expansions)
+
+    def round_bytes(self) -> int:
+        """Bytes the arrays of a search's first backend call hold at least (`ROLLOUT_BYTES`
+        per rollout, 8 rollouts per node)."""
+        return self.call_nodes() * N_ACTIONS * ROLLOUT_BYTES
 
     def to_dict(self) -> dict:
         """The settings as a dict; without batch_growth and max_batch_nodes when batch_growth
@@ -354,7 +375,7 @@ class _Search:
         self.graph = graph = Graph(64, cfg.position_tolerance, cfg.heading_tolerance)
         self.slot = graph.new_slot(self, goal_x, cfg.heuristic_weight, cfg.best_progress)
         self.keys = np.zeros((0, N_ACTIONS, 2), np.uint32)
-        most = max(cfg.batch_nodes, cfg.max_batch_nodes if cfg.batch_growth else 1)
+        most = min(max(cfg.batch_nodes, cfg.max_batch_nodes if cfg.batch_growth else 1), cfg.max_expansions)
         self.actions = np.tile(np.arange(N_ACTIONS, dtype=np.int32), most)  # (8 K_eff,) node-major
         q0 = np.asarray(start.qpos, np.float64)[0]
         v0 = np.asarray(start.qvel, np.float64)[0]

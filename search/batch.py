@@ -40,15 +40,20 @@ import tempfile
 import time
 from typing import TYPE_CHECKING, Iterator
 
-from emu_mjx.terrain_specs import check_int
+from emu_mjx.terrain_specs import MAX_SEQUENCES, check_int, check_memory, size_text
 from search.shards import file_sha256, folder_lock, open_folder, record, shard_groups, shard_path, write_manifest
 
 if TYPE_CHECKING:
     from search.instructor import InstructorConfig
 
-__all__ = ["Batch", "ShardTask", "TERRAIN_KINDS", "instruct_shards", "run_batch", "terrain_specs"]
+__all__ = ["Batch", "ShardTask", "TERRAIN_BYTES", "TERRAIN_KINDS", "check_batch_memory", "default_pool", "rollout_bytes",
+           "instruct_shards", "run_batch", "terrain_specs"]
 
 TERRAIN_KINDS = ("sequence", "small")
+# Bytes a batch run holds per terrain for certain: its TerrainSpec (240 B for a flat spec,
+# 276 B for a small stepfield, 1,000 B for a random sequence; tracemalloc over 2,000) and
+# its shard entry (57 B).
+TERRAIN_BYTES = 300
 
 
 def terrain_specs(n: int, seed: int, kind: str = "sequence") -> tuple:
@@ -83,6 +88,41 @@ def _check_sizes(n_terrains, seed, shard_size) -> None:
     for name, v, lo in (("terrains", n_terrains, 0), ("seed", seed, 0), ("shard_size", shard_size, 1)):
         if not (isinstance(v, int) and v >= lo):
             raise ValueError(f"{name}: expected an integer >= {lo}, got {v!r}")
+
+
+def default_pool(backend_name: str) -> int:
+    """Searches active at once when no pool is given: 256 on MJX (one device call holds
+    them all), 4 on the native backend."""
+    return 256 if backend_name == "mjx" else 4
+
+
+def rollout_bytes(backend_name: str) -> int:
+    """Bytes one rollout of a backend call holds: its arrays (`search.astar.ROLLOUT_BYTES`),
+    and on the native backend the model copy it keeps per rollout
+    (`emu_mjx.sim_native.MODEL_COPY_BYTES`); the MJX backend's device memory is not counted."""
+    from search.astar import ROLLOUT_BYTES
+
+    if backend_name == "native":
+        from emu_mjx.sim_native import MODEL_COPY_BYTES
+
+        return ROLLOUT_BYTES + MODEL_COPY_BYTES
+    return ROLLOUT_BYTES
+
+
+def check_batch_memory(n_terrains: int, pool: int, search, backend_name: str, terrains_name: str = "terrains",
+                       pool_name: str = "pool and batch_nodes") -> None:
+    """Refuse, before any work, a batch run whose terrains or pool cannot fit in memory
+    (`emu_mjx.terrain_specs.check_memory`: a ValueError naming ``terrains_name`` or
+    ``pool_name`` with the estimate). The estimate: `TERRAIN_BYTES` per terrain, and the
+    multiplexer's first backend call for the min(pool, n_terrains) searches active at once,
+    each `search.astar.SearchConfig.call_nodes` nodes x 8 rollouts of `rollout_bytes` (every
+    search makes that call; a long search's later calls grow up to max_batch_nodes nodes)."""
+    terrains = n_terrains * TERRAIN_BYTES
+    check_memory(terrains_name, terrains, f"{n_terrains} terrains ({TERRAIN_BYTES} B each at least)")
+    active, n, each = min(pool, n_terrains), search.call_nodes(), rollout_bytes(backend_name)
+    check_memory(pool_name, terrains + active * n * 8 * each,
+                 f"{active} searches at once (one backend call of {active} x {n} nodes x 8 rollouts of "
+                 f"{size_text(each)} on the {backend_name} backend) beside the terrains")
 
 
 def _summarise(out: str, n_groups: int) -> dict:
@@ -250,7 +290,9 @@ def run_batch(out: str, n_terrains: int, seed: int, backend_name: str = "native"
         raise ValueError(f"first_terrain: expected an integer >= 0, got {first_terrain!r}")
     if pool is not None:
         check_int(pool, "pool", minimum=1)
-    pool = pool or (256 if backend_name == "mjx" else 4)
+    pool = pool or default_pool(backend_name)
+    check_batch_memory(first_terrain + n_terrains, pool, config.search, backend_name)
+    check_int(n_terrains, "terrains", minimum=0, maximum=MAX_SEQUENCES - first_terrain)
     t_start = time.perf_counter()
     params = {"terrains": n_terrains, "seed": seed, "backend": backend_name, "shard_size": shard_size,
               "terrain_kind": terrain_kind, "instructor": config.to_dict(),

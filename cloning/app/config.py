@@ -14,14 +14,16 @@ import dataclasses
 import os
 
 from cloning.app.dagger import DaggerConfig
+from cloning.app.sim_commands import BACKENDS
 from cloning.app.stuck_pf import StuckSweepConfig
 from cloning.core.features import extractor
 from cloning.core.stuck import StuckParams
 from cloning.learn.dataset import DatasetConfig
 from emu_mjx.files import read_json
 from emu_mjx.sensors import SENSOR_CELL
-from emu_mjx.terrain_specs import check_int
+from emu_mjx.terrain_specs import MAX_SEQUENCES, check_int
 from search import InstructorConfig, SearchConfig
+from search.batch import check_batch_memory, default_pool
 
 __all__ = ["PipelineConfig", "get_setting", "load_run_config", "with_settings"]
 
@@ -134,6 +136,8 @@ class PipelineConfig:
                 chunk=1, batch=1):
             raise ValueError("PipelineConfig.dataset: a run sets only sensor_cell, chunk and batch (its seed and "
                              "backend are the run's train_seed and backend; sensors and features the paper's)")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"PipelineConfig.backend: expected one of {BACKENDS}, got {self.backend!r:.60}")
         self._check_sizes()
         if not isinstance(self.laplace, bool):
             raise ValueError(f"PipelineConfig.laplace: expected True or False, got {self.laplace!r}")
@@ -149,6 +153,13 @@ class PipelineConfig:
             check_int(getattr(self, name), f"PipelineConfig.{name}", minimum=0, maximum=MAX_SEED)
         if self.instruct_pool is not None:
             check_int(self.instruct_pool, "PipelineConfig.instruct_pool", minimum=1)
+        # the instructor's terrains and pool against memory (an estimate of what they need),
+        # then every terrain count against the random sequences there are
+        check_batch_memory(self.train_terrains, self.instruct_pool or default_pool(self.backend), self.search,
+                           self.backend, "PipelineConfig.train_terrains",
+                           "PipelineConfig.instruct_pool and search.batch_nodes")
+        for name in ("train_terrains", "eval_episodes", "select_episodes", "oracle_episodes"):
+            check_int(getattr(self, name), f"PipelineConfig.{name}", minimum=0, maximum=MAX_SEQUENCES)
         if not (isinstance(self.select_fractions, tuple) and self.select_fractions and all(
                 isinstance(f, (int, float)) and not isinstance(f, bool) and 0 < f <= 1 for f in self.select_fractions)):
             raise ValueError(f"PipelineConfig.select_fractions: expected fractions in (0, 1] of the training "

@@ -205,7 +205,12 @@ def _controllers(cfg: SimRealConfig):
 
     out = [AlwaysForward(), DefaultMDP()]
     if cfg.package:
-        out.append(ClonedController(cfg.package, f"Cloned ({os.path.basename(os.path.normpath(cfg.package))})"))
+        if not os.path.isfile(os.path.join(cfg.package, "emu_controller", "model.json")):
+            raise ValueError(f"--package {cfg.package!r}: not an exported controller package (no "
+                             "emu_controller/model.json in it; emu export writes one)")
+        cloned = ClonedController(cfg.package, f"Cloned ({os.path.basename(os.path.normpath(cfg.package))})")
+        cloned.reset(1)  # its code and model file checked now, before the fit (ValueError naming the file)
+        out.append(cloned)
     return out
 
 
@@ -325,10 +330,10 @@ def run_simreal_experiment(cfg: SimRealConfig, out: str, progress: bool = True, 
     from emu_mjx import PhysicsParams, RobotParams
     from emu_mjx.reality import hidden_reality
 
+    controllers = _controllers(cfg)  # a bad package is refused before any folder or fit
     os.makedirs(out, exist_ok=True)
     proxy = hidden_reality(cfg.proxy_seed)
     calibrated, fits, best, nominal_loss = _calibration(cfg, proxy, out, progress)
-    controllers = _controllers(cfg)
     terrains, screening = _terrains(cfg, controllers, progress, scale)
     worlds = {WORLDS[0]: (RobotParams(), PhysicsParams(), cfg.sim_episodes),
               WORLDS[1]: (proxy.robot, proxy.physics, cfg.real_episodes),
