@@ -11,7 +11,9 @@ as the command line does; `from_dict` also reads the flat files of older runs.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
+from typing import Callable
 
 from cloning.app.dagger import DaggerConfig
 from cloning.app.sim_commands import BACKENDS
@@ -124,6 +126,9 @@ class PipelineConfig:
         for name, cls in parts.items():
             if not isinstance(getattr(self, name), cls):
                 raise ValueError(f"PipelineConfig.{name}: expected a {cls.__name__}, got {getattr(self, name)!r}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"PipelineConfig.backend: expected one of {BACKENDS}, got {self.backend!r:.60}")
+        self._check_sizes()
         if self.stuck_sweep is not None:
             if not isinstance(self.stuck_sweep, StuckSweepConfig):
                 raise ValueError(f"PipelineConfig.stuck_sweep: expected None or a StuckSweepConfig, "
@@ -136,11 +141,18 @@ class PipelineConfig:
                 chunk=1, batch=1):
             raise ValueError("PipelineConfig.dataset: a run sets only sensor_cell, chunk and batch (its seed and "
                              "backend are the run's train_seed and backend; sensors and features the paper's)")
-        if self.backend not in BACKENDS:
-            raise ValueError(f"PipelineConfig.backend: expected one of {BACKENDS}, got {self.backend!r:.60}")
-        self._check_sizes()
-        if not isinstance(self.laplace, bool):
-            raise ValueError(f"PipelineConfig.laplace: expected True or False, got {self.laplace!r}")
+        for name in ("laplace", "dagger_more_data"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"PipelineConfig.{name}: expected True or False, got {getattr(self, name)!r:.60}")
+        for name in ("human_dir", "human_train_dir"):
+            if not (getattr(self, name) is None or isinstance(getattr(self, name), str)):
+                raise ValueError(f"PipelineConfig.{name}: expected a folder name or None, got {getattr(self, name)!r:.60}")
+        fp = self.footprint
+        if fp is not None and not (isinstance(fp, tuple) and len(fp) == 2 and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0 for v in fp)
+                and fp[0] < fp[1]):
+            raise ValueError(f"PipelineConfig.footprint: expected None or (near, far) m with 0 <= near < far, "
+                             f"got {fp!r:.60}")
 
     def _check_sizes(self) -> None:
         """Counts, seeds, fractions and names in range, before any work (a bad setting once
@@ -268,13 +280,46 @@ def _part(name: str, d):
         unknown = sorted(set(d) - set(DATASET_KEYS))
         if unknown:
             raise ValueError(f"PipelineConfig.dataset: unknown settings {unknown} (known: {', '.join(DATASET_KEYS)})")
+        check_types("PipelineConfig.dataset", DatasetConfig(), d)
         return DatasetConfig(**d)
     cls = {"search": SearchConfig, "stuck": StuckParams, "stuck_sweep": StuckSweepConfig, "dagger": DaggerConfig}[name]
     known = {f.name for f in dataclasses.fields(cls)}
     if set(d) - known:
         raise ValueError(f"PipelineConfig.{name}: unknown settings {sorted(set(d) - known)} "
                          f"(known: {', '.join(sorted(known))})")
+    check_types(f"PipelineConfig.{name}", cls(), d)
     return cls.from_dict(d) if hasattr(cls, "from_dict") else cls(**d)
+
+
+def _kind(default) -> tuple[str, Callable] | None:
+    """(what a setting holds, its test) by the type of its default; None: not checked here."""
+    number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)
+    if isinstance(default, bool):
+        return "True or False", lambda v: isinstance(v, bool)
+    if isinstance(default, int):
+        return "an integer", lambda v: isinstance(v, int) and not isinstance(v, bool)
+    if isinstance(default, float):
+        return "a number", number
+    if isinstance(default, str):
+        return "a string", lambda v: isinstance(v, str)
+    if isinstance(default, tuple) and not default:
+        return "a list", lambda v: isinstance(v, (tuple, list))
+    if isinstance(default, tuple) and _kind(default[0]) is not None:
+        what, test = _kind(default[0])
+        return f"a list of {what.removeprefix('an ').removeprefix('a ')}s", \
+            lambda v: isinstance(v, (tuple, list)) and all(test(x) for x in v)
+    return None
+
+
+def check_types(name: str, defaults, d: dict) -> None:
+    """ValueError naming ``name.key`` for a value in ``d`` of another type than the field's
+    default in ``defaults`` (a dataclass instance): an integer where an integer is, True or
+    False where a bool is, a list of numbers where a tuple of numbers is. Fields whose
+    default is None, and the values' ranges, are their owners' checks."""
+    for key, v in d.items():
+        kind = _kind(getattr(defaults, key))
+        if kind is not None and not kind[1](v):
+            raise ValueError(f"{name}.{key}: expected {kind[0]}, got {v!r:.60}")
 
 
 def _flat_sweep(choices, terrains) -> StuckSweepConfig | None:
