@@ -331,9 +331,11 @@ def run_simreal_experiment(cfg: SimRealConfig, out: str, progress: bool = True, 
     from emu_mjx.reality import hidden_reality
 
     controllers = _controllers(cfg)  # a bad package is refused before any folder or fit
-    os.makedirs(out, exist_ok=True)
     proxy = hidden_reality(cfg.proxy_seed)
+    if cfg.calibration is None:  # the fit writes its logs in `out`; a calibration file is read first
+        os.makedirs(out, exist_ok=True)
     calibrated, fits, best, nominal_loss = _calibration(cfg, proxy, out, progress)
+    os.makedirs(out, exist_ok=True)
     terrains, screening = _terrains(cfg, controllers, progress, scale)
     worlds = {WORLDS[0]: (RobotParams(), PhysicsParams(), cfg.sim_episodes),
               WORLDS[1]: (proxy.robot, proxy.physics, cfg.real_episodes),
