@@ -129,6 +129,15 @@ class PipelineConfig:
         if self.backend not in BACKENDS:
             raise ValueError(f"PipelineConfig.backend: expected one of {BACKENDS}, got {self.backend!r:.60}")
         self._check_sizes()
+        used = self.train_terrains + self.dagger.iterations * self.dagger.terrains
+        if used > MAX_SEQUENCES:
+            raise ValueError(f"PipelineConfig.dagger: the demonstrations and DAgger would use training-family terrains "
+                             f"0-{used - 1}; there are {MAX_SEQUENCES} random sequences")
+        if self.stuck_sweep is not None and isinstance(self.stuck_sweep, StuckSweepConfig) and \
+                self.stuck_sweep.first + self.stuck_sweep.terrains > MAX_SEQUENCES:
+            raise ValueError(f"PipelineConfig.stuck_sweep: validation terrains {self.stuck_sweep.first}-"
+                             f"{self.stuck_sweep.first + self.stuck_sweep.terrains - 1} pass the {MAX_SEQUENCES} "
+                             "random sequences")
         if self.stuck_sweep is not None:
             if not isinstance(self.stuck_sweep, StuckSweepConfig):
                 raise ValueError(f"PipelineConfig.stuck_sweep: expected None or a StuckSweepConfig, "

@@ -82,6 +82,13 @@ def test_the_checks_refuse_past_available_memory_and_accept_below():
         check_batch_memory(calls, calls, cfg, "native")
     with pytest.raises(ValueError, match="^PipelineConfig.instruct_pool and search.batch_nodes: "):
         PipelineConfig(train_terrains=min(calls, 10**6), instruct_pool=calls)
+    from cloning.app.config import with_settings
+
+    for key, value, field in (("dagger.terrains", 10**9, "PipelineConfig.dagger:"),  # ids past the sequences
+                              ("stuck_sweep.terrains", 10**9, "PipelineConfig.stuck_sweep:"),
+                              ("eval_episodes", 10**6 + 1, "PipelineConfig.eval_episodes: expected an integer in")):
+        with pytest.raises(ValueError, match=f"^{field}"):
+            with_settings(PipelineConfig.small_dagger(), {key: value})
     for c in (PipelineConfig(), PipelineConfig.full(), PipelineConfig.small_dagger()):  # the shipped sizes fit
         check_batch_memory(c.train_terrains, c.instruct_pool or 4, c.search, c.backend)
 
