@@ -335,8 +335,10 @@ def test_slow_clients_do_not_lock_the_page_out_of_its_run(console):
         st, _, j = console.request("GET", "/api/info")  # a client without a run's token: no room
         assert st == 503 and j["code"] == "connections", j
         h = {TOKEN_HEADER: mine["token"]}
-        seq, times, end = 0, [], time.monotonic() + REQUEST_DEADLINE_S + 3  # past the slow clients' deadline
-        while time.monotonic() < end:
+        seq, times, t0 = 0, [], time.monotonic()
+        # until every slow client has been dropped at its deadline once (and came back), at most 60 s
+        while (time.monotonic() < t0 + REQUEST_DEADLINE_S or slow.dropped < MAX_CONNECTIONS) \
+                and time.monotonic() < t0 + 60:
             t = time.monotonic()
             st, _, j = console.request("GET", f"/api/session/{mine['session']}", headers=h)
             assert st == 200 and j["seq"] == seq, (st, j)
