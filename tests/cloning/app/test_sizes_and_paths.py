@@ -46,7 +46,7 @@ def test_sizes_past_memory_and_bad_paths_are_one_line_before_any_work(tmp_path):
         (["simreal", "--calibration", j("no_such.json"), "--out", j("sr")], ["calibration", "no_such.json"]),
         (["sysid", "--logs", j("no_such_logs")], ["--logs", "no such folder"]),
         (["compare", "--run", j("no_such_run")], ["--run", "no config.json"]),
-        (["stuck-pf", j("no_such_run")], ["no_such_run", "not a pipeline run folder"]),
+        (["stuck-pf", "--run", j("no_such_run")], ["no_such_run", "not a pipeline run folder"]),
         (["export", "--dataset", j("no_such.parquet"), "--out", j("ex")], ["no_such.parquet"]),
     ]
     with ThreadPoolExecutor(4) as pool:

@@ -76,7 +76,8 @@ def test_view_of_traces_holds_every_step_terrain_path_sensors_and_actions(run_fo
     for path in ("/world/robot", "/world/track", "/sensors/range", "/sensors/reflectance", "/world_model/height_map",
                  "/features/block_patterns", "/instructor/action", "/log", "/attitude/roll_deg"):
         assert _steps(ents, path) == list(range(n)), path  # one per step, on the step timeline
-    assert len(ents["/episode"]) == len(ents["/world/terrain"]) == len(ents["/world/corridor"]) == 2
+    # rows, not chunks: rerun's batcher may put several log calls into one chunk
+    assert len(_steps(ents, "/episode")) == len(_steps(ents, "/world/terrain")) == len(_steps(ents, "/world/corridor")) == 2
     assert _steps(ents, "/world/terrain") == [0, episodes[0].steps]  # each episode's terrain at its start
     actions = np.concatenate([e.action for e in episodes])
     assert _scalars(ents, "/instructor/action") == actions.astype(float).tolist()
