@@ -105,7 +105,7 @@ def test_a_cloned_tree_runs_inside_the_loop(setup, tmp_path):
     from_controller = policy_for(ClonedController(pkg, "tree", stuck_override=(("pf", 0.5),)))
     assert from_controller.name == "tree" and from_controller.tree.n_nodes == policy.tree.n_nodes
     assert from_controller.stuck.pf == 0.5
-    res = run_episodes_jax(policy, be, terrains, EpisodeConfig(step_budget=2, seed=1))
+    res = run_episodes_jax(policy, be, terrains, EpisodeConfig(step_budget=9, stuck_window=4, seed=1))  # the trees' program below
     assert res.n == 2 and set(res.outcome) <= {"goal", "flipped", "stuck", "left_corridor", "budget"}
     acted = res.actions[res.actions >= 0]
     assert len(acted) > 0 and set(acted.tolist()) <= {1, 3}
@@ -169,7 +169,7 @@ def test_trees_of_one_size_class_share_one_program(setup):
     from cloning.core.stuck import StuckParams
 
     terrains, be = setup
-    cfg = EpisodeConfig(step_budget=7, stuck_window=4, seed=3)
+    cfg = EpisodeConfig(step_budget=9, stuck_window=4, seed=3)  # Always Forward's budget and window: one program each
     policies = [TreePolicy(_tree(t), stuck=StuckParams(), name=n) for t, n in ((TREE_A, "A"), (TREE_B, "B"))]
     assert [p.tree.n_nodes for p in policies] == [5, 7]
     assert size_class(policies[0].tree) == size_class(policies[1].tree) == (8, 4)
@@ -191,7 +191,7 @@ def test_policies_in_one_batch_run_as_each_alone(setup):
     from cloning.core.stuck import StuckParams
 
     terrains, be = setup
-    cfg = EpisodeConfig(step_budget=7, stuck_window=4, seed=3)  # the previous test's: its program again
+    cfg = EpisodeConfig(step_budget=9, stuck_window=4, seed=3)  # the previous test's: its program again
     BP_A = ("split", 483, 0.0, 0.5, leaf(0, 3, 0, 1), ("split", 482, 0.0, 0.3, leaf(0, 1, 0, 0, 2),
                                                        leaf(0, 2, 0, 0, 0, 0, 0, 1)))
     trees = [TreePolicy(_tree(TREE_A), stuck=StuckParams(), name="A"),
