@@ -74,7 +74,7 @@ def ship_packages(run: Run, clones: list, results: dict, report_dir: str) -> lis
                                       for c in clones) if f in described]
     order += [f for f in folders if f not in order]
     wheels = share_wheels(order)
-    runlog.log(run, f"    packages: {len(order)} folders in models/, {len(set(wheels.values()))} wheels (one a "
-                    "model), their model cards with the held-out success")
+    runlog.log(run, f"    packages: {len(order)} folders in models/, {len(set(wheels.values()))} wheels (one per "
+                    "distinct model), their model cards with the held-out success")
     return [{**(d := describe_package(f)), "controller": _role(d["provenance"], ran.get(f, [])),
              "wheel": os.path.relpath(wheels[os.path.abspath(f)], models)} for f in order]
