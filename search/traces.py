@@ -59,7 +59,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from emu_mjx.files import atomic_target, read_versioned_table
+from emu_mjx.files import FileError, atomic_target, read_versioned_table
 from emu_mjx.robot import ACTION_NAMES
 from search.instructors import trace_instructors
 
@@ -277,20 +277,20 @@ def read_traces(path) -> TraceFile:
     table, meta = read_versioned_table(path, "emu.trace", TRACE_FORMAT, TRACE_VERSION, "read_traces")
     for f in TRACE_SCHEMA:
         if f.name not in table.schema.names:
-            raise ValueError(f"read_traces: {path!r}: missing column {f.name!r}")
+            raise FileError(path, f"read_traces: missing column {f.name!r}")
         got = table.schema.field(f.name).type
         if got != f.type:
-            raise ValueError(f"read_traces: {path!r}: column {f.name!r} expected {f.type}, got {got}")
+            raise FileError(path, f"read_traces: column {f.name!r} expected {f.type}, got {got}")
     table = table.select(TRACE_SCHEMA.names)
     digest = meta.get(_DIGEST_KEY)
     if digest is not None and content_digest(table, meta) != digest:
-        raise ValueError(f"read_traces: {path!r}: content hash mismatch (the file is damaged; "
+        raise FileError(path, f"read_traces: content hash mismatch (the file is damaged; "
                          f"its metadata says sha256 {digest[:12]}...)")
     try:
         episodes = json.loads(meta.get("emu.trace.episodes", "[]"))
         extra = json.loads(meta["emu.trace.extra"]) if "emu.trace.extra" in meta else {}
     except (json.JSONDecodeError, RecursionError) as e:
-        raise ValueError(f"read_traces: {path!r}: episode metadata is not valid JSON: {e}") from None
+        raise FileError(path, f"read_traces: episode metadata is not valid JSON: {e}") from None
     return TraceFile(table, episodes, extra, digest)
 
 

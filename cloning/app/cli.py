@@ -193,13 +193,12 @@ def _add_dagger_arguments(p: argparse.ArgumentParser, d, dagger_command: bool) -
 
 def read_pipeline_config(path: str) -> PipelineConfig:
     """--config FILE: a run's config.json (its "pipeline" entry) or a bare settings object."""
-    import json
+    from emu_mjx.files import FileError, read_json
 
     try:
-        with open(path) as f:
-            doc = json.load(f)
-    except (OSError, ValueError) as e:
-        raise ValueError(f"--config: cannot read {path!r} as JSON: {e}") from None
+        doc = read_json(path)
+    except FileError as e:
+        raise ValueError(f"--config: {e}") from None
     try:
         return PipelineConfig.from_dict(doc["pipeline"] if isinstance(doc, dict) and "pipeline" in doc else doc)
     except (TypeError, ValueError) as e:
@@ -364,7 +363,6 @@ def add_export_arguments(e: argparse.ArgumentParser) -> None:
 
 def cmd_export(args: argparse.Namespace) -> int:
     """Train a tree on a dataset and export the numpy-only controller package."""
-    import json
     import math
 
     from cloning.core.stuck import StuckParams
@@ -373,6 +371,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     from cloning.deploy.export import check_name, check_version, export_controller
     from cloning.learn.dataset import examples, filter_footprint, read_dataset
     from cloning.learn.learners import fit_learner, with_laplace
+    from emu_mjx.files import read_json
     from emu_mjx.robot import ACTION_NAMES
 
     check_name(args.name)  # before training: a bad --name / --version / --stuck-pf costs nothing
@@ -405,8 +404,7 @@ def cmd_export(args: argparse.Namespace) -> int:
                             overwrite=args.overwrite, name=args.name, version=args.version,
                             dataset=args.dataset, provenance={"examples": int(len(y)), "terrains": terrain_count(table),
                                                               "footprint": list(args.footprint or ())})
-    with open(os.path.join(out, "export.json")) as f:
-        info = json.load(f)
+    info = read_json(os.path.join(out, "export.json"), dict, ("name", "version", "wheel"))
     print(to_text(plain.tree, names, units, ACTION_NAMES))
     print(f"[emu] exported {args.learner} on {len(y)} examples -> {out}: {info['name']} {info['version']}")
     print(f"[emu] install it offline (numpy present; replaces an installed {info['name']} of another version): "

@@ -31,7 +31,6 @@ planners); the median and 90th percentile of ``act`` are reported.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 import time
@@ -101,14 +100,12 @@ class CompareEntry:
 
 def read_run(run_dir: str, examples: bool = True):
     """(PipelineConfig, training table, or None without `examples`) of a pipeline run folder."""
-    from cloning.app.config import PipelineConfig
+    from cloning.app.config import load_run_config
     from cloning.learn.dataset import filter_footprint, read_dataset
 
-    path = os.path.join(run_dir, "config.json")
-    if not os.path.isfile(path):
+    if not os.path.isfile(os.path.join(run_dir, "config.json")):
         raise ValueError(f"--run {run_dir!r}: no config.json (a pipeline run folder is expected)")
-    with open(path) as f:
-        cfg = PipelineConfig.from_dict(json.load(f)["pipeline"])
+    cfg = load_run_config(run_dir)
     if not examples:
         return cfg, None
     table = read_dataset(os.path.join(run_dir, "dataset.parquet"))
@@ -285,7 +282,7 @@ def _timed(cfg: CompareConfig, pcfg, entries: list[CompareEntry], terrains) -> d
               "terrain": terrains[0].spec.to_json()}
     t, _ = Stages(cfg.out_dir).reuse("timing", inputs, os.path.join(cfg.out_dir, "timing.json"),
                                       lambda: decision_timing(entries, terrains, pcfg, cfg.timing_cycles), atomic_write_json,
-                                      read_json)
+                                      lambda p: read_json(p, dict))
     return t
 
 

@@ -21,7 +21,7 @@ from cloning.app.stuck_pf import StuckSweepConfig
 from cloning.core.features import extractor
 from cloning.core.stuck import StuckParams
 from cloning.learn.dataset import DatasetConfig
-from emu_mjx.files import read_json
+from emu_mjx.files import FileError, read_json
 from emu_mjx.sensors import SENSOR_CELL
 from emu_mjx.terrain_specs import MAX_SEQUENCES, check_int
 from search import InstructorConfig, SearchConfig
@@ -375,4 +375,9 @@ def load_run_config(run_dir: str) -> PipelineConfig:
     path = os.path.join(run_dir, "config.json")
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{run_dir!r} is not a pipeline run folder: no config.json")
-    return PipelineConfig.from_dict(read_json(path)["pipeline"])
+    try:
+        return PipelineConfig.from_dict(read_json(path, dict, ("pipeline",))["pipeline"])
+    except FileError:
+        raise
+    except (TypeError, ValueError) as e:  # settings of another version, or edited out of range
+        raise FileError(path, f"its \"pipeline\" settings do not read ({' '.join(str(e).split())[:200]})") from None

@@ -324,9 +324,11 @@ def save_iteration(path: str, it: DaggerIteration) -> None:
 
 def load_iteration(path: str) -> DaggerIteration:
     from cloning.learn.dataset import read_dataset
+    from emu_mjx.files import read_npz
     from search.labels import Labels
 
-    z = np.load(path + ".npz")
+    z = read_npz(path + ".npz", ("terrain_id", "cycle", "qpos", "qvel", "pose", "executed", "outcome",
+                                 *(f"label_{f.name}" for f in dataclasses.fields(Labels))))
     labels = Labels(*(z[f"label_{f.name}"] for f in dataclasses.fields(Labels)))
     return DaggerIteration(z["terrain_id"], z["cycle"], z["qpos"], z["qvel"], z["pose"], z["executed"], labels,
                            z["outcome"].astype(str), read_dataset(path))
@@ -367,8 +369,13 @@ def _behaviour_sha(package_dir: str) -> str:
     import hashlib
     import json
 
-    with open(os.path.join(package_dir, "emu_controller", "model.json")) as f:
-        payload = dict(json.load(f)["payload"])
+    from emu_mjx.files import FileError, read_json
+
+    path = os.path.join(package_dir, "emu_controller", "model.json")
+    payload = read_json(path, dict, ("payload",))["payload"]
+    if not isinstance(payload, dict):
+        raise FileError(path, f"expected \"payload\" to be a JSON object, got {type(payload).__name__}")
+    payload = dict(payload)
     payload.pop("provenance", None)
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 

@@ -233,7 +233,7 @@ def _code_sha(folder: str) -> str | None:
     from emu_mjx.files import read_json
 
     path = os.path.join(folder, "export.json")
-    return read_json(path).get("code_sha256") if os.path.isfile(path) else None
+    return read_json(path, dict).get("code_sha256") if os.path.isfile(path) else None
 
 
 def setup_from_args(args: argparse.Namespace) -> tuple[EvaluateSetup, list[dict]]:
@@ -272,7 +272,7 @@ def _check_out(out: str) -> None:
     if os.path.isfile(path):
         try:
             doc = read_json(path)
-        except (OSError, ValueError):
+        except ValueError:  # FileError: not JSON
             doc = None
         if not (isinstance(doc, dict) and "evaluate" in doc):
             raise ValueError(f"--out {out!r}: holds a config.json that is not an emu evaluate report's (a pipeline "

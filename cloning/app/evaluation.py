@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import sys
 import time
 from typing import TYPE_CHECKING
 
@@ -16,6 +17,7 @@ import numpy as np
 
 from cloning.app import runlog
 from cloning.app.run import file_sha, fingerprint, load_results, save_results
+from emu_mjx.files import FileError
 
 if TYPE_CHECKING:
     from cloning.app.config import PipelineConfig
@@ -95,9 +97,12 @@ def evaluate_controllers(run: Run, tag: str, controllers, backend, terrains, see
         key, fp = f"episodes/{tag}/{c.name}", fingerprint(inputs)
         path = os.path.join(run.out_dir, "eval", tag, fingerprint(c.name)[:16] + ".npz")
         if run.stages.finished(key, fp, path):
-            out[c.name] = load_results(path)
-        else:
-            todo.append((c, key, fp, path))
+            try:
+                out[c.name] = load_results(path)
+                continue
+            except FileError as e:  # its bytes match the record, yet it does not read: redone all the same
+                print(f"[emu] {e}; redoing its episodes", file=sys.stderr, flush=True)
+        todo.append((c, key, fp, path))
     t0 = time.perf_counter()
     for (c, key, fp, path), r in zip(todo, episodes_of([t[0] for t in todo], backend, terrains, ec, sense,
                                                                  cfg, progress, compiled, run.scale)):

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 
 from cloning.app import runlog
-from emu_mjx.files import atomic_target, atomic_write_json
+from emu_mjx.files import FileError, atomic_target, atomic_write_json, read_json, read_npz
 
 if TYPE_CHECKING:
     from cloning.app.config import PipelineConfig
@@ -56,14 +56,10 @@ def read_stages(path: str) -> dict:
     if not os.path.exists(path):
         return {}
     try:
-        with open(path) as f:
-            done = json.load(f)
-        if not isinstance(done, dict):
-            raise ValueError(f"expected a JSON object, got {type(done).__name__}")
-    except (OSError, ValueError) as e:
-        _say(f"{path}: unreadable ({str(e)[:120]}); every stage is redone")
+        return read_json(path, dict)
+    except FileError as e:
+        _say(f"{path}: unreadable ({e.problem[:120]}); every stage is redone")
         return {}
-    return done
 
 
 def _say(line: str) -> None:
@@ -113,7 +109,10 @@ class Stages:
         Returns (result, reused)."""
         fp = fingerprint(inputs)
         if self.finished(key, fp, path):
-            return load(path), True
+            try:
+                return load(path), True
+            except FileError as e:  # its bytes match the record, yet it does not read: redone all the same
+                _say(f"{e}; redoing stage {key!r}")
         result = compute()
         save(path, result)
         self.mark(key, fp, path)
@@ -130,18 +129,16 @@ def save_results(path: str, r) -> None:
 def load_results(path: str):
     """One controller's `EpisodeResults` from ``save_results``' .npz; ValueError naming the
     file if it does not read as one."""
-    import zipfile
-
     from cloning.evaluate.harness import EpisodeResults
 
     try:
-        with np.load(path, allow_pickle=False) as z:
-            plain = z["plain_actions"] if "plain_actions" in z.files else None
-            return EpisodeResults(str(z["controller"]), z["outcome"].astype(object), z["steps"], z["poses"],
-                                  z["actions"], plain)
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
-        raise ValueError(f"{path}: not an episode results file ({type(e).__name__}: {str(e)[:120]})") from None
-
+        z = read_npz(path, ("controller", "outcome", "steps", "poses", "actions"), ("plain_actions",))
+        return EpisodeResults(str(z["controller"]), z["outcome"].astype(object), z["steps"], z["poses"],
+                              z["actions"], z.get("plain_actions"))
+    except FileError as e:
+        raise FileError(path, f"not an episode results file ({e.problem})") from None
+    except (ValueError, TypeError) as e:  # arrays of the wrong kind or shape
+        raise FileError(path, f"not an episode results file ({type(e).__name__}: {str(e)[:120]})") from None
 
 
 @dataclasses.dataclass(frozen=True)

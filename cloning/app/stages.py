@@ -233,7 +233,8 @@ def choose_stuck_pf(run: Run, clones: list[Clone], dagger_clones: list[Clone], c
         return {"config": {**dataclasses.asdict(sc), "train_seed": cfg.train_seed, "backend": cfg.backend},
                 "packages": packages, "rows": rows, "chosen": choose_setting(rows)}
 
-    result, reused = run.stages.reuse("stuck_pf", inputs, path, sweep, atomic_write_json, read_json)
+    result, reused = run.stages.reuse("stuck_pf", inputs, path, sweep, atomic_write_json,
+                                      lambda p: read_json(p, dict, ("config", "packages", "rows", "chosen")))
     for line in stuck_pf_markdown(result):
         runlog.log(run, "    " + line)
     chosen = {k: float(result["chosen"][k]["pf"]) for k in packages}

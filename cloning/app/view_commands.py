@@ -41,6 +41,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from emu_mjx.files import FileError, read_json
+
 __all__ = ["add_view_arguments", "run_view", "Demonstration", "load_demonstrations", "record_demonstrations"]
 
 TRACE_SUBFOLDERS = ("shards", "train", "evaluation")  # where emu instruct and emu console put their traces
@@ -80,13 +82,9 @@ def _trace_files(folder: str) -> list[str]:
 
 def _kind(path: str) -> str:
     """"dataset" or "traces" from a Parquet file's schema metadata (ValueError otherwise)."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+    from emu_mjx.files import read_parquet_schema
 
-    try:
-        meta = pq.read_schema(path).metadata or {}
-    except (OSError, ValueError, pa.ArrowException) as e:  # not Parquet (ArrowInvalid), unreadable
-        raise ValueError(f"emu view: {path!r}: not a Parquet file ({e})") from None
+    meta = read_parquet_schema(path).metadata or {}  # FileError naming the file: missing, truncated, not Parquet
     if b"emu.dataset.format" in meta:
         return "dataset"
     if b"emu.trace.format" in meta:
@@ -132,8 +130,12 @@ def _dataset_config(table, path: str):
         if spec.get("settings") != ours:
             raise ValueError(f"emu view: {path!r}: its {ex} features were made with other feature settings than "
                              "the defaults; emu view shows datasets of the default settings")
-    d = json.loads(table.schema.metadata[b"emu.dataset.config"].decode())
-    return DatasetConfig.from_dict({**d, "backend": "numpy"})
+    try:
+        d = json.loads(table.schema.metadata[b"emu.dataset.config"].decode())
+        return DatasetConfig.from_dict({**d, "backend": "numpy"})
+    except (KeyError, TypeError, ValueError) as e:  # no, or damaged, replay settings in its metadata
+        raise FileError(path, f"emu view: its dataset settings (schema metadata) do not read "
+                              f"({type(e).__name__}: {str(e)[:80]})") from None
 
 
 def _dataset_demonstrations(table, path: str, traces: str | None) -> tuple[list[Demonstration], list[str]]:
@@ -178,9 +180,8 @@ def _run_folder_traces(folder: str) -> list[str]:
     human demonstrations its config.json names (``human_train_dir`` and its train/)."""
     where = [folder, os.path.join(folder, "instruct", "shards")]
     try:
-        with open(os.path.join(folder, "config.json")) as f:
-            human = json.load(f).get("pipeline", {}).get("human_train_dir")
-    except (OSError, ValueError, AttributeError):
+        human = read_json(os.path.join(folder, "config.json"), dict, ("pipeline",))["pipeline"].get("human_train_dir")
+    except (FileError, AttributeError):  # not a run folder, or one without human demonstrations
         human = None
     return where + ([os.path.join(human, "train"), human] if isinstance(human, str) else [])
 

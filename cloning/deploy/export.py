@@ -68,7 +68,7 @@ from cloning.core.stuck import StuckParams
 from cloning.core.tree import Tree, tree_to_dict
 from cloning.deploy.contract import model_card, package_readme
 from cloning.learn.learners import Model, exportable_learners
-from emu_mjx.files import atomic_write, atomic_write_json
+from emu_mjx.files import FileError, atomic_write, atomic_write_json, read_json
 
 __all__ = ["export_controller", "build_model_payload", "write_model_file", "COPIED_MODULES", "DISTRIBUTION", "PACKAGE_NAME",
            "PACKAGE_VERSION", "SCHEMA", "SCHEMA_VERSION", "EXPORTED_ENTRIES", "check_name", "check_replaceable",
@@ -367,8 +367,7 @@ def verify_package_code(package_dir: str) -> bool:
     if not os.path.isfile(path):
         return False
     try:
-        with open(path) as f:
-            info = json.load(f)
+        info = read_json(path, dict, ("modules", "version", "code_sha256"))
         modules, version, want = info["modules"], info["version"], info["code_sha256"]
         if not (isinstance(modules, dict) and all(isinstance(v, dict) and "sha256" in v for v in modules.values())):
             raise ValueError("modules: expected an object of {sha256} per module")
@@ -498,9 +497,8 @@ def check_replaceable(out_dir: str) -> None:
     if foreign:
         refuse(f"it holds {', '.join(foreign[:5])}{' ...' if len(foreign) > 5 else ''}, which no export writes")
     try:
-        with open(os.path.join(out_dir, "export.json")) as f:
-            info = json.load(f)
-    except (OSError, ValueError):
+        info = read_json(os.path.join(out_dir, "export.json"), dict)
+    except FileError:
         refuse("it has no readable export.json")
     if not (isinstance(info, dict) and info.get("package") == PACKAGE_NAME and "model_file_sha256" in info):
         refuse("its export.json is not one emu export wrote")
@@ -509,16 +507,17 @@ def check_replaceable(out_dir: str) -> None:
 def wheel_path(out_dir: str) -> str:
     """The wheel of an exported folder: inside it, or another folder's of the same model
     (`share_wheels`)."""
-    with open(os.path.join(out_dir, "export.json")) as f:
-        return os.path.normpath(os.path.join(out_dir, json.load(f)["wheel"]))
+    path = os.path.join(out_dir, "export.json")
+    wheel = read_json(path, dict, ("wheel",))["wheel"]
+    if not isinstance(wheel, str):
+        raise FileError(path, f"expected \"wheel\" to be a path, got {type(wheel).__name__}")
+    return os.path.normpath(os.path.join(out_dir, wheel))
 
 
 def _read_export(package_dir: str) -> tuple[dict, dict]:
     """(export.json, the model file's payload) of an exported folder."""
-    with open(os.path.join(package_dir, "export.json")) as f:
-        info = json.load(f)
-    with open(os.path.join(package_dir, PACKAGE_NAME, "model.json")) as f:
-        return info, json.load(f)["payload"]
+    info = read_json(os.path.join(package_dir, "export.json"), dict)
+    return info, read_json(os.path.join(package_dir, PACKAGE_NAME, "model.json"), dict, ("payload",))["payload"]
 
 
 def write_model_card(package_dir: str, evaluation: list[dict] | None) -> str:

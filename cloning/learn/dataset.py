@@ -590,15 +590,19 @@ def write_dataset(path, table: pa.Table) -> str:
 def read_dataset(path) -> pa.Table:
     """Read and validate a dataset file (format, version, provenance and feature columns);
     the table carries its `with_column_metadata` whether the file has it or not."""
-    from emu_mjx.files import read_versioned_table
+    from emu_mjx.files import FileError, read_versioned_table
 
     path = os.fspath(path)
     t, meta = read_versioned_table(path, "emu.dataset", DATASET_FORMAT, DATASET_VERSION, "read_dataset")
-    specs = json.loads(meta["emu.dataset.feature_specs"])
-    need = list(PROVENANCE) + [f["name"] for s in specs.values() for f in s["features"]]
+    try:
+        specs = json.loads(meta["emu.dataset.feature_specs"])
+        need = list(PROVENANCE) + [f["name"] for s in specs.values() for f in s["features"]]
+    except (KeyError, TypeError, AttributeError, ValueError) as e:  # no, or damaged, feature specs in the metadata
+        raise FileError(path, f"read_dataset: its feature specs (schema metadata) do not read ({type(e).__name__}: "
+                              f"{str(e)[:80]})") from None
     missing = [c for c in need if c not in t.schema.names]
     if missing:
-        raise ValueError(f"read_dataset: {path!r}: missing columns {missing[:5]}{'...' if len(missing) > 5 else ''}")
+        raise FileError(path, f"read_dataset: missing columns {missing[:5]}{'...' if len(missing) > 5 else ''}")
     return with_column_metadata(t)  # a file written before the field metadata gets it too
 
 

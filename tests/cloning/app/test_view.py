@@ -126,7 +126,7 @@ def test_view_says_in_one_line_what_is_missing(run_folder, tmp_path, capsys, mon
     fails(["view", str(alone / "dataset.parquet"), "--rrd", str(rrd)], "--traces")  # its traces are elsewhere
     fails(["view", str(alone / "dataset.parquet"), "--rrd", str(rrd), "--traces", str(tmp_path / "none")], "--traces")
     fails(["view", str(run / "instruct"), "--rrd", str(rrd), "--episodes", "0"], "--episodes")
-    fails(["view", str(run / "instruct" / "manifest.json"), "--rrd", str(rrd)], "not a Parquet file")
+    fails(["view", str(run / "instruct" / "manifest.json"), "--rrd", str(rrd)], "not a readable Parquet file")
     fails(["view", str(tmp_path / "missing"), "--rrd", str(rrd)], "no such file")
     fails(["view", str(alone), "--rrd", str(rrd)], "no trace files")  # a folder holding a dataset only
     monkeypatch.setitem(sys.modules, "rerun", None)  # rerun-sdk not installed
