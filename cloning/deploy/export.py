@@ -371,8 +371,10 @@ def verify_package_code(package_dir: str) -> bool:
         modules, version, want = info["modules"], info["version"], info["code_sha256"]
         if not (isinstance(modules, dict) and all(isinstance(v, dict) and "sha256" in v for v in modules.values())):
             raise ValueError("modules: expected an object of {sha256} per module")
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise ValueError(f"{path}: not an export record ({type(e).__name__}: {str(e)[:120]})") from None
+    except FileError as e:
+        raise FileError(path, f"not an export record ({e.problem})") from None
+    except (ValueError, TypeError) as e:
+        raise FileError(path, f"not an export record ({type(e).__name__}: {str(e)[:120]})") from None
     present = {fn[:-3] for fn in os.listdir(pkg) if fn.endswith(".py")}
     for extra in sorted(present - set(modules)):
         raise ValueError(f"{os.path.join(pkg, extra + '.py')}: a module the export did not ship")
