@@ -127,13 +127,15 @@ def read_npz(path, keys=(), optional=()) -> dict:
     are empty. `FileError` naming the file for a missing, truncated or non-zip file, a
     member that is not an array and a missing key."""
     import zipfile
+    import zlib
 
     import numpy as np
 
     try:
-        with np.load(path, allow_pickle=False) as z:
-            if not hasattr(z, "files"):
-                raise ValueError("a single .npy array, not an .npz archive")
+        z = np.load(path, allow_pickle=False)
+        if not hasattr(z, "files"):  # a .npy file (np.load gives its array) under an .npz name
+            raise FileError(path, "a single .npy array, not an .npz archive")
+        with z:
             lost = [k for k in keys if k not in z.files]
             if lost:
                 raise FileError(path, _missing("array", lost) + f" (it holds {', '.join(z.files[:8]) or 'none'})")
@@ -141,7 +143,7 @@ def read_npz(path, keys=(), optional=()) -> dict:
             return {k: z[k] for k in want}
     except FileError:
         raise
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, RuntimeError, TypeError) as e:
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error, RuntimeError, TypeError) as e:
         raise FileError(path, f"not a readable .npz file ({_why(e)})") from None
 
 
