@@ -394,9 +394,10 @@ def _iteration(run: Run, dc: DaggerConfig, extractor: str, i: int, package_dir: 
     inputs = _iteration_inputs(run, dc, i, package_dir, specs, ids)
     folder = os.path.join(run.out_dir, "dagger", extractor)
     os.makedirs(folder, exist_ok=True)
-    it, reused = run.stages.reuse(f"dagger/{extractor}/{i}", inputs, os.path.join(folder, f"iter-{i:02d}.parquet"),
+    path = os.path.join(folder, f"iter-{i:02d}.parquet")  # and its .npz (`save_iteration`): both checked on reuse
+    it, reused = run.stages.reuse(f"dagger/{extractor}/{i}", inputs, path,
                                   lambda: collect_iteration(run, package_dir, specs, ids, i, dc, label_search_config(run)),
-                                  save_iteration, load_iteration)
+                                  save_iteration, load_iteration, also=(path + ".npz",))
     s, n = it.summary(), runlog.count
     runlog.log(run, f"    DAgger {i} ({F.EXTRACTORS[extractor].label}): {n(s['states'])} states visited, "
                f"{n(s['labelled'])} labelled ({n(s['budget'])} budget, {n(s['exhausted'])} exhausted), "

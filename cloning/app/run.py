@@ -102,20 +102,22 @@ class Stages:
         self.done[key] = {"inputs": fp, "outputs": {self._name(f): file_sha(f) for f in files}}
         atomic_write_json(self.path, self.done)
 
-    def reuse(self, key: str, inputs: dict, path: str, compute: Callable, save: Callable, load: Callable):
+    def reuse(self, key: str, inputs: dict, path: str, compute: Callable, save: Callable, load: Callable,
+              also: tuple = ()):
         """Stage `key`'s result: ``load(path)`` when it was finished before from the same
-        `inputs` (a JSON-able description, fingerprinted) and ``path`` is the file it wrote,
-        else ``compute()``, written with ``save(path, result)`` and marked finished.
-        Returns (result, reused)."""
+        `inputs` (a JSON-able description, fingerprinted) and ``path`` (and the files of
+        ``also`` that ``save`` writes beside it) still hold what it wrote, else ``compute()``,
+        written with ``save(path, result)`` and marked finished. A file that matches its
+        record yet does not read (`FileError`) is redone too. Returns (result, reused)."""
         fp = fingerprint(inputs)
-        if self.finished(key, fp, path):
+        if self.finished(key, fp, path, *also):
             try:
                 return load(path), True
             except FileError as e:  # its bytes match the record, yet it does not read: redone all the same
                 _say(f"{e}; redoing stage {key!r}")
         result = compute()
         save(path, result)
-        self.mark(key, fp, path)
+        self.mark(key, fp, path, *also)
         return result, False
 
 
