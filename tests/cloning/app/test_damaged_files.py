@@ -54,6 +54,15 @@ def _strip_metadata(rel):
     return damage
 
 
+def _drop_metadata_key(rel, key):
+    def damage(run):
+        t = pq.read_table(run / rel)
+        meta = dict(t.schema.metadata)
+        del meta[key]
+        pq.write_table(t.replace_schema_metadata(meta), run / rel)
+    return damage
+
+
 COMPARE = ["compare", "--run", "RUN", "--out", "RUN/cmp", "--episodes", "1", "--no-progress"]
 STUCK_PF = ["stuck-pf", "--run", "RUN", "--no-progress"]
 EVALUATE_RUN = ["evaluate", "--run", "RUN", f"RUN/{PKG}", "--out", "RUN/ev", "--no-progress"]
@@ -73,6 +82,8 @@ CASES = [
     ("dataset.parquet", _truncate("dataset.parquet"), COMPARE, "read_dataset: not a readable Parquet file"),
     ("dataset.parquet", _drop_column("dataset.parquet", "action"), EXPORT, "read_dataset: missing columns ['action']"),
     ("dataset.parquet", _strip_metadata("dataset.parquet"), EXPORT, "read_dataset: expected format 'emu-dataset'"),
+    ("dataset.parquet", _drop_metadata_key("dataset.parquet", b"emu.dataset.feature_specs"), EXPORT,
+     "read_dataset: its feature specs (schema metadata) do not read (KeyError"),
     ("dataset.parquet", _write("dataset.parquet", "a text file named .parquet"), VIEW,
      "not a readable Parquet file (ArrowInvalid"),
     (f"{PKG}/export.json", _write(f"{PKG}/export.json", "[]"), EVALUATE,
