@@ -324,9 +324,11 @@ def save_iteration(path: str, it: DaggerIteration) -> None:
 
 def load_iteration(path: str) -> DaggerIteration:
     from cloning.learn.dataset import read_dataset
+    from emu_mjx.files import read_npz
     from search.labels import Labels
 
-    z = np.load(path + ".npz")
+    z = read_npz(path + ".npz", ("terrain_id", "cycle", "qpos", "qvel", "pose", "executed", "outcome",
+                                 *(f"label_{f.name}" for f in dataclasses.fields(Labels))))
     labels = Labels(*(z[f"label_{f.name}"] for f in dataclasses.fields(Labels)))
     return DaggerIteration(z["terrain_id"], z["cycle"], z["qpos"], z["qvel"], z["pose"], z["executed"], labels,
                            z["outcome"].astype(str), read_dataset(path))
@@ -367,8 +369,13 @@ def _behaviour_sha(package_dir: str) -> str:
     import hashlib
     import json
 
-    with open(os.path.join(package_dir, "emu_controller", "model.json")) as f:
-        payload = dict(json.load(f)["payload"])
+    from emu_mjx.files import FileError, read_json
+
+    path = os.path.join(package_dir, "emu_controller", "model.json")
+    payload = read_json(path, dict, ("payload",))["payload"]
+    if not isinstance(payload, dict):
+        raise FileError(path, f"expected \"payload\" to be a JSON object, got {type(payload).__name__}")
+    payload = dict(payload)
     payload.pop("provenance", None)
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
@@ -387,9 +394,10 @@ def _iteration(run: Run, dc: DaggerConfig, extractor: str, i: int, package_dir: 
     inputs = _iteration_inputs(run, dc, i, package_dir, specs, ids)
     folder = os.path.join(run.out_dir, "dagger", extractor)
     os.makedirs(folder, exist_ok=True)
-    it, reused = run.stages.reuse(f"dagger/{extractor}/{i}", inputs, os.path.join(folder, f"iter-{i:02d}.parquet"),
+    path = os.path.join(folder, f"iter-{i:02d}.parquet")  # and its .npz (`save_iteration`): both checked on reuse
+    it, reused = run.stages.reuse(f"dagger/{extractor}/{i}", inputs, path,
                                   lambda: collect_iteration(run, package_dir, specs, ids, i, dc, label_search_config(run)),
-                                  save_iteration, load_iteration)
+                                  save_iteration, load_iteration, also=(path + ".npz",))
     s, n = it.summary(), runlog.count
     runlog.log(run, f"    DAgger {i} ({F.EXTRACTORS[extractor].label}): {n(s['states'])} states visited, "
                f"{n(s['labelled'])} labelled ({n(s['budget'])} budget, {n(s['exhausted'])} exhausted), "
