@@ -293,11 +293,12 @@ def _class_index(c: _Tok, h: _Header, where: str) -> int:
 
 _PLAIN = re.compile(r"[^'\"{}%]*")  # a data line that needs no tokeniser: no quotes, braces or comment
 _BLANK_INSIDE = re.compile(r"\S\s+\S")
+_VALUE = re.compile(rf"\?|{_NUMBER.pattern}")  # a numeric attribute's value: a number or '?' (missing)
 
 
 def _plain_row(text: str, h: _Header, where: str) -> tuple[list[float], int, None] | None:
-    """A dense row without quotes, braces or comment read by ``str.split`` (C speed; a
-    10^6-value line in about a second), or None where the tokeniser must read it (then its
+    """A dense row without quotes, braces or comment read by ``str.split`` and numpy's
+    number parser (C speed; a 10^6-value line in about 0.4 s), or None where the tokeniser must read it (then its
     errors are the ones `_row` gives): the same values, class and refusals as `_row`."""
     if not _PLAIN.fullmatch(text):
         return None
@@ -306,7 +307,12 @@ def _plain_row(text: str, h: _Header, where: str) -> tuple[list[float], int, Non
         raise ArffError(f"{where}: expected {len(h.kinds)} values, got {len(values)}")
     if any(not v or _BLANK_INSIDE.search(v) for v in values):
         return None  # an empty value or two words in one: the tokeniser's messages
-    x = [_number(_Tok(v, "word"), name, where) for v, name in zip(values[:-1], h.names)]
+    nums = values[:-1]
+    x = None
+    if all(map(_VALUE.fullmatch, nums)):  # numbers and '?' only: numpy parses them at C speed
+        x = np.array(["nan" if v == "?" else v for v in nums]).astype(np.float64)
+    if x is None or np.isinf(x).any():  # `_number` names the value it refuses
+        x = [_number(_Tok(v, "word"), name, where) for v, name in zip(nums, h.names)]
     return x, _class_index(_Tok(values[-1], "word"), h, where), None
 
 

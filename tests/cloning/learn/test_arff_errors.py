@@ -225,3 +225,22 @@ def test_a_long_data_line_with_spaces_and_a_comment_reads_every_value(tmp_path):
                  + "@attribute c {x,y}\n@data\n" + ", \t".join(f"{i}" for i in range(n)) + " ,y  % note \t \n")
     d = read_arff(str(p))
     assert d.X.shape == (1, n) and d.X[0].tolist() == list(range(n)) and d.y.tolist() == [1]
+
+
+def test_a_plain_line_parsed_by_numpy_gives_the_tokenisers_values_and_refusals(tmp_path):
+    """A dense line without quotes, braces or comment is parsed by numpy (`_plain_row`); the
+    same line with a trailing comment goes through the tokeniser: every number format and
+    '?' read alike, and a value past float's range refused with the tokeniser's message."""
+    values = ["0", "-1.5", "+.25", "3.", "1e-3", "-2E+2", "?", "12345678901234567890", "7.0e0"]
+    header = "@relation r\n" + "".join(f"@attribute a{i} numeric\n" for i in range(len(values)))
+    header += "@attribute c {x,y}\n@data\n"
+    plain, commented = tmp_path / "plain.arff", tmp_path / "commented.arff"
+    plain.write_text(header + ",".join(values) + ",x\n")
+    commented.write_text(header + ",".join(values) + ",x % the tokeniser's path\n")
+    a, b = read_arff(str(plain)), read_arff(str(commented))
+    np.testing.assert_array_equal(a.X, b.X)  # NaN where '?', bit for bit elsewhere
+    assert np.isnan(a.X[0, 6]) and a.X[0, 1] == -1.5 and a.y.tolist() == b.y.tolist() == [0]
+    for p, end in ((plain, ",x\n"), (commented, ",x % c\n")):
+        p.write_text(header + ",".join(values[:-1] + ["1e999"]) + end)
+        with pytest.raises(ArffError, match=r"a8.*'1e999' is not a finite number"):
+            read_arff(str(p))
