@@ -14,22 +14,15 @@ import pyarrow.parquet as pq
 import pytest
 
 from cloning.app.cli import main
-from cloning.app.config import PipelineConfig
-from cloning.app.pipeline import run_pipeline
 from cloning.app.run import file_sha
-from search import SearchConfig
 
-CFG = PipelineConfig(train_terrains=2, eval_episodes=2, select_episodes=0, step_budget=5,
-                     search=SearchConfig(max_expansions=400), extractors=("planes_deviations",),
-                     stuck_variants=(True,), recordings=0)
 PKG = "models/planes_deviations-stuck"
 
 
 @pytest.fixture(scope="module")
-def run_folder(tmp_path_factory):
-    out = tmp_path_factory.mktemp("run")
-    run_pipeline(CFG, str(out), progress=False)
-    return out
+def run_folder(tiny_pipeline_run):
+    """A finished tiny pipeline run (tests/cloning/app/conftest.py), never damaged itself."""
+    return tiny_pipeline_run
 
 
 def _write(rel, text):

@@ -11,24 +11,15 @@ import numpy as np
 import pytest
 
 from cloning.app.cli import main
-from cloning.app.config import PipelineConfig
 from cloning.app.run import fingerprint, load_results
-from search import SearchConfig
 
-CFG = PipelineConfig(train_terrains=2, eval_episodes=3, select_episodes=0, step_budget=12,
-                     search=SearchConfig(max_expansions=300, heuristic_weight=2.0, batch_nodes=4),
-                     extractors=("planes_deviations",), stuck_variants=(True,), recordings=0)
 CLONE = "Autonomous / Planes and Deviations / Robot Stuck"  # the run's name of models/planes_deviations-stuck
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    """A finished tiny pipeline run (3 held-out episodes of 12 cycles, one tree): its folder."""
-    from cloning.app.pipeline import run_pipeline
-
-    out = tmp_path_factory.mktemp("run")
-    run_pipeline(CFG, str(out), progress=False)
-    return out
+def run(tiny_pipeline_run):
+    """A finished tiny pipeline run (tests/cloning/app/conftest.py): its folder."""
+    return tiny_pipeline_run
 
 
 def _episodes(folder, name):
@@ -43,7 +34,8 @@ def _same_episodes(a, b):
     np.testing.assert_array_equal(a.poses, b.poses)  # bit for bit, NaN after the end included
 
 
-def test_a_package_of_another_run_repeats_that_runs_held_out_episodes(run, tmp_path, capsys):
+def test_a_package_of_another_run_repeats_that_runs_held_out_episodes(run, tiny_run_config, tmp_path, capsys):
+    CFG = tiny_run_config
     pkg = str(run / "models" / "planes_deviations-stuck")
     out = tmp_path / "ev"
     assert main(["evaluate", pkg, "--run", str(run), "--baselines", "--out", str(out), "--no-progress"]) == 0
