@@ -150,6 +150,7 @@ class PipelineConfig:
                 chunk=1, batch=1):
             raise ValueError("PipelineConfig.dataset: a run sets only sensor_cell, chunk and batch (its seed and "
                              "backend are the run's train_seed and backend; sensors and features the paper's)")
+        self.dataset_config()  # the replay this run makes (JAX on MJX: its batch against memory), before any work
         for name in ("laplace", "dagger_more_data"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"PipelineConfig.{name}: expected True or False, got {getattr(self, name)!r:.60}")

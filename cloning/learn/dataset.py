@@ -141,6 +141,12 @@ class DatasetConfig:
             from emu_mjx.sensors import SensorParams
 
             object.__setattr__(self, "sensors", SensorParams())
+        if self.backend == "jax":
+            from emu_mjx.terrain_specs import check_memory
+
+            # what one full JAX call surely holds: its range and reflectance images (float32)
+            frames = int(self.batch) * int(self.chunk) * self.sensors.width * self.sensors.height * 2 * 4
+            check_memory("DatasetConfig.batch", frames, f"{int(self.batch)} episodes x {int(self.chunk)} steps of frames")
 
     def to_dict(self) -> dict:
         return {"seed": int(self.seed), "backend": self.backend, "sensor_cell": float(self.sensor_cell),

@@ -27,6 +27,7 @@ def test_sizes_past_memory_and_bad_paths_are_one_line_before_any_work(tmp_path):
     j = lambda *p: str(tmp_path.joinpath(*p))
     (tmp_path / "huge.json").write_text(json.dumps({"train_terrains": HUGE}))
     (tmp_path / "k.json").write_text(json.dumps({"search": {"batch_nodes": HUGE, "max_expansions": HUGE}}))
+    (tmp_path / "replay.json").write_text(json.dumps({"backend": "mjx", "dataset": {"batch": HUGE}}))
     (tmp_path / "notpkg" / "emu_controller").mkdir(parents=True)
     small = ["--seed", "1", "--terrain-kind", "small", "--no-progress"]
     cases = [  # (arguments, what the one line must hold)
@@ -41,6 +42,7 @@ def test_sizes_past_memory_and_bad_paths_are_one_line_before_any_work(tmp_path):
         (["pipeline", "--config", j("k.json"), "--out", j("p")], ["SearchConfig.batch_nodes", "would need about"]),
         (["pipeline", "--batch-nodes", str(HUGE), "--config", j("k.json"), "--out", j("p")],
          ["SearchConfig.batch_nodes", "would need about"]),
+        (["pipeline", "--config", j("replay.json"), "--out", j("p")], ["DatasetConfig.batch", "would need about"]),
         (["simreal", "--package", j("no_such_package"), "--out", j("sr")], ["--package", "not an exported"]),
         (["simreal", "--package", j("notpkg"), "--out", j("sr")], ["--package", "model.json"]),
         (["simreal", "--calibration", j("no_such.json"), "--out", j("sr")], ["calibration", "no_such.json"]),

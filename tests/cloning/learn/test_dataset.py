@@ -210,6 +210,10 @@ def test_bad_config():
         D.DatasetConfig(backend="torch")
     with pytest.raises(ValueError, match="DatasetConfig.batch"):
         D.DatasetConfig(batch=0)
+    # 10^9 episodes x 16 steps of two 176 x 144 float32 images: petabytes, refused with the estimate
+    with pytest.raises(ValueError, match=r"DatasetConfig.batch: 1000000000 episodes x 16 steps of frames would need about"):
+        D.DatasetConfig(backend="jax", batch=10**9)
+    D.DatasetConfig(backend="numpy", batch=10**9)  # numpy replays one episode at a time: no JAX call to hold
     with pytest.raises(ValueError, match="extractor"):
         D.feature_spec_of("edges")
 
