@@ -298,8 +298,9 @@ _VALUE = re.compile(rf"\?|{_NUMBER.pattern}")  # a numeric attribute's value: a 
 
 def _plain_row(text: str, h: _Header, where: str) -> tuple[list[float], int, None] | None:
     """A dense row without quotes, braces or comment read by ``str.split`` and numpy's
-    number parser (C speed; a 10^6-value line in about 0.4 s), or None where the tokeniser must read it (then its
-    errors are the ones `_row` gives): the same values, class and refusals as `_row`."""
+    number parser (C speed; a 10^6-value line in about 0.4 s), or None where the tokeniser
+    must read it (then its errors are the ones `_row` gives): the same values, class and
+    refusals as `_row`."""
     if not _PLAIN.fullmatch(text):
         return None
     values = [v.strip() for v in text.split(",")]
