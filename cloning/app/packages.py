@@ -55,9 +55,9 @@ def ship_packages(run: Run, clones: list, results: dict, report_dir: str) -> lis
     described = {f: describe_package(f) for f in folders}
     ran: dict = {}  # folder -> [controller names]
     evaluation: dict = {}  # model sha256 -> card entries
-    for c in clones:
+    clone_folders = [os.path.join(models, os.path.basename(os.path.abspath(c.controller.package_dir))) for c in clones]
+    for c, folder in zip(clones, clone_folders):
         ctl, res = c.controller, results.get(c.controller.name)
-        folder = os.path.join(models, os.path.basename(os.path.abspath(ctl.package_dir)))
         if res is None or folder not in described:
             continue
         d = described[folder]
@@ -70,8 +70,7 @@ def ship_packages(run: Run, clones: list, results: dict, report_dir: str) -> lis
              "report": os.path.join(os.path.abspath(report_dir), "summary.md")})
     for f in folders:
         write_model_card(f, evaluation.get(described[f]["model_sha256"]))
-    order = [f for f in dict.fromkeys(os.path.join(models, os.path.basename(os.path.abspath(c.controller.package_dir)))
-                                      for c in clones) if f in described]
+    order = [f for f in dict.fromkeys(clone_folders) if f in described]
     order += [f for f in folders if f not in order]
     wheels = share_wheels(order)
     runlog.log(run, f"    packages: {len(order)} folders in models/, {len(set(wheels.values()))} wheels (one per "
