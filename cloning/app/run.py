@@ -35,13 +35,10 @@ def fingerprint(obj) -> str:
 
 
 def file_sha(path: str) -> str:
-    import hashlib
+    """sha256 (hex) of a file's bytes: `search.shards.file_sha256`, the one file digest."""
+    from search.shards import file_sha256
 
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    return file_sha256(path)
 
 
 PIPELINE_LOCK = "pipeline.lock"  # held by `run_pipeline` for the whole run (`search.shards.folder_lock`)

@@ -66,6 +66,7 @@ def dataset_info(path, table: pa.Table) -> dict:
     meta = table.schema.metadata or {}
     specs = json.loads(meta.get(b"emu.dataset.feature_specs", b"{}").decode())
     sources = json.loads(meta.get(b"emu.dataset.sources", b"[]").decode())
+    config = json.loads(meta.get(b"emu.dataset.config", b"{}").decode())
     fp = table.column("footprint").to_numpy(zero_copy_only=False).astype(np.float64)
     known = fp[np.isfinite(fp)]
     episodes = {(t, int(e)) for t, e in zip(table.column("trace").to_pylist(), table.column("episode").to_pylist())}
@@ -82,13 +83,13 @@ def dataset_info(path, table: pa.Table) -> dict:
         "bytes": os.path.getsize(path), "rows": table.num_rows, "episodes": len(episodes),
         "source_episodes": len(sources), "traces": sorted({s["trace"] for s in sources}),
         "instructors": _counts(table.column("instructor")), "actions": _counts(table.column("action_name")),
-        "seeds": {"sensor_seed": json.loads(meta.get(b"emu.dataset.config", b"{}").decode()).get("seed"),
+        "seeds": {"sensor_seed": config.get("seed"),
                   "terrain_seeds": _distinct(table.column("terrain_seed")), "instructor_seeds": _distinct(table.column("seed"))},
         "footprint": {"unit": "m", "min": float(known.min()) if len(known) else None,
                       "max": float(known.max()) if len(known) else None, "rows_without": int(len(fp) - len(known))},
         "extractors": {ex: {"version": s["version"], "features": len(s["features"]),
                             "columns": [x["name"] for x in s["features"]]} for ex, s in specs.items()},
-        "config": json.loads(meta.get(b"emu.dataset.config", b"{}").decode()),
+        "config": config,
         "features": features,
     }
 
