@@ -214,9 +214,10 @@ class PipelineConfig:
     def dataset_config(self) -> DatasetConfig:
         """How every instructor's demonstrations are replayed into examples: on the MJX
         backend in JAX on the device (`cloning.learn.dataset`'s batched replay), else numpy;
-        noise seeded by train_seed."""
+        noise seeded by train_seed; the dataset holds the columns of the run's extractors
+        (the paper's two always)."""
         return dataclasses.replace(self.dataset, seed=self.train_seed,
-                                   backend="jax" if self.backend == "mjx" else "numpy")
+                                   backend="jax" if self.backend == "mjx" else "numpy", extractors=self.extractors)
 
     @staticmethod
     def full() -> PipelineConfig:

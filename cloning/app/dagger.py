@@ -51,6 +51,7 @@ from cloning.app.evaluation import evaluate_controllers
 from cloning.app.run import Run
 from cloning.app.training import Fit, TrainingSet, export_clone, fit_table
 from cloning.core import features as F
+from cloning.learn.dataset import config_inputs
 from cloning.learn.imitation import beta_at, dagger_loop
 
 __all__ = ["DaggerConfig", "DaggerIteration", "aggregate_iterations", "collect_iteration", "dagger_specs",
@@ -386,7 +387,7 @@ def _iteration_inputs(run: Run, dc: DaggerConfig, i: int, package_dir: str, spec
             "terrains": [s.to_json() for s in specs], "ids": [int(x) for x in ids],
             "dagger": {"seed": dc.seed, "beta": dc.beta_at(i)},  # what collection depends on (not the weighting)
             "search": label_search_config(run).to_dict(), "backend": run.cfg.backend, "sensor_cell": run.cfg.dataset.sensor_cell,
-            "step_budget": run.cfg.step_budget, "dataset": dataclasses.asdict(run.cfg.dataset_config()), "iteration": i}
+            "step_budget": run.cfg.step_budget, "dataset": config_inputs(run.cfg.dataset_config()), "iteration": i}
 
 
 def _iteration(run: Run, dc: DaggerConfig, extractor: str, i: int, package_dir: str, specs, ids) -> DaggerIteration:

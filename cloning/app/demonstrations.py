@@ -7,7 +7,6 @@ stages, and DAgger's "more data alone".
 
 from __future__ import annotations
 
-import dataclasses
 import os
 
 from cloning.app import runlog
@@ -43,12 +42,12 @@ def replay_dataset(run: Run, shards: list[str], name: str = "dataset"):
     model and feature extractors (reused while the shards' contents and the replay
     settings are the same), written as <name>.parquet (every step; the ARFF files of
     the training sets are written with the trees)."""
-    from cloning.learn.dataset import build_dataset, read_dataset, write_dataset
+    from cloning.learn.dataset import build_dataset, config_inputs, read_dataset, write_dataset
 
     runlog.log(run, ("2/5 dataset" if name == "dataset" else f"4c {name}")
          + ": replaying demonstrations through sensors, world model and feature extractors")
     dcfg = run.cfg.dataset_config()
-    inputs = {"shards": [(os.path.basename(f), file_sha(f)) for f in shards], "config": dataclasses.asdict(dcfg)}
+    inputs = {"shards": [(os.path.basename(f), file_sha(f)) for f in shards], "config": config_inputs(dcfg)}
     table, reused = run.stages.reuse(name, inputs, os.path.join(run.out_dir, f"{name}.parquet"),
                                      lambda: build_dataset(shards, dcfg, functions=run.replay, progress=run.progress,
                                                                    scale=run.scale),

@@ -1,4 +1,5 @@
-"""Feature extractors: Block Patterns and Planes and Deviations (paper section II-A).
+"""Feature extractors: Block Patterns and Planes and Deviations (paper section II-A), the
+robot-centred Height-Map Patch, and both paper vectors together.
 
 Written once against an array namespace ``xp`` (numpy or jax.numpy); imports numpy only.
 Inputs are a :class:`cloning.core.world_model.RobotGrid` (1 cm robot-relative heights with
@@ -23,7 +24,14 @@ from .array_api import is_jax, take
 
 BP_VERSION = "bp-1.0"
 PD_VERSION = "pd-1.0"
+HP_VERSION = "hp-1.0"
+BOTH_VERSION = f"{BP_VERSION}+{PD_VERSION}"  # the two vectors' definitions, so either's change changes it
 MIN_COVERAGE = 0.10
+# m, cell of the Height-Map Patch: the stepfield's block width (10 cm), so a cell holds about
+# one block top; 10 x 10 cells of the 1 cm robot grid (docs/decisions.md). A constant of its
+# version (hp-1.0), not a FeatureParams field: the settings every model file and dataset
+# stores for the paper's extractors stay as they were.
+HP_CELL = 0.10
 
 
 @dataclass(frozen=True)
@@ -350,6 +358,59 @@ def planes_deviations(grid: wm.RobotGrid, frame, params: FeatureParams = Feature
     return xp.concatenate([out.astype(xp.float32), common_features(frame, xp)])
 
 
+@lru_cache(maxsize=8)
+def height_patch_spec(params: FeatureParams = FeatureParams()) -> FeatureSpec:
+    """Spec of :func:`height_patch`: ``hp_x{i:02d}_y{j:02d}_height`` of every cell, then
+    ``hp_x{i:02d}_y{j:02d}_unknown`` of every cell, then the common features.
+
+    Cell (i, j) of `HP_CELL` m centre: x = grid_x0 + (i + .5) * HP_CELL (i = 0 rearmost),
+    y = grid_y0 + (j + .5) * HP_CELL (j = 0 rightmost); the cells tile the robot grid."""
+    f = params.factor(HP_CELL)
+    nx, ny = params.world.nx // f, params.world.ny // f
+    cells = [(i, j, params.world.grid_x[0] + (i + 0.5) * HP_CELL, params.world.grid_y[0] + (j + 0.5) * HP_CELL)
+             for i in range(nx) for j in range(ny)]
+    names = [f"hp_x{i:02d}_y{j:02d}_height" for i, j, _, _ in cells]
+    units = ["m"] * len(cells)
+    desc = [f"mean known height above the base plane of the {HP_CELL} m cell centred at x={cx:+.2f}, y={cy:+.2f} m "
+            f"(NaN where < {params.min_coverage:g} of it is observed)" for _, _, cx, cy in cells]
+    names += [f"hp_x{i:02d}_y{j:02d}_unknown" for i, j, _, _ in cells]
+    units += [""] * len(cells)
+    desc += [f"unknown (never observed) fraction, 0..1, of the {HP_CELL} m cell centred at x={cx:+.2f}, y={cy:+.2f} m"
+             for _, _, cx, cy in cells]
+    for n, u, d in COMMON:
+        names.append(n), units.append(u), desc.append(d)
+    return FeatureSpec("height_patch", HP_VERSION, tuple(names), tuple(units), tuple(desc), _settings(params))
+
+
+def height_patch(grid: wm.RobotGrid, frame, params: FeatureParams = FeatureParams(), xp=np):
+    """Height-Map Patch vector (2 * 15 * 8 + 4 = 244,) float32 at the defaults: the robot
+    grid pooled into `HP_CELL` cells (15 along x, 8 across y, row-major: i along, j
+    across); per cell the mean height of its observed 1 cm cells above the base plane (m;
+    NaN where < ``min_coverage`` of the cell is observed), then per cell its unknown
+    fraction (1 - observed fraction), then the 4 common features."""
+    h, frac = _pool(grid, params.factor(HP_CELL), xp)
+    height = xp.where(frac >= params.min_coverage, h, np.nan).reshape(-1)
+    unknown = (1.0 - frac).reshape(-1)
+    return xp.concatenate([height.astype(xp.float32), unknown.astype(xp.float32), common_features(frame, xp)])
+
+
+@lru_cache(maxsize=8)
+def paper_both_spec(params: FeatureParams = FeatureParams()) -> FeatureSpec:
+    """Spec of :func:`paper_both`: the Block Patterns names, then the Planes and Deviations
+    names but its (shared) common features: the dataset's paper columns, in their order."""
+    bp, pd = block_patterns_spec(params), planes_deviations_spec(params)
+    n = len(pd) - len(COMMON)
+    return FeatureSpec("paper_both", BOTH_VERSION, bp.names + pd.names[:n], bp.units + pd.units[:n],
+                       bp.descriptions + pd.descriptions[:n], _settings(params))
+
+
+def paper_both(grid: wm.RobotGrid, frame, params: FeatureParams = FeatureParams(), xp=np):
+    """Both paper vectors together (484 + 96 = 580,) float32: :func:`block_patterns` (its
+    common features included), then :func:`planes_deviations` without its common features."""
+    pd = planes_deviations(grid, frame, params, xp)
+    return xp.concatenate([block_patterns(grid, frame, params, xp), pd[: pd.shape[0] - len(COMMON)]])
+
+
 @dataclass(frozen=True)
 class Extractor:
     """One feature extractor of the registry :data:`EXTRACTORS`.
@@ -412,7 +473,11 @@ def extractor(name: str) -> Extractor:
 register_extractor(Extractor("block_patterns", "Block Patterns", BP_VERSION, block_patterns_spec, block_patterns))
 register_extractor(Extractor("planes_deviations", "Planes and Deviations", PD_VERSION, planes_deviations_spec,
                              planes_deviations))
-# the extractors `step` computes, in the order it returns their vectors: the dataset's columns
+register_extractor(Extractor("height_patch", "Height-Map Patch", HP_VERSION, height_patch_spec, height_patch))
+register_extractor(Extractor("paper_both", "Block Patterns + Planes and Deviations", BOTH_VERSION, paper_both_spec,
+                             paper_both))
+# the extractors `step` computes, in the order it returns their vectors: the dataset's
+# columns always (another extractor's are added where a run asks for it: `step_vectors`)
 STEP_EXTRACTORS = ("block_patterns", "planes_deviations")
 
 
@@ -457,6 +522,22 @@ def step_extractor(state: wm.WorldState, frame, cam: wm.Camera, name: str, param
     x = ext.extract(grid, frame, params, xp)
     dropped = (state.flags & (wm.FLAG_BAD_RANGE | wm.FLAG_BAD_POSE)) > 0
     return state, grid, xp.where(dropped, np.float32(np.nan), x)
+
+
+def step_vectors(state: wm.WorldState, frame, cam: wm.Camera, names, params: FeatureParams = FeatureParams(), xp=np):
+    """Fuse ``frame`` and compute the vectors of the registered extractors ``names`` (a
+    tuple, in order): returns (state, grid, tuple of (``EXTRACTORS[n].size(params)``,)
+    float32), each all NaN on a dropped frame. For ``names == STEP_EXTRACTORS`` this is
+    :func:`step` itself (the same program), else the same world model update and rule."""
+    names = tuple(names)
+    if names == STEP_EXTRACTORS:
+        state, grid, bp, pd = step(state, frame, cam, params, xp)
+        return state, grid, (bp, pd)
+    exts = [extractor(n) for n in names]
+    state = wm.update(state, frame, cam, params.world, xp)
+    grid = wm.robot_grid(state, params.world, xp)
+    dropped = (state.flags & (wm.FLAG_BAD_RANGE | wm.FLAG_BAD_POSE)) > 0
+    return state, grid, tuple(xp.where(dropped, np.float32(np.nan), e.extract(grid, frame, params, xp)) for e in exts)
 
 
 def jax_step_fn(cam: wm.Camera, params: FeatureParams = FeatureParams(), batched: bool = True):

@@ -27,7 +27,8 @@ Batches and compiled programs: `run_policies_jax` runs many policies on the same
 in one batch (P policies x N terrains episodes, in calls of at most ``max_batch``). Trees
 enter the program as per-episode arguments: their `cloning.core.tree.TreeArrays` padded
 to the largest `size_class` among them (node count and depth, each rounded up to a power
-of two), reading one feature vector [Block Patterns, Planes and Deviations] at their
+of two), reading one feature vector [Block Patterns, Planes and Deviations, then the
+vectors of the group's other extractors (`EpisodeProgram.extractors`)] at their
 extractor's offset, with the Robot Stuck rule's on/off, pf, radius and heading tolerance
 as arguments too; so the cloned trees of a report, with and without the rule and at every
 pf of a sweep, run in one compiled program, and each policy's episodes are those it runs
@@ -145,6 +146,8 @@ class EpisodeProgram:
     sensor_cell: m; sensors, features: `SensorParams`, `FeatureParams`.
     shapes: the shapes of one call's per-episode arguments; dtype: JAX's float.
     mdp: the Default MDP's settings (a `DefaultMDP` with its default name), None otherwise.
+    extractors: the registered extractors the trees read besides the paper's two
+      (`cloning.core.features.STEP_EXTRACTORS`, always computed), in the feature vector's order.
     """
 
     kind: str
@@ -158,6 +161,7 @@ class EpisodeProgram:
     shapes: tuple
     dtype: str
     mdp: DefaultMDP | None = None
+    extractors: tuple[str, ...] = ()
 
 
 class _Rule(NamedTuple):
@@ -205,10 +209,11 @@ def _policy_act(s: EpisodeProgram, cam):
     """act(policy, ws, ss, qpos, hgrid, horigin, g, corridor, sense_key, t) -> (action, plain,
     ws, ss) of one episode's policy at cycle t; `policy` is (TreeArrays, feature offset,
     `_Rule`) for trees, None for the baselines. A tree reads [Block Patterns, Planes and
-    Deviations] at its features' offset (0 or 484), so trees of both extractors share one
-    program; plain is the tree's first-maximum action, the action without the rule (-1
-    for the baselines). Default MDP plans from the pose of the cycle's start state, which
-    is the pose recorded after the previous action; it and Always Forward sense nothing."""
+    Deviations, then ``s.extractors``' vectors] at its features' offset (`feature_offsets`),
+    so trees of every extractor of the group share one program; plain is the tree's
+    first-maximum action, the action without the rule (-1 for the baselines). Default MDP
+    plans from the pose of the cycle's start state, which is the pose recorded after the
+    previous action; it and Always Forward sense nothing."""
     import jax
     import jax.numpy as jnp
 
@@ -228,8 +233,8 @@ def _policy_act(s: EpisodeProgram, cam):
         tree, rule = policy
         R = quat_to_matrix(qpos[3:7], jnp)
         frame = sense(jax.random.fold_in(sense_key, t), hgrid, s.sensor_cell, horigin, qpos[:3], R, g, s.sensors)
-        ws, _, bp, pd = F.step(ws, frame, cam, s.features, jnp)
-        x = jnp.concatenate([bp, pd])[None].astype(jnp.float32)
+        ws, _, vectors = F.step_vectors(ws, frame, cam, F.STEP_EXTRACTORS + s.extractors, s.features, jnp)
+        x = jnp.concatenate(vectors)[None].astype(jnp.float32)
         proba = T.proba_from_arrays(tree, x, s.tree[1], jnp)[0]
         plain = jnp.argmax(proba)  # first maximum: the action without the rule
         a, _, ss1 = ST.stuck_act(ss, frame.pose, proba, jnp, rule)
@@ -347,15 +352,34 @@ def _check_tree(policy: TreePolicy, fp) -> None:
                          "pass the matching FeatureParams")
 
 
+def feature_offsets(extractors: tuple[str, ...], fp) -> dict[str, int]:
+    """extractor -> the offset of its vector in the episode program's feature vector: the
+    paper's two (`STEP_EXTRACTORS`: 0 and 484), then `extractors`' vectors in order."""
+    from cloning.core import features as F
+
+    out, at = {}, 0
+    for name in F.STEP_EXTRACTORS + tuple(extractors):
+        out[name] = at
+        at += F.extractor(name).size(fp)
+    return out
+
+
+def _extra_extractors(policies) -> tuple[str, ...]:
+    """The extractors of `policies`' trees besides the paper's two, in first-seen order."""
+    from cloning.core import features as F
+
+    return tuple(dict.fromkeys(p.extractor for p in policies if p.extractor not in F.STEP_EXTRACTORS))
+
+
 def _tree_args(policies, fp):
     """(nodes, depth) the trees of `policies` are padded to, and each one's (TreeArrays of
-    that size, its features' offset in [bp, pd] added to its split features; `_Rule`)."""
-    from cloning.core import features as F
+    that size, its features' offset (`feature_offsets` of `_extra_extractors`) added to its
+    split features; `_Rule`)."""
     from cloning.core.tree import tree_arrays
 
     nodes = max(size_class(p.tree)[0] for p in policies)
     depth = max(size_class(p.tree)[1] for p in policies)
-    offset = {"block_patterns": 0, "planes_deviations": len(F.block_patterns_spec(fp))}
+    offset = feature_offsets(_extra_extractors(policies), fp)
     out = []
     for p in policies:
         _check_tree(p, fp)
@@ -472,8 +496,8 @@ def run_policies_jax(policies, backend, terrains, config: EpisodeConfig = Episod
                 out[i] = _results(policies[i].name, res, 0, len(terrains), rest, False)
             continue
         (nodes, depth), pol_args = _tree_args([policies[i] for i in at], fp)
-        res = _run_group(compiled, dataclasses.replace(key, tree=(nodes, depth, classes)), args, pol_args,
-                         len(terrains), max_batch)
+        key = dataclasses.replace(key, tree=(nodes, depth, classes), extractors=_extra_extractors([policies[i] for i in at]))
+        res = _run_group(compiled, key, args, pol_args, len(terrains), max_batch)
         for j, i in enumerate(at):
             out[i] = _results(policies[i].name, res, j, len(terrains), rest, True)
     return out

@@ -3,8 +3,10 @@
 Replay (:func:`replay_episode`): each step's rest state (trace ``qpos``: chassis centre and
 orientation before the step) is sensed with the simulated sensors (range imager, attitude
 unit, position tracker, with noise) on the episode's terrain; the frames are fused IN
-ORDER along the episode by the world model, and both feature extractors (Block Patterns,
-Planes and Deviations) are applied after every frame. The class is the action the
+ORDER along the episode by the world model, and both paper feature extractors (Block
+Patterns, Planes and Deviations; `F.STEP_EXTRACTORS`), and any other registered extractor
+``DatasetConfig.extractors`` names (the pipeline's ``extractors`` setting), are applied
+after every frame. The class is the action the
 instructor took from that rest state. Goal = the corridor (y_min, y_max) and desired
 heading 0 (world x).
 
@@ -48,7 +50,8 @@ action           int8       class: the instructor's action (0..7)
 action_name      string     its name
 flags            int32      world-model flags of the frame (bad range / pose, jump)
 <feature name>   float32    every Block Patterns and Planes and Deviations feature by its
-                            spec name (the 4 common features appear once), NaN = unknown
+                            spec name (the 4 common features appear once), then those of
+                            ``DatasetConfig.extractors`` not already held, NaN = unknown
 ===============  =========  ===========================================================
 
 Column metadata (`with_column_metadata`): every field carries Arrow field metadata
@@ -60,7 +63,7 @@ unit}, "descriptions": {column: description}}), which pandas (>= 2.1) restores a
 `read_dataset` adds both from their stored specs.
 
 Schema metadata: ``emu.dataset.format`` = "emu-dataset", ``emu.dataset.version`` = "1",
-``emu.dataset.feature_specs`` (both specs as JSON: names, units, descriptions, version,
+``emu.dataset.feature_specs`` (`dataset_extractors`' specs as JSON: names, units, descriptions, version,
 settings), ``emu.dataset.config`` (sensor parameters, backend, seed, chunk),
 ``emu.dataset.sources`` (the trace episodes' metadata).
 
@@ -88,11 +91,12 @@ __all__ = ["DATASET_FORMAT", "DATASET_VERSION", "DatasetConfig", "ReplayFunction
            "frame_rng", "frame_keys", "frame_base_keys", "jax_replay_functions", "terrain_arrays",
            "build_dataset", "replay_sharded", "write_dataset", "read_dataset", "filter_footprint", "examples", "export_arff",
            "feature_spec_of", "PROVENANCE", "PROVENANCE_FIELDS", "column_metadata", "with_column_metadata",
-           "dataset_specs", "replay_frames"]
+           "dataset_specs", "replay_frames", "feature_columns", "dataset_extractors", "replayed_extractors",
+           "config_inputs"]
 
 DATASET_FORMAT = "emu-dataset"
 DATASET_VERSION = 1
-EXTRACTORS = F.STEP_EXTRACTORS  # the dataset holds the columns of the registered extractors features.step computes
+EXTRACTORS = F.STEP_EXTRACTORS  # every dataset holds these columns (features.step's); DatasetConfig.extractors adds others
 # name -> (Arrow type, unit ("" = none: a label, index or count), meaning) of the provenance columns
 PROVENANCE_FIELDS: dict[str, tuple[pa.DataType, str, str]] = {
     "trace": (pa.string(), "", "source trace (file name or id given to the builder)"),
@@ -119,7 +123,9 @@ class DatasetConfig:
     height grid the imager casts against (must divide the block width). chunk: steps per
     JAX call; batch: most episodes per JAX call (a group is padded to a power of two;
     neither changes the features). sensors / features: sensor and feature parameters
-    (paper defaults).
+    (paper defaults). extractors: registered extractors whose columns (and spec) the
+    dataset holds besides `EXTRACTORS` (always held); kept in order, without repeats and
+    without those of `EXTRACTORS`.
     """
 
     seed: int = 0
@@ -129,8 +135,15 @@ class DatasetConfig:
     batch: int = 256
     sensors: object = None  # emu_mjx.sensors.SensorParams; None = defaults
     features: F.FeatureParams = dataclasses.field(default_factory=F.FeatureParams)
+    extractors: tuple[str, ...] = ()
 
     def __post_init__(self):
+        if not isinstance(self.extractors, (tuple, list)) or not all(isinstance(e, str) for e in self.extractors):
+            raise ValueError(f"DatasetConfig.extractors: expected a tuple of extractor names, got {self.extractors!r:.60}")
+        for e in self.extractors:
+            if e not in F.EXTRACTORS:
+                raise ValueError(f"DatasetConfig.extractors: expected names of {', '.join(F.EXTRACTORS)}, got {e!r:.60}")
+        object.__setattr__(self, "extractors", tuple(dict.fromkeys(e for e in self.extractors if e not in EXTRACTORS)))
         if self.backend not in ("numpy", "jax"):
             raise ValueError(f"DatasetConfig.backend: expected 'numpy' or 'jax', got {self.backend!r}")
         if int(self.chunk) < 1:
@@ -149,8 +162,11 @@ class DatasetConfig:
             check_memory("DatasetConfig.batch", frames, f"{int(self.batch)} episodes x {int(self.chunk)} steps of frames")
 
     def to_dict(self) -> dict:
-        return {"seed": int(self.seed), "backend": self.backend, "sensor_cell": float(self.sensor_cell),
-                "chunk": int(self.chunk), "batch": int(self.batch), "sensors": dataclasses.asdict(self.sensors)}
+        """The settings as JSON (a dataset's ``emu.dataset.config``); "extractors" only where
+        there are any (a dataset of the paper's two reads as it did before them)."""
+        d = {"seed": int(self.seed), "backend": self.backend, "sensor_cell": float(self.sensor_cell),
+             "chunk": int(self.chunk), "batch": int(self.batch), "sensors": dataclasses.asdict(self.sensors)}
+        return {**d, "extractors": list(self.extractors)} if self.extractors else d
 
     @classmethod
     def from_dict(cls, d: dict, features: F.FeatureParams | None = None) -> DatasetConfig:
@@ -162,7 +178,35 @@ class DatasetConfig:
         sensors = SensorParams(**{k: tup(v) for k, v in d["sensors"].items()}) if d.get("sensors") else None
         return cls(seed=int(d["seed"]), backend=d["backend"], sensor_cell=float(d["sensor_cell"]), chunk=int(d["chunk"]),
                    batch=int(d.get("batch", cls.batch)), sensors=sensors,
-                   features=F.FeatureParams() if features is None else features)
+                   features=F.FeatureParams() if features is None else features,
+                   extractors=tuple(d.get("extractors", ())))
+
+
+def config_inputs(cfg: DatasetConfig) -> dict:
+    """``dataclasses.asdict(cfg)`` without ``extractors`` where there are none: what a
+    stage's reuse key holds of the replay (a run folder of the paper's two extractors made
+    before `DatasetConfig.extractors` keeps its finished stages)."""
+    d = dataclasses.asdict(cfg)
+    if not d["extractors"]:
+        del d["extractors"]
+    return d
+
+
+def dataset_extractors(cfg: DatasetConfig) -> tuple[str, ...]:
+    """The extractors whose specs a dataset of `cfg` stores: `EXTRACTORS`, then ``cfg.extractors``."""
+    return EXTRACTORS + cfg.extractors
+
+
+def replayed_extractors(cfg: DatasetConfig) -> tuple[str, ...]:
+    """Those of ``cfg.extractors`` whose vectors the replay computes besides `EXTRACTORS`':
+    the ones with a column not already held (``paper_both``'s columns are the paper's two)."""
+    held, out = set(feature_columns(cfg.features)), []
+    for e in cfg.extractors:
+        names = F.extractor(e).spec(cfg.features).names
+        if not set(names) <= held:
+            out.append(e)
+            held.update(names)
+    return tuple(out)
 
 
 def feature_spec_of(extractor: str, params: F.FeatureParams = F.FeatureParams()) -> F.FeatureSpec:
@@ -170,10 +214,13 @@ def feature_spec_of(extractor: str, params: F.FeatureParams = F.FeatureParams())
     return F.extractor(extractor).spec(params)
 
 
-def feature_columns(params: F.FeatureParams = F.FeatureParams()) -> tuple[str, ...]:
-    """The table's feature columns: BP names, then PD names not already present."""
-    bp = F.block_patterns_spec(params).names
-    return bp + tuple(n for n in F.planes_deviations_spec(params).names if n not in set(bp))
+def feature_columns(params: F.FeatureParams = F.FeatureParams(), extractors: Sequence[str] = ()) -> tuple[str, ...]:
+    """The table's feature columns: BP names, then PD names not already present, then
+    those of each of `extractors` (registered names) not already present."""
+    cols = dict.fromkeys(F.block_patterns_spec(params).names)
+    for e in ("planes_deviations", *extractors):
+        cols.update(dict.fromkeys(n for n in F.extractor(e).spec(params).names if n not in cols))
+    return tuple(cols)
 
 
 def terrain_arrays(terrain_spec: str, cell: float):
@@ -196,7 +243,8 @@ def _camera(cfg: DatasetConfig) -> W.Camera:
 def replay_episode(episode, cfg: DatasetConfig = DatasetConfig(), functions: ReplayFunctions | None = None):
     """Replay one :class:`search.traces.Episode` (or any object with ``terrain_spec``,
     ``terrain_id``, ``seed``, ``qpos`` (S, 11)): returns (bp (S, 484), pd (S, 100),
-    flags (S,)) float32 / int32, rows in step order. functions: the `ReplayFunctions`
+    flags (S,)) float32 / int32, rows in step order, then one (S, d) float32 per
+    `replayed_extractors` of `cfg` (none by default). functions: the `ReplayFunctions`
     the JAX backend compiles into (None: new ones for this call)."""
     return replay_episodes([episode], cfg, functions)[0]
 
@@ -211,10 +259,12 @@ def replay_episodes(episodes: Sequence, cfg: DatasetConfig = DatasetConfig(), fu
     episodes = list(episodes)
     out: list = [None] * len(episodes)
     nb, npd = len(F.block_patterns_spec(cfg.features)), len(F.planes_deviations_spec(cfg.features))
+    extra = [F.extractor(e).size(cfg.features) for e in replayed_extractors(cfg)]
     todo = []
     for i, e in enumerate(episodes):
         if np.asarray(e.qpos).size == 0:
-            out[i] = np.zeros((0, nb), np.float32), np.zeros((0, npd), np.float32), np.zeros(0, np.int32)
+            out[i] = (np.zeros((0, nb), np.float32), np.zeros((0, npd), np.float32), np.zeros(0, np.int32),
+                      *[np.zeros((0, d), np.float32) for d in extra])
         else:
             todo.append(i)
     if cfg.backend == "numpy":
@@ -274,6 +324,13 @@ def replay_frames(episode, cfg: DatasetConfig = DatasetConfig()):
     `emu_mjx.sensors.Frame`), grid (the world model's `RobotGrid` after fusing it), bp
     (484,), pd (100,) float32, flags int) per step, the frames sensed and fused exactly as
     the dataset's numpy backend does (`frame_rng` noise): what `emu view` shows."""
+    for fr, grid, (bp, pd), flags in _replay_vectors(episode, cfg, EXTRACTORS):
+        yield fr, grid, bp, pd, flags
+
+
+def _replay_vectors(episode, cfg: DatasetConfig, names: tuple[str, ...]):
+    """The numpy replay of one episode: yields (frame, grid, the vectors of the extractors
+    `names` (`F.step_vectors`), flags int) per step."""
     from emu_mjx.sensors import sense_numpy
 
     h, origin, goal, p, R = _poses_on(terrain_arrays(episode.terrain_spec, cfg.sensor_cell), episode)
@@ -282,15 +339,15 @@ def replay_frames(episode, cfg: DatasetConfig = DatasetConfig()):
     for s in range(len(p)):
         g = frame_rng(cfg.seed, int(episode.terrain_id), int(episode.seed), s)
         fr = sense_numpy(g, h, cfg.sensor_cell, origin, p[s], R[s], goal, cfg.sensors)
-        st, grid, bp, pd = F.step(st, fr, cam, cfg.features, np)
-        yield fr, grid, bp, pd, int(st.flags)
+        st, grid, vectors = F.step_vectors(st, fr, cam, names, cfg.features, np)
+        yield fr, grid, vectors, int(st.flags)
 
 
 def _replay_numpy(episode, cfg: DatasetConfig):
-    bps, pds, flags = [], [], []
-    for _, _, bp, pd, fl in replay_frames(episode, cfg):
-        bps.append(bp), pds.append(pd), flags.append(fl)
-    return np.stack(bps), np.stack(pds), np.asarray(flags, np.int32)
+    """(bp, pd, flags, *the `replayed_extractors`' vectors) of one episode (`replay_episode`)."""
+    rows = [(vectors, fl) for _, _, vectors, fl in _replay_vectors(episode, cfg, EXTRACTORS + replayed_extractors(cfg))]
+    bp, pd, *extra = (np.stack([v[k] for v, _ in rows]) for k in range(len(rows[0][0])))
+    return (bp, pd, np.asarray([fl for _, fl in rows], np.int32), *extra)
 
 
 class ReplayFunctions:
@@ -316,18 +373,20 @@ class ReplayFunctions:
 
     def get(self, cfg: DatasetConfig):
         """(frames, scan) of `cfg`'s settings, built on first use."""
-        return self._fns.get((cfg.sensors, cfg.features, int(cfg.chunk)),
-                             lambda _: jax_replay_functions(_camera(cfg), cfg.sensors, cfg.features))
+        extra = replayed_extractors(cfg)
+        key = (cfg.sensors, cfg.features, int(cfg.chunk)) + ((extra,) if extra else ())
+        return self._fns.get(key, lambda _: jax_replay_functions(_camera(cfg), cfg.sensors, cfg.features, extra))
 
 
-def jax_replay_functions(cam: W.Camera, sensors, features: F.FeatureParams):
+def jax_replay_functions(cam: W.Camera, sensors, features: F.FeatureParams, extractors: tuple[str, ...] = ()):
     """The JAX replay's two jitted programs, batched over B episodes and C steps:
 
     ``frames(keys (B, C), h (B, my, mx), cell, origin (B, 2), p (B, C, 3), R (B, C, 3, 3),
     goal (B, 3), valid (B, C)) -> Frame`` with (B, C) leading axes: the frames the replay
     fuses (pose NaN where not `valid`, which the world model drops);
-    ``scan(state (B, ...), <the same arguments>) -> (state, (bp (B, C, 484), pd (B, C, 100),
-    flags (B, C)))``: those frames sensed one step at a time and fused in order."""
+    ``scan(state (B, ...), <the same arguments>) -> (state, ((bp (B, C, 484), pd (B, C, 100),
+    *one (B, C, d) per extractor of `extractors`), flags (B, C)))``: those frames sensed one
+    step at a time and fused in order (`F.step_vectors` of `EXTRACTORS` + `extractors`)."""
     import jax
     import jax.numpy as jnp
 
@@ -343,8 +402,9 @@ def jax_replay_functions(cam: W.Camera, sensors, features: F.FeatureParams):
 
     def episode(st, keys, h, cell, origin, p, R, goal, valid):
         def body(st, x):
-            st, _, bp, pd = F.step(st, frame(x[0], h, cell, origin, x[1], x[2], goal, x[3]), cam, features, jnp)
-            return st, (bp, pd, st.flags)
+            fr = frame(x[0], h, cell, origin, x[1], x[2], goal, x[3])
+            st, _, vectors = F.step_vectors(st, fr, cam, EXTRACTORS + tuple(extractors), features, jnp)
+            return st, (vectors, st.flags)
 
         return jax.lax.scan(body, st, (keys, p, R, valid))
 
@@ -392,7 +452,7 @@ def _poses_on(grid, episode):
 
 def _replay_jax_group(episodes: Sequence, cfg: DatasetConfig, functions: ReplayFunctions, grids: dict, bar) -> list:
     """The JAX replay of a group of episodes in one batch (`_group_arrays`), ``cfg.chunk``
-    steps per call; [(bp, pd, flags)] in the group's order."""
+    steps per call; [(bp, pd, flags, *extra vectors)] in the group's order."""
     import jax.numpy as jnp
 
     _, scan = functions.get(cfg)
@@ -401,12 +461,12 @@ def _replay_jax_group(episodes: Sequence, cfg: DatasetConfig, functions: ReplayF
     cell, C, out = jnp.float32(cfg.sensor_cell), int(cfg.chunk), []
     for c0 in range(0, valid.shape[1], C):
         sl = slice(c0, c0 + C)
-        st, (bp, pd, fl) = scan(st, keys[:, sl], h, cell, origin, jnp.asarray(p[:, sl]), jnp.asarray(R[:, sl]), goal,
-                                jnp.asarray(valid[:, sl]))
-        out.append((np.asarray(bp), np.asarray(pd), np.asarray(fl)))
+        st, (vectors, fl) = scan(st, keys[:, sl], h, cell, origin, jnp.asarray(p[:, sl]), jnp.asarray(R[:, sl]), goal,
+                                 jnp.asarray(valid[:, sl]))
+        out.append((np.asarray(vectors[0]), np.asarray(vectors[1]), np.asarray(fl), *map(np.asarray, vectors[2:])))
         bar is None or bar.update(int(valid[:, sl].sum()))
-    bp, pd, fl = (np.concatenate([o[i] for o in out], axis=1) for i in range(3))
-    return [(bp[b, :s].astype(np.float32), pd[b, :s].astype(np.float32), fl[b, :s].astype(np.int32))
+    arrays = [np.concatenate([o[i] for o in out], axis=1) for i in range(len(out[0]))]
+    return [tuple(a[b, :s].astype(np.int32 if i == 2 else np.float32) for i, a in enumerate(arrays))
             for b, s in enumerate(steps)]
 
 
@@ -490,10 +550,8 @@ def build_dataset(sources: Iterable, cfg: DatasetConfig = DatasetConfig(), names
     episode's replay depends only on the episode and `cfg`."""
     from emu_mjx.robot import ACTION_NAMES
 
-    cols_f = feature_columns(cfg.features)
-    bp_names = F.block_patterns_spec(cfg.features).names
-    pd_names = F.planes_deviations_spec(cfg.features).names
-    pd_extra = [i for i, n in enumerate(pd_names) if n not in set(bp_names)]
+    cols_f = feature_columns(cfg.features, cfg.extractors)
+    pick = _column_picks(cfg)
     prov = {k: [] for k in PROVENANCE}
     feats, source_meta = [], []
     loaded = [_episodes_of(src) for src in sources]
@@ -506,7 +564,7 @@ def build_dataset(sources: Iterable, cfg: DatasetConfig = DatasetConfig(), names
         if names is not None:
             name = names[si]
         for ei, e in enumerate(eps):
-            bp, pd, fl = next(replayed)
+            bp, pd, fl, *extra = next(replayed)
             S_ = e.steps
             source_meta.append({"trace": name, "episode": ei, **e.meta()})
             if S_ == 0:
@@ -514,7 +572,7 @@ def build_dataset(sources: Iterable, cfg: DatasetConfig = DatasetConfig(), names
             rows = np.ones(S_, bool) if keep is None else np.asarray(keep[si][ei], bool)
             if rows.shape != (S_,):
                 raise ValueError(f"keep[{si}][{ei}]: expected an ({S_},) bool mask, got shape {rows.shape}")
-            feats.append(np.concatenate([bp, pd[:, pd_extra]], axis=1)[rows])
+            feats.append(np.concatenate([v[:, k] for v, k in zip([bp, pd, *extra], pick)], axis=1)[rows])
             act = np.asarray(e.action, np.int64)[rows]
             step = np.arange(S_, dtype=np.int32)[rows]
             fl = fl[rows]
@@ -544,10 +602,22 @@ def build_dataset(sources: Iterable, cfg: DatasetConfig = DatasetConfig(), names
         arrays.append(pa.array(Xf[:, j].astype(np.float32), type=pa.float32(), from_pandas=False))
         fields.append(pa.field(n, pa.float32()))
     meta = {"emu.dataset.format": DATASET_FORMAT, "emu.dataset.version": str(DATASET_VERSION),
-            "emu.dataset.feature_specs": json.dumps({e: feature_spec_of(e, cfg.features).to_dict() for e in EXTRACTORS}),
+            "emu.dataset.feature_specs": json.dumps({e: feature_spec_of(e, cfg.features).to_dict()
+                                                     for e in dataset_extractors(cfg)}),
             "emu.dataset.config": json.dumps(cfg.to_dict()),
             "emu.dataset.sources": json.dumps(source_meta)}
     return with_column_metadata(pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=meta)))
+
+
+def _column_picks(cfg: DatasetConfig) -> list:
+    """Per replayed vector (bp, pd, then `replayed_extractors`'), the indices of its
+    entries that are new columns, in `feature_columns` order (bp: a full slice)."""
+    held, picks = set(F.block_patterns_spec(cfg.features).names), [slice(None)]
+    for e in ("planes_deviations", *replayed_extractors(cfg)):
+        names = F.extractor(e).spec(cfg.features).names
+        picks.append([i for i, n in enumerate(names) if n not in held])
+        held.update(names)
+    return picks
 
 
 def column_metadata(specs: dict) -> dict[str, dict[str, str]]:

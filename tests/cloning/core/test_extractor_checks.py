@@ -172,3 +172,71 @@ def test_bad_extractors_are_refused():
         F.register_extractor(("x", "X", "1", _coverage_spec, _coverage))
     with pytest.raises(ValueError, match="extractor"):
         F.unregister_extractor("no_such_extractor")
+
+
+# ------------------------------------------------------------------------------ the extractors beside the paper's
+
+
+def test_paper_both_is_the_two_paper_vectors_together(grids):
+    """`paper_both` = Block Patterns (its common features included), then Planes and
+    Deviations without them: the dataset's paper columns, in the dataset's order."""
+    from cloning.learn.dataset import feature_columns
+
+    for grid, frame in grids:
+        bp, pd = F.block_patterns(grid, frame, FP, np), F.planes_deviations(grid, frame, FP, np)
+        np.testing.assert_array_equal(F.paper_both(grid, frame, FP, np), np.concatenate([bp, pd[:-len(F.COMMON)]]))
+    spec = F.paper_both_spec(FP)
+    assert spec.names == feature_columns(FP) and len(spec) == 484 + 100 - 4 and spec.names.count("pitch") == 1
+    assert spec.version == F.BP_VERSION + "+" + F.PD_VERSION
+
+
+def test_height_patch_cells_are_the_direct_means_of_a_hand_made_grid():
+    """On a hand-made 1 cm grid: each 10 cm cell's height is the plain mean of its observed
+    fine cells (NaN below 10 % observed) and its unknown fraction 1 - observed / 100,
+    computed here cell by cell with a loop; the cells run i along x (rear first), j
+    across y (right first)."""
+    rng = np.random.default_rng(5)
+    h = (rng.integers(0, 5, (WP.nx, WP.ny)) * 0.025 + 0.001 * rng.standard_normal((WP.nx, WP.ny))).astype(np.float32)
+    obs = rng.random((WP.nx, WP.ny)) < (rng.random((15, 8)) ** 2).repeat(10, 0).repeat(10, 1)  # a coverage per cell
+    obs[:10, :10] = True  # cell (0, 0): all seen
+    obs[10:20, :10] = False
+    obs[10, :5] = True  # cell (1, 0): 5 of 100 seen, unknown
+    obs[20:30, :10] = False  # cell (2, 0): never seen
+    obs[30:40, :10] = False
+    obs[30, :10] = obs[31, :2] = True  # cell (3, 0): 12 of 100 seen, known
+    grid = W.RobotGrid(np.where(obs, h, np.nan).astype(np.float32), obs.astype(np.float32))
+    frame = _frame((0.01, -0.02, 0.1), (0.1, 0.05, 0.3))
+    x = F.height_patch(grid, frame, FP, np)
+    spec = F.height_patch_spec(FP)
+    assert x.shape == (2 * 15 * 8 + 4,) and len(spec) == len(x)
+    for i in range(15):
+        for j in range(8):
+            seen = obs[10 * i:10 * i + 10, 10 * j:10 * j + 10]
+            mean = h[10 * i:10 * i + 10, 10 * j:10 * j + 10][seen].mean() if seen.mean() >= 0.1 else np.nan
+            got_h, got_u = x[spec.index(f"hp_x{i:02d}_y{j:02d}_height")], x[spec.index(f"hp_x{i:02d}_y{j:02d}_unknown")]
+            np.testing.assert_allclose(got_h, mean, rtol=0, atol=2e-6, err_msg=f"cell ({i}, {j})")
+            np.testing.assert_allclose(got_u, 1.0 - seen.mean(), rtol=0, atol=1e-6)
+    u = x[120:240].reshape(15, 8)
+    assert u[0, 0] == 0 and u[2, 0] == 1 and np.isnan(x[:120].reshape(15, 8)[[1, 2], 0]).all()
+    assert np.isfinite(x[3 * 8]) and 0.1 < np.isnan(x[:120]).mean() < 0.9  # known and unknown cells both
+    np.testing.assert_array_equal(x[-4:], F.common_features(frame))
+    assert spec.units[0] == "m" and spec.units[120] == "" and "x=-0.70, y=-0.35" in spec.descriptions[0]
+
+
+def test_step_vectors_is_step_for_the_paper_pair_and_extracts_the_others(drive):
+    """`step_vectors`: for `STEP_EXTRACTORS` the vectors of `step`; for others each
+    extractor's vector of the same fused grid, all NaN on the dropped frame."""
+    names = ("height_patch", "planes_deviations", "paper_both")
+    st = st1 = st2 = W.init_state(WP)
+    for frame in drive:
+        st, grid, vs = F.step_vectors(st, frame, CAM, names, FP, np)
+        st1, grid1, bp, pd = F.step(st1, frame, CAM, FP, np)
+        st2, _, pair = F.step_vectors(st2, frame, CAM, F.STEP_EXTRACTORS, FP, np)
+        np.testing.assert_array_equal(grid.height, grid1.height)
+        for a, b in zip(pair, (bp, pd)):
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(vs[1], pd)
+        for v, n in zip(vs, names):
+            want = F.extractor(n).extract(grid, frame, FP, np)
+            np.testing.assert_array_equal(v, np.full_like(want, np.nan) if st.flags & W.FLAG_BAD_RANGE else want)
+    assert st.flags & W.FLAG_BAD_RANGE and np.isfinite(vs[0]).sum() == 0
