@@ -54,7 +54,7 @@ def _tables(run_dir: str, extractor: str, iterations: int):
     return cfg, base, table, its
 
 
-def _grouped_folds(groups: np.ndarray, k: int, seed: int = 0) -> np.ndarray:
+def grouped_folds(groups: np.ndarray, k: int, seed: int = 0) -> np.ndarray:
     """(n,) fold of each row: whole groups (terrains) assigned to k folds at random."""
     uniq = np.unique(groups)
     fold_of = dict(zip(uniq, np.random.default_rng(seed).permutation(len(uniq)) % k))
@@ -66,7 +66,7 @@ def learner_rows(table, extractor: str, name: str, folds: int) -> list[dict]:
     from cloning.learn.learners import fit_learner
 
     X, y, _ = examples(table, extractor)
-    fold = _grouped_folds(table.column("terrain_seed").to_numpy(), folds)
+    fold = grouped_folds(table.column("terrain_seed").to_numpy(), folds)
     counts = np.bincount(y, minlength=8)
     rows = [{"data": name, "learner": "majority class", "examples": int(len(y)),
              "train_acc": round(float(counts.max() / len(y)), 3), "cv_acc": round(float(counts.max() / len(y)), 3),

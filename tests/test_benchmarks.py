@@ -64,6 +64,7 @@ CASES = [
     case("dagger_limits", RUN, "--iterations", "1", "--folds", "2", "--relabel", "2", expect=('"agreement"',)),
     case("dagger_rule_off", "--run", RUN, "--iterations", "1", expect=('"DAgger 1"',)),
     case("drops", "--drops", "2", "--fields", "1"),
+    case("feature_accuracy", RUN, "--folds", "2", "--repeats", "1", expect=('"height_patch"', '"paper_both"')),
     case("features", "--max-batch", "1", "--numpy-steps", "5", "--repeats", "1", bare=True, expect=('"jax_runs"',)),
     case("fine_terrain", "--batch", "1", "--repeats", "1", expect=('"hfield"', '"boxes"')),
     case("fine_terrain", "--backend", "mjx", "--batch", "1", "--repeats", "1", "--cases", "3",

@@ -158,9 +158,9 @@ def test_jax_and_numpy_replays_give_the_same_features_from_the_same_frames():
     import jax.numpy as jnp
 
     e = episode(5, 31)
-    cfg = D.DatasetConfig(backend="jax", chunk=8, seed=2)
+    cfg = D.DatasetConfig(backend="jax", chunk=8, seed=2, extractors=("height_patch",))
     frames_fn, _ = D.ReplayFunctions().get(cfg)
-    bp_j, pd_j, fl_j = D.replay_episode(e, cfg)
+    bp_j, pd_j, fl_j, hp_j = D.replay_episode(e, cfg)
     h, origin, goal = (np.asarray(a) for a in D.terrain_arrays(e.terrain_spec, cfg.sensor_cell))
     qpos = np.asarray(e.qpos)
     R = quat_to_matrix(qpos[:, 3:7], np)
@@ -172,15 +172,16 @@ def test_jax_and_numpy_replays_give_the_same_features_from_the_same_frames():
     st = W.init_state(cfg.features.world, np)
     for s in range(5):
         frame = S.Frame(*(np.asarray(a[0, s]) for a in fr))
-        st, _, bp, pd = F.step(st, frame, cam, cfg.features, np)
+        st, _, (bp, pd, hp) = F.step_vectors(st, frame, cam, F.STEP_EXTRACTORS + ("height_patch",), cfg.features, np)
         assert int(st.flags) == fl_j[s]
-        for a, b in ((bp, bp_j[s]), (pd, pd_j[s])):
+        for a, b in ((bp, bp_j[s]), (pd, pd_j[s]), (hp, hp_j[s])):
             np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
-        ok = ~np.isnan(bp)
-        np.testing.assert_allclose(bp[ok], bp_j[s][ok], rtol=0, atol=1e-4)
+        for a, b in ((bp, bp_j[s]), (hp, hp_j[s])):  # the Height-Map Patch (a run's extra extractor) as Block Patterns
+            ok = ~np.isnan(a)
+            np.testing.assert_allclose(a[ok], b[ok], rtol=0, atol=1e-4)
         d = np.abs(pd - pd_j[s])[~np.isnan(pd)]
         assert np.mean(d < 1e-4) > 0.9 and d.max() < 0.03
-    assert np.isfinite(bp_j[-1]).mean() > 0.5
+    assert np.isfinite(bp_j[-1]).mean() > 0.5 and np.isfinite(hp_j[-1]).mean() > 0.5
 
 
 def test_replay_functions_compile_once_per_settings_and_are_bounded():
@@ -328,3 +329,80 @@ def test_config_round_trips_through_its_dict():
     cfg = D.DatasetConfig(seed=9, chunk=4, batch=8, sensors=dataclasses.replace(S.SensorParams(), width=40))
     back = D.DatasetConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
     assert back == cfg and back.sensors.width == 40 and back != D.DatasetConfig()
+
+
+# ------------------------------------------------------------------------------ a run's other extractors
+
+EXTRA = ("height_patch", "paper_both")
+
+
+@pytest.fixture(scope="module")
+def table_extra(trace_file):
+    return D.build_dataset([trace_file], D.DatasetConfig(seed=7, extractors=EXTRA))
+
+
+def test_a_run_s_extractors_add_their_columns_and_specs(table, table_extra, trace_file):
+    """`DatasetConfig.extractors`: the paper's columns stay as they are, value for value;
+    the Height-Map Patch's columns follow, equal to the extractor on each replayed step's
+    fused grid; `paper_both` adds no column (its columns are the paper's) but its spec, and
+    its examples are the two paper vectors together; the config records them (a dataset
+    of the paper's two alone keeps its old config)."""
+    from search.traces import read_traces, table_to_episodes
+
+    hp = F.height_patch_spec().names
+    assert table_extra.schema.names == table.schema.names + list(hp[:-len(F.COMMON)])  # the common ones held already
+    assert list(D.dataset_specs(table_extra)) == [*F.STEP_EXTRACTORS, *EXTRA]
+    assert D.dataset_specs(table_extra)["height_patch"]["version"] == F.HP_VERSION
+    for n in table.schema.names:
+        a, b = table.column(n).to_numpy(zero_copy_only=False), table_extra.column(n).to_numpy(zero_copy_only=False)
+        assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), n
+    want = [F.height_patch(grid, fr) for e in table_to_episodes(read_traces(trace_file))
+            for fr, grid, *_ in D.replay_frames(e, D.DatasetConfig(seed=7))]
+    Xh, y, spec = D.examples(table_extra, "height_patch")
+    np.testing.assert_array_equal(Xh, np.stack(want))
+    assert 0.2 < np.isfinite(Xh[:, :120]).mean() < 1 and Xh.shape == (8, 244)
+    Xb, Xp = D.examples(table_extra, "block_patterns")[0], D.examples(table_extra, "planes_deviations")[0]
+    np.testing.assert_array_equal(D.examples(table_extra, "paper_both")[0], np.concatenate([Xb, Xp[:, :-4]], 1))
+    config = lambda t: json.loads(t.schema.metadata[b"emu.dataset.config"])  # noqa: E731
+    assert config(table_extra)["extractors"] == list(EXTRA) and "extractors" not in config(table)
+    assert D.DatasetConfig.from_dict(config(table_extra)).extractors == EXTRA
+    assert D.replayed_extractors(D.DatasetConfig(extractors=EXTRA)) == ("height_patch",)
+    # the paper's own names are held already; a name not registered is refused, naming the setting
+    assert D.DatasetConfig(extractors=("block_patterns", "paper_both", "paper_both")).extractors == ("paper_both",)
+    with pytest.raises(ValueError, match="DatasetConfig.extractors"):
+        D.DatasetConfig(extractors=("edges",))
+
+
+def test_an_exported_height_patch_tree_decides_as_the_learner_on_dataset_rows(table_extra, trace_file, tmp_path):
+    """J48 on the Height-Map Patch, exported: the numpy-only runtime, fed the replay's
+    frames, computes the dataset's rows and gives the learner's P(a|s) and action."""
+    import sys
+
+    from cloning.deploy.export import export_controller
+    from cloning.learn.learners import fit_learner
+    from search.traces import read_traces, table_to_episodes
+
+    X, _, _ = D.examples(table_extra, "height_patch")
+    g = np.random.default_rng(0)
+    j = int(np.nanargmax(np.nanstd(X[:, 120:240], axis=0))) + 120  # the unknown fraction that varies most
+    Xt = np.repeat(X, 40, 0) + g.normal(0, 0.01, (40 * len(X), X.shape[1])).astype(np.float32)
+    yt = np.where(Xt[:, j] > np.median(X[:, j]), 1, 3)
+    model = fit_learner("j48", Xt, yt)
+    assert len(set(model.predict(X))) == 2  # the rows take both branches: not a one-leaf tree
+    out = export_controller(model, str(tmp_path / "pkg"), extractor="height_patch", stuck_enabled=False)
+    sys.path.insert(0, out)
+    try:
+        import emu_controller
+
+        ctl = emu_controller.Controller.load()
+        assert ctl.extractor == "height_patch" and "site-packages" not in emu_controller.__file__
+        e = table_to_episodes(read_traces(trace_file))[0]
+        for k, (fr, *_) in enumerate(D.replay_frames(e, D.DatasetConfig(seed=7))):
+            d = ctl.act(fr, explain=False)
+            np.testing.assert_array_equal(d.features, X[k])
+            np.testing.assert_allclose(d.proba, model.predict_proba(X[k:k + 1])[0], rtol=0, atol=1e-12)
+            assert d.action == model.predict(X[k:k + 1])[0]
+    finally:
+        sys.path.remove(out)
+        for m in [m for m in sys.modules if m == "emu_controller" or m.startswith("emu_controller.")]:
+            del sys.modules[m]
