@@ -508,6 +508,23 @@ def test_config_files_of_older_runs_read_as_the_same_settings(tmp_path):
         PipelineConfig.from_dict({"search": {"depth": 3}})
 
 
+def test_a_run_s_extractors_reach_its_dataset_and_a_default_run_s_fingerprints_stay():
+    """The pipeline's extractors become its replay's `DatasetConfig.extractors` (the paper's
+    two held always, so not repeated); with the paper's two alone neither the dataset's
+    stored config nor the stages' fingerprints of the replay gain a key (old run folders
+    keep their finished stages)."""
+    from cloning.app.config import PipelineConfig
+    from cloning.learn.dataset import config_inputs
+
+    run = PipelineConfig(extractors=("planes_deviations", "height_patch", "paper_both"))
+    assert run.dataset_config().extractors == ("height_patch", "paper_both")
+    assert config_inputs(run.dataset_config())["extractors"] == ("height_patch", "paper_both")
+    default = PipelineConfig().dataset_config()
+    assert default.extractors == () and "extractors" not in config_inputs(default)
+    assert "extractors" not in default.to_dict()
+    assert set(config_inputs(default)) == set(dataclasses.asdict(default)) - {"extractors"}
+
+
 def test_config_reads_back_what_a_run_wrote(tmp_path):
     """--config FILE starts from a written config.json; other flags override it; bad files are one line."""
     import json
