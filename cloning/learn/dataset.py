@@ -700,8 +700,13 @@ def filter_footprint(table: pa.Table, lo: float = 0.5, hi: float = 1.0, keep_unk
 
 
 def examples(table: pa.Table, extractor: str = "planes_deviations"):
-    """(X (n, d) float32 in the stored spec's order, y (n,) int64, spec dict)."""
-    spec = dataset_specs(table)[extractor]
+    """(X (n, d) float32 in the stored spec's order, y (n,) int64, spec dict). ValueError,
+    naming the extractors it holds, for an extractor the dataset was not replayed with."""
+    specs = dataset_specs(table)
+    if extractor not in specs:
+        raise ValueError(f"extractor: this dataset holds the columns of {', '.join(specs)}, not {extractor!r:.60} "
+                         "(replay its demonstrations with it: emu pipeline --extractors, DatasetConfig.extractors)")
+    spec = specs[extractor]
     names = [f["name"] for f in spec["features"]]
     if table.num_rows == 0:
         return np.zeros((0, len(names)), np.float32), np.zeros(0, np.int64), spec

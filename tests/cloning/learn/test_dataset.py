@@ -371,6 +371,8 @@ def test_a_run_s_extractors_add_their_columns_and_specs(table, table_extra, trac
     assert D.DatasetConfig(extractors=("block_patterns", "paper_both", "paper_both")).extractors == ("paper_both",)
     with pytest.raises(ValueError, match="DatasetConfig.extractors"):
         D.DatasetConfig(extractors=("edges",))
+    with pytest.raises(ValueError, match="holds the columns of block_patterns, planes_deviations, not 'height_patch'"):
+        D.examples(table, "height_patch")
 
 
 def test_an_exported_height_patch_tree_decides_as_the_learner_on_dataset_rows(table_extra, trace_file, tmp_path):
