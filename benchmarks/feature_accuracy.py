@@ -12,7 +12,8 @@ same settings) is scored by k-fold cross-validation whose folds hold whole terra
 (``terrain_seed``; `benchmarks.dagger_limits.grouped_folds`), ``--repeats`` fold
 assignments: held-out per-step accuracy, against the majority-class rate (the share of
 the most common action; what "always forward" scores) and against the training folds'
-majority class predicted on the held-out fold. The paper's columns of the replayed
+majority class predicted on the held-out fold; and the share of the rows whose action is
+not the majority one (the turns and reverses that decide a crossing) predicted right. The paper's columns of the replayed
 dataset are those of the run's own dataset (the same replay).
 
 Prints a table and a line "JSON {...}". Results: docs/results.md, "Richer features
@@ -65,20 +66,24 @@ def score(table, extractor: str, folds: int, repeats: int) -> dict:
 
     X, y, spec = examples(table, extractor)
     groups = table.column("terrain_seed").to_numpy()
-    majority = float(np.bincount(y, minlength=8).max() / len(y))
-    accs, fold_major, leaves, t0 = [], [], [], time.perf_counter()
+    counts = np.bincount(y, minlength=8)
+    majority, rare = float(counts.max() / len(y)), y != counts.argmax()
+    accs, fold_major, recall, t0 = [], [], [], time.perf_counter()
     for r in range(repeats):
         fold = grouped_folds(groups, folds, seed=r)
-        hits = major = 0
+        hits = major = rare_hits = 0
         for f in range(folds):
             tr, te = fold != f, fold == f
             if not te.any():
                 continue
             m = fit_learner("j48", X[tr], y[tr], seed=0)
-            hits += int(np.sum(m.predict(X[te]) == y[te]))
+            right = m.predict(X[te]) == y[te]
+            hits += int(np.sum(right))
+            rare_hits += int(np.sum(right & rare[te]))
             major += int(np.sum(y[te] == np.bincount(y[tr], minlength=8).argmax()))
         accs.append(hits / len(y))
         fold_major.append(major / len(y))
+        recall.append(rare_hits / max(int(rare.sum()), 1))
     full = fit_learner("j48", X, y, seed=0)
     leaves = int(np.sum(full.tree.is_leaf))
     acc = float(np.mean(accs))
@@ -87,6 +92,7 @@ def score(table, extractor: str, folds: int, repeats: int) -> dict:
             "majority_rate": round(majority, 3), "fold_majority_acc": round(float(np.mean(fold_major)), 3),
             "cv_acc": round(acc, 3), "cv_acc_min": round(float(np.min(accs)), 3),
             "cv_acc_max": round(float(np.max(accs)), 3), "above_majority": round(acc - majority, 3),
+            "other_actions": int(rare.sum()), "other_recall": round(float(np.mean(recall)), 3),
             "train_acc": round(float(np.mean(full.predict(X) == y)), 3), "leaves": leaves,
             "seconds": round(time.perf_counter() - t0, 1)}
 
@@ -121,11 +127,12 @@ def main(argv=None) -> int:
     print(f"{len(files)} trace files, {table.num_rows:,} rows in the footprint, "
           f"{rows[0]['terrains']} terrains; replay {replay_s:.1f} s")
     print(f"| extractor | features | J48 accuracy, {args.folds} folds by terrain (range of {args.repeats}) | "
-          "majority rate | above majority | training folds' majority | leaves (all rows) |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
+          "majority rate | above majority | training folds' majority | other actions recalled | leaves (all rows) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         print(f"| {r['extractor']} | {r['features']} | {r['cv_acc']:.3f} ({r['cv_acc_min']:.3f}-{r['cv_acc_max']:.3f}) | "
-              f"{r['majority_rate']:.3f} | {r['above_majority']:+.3f} | {r['fold_majority_acc']:.3f} | {r['leaves']} |")
+              f"{r['majority_rate']:.3f} | {r['above_majority']:+.3f} | {r['fold_majority_acc']:.3f} | "
+              f"{r['other_recall']:.3f} of {r['other_actions']} | {r['leaves']} |")
     print("JSON " + json.dumps({"benchmark": "feature_accuracy", "source": args.source, "trace_files": len(files),
                                 "rows": table.num_rows, "folds": args.folds, "repeats": args.repeats,
                                 "footprint": args.footprint, "sensor_seed": cfg.seed, "extractors": rows}))
