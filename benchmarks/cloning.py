@@ -1,6 +1,6 @@
 """Onboard decision latency of the exported controller: features + tree + Robot Stuck rule.
 
-Exports a J48 controller (trained on a Planes-and-Deviations dataset replayed from a
+Exports a J48 controller (trained on a dataset of ``--extractor`` replayed from a
 synthetic drive over a random Irregular stepfield sequence), imports the exported
 ``emu_controller`` package (numpy only) and times ``Controller.act(frame)`` on ONE CPU core
 (``sched_setaffinity`` + single-threaded BLAS): world-model fusion, feature extraction,
@@ -83,7 +83,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--extractor", default="planes_deviations", choices=["planes_deviations", "block_patterns"])
+    ap.add_argument("--extractor", default="planes_deviations",
+                    choices=["planes_deviations", "block_patterns", "height_patch", "paper_both"])
     ap.add_argument("--train", type=int, default=3000, help="training examples for the J48 tree")
     ap.add_argument("--save", help="write the exported package and the frames here, do not time")
     ap.add_argument("--run", help="time the package and frames saved by --save (needs numpy only)")
@@ -97,7 +98,7 @@ def main(argv=None):
     from cloning.learn.learners import fit_learner
 
     ep = drive(args.frames)
-    table = build_dataset([[ep]], DatasetConfig(seed=1))
+    table = build_dataset([[ep]], DatasetConfig(seed=1, extractors=(args.extractor,)))
     X, _, _ = examples(table, args.extractor)
     # a tree of realistic size: labels from a fixed random rule on the replayed features,
     # plus resampled rows with noise so the tree has many leaves
