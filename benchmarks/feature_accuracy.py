@@ -124,7 +124,8 @@ def main(argv=None) -> int:
         near, far = (float(v) for v in args.footprint.split(","))
         table = filter_footprint(table, near, far)
     rows = [score(table, n, args.folds, args.repeats) for n in names]
-    print(f"{len(files)} trace files, {table.num_rows:,} rows in the footprint, "
+    where = "all rows" if args.footprint == "none" else f"rows with footprint in [{args.footprint}] m"
+    print(f"{len(files)} trace files, {table.num_rows:,} {where}, "
           f"{rows[0]['terrains']} terrains; replay {replay_s:.1f} s")
     print(f"| extractor | features | J48 accuracy, {args.folds} folds by terrain (range of {args.repeats}) | "
           "majority rate | above majority | training folds' majority | other actions recalled | leaves (all rows) |")
