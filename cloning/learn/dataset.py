@@ -6,9 +6,8 @@ unit, position tracker, with noise) on the episode's terrain; the frames are fus
 ORDER along the episode by the world model, and both paper feature extractors (Block
 Patterns, Planes and Deviations; `F.STEP_EXTRACTORS`), and any other registered extractor
 ``DatasetConfig.extractors`` names (the pipeline's ``extractors`` setting), are applied
-after every frame. The class is the action the
-instructor took from that rest state. Goal = the corridor (y_min, y_max) and desired
-heading 0 (world x).
+after every frame. The class is the action the instructor took from that rest state.
+Goal = the corridor (y_min, y_max) and desired heading 0 (world x).
 
 Two sensor/feature paths (same definitions, see docs/design.md):
 
@@ -63,8 +62,9 @@ unit}, "descriptions": {column: description}}), which pandas (>= 2.1) restores a
 `read_dataset` adds both from their stored specs.
 
 Schema metadata: ``emu.dataset.format`` = "emu-dataset", ``emu.dataset.version`` = "1",
-``emu.dataset.feature_specs`` (`dataset_extractors`' specs as JSON: names, units, descriptions, version,
-settings), ``emu.dataset.config`` (sensor parameters, backend, seed, chunk),
+``emu.dataset.feature_specs`` (`dataset_extractors`' specs as JSON: names, units,
+descriptions, version, settings), ``emu.dataset.config`` (sensor parameters, backend,
+seed, chunk; the extra extractors where there are any),
 ``emu.dataset.sources`` (the trace episodes' metadata).
 
 `write_dataset` writes the dataset card beside the file (`cloning.learn.dataset_card`).
