@@ -40,7 +40,7 @@ from emu_mjx.sim import Outcome, RestState
 from search.astar import FLAT_FORWARD_PROGRESS, SearchConfig, astar
 from search.multiplexer import Multiplexer
 
-__all__ = ["Labels", "label_keys", "label_states", "label_states_sharded", "FATAL_COST"]
+__all__ = ["Labels", "choice_weight", "label_keys", "label_states", "label_states_sharded", "FATAL_COST"]
 
 FATAL_COST = 10.0  # cycles charged for an action that ends the run (flip, corridor exit): the weights' cap
 
@@ -109,8 +109,9 @@ def label_keys(seed: int, terrain_id, cycle) -> np.ndarray:
                       np.uint32).reshape(len(t), 2)
 
 
-def _weight(res) -> float:
-    """The choice's weight from one found search (module docstring)."""
+def choice_weight(res) -> float:
+    """The choice's weight (cycles, in [0, `FATAL_COST`]) from one found search (`search.astar.
+    SearchResult`; module docstring)."""
     cost = float(len(res.actions))
     q = np.full(8, np.nan)  # NaN: never simulated (a start already past the goal line)
     for a in range(8):
@@ -186,7 +187,7 @@ def label_states(backend, terrain_index, states: RestState, poses, keys, config:
         cost=np.array([r.cost if f else -1 for r, f in zip(results, found)], np.int32),
         goal_x=goal_x.astype(np.float64),
         expansions=np.array([r.stats.expansions for r in results], np.int64),
-        weight=np.array([_weight(r) if f else 0.0 for r, f in zip(results, found)]))
+        weight=np.array([choice_weight(r) if f else 0.0 for r, f in zip(results, found)]))
 
 
 class _LabelTask:

@@ -39,6 +39,7 @@ import sys
 
 from cloning.app.compare import add_compare_arguments, run_compare
 from cloning.app.config import PipelineConfig, get_setting, with_settings
+from cloning.app.dagger import LABELLERS
 from cloning.app.evaluate_command import add_evaluate_arguments, run_evaluate
 from cloning.app.instruct_commands import add_instruct_arguments, run_instruct
 from cloning.app.sim_commands import (
@@ -189,6 +190,9 @@ def _add_dagger_arguments(p: argparse.ArgumentParser, d, dagger_command: bool) -
     p.add_argument("--dagger-weighting", choices=("none", "viper"), default=None,
                    help="weight DAgger examples by how much the choice matters (VIPER) "
                    + d("dagger.weighting"))
+    p.add_argument("--dagger-labeller", choices=LABELLERS, default=None,
+                   help="who labels the states the clone visits: the ground-truth instructor, or the A* on "
+                   "the robot's own map fed the frames the clone saw " + d("dagger.labeller"))
 
 
 def read_pipeline_config(path: str) -> PipelineConfig:
@@ -256,6 +260,7 @@ def _pipeline_settings(args: argparse.Namespace) -> list[tuple[str, dict]]:
              ("--dagger-terrains", "dagger.terrains", args.dagger_terrains),
              ("--dagger-beta", "dagger.beta", args.dagger_beta),
              ("--dagger-weighting", "dagger.weighting", args.dagger_weighting),
+             ("--dagger-labeller", "dagger.labeller", args.dagger_labeller),
              ("--dagger-more-data", "dagger_more_data", on(args.dagger_more_data))]
     out = [(flag, {key: value}) for flag, key, value in flags if value is not None]
     if args.stuck_pf is not None:  # one pf for every tree, or the candidates each shipped tree's pf is chosen among

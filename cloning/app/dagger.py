@@ -16,6 +16,9 @@ its ``collect``, step 4 its ``fit``):
    probability ``beta[i-1]`` (0 past the schedule) a cycle executes the instructor's
    action instead of the clone's (its labels are then made during the episode, with the
    same keys as afterwards, so they are the same labels);
+   With ``DaggerConfig.labeller`` "map_astar" the labeller is instead the A* on the robot's
+   own map, fed the frames the clone saw (`cloning.app.map_labels`; the episodes then run
+   through the harness on either backend, and the mixture executes its actions);
 3. the frames of each episode are replayed through the dataset path with the noise the
    controller saw (`cloning.learn.dataset.frame_rng`), so every example holds the features
    the controller computed at that state, and the labelled ones become rows;
@@ -52,13 +55,14 @@ from cloning.app.run import Run
 from cloning.app.training import Fit, TrainingSet, export_clone, fit_table
 from cloning.core import features as F
 from cloning.learn.dataset import config_inputs
-from cloning.learn.imitation import beta_at, dagger_loop
+from cloning.learn.imitation import beta_at, beta_draws, dagger_loop
 
-__all__ = ["DaggerConfig", "DaggerIteration", "aggregate_iterations", "collect_iteration", "dagger_specs",
-           "drive_clone_jax", "label_search_config", "load_iteration", "more_data", "run_dagger", "save_iteration",
-           "select_iteration", "visited_states"]
+__all__ = ["DaggerConfig", "DaggerIteration", "LABELLERS", "aggregate_iterations", "collect_iteration", "dagger_specs",
+           "drive_clone_jax", "iteration_inputs", "label_search_config", "load_iteration", "more_data", "run_dagger",
+           "save_iteration", "select_iteration", "visited_states"]
 
 WEIGHTINGS = ("none", "viper")
+LABELLERS = ("instructor", "map_astar")  # who labels the visited states (`cloning.app.map_labels` for "map_astar")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,6 +78,10 @@ class DaggerConfig:
       seed: seed of the label searches, the beta draws and the iterations' episodes.
       pool: label searches in flight at once (None: 16 native; on MJX 1024 with the beta mixture, else
         every visited state of the iteration in one batch).
+      labeller: who labels the visited states, one of `LABELLERS`: "instructor" (the ground-truth
+        A* in the simulator from each exact state) or "map_astar" (the A* on the robot's own map,
+        fed the frames the clone saw: `cloning.app.map_labels`). Written to JSON only where it is
+        not "instructor" (a default run's files and fingerprints read as before it).
     """
 
     iterations: int = 0
@@ -83,6 +91,7 @@ class DaggerConfig:
     label_footprint: tuple[float, float] | None = None
     seed: int = 44
     pool: int | None = None
+    labeller: str = "instructor"
 
     def __post_init__(self):
         if not (isinstance(self.iterations, int) and self.iterations >= 0):
@@ -97,13 +106,19 @@ class DaggerConfig:
             raise ValueError(f"DaggerConfig.weighting: expected one of {WEIGHTINGS}, got {self.weighting!r}")
         if self.pool is not None and not (isinstance(self.pool, int) and self.pool >= 1):
             raise ValueError(f"DaggerConfig.pool: expected None or an integer >= 1, got {self.pool!r}")
+        if self.labeller not in LABELLERS:
+            raise ValueError(f"DaggerConfig.labeller: expected one of {LABELLERS}, got {self.labeller!r}")
 
     def beta_at(self, i: int) -> float:
         """beta of iteration i (1-based); 0 past the schedule (`cloning.learn.imitation.beta_at`)."""
         return beta_at(self.beta, i)
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        """The settings as JSON; "labeller" only where it is not the default "instructor"."""
+        d = dataclasses.asdict(self)
+        if d["labeller"] == "instructor":
+            del d["labeller"]
+        return d
 
 
 @dataclasses.dataclass(frozen=True)
@@ -178,18 +193,13 @@ class _Mixed:
                            self.search, self.pool)
         for j, b in enumerate(active):
             self.record[(int(b), t)] = lab.take([j])
-        take = (_beta_draws(self.seed, self.terrain_id[active], t) < self.beta) & lab.labelled
+        take = (beta_draws(self.seed, self.terrain_id[active], t) < self.beta) & lab.labelled
         actions = np.array(actions, np.int32)
         actions[active[take]] = lab.action[take]
         return actions, state
 
     def plain_actions(self, state):
         return self.clone.plain_actions(state)
-
-
-def _beta_draws(seed: int, terrain_id, cycle: int) -> np.ndarray:
-    """(n,) uniform [0, 1) draws of the beta mixture for terrains (n,) at one cycle."""
-    return np.array([np.random.default_rng([int(seed), 7, int(t), int(cycle)]).random() for t in terrain_id])
 
 
 def visited_states(res) -> tuple[np.ndarray, np.ndarray]:
@@ -256,21 +266,25 @@ def collect_iteration(run: Run, package_dir: str, specs, ids, iteration: int, dc
     seed, ids = dc.seed * 1000 + iteration, np.asarray(ids, np.int64)
     clone = ClonedController(package_dir, f"DAgger {iteration - 1}")
     beta = dc.beta_at(iteration)
+    planner = _planner(run, dc, seed)
     t0 = time.perf_counter()
-    if cfg.backend == "mjx" and beta == 0:
+    if cfg.backend == "mjx" and beta == 0 and planner is None:
         res, dcfg = drive_clone_jax(run, clone, backend, terrains, ids, seed), run.cfg.dataset_config()
         ctrl, pool = clone, dc.pool or max(int(res.steps.sum()), 1)
     else:
         pool = dc.pool or (1024 if cfg.backend == "mjx" else 16)
-        ctrl = clone if beta == 0 else _Mixed(clone, backend, ids, search_config, seed, beta, pool)
+        ctrl = clone if beta == 0 else _mixture(clone, planner, backend, ids, search_config, seed, beta, pool)
         res, dcfg = _drive_harness(run, ctrl, backend, terrains, ids, seed)
     ep, cyc = visited_states(res)
     t1 = time.perf_counter()
     runlog.log(run, f"      iteration {iteration}: drove {runlog.count(len(terrains))} terrains, "
                     f"{runlog.count(len(ep))} states ({runlog.seconds(t1 - t0)})")
     qpos, qvel, pose = res.qpos[ep, cyc], res.qvel[ep, cyc], res.poses[ep, cyc]
-    labels = _label(backend, ctrl, ids, ep, cyc, qpos, qvel, pose, seed, search_config, pool, run.progress,
-                    run.scale, specs, cfg.backend)
+    if planner is None:
+        labels = _label(backend, ctrl, ids, ep, cyc, qpos, qvel, pose, seed, search_config, pool, run.progress,
+                        run.scale, specs, cfg.backend)
+    else:
+        labels = _map_label(run, ctrl, planner, terrains, ids, seed, res, ep, cyc, backend.terrains.corridors)
     t2 = time.perf_counter()
     runlog.log(run, f"      iteration {iteration}: labelled {runlog.count(int(labels.labelled.sum()))} of "
                     f"{runlog.count(len(ep))} states, pool {runlog.count(pool)} ({runlog.seconds(t2 - t1)})")
@@ -279,6 +293,36 @@ def collect_iteration(run: Run, package_dir: str, specs, ids, iteration: int, dc
                     f"({runlog.seconds(time.perf_counter() - t2)})")
     return DaggerIteration(ids[ep], cyc, qpos, qvel, pose, res.actions[ep, cyc].astype(np.int32), labels,
                            np.asarray(res.outcome, str), table)
+
+
+def _planner(run: Run, dc: DaggerConfig, seed: int):
+    """The map A* that labels (`cloning.app.map_labels.map_planner`) with labeller "map_astar", else None."""
+    if dc.labeller != "map_astar":
+        return None
+    from cloning.app.map_labels import map_planner
+
+    return map_planner(run.cfg.dataset_config(), seed)
+
+
+def _mixture(clone, planner, backend, ids, search_config, seed: int, beta: float, pool: int):
+    """The controller of the beta mixture: the instructor's (`_Mixed`), or the map A*'s
+    (`cloning.app.map_labels.MapMixed`) where it labels."""
+    if planner is None:
+        return _Mixed(clone, backend, ids, search_config, seed, beta, pool)
+    from cloning.app.map_labels import MapMixed
+
+    return MapMixed(clone, planner, ids, seed, beta)
+
+
+def _map_label(run: Run, ctrl, planner, terrains, ids, seed: int, res, ep, cyc, corridors):
+    """The map A*'s labels of the visited states: those made during the episodes (beta > 0),
+    else the planner fed the frames the clone saw, cycle by cycle (`map_labels.label_episodes`)."""
+    from cloning.app.map_labels import MapMixed, label_episodes
+
+    if isinstance(ctrl, MapMixed):
+        return ctrl.labels(ep, cyc)
+    sense, _ = _harness_sensor(run, terrains, ids, seed)
+    return label_episodes(planner, sense, res, ep, cyc, np.asarray(corridors), run.progress)
 
 
 def drive_clone_jax(run: Run, clone, backend, terrains, ids, seed: int):
@@ -298,16 +342,23 @@ def drive_clone_jax(run: Run, clone, backend, terrains, ids, seed: int):
 def _drive_harness(run: Run, ctrl, backend, terrains, ids, seed: int):
     """(the controller's episodes through the Python harness, every cycle's state recorded,
     with frames of the numpy replay's noise; the `DatasetConfig` that replays them)."""
-    from cloning.evaluate.cloned import make_sensor
     from cloning.evaluate.harness import EpisodeConfig, run_episodes
-    from cloning.learn.dataset import frame_rng
 
-    cfg = run.cfg
-    dcfg = dataclasses.replace(run.cfg.dataset_config(), backend="numpy")
-    sense = make_sensor(terrains, cell=cfg.dataset.sensor_cell, rng=lambda b, t: frame_rng(dcfg.seed, ids[b], seed, t))
-    res = run_episodes(ctrl, backend, np.arange(len(terrains)), EpisodeConfig(step_budget=cfg.step_budget, seed=seed),
+    sense, dcfg = _harness_sensor(run, terrains, ids, seed)
+    res = run_episodes(ctrl, backend, np.arange(len(terrains)), EpisodeConfig(step_budget=run.cfg.step_budget, seed=seed),
                        sense=sense, progress=run.progress, record_states=True)
     return res, dcfg
+
+
+def _harness_sensor(run: Run, terrains, ids, seed: int):
+    """(the harness's sensing function of an iteration's episodes, episode b on terrain b,
+    with the numpy replay's noise (`frame_rng`); the `DatasetConfig` that replays them)."""
+    from cloning.evaluate.cloned import make_sensor
+    from cloning.learn.dataset import frame_rng
+
+    dcfg = dataclasses.replace(run.cfg.dataset_config(), backend="numpy")
+    return make_sensor(terrains, cell=run.cfg.dataset.sensor_cell,
+                       rng=lambda b, t: frame_rng(dcfg.seed, ids[b], seed, t)), dcfg
 
 
 def save_iteration(path: str, it: DaggerIteration) -> None:
@@ -381,18 +432,25 @@ def _behaviour_sha(package_dir: str) -> str:
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
 
-def _iteration_inputs(run: Run, dc: DaggerConfig, i: int, package_dir: str, specs, ids) -> dict:
-    """What iteration i's collection depends on (its stage fingerprint)."""
+def iteration_inputs(run: Run, dc: DaggerConfig, i: int, package_dir: str, specs, ids) -> dict:
+    """What iteration i's collection depends on (its stage fingerprint); the labeller and
+    its planner only where it is not the default "instructor" (a default run's finished
+    iterations keep their fingerprints)."""
+    dagger = {"seed": dc.seed, "beta": dc.beta_at(i)}  # what collection depends on (not the weighting)
+    planner = _planner(run, dc, dc.seed * 1000 + i)
+    if planner is not None:
+        from cloning.app.map_labels import planner_inputs
+
+        dagger = {**dagger, "labeller": dc.labeller, "planner": planner_inputs(planner)}
     return {"controller": _behaviour_sha(package_dir),
-            "terrains": [s.to_json() for s in specs], "ids": [int(x) for x in ids],
-            "dagger": {"seed": dc.seed, "beta": dc.beta_at(i)},  # what collection depends on (not the weighting)
+            "terrains": [s.to_json() for s in specs], "ids": [int(x) for x in ids], "dagger": dagger,
             "search": label_search_config(run).to_dict(), "backend": run.cfg.backend, "sensor_cell": run.cfg.dataset.sensor_cell,
             "step_budget": run.cfg.step_budget, "dataset": config_inputs(run.cfg.dataset_config()), "iteration": i}
 
 
 def _iteration(run: Run, dc: DaggerConfig, extractor: str, i: int, package_dir: str, specs, ids) -> DaggerIteration:
     """Iteration i's collection, reused when finished before from the same inputs."""
-    inputs = _iteration_inputs(run, dc, i, package_dir, specs, ids)
+    inputs = iteration_inputs(run, dc, i, package_dir, specs, ids)
     folder = os.path.join(run.out_dir, "dagger", extractor)
     os.makedirs(folder, exist_ok=True)
     path = os.path.join(folder, f"iter-{i:02d}.parquet")  # and its .npz (`save_iteration`): both checked on reuse

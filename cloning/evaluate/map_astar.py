@@ -290,6 +290,13 @@ class MapAStar:
 
     def act(self, state: MapAStarState, obs) -> tuple[np.ndarray, MapAStarState]:
         """(actions (B,) int32, new state); the fallback action for a robot without a usable frame."""
+        actions, state, _ = self.plan(state, obs)
+        return actions, state
+
+    def plan(self, state: MapAStarState, obs) -> tuple[np.ndarray, MapAStarState, dict]:
+        """`act`, and what each robot's search found: (actions (B,) int32, new state, {robot b:
+        (`search.astar.SearchResult` of its last rung, rungs run, node expansions in all)} of
+        the robots that planned this cycle (those with a usable frame))."""
         from search.multiplexer import Multiplexer
         from search.oracle import first_actions, ladder_search, oracle_keys
 
@@ -298,7 +305,7 @@ class MapAStar:
         actions = np.full(B, cfg.fallback_action, np.int32)
         state, active, maps = self.maps(state, obs)
         if not active:
-            return actions, state
+            return actions, state, {}
         poses = np.array([np.asarray(obs.frames[i].pose, np.float64) for i in active])
         corridors = [np.asarray(obs.frames[i].goal)[:2] for i in active]
         terrains = [map_terrain(m, c, p) for m, c, p in zip(maps, corridors, poses)]
@@ -317,7 +324,7 @@ class MapAStar:
         add = lambda a, v: a + np.bincount(active, weights=v, minlength=B).astype(np.int64)  # noqa: E731
         return actions, dataclasses.replace(
             state, searches=add(state.searches, np.ones(len(active))), fallbacks=add(state.fallbacks, failed * 1.0),
-            expansions=add(state.expansions, np.array([d[2] for d in done], float)))
+            expansions=add(state.expansions, np.array([d[2] for d in done], float))), dict(zip(active, done))
 
     def _planning_backend(self, terrains: list, maps: list, corridors: list, active: list, B: int):
         """(backend, slots (n,) int64 terrain index of each active robot in it, chunked) for

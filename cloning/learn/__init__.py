@@ -11,7 +11,7 @@ scikit-learn, about 2 s)."""
 from typing import TYPE_CHECKING
 
 from .dataset import DatasetConfig, build_dataset, examples, filter_footprint, read_dataset, write_dataset
-from .imitation import DaggerResult, MixedPolicy, beta_at, dagger, dagger_loop
+from .imitation import DaggerResult, MixedPolicy, beta_at, beta_draws, dagger, dagger_loop
 from .j48 import J48Config, fit_j48
 from .learners import (
                        LEARNERS,
@@ -32,7 +32,7 @@ if TYPE_CHECKING:  # loaded on first use, by __getattr__ below
 __all__ = ["DatasetConfig", "build_dataset", "examples", "filter_footprint", "read_dataset", "write_dataset",
            "J48Config", "fit_j48", "J48Classifier", "LEARNERS", "FitRequest", "LearnerSpec", "Model", "check_features",
            "fit_learner", "learner_spec", "register_learner", "unregister_learner", "MLPConfig", "MLPPolicy", "fit_mlp",
-           "DaggerResult", "MixedPolicy", "beta_at", "dagger", "dagger_loop"]
+           "DaggerResult", "MixedPolicy", "beta_at", "beta_draws", "dagger", "dagger_loop"]
 
 
 def __getattr__(name):

@@ -34,12 +34,18 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-__all__ = ["DaggerResult", "MixedPolicy", "beta_at", "dagger", "dagger_loop"]
+__all__ = ["DaggerResult", "MixedPolicy", "beta_at", "beta_draws", "dagger", "dagger_loop"]
 
 
 def beta_at(beta: Sequence[float], i: int) -> float:
     """beta of iteration i (1-based) of the schedule ``beta`` (beta_1, beta_2, ...); 0 past it."""
     return float(beta[i - 1]) if 0 < i <= len(beta) else 0.0
+
+
+def beta_draws(seed: int, terrain_id, cycle: int) -> np.ndarray:
+    """(n,) uniform [0, 1) draws of the beta mixture for terrains (n,) at one cycle: a cycle
+    executes the expert's action where its draw is below beta."""
+    return np.array([np.random.default_rng([int(seed), 7, int(t), int(cycle)]).random() for t in terrain_id])
 
 
 def dagger_loop(first, collect: Callable[[int, Any, float], Any], fit: Callable[[int, list], Any],

@@ -541,3 +541,24 @@ def test_config_reads_back_what_a_run_wrote(tmp_path):
     r = subprocess.run([sys.executable, "-m", "cloning.app.cli", "pipeline", "--config", str(tmp_path / "bad.json")],
                        capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 2 and "unknown settings ['train_terrain']" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_dagger_labeller_flag_sets_the_dagger_config_s_labeller(tmp_path, monkeypatch, capsys):
+    """--dagger-labeller of `emu dagger` / `emu pipeline` lands in `DaggerConfig.labeller`, the
+    default "instructor" where it is not given; its help says the default."""
+    import cloning.app.pipeline as P
+    from cloning.app.config import PipelineConfig
+
+    seen = []
+    monkeypatch.setattr(P, "run_pipeline", lambda cfg, out, **kw: seen.append(cfg))  # the settings, not the run
+    assert main(["dagger", "--dagger-labeller", "map_astar", "--out", str(tmp_path / "d")]) == 0
+    assert main(["pipeline", "--dagger", "1", "--out", str(tmp_path / "p")]) == 0
+    small = PipelineConfig.small_dagger()
+    assert seen[0] == dataclasses.replace(small, dagger=dataclasses.replace(small.dagger, labeller="map_astar"))
+    assert seen[1].dagger.labeller == "instructor"
+    help_text = " ".join(dict(_parsers(build_parser()))[("dagger",)].format_help().split())
+    assert "{instructor,map_astar}" in help_text and "(default: the config's instructor)" in help_text
+    with pytest.raises(SystemExit) as e:
+        main(["dagger", "--dagger-labeller", "oracle", "--out", str(tmp_path / "x")])
+    assert e.value.code == 2
+    assert "--dagger-labeller" in capsys.readouterr().err and not (tmp_path / "x").exists()

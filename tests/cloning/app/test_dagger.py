@@ -219,3 +219,76 @@ def test_on_mjx_the_clone_drives_in_the_jax_loop_and_its_rows_hold_what_it_saw(t
     tree = tree_from_dict(runtime.load_model_file(os.path.join(pkg, "emu_controller", "model.json"))["tree"])
     agree = predict(tree, X) == res.plain_actions[ep, cyc]
     assert agree.mean() >= 0.9, agree
+
+
+def _map_reference(run, specs, ids, it, seed: int) -> np.ndarray:
+    """(V,) the map A*'s action at each visited state of `it`, -1 where it fell back or did
+    not plan: `MapAStar` itself driven by hand, every episode's robot in one batch, fed the
+    frames the harness sensed for the clone at those states (their noise from `frame_rng`)."""
+    from cloning.evaluate.controllers import Observation
+    from cloning.evaluate.map_astar import MapAStar
+    from search.oracle import OracleConfig
+
+    terrains = [build_terrain(s) for s in specs]
+    dcfg = run.cfg.dataset_config()
+    sense = make_sensor(terrains, cell=CFG.dataset.sensor_cell, rng=lambda b, t: frame_rng(dcfg.seed, ids[b], seed, t))
+    ep = (it.terrain_id - ids[0]).astype(int)
+    steps = np.bincount(ep, minlength=len(specs))
+    planner = MapAStar(oracle=OracleConfig(seed=seed), feature_params=dcfg.features, sensor_params=dcfg.sensors)
+    st = planner.reset(len(specs))
+    corridors = np.array([[t.corridor.y_min, t.corridor.y_max] for t in terrains])
+    want = {}
+    for t in range(int(steps.max())):
+        active = np.flatnonzero(steps > t)
+        qpos = np.stack([it.qpos[(ep == b) & (it.cycle == t)][0] if b in active else it.qpos[0] for b in range(2)])
+        pose = np.stack([it.pose[(ep == b) & (it.cycle == t)][0] if b in active else it.pose[0] for b in range(2)])
+        searched, fell = st.searches.copy(), st.fallbacks.copy()
+        a, st = planner.act(st, Observation(pose, corridors, sense(np.arange(2), qpos, t, active), step=t))
+        for b in active:
+            planned = st.searches[b] > searched[b] and st.fallbacks[b] == fell[b]
+            want[(b, t)] = int(a[b]) if planned else -1
+    return np.array([want[(int(e), int(c))] for e, c in zip(ep, it.cycle)])
+
+
+def test_map_astar_labels_are_the_map_astar_fed_the_frames_the_clone_saw(setting):
+    run, specs, ids, pkg, it = setting
+    dc = dataclasses.replace(DC, labeller="map_astar")
+    m = D.collect_iteration(run, pkg, specs, ids, 1, dc, D.label_search_config(run))
+    # the same clone drives the same episodes: only the labels change
+    assert np.array_equal(m.qpos, it.qpos) and np.array_equal(m.executed, it.executed)
+    lab = m.labels.labelled
+    assert lab.any() and np.array_equal(m.labels.action, _map_reference(run, specs, ids, m, DC.seed * 1000 + 1))
+    assert set(m.labels.status[lab]) == {"found"} and not np.isin(m.labels.status[~lab], ["found"]).any()
+    assert np.isfinite(m.labels.footprint[lab]).all() and (m.labels.expansions[lab] > 0).all()
+    X, y, _ = examples(m.table, "planes_deviations")
+    Xi, _, _ = examples(it.table, "planes_deviations")
+    assert np.array_equal(y, m.labels.action[lab])  # one row per labelled state, with its map label
+    both = lab & it.labels.labelled  # the rows' features are the clone's, whoever labels them
+    np.testing.assert_array_equal(X[both[lab]], Xi[both[it.labels.labelled]])
+    # with beta 1 the map A*'s labels, made during the episodes, are executed, and are those made by hand after
+    mixed = D.collect_iteration(run, pkg, specs, ids, 1, dataclasses.replace(dc, beta=(1.0,)), D.label_search_config(run))
+    ml = mixed.labels.labelled
+    assert ml.any() and np.array_equal(mixed.executed[ml], mixed.labels.action[ml])
+    assert np.array_equal(mixed.labels.action, _map_reference(run, specs, ids, mixed, DC.seed * 1000 + 1))
+
+
+def test_the_default_labeller_keeps_the_stored_settings_and_fingerprints(setting):
+    import json
+
+    from cloning.app.run import fingerprint
+
+    run, specs, ids, pkg, it = setting
+    # the settings and an iteration's stage inputs as they were before the labeller existed
+    assert D.DaggerConfig().to_dict() == {"iterations": 0, "terrains": 6, "beta": (0.5,), "weighting": "none",
+                                          "label_footprint": None, "seed": 44, "pool": None}
+    inputs = D.iteration_inputs(run, DC, 1, pkg, specs, ids)
+    assert set(inputs) == {"controller", "terrains", "ids", "dagger", "search", "backend", "sensor_cell", "step_budget",
+                           "dataset", "iteration"} and inputs["dagger"] == {"seed": DC.seed, "beta": 0.0}
+    other = D.iteration_inputs(run, dataclasses.replace(DC, labeller="map_astar"), 1, pkg, specs, ids)
+    assert other["dagger"]["labeller"] == "map_astar" and fingerprint(other) != fingerprint(inputs)
+    # config files without the key read as the instructor; with it, back as written
+    assert PipelineConfig.from_dict({"dagger": {"iterations": 1}}).dagger.labeller == "instructor"
+    cfg = dataclasses.replace(CFG, dagger=dataclasses.replace(DC, labeller="map_astar"))
+    assert PipelineConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    with pytest.raises(ValueError, match="DaggerConfig.labeller"):
+        PipelineConfig.from_dict({"dagger": {"labeller": "oracle"}})
