@@ -255,8 +255,9 @@ def collect_iteration(run: Run, package_dir: str, specs, ids, iteration: int, dc
     On MJX without the beta mixture the episodes run inside the JAX episode loop, sensing
     with the JAX replay's keys (`cloning.learn.dataset.frame_base_keys`), and the states
     are labelled in one batch of searches as large as the states; otherwise (the mixture
-    needs the instructor inside the control cycle, or the native backend) through the
-    harness with the numpy replay's noise (`frame_rng`)."""
+    needs the instructor inside the control cycle, or the native backend, or the labeller
+    "map_astar", fed the harness's frames) through the harness with the numpy replay's
+    noise (`frame_rng`)."""
     from cloning.evaluate.cloned import ClonedController
     from emu_mjx import build_terrain, make_backend
 
@@ -287,7 +288,9 @@ def collect_iteration(run: Run, package_dir: str, specs, ids, iteration: int, dc
         labels = _map_label(run, ctrl, planner, terrains, ids, seed, res, ep, cyc, backend.terrains.corridors)
     t2 = time.perf_counter()
     runlog.log(run, f"      iteration {iteration}: labelled {runlog.count(int(labels.labelled.sum()))} of "
-                    f"{runlog.count(len(ep))} states, pool {runlog.count(pool)} ({runlog.seconds(t2 - t1)})")
+                    f"{runlog.count(len(ep))} states, " + (f"pool {runlog.count(pool)}" if planner is None else
+                                                            "by the A* on the robot's map")
+                    + f" ({runlog.seconds(t2 - t1)})")
     table = _rows(run, specs, ids, ep, cyc, res, labels, iteration, seed, dcfg)
     runlog.log(run, f"      iteration {iteration}: replayed {runlog.count(table.num_rows)} rows "
                     f"({runlog.seconds(time.perf_counter() - t2)})")
