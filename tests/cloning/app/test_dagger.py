@@ -252,10 +252,12 @@ def _map_reference(run, specs, ids, it, seed: int) -> np.ndarray:
 
 def test_map_astar_labels_are_the_map_astar_fed_the_frames_the_clone_saw(setting):
     run, specs, ids, pkg, it = setting
+    run = dataclasses.replace(run, cfg=dataclasses.replace(run.cfg, step_budget=2))  # each map A* cycle costs seconds
     dc = dataclasses.replace(DC, labeller="map_astar")
     m = D.collect_iteration(run, pkg, specs, ids, 1, dc, D.label_search_config(run))
-    # the same clone drives the same episodes: only the labels change
-    assert np.array_equal(m.qpos, it.qpos) and np.array_equal(m.executed, it.executed)
+    # the same clone drives the same episodes (the instructor's first 2 cycles): only the labels change
+    first = it.cycle < 2
+    assert np.array_equal(m.qpos, it.qpos[first]) and np.array_equal(m.executed, it.executed[first])
     lab = m.labels.labelled
     assert lab.any() and np.array_equal(m.labels.action, _map_reference(run, specs, ids, m, DC.seed * 1000 + 1))
     assert set(m.labels.status[lab]) == {"found"} and not np.isin(m.labels.status[~lab], ["found"]).any()
@@ -263,8 +265,11 @@ def test_map_astar_labels_are_the_map_astar_fed_the_frames_the_clone_saw(setting
     X, y, _ = examples(m.table, "planes_deviations")
     Xi, _, _ = examples(it.table, "planes_deviations")
     assert np.array_equal(y, m.labels.action[lab])  # one row per labelled state, with its map label
-    both = lab & it.labels.labelled  # the rows' features are the clone's, whoever labels them
-    np.testing.assert_array_equal(X[both[lab]], Xi[both[it.labels.labelled]])
+    # the rows' features are the clone's, whoever labels them: a state's row in each table holds the same
+    idx = np.flatnonzero(first)  # m's states among it's
+    row_m, row_i = np.cumsum(lab) - 1, np.cumsum(it.labels.labelled) - 1
+    both = np.flatnonzero(lab & it.labels.labelled[idx])
+    assert len(both) and np.array_equal(X[row_m[both]], Xi[row_i[idx[both]]], equal_nan=True)  # NaN: unknown
     # with beta 1 the map A*'s labels, made during the episodes, are executed, and are those made by hand after
     mixed = D.collect_iteration(run, pkg, specs, ids, 1, dataclasses.replace(dc, beta=(1.0,)), D.label_search_config(run))
     ml = mixed.labels.labelled
