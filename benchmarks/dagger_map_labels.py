@@ -112,7 +112,8 @@ def main(argv=None) -> int:
         for name, run_dir, cfg in (("instructor", args.instructor, cfg_i), ("map_astar", args.map, cfg_m)):
             row["iterations"][name] = [{k: v for k, v in _iteration(run_dir, ex, i).summary().items()
                                         if k in ("states", "labelled", "budget", "exhausted", "rows")}
-                                       for i in range(1, cfg.dagger.iterations + 1)]
+                                       for i in range(1, cfg.dagger.iterations + 1)
+                                       if os.path.exists(os.path.join(run_dir, "dagger", ex, f"iter-{i:02d}.parquet.npz"))]
         it_i, it_m = _iteration(args.instructor, ex, 1), _iteration(args.map, ex, 1)
         t0 = time.perf_counter()
         row["instructor_states"] = {**agreement(it_i.labels, map_labels_of(cfg_m, it_i, 1)),
