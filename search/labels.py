@@ -27,6 +27,14 @@ other, 1 + its result's distance to the goal line over the flat-ground forward p
 (`search.astar.FLAT_FORWARD_PROGRESS`, 0.225 m per action: a typical, not an admissible,
 estimate; the admissible heuristic's 0.30 m would make every gap nearly 0). The weight is
 max_a Q(a) - Q(label), clipped to [0, FATAL_COST] cycles.
+
+Denoised labels (issue 38): `majority_labels` labels each state with R searches under
+independent keys (`repeat_keys`: repeat 0 is the state's own key, so R = 1 is the single
+search above) in one `label_states` batch, and keeps the strict majority of their R
+outcomes (a first action, or "no path"). A state without a strict majority (more than R/2
+of the searches) is a *tie*: no label (action -1, status "tie"), never the first search's
+action. ``Labels.agreement`` is the share of the R searches whose outcome is the majority's
+(the largest share for a tie; 1 for a single search).
 """
 
 from __future__ import annotations
@@ -38,11 +46,14 @@ import numpy as np
 
 from emu_mjx.sim import Outcome, RestState
 from search.astar import FLAT_FORWARD_PROGRESS, SearchConfig, astar
+from search.keys import N_ACTIONS, fold_in
 from search.multiplexer import Multiplexer
 
-__all__ = ["Labels", "label_keys", "label_states", "label_states_sharded", "FATAL_COST"]
+__all__ = ["Labels", "agreement_counts", "label_keys", "label_states", "label_states_sharded", "majority_labels",
+           "majority_of", "repeat_keys", "repeat_searches", "FATAL_COST", "REPEAT_SALT"]
 
 FATAL_COST = 10.0  # cycles charged for an action that ends the run (flip, corridor exit): the weights' cap
+REPEAT_SALT = 0x5EA2C4  # repeat r >= 1 of a state's search: fold_in(fold_in(key, REPEAT_SALT), r) (`repeat_keys`)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,13 +61,17 @@ class Labels:
     """The instructor's labels of N states.
 
     Attributes:
-      action: (N,) int32 the instructor's action (0..7), -1 where its search found no path.
-      status: (N,) str "found", "budget" (node budget spent) or "exhausted" (frontier empty).
+      action: (N,) int32 the instructor's action (0..7), -1 where its search found no path
+        (or, for majority labels, where the searches tie).
+      status: (N,) str "found", "budget" (node budget spent), "exhausted" (frontier empty), or
+        "tie" (majority labels without a strict majority, `majority_of`).
       footprint: (N,) m the search's sensing footprint from the state (NaN without a path).
       cost: (N,) int32 actions of the path found (-1 without one).
       goal_x: (N,) m the goal line of each search.
       expansions: (N,) int64 node expansions of each search.
       weight: (N,) float64 the choice's weight (module docstring); 0 without a path.
+      agreement: (N,) float64 share of the state's R searches whose outcome is the majority's
+        (`majority_of`; None given: 1, a single search's).
     """
 
     action: np.ndarray
@@ -66,6 +81,11 @@ class Labels:
     goal_x: np.ndarray
     expansions: np.ndarray
     weight: np.ndarray
+    agreement: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.agreement is None:
+            object.__setattr__(self, "agreement", np.ones(len(self.action)))
 
     def __len__(self) -> int:
         return int(len(self.action))
@@ -91,6 +111,18 @@ class Labels:
 
     def take(self, idx) -> "Labels":
         return Labels(*(getattr(self, f.name)[idx] for f in dataclasses.fields(Labels)))
+
+    @staticmethod
+    def array_names(prefix: str = "") -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """(names every stored `Labels` holds, names it may lack): the fields with `prefix`;
+        ``agreement`` is optional (files written before it read as single-search labels)."""
+        names = [prefix + f.name for f in dataclasses.fields(Labels)]
+        return tuple(n for n in names if n != prefix + "agreement"), (prefix + "agreement",)
+
+    @staticmethod
+    def from_arrays(arrays: dict, prefix: str = "") -> "Labels":
+        """`Labels` from {prefix + field: array} (`array_names`; a missing agreement: 1)."""
+        return Labels(**{f.name: arrays.get(prefix + f.name) for f in dataclasses.fields(Labels)})
 
 
 def label_keys(seed: int, terrain_id, cycle) -> np.ndarray:
@@ -256,3 +288,110 @@ def label_states_sharded(specs, terrain_index, states: RestState, poses, keys, c
     out = compute_parts(f"{__name__}:_LabelTask", kwargs, {p: b - a for p, (a, b) in enumerate(ranges)}, scale,
                         mjx=backend == "mjx", what="labels", unit="state", progress=progress)
     return Labels.concatenate(out[p] for p in range(len(ranges)))
+
+
+def _searches(searches) -> int:
+    if isinstance(searches, bool) or not (isinstance(searches, (int, np.integer)) and searches >= 1):
+        raise ValueError(f"searches: expected an integer >= 1, got {searches!r}")
+    return int(searches)
+
+
+def repeat_keys(keys, searches: int) -> np.ndarray:
+    """(R*N, 2) uint32 the keys of R searches of each of N states, repeat-major (state j's
+    repeat r at ``r*N + j``): repeat 0 is ``keys`` itself, repeat r >= 1
+    ``fold_in(fold_in(key, REPEAT_SALT), r)`` (the salt keeps them apart from the keys the
+    search derives by folding node ids into its key; `search.keys.fold_in`, bit for bit
+    JAX's ``jax.random.fold_in``).
+
+    Args:
+      keys: (N, 2) uint32 one key per state (`label_keys`).
+      searches: R >= 1.
+    """
+    R = _searches(searches)
+    keys = np.asarray(keys, np.uint32)
+    if keys.ndim != 2 or keys.shape[1] != 2:
+        raise ValueError(f"keys: expected (N, 2) uint32 keys, got shape {keys.shape}")
+    s0, s1 = fold_in(keys[:, 0], keys[:, 1], np.full(len(keys), REPEAT_SALT, np.uint32))
+    more = [np.stack(fold_in(s0, s1, np.full(len(keys), r, np.uint32)), axis=1) for r in range(1, R)]
+    return np.concatenate([keys, *more]).astype(np.uint32).reshape(R * len(keys), 2)
+
+
+def repeat_searches(searches: int, terrain_index, states: RestState, poses, keys):
+    """(terrain_index (R*N,), states (R*N), poses (R*N, 3), keys (R*N, 2)): the inputs of R
+    searches of each of N states for one `label_states` (or `label_states_sharded`) call,
+    repeat-major, keys from `repeat_keys`; R = 1 gives the inputs back unchanged."""
+    R = _searches(searches)
+    if R == 1:
+        return terrain_index, states, poses, keys
+    st = RestState(np.tile(np.asarray(states.qpos), (R, 1)), np.tile(np.asarray(states.qvel), (R, 1)))
+    return (np.tile(np.asarray(terrain_index, np.int64), R), st, np.tile(np.asarray(poses, np.float64), (R, 1)),
+            repeat_keys(keys, R))
+
+
+def majority_of(labels: Labels, searches: int) -> Labels:
+    """The majority labels of N states from the `Labels` of their R*N searches (repeat-major,
+    as `repeat_searches` orders them). Each state's R outcomes (a first action, or "no path")
+    vote; the outcome of more than R/2 of them wins:
+    - an action: the label, with the cost, footprint and weight of the first search that
+      chose it;
+    - no path: no label, with the status of the first search that found none;
+    - none (a tie): no label, status "tie" (action -1, cost -1, footprint NaN, weight 0).
+    ``expansions`` is the R searches' sum, ``agreement`` the winning (or, for a tie, the
+    largest) share of the R votes. R = 1 gives ``labels`` back unchanged.
+
+    Args:
+      labels: `Labels` of R*N searches.
+      searches: R >= 1.
+    Returns `Labels` of the N states.
+    """
+    R = _searches(searches)
+    if R == 1:
+        return labels
+    if len(labels) % R:
+        raise ValueError(f"majority_of: expected R*N labels for R = {R}, got {len(labels)}")
+    N = len(labels) // R
+    votes = labels.action.reshape(R, N)
+    counts = np.stack([np.sum(votes == v, axis=0) for v in range(-1, N_ACTIONS)])  # (9, N): no path, actions 0..7
+    top = counts.max(axis=0) if N else np.zeros(0, np.int64)
+    win = (counts.argmax(axis=0) - 1 if N else np.zeros(0, np.int64)).astype(np.int32)
+    tie = 2 * top <= R
+    first = np.argmax(votes == win[None, :], axis=0)  # the first search with the winning outcome
+    out = labels.take(first * N + np.arange(N))
+    return Labels(action=np.where(tie, -1, out.action).astype(np.int32),
+                  status=np.where(tie, "tie", out.status),
+                  footprint=np.where(tie, math.nan, out.footprint),
+                  cost=np.where(tie, -1, out.cost).astype(np.int32),
+                  goal_x=out.goal_x,
+                  expansions=labels.expansions.reshape(R, N).sum(axis=0).astype(np.int64),
+                  weight=np.where(tie, 0.0, out.weight),
+                  agreement=top / R)
+
+
+def majority_labels(backend, terrain_index, states: RestState, poses, keys, searches: int, config: SearchConfig,
+                    pool: int, progress: bool = False) -> Labels:
+    """The denoised labels of N states: R searches of each under independent keys
+    (`repeat_keys`), all in one `label_states` batch, then their majority (`majority_of`).
+    R = 1 is exactly ``label_states(backend, terrain_index, states, poses, keys, config, pool)``.
+
+    Args:
+      backend, terrain_index, states, poses, keys, config, pool, progress: as `label_states`
+        takes them (keys: (N, 2), each state's own key; pool: searches in flight at once,
+        of the R*N).
+      searches: R >= 1, searches per state.
+    Returns `Labels` of the N states, in order.
+    """
+    R = _searches(searches)
+    return majority_of(label_states(backend, *repeat_searches(R, terrain_index, states, poses, keys), config, pool,
+                                    progress=progress), R)
+
+
+def agreement_counts(labels: Labels, searches: int) -> dict:
+    """{"searches": R, "states", "unanimous" (all R agree), "majority" (a strict majority, not
+    unanimous), "tie", "agreement" (mean share of the R searches agreeing with the
+    majority, over the states)} of majority labels (`majority_of`) for reports."""
+    R = _searches(searches)
+    votes = np.rint(np.asarray(labels.agreement, np.float64) * R).astype(np.int64)
+    tie = labels.status == "tie"
+    return {"searches": R, "states": len(labels), "unanimous": int(np.sum(votes == R)),
+            "majority": int(np.sum(~tie & (votes < R))), "tie": int(tie.sum()),
+            "agreement": float(np.mean(labels.agreement)) if len(labels) else math.nan}

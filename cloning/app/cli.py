@@ -189,6 +189,9 @@ def _add_dagger_arguments(p: argparse.ArgumentParser, d, dagger_command: bool) -
     p.add_argument("--dagger-weighting", choices=("none", "viper"), default=None,
                    help="weight DAgger examples by how much the choice matters (VIPER) "
                    + d("dagger.weighting"))
+    p.add_argument("--dagger-label-searches", type=int, default=None, metavar="N",
+                   help="instructor searches per visited state under independent keys, their majority the label "
+                   "(ties: no label) " + d("dagger.label_searches"))
 
 
 def read_pipeline_config(path: str) -> PipelineConfig:
@@ -256,6 +259,7 @@ def _pipeline_settings(args: argparse.Namespace) -> list[tuple[str, dict]]:
              ("--dagger-terrains", "dagger.terrains", args.dagger_terrains),
              ("--dagger-beta", "dagger.beta", args.dagger_beta),
              ("--dagger-weighting", "dagger.weighting", args.dagger_weighting),
+             ("--dagger-label-searches", "dagger.label_searches", args.dagger_label_searches),
              ("--dagger-more-data", "dagger_more_data", on(args.dagger_more_data))]
     out = [(flag, {key: value}) for flag, key, value in flags if value is not None]
     if args.stuck_pf is not None:  # one pf for every tree, or the candidates each shipped tree's pf is chosen among

@@ -59,6 +59,7 @@ __all__ = ["DaggerConfig", "DaggerIteration", "aggregate_iterations", "collect_i
            "select_iteration", "visited_states"]
 
 WEIGHTINGS = ("none", "viper")
+LATER_SETTINGS = ("label_searches",)  # `DaggerConfig.to_dict` writes them only where not at their default
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,6 +75,8 @@ class DaggerConfig:
       seed: seed of the label searches, the beta draws and the iterations' episodes.
       pool: label searches in flight at once (None: 16 native; on MJX 1024 with the beta mixture, else
         every visited state of the iteration in one batch).
+      label_searches: R, searches per visited state under independent keys, their majority the
+        label and ties no label (`search.labels.majority_labels`); 1: one search, as before.
     """
 
     iterations: int = 0
@@ -83,6 +86,7 @@ class DaggerConfig:
     label_footprint: tuple[float, float] | None = None
     seed: int = 44
     pool: int | None = None
+    label_searches: int = 1
 
     def __post_init__(self):
         if not (isinstance(self.iterations, int) and self.iterations >= 0):
@@ -97,13 +101,19 @@ class DaggerConfig:
             raise ValueError(f"DaggerConfig.weighting: expected one of {WEIGHTINGS}, got {self.weighting!r}")
         if self.pool is not None and not (isinstance(self.pool, int) and self.pool >= 1):
             raise ValueError(f"DaggerConfig.pool: expected None or an integer >= 1, got {self.pool!r}")
+        R = self.label_searches
+        if isinstance(R, bool) or not (isinstance(R, int) and R >= 1):
+            raise ValueError(f"DaggerConfig.label_searches: expected an integer >= 1, got {self.label_searches!r}")
 
     def beta_at(self, i: int) -> float:
         """beta of iteration i (1-based); 0 past the schedule (`cloning.learn.imitation.beta_at`)."""
         return beta_at(self.beta, i)
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        """The settings; those added after runs were made (`LATER_SETTINGS`) only where not at
+        their default, so those runs' config.json and tree provenance stay as they were."""
+        return {k: v for k, v in dataclasses.asdict(self).items()
+                if not (k in LATER_SETTINGS and v == DaggerConfig.__dataclass_fields__[k].default)}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -158,6 +168,7 @@ class _Mixed:
     beta: float
     pool: int
     record: dict = dataclasses.field(default_factory=dict)
+    searches: int = 1  # DaggerConfig.label_searches
     name: str = "DAgger (mixed)"
     needs_frames: bool = True
 
@@ -166,16 +177,16 @@ class _Mixed:
         return self.clone.reset(batch)
 
     def act(self, state, obs):
-        from search.labels import label_keys, label_states
+        from search.labels import label_keys, majority_labels
 
         actions, state = self.clone.act(state, obs)
         active = np.flatnonzero(np.all(np.isfinite(obs.pose), axis=1))
         if len(active) == 0:
             return actions, state
         t = int(obs.step)
-        lab = label_states(self.backend, np.asarray(obs.terrain_index)[active], obs.states[active],
-                           obs.pose[active], label_keys(self.seed, self.terrain_id[active], np.full(len(active), t)),
-                           self.search, self.pool)
+        lab = majority_labels(self.backend, np.asarray(obs.terrain_index)[active], obs.states[active],
+                              obs.pose[active], label_keys(self.seed, self.terrain_id[active], np.full(len(active), t)),
+                              self.searches, self.search, self.pool)
         for j, b in enumerate(active):
             self.record[(int(b), t)] = lab.take([j])
         take = (_beta_draws(self.seed, self.terrain_id[active], t) < self.beta) & lab.labelled
@@ -222,20 +233,23 @@ def _rows(run: Run, specs, ids, ep, cyc, res, labels, iteration: int, seed: int,
 
 
 def _label(backend, ctrl, ids, ep, cyc, qpos, qvel, pose, seed: int, search_config, pool: int, progress: bool,
-           scale=None, specs=(), backend_name: str = "native"):
+           scale=None, specs=(), backend_name: str = "native", searches: int = 1):
     """The labels of the visited states: those made during the episodes (beta > 0), else
-    one batch of searches over all of them, with the same keys (on the workers of `scale`
-    where given, each with a `backend_name` backend of the terrains `specs`: the same labels)."""
+    one batch of `searches` searches per state over all of them, with the same keys (on the
+    workers of `scale` where given, each with a `backend_name` backend of the terrains
+    `specs`: the same labels), their majority the label (`search.labels.majority_of`)."""
     from emu_mjx.sim import RestState
-    from search.labels import Labels, label_keys, label_states, label_states_sharded
+    from search.labels import Labels, label_keys, label_states_sharded, majority_labels, majority_of, repeat_searches
 
     if isinstance(ctrl, _Mixed):
         return Labels.concatenate([ctrl.record[(int(e), int(c))] for e, c in zip(ep, cyc)])
+    keys = label_keys(seed, ids[ep], cyc)
     if scale is not None:
-        return label_states_sharded(specs, ep, RestState(qpos, qvel), pose, label_keys(seed, ids[ep], cyc),
-                                    search_config, pool, scale=scale, backend=backend_name, progress=progress)
-    return label_states(backend, ep, RestState(qpos, qvel), pose, label_keys(seed, ids[ep], cyc), search_config,
-                        pool, progress=progress)
+        every = repeat_searches(searches, ep, RestState(qpos, qvel), pose, keys)
+        return majority_of(label_states_sharded(specs, *every, search_config, pool, scale=scale, backend=backend_name,
+                                                progress=progress), searches)
+    return majority_labels(backend, ep, RestState(qpos, qvel), pose, keys, searches, search_config, pool,
+                           progress=progress)
 
 
 def collect_iteration(run: Run, package_dir: str, specs, ids, iteration: int, dc: DaggerConfig,
@@ -259,10 +273,11 @@ def collect_iteration(run: Run, package_dir: str, specs, ids, iteration: int, dc
     t0 = time.perf_counter()
     if cfg.backend == "mjx" and beta == 0:
         res, dcfg = drive_clone_jax(run, clone, backend, terrains, ids, seed), run.cfg.dataset_config()
-        ctrl, pool = clone, dc.pool or max(int(res.steps.sum()), 1)
+        ctrl, pool = clone, dc.pool or max(int(res.steps.sum()) * dc.label_searches, 1)
     else:
         pool = dc.pool or (1024 if cfg.backend == "mjx" else 16)
-        ctrl = clone if beta == 0 else _Mixed(clone, backend, ids, search_config, seed, beta, pool)
+        ctrl = clone if beta == 0 else _Mixed(clone, backend, ids, search_config, seed, beta, pool,
+                                              searches=dc.label_searches)
         res, dcfg = _drive_harness(run, ctrl, backend, terrains, ids, seed)
     ep, cyc = visited_states(res)
     t1 = time.perf_counter()
@@ -270,7 +285,7 @@ def collect_iteration(run: Run, package_dir: str, specs, ids, iteration: int, dc
                     f"{runlog.count(len(ep))} states ({runlog.seconds(t1 - t0)})")
     qpos, qvel, pose = res.qpos[ep, cyc], res.qvel[ep, cyc], res.poses[ep, cyc]
     labels = _label(backend, ctrl, ids, ep, cyc, qpos, qvel, pose, seed, search_config, pool, run.progress,
-                    run.scale, specs, cfg.backend)
+                    run.scale, specs, cfg.backend, dc.label_searches)
     t2 = time.perf_counter()
     runlog.log(run, f"      iteration {iteration}: labelled {runlog.count(int(labels.labelled.sum()))} of "
                     f"{runlog.count(len(ep))} states, pool {runlog.count(pool)} ({runlog.seconds(t2 - t1)})")
@@ -328,9 +343,9 @@ def load_iteration(path: str) -> DaggerIteration:
     from emu_mjx.files import read_npz
     from search.labels import Labels
 
-    z = read_npz(path + ".npz", ("terrain_id", "cycle", "qpos", "qvel", "pose", "executed", "outcome",
-                                 *(f"label_{f.name}" for f in dataclasses.fields(Labels))))
-    labels = Labels(*(z[f"label_{f.name}"] for f in dataclasses.fields(Labels)))
+    need, optional = Labels.array_names("label_")
+    z = read_npz(path + ".npz", ("terrain_id", "cycle", "qpos", "qvel", "pose", "executed", "outcome", *need), optional)
+    labels = Labels.from_arrays(z, "label_")
     return DaggerIteration(z["terrain_id"], z["cycle"], z["qpos"], z["qvel"], z["pose"], z["executed"], labels,
                            z["outcome"].astype(str), read_dataset(path))
 
@@ -385,7 +400,8 @@ def _iteration_inputs(run: Run, dc: DaggerConfig, i: int, package_dir: str, spec
     """What iteration i's collection depends on (its stage fingerprint)."""
     return {"controller": _behaviour_sha(package_dir),
             "terrains": [s.to_json() for s in specs], "ids": [int(x) for x in ids],
-            "dagger": {"seed": dc.seed, "beta": dc.beta_at(i)},  # what collection depends on (not the weighting)
+            "dagger": {"seed": dc.seed, "beta": dc.beta_at(i),  # what collection depends on (not the weighting)
+                       **({"label_searches": dc.label_searches} if dc.label_searches != 1 else {})},
             "search": label_search_config(run).to_dict(), "backend": run.cfg.backend, "sensor_cell": run.cfg.dataset.sensor_cell,
             "step_budget": run.cfg.step_budget, "dataset": config_inputs(run.cfg.dataset_config()), "iteration": i}
 
@@ -402,8 +418,20 @@ def _iteration(run: Run, dc: DaggerConfig, extractor: str, i: int, package_dir: 
     s, n = it.summary(), runlog.count
     runlog.log(run, f"    DAgger {i} ({F.EXTRACTORS[extractor].label}): {n(s['states'])} states visited, "
                f"{n(s['labelled'])} labelled ({n(s['budget'])} budget, {n(s['exhausted'])} exhausted), "
-               f"episodes: {runlog.outcomes(s['episode_outcomes'])}" + (" (finished before)" if reused else ""))
+               f"episodes: {runlog.outcomes(s['episode_outcomes'])}" + _agreement_text(it.labels, dc.label_searches)
+               + (" (finished before)" if reused else ""))
     return it
+
+
+def _agreement_text(labels, searches: int) -> str:
+    """The run log's words on the majority of `searches` per state ("" for one search)."""
+    from search.labels import agreement_counts
+
+    if searches == 1:
+        return ""
+    a, n = agreement_counts(labels, searches), runlog.count
+    return (f"; {searches} searches per state: {n(a['unanimous'])} unanimous, {n(a['majority'])} by majority, "
+            f"{n(a['tie'])} ties, agreement {a['agreement']:.1%}")
 
 
 def run_dagger(run: Run, dc: DaggerConfig, training: TrainingSet, extractor: str, base: Fit) -> list[dict]:

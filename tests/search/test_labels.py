@@ -1,5 +1,7 @@
 """The instructor as a labeller (search.labels) against its reference: the 1 m search run alone."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -7,7 +9,17 @@ from emu_mjx import build_terrain, make_backend
 from search.astar import SearchConfig
 from search.batch import terrain_specs
 from search.instructor import fold_key, instructor_key
-from search.labels import FATAL_COST, label_keys, label_states
+from search.labels import (
+    FATAL_COST,
+    REPEAT_SALT,
+    Labels,
+    agreement_counts,
+    label_keys,
+    label_states,
+    majority_labels,
+    majority_of,
+    repeat_keys,
+)
 from search.multiplexer import search
 
 CFG = SearchConfig(max_expansions=200, batch_nodes=4, heuristic_weight=2.0)
@@ -81,3 +93,86 @@ def test_labels_on_mjx_are_the_searches_run_alone_there():
         ref = search(be, j, rest.state[[j]], min(float(rest.pose[j, 0]) + 1.0, be.terrains.x_end[j]), keys[j], cfg)
         assert labels.action[j] == (ref.actions[0] if ref.found else -1)
         assert labels.status[j] == ref.status
+
+
+def _majority(outcomes):
+    """The reference vote: (the outcome of more than half of them, or "tie"; its share, or the largest share)."""
+    from collections import Counter
+
+    (top, n), = Counter(outcomes).most_common(1)
+    return (top if 2 * n > len(outcomes) else "tie"), n / len(outcomes)
+
+
+def test_three_searches_label_each_state_by_the_majority_of_three_searches_run_alone(states):
+    import jax
+
+    be, k, st, pose = states
+    keys = label_keys(3, k, np.arange(len(k)))
+    labels = majority_labels(be, k, st, pose, keys, 3, CFG, pool=6)
+    N = len(k)
+    # the reference keys: repeat 0 the state's own key, repeat r fold_in(fold_in(key, REPEAT_SALT), r) (JAX)
+    ref_keys = [[np.asarray(keys[j]) if r == 0 else np.asarray(jax.random.fold_in(jax.random.fold_in(
+        keys[j], REPEAT_SALT), r), np.uint32) for r in range(3)] for j in range(N)]
+    assert len({tuple(map(int, key)) for row in ref_keys for key in row}) == 3 * N
+    assert np.array_equal(repeat_keys(keys, 3), np.stack([ref_keys[j][r] for r in range(3) for j in range(N)]))
+    split = 0
+    for j in range(N):
+        runs = [search(be, int(k[j]), st[[j]], min(pose[j, 0] + 1.0, be.terrains.x_end[k[j]]), ref_keys[j][r], CFG)
+                for r in range(3)]
+        outcome = [int(r.actions[0]) if r.found and len(r.actions) else "exhausted" if r.found else r.status
+                   for r in runs]
+        split += len(set(outcome)) > 1
+        top, share = _majority(outcome)
+        assert labels.agreement[j] == pytest.approx(share)
+        assert labels.expansions[j] == sum(r.stats.expansions for r in runs)
+        if top == "tie":
+            assert labels.status[j] == "tie" and labels.action[j] == -1 and labels.weight[j] == 0
+        elif isinstance(top, int):
+            first = runs[outcome.index(top)]
+            assert labels.action[j] == top and labels.status[j] == "found"
+            assert labels.cost[j] == len(first.actions) and labels.footprint[j] == pytest.approx(first.footprint[0])
+        else:
+            assert labels.action[j] == -1 and labels.status[j] == top
+    assert split >= 1  # some state's three searches disagree: the vote is not vacuous
+    c = agreement_counts(labels, 3)
+    assert c["unanimous"] + c["majority"] + c["tie"] == N == c["states"] and c["unanimous"] == N - split
+
+
+def test_one_search_is_todays_label(states):
+    be, k, st, pose = states
+    keys = label_keys(3, k[:3], np.arange(3))
+    one = majority_labels(be, k[:3], st[[0, 1, 2]], pose[:3], keys, 1, CFG, pool=2)
+    ref = label_states(be, k[:3], st[[0, 1, 2]], pose[:3], keys, CFG, pool=2)
+    for f in dataclasses.fields(Labels):
+        a, b = getattr(one, f.name), getattr(ref, f.name)
+        assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), f.name
+    assert np.all(one.agreement == 1.0)
+    assert np.array_equal(repeat_keys(keys, 1), keys)
+
+
+def test_a_tie_gets_no_label_and_is_marked():
+    """majority_of on hand-made votes of 3 searches x 4 states, against the rule worked by hand."""
+    votes = np.array([[2, 1, -1, 0], [2, 4, -1, 0], [5, -1, 3, 0]])  # (R, N): state 1 ties (1, 4, no path)
+    status = np.where(votes >= 0, "found", np.array([["found", "found", "budget", "found"],
+                                                     ["found", "budget", "exhausted", "found"],
+                                                     ["found", "exhausted", "found", "found"]]))
+    flat = lambda a: a.reshape(-1)
+    footprint = np.where(votes >= 0, 1.0 + np.arange(12).reshape(3, 4), np.nan)
+    lab = Labels(flat(votes).astype(np.int32), flat(status), flat(footprint),
+                 flat(np.where(votes >= 0, 5, -1)).astype(np.int32), np.full(12, 2.0), np.arange(12, dtype=np.int64),
+                 flat(np.where(votes >= 0, 0.5, 0.0)))
+    m = majority_of(lab, 3)
+    assert m.action.tolist() == [2, -1, -1, 0]
+    assert m.status.tolist() == ["found", "tie", "budget", "found"]
+    assert m.agreement.tolist() == pytest.approx([2 / 3, 1 / 3, 2 / 3, 1.0])
+    assert m.footprint[0] == 1.0 and np.isnan(m.footprint[1:3]).all() and m.footprint[3] == 4.0  # the first search's
+    assert m.cost.tolist() == [5, -1, -1, 5] and m.weight.tolist() == [0.5, 0.0, 0.0, 0.5]
+    assert m.expansions.tolist() == [0 + 4 + 8, 1 + 5 + 9, 2 + 6 + 10, 3 + 7 + 11]
+    assert not m.labelled[1]
+    assert agreement_counts(m, 3) == {"searches": 3, "states": 4, "unanimous": 1, "majority": 2, "tie": 1,
+                                      "agreement": pytest.approx(2 / 3)}
+    assert majority_of(lab, 1) is lab
+    with pytest.raises(ValueError, match="searches"):
+        majority_of(lab, 0)
+    with pytest.raises(ValueError, match="R = 5"):
+        majority_of(lab, 5)

@@ -219,3 +219,40 @@ def test_on_mjx_the_clone_drives_in_the_jax_loop_and_its_rows_hold_what_it_saw(t
     tree = tree_from_dict(runtime.load_model_file(os.path.join(pkg, "emu_controller", "model.json"))["tree"])
     agree = predict(tree, X) == res.plain_actions[ep, cyc]
     assert agree.mean() >= 0.9, agree
+
+
+def test_three_label_searches_label_the_same_states_by_their_majority_and_keep_the_agreement(setting, tmp_path):
+    from collections import Counter
+
+    from search.labels import repeat_keys
+
+    run, specs, ids, pkg, it = setting
+    dc = dataclasses.replace(DC, label_searches=3)
+    it3 = D.collect_iteration(run, pkg, specs, ids, 1, dc, D.label_search_config(run))
+    assert np.array_equal(it3.qpos, it.qpos) and np.array_equal(it3.cycle, it.cycle)  # beta 0: the same states
+    be = make_backend("native", [build_terrain(s) for s in specs])
+    V, ep = len(it.cycle), it.terrain_id - ids[0]
+    keys = repeat_keys(label_keys(DC.seed * 1000 + 1, it.terrain_id, it.cycle), 3)
+    for j in (0, V - 1):  # the majority of the three searches run alone
+        runs = [search(be, int(ep[j]), _state(it, j), min(it.pose[j, 0] + 1.0, be.terrains.x_end[ep[j]]),
+                       keys[r * V + j], D.label_search_config(run)) for r in range(3)]
+        outcome = [int(r.actions[0]) if r.found else -1 for r in runs]
+        assert outcome[0] == it.labels.action[j]  # repeat 0: the single search's label
+        (top, n), = Counter(outcome).most_common(1)
+        assert it3.labels.action[j] == (top if 2 * n > 3 else -1) and it3.labels.agreement[j] == pytest.approx(n / 3)
+    lab = it3.labels.labelled
+    assert it3.table.num_rows == int(lab.sum()) and np.array_equal(examples(it3.table, "planes_deviations")[1],
+                                                                   it3.labels.action[lab])
+    # the agreement is stored with the labels; an iteration written before it existed reads as one search's
+    D.save_iteration(str(tmp_path / "it3.parquet"), it3)
+    assert np.array_equal(D.load_iteration(str(tmp_path / "it3.parquet")).labels.agreement, it3.labels.agreement)
+    D.save_iteration(str(tmp_path / "old.parquet"), it)
+    with np.load(tmp_path / "old.parquet.npz") as z:
+        np.savez(tmp_path / "old.parquet.npz", **{k: z[k] for k in z.files if k != "label_agreement"})
+    old = D.load_iteration(str(tmp_path / "old.parquet"))
+    assert np.array_equal(old.labels.action, it.labels.action) and np.all(old.labels.agreement == 1.0)
+    # one search is the default: written nowhere, so earlier runs' config.json and provenance stay as they were
+    assert "label_searches" not in PipelineConfig().to_dict()["dagger"]
+    assert PipelineConfig.from_dict(dataclasses.replace(CFG, dagger=dc).to_dict()).dagger == dc
+    with pytest.raises(ValueError, match="DaggerConfig.label_searches"):
+        D.DaggerConfig(label_searches=0)
