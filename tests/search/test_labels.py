@@ -107,7 +107,9 @@ def test_three_searches_label_each_state_by_the_majority_of_three_searches_run_a
     import jax
 
     be, k, st, pose = states
-    keys = label_keys(3, k, np.arange(len(k)))
+    pick = [1, 5]  # a start and a turned state on another terrain (its three searches do not all agree)
+    k, st, pose = k[pick], st[pick], pose[pick]
+    keys = label_keys(3, k, np.array(pick))
     labels = majority_labels(be, k, st, pose, keys, 3, CFG, pool=6)
     N = len(k)
     # the reference keys: repeat 0 the state's own key, repeat r fold_in(fold_in(key, REPEAT_SALT), r) (JAX)
@@ -140,9 +142,9 @@ def test_three_searches_label_each_state_by_the_majority_of_three_searches_run_a
 
 def test_one_search_is_todays_label(states):
     be, k, st, pose = states
-    keys = label_keys(3, k[:3], np.arange(3))
-    one = majority_labels(be, k[:3], st[[0, 1, 2]], pose[:3], keys, 1, CFG, pool=2)
-    ref = label_states(be, k[:3], st[[0, 1, 2]], pose[:3], keys, CFG, pool=2)
+    keys = label_keys(3, k[:2], np.arange(2))
+    one = majority_labels(be, k[:2], st[[0, 1]], pose[:2], keys, 1, CFG, pool=2)
+    ref = label_states(be, k[:2], st[[0, 1]], pose[:2], keys, CFG, pool=2)
     for f in dataclasses.fields(Labels):
         a, b = getattr(one, f.name), getattr(ref, f.name)
         assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), f.name

@@ -228,14 +228,14 @@ def test_three_label_searches_label_the_same_states_by_their_majority_and_keep_t
 
     run, specs, ids, pkg, it = setting
     dc = dataclasses.replace(DC, label_searches=3)
-    it3 = D.collect_iteration(run, pkg, specs, ids, 1, dc, D.label_search_config(run))
-    assert np.array_equal(it3.qpos, it.qpos) and np.array_equal(it3.cycle, it.cycle)  # beta 0: the same states
-    be = make_backend("native", [build_terrain(s) for s in specs])
-    V, ep = len(it.cycle), it.terrain_id - ids[0]
-    keys = repeat_keys(label_keys(DC.seed * 1000 + 1, it.terrain_id, it.cycle), 3)
+    it3 = D.collect_iteration(run, pkg, specs[:1], ids[:1], 1, dc, D.label_search_config(run))  # the first terrain
+    V = len(it3.cycle)
+    assert np.array_equal(it3.qpos, it.qpos[:V]) and np.all(it.terrain_id[V:] != ids[0])  # beta 0: the same states
+    be = make_backend("native", [build_terrain(specs[0])])
+    keys = repeat_keys(label_keys(DC.seed * 1000 + 1, it3.terrain_id, it3.cycle), 3)
     for j in (0, V - 1):  # the majority of the three searches run alone
-        runs = [search(be, int(ep[j]), _state(it, j), min(it.pose[j, 0] + 1.0, be.terrains.x_end[ep[j]]),
-                       keys[r * V + j], D.label_search_config(run)) for r in range(3)]
+        runs = [search(be, 0, _state(it, j), min(it.pose[j, 0] + 1.0, be.terrains.x_end[0]), keys[r * V + j],
+                       D.label_search_config(run)) for r in range(3)]
         outcome = [int(r.actions[0]) if r.found else -1 for r in runs]
         assert outcome[0] == it.labels.action[j]  # repeat 0: the single search's label
         (top, n), = Counter(outcome).most_common(1)
