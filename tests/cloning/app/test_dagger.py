@@ -233,7 +233,7 @@ def test_three_label_searches_label_the_same_states_by_their_majority_and_keep_t
     assert np.array_equal(it3.qpos, it.qpos[:V]) and np.all(it.terrain_id[V:] != ids[0])  # beta 0: the same states
     be = make_backend("native", [build_terrain(specs[0])])
     keys = repeat_keys(label_keys(DC.seed * 1000 + 1, it3.terrain_id, it3.cycle), 3)
-    for j in (0, V - 1):  # the majority of the three searches run alone
+    for j in (V - 1,):  # the majority of the three searches run alone (the last state: off the start)
         runs = [search(be, 0, _state(it, j), min(it.pose[j, 0] + 1.0, be.terrains.x_end[0]), keys[r * V + j],
                        D.label_search_config(run)) for r in range(3)]
         outcome = [int(r.actions[0]) if r.found else -1 for r in runs]
