@@ -112,6 +112,10 @@ def main(argv=None) -> int:
     rows = []
     for data, single_t, major_t in (("DAgger rows", dagger_single, dagger_major),
                                     ("demonstrations + DAgger rows", agg(dagger_single), agg(dagger_major))):
+        terrains = len(np.unique(single_t.column("terrain_seed").to_numpy()))
+        if terrains < args.folds:  # a fold would hold every terrain: nothing to train on
+            print(f"{data}: {terrains} terrains, fewer than --folds {args.folds}: not scored")
+            continue
         for labels, t in (("single search", single_t), (f"majority of {args.searches}", major_t)):
             r = score(t, args.extractor, args.folds, args.repeats)
             rows.append({"data": data, "labels": labels, **r})
