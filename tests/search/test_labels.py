@@ -107,7 +107,7 @@ def test_three_searches_label_each_state_by_the_majority_of_three_searches_run_a
     import jax
 
     be, k, st, pose = states
-    pick = [1, 5]  # a start and a turned state on another terrain (its three searches do not all agree)
+    pick = [5]  # a turned state whose three searches do not all agree (unanimity: test_a_tie_gets_no_label...)
     k, st, pose = k[pick], st[pick], pose[pick]
     keys = label_keys(3, k, np.array(pick))
     labels = majority_labels(be, k, st, pose, keys, 3, CFG, pool=6)
