@@ -193,6 +193,9 @@ def _add_dagger_arguments(p: argparse.ArgumentParser, d, dagger_command: bool) -
     p.add_argument("--dagger-labeller", choices=LABELLERS, default=None,
                    help="who labels the states the clone visits: the ground-truth instructor, or the A* on "
                    "the robot's own map fed the frames the clone saw " + d("dagger.labeller"))
+    p.add_argument("--dagger-label-searches", type=int, default=None, metavar="N",
+                   help="instructor searches per visited state under independent keys, their majority the label "
+                   "(ties: no label) " + d("dagger.label_searches"))
 
 
 def read_pipeline_config(path: str) -> PipelineConfig:
@@ -261,6 +264,7 @@ def _pipeline_settings(args: argparse.Namespace) -> list[tuple[str, dict]]:
              ("--dagger-beta", "dagger.beta", args.dagger_beta),
              ("--dagger-weighting", "dagger.weighting", args.dagger_weighting),
              ("--dagger-labeller", "dagger.labeller", args.dagger_labeller),
+             ("--dagger-label-searches", "dagger.label_searches", args.dagger_label_searches),
              ("--dagger-more-data", "dagger_more_data", on(args.dagger_more_data))]
     out = [(flag, {key: value}) for flag, key, value in flags if value is not None]
     if args.stuck_pf is not None:  # one pf for every tree, or the candidates each shipped tree's pf is chosen among
