@@ -19,6 +19,7 @@ iteration's states and labelled states as stored. Prints a table and a line "JSO
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -100,30 +101,36 @@ def agreement(a, b) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--instructor", required=True, metavar="DIR", help="the run with --dagger-labeller instructor")
-    ap.add_argument("--map", required=True, metavar="DIR", help="the run with --dagger-labeller map_astar")
+    ap.add_argument("--map", metavar="DIR", help="the run with --dagger-labeller map_astar (default: none, "
+                    "only the instructor run's states are labelled the other way)")
     ap.add_argument("--extractors", default="planes_deviations,block_patterns")
     args = ap.parse_args(argv)
-    cfg_i, cfg_m = _setting(args.instructor), _setting(args.map)
+    cfg_i = _setting(args.instructor)
+    cfg_m = _setting(args.map) if args.map else dataclasses.replace(
+        cfg_i, dagger=dataclasses.replace(cfg_i.dagger, labeller="map_astar"))
     if (cfg_i.dagger.labeller, cfg_m.dagger.labeller) != ("instructor", "map_astar"):
         raise SystemExit("--instructor / --map: expected runs with the labellers instructor and map_astar")
+    runs = (("instructor", args.instructor, cfg_i),) + ((("map_astar", args.map, cfg_m),) if args.map else ())
     out = {}
     for ex in args.extractors.split(","):
         row = {"iterations": {}}
-        for name, run_dir, cfg in (("instructor", args.instructor, cfg_i), ("map_astar", args.map, cfg_m)):
+        for name, run_dir, cfg in runs:
             row["iterations"][name] = [{k: v for k, v in _iteration(run_dir, ex, i).summary().items()
                                         if k in ("states", "labelled", "budget", "exhausted", "rows")}
                                        for i in range(1, cfg.dagger.iterations + 1)
                                        if os.path.exists(os.path.join(run_dir, "dagger", ex, f"iter-{i:02d}.parquet.npz"))]
-        it_i, it_m = _iteration(args.instructor, ex, 1), _iteration(args.map, ex, 1)
+        it_i = _iteration(args.instructor, ex, 1)
         t0 = time.perf_counter()
         row["instructor_states"] = {**agreement(it_i.labels, map_labels_of(cfg_m, it_i, 1)),
                                     "seconds_map_labels": round(time.perf_counter() - t0, 1)}
-        t0 = time.perf_counter()
-        row["map_states"] = {**agreement(it_m.labels, instructor_labels_of(cfg_i, it_m, 1)),
-                             "seconds_instructor_labels": round(time.perf_counter() - t0, 1)}
-        out[ex] = row
         print(f"{ex}: iteration 1, instructor run's states: {row['instructor_states']}")
-        print(f"{ex}: iteration 1, map run's states:        {row['map_states']}")
+        if args.map:
+            it_m = _iteration(args.map, ex, 1)
+            t0 = time.perf_counter()
+            row["map_states"] = {**agreement(it_m.labels, instructor_labels_of(cfg_i, it_m, 1)),
+                                 "seconds_instructor_labels": round(time.perf_counter() - t0, 1)}
+            print(f"{ex}: iteration 1, map run's states:        {row['map_states']}")
+        out[ex] = row
         for name, its in row["iterations"].items():
             print(f"{ex}: {name}: " + "; ".join(f"iter {i + 1}: {r}" for i, r in enumerate(its)))
     print("JSON " + json.dumps(out))

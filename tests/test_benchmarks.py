@@ -63,6 +63,8 @@ CASES = [
     case("cloning", "--frames", "10", "--repeats", "1", "--train", "100", bare=True),
     case("dagger_limits", RUN, "--iterations", "1", "--folds", "2", "--relabel", "2", expect=('"agreement"',)),
     case("dagger_rule_off", "--run", RUN, "--iterations", "1", expect=('"DAgger 1"',)),
+    case("dagger_map_labels", "--instructor", RUN, "--extractors", "planes_deviations",
+         expect=('"instructor_states"', '"agreement"')),
     case("denoised_labels", RUN, "--iterations", "1", "--searches", "2", "--folds", "2", "--repeats", "1",
          expect=('"agreement"', '"repeat0_same"')),
     case("drops", "--drops", "2", "--fields", "1"),
