@@ -32,13 +32,6 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 
-def _setting(run_dir: str):
-    from cloning.app.config import PipelineConfig
-
-    with open(os.path.join(run_dir, "config.json")) as f:
-        return PipelineConfig.from_dict(json.load(f)["pipeline"])
-
-
 def _iteration(run_dir: str, extractor: str, i: int):
     from cloning.app.dagger import load_iteration
 
@@ -99,14 +92,16 @@ def agreement(a, b) -> dict:
 
 
 def main(argv=None) -> int:
+    from cloning.app.config import load_run_config
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--instructor", required=True, metavar="DIR", help="the run with --dagger-labeller instructor")
     ap.add_argument("--map", metavar="DIR", help="the run with --dagger-labeller map_astar (default: none, "
                     "only the instructor run's states are labelled the other way)")
     ap.add_argument("--extractors", default="planes_deviations,block_patterns")
     args = ap.parse_args(argv)
-    cfg_i = _setting(args.instructor)
-    cfg_m = _setting(args.map) if args.map else dataclasses.replace(
+    cfg_i = load_run_config(args.instructor)
+    cfg_m = load_run_config(args.map) if args.map else dataclasses.replace(
         cfg_i, dagger=dataclasses.replace(cfg_i.dagger, labeller="map_astar"))
     if (cfg_i.dagger.labeller, cfg_m.dagger.labeller) != ("instructor", "map_astar"):
         raise SystemExit("--instructor / --map: expected runs with the labellers instructor and map_astar")

@@ -20,4 +20,3 @@ def parity_terrains():
     from emu_mjx import build_terrain, flat_spec, sequence_spec
 
     return [build_terrain(flat_spec()), build_terrain(sequence_spec(seed=3))]
-
