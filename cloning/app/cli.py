@@ -56,7 +56,7 @@ from cloning.app.view_commands import add_view_arguments, run_view
 from cloning.console.commands import DeprecatedAlias, HelpFormatter, add_console_arguments, flag_named, run_console
 from cloning.core.features import EXTRACTORS
 from cloning.deploy.export import DISTRIBUTION
-from cloning.learn.learners import TREE_LEARNERS
+from cloning.learn.learners import exportable_learners
 
 __all__ = ["build_parser", "main", "package_version"]
 
@@ -351,13 +351,15 @@ def add_export_arguments(e: argparse.ArgumentParser) -> None:
     e.add_argument("--out", required=True, metavar="DIR", help="package folder to write")
     e.add_argument("--extractor", choices=tuple(EXTRACTORS), default="planes_deviations",
                    help="the feature extractor the controller senses with")
-    e.add_argument("--learner", choices=TREE_LEARNERS, default="j48", help="a tree learner (exportable)")
+    e.add_argument("--learner", choices=exportable_learners(), default="j48",
+                   help="an exportable learner: a tree (j48, cart) or the MLP (mlp: a small network, its "
+                        "defaults those of emu compare; the package holds its weights, its decisions no rules)")
     e.add_argument("--footprint", type=float, nargs=2, metavar=("LO", "HI"), default=(0.5, 1.0),
                    help="the sensing-footprint filter in m, the paper's")
     e.add_argument("--leaf-estimate", choices=("laplace", "frequency"), default=None,
                    help="how J48's leaves estimate P(a|s): Weka's Laplace correction (-A), as the pipeline ships "
                         "them, with which the Robot Stuck rule can rank every action, or relative frequencies "
-                        "(default: laplace for j48; cart has frequency leaves)")
+                        "(default: laplace for j48; cart has frequency leaves; the mlp has none)")
     e.add_argument("--stuck-pf", type=float, default=None, metavar="PF",
                    help="the Robot Stuck rule's penalty factor pf, e.g. the one `emu stuck-pf` chose "
                         "(default: the pipeline's, 0.3)")
@@ -371,7 +373,8 @@ def add_export_arguments(e: argparse.ArgumentParser) -> None:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    """Train a tree on a dataset and export the numpy-only controller package."""
+    """Train an exportable learner (a tree, or the MLP) on a dataset and export the numpy-only
+    controller package."""
     import math
 
     from cloning.core.stuck import StuckParams
@@ -379,7 +382,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     from cloning.deploy.contract import terrain_count
     from cloning.deploy.export import check_name, check_version, export_controller
     from cloning.learn.dataset import examples, filter_footprint, read_dataset
-    from cloning.learn.learners import fit_learner, with_laplace
+    from cloning.learn.learners import fit_learner, learner_spec, with_laplace
     from emu_mjx.files import read_json
     from emu_mjx.robot import ACTION_NAMES
 
@@ -393,6 +396,9 @@ def cmd_export(args: argparse.Namespace) -> int:
         stuck = PipelineConfig().stuck if args.stuck_pf is None else StuckParams(pf=args.stuck_pf)
     except ValueError as e:
         raise ValueError(f"--stuck-pf: {e}") from None
+    if args.learner == "mlp" and args.leaf_estimate is not None:
+        raise ValueError("--leaf-estimate: the mlp learner has no leaves (its P(a|s) is the network's softmax); "
+                         "leave the flag out")
     leaf_estimate = args.leaf_estimate or ("laplace" if args.learner == "j48" else "frequency")
     if leaf_estimate == "laplace" and args.learner != "j48":
         raise ValueError(f"--leaf-estimate laplace: Weka's Laplace leaves are J48's option, not {args.learner!r}'s; "
@@ -414,7 +420,10 @@ def cmd_export(args: argparse.Namespace) -> int:
                             dataset=args.dataset, provenance={"examples": int(len(y)), "terrains": terrain_count(table),
                                                               "footprint": list(args.footprint or ())})
     info = read_json(os.path.join(out, "export.json"), dict, ("name", "version", "wheel"))
-    print(to_text(plain.tree, names, units, ACTION_NAMES))
+    if getattr(plain, "tree", None) is not None:
+        print(to_text(plain.tree, names, units, ACTION_NAMES))
+    else:
+        print(f"[emu] {learner_spec(args.learner).label}: {learner_spec(args.learner).size_of(plain, len(y))}")
     print(f"[emu] exported {args.learner} on {len(y)} examples -> {out}: {info['name']} {info['version']}")
     print(f"[emu] install it offline (numpy present; replaces an installed {info['name']} of another version): "
           f"pip install --no-index --no-deps {os.path.join(out, info['wheel'])}")
@@ -505,7 +514,7 @@ def build_parser() -> argparse.ArgumentParser:
                  add_console_arguments, run_console)
     _add_command(sub, "stuck-pf", "sweep the Robot Stuck rule's pf and 'same position' settings on validation terrains of a run",
                  add_stuck_pf_arguments, cmd_stuck_pf)
-    _add_command(sub, "export", "train a tree on a dataset and write the numpy-only controller package",
+    _add_command(sub, "export", "train a tree (or the MLP) on a dataset and write the numpy-only controller package",
                  add_export_arguments, cmd_export)
     _add_command(sub, "compare", "every learner and planner on the same held-out episodes of a run: one table, "
                  "one figure (resumable)", add_compare_arguments, run_compare)

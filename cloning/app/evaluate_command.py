@@ -193,9 +193,14 @@ def package_names(packages) -> tuple[str, ...]:
 def package_rules(payload: dict) -> str:
     """A package's tree as J48-like text rules (`cloning.core.tree.to_text`) from its model
     payload, leaves with their training counts (a Laplace package's pseudo-counts taken off,
-    `cloning.learn.j48.laplace_leaves`), as the pipeline's rules.txt gives them."""
+    `cloning.learn.j48.laplace_leaves`), as the pipeline's rules.txt gives them; a network
+    package (model kind "mlp") has no rules: one line saying what it is instead."""
     from cloning.core.tree import to_text, tree_from_dict
 
+    if "mlp" in payload:
+        net = payload["mlp"]
+        return (f"a network ({'-'.join(map(str, net['hidden']))} hidden units, the MLP learner): P(a|s) is its "
+                "softmax; it has no rules\n")
     tree = tree_from_dict(payload["tree"])
     if payload.get("leaf_estimate") == "laplace":
         tree = dataclasses.replace(tree, value=np.where(tree.is_leaf[:, None], np.asarray(tree.value) - 1.0,

@@ -7,10 +7,11 @@ array. A layering test (tests/test_layering.py) holds this.
 """
 
 from .features import FeatureParams, block_patterns_spec, height_patch_spec, paper_both_spec, planes_deviations_spec
+from .policy_net import PolicyNet, net_proba
 from .stuck import StuckParams, stuck_init, stuck_penalty, stuck_update
 from .tree import Tree, predict_proba, to_text
 from .world_model import WorldModelParams
 
 __all__ = ["FeatureParams", "block_patterns_spec", "planes_deviations_spec", "height_patch_spec", "paper_both_spec",
-           "StuckParams", "stuck_init",
+           "PolicyNet", "net_proba", "StuckParams", "stuck_init",
            "stuck_penalty", "stuck_update", "Tree", "predict_proba", "to_text", "WorldModelParams"]

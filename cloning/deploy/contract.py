@@ -11,7 +11,7 @@ learner's settings, the rule, and the held-out success with its Wilson interval 
 report it came from (``info["evaluation"]``; "not evaluated" without one).
 
 Every number comes from what is shipped: the model file's payload (sensor, feature,
-robot and rule settings, the tree), the written package's own code (``package``: the
+robot and rule settings, the tree or the network), the written package's own code (``package``: the
 imported ``emu_controller`` of the export's self-check, for the `Decision` fields and the
 frame limits) and the simulator's action definitions (`emu_mjx.robot.ATOMIC_ACTIONS`,
 `emu_mjx.scene.PhysicsParams`), so a change of any of them changes the text.
@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import json
 
+from cloning.core.policy_net import net_from_dict
 from cloning.core.tree import num_leaves, tree_from_dict
 
 __all__ = ["EXAMPLE", "action_rows", "model_card", "package_readme", "terrain_count"]
@@ -117,8 +118,32 @@ def _frame_lines(payload: dict, package) -> list[str]:
         "reflectance in [0, 1]; pass it or leave it out) |", "",
         f"Each frame is fused into a height map around the robot (the world model; cells of "
         f"{_fmt(world['grid_cell'])} m over x {_fmt(world['grid_x'])} m, y {_fmt(world['grid_y'])} m of the "
-        "body), its features are computed, the tree gives P(a|s) and the Robot Stuck rule picks the action. "
+        f"body), its features are computed, {_model_phrase(payload)} gives P(a|s) and the Robot Stuck rule picks "
+        "the action. "
         "`ctl.reset()` starts the map and the rule's memory afresh (a new run).", ""]
+
+
+def _model_phrase(payload: dict) -> str:
+    """What gives P(a|s) in this package, for the README: "the tree" or "the network"."""
+    return "the network" if "mlp" in payload else "the tree"
+
+
+def _model_lines(payload: dict) -> list[str]:
+    """The model card's lines on the learner and the model itself: the tree's size, or the network's."""
+    learner = payload["learner"]
+    head = f"- learner: `{learner['kind']}`, settings `{json.dumps(learner['options'], sort_keys=True)}`; "
+    if "mlp" not in payload:
+        tree = tree_from_dict(payload["tree"])
+        return [head + f"leaves give P(a|s) as {payload['leaf_estimate']} estimates; unknown feature values: "
+                f"{payload['missing']}",
+                f"- tree: {tree.n_nodes} nodes, {num_leaves(tree)} leaves, depth {tree.max_depth}"]
+    d = len(payload["feature_spec"]["features"])
+    net = net_from_dict(payload["mlp"], d, payload["n_classes"])
+    sizes = "-".join(map(str, (2 * d, *net.hidden, net.n_classes)))
+    return [head + "the network's softmax gives P(a|s); unknown feature values: the training mean, with a "
+            "missing indicator per feature as a second input (`policy_net.net_inputs`)",
+            f"- network: {sizes} units (ReLU between), {net.n_params:,} weights (float32); its decisions have no "
+            "rules (`Decision.rules_fired` is [])"]
 
 
 def _decision_lines(package, payload: dict) -> list[str]:
@@ -217,24 +242,21 @@ def model_card(info: dict, payload: dict) -> str:
     controller, rule, n, successes, ci_low, ci_high, terrains, report; absent: not
     evaluated), ``payload`` the model file's."""
     prov, spec = payload["provenance"], payload["feature_spec"]
-    tree = tree_from_dict(payload["tree"])
-    learner = payload["learner"]
     rest = {k: v for k, v in prov.items() if k not in ("dataset", "dataset_sha256", "examples", "terrains")}
     say = lambda k, why: _fmt(prov[k]) if prov.get(k) is not None else f"not recorded ({why})"
     stuck = info["stuck"]
     lines = [
         f"# Model card: {info['name']} {info['version']}", "",
         "## Model", "",
-        f"- learner: `{learner['kind']}`, settings `{json.dumps(learner['options'], sort_keys=True)}`; leaves give "
-        f"P(a|s) as {payload['leaf_estimate']} estimates; unknown feature values: {payload['missing']}",
-        f"- tree: {tree.n_nodes} nodes, {num_leaves(tree)} leaves, depth {tree.max_depth}",
+        *_model_lines(payload),
         f"- model file sha256: `{info['model_file_sha256']}`",
         f"- Robot Stuck rule: {'on' if stuck['enabled'] else 'off'} (pf {_fmt(stuck['pf'])}, radius "
         f"{_fmt(stuck['radius'])} m, heading {_fmt(stuck['heading_tol_deg'])} deg)", "",
         "## Training data", "",
         f"- dataset sha256: {'`' + prov['dataset_sha256'] + '`' if prov.get('dataset_sha256') else 'not recorded'}"
         + (f" (`{prov['dataset']}`)" if prov.get("dataset") else ""),
-        f"- examples the tree was fitted on: {say('examples', 'not given to the export')}",
+        f"- examples the {'network' if 'mlp' in payload else 'tree'} was fitted on: "
+        f"{say('examples', 'not given to the export')}",
         f"- terrains they come from: {say('terrains', 'not given to the export')}",
         f"- other provenance: `{json.dumps(rest, sort_keys=True, default=str)}`", "",
         "## Feature set", "",

@@ -1,4 +1,5 @@
-"""Export a fitted tree learner as ``emu_controller``: a pip-installable, numpy-only package.
+"""Export a fitted learner (a tree, or the MLP) as ``emu_controller``: a pip-installable,
+numpy-only package.
 
 ``export_controller(model, out_dir)`` writes::
 
@@ -9,8 +10,8 @@
       emu_controller/__init__.py          from cloning/deploy/runtime_template (``__version__``)
       emu_controller/runtime.py           Controller, Decision, model-file checks
       emu_controller/model.json           the model file (see runtime.py's docstring)
-      emu_controller/array_api.py  world_model.py  features.py  tree.py  stuck.py  sensors.py
-                                          copies of cloning/core/* and emu_mjx/sensors.py
+      emu_controller/array_api.py  world_model.py  features.py  tree.py  policy_net.py  stuck.py
+                       sensors.py         copies of cloning/core/* and emu_mjx/sensors.py
       dist/<name>-<version>-py3-none-any.whl   the same package as a wheel (installs
                                           with ``pip install --no-index --no-deps``, no
                                           build backend needed on the robot)
@@ -34,7 +35,13 @@ Provenance. The model file's ``provenance`` holds what the caller gives and, wit
 tree (None outside a checkout) go into export.json, README.md and the wheel's METADATA,
 not into the model file: the model file, and so its hash, depends on the model alone.
 
-The feature pipeline, tree evaluator, stuck rule and camera geometry are the very source
+Model kinds. A tree learner's model (j48, cart; or a bare `Tree`) is written as the payload's
+``tree`` (schema version 2, byte for byte the files of before the network kind); the MLP
+(`cloning.learn.neural.MLPPolicy`) as its ``mlp``, `cloning.core.policy_net.net_to_dict`
+(schema version 3): hidden sizes, mean and scale, each layer's W and b as base64 of
+little-endian float32, so the package's P(a|s) is the learner's bit for bit.
+
+The feature pipeline, tree evaluator, network forward pass, stuck rule and camera geometry are the very source
 files of the training stack (`cloning/core/`, and `emu_mjx/sensors.py` for the camera),
 copied byte for byte at export time: they import each other relatively. Each copied
 module is checked to import nothing at module level beyond the standard library, numpy
@@ -64,10 +71,12 @@ import zipfile
 import numpy as np
 
 from cloning.core import features as F
+from cloning.core.policy_net import check_net, net_to_dict
 from cloning.core.stuck import StuckParams
 from cloning.core.tree import Tree, tree_to_dict
 from cloning.deploy.contract import model_card, package_readme
 from cloning.learn.learners import Model, exportable_learners
+from cloning.learn.neural import MLPPolicy
 from emu_mjx.files import FileError, atomic_write, atomic_write_json, read_json
 
 __all__ = ["export_controller", "build_model_payload", "write_model_file", "COPIED_MODULES", "DISTRIBUTION", "PACKAGE_NAME",
@@ -77,7 +86,9 @@ __all__ = ["export_controller", "build_model_payload", "write_model_file", "COPI
 
 SCHEMA = "emu-controller-model"
 DISTRIBUTION = "emu-stepfield"  # this project's distribution on PyPI (pyproject.toml; "emu" there is another's)
-SCHEMA_VERSION = 2  # 2: payload["leaf_estimate"] (J48's Laplace option); the runtime also reads 1
+SCHEMA_VERSION = 3  # the newest: 2 added payload["leaf_estimate"] (J48's Laplace option), 3 the "mlp" kind
+# the version each model kind is written with: a tree's stays 2, so its file and hash are as before
+KIND_VERSIONS = {"tree": 2, "mlp": 3}
 PACKAGE_NAME = "emu_controller"  # the import package, always; the default distribution name
 MODEL_CARD = "MODEL.md"  # the model card, inside the import package (so the wheel ships it)
 PACKAGE_VERSION = "1.0.0"  # the public part of the default version (its local part names model and code)
@@ -97,10 +108,12 @@ COPIED_MODULES = {
     "world_model": "cloning/core/world_model.py",
     "features": "cloning/core/features.py",
     "tree": "cloning/core/tree.py",
+    "policy_net": "cloning/core/policy_net.py",
     "stuck": "cloning/core/stuck.py",
     "sensors": "emu_mjx/sensors.py",
 }
-_STDLIB_OK = {"__future__", "dataclasses", "typing", "json", "math", "functools", "hashlib", "os"}
+_STDLIB_OK = {"__future__", "dataclasses", "typing", "json", "math", "functools", "hashlib", "os", "base64",
+              "binascii"}
 
 
 def _refuse_stack_imports(src: str, name: str) -> None:
@@ -140,22 +153,22 @@ def _jsonable(o):
     return o
 
 
-def build_model_payload(model: Model | Tree, *, extractor: str = "planes_deviations",
-                        feature_params: F.FeatureParams = F.FeatureParams(), sensor_params=None,
-                        robot_params=None, stuck: StuckParams = StuckParams(), stuck_enabled: bool = True,
-                        missing: str | None = None, provenance: dict | None = None,
-                        leaf_estimate: str = "frequency") -> dict:
-    """The model file's payload (JSON-able dict). ``model``: a :class:`Model` of an exportable
-    learner (``LearnerSpec.exportable``: j48, cart; any other learner's model is refused,
-    naming the exportable ones) or a bare :class:`Tree` (then give ``missing``, and
-    ``leaf_estimate`` if its leaves hold Laplace pseudo-counts). For a J48 model the leaf
-    estimate is read from its options."""
-    from emu_mjx.robot import ACTION_NAMES, RobotParams
-    from emu_mjx.sensors import SensorParams
+def _model_fields(model, spec, missing: str | None, leaf_estimate: str) -> tuple[dict, dict]:
+    """(the payload's fields of the model's kind, its "learner" entry) of ``model`` for the
+    feature spec ``spec``: a tree's "tree", "missing" and "leaf_estimate", or the network's
+    "mlp" (`build_model_payload`)."""
+    from emu_mjx.robot import ACTION_NAMES
 
+    if isinstance(model, MLPPolicy):
+        try:
+            net = check_net(model.net, len(spec), len(ACTION_NAMES), "the MLP")
+        except ValueError as e:
+            raise ValueError(f"export: {e} (the {spec.extractor} spec has {len(spec)} features and the robot "
+                             f"{len(ACTION_NAMES)} actions)") from None
+        return {"mlp": net_to_dict(net)}, {"kind": model.kind, "options": model.options}
     if not isinstance(model, Tree) and getattr(model, "exportable", None) is False:  # any registered learner's
-        raise ValueError(f"export: a {getattr(model, 'kind', type(model).__name__)!r} model has no tree; only "
-                         f"{' and '.join(exportable_learners())} models export to the onboard runtime")
+        raise ValueError(f"export: a {getattr(model, 'kind', type(model).__name__)!r} model has no tree or network; "
+                         f"only {', '.join(exportable_learners())} models export to the onboard runtime")
     if isinstance(model, Model):
         tree, missing, kind, options = model.tree, model.missing, model.kind, model.options
         leaf_estimate = "laplace" if options.get("laplace") else "frequency"
@@ -164,26 +177,45 @@ def build_model_payload(model: Model | Tree, *, extractor: str = "planes_deviati
             raise ValueError("export: a bare Tree needs missing='fractional' or 'one_side'")
         tree, kind, options = model, "tree", {}
     else:
-        raise TypeError(f"export: expected a cloning.learn.learners.Model or cloning.core.tree.Tree, got {type(model).__name__}")
-    spec = F.extractor(extractor).spec(feature_params)
+        raise TypeError("export: expected a cloning.learn.learners.Model, cloning.learn.neural.MLPPolicy or "
+                        f"cloning.core.tree.Tree, got {type(model).__name__}")
     if tree.n_features != len(spec):
-        raise ValueError(f"export: the tree has {tree.n_features} features but the {extractor} spec has {len(spec)}")
+        raise ValueError(f"export: the tree has {tree.n_features} features but the {spec.extractor} spec has "
+                         f"{len(spec)}")
     if tree.n_classes != len(ACTION_NAMES):
         raise ValueError(f"export: the tree has {tree.n_classes} classes, expected {len(ACTION_NAMES)} actions")
     tree = dataclasses.replace(tree, feature_names=spec.names, units=spec.units, class_names=ACTION_NAMES)
+    return ({"missing": missing, "leaf_estimate": leaf_estimate, "tree": tree_to_dict(tree)},
+            {"kind": kind, "options": options})
+
+
+def build_model_payload(model: Model | Tree | MLPPolicy, *, extractor: str = "planes_deviations",
+                        feature_params: F.FeatureParams = F.FeatureParams(), sensor_params=None,
+                        robot_params=None, stuck: StuckParams = StuckParams(), stuck_enabled: bool = True,
+                        missing: str | None = None, provenance: dict | None = None,
+                        leaf_estimate: str = "frequency") -> dict:
+    """The model file's payload (JSON-able dict). ``model``: a model of an exportable
+    learner (``LearnerSpec.exportable``: j48, cart, mlp; any other learner's model is
+    refused, naming the exportable ones), or a bare :class:`Tree` (then give ``missing``,
+    and ``leaf_estimate`` if its leaves hold Laplace pseudo-counts). For a J48 model the leaf
+    estimate is read from its options; an MLP's payload holds its network (``"mlp"``) instead
+    of a tree, missing mode and leaf estimate (`cloning.core.policy_net`)."""
+    from emu_mjx.robot import ACTION_NAMES, RobotParams
+    from emu_mjx.sensors import SensorParams
+
+    spec = F.extractor(extractor).spec(feature_params)
+    fields, learner = _model_fields(model, spec, missing, leaf_estimate)
     sp = SensorParams() if sensor_params is None else sensor_params
     rp = RobotParams() if robot_params is None else robot_params
     return _jsonable({
         "extractor": extractor,
-        "missing": missing,
-        "leaf_estimate": leaf_estimate,
-        "learner": {"kind": kind, "options": options},
+        **fields,
+        "learner": learner,
         "n_classes": len(ACTION_NAMES),
         "class_names": list(ACTION_NAMES),
         "feature_spec": spec.to_dict(),
         "sensor_params": dataclasses.asdict(sp),
         "robot_params": rp.to_dict(),
-        "tree": tree_to_dict(tree),
         "stuck": {"enabled": bool(stuck_enabled), **stuck.to_dict()},
         "provenance": provenance or {},
     })
@@ -196,8 +228,10 @@ def _canonical(obj) -> bytes:
 
 
 def write_model_file(path: str, payload: dict) -> str:
-    """Write the model file (schema, version, sha256 over the canonical document) atomically."""
-    doc = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, "payload": payload}
+    """Write the model file (schema, version, sha256 over the canonical document) atomically;
+    its version the model kind's (`KIND_VERSIONS`: a tree 2, a network 3)."""
+    doc = {"schema": SCHEMA, "schema_version": KIND_VERSIONS["mlp" if "mlp" in payload else "tree"],
+           "payload": payload}
     doc["sha256"] = hashlib.sha256(_canonical(doc)).hexdigest()
     return atomic_write(path, json.dumps(doc, sort_keys=True, indent=None, separators=(",", ":"), allow_nan=False))
 

@@ -4,7 +4,7 @@
 the exported package's own runtime (`emu_controller.runtime.Controller`, imported from that
 package's folder by `load_runtime`), one stateful instance per episode, so what is
 evaluated is what ships to the robot: the same world model, feature extractor, tree
-evaluator and Robot Stuck rule, with numpy alone. Beside the runtime, the evaluation-side
+evaluator (or network: `model_kind`) and Robot Stuck rule, with numpy alone. Beside the runtime, the evaluation-side
 state (`ClonedState`) keeps each robot's last action without the rule (argmax P(a|s)),
 which the harness records as `EpisodeResults.plain_actions`.
 
@@ -92,6 +92,13 @@ class ClonedController:
 
     def _model_file(self) -> str:
         return os.path.join(os.path.abspath(self.package_dir), "emu_controller", "model.json")
+
+    @property
+    def model_kind(self) -> str:
+        """The kind of model the package holds: "tree" or "mlp" (its runtime's `model_kind`; a
+        package exported before the network kind existed holds a tree)."""
+        runtime = load_runtime(self.package_dir)
+        return getattr(runtime, "model_kind", lambda payload: "tree")(runtime.load_model_file(self._model_file()))
 
     def reset(self, batch: int) -> ClonedState:
         runtime = load_runtime(self.package_dir)

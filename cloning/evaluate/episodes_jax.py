@@ -123,8 +123,11 @@ class MDPPolicy:
 def policy_for(controller) -> TreePolicy | MDPPolicy | None:
     """The JAX-loop policy of a harness controller: a `ClonedController` (its package, name
     and Robot Stuck override), `AlwaysForward` or `search.DefaultMDP`; None for a controller
-    that has none (the A* oracle, the human console, ...), which runs through `run_episodes`."""
+    that has none (the A* oracle, the human console, a package of a network, ...), which runs
+    through `run_episodes`."""
     if isinstance(controller, ClonedController):
+        if controller.model_kind != "tree":  # the JAX loop evaluates trees only
+            return None
         return TreePolicy.from_package(controller.package_dir, controller.name, controller.stuck_override)
     if isinstance(controller, AlwaysForward):
         return TreePolicy(name=controller.name)

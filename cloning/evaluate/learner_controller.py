@@ -22,11 +22,12 @@ memory, replaced (never mutated) each cycle.
 
 Which learners can ship as a numpy-only package: those registered ``exportable``
 (`cloning.learn.learners.LEARNERS`): the trees (j48, cart), whose ``Model.tree`` is the
-runtime's format (`cloning.deploy.export`). The others cannot today:
-svm (RBF support vectors + Platt sigmoids), knn (the whole training set) and adaboost
-(50 depth-3 trees + an imputer) would need their own evaluators in the runtime; the MLP's
-forward pass is numpy already (`cloning.learn.neural.MLPPolicy.predict_proba`) but the
-package format holds one tree. They run here, with scikit-learn / numpy, on the same features.
+runtime's tree kind, and the MLP, whose network (`cloning.learn.neural.MLPPolicy.net`) is its
+"mlp" kind, evaluated by the same `cloning.core.policy_net` in both (`cloning.deploy.export`;
+tests/cloning/deploy/test_mlp_export.py holds an MLP here and its package to the same
+decisions). The others cannot today: svm (RBF support vectors + Platt sigmoids), knn (the
+whole training set) and adaboost (50 depth-3 trees + an imputer) would need their own
+evaluators in the runtime. They run here, with scikit-learn, on the same features.
 """
 
 from __future__ import annotations

@@ -28,11 +28,11 @@ mlp       :func:`cloning.learn.neural.fit_mlp` -> :class:`cloning.learn.neural.M
 ========  ===========================================================================
 
 The class set is fixed to ``n_classes`` (8 actions) even when some are absent from the
-training data: absent classes get probability 0 (the MLP: a small one). Only the tree
-learners (j48, cart; ``LearnerSpec.exportable``) can be exported to the onboard runtime
-(:mod:`cloning.deploy.export`), whose evaluator is :func:`cloning.core.tree.predict_proba`;
-their :meth:`Model.predict_proba` uses that same evaluator, so the learner and the runtime
-agree by construction.
+training data: absent classes get probability 0 (the MLP: a small one). The learners
+registered ``LearnerSpec.exportable`` (j48, cart, mlp) can be exported to the onboard runtime
+(:mod:`cloning.deploy.export`): the trees with the evaluator :func:`cloning.core.tree.predict_proba`,
+the MLP with :func:`cloning.core.policy_net.net_proba`; their ``predict_proba`` uses that same
+function, so the learner and the runtime agree by construction.
 
 Registry. :data:`LEARNERS` maps each learner's name to its :class:`LearnerSpec` (label,
 default hyper-parameters, fit function, exportable, ...); :func:`fit_learner` looks the
@@ -170,8 +170,8 @@ class LearnerSpec:
     another width with ValueError), ``predict(X) -> (n,)`` int, ``n_features``, ``kind``,
     ``options`` and ``exportable``; equal requests must give equal models.
     extra_options: options accepted beyond the defaults, recorded in the model's options
-    only when given (j48: ``laplace`` and J48Config's other fields). exportable: its models carry a :class:`Tree` that
-    `cloning.deploy.export` ships to the numpy-only runtime. min_class_examples: the fewest
+    only when given (j48: ``laplace`` and J48Config's other fields). exportable: `cloning.deploy.export` ships
+    its models to the numpy-only runtime (a :class:`Tree`: j48, cart; a `cloning.core.policy_net.PolicyNet`: mlp). min_class_examples: the fewest
     examples of each present class it can fit (svm: 2, Platt scaling's cross-validation);
     `emu compare` leaves rarer classes out for it. describe_size: ``(model, n_examples) ->
     str``, the fitted model's size for reports ("57 leaves"); None: "-".
@@ -462,4 +462,4 @@ for _spec in (
     register_learner(_spec)
 del _spec
 
-TREE_LEARNERS = exportable_learners()  # the built-in tree learners (j48, cart): `emu export --learner`
+TREE_LEARNERS = exportable_learners()  # the built-in tree learners (j48, cart); the MLP registers after them

@@ -8,7 +8,11 @@ seed=s))``, its options the fields of `MLPConfig` but the seed (`MLP_DEFAULTS`).
 J48 (features = inputs, instructor action = class) with optax (AdamW, softmax
 cross-entropy, minibatches), in JAX on the CPU; `MLPPolicy.predict_proba` runs the
 trained network in numpy alone, so the controller (`cloning.evaluate.learner_controller`)
-and a robot need no JAX.
+and a robot need no JAX. The forward pass (inputs, layers, softmax) is
+`cloning.core.policy_net`'s, for training (jax.numpy) and prediction (numpy) alike, and the
+exported package (`cloning.deploy.export`) ships that very file: ``MLPPolicy.net`` is the
+`PolicyNet` it writes into the model file, and the package's ``Controller.proba`` is
+``predict_proba``.
 
 Unknown features (NaN: regions the world model has not observed): each feature is
 standardised with the mean and standard deviation of its *known* training values, an
@@ -39,6 +43,7 @@ import time
 
 import numpy as np
 
+from cloning.core.policy_net import PolicyNet, net_inputs, net_logits, net_proba
 from cloning.learn.learners import N_CLASSES, FitRequest, LearnerSpec, check_features, register_learner
 
 __all__ = ["MLPConfig", "MLPPolicy", "fit_mlp", "MLP_DEFAULTS"]
@@ -113,8 +118,13 @@ class MLPPolicy:
 
     @property
     def exportable(self) -> bool:
-        """False: the forward pass is numpy, but the controller package format holds a tree."""
-        return False
+        """True: `cloning.deploy.export` ships it as a network model file (`net`)."""
+        return True
+
+    @property
+    def net(self) -> PolicyNet:
+        """The network as `cloning.core.policy_net.PolicyNet` (mean, scale, layers)."""
+        return PolicyNet(self.mean, self.scale, tuple(self.weights))
 
     @property
     def options(self) -> dict:
@@ -127,33 +137,16 @@ class MLPPolicy:
 
     def inputs(self, X) -> np.ndarray:
         """The network's inputs for X (n, d), NaN = unknown: (n, 2 d) float32 ``[z, isnan(X)]``."""
-        X = check_features(X, self.n_features)
-        return _inputs(X, self.mean, self.scale, np)
+        return net_inputs(check_features(X, self.n_features), self.mean, self.scale, np)
 
     def predict_proba(self, X) -> np.ndarray:
-        """P(a|s): X (n, d) float -> (n, n_classes) float64, rows sum to 1 (numpy only)."""
-        logits = mlp_logits([(np.asarray(W), np.asarray(b)) for W, b in self.weights], self.inputs(X), np)
-        logits = logits.astype(np.float64)
-        e = np.exp(logits - logits.max(axis=1, keepdims=True))
-        return e / e.sum(axis=1, keepdims=True)
+        """P(a|s): X (n, d) float -> (n, n_classes) float64, rows sum to 1 (numpy only):
+        `cloning.core.policy_net.net_proba`, the exported runtime's function."""
+        return net_proba(self.net, check_features(X, self.n_features))
 
     def predict(self, X) -> np.ndarray:
         """First most probable class: (n,) int."""
         return np.argmax(self.predict_proba(X), axis=1)
-
-
-def _inputs(X, mean, scale, xp):
-    known = ~xp.isnan(X)
-    z = xp.where(known, (X - mean) / scale, 0.0)
-    return xp.concatenate([z, (~known).astype(z.dtype)], axis=1).astype(xp.float32)
-
-
-def mlp_logits(params, h, xp):
-    """Logits (n, n_classes) of inputs h (n, 2 d); params ((W, b), ...)."""
-    for W, b in params[:-1]:
-        h = xp.maximum(h @ W + b, 0.0)
-    W, b = params[-1]
-    return h @ W + b
 
 
 def _standardisation(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -184,7 +177,7 @@ def _epoch_fn(opt, batch: int):
     import optax
 
     def loss_fn(params, z, y, w):
-        ce = optax.softmax_cross_entropy_with_integer_labels(mlp_logits(params, z, jnp), y)
+        ce = optax.softmax_cross_entropy_with_integer_labels(net_logits(params, z, jnp), y)
         return jnp.sum(w * ce) / jnp.maximum(jnp.sum(w), 1e-12)
 
     @jax.jit
@@ -229,7 +222,7 @@ def fit_mlp(X, y, config: MLPConfig = MLPConfig(), *, n_classes: int = N_CLASSES
     cfg = config
     tr, va = validation_split(n, cfg.validation, cfg.seed)
     mean, scale = _standardisation(X[tr])
-    Z = _inputs(X, mean, scale, np)
+    Z = net_inputs(X, mean, scale, np)
     m = len(tr)
     batch = min(cfg.batch_size, m)
     steps = -(-m // batch)
@@ -243,7 +236,7 @@ def fit_mlp(X, y, config: MLPConfig = MLPConfig(), *, n_classes: int = N_CLASSES
     state = opt.init(params)
     epoch = _epoch_fn(opt, batch)
     held = jax.jit(lambda p: jnp.sum(jnp.asarray(w[va]) * optax.softmax_cross_entropy_with_integer_labels(
-        mlp_logits(p, jnp.asarray(Z[va]), jnp), jnp.asarray(y[va], jnp.int32))) / max(float(w[va].sum()), 1e-12))
+        net_logits(p, jnp.asarray(Z[va]), jnp), jnp.asarray(y[va], jnp.int32))) / max(float(w[va].sum()), 1e-12))
     losses, val, best = [], [], (np.inf, -1, params)
     for e in range(cfg.epochs):
         perm = jax.random.permutation(jax.random.fold_in(key, e), m)
@@ -273,4 +266,5 @@ def _weights(model: MLPPolicy, n_examples: int) -> str:
     return f"{model.n_params:,} weights ({'-'.join(map(str, model.config.hidden))} hidden)"
 
 
-register_learner(LearnerSpec("mlp", "MLP", MLP_DEFAULTS, _fit_request, describe_size=_weights))
+# exportable: the package holds the network (`cloning.core.policy_net`, model kind "mlp")
+register_learner(LearnerSpec("mlp", "MLP", MLP_DEFAULTS, _fit_request, exportable=True, describe_size=_weights))

@@ -5,9 +5,11 @@
     d = ctl.act(frame)                 # frame: range (144, 176) m, attitude (3,), pose (3,), goal (3,)
     d.action, d.action_name, d.proba, d.rules_fired, d.penalty
 
-The feature pipeline (world_model, features, array_api), the tree evaluator (tree), the
-Robot Stuck rule (stuck) and the sensor geometry (sensors) are verbatim copies of the
-modules of the training stack, made at export time (only their imports were made relative).
+The model is a decision tree or a small network (``ctl.kind``: "tree" or "mlp"; a network's
+decisions have no ``rules_fired``). The feature pipeline (world_model, features, array_api),
+the tree evaluator (tree), the network's forward pass (policy_net), the Robot Stuck rule
+(stuck) and the sensor geometry (sensors) are verbatim copies of the modules of the training
+stack, made at export time (only their imports were made relative).
 """
 
 from .runtime import (
@@ -19,9 +21,10 @@ from .runtime import (
                       ModelFileError,
                       check_payload,
                       load_model_file,
+                      model_kind,
                       model_path,
 )
 
 __all__ = ["Controller", "Decision", "FrameError", "ModelFileError", "SCHEMA", "SCHEMA_VERSION",
-           "check_payload", "load_model_file", "model_path"]
+           "check_payload", "load_model_file", "model_kind", "model_path"]
 __version__ = "@VERSION@"

@@ -2,12 +2,22 @@
 
 Model file (JSON, ``model.json``)::
 
-    {"schema": "emu-controller-model", "schema_version": 2,
+    {"schema": "emu-controller-model", "schema_version": 2 (a tree) or 3 (a network),
      "sha256": hex SHA-256 of the canonical JSON of {"schema", "schema_version", "payload"},
-     "payload": {"extractor", "missing", "leaf_estimate", "learner", "n_classes", "class_names",
+     "payload": {"extractor", "learner", "n_classes", "class_names",
                  "feature_spec": {extractor, version, features: [{name, unit, description}], settings},
-                 "sensor_params", "robot_params", "tree", "stuck": {enabled, capacity, radius,
-                 heading_tol_deg, pf, n_actions}, "provenance"}}
+                 "sensor_params", "robot_params", "stuck": {enabled, capacity, radius,
+                 heading_tol_deg, pf, n_actions}, "provenance",
+                 and the model, of one of two kinds (`model_kind`):
+                 "tree" (tree.tree_to_dict) with "missing" and "leaf_estimate"; or
+                 "mlp" (policy_net.net_to_dict: hidden sizes, mean, scale, layers' W and b
+                 as base64 of little-endian float32 bytes)}}
+
+A tree's file is version 2 (as before version 3 existed, so its bytes and hash are those of
+older exports); a network's is version 3, which a runtime of before refuses by its version.
+P(a|s) is the tree's leaf distribution (`tree.predict_proba`) or the network's softmax
+(`policy_net.net_proba`: inputs standardised with a missing indicator, ReLU layers); the
+Robot Stuck rule then acts on it alike.
 
 Canonical JSON: ``json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)``
 encoded as UTF-8. Loading refuses (``ModelFileError``, naming the file and what is wrong)
@@ -15,8 +25,9 @@ a file that is not complete JSON (truncated), whose checksum does not match (cor
 whose schema or schema version differs, or whose feature spec does not match this
 package's feature code (extractor version, feature names); and, since a checksum only
 proves the file is as written, every field is checked too (:func:`check_payload`): types,
-the tree's structure (feature indices, children, no cycles, class distributions), the
-sensor, robot and stuck settings in range. ``Controller(payload)`` runs the same checks.
+the tree's structure (feature indices, children, no cycles, class distributions) or the
+network's (shapes for the feature spec's d and 8 classes, finite values), the sensor, robot
+and stuck settings in range. ``Controller(payload)`` runs the same checks.
 Frames are checked at every cycle (:meth:`Controller.act`; ``FrameError`` naming the field).
 """
 
@@ -32,16 +43,18 @@ from typing import NamedTuple
 import numpy as np
 
 from . import features as F
+from . import policy_net as N
 from . import sensors as S
 from . import stuck as ST
 from . import tree as T
 from . import world_model as W
 
 SCHEMA = "emu-controller-model"
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3  # the newest: 3 added the "mlp" kind; a tree is still written as version 2
 # Version 1 files (no "leaf_estimate": their leaves hold training counts) are read with the
 # behaviour they were exported with: the evaluator and the stuck rule are the same.
-READABLE_VERSIONS = (1, 2)
+READABLE_VERSIONS = (1, 2, 3)
+MODEL_KINDS = {"tree": 1, "mlp": 3}  # the payload field of each model kind -> the first version holding it
 LEAF_ESTIMATES = ("frequency", "laplace")
 EXTRACTORS = F.EXTRACTORS
 
@@ -134,6 +147,9 @@ def load_model_file(path) -> dict:
     p = doc["payload"]
     if doc["schema_version"] == 1 and isinstance(p, dict):
         p = {"leaf_estimate": "frequency", **p}
+    if isinstance(p, dict) and doc["schema_version"] < MODEL_KINDS[model_kind(p)]:
+        raise ModelFileError(f"model file {path!r}: schema_version {doc['schema_version']} cannot hold a "
+                             f"{model_kind(p)!r} model (version {MODEL_KINDS[model_kind(p)]} or later)")
     try:
         check_payload(p)
     except ModelFileError as e:
@@ -199,7 +215,14 @@ ACTION_NAMES = ("forward_left", "forward", "forward_right", "spin_left", "spin_r
                 "backward_right")
 MAX_RULE_PATHS = 3  # a Decision's rules_fired: the heaviest paths only (their text costs ~3 us a condition)
 _PAYLOAD_KEYS = ("extractor", "missing", "leaf_estimate", "learner", "n_classes", "class_names", "feature_spec",
-                 "sensor_params", "robot_params", "tree", "stuck", "provenance")
+                 "sensor_params", "robot_params", "tree", "stuck", "provenance")  # a tree's
+_KIND_KEYS = {"tree": _PAYLOAD_KEYS,  # each kind's payload fields: the network has no leaves, no missing mode
+              "mlp": tuple(k for k in _PAYLOAD_KEYS if k not in ("missing", "leaf_estimate", "tree")) + ("mlp",)}
+
+
+def model_kind(p: dict) -> str:
+    """The kind of model a payload holds: "mlp" where it has an "mlp" field, else "tree"."""
+    return "mlp" if "mlp" in p else "tree"
 
 
 def _numbers(v, shape: tuple, integer: bool, name: str) -> np.ndarray:
@@ -306,16 +329,19 @@ def _check_feature_spec(p: dict) -> tuple:
 
 
 def _check_kinds(p: dict) -> None:
-    """The payload's fields exist, and its names (extractor, modes, classes) are known."""
-    missing, unknown = sorted(set(_PAYLOAD_KEYS) - set(p)), sorted(set(p) - set(_PAYLOAD_KEYS))
+    """The payload's fields (those of its kind) exist, and its names (extractor, modes,
+    classes) are known."""
+    keys = _KIND_KEYS[model_kind(p)]
+    missing, unknown = sorted(set(keys) - set(p)), sorted(set(p) - set(keys))
     if missing or unknown:
         raise ModelFileError("payload: " + "; ".join(
             ([f"missing field(s) {missing}"] if missing else []) + ([f"unknown field(s) {unknown}"] if unknown else [])))
-    if p["leaf_estimate"] not in LEAF_ESTIMATES:
+    tree = model_kind(p) == "tree"
+    if tree and p["leaf_estimate"] not in LEAF_ESTIMATES:
         raise ModelFileError(f"leaf_estimate {p['leaf_estimate']!r:.60}, expected one of {list(LEAF_ESTIMATES)}")
     if not isinstance(p["extractor"], str) or p["extractor"] not in EXTRACTORS:
         raise ModelFileError(f"unknown extractor {p['extractor']!r:.60}; expected one of {sorted(EXTRACTORS)}")
-    if not isinstance(p["missing"], str) or p["missing"] not in ("fractional", "one_side"):
+    if tree and (not isinstance(p["missing"], str) or p["missing"] not in ("fractional", "one_side")):
         raise ModelFileError(f"missing mode {p['missing']!r:.60}, expected 'fractional' or 'one_side'")
     n, names = p["n_classes"], p["class_names"]
     if isinstance(n, bool) or n != ST.N_ACTIONS or not isinstance(n, int):
@@ -343,25 +369,38 @@ def _check_tree(p: dict, names: tuple) -> T.Tree:
     return tree
 
 
-class _Parts(NamedTuple):
-    """What a checked payload builds: the tree, feature, sensor and stuck settings."""
+def _check_net(p: dict, names: tuple) -> N.PolicyNet:
+    """payload.mlp: a network of the feature spec's d inputs and n_classes outputs."""
+    try:
+        return N.net_from_dict(p["mlp"], len(names), p["n_classes"], "payload.mlp")
+    except ValueError as e:
+        raise ModelFileError(str(e)) from e
 
-    tree: T.Tree
+
+class _Parts(NamedTuple):
+    """What a checked payload builds: the model (the tree, or the network: the other is
+    None), feature, sensor and stuck settings."""
+
+    tree: T.Tree | None
     feature_params: F.FeatureParams
     sensor_params: S.SensorParams
     stuck_params: ST.StuckParams
     stuck_enabled: bool
+    net: N.PolicyNet | None = None
 
 
 def check_payload(p) -> _Parts:
     """Validate a model file's payload; raises ModelFileError naming the field.
 
-    Checked: the payload is an object with exactly the fields of the module docstring;
-    extractor, missing mode, leaf estimate known; ``n_classes`` = 8 with 8 distinct class
-    names; the feature spec is this package's (extractor version, names) and its settings
-    are in range (grid and window sizes bounded); the tree is structurally sound
-    (`tree.check_tree`: shapes, feature indices against the spec, children in range,
-    no cycles or self loops, 8 classes, leaf distributions finite, >= 0, summing to 1);
+    Checked: the payload is an object with exactly the fields of its kind (module
+    docstring); extractor known, and for a tree its missing mode and leaf estimate;
+    ``n_classes`` = 8 with 8 distinct class names; the feature spec is this package's
+    (extractor version, names) and its settings are in range (grid and window sizes
+    bounded); the tree is structurally sound (`tree.check_tree`: shapes, feature indices
+    against the spec, children in range, no cycles or self loops, 8 classes, leaf
+    distributions finite, >= 0, summing to 1), or the network is (`policy_net.net_from_dict`:
+    float32 arrays of shapes 2 d -> hidden -> 8 for the spec's d, exact byte counts, finite
+    values, scale > 0, at most `policy_net.MAX_WEIGHTS` weights);
     ``sensor_params``, ``robot_params`` and ``stuck`` have exactly their fields, each in
     range (e.g. image 1..4096 pixels a side, 0 < pf <= 1, n_actions = 8).
     """
@@ -369,7 +408,7 @@ def check_payload(p) -> _Parts:
         raise ModelFileError(f"payload: expected a JSON object, got {type(p).__name__}")
     _check_kinds(p)
     params, names = _check_feature_spec(p)
-    tree = _check_tree(p, names)
+    tree, net = (_check_tree(p, names), None) if model_kind(p) == "tree" else (None, _check_net(p, names))
     _check_fields(p["sensor_params"], _SENSOR, "payload.sensor_params")
     sp = p["sensor_params"]
     if not sp["min_range"] < sp["max_range"]:
@@ -386,7 +425,7 @@ def check_payload(p) -> _Parts:
         sensor = S.SensorParams(**{k: _tuples(v) for k, v in sp.items()})
     except (TypeError, ValueError) as e:
         raise ModelFileError(f"payload.stuck / sensor_params: {e}") from e
-    return _Parts(tree, params, sensor, stuck, bool(p["stuck"]["enabled"]))
+    return _Parts(tree, params, sensor, stuck, bool(p["stuck"]["enabled"]), net)
 
 
 class _Frame(NamedTuple):
@@ -401,25 +440,26 @@ class Decision:
     """One control decision (each field's ``metadata["doc"]`` says what it holds: the
     package's README lists them from there).
 
-    action: int in [0, 8). action_name: its name. proba: (8,) P(a|s) from the tree.
-    penalty: (8,) Robot Stuck penalty pf^n_a (ones when the rule is off).
+    action: int in [0, 8). action_name: its name. proba: (8,) P(a|s) from the model (the
+    tree's leaves or the network's softmax). penalty: (8,) Robot Stuck penalty pf^n_a
+    (ones when the rule is off).
     rules_fired: the tree paths that decided (see tree.decision_path_rules), heaviest first,
-      at most `MAX_RULE_PATHS` of them.
+      at most `MAX_RULE_PATHS` of them; always [] for a network (it has no rules).
     features: (d,) float32 the feature vector (NaN = unknown). flags: world-model flags.
     """
 
     action: int = field(metadata={"doc": "the atomic action to run, its index in the action table (0..7)"})
     action_name: str = field(metadata={"doc": "that action's name (the action table's)"})
     proba: np.ndarray = field(metadata={"doc": "(8,) float64, P(a|s) of every action in table order from the "
-                                               "tree's leaves; sums to 1"})
+                                               "model (a tree's leaves, or a network's softmax); sums to 1"})
     penalty: np.ndarray = field(metadata={"doc": "(8,) float64, the Robot Stuck penalty pf^n_a of every action "
                                                  "(n_a: tries of action a at this pose); all 1 with the rule off "
                                                  "or at a new pose. action = argmax(proba * penalty), first on ties"})
     rules_fired: list = field(metadata={"doc": "the tree paths that decided, heaviest first (at most "
                                                f"{MAX_RULE_PATHS}): dicts {{leaf, weight, conditions (the "
                                                "path's tests as text), class, class_weights}; [] with "
-                                               "explain=False"})
-    features: np.ndarray = field(metadata={"doc": "(d,) float32, the feature vector the tree read (NaN = "
+                                               "explain=False, and always [] for a network (no rules)"})
+    features: np.ndarray = field(metadata={"doc": "(d,) float32, the feature vector the model read (NaN = "
                                                   "unknown); all NaN for a dropped frame"})
     flags: int = field(default=0, metadata={"doc": "world-model flags of this frame: 4 = the pose jumped, the "
                                                    "map restarted from this frame; else 0 (0 from decide()). The "
@@ -428,7 +468,8 @@ class Decision:
 
 
 class Controller:
-    """The onboard controller: world model + feature extractor + tree + Robot Stuck rule.
+    """The onboard controller: world model + feature extractor + model (a tree or a network:
+    ``kind``, "tree" or "mlp"; ``tree`` / ``net``, the other None) + Robot Stuck rule.
 
     Stateful wrapper around the pure functions (the fused world store and the stuck memory
     live on the instance); :meth:`reset` starts both afresh (new run).
@@ -438,9 +479,12 @@ class Controller:
         parts = check_payload(payload)  # ModelFileError naming the field
         self.payload = payload
         self.extractor = payload["extractor"]
-        self.missing = payload["missing"]
-        self.leaf_estimate = payload.get("leaf_estimate", "frequency")
-        self.tree = parts.tree  # keeps its derived arrays (tree.Tree)
+        self.kind = model_kind(payload)
+        self.missing = payload.get("missing")  # a tree's (None for a network)
+        self.leaf_estimate = payload.get("leaf_estimate", "frequency") if self.kind == "tree" else None
+        self.tree = parts.tree  # keeps its derived arrays (tree.Tree); None for a network
+        self.net = parts.net  # policy_net.PolicyNet; None for a tree
+        self.n_features = len(payload["feature_spec"]["features"])
         self.class_names = tuple(payload["class_names"])
         self.feature_params = parts.feature_params
         self.sensor_params = parts.sensor_params
@@ -464,18 +508,21 @@ class Controller:
     def proba(self, X) -> np.ndarray:
         """P(a|s) for feature rows X (n, d) (NaN = unknown): (n, 8) float64, rows sum to 1."""
         X = _real_array(X, "features", np.float64)
-        if X.ndim != 2 or X.shape[1] != self.tree.n_features:
-            raise FrameError(f"features: expected shape (n, {self.tree.n_features}), got {X.shape}")
+        if X.ndim != 2 or X.shape[1] != self.n_features:
+            raise FrameError(f"features: expected shape (n, {self.n_features}), got {X.shape}")
+        if self.net is not None:
+            return N.net_proba(self.net, X)
         p = np.asarray(T.predict_proba(self.tree, X, np, self.missing), np.float64)
         s = p.sum(axis=1, keepdims=True)
         return np.where(s > 0, p / np.where(s > 0, s, 1.0), 1.0 / p.shape[1])
 
     def decide(self, x, pose=None, explain: bool = True) -> Decision:
         """Decision for one feature vector ``x`` (d,). With ``pose`` (x, y, yaw) and the rule on,
-        the Robot Stuck penalty applies and the memory is updated; without, argmax P(a|s)."""
+        the Robot Stuck penalty applies and the memory is updated; without, argmax P(a|s).
+        ``rules_fired``: the tree's paths with ``explain``; [] for a network."""
         x = _real_array(x, "features", np.float32)
-        if x.shape != (self.tree.n_features,):
-            raise FrameError(f"features: expected shape ({self.tree.n_features},), got {x.shape}")
+        if x.shape != (self.n_features,):
+            raise FrameError(f"features: expected shape ({self.n_features},), got {x.shape}")
         if pose is not None:
             pose = _real_array(pose, "pose", np.float32)
             if pose.shape != (3,):
@@ -488,7 +535,7 @@ class Controller:
             pen = np.ones_like(proba)
             a = int(np.argmax(proba))
         rules = T.decision_path_rules(self.tree, x.astype(np.float64), missing=self.missing,
-                                      max_paths=MAX_RULE_PATHS) if explain else []
+                                      max_paths=MAX_RULE_PATHS) if explain and self.tree is not None else []
         return Decision(a, self.class_names[a], proba, pen, rules, x)
 
     def features(self, frame):
