@@ -351,6 +351,19 @@ def test_export_command_writes_a_package(tmp_path):
     payload = runtime.load_model_file(str(other / "emu_controller" / "model.json"))
     assert payload["leaf_estimate"] == "frequency" and payload["stuck"]["pf"] == 0.1
     assert np.any(leaves(payload["tree"]) == 0)  # a leaf of class 1 or 3 only gives the others P = 0
+    # the MLP (its registry defaults, seed 0): the package's P(a|s) is fit_learner's on the dataset's rows
+    from cloning.learn.dataset import examples, filter_footprint, read_dataset
+    from cloning.learn.learners import fit_learner
+
+    net = tmp_path / "mlp"
+    assert main(["export", "--dataset", str(ds), "--out", str(net), "--learner", "mlp"]) == 0
+    runtime = load_runtime(str(net))
+    payload = runtime.load_model_file(str(net / "emu_controller" / "model.json"))
+    assert "tree" not in payload and payload["learner"]["kind"] == "mlp" and payload["stuck"]["pf"] == 0.3
+    X, y, _ = examples(filter_footprint(read_dataset(str(ds)), 0.5, 1.0), "planes_deviations")
+    np.testing.assert_allclose(runtime.Controller(payload).proba(X), fit_learner("mlp", X, y).predict_proba(X),
+                               rtol=0, atol=1e-12)
+    assert "- examples the network was fitted on: 60\n" in (net / "emu_controller" / "MODEL.md").read_text()
 
 
 def test_emu_test_runs_the_suite_with_pytest_flags():
@@ -435,6 +448,8 @@ def _bad_inputs(tmp: str) -> list[tuple[list[str], str]]:
         (["export", "--dataset", j("d.parquet"), "--out", j("new_pkg"), "--stuck-pf", "1.5"], "pf"),
         (["export", "--dataset", j("d.parquet"), "--out", j("new_pkg"), "--learner", "cart", "--leaf-estimate",
           "laplace"], "--leaf-estimate laplace"),
+        (["export", "--dataset", j("d.parquet"), "--out", j("new_pkg"), "--learner", "mlp", "--leaf-estimate",
+          "frequency"], "--leaf-estimate: the mlp learner has no leaves"),
         (["drive", "--terrains", "-1", "--out", j("drive")], "--terrains"),
         (["drive", "--terrains", "x"], "--terrains"),
         (["console", "--port", "99999"], "--port"),

@@ -1,6 +1,6 @@
 """Exported controller package: installed into a FRESH virtual environment (no jax, sklearn,
-mujoco) it returns the learner's actions (NaN features included) and the JAX pipeline's
-features; corrupt / truncated / mismatched model files and bad frames get clear errors."""
+mujoco) it returns the learner's actions (NaN features included; trees and the MLP) and the
+JAX pipeline's features; corrupt / truncated / mismatched model files and bad frames get clear errors."""
 
 import glob
 import hashlib
@@ -21,6 +21,7 @@ from cloning.core import world_model as W
 from cloning.core.stuck import StuckParams, stuck_act, stuck_init
 from cloning.deploy.export import COPIED_MODULES, export_controller, wheel_path
 from cloning.learn.learners import fit_learner
+from cloning.learn.neural import MLPConfig, fit_mlp
 from emu_mjx import sensors as S
 
 FP = F.FeatureParams()
@@ -210,6 +211,58 @@ def test_installed_package_returns_the_learners_actions(venv_run, models):
         np.testing.assert_array_equal(out[kind + "_actions"], m.predict(X))
 
 
+# in the venv: an MLP package (model kind "mlp") installed beside nothing but numpy
+MLP_SCRIPT = r"""
+import sys
+sys.path.insert(0, sys.argv[1])  # the MLP wheel, pip-installed --target there
+import numpy as np
+import emu_controller as ec
+d = np.load("inputs.npz")
+ctl = ec.Controller.load()  # the packaged model: the network
+out = {"kind": np.array(ctl.kind), "proba": ctl.proba(d["X"]), "module_file": np.array(ec.__file__)}
+feats, acts, pens, rules = [], [], [], 0
+for k in range(len(d["range"])):
+    dec = ctl.act({"range": d["range"][k], "attitude": d["attitude"][k], "pose": d["pose"][k], "goal": d["goal"][k]})
+    feats.append(dec.features); acts.append(dec.action); pens.append(dec.penalty); rules += len(dec.rules_fired)
+out["frame_features"], out["frame_actions"], out["frame_penalty"] = np.stack(feats), np.array(acts), np.stack(pens)
+out["rules_fired"] = np.array(rules)
+ctl.reset()
+out["stuck_actions"] = np.array([ctl.decide(d["X"][0], pose=np.zeros(3, np.float32)).action for _ in range(12)])
+out["foreign"] = np.array([m for m in sys.modules if m.split(".")[0] in ("jax", "cloning", "emu_mjx", "scipy")])
+np.savez("mlp_outputs.npz", **out)
+print("OK")
+"""
+
+
+def test_installed_mlp_package_gives_the_networks_decisions(venv_run, tmp_path):
+    """The MLP's wheel installed where only numpy is: P(a|s) is the learner's on rows with
+    unknowns, its decisions on frames the learner's on the runtime's features (no rules
+    fired), and the Robot Stuck rule's sequence at one pose that of `cloning.core.stuck`."""
+    py, work, X, frames, _ = venv_run
+    model = fit_mlp(*labelled(1500, 0, 0.15), MLPConfig(hidden=(16, 8), epochs=3))
+    pkg = export_controller(model, str(tmp_path / "mlp"), stuck=StuckParams(pf=0.5))
+    site = str(tmp_path / "site")
+    r = subprocess.run([py, "-m", "pip", "install", "-q", "--no-index", "--no-deps", "--target", site,
+                        wheel_path(pkg)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run([py, "-c", MLP_SCRIPT, site], cwd=work, capture_output=True, text=True,
+                       env={k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")})
+    assert r.returncode == 0 and "OK" in r.stdout, r.stderr[-3000:]
+    out = dict(np.load(os.path.join(work, "mlp_outputs.npz")))
+    assert str(out["kind"]) == "mlp" and str(out["module_file"]).startswith(site) and out["foreign"].size == 0
+    assert np.isnan(X).any(axis=1).mean() > 0.9
+    np.testing.assert_allclose(out["proba"], model.predict_proba(X), rtol=0, atol=1e-12)
+    assert np.isfinite(out["frame_features"]).mean() > 0.5 and int(out["rules_fired"]) == 0
+    np.testing.assert_array_equal(out["frame_penalty"], 1.0)  # a drive without revisits
+    np.testing.assert_array_equal(out["frame_actions"], model.predict(out["frame_features"]))
+    p, s, want = model.predict_proba(X[:1])[0], stuck_init(StuckParams().capacity), []
+    for _ in range(12):
+        a, _, s = stuck_act(s, np.zeros(3, np.float32), p, np, StuckParams(pf=0.5))
+        want.append(int(a))
+    np.testing.assert_array_equal(out["stuck_actions"], want)
+    assert len(set(want)) > 1
+
+
 def test_installed_features_equal_the_jax_pipeline(venv_run, models):
     import jax
     import jax.numpy as jnp
@@ -313,8 +366,8 @@ def test_model_file_errors(ec, exported, tmp_path):
     with pytest.raises(ec.ModelFileError, match="checksum mismatch"):
         ec.Controller.load(write(corrupt))
     d = json.loads(good)
-    d["schema_version"] = 3
-    with pytest.raises(ec.ModelFileError, match="schema_version 3"):
+    d["schema_version"] = 4
+    with pytest.raises(ec.ModelFileError, match=r"schema_version 4, this runtime reads versions \[1, 2, 3\]"):
         ec.Controller.load(write(json.dumps(_resign(d))))
     d = json.loads(good)
     d["payload"]["leaf_estimate"] = "m-estimate"
@@ -366,7 +419,7 @@ def test_bad_frames(ec):
 
 def test_export_refusals(models, tmp_path):
     X, y = labelled(200, 3, 0.0)
-    with pytest.raises(ValueError, match="only j48 and cart"):
+    with pytest.raises(ValueError, match="only j48, cart, mlp models export"):
         export_controller(fit_learner("knn", X, y), str(tmp_path / "k"))
     with pytest.raises(ValueError, match="features but the block_patterns spec"):
         export_controller(models["j48"], str(tmp_path / "b"), extractor="block_patterns")

@@ -1,7 +1,7 @@
 """Every learner in the harness decides as ``Model.predict_proba`` + the Robot Stuck rule on
 recorded frames, with features computed by the exported runtime (the reference: a
-verbatim copy of cloning.core shipped in the package), and a J48 model decides exactly as
-its exported package does."""
+verbatim copy of cloning.core shipped in the package), and a J48 model and an MLP decide
+exactly as their exported packages do."""
 
 import os
 
@@ -131,6 +131,28 @@ def test_j48_decides_as_its_exported_package(recorded, models, tmp_path):
     theirs, theirs_plain = _drive(ClonedController(pkg, "j48 package"), frames, terrain)
     np.testing.assert_array_equal(ours, theirs)
     np.testing.assert_array_equal(ours_plain, theirs_plain)
+
+
+def test_mlp_decides_as_its_exported_package(recorded, models, tmp_path):
+    """The MLP's package (model kind "mlp"): its runtime's P(a|s) on the recorded feature rows
+    is the learner's, and its decisions on the recorded frames, with the Robot Stuck rule and
+    without it, are the harness's `LearnerController` ones."""
+    frames, X, terrain = recorded
+    stuck = StuckParams(pf=0.5)
+    model = models["mlp"]
+    pkg = export_controller(model, str(tmp_path / "mlp"), extractor=EXTRACTOR, stuck=stuck)
+    runtime = load_runtime(pkg)
+    ctl = runtime.Controller.load(os.path.join(pkg, "emu_controller", "model.json"))
+    assert ctl.kind == "mlp" and ctl.tree is None and ctl.net.hidden == model.config.hidden
+    for b in range(X.shape[0]):
+        assert np.isnan(X[b]).any() and np.isfinite(X[b]).any()
+        np.testing.assert_allclose(ctl.proba(X[b]), model.predict_proba(X[b]), rtol=0, atol=1e-12)
+    ours, ours_plain = _drive(LearnerController(model, "mlp", extractor=EXTRACTOR, stuck=stuck), frames, terrain)
+    theirs, theirs_plain = _drive(ClonedController(pkg, "mlp package"), frames, terrain)
+    np.testing.assert_array_equal(ours, theirs)
+    np.testing.assert_array_equal(ours_plain, theirs_plain)
+    assert np.any(ours != ours_plain)  # standing still, the rule moved the network off its first choice
+    np.testing.assert_array_equal(theirs, _reference(model, X, frames, stuck))
 
 
 def test_refuses_a_model_of_other_features(models):

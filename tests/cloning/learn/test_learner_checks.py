@@ -124,7 +124,7 @@ def check_export_round_trip(name: str, data, tmp_path) -> None:
     the learner's P(a|s) and decisions; any other's is refused by the export, by name."""
     m, Xt = _fitted(name, data), data["Xt"]
     if not learner_spec(name).exportable:
-        with pytest.raises(ValueError, match=r"no tree; only .* export"):
+        with pytest.raises(ValueError, match=r"no tree or network; only .* export"):
             export_controller(m, str(tmp_path / name), extractor=EXTRACTOR)
         return
     pkg = export_controller(m, str(tmp_path / name), extractor=EXTRACTOR)
@@ -146,7 +146,7 @@ def test_registered_learner(name, check, data, tmp_path):
 
 def test_the_paper_learners_and_the_mlp_are_registered():
     assert {"j48", "cart", "svm", "knn", "adaboost", "mlp"} <= set(LEARNERS)
-    assert {k for k, s in LEARNERS.items() if s.exportable} >= {"j48", "cart"}
+    assert {k for k, s in LEARNERS.items() if s.exportable} >= {"j48", "cart", "mlp"}
 
 
 # ------------------------------------------------------------------------------ a learner of one's own

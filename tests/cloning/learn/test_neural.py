@@ -4,6 +4,7 @@ the documented NaN handling, early stopping, and that it learns what a rule says
 import numpy as np
 import pytest
 
+from cloning.core.policy_net import net_logits
 from cloning.learn import neural
 from cloning.learn.neural import MLPConfig, fit_mlp
 
@@ -48,12 +49,14 @@ def test_fit_learner_mlp_is_fit_mlp(task, fitted):
 
 
 def test_numpy_forward_matches_jax(task, fitted):
+    """The forward pass of `cloning.core.policy_net` run by jax.numpy (as in training) and by
+    numpy (predict_proba, and the exported runtime) give the same P(a|s)."""
     import jax
     import jax.numpy as jnp
 
     X, _ = task
     params = [(jnp.asarray(W), jnp.asarray(b)) for W, b in fitted.weights]
-    ref = np.asarray(jax.nn.softmax(neural.mlp_logits(params, jnp.asarray(fitted.inputs(X)), jnp), axis=1))
+    ref = np.asarray(jax.nn.softmax(net_logits(params, jnp.asarray(fitted.inputs(X)), jnp), axis=1))
     p = fitted.predict_proba(X)
     np.testing.assert_allclose(p, ref, atol=1e-5)
     np.testing.assert_allclose(p.sum(axis=1), 1.0, atol=1e-12)
