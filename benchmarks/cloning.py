@@ -1,16 +1,19 @@
-"""Onboard decision latency of the exported controller: features + tree + Robot Stuck rule.
+"""Onboard decision latency of the exported controller: features + model + Robot Stuck rule.
 
-Exports a J48 controller (trained on a dataset of ``--extractor`` replayed from a
-synthetic drive over a random Irregular stepfield sequence), imports the exported
+Exports a J48 controller, or with ``--learner mlp`` the MLP (a network of ``--hidden``
+units, trained for ``--epochs``), trained on a dataset of ``--extractor`` replayed from a
+synthetic drive over a random Irregular stepfield sequence, imports the exported
 ``emu_controller`` package (numpy only) and times ``Controller.act(frame)`` on ONE CPU core
 (``sched_setaffinity`` + single-threaded BLAS): world-model fusion, feature extraction,
-tree evaluation, stuck rule, with and without the rules that fired (``explain``). Also the
-pieces: features only, tree + stuck rule only. Goal: p99 < 2 ms.
+tree or network evaluation, stuck rule, with and without the rules that fired
+(``explain``; a network has none). Also the pieces: features only, model + stuck rule only.
+Goal: p99 < 2 ms.
 
 J48 training time against Weka's J48 on the same data is measured by
 ``benchmarks/j48_vs_weka.py`` (see docs/j48.md); it is not repeated here.
 
     .venv/bin/python benchmarks/cloning.py [--frames 100] [--repeats 3] [--extractor planes_deviations]
+    .venv/bin/python benchmarks/cloning.py --learner mlp [--hidden 64,64] [--epochs 60]
     .venv/bin/python benchmarks/cloning.py --save out/bench      # export + frames only
     python3 benchmarks/cloning.py --run out/bench                # time a saved package: numpy only
                                                                  # (e.g. on a quieter machine)
@@ -85,7 +88,10 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--extractor", default="planes_deviations",
                     choices=["planes_deviations", "block_patterns", "height_patch", "paper_both"])
-    ap.add_argument("--train", type=int, default=3000, help="training examples for the J48 tree")
+    ap.add_argument("--train", type=int, default=3000, help="training examples for the tree or the MLP")
+    ap.add_argument("--learner", choices=["j48", "mlp"], default="j48", help="the exported model: a tree or the MLP")
+    ap.add_argument("--hidden", default=None, help="the MLP's hidden widths, e.g. 64,64 (default: the learner's)")
+    ap.add_argument("--epochs", type=int, default=None, help="the MLP's training epochs (default: the learner's)")
     ap.add_argument("--save", help="write the exported package and the frames here, do not time")
     ap.add_argument("--run", help="time the package and frames saved by --save (needs numpy only)")
     args = ap.parse_args(argv)
@@ -109,7 +115,11 @@ def main(argv=None):
     score = np.nan_to_num(Xt) @ w
     yt = np.digitize(score, np.quantile(score, np.linspace(0, 1, 9)[1:-1])) % 8
     yt = np.where(g.random(args.train) < 0.2, g.integers(0, 8, args.train), yt)
-    model = fit_learner("j48", Xt, yt)
+    options = {}
+    if args.learner == "mlp":
+        options = {k: v for k, v in (("hidden", args.hidden and tuple(int(h) for h in args.hidden.split(","))),
+                                     ("epochs", args.epochs)) if v is not None}
+    model = fit_learner(args.learner, Xt, yt, **options)
     root = args.save or tempfile.mkdtemp(prefix="emu-bench-")
     out = export_controller(model, os.path.join(root, "pkg"), extractor=args.extractor, overwrite=True)
     frames = frames_of(ep)
@@ -118,6 +128,15 @@ def main(argv=None):
         print(f"saved {out} and {root}/frames.npz")
         return
     time_package(out, os.path.join(root, "frames.npz"), args.repeats, args.extractor)
+
+
+def _model_size(ctl) -> dict:
+    """The package's model for the report: tree nodes and depth, or the network's widths and weights."""
+    if ctl.kind == "tree":
+        return {"text": f"tree {ctl.tree.n_nodes} nodes, depth {ctl.tree.max_depth}", "tree_nodes": ctl.tree.n_nodes}
+    sizes = [2 * ctl.n_features, *ctl.net.hidden, ctl.net.n_classes]
+    return {"text": f"network {'-'.join(map(str, sizes))} ({ctl.net.n_params:,} weights)", "net_sizes": sizes,
+            "net_weights": ctl.net.n_params}
 
 
 def time_package(pkg: str, frames_npz: str, repeats: int, extractor: str):
@@ -133,8 +152,8 @@ def time_package(pkg: str, frames_npz: str, repeats: int, extractor: str):
     z = np.load(frames_npz)
     frames = [{k: z[k][i] for k in ("range", "attitude", "pose", "goal")} for i in range(len(z["range"]))]
     ctl = Controller.load()
-    tree, extractor = ctl.tree, ctl.extractor
-    res = {"act": [], "act_cpu": [], "act_explain": [], "features": [], "tree_stuck": []}
+    extractor = ctl.extractor
+    res = {"act": [], "act_cpu": [], "act_explain": [], "features": [], "model_stuck": []}
     for _ in range(2):  # warm-up
         for fr in frames[:5]:
             ctl.act(fr)
@@ -162,15 +181,15 @@ def time_package(pkg: str, frames_npz: str, repeats: int, extractor: str):
         for x, pose in feats[-len(frames):]:
             t0 = time.perf_counter()
             ctl.decide(x, pose=pose, explain=False)
-            res["tree_stuck"].append(time.perf_counter() - t0)
-    n_nodes = tree.n_nodes
+            res["model_stuck"].append(time.perf_counter() - t0)
+    model = _model_size(ctl)
     print(f"device: CPU {cpu_name()}, one core pinned={pinned}; numpy {np.__version__}; "
-          f"tree {n_nodes} nodes, depth {tree.max_depth}; {extractor}; {len(frames)} frames x {repeats}")
+          f"{model['text']}; {extractor}; {len(frames)} frames x {repeats}")
     print(f"{'what':<28}{'p50 ms':>10}{'p99 ms':>10}{'max ms':>10}")
     rows_out = {}
-    for k, label in (("act", "act (features+tree+stuck)"), ("act_cpu", "  the same, thread CPU time"),
+    for k, label in (("act", f"act (features+{ctl.kind}+stuck)"), ("act_cpu", "  the same, thread CPU time"),
                      ("act_explain", "act + rules_fired"),
-                     ("features", "features only"), ("tree_stuck", "tree + stuck only")):
+                     ("features", "features only"), ("model_stuck", f"{ctl.kind} + stuck only")):
         p50, p99, mx = pct(res[k], 50), pct(res[k], 99), float(np.max(res[k]) * 1e3)
         rows_out[k] = {"p50_ms": round(p50, 4), "p99_ms": round(p99, 4), "max_ms": round(mx, 4), "n": len(res[k])}
         print(f"{label:<28}{p50:>10.3f}{p99:>10.3f}{mx:>10.3f}")
@@ -179,7 +198,8 @@ def time_package(pkg: str, frames_npz: str, repeats: int, extractor: str):
           f"{rows_out['act_cpu']['p99_ms']:.3f} ms (time the process was not running is not in it: "
           "a wall-clock tail above it was spent off the core)")
     print(json.dumps({"benchmark": "cloning_runtime", "device": cpu_name(), "one_core": pinned,
-                      "numpy": np.__version__, "extractor": extractor, "tree_nodes": n_nodes,
+                      "numpy": np.__version__, "extractor": extractor, "model_kind": ctl.kind,
+                      **{k: v for k, v in model.items() if k != "text"},
                       "frames": len(frames), "repeats": repeats, "results": rows_out, "goal_p99_met": ok}))
 
 

@@ -61,6 +61,8 @@ CASES = [
     # native and numpy only
     case("arff_reader", "--values", "50", "--repeats", "1", expect=('"3 attributes: refused"',)),
     case("cloning", "--frames", "10", "--repeats", "1", "--train", "100", bare=True),
+    case("cloning", "--learner", "mlp", "--hidden", "8", "--epochs", "1", "--frames", "10", "--repeats", "1",
+         "--train", "100", bare=True, expect=('"model_kind": "mlp"', '"net_weights"'), id="cloning-mlp"),
     case("dagger_limits", RUN, "--iterations", "1", "--folds", "2", "--relabel", "2", expect=('"agreement"',)),
     case("dagger_rule_off", "--run", RUN, "--iterations", "1", expect=('"DAgger 1"',)),
     case("dagger_map_labels", "--instructor", RUN, "--extractors", "planes_deviations",

@@ -39,7 +39,7 @@ FORMAT = "emu.cloning.mlp/1"
 DTYPE = "<f4"  # little-endian float32, whatever the machine's byte order
 # Bounds of a network read from a file (`check_net`): a decision costs about MAX_WEIGHTS
 # multiply-adds, so a valid but huge network is refused at load. The learner's default
-# (64, 64) on the 600-odd inputs of the widest extractor has about 45,000 weights.
+# (64, 64) on the widest extractor's inputs (paper_both: d = 580, 1,160 inputs) has 78,984.
 MAX_WEIGHTS = 4_000_000
 MAX_LAYERS = 16
 
