@@ -32,7 +32,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["FORMAT", "MAX_LAYERS", "MAX_WEIGHTS", "PolicyNet", "check_net", "net_from_dict", "net_inputs",
+__all__ = ["FORMAT", "MAX_ABS_WEIGHT", "MAX_LAYERS", "MAX_WEIGHTS", "MIN_SCALE", "PolicyNet", "check_net", "net_from_dict", "net_inputs",
            "net_logits", "net_proba", "net_to_dict", "softmax_rows"]
 
 FORMAT = "emu.cloning.mlp/1"
@@ -42,6 +42,12 @@ DTYPE = "<f4"  # little-endian float32, whatever the machine's byte order
 # (64, 64) on the widest extractor's inputs (paper_both: d = 580, 1,160 inputs) has 78,984.
 MAX_WEIGHTS = 4_000_000
 MAX_LAYERS = 16
+# Magnitudes accepted (`check_net`): trained weights are O(1) (AdamW with weight decay) and a
+# feature's standard deviation is at least 1e-6 (`fit_mlp` takes 1 below a variance of 1e-12),
+# so a file outside these is damaged; inside them float32 does not overflow on features of
+# the extractors' ranges.
+MAX_ABS_WEIGHT = 1e4
+MIN_SCALE = 1e-7
 
 
 class PolicyNet(NamedTuple):
@@ -190,8 +196,8 @@ def check_net(net: PolicyNet, n_features: int | None = None, n_classes: int | No
               name: str = "mlp") -> PolicyNet:
     """``net`` if it is a network of ``n_features`` inputs and ``n_classes`` outputs (None:
     any): at least one layer, at most `MAX_LAYERS`; shapes chained (2 d -> ... -> k); float32
-    arrays; every value finite; scale > 0; at most `MAX_WEIGHTS` weights. ValueError naming
-    the field otherwise."""
+    arrays; every value finite; weights and biases within +-`MAX_ABS_WEIGHT`; scale >=
+    `MIN_SCALE`; at most `MAX_WEIGHTS` weights. ValueError naming the field otherwise."""
     d = np.shape(net.mean)[0] if np.ndim(net.mean) == 1 else None
     if d is None or (n_features is not None and d != n_features) or np.shape(net.scale) != (d,):
         raise ValueError(f"{name}.mean/scale: expected shape ({n_features if n_features is not None else 'd'},), "
@@ -215,6 +221,8 @@ def check_net(net: PolicyNet, n_features: int | None = None, n_classes: int | No
             raise ValueError(f"{name}.{field}: expected float32, got {np.asarray(a).dtype}")
         if not np.all(np.isfinite(a)):
             raise ValueError(f"{name}.{field}: expected finite values (no NaN or inf)")
-    if not np.all(np.asarray(net.scale) > 0):
-        raise ValueError(f"{name}.scale: expected values > 0 (each feature's standard deviation)")
+        if field.startswith("layers") and np.abs(a).max() > MAX_ABS_WEIGHT:
+            raise ValueError(f"{name}.{field}: expected values within +-{MAX_ABS_WEIGHT:g}, got {np.abs(a).max():.3g}")
+    if not np.all(np.asarray(net.scale) >= MIN_SCALE):
+        raise ValueError(f"{name}.scale: expected values >= {MIN_SCALE:g} (each feature's standard deviation)")
     return net

@@ -90,6 +90,9 @@ class TreePolicy:
 
         runtime = load_runtime(package_dir)
         payload = runtime.load_model_file(os.path.join(package_dir, "emu_controller", "model.json"))
+        if "tree" not in payload:
+            raise ValueError(f"package {package_dir!r}: holds a network (model kind 'mlp'); the JAX episode loop "
+                             "runs tree packages only (`policy_for` leaves it to run_episodes)")
         st = override_settings(payload["stuck"], stuck_override)
         enabled = bool(st.pop("enabled"))
         return TreePolicy(tree_from_dict(payload["tree"]), payload["extractor"], payload["missing"],

@@ -13,6 +13,8 @@ import os
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from cloning.core import features as F
 from cloning.core.stuck import StuckParams, stuck_act, stuck_init
@@ -86,6 +88,12 @@ def test_the_package_gives_the_learners_proba_and_the_rules_decisions(ec, mlp):
     got = [ctl.decide(X[0], pose=np.zeros(3, np.float32)) for _ in range(12)]
     assert [d.action for d in got] == want and len(set(want)) > 1  # the rule moved it off its first choice
     assert all(d.rules_fired == [] for d in got) and got[-1].penalty.min() < 1
+    with pytest.raises(ec.FrameError, match="features: infinite values are not allowed"):
+        ctl.decide(np.where(np.arange(D) == 3, np.inf, X[0]))
+    with pytest.raises(ec.FrameError, match=r"features: the network overflowed on values up to 3e\+38"):
+        ctl.proba(np.full((1, D), 3e38))
+    with pytest.raises(ValueError, match="infinite"):  # as the learner
+        mlp.predict_proba(np.where(np.arange(D) == 3, np.inf, X[:1]))
 
 
 def test_the_model_card_describes_the_network(package, mlp):
@@ -147,7 +155,8 @@ def _cases(good):
         (("mlp", "hidden"), [16, 0], r"payload.mlp.hidden: expected at most 15 layer widths"),
         (("mlp", "hidden"), [1_000_000, 8], r"payload.mlp.hidden: \[1000000, 8\] makes more than"),
         (("mlp", "mean"), _array(np.zeros(D - 1)), rf"payload.mlp.mean.shape: expected \[{D}\], got \[{D - 1}\]"),
-        (("mlp", "scale"), _array(np.zeros(D)), r"payload.mlp.scale: expected values > 0"),
+        (("mlp", "scale"), _array(np.zeros(D)), r"payload.mlp.scale: expected values >= 1e-07"),
+        (("mlp", "layers", 0, "W"), _array(W0 * 1e6), r"payload.mlp.layers\[0\].W: expected values within \+-10000"),
         (("mlp", "scale"), ..., r"payload.mlp: missing field\(s\) \['scale'\]"),
         (("mlp", "format"), "emu.cloning.mlp/2", r"payload.mlp.format: expected 'emu.cloning.mlp/1'"),
         (("mlp",), [], r"payload.mlp: expected a JSON object"),
@@ -188,6 +197,74 @@ def test_a_network_in_a_version_2_file_is_refused(ec, good, tmp_path):
         ec.load_model_file(str(p))
 
 
+JSON = st.recursive(st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.sampled_from([0, 1, 8, 16, 200])
+                    | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=6),
+                    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=5), inner, max_size=3),
+                    max_leaves=6)
+
+
+def _paths(node, prefix=()):
+    yield prefix
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from _paths(v, prefix + (k,))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            yield from _paths(v, prefix + (i,))
+
+
+@st.composite
+def mutated_networks(draw, good):
+    """The model document with one value inside payload.mlp replaced by any JSON, deleted, a
+    number nudged, or one character of a base64 string changed (a weight's bits: a file that
+    may well load, with other weights)."""
+    doc = json.loads(json.dumps(good))
+    paths = list(_paths(doc["payload"]["mlp"], ("mlp",)))
+    weights = [p for p in paths if p[-1] == "base64"]  # half the draws change an array's bytes
+    path = draw(st.sampled_from(weights) if draw(st.booleans()) else st.sampled_from(paths))
+    node = doc["payload"]
+    for k in path[:-1]:
+        node = node[k]
+    key, how = path[-1], draw(st.sampled_from(["replace", "delete", "nudge", "flip", "flip"]))
+    old = node[key]
+    if how == "flip" and isinstance(old, str) and old:
+        i = draw(st.integers(0, len(old) - 1))
+        node[key] = old[:i] + draw(st.sampled_from("AZaz09+/" * 3 + "=!")) + old[i + 1:]
+    elif how == "nudge" and isinstance(old, int) and not isinstance(old, bool):
+        node[key] = old + draw(st.sampled_from([-1, 1, 7]))
+    elif how == "delete":
+        node.pop(key) if isinstance(node, list) else node.pop(key)
+    else:
+        node[key] = draw(JSON)
+    return doc
+
+
+def test_fuzzed_networks_load_and_decide_or_raise_model_file_error(ec, good, tmp_path_factory):
+    d = tmp_path_factory.mktemp("fuzz_mlp")
+    outcomes = {"loaded": 0, "refused": 0}
+    X, _ = labelled(8, 3)
+
+    @settings(max_examples=150, deadline=None, database=None, derandomize=True,
+              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+    @given(doc=mutated_networks(good))
+    def check(doc):
+        p = d / "m.json"
+        p.write_text(_signed(ec, doc))
+        try:
+            payload = ec.load_model_file(str(p))
+        except ec.ModelFileError as e:
+            assert str(e).startswith(f"model file {str(p)!r}: payload.mlp") and "\n" not in str(e), str(e)
+            outcomes["refused"] += 1
+            return
+        outcomes["loaded"] += 1
+        proba = ec.Controller(payload).proba(X)
+        assert proba.shape == (8, 8) and np.all(np.isfinite(proba))
+        np.testing.assert_allclose(proba.sum(axis=1), 1.0, atol=1e-9)
+
+    check()
+    assert outcomes["refused"] > 30 and outcomes["loaded"] > 10, outcomes
+
+
 # ---------------------------------------------------------------- where a network package goes
 
 
@@ -200,6 +277,8 @@ def test_the_jax_loop_leaves_a_network_package_to_the_harness(package, tmp_path)
     tree_pkg = export_controller(fit_learner("j48", *labelled(200, 1)), str(tmp_path / "j48"))
     assert ClonedController(package, "mlp").model_kind == "mlp" and policy_for(ClonedController(package, "mlp")) is None
     assert isinstance(policy_for(ClonedController(tree_pkg, "j48")), TreePolicy)
+    with pytest.raises(ValueError, match="holds a network .* runs tree packages only"):
+        TreePolicy.from_package(package)
 
 
 def test_a_network_package_has_no_rules_text(good):

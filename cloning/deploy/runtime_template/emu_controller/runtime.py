@@ -506,12 +506,21 @@ class Controller:
     # ------------------------------------------------------------------ decisions
 
     def proba(self, X) -> np.ndarray:
-        """P(a|s) for feature rows X (n, d) (NaN = unknown): (n, 8) float64, rows sum to 1."""
+        """P(a|s) for feature rows X (n, d) (NaN = unknown): (n, 8) float64, rows sum to 1. A
+        network refuses infinite values (FrameError), as `MLPPolicy.predict_proba` does, and
+        values so large that its float32 arithmetic overflows."""
         X = _real_array(X, "features", np.float64)
         if X.ndim != 2 or X.shape[1] != self.n_features:
             raise FrameError(f"features: expected shape (n, {self.n_features}), got {X.shape}")
         if self.net is not None:
-            return N.net_proba(self.net, X)
+            if np.isinf(X).any():  # a tree orders inf; a network's arithmetic would give NaN
+                raise FrameError("features: infinite values are not allowed (NaN = unknown)")
+            with np.errstate(over="ignore", invalid="ignore"):
+                p = N.net_proba(self.net, X)
+            if not np.all(np.isfinite(p)):
+                raise FrameError(f"features: the network overflowed on values up to {np.nanmax(np.abs(X)):.3g} "
+                                 "(far outside the features' ranges)")
+            return p
         p = np.asarray(T.predict_proba(self.tree, X, np, self.missing), np.float64)
         s = p.sum(axis=1, keepdims=True)
         return np.where(s > 0, p / np.where(s > 0, s, 1.0), 1.0 / p.shape[1])
