@@ -1,4 +1,4 @@
-"""Deployment: a fitted tree -> the numpy-only ``emu_controller`` package (wheel included),
+"""Deployment: a fitted tree or MLP -> the numpy-only ``emu_controller`` package (wheel included),
 its README and model card (`cloning.deploy.contract`)."""
 
 from .export import describe_package, export_controller, share_wheels, wheel_path, write_model_card

@@ -24,8 +24,8 @@ Which learners can ship as a numpy-only package: those registered ``exportable``
 (`cloning.learn.learners.LEARNERS`): the trees (j48, cart), whose ``Model.tree`` is the
 runtime's tree kind, and the MLP, whose network (`cloning.learn.neural.MLPPolicy.net`) is its
 "mlp" kind, evaluated by the same `cloning.core.policy_net` in both (`cloning.deploy.export`;
-tests/cloning/deploy/test_mlp_export.py holds an MLP here and its package to the same
-decisions). The others cannot today: svm (RBF support vectors + Platt sigmoids), knn (the
+tests/cloning/evaluate/test_learner_controller.py holds an MLP here and its package to the
+same decisions on recorded frames). The others cannot today: svm (RBF support vectors + Platt sigmoids), knn (the
 whole training set) and adaboost (50 depth-3 trees + an imputer) would need their own
 evaluators in the runtime. They run here, with scikit-learn, on the same features.
 """

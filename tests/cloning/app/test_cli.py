@@ -23,7 +23,7 @@ HIDDEN_ALIASES = {"--max-steps": "step_budget", "--package": "model", "--steps":
 PROGRESS_COMMANDS = {("pipeline",), ("dagger",), ("instruct",), ("stuck-pf",), ("compare",), ("sysid",), ("simreal",), ("evaluate",), ("view",)}
 NO_PROGRESS = {(): "the tree's root", ("terrain",): "a group", ("drive",): "a line per terrain",
                ("terrain", "show"): "one picture", ("actions",): "one table", ("console",): "a server",
-               ("export",): "one tree", ("test",): "pytest's own output"}
+               ("export",): "one fit (a tree or the MLP)", ("test",): "pytest's own output"}
 
 
 def _parsers(parser, path=()):
