@@ -90,6 +90,9 @@ class TreePolicy:
 
         runtime = load_runtime(package_dir)
         payload = runtime.load_model_file(os.path.join(package_dir, "emu_controller", "model.json"))
+        if "tree" not in payload:
+            raise ValueError(f"package {package_dir!r}: holds a network (model kind 'mlp'); the JAX episode loop "
+                             "runs tree packages only (`policy_for` leaves it to run_episodes)")
         st = override_settings(payload["stuck"], stuck_override)
         enabled = bool(st.pop("enabled"))
         return TreePolicy(tree_from_dict(payload["tree"]), payload["extractor"], payload["missing"],
@@ -123,8 +126,11 @@ class MDPPolicy:
 def policy_for(controller) -> TreePolicy | MDPPolicy | None:
     """The JAX-loop policy of a harness controller: a `ClonedController` (its package, name
     and Robot Stuck override), `AlwaysForward` or `search.DefaultMDP`; None for a controller
-    that has none (the A* oracle, the human console, ...), which runs through `run_episodes`."""
+    that has none (the A* oracle, the human console, a package of a network, ...), which runs
+    through `run_episodes`."""
     if isinstance(controller, ClonedController):
+        if controller.model_kind != "tree":  # the JAX loop evaluates trees only
+            return None
         return TreePolicy.from_package(controller.package_dir, controller.name, controller.stuck_override)
     if isinstance(controller, AlwaysForward):
         return TreePolicy(name=controller.name)
