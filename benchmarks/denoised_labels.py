@@ -58,21 +58,13 @@ def relabel(cfg, its, searches: int, pool: int):
     return stored, every.take(np.arange(len(tid))), majority_of(every, searches), secs
 
 
-def with_actions(table, actions):
-    """`table` with its "action" column replaced by ``actions`` (n,)."""
-    import pyarrow as pa
-
-    i = table.schema.get_field_index("action")
-    return table.set_column(i, table.schema.field(i), pa.array(np.asarray(actions), table.schema.field(i).type))
-
-
 def main(argv=None) -> int:
     import pyarrow as pa
 
     from benchmarks.feature_accuracy import score
     from cloning.app.config import load_run_config
     from cloning.app.dagger import load_iteration
-    from cloning.learn.dataset import filter_footprint, read_dataset
+    from cloning.learn.dataset import filter_footprint, read_dataset, with_actions
     from search.labels import agreement_counts
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])

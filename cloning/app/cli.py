@@ -191,8 +191,15 @@ def _add_dagger_arguments(p: argparse.ArgumentParser, d, dagger_command: bool) -
                    help="weight DAgger examples by how much the choice matters (VIPER) "
                    + d("dagger.weighting"))
     p.add_argument("--dagger-labeller", choices=LABELLERS, default=None,
-                   help="who labels the states the clone visits: the ground-truth instructor, or the A* on "
-                   "the robot's own map fed the frames the clone saw " + d("dagger.labeller"))
+                   help="who labels the states the clone visits: the ground-truth instructor, the A* on "
+                   "the robot's own map fed the frames the clone saw, or a teacher policy (--dagger-teacher: "
+                   "a tree distilled from it, VIPER-style) " + d("dagger.labeller"))
+    p.add_argument("--dagger-teacher", default=None, metavar="FILE",
+                   help="the teacher file of --dagger-labeller policy (cloning.learn.teacher.save_teacher; "
+                   "benchmarks/viper_distill.py writes one) " + d("dagger.teacher"))
+    p.add_argument("--dagger-max-leaves", type=int, default=None, metavar="N",
+                   help="the DAgger trees have at most N leaves (J48's minimum leaf size raised until they fit) "
+                   + d("dagger.max_leaves"))
     p.add_argument("--dagger-label-searches", type=int, default=None, metavar="N",
                    help="instructor searches per visited state under independent keys, their majority the label "
                    "(ties: no label) " + d("dagger.label_searches"))
@@ -233,6 +240,13 @@ def cmd_pipeline(args: argparse.Namespace) -> int:
             cfg = cfg.with_seed(args.seed)
         except ValueError as e:
             raise ValueError(f"--seed: {e}") from None
+    if cfg.dagger.labeller == "policy" and cfg.dagger.iterations:  # a bad teacher file: refused before any stage
+        from cloning.app.policy_labels import load_checked_teacher
+
+        try:
+            load_checked_teacher(cfg.dagger.teacher, cfg.dataset_config())
+        except ValueError as e:
+            raise ValueError(f"--dagger-teacher: {e}") from None
     scale, failures = None, ()
     if args.ray is not None or args.workers is not None:
         from search.distributed import Scale, WorkerFailed
@@ -263,10 +277,15 @@ def _pipeline_settings(args: argparse.Namespace) -> list[tuple[str, dict]]:
              ("--dagger-terrains", "dagger.terrains", args.dagger_terrains),
              ("--dagger-beta", "dagger.beta", args.dagger_beta),
              ("--dagger-weighting", "dagger.weighting", args.dagger_weighting),
-             ("--dagger-labeller", "dagger.labeller", args.dagger_labeller),
              ("--dagger-label-searches", "dagger.label_searches", args.dagger_label_searches),
+             ("--dagger-max-leaves", "dagger.max_leaves", args.dagger_max_leaves),
              ("--dagger-more-data", "dagger_more_data", on(args.dagger_more_data))]
     out = [(flag, {key: value}) for flag, key, value in flags if value is not None]
+    # the labeller and its teacher change together (the labeller "policy" needs one, only it takes one), last
+    teacher = None if args.dagger_teacher is None else os.path.abspath(args.dagger_teacher)
+    labeller = {k: v for k, v in (("dagger.labeller", args.dagger_labeller), ("dagger.teacher", teacher)) if v is not None}
+    if labeller:
+        out.append(("--dagger-labeller" if args.dagger_labeller is not None else "--dagger-teacher", labeller))
     if args.stuck_pf is not None:  # one pf for every tree, or the candidates each shipped tree's pf is chosen among
         out.append(("--stuck-pf", {"stuck.pf": args.stuck_pf[0], "stuck_sweep": None} if len(args.stuck_pf) == 1
                     else {"stuck_sweep.pfs": args.stuck_pf}))

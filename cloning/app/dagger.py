@@ -18,14 +18,18 @@ its ``collect``, step 4 its ``fit``):
    same keys as afterwards, so they are the same labels);
    With ``DaggerConfig.labeller`` "map_astar" the labeller is instead the A* on the robot's
    own map, fed the frames the clone saw (`cloning.app.map_labels`; the episodes then run
-   through the harness on either backend, and the mixture executes its actions);
+   through the harness on either backend, and the mixture executes its actions); with
+   "policy" a teacher policy, no search at all (`cloning.app.policy_labels`: VIPER-style
+   distillation; each state's label is the teacher's argmax on its own extractor's
+   features there, made from the replay of step 3);
 3. the frames of each episode are replayed through the dataset path with the noise the
    controller saw (`cloning.learn.dataset.frame_rng`), so every example holds the features
    the controller computed at that state, and the labelled ones become rows;
 4. J48 is trained on the demonstrations' training rows plus every iteration's rows so far
    (optionally weighted, VIPER-style, by how much the choice matters: the label's
    cost-to-go gap, normalised to mean 1 over the DAgger rows; demonstration rows weigh 1),
-   and exported as the controller of iteration i.
+   and exported as the controller of iteration i (with ``DaggerConfig.max_leaves``, a tree of
+   at most that many leaves: `cloning.learn.tree_size`).
 
 The sensing-footprint filter: a label is the first decision of a 1 m search, whose
 footprint (how far ahead the search ranged) is the goal line's distance or a little more
@@ -59,11 +63,13 @@ from cloning.learn.imitation import beta_at, beta_draws, dagger_loop
 
 __all__ = ["DaggerConfig", "DaggerIteration", "LABELLERS", "aggregate_iterations", "collect_iteration", "dagger_specs",
            "drive_clone_jax", "iteration_inputs", "label_search_config", "load_iteration", "more_data", "run_dagger",
-           "save_iteration", "select_iteration", "visited_states"]
+           "save_iteration", "select_iteration", "teacher_of", "visited_states"]
 
 WEIGHTINGS = ("none", "viper")
-LATER_SETTINGS = ("label_searches", "labeller")  # `DaggerConfig.to_dict` writes them only where not at their default
-LABELLERS = ("instructor", "map_astar")  # who labels the visited states (`cloning.app.map_labels` for "map_astar")
+# `DaggerConfig.to_dict` writes them only where not at their default
+LATER_SETTINGS = ("label_searches", "labeller", "teacher", "max_leaves")
+# who labels the visited states (`cloning.app.map_labels` for "map_astar", `cloning.app.policy_labels` for "policy")
+LABELLERS = ("instructor", "map_astar", "policy")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,8 +89,13 @@ class DaggerConfig:
         label and ties no label (`search.labels.majority_labels`); 1: one search, as before.
       labeller: who labels the visited states, one of `LABELLERS`: "instructor" (the ground-truth
         A* in the simulator from each exact state) or "map_astar" (the A* on the robot's own map,
-        fed the frames the clone saw: `cloning.app.map_labels`). Written to JSON only where it is
+        fed the frames the clone saw: `cloning.app.map_labels`) or "policy" (the teacher policy
+        of ``teacher``, no search: `cloning.app.policy_labels`). Written to JSON only where it is
         not "instructor" (a default run's files and fingerprints read as before it).
+      teacher: the labeller "policy"'s teacher file (`cloning.learn.teacher`), else None.
+      max_leaves: the DAgger trees' leaf budget (`cloning.learn.tree_size`), or None (the plain J48 fit).
+        Iteration 0 (the pipeline's plain clone) is not bounded.
+    The last two, like ``label_searches`` and ``labeller``, are written only where set (`LATER_SETTINGS`).
     """
 
     iterations: int = 0
@@ -96,6 +107,8 @@ class DaggerConfig:
     pool: int | None = None
     label_searches: int = 1
     labeller: str = "instructor"
+    teacher: str | None = None
+    max_leaves: int | None = None
 
     def __post_init__(self):
         if not (isinstance(self.iterations, int) and self.iterations >= 0):
@@ -115,6 +128,24 @@ class DaggerConfig:
             raise ValueError(f"DaggerConfig.label_searches: expected an integer >= 1, got {self.label_searches!r}")
         if self.labeller not in LABELLERS:
             raise ValueError(f"DaggerConfig.labeller: expected one of {LABELLERS}, got {self.labeller!r}")
+        self._check_teacher()
+        M = self.max_leaves
+        if M is not None and (isinstance(M, bool) or not (isinstance(M, int) and M >= 1)):
+            raise ValueError(f"DaggerConfig.max_leaves: expected None or an integer >= 1, got {M!r}")
+
+    def _check_teacher(self) -> None:
+        """The labeller "policy" needs a teacher file, and only it takes one; no search settings."""
+        if self.teacher is not None and not (isinstance(self.teacher, str) and self.teacher):
+            raise ValueError(f"DaggerConfig.teacher: expected None or a teacher file's path, got {self.teacher!r:.60}")
+        if self.labeller == "policy":
+            if self.teacher is None:
+                raise ValueError("DaggerConfig.teacher: the labeller 'policy' needs a teacher file (--dagger-teacher PATH)")
+            if self.label_searches != 1 or self.label_footprint is not None:
+                raise ValueError("DaggerConfig.label_searches / label_footprint: the labeller 'policy' runs no search "
+                                 "(one label per state, no footprint): leave them at 1 and None")
+        elif self.teacher is not None:
+            raise ValueError(f"DaggerConfig.teacher: only the labeller 'policy' takes a teacher "
+                             f"(--dagger-labeller policy), got the labeller {self.labeller!r}")
 
     def beta_at(self, i: int) -> float:
         """beta of iteration i (1-based); 0 past the schedule (`cloning.learn.imitation.beta_at`)."""
@@ -267,7 +298,8 @@ def collect_iteration(run: Run, package_dir: str, specs, ids, iteration: int, dc
     are labelled in one batch of searches as large as the states; otherwise (the mixture
     needs the instructor inside the control cycle, or the native backend, or the labeller
     "map_astar", fed the harness's frames) through the harness with the numpy replay's
-    noise (`frame_rng`)."""
+    noise (`frame_rng`). The labeller "policy" labels every state from its replayed row
+    (`_policy_rows`), on either path."""
     from cloning.evaluate.cloned import ClonedController
     from emu_mjx import build_terrain, make_backend
 
@@ -277,32 +309,35 @@ def collect_iteration(run: Run, package_dir: str, specs, ids, iteration: int, dc
     seed, ids = dc.seed * 1000 + iteration, np.asarray(ids, np.int64)
     clone = ClonedController(package_dir, f"DAgger {iteration - 1}")
     beta = dc.beta_at(iteration)
-    planner = _planner(run, dc, seed)
+    planner, teacher = _planner(run, dc, seed), teacher_of(run, dc)
     t0 = time.perf_counter()
     if cfg.backend == "mjx" and beta == 0 and planner is None:
         res, dcfg = drive_clone_jax(run, clone, backend, terrains, ids, seed), run.cfg.dataset_config()
         ctrl, pool = clone, dc.pool or max(int(res.steps.sum()) * dc.label_searches, 1)
     else:
         pool = dc.pool or (1024 if cfg.backend == "mjx" else 16)
-        ctrl = clone if beta == 0 else _mixture(clone, planner, backend, ids, search_config, seed, beta, pool,
-                                                dc.label_searches)
+        ctrl = clone if beta == 0 else _mixture(run, clone, planner or teacher, backend, ids, search_config, seed,
+                                                beta, pool, dc.label_searches)
         res, dcfg = _drive_harness(run, ctrl, backend, terrains, ids, seed)
     ep, cyc = visited_states(res)
     t1 = time.perf_counter()
     runlog.log(run, f"      iteration {iteration}: drove {runlog.count(len(terrains))} terrains, "
                     f"{runlog.count(len(ep))} states ({runlog.seconds(t1 - t0)})")
     qpos, qvel, pose = res.qpos[ep, cyc], res.qvel[ep, cyc], res.poses[ep, cyc]
-    if planner is None:
+    table, how = None, f"pool {runlog.count(pool)}"
+    if teacher is not None:  # the labels come from the replayed rows: both at once
+        labels, table = _policy_rows(run, teacher, specs, ids, ep, cyc, res, iteration, seed, dcfg)
+        how = f"by the teacher on its {teacher.extractor} features (replayed)"
+    elif planner is None:
         labels = _label(backend, ctrl, ids, ep, cyc, qpos, qvel, pose, seed, search_config, pool, run.progress,
                         run.scale, specs, cfg.backend, dc.label_searches)
     else:
         labels = _map_label(run, ctrl, planner, terrains, ids, seed, res, ep, cyc, backend.terrains.corridors)
+        how = "by the A* on the robot's map"
     t2 = time.perf_counter()
     runlog.log(run, f"      iteration {iteration}: labelled {runlog.count(int(labels.labelled.sum()))} of "
-                    f"{runlog.count(len(ep))} states, " + (f"pool {runlog.count(pool)}" if planner is None else
-                                                            "by the A* on the robot's map")
-                    + f" ({runlog.seconds(t2 - t1)})")
-    table = _rows(run, specs, ids, ep, cyc, res, labels, iteration, seed, dcfg)
+                    f"{runlog.count(len(ep))} states, {how} ({runlog.seconds(t2 - t1)})")
+    table = _rows(run, specs, ids, ep, cyc, res, labels, iteration, seed, dcfg) if table is None else table
     runlog.log(run, f"      iteration {iteration}: replayed {runlog.count(table.num_rows)} rows "
                     f"({runlog.seconds(time.perf_counter() - t2)})")
     return DaggerIteration(ids[ep], cyc, qpos, qvel, pose, res.actions[ep, cyc].astype(np.int32), labels,
@@ -318,14 +353,41 @@ def _planner(run: Run, dc: DaggerConfig, seed: int):
     return map_planner(run.cfg.dataset_config(), seed)
 
 
-def _mixture(clone, planner, backend, ids, search_config, seed: int, beta: float, pool: int, searches: int):
-    """The controller of the beta mixture: the instructor's (`_Mixed`, `searches` per label), or
-    the map A*'s (`cloning.app.map_labels.MapMixed`) where it labels."""
-    if planner is None:
-        return _Mixed(clone, backend, ids, search_config, seed, beta, pool, searches=searches)
-    from cloning.app.map_labels import MapMixed
+def teacher_of(run: Run, dc: DaggerConfig):
+    """The teacher that labels (`cloning.app.policy_labels.load_checked_teacher`) with labeller "policy", else None."""
+    if dc.labeller != "policy":
+        return None
+    from cloning.app.policy_labels import load_checked_teacher
 
-    return MapMixed(clone, planner, ids, seed, beta)
+    return load_checked_teacher(dc.teacher, run.cfg.dataset_config())
+
+
+def _mixture(run: Run, clone, labeller, backend, ids, search_config, seed: int, beta: float, pool: int, searches: int):
+    """The controller of the beta mixture: the instructor's (`_Mixed`, `searches` per label,
+    labeller None), the map A*'s (`cloning.app.map_labels.MapMixed`, labeller its planner) or
+    the teacher's (`cloning.app.policy_labels.PolicyMixed`, labeller the `Teacher`)."""
+    from cloning.app.map_labels import MapMixed
+    from cloning.app.policy_labels import PolicyMixed, teacher_controller
+    from cloning.learn.teacher import Teacher
+
+    if labeller is None:
+        return _Mixed(clone, backend, ids, search_config, seed, beta, pool, searches=searches)
+    if isinstance(labeller, Teacher):
+        return PolicyMixed(clone, teacher_controller(labeller, run.cfg.dataset_config()), ids, seed, beta)
+    return MapMixed(clone, labeller, ids, seed, beta)
+
+
+def _policy_rows(run: Run, teacher, specs, ids, ep, cyc, res, iteration: int, seed: int, dcfg):
+    """(`Labels`, rows) of the labeller "policy": every visited state's row, replayed with the
+    teacher's extractor too (`policy_labels.replay_config`), labelled by the teacher's choice
+    on its own features of that row (`policy_labels.policy_labels`); every state is a row."""
+    from cloning.app.policy_labels import executed_labels, policy_labels, replay_config
+    from cloning.learn.dataset import examples, with_actions
+
+    table = _rows(run, specs, ids, ep, cyc, res, executed_labels(res.actions[ep, cyc]), iteration, seed,
+                  replay_config(dcfg, teacher))
+    labels = policy_labels(teacher, examples(table, teacher.extractor)[0])
+    return labels, with_actions(table, labels.action)
 
 
 def _map_label(run: Run, ctrl, planner, terrains, ids, seed: int, res, ep, cyc, corridors):
@@ -402,7 +464,8 @@ def load_iteration(path: str) -> DaggerIteration:
 
 def aggregate_iterations(base_table, iterations: list[DaggerIteration], dc: DaggerConfig):
     """(table, weights (n,) or None): the demonstrations' training rows, then every
-    iteration's rows (in the footprint window if one is set), as J48 trains on them."""
+    iteration's rows (in the footprint window if one is set; the demonstrations' columns
+    only), as J48 trains on them."""
     import pyarrow as pa
 
     from cloning.learn.dataset import filter_footprint
@@ -410,6 +473,8 @@ def aggregate_iterations(base_table, iterations: list[DaggerIteration], dc: Dagg
     tables, weights = [base_table], [np.ones(base_table.num_rows)]
     for it in iterations:
         t, w = it.table, it.labels.weight[it.labels.labelled]
+        if t.schema.names != base_table.schema.names:  # the labeller "policy"'s rows also hold its teacher's columns
+            t = t.select(base_table.schema.names)
         if dc.label_footprint is not None:
             fp = it.labels.footprint[it.labels.labelled]
             inside = (fp >= dc.label_footprint[0]) & (fp <= dc.label_footprint[1])
@@ -452,11 +517,15 @@ def iteration_inputs(run: Run, dc: DaggerConfig, i: int, package_dir: str, specs
     iterations keep their fingerprints)."""
     dagger = {"seed": dc.seed, "beta": dc.beta_at(i),  # what collection depends on (not the weighting)
               **({"label_searches": dc.label_searches} if dc.label_searches != 1 else {})}
-    planner = _planner(run, dc, dc.seed * 1000 + i)
+    planner, teacher = _planner(run, dc, dc.seed * 1000 + i), teacher_of(run, dc)
     if planner is not None:
         from cloning.app.map_labels import planner_inputs
 
         dagger = {**dagger, "labeller": dc.labeller, "planner": planner_inputs(planner)}
+    if teacher is not None:
+        from cloning.app.policy_labels import teacher_inputs
+
+        dagger = {**dagger, "labeller": dc.labeller, "teacher": teacher_inputs(teacher)}
     return {"controller": _behaviour_sha(package_dir),
             "terrains": [s.to_json() for s in specs], "ids": [int(x) for x in ids], "dagger": dagger,
             "search": label_search_config(run).to_dict(), "backend": run.cfg.backend, "sensor_cell": run.cfg.dataset.sensor_cell,
@@ -505,6 +574,7 @@ def run_dagger(run: Run, dc: DaggerConfig, training: TrainingSet, extractor: str
     for other in (run.select_specs, run.eval_specs):
         check_disjoint(all_specs, other)
     label = F.EXTRACTORS[extractor].label
+    teacher_of(run, dc)  # a missing or mismatched teacher file: refused before any episode
     # what the trees depend on (not the number of iterations asked for, nor the pool)
     prov = {**training.provenance[extractor], "dagger": {k: v for k, v in dc.to_dict().items()
                                                          if k not in ("iterations", "pool")}}
@@ -522,10 +592,11 @@ def run_dagger(run: Run, dc: DaggerConfig, training: TrainingSet, extractor: str
     def fit(i, iterations):  # step 4: J48 on the demonstrations and every iteration's rows so far
         table, weights = aggregate_iterations(base.table, iterations, dc)
         t0 = time.perf_counter()
-        f = fit_table(table, extractor, cfg.laplace, weights)
+        f = fit_table(table, extractor, cfg.laplace, weights, dc.max_leaves)
         entry = {"iteration": i, "clone": export(f, i), "examples": f.examples, "leaves": f.leaves,
                  "summary": iterations[-1].summary()}
-        runlog.log(run, f"      iteration {i}: J48 on {runlog.count(f.examples)} examples, {f.leaves} leaves, "
+        bound = "" if dc.max_leaves is None else f" (at most {dc.max_leaves}: -M {f.model.options['min_num_obj']})"
+        runlog.log(run, f"      iteration {i}: J48 on {runlog.count(f.examples)} examples, {f.leaves} leaves{bound}, "
                         f"exported ({runlog.seconds(time.perf_counter() - t0)})")
         return entry
 

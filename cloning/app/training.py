@@ -107,19 +107,22 @@ class Fit:
     leaves: int
 
 
-def fit_table(table, extractor: str, laplace: bool, sample_weight=None) -> Fit:
+def fit_table(table, extractor: str, laplace: bool, sample_weight=None, max_leaves: int | None = None) -> Fit:
     """J48 on the rows of `table` with `extractor`'s features (one fit; Laplace leaves
-    derived from it); sample_weight: (n,) instance weights (None: 1 each)."""
+    derived from it); sample_weight: (n,) instance weights (None: 1 each); max_leaves: at
+    most this many leaves, Weka's -M raised until the tree fits (`cloning.learn.tree_size`;
+    None: the plain fit)."""
     from cloning.core.tree import num_leaves, to_text
     from cloning.learn.dataset import examples as rows
     from cloning.learn.learners import fit_learner, with_laplace
+    from cloning.learn.tree_size import fit_within_leaves
     from emu_mjx.robot import ACTION_NAMES
 
     X, y, spec = rows(table, extractor)
     names = [f["name"] for f in spec["features"]]
     units = [f.get("unit", "") for f in spec["features"]]
-    plain = fit_learner("j48", X, y, feature_names=names, units=units, class_names=ACTION_NAMES,
-                        sample_weight=sample_weight)
+    kw = {"feature_names": names, "units": units, "class_names": ACTION_NAMES, "sample_weight": sample_weight}
+    plain = fit_learner("j48", X, y, **kw) if max_leaves is None else fit_within_leaves(X, y, max_leaves, **kw)[0]
     model = with_laplace(plain) if laplace else plain
     return Fit(model, to_text(plain.tree, names, units, None), table, len(y), int(num_leaves(plain.tree)))
 

@@ -92,7 +92,7 @@ __all__ = ["DATASET_FORMAT", "DATASET_VERSION", "DatasetConfig", "ReplayFunction
            "build_dataset", "replay_sharded", "write_dataset", "read_dataset", "filter_footprint", "examples", "export_arff",
            "feature_spec_of", "PROVENANCE", "PROVENANCE_FIELDS", "column_metadata", "with_column_metadata",
            "dataset_specs", "replay_frames", "feature_columns", "dataset_extractors", "replayed_extractors",
-           "config_inputs"]
+           "config_inputs", "with_actions"]
 
 DATASET_FORMAT = "emu-dataset"
 DATASET_VERSION = 1
@@ -697,6 +697,20 @@ def filter_footprint(table: pa.Table, lo: float = 0.5, hi: float = 1.0, keep_unk
     if keep_unknown:
         ok = pc.or_(ok, pc.is_nan(fp))
     return table.filter(ok)
+
+
+def with_actions(table: pa.Table, actions) -> pa.Table:
+    """`table` with its class replaced: "action" by ``actions`` (n,) int in 0..7 and
+    "action_name" by their names (the other columns, and every metadata, as they were)."""
+    from emu_mjx.robot import ACTION_NAMES
+
+    a = np.asarray(actions).astype(np.int64)
+    if a.shape != (table.num_rows,) or (len(a) and (a.min() < 0 or a.max() >= len(ACTION_NAMES))):
+        raise ValueError(f"actions: expected ({table.num_rows},) action ids in 0..{len(ACTION_NAMES) - 1}")
+    for name, values in (("action", a), ("action_name", [ACTION_NAMES[int(x)] for x in a])):
+        i = table.schema.get_field_index(name)
+        table = table.set_column(i, table.schema.field(i), pa.array(values, table.schema.field(i).type))
+    return table
 
 
 def examples(table: pa.Table, extractor: str = "planes_deviations"):
