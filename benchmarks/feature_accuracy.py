@@ -42,12 +42,10 @@ def replayed_dataset(source: str, extractors: tuple[str, ...], seed: int):
     """(dataset table with every extractor's columns, its `DatasetConfig`, the trace files)."""
     from cloning.learn.dataset import DatasetConfig, build_dataset
 
-    run_config = os.path.join(source, "config.json")
-    if os.path.exists(run_config):
-        from cloning.app.config import PipelineConfig
+    if os.path.exists(os.path.join(source, "config.json")):
+        from cloning.app.config import load_run_config
 
-        with open(run_config) as f:
-            cfg = PipelineConfig.from_dict(json.load(f)["pipeline"]).dataset_config()
+        cfg = load_run_config(source).dataset_config()
         files = sorted(glob.glob(os.path.join(source, "instruct", "shards", "*.parquet")))
     else:
         cfg = DatasetConfig(seed=seed)
@@ -58,8 +56,9 @@ def replayed_dataset(source: str, extractors: tuple[str, ...], seed: int):
     return build_dataset(files, cfg, progress=True), cfg, files
 
 
-def score(table, extractor: str, folds: int, repeats: int) -> dict:
-    """J48's grouped-by-terrain cross-validated per-step accuracy on one extractor."""
+def score(table, extractor: str, folds: int, repeats: int, learner: str = "j48", **options) -> dict:
+    """A learner's (default J48, the pipeline's; `options` its `fit_learner` options)
+    grouped-by-terrain cross-validated per-step accuracy on one extractor."""
     from benchmarks.dagger_limits import grouped_folds
     from cloning.learn.dataset import examples
     from cloning.learn.learners import fit_learner
@@ -76,7 +75,7 @@ def score(table, extractor: str, folds: int, repeats: int) -> dict:
             tr, te = fold != f, fold == f
             if not te.any():
                 continue
-            m = fit_learner("j48", X[tr], y[tr], seed=0)
+            m = fit_learner(learner, X[tr], y[tr], seed=0, **options)
             right = m.predict(X[te]) == y[te]
             hits += int(np.sum(right))
             rare_hits += int(np.sum(right & rare[te]))
@@ -84,10 +83,10 @@ def score(table, extractor: str, folds: int, repeats: int) -> dict:
         accs.append(hits / len(y))
         fold_major.append(major / len(y))
         recall.append(rare_hits / max(int(rare.sum()), 1))
-    full = fit_learner("j48", X, y, seed=0)
-    leaves = int(np.sum(full.tree.is_leaf))
+    full = fit_learner(learner, X, y, seed=0, **options)
+    leaves = int(np.sum(full.tree.is_leaf)) if getattr(full, "tree", None) is not None else None
     acc = float(np.mean(accs))
-    return {"extractor": extractor, "features": int(X.shape[1]), "version": spec["version"],
+    return {"extractor": extractor, "learner": learner, "features": int(X.shape[1]), "version": spec["version"],
             "examples": int(len(y)), "terrains": int(len(np.unique(groups))),
             "majority_rate": round(majority, 3), "fold_majority_acc": round(float(np.mean(fold_major)), 3),
             "cv_acc": round(acc, 3), "cv_acc_min": round(float(np.min(accs)), 3),

@@ -69,6 +69,8 @@ CASES = [
          expect=('"agreement"', '"repeat0_same"')),
     case("drops", "--drops", "2", "--fields", "1"),
     case("feature_accuracy", RUN, "--folds", "2", "--repeats", "1", expect=('"height_patch"', '"paper_both"')),
+    case("viper_distill", RUN, "--iterations", "1", "--terrains", "1", "--folds", "2", "--epochs", "5",
+         "--max-leaves", "3", expect=('"labeller": "policy"', '"agreement"', '"kept"')),
     case("features", "--max-batch", "1", "--numpy-steps", "5", "--repeats", "1", bare=True, expect=('"jax_runs"',)),
     case("fine_terrain", "--batch", "1", "--repeats", "1", expect=('"hfield"', '"boxes"')),
     case("fine_terrain", "--backend", "mjx", "--batch", "1", "--repeats", "1", "--cases", "3",
