@@ -557,8 +557,31 @@ def test_dagger_labeller_flag_sets_the_dagger_config_s_labeller(tmp_path, monkey
     assert seen[0] == dataclasses.replace(small, dagger=dataclasses.replace(small.dagger, labeller="map_astar"))
     assert seen[1].dagger.labeller == "instructor"
     help_text = " ".join(dict(_parsers(build_parser()))[("dagger",)].format_help().split())
-    assert "{instructor,map_astar}" in help_text and "(default: the config's instructor)" in help_text
+    assert "{instructor,map_astar,policy}" in help_text and "(default: the config's instructor)" in help_text
     with pytest.raises(SystemExit) as e:
         main(["dagger", "--dagger-labeller", "oracle", "--out", str(tmp_path / "x")])
     assert e.value.code == 2
     assert "--dagger-labeller" in capsys.readouterr().err and not (tmp_path / "x").exists()
+
+
+def test_the_policy_labeller_flags_set_the_teacher_and_the_leaf_budget(tmp_path, monkeypatch):
+    """--dagger-labeller policy --dagger-teacher FILE --dagger-max-leaves N land in `DaggerConfig`
+    together (the labeller needs its teacher), the teacher's path made absolute."""
+    import numpy as np
+
+    import cloning.app.pipeline as P
+    from cloning.app.config import PipelineConfig
+    from cloning.core.features import planes_deviations_spec
+    from cloning.learn.learners import fit_learner
+    from cloning.learn.teacher import save_teacher
+
+    X = np.random.default_rng(0).normal(size=(20, len(planes_deviations_spec()))).astype(np.float32)
+    save_teacher(str(tmp_path / "t.npz"), fit_learner("mlp", X, np.resize([1, 4], 20), epochs=1), "planes_deviations")
+    seen = []
+    monkeypatch.setattr(P, "run_pipeline", lambda cfg, out, **kw: seen.append(cfg))
+    monkeypatch.chdir(tmp_path)
+    assert main(["dagger", "--dagger-labeller", "policy", "--dagger-teacher", "t.npz", "--dagger-max-leaves", "300",
+                 "--out", str(tmp_path / "d")]) == 0
+    small = PipelineConfig.small_dagger()
+    assert seen[0] == dataclasses.replace(small, dagger=dataclasses.replace(
+        small.dagger, labeller="policy", teacher=str(tmp_path / "t.npz"), max_leaves=300))
