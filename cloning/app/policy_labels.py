@@ -57,7 +57,7 @@ def load_checked_teacher(path: str, dataset_config) -> Teacher:
 
 
 def teacher_inputs(teacher: Teacher) -> dict:
-    """What the labels depend on of the teacher (a stage fingerprint's part): its file's sha256 and extractor."""
+    """What the labels depend on of the teacher (a stage fingerprint's part): its arrays' sha256 and extractor."""
     return {"sha256": teacher.sha256, "extractor": teacher.extractor}
 
 

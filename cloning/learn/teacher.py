@@ -31,7 +31,8 @@ import numpy as np
 from cloning.core import features as F
 from cloning.learn.neural import MLPConfig, MLPPolicy
 
-__all__ = ["TEACHER_FORMAT", "TEACHER_VERSION", "Teacher", "load_teacher", "save_teacher", "teacher_choice"]
+__all__ = ["TEACHER_FORMAT", "TEACHER_VERSION", "Teacher", "arrays_sha256", "load_teacher", "save_teacher",
+           "teacher_choice"]
 
 TEACHER_FORMAT = "emu-teacher"
 TEACHER_VERSION = 1
@@ -45,7 +46,9 @@ class Teacher:
       model: the policy, ``predict_proba(X (n, d)) -> (n, 8)`` and ``n_features`` d.
       extractor: the registered extractor (`cloning.core.features.EXTRACTORS`) its features come from.
       spec: that extractor's `FeatureSpec.to_dict()` as the teacher was trained on it.
-      sha256: the teacher file's sha256 ("" for one not read from a file).
+      sha256: the sha256 of the teacher file's arrays (`arrays_sha256`: names, dtypes, shapes and
+        bytes, not the file's bytes, whose zip entries hold write times): the same network
+        saved twice has the same digest ("" for one not read from a file).
     """
 
     model: object
@@ -103,7 +106,6 @@ def load_teacher(path: str) -> Teacher:
     """The teacher in the file at `path`; `emu_mjx.files.FileError` (a ValueError naming the
     file) for a missing, damaged or other file."""
     from emu_mjx.files import FileError, read_npz
-    from search.shards import file_sha256
 
     z = read_npz(path, ("format", "version", "kind", "extractor", "spec", "config", "mean", "scale", "n_classes",
                         "best_epoch", "W0", "b0"))
@@ -130,4 +132,16 @@ def load_teacher(path: str) -> Teacher:
                       config, np.zeros(0), np.zeros(0), int(z["best_epoch"]))
     if weights[0][0].shape[0] != 2 * d or len(spec.get("features", ())) != d:
         raise FileError(path, f"its first layer or spec do not match its {d} features")
-    return Teacher(model, extractor, spec, file_sha256(path))
+    return Teacher(model, extractor, spec, arrays_sha256(z))
+
+
+def arrays_sha256(arrays: dict) -> str:
+    """sha256 (hex) of named arrays: each name, dtype, shape and C-order bytes, in name order."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for k in sorted(arrays):
+        a = np.ascontiguousarray(arrays[k])
+        h.update(json.dumps([k, a.dtype.str, list(a.shape)]).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()

@@ -35,6 +35,16 @@ def test_the_teacher_file_gives_back_the_same_policy_bit_for_bit(tmp_path):
     t = load_teacher(path)
     assert t.extractor == "planes_deviations" and len(t.sha256) == 64
     assert np.array_equal(t.model.predict_proba(X), m.predict_proba(X))
+    import zipfile
+
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(tmp_path / "again.npz", "w") as dst:  # other write times
+        for info in src.infolist():
+            info.date_time = (2001, 2, 3, 4, 5, 6)
+            dst.writestr(info, src.read(info.filename))
+    assert (tmp_path / "again.npz").read_bytes() != (tmp_path / "t.npz").read_bytes()
+    assert load_teacher(str(tmp_path / "again.npz")).sha256 == t.sha256  # the digest is of the arrays
+    m2 = fit_learner("mlp", X, np.where(np.nan_to_num(X[:, 0]) > 0, 1, 6), epochs=3, hidden=(8, 4), seed=1)
+    assert load_teacher(save_teacher(str(tmp_path / "other_seed.npz"), m2, "planes_deviations")).sha256 != t.sha256
     t.check_features(F.FeatureParams(), "here")  # the defaults it was saved with: no complaint
     with pytest.raises(ValueError, match="n_features"):
         save_teacher(str(tmp_path / "bad.npz"), m, "height_patch")
