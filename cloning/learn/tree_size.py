@@ -9,13 +9,17 @@ confidence factor (-C) and every other option as given (the pipeline's defaults)
 2. else M doubles (4, 8, ...) until a fit has <= max_leaves leaves (at M >= the examples'
    total weight a tree is one leaf, so this ends);
 3. then M is bisected between the last doubling that failed and the one that fitted, for
-   the smallest M found that fits: the largest tree of this search within the budget.
+   the smallest M found that fits, M*;
+4. J48's pruning can make the leaves jump (at M* - 1 over the budget, at M* a handful or a
+   single leaf), so at M* - 1 the smaller confidence factors of `CONFIDENCES` (more
+   pruning) are tried too, and the largest tree within the budget of all these is returned
+   (ties: the first, M* at the given C).
 
 Only fits within the budget are ever returned; leaves are not strictly monotone in M, so
-the bisection's M is the smallest it found, not necessarily the smallest there is. M
-rather than C: M bounds the tree directly (every leaf holds >= M of the weight, except
-where a split's other branches do), while C only scales the pruning's pessimism and cannot
-go below its range's end. About log2(M) + 2 fits.
+M* is the smallest M the bisection found, not necessarily the smallest there is. M first,
+C second: M bounds the tree directly (every leaf holds >= M of the weight, except where a
+split's other branches do), while C only scales the pruning's pessimism. About
+log2(M) + 5 fits.
 """
 
 from __future__ import annotations
@@ -25,7 +29,9 @@ import numpy as np
 from cloning.core.tree import num_leaves
 from cloning.learn.learners import fit_learner
 
-__all__ = ["fit_within_leaves"]
+__all__ = ["CONFIDENCES", "fit_within_leaves"]
+
+CONFIDENCES = (0.1, 0.05, 0.01)  # J48 -C values tried at M* - 1 (step 4), those below the given one
 
 
 def fit_within_leaves(X, y, max_leaves: int, *, sample_weight=None, min_num_obj: int = 2, **options):
@@ -37,8 +43,8 @@ def fit_within_leaves(X, y, max_leaves: int, *, sample_weight=None, min_num_obj:
         raise ValueError(f"max_leaves: expected an integer >= 1, got {max_leaves!r}")
     weight = float(np.sum(sample_weight)) if sample_weight is not None else float(len(y))
 
-    def fit(m: int):
-        model = fit_learner("j48", X, y, sample_weight=sample_weight, min_num_obj=int(m), **options)
+    def fit(m: int, **c):
+        model = fit_learner("j48", X, y, sample_weight=sample_weight, min_num_obj=int(m), **{**options, **c})
         return model, int(num_leaves(model.tree)) <= max_leaves
 
     m = int(min_num_obj)
@@ -57,4 +63,9 @@ def fit_within_leaves(X, y, max_leaves: int, *, sample_weight=None, min_num_obj:
             best = (cand, mid)
         else:
             lo = mid
+    leaves = int(num_leaves(best[0].tree))
+    for c in (c for c in CONFIDENCES if c < options.get("confidence", 0.25)):  # step 4, at M* - 1 (failed at the given C)
+        cand, ok = fit(best[1] - 1, confidence=c)
+        if ok and int(num_leaves(cand.tree)) > leaves:
+            best, leaves = (cand, best[1] - 1), int(num_leaves(cand.tree))
     return best

@@ -157,7 +157,8 @@ def test_distilled_trees_keep_to_the_leaf_budget(setting):
     assert unbounded[1]["leaves"] > 2  # the budget below binds
     curve = D.run_dagger(run, dataclasses.replace(dc, iterations=1, max_leaves=2), training, "planes_deviations", base)
     assert [c["iteration"] for c in curve] == [0, 1] and curve[1]["leaves"] <= 2
-    assert curve[1]["clone"].fit.model.options["min_num_obj"] > 2
+    opts = curve[1]["clone"].fit.model.options
+    assert (opts["min_num_obj"], opts["confidence"]) != (2, 0.25)  # not the plain fit: the budget moved -M or -C
 
 
 def test_the_config_round_trips_and_the_defaults_stay_unwritten(setting, tmp_path):

@@ -11,7 +11,7 @@ from cloning.core import features as F
 from cloning.core.tree import num_leaves
 from cloning.learn.learners import fit_learner
 from cloning.learn.teacher import load_teacher, save_teacher, teacher_choice
-from cloning.learn.tree_size import fit_within_leaves
+from cloning.learn.tree_size import CONFIDENCES, fit_within_leaves
 from emu_mjx.files import FileError
 
 
@@ -71,17 +71,24 @@ def test_the_choice_is_the_first_argmax_and_the_weight_the_top_two_margin():
         teacher_choice(np.ones(3))
 
 
-@pytest.mark.parametrize("budget", [5, 12, 30])
-def test_a_budget_is_kept_with_the_largest_tree_the_search_finds(budget):
-    X, y = _noisy()
+@pytest.mark.parametrize("n, seed, budget", [(800, 0, 5), (800, 0, 12), (800, 0, 30), (400, 1, 20)])
+def test_a_budget_is_kept_with_the_largest_tree_the_search_finds(n, seed, budget):
+    X, y = _noisy(n=n, seed=seed)
     plain = int(num_leaves(fit_learner("j48", X, y).tree))
     assert plain > 30  # every budget here binds
     model, m = fit_within_leaves(X, y, budget)
     leaves = int(num_leaves(model.tree))
+    c = model.options["confidence"]
     assert leaves <= budget and m > 2 and model.options["min_num_obj"] == m
-    ref = fit_learner("j48", X, y, min_num_obj=m)  # the same tree as a plain fit at that M
+    ref = fit_learner("j48", X, y, min_num_obj=m, confidence=c)  # the same tree as a plain fit at that M and C
     assert np.array_equal(ref.tree.feature, model.tree.feature) and np.array_equal(ref.tree.value, model.tree.value)
-    assert int(num_leaves(fit_learner("j48", X, y, min_num_obj=m - 1).tree)) > budget  # one less does not fit
+    m_star = m if c == 0.25 else m + 1  # step 4 takes M* - 1 with a smaller C
+    assert int(num_leaves(fit_learner("j48", X, y, min_num_obj=m_star - 1).tree)) > budget  # one less does not fit
+    for cc in CONFIDENCES:  # and no candidate of step 4 is a larger tree within the budget
+        k = int(num_leaves(fit_learner("j48", X, y, min_num_obj=m_star - 1, confidence=cc).tree))
+        assert k > budget or k <= leaves
+    if (n, seed) == (400, 1):  # here step 4 finds a larger tree than M* at the default C: it is the one returned
+        assert c < 0.25 and leaves > int(num_leaves(fit_learner("j48", X, y, min_num_obj=m_star).tree))
 
 
 def test_a_budget_the_plain_tree_fits_changes_nothing_and_weights_count():
