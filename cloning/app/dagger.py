@@ -595,7 +595,8 @@ def run_dagger(run: Run, dc: DaggerConfig, training: TrainingSet, extractor: str
         f = fit_table(table, extractor, cfg.laplace, weights, dc.max_leaves)
         entry = {"iteration": i, "clone": export(f, i), "examples": f.examples, "leaves": f.leaves,
                  "summary": iterations[-1].summary()}
-        bound = "" if dc.max_leaves is None else f" (at most {dc.max_leaves}: -M {f.model.options['min_num_obj']})"
+        o = f.model.options
+        bound = "" if dc.max_leaves is None else f" (at most {dc.max_leaves}: -M {o['min_num_obj']} -C {o['confidence']:g})"
         runlog.log(run, f"      iteration {i}: J48 on {runlog.count(f.examples)} examples, {f.leaves} leaves{bound}, "
                         f"exported ({runlog.seconds(time.perf_counter() - t0)})")
         return entry
