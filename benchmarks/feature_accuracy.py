@@ -16,6 +16,10 @@ majority class predicted on the held-out fold; and the share of the rows whose a
 not the majority one (the turns and reverses that decide a crossing) predicted right. The paper's columns of the replayed
 dataset are those of the run's own dataset (the same replay).
 
+With ``--dataset`` the run folder's own dataset.parquet is scored as it is (no replay: a GPU
+run's dataset, carried back), if it holds the extractors' columns. ``--learners`` scores other
+registered learners beside J48 (e.g. ``j48,mlp``; their registry defaults).
+
 Prints a table and a line "JSON {...}". Results: docs/results.md, "Richer features
 (issue 38), small CPU size".
 """
@@ -54,6 +58,23 @@ def replayed_dataset(source: str, extractors: tuple[str, ...], seed: int):
         raise SystemExit(f"feature_accuracy: SOURCE: no demonstration traces (*.parquet) under {source!r}")
     cfg = dataclasses.replace(cfg, backend="numpy", extractors=extractors)
     return build_dataset(files, cfg, progress=True), cfg, files
+
+
+def run_dataset(source: str, extractors: tuple[str, ...]):
+    """(a run folder's own dataset table, its `DatasetConfig`, the one file): no replay; a
+    dataset without an extractor's columns is refused naming the ones it holds."""
+    from cloning.app.config import load_run_config
+    from cloning.learn.dataset import dataset_specs, read_dataset
+
+    path = os.path.join(source, "dataset.parquet")
+    if not os.path.exists(path):
+        raise SystemExit(f"feature_accuracy: --dataset: no dataset.parquet in {source!r}")
+    table = read_dataset(path)
+    missing = [n for n in extractors if n not in dataset_specs(table)]
+    if missing:
+        raise SystemExit(f"feature_accuracy: --dataset: {path} holds {', '.join(dataset_specs(table))}, not "
+                         f"{', '.join(missing)} (replay instead: leave out --dataset)")
+    return table, load_run_config(source).dataset_config(), [path]
 
 
 def score(table, extractor: str, folds: int, repeats: int, learner: str = "j48", **options) -> dict:
@@ -109,6 +130,10 @@ def main(argv=None) -> int:
     ap.add_argument("--footprint", default="0.5,1.0", metavar="NEAR,FAR",
                     help="rows whose sensing footprint lies in [NEAR, FAR] m ('none': every row; default: 0.5,1.0)")
     ap.add_argument("--seed", type=int, default=0, help="sensor noise of a trace folder's replay (default: 0)")
+    ap.add_argument("--dataset", action="store_true",
+                    help="score the run folder's own dataset.parquet as it is (no replay; it must hold the extractors)")
+    ap.add_argument("--learners", default="j48", metavar="NAME,...",
+                    help="registered learners to score on each extractor (default: j48, the pipeline's)")
     args = ap.parse_args(argv)
     names = tuple(n for n in args.extractors.split(",") if n)
     bad = [n for n in names if n not in REGISTERED]
@@ -116,21 +141,30 @@ def main(argv=None) -> int:
         ap.error(f"--extractors: expected names of {', '.join(REGISTERED)}, got {args.extractors!r}")
     if args.folds < 2 or args.repeats < 1:
         ap.error("--folds: expected >= 2, --repeats: expected >= 1")
+    from cloning.learn.learners import LEARNERS
+
+    learners = tuple(n for n in args.learners.split(",") if n)
+    if not learners or any(n not in LEARNERS for n in learners):
+        ap.error(f"--learners: expected names of {', '.join(LEARNERS)}, got {args.learners!r}")
     t0 = time.perf_counter()
-    table, cfg, files = replayed_dataset(args.source, names, args.seed)
+    if args.dataset:
+        table, cfg, files = run_dataset(args.source, names)
+    else:
+        table, cfg, files = replayed_dataset(args.source, names, args.seed)
     replay_s = time.perf_counter() - t0
     if args.footprint != "none":
         near, far = (float(v) for v in args.footprint.split(","))
         table = filter_footprint(table, near, far)
-    rows = [score(table, n, args.folds, args.repeats) for n in names]
+    rows = [score(table, n, args.folds, args.repeats, learner) for n in names for learner in learners]
     where = "all rows" if args.footprint == "none" else f"rows with footprint in [{args.footprint}] m"
     print(f"{len(files)} trace files, {table.num_rows:,} {where}, "
           f"{rows[0]['terrains']} terrains; replay {replay_s:.1f} s")
-    print(f"| extractor | features | J48 accuracy, {args.folds} folds by terrain (range of {args.repeats}) | "
+    print(f"| extractor | learner | features | accuracy, {args.folds} folds by terrain (range of {args.repeats}) | "
           "majority rate | above majority | training folds' majority | other actions recalled | leaves (all rows) |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['extractor']} | {r['features']} | {r['cv_acc']:.3f} ({r['cv_acc_min']:.3f}-{r['cv_acc_max']:.3f}) | "
+        print(f"| {r['extractor']} | {r['learner']} | {r['features']} | {r['cv_acc']:.3f} "
+              f"({r['cv_acc_min']:.3f}-{r['cv_acc_max']:.3f}) | "
               f"{r['majority_rate']:.3f} | {r['above_majority']:+.3f} | {r['fold_majority_acc']:.3f} | "
               f"{r['other_recall']:.3f} of {r['other_actions']} | {r['leaves']} |")
     print("JSON " + json.dumps({"benchmark": "feature_accuracy", "source": args.source, "trace_files": len(files),

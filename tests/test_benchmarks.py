@@ -71,6 +71,8 @@ CASES = [
          expect=('"agreement"', '"repeat0_same"')),
     case("drops", "--drops", "2", "--fields", "1"),
     case("feature_accuracy", RUN, "--folds", "2", "--repeats", "1", expect=('"height_patch"', '"paper_both"')),
+    case("feature_accuracy", RUN, "--dataset", "--extractors", "block_patterns", "--learners", "mlp", "--folds", "2",
+         "--repeats", "1", expect=('"learner": "mlp"', '"block_patterns"'), id="feature_accuracy-dataset"),
     case("viper_distill", RUN, "--iterations", "1", "--terrains", "1", "--folds", "2", "--epochs", "5",
          "--max-leaves", "3", expect=('"labeller": "policy"', '"agreement"', '"kept"')),
     case("features", "--max-batch", "1", "--numpy-steps", "5", "--repeats", "1", bare=True, expect=('"jax_runs"',)),
