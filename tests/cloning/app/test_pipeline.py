@@ -1,13 +1,19 @@
 """The main job end to end on a tiny configuration (the README's first command runs the
-same code on the small default)."""
+same code on the small default).
 
+Each test that adds to, resumes, damages or locks a run starts from a copy of the session's
+tiny finished run (`tiny_pipeline_run`, tests/cloning/app/conftest.py, itself a run from
+scratch) instead of a fresh run of its own: the claims are about what a run does with the
+folder it finds, and the demonstrations (most of a run's time) are the same either way."""
+
+import dataclasses
 import json
+import shutil
 
 from cloning.app.config import PipelineConfig
 from cloning.app.pipeline import run_pipeline
 from cloning.app.stuck_pf import StuckSweepConfig
 from cloning.learn.dataset import read_dataset
-from search import SearchConfig
 
 
 def _human_demonstrations(folder):
@@ -54,11 +60,20 @@ def _training_arff_is_the_training_set(out, prefix: str, package: str):
     np.testing.assert_allclose(np.asarray(refit.tree.value), np.asarray(shipped.value))
 
 
-def test_pipeline_end_to_end(tmp_path):
+def _copy_of_tiny_run(tiny_pipeline_run, tmp_path):
+    """A copy of the session's tiny finished run, in tmp_path (the original is never changed)."""
+    shutil.copytree(tiny_pipeline_run, tmp_path, dirs_exist_ok=True)
+    return tmp_path
+
+
+def test_pipeline_end_to_end(tiny_pipeline_run, tiny_run_config, tmp_path):
+    """The tiny run from scratch (the fixture), then the same run with a person's
+    demonstrations added: both instructors' controllers are cloned, exported, carded,
+    evaluated and reported."""
     human_dir, n_human = _human_demonstrations(tmp_path / "demos")
     assert n_human > 0
-    cfg = PipelineConfig(train_terrains=2, eval_episodes=2, select_episodes=0, step_budget=8,
-                         search=SearchConfig(max_expansions=600), extractors=("planes_deviations",), stuck_variants=(True,), human_train_dir=str(human_dir))
+    cfg = dataclasses.replace(tiny_run_config, human_train_dir=str(human_dir))
+    tmp_path = _copy_of_tiny_run(tiny_pipeline_run, tmp_path / "run")
     run_pipeline(cfg, str(tmp_path), progress=False)
     summary = (tmp_path / "report" / "summary.md").read_text()
     for name in ("Always Forward", "Default MDP", "Autonomous / Planes and Deviations / Robot Stuck",
@@ -162,15 +177,15 @@ def _the_chosen_pf_ships_in_the_package(out, cfg: PipelineConfig) -> float:
     return pf
 
 
-def test_pipeline_resumes_finished_stages_and_ships_the_pf_chosen_on_validation_terrains(tmp_path, capsys):
+def test_pipeline_resumes_finished_stages_and_ships_the_pf_chosen_on_validation_terrains(
+        tiny_pipeline_run, tiny_run_config, tmp_path, capsys):
     """Started again on the same folder, a run reuses its dataset, the Robot Stuck pf sweep
     and the episodes (same numbers); a changed evaluation setting runs the sweep and the
-    episodes again but keeps the dataset."""
-    import dataclasses
-
-    cfg = PipelineConfig(train_terrains=2, eval_episodes=2, select_episodes=0, step_budget=6,
-                         search=SearchConfig(max_expansions=400), extractors=("planes_deviations",),
-                         stuck_variants=(True, False), recordings=0, stuck_sweep=StuckSweepConfig(pfs=(1.0, 0.05), terrains=3))
+    episodes again but keeps the dataset. The first run is the tiny run's folder (copied)
+    with the rule-off tree and the pf sweep added."""
+    cfg = dataclasses.replace(tiny_run_config, stuck_variants=(True, False),
+                              stuck_sweep=StuckSweepConfig(pfs=(1.0, 0.05), terrains=3))
+    _copy_of_tiny_run(tiny_pipeline_run, tmp_path)
     run_pipeline(cfg, str(tmp_path), progress=False)
     pf = _the_chosen_pf_ships_in_the_package(tmp_path, cfg)
     first = json.loads((tmp_path / "report" / "results.json").read_text())
@@ -187,7 +202,7 @@ def test_pipeline_resumes_finished_stages_and_ships_the_pf_chosen_on_validation_
     assert (tmp_path / "stages.json").read_text() == stages
     assert (tmp_path / "stuck_pf.json").read_text() == sweep
     assert model.read_bytes() == model_bytes  # training and both exports are redone, to the same bytes
-    run_pipeline(dataclasses.replace(cfg, step_budget=7), str(tmp_path), progress=False)
+    run_pipeline(dataclasses.replace(cfg, step_budget=cfg.step_budget + 1), str(tmp_path), progress=False)
     log = capsys.readouterr().out
     assert log.count("(finished before)") == 1  # only the dataset
 
@@ -237,11 +252,13 @@ def test_held_out_evaluation_on_mjx_runs_every_controller_in_one_jax_batch(tmp_p
     assert sorted(results) == ["Always Forward", "Default MDP", "tree 1", "tree 3"]
 
 
-def test_edited_or_broken_outputs_are_redone_never_reused_and_a_second_run_is_refused(tmp_path, capsys):
+def test_edited_or_broken_outputs_are_redone_never_reused_and_a_second_run_is_refused(
+        tiny_pipeline_run, tiny_run_config, tmp_path, capsys):
     """Issue 40: a stage's record holds its outputs' sha256, so a dataset rewritten with
     every action 0, a truncated episodes file and a stages.json that is not a record are
-    each redone (one line on stderr naming the file), to the numbers of the first run;
-    while a run holds the folder, a second one is refused naming the first one's PID."""
+    each redone (one line on stderr naming the file), to the numbers of the first run (the
+    tiny run, copied); while a run holds the folder, a second one is refused naming the
+    first one's PID."""
     import glob
     import os
 
@@ -251,10 +268,8 @@ def test_edited_or_broken_outputs_are_redone_never_reused_and_a_second_run_is_re
 
     from search.shards import folder_lock
 
-    cfg = PipelineConfig(train_terrains=2, eval_episodes=2, select_episodes=0, step_budget=5,
-                         search=SearchConfig(max_expansions=400), extractors=("planes_deviations",),
-                         stuck_variants=(True,), recordings=0)
-    run_pipeline(cfg, str(tmp_path), progress=False)
+    cfg = tiny_run_config
+    _copy_of_tiny_run(tiny_pipeline_run, tmp_path)  # the first run
     first = json.loads((tmp_path / "report" / "results.json").read_text())
     dataset = tmp_path / "dataset.parquet"
     labels = read_dataset(str(dataset)).column("action").to_pylist()
