@@ -13,12 +13,10 @@ import tqdm
 
 import emu_mjx
 from cloning.app import runlog
-from cloning.app.config import PipelineConfig
 from cloning.app.pipeline import run_pipeline
 from cloning.evaluate.harness import EpisodeConfig, run_episodes
 from cloning.learn.dataset import read_dataset
 from emu_mjx import build_terrain, flat_spec
-from search import SearchConfig
 
 STAMP = re.compile(r"^(\d{4}-\d\d-\d\dT\d\d:\d\d:\d\dZ) (.*)$")
 
@@ -66,23 +64,25 @@ def _logged(text: str) -> list[tuple[datetime.datetime, str]]:
     return out
 
 
-def test_run_log_holds_every_line_and_a_second_run_appends(tmp_path, capsys, bars):
-    cfg = PipelineConfig(train_terrains=2, eval_episodes=2, select_episodes=0, step_budget=6,
-                         search=SearchConfig(max_expansions=400), extractors=("planes_deviations",), stuck_variants=(True,), recordings=0)
+def test_run_log_holds_every_line_and_a_second_run_appends(tmp_path, capsys, bars, tiny_run_config):
+    """A fresh run of the tiny configuration (tests/cloning/app/conftest.py) in its own folder."""
+    cfg = tiny_run_config
+    n = cfg.eval_episodes
     t0 = _now()
     run_pipeline(cfg, str(tmp_path), progress=True)
     t1 = _now()
     printed = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[emu] ")]
     first = (tmp_path / "run.log").read_text()
     lines = _logged(first)
-    assert lines[0][1].startswith("== run: ") and "train_terrains=2" in lines[0][1] and "eval_episodes=2" in lines[0][1]
+    assert lines[0][1].startswith("== run: ") and f"train_terrains={cfg.train_terrains}" in lines[0][1] \
+        and f"eval_episodes={n}" in lines[0][1]
     assert [text for _, text in lines[1:]] == printed  # every printed line, in order, and nothing else
     assert all(t0 <= t <= t1 for t, _ in lines)
     for stage in ("1/5 ", "2/5 ", "3/5 ", "4/5 ", "5/5 ", "report: "):
         assert any(text.startswith(f"[emu] {stage}") for text in printed), stage
     goal_lines = [text for text in printed if "reached the goal" in text]
     assert len(goal_lines) == 3  # Always Forward, Default MDP, the clone
-    assert all(re.search(r": \d+/2 \(\d+(\.\d)? %\) reached the goal; [a-z ]+ \d+(, [a-z ]+ \d+)* \(\d+\.\d s( for the 3 controllers together)?\)$", t)
+    assert all(re.search(rf": \d+/{n} \(\d+(\.\d)? %\) reached the goal; [a-z ]+ \d+(, [a-z ]+ \d+)* \(\d+\.\d s( for the 3 controllers together)?\)$", t)
                for t in goal_lines), goal_lines
     assert not [t for t in printed if "{" in t or re.search(r"\d\.\d{3,}", t)]  # no dict reprs, no raw floats
     # the bars: the dataset's over every demonstration step (each is a row), the evaluation's over episodes
@@ -90,7 +90,7 @@ def test_run_log_holds_every_line_and_a_second_run_appends(tmp_path, capsys, bar
     rows = read_dataset(str(tmp_path / "dataset.parquet")).num_rows
     assert by_name["dataset"].total == rows and by_name["dataset"].n == rows
     for name in ("Always Forward", "Default MDP", "Autonomous / Planes and Deviations / Robot Stuck"):
-        assert (by_name[name].total, by_name[name].n) == (2, 2), name
+        assert (by_name[name].total, by_name[name].n) == (n, n), name
 
     run_pipeline(cfg, str(tmp_path), progress=False)
     printed = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[emu] ")]
