@@ -37,6 +37,12 @@ def world():
     return be, terrains, start
 
 
+@pytest.fixture(scope="module")
+def lane(world):
+    """The default search along the lane (terrain 1, seed 0), run once for the tests that read it."""
+    return _search(world, 1)
+
+
 def _search(world, k, seed=0, **cfg):
     be, terrains, start = world
     goal = terrains[k].start[0] + 1.0
@@ -57,8 +63,8 @@ def test_flat_path_is_straight_forward(world):
     assert r.stats.max_progress < SearchConfig().best_progress  # the heuristic stays admissible
 
 
-def test_lane_between_walls_is_used(world):
-    r = _search(world, 1)
+def test_lane_between_walls_is_used(world, lane):
+    r = lane
     assert r.found, r.stats
     be, terrains, _ = world
     field_x0 = terrains[1].fields_x[0][0]
@@ -70,9 +76,9 @@ def test_lane_between_walls_is_used(world):
     assert r.poses[-1, 0] >= r.goal_x
 
 
-def test_weighted_astar_expands_fewer_nodes_and_keeps_the_bound(world):
+def test_weighted_astar_expands_fewer_nodes_and_keeps_the_bound(world, lane):
     """Weighted A* (w = 2) on the lane: a path within w times the optimum, fewer expansions."""
-    opt = _search(world, 1)
+    opt = lane
     fast = _search(world, 1, heuristic_weight=2.0)
     assert opt.found and fast.found
     assert opt.cost <= fast.cost <= 2.0 * opt.cost
@@ -88,8 +94,8 @@ def test_wall_too_high_fails_within_budget(world):
     assert len(r.actions) == 0
 
 
-def test_same_seed_same_path(world):
-    a = _search(world, 1, seed=0)
+def test_same_seed_same_path(world, lane):
+    a = lane  # the lane's search (seed 0), run before, and the same search run again
     b = _search(world, 1, seed=0)
     assert a.found and b.found
     np.testing.assert_array_equal(a.actions, b.actions)
@@ -103,7 +109,7 @@ def test_padded_batches_give_the_same_search(world):
     be, terrains, start = world
     x_limits = be.terrains.extent(0)[:2]
     paths = []
-    for pad, min_batch in ((False, 8), (True, 64)):
+    for pad, min_batch in ((False, 8), (True, 32)):
         mux = Multiplexer(be, pad=pad, min_batch=min_batch)
         mux.add(0, astar(0, start.state[[0]], terrains[0].start[0] + 1.0, instructor_key(0, 100),
                          SearchConfig(batch_nodes=2, batch_growth=0.0), x_limits))  # calls <= 16 rollouts
@@ -112,7 +118,7 @@ def test_padded_batches_give_the_same_search(world):
         paths.append((mux.finished[0], mux.rollouts, mux.backend_calls))
     (a, ra, ca), (b, rb, cb) = paths
     assert a.found and b.found and ca == cb
-    assert rb == 64 * cb > ra  # every call padded to 64 rollouts
+    assert rb == 32 * cb > ra  # every call padded to 32 rollouts
     np.testing.assert_array_equal(a.actions, b.actions)
     np.testing.assert_array_equal(a.qpos, b.qpos)
     assert a.stats.expansions == b.stats.expansions

@@ -55,7 +55,9 @@ def test_a_perfect_simulators_pass_probability_matches_sampling(rate, n, rn):
 
     rng = np.random.default_rng(0)
     k, rk = rng.binomial(n, rate, 20000), rng.binomial(rn, rate, 20000)
-    sampled = np.mean([inside_both_intervals(a, n, b, rn) for a, b in zip(k, rk)])
+    # each distinct (k, rk) pair of the 20,000 draws decided once, counted as often as drawn
+    pairs, times = np.unique(np.stack([k, rk], 1), axis=0, return_counts=True)
+    sampled = sum(int(c) for (a, b), c in zip(pairs, times) if inside_both_intervals(a, n, b, rn)) / len(k)
     assert abs(perfect_sim_pass_probability(rate, n, rn) - sampled) < 0.015
     assert perfect_sim_pass_probability(0.0, n, rn) == pytest.approx(1.0)  # 0 of n and 0 of rn always agree
 
