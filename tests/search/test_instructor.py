@@ -69,8 +69,11 @@ def test_trace_round_trip(flat_demo, tmp_path):
         read_traces(tmp_path / "bad.parquet")
 
 
+N_TERRAINS = 4  # two shards of two: killed once the first is written, the second is still being searched
+
+
 def _cmd(out):
-    return [sys.executable, "-m", "cloning.app.instruct_commands", "--terrains", "6", "--seed", "4", "--out", str(out),
+    return [sys.executable, "-m", "cloning.app.instruct_commands", "--terrains", str(N_TERRAINS), "--seed", "4", "--out", str(out),
             "--terrain-kind", "small", "--shard-size", "2", "--pool", "2", "--max-expansions", "150", "--no-progress"]
 
 
@@ -90,12 +93,12 @@ def test_kill_and_resume(tmp_path):
     assert res.returncode == 0, res.stderr
     assert "terrains solved" in res.stdout
     files = sorted(glob.glob(str(out / "shards" / "*")))
-    assert [os.path.basename(f) for f in files] == [f"traces-{g:05d}.parquet" for g in range(3)]
+    assert [os.path.basename(f) for f in files] == [f"traces-{g:05d}.parquet" for g in range(N_TERRAINS // 2)]
     assert set(first) <= set(files)
     ids = [m["terrain_id"] for f in files for m in read_traces(f).episodes]
-    assert sorted(ids) == list(range(6))  # every terrain exactly once
+    assert sorted(ids) == list(range(N_TERRAINS))  # every terrain exactly once
     man = json.loads((out / "manifest.json").read_text())
-    assert man["complete"] and man["summary"]["terrains"] == 6
+    assert man["complete"] and man["summary"]["terrains"] == N_TERRAINS
     assert not [f for f in os.listdir(out) if ".tmp." in f]
     # same arguments again: nothing to do; other arguments on the same folder: a clear error
     again = subprocess.run(_cmd(out), cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
