@@ -85,7 +85,9 @@ def test_labels_on_mjx_are_the_searches_run_alone_there():
     be = make_backend("mjx", terrains)
     k = np.arange(2)
     rest = be.teleport(k, be.terrains.starts[k], np.stack([fold_key(instructor_key(1, int(i)), 0) for i in k]))
-    cfg = SearchConfig(max_expansions=24, batch_nodes=2, heuristic_weight=2.0)
+    # one node a call: the labeller's calls (both searches in flight) run 16 rollouts and each
+    # search alone 8, the size the teleport compiled, so the test compiles two MJX programs, not three
+    cfg = SearchConfig(max_expansions=24, batch_nodes=1, heuristic_weight=2.0)
     keys = label_keys(3, k, np.zeros(2, int))
     labels = label_states(be, k, RestState(np.asarray(rest.state.qpos), np.asarray(rest.state.qvel)),
                           np.asarray(rest.pose), keys, cfg)
