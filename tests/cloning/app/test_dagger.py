@@ -86,6 +86,7 @@ def _state(it, j):
 
 def test_beta_executes_the_instructors_labels_made_during_the_episode(setting):
     run, specs, ids, pkg, it = setting
+    specs, ids = specs[:1], ids[:1]  # the first terrain: the claim is per state
     mixed = D.collect_iteration(run, pkg, specs, ids, 1, dataclasses.replace(DC, beta=(1.0,)), D.label_search_config(run))
     lab = mixed.labels.labelled
     assert lab.any() and np.array_equal(mixed.executed[lab], mixed.labels.action[lab])
@@ -119,10 +120,12 @@ def test_interrupted_and_restarted_ends_with_the_same_datasets_and_tree(setting,
     base = fit_table(it.table, "planes_deviations", True)
     training = TrainingSet("Autonomous", "", None, {"planes_deviations": 1.0}, {"planes_deviations": {}}, {})
 
+    dc = dataclasses.replace(DC, terrains=1)  # two iterations of one terrain each: the claim is about iterations
+
     def fresh(folder):
         return prepare_run(CFG, str(folder), progress=False)
 
-    whole = D.run_dagger(fresh(tmp_path / "a"), DC, training, "planes_deviations", base)
+    whole = D.run_dagger(fresh(tmp_path / "a"), dc, training, "planes_deviations", base)
     real = D.collect_iteration
 
     def dies_in_iteration_2(run_, package_dir, specs_, ids_, i, *a):
@@ -132,16 +135,16 @@ def test_interrupted_and_restarted_ends_with_the_same_datasets_and_tree(setting,
 
     monkeypatch.setattr(D, "collect_iteration", dies_in_iteration_2)
     with pytest.raises(KeyboardInterrupt):
-        D.run_dagger(fresh(tmp_path / "b"), DC, training, "planes_deviations", base)
+        D.run_dagger(fresh(tmp_path / "b"), dc, training, "planes_deviations", base)
     monkeypatch.setattr(D, "collect_iteration", real)
     calls = []
     monkeypatch.setattr(D, "collect_iteration", lambda *a: calls.append(a[4]) or real(*a))
-    resumed = D.run_dagger(fresh(tmp_path / "b"), DC, training, "planes_deviations", base)
+    resumed = D.run_dagger(fresh(tmp_path / "b"), dc, training, "planes_deviations", base)
     assert calls == [2]  # iteration 1 was kept
     for i in (1, 2):
         a = tmp_path / "a" / "dagger" / "planes_deviations" / f"iter-{i:02d}.parquet"
         b = tmp_path / "b" / "dagger" / "planes_deviations" / f"iter-{i:02d}.parquet"
-        assert a.read_bytes() == b.read_bytes()
+        assert a.read_bytes() == b.read_bytes() and D.load_iteration(str(a)).table.num_rows > 0
     assert whole[-1]["clone"].rules == resumed[-1]["clone"].rules
     model = lambda r: open(os.path.join(r[-1]["clone"].controller.package_dir, "emu_controller", "model.json")).read()
     assert model(whole) == model(resumed)

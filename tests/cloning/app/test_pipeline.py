@@ -182,8 +182,8 @@ def test_pipeline_resumes_finished_stages_and_ships_the_pf_chosen_on_validation_
     """Started again on the same folder, a run reuses its dataset, the Robot Stuck pf sweep
     and the episodes (same numbers); a changed evaluation setting runs the sweep and the
     episodes again but keeps the dataset. The first run is the tiny run's folder (copied)
-    with the rule-off tree and the pf sweep added."""
-    cfg = dataclasses.replace(tiny_run_config, stuck_variants=(True, False),
+    with the rule-off tree, the pf sweep and shorter held-out episodes (its dataset reused)."""
+    cfg = dataclasses.replace(tiny_run_config, eval_episodes=2, step_budget=6, stuck_variants=(True, False),
                               stuck_sweep=StuckSweepConfig(pfs=(1.0, 0.05), terrains=3))
     _copy_of_tiny_run(tiny_pipeline_run, tmp_path)
     run_pipeline(cfg, str(tmp_path), progress=False)
