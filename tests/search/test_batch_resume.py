@@ -227,20 +227,21 @@ def test_stale_lock_is_taken_over(reference, copy, capsys):
     _assert_complete(copy, reference)
 
 
-def test_a_run_from_a_later_terrain_writes_the_traces_a_run_from_0_writes(tmp_path):
-    """`first_terrain`: terrains 2, 3 demonstrated alone are those of the run over 0..3."""
-    _run(tmp_path / "whole")
+def test_a_run_from_a_later_terrain_writes_the_traces_a_run_from_0_writes(reference, tmp_path):
+    """`first_terrain`: terrains 2, 3 demonstrated alone are those of the run over 0..3 (the
+    module's uninterrupted reference run)."""
+    whole_dir = reference[0]
     cfg = InstructorConfig(search=SearchConfig(max_expansions=EXPANSIONS))
     run_batch(str(tmp_path / "later"), 2, SEED, "native", shard_size=SHARD, pool=2, config=cfg, terrain_kind="small",
               progress=False, first_terrain=2)
-    whole = table_to_episodes(read_traces(str(tmp_path / "whole" / SHARDS[1])))
+    whole = table_to_episodes(read_traces(str(whole_dir / SHARDS[1])))
     later = table_to_episodes(read_traces(str(tmp_path / "later" / SHARDS[0])))
     assert [e.terrain_id for e in later] == [2, 3]
     for a, b in zip(whole, later):
         assert a.terrain_spec == b.terrain_spec and np.array_equal(a.qpos, b.qpos) and np.array_equal(a.action, b.action)
     params = json.loads((tmp_path / "later" / "manifest.json").read_text())["params"]
     assert params["first_terrain"] == 2
-    assert "first_terrain" not in json.loads((tmp_path / "whole" / "manifest.json").read_text())["params"]
+    assert "first_terrain" not in json.loads((whole_dir / "manifest.json").read_text())["params"]
 
 
 def test_a_pool_below_one_is_refused_before_any_work(tmp_path):

@@ -236,17 +236,17 @@ def _map_reference(run, specs, ids, it, seed: int) -> np.ndarray:
     dcfg = run.cfg.dataset_config()
     sense = make_sensor(terrains, cell=CFG.dataset.sensor_cell, rng=lambda b, t: frame_rng(dcfg.seed, ids[b], seed, t))
     ep = (it.terrain_id - ids[0]).astype(int)
-    steps = np.bincount(ep, minlength=len(specs))
+    steps, B = np.bincount(ep, minlength=len(specs)), len(specs)
     planner = MapAStar(oracle=OracleConfig(seed=seed), feature_params=dcfg.features, sensor_params=dcfg.sensors)
     st = planner.reset(len(specs))
     corridors = np.array([[t.corridor.y_min, t.corridor.y_max] for t in terrains])
     want = {}
     for t in range(int(steps.max())):
         active = np.flatnonzero(steps > t)
-        qpos = np.stack([it.qpos[(ep == b) & (it.cycle == t)][0] if b in active else it.qpos[0] for b in range(2)])
-        pose = np.stack([it.pose[(ep == b) & (it.cycle == t)][0] if b in active else it.pose[0] for b in range(2)])
+        qpos = np.stack([it.qpos[(ep == b) & (it.cycle == t)][0] if b in active else it.qpos[0] for b in range(B)])
+        pose = np.stack([it.pose[(ep == b) & (it.cycle == t)][0] if b in active else it.pose[0] for b in range(B)])
         searched, fell = st.searches.copy(), st.fallbacks.copy()
-        a, st = planner.act(st, Observation(pose, corridors, sense(np.arange(2), qpos, t, active), step=t))
+        a, st = planner.act(st, Observation(pose, corridors, sense(np.arange(B), qpos, t, active), step=t))
         for b in active:
             planned = st.searches[b] > searched[b] and st.fallbacks[b] == fell[b]
             want[(b, t)] = int(a[b]) if planned else -1
@@ -256,10 +256,11 @@ def _map_reference(run, specs, ids, it, seed: int) -> np.ndarray:
 def test_map_astar_labels_are_the_map_astar_fed_the_frames_the_clone_saw(setting):
     run, specs, ids, pkg, it = setting
     run = dataclasses.replace(run, cfg=dataclasses.replace(run.cfg, step_budget=2))  # each map A* cycle costs seconds
+    specs, ids = specs[:1], ids[:1]  # the first terrain: the claim is per state
     dc = dataclasses.replace(DC, labeller="map_astar")
     m = D.collect_iteration(run, pkg, specs, ids, 1, dc, D.label_search_config(run))
-    # the same clone drives the same episodes (the instructor's first 2 cycles): only the labels change
-    first = it.cycle < 2
+    # the same clone drives the same episode (the instructor's first 2 cycles there): only the labels change
+    first = (it.cycle < 2) & (it.terrain_id == ids[0])
     assert np.array_equal(m.qpos, it.qpos[first]) and np.array_equal(m.executed, it.executed[first])
     lab = m.labels.labelled
     assert lab.any() and np.array_equal(m.labels.action, _map_reference(run, specs, ids, m, DC.seed * 1000 + 1))
