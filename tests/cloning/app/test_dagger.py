@@ -86,6 +86,7 @@ def _state(it, j):
 
 def test_beta_executes_the_instructors_labels_made_during_the_episode(setting):
     run, specs, ids, pkg, it = setting
+    specs, ids = specs[:1], ids[:1]  # the first terrain: the claim is per state
     mixed = D.collect_iteration(run, pkg, specs, ids, 1, dataclasses.replace(DC, beta=(1.0,)), D.label_search_config(run))
     lab = mixed.labels.labelled
     assert lab.any() and np.array_equal(mixed.executed[lab], mixed.labels.action[lab])
@@ -119,10 +120,12 @@ def test_interrupted_and_restarted_ends_with_the_same_datasets_and_tree(setting,
     base = fit_table(it.table, "planes_deviations", True)
     training = TrainingSet("Autonomous", "", None, {"planes_deviations": 1.0}, {"planes_deviations": {}}, {})
 
+    dc = dataclasses.replace(DC, terrains=1)  # two iterations of one terrain each: the claim is about iterations
+
     def fresh(folder):
         return prepare_run(CFG, str(folder), progress=False)
 
-    whole = D.run_dagger(fresh(tmp_path / "a"), DC, training, "planes_deviations", base)
+    whole = D.run_dagger(fresh(tmp_path / "a"), dc, training, "planes_deviations", base)
     real = D.collect_iteration
 
     def dies_in_iteration_2(run_, package_dir, specs_, ids_, i, *a):
@@ -132,16 +135,16 @@ def test_interrupted_and_restarted_ends_with_the_same_datasets_and_tree(setting,
 
     monkeypatch.setattr(D, "collect_iteration", dies_in_iteration_2)
     with pytest.raises(KeyboardInterrupt):
-        D.run_dagger(fresh(tmp_path / "b"), DC, training, "planes_deviations", base)
+        D.run_dagger(fresh(tmp_path / "b"), dc, training, "planes_deviations", base)
     monkeypatch.setattr(D, "collect_iteration", real)
     calls = []
     monkeypatch.setattr(D, "collect_iteration", lambda *a: calls.append(a[4]) or real(*a))
-    resumed = D.run_dagger(fresh(tmp_path / "b"), DC, training, "planes_deviations", base)
+    resumed = D.run_dagger(fresh(tmp_path / "b"), dc, training, "planes_deviations", base)
     assert calls == [2]  # iteration 1 was kept
     for i in (1, 2):
         a = tmp_path / "a" / "dagger" / "planes_deviations" / f"iter-{i:02d}.parquet"
         b = tmp_path / "b" / "dagger" / "planes_deviations" / f"iter-{i:02d}.parquet"
-        assert a.read_bytes() == b.read_bytes()
+        assert a.read_bytes() == b.read_bytes() and D.load_iteration(str(a)).table.num_rows > 0
     assert whole[-1]["clone"].rules == resumed[-1]["clone"].rules
     model = lambda r: open(os.path.join(r[-1]["clone"].controller.package_dir, "emu_controller", "model.json")).read()
     assert model(whole) == model(resumed)
@@ -233,17 +236,17 @@ def _map_reference(run, specs, ids, it, seed: int) -> np.ndarray:
     dcfg = run.cfg.dataset_config()
     sense = make_sensor(terrains, cell=CFG.dataset.sensor_cell, rng=lambda b, t: frame_rng(dcfg.seed, ids[b], seed, t))
     ep = (it.terrain_id - ids[0]).astype(int)
-    steps = np.bincount(ep, minlength=len(specs))
+    steps, B = np.bincount(ep, minlength=len(specs)), len(specs)
     planner = MapAStar(oracle=OracleConfig(seed=seed), feature_params=dcfg.features, sensor_params=dcfg.sensors)
     st = planner.reset(len(specs))
     corridors = np.array([[t.corridor.y_min, t.corridor.y_max] for t in terrains])
     want = {}
     for t in range(int(steps.max())):
         active = np.flatnonzero(steps > t)
-        qpos = np.stack([it.qpos[(ep == b) & (it.cycle == t)][0] if b in active else it.qpos[0] for b in range(2)])
-        pose = np.stack([it.pose[(ep == b) & (it.cycle == t)][0] if b in active else it.pose[0] for b in range(2)])
+        qpos = np.stack([it.qpos[(ep == b) & (it.cycle == t)][0] if b in active else it.qpos[0] for b in range(B)])
+        pose = np.stack([it.pose[(ep == b) & (it.cycle == t)][0] if b in active else it.pose[0] for b in range(B)])
         searched, fell = st.searches.copy(), st.fallbacks.copy()
-        a, st = planner.act(st, Observation(pose, corridors, sense(np.arange(2), qpos, t, active), step=t))
+        a, st = planner.act(st, Observation(pose, corridors, sense(np.arange(B), qpos, t, active), step=t))
         for b in active:
             planned = st.searches[b] > searched[b] and st.fallbacks[b] == fell[b]
             want[(b, t)] = int(a[b]) if planned else -1
@@ -253,10 +256,11 @@ def _map_reference(run, specs, ids, it, seed: int) -> np.ndarray:
 def test_map_astar_labels_are_the_map_astar_fed_the_frames_the_clone_saw(setting):
     run, specs, ids, pkg, it = setting
     run = dataclasses.replace(run, cfg=dataclasses.replace(run.cfg, step_budget=2))  # each map A* cycle costs seconds
+    specs, ids = specs[:1], ids[:1]  # the first terrain: the claim is per state
     dc = dataclasses.replace(DC, labeller="map_astar")
     m = D.collect_iteration(run, pkg, specs, ids, 1, dc, D.label_search_config(run))
-    # the same clone drives the same episodes (the instructor's first 2 cycles): only the labels change
-    first = it.cycle < 2
+    # the same clone drives the same episode (the instructor's first 2 cycles there): only the labels change
+    first = (it.cycle < 2) & (it.terrain_id == ids[0])
     assert np.array_equal(m.qpos, it.qpos[first]) and np.array_equal(m.executed, it.executed[first])
     lab = m.labels.labelled
     assert lab.any() and np.array_equal(m.labels.action, _map_reference(run, specs, ids, m, DC.seed * 1000 + 1))
