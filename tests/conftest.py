@@ -20,3 +20,38 @@ def parity_terrains():
     from emu_mjx import build_terrain, flat_spec, sequence_spec
 
     return [build_terrain(flat_spec()), build_terrain(sequence_spec(seed=3))]
+
+
+@pytest.fixture(scope="session")
+def loop_terrains():
+    """The JAX episode loop's terrains (tests/cloning/evaluate): flat ground (2 m) and a
+    15 cm step across the corridor 0.3 m into an 11 x 11 block grid, where Always Forward
+    pushes until the harness declares it stuck (so the Robot Stuck rule has time to act)."""
+    import numpy as np
+
+    from emu_mjx import TerrainSpec, build_terrain, flat_spec
+
+    step = np.zeros((11, 11))
+    step[:, 3:] = 0.15
+    return [build_terrain(flat_spec(length=2.0, flat_before=0.4, flat_after=0.6)),
+            build_terrain(TerrainSpec(kind="grid", heights=tuple(map(tuple, step)), block_width=0.1,
+                                      flat_before=0.4, flat_after=0.6))]
+
+
+@pytest.fixture(scope="session")
+def loop_backend(loop_terrains):
+    """One MJX backend on `loop_terrains` for the session: the JAX loop tests of several files
+    (test_episodes_jax, test_stuck_rule) then share its compiled programs, and their episode
+    programs (same terrains, same `EpisodeConfig`) are one compile, cached on disk too."""
+    from emu_mjx import make_backend
+
+    return make_backend("mjx", loop_terrains)
+
+
+@pytest.fixture(scope="session")
+def loop_compiled(loop_backend):
+    """A `CompiledEpisodes` of `loop_backend` for the tests that do not count compilations:
+    each episode program is traced once per session (a fresh one re-traces and reads the disk cache)."""
+    from cloning.evaluate.episodes_jax import CompiledEpisodes
+
+    return CompiledEpisodes(loop_backend)

@@ -20,25 +20,24 @@ from cloning.evaluate.episodes_jax import (
     size_class,
 )
 from cloning.evaluate.harness import EpisodeConfig, run_episodes
-from emu_mjx import TerrainSpec, build_terrain, flat_spec, make_backend
+from emu_mjx import make_backend
 from search.default_mdp import DefaultMDP
 
 
 @pytest.fixture(scope="module")
-def setup():
-    wall = np.zeros((11, 11))
-    wall[:, 3:] = 0.3
-    terrains = [build_terrain(flat_spec(length=2.0, flat_before=0.4, flat_after=0.6)),
-                build_terrain(TerrainSpec(kind="grid", heights=tuple(map(tuple, wall)), block_width=0.1,
-                                          flat_before=0.4, flat_after=0.6))]
-    return terrains, make_backend("mjx", terrains)
+def setup(loop_terrains, loop_backend):
+    """Flat ground and a 15 cm step (tests/conftest.py), one MJX backend shared with
+    test_stuck_rule. Every tree and Always Forward run records its states, so each is one
+    compiled program for the module (and test_stuck_rule's JAX loop runs in the trees' one);
+    the Default MDP runs check the results without `record_states`."""
+    return loop_terrains, loop_backend
 
 
-def test_always_forward_matches_the_python_harness(setup):
+def test_always_forward_matches_the_python_harness(setup, loop_compiled):
     terrains, be = setup
     cfg = EpisodeConfig(step_budget=9, stuck_window=4, seed=2)
     a = run_episodes(AlwaysForward(), be, np.arange(2), cfg, record_states=True)
-    b = run_episodes_jax(TreePolicy(), be, terrains, cfg, record_states=True)
+    b = run_episodes_jax(TreePolicy(), be, terrains, cfg, record_states=True, compiled=loop_compiled)
     assert list(a.outcome) == list(b.outcome)
     assert a.outcome[0] == "goal" and a.outcome[1] in ("stuck", "flipped")
     assert a.plain_actions is None and b.plain_actions is None  # no tree, no rule: nothing to record
@@ -48,7 +47,6 @@ def test_always_forward_matches_the_python_harness(setup):
     assert b.qpos.shape == a.qpos.shape == (2, 10, 11) and b.qvel.shape == a.qvel.shape == (2, 10, 10)
     np.testing.assert_array_equal(np.isnan(a.qpos), np.isnan(b.qpos))
     assert np.nanmax(np.abs(a.qpos[..., :3] - b.qpos[..., :3])) < 0.01
-    assert run_episodes_jax(TreePolicy(), be, terrains, cfg).qpos is None
 
 
 def test_default_mdp_matches_the_python_harness(setup):
@@ -56,8 +54,9 @@ def test_default_mdp_matches_the_python_harness(setup):
     settings (straight on, here) and settings that reward heading away from +x (turns and
     spins that follow the pose: forward-left first, then the yaw decides), on episodes 0-1
     and (turning) 3-4; each settings one program whatever the planner's name. (Episode 4
-    with the planner's own settings is Always Forward's, whose wall contact parts the two
-    paths by 5 cm before the flip: the two compiled programs' rounding, amplified.)"""
+    with the planner's own settings is Always Forward's, whose wall contact parted the two
+    paths by 5 cm before a flip on the 30 cm wall this file once used: the two compiled
+    programs' rounding, amplified.)"""
     terrains, be = setup
     cfg = EpisodeConfig(step_budget=12, stuck_window=6, seed=2)
     compiled = CompiledEpisodes(be)
@@ -68,6 +67,7 @@ def test_default_mdp_matches_the_python_harness(setup):
         a = run_episodes(planner, be, np.arange(2), cfg, first_episode=first)
         b = run_episodes_jax(policy, be, terrains, cfg, compiled=compiled, first_episode=first)
         assert b.controller == planner.name and a.plain_actions is None and b.plain_actions is None
+        assert a.qpos is None and b.qpos is None and b.qvel is None  # no record_states: no states kept
         assert list(a.outcome) == list(b.outcome)
         np.testing.assert_array_equal(a.steps, b.steps)
         np.testing.assert_array_equal(a.actions, b.actions)
@@ -88,7 +88,7 @@ def test_policy_for_maps_the_harness_controllers():
         run_episodes_jax(DefaultMDP(), None, [])
 
 
-def test_a_cloned_tree_runs_inside_the_loop(setup, tmp_path):
+def test_a_cloned_tree_runs_inside_the_loop(setup, loop_compiled, tmp_path):
     from cloning.core.features import planes_deviations_spec
     from cloning.deploy.export import export_controller
     from cloning.evaluate.cloned import ClonedController
@@ -105,7 +105,8 @@ def test_a_cloned_tree_runs_inside_the_loop(setup, tmp_path):
     from_controller = policy_for(ClonedController(pkg, "tree", stuck_override=(("pf", 0.5),)))
     assert from_controller.name == "tree" and from_controller.tree.n_nodes == policy.tree.n_nodes
     assert from_controller.stuck.pf == 0.5
-    res = run_episodes_jax(policy, be, terrains, EpisodeConfig(step_budget=9, stuck_window=4, seed=1))  # the trees' program below
+    res = run_episodes_jax(policy, be, terrains, EpisodeConfig(step_budget=9, stuck_window=4, seed=1),
+                           record_states=True, compiled=loop_compiled)  # the trees' program below
     assert res.n == 2 and set(res.outcome) <= {"goal", "flipped", "stuck", "left_corridor", "budget"}
     acted = res.actions[res.actions >= 0]
     assert len(acted) > 0 and set(acted.tolist()) <= {1, 3}
@@ -174,7 +175,7 @@ def test_trees_of_one_size_class_share_one_program(setup):
     assert [p.tree.n_nodes for p in policies] == [5, 7]
     assert size_class(policies[0].tree) == size_class(policies[1].tree) == (8, 4)
     compiled = CompiledEpisodes(be)
-    padded = [run_episodes_jax(p, be, terrains, cfg, compiled=compiled) for p in policies]
+    padded = [run_episodes_jax(p, be, terrains, cfg, compiled=compiled, record_states=True) for p in policies]
     assert compiled.compilations == len(compiled) == 1 and compiled.programs()[0]._cache_size() == 1
     assert padded[0].actions.tolist() != padded[1].actions.tolist()  # two trees, two behaviours
     for a in padded:
@@ -200,23 +201,26 @@ def test_policies_in_one_batch_run_as_each_alone(setup):
              TreePolicy(_tree(BP_A, 484), "block_patterns", stuck=StuckParams(pf=0.5), name="BP A"),
              TreePolicy(_tree(TREE_A), name="A, no rule")]
     compiled = CompiledEpisodes(be)
-    batch = episodes_jax.run_policies_jax([*trees, TreePolicy()], be, terrains, cfg, compiled=compiled, max_batch=8)
+    batch = episodes_jax.run_policies_jax([*trees, TreePolicy()], be, terrains, cfg, compiled=compiled, max_batch=8,
+                                          record_states=True)
     assert compiled.compilations == 2  # the trees' program and Always Forward's
-    alone = [run_episodes_jax(p, be, terrains, cfg, compiled=compiled) for p in trees]
+    alone = [run_episodes_jax(p, be, terrains, cfg, compiled=compiled, record_states=True) for p in trees]
     assert compiled.compilations == 2
     for a, b in zip(batch, alone):
         assert a.controller == b.controller and list(a.outcome) == list(b.outcome)
         np.testing.assert_array_equal(a.actions, b.actions)
         np.testing.assert_array_equal(a.plain_actions, b.plain_actions)
         np.testing.assert_array_equal(a.poses, b.poses)
+        np.testing.assert_array_equal(a.qpos, b.qpos)
     assert len({tuple(r.actions.ravel()) for r in batch[:5]}) >= 3
     ruled = [r for r, p in zip(batch, trees) if p.stuck is not None]
     unruled = [r for r, p in zip(batch, trees) if p.stuck is None]
     assert all(np.array_equal(r.actions, r.plain_actions) for r in unruled)
-    forward = run_episodes_jax(TreePolicy(), be, terrains, cfg, compiled=compiled)
+    forward = run_episodes_jax(TreePolicy(), be, terrains, cfg, compiled=compiled, record_states=True)
     np.testing.assert_array_equal(batch[-1].poses, forward.poses)
     own = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 7919), i))(np.arange(2))
-    again = run_episodes_jax(trees[2], be, terrains, cfg, compiled=compiled, sense_keys=np.asarray(own))
+    again = run_episodes_jax(trees[2], be, terrains, cfg, compiled=compiled, sense_keys=np.asarray(own),
+                             record_states=True)
     np.testing.assert_array_equal(again.actions, alone[2].actions)
     assert ruled and compiled.compilations == 2
     with pytest.raises(ValueError, match="sense_keys"):
@@ -246,14 +250,14 @@ def test_compiled_episodes_are_bounded_and_belong_to_one_backend(setup):
         CompiledEpisodes(be, max_size=0)
 
 
-def test_first_episode_draws_the_keys_of_the_python_harness(setup):
+def test_first_episode_draws_the_keys_of_the_python_harness(setup, loop_compiled):
     """`first_episode` offsets the JAX loop's simulator keys exactly as the harness's (the
     two agree on Always Forward, as in the first test), and it changes them."""
     terrains, be = setup
     cfg = EpisodeConfig(step_budget=9, stuck_window=4, seed=2)  # the first test's: its compiled program again
     a = run_episodes(AlwaysForward(), be, np.arange(2), cfg, first_episode=5)
-    b = run_episodes_jax(TreePolicy(), be, terrains, cfg, first_episode=5)
-    c = run_episodes_jax(TreePolicy(), be, terrains, cfg)
+    b = run_episodes_jax(TreePolicy(), be, terrains, cfg, first_episode=5, record_states=True, compiled=loop_compiled)
+    c = run_episodes_jax(TreePolicy(), be, terrains, cfg, record_states=True, compiled=loop_compiled)
     assert list(a.outcome) == list(b.outcome)
     np.testing.assert_array_equal(a.steps, b.steps)
     assert np.nanmax(np.abs(a.poses - b.poses)) < 0.01
