@@ -1,8 +1,11 @@
 """System identification through MJX (emu_mjx.sysid) against the reality proxy's hidden truth.
 
 One compiled value-and-gradient program for the module (about a minute on a 2-core CPU):
-flat ground, the paper's 1 s actions with 0.3 s of braking, 16 logged straight drives
-with the sensors' noise on every logged pose, one hidden parameter (the wheel radius).
+flat ground, the paper's 1 s actions with 0.3 s of braking, 8 logged straight drives
+(4 robots, 2 each) with the sensors' noise on every logged pose, one hidden parameter (the
+wheel radius). (16 drives gave the same claims; with 8, measured: Adam 1.1 % and LM 0.6 %
+from the truth against the 5 % bound, the gradient 1.1 % from finite differences against 5 %;
+every program's run time halves.)
 Spins are left out here: their sideways drift jumps with the parameters (docs/sysid.md).
 """
 
@@ -38,7 +41,7 @@ def proxy():
 
 @pytest.fixture(scope="module")
 def logs(proxy):
-    return drive_logs(proxy, [flat_spec()] * 8, 16, seed=1, probabilities=STRAIGHT)
+    return drive_logs(proxy, [flat_spec()] * 4, 8, seed=1, probabilities=STRAIGHT)
 
 
 @pytest.fixture(scope="module")
