@@ -53,9 +53,16 @@ class _Memo:
 
 
 @jax.jit
-def _fold(key, n, a):
-    """(E, 2) ``fold_in(fold_in(key, n[e]), a[e])`` (JAX's own fold_in)."""
+def _fold_padded(key, n, a):
     return jax.vmap(lambda n1, a1: jax.random.fold_in(jax.random.fold_in(key, n1), a1))(n, a)
+
+
+def _fold(key, n, a):
+    """(E, 2) ``fold_in(fold_in(key, n[e]), a[e])`` (JAX's own fold_in), the E pairs padded
+    to a power of two so that a few compiled shapes serve every batch size."""
+    size = 1 << max(int(len(n)) - 1, 0).bit_length()
+    pad = lambda v: np.concatenate([v, np.zeros(size - len(v), v.dtype)])  # noqa: E731
+    return np.asarray(_fold_padded(key, pad(n), pad(a)))[: len(n)]
 
 
 def reference_astar(be, k, start, goal_x, key, cfg, x_limits):
