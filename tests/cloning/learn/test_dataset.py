@@ -200,7 +200,8 @@ def test_replay_functions_compile_once_per_settings_and_are_bounded():
         np.testing.assert_array_equal(a, c)
     Xp, _, _ = D.examples(table, "planes_deviations")
     np.testing.assert_array_equal(Xp, shared[1])
-    D.replay_episode(e, dataclasses.replace(cfg, chunk=8), fns)
+    # other settings (those of the Height-Map Patch replay above: its compiled program, from the disk cache)
+    D.replay_episode(e, dataclasses.replace(cfg, chunk=8, extractors=("height_patch",)), fns)
     assert fns.compilations == 2 and len(fns) == 1
     with pytest.raises(ValueError, match="max_size"):
         D.ReplayFunctions(max_size=0)
