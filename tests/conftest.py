@@ -55,3 +55,16 @@ def loop_compiled(loop_backend):
     from cloning.evaluate.episodes_jax import CompiledEpisodes
 
     return CompiledEpisodes(loop_backend)
+
+
+@pytest.fixture(scope="session")
+def forward_leaf():
+    """J48 (Laplace leaves, as the pipeline exports) on 60 "forward" demonstrations of 100
+    random features: one pure leaf, P(forward) = 61/68, the rest 1/68 each. The Robot Stuck
+    tests drive it into a step (test_stuck_rule: native; test_episodes_jax: the JAX loop)."""
+    import numpy as np
+
+    from cloning.learn.learners import fit_learner
+
+    X = np.random.default_rng(0).normal(size=(60, 100)).astype(np.float32)
+    return fit_learner("j48", X, np.full(60, 1), laplace=True)

@@ -264,3 +264,42 @@ def test_first_episode_draws_the_keys_of_the_python_harness(setup, loop_compiled
     assert np.nanmax(np.abs(b.poses[:, 0] - c.poses[:, 0])) > 1e-5  # other teleport jitter
     with pytest.raises(ValueError, match="first_episode"):
         run_episodes_jax(TreePolicy(), be, terrains, cfg, first_episode=-1)
+
+
+def test_the_jax_loop_records_the_rules_changes_as_the_harness_does(loop_terrains, loop_backend, loop_compiled,
+                                                                     forward_leaf, tmp_path):
+    """On MJX: the JAX loop's plain actions equal its actions with the rule off; with it on
+    they differ where the rule left "forward", at the same steps as the numpy harness with
+    the package (a one-leaf tree's choice does not depend on the sensor noise draws, which
+    differ between the two paths). Run on the JAX loop tests' flat ground and 15 cm step
+    (tests/conftest.py) with this file's settings (a 9-cycle budget, a 4-cycle stuck
+    window), so this is the trees' compiled program of the tests above, in the same process
+    (test_stuck_rule holds the rule's native claims); pf = 0.2 leaves the leaf after 3
+    failed tries, inside the window."""
+    from cloning.core.stuck import StuckParams, tries_to_switch
+    from cloning.deploy.export import export_controller
+    from cloning.evaluate.cloned import ClonedController, make_sensor
+
+    FORWARD = 1
+    terrains, mjx = loop_terrains, loop_backend
+    cfg = EpisodeConfig(step_budget=9, stuck_window=4, seed=0)
+    proba = forward_leaf.predict_proba(np.zeros((1, 100), np.float32))[0]
+    assert tries_to_switch(proba, 0.2) < cfg.stuck_window
+    off_pkg, on_pkg = (export_controller(forward_leaf, str(tmp_path / f"pkg-{on}"), extractor="planes_deviations",
+                                         stuck=StuckParams(pf=0.2), stuck_enabled=on) for on in (False, True))
+    compiled = loop_compiled
+    off, on = (run_episodes_jax(TreePolicy.from_package(pkg), mjx, terrains, cfg, sensor_cell=0.01, compiled=compiled,
+                                record_states=True) for pkg in (off_pkg, on_pkg))
+    np.testing.assert_array_equal(off.plain_actions, off.actions)
+    assert all(np.all(off.actions[i, : off.steps[i]] == FORWARD) for i in range(len(terrains)))
+    assert list(off.outcome) == ["goal", "stuck"]  # straight over flat ground; into the step until stuck
+    changed = on.actions != on.plain_actions
+    assert changed[1].any() and not changed[0].any() and np.all(on.plain_actions[changed] == FORWARD)
+    np.testing.assert_array_equal(on.plain_actions >= 0, on.actions >= 0)
+    first = int(np.argmax(changed[1]))  # the same drive as without the rule until the rule acts
+    np.testing.assert_array_equal(on.actions[1, :first], off.actions[1, :first])
+    harness = run_episodes(ClonedController(on_pkg, "forward leaf"), mjx, np.arange(len(terrains)), cfg,
+                           sense=make_sensor(terrains, cell=0.01, seed=0))
+    assert list(harness.outcome) == list(on.outcome)
+    np.testing.assert_array_equal(harness.actions, on.actions)
+    np.testing.assert_array_equal(harness.plain_actions, on.plain_actions)

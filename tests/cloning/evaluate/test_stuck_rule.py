@@ -7,7 +7,8 @@ harness declares the episode stuck; with the rule off it never does. The paper's
 cannot leave that leaf in time, which is why the pipeline's default is smaller.
 
 Both evaluation paths record the action without the rule (`EpisodeResults.plain_actions`):
-the numpy harness as the package runtime's argmax P(a|s), the JAX loop as the tree's.
+the numpy harness as the package runtime's argmax P(a|s), the JAX loop as the tree's (its test is in
+test_episodes_jax.py, where it runs in that file's compiled tree program).
 """
 
 import os
@@ -18,13 +19,12 @@ import pytest
 from cloning.core.stuck import StuckParams, tries_to_switch
 from cloning.deploy.export import export_controller
 from cloning.evaluate.cloned import ClonedController, load_runtime, make_sensor
-from cloning.evaluate.episodes_jax import TreePolicy, run_episodes_jax
+from cloning.evaluate.episodes_jax import TreePolicy
 from cloning.evaluate.harness import EpisodeConfig, run_episodes
-from cloning.learn.learners import fit_learner
 from emu_mjx import TerrainSpec, build_terrain, make_backend
 
 FORWARD = 1
-N_EXAMPLES = 60  # one pure leaf of 60 "forward" demonstrations
+N_EXAMPLES = 60  # tests/conftest.py forward_leaf: one pure leaf of 60 "forward" demonstrations
 
 
 @pytest.fixture(scope="module")
@@ -34,12 +34,6 @@ def wall():
     terrain = build_terrain(TerrainSpec(kind="grid", heights=tuple(map(tuple, h)), block_width=0.1,
                                         flat_before=0.5, flat_after=0.0))
     return terrain, make_backend("native", [terrain])
-
-
-@pytest.fixture(scope="module")
-def forward_leaf():
-    X = np.random.default_rng(0).normal(size=(N_EXAMPLES, 100)).astype(np.float32)
-    return fit_learner("j48", X, np.full(N_EXAMPLES, FORWARD), laplace=True)
 
 
 def _drive(wall, model, tmp_path, stuck_on: bool, pf: float):
@@ -105,39 +99,6 @@ def test_plain_actions_are_the_runtimes_argmax_and_the_rule_changes_them(wall, f
     changed = np.flatnonzero(r.actions[0, :n] != r.plain_actions[0, :n])
     assert len(changed) > 0 and np.all(r.plain_actions[0, changed] == FORWARD)
     assert all(decisions[t].penalty[FORWARD] < 1 for t in changed)  # the rule's penalty made the change
-
-
-def test_the_jax_loop_records_the_rules_changes_as_the_harness_does(loop_terrains, loop_backend, loop_compiled,
-                                                                     forward_leaf, tmp_path):
-    """On MJX: the JAX loop's plain actions equal its actions with the rule off; with it on
-    they differ where the rule left "forward", at the same steps as the numpy harness with
-    the package (a one-leaf tree's choice does not depend on the sensor noise draws, which
-    differ between the two paths). Run on the JAX loop tests' flat ground and 15 cm step
-    (tests/conftest.py) with test_episodes_jax's settings (a 9-cycle budget, a 4-cycle
-    stuck window), so this is the trees' compiled program of that file; pf = 0.2 leaves the
-    leaf after 3 failed tries, inside the window."""
-    terrains, mjx = loop_terrains, loop_backend
-    cfg = EpisodeConfig(step_budget=9, stuck_window=4, seed=0)
-    proba = forward_leaf.predict_proba(np.zeros((1, 100), np.float32))[0]
-    assert tries_to_switch(proba, 0.2) < cfg.stuck_window
-    off_pkg, on_pkg = (export_controller(forward_leaf, str(tmp_path / f"pkg-{on}"), extractor="planes_deviations",
-                                         stuck=StuckParams(pf=0.2), stuck_enabled=on) for on in (False, True))
-    compiled = loop_compiled
-    off, on = (run_episodes_jax(TreePolicy.from_package(pkg), mjx, terrains, cfg, sensor_cell=0.01, compiled=compiled,
-                                record_states=True) for pkg in (off_pkg, on_pkg))
-    np.testing.assert_array_equal(off.plain_actions, off.actions)
-    assert all(np.all(off.actions[i, : off.steps[i]] == FORWARD) for i in range(len(terrains)))
-    assert list(off.outcome) == ["goal", "stuck"]  # straight over flat ground; into the step until stuck
-    changed = on.actions != on.plain_actions
-    assert changed[1].any() and not changed[0].any() and np.all(on.plain_actions[changed] == FORWARD)
-    np.testing.assert_array_equal(on.plain_actions >= 0, on.actions >= 0)
-    first = int(np.argmax(changed[1]))  # the same drive as without the rule until the rule acts
-    np.testing.assert_array_equal(on.actions[1, :first], off.actions[1, :first])
-    harness = run_episodes(ClonedController(on_pkg, "forward leaf"), mjx, np.arange(len(terrains)), cfg,
-                           sense=make_sensor(terrains, cell=0.01, seed=0))
-    assert list(harness.outcome) == list(on.outcome)
-    np.testing.assert_array_equal(harness.actions, on.actions)
-    np.testing.assert_array_equal(harness.plain_actions, on.plain_actions)
 
 
 def test_pf_override_drives_as_a_package_exported_with_that_pf(wall, forward_leaf, tmp_path):
