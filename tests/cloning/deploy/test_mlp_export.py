@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from test_model_validation import json_paths  # the same directory: a JSON document's paths, one walker for both fuzzers
 
 from cloning.core import features as F
 from cloning.core.stuck import StuckParams, stuck_act, stuck_init
@@ -203,23 +204,13 @@ JSON = st.recursive(st.none() | st.booleans() | st.integers(-(2**70), 2**70) | s
                     max_leaves=6)
 
 
-def _paths(node, prefix=()):
-    yield prefix
-    if isinstance(node, dict):
-        for k, v in node.items():
-            yield from _paths(v, prefix + (k,))
-    elif isinstance(node, list):
-        for i, v in enumerate(node):
-            yield from _paths(v, prefix + (i,))
-
-
 @st.composite
 def mutated_networks(draw, good):
     """The model document with one value inside payload.mlp replaced by any JSON, deleted, a
     number nudged, or one character of a base64 string changed (a weight's bits: a file that
     may well load, with other weights)."""
     doc = json.loads(json.dumps(good))
-    paths = list(_paths(doc["payload"]["mlp"], ("mlp",)))
+    paths = list(json_paths(doc["payload"]["mlp"], ("mlp",)))
     weights = [p for p in paths if p[-1] == "base64"]  # half the draws change an array's bytes
     path = draw(st.sampled_from(weights) if draw(st.booleans()) else st.sampled_from(paths))
     node = doc["payload"]

@@ -320,15 +320,15 @@ SECTIONS = ("tree",) * 4 + ("sensor_params", "robot_params", "stuck", "feature_s
     "class_names", "n_classes", "extractor", "missing", "leaf_estimate", "learner", "provenance", None)
 
 
-def _paths(node, prefix=()):
+def json_paths(node, prefix=()):
     """Every path (tuple of keys / indices) inside ``node``, containers included."""
     yield prefix
     if isinstance(node, dict):
         for k, v in node.items():
-            yield from _paths(v, prefix + (k,))
+            yield from json_paths(v, prefix + (k,))
     elif isinstance(node, list):
         for i, v in enumerate(node):
-            yield from _paths(v, prefix + (i,))
+            yield from json_paths(v, prefix + (i,))
 
 
 @st.composite
@@ -342,7 +342,7 @@ def mutated_documents(draw, good):
         if section is None or not isinstance(payload, dict):
             doc["payload"] = draw(JSON)
             continue
-        path = draw(st.sampled_from(list(_paths(payload.get(section), (section,)))[:3000]))
+        path = draw(st.sampled_from(list(json_paths(payload.get(section), (section,)))[:3000]))
         node = payload
         for k in path[:-1]:
             node = node[k]
