@@ -12,6 +12,11 @@ def pytest_configure(config):
     cache = os.environ.get("EMU_JAX_CACHE", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
     jax.config.update("jax_compilation_cache_dir", os.path.abspath(cache))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    if os.environ.get("EMU_TEST_CHILD_CACHE", "1") == "1":
+        # CLI subprocesses, Ray workers and notebook kernels read JAX's settings from the
+        # environment: the same programs compiled there are then compiled once per suite.
+        os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.abspath(cache))
+        os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1.0")
 
 
 @pytest.fixture(scope="session")
