@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+from cli_helpers import run_cli
 
 import emu_mjx
 from emu_mjx import build_terrain, flat_spec
@@ -72,15 +73,18 @@ def test_trace_round_trip(flat_demo, tmp_path):
 N_TERRAINS = 4  # two shards of two: killed once the first is written, the second is still being searched
 
 
-def _cmd(out):
-    return [sys.executable, "-m", "cloning.app.instruct_commands", "--terrains", str(N_TERRAINS), "--seed", "4", "--out", str(out),
-            "--terrain-kind", "small", "--shard-size", "2", "--pool", "2", "--max-expansions", "150", "--no-progress"]
+def _args(out):
+    return ["--terrains", str(N_TERRAINS), "--seed", "4", "--out", str(out), "--terrain-kind", "small", "--shard-size", "2",
+            "--pool", "2", "--max-expansions", "150", "--no-progress"]
 
 
 def test_kill_and_resume(tmp_path):
+    """A real process killed (-9) part-way, then resumed by `emu instruct` (in this process:
+    the command's own main, tests/cli_helpers.py) on the same folder."""
     out = tmp_path / "run"
     env = {**os.environ, "PYTHONPATH": ROOT}
-    proc = subprocess.Popen(_cmd(out), cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen([sys.executable, "-m", "cloning.app.instruct_commands", *_args(out)], cwd=ROOT, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     while time.time() < deadline and proc.poll() is None:
         if glob.glob(str(out / "shards" / "traces-*.parquet")):
@@ -89,9 +93,9 @@ def test_kill_and_resume(tmp_path):
     proc.send_signal(signal.SIGKILL)  # part-way: at least one shard, the rest not yet
     proc.wait()
     first = sorted(glob.glob(str(out / "shards" / "traces-*.parquet")))
-    res = subprocess.run(_cmd(out), cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
-    assert res.returncode == 0, res.stderr
-    assert "terrains solved" in res.stdout
+    res = run_cli(["instruct", *_args(out)], cwd=ROOT)
+    assert res.code == 0, res.err
+    assert "terrains solved" in res.out
     files = sorted(glob.glob(str(out / "shards" / "*")))
     assert [os.path.basename(f) for f in files] == [f"traces-{g:05d}.parquet" for g in range(N_TERRAINS // 2)]
     assert set(first) <= set(files)
@@ -101,8 +105,7 @@ def test_kill_and_resume(tmp_path):
     assert man["complete"] and man["summary"]["terrains"] == N_TERRAINS
     assert not [f for f in os.listdir(out) if ".tmp." in f]
     # same arguments again: nothing to do; other arguments on the same folder: a clear error
-    again = subprocess.run(_cmd(out), cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
-    assert again.returncode == 0 and "this session: 0 terrains" in again.stdout
-    other = subprocess.run(_cmd(out)[:-1] + ["--seed", "5", "--no-progress"], cwd=ROOT, env=env,
-                           capture_output=True, text=True, timeout=120)
-    assert other.returncode == 2 and "other parameters" in other.stderr
+    again = run_cli(["instruct", *_args(out)], cwd=ROOT)
+    assert again.code == 0 and "this session: 0 terrains" in again.out
+    other = run_cli(["instruct", *_args(out)[:-1], "--seed", "5", "--no-progress"], cwd=ROOT)
+    assert other.code == 2 and "other parameters" in other.err

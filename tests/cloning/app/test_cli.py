@@ -11,6 +11,7 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from cli_helpers import run_cli
 
 from cloning.app.cli import build_parser, main
 
@@ -306,6 +307,26 @@ def test_console_script_is_installed():
     assert r.returncode == 0 and "pipeline" in r.stdout
 
 
+def test_the_launcher_passes_arguments_and_the_exit_status_through(tmp_path):
+    """`./emu` on a set-up checkout (its venv's stamp newer than pyproject.toml and
+    constraints.txt) execs the venv's `emu` with the arguments: --version, and a usage error
+    as one line with exit status 2. The venv is this one's `emu` script (EMU_VENV)."""
+    venv = tmp_path / "venv"
+    (venv / "bin").mkdir(parents=True)
+    (venv / "bin" / "emu").symlink_to(os.path.join(os.path.dirname(sys.executable), "emu"))
+    (venv / ".emu-installed").touch()  # made after the checkout's files: no set-up step runs
+    env = {**os.environ, "EMU_VENV": str(venv), "PYTHONPATH": ROOT}  # this checkout's code
+    launch = lambda *a: subprocess.run([os.path.join(ROOT, "emu"), *a], capture_output=True, text=True, env=env,
+                                       timeout=120)
+    with open(os.path.join(ROOT, "pyproject.toml"), "rb") as f:
+        version = tomllib.load(f)["project"]["version"]
+    r = launch("--version")
+    assert r.returncode == 0 and r.stdout.strip() == f"emu {version} (emu-stepfield)", r.stderr
+    r = launch("actions", "--step", "x")
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        "emu: error: unrecognized arguments: --step x (see emu -h)"], r.stderr
+
+
 def test_export_command_writes_a_package(tmp_path):
     """`emu export`: dataset -> J48 -> a package that loads with its own runtime."""
     import numpy as np
@@ -367,13 +388,13 @@ def test_export_command_writes_a_package(tmp_path):
 
 
 def test_emu_test_runs_the_suite_with_pytest_flags():
-    """`.venv/bin/emu test` is `./emu test`: pytest in the repository, its flags passed through."""
-    import subprocess
-    import sys
-
-    r = subprocess.run([sys.executable, "-m", "cloning.app.cli", "test", "-q", "tests/emu_mjx/test_files.py"],
+    """`.venv/bin/emu test` is `./emu test`: pytest in the repository, its flags passed through
+    (-n0, the caller's choice of no worker processes, keeps the spread over the cores out: its
+    flags are test_emu_test_spreads_the_files_over_the_cores_unless_told_otherwise's, and
+    `.ci/run` is `./emu test -q` itself; two xdist workers here cost ~12 s of CPU)."""
+    r = subprocess.run([sys.executable, "-m", "cloning.app.cli", "test", "-q", "-n0", "tests/emu_mjx/test_files.py"],
                        capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0 and "3 passed" in r.stdout, r.stdout[-2000:] + r.stderr[-2000:]
+    assert r.returncode == 0 and "3 passed" in r.stdout and "bringing up nodes" not in r.stdout, r.stdout[-2000:] + r.stderr[-2000:]
     bad = subprocess.run([sys.executable, "-m", "cloning.app.cli", "actions", "-q"], capture_output=True, text=True)
     assert bad.returncode == 2 and "unrecognized arguments: -q" in bad.stderr
 
@@ -464,20 +485,16 @@ def _bad_inputs(tmp: str) -> list[tuple[list[str], str]]:
 
 
 def test_bad_input_is_one_line_naming_the_flag_or_file_with_status_2(tmp_path):
-    """Run as a user runs it (a subprocess): exit status 2, one line on stderr, no traceback."""
-    from concurrent.futures import ThreadPoolExecutor
-
-    cases = _bad_inputs(str(tmp_path))
-    env = {**os.environ, "PYTHONPATH": ROOT}
-    run = lambda a: subprocess.run([sys.executable, "-m", "cloning.app.cli", *a], capture_output=True, text=True,
-                                   cwd=str(tmp_path), env=env, timeout=120)
-    with ThreadPoolExecutor(4) as pool:
-        results = list(pool.map(run, [a for a, _ in cases]))
+    """Run through the `emu` command's own `main` (`run_cli`; the process-level contract, that
+    `python -m cloning.app.cli` and the launchers exit with main's status 2 and one stderr line,
+    is test_config_reads_back_what_a_run_wrote's, test_emu_test_runs_the_suite_with_pytest_flags'
+    and test_the_launcher_passes_arguments_and_the_exit_status_through's): exit status 2,
+    one line on stderr, no traceback."""
     wrong = []
-    for (args, names), r in zip(cases, results):
-        lines = r.stderr.strip().splitlines()
-        if r.returncode != 2 or len(lines) != 1 or "Traceback" in r.stderr or names not in lines[0]:
-            wrong.append((" ".join(args[:4]), r.returncode, r.stderr[-400:]))
+    for args, names in _bad_inputs(str(tmp_path)):
+        r = run_cli(args, cwd=tmp_path)
+        if r.code != 2 or len(r.err_lines) != 1 or names not in r.err_lines[0]:
+            wrong.append((" ".join(args[:4]), r.code, r.err[-400:]))
     assert not wrong, wrong
     assert not os.path.exists(tmp_path / "p") and not os.path.exists(tmp_path / "drive")  # refused before any work
     assert not os.path.exists(tmp_path / "inst") and not os.path.exists(tmp_path / "cmp")
@@ -554,8 +571,9 @@ def test_config_reads_back_what_a_run_wrote(tmp_path):
     assert read_pipeline_config(str(tmp_path / "config.json")) == cfg
     (tmp_path / "bad.json").write_text(json.dumps({"pipeline": {"train_terrain": 3}}))
     r = subprocess.run([sys.executable, "-m", "cloning.app.cli", "pipeline", "--config", str(tmp_path / "bad.json")],
-                       capture_output=True, text=True, cwd=ROOT)
-    assert r.returncode == 2 and "unknown settings ['train_terrain']" in r.stderr and "Traceback" not in r.stderr
+                       capture_output=True, text=True, cwd=ROOT)  # a real process: main's 2 is its exit status
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and "unknown settings ['train_terrain']" in lines[0], r.stderr
 
 
 def test_dagger_labeller_flag_sets_the_dagger_config_s_labeller(tmp_path, monkeypatch, capsys):

@@ -7,20 +7,15 @@ import json
 import os
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
+from cli_helpers import run_cli
 
 from emu_mjx.terrain_specs import available_memory, check_memory
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 HUGE = 10**13  # terrains: 10^13 x 300 B = 2.7 PiB, more than any machine has
-
-
-def _run(args, cwd):
-    return subprocess.run([sys.executable, "-m", "cloning.app.cli", *args], capture_output=True, text=True,
-                          cwd=cwd, env={**os.environ, "PYTHONPATH": ROOT}, timeout=300)
 
 
 def test_sizes_past_memory_and_bad_paths_are_one_line_before_any_work(tmp_path):
@@ -51,14 +46,12 @@ def test_sizes_past_memory_and_bad_paths_are_one_line_before_any_work(tmp_path):
         (["stuck-pf", "--run", j("no_such_run")], ["no_such_run", "not a pipeline run folder"]),
         (["export", "--dataset", j("no_such.parquet"), "--out", j("ex")], ["no_such.parquet"]),
     ]
-    with ThreadPoolExecutor(4) as pool:
-        results = list(pool.map(lambda c: _run(c[0], str(tmp_path)), cases))
     wrong = []
-    for (args, wants), r in zip(cases, results):
-        lines = r.stderr.strip().splitlines()
-        if r.returncode != 2 or len(lines) != 1 or "Traceback" in r.stderr or not all(w in lines[0] for w in wants):
-            wrong.append((" ".join(args[:3]), r.returncode, r.stderr[-300:]))
-        assert "fitting" not in r.stdout  # simreal: refused before the fit
+    for args, wants in cases:  # the `emu` command's own main, in this process (tests/cli_helpers.py)
+        r = run_cli(args, cwd=tmp_path)
+        if r.code != 2 or len(r.err_lines) != 1 or not all(w in r.err_lines[0] for w in wants):
+            wrong.append((" ".join(args[:3]), r.code, r.err[-300:]))
+        assert "fitting" not in r.out  # simreal: refused before the fit
     assert not wrong, wrong
     for made in ("inst", "p", "sr", "ex"):  # refused before any folder was made
         assert not os.path.exists(j(made)), made
