@@ -596,11 +596,12 @@ def main(argv: list[str] | None = None) -> int:
     stderr naming the flag or file and exit status 2, never a traceback."""
     parser = build_parser()
     _one_line_usage_errors(parser)
-    args, extra = parser.parse_known_args(argv)
-    if extra and args.command != "test":
-        parser.error(f"unrecognized arguments: {' '.join(extra)}")
-    if args.command == "test":  # pytest's own flags (-q, -x, -k ...) pass through
-        args.pytest_args = [*args.pytest_args, *extra]
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["test"] and argv[1:] not in (["-h"], ["--help"]):  # pytest's flags pass through as given
+        args = parser.parse_args(["test"])
+        args.pytest_args = argv[1:]
+    else:
+        args = parser.parse_args(argv)
     out = getattr(args, "out", None)
     made = out is not None and not os.path.lexists(out)  # an --out this command would make
     try:

@@ -389,11 +389,12 @@ def test_export_command_writes_a_package(tmp_path):
 
 def test_emu_test_runs_the_suite_with_pytest_flags():
     """`.venv/bin/emu test` is `./emu test`: pytest in the repository, its flags passed through
-    (-n0, the caller's choice of no worker processes, keeps the spread over the cores out: its
+    in their order, flags with a separate value too (-p no:xdist, the caller's choice of no
+    worker processes, keeps the spread over the cores out: its
     flags are test_emu_test_spreads_the_files_over_the_cores_unless_told_otherwise's, and
     `.ci/run` is `./emu test -q` itself; two xdist workers here cost ~12 s of CPU)."""
-    r = subprocess.run([sys.executable, "-m", "cloning.app.cli", "test", "-q", "-n0", "tests/emu_mjx/test_files.py"],
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run([sys.executable, "-m", "cloning.app.cli", "test", "-q", "-p", "no:xdist", "-k", "not nothing",
+                        "tests/emu_mjx/test_files.py"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0 and "3 passed" in r.stdout and "bringing up nodes" not in r.stdout, r.stdout[-2000:] + r.stderr[-2000:]
     bad = subprocess.run([sys.executable, "-m", "cloning.app.cli", "actions", "-q"], capture_output=True, text=True)
     assert bad.returncode == 2 and "unrecognized arguments: -q" in bad.stderr
