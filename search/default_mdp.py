@@ -68,7 +68,9 @@ def plan_actions(pose, corridor, planner, xp=np):
     Args:
       pose: (B, 3) tracked x, y (m), yaw (rad).
       corridor: (B, 2) corridor y_min, y_max (m); the desired direction is +x.
-      planner: its ``horizon``, ``margin`` and ``heading_weight`` (a `DefaultMDP`).
+      planner: its ``horizon`` (a Python int: it sets the 8^H sequences' shape), ``margin``
+        and ``heading_weight`` (a `DefaultMDP`; the JAX episode loop passes these two as
+        traced () arrays, so one compiled program serves every setting of one horizon).
       xp: numpy or jax.numpy; the same operations in the same order in both (numpy
         computes in float64, JAX in its default float).
     Returns (B,) int32 actions; ties go to the first maximum (sequences in lexicographic order),

@@ -32,7 +32,10 @@ vectors of the group's other extractors (`EpisodeProgram.extractors`)] at their
 extractor's offset, with the Robot Stuck rule's on/off, pf, radius and heading tolerance
 as arguments too; so the cloned trees of a report, with and without the rule and at every
 pf of a sweep, run in one compiled program, and each policy's episodes are those it runs
-alone (the same keys). A `CompiledEpisodes` holds the programs of one backend, keyed by
+alone (the same keys). The Default MDP's margin and heading weight are per-episode
+arguments too (its horizon is baked in: it sets the 8^H sequences' array shape), so its
+settings of one horizon share one program and run in one batch as the trees do. A
+`CompiledEpisodes` holds the programs of one backend, keyed by
 the settings they bake in (frozen dataclasses compared by value, and array shapes), the
 most recently used `max_size` of them; whoever owns the backend creates one and passes
 it to every call that should share programs.
@@ -112,8 +115,9 @@ class MDPPolicy:
     jax.numpy on the simulator's pose after the previous action (as `run_episodes` gives
     `DefaultMDP` in ``Observation.pose``) and the corridor; no sensing.
 
-    planner: the `DefaultMDP` whose settings (horizon, margin, heading_weight) the program
-    bakes in, and whose name the results carry.
+    planner: the `DefaultMDP` whose settings the episodes use and whose name the results
+    carry; the program bakes in its horizon only (margin and heading_weight are traced
+    arguments, so settings of one horizon share one compiled program).
     """
 
     planner: DefaultMDP = DefaultMDP()
@@ -151,7 +155,8 @@ class EpisodeProgram:
     episode: the `EpisodeConfig` with seed 0 (the seed only enters through the keys).
     sensor_cell: m; sensors, features: `SensorParams`, `FeatureParams`.
     shapes: the shapes of one call's per-episode arguments; dtype: JAX's float.
-    mdp: the Default MDP's settings (a `DefaultMDP` with its default name), None otherwise.
+    mdp_horizon: the Default MDP's lookahead H, None otherwise (static: the planner scores
+      8^H sequences, an array shape; margin and heading weight are per-episode arguments).
     extractors: the registered extractors the trees read besides the paper's two
       (`cloning.core.features.STEP_EXTRACTORS`, always computed), in the feature vector's order.
     """
@@ -166,8 +171,25 @@ class EpisodeProgram:
     features: object
     shapes: tuple
     dtype: str
-    mdp: DefaultMDP | None = None
+    mdp_horizon: int | None = None
     extractors: tuple[str, ...] = ()
+
+
+class _MDPArgs(NamedTuple):
+    """A Default MDP's continuous settings as traced () floats (`search.default_mdp.plan_actions`
+    reads these fields of a `DefaultMDP`; the horizon comes from `EpisodeProgram.mdp_horizon`)."""
+
+    margin: object
+    heading_weight: object
+
+
+class _Planner(NamedTuple):
+    """What `plan_actions` reads of a `DefaultMDP` inside the program: the static horizon
+    and the episode's traced margin (m) and heading weight (m/rad)."""
+
+    horizon: int
+    margin: object
+    heading_weight: object
 
 
 class _Rule(NamedTuple):
@@ -214,7 +236,7 @@ class CompiledEpisodes:
 def _policy_act(s: EpisodeProgram, cam):
     """act(policy, ws, ss, qpos, hgrid, horigin, g, corridor, sense_key, t) -> (action, plain,
     ws, ss) of one episode's policy at cycle t; `policy` is (TreeArrays, feature offset,
-    `_Rule`) for trees, None for the baselines. A tree reads [Block Patterns, Planes and
+    `_Rule`) for trees, `_MDPArgs` for the Default MDP, None for Always Forward. A tree reads [Block Patterns, Planes and
     Deviations, then ``s.extractors``' vectors] at its features' offset (`feature_offsets`),
     so trees of every extractor of the group share one program; plain is the tree's
     first-maximum action, the action without the rule (-1 for the baselines). Default MDP
@@ -233,7 +255,8 @@ def _policy_act(s: EpisodeProgram, cam):
     def act(policy, ws, ss, qpos, hgrid, horigin, g, corridor, sense_key, t):
         if s.kind == "mdp":
             pose, _ = poses_from_qpos(qpos, jnp)
-            return plan_actions(pose[None], corridor[None], s.mdp, jnp)[0], jnp.int32(-1), ws, ss
+            planner = _Planner(s.mdp_horizon, policy.margin, policy.heading_weight)
+            return plan_actions(pose[None], corridor[None], planner, jnp)[0], jnp.int32(-1), ws, ss
         if s.kind == "forward":
             return jnp.int32(1), jnp.int32(-1), ws, ss
         tree, rule = policy
@@ -397,11 +420,20 @@ def _tree_args(policies, fp):
     return (nodes, depth), out
 
 
+def _mdp_args(policies) -> tuple[list, list[int]]:
+    """The distinct (margin, heading_weight) of `policies`' planners as `_MDPArgs` of JAX's
+    float, first-seen order, and each policy's index into them (equal settings, whatever
+    the names, run one set of episodes)."""
+    f = _float()
+    settings = [(float(p.planner.margin), float(p.planner.heading_weight)) for p in policies]
+    unique = list(dict.fromkeys(settings))
+    return [_MDPArgs(*(np.asarray(v, f) for v in u)) for u in unique], [unique.index(v) for v in settings]
+
+
 def _group_key(policy) -> tuple:
-    """What a policy's program bakes in: (kind, n_classes, Robot Stuck capacity, planner)."""
+    """What a policy's program bakes in: (kind, n_classes, Robot Stuck capacity, MDP horizon)."""
     if isinstance(policy, MDPPolicy):
-        p = policy.planner
-        return "mdp", None, 1, DefaultMDP(int(p.horizon), float(p.margin), float(p.heading_weight))
+        return "mdp", None, 1, int(policy.planner.horizon)
     if not isinstance(policy, TreePolicy):
         raise TypeError(f"policy: expected a TreePolicy or an MDPPolicy (see policy_for), got {policy!r}")
     if policy.tree is None:
@@ -457,8 +489,8 @@ def run_policies_jax(policies, backend, terrains, config: EpisodeConfig = Episod
                      sense_keys=None, max_batch: int = 4096) -> list[EpisodeResults]:
     """One episode per terrain of `backend` (an `MjxBackend` built from `terrains`) for each
     policy, all in one batch: the cloned trees (of either extractor, any size class, with
-    or without the Robot Stuck rule, any pf) share one compiled program, Always Forward and
-    Default MDP one each. A policy's episodes are those it runs alone: the same simulator
+    or without the Robot Stuck rule, any pf) share one compiled program, Always Forward one,
+    and the Default MDP one per horizon (any margin and heading weight). A policy's episodes are those it runs alone: the same simulator
     and sensor keys per terrain.
 
     policies: `TreePolicy`s and `MDPPolicy`s (`policy_for` gives a harness controller's).
@@ -494,12 +526,13 @@ def run_policies_jax(policies, backend, terrains, config: EpisodeConfig = Episod
     base = EpisodeProgram("forward", None, 1, bool(record_states), dataclasses.replace(config, seed=0), float(sensor_cell),
                     sp, fp, (), str(_float()))
     out: list = [None] * len(policies)
-    for (kind, classes, capacity, mdp), at in groups.items():
-        key = dataclasses.replace(base, kind=kind, capacity=capacity, mdp=mdp)
-        if kind != "tree":  # the baselines: one set of episodes, whatever their names
-            res = _run_group(compiled, key, args, None, len(terrains), max_batch)
-            for i in at:
-                out[i] = _results(policies[i].name, res, 0, len(terrains), rest, False)
+    for (kind, classes, capacity, horizon), at in groups.items():
+        key = dataclasses.replace(base, kind=kind, capacity=capacity, mdp_horizon=horizon)
+        if kind != "tree":  # Always Forward: one set of episodes; Default MDP: one per settings
+            mdp_args, which = _mdp_args([policies[i] for i in at]) if kind == "mdp" else (None, [0] * len(at))
+            res = _run_group(compiled, key, args, mdp_args, len(terrains), max_batch)
+            for i, j in zip(at, which):
+                out[i] = _results(policies[i].name, res, j, len(terrains), rest, False)
             continue
         (nodes, depth), pol_args = _tree_args([policies[i] for i in at], fp)
         key = dataclasses.replace(key, tree=(nodes, depth, classes), extractors=_extra_extractors([policies[i] for i in at]))

@@ -21,6 +21,7 @@ from cloning.evaluate.episodes_jax import (
 )
 from cloning.evaluate.harness import EpisodeConfig, run_episodes
 from emu_mjx import make_backend
+from emu_mjx.sensors import wrap_angle
 from search.default_mdp import DefaultMDP
 
 
@@ -31,6 +32,17 @@ def setup(loop_terrains, loop_backend):
     compiled program for the module (and test_stuck_rule's JAX loop runs in the trees' one);
     the Default MDP runs check the results without `record_states`."""
     return loop_terrains, loop_backend
+
+
+@pytest.fixture(scope="module")
+def mdp_compiled(loop_backend):
+    """The Default MDP tests' `CompiledEpisodes`: each counts its compilations in it, and
+    every setting of one horizon (margin, heading weight and name) is its one program."""
+    return CompiledEpisodes(loop_backend)
+
+
+MDP_CONFIG = EpisodeConfig(step_budget=12, stuck_window=6, seed=2)
+TURNING = DefaultMDP(heading_weight=-0.18, name="Default MDP, heading away rewarded")
 
 
 def test_always_forward_matches_the_python_harness(setup, loop_compiled):
@@ -49,18 +61,16 @@ def test_always_forward_matches_the_python_harness(setup, loop_compiled):
     assert np.nanmax(np.abs(a.qpos[..., :3] - b.qpos[..., :3])) < 0.01
 
 
-def test_default_mdp_matches_the_python_harness(setup):
+def test_default_mdp_matches_the_python_harness(setup, mdp_compiled):
     """The planner on the simulator's pose after each action, in both paths: its own
     settings (straight on, here) and settings that reward heading away from +x (turns and
     spins that follow the pose: forward-left first, then the yaw decides), on episodes 0-1
-    and (turning) 3-4; each settings one program whatever the planner's name. (Episode 4
+    and (turning) 3-4; one program for both settings, whatever the planner's name. (Episode 4
     with the planner's own settings is Always Forward's, whose wall contact parted the two
     paths by 5 cm before a flip on the 30 cm wall this file once used: the two compiled
     programs' rounding, amplified.)"""
     terrains, be = setup
-    cfg = EpisodeConfig(step_budget=12, stuck_window=6, seed=2)
-    compiled = CompiledEpisodes(be)
-    turning = DefaultMDP(heading_weight=-0.18, name="Default MDP, heading away rewarded")
+    cfg, compiled, turning = MDP_CONFIG, mdp_compiled, TURNING
     for planner, first in ((DefaultMDP(), 0), (turning, 0), (turning, 3)):
         policy = policy_for(planner)
         assert policy == MDPPolicy(planner) and policy.name == planner.name
@@ -74,10 +84,36 @@ def test_default_mdp_matches_the_python_harness(setup):
         np.testing.assert_array_equal(np.isnan(a.poses), np.isnan(b.poses))
         assert np.nanmax(np.abs(a.poses - b.poses)) < 0.01
         assert planner is turning or set(a.actions[a.actions >= 0].tolist()) == {1}
-    assert compiled.compilations == 2
+    assert compiled.compilations == 1  # the settings are the program's arguments
     assert set(a.actions[a.actions >= 0].tolist()) >= {0, 1, 3, 7}  # the turning planner turns, spins, reverses
     renamed = run_episodes_jax(policy_for(DefaultMDP(name="MDP")), be, terrains, cfg, compiled=compiled)
-    assert compiled.compilations == 2 and renamed.controller == "MDP"
+    assert compiled.compilations == 1 and renamed.controller == "MDP"
+
+
+def test_default_mdp_settings_share_one_program(setup, mdp_compiled):
+    """Default MDP settings of one horizon (other margins and heading weights) run in one
+    batch of one compiled program, as trees of one size class do (its margin and heading
+    weight are traced arguments; the horizon, the 8^H sequences' shape, is baked in), each
+    deciding as the numpy harness with its own settings; equal settings under two names are
+    one set of episodes. (Bit-identity with the program that baked the default settings in
+    was measured when they became arguments: docs/decisions.md, issue 37.)"""
+    terrains, be = setup
+    narrow = dataclasses.replace(TURNING, margin=0.3, name="Default MDP, turning in a narrow band")  # margin only
+    planners = [DefaultMDP(), TURNING, narrow, DefaultMDP(name="MDP")]
+    batch = episodes_jax.run_policies_jax([policy_for(p) for p in planners], be, terrains, MDP_CONFIG,
+                                          compiled=mdp_compiled)
+    assert mdp_compiled.compilations == len(mdp_compiled) == 1 and mdp_compiled.programs()[0]._cache_size() == 1
+    assert len({tuple(r.actions.ravel()) for r in batch[:3]}) == 3  # three settings, three behaviours
+    np.testing.assert_array_equal(batch[3].poses, batch[0].poses)
+    assert [r.controller for r in batch] == [p.name for p in planners]
+    for planner, b in zip(planners[:3], batch):
+        a = run_episodes(planner, be, np.arange(2), MDP_CONFIG)
+        assert list(a.outcome) == list(b.outcome)
+        np.testing.assert_array_equal(a.steps, b.steps)
+        np.testing.assert_array_equal(a.actions, b.actions)
+        np.testing.assert_array_equal(np.isnan(a.poses), np.isnan(b.poses))
+        assert np.nanmax(np.abs(a.poses[..., :2] - b.poses[..., :2])) < 0.01
+        assert np.nanmax(np.abs(wrap_angle(a.poses[..., 2] - b.poses[..., 2]))) < 0.01  # headings past +-pi
 
 
 def test_policy_for_maps_the_harness_controllers():
