@@ -236,12 +236,13 @@ class CompiledEpisodes:
 def _policy_act(s: EpisodeProgram, cam):
     """act(policy, ws, ss, qpos, hgrid, horigin, g, corridor, sense_key, t) -> (action, plain,
     ws, ss) of one episode's policy at cycle t; `policy` is (TreeArrays, feature offset,
-    `_Rule`) for trees, `_MDPArgs` for the Default MDP, None for Always Forward. A tree reads [Block Patterns, Planes and
-    Deviations, then ``s.extractors``' vectors] at its features' offset (`feature_offsets`),
-    so trees of every extractor of the group share one program; plain is the tree's
-    first-maximum action, the action without the rule (-1 for the baselines). Default MDP
-    plans from the pose of the cycle's start state, which is the pose recorded after the
-    previous action; it and Always Forward sense nothing."""
+    `_Rule`) for trees, `_MDPArgs` for the Default MDP, None for Always Forward. A tree
+    reads [Block Patterns, Planes and Deviations, then ``s.extractors``' vectors] at its
+    features' offset (`feature_offsets`), so trees of every extractor of the group share one
+    program; plain is the tree's first-maximum action, the action without the rule (-1 for
+    the baselines). Default MDP plans from the pose of the cycle's start state, which is the
+    pose recorded after the previous action, with its episode's margin and heading weight;
+    it and Always Forward sense nothing."""
     import jax
     import jax.numpy as jnp
 
@@ -490,8 +491,8 @@ def run_policies_jax(policies, backend, terrains, config: EpisodeConfig = Episod
     """One episode per terrain of `backend` (an `MjxBackend` built from `terrains`) for each
     policy, all in one batch: the cloned trees (of either extractor, any size class, with
     or without the Robot Stuck rule, any pf) share one compiled program, Always Forward one,
-    and the Default MDP one per horizon (any margin and heading weight). A policy's episodes are those it runs alone: the same simulator
-    and sensor keys per terrain.
+    and the Default MDP one per horizon (any margin and heading weight). A policy's
+    episodes are those it runs alone: the same simulator and sensor keys per terrain.
 
     policies: `TreePolicy`s and `MDPPolicy`s (`policy_for` gives a harness controller's).
     compiled: the `CompiledEpisodes` of `backend`, shared by the calls that should reuse

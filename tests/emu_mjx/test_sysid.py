@@ -1,11 +1,13 @@
 """System identification through MJX (emu_mjx.sysid) against the reality proxy's hidden truth.
 
-One compiled value-and-gradient program for the module (about a minute on a 2-core CPU):
-flat ground, the paper's 1 s actions with 0.3 s of braking, 8 logged straight drives
-(4 robots, 2 each) with the sensors' noise on every logged pose, one hidden parameter (the
-wheel radius). (16 drives gave the same claims; with 8, measured: Adam 1.1 % and LM 0.6 %
-from the truth against the 5 % bound, the gradient 1.1 % from finite differences against 5 %;
-every program's run time halves.)
+Three compiled programs for the module, each one a claim needs (the Jacobian of Adam, LM,
+identifiability and the clock check; `jax.grad`'s value-and-gradient of the finite-difference
+check; LM's forward population), all on one batch shape: flat ground, the paper's 1 s actions
+with 0.3 s of braking, 8 logged straight drives (4 robots, 2 each) with the sensors' noise on
+every logged pose and the tracker's intermediate poses every 0.2 s (6 per drive), one hidden
+parameter (the wheel radius). The clock test's noise-free drives have the same shape, so
+they replay in the fits' Jacobian program. (16 end-pose-only drives gave the same claims;
+measured with these 8: see docs/decisions.md, issue 37.)
 Spins are left out here: their sideways drift jumps with the parameters (docs/sysid.md).
 """
 
@@ -24,6 +26,7 @@ from emu_mjx.sysid import (
     fit_gradient,
     fit_levenberg_marquardt,
     log_batch,
+    measured_mask,
     substitute,
     tangent_scales,
 )
@@ -39,9 +42,12 @@ def proxy():
     return dataclasses.replace(hidden, robot=dataclasses.replace(RobotParams(), wheel_radius=TRUE_RADIUS))
 
 
+MID_INTERVAL = 0.2  # s: 6 tracker readings before each 1.3 s action's end
+
+
 @pytest.fixture(scope="module")
 def logs(proxy):
-    return drive_logs(proxy, [flat_spec()] * 4, 8, seed=1, probabilities=STRAIGHT)
+    return drive_logs(proxy, [flat_spec()] * 4, 8, seed=1, probabilities=STRAIGHT, mid_interval=MID_INTERVAL)
 
 
 @pytest.fixture(scope="module")
@@ -83,9 +89,15 @@ def test_gradient_fit_recovers_the_hidden_wheel_radius(rollout, logs):
 
 
 def test_gradient_matches_central_finite_differences_on_straight_drives(rollout, logs):
-    """Smooth case: straight drives, wheel radius (distance = wheel speed x radius x time);
-    tolerance 5 % of the derivative, central step 1 % of the radius."""
+    """Smooth case: the end poses of straight drives, wheel radius (distance = wheel speed x
+    radius x time); tolerance 5 % of the derivative, central step 1 % of the radius. The
+    intermediate readings are masked out (the fits' batch shape, so the same program): with
+    them the loss is rougher at this step (measured: 8 % off at a 1 % step, 0.5 % at 0.3 %;
+    docs/decisions.md, issue 37)."""
+    import jax.numpy as jnp
+
     batch = log_batch(logs, rollout.robot, PHYSICS)
+    batch = batch._replace(mid_mask=jnp.zeros_like(batch.mid_mask))
     (row,) = finite_difference_check(rollout, batch, np.array([0.073]), rel_step=0.01)
     assert abs(row["fd"]) > 100.0  # the loss does depend on the radius here (1/m)
     assert row["rel_error"] < 0.05, row
@@ -142,23 +154,26 @@ def test_levenberg_marquardt_recovers_the_hidden_wheel_radius_and_never_raises_t
                       rtol=1e-3)  # float32: a population of 5 and of 1 round differently
 
 
-def test_logged_intermediate_poses_are_on_the_rollouts_clock(proxy, rollout):
+def test_logged_intermediate_poses_are_on_the_rollouts_clock(proxy, rollout, logs):
     """The proxy's intermediate poses (native MuJoCo, noise-free) against the differentiable
     rollout's prediction at the hidden truth (MJX) at the same times since the action's
-    start: a clock off by 0.1 s would put them ~2 cm apart on these drives (0.2 m/s)."""
-    import jax
-    import jax.numpy as jnp
-
+    start: a clock off by 0.1 s would put them ~2 cm apart on these drives (0.2 m/s). The
+    prediction minus the log is the Jacobian program's residual times the noise (x, y: both
+    measured everywhere); these drives have the fits' batch shape, so it is their program."""
     quiet = dataclasses.replace(proxy, sensors=proxy.sensors.noiseless())
-    log = drive_logs(quiet, [flat_spec()] * 2, 4, seed=3, probabilities=STRAIGHT, mid_interval=0.2)
+    log = drive_logs(quiet, [flat_spec()] * 2, len(logs), seed=3, probabilities=STRAIGHT, mid_interval=MID_INTERVAL)
     np.testing.assert_allclose(log.mid_t[0], [0.2, 0.4, 0.6, 0.8, 1.0, 1.2])  # before the 1.3 s action's end
     assert np.isnan(log.mid_pose[..., 2:5]).all() and np.isfinite(log.mid_pose[..., [0, 1, 5]]).all()
     moved = np.hypot(*(log.mid_pose[:, 4, :2] - log.start[:, :2]).T)
     assert (moved > 0.15).all(), moved  # driving by 1.0 s
     batch = log_batch(log, rollout.robot, PHYSICS)
-    pred = np.asarray(jax.jit(rollout.predict)(jnp.array([TRUE_RADIUS]), batch))
-    np.testing.assert_allclose(pred[:, :-1, :2], log.mid_pose[..., :2], atol=0.01)
-    np.testing.assert_allclose(pred[:, -1, :2], log.end[:, :2], atol=0.01)
+    assert batch.mid.shape == log_batch(logs, rollout.robot, PHYSICS).mid.shape == (8, 6, 6)
+    r, _ = rollout.jacobian(np.array([TRUE_RADIUS]), batch)
+    diff = np.asarray(r)[..., :2] * np.asarray(rollout.config.sigma[:2])  # predicted - logged x, y (m)
+    np.testing.assert_array_equal(np.asarray(measured_mask(batch))[..., :2], 1.0)
+    np.testing.assert_allclose(diff[:, :-1], 0.0, atol=0.01)  # the intermediate poses
+    np.testing.assert_allclose(diff[:, -1], 0.0, atol=0.01)  # the end poses
+    assert rollout._fns.get("jacobian", None)._cache_size() == 1  # the fits' program, not one of its own
 
 
 def test_lapack_free_cholesky_matches_jax_scipy_and_is_scoped():
