@@ -5,6 +5,8 @@ import os
 
 import pytest
 
+pytest_plugins = ["ray_cluster"]  # tests/ray_cluster.py: the fixture `ray_cluster`
+
 
 def pytest_configure(config):
     import jax

@@ -182,8 +182,9 @@ def test_truncated_manifest_is_an_error_naming_the_file(reference, copy):
         _run(copy)
 
 
-def test_a_second_run_on_the_folder_is_refused(reference, tmp_path, capsys):
-    out = tmp_path / "run"
+def test_a_second_run_on_the_folder_is_refused(reference, copy, capsys):
+    out = copy
+    os.remove(out / SHARDS[1])  # the first run (another process) resumes the folder: shard 1 to search
     env = {**os.environ, "PYTHONPATH": ROOT}
     first = subprocess.Popen([sys.executable, "-m", "cloning.app.instruct_commands", *_argv(str(out))], cwd=ROOT, env=env,
                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)

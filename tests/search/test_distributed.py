@@ -2,7 +2,9 @@
 shard files of a single-process run byte for byte; a worker killed mid-shard loses only
 that shard; a worker that keeps failing is reported; a killed driver's folder resumes in
 one process; without --ray nothing imports Ray. The reference is an uninterrupted
-single-process run of the same batch."""
+single-process run of the same batch. The fault tests resume a copy of it with some
+shards removed, so that only the shards they are about are searched (the kept ones must
+end with their bytes too); the local Ray cluster: tests/ray_cluster.py."""
 
 import json
 import os
@@ -11,7 +13,6 @@ import signal
 import subprocess
 import sys
 import time
-import warnings
 
 import pytest
 
@@ -73,21 +74,16 @@ def reference(tmp_path_factory):
     return out, files
 
 
-@pytest.fixture(scope="module")
-def ray_cluster():
-    ray = pytest.importorskip("ray")
-    with warnings.catch_warnings():  # Ray's fork+exec of its own processes, after JAX started threads
-        warnings.filterwarnings("ignore", "os.fork", RuntimeWarning)
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    yield ray
-    ray.shutdown()
+def _without(reference, folder, shards):
+    """A copy of the reference run in `folder`, the shard files numbered `shards` removed."""
+    shutil.copytree(reference[0], folder)
+    for g in shards:
+        os.remove(folder / SHARDS[g])
+    return folder
 
 
 def test_ray_resumes_a_single_process_run_with_its_bytes(reference, ray_cluster, tmp_path, capsys):
-    out = tmp_path / "run"
-    shutil.copytree(reference[0], out)
-    for f in (SHARDS[1], SHARDS[3]):
-        os.remove(out / f)
+    out = _without(reference, tmp_path / "run", (1, 3))
     capsys.readouterr()
     s = _run(out, scale=Scale(ray="auto", workers=2, cache_dir=CACHE))
     assert "listed in manifest.json but missing" in capsys.readouterr().err
@@ -97,27 +93,30 @@ def test_ray_resumes_a_single_process_run_with_its_bytes(reference, ray_cluster,
 
 
 def test_ray_worker_killed_mid_shard_loses_only_that_shard(reference, ray_cluster, tmp_path):
-    events, pids, killed = [], {}, []
+    events, pids, chunks, killed = [], {}, {}, []
 
     def observe(ev):
         events.append(ev)
         if ev["event"] == "started":
             pids[ev["worker"]] = ev["pid"]  # from the actor's where() method
-        if ev["event"] == "shard" and not killed:  # its chunk's second shard is being searched now
-            killed.append((ev["worker"], ev["shard"]))
+        if ev["event"] == "chunk":
+            chunks[ev["worker"]] = ev["shards"]
+        if ev["event"] == "shard" and not killed and ev["shard"] != chunks[ev["worker"]][-1]:
+            killed.append((ev["worker"], ev["shard"]))  # its chunk's next shard is being searched now
             os.kill(pids[ev["worker"]], signal.SIGKILL)
 
-    # pool 1: a worker searches its chunk's two shards one after the other
-    s = _run(tmp_path / "run", pool=1, scale=Scale(ray="auto", workers=2, chunk_shards=2, cache_dir=CACHE,
-                                                   observer=observe))
-    _assert_complete(tmp_path / "run", reference[1])
+    # shards 1-3 to do, in chunks [1, 2] and [3] (both workers busy); pool 1: a worker
+    # searches its chunk's shards one after the other
+    out = _without(reference, tmp_path / "run", (1, 2, 3))
+    s = _run(out, pool=1, scale=Scale(ray="auto", workers=2, chunk_shards=2, cache_dir=CACHE, observer=observe))
+    _assert_complete(out, reference[1])
     (worker, first), = killed
     lost = [e for e in events if e["event"] == "lost"]
     assert [(e["worker"], e["shards"]) for e in lost] == [(worker, [first + 1])], lost
     banked = [e["shard"] for e in events if e["event"] == "shard"]
-    assert sorted(banked) == list(range(N // SHARD))  # each shard banked once: the first one was not redone
+    assert sorted(banked) == [1, 2, 3]  # each shard banked once: the first one was not redone
     assert s["session"]["workers_lost"] == 1 and s["session"]["shards_redone"] == 1
-    assert s["session"]["terrains"] == N
+    assert s["session"]["terrains"] == 3
 
 
 def test_local_processes_write_the_same_shards_without_ray(reference, tmp_path):
@@ -139,12 +138,12 @@ def test_local_processes_write_the_same_shards_without_ray(reference, tmp_path):
 
 
 def test_killed_driver_resumes_in_one_process(reference, tmp_path):
-    out = tmp_path / "run"
+    out = _without(reference, tmp_path / "run", (1, 2, 3))  # chunks [1, 2] and [3]: work left after any shard
     driver = subprocess.Popen([sys.executable, "-m", "cloning.app.instruct_commands", *FLAGS, "--out", str(out), "--pool", "1",
                                "--workers", "2"], cwd=ROOT, stderr=subprocess.DEVNULL,
                               env={**os.environ, "EMU_JAX_CACHE": CACHE})
     deadline = time.monotonic() + 240
-    while not any(os.path.exists(out / f) for f in SHARDS):  # a shard under its own name (renamed, complete)
+    while not any(os.path.exists(out / f) for f in SHARDS[1:]):  # a shard under its own name (renamed, complete)
         assert driver.poll() is None and time.monotonic() < deadline, "no shard before the deadline"
         time.sleep(0.2)
     workers = _children(driver.pid)
@@ -156,7 +155,7 @@ def test_killed_driver_resumes_in_one_process(reference, tmp_path):
         time.sleep(0.2)
     assert not any(map(_running, workers))
     s = _run(out)  # one process takes the stale lock over and does the rest
-    assert 0 <= s["session"]["terrains"] < N
+    assert 0 <= s["session"]["terrains"] < 3
     _assert_complete(out, reference[1])
 
 

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -92,13 +93,13 @@ def test_kill_and_resume(tmp_path):
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)  # part-way: at least one shard, the rest not yet
     proc.wait()
-    first = sorted(glob.glob(str(out / "shards" / "traces-*.parquet")))
+    first = {f: Path(f).read_bytes() for f in glob.glob(str(out / "shards" / "traces-*.parquet"))}
     res = run_cli(["instruct", *_args(out)], cwd=ROOT)
     assert res.code == 0, res.err
     assert "terrains solved" in res.out
     files = sorted(glob.glob(str(out / "shards" / "*")))
     assert [os.path.basename(f) for f in files] == [f"traces-{g:05d}.parquet" for g in range(N_TERRAINS // 2)]
-    assert set(first) <= set(files)
+    assert set(first) <= set(files) and all(Path(f).read_bytes() == b for f, b in first.items())  # kept as they were
     ids = [m["terrain_id"] for f in files for m in read_traces(f).episodes]
     assert sorted(ids) == list(range(N_TERRAINS))  # every terrain exactly once
     man = json.loads((out / "manifest.json").read_text())

@@ -3,11 +3,11 @@ episodes cut into parts and run by a local Ray cluster equal the single-process 
 for array (2 local worker processes: tests/cloning/app/test_scale_out.py). The reference is
 `run_episodes` over all the episodes in one process; a part run on its own draws that run's
 keys and noise only with `first_episode` and the shifted noise (and visibly not without).
+The local Ray cluster: tests/ray_cluster.py.
 
 Cheap by design: 5 random sequence terrains, 10 cycles, native backend."""
 
 import dataclasses
-import warnings
 
 import numpy as np
 import pytest
@@ -90,16 +90,9 @@ def test_a_part_draws_the_full_runs_keys_and_noise_only_with_its_offset(terrains
     assert not np.array_equal(r.poses, reference.poses[a:b], equal_nan=True)
 
 
-def test_a_local_ray_cluster_gives_the_single_process_episodes(terrains, controller, reference):
-    ray = pytest.importorskip("ray")
-    with warnings.catch_warnings():  # Ray's fork+exec of its own processes, after JAX started threads
-        warnings.filterwarnings("ignore", "os.fork", RuntimeWarning)
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    try:
-        r = run_episodes_sharded(controller, terrains, CONFIG, scale=Scale(ray="auto", workers=2), sensor_cell=CELL,
-                                 record_states=True, parts=3)
-    finally:
-        ray.shutdown()
+def test_a_local_ray_cluster_gives_the_single_process_episodes(terrains, controller, reference, ray_cluster):
+    r = run_episodes_sharded(controller, terrains, CONFIG, scale=Scale(ray="auto", workers=2), sensor_cell=CELL,
+                             record_states=True, parts=3)
     _assert_equal(r, reference)
 
 
