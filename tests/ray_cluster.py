@@ -22,6 +22,7 @@ def ray_cluster():
     return ray
 
 
+@pytest.hookimpl(trylast=True)  # after the test's own fixtures are torn down
 def pytest_runtest_teardown(item, nextitem):
     """Shut the cluster down once the next test (None: the session's end) does not use it."""
     ray = sys.modules.get("ray")

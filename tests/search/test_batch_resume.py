@@ -27,17 +27,18 @@ from search.traces import read_traces, table_to_episodes, write_traces
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 N, SEED, SHARD, EXPANSIONS = 4, 4, 2, 150
+WEIGHT, NODES = 2.0, 4  # weighted A*, 4 nodes a call: 68 expansions for the 4 terrains (default: 16 nodes, 244)
 SHARDS = [f"shards/traces-{g:05d}.parquet" for g in range(N // SHARD)]
 
 
 def _argv(out, **over):
     flags = {"terrains": N, "seed": SEED, "out": out, "terrain-kind": "small", "shard-size": SHARD, "pool": 2,
-             "max-expansions": EXPANSIONS, **over}
+             "max-expansions": EXPANSIONS, "heuristic-weight": WEIGHT, "batch-nodes": NODES, **over}
     return [a for k, v in flags.items() for a in (f"--{k}", str(v))] + ["--no-progress"]
 
 
 def _run(out, seed=SEED, pool=2, expansions=EXPANSIONS):
-    cfg = InstructorConfig(search=SearchConfig(max_expansions=expansions))
+    cfg = InstructorConfig(search=SearchConfig(max_expansions=expansions, heuristic_weight=WEIGHT, batch_nodes=NODES))
     return run_batch(str(out), N, seed, "native", shard_size=SHARD, pool=pool, config=cfg, terrain_kind="small",
                      progress=False)
 
@@ -232,7 +233,7 @@ def test_a_run_from_a_later_terrain_writes_the_traces_a_run_from_0_writes(refere
     """`first_terrain`: terrains 2, 3 demonstrated alone are those of the run over 0..3 (the
     module's uninterrupted reference run)."""
     whole_dir = reference[0]
-    cfg = InstructorConfig(search=SearchConfig(max_expansions=EXPANSIONS))
+    cfg = InstructorConfig(search=SearchConfig(max_expansions=EXPANSIONS, heuristic_weight=WEIGHT, batch_nodes=NODES))
     run_batch(str(tmp_path / "later"), 2, SEED, "native", shard_size=SHARD, pool=2, config=cfg, terrain_kind="small",
               progress=False, first_terrain=2)
     whole = table_to_episodes(read_traces(str(whole_dir / SHARDS[1])))

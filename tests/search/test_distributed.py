@@ -24,14 +24,16 @@ from search.traces import read_traces
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 N, SEED, SHARD, EXPANSIONS = 4, 4, 1, 150
+WEIGHT, NODES = 2.0, 4  # weighted A*, 4 nodes a call: 68 expansions for the 4 terrains (default: 16 nodes, 244)
 SHARDS = [f"shards/traces-{g:05d}.parquet" for g in range(N // SHARD)]
 CACHE = os.path.join(os.environ.get("EMU_JAX_CACHE", os.path.join(ROOT, ".jax_cache")), "workers")
 FLAGS = ["--terrains", str(N), "--seed", str(SEED), "--terrain-kind", "small", "--shard-size", str(SHARD),
-         "--max-expansions", str(EXPANSIONS), "--no-progress"]
+         "--max-expansions", str(EXPANSIONS), "--heuristic-weight", str(WEIGHT), "--batch-nodes", str(NODES),
+         "--no-progress"]
 
 
 def _run(out, pool=2, scale=None):
-    cfg = InstructorConfig(search=SearchConfig(max_expansions=EXPANSIONS))
+    cfg = InstructorConfig(search=SearchConfig(max_expansions=EXPANSIONS, heuristic_weight=WEIGHT, batch_nodes=NODES))
     return run_batch(str(out), N, SEED, "native", shard_size=SHARD, pool=pool, config=cfg, terrain_kind="small",
                      progress=False, scale=scale)
 
@@ -145,7 +147,7 @@ def test_killed_driver_resumes_in_one_process(reference, tmp_path):
     deadline = time.monotonic() + 240
     while not any(os.path.exists(out / f) for f in SHARDS[1:]):  # a shard under its own name (renamed, complete)
         assert driver.poll() is None and time.monotonic() < deadline, "no shard before the deadline"
-        time.sleep(0.2)
+        time.sleep(0.05)
     workers = _children(driver.pid)
     assert len(workers) == 2
     os.kill(driver.pid, signal.SIGKILL)

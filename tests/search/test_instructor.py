@@ -76,7 +76,7 @@ N_TERRAINS = 4  # two shards of two: killed once the first is written, the secon
 
 def _args(out):
     return ["--terrains", str(N_TERRAINS), "--seed", "4", "--out", str(out), "--terrain-kind", "small", "--shard-size", "2",
-            "--pool", "2", "--max-expansions", "150", "--no-progress"]
+            "--pool", "2", "--max-expansions", "150", "--heuristic-weight", "2", "--batch-nodes", "4", "--no-progress"]
 
 
 def test_kill_and_resume(tmp_path):
