@@ -154,9 +154,16 @@ def fine_stepfield():
     return build_terrain(TerrainSpec(kind="grid", block_width=0.01, heights=_drawn(spec)))
 
 
-def test_mjx_agrees_with_native_on_a_1cm_stepfield(fine_stepfield):
+@pytest.fixture(scope="module")
+def fine_mjx(fine_stepfield):
+    """One MJX backend (merged boxes) of `fine_stepfield` for the module: its rollout program
+    (batches of up to 8 pad to 8) is traced and compiled once for both tests that use it."""
+    return make_backend("mjx", [fine_stepfield])
+
+
+def test_mjx_agrees_with_native_on_a_1cm_stepfield(fine_stepfield, fine_mjx):
     poses, keys = _poses(8, 0), jax.random.split(jax.random.PRNGKey(0), 8)
-    nat, mjx = make_backend("native", [fine_stepfield]), make_backend("mjx", [fine_stepfield])
+    nat, mjx = make_backend("native", [fine_stepfield]), fine_mjx
     assert nat.representation == mjx.representation == "boxes"
     a, b = _runs(nat, poses, keys), _runs(mjx, poses, keys)
     dpos, dyaw = _gaps(a[0], b[0])
@@ -245,12 +252,12 @@ def test_mjx_agrees_with_native_on_rubble_actions(rubble_runs):
     assert ((dpos < 0.01) & (dyaw < 1.0)).mean() >= 0.75, (dpos, dyaw)
 
 
-def test_mjx_action_fn_runs_merged_boxes_as_run_actions(fine_stepfield):
+def test_mjx_action_fn_runs_merged_boxes_as_run_actions(fine_mjx):
     """The one-robot rollout of `MjxBackend.action_fn` (cloning.evaluate.episodes_jax) on
     a 1 cm stepfield (merged boxes) ends where `run_actions` ends."""
     import jax.numpy as jnp
 
-    be = make_backend("mjx", [fine_stepfield])
+    be = fine_mjx
     poses, keys = _poses(2, 6), jax.random.split(jax.random.PRNGKey(6), 2)
     start, want = _runs(be, poses, keys)
     from emu_mjx.robot import ATOMIC_ACTIONS

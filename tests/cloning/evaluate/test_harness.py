@@ -2,8 +2,9 @@
 Wilson intervals, the oracle, the Human Expert loader and the report folder.
 
 Cheap by design: one short flat terrain and one walled terrain (2.6 m corridors), native
-episodes of at most 30 cycles, MJX with 4 robots and 3 cycles on one shared backend (one
-compile), oracle decisions with small search budgets."""
+episodes of at most 30 cycles, MJX with 4 robots and 3 cycles on the session's MJX backend
+(`loop_backend` of tests/conftest.py: flat ground and a 15 cm step, whose rollout program
+the JAX loop tests compile too), oracle decisions with small search budgets."""
 
 import json
 import os
@@ -21,6 +22,7 @@ from search.default_mdp import DefaultMDP
 from search.oracle import AStarOracle, OracleConfig
 
 FLAT, WALL = 0, 1
+STEP = 1  # the MJX tests' second terrain: `loop_terrains`' 15 cm step (their FLAT is flat ground too)
 BASELINES = (AlwaysForward(), DefaultMDP())
 # small oracle: one 0.5 m weighted search of at most 48 node expansions per decision
 SMALL_ORACLE = OracleConfig(search=SearchConfig(best_progress=0.15, batch_nodes=8), ladder=((0.5, 48),))
@@ -45,8 +47,10 @@ def native(terrains):
 
 
 @pytest.fixture(scope="module")
-def mjx(terrains):
-    return emu_mjx.make_backend("mjx", terrains)
+def mjx(loop_backend):
+    """The session's MJX backend on `loop_terrains` (flat ground, a 15 cm step): its batch-8
+    rollout program is the one the JAX loop tests' harness runs compile (tests/conftest.py)."""
+    return loop_backend
 
 
 # ---- episodes ------------------------------------------------------------------------
@@ -74,7 +78,7 @@ def test_always_forward_flat_succeeds_wall_fails(native):
 
 @pytest.mark.parametrize("controller", BASELINES, ids=lambda c: c.name)
 def test_baselines_complete_on_mjx(mjx, controller):
-    k = [FLAT, WALL, FLAT, WALL]
+    k = [FLAT, STEP, FLAT, STEP]
     r = run_episodes(controller, mjx, k, EpisodeConfig(step_budget=3))
     assert r.n == 4 and set(r.outcome) <= {"goal", "flipped", "stuck", "left_corridor", "budget"}
     assert np.all(r.steps == 3) and np.all(r.actions >= 0)
@@ -92,7 +96,7 @@ def test_oracle_completes_episodes_native(native):
 def test_oracle_completes_episodes_mjx(mjx):
     # every backend call cut to the episode batch size (4): reuses the episodes' compilation
     cfg = OracleConfig(search=SearchConfig(best_progress=0.15, batch_nodes=8), ladder=((0.2, 8),), chunk=4)
-    r = run_episodes(AStarOracle(mjx, config=cfg), mjx, [FLAT, WALL, FLAT, WALL], EpisodeConfig(step_budget=1))
+    r = run_episodes(AStarOracle(mjx, config=cfg), mjx, [FLAT, STEP, FLAT, STEP], EpisodeConfig(step_budget=1))
     assert r.n == 4 and np.all(r.steps == 1) and np.all(r.actions[:, 0] == 1)
 
 

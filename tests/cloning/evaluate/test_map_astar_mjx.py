@@ -5,7 +5,9 @@ References: the native planner on the same observations (flat ground, where the 
 physics agree), a fresh MJX planner (a backend of its own) on the same cycle (the swap
 must change no decision), and a counter of rollout traces (a new trace is a recompile).
 Kept cheap for the CPU: a tiny search budget (one 0.4 m rung of 6 expansions, one node per
-call) and every backend call one chunk of 8 rollouts, so each planner compiles once.
+call), every backend call one chunk of 8 rollouts and every episode batch two robots (two
+map slots), so every MJX planner of the module runs one program: compiled once, the later
+planners' traces read it from JAX's compilation cache.
 """
 
 import dataclasses
@@ -57,30 +59,38 @@ def flat():
 
 
 def _blind(flat):
-    """One observation whose frame saw nothing (every pixel no return): all unknown."""
+    """An observation of two robots at the start whose frames saw nothing (every pixel no
+    return): all unknown."""
     t, backend = flat
-    rest = backend.teleport(np.zeros(1, int), np.array([t.start]), oracle_keys(0, 0, np.arange(1)))
-    fr = make_sensor([t], cell=0.01, seed=0)(np.zeros(1, int), rest.state.qpos, 0, [0])[0]
-    fr = fr._replace(range=np.full_like(fr.range, np.nan))
-    return Observation(pose=rest.pose, corridor=np.array([[0.0, 1.1]]), frames=[fr])
+    rest = backend.teleport(np.zeros(2, int), np.array([t.start] * 2), oracle_keys(0, 0, np.arange(2)))
+    frames = make_sensor([t], cell=0.01, seed=0)(np.zeros(2, int), rest.state.qpos, 0, [0, 1])
+    frames = [fr._replace(range=np.full_like(fr.range, np.nan)) for fr in frames]
+    return Observation(pose=rest.pose, corridor=np.array([[0.0, 1.1]] * 2), frames=frames)
+
+
+@pytest.fixture(scope="module")
+def tiny_planners():
+    """{rule: {backend: planner}} of the TINY search for the module: a planner keeps its MJX
+    backend (and its traced rollout) from one test to the next; its state is each test's own."""
+    return {rule: _planners(rule) for rule in ("flat", "pessimistic")}
 
 
 @pytest.mark.parametrize("rule,fallbacks", [("flat", 0), ("pessimistic", 1)])
-def test_the_unknown_rules_decide_on_mjx_as_on_native(flat, rule, fallbacks):
+def test_the_unknown_rules_decide_on_mjx_as_on_native(flat, tiny_planners, rule, fallbacks):
     """Flat rule: a path straight on; pessimistic: walls all round, no path, the fallback."""
     obs = _blind(flat)
-    out = {b: c.act(c.reset(1), obs) for b, c in _planners(rule).items()}
+    out = {b: c.act(c.reset(2), obs) for b, c in tiny_planners[rule].items()}
     for a, state in out.values():
-        assert int(a[0]) == FORWARD and state.fallbacks[0] == fallbacks and state.searches[0] == 1
-    assert out["mjx"][1].expansions[0] == out["native"][1].expansions[0]
+        assert np.all(a == FORWARD) and np.all(state.fallbacks == fallbacks) and np.all(state.searches == 1)
+    np.testing.assert_array_equal(out["mjx"][1].expansions, out["native"][1].expansions)
 
 
-def test_drives_straight_on_flat_ground_on_mjx(flat):
+def test_drives_straight_on_flat_ground_on_mjx(flat, tiny_planners):
     t, backend = flat
-    r = run_episodes(_planners()["mjx"], backend, np.zeros(1, int), EpisodeConfig(step_budget=2, seed=0),
+    r = run_episodes(tiny_planners["flat"]["mjx"], backend, np.zeros(2, int), EpisodeConfig(step_budget=2, seed=0),
                      sense=make_sensor([t], cell=0.01, seed=0))
-    assert np.all(r.actions[0, :2] == FORWARD)
-    assert abs(r.poses[0, 2, 1] - r.poses[0, 0, 1]) < 0.02 and r.poses[0, 2, 0] - r.poses[0, 0, 0] > 0.4
+    assert np.all(r.actions[:, :2] == FORWARD)
+    assert np.all(np.abs(r.poses[:, 2, 1] - r.poses[:, 0, 1]) < 0.02) and np.all(r.poses[:, 2, 0] - r.poses[:, 0, 0] > 0.4)
 
 
 def test_a_swapped_cycle_decides_as_a_fresh_backend(monkeypatch):
