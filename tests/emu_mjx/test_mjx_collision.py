@@ -94,19 +94,11 @@ def _drop(m, d0, step=None, n=150):
     return np.asarray(d.qpos)
 
 
-@pytest.fixture(scope="module")
-def generic_drop():
-    """The ball's qpos (7,) after `_drop` traced with MJX's own, unpatched table: the
-    reference of the two tests below (one trace and run of it for the module)."""
-    assert _entry() is sphere_convex
-    return _drop(*_ball_on_box())
-
-
-def test_mjx_step_with_exact_sphere_box_matches_mjx_sphere_convex(generic_drop):
+def test_mjx_step_with_exact_sphere_box_matches_mjx_sphere_convex():
     """A few MJX steps traced inside the scope (the exact contact) agree with MJX's own."""
     m, d0 = _ball_on_box()
     assert _entry() is sphere_convex
-    generic = generic_drop
+    generic = _drop(m, d0)
     with sphere_box_contacts():
         assert _entry() is not sphere_convex
         exact = _drop(m, d0)
@@ -118,12 +110,12 @@ def test_mjx_step_with_exact_sphere_box_matches_mjx_sphere_convex(generic_drop):
     assert exact[2] > 0.05
 
 
-def test_user_mjx_scene_keeps_mjx_own_collision(generic_drop):
+def test_user_mjx_scene_keeps_mjx_own_collision():
     """A user's scene stepped before, inside (already traced, or traced in another thread)
     and after a scope gives bitwise the result of MJX's own, unpatched table."""
     m, d0 = _ball_on_box()
     assert _entry() is sphere_convex
-    reference = generic_drop  # unpatched table
+    reference = _drop(m, d0)  # unpatched table
     user_step = jax.jit(lambda mx, d: mjx.step(mx, d))
     mx, d = mjx.put_model(m), mjx.put_data(m, d0)
     d = user_step(mx, d)  # traced here, outside the scope
@@ -140,11 +132,9 @@ def test_user_mjx_scene_keeps_mjx_own_collision(generic_drop):
     np.testing.assert_array_equal(_drop(m, d0), reference)  # traced after the scope
 
 
-@pytest.fixture(scope="module")
-def flat_trace():
-    """An MJX backend on flat ground and its one-robot rollout traced once (a closed jaxpr),
-    `sphere_box_contact` counted while it traced: (backend, jaxpr, the calling threads'
-    ids, the table's (sphere, box) entry before and after the trace)."""
+def test_mjx_backend_traces_with_exact_contact(monkeypatch):
+    """Tracing the backend's rollout calls `sphere_box_contact`; the table is MJX's own
+    before and after."""
     be = make_backend("mjx", [build_terrain(flat_spec())])
     calls = []
 
@@ -152,22 +142,13 @@ def flat_trace():
         calls.append(threading.get_ident())
         return sphere_box_contact(*args)
 
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(mjx_collision, "sphere_box_contact", counted)
-        before = _entry()
-        qpos0 = np.asarray(be.mj_model.qpos0, np.float32)
-        closed = jax.make_jaxpr(be.action_fn())(be._blocks[0], be._origins[0], qpos0, np.zeros(10, np.float32),
-                                                np.array([3.0, 3.0], np.float32), np.float32(1.0))
-        after = _entry()
-    return be, closed, calls, before, after
-
-
-def test_mjx_backend_traces_with_exact_contact(flat_trace):
-    """Tracing the backend's rollout calls `sphere_box_contact`; the table is MJX's own
-    before and after."""
-    _, _, calls, before, after = flat_trace
+    monkeypatch.setattr(mjx_collision, "sphere_box_contact", counted)
+    assert _entry() is sphere_convex
+    qpos0 = np.asarray(be.mj_model.qpos0, np.float32)
+    jax.make_jaxpr(be.action_fn())(be._blocks[0], be._origins[0], qpos0, np.zeros(10, np.float32),
+                                   np.array([3.0, 3.0], np.float32), np.float32(1.0))
     assert calls and set(calls) == {threading.get_ident()}
-    assert before is sphere_convex and after is sphere_convex
+    assert _entry() is sphere_convex
 
 
 def _dot_precisions(jaxpr) -> list:
@@ -184,7 +165,7 @@ def _dot_precisions(jaxpr) -> list:
     return out
 
 
-def test_backend_and_sysid_rollouts_trace_full_precision_matmuls(flat_trace):
+def test_backend_and_sysid_rollouts_trace_full_precision_matmuls():
     """Every matrix product of the MJX backend's step and of the differentiable rollout's
     forward-mode loss is traced at HIGHEST precision (no TF32 on a GPU); a plain MJX step
     traced outside the scope keeps JAX's default."""
@@ -193,7 +174,10 @@ def test_backend_and_sysid_rollouts_trace_full_precision_matmuls(flat_trace):
     from emu_mjx.sysid import DifferentiableRollout, SysidConfig, log_batch
 
     highest = (jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)
-    be, closed = flat_trace[:2]  # the backend's one-robot rollout, traced as the test above traced it
+    be = make_backend("mjx", [build_terrain(flat_spec())])
+    qpos0 = np.asarray(be.mj_model.qpos0, np.float32)
+    closed = jax.make_jaxpr(be.action_fn())(be._blocks[0], be._origins[0], qpos0, np.zeros(10, np.float32),
+                                            np.array([3.0, 3.0], np.float32), np.float32(1.0))
     backend_dots = _dot_precisions(closed.jaxpr)
     assert backend_dots and all(p == highest for p in backend_dots)
 
