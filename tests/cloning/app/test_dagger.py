@@ -194,10 +194,12 @@ def test_bad_dagger_settings_are_refused_before_any_work():
             PipelineConfig.from_dict({field: value})  # the flat keys of older files, validated by their part
 
 
-def test_on_mjx_the_clone_drives_in_the_jax_loop_and_its_rows_hold_what_it_saw(tmp_path):
+def test_on_mjx_the_clone_drives_in_the_jax_loop_and_its_rows_hold_what_it_saw(tmp_path, loop_terrains, loop_backend):
     """On MJX (beta 0) an iteration's episodes run inside the JAX loop, sensing with the
     JAX replay's keys: the visited states replayed through the dataset (JAX) give rows on
-    which the tree picks the action the loop's tree picked there (without the rule)."""
+    which the tree picks the action the loop's tree picked there (without the rule). On the
+    session's MJX backend (tests/conftest.py: its start-state program compiled once for the
+    JAX loop tests); a DAgger iteration's terrains are any terrains of the backend."""
     from cloning.core.tree import predict, tree_from_dict
     from cloning.learn.dataset import build_dataset
     from search.traces import Episode
@@ -205,12 +207,12 @@ def test_on_mjx_the_clone_drives_in_the_jax_loop_and_its_rows_hold_what_it_saw(t
     cfg = dataclasses.replace(CFG, backend="mjx", step_budget=5)
     run = prepare_run(cfg, str(tmp_path / "run"), progress=False)
     assert run.cfg.dataset_config().backend == "jax"
-    specs = D.dagger_specs(cfg.train_terrains, cfg.train_seed, DC)[:2]
-    terrains = [build_terrain(s) for s in specs]
+    terrains = loop_terrains
+    specs = [t.spec for t in terrains]
     ids = np.arange(1, 3)
     pkg = _package(tmp_path / "pkg", [1, 1, 3, 0, 2])
     clone = ClonedController(pkg, "clone")
-    res = D.drive_clone_jax(run, clone, make_backend("mjx", terrains), terrains, ids, 1001)
+    res = D.drive_clone_jax(run, clone, loop_backend, terrains, ids, 1001)
     ep, cyc = D.visited_states(res)
     assert len(ep) == int(res.steps.sum()) > 0 and np.isfinite(res.qpos[ep, cyc]).all()
     episodes = [Episode(int(ids[n]), "autonomous", s.to_json(), int(s.seed), 1001, str(res.outcome[n]),
