@@ -77,12 +77,13 @@ def test_label_keys_depend_on_terrain_and_cycle_only():
         label_keys(7, np.zeros(2, int), np.zeros(3, int))
 
 
-def test_labels_on_mjx_are_the_searches_run_alone_there():
-    """The same labeller on the MJX backend (its calls padded to a few compiled sizes)."""
+def test_labels_on_mjx_are_the_searches_run_alone_there(loop_backend):
+    """The same labeller on the MJX backend (its calls padded to a few compiled sizes): the
+    session's (tests/conftest.py, flat ground and a 15 cm step), whose 8-run program the JAX
+    loop tests compile for their start states."""
     from emu_mjx.sim import RestState
 
-    terrains = [build_terrain(s) for s in terrain_specs(2, 5, kind="small")]
-    be = make_backend("mjx", terrains)
+    be = loop_backend
     k = np.arange(2)
     rest = be.teleport(k, be.terrains.starts[k], np.stack([fold_key(instructor_key(1, int(i)), 0) for i in k]))
     # one node a call: the labeller's calls (both searches in flight) run 16 rollouts and each
