@@ -307,6 +307,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
     os.makedirs(out, exist_ok=True)
     print(f"[emu] evaluate: {len(controllers)} controller{'s' if len(controllers) > 1 else ''} on {setup.where} "
           f"(backend {cfg.backend}, {cfg.step_budget} control cycles)", flush=True)
+    if cfg.backend == "mjx":  # one jitted batch: no per-episode progress bar to show meanwhile
+        print("[emu]   on MJX the episodes run in one batch of the JAX episode loop, compiled on first use "
+              "(minutes on a CPU); each controller's line follows when the batch is done", flush=True)
     run = Run(cfg, out, not args.no_progress, Stages(out), (), (), setup.specs, setup.config)
     results = evaluate_controllers(run, "evaluation", controllers, backend, terrains, cfg.eval_seed, run.progress,
                                    CompiledEpisodes(backend))
