@@ -44,22 +44,54 @@ def mdp_compiled(loop_backend):
 MDP_CONFIG = EpisodeConfig(step_budget=12, stuck_window=6, seed=2)
 TURNING = DefaultMDP(heading_weight=-0.18, name="Default MDP, heading away rewarded")
 
+POSE_TOL = 0.005  # m and rad: flat ground's poses in the two paths (measured: < 2e-5 straight, 2e-3 after 11 turns)
+DECISION_TOL = 1e-4  # m and rad: poses equal up to rounding, so the same decisions
+STEP_EDGE = 0.7  # m: x of the 15 cm step of `loop_terrains` (0.4 m flat, then 0.3 m of blocks)
+
+
+def pose_gap(a, b):
+    """(T+1,) largest difference of x, y (m) and heading (rad) of one episode's poses
+    (T+1, 3) in two runs; 0 where both ended, inf where only one did."""
+    d = np.abs(a - b)
+    d[:, 2] = np.abs(wrap_angle(a[:, 2] - b[:, 2]))  # headings past +-pi
+    gap = d.max(1)
+    gap[np.isnan(a[:, 0]) & np.isnan(b[:, 0])] = 0.0
+    return np.where(np.isnan(gap), np.inf, gap)
+
+
+def assert_same_episodes(a, b):
+    """The numpy harness's episodes a and the JAX loop's b on `loop_terrains`. Flat ground
+    (even episode index): the same outcomes, steps and actions, poses within POSE_TOL. The
+    step (odd index): the same actions as long as the poses they are decided on agree to
+    DECISION_TOL, and all of it if they never part; they part only at the step. The two
+    compiled programs round differently and wheels scrubbing against the step amplify it:
+    the same forward pushes part by 6 mm, then 1.0 cm, the Default MDP's by 2.7 mm as it
+    arrives, and its near-tied choices then differ, on an AVX2 AMD EPYC (Zen 3); by < 1 cm
+    and never in a choice on the VM before (docs/decisions.md, issue 37)."""
+    for i in range(len(a.outcome)):
+        gap = pose_gap(a.poses[i], b.poses[i])
+        parted = np.flatnonzero(gap > (POSE_TOL if i % 2 == 0 else DECISION_TOL))
+        t = int(parted[0]) if parted.size else len(gap)
+        np.testing.assert_array_equal(a.actions[i, :t], b.actions[i, :t])
+        if not parted.size:
+            assert (a.outcome[i], a.steps[i]) == (b.outcome[i], b.steps[i]), i
+            np.testing.assert_array_equal(a.actions[i], b.actions[i])
+        else:  # parted at the step, after the same decisions on the way there
+            assert i % 2 == 1 and t >= 2 and a.poses[i, t - 1, 0] > STEP_EDGE - 0.3, (i, t, gap)
+
 
 def test_always_forward_matches_the_python_harness(setup, loop_compiled):
     terrains, be = setup
     cfg = EpisodeConfig(step_budget=9, stuck_window=4, seed=2)
     a = run_episodes(AlwaysForward(), be, np.arange(2), cfg, record_states=True)
     b = run_episodes_jax(TreePolicy(), be, terrains, cfg, record_states=True, compiled=loop_compiled)
-    assert list(a.outcome) == list(b.outcome)
+    assert_same_episodes(a, b)
     assert a.outcome[0] == "goal" and a.outcome[1] in ("stuck", "flipped")
     assert a.plain_actions is None and b.plain_actions is None  # no tree, no rule: nothing to record
-    np.testing.assert_array_equal(a.steps, b.steps)
-    assert np.nanmax(np.abs(a.poses - b.poses)) < 0.01
     # every cycle's rest state, NaN after the end (DAgger's visited states)
     assert b.qpos.shape == a.qpos.shape == (2, 10, 11) and b.qvel.shape == a.qvel.shape == (2, 10, 10)
     np.testing.assert_array_equal(np.isnan(a.qpos), np.isnan(b.qpos))
-    assert np.nanmax(np.abs(a.qpos[..., :3] - b.qpos[..., :3])) < 0.01
-
+    np.testing.assert_allclose(a.qpos[0, :, :3], b.qpos[0, :, :3], atol=POSE_TOL)  # flat ground
 
 def test_default_mdp_matches_the_python_harness(setup, mdp_compiled):
     """The planner on the simulator's pose after each action, in both paths: its own
@@ -78,11 +110,7 @@ def test_default_mdp_matches_the_python_harness(setup, mdp_compiled):
         b = run_episodes_jax(policy, be, terrains, cfg, compiled=compiled, first_episode=first)
         assert b.controller == planner.name and a.plain_actions is None and b.plain_actions is None
         assert a.qpos is None and b.qpos is None and b.qvel is None  # no record_states: no states kept
-        assert list(a.outcome) == list(b.outcome)
-        np.testing.assert_array_equal(a.steps, b.steps)
-        np.testing.assert_array_equal(a.actions, b.actions)
-        np.testing.assert_array_equal(np.isnan(a.poses), np.isnan(b.poses))
-        assert np.nanmax(np.abs(a.poses - b.poses)) < 0.01
+        assert_same_episodes(a, b)
         assert planner is turning or set(a.actions[a.actions >= 0].tolist()) == {1}
     assert compiled.compilations == 1  # the settings are the program's arguments
     assert set(a.actions[a.actions >= 0].tolist()) >= {0, 1, 3, 7}  # the turning planner turns, spins, reverses
@@ -108,12 +136,7 @@ def test_default_mdp_settings_share_one_program(setup, mdp_compiled):
     assert [r.controller for r in batch] == [p.name for p in planners]
     for planner, b in zip(planners[:3], batch):
         a = run_episodes(planner, be, np.arange(2), MDP_CONFIG)
-        assert list(a.outcome) == list(b.outcome)
-        np.testing.assert_array_equal(a.steps, b.steps)
-        np.testing.assert_array_equal(a.actions, b.actions)
-        np.testing.assert_array_equal(np.isnan(a.poses), np.isnan(b.poses))
-        assert np.nanmax(np.abs(a.poses[..., :2] - b.poses[..., :2])) < 0.01
-        assert np.nanmax(np.abs(wrap_angle(a.poses[..., 2] - b.poses[..., 2]))) < 0.01  # headings past +-pi
+        assert_same_episodes(a, b)
 
 
 def test_policy_for_maps_the_harness_controllers():
@@ -294,9 +317,7 @@ def test_first_episode_draws_the_keys_of_the_python_harness(setup, loop_compiled
     a = run_episodes(AlwaysForward(), be, np.arange(2), cfg, first_episode=5)
     b = run_episodes_jax(TreePolicy(), be, terrains, cfg, first_episode=5, record_states=True, compiled=loop_compiled)
     c = run_episodes_jax(TreePolicy(), be, terrains, cfg, record_states=True, compiled=loop_compiled)
-    assert list(a.outcome) == list(b.outcome)
-    np.testing.assert_array_equal(a.steps, b.steps)
-    assert np.nanmax(np.abs(a.poses - b.poses)) < 0.01
+    assert_same_episodes(a, b)
     assert np.nanmax(np.abs(b.poses[:, 0] - c.poses[:, 0])) > 1e-5  # other teleport jitter
     with pytest.raises(ValueError, match="first_episode"):
         run_episodes_jax(TreePolicy(), be, terrains, cfg, first_episode=-1)
@@ -328,7 +349,7 @@ def test_the_jax_loop_records_the_rules_changes_as_the_harness_does(loop_terrain
                                 record_states=True) for pkg in (off_pkg, on_pkg))
     np.testing.assert_array_equal(off.plain_actions, off.actions)
     assert all(np.all(off.actions[i, : off.steps[i]] == FORWARD) for i in range(len(terrains)))
-    assert list(off.outcome) == ["goal", "stuck"]  # straight over flat ground; into the step until stuck
+    assert off.outcome[0] == "goal" and off.outcome[1] in ("stuck", "flipped")  # flat ground; into the step
     changed = on.actions != on.plain_actions
     assert changed[1].any() and not changed[0].any() and np.all(on.plain_actions[changed] == FORWARD)
     np.testing.assert_array_equal(on.plain_actions >= 0, on.actions >= 0)
