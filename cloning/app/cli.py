@@ -480,8 +480,9 @@ def pytest_worker_flags(pytest_args, cpu_count: int | None = None, have_xdist: b
                         memory_gb: float | None = None) -> list[str]:
     """pytest-xdist flags `emu test` adds: one worker process per core (at most
     ``MAX_TEST_WORKERS``, and one per ``GB_PER_TEST_WORKER`` of memory), whole test files per
-    worker (``--dist loadfile``: a file's module-scoped fixtures, e.g. a compiled MJX
-    backend, are built once). None when the caller chose (``-n``, ``-p no:xdist``), debugs
+    worker (``--dist loadgroup``, which tests/conftest.py schedules by file, and the files of
+    one shared session group together: a file's module-scoped fixtures, e.g. a compiled MJX
+    backend, and a group's session-scoped ones are built once). None when the caller chose (``-n``, ``-p no:xdist``), debugs
     (``--pdb``, ``--trace``), fewer than two workers fit, or pytest-xdist is not installed."""
     import importlib.util
 
@@ -493,7 +494,7 @@ def pytest_worker_flags(pytest_args, cpu_count: int | None = None, have_xdist: b
     workers = min(cpu_count or 1, MAX_TEST_WORKERS, int(memory_gb // GB_PER_TEST_WORKER))
     if chose or not have_xdist or workers < 2:
         return []
-    return ["-n", str(workers), "--dist", "loadfile"]
+    return ["-n", str(workers), "--dist", "loadgroup"]
 
 
 def cmd_test(args: argparse.Namespace) -> int:

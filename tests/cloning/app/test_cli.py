@@ -403,7 +403,7 @@ def test_emu_test_runs_the_suite_with_pytest_flags():
 def test_emu_test_spreads_the_files_over_the_cores_unless_told_otherwise():
     from cloning.app.cli import MAX_TEST_WORKERS, pytest_worker_flags
 
-    assert pytest_worker_flags(["-q"], cpu_count=2, have_xdist=True, memory_gb=8) == ["-n", "2", "--dist", "loadfile"]
+    assert pytest_worker_flags(["-q"], cpu_count=2, have_xdist=True, memory_gb=8) == ["-n", "2", "--dist", "loadgroup"]
     assert pytest_worker_flags([], cpu_count=64, have_xdist=True, memory_gb=512)[1] == str(MAX_TEST_WORKERS)
     for chosen in (["-n", "0"], ["-n4"], ["--numprocesses=3"], ["-p", "no:xdist"], ["-x", "--pdb"], ["--trace"]):
         assert pytest_worker_flags(["-q", *chosen], cpu_count=8, have_xdist=True) == [], chosen

@@ -322,23 +322,35 @@ class SlowClients:
             s.close()
 
 
-def test_slow_clients_do_not_lock_the_page_out_of_its_run(console):
+SLOW_DEADLINE_S = 3.0  # the slow-client test's request deadline and byte interval, s
+
+
+def test_slow_clients_do_not_lock_the_page_out_of_its_run(tmp_path):
     """Issue 40: 64 connections that each send one byte every 10 s once got every other
     request of the page a 503 for as long as they lasted (the 30 s timeout applied to each
     read). Now the page is answered within 2 s throughout, on a new connection every time,
     while the slow clients hold every open connection (each dropped at its request's
-    deadline, and back at once)."""
+    deadline, and back at once). Deadline and byte interval are scaled from 10 s to 3 s
+    (the same ratio) so the test waits 3-18 s, not 10-60 s."""
+    console = Console(tmp_path, deadline_s=SLOW_DEADLINE_S)
+    try:
+        slow_clients_leave_the_page_its_room(console)
+    finally:
+        console.close()
+
+
+def slow_clients_leave_the_page_its_room(console) -> None:
     mine = console.new()
-    slow = SlowClients(console.port, MAX_CONNECTIONS, every=10.0)
+    slow = SlowClients(console.port, MAX_CONNECTIONS, every=SLOW_DEADLINE_S)
     try:
         console.wait_for(lambda: console.srv.general == MAX_CONNECTIONS, "the slow clients hold every open connection")
         st, _, j = console.request("GET", "/api/info")  # a client without a run's token: no room
         assert st == 503 and j["code"] == "connections", j
         h = {TOKEN_HEADER: mine["token"]}
         seq, times, t0 = 0, [], time.monotonic()
-        # until every slow client has been dropped at its deadline once (and came back), at most 60 s
-        while (time.monotonic() < t0 + REQUEST_DEADLINE_S or slow.dropped < MAX_CONNECTIONS) \
-                and time.monotonic() < t0 + 60:
+        # until every slow client has been dropped at its deadline once (and came back), at most 18 s
+        while (time.monotonic() < t0 + SLOW_DEADLINE_S or slow.dropped < MAX_CONNECTIONS) \
+                and time.monotonic() < t0 + 6 * SLOW_DEADLINE_S:
             t = time.monotonic()
             st, _, j = console.request("GET", f"/api/session/{mine['session']}", headers=h)
             assert st == 200 and j["seq"] == seq, (st, j)
