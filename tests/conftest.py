@@ -5,60 +5,8 @@ import os
 
 import pytest
 
-pytest_plugins = ["ray_cluster"]  # tests/ray_cluster.py: the fixture `ray_cluster`
-
-# Files whose tests share a session-scoped part that is costly to build in a second worker
-# process: under `emu test` (pytest-xdist, `--dist loadgroup`) each group runs in one worker,
-# and every other file is its own unit (as `--dist loadfile`). "jax_loop": `loop_backend`'s
-# MJX backend and `loop_compiled`'s rollout and episode programs (12-16 s of CPU a worker);
-# "ray": one local Ray cluster for consecutive tests (tests/ray_cluster.py, ~6 s a start).
-SHARED_SESSION_GROUPS = {
-    "jax_loop": ("tests/cloning/evaluate/test_episodes_jax.py", "tests/cloning/evaluate/test_harness.py",
-                 "tests/cloning/evaluate/test_stuck_rule.py", "tests/search/test_labels.py"),
-    "ray": ("tests/search/test_distributed.py", "tests/cloning/evaluate/test_sharded_episodes.py"),
-}
-
-
-def session_group(path: str) -> str | None:
-    """The `SHARED_SESSION_GROUPS` name of a test file (path relative to the repository), or None."""
-    return next((g for g, files in SHARED_SESSION_GROUPS.items() if path in files), None)
-
-
-def pytest_collection_modifyitems(config, items):
-    root = config.rootpath
-    for item in items:
-        group = session_group(item.path.relative_to(root).as_posix()) if item.path.is_relative_to(root) else None
-        if group is not None:
-            item.add_marker(pytest.mark.xdist_group(group))
-
-
-@pytest.hookimpl(optionalhook=True)
-def pytest_xdist_make_scheduler(config, log):
-    """Under ``--dist loadgroup``: whole files per worker, as ``loadfile``, except that the
-    files of one `SHARED_SESSION_GROUPS` group go to one worker together."""
-    if config.getvalue("dist") != "loadgroup":
-        return None
-    from xdist.scheduler import LoadGroupScheduling
-
-    class FileOrGroupScheduling(LoadGroupScheduling):
-        def add_node_collection(self, node, collection, group_names=None):
-            self.groups = dict(zip(collection, group_names or [None] * len(collection)))
-            super().add_node_collection(node, collection, group_names)
-
-        def _split_scope(self, nodeid: str) -> str:
-            return schedule_scope(nodeid, self.groups)
-
-    return FileOrGroupScheduling(config, log)
-
-
-def schedule_scope(nodeid: str, groups: dict) -> str:
-    """The work unit of a test under `pytest_xdist_make_scheduler`: ``"@<group>"`` for a
-    nodeid xdist suffixed with its group's name (`groups`: the bare nodeid -> its group or
-    None, as the workers sent them), else the test's file."""
-    base, _, group = nodeid.rpartition("@")
-    if base and groups.get(base) == group:
-        return "@" + group
-    return nodeid.split("::", 1)[0]
+pytest_plugins = ["ray_cluster", "xdist_groups"]  # tests/ray_cluster.py: the fixture `ray_cluster`;
+# tests/xdist_groups.py: how `emu test` spreads the files over its pytest-xdist workers
 
 
 def pytest_configure(config):

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import SHARED_SESSION_GROUPS, schedule_scope, session_group
+from xdist_groups import SHARED_SESSION_GROUPS, schedule_scope, session_group
 
 ROOT = Path(__file__).resolve().parents[1]
 
