@@ -9,8 +9,18 @@ pytest_plugins = ["ray_cluster", "xdist_groups"]  # tests/ray_cluster.py: the fi
 # tests/xdist_groups.py: how `emu test` spreads the files over its pytest-xdist workers
 
 
+# Python's cyclic garbage collector at its default thresholds (700, 10, 10) ran 2,371 times
+# over one sysid program's trace and compile, 4.2 s of its 68 s of CPU; at these, 13 times
+# and 0.65 s, with the same peak memory (1.8 GB; docs/decisions.md, issue 37).
+GC_THRESHOLDS = (100_000, 20, 10)
+
+
 def pytest_configure(config):
+    import gc
+
     import jax
+
+    gc.set_threshold(*GC_THRESHOLDS)
 
     cache = os.environ.get("EMU_JAX_CACHE", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
     jax.config.update("jax_compilation_cache_dir", os.path.abspath(cache))
