@@ -13,6 +13,11 @@ pytest_plugins = ["ray_cluster", "xdist_groups"]  # tests/ray_cluster.py: the fi
 # over one sysid program's trace and compile, 4.2 s of its 68 s of CPU; at these, 13 times
 # and 0.65 s, with the same peak memory (1.8 GB; docs/decisions.md, issue 37).
 GC_THRESHOLDS = (100_000, 20, 10)
+# XLA's CPU compiles with its classic fusion emitters, not the MLIR ones of XLA's default:
+# the JAX loop's Always Forward program 37 -> 21 s of CPU, sysid's jax.grad program 68 -> 43 s,
+# the same runs (docs/decisions.md, issue 37). Set before any backend starts, and inherited by
+# the CLI subprocesses, Ray workers and notebook kernels; the library itself sets no XLA flag.
+TEST_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
 
 
 def pytest_configure(config):
@@ -21,6 +26,9 @@ def pytest_configure(config):
     import jax
 
     gc.set_threshold(*GC_THRESHOLDS)
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_cpu_use_fusion_emitters" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {TEST_XLA_FLAGS}".strip()
 
     cache = os.environ.get("EMU_JAX_CACHE", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
     jax.config.update("jax_compilation_cache_dir", os.path.abspath(cache))
