@@ -464,7 +464,7 @@ def add_test_arguments(p: argparse.ArgumentParser) -> None:
 
 
 MAX_TEST_WORKERS = 8
-GB_PER_TEST_WORKER = 2.0  # a worker's JAX programs and MJX models: 1.2 GB peak measured on the CPU
+GB_PER_TEST_WORKER = 3.0  # a worker's JAX programs and MJX models: 2.5 GB peak measured (docs/decisions.md, issue 37)
 _ONE_PROCESS_FLAGS = ("-n", "--numprocesses", "--pdb", "--trace", "no:xdist")
 
 

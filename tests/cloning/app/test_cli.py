@@ -409,8 +409,8 @@ def test_emu_test_spreads_the_files_over_the_cores_unless_told_otherwise():
         assert pytest_worker_flags(["-q", *chosen], cpu_count=8, have_xdist=True) == [], chosen
     assert pytest_worker_flags(["-q"], cpu_count=1, have_xdist=True) == []
     assert pytest_worker_flags(["-q"], cpu_count=8, have_xdist=False) == []
-    assert pytest_worker_flags(["-q"], cpu_count=8, have_xdist=True, memory_gb=5.0)[1] == "2"  # 2 GB a worker
-    assert pytest_worker_flags(["-q"], cpu_count=8, have_xdist=True, memory_gb=3.0) == []
+    assert pytest_worker_flags(["-q"], cpu_count=8, have_xdist=True, memory_gb=7.0)[1] == "2"  # 3 GB a worker
+    assert pytest_worker_flags(["-q"], cpu_count=8, have_xdist=True, memory_gb=5.0) == []
     assert pytest_worker_flags(["-k", "-n_thing"], cpu_count=2, have_xdist=True, memory_gb=8) != []  # a -k expression is not -n
 
 
