@@ -27,7 +27,7 @@ def pytest_configure(config):
 
     gc.set_threshold(*GC_THRESHOLDS)
     flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_use_fusion_emitters" not in flags:
+    if TEST_XLA_FLAGS.split("=")[0] not in flags:  # a flag the caller set wins
         os.environ["XLA_FLAGS"] = f"{flags} {TEST_XLA_FLAGS}".strip()
 
     cache = os.environ.get("EMU_JAX_CACHE", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))

@@ -1,4 +1,4 @@
-"""`emu test`'s scheduling of the suite over pytest-xdist workers (tests/conftest.py): whole
+"""`emu test`'s scheduling of the suite over pytest-xdist workers (tests/xdist_groups.py): whole
 files per worker, and the files of a `SHARED_SESSION_GROUPS` group in one worker together."""
 
 import re
@@ -21,11 +21,10 @@ def test_every_grouped_file_exists_and_is_in_one_group():
 
 
 def test_a_grouped_test_is_its_groups_unit_and_every_other_test_its_files():
-    groups = {"a/test_x.py::test_1": "g", "b/test_y.py::test_2[p@q]": None, "c/test_z.py::test_3": "h"}
-    assert schedule_scope("a/test_x.py::test_1@g", groups) == "@g"
-    assert schedule_scope("c/test_z.py::test_3@h", groups) == "@h"
-    assert schedule_scope("b/test_y.py::test_2[p@q]", groups) == "b/test_y.py"  # an @ of its own
-    assert schedule_scope("d/test_w.py::T::test_4", groups) == "d/test_w.py"
+    assert schedule_scope("a/test_x.py::test_1@jax_loop") == "@jax_loop"
+    assert schedule_scope("c/test_z.py::T::test_3[p]@jax_loop") == "@jax_loop"
+    assert schedule_scope("b/test_y.py::test_2[p@q]") == "b/test_y.py"  # an @ of its own
+    assert schedule_scope("d/test_w.py::T::test_4") == "d/test_w.py"
 
 
 def test_two_workers_run_a_groups_files_in_one_process():

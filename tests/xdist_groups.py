@@ -38,22 +38,18 @@ def pytest_xdist_make_scheduler(config, log):
     from xdist.scheduler import LoadGroupScheduling
 
     class FileOrGroupScheduling(LoadGroupScheduling):
-        def add_node_collection(self, node, collection, group_names=None):
-            self.groups = dict(zip(collection, group_names or [None] * len(collection)))
-            super().add_node_collection(node, collection, group_names)
-
         def _split_scope(self, nodeid: str) -> str:
-            return schedule_scope(nodeid, self.groups)
+            return schedule_scope(nodeid)
 
     return FileOrGroupScheduling(config, log)
 
 
-def schedule_scope(nodeid: str, groups: dict) -> str:
+def schedule_scope(nodeid: str) -> str:
     """The work unit of a test under `pytest_xdist_make_scheduler`: ``"@<group>"`` for a
-    nodeid xdist suffixed with its group's name (`groups`: the bare nodeid -> its group or
-    None, as the workers sent them), else the test's file."""
+    nodeid xdist suffixed with the name of a `SHARED_SESSION_GROUPS` group, else the test's
+    file (an ``@`` of a test's own parameters is not a group's)."""
     base, _, group = nodeid.rpartition("@")
-    if base and groups.get(base) == group:
+    if base and group in SHARED_SESSION_GROUPS:
         return "@" + group
     return nodeid.split("::", 1)[0]
 

@@ -480,10 +480,11 @@ def pytest_worker_flags(pytest_args, cpu_count: int | None = None, have_xdist: b
                         memory_gb: float | None = None) -> list[str]:
     """pytest-xdist flags `emu test` adds: one worker process per core (at most
     ``MAX_TEST_WORKERS``, and one per ``GB_PER_TEST_WORKER`` of memory), whole test files per
-    worker (``--dist loadgroup``, which tests/conftest.py schedules by file, and the files of
+    worker (``--dist loadgroup``, which tests/xdist_groups.py schedules by file, the files of
     one shared session group together: a file's module-scoped fixtures, e.g. a compiled MJX
-    backend, and a group's session-scoped ones are built once). None when the caller chose (``-n``, ``-p no:xdist``), debugs
-    (``--pdb``, ``--trace``), fewer than two workers fit, or pytest-xdist is not installed."""
+    backend, and a group's session-scoped ones are built once). None when the caller chose
+    (``-n``, ``-p no:xdist``), debugs (``--pdb``, ``--trace``), fewer than two workers fit, or
+    pytest-xdist is not installed."""
     import importlib.util
 
     cpu_count = os.cpu_count() if cpu_count is None else cpu_count

@@ -325,21 +325,21 @@ class SlowClients:
 SLOW_DEADLINE_S = 3.0  # the slow-client test's request deadline and byte interval, s
 
 
-def test_slow_clients_do_not_lock_the_page_out_of_its_run(tmp_path):
+@pytest.fixture
+def slow_console(tmp_path):
+    c = Console(tmp_path, deadline_s=SLOW_DEADLINE_S)
+    yield c
+    c.close()
+
+
+def test_slow_clients_do_not_lock_the_page_out_of_its_run(slow_console):
     """Issue 40: 64 connections that each send one byte every 10 s once got every other
     request of the page a 503 for as long as they lasted (the 30 s timeout applied to each
     read). Now the page is answered within 2 s throughout, on a new connection every time,
     while the slow clients hold every open connection (each dropped at its request's
     deadline, and back at once). Deadline and byte interval are scaled from 10 s to 3 s
     (the same ratio) so the test waits 3-18 s, not 10-60 s."""
-    console = Console(tmp_path, deadline_s=SLOW_DEADLINE_S)
-    try:
-        slow_clients_leave_the_page_its_room(console)
-    finally:
-        console.close()
-
-
-def slow_clients_leave_the_page_its_room(console) -> None:
+    console = slow_console
     mine = console.new()
     slow = SlowClients(console.port, MAX_CONNECTIONS, every=SLOW_DEADLINE_S)
     try:

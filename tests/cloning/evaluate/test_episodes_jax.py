@@ -46,7 +46,7 @@ TURNING = DefaultMDP(heading_weight=-0.18, name="Default MDP, heading away rewar
 
 POSE_TOL = 0.005  # m and rad: flat ground's poses in the two paths (measured: < 2e-5 straight, 2e-3 after 11 turns)
 DECISION_TOL = 1e-4  # m and rad: poses equal up to rounding, so the same decisions
-STEP_EDGE = 0.7  # m: x of the 15 cm step of `loop_terrains` (0.4 m flat, then 0.3 m of blocks)
+GRID_START = 0.4  # m: x where the block grid of `loop_terrains` begins (its 15 cm step 0.3 m further)
 
 
 def pose_gap(a, b):
@@ -77,7 +77,7 @@ def assert_same_episodes(a, b):
             assert (a.outcome[i], a.steps[i]) == (b.outcome[i], b.steps[i]), i
             np.testing.assert_array_equal(a.actions[i], b.actions[i])
         else:  # parted at the step, after the same decisions on the way there
-            assert i % 2 == 1 and t >= 2 and a.poses[i, t - 1, 0] > STEP_EDGE - 0.3, (i, t, gap)
+            assert i % 2 == 1 and t >= 2 and a.poses[i, t - 1, 0] > GRID_START, (i, t, gap)
 
 
 def test_always_forward_matches_the_python_harness(setup, loop_compiled):
@@ -92,6 +92,7 @@ def test_always_forward_matches_the_python_harness(setup, loop_compiled):
     assert b.qpos.shape == a.qpos.shape == (2, 10, 11) and b.qvel.shape == a.qvel.shape == (2, 10, 10)
     np.testing.assert_array_equal(np.isnan(a.qpos), np.isnan(b.qpos))
     np.testing.assert_allclose(a.qpos[0, :, :3], b.qpos[0, :, :3], atol=POSE_TOL)  # flat ground
+
 
 def test_default_mdp_matches_the_python_harness(setup, mdp_compiled):
     """The planner on the simulator's pose after each action, in both paths: its own
